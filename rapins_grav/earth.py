@@ -1,0 +1,126 @@
+"""WGS84 Earth model: radii of curvature, Earth rate, normal gravity and the gravity vector.
+
+Frames: local geodetic vertical (LGV) frame ENU (east, north, up), as in the seed paper.
+Angles in radians, heights in metres above the ellipsoid (negative below: a submarine at depth d has h = -d).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+A_WGS84 = 6378137.0                       # semi-major axis, m
+F_WGS84 = 1.0 / 298.257223563             # flattening
+E2_WGS84 = F_WGS84 * (2.0 - F_WGS84)      # first eccentricity squared
+OMEGA_EARTH = 7.292115e-5                 # Earth rotation rate, rad/s (WGS84)
+GM_WGS84 = 3.986004418e14                 # m^3/s^2
+# Normal gravity (Somigliana) constants of WGS84, m/s^2; boule's values (the tests check against boule).
+GAMMA_EQUATOR = 9.7803253359
+GAMMA_POLE = 9.8321849379
+_K_SOMIGLIANA = (1.0 - F_WGS84) * GAMMA_POLE / GAMMA_EQUATOR - 1.0
+# Free-air gradient of normal gravity near the ellipsoid, 1/s^2 (d gamma / dh = -2 gamma / a (1 + f + m - 2 f sin^2));
+# 3.086e-6 s^-2 = 0.3086 mGal/m is the classical value used below the ellipsoid.
+FREE_AIR_GRADIENT = 3.086e-6
+# Inside the water column gravity *increases* with depth more slowly than the free-air value, because the water above
+# attracts upward: d g / d depth = 0.3086 - 4 pi G rho_w = 0.3086 - 0.0863 = 0.2223 mGal/m for rho_w = 1030 kg/m^3
+# (the "Bouguer-corrected" gradient, cf. Poisson's equation). Used for h < 0.
+WATER_DENSITY = 1030.0
+G_NEWTON = 6.67430e-11
+UNDERWATER_GRADIENT = FREE_AIR_GRADIENT - 4.0 * math.pi * G_NEWTON * WATER_DENSITY
+
+
+def radii(lat):
+    """Meridian radius R_M (R_phi in the paper) and prime-vertical radius R_N (R_lambda), m. `lat` in rad."""
+    s2 = np.sin(lat) ** 2
+    w = np.sqrt(1.0 - E2_WGS84 * s2)
+    r_n = A_WGS84 / w
+    r_m = A_WGS84 * (1.0 - E2_WGS84) / w**3
+    return r_m, r_n
+
+
+def mean_radius(lat):
+    """Gaussian mean radius sqrt(R_M R_N), m: the R of the single-channel Schuler formulas."""
+    r_m, r_n = radii(lat)
+    return np.sqrt(r_m * r_n)
+
+
+def normal_gravity_ellipsoid(lat):
+    """Somigliana normal gravity on the WGS84 ellipsoid, m/s^2. `lat` geodetic, rad.
+
+    Closed form, numerically identical to boule.WGS84.normal_gravity at h = 0 (tests compare the two);
+    kept in closed form because the navigator calls it in its per-step loop.
+    """
+    s2 = np.sin(lat) ** 2
+    return GAMMA_EQUATOR * (1.0 + _K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2_WGS84 * s2)
+
+
+def normal_gravity(lat, h):
+    """Normal gravity magnitude at geodetic latitude `lat` (rad) and height `h` (m), m/s^2.
+
+    Above the ellipsoid (h >= 0) this is boule's exact closed-form normal gravity. Below it (a submarine) boule
+    warns and its formula is not meant for the inside of the masses, so we handle depth explicitly: gravity at
+    depth d = -h inside sea water is gamma_0 + UNDERWATER_GRADIENT * d (see the constant's comment).
+    """
+    import boule  # deferred: boule pulls in pandas-free but slow imports
+
+    lat = np.asarray(lat, dtype=float)
+    h = np.asarray(h, dtype=float)
+    lat_b, h_b = np.broadcast_arrays(lat, h)
+    out = np.empty(lat_b.shape)
+    above = h_b >= 0.0
+    if np.any(above):
+        out[above] = boule.WGS84.normal_gravity(
+            (np.zeros(np.count_nonzero(above)), np.degrees(lat_b[above]), h_b[above]),
+            coordinate_system="geodetic",
+            si_units=True,
+        )
+    below = ~above
+    if np.any(below):
+        out[below] = normal_gravity_ellipsoid(lat_b[below]) + UNDERWATER_GRADIENT * (-h_b[below])
+    return out if out.ndim else float(out)
+
+
+def gravity_vector_enu(lat, h, dg=0.0, xi=0.0, eta=0.0):
+    """Gravity vector (g_E, g_N, g_U) in the LGV frame, m/s^2, with the anomaly and the deflections of the vertical.
+
+    dg  : gravity anomaly (treated as the disturbance in the vertical: the planar approximation), m/s^2
+    xi  : north-south deflection of the vertical, rad, positive when the plumb line points north of the normal
+    eta : east-west deflection, rad, positive when it points east of the normal
+    Geodetic sign convention (Torge, Jekeli): g_N = -gamma*xi, g_E = -gamma*eta, g_U = -(gamma + dg). The paper's
+    eq. (10) writes -g0*eta and -g0*xi in the velocity errors, i.e. the opposite sign of xi, eta; we follow geodesy.
+    """
+    gamma = normal_gravity_ellipsoid(lat) + np.where(np.asarray(h) < 0.0, UNDERWATER_GRADIENT * -np.asarray(h),
+                                                      -FREE_AIR_GRADIENT * np.asarray(h))
+    return -gamma * eta, -gamma * xi, -(gamma + dg)
+
+
+def transport_and_earth_rate(lat, vel_e, vel_n, h=0.0):
+    """Angular rate of the LGV frame w.r.t. inertial space in LGV axes (omega_E, omega_N, omega_U), rad/s (eq. 1)."""
+    r_m, r_n = radii(lat)
+    w_e = -vel_n / (r_m + h)
+    w_n = OMEGA_EARTH * np.cos(lat) + vel_e / (r_n + h)
+    w_u = OMEGA_EARTH * np.sin(lat) + vel_e * np.tan(lat) / (r_n + h)
+    return w_e, w_n, w_u
+
+
+def schuler_period(lat, h=0.0):
+    """Schuler period 2 pi sqrt(R/g) of this model, s (R: Gaussian mean radius + h, g: normal gravity)."""
+    r = mean_radius(lat) + h
+    return 2.0 * math.pi * math.sqrt(r / float(normal_gravity_ellipsoid(lat)))
+
+
+def foucault_period(lat):
+    """Foucault period 2 pi / (Omega sin(lat)), s."""
+    return 2.0 * math.pi / (OMEGA_EARTH * abs(math.sin(lat)))
+
+
+def eotvos(lat, vel_e, vel_n, h=0.0):
+    """Eotvos correction, m/s^2: what must be *added* to a moving gravimeter's reading to get gravity at rest.
+
+    E = 2 Omega V_E cos(lat) + (V_E^2 / R_N + V_N^2 / R_M): the Coriolis and centripetal parts of the vertical
+    specific force of a vehicle moving on the ellipsoid (Harlan 1968; Glicken's 7.503 V cos(lat) sin(alpha)
+    + 0.004154 V^2 mGal, V in knots, is its spherical form).
+    """
+    r_m, r_n = radii(lat)
+    return 2.0 * OMEGA_EARTH * vel_e * np.cos(lat) + vel_e**2 / (r_n + h) + vel_n**2 / (r_m + h)
