@@ -1,0 +1,280 @@
+"""Fast bicubic interpolation of a gravity grid, with the analytic gradient of the same interpolant.
+
+Scheme: bicubic convolution (Keys 1981, a = -1/2, i.e. tensor-product Catmull-Rom). It interpolates the nodes, is
+C1 everywhere (value and first derivatives continuous across cell edges), has a 4 x 4 node stencil (so a NaN node
+spoils only the 16 cells around it, unlike a B-spline prefilter that spreads it over the grid) and reproduces
+polynomials up to degree 2 in each coordinate exactly (so x*y, x^2, x^2*y^2 are exact). Interpolation error is
+O(h^3). At the grid edges one ghost node is added on each side by Keys' boundary rule f[-1] = 3 f[0] - 3 f[1] + f[2]
+(quadratic extrapolation, keeps the quadratic exactness); coverage is therefore the whole grid extent.
+
+Longitudes: the grid keeps the continuous range that `grids.read_grid` returns; a query longitude in any
+convention is mapped to lon0 + ((lon - lon0) mod 360). A grid spanning the full 360 degrees is treated as periodic.
+
+The kernel is compiled with numba (cached on disk); 1e6 points with value and both gradients take a few tens of ms.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+import xarray as xr
+
+from rapins_grav.earth import radii
+from rapins_grav.errors import InputError
+
+_TOL = 1e-9  # fraction of a cell by which a query may fall outside the edge and still count as on it
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _weights(t):
+    """Catmull-Rom weights for nodes i-1, i, i+1, i+2 at fraction t in [0, 1], and their t-derivatives."""
+    t2 = t * t
+    t3 = t2 * t
+    w0 = 0.5 * (-t3 + 2.0 * t2 - t)
+    w1 = 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0)
+    w2 = 0.5 * (-3.0 * t3 + 4.0 * t2 + t)
+    w3 = 0.5 * (t3 - t2)
+    d0 = 0.5 * (-3.0 * t2 + 4.0 * t - 1.0)
+    d1 = 0.5 * (9.0 * t2 - 10.0 * t)
+    d2 = 0.5 * (-9.0 * t2 + 8.0 * t + 1.0)
+    d3 = 0.5 * (3.0 * t2 - 2.0 * t)
+    return w0, w1, w2, w3, d0, d1, d2, d3
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def _bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
+    """Evaluate at fractional node indices (u along rows = lat, v along columns = lon).
+
+    grid: padded by 2 nodes on each side (node (i, j) of the original grid is grid[i + 2, j + 2]).
+    nu, nv: node counts of the original grid. Writes value, d/du, d/dv (per index unit) and a validity flag.
+    """
+    n = u.shape[0]
+    for k in numba.prange(n):
+        uk = u[k]
+        vk = v[k]
+        ok = True
+        if not (uk >= -_TOL and uk <= nu - 1 + _TOL):
+            ok = False
+        if periodic:
+            if not (vk >= -_TOL and vk < nv + _TOL):
+                ok = False
+        elif not (vk >= -_TOL and vk <= nv - 1 + _TOL):
+            ok = False
+        if not ok:
+            out_f[k] = np.nan
+            out_fu[k] = np.nan
+            out_fv[k] = np.nan
+            out_ok[k] = False
+            continue
+        i = int(np.floor(uk))
+        if i > nu - 2:
+            i = nu - 2
+        if i < 0:
+            i = 0
+        j = int(np.floor(vk))
+        jmax = nv - 1 if periodic else nv - 2
+        if j > jmax:
+            j = jmax
+        if j < 0:
+            j = 0
+        tu = uk - i
+        tv = vk - j
+        a0, a1, a2, a3, da0, da1, da2, da3 = _weights(tu)
+        b0, b1, b2, b3, db0, db1, db2, db3 = _weights(tv)
+        f = 0.0
+        fu = 0.0
+        fv = 0.0
+        for r in range(4):
+            if r == 0:
+                wa = a0
+                dwa = da0
+            elif r == 1:
+                wa = a1
+                dwa = da1
+            elif r == 2:
+                wa = a2
+                dwa = da2
+            else:
+                wa = a3
+                dwa = da3
+            row = i + 1 + r  # padded row of node i - 1 + r
+            g0 = grid[row, j + 1]
+            g1 = grid[row, j + 2]
+            g2 = grid[row, j + 3]
+            g3 = grid[row, j + 4]
+            s = b0 * g0 + b1 * g1 + b2 * g2 + b3 * g3
+            ds = db0 * g0 + db1 * g1 + db2 * g2 + db3 * g3
+            f += wa * s
+            fu += dwa * s
+            fv += wa * ds
+        out_f[k] = f
+        out_fu[k] = fu
+        out_fv[k] = fv
+        out_ok[k] = not np.isnan(f)
+
+
+def _pad(values: np.ndarray, periodic: bool) -> np.ndarray:
+    """Add 2 ghost nodes on each side: Keys' quadratic extrapolation, or wrap-around in a periodic longitude."""
+    z = np.asarray(values, dtype=np.float64)
+    ny, nx = z.shape
+    out = np.empty((ny + 4, nx + 4))
+    out[2:-2, 2:-2] = z
+    if periodic:
+        out[2:-2, :2] = z[:, -2:]
+        out[2:-2, -2:] = z[:, :2]
+    else:
+        out[2:-2, 1] = 3 * z[:, 0] - 3 * z[:, 1] + z[:, 2]
+        out[2:-2, 0] = 3 * out[2:-2, 1] - 3 * z[:, 0] + z[:, 1]
+        out[2:-2, -2] = 3 * z[:, -1] - 3 * z[:, -2] + z[:, -3]
+        out[2:-2, -1] = 3 * out[2:-2, -2] - 3 * z[:, -1] + z[:, -2]
+    out[1, :] = 3 * out[2, :] - 3 * out[3, :] + out[4, :]
+    out[0, :] = 3 * out[1, :] - 3 * out[2, :] + out[3, :]
+    out[-2, :] = 3 * out[-3, :] - 3 * out[-4, :] + out[-5, :]
+    out[-1, :] = 3 * out[-2, :] - 3 * out[-3, :] + out[-4, :]
+    return np.ascontiguousarray(out)
+
+
+@dataclass(frozen=True, eq=False)
+class MapSampler:
+    """Bicubic (Catmull-Rom) sampler of a regular lat/lon grid; build once with `from_dataarray`.
+
+    lat0_deg, lon0_deg : first node (south-west), degrees;  dlat_deg, dlon_deg : node spacing, degrees
+    nlat, nlon         : node counts;  periodic : the grid spans 360 deg of longitude
+    grid               : node values padded by 2 ghost nodes on each side (internal)
+    units              : units of the values (normally "mGal");  name : used in error messages
+    """
+
+    name: str
+    lat0_deg: float
+    dlat_deg: float
+    nlat: int
+    lon0_deg: float
+    dlon_deg: float
+    nlon: int
+    periodic: bool
+    units: str
+    grid: np.ndarray = field(repr=False)
+
+    @classmethod
+    def from_dataarray(cls, da: xr.DataArray, *, name: str = "map") -> "MapSampler":
+        """Sampler of `da` (dims "lat", "lon", ascending, regular, degrees). InputError if it is not such a grid."""
+        if set(da.dims) != {"lat", "lon"}:
+            raise InputError(f"grid has dims {tuple(da.dims)}, expected ('lat', 'lon')", file=name)
+        da = da.transpose("lat", "lon")
+        lat = np.asarray(da["lat"].values, dtype=float)
+        lon = np.asarray(da["lon"].values, dtype=float)
+        if lat.size < 3 or lon.size < 3:
+            raise InputError(f"grid is {lat.size} x {lon.size} nodes; bicubic sampling needs at least 3 x 3",
+                             file=name)
+        for nm, c in (("lat", lat), ("lon", lon)):
+            d = np.diff(c)
+            if np.any(d <= 0):
+                raise InputError(f"coordinate '{nm}' is not strictly ascending", file=name)
+            step = (c[-1] - c[0]) / (c.size - 1)
+            if np.max(np.abs(d - step)) > 1e-6 * step + 1e-9:
+                raise InputError(f"coordinate '{nm}' is not regularly spaced (steps {d.min():.6g}..{d.max():.6g} "
+                                 f"deg)", file=name)
+        dlat = (lat[-1] - lat[0]) / (lat.size - 1)
+        dlon = (lon[-1] - lon[0]) / (lon.size - 1)
+        values = np.asarray(da.values, dtype=float)
+        periodic = False
+        span = dlon * lon.size
+        if abs(span - 360.0 - dlon) < 1e-6 * 360.0:  # gridline global grid with the seam column twice: drop one
+            values = values[:, :-1]
+            lon = lon[:-1]
+            periodic = True
+        elif abs(span - 360.0) < 1e-6 * 360.0:
+            periodic = True
+        return cls(name=name, lat0_deg=float(lat[0]), dlat_deg=float(dlat), nlat=int(lat.size),
+                   lon0_deg=float(lon[0]), dlon_deg=float(dlon), nlon=int(lon.size), periodic=periodic,
+                   units=str(da.attrs.get("units", "mGal")), grid=_pad(values, periodic))
+
+    # --- extent -------------------------------------------------------------------------------------------------
+    @property
+    def lat_max_deg(self) -> float:
+        return self.lat0_deg + (self.nlat - 1) * self.dlat_deg
+
+    @property
+    def lon_max_deg(self) -> float:
+        return self.lon0_deg + (self.nlon - (0 if self.periodic else 1)) * self.dlon_deg
+
+    def _indices(self, lat_rad, lon_rad):
+        lat_deg = np.degrees(np.asarray(lat_rad, dtype=float))
+        lon_deg = np.degrees(np.asarray(lon_rad, dtype=float))
+        lat_deg, lon_deg = np.broadcast_arrays(lat_deg, lon_deg)
+        shape = lat_deg.shape
+        u = ((lat_deg - self.lat0_deg) / self.dlat_deg).ravel()
+        tol = _TOL * self.dlon_deg
+        lon_m = np.mod(lon_deg - self.lon0_deg + tol, 360.0) - tol
+        v = (lon_m / self.dlon_deg).ravel()
+        return shape, lat_deg, lon_deg, np.ascontiguousarray(u), np.ascontiguousarray(v)
+
+    def _eval(self, u, v):
+        n = u.size
+        f = np.empty(n)
+        fu = np.empty(n)
+        fv = np.empty(n)
+        ok = np.empty(n, dtype=np.bool_)
+        _bicubic(self.grid, u, v, self.nlat, self.nlon, self.periodic, f, fu, fv, ok)
+        return f, fu, fv, ok
+
+    def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
+        """Value and gradient of the interpolant at geodetic (lat, lon) in radians (arrays broadcast together).
+
+        Returns (value, d_dnorth, d_deast): value in the grid's units (mGal), gradients in those units per METRE
+        north and east on the WGS84 ellipsoid (d/dnorth = d/dlat / R_M, d/deast = d/dlon / (R_N cos lat)).
+        outside="raise": a point outside the grid or whose stencil touches a NaN node -> InputError naming the first
+        such position (and its time if `times_s` is given). outside="flag": NaN there, and a 4th output `valid`.
+        """
+        if outside not in ("raise", "flag"):
+            raise ValueError(f"outside must be 'raise' or 'flag', not {outside!r}")
+        shape, lat_deg, lon_deg, u, v = self._indices(lat_rad, lon_rad)
+        f, fu, fv, ok = self._eval(u, v)
+        if outside == "raise" and not ok.all():
+            k = int(np.argmin(ok))
+            where = f"lat {lat_deg.ravel()[k]:.6f} deg, lon {lon_deg.ravel()[k]:.6f} deg"
+            if times_s is not None:
+                t = np.broadcast_to(np.asarray(times_s, dtype=float), shape).ravel()[k]
+                where = f"t = {t:.3f} s, " + where
+            inside = (-_TOL <= u[k] <= self.nlat - 1 + _TOL) and (
+                -_TOL <= v[k] <= self.nlon - (0 if self.periodic else 1) + _TOL)
+            why = "touches a NaN (no data) cell of" if inside else "is outside"
+            raise InputError(
+                f"position {where} {why} the map (lat {self.lat0_deg:.4f}..{self.lat_max_deg:.4f}, "
+                f"lon {self.lon0_deg:.4f}..{self.lon_max_deg:.4f} deg)", file=self.name)
+        lat = np.radians(lat_deg.ravel())
+        r_m, r_n = radii(lat)
+        dn = fu / (np.radians(self.dlat_deg) * r_m)
+        de = fv / (np.radians(self.dlon_deg) * r_n * np.cos(lat))
+        out = (f.reshape(shape), dn.reshape(shape), de.reshape(shape))
+        if outside == "flag":
+            return out + (ok.reshape(shape),)
+        return out
+
+    def covers(self, lat_rad, lon_rad) -> np.ndarray:
+        """True where (lat, lon) [rad] is inside the grid and its bicubic stencil has no NaN node."""
+        shape, _, _, u, v = self._indices(lat_rad, lon_rad)
+        return self._eval(u, v)[3].reshape(shape)
+
+
+def benchmark_interp(n: int = 1_000_000, *, repeats: int = 3, seed: int = 0) -> float:
+    """Best wall time [s] of `MapSampler.sample` for n random points (value + both gradients) on a 1' grid of
+    10 x 10 deg (601 x 601 nodes); compilation is done before timing."""
+    rng = np.random.default_rng(seed)
+    lat = np.linspace(10.0, 20.0, 601)
+    lon = np.linspace(125.0, 135.0, 601)
+    da = xr.DataArray(rng.normal(0.0, 30.0, (lat.size, lon.size)), dims=("lat", "lon"),
+                      coords={"lat": lat, "lon": lon}, attrs={"units": "mGal"})
+    s = MapSampler.from_dataarray(da, name="benchmark")
+    qlat = np.radians(rng.uniform(10.0, 20.0, n))
+    qlon = np.radians(rng.uniform(125.0, 135.0, n))
+    s.sample(qlat[:10], qlon[:10])
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        s.sample(qlat, qlon)
+        best = min(best, time.perf_counter() - t0)
+    return best

@@ -1,0 +1,285 @@
+"""Map products: what a navigator carries, made from the truth field, and their NetCDF I/O.
+
+A map is never the truth. `make_map` makes a product the way altimetry/ship grids are: the truth anomaly is
+low-passed to the map's resolution, sampled on the map's nodes, and a spatially correlated map error is added.
+
+Resolution. `resolution_arcmin` is the node spacing Δ of the product, the same in latitude and longitude
+(arcminutes; 1' of latitude ≈ 1.852 km). The anti-alias filter is a Gaussian low-pass whose half-power wavelength
+is 2Δ (the Nyquist wavelength of the product): transfer function H(k) = exp(-k² σ² / 2) with |H|² = 1/2 at
+k = 2π / (2Δ), i.e. σ = sqrt(ln 2) Δ / π ≈ 0.265 Δ. A block average over a Δ cell has a standard deviation
+Δ / sqrt(12) ≈ 0.289 Δ, so this is the smooth, ringing-free equivalent of the cell averaging that altimetry-derived
+grids have. The filter is applied in geographic coordinates (σ in arcminutes on both axes), because Δ is.
+
+The filter is a spatial convolution truncated at 4σ, and the product covers the truth area minus a margin of that
+radius plus the 2-node bicubic stencil, so no node of the product depends on padded or extrapolated values.
+
+Map error. A stationary Gaussian random field with standard deviation `map_error_mgal` and Gaussian correlation
+C(r) = σ² exp(-(r / L)²), L = `map_error_corr_km` (the correlation falls to 1/e at r = L); made by convolving white
+noise from `numpy.random.default_rng(seed)` with a Gaussian kernel of standard deviation L/2 (metric, at the map's
+centre latitude) on a grid padded by the kernel radius, normalized with the discrete kernel's energy so the node
+standard deviation is exactly σ in expectation.
+
+Error budget attributes (mGal), estimated at up to 20 000 random truth nodes inside the product:
+- interp_error_mgal: RMS of (bicubic interpolant of the error-free map - low-passed truth): the error of reading a
+  value between the map's nodes, which the fusion adds to its noise budget;
+- omission_error_mgal: RMS of (truth - low-passed truth): the signal finer than the map's resolution, which a
+  gravimeter sees (less its own filtering) and the map cannot represent.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from scipy import ndimage
+
+from rapins_grav.earth import radii
+from rapins_grav.errors import InputError
+from rapins_grav.gravity.grids import atomic_write_netcdf, read_grid
+from rapins_grav.gravity.interp import MapSampler
+
+MIN_RESOLUTION_ARCMIN = 0.1
+MAX_RESOLUTION_ARCMIN = 10.0
+FILTER_TRUNCATE = 4.0                                # Gaussian kernel cut at 4 sigma
+SIGMA_PER_SPACING = math.sqrt(math.log(2.0)) / math.pi   # sigma / Δ for a half-power wavelength of 2Δ
+_CHECK_POINTS = 20_000
+
+
+def lowpass_sigma_arcmin(resolution_arcmin: float) -> float:
+    """Standard deviation (arcmin) of the Gaussian anti-alias kernel for a map of node spacing `resolution_arcmin`."""
+    return SIGMA_PER_SPACING * float(resolution_arcmin)
+
+
+def _regular_axis(c: np.ndarray, name: str, where: str) -> float:
+    d = np.diff(c)
+    if c.size < 4 or np.any(d <= 0):
+        raise InputError(f"truth coordinate '{name}' must be ascending with at least 4 nodes", file=where)
+    step = (c[-1] - c[0]) / (c.size - 1)
+    if np.max(np.abs(d - step)) > 1e-6 * step + 1e-12:
+        raise InputError(f"truth coordinate '{name}' is not regularly spaced", file=where)
+    return float(step)
+
+
+def lowpass(truth_dg: xr.DataArray, resolution_arcmin: float) -> xr.DataArray:
+    """The truth anomaly convolved with the map's Gaussian anti-alias kernel (same grid; edges are not trustworthy
+    within `lowpass_margin_deg` of the border)."""
+    dlat = _regular_axis(np.asarray(truth_dg["lat"].values, float), "lat", "truth")
+    dlon = _regular_axis(np.asarray(truth_dg["lon"].values, float), "lon", "truth")
+    s_deg = lowpass_sigma_arcmin(resolution_arcmin) / 60.0
+    out = ndimage.gaussian_filter(np.asarray(truth_dg.transpose("lat", "lon").values, float),
+                                  sigma=(s_deg / dlat, s_deg / dlon), mode="nearest", truncate=FILTER_TRUNCATE)
+    return truth_dg.transpose("lat", "lon").copy(data=out)
+
+
+def lowpass_margin_deg(truth: xr.Dataset, resolution_arcmin: float) -> tuple[float, float]:
+    """(lat, lon) margin in degrees that a product keeps from the truth border: kernel radius + bicubic stencil."""
+    dlat = float(truth["lat"].values[1] - truth["lat"].values[0])
+    dlon = float(truth["lon"].values[1] - truth["lon"].values[0])
+    s_deg = lowpass_sigma_arcmin(resolution_arcmin) / 60.0
+    # gaussian_filter's kernel radius in nodes is int(truncate * sigma + 0.5)
+    r_lat = int(FILTER_TRUNCATE * s_deg / dlat + 0.5)
+    r_lon = int(FILTER_TRUNCATE * s_deg / dlon + 0.5)
+    return (r_lat + 2) * dlat, (r_lon + 2) * dlon
+
+
+def correlated_error(lat_deg: np.ndarray, lon_deg: np.ndarray, sigma_mgal: float, corr_km: float,
+                     rng: np.random.Generator) -> np.ndarray:
+    """Gaussian random field on the (lat, lon) node grid, sigma `sigma_mgal`, covariance sigma² exp(-(r/L)²)."""
+    ny, nx = lat_deg.size, lon_deg.size
+    if sigma_mgal == 0.0:
+        return np.zeros((ny, nx))
+    lat0 = math.radians(0.5 * (lat_deg[0] + lat_deg[-1]))
+    r_m, r_n = radii(lat0)
+    dy = math.radians(lat_deg[1] - lat_deg[0]) * r_m
+    dx = math.radians(lon_deg[1] - lon_deg[0]) * r_n * math.cos(lat0)
+    s_m = 0.5 * corr_km * 1e3          # white noise * Gaussian(s) has covariance exp(-r² / (4 s²)) = exp(-(r/L)²)
+    sig = (s_m / dy, s_m / dx)
+    py = int(FILTER_TRUNCATE * sig[0] + 0.5) + 1
+    px = int(FILTER_TRUNCATE * sig[1] + 0.5) + 1
+    noise = rng.standard_normal((ny + 2 * py, nx + 2 * px))
+    field = ndimage.gaussian_filter(noise, sigma=sig, mode="constant", truncate=FILTER_TRUNCATE)[py:-py, px:-px]
+    delta = np.zeros((2 * py + 1, 2 * px + 1))
+    delta[py, px] = 1.0
+    kernel = ndimage.gaussian_filter(delta, sigma=sig, mode="constant", truncate=FILTER_TRUNCATE)
+    return field * (sigma_mgal / math.sqrt(float(np.sum(kernel**2))))
+
+
+def _provenance(truth: xr.Dataset) -> dict:
+    a = truth.attrs
+
+    def first(*keys, default="unknown"):
+        for k in keys:
+            if k in a:
+                return a[k]
+        return default
+
+    return {"provenance_area": str(first("area", "area_name", "name")),
+            "provenance_field_kind": str(first("field_kind", "kind", "field")),
+            "provenance_field_seed": first("field_seed", "seed", default=-1)}
+
+
+def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: float = 0.0,
+             map_error_corr_km: float = 10.0, seed: int = 0) -> xr.Dataset:
+    """Map product of node spacing `resolution_arcmin` (0.1'..10') made from `truth` (var `dg` [mGal] on regular,
+    ascending "lat"/"lon" degrees), with a correlated map error (sigma `map_error_mgal`, correlation length
+    `map_error_corr_km`, from `default_rng(seed)`). See the module docstring for the filter and the error model.
+
+    Returns an xr.Dataset: var `dg` [mGal] on ("lat", "lon") degrees, nodes at integer multiples of the spacing,
+    covering the truth area minus the filter margin; attrs resolution_arcmin, map_error_mgal, map_error_corr_km,
+    map_seed, interp_error_mgal, omission_error_mgal, provenance_* and a one-line `provenance`.
+    """
+    where = "truth"
+    if "dg" not in truth:
+        raise InputError("truth dataset has no variable 'dg'", file=where)
+    res = float(resolution_arcmin)
+    if not (MIN_RESOLUTION_ARCMIN - 1e-12 <= res <= MAX_RESOLUTION_ARCMIN + 1e-12):
+        raise InputError(f"expected a map resolution in {MIN_RESOLUTION_ARCMIN}..{MAX_RESOLUTION_ARCMIN} arcmin, "
+                         f"got {res:g}", key="resolution_arcmin")
+    if not (map_error_mgal >= 0.0 and math.isfinite(map_error_mgal)):
+        raise InputError(f"expected a map error >= 0 mGal, got {map_error_mgal:g}", key="map_error_mgal")
+    if not (map_error_corr_km > 0.0 and math.isfinite(map_error_corr_km)):
+        raise InputError(f"expected a correlation length > 0 km, got {map_error_corr_km:g}",
+                         key="map_error_corr_km")
+    dg = truth["dg"].transpose("lat", "lon")
+    tlat = np.asarray(dg["lat"].values, float)
+    tlon = np.asarray(dg["lon"].values, float)
+    _regular_axis(tlat, "lat", where)
+    _regular_axis(tlon, "lon", where)
+
+    smooth = lowpass(dg, res)
+    m_lat, m_lon = lowpass_margin_deg(truth, res)
+    step = res / 60.0
+    k_lat = np.arange(math.ceil((tlat[0] + m_lat) / step - 1e-9), math.floor((tlat[-1] - m_lat) / step + 1e-9) + 1)
+    k_lon = np.arange(math.ceil((tlon[0] + m_lon) / step - 1e-9), math.floor((tlon[-1] - m_lon) / step + 1e-9) + 1)
+    if k_lat.size < 4 or k_lon.size < 4:
+        raise InputError(f"the truth area ({tlat[-1] - tlat[0]:.3f} x {tlon[-1] - tlon[0]:.3f} deg) is too small "
+                         f"for a {res:g}' map: fewer than 4 x 4 nodes inside the filter margin",
+                         key="resolution_arcmin")
+    lat = k_lat * step
+    lon = k_lon * step
+    smooth_s = MapSampler.from_dataarray(smooth, name="low-passed truth")
+    LAT, LON = np.meshgrid(np.radians(lat), np.radians(lon), indexing="ij")
+    clean = smooth_s.sample(LAT, LON)[0]
+
+    rng = np.random.default_rng(seed)
+    err = correlated_error(lat, lon, float(map_error_mgal), float(map_error_corr_km), rng)
+
+    # Error budget at random truth nodes strictly inside the product (off the map's nodes in general).
+    i_in = np.nonzero((tlat >= lat[0]) & (tlat <= lat[-1]))[0]
+    j_in = np.nonzero((tlon >= lon[0]) & (tlon <= lon[-1]))[0]
+    n_chk = min(_CHECK_POINTS, i_in.size * j_in.size)
+    chk = np.random.default_rng([seed, 1])
+    ii = chk.choice(i_in, n_chk)
+    jj = chk.choice(j_in, n_chk)
+    clean_da = xr.DataArray(clean, dims=("lat", "lon"), coords={"lat": lat, "lon": lon})
+    at_chk = MapSampler.from_dataarray(clean_da, name="map").sample(np.radians(tlat[ii]), np.radians(tlon[jj]))[0]
+    sm = smooth.values[ii, jj]
+    interp_err = float(np.sqrt(np.mean((at_chk - sm) ** 2)))
+    omission = float(np.sqrt(np.mean((dg.values[ii, jj] - sm) ** 2)))
+
+    prov = _provenance(truth)
+    filt = (f"Gaussian low-pass, half-power wavelength 2 x {res:g}' (sigma {lowpass_sigma_arcmin(res):.4g}'), "
+            f"truncated at {FILTER_TRUNCATE:g} sigma, then bicubic sampling at the nodes")
+    attrs = {
+        "title": f"gravity anomaly map product, {res:g} arcmin",
+        "resolution_arcmin": res,
+        "map_error_mgal": float(map_error_mgal),
+        "map_error_corr_km": float(map_error_corr_km),
+        "map_seed": int(seed),
+        "interp_error_mgal": interp_err,
+        "omission_error_mgal": omission,
+        **prov,
+        "provenance_filter": filt,
+        "provenance": (f"area={prov['provenance_area']}; field={prov['provenance_field_kind']}; "
+                       f"field_seed={prov['provenance_field_seed']}; filter={filt}; map_error={map_error_mgal:g} "
+                       f"mGal, corr {map_error_corr_km:g} km, map_seed={seed}"),
+    }
+    return xr.Dataset(
+        {"dg": (("lat", "lon"), clean + err, {"units": "mGal", "long_name": "gravity anomaly (map product)"})},
+        coords={"lat": ("lat", lat, {"units": "degrees_north", "standard_name": "latitude"}),
+                "lon": ("lon", lon, {"units": "degrees_east", "standard_name": "longitude"})},
+        attrs=attrs)
+
+
+def write_map(ds: xr.Dataset, path) -> None:
+    """Write a map product (or a truth Dataset) to NetCDF atomically (temp file in the same folder, os.replace)."""
+    enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
+           for v in ds.data_vars}
+    enc.update({c: {"_FillValue": None} for c in ds.coords})
+    atomic_write_netcdf(ds, path, encoding=enc)
+
+
+def read_map(path, *, variable: str | None = None, units: str | None = None) -> xr.Dataset:
+    """Read a map product, or any gravity grid `grids.read_grid` understands, as a Dataset with var `dg` [mGal] on
+    ("lat", "lon") degrees ascending, plus the file's attributes. A file with a `dg` variable uses it by default."""
+    if variable is None:
+        try:
+            with xr.open_dataset(path, decode_times=False) as probe:
+                if "dg" in probe.data_vars:
+                    variable = "dg"
+        except Exception:  # noqa: BLE001 - read_grid reports the problem in one sentence
+            pass
+    da = read_grid(path, variable=variable, units=units)
+    attrs = dict(da.attrs)
+    return xr.Dataset({"dg": da.rename("dg").assign_attrs(units="mGal")}, attrs=attrs)
+
+
+# --- resolution study ----------------------------------------------------------------------------------------------
+
+def resolution_error_curve(truth: xr.Dataset, resolutions_arcmin, lat, lon, *, map_error_mgal: float = 0.0,
+                           map_error_corr_km: float = 10.0, seed: int = 0) -> np.ndarray:
+    """RMS [mGal] of (map - truth) along a track, for each map resolution.
+
+    lat, lon : track positions in DEGREES (arrays), inside every product's coverage.
+    The map is read by its bicubic interpolant, the truth by the bicubic interpolant of the truth grid.
+    """
+    lat_r = np.radians(np.asarray(lat, float))
+    lon_r = np.radians(np.asarray(lon, float))
+    true_v = MapSampler.from_dataarray(truth["dg"], name="truth").sample(lat_r, lon_r)[0]
+    out = []
+    for r in resolutions_arcmin:
+        m = make_map(truth, resolution_arcmin=float(r), map_error_mgal=map_error_mgal,
+                     map_error_corr_km=map_error_corr_km, seed=seed)
+        v = MapSampler.from_dataarray(m["dg"], name=f"{r:g}' map").sample(lat_r, lon_r)[0]
+        out.append(float(np.sqrt(np.mean((v - true_v) ** 2))))
+    return np.asarray(out)
+
+
+def plot_resolution_error(resolutions_arcmin, rms_mgal, path, *, title: str | None = None,
+                          truth_std_mgal: float | None = None) -> None:
+    """Figure (PNG, atomic) of the along-track map error RMS against map resolution (log-log)."""
+    import os
+    import tempfile
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res = np.asarray(resolutions_arcmin, float)
+    rms = np.asarray(rms_mgal, float)
+    fig, ax = plt.subplots(figsize=(6.0, 4.0), dpi=120)
+    ax.loglog(res, rms, "o-", color="C0", label="RMS(map − truth) along track")
+    if truth_std_mgal is not None:
+        ax.axhline(truth_std_mgal, color="0.5", ls="--", lw=1, label=f"truth σ = {truth_std_mgal:.1f} mGal")
+    ax.set_xlabel("map node spacing [arcmin]")
+    ax.set_ylabel("RMS error [mGal]")
+    ax.grid(True, which="both", alpha=0.3)
+    sec = ax.secondary_xaxis("top", functions=(lambda a: a * 1.852, lambda k: k / 1.852))
+    sec.set_xlabel("node spacing [km] (1' of latitude = 1.852 km)")
+    ax.set_title(title or "Map resolution error")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.remove(tmp)
