@@ -119,6 +119,7 @@ def _legacy_to_2d(ds: xr.Dataset, file: str) -> xr.Dataset:
                              "lon": ("lon", lon, {"units": "degrees_east"})},
                      attrs=dict(ds.attrs))
     out["z"].attrs.pop("node_offset", None)
+    out.attrs["node_offset"] = np.int32(off)
     return out
 
 
@@ -149,12 +150,12 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
 
     # Which dimensions are latitude and longitude?
     dims = list(ds.dims)
-    lat_dims = [d for d in dims if _is_lat(ds, d)]
-    lon_dims = [d for d in dims if _is_lon(ds, d) and d not in lat_dims]
-    for d in list(lat_dims) + list(lon_dims):
-        if _coord_units_projected(ds, d):
+    for d in dims:
+        if d.lower() in _LAT_NAMES + _LON_NAMES and _coord_units_projected(ds, d):
             raise InputError(f"coordinate '{d}' is in metres (a projected grid); expected longitude/latitude "
                              f"in degrees", file=file)
+    lat_dims = [d for d in dims if _is_lat(ds, d)]
+    lon_dims = [d for d in dims if _is_lon(ds, d) and d not in lat_dims]
     if not lat_dims or not lon_dims:
         raise InputError(f"no recognizable latitude/longitude dimensions (found dims {dims}); expected lat/lon, "
                          f"latitude/longitude or GMT's y/x in degrees", file=file)
