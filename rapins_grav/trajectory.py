@@ -17,8 +17,9 @@ Position (frames and units: geodetic latitude/longitude in rad, ellipsoidal heig
   integration).
 
 Route kinds (the `[route]` table of a scenario, see `build_trajectory`):
-- "legs": straight legs at given true headings joined by coordinated turns (shortest way unless a leg sets
-  `turn_side`); a leg's `length_km` or `duration_h` counts from the end of the turn into it to the start of the turn
+- "legs": straight legs at given true headings joined by coordinated turns (shortest way, right for exactly 180
+  degrees, unless a leg sets `turn_side`). The vehicle starts at the first leg's speed; a leg without `speed_m_s`
+  goes at the route's `speed_m_s`. A leg's `length_km` or `duration_h` counts from the end of the turn into it to the start of the turn
   out of it, and includes the speed change at its start (bounded acceleration) when it has its own `speed_m_s`.
   After the last leg the vehicle continues on the last heading.
 - "waypoints": rhumb-line (constant true heading) legs between the waypoints, flown *over* each waypoint: the
@@ -71,6 +72,8 @@ class Trajectory:
     vel_* are the ENU components of the velocity over ground (at depth), m/s; acc_* are the time derivatives of
     those components, m/s^2 (not the inertial acceleration). heading_rad is the true heading of the hull, clockwise
     from north, unwrapped; heading_rate its derivative, rad/s; speed the speed over ground, m/s.
+    h_m is constant (-depth), vel_u = acc_u = 0. A sample that falls exactly on a switching instant (start or end of
+    a turn or speed change) carries the rates of the segment starting there.
     """
 
     time_s: np.ndarray
@@ -574,6 +577,9 @@ def build_trajectory(route: dict, *, dt_s: float, duration_s: float, source: str
     heading. lawnmower: line_length_km, line_spacing_km, line_count, heading_deg, turn_side (default "right"); sweeps
     back and forth over the area. racetrack: line_length_km, width_km, heading_deg, turn_side (default "right");
     repeats the (exactly closed) lap. See the module docstring for the turn constructions and the numerics.
+
+    Samples are at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s). A 48 h track at dt_s = 1 s takes ~0.1 s.
+    A route that comes within 1 degree of a pole raises InputError naming the time and the latitude.
     """
     for key, val in (("dt_s", dt_s), ("duration_s", duration_s)):
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
