@@ -19,8 +19,8 @@ Position (frames and units: geodetic latitude/longitude in rad, ellipsoidal heig
 Route kinds (the `[route]` table of a scenario, see `build_trajectory`):
 - "legs": straight legs at given true headings joined by coordinated turns (shortest way, right for exactly 180
   degrees, unless a leg sets `turn_side`). The vehicle starts at the first leg's speed; a leg without `speed_m_s`
-  goes at the route's `speed_m_s`. A leg's `length_km` or `duration_h` counts from the end of the turn into it to the start of the turn
-  out of it, and includes the speed change at its start (bounded acceleration) when it has its own `speed_m_s`.
+  goes at the route's `speed_m_s`. A leg's `length_km` or `duration_h` counts from the end of the turn into it to
+  the start of the turn out of it, and includes the speed change at its start (bounded acceleration) if any.
   After the last leg the vehicle continues on the last heading.
 - "waypoints": rhumb-line (constant true heading) legs between the waypoints, flown *over* each waypoint: the
   vehicle starts at the first waypoint on the rhumb course to the second, passes exactly over each waypoint, then
