@@ -29,7 +29,7 @@ import scipy.fft as sfft
 import xarray as xr
 
 from rapins_grav.earth import G_NEWTON, normal_gravity_ellipsoid, radii
-from rapins_grav.gravity.area import HALF_VALUE_X_MARKOV2, AreaSpec, load_area
+from rapins_grav.gravity.area import HALF_VALUE_X_MARKOV2, MAX_TRUTH_POINTS, AreaSpec, load_area
 from rapins_grav.units import ARCSEC, DEG, KM, MGAL
 
 _WORKERS = 2
@@ -322,6 +322,9 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
     ny, nx = lat.size, lon.size
     margin = _margin_points(field, spacing)
     shape = _padded_shape(ny, nx, margin)
+    if shape[0] * shape[1] > 2 * MAX_TRUTH_POINTS:
+        raise ValueError(f"the padded truth grid would have {shape[0] * shape[1]:.3g} points at {spacing:g} m; "
+                         "use a coarser spacing_m")
     # place the crop at offset (margin, margin); padded planar coordinates relative to (lat_min, lon_min)
     y_pad = (np.arange(shape[0]) - margin) * spacing
     x_pad = (np.arange(shape[1]) - margin) * spacing
