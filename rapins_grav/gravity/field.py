@@ -192,9 +192,8 @@ def _zone_weights(lon_pad: np.ndarray, field: dict, mx: float) -> list[np.ndarra
     return weights
 
 
-def _spectral_dg(area: AreaSpec, field: dict, spacing_m: float, margin: int, crop, lon_pad, mx, seed, log):
+def _spectral_dg(field: dict, spacing_m: float, shape, lon_pad: np.ndarray, mx: float, seed: int, log):
     """Spectral field (m/s^2) on the padded grid; also whether it is exactly periodic there."""
-    shape = crop["shape"]
     rng = np.random.default_rng(seed)
     noise_hat = sfft.rfft2(rng.standard_normal(shape), workers=_WORKERS)
     k, _, _ = _wavenumbers(shape, spacing_m)
@@ -240,7 +239,7 @@ def resolve_seamounts(area: AreaSpec, seed: int | None = None) -> list[dict]:
 
 
 def _edifice(h: np.ndarray, yc: np.ndarray, xc: np.ndarray, y0: float, x0: float, height: float, radius: float,
-             shape: str, spacing_m: float) -> None:
+             shape: str) -> None:
     """Add one seamount (in place) on a window around it; yc, xc: padded grid coordinates (m, 1-D)."""
     reach = (3.5 if shape == "gaussian" else 1.0) * radius
     iy = slice(max(0, int(np.searchsorted(yc, y0 - reach))), int(np.searchsorted(yc, y0 + reach)) + 1)
@@ -266,7 +265,7 @@ def seafloor_topography(area: AreaSpec, spacing_m: float, shape, y_pad: np.ndarr
     for s in resolve_seamounts(area, seed):
         y0 = (s["lat_deg"] - area.lat_min_deg) * DEG * my
         x0 = (s["lon_deg"] - area.lon_min_deg) * DEG * mx
-        _edifice(h, y_pad, x_pad, y0, x0, s["height_m"], s["radius_km"] * KM, s["shape"], spacing_m)
+        _edifice(h, y_pad, x_pad, y0, x0, s["height_m"], s["radius_km"] * KM, s["shape"])
     if "ridge" in f:
         r = f["ridge"]
         ya, xa = (r["from_lat_deg"] - area.lat_min_deg) * DEG * my, (r["from_lon_deg"] - area.lon_min_deg) * DEG * mx
@@ -333,7 +332,7 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
     log(f"grid {ny} x {nx} (padded {shape[0]} x {shape[1]}) at {spacing:g} m")
 
     if field["kind"] == "spectral":
-        dg, periodic = _spectral_dg(area, field, spacing, margin, {"shape": shape}, lon_pad, mx, seed, log)
+        dg, periodic = _spectral_dg(field, spacing, shape, lon_pad, mx, seed, log)
         dg -= dg[crop].mean()
         if not periodic:
             # zone weights are not periodic: taper the padding to zero so the FFT sees a smooth periodic field
