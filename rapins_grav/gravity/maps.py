@@ -264,10 +264,22 @@ def plot_resolution_error(resolutions_arcmin, rms_mgal, path, *, title: str | No
     ax.loglog(res, rms, "o-", color="C0", label="RMS(map − truth) along track")
     if truth_std_mgal is not None:
         ax.axhline(truth_std_mgal, color="0.5", ls="--", lw=1, label=f"truth σ = {truth_std_mgal:.1f} mGal")
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    plain = FuncFormatter(lambda x, _: f"{x:g}")
+    ax.set_xticks(res)
+    ax.xaxis.set_major_formatter(plain)
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(plain)
+    ax.yaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("map node spacing [arcmin]")
     ax.set_ylabel("RMS error [mGal]")
     ax.grid(True, which="both", alpha=0.3)
     sec = ax.secondary_xaxis("top", functions=(lambda a: a * 1.852, lambda k: k / 1.852))
+    sec.set_xticks(res * 1.852)
+    sec.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.3g}"))
+    sec.xaxis.set_minor_formatter(NullFormatter())
     sec.set_xlabel("node spacing [km] (1' of latitude = 1.852 km)")
     ax.set_title(title or "Map resolution error")
     ax.legend(loc="upper left", fontsize=8)
