@@ -1,0 +1,57 @@
+"""Stochastic error processes of §2 of the seed paper, sampled on a uniform time grid.
+
+Every sampler takes a `numpy.random.Generator` and returns a float64 array of `n` samples at step `dt_s`.
+The discretizations are exact (their statistics do not depend on the step):
+
+- random constant:           x_k = x_0,                x_0 ~ N(0, sigma^2)
+- Wiener (random walk):      x_{k+1} = x_k + q sqrt(dt) w_k        (q: rate, units per sqrt(s))
+- first-order Gauss-Markov:  x' = -x/tau + sigma sqrt(2/tau) xi(t)  (the paper's delta^m with mu = 1/tau), sampled as
+                             x_{k+1} = a x_k + sigma sqrt(1 - a^2) w_k, a = exp(-dt/tau), x_0 ~ N(0, sigma^2)
+- white noise:               x_k ~ N(0, sigma^2) (sigma at the sampling step)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+
+def random_constant(sigma: float, rng: np.random.Generator) -> float:
+    """One draw of a random constant with 1-sigma `sigma` (0 gives 0)."""
+    return float(sigma * rng.standard_normal()) if sigma > 0.0 else 0.0
+
+
+def wiener(rate: float, dt_s: float, n: int, rng: np.random.Generator, x0: float = 0.0) -> np.ndarray:
+    """Wiener process with diffusion `rate` (units/sqrt(s)), starting at x0."""
+    if rate <= 0.0:
+        return np.full(n, x0)
+    steps = rate * np.sqrt(dt_s) * rng.standard_normal(n)
+    steps[0] = 0.0
+    return x0 + np.cumsum(steps)
+
+
+def gauss_markov(sigma: float, tau_s: float, dt_s: float, n: int, rng: np.random.Generator,
+                 x0: float | None = None) -> np.ndarray:
+    """Stationary first-order Gauss-Markov process (sigma, correlation time tau_s), exact discretization.
+
+    x0 defaults to a draw from the stationary distribution N(0, sigma^2), so the process is stationary from t = 0.
+    """
+    if sigma <= 0.0:
+        return np.zeros(n)
+    a = np.exp(-dt_s / tau_s)
+    u = sigma * np.sqrt(1.0 - a * a) * rng.standard_normal(n)
+    u[0] = sigma * rng.standard_normal() if x0 is None else x0
+    return lfilter([1.0], [1.0, -a], u)
+
+
+def white(sigma: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """White Gaussian noise with 1-sigma `sigma` at the sampling step."""
+    return sigma * rng.standard_normal(n) if sigma > 0.0 else np.zeros(n)
+
+
+def sinusoid(amplitude: float, period_s: float, time_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A sinusoid of random phase (e.g. the 12.42 h M2 tidal current)."""
+    if amplitude <= 0.0:
+        return np.zeros_like(time_s)
+    phase = rng.uniform(0.0, 2.0 * np.pi)
+    return amplitude * np.sin(2.0 * np.pi * time_s / period_s + phase)
