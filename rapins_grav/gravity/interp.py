@@ -10,7 +10,8 @@ O(h^3). At the grid edges one ghost node is added on each side by Keys' boundary
 Longitudes: the grid keeps the continuous range that `grids.read_grid` returns; a query longitude in any
 convention is mapped to lon0 + ((lon - lon0) mod 360). A grid spanning the full 360 degrees is treated as periodic.
 
-The kernel is compiled with numba (cached on disk); 1e6 points with value and both gradients take a few tens of ms.
+The kernel is compiled with numba (cached on disk, single-threaded, releases the GIL); 1e6 points with value and
+both gradients take about 0.1 s on the 2-core machine, numpy pre- and post-processing included.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def _weights(t):
     return w0, w1, w2, w3, d0, d1, d2, d3
 
 
-@numba.njit(cache=True, parallel=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
     """Evaluate at fractional node indices (u along rows = lat, v along columns = lon).
 
@@ -52,7 +53,7 @@ def _bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
     nu, nv: node counts of the original grid. Writes value, d/du, d/dv (per index unit) and a validity flag.
     """
     n = u.shape[0]
-    for k in numba.prange(n):
+    for k in range(n):
         uk = u[k]
         vk = v[k]
         ok = True
