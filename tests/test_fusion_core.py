@@ -80,19 +80,25 @@ def cv_model(dt, q_v=2e-6, q_b=1e-5):
 
 def make_case(rng, *, kind="waves", K=120, dt=60.0, per_epoch=4, sigma=1.0, pos_sigma=300.0, x0_err=None,
               prior_pos_sigma=None, robust="huber", blunder_frac=0.0, blunder_sigma=50.0, speed=5.0, turn_s=None,
-              extent_m=np.inf, prior_mean=None):
-    """Return (problem, truth error (K, 5), true positions (lat, lon) at the measurements, map)."""
+              extent_m=np.inf, prior_mean=None, model=None):
+    """Return (problem, truth error (K, n), true positions (lat, lon) at the measurements, map).
+    model: optional (phi, q, prior sd) of an n >= 5 state model whose first 5 states are those of cv_model."""
     mp = AnalyticMap(kind, extent_m)
-    phi1, q1 = cv_model(dt)
-    sd = np.array([pos_sigma, pos_sigma, 0.05, 0.05, 2.0])
+    if model is None:
+        phi1, q1 = cv_model(dt)
+        sd = np.array([pos_sigma, pos_sigma, 0.05, 0.05, 2.0])
+    else:
+        phi1, q1, sd = model
+    ns = len(sd)
     p0 = np.diag(sd**2)
     if prior_pos_sigma is not None:
         p0[0, 0] = p0[1, 1] = prior_pos_sigma**2
-    x = np.empty((K, 5))
+    x = np.empty((K, ns))
     x[0] = rng.normal(0, sd) if x0_err is None else x0_err
-    L = np.linalg.cholesky(q1)
+    lam, vec = np.linalg.eigh(q1)
+    L = vec * np.sqrt(np.clip(lam, 0, None))
     for k in range(K - 1):
-        x[k + 1] = phi1 @ x[k] + L @ rng.standard_normal(5)
+        x[k + 1] = phi1 @ x[k] + L @ rng.standard_normal(ns)
     t_ep = np.arange(K) * dt
     M = K * per_epoch
     kj = np.repeat(np.arange(K), per_epoch)
@@ -111,7 +117,7 @@ def make_case(rng, *, kind="waves", K=120, dt=60.0, per_epoch=4, sigma=1.0, pos_
     r_m_i, r_n_i = radii(lat_i)
     lat_i = lat_t + x[kj, 0] / r_m_i
     lon_i = lon_t + x[kj, 1] / (r_n_i * np.cos(lat_i))
-    c = np.zeros((M, 5))
+    c = np.zeros((M, ns))
     c[:, 0] = 0.8e-3 * np.sin(2 * lat_i)          # normal-gravity error, mGal/m
     c[:, 3] = 2 * OMEGA_EARTH * np.cos(lat_i) / 1e-5   # Eotvos, mGal per m/s
     c[:, 4] = 1.0
@@ -123,10 +129,10 @@ def make_case(rng, *, kind="waves", K=120, dt=60.0, per_epoch=4, sigma=1.0, pos_
         z[idx] += blunder_sigma * sigma * rng.choice([-1.0, 1.0], nb)
     prob = FusionProblem(
         epoch_time_s=t_ep, transition=np.repeat(phi1[None], K - 1, 0), process_cov=np.repeat(q1[None], K - 1, 0),
-        prior_mean=np.zeros(5) if prior_mean is None else prior_mean, prior_cov=p0, meas_epoch=kj, meas_time_s=tj,
+        prior_mean=np.zeros(ns) if prior_mean is None else prior_mean, prior_cov=p0, meas_epoch=kj, meas_time_s=tj,
         meas_value_mgal=z, meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, meas_linear=c,
         meas_sigma_mgal=np.full(M, sigma), i_north=0, i_east=1, map_sample=mp, robust=robust,
-        state_names=("dN", "dE", "dVn", "dVe", "bias"))
+        state_names=("dN", "dE", "dVn", "dVe", "bias") + tuple(f"gm{i}" for i in range(ns - 5)))
     return prob, x, (lat_t, lon_t), mp
 
 
@@ -339,9 +345,9 @@ def benchmark_problem(rng, K=1440, dt=60.0, per_epoch=4, n=13):
     taus = np.linspace(1, 6, n - 5) * 3600.0
     for i, tau in enumerate(taus):
         F[5 + i, 5 + i] = -1.0 / tau
-        F[2 + (i % 2), 5 + i] = 1e-4 * (1 + i)       # m/s^2 per unit of the GM state
+        F[2 + (i % 2), 5 + i] = 2e-7 * (1 + i)       # m/s^2 per unit of the GM state (accelerometer-bias like)
     Gq = np.zeros((n, n))
-    Gq[2, 2] = Gq[3, 3] = 1e-7
+    Gq[2, 2] = Gq[3, 3] = 1e-8
     Gq[4, 4] = 1e-5
     for i in range(n - 5):
         Gq[5 + i, 5 + i] = 2.0 / taus[i]
@@ -350,19 +356,15 @@ def benchmark_problem(rng, K=1440, dt=60.0, per_epoch=4, n=13):
     phi = E[n:, n:].T
     q = phi @ E[:n, n:]
     q = 0.5 * (q + q.T)
-    case, _, _, _ = make_case(rng, kind="waves", K=K, dt=dt, per_epoch=per_epoch, robust="huber")
-    M = case.n_meas
-    c = np.zeros((M, n))
-    c[:, :5] = case.meas_linear
     sd = np.r_[np.full(2, 300.0), np.full(2, 0.05), 2.0, np.ones(n - 5)]
-    from dataclasses import replace
-    return replace(case, transition=np.repeat(phi[None], K - 1, 0), process_cov=np.repeat(q[None], K - 1, 0),
-                   prior_mean=np.zeros(n), prior_cov=np.diag(sd**2), meas_linear=c, state_names=())
+    prob, x, _, _ = make_case(rng, kind="waves", K=K, dt=dt, per_epoch=per_epoch, robust="huber",
+                              model=(phi, q, sd), turn_s=6 * 3600.0)
+    return prob, x
 
 
 def benchmark_fusion(seed=0, lag_s=3600.0) -> dict:
     """Wall-clock seconds of smooth_batch and smooth_fixed_lag on the 24 h / 60 s / n = 13 / 4-per-epoch problem."""
-    prob = benchmark_problem(np.random.default_rng(seed))
+    prob, x = benchmark_problem(np.random.default_rng(seed))
     t0 = time.perf_counter()
     b = smooth_batch(prob)
     t_batch = time.perf_counter() - t0
@@ -373,7 +375,9 @@ def benchmark_fusion(seed=0, lag_s=3600.0) -> dict:
     return {"batch_s": t_batch, "batch_iterations": b.iterations, "batch_converged": b.converged,
             "fixed_lag_s": t_fl, "fixed_lag_update_median_ms": 1e3 * float(np.median(f.update_time_s)),
             "fixed_lag_update_max_ms": 1e3 * float(np.max(f.update_time_s)),
-            "realtime_factor_fixed_lag": mission / t_fl, "n_epochs": prob.n_epochs, "n_meas": prob.n_meas}
+            "realtime_factor_fixed_lag": mission / t_fl, "n_epochs": prob.n_epochs, "n_meas": prob.n_meas,
+            "batch_pos_rms_m": float(np.sqrt(np.mean(np.sum((b.mean[:, :2] - x[:, :2]) ** 2, 1)))),
+            "fixed_lag_pos_rms_m": float(np.sqrt(np.mean(np.sum((f.mean[:, :2] - x[:, :2]) ** 2, 1))))}
 
 
 @pytest.mark.slow
@@ -383,3 +387,16 @@ def test_benchmark_fusion_is_1000x_faster_than_real_time():
     assert res["batch_converged"]
     assert res["realtime_factor_fixed_lag"] > 1000.0
     assert res["batch_s"] < 86.4
+
+
+def test_fixed_lag_runs_1000x_faster_than_real_time_short():
+    """4 h of the 13-state benchmark problem (the full 24 h run is the slow test above): the mean wall time per
+    60 s epoch must stay below 60 ms, i.e. 1000x faster than real time; the estimate must stay on the truth basin."""
+    prob, x = benchmark_problem(np.random.default_rng(1), K=240)
+    sol = smooth_fixed_lag(prob, lag_s=3600.0)
+    assert sol.converged, sol.message
+    assert np.mean(sol.update_time_s) < 0.060, np.mean(sol.update_time_s)
+    # the filtered position sigma shrinks well below the 300 m prior once the map has been seen
+    sd = np.sqrt(np.mean(sol.pos_cov[-60:, 0, 0]))
+    assert sd < 150.0
+    assert np.sqrt(np.mean((sol.mean[-60:, 0] - x[-60:, 0]) ** 2)) < 3 * sd

@@ -180,7 +180,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
             g = gtsam.GaussianFactorGraph()
             g.push_back(base)
             _gravity_factors(nz, y, r, a, inside, g)
-            y_gn = g.optimize(nz.ordering).vector().reshape(K, n)
+            y_gn = g.optimize(nz.ordering, gtsam.EliminateQR).vector().reshape(K, n)
             step = y_gn - y
             alpha = 1.0
             for _ in range(7):
@@ -210,7 +210,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         g = gtsam.GaussianFactorGraph()
         g.push_back(base)
         _gravity_factors(nz, y, r, a, inside, g)
-        bt = g.eliminateMultifrontal(nz.ordering)
+        bt = g.eliminateMultifrontal(nz.ordering, gtsam.EliminateQR)
         cov_y = np.array([bt.marginalCovariance(k) for k in range(K)])
     except RuntimeError as exc:  # GTSAM indeterminant system etc.
         messages.append(f"GTSAM failed at iteration {it}: {exc}")
@@ -302,6 +302,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(relinearize_threshold)
     params.relinearizeSkip = 1
+    params.setFactorization("QR")     # the chained position/velocity links are too stiff for Cholesky's pivots
     smoother = gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
     unit = gtsam.noiseModel.Unit.Create(n)
     zero_n = np.zeros(n)
