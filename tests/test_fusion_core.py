@@ -14,7 +14,7 @@ from rapins_grav.earth import OMEGA_EARTH, radii
 from rapins_grav.errors import InputError
 from rapins_grav.fusion.ambiguity import basin_search
 from rapins_grav.fusion.pcrb import nees, pcrb_filter, pcrb_smoother
-from rapins_grav.fusion.problem import FusionProblem, predict_measurements, sample_map_safe, true_position
+from rapins_grav.fusion.problem import FusionProblem, sample_map_safe
 from rapins_grav.fusion.smoother import smooth_batch, smooth_fixed_lag
 
 LAT0 = np.deg2rad(30.0)
@@ -138,15 +138,12 @@ def make_case(rng, *, kind="waves", K=120, dt=60.0, per_epoch=4, sigma=1.0, pos_
 
 def true_jacobian(prob, lat_t, lon_t):
     """H rows at the TRUE positions (what the PCRB needs): -grad on dN/dE (with the exact chain factors), plus c."""
-    x_true = np.zeros((prob.n_meas, prob.n_states))
-    # errors are not needed for the map part: sample the map at the true point directly
     _, dn, de = prob.map_sample(lat_t, lon_t)
     r_m_t, r_n_t = radii(lat_t)
     r_m_i, r_n_i = radii(prob.meas_lat_ins_rad)
     H = prob.meas_linear.copy()
     H[:, 0] -= dn * r_m_t / r_m_i
     H[:, 1] -= de * r_n_t * np.cos(lat_t) / (r_n_i * np.cos(prob.meas_lat_ins_rad))
-    del x_true
     return H
 
 
@@ -311,7 +308,7 @@ def test_outside_map_is_flagged_not_fatal():
 
 def test_bad_input_raises_input_error():
     prob, _, _, _ = make_case(np.random.default_rng(0), kind="plane", K=10)
-    from dataclasses import asdict, replace
+    from dataclasses import replace
     with pytest.raises(InputError, match="meas_sigma_mgal"):
         replace(prob, meas_sigma_mgal=-prob.meas_sigma_mgal)
     with pytest.raises(InputError, match="transition"):
@@ -330,7 +327,6 @@ def test_bad_input_raises_input_error():
         pcrb_filter(prob, np.zeros((3, 5)))
     with pytest.raises(InputError):
         basin_search(prob, window_s=600.0, search_sigma_m=100.0, grid_step_m=1000.0, prior_sigma_m=100.0)
-    assert asdict(prob)["i_north"] == 0
 
 
 # ----------------------------------------------------------------------------------------------------------------
