@@ -31,8 +31,9 @@ d_N = -R Omega cos(lat) dK / (1 + k2). Feeding K_C' += (1 + k2) d_N / (T_K R Ome
 dK' = -dK / T_K: a first-order azimuth loop with time constant T_K. Its steady state is the classical gyrocompass
 error dK = eps_E / (Omega cos lat) (east gyro drift) and -e_N / (R Omega cos lat) (north current).
 
-Vertical channel: slaved to the depth gauge by a second-order loop (natural period `depth_gauge.loop_period_s`,
-critically damped), the usual stabilization of the unstable inertial vertical channel.
+Vertical channel: slaved to the depth gauge by a third-order loop (triple pole at 2 pi / `depth_gauge.loop_period_s`),
+the usual stabilization of the unstable inertial vertical channel; its integrator absorbs the vertical accelerometer
+error (0.3 % scale factor x g = 3000 ug), so no steady vertical velocity error couples into the level channels.
 """
 
 from __future__ import annotations
@@ -122,7 +123,7 @@ def _gamma(lat, h, ge, ksom, e2, fa, uw):
 
 @njit(cache=True)
 def _navigate(dt, f_n, w_in, head_rate, gyro_drift, gyro_scale, accel_bias, accel_scale, log_xy, depth_meas,
-              c_pn0, state0, k1, k2, damping_on, az_gain, kv1, kv2, consts, out_state, out_cpn, out_extra):
+              c_pn0, state0, k1, k2, damping_on, az_gain, kv1, kv2, kv3, consts, out_state, out_cpn, out_extra):
     """Per-step loop. Arrays are (n, ...) at the navigator steps.
 
     f_n (n,3): true specific force in true ENU; w_in (n,3): true ENU-frame inertial rate; head_rate (n,): hull
@@ -140,6 +141,7 @@ def _navigate(dt, f_n, w_in, head_rate, gyro_drift, gyro_scale, accel_bias, acce
     d_e_prev = 0.0
     d_n_prev = 0.0
     first = True
+    b_v = 0.0      # vertical-loop integrator: the estimate of the vertical accelerometer/gravity error, m/s^2
     for k in range(n):
         out_state[k, 0] = lat
         out_state[k, 1] = lon
@@ -162,7 +164,7 @@ def _navigate(dt, f_n, w_in, head_rate, gyro_drift, gyro_scale, accel_bias, acce
         ln = -sk * log_xy[k, 0] + ck * log_xy[k, 1]
         d_e = (ve - le) if damping_on else 0.0
         d_n = (vn - ln) if damping_on else 0.0
-        if first:  # no previous step: extrapolate with zero slope
+        if first:  # no previous step: extrapolate with zero slope; align the vertical loop (see below)
             lat_prev, ve_prev, vn_prev, kc_prev, d_e_prev, d_n_prev = lat, ve, vn, kc, d_e, d_n
             first = False
         # platform commands at the step midpoint (state extrapolated from the previous step: second order)
@@ -225,9 +227,13 @@ def _navigate(dt, f_n, w_in, head_rate, gyro_drift, gyro_scale, accel_bias, acce
         cor_u = ve * s2 * math.cos(lat) + vn * phi_dot
         g = _gamma(lat, h, ge, ksom, e2, fa, uw)
         dh = h - (-depth_meas[k])
+        if k == 0:
+            # vertical-channel alignment at the start: at constant depth the vertical specific force minus modelled
+            # gravity is the vertical accelerometer error, so the loop integrator starts there (no start-up transient)
+            b_v = dvz / dt + cor_u - g
         ve_p = ve + dve + dt * (cor_e - k1 * d_e)
         vn_p = vn + dvn + dt * (cor_n - k1 * d_n)
-        vu_p = vu + dvz + dt * (cor_u - g - kv2 * dh)
+        vu_p = vu + dvz + dt * (cor_u - g - kv2 * dh - b_v)
         lam_dot_p = ve_p / (rn * math.cos(lat))
         s2p = (2.0 * omega + lam_dot_p)
         cor_e_p = -vu_p * s2p * math.cos(lat) + vn_p * s2p * math.sin(lat)
@@ -244,7 +250,8 @@ def _navigate(dt, f_n, w_in, head_rate, gyro_drift, gyro_scale, accel_bias, acce
             d_n1 = 0.0
         ve1 = ve + dve + 0.5 * dt * (cor_e + cor_e_p - k1 * (d_e + d_e1))
         vn1 = vn + dvn + 0.5 * dt * (cor_n + cor_n_p - k1 * (d_n + d_n1))
-        vu1 = vu + dvz + 0.5 * dt * (cor_u + cor_u_p) - dt * (g + kv2 * dh)
+        vu1 = vu + dvz + 0.5 * dt * (cor_u + cor_u_p) - dt * (g + kv2 * dh + b_v)
+        b_v += dt * kv3 * dh
         # position (eqs. 4, 5, trapezoid) and the vertical loop on the depth gauge
         lat1 = lat + 0.5 * dt * (vn + vn1) / rm
         lon += 0.5 * dt * (ve + ve1) / (rn * math.cos(0.5 * (lat + lat1)))
@@ -334,7 +341,9 @@ def navigate(traj, sensors, init_errors: dict, gains: DampingGains, *, depth_loo
         k0 + init_errors["azimuth_deg"] * DEG,
     ])
     w_v = 2.0 * math.pi / depth_loop_period_s
-    kv1, kv2 = 2.0 * w_v, w_v * w_v            # critically damped second-order vertical loop
+    # third-order vertical loop, poles at -w_v (triple): the integrator drives the steady vertical velocity error to
+    # zero (a second-order loop leaves dV_U = k1 * dh, which couples into the level channels through Coriolis)
+    kv1, kv2, kv3 = 3.0 * w_v, 3.0 * w_v * w_v, w_v ** 3
     consts = np.array([earth.OMEGA_EARTH, earth.A_WGS84, earth.E2_WGS84, earth.GAMMA_EQUATOR, earth._K_SOMIGLIANA,
                        earth.FREE_AIR_GRADIENT, earth.UNDERWATER_GRADIENT])
     out_state = np.empty((n, 7))
@@ -345,7 +354,7 @@ def navigate(traj, sensors, init_errors: dict, gains: DampingGains, *, depth_loo
               np.ascontiguousarray(sensors.gyro_drift), sensors.gyro_scale, np.ascontiguousarray(sensors.accel_bias),
               sensors.accel_scale, np.ascontiguousarray(np.column_stack([log_x, log_y])),
               np.ascontiguousarray(sensors.depth_meas), c_pn0, state0, gains.k1 if gains.enabled else 0.0,
-              gains.k2 if gains.enabled else 0.0, gains.enabled, az_gain, kv1, kv2, consts, out_state, out_cpn,
+              gains.k2 if gains.enabled else 0.0, gains.enabled, az_gain, kv1, kv2, kv3, consts, out_state, out_cpn,
               out_extra)
     out_extra[-1] = out_extra[-2]
     # attitude error of the computed frame: C_c^n = C_p^n C_p^c^T = I + [phi x]
