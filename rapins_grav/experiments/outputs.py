@@ -1,0 +1,66 @@
+"""Writing a run's outputs atomically: result.nc, summary.json and the figures.
+
+Every file is written under a temporary name in the output folder and renamed into place, so an interrupted or
+failed run never leaves a half-written file under a final name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def atomic_path_write(path: Path, write) -> None:
+    """Call write(tmp_path) then rename tmp_path -> path (same folder, so the rename is atomic)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; outputs are ordinary files
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serializable: {type(o)}")
+
+
+def write_json(obj: dict, path: Path) -> None:
+    def w(tmp):
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, indent=2, default=_json_default, allow_nan=True)
+            fh.write("\n")
+    atomic_path_write(path, w)
+
+
+def write_netcdf(ds, path: Path) -> None:
+    encoding = {v: {"zlib": True, "complevel": 4} for v in ds.data_vars}
+    atomic_path_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding))
+
+
+def write_outputs(result, out_dir: str | Path, *, figures: bool = True) -> list[Path]:
+    """Write result.nc, summary.json and (if `figures`) the PNG figures of a RunResult into out_dir."""
+    from .. import plots
+
+    out = Path(out_dir)
+    written = [out / "result.nc", out / "summary.json"]
+    write_netcdf(result.dataset, written[0])
+    write_json(result.summary, written[1])
+    if figures:
+        written += plots.run_figures(result.dataset, result.summary, out)
+    return written

@@ -1,0 +1,143 @@
+"""The gravity environment of a run: the true field the vehicle moves through and the map the navigator carries.
+
+A scenario's `[gravity]` table (keys below, units in the names) selects an area preset (maps/*.toml) or a real grid:
+
+    area = "philippine_sea_rough"   # preset name or path to an area TOML (synthetic truth)
+    map_resolution_arcmin = 1.0     # node spacing of the navigator's map
+    map_error_mgal = 2.0            # correlated map error, 1 sigma (altimetry maps: 2-3 mGal)
+    map_error_corr_km = 10.0        # its correlation length (1/e)
+    map_file = "grid.nc"            # instead of `area`: a real grid is the navigator's map; the truth is that grid
+    residual_sigma_mgal = 0.0       #   plus a synthetic residual below its resolution (sigma, half-value distance)
+    residual_corr_km = 3.0
+    deflections = true              # force the INS with the deflections of the vertical of the same field
+    [gravity.gravimeter]            # see gravity.gravimeter.GravimeterConfig
+
+The truth is deterministic from the area (its own seed); the map error is drawn from the run's "map" stream.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..errors import InputError
+from .area import area_from_dict, load_area
+from .field import synthesize_truth
+from .gravimeter import GravimeterConfig, gravimeter_config_from_dict
+from .interp import MapSampler
+from .maps import make_map, read_map
+
+KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
+        "residual_corr_km", "deflections", "gravimeter"}
+
+
+@dataclass(frozen=True)
+class GravityConfig:
+    area: str | None
+    map_file: str | None
+    map_resolution_arcmin: float
+    map_error_mgal: float
+    map_error_corr_km: float
+    residual_sigma_mgal: float
+    residual_corr_km: float
+    deflections: bool
+    gravimeter: GravimeterConfig
+
+
+def gravity_config(table: dict, source: str) -> GravityConfig:
+    """Validate the scenario's [gravity] table."""
+    for key in table:
+        if key not in KEYS:
+            raise InputError(f"unknown key (known here: {', '.join(sorted(KEYS))})", file=source, key=f"gravity.{key}")
+
+    def num(key, default, positive=False):
+        v = table.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"expected a number, got {v!r}", file=source, key=f"gravity.{key}")
+        if v < 0 or (positive and v == 0):
+            raise InputError(f"expected a {'positive' if positive else 'non-negative'} number, got {v!r}",
+                             file=source, key=f"gravity.{key}")
+        return float(v)
+
+    area = table.get("area")
+    map_file = table.get("map_file")
+    if (area is None) == (map_file is None):
+        raise InputError("give exactly one of 'area' (synthetic truth) or 'map_file' (a real grid)", file=source,
+                         key="gravity.area")
+    for key, v in (("area", area), ("map_file", map_file)):
+        if v is not None and not isinstance(v, str):
+            raise InputError(f"expected a string, got {v!r}", file=source, key=f"gravity.{key}")
+    if map_file is not None and not Path(map_file).is_absolute():
+        map_file = str((Path(source).parent / map_file))  # relative to the scenario file
+    defl = table.get("deflections", True)
+    if not isinstance(defl, bool):
+        raise InputError(f"expected true or false, got {defl!r}", file=source, key="gravity.deflections")
+    gm = table.get("gravimeter", {})
+    if not isinstance(gm, dict):
+        raise InputError("expected a table", file=source, key="gravity.gravimeter")
+    return GravityConfig(area, map_file, num("map_resolution_arcmin", 1.0, True), num("map_error_mgal", 0.0),
+                         num("map_error_corr_km", 10.0, True), num("residual_sigma_mgal", 0.0),
+                         num("residual_corr_km", 3.0, True), defl, gravimeter_config_from_dict(gm, source))
+
+
+@dataclass(frozen=True)
+class GravityEnvironment:
+    """Truth samplers (dg mGal, xi/eta arcsec) and the navigator's map (Dataset and sampler)."""
+
+    truth_dg: MapSampler
+    truth_xi: MapSampler | None
+    truth_eta: MapSampler | None
+    map: xr.Dataset
+    map_sampler: MapSampler
+    map_sigma_mgal: float       # total 1-sigma of map - truth at a point: map error, interpolation, omission
+    description: str
+
+
+@functools.lru_cache(maxsize=4)
+def _truth(area_path: str) -> xr.Dataset:
+    """Synthesized truth of an area (cached: sweeps reuse it across runs in one process)."""
+    return synthesize_truth(load_area(area_path))
+
+
+@functools.lru_cache(maxsize=8)
+def _map_noiseless(area_path: str, resolution_arcmin: float) -> xr.Dataset:
+    return make_map(_truth(area_path), resolution_arcmin=resolution_arcmin, map_error_mgal=0.0, seed=0)
+
+
+def build_environment(gc: GravityConfig, map_seed: int, source: str) -> GravityEnvironment:
+    """Truth and map of a run. The map error realization comes from `map_seed`."""
+    if gc.area is not None:
+        truth = _truth(gc.area)
+        mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
+                      map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
+        desc = f"area {gc.area}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
+        tdg = MapSampler.from_dataarray(truth["dg"], name=f"truth field of area {gc.area}")
+        txi = MapSampler.from_dataarray(truth["xi"], name=f"truth deflections of area {gc.area}")
+        teta = MapSampler.from_dataarray(truth["eta"], name=f"truth deflections of area {gc.area}")
+    else:
+        mp = read_map(gc.map_file)
+        desc = f"real grid {gc.map_file}"
+        truth_dg = mp["dg"]
+        if gc.residual_sigma_mgal > 0.0:
+            lat, lon = mp["lat"].values, mp["lon"].values
+            spec = area_from_dict({
+                "name": "residual", "lat_min_deg": float(lat.min()), "lat_max_deg": float(lat.max()),
+                "lon_min_deg": float(lon.min()), "lon_max_deg": float(lon.max()),
+                "truth_spacing_m": 250.0, "seed": int(map_seed),
+                "field": {"kind": "spectral", "model": "markov2", "sigma_mgal": gc.residual_sigma_mgal,
+                          "correlation_length_km": gc.residual_corr_km}}, source=source)
+            res = synthesize_truth(spec)
+            truth_dg = res["dg"] + mp["dg"].interp(lat=res["lat"], lon=res["lon"], method="cubic")
+            truth_dg = truth_dg.dropna("lat", how="all").dropna("lon", how="all")
+        tdg = MapSampler.from_dataarray(truth_dg, name=f"truth from {gc.map_file}")
+        txi = teta = None  # the deflections of a real grid are not derived here
+    ms = MapSampler.from_dataarray(mp["dg"], name=f"map ({desc})")
+    sig = math.sqrt(gc.map_error_mgal ** 2 + float(mp.attrs.get("interp_error_mgal", 0.0)) ** 2
+                    + float(mp.attrs.get("omission_error_mgal", 0.0)) ** 2 + gc.residual_sigma_mgal ** 2)
+    return GravityEnvironment(tdg, txi if gc.deflections else None, teta if gc.deflections else None, mp, ms,
+                              sig, desc)
