@@ -26,7 +26,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import InputError
-from .area import area_from_dict, load_area
+from .area import MAPS_DIR, area_from_dict, load_area, resolve_area_path
 from .field import synthesize_truth
 from .gravimeter import GravimeterConfig, gravimeter_config_from_dict
 from .interp import MapSampler
@@ -72,8 +72,21 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     for key, v in (("area", area), ("map_file", map_file)):
         if v is not None and not isinstance(v, str):
             raise InputError(f"expected a string, got {v!r}", file=source, key=f"gravity.{key}")
-    if map_file is not None and not Path(map_file).is_absolute():
-        map_file = str((Path(source).parent / map_file))  # relative to the scenario file
+    if map_file is not None:
+        if not Path(map_file).is_absolute():
+            map_file = str((Path(source).parent / map_file))  # relative to the scenario file
+        if not Path(map_file).is_file():
+            raise InputError(f"map file {map_file} not found (expected a NetCDF gravity grid)", file=source,
+                             key="gravity.map_file")
+    if area is not None:
+        path = resolve_area_path(area)
+        if path != MAPS_DIR / f"{area}.toml" and not path.is_absolute():
+            path = Path(source).parent / path  # an area TOML path is relative to the scenario file, like map_file
+        if not path.is_file():
+            presets = sorted(q.stem for q in MAPS_DIR.glob("*.toml")) if MAPS_DIR.is_dir() else []
+            raise InputError(f"no area preset or file {path} (presets: {', '.join(presets) or 'none'})",
+                             file=source, key="gravity.area")
+        area = str(path)
     defl = table.get("deflections", True)
     if not isinstance(defl, bool):
         raise InputError(f"expected true or false, got {defl!r}", file=source, key="gravity.deflections")
@@ -115,10 +128,13 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str) -> GravityE
         truth = _truth(gc.area)
         mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
                       map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
-        desc = f"area {gc.area}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
-        tdg = MapSampler.from_dataarray(truth["dg"], name=f"truth field of area {gc.area}")
-        txi = MapSampler.from_dataarray(truth["xi"], name=f"truth deflections of area {gc.area}")
-        teta = MapSampler.from_dataarray(truth["eta"], name=f"truth deflections of area {gc.area}")
+        name = Path(gc.area).stem
+        desc = f"area {name}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
+        # sampler names are the `file` of out-of-area errors: name the area file
+        tdg = MapSampler.from_dataarray(truth["dg"], name=f"{gc.area} (truth field)")
+        txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
+        teta = MapSampler.from_dataarray(truth["eta"], name=f"{gc.area} (truth deflections)")
+        map_name = f"{gc.area} ({gc.map_resolution_arcmin:g}' map)"
     else:
         mp = read_map(gc.map_file)
         desc = f"real grid {gc.map_file}"
@@ -134,9 +150,10 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str) -> GravityE
             res = synthesize_truth(spec)
             truth_dg = res["dg"] + mp["dg"].interp(lat=res["lat"], lon=res["lon"], method="cubic")
             truth_dg = truth_dg.dropna("lat", how="all").dropna("lon", how="all")
-        tdg = MapSampler.from_dataarray(truth_dg, name=f"truth from {gc.map_file}")
+        tdg = MapSampler.from_dataarray(truth_dg, name=f"{gc.map_file} (truth: grid + residual)")
         txi = teta = None  # the deflections of a real grid are not derived here
-    ms = MapSampler.from_dataarray(mp["dg"], name=f"map ({desc})")
+        map_name = f"{gc.map_file} (map)"
+    ms = MapSampler.from_dataarray(mp["dg"], name=map_name)
     sig = math.sqrt(gc.map_error_mgal ** 2 + float(mp.attrs.get("interp_error_mgal", 0.0)) ** 2
                     + float(mp.attrs.get("omission_error_mgal", 0.0)) ** 2 + gc.residual_sigma_mgal ** 2)
     return GravityEnvironment(tdg, txi if gc.deflections else None, teta if gc.deflections else None, mp, ms,
