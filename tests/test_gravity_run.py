@@ -140,6 +140,26 @@ def test_budget_with_noise_leaves_the_gravimeter_noise(demo):
     assert g["std"] == pytest.approx(np.std(b["error"]), rel=1e-9)
 
 
+def test_budget_pooled_over_seeds():
+    """Eight runs (~0.3 s each) pooled: ~450 independent noise values, so mean and std are checked to ~0.08 mGal and
+    ~12 %. Across seeds the measurement error itself has a mean of +-2 mGal (the Eotvos error of the damped velocity
+    error, which follows the sea current): the budget explains it run by run."""
+    cfg = load_scenario(DEMO)
+    res_all, n = [], 0.0
+    means = []
+    for seed in range(1, 9):
+        res = run_scenario(cfg, seed=seed, keep_internals=True)
+        b = budget(res)
+        res_all.append(b["residual"])
+        means.append(np.mean(b["error"]))
+        n += n_effective(res)
+    r = np.concatenate(res_all)
+    s = 0.5
+    assert np.std(means) > 5.0 * s / math.sqrt(n / 8)          # the per-run error means differ: not noise
+    assert abs(r.mean()) < 3.5 * s / math.sqrt(n)
+    assert abs(r.std() / s - 1.0) < 3.5 / math.sqrt(2.0 * n)
+
+
 def test_budget_large_east_velocity_error_is_eotvos():
     """Undamped, with a 0.5 m/s initial east velocity error: the Schuler velocity error (metres per second) makes an
     Eotvos error of tens of mGal, 2 Omega cos(lat) dV_E = 12.6 mGal per m/s at 30 N, captured by the budget."""
