@@ -70,6 +70,7 @@ EST_FIELDS = {
 # error variables of the run dataset per estimator, for CEP50
 _ERR_VARS = {"ins": ("err_north_ins", "err_east_ins")}
 RUN_DIR = "runs"
+DASK_CONNECT_TIMEOUT_S = 10.0  # how long to try to reach a Dask scheduler
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -240,27 +241,10 @@ def _validate_consumers(cfg: dict) -> None:
         if "gravity" not in cfg:
             raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
                              key="fusion")
-        validator = _fusion_validator()
-        if validator is not None:
-            validator(cfg)
+        from ..fusion.pipeline import fusion_config
 
-
-def _fusion_validator():
-    """The [fusion] table validator of fusion.pipeline, if it exposes one (called as f(cfg))."""
-    try:
-        from ..fusion import pipeline
-    except ImportError:
-        return None
-    for name in ("validate_fusion_config", "fusion_config", "validate_fusion"):
-        f = getattr(pipeline, name, None)
-        if callable(f):
-            def call(cfg, f=f):
-                try:
-                    return f(cfg["fusion"], cfg["_source"])
-                except TypeError:
-                    return f(cfg)
-            return call
-    return None
+        fusion_config(cfg["fusion"], src, step_s=float(cfg["simulation"]["step_s"]),
+                      gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
 
 
 def validate_sweep(spec: SweepSpec) -> list[dict]:
@@ -409,7 +393,7 @@ def connect_dask(address: str):
         raise InputError("Dask is not installed: pip install 'rapins-grav[dask]' (dask[distributed])",
                          key="--scheduler") from None
     try:
-        return Client(address, timeout="10s", set_as_default=False)
+        return Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S:g}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"cannot reach the Dask scheduler at {address!r} ({type(exc).__name__}: "
                          f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})", key="--scheduler") from None
@@ -424,7 +408,7 @@ def _dask_results(tasks: list[dict], client) -> Iterator[tuple[dict, dict]]:
         f = client.submit(run_one, t, key=f"rapins-sweep-p{t['point']}-r{t['run']}-{token}", pure=False)
         futs[f.key] = (f, t)
     try:
-        for f in as_completed([f for f, _ in futs.values()]):
+        for f in as_completed([f for f, _ in futs.values()], loop=client.loop):
             t = futs[f.key][1]
             try:
                 rec = f.result()
