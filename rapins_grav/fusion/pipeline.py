@@ -500,7 +500,7 @@ def _run_fusion(cfg: dict, *, traj, nav, sensors, gains, env, meas, seed, progre
     sols = {}
     if "batch" in fc.solvers:
         try:
-            sols["batch"] = smooth_batch(p, initial_offset=offset)
+            sols["batch"] = smooth_batch(p, initial_offset=offset, max_iterations=40, cost_rtol=1e-9)
         except Exception as exc:  # noqa: BLE001 - a solver failure must not lose the run
             sols["batch"] = _failed_solution(p, f"batch smoother failed: {type(exc).__name__}: {exc}")
     timing["fusion_batch"] = time.perf_counter() - t0

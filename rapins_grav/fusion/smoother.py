@@ -153,7 +153,7 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
                  initial_offset=None, basin_kwargs: dict | None = None,
-                 progress: Callable | None = None) -> FusionSolution:
+                 progress: Callable | None = None, cost_rtol: float | None = None) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     init: "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
@@ -161,6 +161,9 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     from its best offset. ``initial_offset=(north_m, east_m)`` adds a given offset at epoch 0 instead.
     Convergence: the largest step of any normalized state (state / prior sigma) is below ``tol``. A step that
     raises the robust cost is halved (up to 6 times). ``progress(iteration, cost)`` is called after each iteration.
+    ``cost_rtol``: also converged when an iteration lowers the cost by less than this fraction (IRLS with Huber
+    weights converges linearly: on the 72 h transit the cost is flat to 1e-9 after 15 iterations while the largest
+    normalized step, in units of a 10 m prior sigma, still exceeds 1e-4 until iteration 30).
     A solver that fails returns its current estimate with ``converged=False`` and a message.
     """
     t_start = time.perf_counter()
@@ -198,10 +201,11 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                     messages.append(f"Gauss-Newton step did not reduce the cost at iteration {it}")
                 break
             dmax = float(np.max(np.abs(y_c - y)))
+            small_gain = cost_rtol is not None and (cost - cost_c) <= cost_rtol * abs(cost)
             y, r, a, inside, cost = y_c, r_c, a_c, in_c, cost_c
             if progress is not None:
                 progress(it, cost)
-            if dmax < tol:
+            if dmax < tol or small_gain:
                 converged = True
                 break
         else:
