@@ -220,9 +220,9 @@ def test_unreachable_scheduler_is_input_error(tmp_path, capsys, monkeypatch):
 def test_resolution_sweep_file_is_valid():
     spec = sw.load_sweep(ROOT / "scenarios" / "resolution_sweep.toml")
     assert spec.keys == ("gravity.map_resolution_arcmin", "gravity.area") and spec.runs >= 20
-    assert spec.shape == (5, 3) and spec.values[0] == (0.25, 0.5, 1.0, 2.0, 5.0)
+    assert spec.shape == (5, 3) and spec.values[0] == (0.25, 0.5, 1.0, 2.0, 5.0) and spec.common_seeds
     cfgs = sw.validate_sweep(spec)
-    assert len(cfgs) == 15 and all(c["duration_h"] == 6.0 for c in cfgs)
+    assert len(cfgs) == 15 and all(c["duration_h"] == 8.0 for c in cfgs)
     assert [c["gravity"]["area"] for c in cfgs[:3]] == ["abyssal_plain", "seamount_chain", "philippine_sea_rough"]
 
 

@@ -38,6 +38,7 @@ online, tercom, pmf, ...) is collected as an "estimator".
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -66,6 +67,7 @@ EST_FIELDS = {
     "pcrb_rms_m": ("pcrb_rms_m", "m", "RMS over the mission of the horizontal posterior Cramer-Rao bound"),
     "nees_mean": ("nees_mean", "1", "mean normalized estimation error squared"),
     "ambiguous": ("ambiguous", "1", "1 if the basin search flagged the start as ambiguous, 0 if not"),
+    "converged": ("converged", "1", "1 if the solver converged, 0 if not"),
 }
 # error variables of the run dataset per estimator, for CEP50
 _ERR_VARS = {"ins": ("err_north_ins", "err_east_ins")}
@@ -316,7 +318,8 @@ def summary_figures(summary: dict, dataset=None) -> tuple[dict, dict]:
         pe = block["position_error_m"]
         rec = {"rms_m": _num(pe.get("rms")), "max_m": _num(pe.get("max")), "final_m": _num(pe.get("final")),
                "cep50_m": _num(block.get("cep50_m", math.nan)), "pcrb_rms_m": _num(block.get("pcrb_m_rms", math.nan)),
-               "nees_mean": _num(block.get("nees_mean", math.nan)), "ambiguous": _flag(block.get("ambiguity"))}
+               "nees_mean": _num(block.get("nees_mean", math.nan)), "ambiguous": _flag(block.get("ambiguity")),
+               "converged": _flag(block["converged"]) if "converged" in block else math.nan}
         if dataset is not None and math.isnan(rec["cep50_m"]):
             vn, ve = _ERR_VARS.get(name, (f"err_north_{name}", f"err_east_{name}"))
             if vn in dataset and ve in dataset:
@@ -342,15 +345,18 @@ def run_one(task: dict) -> dict:
     t0 = time.perf_counter()
     rec = {"point": task["point"], "run": task["run"], "seed": task["seed"], "values": task["values"],
            "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    captured = io.StringIO()  # the run's warnings go into its record, not across the progress bar
     try:
-        if task.get("fail"):  # test hook: a run that fails inside the worker
-            raise RuntimeError(str(task["fail"]))
-        res = run_scenario(task["cfg"], seed=task["seed"], progress=False)
-        est, extra = summary_figures(res.summary, res.dataset)
+        with contextlib.redirect_stderr(captured):
+            if task.get("fail"):  # test hook: a run that fails inside the worker
+                raise RuntimeError(str(task["fail"]))
+            res = run_scenario(task["cfg"], seed=task["seed"], progress=False)
+            est, extra = summary_figures(res.summary, res.dataset)
         rec.update(status="ok", error="", estimators=est, extra=extra)
     except Exception as exc:  # noqa: BLE001 - a failed run is recorded and the sweep goes on
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         rec.update(status="failed", error=f"{type(exc).__name__}: {msg}"[:500], estimators={}, extra={})
+    rec["warnings"] = [line[:300] for line in captured.getvalue().splitlines() if line.strip()][:20]
     rec["run_time_s"] = round(time.perf_counter() - t0, 4)
     rec["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return rec
@@ -679,6 +685,7 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
 
     out = Path(out_dir)
     other = [d for d in ds["status"].dims if d not in (RES_KEY, AREA_KEY, "run")]
@@ -708,7 +715,7 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
                 for n in pc_src:
                     pc = a["pcrb_rms_m"].sel(estimator=n).transpose(RES_KEY, "run").values[order]
                     if np.isfinite(pc).any():
-                        ax.plot(res[order], _band(pc)[0], "k:", lw=1.5, label="PCRB rms (median)")
+                        ax.plot(res[order], _band(pc)[0], "k:", lw=1.5, label=f"PCRB rms of {n} (median)")
                         break
                 if "ins" in names:
                     y = a[var].sel(estimator="ins").transpose(RES_KEY, "run").values[order]
@@ -717,8 +724,9 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
                     ax.fill_between(res[order], lo, hi, color="0.6", alpha=0.15, lw=0)
                 ax.set_xscale("log")
                 ax.set_yscale("log")
-                ax.set_xticks(res[order])
-                ax.set_xticklabels([f"{v:g}" for v in res[order]])
+                ax.xaxis.set_major_locator(FixedLocator(res[order]))
+                ax.xaxis.set_major_formatter(FixedFormatter([f"{v:g}" for v in res[order]]))
+                ax.xaxis.set_minor_locator(NullLocator())
                 ax.grid(True, which="both", alpha=0.3)
                 if row == 0:
                     ax.set_title(str(area) if area is not None else "")
