@@ -96,6 +96,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("rapins-grav: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into e.g. `head`: not an error
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":
