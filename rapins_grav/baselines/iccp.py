@@ -14,15 +14,21 @@ Method, per sliding window of ``window_s`` s (the same windows as TERCOM):
      y <- y - (f(y) - c_j) grad f / |grad f|^2 (the minimum-norm step onto the linearized contour, i.e. the foot of
      the perpendicular; ``newton_steps`` of them, each limited to ``max_step_m``). Points whose gradient is below
      ``min_gradient_mgal_km`` stay where they are (their contour is undefined).
-  3. The rigid transform that best aligns q_j to the contour points x_j in least squares (2-D Kabsch/Procrustes:
+  3. The rigid transform that best aligns q_j to the contour points x_j in weighted least squares (``weighting``:
+     "none" = classical equal weights; "gradient" (default) = weights |grad f|^2 / sigma_j^2, the weighted ICCP
+     that keeps points of weak gradient, whose contour points are pushed far by noise, from dominating) (2-D Kabsch/Procrustes:
      rotation about the centroid + translation), or the translation only (``rotation=False``: the mean of x_j - q_j).
      Translation only is adequate for short windows of a damped INS (heading error of the platform azimuth is small
      over a window); ``rotation=True`` estimates the track's rotation as well.
   4. Repeat 2-3 until the transform changes by less than ``tol_m`` (translation, and rotation x window radius)
      or ``max_iterations``.
-With ``estimate_bias`` the unknown constant (gravimeter bias, slowly varying linear terms) is re-estimated in each
-iteration as the mean misfit z - h at the current alignment and removed from the contour values (classical ICCP has
-no bias; at sea the gravimeter bias makes it necessary).
+With ``estimate_bias`` an unknown constant (gravimeter bias, slowly varying linear terms) is subtracted from the
+contour values (classical ICCP has no bias; at sea the gravimeter bias makes it necessary). It is solved jointly with
+the translation in step 3 (the contour points move by -u_j db, u_j = grad f / |grad f|^2, for a bias change db): a
+3-unknown linear least squares; alternating plain-mean bias updates and alignments was found to diverge when the
+window's gradients are alike. ICCP converges linearly, slowly along weakly observed directions: ``converged`` uses
+the extrapolated distance to the fixed point (change * r / (1 - r), r the ratio of successive changes) and is often
+False after max_iterations although the estimate is good; the rotation option is less robust in the tests.
 
 The window's error is e at the window's INS centroid (= -t); epochs get it interpolated between window centres, plus
 nothing else (the reference is included in the start only). pos_cov is the local Fisher covariance of the
