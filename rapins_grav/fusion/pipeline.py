@@ -19,7 +19,10 @@ The `[fusion]` table (units in the key names; every key optional):
                                    Gauss-Newton; "auto" runs it when the prior position sigma exceeds
                                    basin_auto_fraction x the field length scale (see below)
     basin_auto_fraction = 0.25     capture radius of Gauss-Newton on a field of length scale L is ~L/2; a quarter
-                                   keeps 2-sigma starts inside it
+                                   keeps 2-sigma starts inside it. L = std(map) / std(map gradient) over the
+                                   track region (the distance over which the field changes by one sigma; 12 km
+                                   for a second-order Markov field of 20 km half-value distance). The basin
+                                   search's figure of merit is its posterior mass within L/2 of the best offset.
     basin_window_s = 7200.0        measurements used by the basin search, s (2 h = 36 km at 5 m/s, ~3 L)
     initial_position_sigma_m       overrides the prior horizontal position sigma (north and east), m
     gravimeter_bias_sigma_mgal     prior sigma of the gravimeter bias, mGal; default: the gravimeter's spec,
@@ -380,12 +383,14 @@ def _basin(parts: ProblemParts, fc: FusionConfig):
     # the map-error state is correlated over tau: as white noise in a window its weight must drop by tau / Delta
     model = n["map_error_state_sigma_mgal"] * math.sqrt(max(1.0, n["map_error_state_tau_s"]
                                                             / fc.measurement_interval_s))
+    # Capture radius L/2: neighbouring minima of a misfit surface with length scale L lie ~L apart, and
+    # Gauss-Newton started within L/2 of the true minimum descends into it.
     res = basin_search(p, window_s=fc.basin_window_s, search_sigma_m=sig, grid_step_m=step, prior_sigma_m=sig,
-                       model_sigma_mgal=model)
+                       model_sigma_mgal=model, capture_radius_m=0.5 * parts.field_length_m)
     # spread of the posterior inside the chosen basin, for the online solver's prior
     on, oe = np.meshgrid(res.grid_north_m, res.grid_east_m, indexing="ij")
     w = np.exp(res.log_posterior)
-    near = (on - res.offset_north_m) ** 2 + (oe - res.offset_east_m) ** 2 <= (3 * step) ** 2
+    near = (on - res.offset_north_m) ** 2 + (oe - res.offset_east_m) ** 2 <= (0.5 * parts.field_length_m) ** 2
     w = np.where(near, w, 0.0)
     w /= w.sum()
     var = float(np.sum(w * ((on - res.offset_north_m) ** 2 + (oe - res.offset_east_m) ** 2)) / 2)
