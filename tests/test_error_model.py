@@ -6,7 +6,7 @@ tilt from `initial_tilt_state`). Epochs every 120 s, two exactly discretized (Va
 only with the track, so this is as exact as 6 pieces per 60 s (measured: the same discrepancies to 0.1 %).
 """
 
-import math
+import contextlib
 
 import numpy as np
 import pytest
@@ -18,6 +18,21 @@ from rapins_grav.experiments.run import run_scenario
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H
 
 EPOCH = 120
+
+
+@pytest.fixture(autouse=True)
+def _single_threaded_blas():
+    """Batched expm / small matmuls of the Van Loan discretization run 5-30x slower with 2 OpenBLAS threads on this
+    loaded 2-core machine (measured: 720 expm of 96x96 in 2.65 s vs 0.33 s): limit BLAS to one thread here.
+    threadpoolctl comes with scikit-learn (a verde dependency); without it the tests only run slower."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        ctx = contextlib.nullcontext()
+    else:
+        ctx = threadpool_limits(1)
+    with ctx:
+        yield
 # the paper scenarios with their random parts removed: a constant current of 0.1 m/s east stands for the current
 CONST = ["gyro.level.markov_sigma_deg_per_h=0", "gyro.rate.markov_sigma_deg_per_h=0", "log.current_sigma_m_s=0",
          "log.current_mean_e_m_s=0.1", "log.current_corr_length_km=1e9", "log.noise_m_s=0", "depth_gauge.noise_m=0",

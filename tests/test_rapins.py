@@ -320,3 +320,21 @@ def test_azimuth_loop_gyrocompass_limit():
     assert dk == pytest.approx(expected, rel=0.01)
     assert abs(err["err_vel_n"][m].mean()) < 1e-4
     assert abs(nav.tilt_enu[m, 0].mean()) < 0.01 * ARCSEC
+
+
+# ------------------------------------------------------------------------------------------------ README table
+
+def test_paper_comparison_table():
+    """experiments.paper: the statistics the README table is made of, on 2 seeds (the full table uses 8)."""
+    from rapins_grav.experiments.paper import markdown_table, paper_comparison
+
+    res = paper_comparison(seeds=range(2))
+    assert res["seeds"] == [0, 1] and res["duration_h"] == 48.0
+    u = res["undamped_drift_nmi_per_h"]["tau_60s"]
+    assert u["values"][1] == pytest.approx(1.91, abs=0.05)        # seed 1 (the scenario default): 1.91 nmi/h
+    d = res["damped"]
+    assert d["schuler_ratio"]["max"] < 0.1
+    assert np.all(np.array(d["tilt_holds_h"]["values"]) <= 48.0)
+    table = markdown_table(res)
+    print(table)
+    assert table.count("\n") == 8 and "1130 m" in table and "6 min" in table
