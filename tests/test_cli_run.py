@@ -105,10 +105,10 @@ BAD_CASES = {
     "output interval": (None, ["--set", "simulation.output_interval_s=90.5"], "simulation.output_interval_s"),
     "damped period": (None, ["--set", "damping.natural_period_min=100"], "damping.natural_period_min"),
 }
-# Known defect (reported, in cli.py/progress.py, not owned here): the damping gains are checked inside
-# run_scenario after the progress bar has drawn its first stage, so the error message is appended to the bar's
-# "\r"-line ("[####...] 25.0% trajectory ...rapins-grav: error: ..."). Strict xfail: it flags the fix.
-_PROGRESS_BUG = {"damped period"}
+# A former defect: the damping gains were checked inside
+# run_scenario after the progress bar had drawn its first stage, so the error message was appended to the bar's
+# "\r"-line. Kept as a regression case (no longer xfail).
+_PROGRESS_BUG: set = set()  # fixed: validation now happens before the bar first draws
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.xfail(

@@ -34,6 +34,12 @@ class Progress:
             self.stream.write("\n")
         self.stream.flush()
 
+    def clear(self) -> None:
+        """Erase the bar's line (before an error message is printed on stderr)."""
+        if self.enabled and 0 < self.done < self.total:
+            self.stream.write("\r" + " " * (self.width + 80) + "\r")
+            self.stream.flush()
+
     def close(self) -> None:
         if self.enabled and self.done < self.total:
             self.stream.write("\n")

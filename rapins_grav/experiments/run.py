@@ -37,7 +37,19 @@ def _clean_config(cfg: dict) -> dict:
 
 def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, keep_internals: bool = False
                  ) -> RunResult:
-    """Simulate scenario `cfg` (resolved by config.load_scenario) for run `seed` (default: simulation.seed)."""
+    """Simulate scenario `cfg` (resolved by config.load_scenario) for run `seed` (default: simulation.seed).
+
+    BLAS runs on one thread: the hot linear algebra is many small matrices (batched 48x48 expm in the error model,
+    GTSAM's own elimination), where threaded OpenBLAS is up to 15x slower on this 2-core machine, and sweeps run one
+    process per core anyway.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run(cfg, seed, progress, keep_internals)
+
+
+def _run(cfg: dict, seed: int | None, progress: bool, keep_internals: bool) -> RunResult:
     src = cfg["_source"]
     seed = cfg["simulation"]["seed"] if seed is None else int(seed)
     has_gravity = "gravity" in cfg
@@ -47,6 +59,16 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
                          key="fusion")
     stages = 4 + 2 * has_gravity + 3 * has_fusion
     bar = Progress(stages, enabled=progress)
+    try:
+        return _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals)
+    except BaseException:
+        bar.clear()  # the error message must start on a clean line
+        raise
+
+
+def _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals) -> RunResult:
+    src = cfg["_source"]
+    gc = None
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
 
@@ -60,16 +82,26 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
                          key="simulation.output_interval_s")
     traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=duration_s, source=src)
     timing["trajectory"] = time.perf_counter() - t0
+    # everything that can be invalid is checked before the progress bar first draws (one clean error line)
+    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
+    if has_gravity:
+        from ..gravity.environment import gravity_config
+
+        gc = gravity_config(cfg["gravity"], src)
+        if has_fusion:
+            from ..fusion.pipeline import fusion_config
+
+            fusion_config(cfg["fusion"], src, step_s=cfg["simulation"]["step_s"],
+                          gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
     bar.step("trajectory")
 
     # gravity environment: the true field at the true positions
-    env = gc = None
+    env = None
     dg = xi = eta = None
     if has_gravity:
-        from ..gravity.environment import build_environment, gravity_config
+        from ..gravity.environment import build_environment
 
         t0 = time.perf_counter()
-        gc = gravity_config(cfg["gravity"], src)
         map_seed = int(stream(seed, "map").integers(2**31))
         env = build_environment(gc, map_seed, src)
         dg_mgal, _, _ = env.truth_dg.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)
@@ -84,7 +116,6 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
     t0 = time.perf_counter()
     mean_speed = float(np.mean(traj.speed))
     sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, mean_speed, seed)
-    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
     timing["sensors"] = time.perf_counter() - t0
     bar.step("sensors")
     t0 = time.perf_counter()
