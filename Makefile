@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/rapins-grav run scenarios/paper_damped.toml --out out/paper_damped
+	$(VENV)/bin/rapins-grav run scenarios/survey_lawnmower.toml --out out/survey_lawnmower
 
 test: $(STAMP)
 	$(PY) -m pytest -q
