@@ -36,6 +36,14 @@ the INS drift changes by a grid step); the track within a window carries enough 
 over a field that varies only across it leaves the along-track offset undetermined; the "spread" covariance says
 so); the true offset lies within the search radius (a best offset on the grid's edge is reported in the message);
 the non-horizontal states are at their reference. The result is a batch (non-causal within a window) estimate.
+
+Tracking (``track=True``). A fixed grid around the reference must cover the whole INS drift of the mission: over a
+24 h survey the drift reaches 3-5 km, and a +-1.5 km grid left the best offset on the grid's edge in 58 of 95
+windows. With tracking, each window's grid is centred on the previous window's best offset (the first window's on
+the reference), so the radius only has to cover the prior uncertainty at the start and the drift's change over one
+window step plus the previous window's error (a few hundred metres per 15 min step for a damped RAPINS), however
+long the mission. The price is the classical one of a tracking correlator: a wrong lock carries over to the next
+window (it is left by the grid only if the true offset lies within the radius of the wrong one).
 """
 
 from __future__ import annotations
@@ -63,7 +71,7 @@ COV_METHODS = ("spread", "curvature")
 
 def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m: float = 3000.0,
            grid_step_m: float = 100.0, metric: str = "msd", remove_bias: bool = True, step_s: float | None = None,
-           cov_method: str = "spread", model_sigma_mgal: float = 0.0,
+           cov_method: str = "spread", model_sigma_mgal: float = 0.0, track: bool = False,
            max_points_per_call: int = 4_000_000) -> FusionSolution:
     """TERCOM correlation of sliding windows of gravity measurements against the map (see the module docstring).
 
@@ -71,6 +79,7 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
     search_radius_m, grid_step_m: half-width and spacing of the square offset grid, m.
     metric: "msd" or "mad"; remove_bias: de-mean (MSD) / remove the median (MAD) of the residuals in each window.
     cov_method: "spread" or "curvature"; model_sigma_mgal: extra residual sigma (map error etc.) in quadrature.
+    track: centre each window's grid on the previous window's best offset (module docstring, "Tracking").
     Returns a FusionSolution (horizontal states only; other states mean 0, var NaN); ``iterations`` = number of
     windows, ``converged`` False when some window's best offset lies on the grid's edge or has no valid offset.
     """
@@ -109,6 +118,7 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
     notes = []
     n_edge = 0
     n_empty = 0
+    centre = np.zeros(2)                                       # grid centre, relative to the reference
     for sel, tc in wins:
         w_sig = np.sqrt(p.meas_sigma_mgal[sel] ** 2 + model_sigma_mgal**2)
         ke = p.meas_epoch[sel]
@@ -116,7 +126,7 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
         loglik = np.full(G, -np.inf)
         rows = max(1, int(max_points_per_call // sel.size))
         for g0 in range(0, G, rows):
-            o = off[g0:g0 + rows]
+            o = off[g0:g0 + rows] + centre
             en = ref_h[ke, 0][None, :] + o[:, 0:1]
             ee = ref_h[ke, 1][None, :] + o[:, 1:2]
             d, inside = residuals(p, sel, en, ee, lin_o)
@@ -146,14 +156,16 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
         wgt = np.exp(lw)
         wgt /= wgt.sum()
         mu = wgt @ off
-        dev = off - mu
+        dev = off - mu                                         # (the spread does not depend on the centre)
         c_spread = np.einsum("g,gi,gj->ij", wgt, dev, dev) + np.eye(2) * grid_step_m**2 / 12.0
         if cov_method == "curvature":
             cov = _curvature_cov(lw.reshape(u.size, u.size), ib, jb, grid_step_m,
                                  float(np.linalg.eigvalsh(c_spread)[-1]))
         else:
             cov = c_spread
-        best_off.append(off[b])
+        best_off.append(off[b] + centre)
+        if track:
+            centre = off[b] + centre
         covs.append(cov)
         centres.append(tc)
     if not best_off:

@@ -95,9 +95,43 @@ def fused_errors_figure(ds, summary: dict, title: str, path: Path) -> Path:
     return _save(fig, path)
 
 
+# (dataset suffix, summary block, label, colour) of every estimator a run can hold
+ESTIMATOR_STYLES = (("_fused", "fused", "batch (factor graph)", "m"), ("_online", "online", "fixed-lag (factor graph)",
+                    "tab:green"), ("_tercom", "tercom", "TERCOM", "tab:blue"), ("_iccp", "iccp", "ICCP", "tab:cyan"),
+                    ("_pmf", "pmf", "PMF", "tab:red"), ("_ekf", "ekf", "EKF (SITAN)", "tab:brown"))
+
+
+def estimators_figure(ds, summary: dict, title: str, path: Path) -> Path:
+    """Horizontal position error (m, log scale) against hours: INS only and one line per estimator in the run, the
+    legend with each estimator's RMS."""
+    t = ds["epoch_time"].values / 3600.0
+    fig, ax = plt.subplots(figsize=(9, 5))
+    ins = np.hypot(ds["err_north_ins_epoch"].values, ds["err_east_ins_epoch"].values)
+    ax.semilogy(t, np.maximum(ins, 1e-1), color="tab:orange", lw=1.0, label="INS only")
+    for suf, block, lab, col in ESTIMATOR_STYLES:
+        if "err_north" + suf not in ds:
+            continue
+        hor = np.hypot(ds["err_north" + suf].values, ds["err_east" + suf].values)
+        b = summary.get(block) or {}
+        rms = (b.get("position_error_m") or {}).get("rms")
+        ax.semilogy(t, np.maximum(hor, 1e-1), color=col, lw=0.8,
+                    label=f"{lab}" + (f" (RMS {rms:.0f} m)" if rms is not None and np.isfinite(rms) else ""))
+    ax.set_xlabel("time (h)")
+    ax.set_ylabel("horizontal position error (m)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="best", fontsize=8, ncol=2)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def fusion_figures(ds, summary: dict, out_dir) -> list[Path]:
-    """track_map.png and fused_errors.png in out_dir."""
+    """track_map.png and fused_errors.png in out_dir, and estimators.png when the run holds a baseline."""
     out = Path(out_dir)
     name = summary.get("scenario", "run")
-    return [track_map_figure(ds, f"{name}: tracks over the map", out / "track_map.png"),
+    figs = [track_map_figure(ds, f"{name}: tracks over the map", out / "track_map.png"),
             fused_errors_figure(ds, summary, f"{name}: gravity-aided position errors", out / "fused_errors.png")]
+    if any("err_north" + suf in ds for suf, *_ in ESTIMATOR_STYLES[2:]):
+        figs.append(estimators_figure(ds, summary, f"{name}: horizontal error of every estimator",
+                                      out / "estimators.png"))
+    return figs

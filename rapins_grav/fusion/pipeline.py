@@ -14,7 +14,10 @@ The `[fusion]` table (units in the key names; every key optional):
     robust_k = 1.345               kernel parameter, whitened-residual units (Huber 1.345: 95 % efficiency)
     measurement_interval_s = 60.0  thinning of the processed gravimeter output (a multiple of
                                    gravity.gravimeter.measurement_interval_s); see "Noise budget"
-    solvers = ["batch", "online"]  which solvers to run
+    estimators = ["batch", "online"]  which estimators to run: the factor graph ("batch", "online") and the
+                                   classical baselines on exactly the same FusionProblem ("tercom", "iccp", "pmf",
+                                   "ekf"; see "Baselines" below). `solvers` is the older name of the same key (the
+                                   factor-graph entries only); `estimators` wins when both are given
     basin_search = "auto"          true | false | "auto": grid search of the initial position error before
                                    Gauss-Newton; "auto" runs it when the prior position sigma exceeds
                                    basin_auto_fraction x the field length scale (see below)
@@ -58,6 +61,15 @@ variance by max(1, tau_g / Delta) keeps the total information right whatever Del
 tau_o = cell / V. The gravimeter drift (drift_mgal_per_day) and random walk drive `bgrav` as a random walk of
 intensity q^2 = rw^2 + drift^2 T (the same 1-sigma at the end of the mission T as the drift).
 
+Baselines (rapins_grav.baselines, defaults from their docstrings): TERCOM de-meaned MSD over 1 h windows (step
+30 min), 100 m grid, tracking (each window's grid centred on the previous window's answer, radius max(3 km,
+3 prior sigma): a fixed grid round the reference has to cover the whole drift, and over 24 h a +-1.5 km one was
+too small), the map-error sigma as model sigma (measured on the 8 h survey, seeds 1/5: 30 min windows left 12 of
+31 best offsets on a 1.5 km tracking grid's edge, RMS 977/1263 m; 1 h windows with 3 km: 783/1279 m); ICCP translation + bias over the same windows; PMF 61 x 61
+adaptive grid with the Rao-Blackwellized bias; EKF with the analytic map gradient. Their bound is the FILTERING
+PCRB: right for the causal PMF and EKF; for TERCOM/ICCP, whose windows also use up to 15 min of later data, the
+smoothing bound over a window would be somewhat lower, so their RMS / PCRB ratio is slightly flattering.
+
 Outputs: see `run_fusion`.
 """
 
@@ -90,6 +102,8 @@ I_BGRAV = error_model.IDX["bgrav"]
 I_EMAP = N_STATES - 1
 GAUSS_TO_MARKOV = math.sqrt(math.pi) / 2.0     # integral-matched GM length of a Gaussian correlation exp(-(r/L)^2)
 SOLVERS = ("batch", "online")
+BASELINES = ("tercom", "iccp", "pmf", "ekf")
+ESTIMATORS = SOLVERS + BASELINES
 MAP_FIGURE_NODES = 240                          # the stored map subset is decimated to at most this many nodes a side
 
 
@@ -102,7 +116,8 @@ class FusionConfig:
     robust: str = "huber"
     robust_k: float = 1.345
     measurement_interval_s: float = 60.0
-    solvers: tuple = SOLVERS
+    solvers: tuple = SOLVERS                 # the factor-graph solvers among `estimators`
+    estimators: tuple = SOLVERS
     basin_search: object = "auto"            # True | False | "auto"
     basin_auto_fraction: float = 0.25
     basin_window_s: float = 7200.0
@@ -146,6 +161,16 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
         if not isinstance(s, list) or not s or any(x not in SOLVERS for x in s) or len(set(s)) != len(s):
             raise InputError(f"expected a non-empty list of distinct solvers from {list(SOLVERS)}, got "
                              f"{table['solvers']!r}", file=source, key="fusion.solvers")
+        out["solvers"] = tuple(x for x in SOLVERS if x in s)
+        out["estimators"] = out["solvers"]
+    if "estimators" in table:
+        s = table["estimators"]
+        if isinstance(s, str):
+            s = [s]
+        if not isinstance(s, list) or not s or any(x not in ESTIMATORS for x in s) or len(set(s)) != len(s):
+            raise InputError(f"expected a non-empty list of distinct estimators from {list(ESTIMATORS)}, got "
+                             f"{table['estimators']!r}", file=source, key="fusion.estimators")
+        out["estimators"] = tuple(x for x in ESTIMATORS if x in s)
         out["solvers"] = tuple(x for x in SOLVERS if x in s)
     if "basin_search" in table:
         b = table["basin_search"]
@@ -436,6 +461,32 @@ def _failed_solution(p: FusionProblem, message: str):
                           converged=False, message=message, timing_s=0.0)
 
 
+def run_baseline(name: str, parts: ProblemParts):
+    """One classical baseline on the run's FusionProblem with the defaults of the module docstring ("Baselines")."""
+    p = parts.problem
+    n = parts.noise
+    if name == "tercom":
+        from rapins_grav.baselines.tercom import tercom
+
+        radius = max(3000.0, 3.0 * parts.prior_position_sigma_m)
+        step = 100.0 if radius <= 6000.0 else radius / 60.0        # at most ~121 x 121 offsets
+        return tercom(p, window_s=3600.0, search_radius_m=radius, grid_step_m=step, track=True,
+                      model_sigma_mgal=n["map_error_state_sigma_mgal"])
+    if name == "iccp":
+        from rapins_grav.baselines.iccp import iccp
+
+        return iccp(p, window_s=1800.0)
+    if name == "pmf":
+        from rapins_grav.baselines.pmf import pmf
+
+        return pmf(p)
+    if name == "ekf":
+        from rapins_grav.baselines.ekf import ekf
+
+        return ekf(p)
+    raise InputError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})", key="fusion.estimators")
+
+
 def _map_subset(env, lat, lon, margin_deg=0.15) -> xr.Dataset:
     mp = env.map["dg"].transpose("lat", "lon")
     sub = mp.sel(lat=slice(np.nanmin(lat) - margin_deg, np.nanmax(lat) + margin_deg),
@@ -531,6 +582,17 @@ def _run_fusion(cfg: dict, *, traj, nav, sensors, gains, env, meas, seed, progre
     timing["fusion_online"] = time.perf_counter() - t0
     step("fusion: fixed-lag smoother")
 
+    # ---- classical baselines on the same problem
+    for name in fc.estimators:
+        if name in SOLVERS:
+            continue
+        t0 = time.perf_counter()
+        try:
+            sols[name] = run_baseline(name, parts)
+        except Exception as exc:  # noqa: BLE001 - a baseline failure must not lose the run
+            sols[name] = _failed_solution(p, f"{name} failed: {type(exc).__name__}: {exc}")
+        timing[f"estimator_{name}"] = time.perf_counter() - t0
+
     # ---- evaluation (truth allowed here)
     t0 = time.perf_counter()
     ix = parts.epoch_index
@@ -545,8 +607,11 @@ def _run_fusion(cfg: dict, *, traj, nav, sensors, gains, env, meas, seed, progre
         H = true_jacobian(parts, traj, env)
         if "batch" in sols:
             bounds["batch"] = pcrb_smoother(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
-        if "online" in sols:
-            bounds["online"] = pcrb_filter(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+        if any(name != "batch" for name in sols):
+            filt = pcrb_filter(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+            for name in sols:
+                if name != "batch":
+                    bounds[name] = filt
     except InputError as exc:   # the true track left the map: no bound
         print(f"warning: no PCRB: {exc}", file=sys.stderr)
     dsv = xr.Dataset(coords={"epoch_time": ("epoch_time", t_ep, {"units": "s",
@@ -560,7 +625,8 @@ def _run_fusion(cfg: dict, *, traj, nav, sensors, gains, env, meas, seed, progre
     put("err_east_ins_epoch", e_ins_e, "m", "RAPINS east position error at the fusion epochs")
     summary = {}
     quarters = {"ins": _quarters(t_ep, e_ins_n, e_ins_e)}
-    names = {"batch": ("fused", "_fused", "batch smoother"), "online": ("online", "_online", "fixed-lag smoother")}
+    names = {"batch": ("fused", "_fused", "batch smoother"), "online": ("online", "_online", "fixed-lag smoother"),
+             **{b: (b, "_" + b, f"{b.upper()} baseline") for b in BASELINES}}
     for solver, sol in sols.items():
         block, suf, what = names[solver]
         lat_f = lat_i - sol.mean[:, I_N] / (r_mi + h_t)
@@ -578,7 +644,10 @@ def _run_fusion(cfg: dict, *, traj, nav, sensors, gains, env, meas, seed, progre
             f"posterior Cramer-Rao bound, north ({'smoothing' if solver == 'batch' else 'filtering'})")
         put("pcrb_east" + suf, np.sqrt(bound[:, 1, 1]), "m",
             f"posterior Cramer-Rao bound, east ({'smoothing' if solver == 'batch' else 'filtering'})")
-        summary[block] = _block(t_ep, e_n, e_e, sol.pos_cov, bound, sol, amb)
+        summary[block] = _block(t_ep, e_n, e_e, sol.pos_cov, bound, sol, amb if solver in SOLVERS else None)
+        if solver in BASELINES:
+            summary[block]["bound"] = "filtering PCRB"
+            summary[block]["estimator_time_s"] = timing.get(f"estimator_{solver}")
         summary[block]["solver_time_s"] = sol.timing_s
         quarters[block] = summary[block]["quarter_rms_m"]
         if sol.message or not sol.converged:
@@ -589,7 +658,7 @@ def _run_fusion(cfg: dict, *, traj, nav, sensors, gains, env, meas, seed, progre
     mission_s = float(t_ep[-1] - t_ep[0]) + fc.epoch_s
     summary["fusion"] = {
         "epoch_s": fc.epoch_s, "lag_s": fc.lag_s, "robust": fc.robust, "robust_k": fc.robust_k,
-        "solvers": list(fc.solvers), "n_states": p.n_states, "n_epochs": p.n_epochs, "n_meas": p.n_meas,
+        "solvers": list(fc.solvers), "estimators": list(fc.estimators), "n_states": p.n_states, "n_epochs": p.n_epochs, "n_meas": p.n_meas,
         "noise": parts.noise, "field_length_km": parts.field_length_m / 1e3,
         "prior_position_sigma_m": parts.prior_position_sigma_m,
         "basin_search": amb,

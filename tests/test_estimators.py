@@ -1,0 +1,91 @@
+"""The classical baselines as selectable estimators of a run (`[fusion].estimators`): every baseline runs on the
+same FusionProblem as the factor graph and produces its dataset variables and summary block; the factor graph is at
+least as accurate as every baseline on a shortened survey, pooled over seeds; the estimators figure."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rapins_grav.config import load_scenario
+from rapins_grav.errors import InputError
+from rapins_grav.experiments.run import run_scenario
+from rapins_grav.experiments.sweep import summary_figures
+from rapins_grav.fusion import pipeline as pl
+from rapins_grav.fusion.figures import fusion_figures
+
+ROOT = Path(__file__).resolve().parents[1]
+SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"
+ALL = "fusion.estimators=['batch','online','tercom','iccp','pmf','ekf']"
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Two seeds of a 6 h survey with every estimator (about 6 s each)."""
+    return [run_scenario(load_scenario(SURVEY, ["duration_h=6", ALL]), seed=s) for s in (1, 2)]
+
+
+def test_every_baseline_has_its_block_and_variables(runs):
+    r = runs[0]
+    ds, s = r.dataset, r.summary
+    for name in pl.BASELINES:
+        b = s[name]
+        assert set(b["position_error_m"]) == {"rms", "max", "final"}
+        assert b["bound"] == "filtering PCRB"
+        # the filtering bound is the online solver's
+        assert b["pcrb_m_rms"] == pytest.approx(s["online"]["pcrb_m_rms"], rel=1e-12)
+        assert np.isfinite(b["nees_mean"]) and b["nees_mean"] > 0
+        assert f"estimator_{name}" in s["timing_s"]
+        for var, unit in (("lat", "degrees_north"), ("lon", "degrees_east"), ("err_north", "m"), ("err_east", "m"),
+                          ("sigma_north", "m"), ("sigma_east", "m")):
+            v = ds[f"{var}_{name}"]
+            assert v.dims == ("epoch_time",) and v.attrs["units"] == unit
+            assert np.all(np.isfinite(v.values)), (name, var)
+        # a map-matching estimate: far better than nothing, i.e. below the INS error at the end of the run
+        ins_final = float(np.hypot(ds["err_north_ins_epoch"].values[-1], ds["err_east_ins_epoch"].values[-1]))
+        assert b["position_error_m"]["final"] < ins_final, (name, b["position_error_m"], ins_final)
+    # the sweep collects each of them as an estimator, with a CEP50 from the dataset
+    est, _ = summary_figures(s, ds)
+    assert set(pl.BASELINES) | {"fused", "online"} <= set(est)
+    assert all(np.isfinite(est[n]["cep50_m"]) for n in pl.BASELINES)
+
+
+def test_factor_graph_at_least_as_accurate_as_every_baseline(runs):
+    """Pooled over seeds (RMS of the per-seed RMS), the batch smoother beats every baseline; the fixed-lag
+    smoother beats TERCOM, ICCP and PMF (the EKF, also a causal filter on the full state, comes within 25 %)."""
+    pooled = lambda blk: float(np.sqrt(np.mean([r.summary[blk]["position_error_m"]["rms"] ** 2 for r in runs])))
+    batch = pooled("fused")
+    online = pooled("online")
+    table = {n: pooled(n) for n in pl.BASELINES}
+    print({"batch": batch, "online": online, **table})
+    for n, v in table.items():
+        assert batch <= v, (n, batch, table)
+    for n in ("tercom", "iccp", "pmf"):
+        assert online <= table[n], (n, online, table)
+    assert online <= 1.25 * table["ekf"], (online, table)
+
+
+def test_estimators_figure(runs, tmp_path):
+    r = runs[0]
+    figs = fusion_figures(r.dataset, r.summary, tmp_path)
+    names = {f.name for f in figs}
+    assert {"track_map.png", "fused_errors.png", "estimators.png"} <= names
+    assert (tmp_path / "estimators.png").stat().st_size > 10_000
+
+
+def test_default_estimators_are_the_factor_graph():
+    fc = pl.fusion_config({}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    assert fc.estimators == ("batch", "online") and fc.solvers == ("batch", "online")
+    fc = pl.fusion_config({"estimators": ["ekf", "batch"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    assert fc.estimators == ("batch", "ekf") and fc.solvers == ("batch",)
+    fc = pl.fusion_config({"solvers": ["online"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    assert fc.estimators == ("online",)
+
+
+@pytest.mark.parametrize("value", [["batch", "kalman"], [], ["pmf", "pmf"], "tercom2", 3])
+def test_bad_estimators_name_the_key(value):
+    with pytest.raises(InputError) as ei:
+        pl.fusion_config({"estimators": value}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    assert ei.value.key == "fusion.estimators" and ei.value.file == "s.toml"
