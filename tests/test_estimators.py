@@ -89,3 +89,19 @@ def test_bad_estimators_name_the_key(value):
     with pytest.raises(InputError) as ei:
         pl.fusion_config({"estimators": value}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
     assert ei.value.key == "fusion.estimators" and ei.value.file == "s.toml"
+
+
+def test_flat_map_fused_not_worse_than_ins_and_consistent():
+    """abyssal_plain (sigma 4 mGal, 30 km half-value distance) with a 0.25' map, 6 h, 4 seeds: pooled over seeds
+    the batch smoother's RMS is below the INS RMS, and its mean 2-D NEES lies within [0.5, 2] x 2.
+    (Measured at 8 h over 12 seeds: pooled RMS 1.54 km vs INS 2.92 km, NEES mean 3.8 with two seeds at 11-15: the
+    current-driven drift is then a 2.6-sigma draw, or the Eotvos signal of the current is taken up by the
+    map-error state; see the report of issue 4.)"""
+    ov = ["duration_h=6", 'gravity.area="abyssal_plain"', "gravity.map_resolution_arcmin=0.25",
+          "fusion.estimators=['batch']"]
+    rs = [run_scenario(load_scenario(SURVEY, ov), seed=s).summary for s in (1, 2, 3, 4)]
+    pooled = lambda blk: float(np.sqrt(np.mean([s[blk]["position_error_m"]["rms"] ** 2 for s in rs])))
+    nees = [s["fused"]["nees_mean"] for s in rs]
+    print("fused", pooled("fused"), "ins", pooled("ins"), "nees", nees)
+    assert pooled("fused") < pooled("ins")
+    assert 0.5 <= np.mean(nees) / 2 <= 2.0, nees
