@@ -70,6 +70,26 @@ adaptive grid with the Rao-Blackwellized bias; EKF with the analytic map gradien
 PCRB: right for the causal PMF and EKF; for TERCOM/ICCP, whose windows also use up to 15 min of later data, the
 smoothing bound over a window would be somewhat lower, so their RMS / PCRB ratio is slightly flattering.
 
+Consistency on flat maps (measured with the truth, issue 4; no modelling change made yet). abyssal_plain, 0.25'
+map, 8 h survey, 12 integer seeds: batch RMS pooled 1.54 km vs INS 2.92 km (the fused error is below the INS in 11
+of 12 seeds, seed 11: 2.13 vs 2.01 km), batch NEES mean 3.8 with seeds 9 and 11 at 15.5 and 11.2. What goes wrong:
+  * not the basin: Gauss-Newton started at the true horizontal error converges to the same solution (same cost);
+  * not the measurement model: z - truth(true position) - the INS-induced terms (predicted_error_mgal) is the
+    gravimeter bias plus white-looking noise of 0.71-0.73 mGal std (spec 0.70), no trend; map - truth 1.8 mGal (model
+    2.0); so the Eotvos / normal-gravity / bias / map-error terms are right;
+  * the error is driven by the sea current: with current_sigma 0.001 m/s the same seeds give NEES 0.4-0.7; with no
+    map error or no gravimeter bias the bad seeds stay bad (11.1 / 15.7 for seed 9). On a flat map the position
+    information comes mostly from the Eotvos signal of the current-driven velocity error (12.6 mGal per m/s at 30 N,
+    1.3 mGal for the 0.1 m/s current, against 0.22 mGal/km of field gradient), and the smoother splits a slow offset
+    between the current, the gravimeter bias and the map-error state `emap` (seed 11: emap swings +-2.8 mGal while
+    the true velocity error goes -0.14 -> +0.12 m/s and is estimated flat at +0.07 m/s);
+  * the current itself is larger than its model: over 12 seeds x 2 axes the 8 h mean current has RMS 0.120 m/s
+    where the Gauss-Markov model (0.1 m/s, tau = 100 km / 5 m/s) predicts 0.081 m/s (seed 9: 0.216 m/s east, the INS
+    error alone has NEES 7.1 against its own open-loop covariance).
+Candidate fixes (not yet made; error_model.py and sensors.py are not this module's): a current correlation time
+from the distance actually travelled (a survey box smaller than the eddy scale sees a nearly constant current), and
+a consistency gate on the batch (normalized innovation statistic) that falls back to the filtered solution.
+
 Outputs: see `run_fusion`.
 """
 
