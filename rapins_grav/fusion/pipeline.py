@@ -83,12 +83,13 @@ of 12 seeds, seed 11: 2.13 vs 2.01 km), batch NEES mean 3.8 with seeds 9 and 11 
     1.3 mGal for the 0.1 m/s current, against 0.22 mGal/km of field gradient), and the smoother splits a slow offset
     between the current, the gravimeter bias and the map-error state `emap` (seed 11: emap swings +-2.8 mGal while
     the true velocity error goes -0.14 -> +0.12 m/s and is estimated flat at +0.07 m/s);
-  * the current itself is larger than its model: over 12 seeds x 2 axes the 8 h mean current has RMS 0.120 m/s
-    where the Gauss-Markov model (0.1 m/s, tau = 100 km / 5 m/s) predicts 0.081 m/s (seed 9: 0.216 m/s east, the INS
-    error alone has NEES 7.1 against its own open-loop covariance).
-Candidate fixes (not yet made; error_model.py and sensors.py are not this module's): a current correlation time
-from the distance actually travelled (a survey box smaller than the eddy scale sees a nearly constant current), and
-a consistency gate on the batch (normalized innovation statistic) that falls back to the filtered solution.
+  * the simulator (sensors.py) and the error model use the same Gauss-Markov current (0.1 m/s, tau = 100 km /
+    mean speed), so there is no coded mismatch; but over 12 seeds x 2 axes the 8 h mean current has RMS 0.120 m/s
+    where that model predicts 0.081 m/s (seed 9: 0.216 m/s east; its INS error alone has NEES 7.1 against its own
+    open-loop covariance): to be confirmed over more seeds; a prior violated this way cannot give a consistent
+    posterior on a map that carries little information.
+Candidate fixes (not made; error_model.py and sensors.py are not this module's): a consistency gate on the batch
+(normalized innovation statistic) falling back to the filtered solution, and a check of the current's statistics.
 
 Outputs: see `run_fusion`.
 """
