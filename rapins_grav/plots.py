@@ -13,7 +13,8 @@ import numpy as np  # noqa: E402
 from .experiments.outputs import atomic_path_write  # noqa: E402
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Write a matplotlib figure as PNG atomically and close it."""
     atomic_path_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     return path
@@ -32,7 +33,7 @@ def attitude_figure(ds, title: str, path: Path) -> Path:
     ax[2].set_xlabel("time (h)")
     ax[0].set_title(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def position_figure(ds, title: str, path: Path) -> Path:
@@ -56,7 +57,7 @@ def position_figure(ds, title: str, path: Path) -> Path:
         a.grid(alpha=0.3)
     ax[0].set_title(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def gravity_profile_figure(ds, title: str, path: Path) -> Path:
@@ -77,7 +78,7 @@ def gravity_profile_figure(ds, title: str, path: Path) -> Path:
         a.grid(alpha=0.3)
     ax[0].set_title(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def run_figures(ds, summary: dict, out: Path) -> list[Path]:

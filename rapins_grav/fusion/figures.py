@@ -14,13 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from rapins_grav.experiments.outputs import atomic_path_write  # noqa: E402
-
-
-def _save(fig, path: Path) -> Path:
-    atomic_path_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return path
+from rapins_grav.plots import save_figure as _save  # noqa: E402
 
 
 def track_map_figure(ds, title: str, path: Path) -> Path:
