@@ -19,13 +19,15 @@ def _print_summary(summary: dict, out_dir) -> None:
         g = summary["gravity"]
         rows.append(("gravimeter - truth mean / std", f"{g['meas_minus_true_mgal']['mean']:.2f} / "
                                                       f"{g['meas_minus_true_mgal']['std']:.2f} mGal"))
-    for block in ("fused", "online"):
+    estimators = [k for k, v in summary.items() if isinstance(v, dict) and "position_error_m" in v and k != "ins"]
+    for block in estimators:  # fused, online, then any baseline estimator
         if block in summary:
             b = summary[block]
             rows.append((f"{block} position error rms / max / final",
                          f"{b['position_error_m']['rms']:.0f} / {b['position_error_m']['max']:.0f} / "
                          f"{b['position_error_m']['final']:.0f} m"))
-            rows.append((f"{block} PCRB rms, NEES mean", f"{b['pcrb_m_rms']:.0f} m, {b['nees_mean']:.2f}"))
+            rows.append((f"{block} PCRB rms, NEES mean", f"{b.get('pcrb_m_rms', float('nan')):.0f} m, "
+                                                         f"{b.get('nees_mean', float('nan')):.2f}"))
     rows.append(("run time", f"{summary['timing_s'].get('total_run', float('nan')):.2f} s"))
     rows.append(("outputs", str(out_dir)))
     w = max(len(r[0]) for r in rows)
