@@ -7,6 +7,7 @@ A scenario's `[gravity]` table (keys below, units in the names) selects an area 
     map_error_mgal = 2.0            # correlated map error, 1 sigma (altimetry maps: 2-3 mGal)
     map_error_corr_km = 10.0        # its correlation length (1/e)
     map_file = "grid.nc"            # instead of `area`: a real grid is the navigator's map; the truth is that grid
+                                    #   (its deflections by planar FFT, see deflections_of_grid)
     residual_sigma_mgal = 0.0       #   plus a synthetic residual below its resolution (sigma, half-value distance)
     residual_corr_km = 3.0
     deflections = true              # force the INS with the deflections of the vertical of the same field
@@ -111,6 +112,41 @@ class GravityEnvironment:
     description: str
 
 
+MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no deflections: the padded FFT would need GBs
+
+
+def deflections_of_grid(dg: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray] | None:
+    """Deflections xi, eta (arcsec) of a lat/lon anomaly grid (mGal) by the same planar FFT as the synthetic fields.
+
+    The grid is resampled (cubic, along longitude) to equal spacing in metres at its central latitude, NaN holes are
+    filled with the mean (zero after de-meaning), and `field.deflections_from_anomaly` is applied. Returns None for
+    grids above MAX_DEFLECTION_NODES (a warning says so).
+    """
+    import sys
+
+    from ..earth import radii
+    from .field import deflections_from_anomaly
+
+    lat = dg["lat"].values
+    lon = dg["lon"].values
+    lat0 = math.radians(0.5 * (lat[0] + lat[-1]))
+    r_m, r_n = radii(lat0)
+    dy = r_m * math.radians(lat[1] - lat[0])
+    dlon = math.degrees(dy / (r_n * math.cos(lat0)))
+    nlon = int(math.floor((lon[-1] - lon[0]) / dlon)) + 1
+    if nlon * lat.size > MAX_DEFLECTION_NODES:
+        print(f"warning: the grid is too large ({nlon * lat.size:.3g} nodes) for FFT deflections; the INS is not "
+              "forced by deflections of the vertical", file=sys.stderr)
+        return None
+    iso = dg.interp(lon=lon[0] + dlon * np.arange(nlon), method="cubic")
+    vals = iso.values
+    vals = np.where(np.isfinite(vals), vals, np.nanmean(vals))
+    xi, eta = deflections_from_anomaly(vals, dy, lat)
+    coords = {"lat": iso["lat"], "lon": iso["lon"]}
+    mk = lambda v, name: xr.DataArray(v, coords=coords, dims=("lat", "lon"), name=name, attrs={"units": "arcsec"})
+    return mk(xi, "xi"), mk(eta, "eta")
+
+
 @functools.lru_cache(maxsize=4)
 def _truth(area_path: str) -> xr.Dataset:
     """Synthesized truth of an area (cached: sweeps reuse it across runs in one process)."""
@@ -151,7 +187,12 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str) -> GravityE
             truth_dg = res["dg"] + mp["dg"].interp(lat=res["lat"], lon=res["lon"], method="cubic")
             truth_dg = truth_dg.dropna("lat", how="all").dropna("lon", how="all")
         tdg = MapSampler.from_dataarray(truth_dg, name=f"{gc.map_file} (truth: grid + residual)")
-        txi = teta = None  # the deflections of a real grid are not derived here
+        txi = teta = None
+        if gc.deflections:
+            defl = deflections_of_grid(truth_dg)
+            if defl is not None:
+                txi = MapSampler.from_dataarray(defl[0], name=f"{gc.map_file} (truth deflections)")
+                teta = MapSampler.from_dataarray(defl[1], name=f"{gc.map_file} (truth deflections)")
         map_name = f"{gc.map_file} (map)"
     ms = MapSampler.from_dataarray(mp["dg"], name=map_name)
     sig = math.sqrt(gc.map_error_mgal ** 2 + float(mp.attrs.get("interp_error_mgal", 0.0)) ** 2
