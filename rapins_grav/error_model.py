@@ -70,7 +70,7 @@ class ErrorModelParams:
     gyro_arw: np.ndarray              # (3,) rad/sqrt(s)
     gyro_rw: np.ndarray               # (3,) rad/s/sqrt(s), Wiener drift
     accel_rw: float                   # m/s^2/sqrt(s)
-    accel_vrw: float                  # m/s^2*sqrt(s)... white noise density, m/s/sqrt(s)
+    accel_vrw: float                  # accelerometer white-noise density, m/s^2/sqrt(Hz) (velocity random walk)
     current_tau_s: float
     current_sigma: float              # m/s
     log_noise_psd: float              # (m/s)^2 s, white log noise density
