@@ -45,22 +45,16 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
     """
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _run(cfg, seed, progress, keep_internals)
-
-
-def _run(cfg: dict, seed: int | None, progress: bool, keep_internals: bool) -> RunResult:
-    src = cfg["_source"]
     seed = cfg["simulation"]["seed"] if seed is None else int(seed)
     has_gravity = "gravity" in cfg
     has_fusion = "fusion" in cfg
     if has_fusion and not has_gravity:
-        raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
-                         key="fusion")
-    stages = 4 + 2 * has_gravity + 3 * has_fusion
-    bar = Progress(stages, enabled=progress)
+        raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)",
+                         file=cfg["_source"], key="fusion")
+    bar = Progress(4 + 2 * has_gravity + 3 * has_fusion, enabled=progress)
     try:
-        return _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals)
     except BaseException:
         bar.clear()  # the error message must start on a clean line
         raise
