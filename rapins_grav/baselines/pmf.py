@@ -8,25 +8,45 @@ reaches the posterior Cramer-Rao bound after convergence).
 State: the horizontal error e_k = (x[i_north], x[i_east]) in m, on an N x N grid of points e = c + A (i - h, j - h)
 (h = (N-1)/2; A a 2x2 matrix: spacing along the posterior's principal axes, so an elongated posterior is resolved).
 
-Prediction k -> k+1: the grid moves with the reference error (the prior mean propagated, a known drift), then the
-mass is convolved with N(0, Q_h). The convolution is done in the Fourier domain with the exact Gaussian multiplier
-exp(-w^T Q_idx w / 2) on a zero-padded grid, so the discrete variance grows by exactly Q_h (a sampled kernel does
-not when its sigma is below a cell). Q_h (``process_noise``):
-  * "marginal" (default): the growth of the open-loop horizontal covariance, [P_{k+1} - P_k]_h (P from the full
-    Phi, Q; clipped to PSD). The horizontal error of the INS is not Markov by itself (a velocity error drives it);
-    this random-walk approximation has the model's marginal error growth;
-  * "block": the position block of Q_k (right for a position random walk; far too small when the error grows
-    through a velocity error);
-  * ``velocity_sigma_m_s`` given: a random velocity held over each step, Q_h = (sigma_v dt)^2 I.
+Prediction k -> k+1 (``process_noise``):
+  * "conditional" (default): the horizontal error is not Markov by itself: the RAPINS error model drives it through
+    strongly time-correlated states (the velocity error from the sea current through the damped log, the azimuth
+    error times speed, the platform tilts). The other states x_o are carried as a linear-Gaussian model conditioned
+    on the horizontal error, x_o | e ~ N(a + B (e - m_e), P_o|e), with B and P_o|e from a Kalman filter over all n
+    states whose horizontal block is replaced by the grid's moments after each update (the Kalman update of x_o for a
+    posterior of e that the grid supplies: a + B (m_e+ - m_e-), P_o|e + B P_ee+ B^T, exact when the measurements
+    depend on e only and the posterior is Gaussian). Then, exactly for this model,
+        e_{k+1} | e_k ~ N(M e_k + s, Phi_eo P_o|e Phi_eo^T + Q_ee),  M = Phi_ee + Phi_eo B,
+        s = Phi_eo (a - B m_e):
+    the grid points move by the affine map (c, A) -> (M c + s, M A) (exact for point masses: the predicted mean
+    drift of the correlated part), then the mass is convolved with the one-epoch conditional covariance. This is the
+    marginalized (Rao-Blackwellized) point-mass filter with one global, position-independent conditional model
+    (the linear-regression form) instead of one Kalman filter per grid point: V. Smidl and M. Gasperin,
+    "Rao-Blackwellized point mass filter for reliable state estimation", Proc. FUSION 2013; the PMF itself after
+    Bergman, Ljung and Gustafsson (1999), whose terrain-navigation PMF likewise moves the grid with the dead-reckoned
+    drift and convolves with the conditional process noise;
+  * "marginal": the grid moves with the reference error (the prior mean propagated, a known drift), and the
+    mass is convolved with Q_h = [P_{k+1} - P_k]_h, the growth of the open-loop horizontal covariance (clipped to
+    PSD): a memoryless random walk with the model's marginal error growth. On the 24 h RAPINS survey it diverges
+    (kept for comparison);
+  * "block": as "marginal" with Q_h the position block of Q_k (right for a position random walk; far too small
+    when the error grows through a velocity error);
+  * ``velocity_sigma_m_s`` given: as "marginal" with a random velocity held over each step, Q_h = (sigma_v dt)^2 I.
+The convolution is done in the Fourier domain with the exact Gaussian multiplier exp(-w^T Q_idx w / 2) on a
+zero-padded grid, so the discrete variance grows by exactly Q (a sampled kernel does not when its sigma is below a
+cell).
 
 Measurement update, z_j at its epoch: likelihood N(d_j(e); bias, sigma_j^2), d_j = z_j - h_j(e) with the other states
 at the reference (``common.residuals``). Bias (``bias``):
   * "marginal" (default): an additive Gaussian bias b (gravimeter bias plus the linear terms of the unestimated
     states) is marginalized analytically: every grid point carries the conditional mean and variance of b given
     its position (a scalar Kalman filter per point, Rao-Blackwellized); the convolution mixes them by moment
-    matching (exact for a jointly Gaussian posterior). Prior sigma and random-walk rate default to the open-loop
-    variance of c_j[other] . x[other] at the first measurement and its mean growth rate over the mission
-    (override: ``bias_sigma_mgal``, ``bias_rw_mgal2_s``);
+    matching (exact for a jointly Gaussian posterior). The prior sigma defaults to the open-loop variance of
+    c_j[other] . x[other] at the first measurement; the random-walk rate (``bias_rate``) to "process": the one-epoch
+    growth c_o Q_k c_o^T / dt_k averaged over the measurements, or "marginal": the mean growth rate of the open-loop
+    variance over the mission. "marginal" is far too small for a stationary time-correlated term (the RAPINS map
+    error state: 2 mGal, tau ~ 30 min, has no variance growth at all) and made the filter overconfident: on the 24 h
+    survey it is the main cause of the divergence (override: ``bias_sigma_mgal``, ``bias_rw_mgal2_s``);
   * "none": no bias.
 Points whose sample falls outside the map get the worst likelihood of the inside points (uninformative, but not
 preferred).
@@ -65,8 +85,9 @@ from rapins_grav.baselines.common import (
     residuals,
 )
 
-PROCESS_NOISE = ("marginal", "block")
+PROCESS_NOISE = ("conditional", "marginal", "block")
 BIAS_MODES = ("marginal", "none")
+BIAS_RATES = ("process", "marginal")
 
 
 @dataclass(frozen=True)
@@ -82,16 +103,18 @@ class PMFGrid:
 
 def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, grid_step_m: float = 25.0,
         max_step_m: float | None = None,
-        process_noise: str = "marginal", velocity_sigma_m_s: float | None = None, bias: str = "marginal",
-        bias_sigma_mgal: float | None = None, bias_rw_mgal2_s: float | None = None,
+        process_noise: str = "conditional", velocity_sigma_m_s: float | None = None, bias: str = "marginal",
+        bias_sigma_mgal: float | None = None, bias_rw_mgal2_s: float | None = None, bias_rate: str = "process",
         return_grid: bool = False):
     """Point-mass filter over the horizontal error (see the module docstring).
 
     grid_points: N (odd, >= 11) points per axis; n_sigma: grid half-width in posterior standard deviations;
     grid_step_m: finest allowed spacing, m; max_step_m: coarsest allowed spacing, m (None: unbounded). A
     multimodal posterior with narrow modes needs it: its spread sets a coarse spacing that cannot resolve the
-    modes (then raise grid_points so that the grid still spans the modes). process_noise: "marginal" | "block"; velocity_sigma_m_s overrides it.
-    bias: "marginal" | "none"; bias_sigma_mgal, bias_rw_mgal2_s: its prior sigma and random-walk rate.
+    modes (then raise grid_points so that the grid still spans the modes). process_noise: "conditional" | "marginal" | "block"; velocity_sigma_m_s
+    overrides it (a random walk).
+    bias: "marginal" | "none"; bias_sigma_mgal, bias_rw_mgal2_s: its prior sigma and random-walk rate (mGal,
+    mGal^2/s); bias_rate: the default rate, "process" (c_o Q_k c_o^T per epoch) | "marginal" (open-loop growth).
     Returns a FusionSolution (``iterations`` = number of grid adaptations), or (solution, PMFGrid) with
     ``return_grid``.
     """
@@ -111,6 +134,8 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         raise InputError(f"process_noise must be one of {PROCESS_NOISE}, got {process_noise!r}.", key="process_noise")
     if bias not in BIAS_MODES:
         raise InputError(f"bias must be one of {BIAS_MODES}, got {bias!r}.", key="bias")
+    if bias_rate not in BIAS_RATES:
+        raise InputError(f"bias_rate must be one of {BIAS_RATES}, got {bias_rate!r}.", key="bias_rate")
     for name, val in (("bias_sigma_mgal", bias_sigma_mgal), ("bias_rw_mgal2_s", bias_rw_mgal2_s)):
         if val is not None and not (np.isfinite(val) and val >= 0):
             raise InputError(f"{name} must be >= 0, got {val}.", key=name)
@@ -133,6 +158,11 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         Qh = p.process_cov[:, ih][:, :, ih]
     else:
         Qh = _psd(P_h[1:] - P_h[:-1])
+    # "conditional": Kalman filter over all states (horizontal block from the grid), see the module docstring
+    cond = process_noise == "conditional" and velocity_sigma_m_s is None
+    io = np.setdiff1d(np.arange(p.n_states), ih)
+    x_g = p.prior_mean.astype(float).copy()
+    P_g = p.prior_cov.astype(float).copy()
     # bias prior and random walk
     use_bias = bias == "marginal"
     if use_bias:
@@ -140,9 +170,17 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         c_o[:, ih] = 0.0
         v_lin = np.einsum("mi,mij,mj->m", c_o, P_ol[p.meas_epoch], c_o)
         b_var0 = float(v_lin[0]) if bias_sigma_mgal is None else float(bias_sigma_mgal) ** 2
-        span = float(p.meas_time_s[-1] - p.meas_time_s[0])
-        q_b = (max(0.0, float(v_lin[-1] - v_lin[0]) / span) if span > 0 else 0.0) \
-            if bias_rw_mgal2_s is None else float(bias_rw_mgal2_s)
+        if bias_rw_mgal2_s is not None:
+            q_b = float(bias_rw_mgal2_s)
+        elif bias_rate == "process" and K > 1:
+            # one-epoch growth of the bias: c_o Q_k c_o^T per epoch, averaged over the measurements (a stationary
+            # Gauss-Markov map error of variance s^2 and correlation time tau gives its short-term rate 2 s^2/tau)
+            kq = np.minimum(p.meas_epoch, K - 2)
+            q_b = float(np.mean(np.einsum("mi,mij,mj->m", c_o, p.process_cov[kq], c_o)
+                                / np.diff(p.epoch_time_s)[kq]))
+        else:
+            span = float(p.meas_time_s[-1] - p.meas_time_s[0])
+            q_b = max(0.0, float(v_lin[-1] - v_lin[0]) / span) if span > 0 else 0.0
     else:
         b_var0, q_b = 0.0, 0.0
 
@@ -175,8 +213,21 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
     for k in range(K):
         if k:
             dtk = float(p.epoch_time_s[k] - p.epoch_time_s[k - 1])
-            c = c + (ref_h[k] - ref_h[k - 1])
-            Qi = np.linalg.solve(A, np.linalg.solve(A, Qh[k - 1]).T)      # A^-1 Q A^-T
+            if cond:
+                Phi, Qk = p.transition[k - 1], p.process_cov[k - 1]
+                B, P_oc = _regression(P_g, ih, io)
+                Phi_eo = Phi[np.ix_(ih, io)]
+                M = Phi[np.ix_(ih, ih)] + Phi_eo @ B
+                s = Phi_eo @ (x_g[io] - B @ x_g[ih])
+                Q_step = _psd(Phi_eo @ P_oc @ Phi_eo.T + Qk[np.ix_(ih, ih)])
+                c, A = M @ c + s, M @ A                 # the grid moves with the conditional mean (exact)
+                x_g = Phi @ x_g
+                P_g = Phi @ P_g @ Phi.T + Qk
+                P_g = 0.5 * (P_g + P_g.T)
+            else:
+                c = c + (ref_h[k] - ref_h[k - 1])
+                Q_step = Qh[k - 1]
+            Qi = np.linalg.solve(A, np.linalg.solve(A, Q_step).T)      # A^-1 Q A^-T
             if use_bias:
                 w, mb, pb = _convolve_moments(w, mb, pb, Qi)
                 pb = pb + q_b * dtk
@@ -219,6 +270,15 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         m, P = _moments(w, pts)
         mean_out[k] = m
         cov_out[k] = P
+        if cond:
+            # Kalman update of the other states for the grid's posterior of e (x_o | e unchanged by the data)
+            B, P_oc = _regression(P_g, ih, io)
+            x_g[io] = x_g[io] + B @ (m - x_g[ih])
+            x_g[ih] = m
+            P_g[np.ix_(ih, ih)] = P
+            P_g[np.ix_(io, ih)] = B @ P
+            P_g[np.ix_(ih, io)] = (B @ P).T
+            P_g[np.ix_(io, io)] = P_oc + B @ P @ B.T
         # grid adaptation
         A_new = _grid_matrix(P, n_sigma, h, grid_step_m, step_max)
         mu_idx = np.linalg.solve(A, m - c)
@@ -239,6 +299,16 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
     if return_grid:
         return sol, PMFGrid(points_m=c + kidx @ A.T, mass=w, bias_mean_mgal=mb, bias_var_mgal2=pb)
     return sol
+
+
+def _regression(P: np.ndarray, ih, io):
+    """Linear regression of the other states on the horizontal error in a joint covariance P: B = P_oe P_ee^-1 and
+    the conditional covariance P_o|e = P_oo - B P_eo (symmetrized)."""
+    P_ee = P[np.ix_(ih, ih)]
+    P_oe = P[np.ix_(io, ih)]
+    B = np.linalg.solve(P_ee, P_oe.T).T
+    P_oc = P[np.ix_(io, io)] - B @ P_oe.T
+    return B, 0.5 * (P_oc + P_oc.T)
 
 
 def _psd(a: np.ndarray) -> np.ndarray:
