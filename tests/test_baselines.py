@@ -307,6 +307,57 @@ def test_pmf_tracks_nonlinear_map():
     assert np.mean(nees) < 4.0
 
 
+def test_pmf_conditional_equals_kalman_filter_constant_velocity():
+    """[dN, dE, dVn, dVe] with a random velocity error driving the position (planar map: exactly linear-Gaussian).
+    The default "conditional" prediction (grid moved by the regression on the velocity error, one-epoch conditional
+    noise) reproduces the 4-state Kalman filter; the memoryless "marginal" random walk does not."""
+    phi, q = cv_model(60.0)
+    phi, q = phi[:4, :4], q[:4, :4]
+    p0 = np.diag([300.0**2, 300.0**2, 0.05**2, 0.05**2])
+    rng = np.random.default_rng(1)
+    mp = AnalyticMap("plane")
+    prob, x = build(rng, mp, phi=phi, q=q, p0=p0, x0=rng.normal(0, np.sqrt(np.diag(p0))), K=60)
+    xk, Pk = kalman_filter(prob, mp)
+    sd = np.sqrt(np.einsum("kii->ki", Pk[:, :2, :2]))
+    sol = pmf(prob, bias="none")
+    assert np.max(np.abs(sol.mean[:, :2] - xk[:, :2]) / sd) < 0.05
+    np.testing.assert_allclose(sol.pos_cov[:, [0, 1], [0, 1]], Pk[:, [0, 1], [0, 1]], rtol=0.05)
+    corr = lambda P: P[:, 0, 1] / np.sqrt(P[:, 0, 0] * P[:, 1, 1])
+    assert np.max(np.abs(corr(sol.pos_cov) - corr(Pk[:, :2, :2]))) < 0.03
+    sol_rw = pmf(prob, bias="none", process_noise="marginal")
+    assert np.max(np.abs(sol_rw.mean[:, :2] - xk[:, :2]) / sd) > 0.15       # no memory of the velocity error
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_pmf_gauss_markov_bias_stays_consistent(seed):
+    """A stationary Gauss-Markov measurement bias (2 mGal, tau 30 min, like the RAPINS map-error state): its
+    open-loop variance does not grow, so the old "marginal" bias rate (~0) freezes the bias and the filter is
+    overconfident; the default "process" rate (c Q c^T per epoch ~ 2 s^2 / tau) keeps the NEES near its chi^2(2)
+    mean of 2."""
+    dt, tau, sb = 60.0, 1800.0, 2.0
+    f = np.exp(-dt / tau)
+    phi = np.diag([1.0, 1.0, f])
+    q = np.diag([10.0**2, 10.0**2, sb**2 * (1 - f * f)])
+    p0 = np.diag([500.0**2, 500.0**2, sb**2])
+    rng = np.random.default_rng(seed)
+    prob, x = build(rng, AnalyticMap("waves"), phi=phi, q=q, p0=p0, x0=rng.normal(0, np.sqrt(np.diag(p0))),
+                    K=120, c_fn=lambda lat: np.tile([0.0, 0.0, 1.0], (lat.size, 1)), turn_s=1800.0)
+    tail = slice(30, None)
+
+    def nees_sd(sol):
+        e = sol.mean[tail, :2] - x[tail, :2]
+        nees = np.mean(np.einsum("ki,kij,kj->k", e, np.linalg.inv(sol.pos_cov[tail]), e))
+        return nees, np.sqrt(np.mean(np.einsum("kii->k", sol.pos_cov[tail])))
+
+    sol = pmf(prob)
+    nees, sd = nees_sd(sol)
+    assert sd < 0.5 * 500.0                             # the map informs
+    assert nees < 4.0
+    assert rms_h(sol, x, tail) < 2 * sd
+    nees_old, _ = nees_sd(pmf(prob, bias_rate="marginal"))
+    assert nees_old > 8.0                               # the frozen bias: overconfident
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # EKF
 
@@ -363,6 +414,10 @@ def test_bad_input_raises_input_error():
         pmf(prob, grid_points=10)
     with pytest.raises(InputError, match="bias"):
         pmf(prob, bias="demean")
+    with pytest.raises(InputError, match="process_noise"):
+        pmf(prob, process_noise="walk")
+    with pytest.raises(InputError, match="bias_rate"):
+        pmf(prob, bias_rate="fast")
     with pytest.raises(InputError, match="linearization"):
         ekf(prob, linearization="ukf")
     with pytest.raises(InputError, match="gate_sigma"):
