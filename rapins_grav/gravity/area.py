@@ -54,7 +54,17 @@ from pathlib import Path
 
 from rapins_grav.errors import InputError
 
-MAPS_DIR = Path(__file__).resolve().parents[2] / "maps"
+def _maps_dir() -> Path:
+    """The area presets: maps/ of the source tree (editable install), else the copy a wheel installs under
+    <prefix>/share/rapins-grav/maps (pyproject [tool.setuptools.data-files]), so Dask workers find them too."""
+    import sys
+
+    repo = Path(__file__).resolve().parents[2] / "maps"
+    installed = Path(sys.prefix) / "share" / "rapins-grav" / "maps"
+    return repo if repo.is_dir() or not installed.is_dir() else installed
+
+
+MAPS_DIR = _maps_dir()
 DEFAULT_TRUTH_SPACING_M = 250.0
 MAX_TRUTH_POINTS = 60_000_000        # about 0.5 GB per float64 variable on the padded grid: refuse beyond
 HALF_VALUE_X_MARKOV2 = 1.6783469900166608   # root of (1 + x) exp(-x) = 1/2
