@@ -45,7 +45,7 @@ import numpy as np
 from numba import njit
 
 from . import earth
-from .units import ARCSEC, ARCMIN, DEG, HOUR
+from .units import ARCSEC, DEG, HOUR
 
 
 @dataclass(frozen=True)

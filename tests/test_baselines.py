@@ -3,7 +3,6 @@ answer is known: analytic maps with exact gradients, small linear error models, 
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -16,57 +15,7 @@ from rapins_grav.earth import OMEGA_EARTH, radii
 from rapins_grav.errors import InputError
 from rapins_grav.fusion.problem import FusionProblem
 
-LAT0 = np.deg2rad(30.0)
-LON0 = np.deg2rad(140.0)
-R0 = 6.371e6
-
-
-class AnalyticMap:
-    """f(n, e) on the local grid n = (lat - LAT0) R0, e = (lon - LON0) R0 cos LAT0 (m), mGal, with exact derivatives
-    per metre north/east at the sample point. kind: 'waves' (6 plane waves, wavelengths 8-20 km, 6-12 mGal),
-    'plane' (linear in lat/lon: the measurement model is exactly linear), 'flat', 'ridge' (even in n:
-    A exp(-n^2 / 2 s^2) times waves along e; a track along n = +s sees the same field as one along n = -s)."""
-
-    def __init__(self, kind="waves", seed=7):
-        self.kind = kind
-        rng = np.random.default_rng(seed)
-        lam = rng.uniform(8e3, 20e3, 6)
-        ang = rng.uniform(0, np.pi, 6)
-        self.kv = (2 * np.pi / lam)[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
-        self.amp = rng.uniform(6.0, 12.0, 6)
-        self.ph = rng.uniform(0, 2 * np.pi, 6)
-        self.g_plane = np.array([4e-3, -3e-3])             # mGal/m
-        self.ridge_s = 3000.0
-
-    def __call__(self, lat, lon):
-        lat = np.asarray(lat, float)
-        lon = np.asarray(lon, float)
-        n, e = (lat - LAT0) * R0, (lon - LON0) * R0 * np.cos(LAT0)
-        if self.kind == "waves":
-            arg = n[..., None] * self.kv[:, 0] + e[..., None] * self.kv[:, 1] + self.ph
-            v = np.sum(self.amp * np.sin(arg), -1)
-            dfn = np.sum(self.amp * self.kv[:, 0] * np.cos(arg), -1)
-            dfe = np.sum(self.amp * self.kv[:, 1] * np.cos(arg), -1)
-        elif self.kind == "plane":
-            v = 10.0 + self.g_plane[0] * n + self.g_plane[1] * e
-            dfn = np.full_like(n, self.g_plane[0])
-            dfe = np.full_like(n, self.g_plane[1])
-        elif self.kind == "ridge":
-            s = self.ridge_s
-            g = 30.0 * np.exp(-0.5 * (n / s) ** 2)
-            k1, k2 = 2 * np.pi / 9e3, 2 * np.pi / 14e3
-            he = 1.0 + 0.5 * np.sin(k1 * e) + 0.4 * np.cos(k2 * e + 1.0)
-            dhe = 0.5 * k1 * np.cos(k1 * e) - 0.4 * k2 * np.sin(k2 * e + 1.0)
-            v, dfn, dfe = g * he, -n / s**2 * g * he, g * dhe
-        else:
-            v, dfn, dfe = np.full_like(n, 5.0), np.zeros_like(n), np.zeros_like(n)
-        r_m, r_n = radii(lat)
-        return v, dfn * R0 / r_m, dfe * R0 * np.cos(LAT0) / (r_n * np.cos(lat))
-
-    def plane_H(self, lat_i):
-        """Exact Jacobian of the planar map's value w.r.t. (x_north, x_east) at INS latitude lat_i."""
-        r_m, r_n = radii(lat_i)
-        return -self.g_plane[0] * R0 / r_m, -self.g_plane[1] * R0 * np.cos(LAT0) / (r_n * np.cos(lat_i))
+from analytic_map import LAT0, LON0, R0, AnalyticMap  # noqa: E402  (shared test map)
 
 
 def build(rng, mp, *, phi, q, p0, x0, K, dt=60.0, per_epoch=4, sigma=1.0, c_fn=None, speed=5.0,

@@ -17,51 +17,7 @@ from rapins_grav.fusion.pcrb import nees, pcrb_filter, pcrb_smoother
 from rapins_grav.fusion.problem import FusionProblem, sample_map_safe
 from rapins_grav.fusion.smoother import smooth_batch, smooth_fixed_lag
 
-LAT0 = np.deg2rad(30.0)
-LON0 = np.deg2rad(140.0)
-R0 = 6.371e6
-
-
-class AnalyticMap:
-    """f(n, e) on a local flat grid n = (lat - LAT0) R0, e = (lon - LON0) R0 cos LAT0 (m), mGal, with the exact
-    derivatives per metre at the sample point that a real map sampler reports. kind: 'waves' (sum of plane waves,
-    correlation length ~2 km), 'plane' (linear in lat/lon: the measurement model becomes exactly linear), 'flat'."""
-
-    def __init__(self, kind="waves", extent_m=np.inf, seed=7):
-        self.kind = kind
-        self.extent = extent_m
-        rng = np.random.default_rng(seed)
-        n_w = 6
-        lam = rng.uniform(8e3, 20e3, n_w)                  # wavelengths, m
-        ang = rng.uniform(0, np.pi, n_w)
-        self.kv = (2 * np.pi / lam)[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)   # (n_w, 2) rad/m
-        self.amp = rng.uniform(6.0, 12.0, n_w)             # mGal
-        self.ph = rng.uniform(0, 2 * np.pi, n_w)
-        self.g_plane = np.array([4e-3, -3e-3])             # mGal/m (4 and -3 mGal/km)
-
-    def local(self, lat, lon):
-        return (lat - LAT0) * R0, (lon - LON0) * R0 * np.cos(LAT0)
-
-    def __call__(self, lat, lon):
-        lat = np.asarray(lat, float)
-        lon = np.asarray(lon, float)
-        n, e = self.local(lat, lon)
-        if np.any(np.abs(n) > self.extent) or np.any(np.abs(e) > self.extent):
-            raise InputError("position outside the synthetic map.", key="map")
-        if self.kind == "waves":
-            arg = n[..., None] * self.kv[:, 0] + e[..., None] * self.kv[:, 1] + self.ph
-            v = np.sum(self.amp * np.sin(arg), -1)
-            dfn = np.sum(self.amp * self.kv[:, 0] * np.cos(arg), -1)
-            dfe = np.sum(self.amp * self.kv[:, 1] * np.cos(arg), -1)
-        elif self.kind == "plane":
-            v = 10.0 + self.g_plane[0] * n + self.g_plane[1] * e
-            dfn = np.full_like(n, self.g_plane[0])
-            dfe = np.full_like(n, self.g_plane[1])
-        else:
-            v, dfn, dfe = np.full_like(n, 5.0), np.zeros_like(n), np.zeros_like(n)
-        r_m, r_n = radii(lat)
-        # chain rule from the local grid to metres north/east at the sample point
-        return v, dfn * R0 / r_m, dfe * R0 * np.cos(LAT0) / (r_n * np.cos(lat))
+from analytic_map import LAT0, LON0, R0, AnalyticMap  # noqa: E402  (shared test map)
 
 
 def cv_model(dt, q_v=2e-6, q_b=1e-5):

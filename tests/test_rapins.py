@@ -26,7 +26,7 @@ from rapins_grav import earth
 from rapins_grav.config import load_scenario
 from rapins_grav.experiments import metrics
 from rapins_grav.experiments.run import run_scenario
-from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H, HOUR, NMI
+from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H, HOUR
 
 SCEN = "scenarios/{}.toml"
 SEEDS = range(8)

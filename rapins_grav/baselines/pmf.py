@@ -78,7 +78,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from rapins_grav.errors import InputError
-from rapins_grav.fusion.problem import FusionProblem, FusionSolution
+from rapins_grav.fusion.problem import FusionProblem
 from rapins_grav.baselines.common import (
     horizontal_solution,
     need_measurements,

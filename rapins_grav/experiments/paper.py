@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import earth
 from ..config import load_scenario
-from ..units import ARCMIN, ARCSEC, HOUR, NMI
+from ..units import ARCMIN, ARCSEC, HOUR
 from . import metrics
 from .run import run_scenario
 

@@ -6,7 +6,6 @@ the summary dict of summary.json). Nothing here reads or writes files except thr
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
