@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
 
 _MAP_KEYS = {"resolution_arcmin", "map_error_mgal", "map_error_corr_km", "seed"}
@@ -194,9 +195,6 @@ def _nice_km(x: float) -> float:
 
 
 def cmd_show(args) -> int:
-    import os
-    import tempfile
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -263,16 +261,10 @@ def cmd_show(args) -> int:
     ax.set_title(f"{Path(args.map).name}" + (f"  ({float(res):g}' map)" if res is not None else ""))
     fig.tight_layout()
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + out.name + ".", suffix=".png", dir=out.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, out)
+        atomic_write(out, lambda tmp: fig.savefig(tmp, format="png"))
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
     print(f"wrote {out}")
     return 0
 

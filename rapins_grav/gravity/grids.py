@@ -13,13 +13,12 @@ registration, so the value positions are offset by half a cell.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
 
 # Accepted unit spellings (compared lower-case with spaces removed) and the factor that converts them to mGal.
@@ -63,26 +62,24 @@ def _open(path) -> xr.Dataset:
         raise InputError(f"cannot be read as NetCDF ({type(exc).__name__}: {exc})".rstrip(), file=str(path)) from exc
 
 
-def _is_lat(ds: xr.Dataset, name: str) -> bool:
+def _is_axis(ds: xr.Dataset, name: str, units: set | tuple, standard_name: str, names) -> bool:
+    """Is variable/dimension `name` a geographic axis: by its units or standard_name, else by its name."""
     v = ds[name] if name in ds.variables else None
     if v is not None:
         u = str(v.attrs.get("units", "")).lower().replace(" ", "")
-        if u in _LAT_UNITS or str(v.attrs.get("standard_name", "")).lower() == "latitude":
+        if u in units or str(v.attrs.get("standard_name", "")).lower() == standard_name:
             return True
         if u in ("m", "km", "meters", "metres", "meter", "metre"):
             return False
-    return name.lower() in _LAT_NAMES
+    return name.lower() in names
+
+
+def _is_lat(ds: xr.Dataset, name: str) -> bool:
+    return _is_axis(ds, name, _LAT_UNITS, "latitude", _LAT_NAMES)
 
 
 def _is_lon(ds: xr.Dataset, name: str) -> bool:
-    v = ds[name] if name in ds.variables else None
-    if v is not None:
-        u = str(v.attrs.get("units", "")).lower().replace(" ", "")
-        if u in _LON_UNITS or str(v.attrs.get("standard_name", "")).lower() == "longitude":
-            return True
-        if u in ("m", "km", "meters", "metres", "meter", "metre"):
-            return False
-    return name.lower() in _LON_NAMES
+    return _is_axis(ds, name, _LON_UNITS, "longitude", _LON_NAMES)
 
 
 def _coord_units_projected(ds: xr.Dataset, name: str) -> bool:
@@ -228,18 +225,8 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
 
 
 def atomic_write_netcdf(ds: xr.Dataset, path, *, encoding=None) -> None:
-    """Write `ds` to NetCDF at `path` atomically: a temporary file in the same folder, then os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        ds.to_netcdf(tmp, encoding=encoding, engine="netcdf4")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    """Write `ds` to NetCDF at `path` atomically (rapins_grav.atomic.atomic_write)."""
+    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, encoding=encoding, engine="netcdf4"))
 
 
 def write_gmt_grid(da: xr.DataArray, path, *, registration: str = "gridline", y_decreasing: bool = False,
@@ -271,10 +258,7 @@ def write_gmt_grid(da: xr.DataArray, path, *, registration: str = "gridline", y_
     if legacy:
         import netCDF4
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
+        def write_legacy(tmp):
             with netCDF4.Dataset(tmp, "w", format="NETCDF3_CLASSIC") as nc:
                 nc.createDimension("side", 2)
                 nc.createDimension("xysize", z.size)
@@ -296,11 +280,8 @@ def write_gmt_grid(da: xr.DataArray, path, *, registration: str = "gridline", y_
                 zv[:] = z[::-1, :].ravel().astype(np.float32)
                 nc.title = "rapins-grav test grid"
                 nc.source = "rapins_grav.gravity.grids.write_gmt_grid(legacy=True)"
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
+
+        atomic_write(path, write_legacy)
         return
 
     ydim, xdim = dims

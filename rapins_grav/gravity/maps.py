@@ -36,6 +36,7 @@ import xarray as xr
 from scipy import ndimage
 
 from rapins_grav.earth import radii
+from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.grids import atomic_write_netcdf, read_grid
 from rapins_grav.gravity.interp import MapSampler
@@ -250,9 +251,6 @@ def resolution_error_curve(truth: xr.Dataset, resolutions_arcmin, lat, lon, *, m
 def plot_resolution_error(resolutions_arcmin, rms_mgal, path, *, title: str | None = None,
                           truth_std_mgal: float | None = None) -> None:
     """Figure (PNG, atomic) of the along-track map error RMS against map resolution (log-log)."""
-    import os
-    import tempfile
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -285,13 +283,7 @@ def plot_resolution_error(resolutions_arcmin, rms_mgal, path, *, title: str | No
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
