@@ -1,4 +1,5 @@
-"""The analytic test map shared by the fusion-core and baseline tests: a smooth 2-D anomaly with exact gradients.
+"""Shared by the fusion-core and baseline tests: an analytic 2-D anomaly with exact gradients (AnalyticMap) and a
+constant-velocity error model (cv_model).
 
 f(n, e) on a local flat grid n = (lat - LAT0) R0, e = (lon - LON0) R0 cos LAT0 (m), in mGal, with the exact
 derivatives per metre north/east at the sample point that a real map sampler reports. kind:
@@ -71,3 +72,17 @@ class AnalyticMap:
         """Exact Jacobian of the planar map's value w.r.t. (x_north, x_east) at INS latitude lat_i."""
         r_m, r_n = radii(lat_i)
         return -self.g_plane[0] * R0 / r_m, -self.g_plane[1] * R0 * np.cos(LAT0) / (r_n * np.cos(lat_i))
+
+
+def cv_model(dt, q_v=2e-6, q_b=1e-5):
+    """[dN, dE, dVn, dVe, bias]: constant-velocity position error with white acceleration noise q_v (m^2/s^3) and a
+    random-walk gravimeter bias q_b (mGal^2/s); exact discretization."""
+    phi = np.eye(5)
+    phi[0, 2] = phi[1, 3] = dt
+    q = np.zeros((5, 5))
+    for i, j in ((0, 2), (1, 3)):
+        q[i, i] = q_v * dt**3 / 3
+        q[i, j] = q[j, i] = q_v * dt**2 / 2
+        q[j, j] = q_v * dt
+    q[4, 4] = q_b * dt
+    return phi, q

@@ -15,7 +15,7 @@ from rapins_grav.earth import OMEGA_EARTH, radii
 from rapins_grav.errors import InputError
 from rapins_grav.fusion.problem import FusionProblem
 
-from analytic_map import LAT0, LON0, R0, AnalyticMap  # noqa: E402  (shared test map)
+from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_model  # noqa: E402  (shared test map)
 
 
 def build(rng, mp, *, phi, q, p0, x0, K, dt=60.0, per_epoch=4, sigma=1.0, c_fn=None, speed=5.0,
@@ -68,20 +68,6 @@ def c_five(lat_i):
     c[:, 3] = 2 * OMEGA_EARTH * np.cos(lat_i) / 1e-5
     c[:, 4] = 1.0
     return c
-
-
-def cv_model(dt, q_v=2e-6, q_b=1e-5):
-    """[dN, dE, dVn, dVe, bias]: constant-velocity position error, white acceleration q_v (m^2/s^3), random-walk
-    bias q_b (mGal^2/s); exact discretization."""
-    phi = np.eye(5)
-    phi[0, 2] = phi[1, 3] = dt
-    q = np.zeros((5, 5))
-    for i, j in ((0, 2), (1, 3)):
-        q[i, i] = q_v * dt**3 / 3
-        q[i, j] = q[j, i] = q_v * dt**2 / 2
-        q[j, j] = q_v * dt
-    q[4, 4] = q_b * dt
-    return phi, q
 
 
 def offset_case(off, *, seed=3, sigma=1.0, bias_mgal=3.0, K=120, kind="waves"):

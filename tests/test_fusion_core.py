@@ -17,21 +17,7 @@ from rapins_grav.fusion.pcrb import nees, pcrb_filter, pcrb_smoother
 from rapins_grav.fusion.problem import FusionProblem, sample_map_safe
 from rapins_grav.fusion.smoother import smooth_batch, smooth_fixed_lag
 
-from analytic_map import LAT0, LON0, R0, AnalyticMap  # noqa: E402  (shared test map)
-
-
-def cv_model(dt, q_v=2e-6, q_b=1e-5):
-    """[dN, dE, dVn, dVe, bias]: constant-velocity position error with white acceleration noise q_v (m^2/s^3) and a
-    random-walk gravimeter bias q_b (mGal^2/s); exact discretization."""
-    phi = np.eye(5)
-    phi[0, 2] = phi[1, 3] = dt
-    q = np.zeros((5, 5))
-    for i, j in ((0, 2), (1, 3)):
-        q[i, i] = q_v * dt**3 / 3
-        q[i, j] = q[j, i] = q_v * dt**2 / 2
-        q[j, j] = q_v * dt
-    q[4, 4] = q_b * dt
-    return phi, q
+from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_model  # noqa: E402  (shared test map)
 
 
 def make_case(rng, *, kind="waves", K=120, dt=60.0, per_epoch=4, sigma=1.0, pos_sigma=300.0, x0_err=None,

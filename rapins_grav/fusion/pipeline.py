@@ -151,6 +151,16 @@ _POSITIVE = ("epoch_s", "lag_s", "robust_k", "measurement_interval_s", "basin_au
              "initial_position_sigma_m", "gravimeter_bias_sigma_mgal")
 
 
+def _distinct_choices(value, allowed: tuple, source: str, key: str) -> list:
+    """A string or a non-empty list of distinct names from `allowed`; InputError naming `key` otherwise."""
+    chosen = [value] if isinstance(value, str) else value
+    if not isinstance(chosen, list) or not chosen or any(x not in allowed for x in chosen) \
+            or len(set(chosen)) != len(chosen):
+        raise InputError(f"expected a non-empty list of distinct {key.split('.')[-1]} from {list(allowed)}, got "
+                         f"{value!r}", file=source, key=key)
+    return chosen
+
+
 def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interval_s: float) -> FusionConfig:
     """Validate the `[fusion]` table; InputError(file=source, key='fusion.<key>') on the first bad entry."""
     if not isinstance(table, dict):
@@ -175,24 +185,12 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
             raise InputError(f"expected one of {', '.join(ROBUST_KERNELS)}, got {table['robust']!r}", file=source,
                              key="fusion.robust")
         out["robust"] = table["robust"]
-    if "solvers" in table:
-        s = table["solvers"]
-        if isinstance(s, str):
-            s = [s]
-        if not isinstance(s, list) or not s or any(x not in SOLVERS for x in s) or len(set(s)) != len(s):
-            raise InputError(f"expected a non-empty list of distinct solvers from {list(SOLVERS)}, got "
-                             f"{table['solvers']!r}", file=source, key="fusion.solvers")
-        out["solvers"] = tuple(x for x in SOLVERS if x in s)
-        out["estimators"] = out["solvers"]
-    if "estimators" in table:
-        s = table["estimators"]
-        if isinstance(s, str):
-            s = [s]
-        if not isinstance(s, list) or not s or any(x not in ESTIMATORS for x in s) or len(set(s)) != len(s):
-            raise InputError(f"expected a non-empty list of distinct estimators from {list(ESTIMATORS)}, got "
-                             f"{table['estimators']!r}", file=source, key="fusion.estimators")
-        out["estimators"] = tuple(x for x in ESTIMATORS if x in s)
-        out["solvers"] = tuple(x for x in SOLVERS if x in s)
+    # `solvers` (the factor graph's two) is the older name of `estimators` (any of ESTIMATORS)
+    for key, allowed in (("solvers", SOLVERS), ("estimators", ESTIMATORS)):
+        if key in table:
+            chosen = _distinct_choices(table[key], allowed, source, f"fusion.{key}")
+            out["estimators"] = tuple(x for x in ESTIMATORS if x in chosen)
+            out["solvers"] = tuple(x for x in SOLVERS if x in chosen)
     if "basin_search" in table:
         b = table["basin_search"]
         if not (isinstance(b, bool) or b == "auto"):
