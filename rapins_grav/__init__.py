@@ -18,25 +18,27 @@ The public API, one concept per module (see README "Using it as a library"):
 
 __version__ = "0.1.0"
 
-from . import earth, error_model, units  # noqa: E402,F401
-from .config import load_scenario  # noqa: E402
-from .errors import InputError  # noqa: E402
-from .experiments.outputs import write_outputs  # noqa: E402
-from .experiments.run import RunResult, run_scenario  # noqa: E402
-from .experiments.sweep import load_sweep, run_sweep  # noqa: E402
-from .fusion.ambiguity import basin_search  # noqa: E402
-from .fusion.pcrb import nees, pcrb_filter, pcrb_smoother  # noqa: E402
-from .fusion.problem import FusionProblem, FusionSolution  # noqa: E402
-from .fusion.smoother import smooth_batch, smooth_fixed_lag  # noqa: E402
-from .gravity.area import load_area  # noqa: E402
-from .gravity.field import synthesize_truth  # noqa: E402
-from .gravity.gravimeter import GravimeterConfig, process_gravimeter, read_gravimeter  # noqa: E402
-from .gravity.grids import read_grid  # noqa: E402
-from .gravity.interp import MapSampler  # noqa: E402
-from .gravity.maps import make_map, read_map  # noqa: E402
-from .rapins import damping_gains, navigate, navigation_errors  # noqa: E402
-from .sensors import SensorErrors, realize_sensor_errors  # noqa: E402
-from .trajectory import Trajectory, build_trajectory  # noqa: E402
+from rapins_grav.ins import earth  # noqa: E402,F401
+from rapins_grav.ins import error_model  # noqa: E402,F401
+from rapins_grav import units  # noqa: E402,F401
+from rapins_grav.mission.config import load_scenario  # noqa: E402
+from rapins_grav.errors import InputError  # noqa: E402
+from rapins_grav.mission.outputs import write_outputs  # noqa: E402
+from rapins_grav.mission.run import RunResult, run_scenario  # noqa: E402
+from rapins_grav.studies.sweep.execution import load_sweep, run_sweep  # noqa: E402
+from rapins_grav.estimation.ambiguity import basin_search  # noqa: E402
+from rapins_grav.estimation.pcrb import nees, pcrb_filter, pcrb_smoother  # noqa: E402
+from rapins_grav.estimation.problem import FusionProblem, FusionSolution  # noqa: E402
+from rapins_grav.estimation.smoother import smooth_batch, smooth_fixed_lag  # noqa: E402
+from rapins_grav.gravity.area import load_area  # noqa: E402
+from rapins_grav.gravity.field import synthesize_truth  # noqa: E402
+from rapins_grav.gravity.gravimeter import GravimeterConfig, process_gravimeter, read_gravimeter  # noqa: E402
+from rapins_grav.gravity.grids import read_grid  # noqa: E402
+from rapins_grav.gravity.interp import MapSampler  # noqa: E402
+from rapins_grav.gravity.maps import make_map, read_map  # noqa: E402
+from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors  # noqa: E402
+from rapins_grav.ins.sensors import SensorErrors, realize_sensor_errors  # noqa: E402
+from rapins_grav.ins.trajectory import Trajectory, build_trajectory  # noqa: E402
 
 __all__ = [
     "__version__", "earth", "error_model", "units", "load_scenario", "InputError", "write_outputs", "RunResult",

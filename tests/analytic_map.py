@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rapins_grav.earth import radii
+from rapins_grav.ins.earth import radii
 from rapins_grav.errors import InputError
 
 LAT0 = np.deg2rad(30.0)

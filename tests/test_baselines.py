@@ -7,13 +7,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rapins_grav.baselines.ekf import ekf
-from rapins_grav.baselines.iccp import iccp
-from rapins_grav.baselines.pmf import pmf
-from rapins_grav.baselines.tercom import tercom
-from rapins_grav.earth import OMEGA_EARTH, radii
+from rapins_grav.estimation.baselines.ekf import ekf
+from rapins_grav.estimation.baselines.iccp import iccp
+from rapins_grav.estimation.baselines.pmf import pmf
+from rapins_grav.estimation.baselines.tercom import tercom
+from rapins_grav.ins.earth import OMEGA_EARTH, radii
 from rapins_grav.errors import InputError
-from rapins_grav.fusion.problem import FusionProblem
+from rapins_grav.estimation.problem import FusionProblem
 
 from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_model  # noqa: E402  (shared test map)
 

@@ -11,7 +11,7 @@ import pytest
 import xarray as xr
 
 from rapins_grav import __version__
-from rapins_grav.cli import main
+from rapins_grav.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 DAMPED = str(ROOT / "scenarios" / "paper_damped.toml")

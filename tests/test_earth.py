@@ -7,7 +7,7 @@ import boule
 import numpy as np
 import pytest
 
-from rapins_grav import earth
+from rapins_grav.ins import earth
 from rapins_grav.units import DEG, MGAL
 
 A = 6378137.0

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rapins_grav import error_model as em
-from rapins_grav.config import load_scenario
-from rapins_grav.experiments.run import run_scenario
+from rapins_grav.ins import error_model as em
+from rapins_grav.mission.config import load_scenario
+from rapins_grav.mission.run import run_scenario
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H
 
 EPOCH = 120

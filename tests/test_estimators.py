@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rapins_grav.config import load_scenario
+from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
-from rapins_grav.experiments.run import run_scenario
-from rapins_grav.experiments.sweep import summary_figures
-from rapins_grav.fusion import pipeline as pl
-from rapins_grav.fusion.figures import fusion_figures
+from rapins_grav.mission.run import run_scenario
+from rapins_grav.studies.sweep.execution import summary_figures
+from rapins_grav.mission import fusion as pl
+from rapins_grav.mission.fusion_figures import fusion_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from rapins_grav.earth import OMEGA_EARTH, radii
+from rapins_grav.ins.earth import OMEGA_EARTH, radii
 from rapins_grav.errors import InputError
-from rapins_grav.fusion.ambiguity import basin_search
-from rapins_grav.fusion.pcrb import nees, pcrb_filter, pcrb_smoother
-from rapins_grav.fusion.problem import FusionProblem, sample_map_safe
-from rapins_grav.fusion.smoother import smooth_batch, smooth_fixed_lag
+from rapins_grav.estimation.ambiguity import basin_search
+from rapins_grav.estimation.pcrb import nees, pcrb_filter, pcrb_smoother
+from rapins_grav.estimation.problem import FusionProblem, sample_map_safe
+from rapins_grav.estimation.smoother import smooth_batch, smooth_fixed_lag
 
 from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_model  # noqa: E402  (shared test map)
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rapins_grav import earth
-from rapins_grav.config import load_scenario
+from rapins_grav.ins import earth
+from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
-from rapins_grav.experiments.run import run_scenario
-from rapins_grav.fusion import pipeline as pl
+from rapins_grav.mission.run import run_scenario
+from rapins_grav.mission import fusion as pl
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"

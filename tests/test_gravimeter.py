@@ -6,7 +6,7 @@ import warnings
 import numpy as np
 import pytest
 
-from rapins_grav.earth import UNDERWATER_GRADIENT, eotvos, normal_gravity, radii
+from rapins_grav.ins.earth import UNDERWATER_GRADIENT, eotvos, normal_gravity, radii
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.gravimeter import (
     GravimeterConfig,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.fft as sfft
 
-from rapins_grav.earth import normal_gravity_ellipsoid
+from rapins_grav.ins.earth import normal_gravity_ellipsoid
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.area import HALF_VALUE_X_MARKOV2, MAPS_DIR, area_from_dict, load_area
 from rapins_grav.gravity.field import (
@@ -116,7 +116,7 @@ def test_grid_layout_units_and_attrs(tmp_path):
     lat, lon = ds.lat.values, ds.lon.values
     assert np.all(np.diff(lat) > 0) and np.all(np.diff(lon) > 0)
     assert lat[0] == a.lat_min_deg and lat[-1] >= a.lat_max_deg and lon[-1] >= a.lon_max_deg
-    from rapins_grav.earth import radii
+    from rapins_grav.ins.earth import radii
     r_m, r_n = radii(30.0 * DEG)
     # equal spacing in metres at the central latitude
     assert np.diff(lat)[0] * DEG * r_m == pytest.approx(2000.0, rel=1e-9)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from rapins_grav.earth import radii
+from rapins_grav.ins.earth import radii
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.interp import MapSampler, benchmark_interp
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from rapins_grav.earth import radii
+from rapins_grav.ins.earth import radii
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.cli import add_map_commands
+from rapins_grav.cli.map import add_map_commands
 from rapins_grav.gravity.grids import write_gmt_grid
 from rapins_grav.gravity.interp import MapSampler
 from rapins_grav.gravity.maps import (lowpass, lowpass_margin_deg, make_map, plot_resolution_error, read_map,

@@ -23,12 +23,13 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from rapins_grav import cli, earth
-from rapins_grav.config import load_scenario
-from rapins_grav.experiments.run import run_scenario
+from rapins_grav.cli import main as cli
+from rapins_grav.ins import earth
+from rapins_grav.mission.config import load_scenario
+from rapins_grav.mission.run import run_scenario
 from rapins_grav.gravity.gravimeter import (apply_processing_filter, processed_noise_autocorrelation,
                                             tilt_effect_mgal)
-from rapins_grav.rapins import true_specific_force
+from rapins_grav.ins.rapins import true_specific_force
 from rapins_grav.units import ARCSEC, MGAL
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -298,7 +299,7 @@ def test_missing_area_or_map_file(capsys, tmp_path, setting, words):
 
 
 def test_resolution_error_grows_with_spacing_rough_area():
-    from rapins_grav.experiments import resolution as r
+    from rapins_grav.studies import resolution as r
 
     lat, lon = r.survey_track_deg(duration_h=6.0, sample_s=120.0)   # a quarter of the survey: fast
     tab = r.resolution_table(["philippine_sea_rough"], r.RESOLUTIONS_ARCMIN, (lat, lon))
@@ -314,7 +315,7 @@ def test_resolution_error_grows_with_spacing_rough_area():
 @pytest.mark.slow
 def test_resolution_main_writes_figure(tmp_path):
     out = tmp_path / "res.png"
-    p = subprocess.run([sys.executable, "-m", "rapins_grav.experiments.resolution", "--out", str(out)],
+    p = subprocess.run([sys.executable, "-m", "rapins_grav.studies.resolution", "--out", str(out)],
                        capture_output=True, text=True, cwd=ROOT, timeout=300, env=dict(os.environ))
     assert p.returncode == 0, p.stderr
     assert out.stat().st_size < 300_000 and "seamount_chain" in p.stdout

@@ -7,9 +7,9 @@ with fixed seeds so the tests are deterministic; the measured values are printed
 import numpy as np
 import pytest
 
-from rapins_grav import processes as proc
-from rapins_grav.config import SCHEMA, _resolve
-from rapins_grav.sensors import STREAMS, realize_sensor_errors, stream
+from rapins_grav.ins import processes as proc
+from rapins_grav.mission.config import SCHEMA, _resolve
+from rapins_grav.ins.sensors import STREAMS, realize_sensor_errors, stream
 
 SIGMA = 0.3
 TAU = 100.0          # s

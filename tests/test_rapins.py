@@ -22,10 +22,10 @@ import math
 import numpy as np
 import pytest
 
-from rapins_grav import earth
-from rapins_grav.config import load_scenario
-from rapins_grav.experiments import metrics
-from rapins_grav.experiments.run import run_scenario
+from rapins_grav.ins import earth
+from rapins_grav.mission.config import load_scenario
+from rapins_grav.mission import metrics
+from rapins_grav.mission.run import run_scenario
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H, HOUR
 
 SCEN = "scenarios/{}.toml"
@@ -326,7 +326,7 @@ def test_azimuth_loop_gyrocompass_limit():
 
 def test_paper_comparison_table():
     """experiments.paper: the statistics the README table is made of, on 2 seeds (the full table uses 8)."""
-    from rapins_grav.experiments.paper import markdown_table, paper_comparison
+    from rapins_grav.studies.paper import markdown_table, paper_comparison
 
     res = paper_comparison(seeds=range(2))
     assert res["seeds"] == [0, 1] and res["duration_h"] == 48.0

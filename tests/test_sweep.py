@@ -1,4 +1,4 @@
-"""Monte Carlo sweeps (rapins_grav.experiments.sweep): seeds, reproducibility across engines and worker counts,
+"""Monte Carlo sweeps (rapins_grav.studies.sweep): seeds, reproducibility across engines and worker counts,
 resume after an interruption, failed runs, the sweep.nc / sweep.csv content, bad input, Dask.
 
 The sweeps here are 1 h of the seed paper's damped RAPINS (scenarios/paper_damped.toml, no gravity): ~0.01 s a run.
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from rapins_grav import cli
-from rapins_grav.config import load_scenario
+from rapins_grav.cli import main as cli
+from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
-from rapins_grav.experiments import sweep as sw
-from rapins_grav.experiments.run import run_scenario
+from rapins_grav.studies.sweep import execution as sw
+from rapins_grav.mission.run import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "scenarios" / "paper_damped.toml"

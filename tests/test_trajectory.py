@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.integrate import cumulative_trapezoid, quad, solve_ivp
 
-from rapins_grav.earth import A_WGS84, E2_WGS84, radii
+from rapins_grav.ins.earth import A_WGS84, E2_WGS84, radii
 from rapins_grav.errors import InputError
-from rapins_grav.trajectory import build_trajectory, meridian_arc, plan_route
+from rapins_grav.ins.trajectory import build_trajectory, meridian_arc, plan_route
 
 HOUR = 3600.0
 PAPER = dict(kind="legs", start_lat_deg=30.0, start_lon_deg=135.0, speed_m_s=20.0,

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..errors import InputError
-from .area import MAPS_DIR, area_from_dict, load_area, resolve_area_path
-from .field import synthesize_truth
-from .gravimeter import GravimeterConfig, gravimeter_config_from_dict
-from .interp import MapSampler
-from .maps import make_map, read_map
+from rapins_grav.errors import InputError
+from rapins_grav.gravity.area import MAPS_DIR, area_from_dict, load_area, resolve_area_path
+from rapins_grav.gravity.field import synthesize_truth
+from rapins_grav.gravity.gravimeter import GravimeterConfig, gravimeter_config_from_dict
+from rapins_grav.gravity.interp import MapSampler
+from rapins_grav.gravity.maps import make_map, read_map
 
 KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
         "residual_corr_km", "deflections", "gravimeter"}
@@ -124,8 +124,8 @@ def deflections_of_grid(dg: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray] |
     """
     import sys
 
-    from ..earth import radii
-    from .field import deflections_from_anomaly
+    from rapins_grav.ins.earth import radii
+    from rapins_grav.gravity.field import deflections_from_anomaly
 
     lat = dg["lat"].values
     lon = dg["lon"].values

@@ -13,7 +13,7 @@ Everything is computed on a larger *periodic* padded grid and cropped, so that
 Planar relations (z up, wavenumber k = |k|): dg = -dT/dz, so with upward continuation e^{-k z},
 T_hat = dg_hat / k; geodetic deflections (Torge, Jekeli) xi = -(1/gamma) dT/dy, eta = -(1/gamma) dT/dx, i.e.
 xi_hat = -(i k_y / gamma) T_hat, eta_hat = -(i k_x / gamma) T_hat, and the horizontal gravity components are
-g_N = -gamma xi, g_E = -gamma eta (rapins_grav.earth.gravity_vector_enu uses the same convention).
+g_N = -gamma xi, g_E = -gamma eta (rapins_grav.ins.earth.gravity_vector_enu uses the same convention).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import numpy as np
 import scipy.fft as sfft
 import xarray as xr
 
-from rapins_grav.earth import G_NEWTON, normal_gravity_ellipsoid, radii
+from rapins_grav.ins.earth import G_NEWTON, normal_gravity_ellipsoid, radii
 from rapins_grav.gravity.area import HALF_VALUE_X_MARKOV2, MAX_TRUTH_POINTS, AreaSpec, load_area
 from rapins_grav.units import ARCSEC, DEG, KM, MGAL
 

@@ -34,7 +34,7 @@ The filter (documented design, used for the noise budget, the delay and the test
     (the filtered signal is smooth at dt: rho(dt) = 1 - 1e-4), keeping the t_m with t_0 + T_drop <= t_m + D <= t_end.
     The cascade is the anti-alias filter: it attenuates the 30 s Nyquist frequency 1/60 Hz to 1.5 % (N = 2).
 
-Sign conventions: f_z is positive up (at rest it reads +gamma + dg). The Eotvos correction E (rapins_grav.earth.eotvos)
+Sign conventions: f_z is positive up (at rest it reads +gamma + dg). The Eotvos correction E (rapins_grav.ins.earth.eotvos)
 is what must be added to a moving reading (an eastbound vehicle reads less). Error = computed - true.
 """
 
@@ -46,7 +46,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy import signal, special
 
-from rapins_grav.earth import eotvos, normal_gravity
+from rapins_grav.ins.earth import eotvos, normal_gravity
 from rapins_grav.errors import InputError
 from rapins_grav.units import HOUR, MGAL, PPM
 

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 import xarray as xr
 
-from rapins_grav.earth import radii
+from rapins_grav.ins.earth import radii
 from rapins_grav.errors import InputError
 
 _TOL = 1e-9  # fraction of a cell by which a query may fall outside the edge and still count as on it

@@ -35,7 +35,7 @@ import numpy as np
 import xarray as xr
 from scipy import ndimage
 
-from rapins_grav.earth import radii
+from rapins_grav.ins.earth import radii
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.grids import atomic_write_netcdf, read_grid

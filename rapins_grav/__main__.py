@@ -1,0 +1,7 @@
+"""`python -m rapins_grav ...` is the `rapins-grav` command."""
+
+import sys
+
+from rapins_grav.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,108 @@
+"""Command line: `rapins-grav run | map | bench`. Bad input: one line on stderr and exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def _print_summary(summary: dict, out_dir) -> None:
+    ins = summary["ins"]
+    pe = ins["position_error_m"]
+    rows = [("scenario", summary["scenario"]), ("seed", summary["seed"]), ("duration", f"{summary['duration_h']:g} h"),
+            ("INS position error rms / max / final", f"{pe['rms']:.0f} / {pe['max']:.0f} / {pe['final']:.0f} m"),
+            ("INS drift rate (LS slope)", f"{ins['drift_rate_nmi_per_h']:.2f} nmi/h"),
+            ("max pitch / roll error", f"{ins['pitch_error_arcsec_max']:.1f} / {ins['roll_error_arcsec_max']:.1f} arcsec"),
+            ("max azimuth error", f"{ins['azimuth_error_arcmin_max']:.1f} arcmin")]
+    if "gravity" in summary:
+        g = summary["gravity"]
+        rows.append(("gravimeter - truth mean / std", f"{g['meas_minus_true_mgal']['mean']:.2f} / "
+                                                      f"{g['meas_minus_true_mgal']['std']:.2f} mGal"))
+    estimators = [k for k, v in summary.items() if isinstance(v, dict) and "position_error_m" in v and k != "ins"]
+    for block in estimators:  # fused, online, then any baseline estimator
+        if block in summary:
+            b = summary[block]
+            rows.append((f"{block} position error rms / max / final",
+                         f"{b['position_error_m']['rms']:.0f} / {b['position_error_m']['max']:.0f} / "
+                         f"{b['position_error_m']['final']:.0f} m"))
+            rows.append((f"{block} PCRB rms, NEES mean", f"{b.get('pcrb_m_rms', float('nan')):.0f} m, "
+                                                         f"{b.get('nees_mean', float('nan')):.2f}"))
+    rows.append(("run time", f"{summary['timing_s'].get('total_run', float('nan')):.2f} s"))
+    rows.append(("outputs", str(out_dir)))
+    w = max(len(r[0]) for r in rows)
+    for k, v in rows:
+        print(f"  {k:<{w}}  {v}")
+
+
+def cmd_run(args) -> int:
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.outputs import write_outputs
+    from rapins_grav.mission.run import run_scenario
+
+    cfg = load_scenario(args.scenario, args.set)
+    t0 = time.perf_counter()
+    result = run_scenario(cfg, seed=args.seed, progress=not args.quiet)
+    out = args.out or f"out/{cfg['name']}"
+    write_outputs(result, out, figures=cfg["output"]["figures"])
+    result.summary["timing_s"]["run_and_outputs"] = round(time.perf_counter() - t0, 3)
+    from rapins_grav.mission.outputs import write_json
+    from pathlib import Path
+    write_json(result.summary, Path(out) / "summary.json")
+    _print_summary(result.summary, out)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from rapins_grav.studies.benchmark import main as bench_main
+
+    return bench_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rapins-grav", description="Gravity-aided passive navigation with a rate "
+                                "azimuth platform INS (RAPINS), a platform gravimeter and a GTSAM smoother.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario and write result.nc, summary.json and figures")
+    r.add_argument("scenario", help="scenario TOML file")
+    r.add_argument("--out", help="output folder (default out/<scenario name>)")
+    r.add_argument("--seed", type=int, help="run seed (default: simulation.seed of the scenario)")
+    r.add_argument("--set", action="append", default=[], metavar="dotted.key=value",
+                   help="override a scenario value (TOML syntax), may repeat")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+    from rapins_grav.cli.map import add_map_commands
+
+    add_map_commands(sub)
+    b = sub.add_parser("bench", help="time the hot paths (navigator, map look-ups, smoothers) and print figures")
+    b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.set_defaults(func=cmd_bench)
+    try:
+        from rapins_grav.studies.sweep.execution import add_sweep_command
+        add_sweep_command(sub)
+    except ImportError:
+        pass
+    return p
+
+
+def main(argv=None) -> int:
+    from rapins_grav.errors import InputError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as err:
+        print(f"rapins-grav: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rapins-grav: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into e.g. `head`: not an error
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

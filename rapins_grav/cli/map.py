@@ -1,0 +1,313 @@
+"""The `map` command of the rapins-grav CLI: make, info, show, sample.
+
+The main CLI calls `add_map_commands(sub)` with `sub = parser.add_subparsers(dest="command")` and dispatches with
+`args.func(args)`; handlers return an exit status and raise InputError for bad input.
+
+    rapins-grav map make SPEC.toml --resolution-arcmin R --out MAP.nc [--truth-out TRUTH.nc]
+                         [--map-error-mgal S] [--map-error-corr-km L] [--seed N]
+    rapins-grav map info MAP.nc
+    rapins-grav map show MAP.nc [--track result.nc] --out MAP.png
+    rapins-grav map sample MAP.nc --points PTS.csv          (CSV lat,lon in degrees -> CSV on stdout)
+
+SPEC is an area TOML path or a preset name (maps/NAME.toml). Its optional [map] table gives defaults:
+resolution_arcmin, map_error_mgal, map_error_corr_km, seed (the command-line options win).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from rapins_grav.atomic import atomic_write
+from rapins_grav.errors import InputError
+
+_MAP_KEYS = {"resolution_arcmin", "map_error_mgal", "map_error_corr_km", "seed"}
+
+
+def add_map_commands(subparsers) -> argparse.ArgumentParser:
+    """Register `map` and its sub-commands on `subparsers` (from `parser.add_subparsers(dest="command")`)."""
+    p = subparsers.add_parser("map", help="gravity anomaly map products: make, info, show, sample",
+                              description="Make, inspect, plot and sample gravity anomaly map products.")
+    msub = p.add_subparsers(dest="map_command", metavar="{make,info,show,sample}")
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+    mk = msub.add_parser("make", help="synthesize the truth of an area and make a map product from it")
+    mk.add_argument("spec", metavar="SPEC", help="area TOML file or preset name (maps/NAME.toml)")
+    mk.add_argument("--resolution-arcmin", type=float, default=None,
+                    help="node spacing of the map, arcmin (0.1..10); default: the spec's [map] table")
+    mk.add_argument("--out", required=True, help="output map NetCDF")
+    mk.add_argument("--truth-out", default=None, help="also write the truth field (dg, xi, eta) here")
+    mk.add_argument("--map-error-mgal", type=float, default=None, help="map error sigma, mGal (default 0)")
+    mk.add_argument("--map-error-corr-km", type=float, default=None, help="map error correlation length, km "
+                    "(default 10)")
+    mk.add_argument("--seed", type=int, default=None, help="map error seed (default 0)")
+    mk.set_defaults(func=cmd_make)
+
+    inf = msub.add_parser("info", help="print size, extent, spacing, statistics and attributes of a grid")
+    inf.add_argument("map", metavar="MAP.nc")
+    inf.add_argument("--variable", default=None, help="grid variable if the file holds several")
+    inf.add_argument("--grid-units", default=None, help="units to assume if the variable has none (e.g. mGal)")
+    inf.set_defaults(func=cmd_info)
+
+    sh = msub.add_parser("show", help="plot the anomaly (and a track) to a PNG")
+    sh.add_argument("map", metavar="MAP.nc")
+    sh.add_argument("--track", default=None, help="result.nc with lat_true/lon_true (lat_ins/lon_ins, "
+                    "lat_fused/lon_fused if present)")
+    sh.add_argument("--out", required=True, help="output PNG")
+    sh.add_argument("--variable", default=None)
+    sh.add_argument("--grid-units", default=None)
+    sh.set_defaults(func=cmd_show)
+
+    sa = msub.add_parser("sample", help="interpolate the map (value and gradient) at points from a CSV")
+    sa.add_argument("map", metavar="MAP.nc")
+    sa.add_argument("--points", required=True, help="CSV with columns lat, lon in degrees")
+    sa.add_argument("--outside", choices=("raise", "flag"), default="raise",
+                    help="points outside the map: error (default) or NaN")
+    sa.add_argument("--variable", default=None)
+    sa.add_argument("--grid-units", default=None)
+    sa.set_defaults(func=cmd_sample)
+    return p
+
+
+# --- make ---------------------------------------------------------------------------------------------------------
+
+def _load_spec(spec: str):
+    """(AreaSpec, [map] table) from a preset name or TOML path. The [map] table is taken out before the area is
+    validated, so area files may carry map defaults."""
+    from rapins_grav.gravity import area as area_mod
+
+    path = area_mod.resolve_area_path(spec)
+    if not path.is_file():
+        return area_mod.load_area(spec), {}   # load_area raises the InputError listing the presets
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"is not valid TOML ({exc}).", file=str(path)) from None
+    map_table = data.pop("map", {})
+    if not isinstance(map_table, dict):
+        raise InputError("expected a table.", file=str(path), key="map")
+    for k, v in map_table.items():
+        if k not in _MAP_KEYS:
+            raise InputError(f"is not a known key (allowed: {', '.join(sorted(_MAP_KEYS))}).", file=str(path),
+                             key=f"map.{k}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or (k == "seed" and not isinstance(v, int)):
+            raise InputError(f"expected {'an integer' if k == 'seed' else 'a number'}, got {v!r}.",
+                             file=str(path), key=f"map.{k}")
+    area = area_mod.area_from_dict(data, source=str(path), default_name=path.stem)
+    return area, map_table
+
+
+def cmd_make(args) -> int:
+    from rapins_grav.gravity.field import synthesize_truth
+    from rapins_grav.gravity.maps import make_map, write_map
+
+    area, mt = _load_spec(args.spec)
+    res = args.resolution_arcmin if args.resolution_arcmin is not None else mt.get("resolution_arcmin")
+    if res is None:
+        raise InputError("no map resolution: pass --resolution-arcmin or set [map] resolution_arcmin",
+                         file=area.source, key="map.resolution_arcmin")
+    err = args.map_error_mgal if args.map_error_mgal is not None else float(mt.get("map_error_mgal", 0.0))
+    corr = args.map_error_corr_km if args.map_error_corr_km is not None else float(mt.get("map_error_corr_km", 10.0))
+    seed = args.seed if args.seed is not None else int(mt.get("seed", 0))
+    truth = synthesize_truth(area)
+    m = make_map(truth, resolution_arcmin=float(res), map_error_mgal=float(err), map_error_corr_km=float(corr),
+                 seed=int(seed))
+    if args.truth_out:
+        write_map(truth, args.truth_out)
+    write_map(m, args.out)
+    print(f"wrote {args.out}: {m.sizes['lat']} x {m.sizes['lon']} nodes at {float(res):g}', "
+          f"lat {float(m.lat[0]):.4f}..{float(m.lat[-1]):.4f}, lon {float(m.lon[0]):.4f}..{float(m.lon[-1]):.4f} deg, "
+          f"map error {err:g} mGal / {corr:g} km, interp error {m.attrs['interp_error_mgal']:.3f} mGal")
+    if args.truth_out:
+        print(f"wrote {args.truth_out}: truth {truth.sizes['lat']} x {truth.sizes['lon']} nodes")
+    return 0
+
+
+# --- info ---------------------------------------------------------------------------------------------------------
+
+def _read(args):
+    from rapins_grav.gravity.maps import read_map
+
+    return read_map(args.map, variable=args.variable, units=args.grid_units)
+
+
+def cmd_info(args) -> int:
+    from rapins_grav.ins.earth import radii
+
+    ds = _read(args)
+    dg = ds["dg"]
+    lat = dg["lat"].values
+    lon = dg["lon"].values
+    dlat = (lat[-1] - lat[0]) / (lat.size - 1)
+    dlon = (lon[-1] - lon[0]) / (lon.size - 1)
+    lat0 = math.radians(0.5 * (lat[0] + lat[-1]))
+    r_m, r_n = radii(lat0)
+    v = dg.values
+    fin = np.isfinite(v)
+    out = [f"file        {args.map}",
+           f"variable    {ds.attrs.get('source_variable', 'dg')} (mGal)",
+           f"size        {lat.size} lat x {lon.size} lon nodes ({ds.attrs.get('registration', 'gridline')} "
+           f"registration)",
+           f"extent      lat {lat[0]:.6f} .. {lat[-1]:.6f} deg, lon {lon[0]:.6f} .. {lon[-1]:.6f} deg",
+           f"spacing     {dlat * 60:.6g}' lat x {dlon * 60:.6g}' lon = {math.radians(dlat) * r_m / 1e3:.4g} km x "
+           f"{math.radians(dlon) * r_n * math.cos(lat0) / 1e3:.4g} km at {math.degrees(lat0):.3f} deg"]
+    if fin.any():
+        w = v[fin]
+        out.append(f"statistics  min {w.min():.3f}, max {w.max():.3f}, mean {w.mean():.3f}, std {w.std():.3f} mGal; "
+                   f"{int((~fin).sum())} NaN of {v.size}")
+    else:
+        out.append(f"statistics  all {v.size} values are NaN")
+    skip = {"source_file", "source_variable", "registration", "units", "long_name", "standard_name"}
+    for k, val in ds.attrs.items():
+        if k not in skip:
+            out.append(f"attr        {k} = {val}")
+    print("\n".join(out))
+    return 0
+
+
+# --- show ---------------------------------------------------------------------------------------------------------
+
+def _track_deg(ds, name: str):
+    v = ds[name]
+    a = np.asarray(v.values, dtype=float)
+    u = str(v.attrs.get("units", "")).lower()
+    if u.startswith("rad"):
+        return np.degrees(a)
+    if u.startswith("deg") or u == "":
+        return a
+    raise InputError(f"variable '{name}' has units '{v.attrs.get('units')}', expected degrees or radians")
+
+
+def _nice_km(x: float) -> float:
+    e = 10 ** math.floor(math.log10(x))
+    for m in (5, 2, 1):
+        if m * e <= x:
+            return m * e
+    return e
+
+
+def cmd_show(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import xarray as xr
+
+    from rapins_grav.ins.earth import radii
+
+    ds = _read(args)
+    dg = ds["dg"]
+    lat = dg["lat"].values
+    lon = dg["lon"].values
+    lat0 = 0.5 * (lat[0] + lat[-1])
+    tracks = []
+    if args.track:
+        tp = Path(args.track)
+        if not tp.is_file():
+            raise InputError("track file not found, expected a result NetCDF", file=args.track)
+        try:
+            with xr.open_dataset(tp, decode_times=False) as r:
+                r = r.load()
+        except Exception as exc:  # noqa: BLE001
+            raise InputError(f"cannot be read as NetCDF ({type(exc).__name__})", file=args.track) from exc
+        if "lat_true" not in r or "lon_true" not in r:
+            raise InputError("has no variables lat_true/lon_true", file=args.track)
+        for tag, label, style in (("true", "true", dict(color="k", lw=1.6)),
+                                  ("ins", "INS", dict(color="tab:red", lw=1.0, ls="--")),
+                                  ("fused", "fused", dict(color="tab:cyan", lw=1.2))):
+            if f"lat_{tag}" in r and f"lon_{tag}" in r:
+                try:
+                    la, lo = _track_deg(r, f"lat_{tag}"), _track_deg(r, f"lon_{tag}")
+                except InputError as exc:
+                    raise InputError(str(exc), file=args.track) from None
+                lo = lon[0] + np.mod(lo - lon[0] + 180.0, 360.0) - 180.0  # into the map's longitude range
+                tracks.append((la, lo, label, style))
+
+    fig, ax = plt.subplots(figsize=(7.5, 6.0), dpi=120)
+    v = dg.values
+    lim = np.nanpercentile(np.abs(v), 99.5) if np.isfinite(v).any() else 1.0
+    dlat = (lat[-1] - lat[0]) / (lat.size - 1)
+    dlon = (lon[-1] - lon[0]) / (lon.size - 1)
+    im = ax.imshow(v, origin="lower", cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="nearest",
+                   extent=(lon[0] - dlon / 2, lon[-1] + dlon / 2, lat[0] - dlat / 2, lat[-1] + dlat / 2))
+    ax.set_aspect(1.0 / math.cos(math.radians(lat0)))
+    fig.colorbar(im, ax=ax, shrink=0.85, label="gravity anomaly [mGal]")
+    for la, lo, label, style in tracks:
+        ax.plot(lo, la, label=label, **style)
+    if tracks:
+        ax.legend(loc="upper right", fontsize=8)
+    # km scale bar, bottom left, at the map's centre latitude
+    r_m, r_n = radii(math.radians(lat0))
+    km_per_deg_lon = math.radians(1.0) * r_n * math.cos(math.radians(lat0)) / 1e3
+    width_km = (lon[-1] - lon[0]) * km_per_deg_lon
+    bar_km = _nice_km(width_km / 5.0)
+    x0 = lon[0] + 0.05 * (lon[-1] - lon[0])
+    y0 = lat[0] + 0.06 * (lat[-1] - lat[0])
+    ax.plot([x0, x0 + bar_km / km_per_deg_lon], [y0, y0], color="k", lw=3, solid_capstyle="butt")
+    ax.text(x0 + 0.5 * bar_km / km_per_deg_lon, y0 + 0.015 * (lat[-1] - lat[0]), f"{bar_km:g} km",
+            ha="center", va="bottom", fontsize=9,
+            bbox=dict(facecolor="white", alpha=0.7, edgecolor="none", pad=1))
+    ax.set_xlabel("longitude [deg]")
+    ax.set_ylabel("latitude [deg]")
+    res = ds.attrs.get("resolution_arcmin")
+    ax.set_title(f"{Path(args.map).name}" + (f"  ({float(res):g}' map)" if res is not None else ""))
+    fig.tight_layout()
+    out = Path(args.out)
+    try:
+        atomic_write(out, lambda tmp: fig.savefig(tmp, format="png"))
+    finally:
+        plt.close(fig)
+    print(f"wrote {out}")
+    return 0
+
+
+# --- sample -------------------------------------------------------------------------------------------------------
+
+def _read_points(path: str):
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("points file not found, expected a CSV with columns lat, lon (degrees)", file=path)
+    with open(p, newline="") as fh:
+        rows = list(csv.reader(line for line in fh if line.strip() and not line.lstrip().startswith("#")))
+    if not rows:
+        raise InputError("is empty, expected a CSV header with columns lat, lon (degrees)", file=path)
+    header = [h.strip().lower() for h in rows[0]]
+    names = {"lat": ("lat", "lat_deg", "latitude"), "lon": ("lon", "lon_deg", "longitude", "long")}
+    idx = {}
+    for key, aliases in names.items():
+        hit = [i for i, h in enumerate(header) if h in aliases]
+        if not hit:
+            raise InputError(f"has no '{key}' column in its header {rows[0]}", file=path, key=key)
+        idx[key] = hit[0]
+    lat, lon = [], []
+    for n, row in enumerate(rows[1:], start=2):
+        try:
+            lat.append(float(row[idx["lat"]]))
+            lon.append(float(row[idx["lon"]]))
+        except (ValueError, IndexError):
+            raise InputError(f"line {n} has no numeric lat, lon: {row}", file=path) from None
+    return np.asarray(lat), np.asarray(lon)
+
+
+def cmd_sample(args) -> int:
+    from rapins_grav.gravity.interp import MapSampler
+
+    ds = _read(args)
+    lat, lon = _read_points(args.points)
+    s = MapSampler.from_dataarray(ds["dg"], name=args.map)
+    res = s.sample(np.radians(lat), np.radians(lon), outside=args.outside)
+    val, dn, de = res[:3]
+    buf = io.StringIO()
+    table = np.column_stack([lat, lon, val, dn * 1e3, de * 1e3])
+    np.savetxt(buf, table, delimiter=",", fmt=["%.8f", "%.8f", "%.6f", "%.6f", "%.6f"],
+               header="lat,lon,dg_mgal,ddg_dnorth_mgal_per_km,ddg_deast_mgal_per_km", comments="")
+    sys.stdout.write(buf.getvalue())
+    return 0

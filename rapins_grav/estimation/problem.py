@@ -1,0 +1,310 @@
+"""The generic fusion problem: a linear error-state model plus scalar gravity-map measurements.
+
+The state x_k is the RAPINS error state at fusion epoch k (error = INS computed - true). It evolves linearly,
+
+    x_{k+1} = Phi_k x_k + w_k,   w_k ~ N(0, Q_k),   x_0 ~ N(prior_mean, prior_cov).
+
+Two entries of x are the horizontal position errors in metres: north ``x[i_north]`` and east ``x[i_east]``. A
+gravimeter gives scalar measurements z_j (mGal), each attached to a fusion epoch k_j:
+
+    z_j = map(lat_ins_j - x[i_north]/R_M(lat_ins_j),  lon_ins_j - x[i_east]/(R_N(lat_ins_j) cos lat_ins_j))
+          + c_j . x_{k_j} + v_j,        v_j ~ N(0, sigma_j^2)
+
+The true position is the INS position minus the error. ``c_j`` (mGal per state unit) is the linear part (Eotvos
+error from the east-velocity error, normal-gravity error from the north-position error, gravimeter bias).
+``map_sample(lat, lon) -> (value_mgal, d_dnorth_mgal_per_m, d_deast_mgal_per_m)`` is a vectorized sampler of the
+gravity anomaly map (radians in); it raises InputError outside the map.
+
+This module holds only the data and its validation, plus two helpers that every solver shares: the measurement
+function with its exact Jacobian, and a map sampler that survives points outside the map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from rapins_grav.ins.earth import radii
+from rapins_grav.errors import InputError
+
+ROBUST_KERNELS = ("none", "huber", "cauchy")
+
+
+@dataclass(frozen=True)
+class FusionProblem:
+    """Everything the smoothers, the PCRB and the basin search need. Units: s, m, mGal, rad; state units as the
+    error model defines them (``x[i_north]``, ``x[i_east]`` in m). Arrays are coerced to float64 (``meas_epoch`` to
+    int) and validated on construction; a bad field raises InputError naming the field."""
+
+    epoch_time_s: np.ndarray        # (K,) s since mission start, strictly increasing
+    transition: np.ndarray          # (K-1, n, n) Phi_k, epoch k -> k+1
+    process_cov: np.ndarray         # (K-1, n, n) Q_k, symmetric PSD (may be singular)
+    prior_mean: np.ndarray          # (n,)
+    prior_cov: np.ndarray           # (n, n) symmetric PSD
+    meas_epoch: np.ndarray          # (M,) int, epoch index of each gravity measurement, nondecreasing
+    meas_time_s: np.ndarray         # (M,) s
+    meas_value_mgal: np.ndarray     # (M,) measured gravity anomaly, mGal
+    meas_lat_ins_rad: np.ndarray    # (M,) INS latitude at measurement time, rad
+    meas_lon_ins_rad: np.ndarray    # (M,) INS longitude at measurement time, rad
+    meas_linear: np.ndarray         # (M, n) c_j, mGal per state unit
+    meas_sigma_mgal: np.ndarray     # (M,) > 0
+    i_north: int
+    i_east: int
+    map_sample: Callable
+    robust: str = "huber"           # "none" | "huber" | "cauchy"
+    robust_k: float = 1.345         # kernel parameter, in units of whitened residual
+    state_names: tuple = ()
+
+    def __post_init__(self):
+        f = lambda name, dtype=float: object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
+        for name in ("epoch_time_s", "transition", "process_cov", "prior_mean", "prior_cov", "meas_time_s",
+                     "meas_value_mgal", "meas_lat_ins_rad", "meas_lon_ins_rad", "meas_linear", "meas_sigma_mgal"):
+            try:
+                f(name)
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"FusionProblem field must be a numeric array ({exc}).", key=name) from None
+        try:
+            epochs = np.asarray(self.meas_epoch)
+            if epochs.size and not np.all(np.equal(np.mod(epochs, 1), 0)):
+                raise ValueError("not integers")
+            f("meas_epoch", np.int64)
+        except (TypeError, ValueError):
+            raise InputError("FusionProblem field must be an array of integer epoch indices.",
+                             key="meas_epoch") from None
+        object.__setattr__(self, "state_names", tuple(self.state_names))
+        validate(self)
+
+    @property
+    def n_states(self) -> int:
+        return int(self.prior_mean.shape[0])
+
+    @property
+    def n_epochs(self) -> int:
+        return int(self.epoch_time_s.shape[0])
+
+    @property
+    def n_meas(self) -> int:
+        return int(self.meas_value_mgal.shape[0])
+
+
+@dataclass(frozen=True)
+class FusionSolution:
+    """A smoother's answer. ``mean`` is the estimated error state (INS - true), so the corrected position is the
+    INS position minus ``mean[:, i_north]``/``mean[:, i_east]`` (converted to angles). ``pos_cov`` in m^2."""
+
+    epoch_time_s: np.ndarray        # (K,)
+    mean: np.ndarray                # (K, n) estimated error state
+    pos_cov: np.ndarray             # (K, 2, 2) marginal covariance of (x[i_north], x[i_east]), m^2
+    var: np.ndarray                 # (K, n) marginal variances of all states
+    iterations: int
+    converged: bool
+    message: str                    # "" or what went wrong, with the epoch
+    timing_s: float
+    update_time_s: np.ndarray | None = None   # fixed-lag only: (K,) wall time of each smoother update, s
+
+
+def _fail(key: str, what: str):
+    raise InputError(f"FusionProblem field {what}.", key=key)
+
+
+def validate(p: FusionProblem) -> None:
+    """Check shapes, finiteness and ranges; raise InputError with one sentence naming the field."""
+    if p.epoch_time_s.ndim != 1 or p.epoch_time_s.shape[0] < 1:
+        _fail("epoch_time_s", "must be a 1-D array with at least one epoch")
+    k_ep = p.epoch_time_s.shape[0]
+    if p.prior_mean.ndim != 1 or p.prior_mean.shape[0] < 1:
+        _fail("prior_mean", "must be a 1-D array of the n states")
+    n = p.prior_mean.shape[0]
+    if p.prior_cov.shape != (n, n):
+        _fail("prior_cov", f"must have shape ({n}, {n}) to match prior_mean, got {p.prior_cov.shape}")
+    if p.transition.shape != (k_ep - 1, n, n):
+        _fail("transition", f"must have shape ({k_ep - 1}, {n}, {n}) for {k_ep} epochs, got {p.transition.shape}")
+    if p.process_cov.shape != (k_ep - 1, n, n):
+        _fail("process_cov", f"must have shape ({k_ep - 1}, {n}, {n}) for {k_ep} epochs, got {p.process_cov.shape}")
+    m = p.meas_value_mgal.shape[0] if p.meas_value_mgal.ndim == 1 else -1
+    if m < 0:
+        _fail("meas_value_mgal", "must be a 1-D array")
+    for name in ("meas_epoch", "meas_time_s", "meas_lat_ins_rad", "meas_lon_ins_rad", "meas_sigma_mgal"):
+        if getattr(p, name).shape != (m,):
+            _fail(name, f"must have shape ({m},) like meas_value_mgal, got {getattr(p, name).shape}")
+    if p.meas_linear.shape != (m, n):
+        _fail("meas_linear", f"must have shape ({m}, {n}), got {p.meas_linear.shape}")
+    for name in ("epoch_time_s", "transition", "process_cov", "prior_mean", "prior_cov", "meas_time_s",
+                 "meas_value_mgal", "meas_lat_ins_rad", "meas_lon_ins_rad", "meas_linear", "meas_sigma_mgal"):
+        arr = getattr(p, name)
+        if not np.all(np.isfinite(arr)):
+            bad = np.argwhere(~np.isfinite(arr))[0]
+            _fail(name, f"must be finite, found {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
+    if k_ep > 1 and np.any(np.diff(p.epoch_time_s) <= 0):
+        _fail("epoch_time_s", "must be strictly increasing")
+    if m:
+        if np.any(p.meas_sigma_mgal <= 0):
+            j = int(np.argmax(p.meas_sigma_mgal <= 0))
+            _fail("meas_sigma_mgal", f"must be > 0 mGal, found {p.meas_sigma_mgal[j]} at measurement {j} "
+                  f"(t = {p.meas_time_s[j]:.1f} s)")
+        if p.meas_epoch.min() < 0 or p.meas_epoch.max() >= k_ep:
+            _fail("meas_epoch", f"must index the {k_ep} epochs (0..{k_ep - 1})")
+        if np.any(np.diff(p.meas_epoch) < 0):
+            _fail("meas_epoch", "must be nondecreasing (measurements in time order)")
+        if np.any(np.abs(p.meas_lat_ins_rad) >= np.pi / 2):
+            _fail("meas_lat_ins_rad", "must be a latitude in radians strictly between -pi/2 and pi/2")
+    if not (isinstance(p.i_north, (int, np.integer)) and 0 <= p.i_north < n):
+        _fail("i_north", f"must be a state index in 0..{n - 1}")
+    if not (isinstance(p.i_east, (int, np.integer)) and 0 <= p.i_east < n) or p.i_east == p.i_north:
+        _fail("i_east", f"must be a state index in 0..{n - 1} different from i_north")
+    if not callable(p.map_sample):
+        _fail("map_sample", "must be a callable (lat_rad, lon_rad) -> (value, d_dnorth, d_deast)")
+    if p.robust not in ROBUST_KERNELS:
+        _fail("robust", f"must be one of {ROBUST_KERNELS}, got {p.robust!r}")
+    if not (np.isfinite(p.robust_k) and p.robust_k > 0):
+        _fail("robust_k", f"must be a positive number of whitened-residual units, got {p.robust_k}")
+    if p.state_names and len(p.state_names) != n:
+        _fail("state_names", f"must name all {n} states or be empty")
+    _check_sym_psd(p.prior_cov[None], "prior_cov")
+    if k_ep > 1:
+        _check_sym_psd(p.process_cov, "process_cov")
+
+
+def _check_sym_psd(a: np.ndarray, key: str) -> None:
+    scale = np.maximum(np.abs(a).max(axis=(1, 2)), 1e-300)
+    asym = np.abs(a - np.swapaxes(a, 1, 2)).max(axis=(1, 2)) / scale
+    if np.any(asym > 1e-8):
+        _fail(key, f"must be symmetric (relative asymmetry {asym.max():.1e} at index {int(np.argmax(asym))})")
+    # PSD in the scaled sense (correlation-like), so that states with very different units do not mask each other.
+    d = np.sqrt(np.maximum(np.einsum("kii->ki", a), 1e-300))
+    lam = np.linalg.eigvalsh(a / (d[:, :, None] * d[:, None, :]))[:, 0]
+    if np.any(lam < -1e-8):
+        _fail(key, f"must be positive semidefinite (eigenvalue {lam.min():.2e} of the correlation matrix at "
+              f"index {int(np.argmin(lam))})")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Helpers shared by the solvers.
+
+
+def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
+    """Sample the map at many points; points outside the map do not abort the call.
+
+    One vectorized call when every point is inside. If the sampler raises InputError, the batch is split in
+    halves recursively (O(B log M) calls for B outside points). Non-finite returned values count as outside too.
+    Returns (value, d_dnorth, d_deast, inside) with NaN where not inside.
+    """
+    lat = np.asarray(lat, dtype=float)
+    lon = np.asarray(lon, dtype=float)
+    shape = lat.shape
+    lat = lat.ravel()
+    lon = lon.ravel()
+    out = np.full((3, lat.size), np.nan)
+
+    def rec(lo: int, hi: int):
+        if hi <= lo:
+            return
+        try:
+            v, dn, de = map_sample(lat[lo:hi], lon[lo:hi])
+        except InputError:
+            if hi - lo == 1:
+                return
+            mid = (lo + hi) // 2
+            rec(lo, mid)
+            rec(mid, hi)
+            return
+        out[0, lo:hi] = np.broadcast_to(np.asarray(v, dtype=float).ravel(), (hi - lo,))
+        out[1, lo:hi] = np.broadcast_to(np.asarray(dn, dtype=float).ravel(), (hi - lo,))
+        out[2, lo:hi] = np.broadcast_to(np.asarray(de, dtype=float).ravel(), (hi - lo,))
+
+    rec(0, lat.size)
+    inside = np.all(np.isfinite(out), axis=0)
+    out[:, ~inside] = np.nan
+    return out[0].reshape(shape), out[1].reshape(shape), out[2].reshape(shape), inside.reshape(shape)
+
+
+def true_position(lat_ins, lon_ins, err_north_m, err_east_m):
+    """Position implied by the INS position and a horizontal error (error = INS - true), rad."""
+    r_m, r_n = radii(lat_ins)
+    return lat_ins - err_north_m / r_m, lon_ins - err_east_m / (r_n * np.cos(lat_ins))
+
+
+def jacobian_scales(lat_ins, lat_pt):
+    """Exact chain-rule factors d(north distance at the sample point)/d(x_north) and the same for east.
+
+    The map returns derivatives per metre *at the sample point*; the measurement moves the point by x/R(lat_ins), so
+    dh/dx_north = -d_dnorth * R_M(lat_pt)/R_M(lat_ins) and dh/dx_east = -d_deast * R_N(lat_pt) cos(lat_pt) /
+    (R_N(lat_ins) cos(lat_ins)). Both ratios are 1 to within ~1e-3 for offsets of ~10 km; keeping them makes the
+    model exactly linear when the map is linear in (lat, lon).
+    """
+    rm_i, rn_i = radii(lat_ins)
+    rm_p, rn_p = radii(lat_pt)
+    return rm_p / rm_i, (rn_p * np.cos(lat_pt)) / (rn_i * np.cos(lat_ins))
+
+
+def robust_weight(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
+    """IRLS weight w(r) = rho'(r)/r of the robust kernel on whitened residuals (the same weights GTSAM uses)."""
+    a = np.abs(r_white)
+    if kernel == "none":
+        return np.ones_like(a)
+    if kernel == "huber":
+        return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
+    if kernel == "cauchy":
+        return 1.0 / (1.0 + (a / k) ** 2)
+    raise InputError(f"robust kernel must be one of {ROBUST_KERNELS}, got {kernel!r}.", key="robust")
+
+
+def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
+    """rho(r) of the kernel (0.5 r^2 for least squares)."""
+    a = np.abs(r_white)
+    if kernel == "none":
+        return 0.5 * a**2
+    if kernel == "huber":
+        return np.where(a <= k, 0.5 * a**2, k * a - 0.5 * k**2)
+    if kernel == "cauchy":
+        return 0.5 * k**2 * np.log1p((a / k) ** 2)
+    raise InputError(f"robust kernel must be one of {ROBUST_KERNELS}, got {kernel!r}.", key="robust")
+
+
+def predict_measurements(p: FusionProblem, x_meas: np.ndarray):
+    """h_j(x) and its Jacobian rows for states x_meas (M, n) at the measurements' epochs. One vectorized map call.
+
+    Returns (h (M,), H (M, n), inside (M,) bool). Outside the map h and the map part of H are NaN/0.
+    """
+    lat_pt, lon_pt = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
+    v, dn, de, inside = sample_map_safe(p.map_sample, lat_pt, lon_pt)
+    sn, se = jacobian_scales(p.meas_lat_ins_rad, lat_pt)
+    h = v + np.einsum("mi,mi->m", p.meas_linear, x_meas)
+    jac = p.meas_linear.copy()
+    jac[:, p.i_north] -= np.where(inside, dn * sn, 0.0)
+    jac[:, p.i_east] -= np.where(inside, de * se, 0.0)
+    return h, jac, inside
+
+
+def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:
+    """Noise-free propagation x_{k+1} = Phi_k x_k of an initial error state, (K, n)."""
+    out = np.empty((p.n_epochs, p.n_states))
+    out[0] = x0
+    for k in range(p.n_epochs - 1):
+        out[k + 1] = p.transition[k] @ out[k]
+    return out
+
+
+def state_scale(p: FusionProblem) -> np.ndarray:
+    """Per-state scale s (prior standard deviation, floored) used to normalize the unknowns inside the solvers, so
+    that states in rad, m, m/s and mGal have comparable magnitudes in the sparse factorization."""
+    d = np.sqrt(np.clip(np.diag(p.prior_cov), 0.0, None))
+    pos = d[d > 0]
+    floor = 1e-9 * (pos.max() if pos.size else 1.0)
+    return np.where(d > floor, d, max(floor, 1e-300) if pos.size else 1.0)
+
+
+# Smallest eigenvalue kept when whitening a (normalized) covariance, relative to the prior variance 1 of each
+# normalized state: a singular Q_k (an exactly constant state) becomes a process noise of 1e-10 prior variances per
+# epoch, negligible over 1e4 epochs and conditioning the information matrix no worse than ~1e10.
+COV_FLOOR = 1e-10
+
+
+def whitening(cov: np.ndarray) -> np.ndarray:
+    """W with W^T W = cov^{-1} (eigenvalues floored at COV_FLOOR * max(1, lambda_max)); cov (..., n, n)."""
+    lam, vec = np.linalg.eigh(cov)
+    floor = COV_FLOOR * np.maximum(1.0, lam[..., -1:])
+    lam = np.maximum(lam, floor)
+    return np.swapaxes(vec, -1, -2) / np.sqrt(lam)[..., :, None]

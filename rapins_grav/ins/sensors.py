@@ -1,0 +1,116 @@
+"""Sensor error realizations: two integrating gyros (x, y) and the rate gyro (z), three accelerometers, the relative
+log and the depth gauge. All arrays are sampled at the navigator step; SI units.
+
+Platform frame (seed paper, Fig. 1): x starboard, y forward (the platform azimuth K equals the hull heading, since a
+two-gimbal platform has no azimuth gimbal), z up. The log measures the velocity relative to the water along the hull
+axes x, y, so the sea current is its error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rapins_grav.ins import processes as proc
+from rapins_grav.errors import InputError
+from rapins_grav.units import DEG_PER_H, HOUR, KM, MICRO_G, PPM
+
+# Fixed stream numbers: adding a stream never changes the others (SeedSequence spawn keys).
+STREAMS = {"gyro": 0, "accel": 1, "log": 2, "depth": 3, "gravimeter": 4, "map": 5, "fusion": 6, "initial": 7}
+
+
+
+def axes(value: Any, n: int, key: str, source: str) -> list[float]:
+    """A per-axis setting as a list of n floats (a scalar applies to every axis)."""
+    if isinstance(value, list):
+        if len(value) != n:
+            raise InputError(f"expected {n} values, got {len(value)}", file=source, key=key)
+        return [float(v) for v in value]
+    return [float(value)] * n
+
+
+def stream(seed: int, name: str) -> np.random.Generator:
+    """The independent random stream `name` of run `seed` (reproducible from (scenario, seed))."""
+    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(STREAMS[name],)))
+
+
+@dataclass(frozen=True)
+class SensorErrors:
+    """One realization of every sensor error along the mission (n navigator steps)."""
+
+    gyro_drift: np.ndarray        # (n, 3) rad/s, additive drift of gyros x, y, z (bias + Markov + Wiener + white)
+    gyro_bias: np.ndarray         # (3,) rad/s, the constant part of gyro_drift (deterministic + random constant)
+    gyro_scale: np.ndarray        # (3,) scale-factor errors
+    accel_bias: np.ndarray        # (n, 3) m/s^2, additive accelerometer errors
+    accel_bias_const: np.ndarray  # (3,) m/s^2
+    accel_scale: np.ndarray       # (3,)
+    current_e: np.ndarray         # (n,) m/s, true sea current east (the log's error)
+    current_n: np.ndarray         # (n,) m/s
+    log_scale: float              # log scale-factor error
+    log_noise: np.ndarray         # (n, 2) m/s, white noise on the log's x, y
+    depth_meas: np.ndarray        # (n,) m, depth-gauge reading (positive down)
+
+
+def _gyro_axis(cfg: dict, bias: float, scale: float, dt: float, n: int, rng) -> tuple[np.ndarray, float, float]:
+    const = bias * DEG_PER_H + proc.random_constant(cfg["bias_sigma_deg_per_h"] * DEG_PER_H, rng)
+    drift = np.full(n, const)
+    drift += proc.gauss_markov(cfg["markov_sigma_deg_per_h"] * DEG_PER_H, cfg["markov_tau_h"] * HOUR, dt, n, rng)
+    drift += proc.wiener(cfg["random_walk_deg_per_h_per_sqrt_h"] * DEG_PER_H / np.sqrt(HOUR), dt, n, rng)
+    # angle random walk N (rad/sqrt(s)) is white rate noise of 1-sigma N / sqrt(dt) at step dt
+    drift += proc.white(cfg["arw_deg_per_sqrt_h"] * np.radians(1.0) / np.sqrt(HOUR) / np.sqrt(dt), n, rng)
+    sf = scale * PPM + proc.random_constant(cfg["scale_factor_sigma_ppm"] * PPM, rng)
+    return drift, const, sf
+
+
+def realize_sensor_errors(cfg: dict, time_s: np.ndarray, depth_true_m: np.ndarray, mean_speed_m_s: float,
+                          seed: int) -> SensorErrors:
+    """Draw every sensor error of scenario `cfg` for run `seed` on the navigator time grid."""
+    src = cfg["_source"]
+    n = time_s.size
+    dt = float(time_s[1] - time_s[0])
+    rng = stream(seed, "gyro")
+    drift = np.empty((n, 3))
+    bias = np.empty(3)
+    scale = np.empty(3)
+    lv = cfg["gyro"]["level"]
+    lv_bias = axes(lv["bias_deg_per_h"], 2, "gyro.level.bias_deg_per_h", src)
+    lv_sf = axes(lv["scale_factor_ppm"], 2, "gyro.level.scale_factor_ppm", src)
+    for i in range(2):
+        drift[:, i], bias[i], scale[i] = _gyro_axis(lv, lv_bias[i], lv_sf[i], dt, n, rng)
+    rg = cfg["gyro"]["rate"]
+    drift[:, 2], bias[2], scale[2] = _gyro_axis(
+        rg, axes(rg["bias_deg_per_h"], 1, "gyro.rate.bias_deg_per_h", src)[0],
+        axes(rg["scale_factor_ppm"], 1, "gyro.rate.scale_factor_ppm", src)[0], dt, n, rng)
+
+    rng = stream(seed, "accel")
+    ac = cfg["accelerometer"]
+    a_bias = axes(ac["bias_ug"], 3, "accelerometer.bias_ug", src)
+    a_sf = axes(ac["scale_factor_ppm"], 3, "accelerometer.scale_factor_ppm", src)
+    accel = np.empty((n, 3))
+    a_const = np.empty(3)
+    a_scale = np.empty(3)
+    for i in range(3):
+        a_const[i] = a_bias[i] * MICRO_G + proc.random_constant(ac["bias_sigma_ug"] * MICRO_G, rng)
+        accel[:, i] = a_const[i]
+        accel[:, i] += proc.wiener(ac["random_walk_ug_per_sqrt_h"] * MICRO_G / np.sqrt(HOUR), dt, n, rng)
+        accel[:, i] += proc.white(ac["vrw_ug_per_sqrt_hz"] * MICRO_G / np.sqrt(dt), n, rng)
+        a_scale[i] = a_sf[i] * PPM + proc.random_constant(ac["scale_factor_sigma_ppm"] * PPM, rng)
+
+    rng = stream(seed, "log")
+    lg = cfg["log"]
+    # Correlation time of the current met by the vehicle: tau = L / V (DESIGN.md: L ~ 100 km eddies, hours).
+    tau_c = lg["current_corr_length_km"] * KM / max(mean_speed_m_s, 0.1)
+    cur = []
+    for mean in (lg["current_mean_e_m_s"], lg["current_mean_n_m_s"]):
+        c = mean + proc.gauss_markov(lg["current_sigma_m_s"], tau_c, dt, n, rng)
+        c += proc.sinusoid(lg["tidal_amplitude_m_s"], 12.42 * HOUR, time_s, rng)
+        cur.append(c)
+    log_sf = lg["scale_factor_ppm"] * PPM + proc.random_constant(lg["scale_factor_sigma_ppm"] * PPM, rng)
+    log_noise = np.column_stack([proc.white(lg["noise_m_s"], n, rng), proc.white(lg["noise_m_s"], n, rng)])
+
+    rng = stream(seed, "depth")
+    dg = cfg["depth_gauge"]
+    depth_meas = depth_true_m + dg["bias_m"] + proc.white(dg["noise_m"], n, rng)
+    return SensorErrors(drift, bias, scale, accel, a_const, a_scale, cur[0], cur[1], float(log_sf), log_noise,
+                        depth_meas)

@@ -1,0 +1,591 @@
+"""Truth trajectories of a marine vehicle (a submarine at constant depth) on the WGS84 ellipsoid.
+
+The motion is planned as a list of *segments*, each with a constant heading rate r (0 on straight legs, the bounded
+turn rate in coordinated turns) and a constant along-track acceleration a (0 except during speed changes, where
+|a| = max_accel). Inside a segment heading and speed are therefore exact polynomials of time,
+    psi(t) = psi0 + r tau,   V(t) = V0 + a tau,   tau = t - t0,
+and the horizontal velocity over ground is (north + i east) = V e^{i psi}. Its time integral, the ground
+displacement S(t) = S_N + i S_E (metres along the surface at depth), is known in closed form (see `_seg_integral`).
+
+Position (frames and units: geodetic latitude/longitude in rad, ellipsoidal height h in m, h = -depth):
+- latitude exactly: d lat/dt = V_N / (R_M + h) with h constant integrates to G(lat) = G(lat0) + S_N(t), where
+  G(lat) = M(lat) + h lat and M is the WGS84 meridian arc (Bessel/Helmert series in n, error < 1e-7 m, the exact
+  integral of `earth.radii`'s R_M). G is inverted by Newton's method at every sample;
+- longitude by the midpoint rule in the exact east displacement: lon_{k+1} = lon_k + dS_E,k / ((R_N + h) cos lat),
+  the metric factor taken at the exact mid-step latitude. The only error is the variation of the metric factor
+  inside one step against the variation of V_E, below 1e-7 m per step (tests check it against an independent
+  integration).
+
+Route kinds (the `[route]` table of a scenario, see `build_trajectory`):
+- "legs": straight legs at given true headings joined by coordinated turns (shortest way, right for exactly 180
+  degrees, unless a leg sets `turn_side`). The vehicle starts at the first leg's speed; a leg without `speed_m_s`
+  goes at the route's `speed_m_s`. A leg's `length_km` or `duration_h` counts from the end of the turn into it to
+  the start of the turn out of it, and includes the speed change at its start (bounded acceleration) if any.
+  After the last leg the vehicle continues on the last heading.
+- "waypoints": rhumb-line (constant true heading) legs between the waypoints, flown *over* each waypoint: the
+  vehicle starts at the first waypoint on the rhumb course to the second, passes exactly over each waypoint, then
+  turns (shortest way) onto the rhumb course from the end of the turn to the next waypoint (found by fixed-point
+  iteration with the exact turn geometry). After the last waypoint it continues on the last heading.
+- "lawnmower": `line_count` parallel lines (constant heading `heading_deg`, then reversed, alternately) of
+  `line_length_km`, `line_spacing_km` apart, the first 180-degree turn to `turn_side`, turns alternating (a
+  boustrophedon). After the last line the vehicle turns back onto the same line (a zero-offset reversal) and sweeps the
+  lines in reverse order, and so on: it never leaves the survey area.
+- "racetrack": two straight legs of `line_length_km`, `width_km` apart, joined by 180-degree turns to the same side
+  (`turn_side`, default right); one lap is closed exactly on the ellipsoid (the return leg length and the second
+  turn's offset are adjusted by Newton's method, by centimetres to metres) and repeated.
+
+A 180-degree reversal with lateral offset d (turn radius rho = V/r, diameter D = 2 rho) is:
+- d >= D: a 90-degree turn, a cross leg of length d - D, a 90-degree turn (a single half circle when d = D);
+- d < D: an "omega" turn: turn beta away from the offset side, turn 180 + 2 beta toward it, turn beta away, with
+  cos(beta) = (1 + d/D)/2, which ends on the new line (offset d, heading reversed) at the along-track position where
+  it started. d = 0 (beta = 60 degrees) reverses onto the same line.
+Heading rate steps between 0 and r at the turn boundaries (no ramp), so acceleration components are continuous
+inside segments and jump only at those instants. Turns are flown at constant speed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rapins_grav.ins.earth import A_WGS84, F_WGS84, radii
+from rapins_grav.errors import InputError
+
+__all__ = ["Trajectory", "MotionPlan", "build_trajectory", "plan_route", "sample_plan", "meridian_arc",
+           "latitude_from_arc", "rhumb_course_distance"]
+
+_N3 = F_WGS84 / (2.0 - F_WGS84)  # third flattening n
+_LAT_LIMIT = math.radians(89.0)  # the route must stay equatorward of this (longitude is singular at the poles)
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)  # Gauss-Legendre nodes on [-1, 1] for per-segment quadrature
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# data
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Truth motion sampled at a uniform step. Angles rad, lengths m, time s since start.
+
+    vel_* are the ENU components of the velocity over ground (at depth), m/s; acc_* are the time derivatives of
+    those components, m/s^2 (not the inertial acceleration). heading_rad is the true heading of the hull, clockwise
+    from north, unwrapped; heading_rate its derivative, rad/s; speed the speed over ground, m/s.
+    h_m is constant (-depth), vel_u = acc_u = 0. A sample that falls exactly on a switching instant (start or end of
+    a turn or speed change) carries the rates of the segment starting there.
+    """
+
+    time_s: np.ndarray
+    lat_rad: np.ndarray
+    lon_rad: np.ndarray
+    h_m: np.ndarray
+    vel_e: np.ndarray
+    vel_n: np.ndarray
+    vel_u: np.ndarray
+    acc_e: np.ndarray
+    acc_n: np.ndarray
+    acc_u: np.ndarray
+    heading_rad: np.ndarray
+    heading_rate: np.ndarray
+    speed: np.ndarray
+
+
+@dataclass(frozen=True)
+class MotionPlan:
+    """Piecewise heading/speed schedule. Segment k starts at t0[k] (s) with heading psi0[k] (rad), heading rate
+    rate[k] (rad/s), speed v0[k] (m/s) and along-track acceleration acc[k] (m/s^2); s0[k] is the complex ground
+    displacement north + i*east (m) from the start to t0[k]. The last segment extends to t_end (s).
+    period_s: the repeat period of a racetrack lap (None otherwise)."""
+
+    lat0: float
+    lon0: float
+    h: float
+    t0: np.ndarray
+    psi0: np.ndarray
+    rate: np.ndarray
+    v0: np.ndarray
+    acc: np.ndarray
+    s0: np.ndarray
+    t_end: float
+    period_s: float | None = None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# geodesy helpers
+
+
+def meridian_arc(lat):
+    """WGS84 meridian arc length from the equator to geodetic latitude `lat` (rad), m (series in n to n^4)."""
+    n = _N3
+    lat = np.asarray(lat, dtype=float)
+    return (A_WGS84 / (1.0 + n)) * (
+        (1.0 + n**2 / 4.0 + n**4 / 64.0) * lat
+        - 1.5 * (n - n**3 / 8.0) * np.sin(2.0 * lat)
+        + (15.0 / 16.0) * (n**2 - n**4 / 4.0) * np.sin(4.0 * lat)
+        - (35.0 / 48.0) * n**3 * np.sin(6.0 * lat)
+        + (315.0 / 512.0) * n**4 * np.sin(8.0 * lat)
+    )
+
+
+def _arc_h(lat, h):
+    """G(lat) = meridian arc at constant height h: integral of (R_M + h) d lat, m."""
+    return meridian_arc(lat) + h * np.asarray(lat, dtype=float)
+
+
+def latitude_from_arc(g_target, h, lat_guess):
+    """Invert G(lat) = g_target (Newton), rad. Converges to < 1e-15 rad in 3-4 iterations from a guess within 1 rad."""
+    lat = np.array(lat_guess, dtype=float, copy=True)
+    g_target = np.asarray(g_target, dtype=float)
+    for _ in range(8):
+        r_m, _ = radii(lat)
+        step = (_arc_h(lat, h) - g_target) / (r_m + h)
+        lat = lat - step
+        if np.all(np.abs(step) < 1e-14):
+            break
+    return lat
+
+
+def _iso_lat_diff(lat1, lat2, h):
+    """Integral of (R_M + h) / ((R_N + h) cos lat) d lat from lat1 to lat2 (isometric latitude at height h)."""
+    half = 0.5 * (lat2 - lat1)
+    x = 0.5 * (lat1 + lat2) + half * _GL_X
+    r_m, r_n = radii(x)
+    return half * float(np.sum(_GL_W * (r_m + h) / ((r_n + h) * np.cos(x))))
+
+
+def rhumb_course_distance(lat1, lon1, lat2, lon2, h=0.0):
+    """Rhumb line (constant true heading) from point 1 to point 2 at height h: (course rad clockwise from north,
+    distance m along the surface at height h). The shorter way in longitude."""
+    dlon = (lon2 - lon1 + math.pi) % (2.0 * math.pi) - math.pi
+    dg = float(_arc_h(lat2, h) - _arc_h(lat1, h))
+    if abs(lat2 - lat1) < 1e-12:
+        _, r_n = radii(0.5 * (lat1 + lat2))
+        east = dlon * (r_n + h) * math.cos(0.5 * (lat1 + lat2))
+    else:
+        dq = _iso_lat_diff(lat1, lat2, h)
+        east = dlon * dg / dq  # = tan(course) * dg, stable as the course approaches east/west
+    return math.atan2(east, dg), math.hypot(dg, east)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# segment kinematics
+
+
+def _seg_integral(psi0, rate, v0, acc, tau):
+    """Ground displacement north + i*east over tau seconds of a segment, m (closed form)."""
+    e0 = np.exp(1j * psi0)
+    turning = rate != 0.0
+    r = np.where(turning, rate, 1.0)
+    e1 = np.exp(1j * (psi0 + r * tau))
+    v1 = v0 + acc * tau
+    # integral of (v0 + a s) e^{i(psi0 + r s)} ds = (v1 e1 - v0 e0)/(i r) + a (e1 - e0)/r^2
+    turn = (v1 * e1 - v0 * e0) / (1j * r) + acc * (e1 - e0) / r**2
+    straight = (v0 * tau + 0.5 * acc * tau**2) * e0
+    return np.where(turning, turn, straight)
+
+
+class _Builder:
+    """Accumulates segments; tracks the exact state (time, heading, speed, position) at the end of the plan."""
+
+    def __init__(self, lat0, lon0, h, psi0, v0):
+        self.lat0, self.lon0, self.h = lat0, lon0, h
+        self.segs: list[tuple[float, float, float, float, float]] = []  # (duration, psi0, rate, v0, acc)
+        self.t, self.psi, self.v = 0.0, psi0, v0
+        self.lat, self.lon = lat0, lon0
+
+    def add(self, duration, rate=0.0, acc=0.0, track=False):
+        if duration <= 0.0:
+            return
+        seg = (float(duration), self.psi, float(rate), self.v, float(acc))
+        self.segs.append(seg)
+        if track:
+            self.lat, self.lon = _propagate(self.lat, self.lon, self.h, [seg])
+        self.t += duration
+        self.psi += rate * duration
+        self.v += acc * duration
+
+    def turn(self, angle, rate, track=False):
+        """Coordinated turn by `angle` rad (positive = right/clockwise) at |rate| rad/s."""
+        if angle != 0.0:
+            self.add(abs(angle) / rate, rate=math.copysign(rate, angle), track=track)
+
+    def reversal(self, offset, rate, side_if_zero=1.0, track=False):
+        """180-degree reversal ending on a parallel line `offset` m to the right (negative: left), see module doc."""
+        rho = self.v / rate
+        d_full = 2.0 * rho
+        side = math.copysign(1.0, offset) if offset != 0.0 else side_if_zero
+        d = abs(offset)
+        if d >= d_full:
+            self.turn(side * math.pi / 2.0, rate, track)
+            self.add((d - d_full) / self.v, track=track)
+            self.turn(side * math.pi / 2.0, rate, track)
+        else:
+            beta = math.acos(0.5 * (1.0 + d / d_full))
+            self.turn(-side * beta, rate, track)
+            self.turn(side * (math.pi + 2.0 * beta), rate, track)
+            self.turn(-side * beta, rate, track)
+
+    def position(self):
+        return self.lat, self.lon
+
+
+def _propagate(lat0, lon0, h, segs):
+    """Exact end position of a list of segments (duration, psi0, rate, v0, acc) starting at (lat0, lon0)."""
+    lat, lon = lat0, lon0
+    for dur, psi0, rate, v0, acc in segs:
+        s_end = complex(_seg_integral(psi0, rate, v0, acc, dur))
+        g0 = float(_arc_h(lat, h))
+        r_m, _ = radii(lat)
+        tau = 0.5 * dur * (1.0 + _GL_X)
+        s_nodes = _seg_integral(psi0, rate, v0, acc, tau)
+        lat_nodes = latitude_from_arc(g0 + s_nodes.real, h, lat + s_nodes.real / (r_m + h))
+        _, r_n = radii(lat_nodes)
+        ve = (v0 + acc * tau) * np.sin(psi0 + rate * tau)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lon += 0.5 * dur * float(np.sum(_GL_W * ve / ((r_n + h) * np.cos(lat_nodes))))
+        lat = float(latitude_from_arc(g0 + s_end.real, h, lat + s_end.real / (r_m + h)))
+    return lat, lon
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# validation
+
+
+def _num(route, key, source, *, default=None, lo=None, hi=None, lo_open=False, prefix="route"):
+    full = f"{prefix}.{key}"
+    if key not in route:
+        if default is None:
+            raise InputError("is required but missing.", file=source, key=full)
+        return float(default)
+    val = route[key]
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+        raise InputError(f"expected a finite number, got {val!r}.", file=source, key=full)
+    val = float(val)
+    if lo is not None and (val <= lo if lo_open else val < lo):
+        raise InputError(f"expected a value {'>' if lo_open else '>='} {lo:g}, got {val:g}.", file=source, key=full)
+    if hi is not None and val > hi:
+        raise InputError(f"expected a value <= {hi:g}, got {val:g}.", file=source, key=full)
+    return val
+
+
+def _side(route, key, source, default="right", prefix="route"):
+    val = route.get(key, default)
+    if val not in ("right", "left"):
+        raise InputError(f"expected \"right\" or \"left\", got {val!r}.", file=source, key=f"{prefix}.{key}")
+    return 1.0 if val == "right" else -1.0
+
+
+def _check_keys(table, allowed, source, prefix):
+    for key in table:
+        if key not in allowed:
+            raise InputError(f"unknown key; expected one of {', '.join(sorted(allowed))}.", file=source,
+                             key=f"{prefix}.{key}")
+
+
+_COMMON = {"kind", "start_lat_deg", "start_lon_deg", "depth_m", "speed_m_s", "turn_rate_deg_s", "max_accel_m_s2"}
+_KIND_KEYS = {
+    "legs": {"legs"},
+    "waypoints": {"waypoints"},
+    "lawnmower": {"line_length_km", "line_spacing_km", "line_count", "heading_deg", "turn_side"},
+    "racetrack": {"line_length_km", "width_km", "heading_deg", "turn_side"},
+}
+_LEG_KEYS = {"heading_deg", "length_km", "duration_h", "speed_m_s", "turn_side"}
+
+
+def _wrap_pi(a):
+    """Angle to (-pi, pi]."""
+    a = math.remainder(a, 2.0 * math.pi)
+    return math.pi if a == -math.pi else a
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# planning
+
+
+def plan_route(route: dict, *, duration_s: float, source: str = "<route>") -> MotionPlan:
+    """Validate the `[route]` table and build the segment plan covering [0, duration_s]. See the module docstring."""
+    if not isinstance(route, dict):
+        raise InputError(f"expected a table, got {type(route).__name__}.", file=source, key="route")
+    kind = route.get("kind")
+    if kind not in _KIND_KEYS:
+        raise InputError(f"expected one of {', '.join(repr(k) for k in _KIND_KEYS)}, got {kind!r}.", file=source,
+                         key="route.kind")
+    _check_keys(route, _COMMON | _KIND_KEYS[kind], source, "route")
+    depth = _num(route, "depth_m", source, default=100.0, lo=0.0, hi=11000.0)
+    h = -depth
+    speed = _num(route, "speed_m_s", source, lo=0.0, lo_open=True, hi=100.0)
+    rate = math.radians(_num(route, "turn_rate_deg_s", source, default=0.5, lo=0.0, lo_open=True, hi=20.0))
+    amax = _num(route, "max_accel_m_s2", source, default=0.05, lo=0.0, lo_open=True, hi=10.0)
+    lat_lim = math.degrees(_LAT_LIMIT)
+
+    if kind == "waypoints":
+        wps = _waypoints(route, source, lat_lim)
+        for key, val in (("start_lat_deg", wps[0][0]), ("start_lon_deg", wps[0][1])):
+            if key in route:
+                given = math.radians(_num(route, key, source))
+                if abs(_wrap_pi(given - val)) > 1e-9:
+                    raise InputError("must equal the first waypoint (or be left out).", file=source,
+                                     key=f"route.{key}")
+        lat0, lon0 = wps[0]
+    else:
+        lat0 = math.radians(_num(route, "start_lat_deg", source, lo=-lat_lim, hi=lat_lim))
+        lon0 = math.radians(_num(route, "start_lon_deg", source, lo=-360.0, hi=360.0))
+
+    period = None
+    if kind == "legs":
+        b = _plan_legs(route, source, lat0, lon0, h, speed, rate, amax, duration_s)
+    elif kind == "waypoints":
+        b = _plan_waypoints(wps, source, h, speed, rate, duration_s)
+    elif kind == "lawnmower":
+        b = _plan_lawnmower(route, source, lat0, lon0, h, speed, rate, duration_s)
+    else:
+        b, period = _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s)
+
+    seg = np.array(b.segs, dtype=float).reshape(-1, 5)
+    dur, psi0, rr, v0, acc = seg.T
+    t0 = np.concatenate([[0.0], np.cumsum(dur)[:-1]])
+    s0 = np.concatenate([[0.0], np.cumsum(_seg_integral(psi0, rr, v0, acc, dur))[:-1]])
+    return MotionPlan(lat0=lat0, lon0=lon0, h=h, t0=t0, psi0=psi0, rate=rr, v0=v0, acc=acc, s0=s0,
+                      t_end=float(t0[-1] + dur[-1]), period_s=period)
+
+
+def _waypoints(route, source, lat_lim):
+    wps = route.get("waypoints")
+    if not isinstance(wps, list) or len(wps) < 2:
+        raise InputError("expected a list of at least two [lat_deg, lon_deg] pairs.", file=source,
+                         key="route.waypoints")
+    out = []
+    for i, p in enumerate(wps):
+        key = f"route.waypoints[{i}]"
+        if (not isinstance(p, (list, tuple)) or len(p) != 2
+                or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in p)):
+            raise InputError(f"expected a pair [lat_deg, lon_deg] of numbers, got {p!r}.", file=source, key=key)
+        if abs(p[0]) > lat_lim:
+            raise InputError(f"latitude {p[0]:g} deg is beyond +-{lat_lim:g} deg.", file=source, key=key)
+        out.append((math.radians(p[0]), math.radians(p[1])))
+    return out
+
+
+def _plan_legs(route, source, lat0, lon0, h, speed, rate, amax, duration_s):
+    legs = route.get("legs")
+    if not isinstance(legs, list) or not legs:
+        raise InputError("expected a non-empty list of leg tables.", file=source, key="route.legs")
+    parsed = []
+    for i, leg in enumerate(legs):
+        pre = f"route.legs[{i}]"
+        if not isinstance(leg, dict):
+            raise InputError(f"expected a table, got {leg!r}.", file=source, key=pre)
+        _check_keys(leg, _LEG_KEYS, source, pre)
+        head = math.radians(_num(leg, "heading_deg", source, prefix=pre))
+        v = _num(leg, "speed_m_s", source, default=speed, lo=0.0, lo_open=True, hi=100.0, prefix=pre)
+        side = _side(leg, "turn_side", source, prefix=pre) if "turn_side" in leg else 0.0
+        if ("length_km" in leg) == ("duration_h" in leg):
+            raise InputError("give exactly one of length_km and duration_h.", file=source, key=f"{pre}.length_km")
+        if "length_km" in leg:
+            amount, unit = _num(leg, "length_km", source, lo=0.0, lo_open=True, prefix=pre) * 1e3, "length_km"
+        else:
+            amount, unit = _num(leg, "duration_h", source, lo=0.0, lo_open=True, prefix=pre) * 3600.0, "duration_h"
+        parsed.append((head, v, side, amount, unit, pre))
+
+    first = parsed[0]
+    b = _Builder(lat0, lon0, h, first[0] % (2.0 * math.pi), first[1])
+    for i, (head, v, side, amount, unit, pre) in enumerate(parsed):
+        if i > 0:
+            turn = _wrap_pi(head - b.psi)
+            if side > 0 and turn < 0:
+                turn += 2.0 * math.pi
+            elif side < 0 and turn > 0:
+                turn -= 2.0 * math.pi
+            b.turn(turn, rate)
+        t_dv = abs(v - b.v) / amax
+        dist_dv = 0.5 * (v + b.v) * t_dv
+        if unit == "length_km":
+            if dist_dv > amount:
+                raise InputError(f"the speed change to {v:g} m/s needs {dist_dv:.0f} m, longer than the leg.",
+                                 file=source, key=f"{pre}.length_km")
+            rest = (amount - dist_dv) / v
+        else:
+            if t_dv > amount:
+                raise InputError(f"the speed change to {v:g} m/s needs {t_dv:.0f} s, longer than the leg.",
+                                 file=source, key=f"{pre}.duration_h")
+            rest = amount - t_dv
+        b.add(t_dv, acc=math.copysign(amax, v - b.v))
+        b.v = v  # remove rounding of v0 + a t
+        if i == len(parsed) - 1:
+            rest = max(rest, duration_s - b.t)  # continue on the last heading
+        b.add(rest)
+        if b.t >= duration_s:
+            break
+    return b
+
+
+def _plan_waypoints(wps, source, h, speed, rate, duration_s):
+    lat0, lon0 = wps[0]
+    course, dist = rhumb_course_distance(lat0, lon0, *wps[1], h)
+    if dist < 1.0:
+        raise InputError("coincides with the previous waypoint.", file=source, key="route.waypoints[1]")
+    b = _Builder(lat0, lon0, h, course % (2.0 * math.pi), speed)
+    b.add(dist / speed, track=True)
+    for i in range(2, len(wps)):
+        if b.t >= duration_s:
+            break
+        lat_t, lon_t = wps[i]
+        key = f"route.waypoints[{i}]"
+        c, _ = rhumb_course_distance(*b.position(), lat_t, lon_t, h)
+        ok = False
+        for _ in range(200):
+            turn = _wrap_pi(c - b.psi)
+            trial = _Builder(*b.position(), h, b.psi, b.v)
+            trial.turn(turn, rate, track=True)
+            c_new, dist = rhumb_course_distance(*trial.position(), lat_t, lon_t, h)
+            if abs(_wrap_pi(c_new - c)) < 1e-12:
+                ok = True
+                break
+            c = c_new
+        if not ok or dist < 1.0:
+            raise InputError(f"is too close to waypoint {i - 1} to turn onto at {math.degrees(rate):g} deg/s "
+                             f"(turn radius {speed / rate:.0f} m).", file=source, key=key)
+        b.turn(_wrap_pi(c - b.psi), rate, track=True)
+        b.add(dist / speed, track=True)
+    b.add(max(duration_s - b.t, 0.0) + 1.0)  # continue on the last heading
+    return b
+
+
+def _plan_lawnmower(route, source, lat0, lon0, h, speed, rate, duration_s):
+    length = _num(route, "line_length_km", source, lo=0.0, lo_open=True) * 1e3
+    spacing = _num(route, "line_spacing_km", source, lo=0.0, lo_open=True) * 1e3
+    count = route.get("line_count")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise InputError(f"expected an integer >= 1, got {count!r}.", file=source, key="route.line_count")
+    head = math.radians(_num(route, "heading_deg", source)) % (2.0 * math.pi)
+    sigma = _side(route, "turn_side", source)
+    b = _Builder(lat0, lon0, h, head, speed)
+    line, step, along = 0, 1, 1.0  # index of the current line, +-1 sweep direction, +-1 direction along the lines
+    while True:
+        b.add(length / speed)
+        if b.t >= duration_s:
+            break
+        nxt = line + step
+        if not 0 <= nxt < count:  # end of a sweep: reverse onto the same line, sweep back
+            step = -step
+            b.reversal(0.0, rate, side_if_zero=-sigma * along * step)
+        else:
+            # lines lie at cross positions line*spacing toward the first turn's side sigma (for direction +1);
+            # seen from the vehicle moving `along`, a shift of step*spacing that way is to the right by:
+            b.reversal(step * spacing * sigma * along, rate)
+            line = nxt
+        along = -along
+    return b
+
+
+def _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s):
+    length = _num(route, "line_length_km", source, lo=0.0, lo_open=True) * 1e3
+    width = _num(route, "width_km", source, lo=0.0, lo_open=True) * 1e3
+    head = math.radians(_num(route, "heading_deg", source)) % (2.0 * math.pi)
+    sigma = _side(route, "turn_side", source)
+
+    def lap(x):
+        b = _Builder(lat0, lon0, h, head, speed)
+        b.add(length / speed)
+        b.reversal(sigma * width, rate)
+        b.add((length + x[0]) / speed)
+        b.reversal(sigma * (width + x[1]), rate)
+        return b
+
+    def residual(x):
+        b = lap(x)
+        lat, lon = _propagate(lat0, lon0, h, b.segs)
+        r_m, r_n = radii(lat0)
+        return np.array([(lat - lat0) * (r_m + h), (lon - lon0) * (r_n + h) * math.cos(lat0)]), b
+
+    # Newton on (return-leg length change, second-turn offset change) so the lap closes on the ellipsoid.
+    x = np.zeros(2)
+    for _ in range(10):
+        res, b = residual(x)
+        if np.max(np.abs(res)) < 1e-6:
+            break
+        jac = np.column_stack([(residual(x + dx)[0] - res) / 0.5 for dx in (np.array([0.5, 0]), np.array([0, 0.5]))])
+        x = x - np.linalg.solve(jac, res)
+    if np.max(np.abs(res)) > 1e-3 or length + x[0] <= 0.0 or width + x[1] <= 0.0:
+        raise InputError("the racetrack cannot be closed with these dimensions.", file=source,
+                         key="route.line_length_km")
+    period = b.t
+    reps = int(duration_s // period) + 1
+    # the motion is autonomous given the heading/speed schedule, so a closed lap repeats exactly; heading stays
+    # unwrapped across laps (each lap turns by 2 pi to the turn side)
+    b.segs = [(d, p + 2.0 * math.pi * sigma * k, r, v, a) for k in range(reps) for d, p, r, v, a in b.segs]
+    b.t = period * reps
+    return b, period
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# sampling
+
+
+def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -> Trajectory:
+    """Sample a plan at increasing times starting at 0 (steps of a few seconds or less, for the longitude rule)."""
+    t = np.asarray(time_s, dtype=float)
+    t_mid = 0.5 * (t[1:] + t[:-1])
+
+    def kin(tt):
+        idx = np.clip(np.searchsorted(plan.t0, tt, side="right") - 1, 0, plan.t0.size - 1)
+        tau = tt - plan.t0[idx]
+        psi0, r, v0, a = plan.psi0[idx], plan.rate[idx], plan.v0[idx], plan.acc[idx]
+        s = plan.s0[idx] + _seg_integral(psi0, r, v0, a, tau)
+        return s, psi0 + r * tau, v0 + a * tau, r, a
+
+    h = plan.h
+    g0 = float(_arc_h(plan.lat0, h))
+    r_m0, _ = radii(plan.lat0)
+
+    def lat_of(s_north):
+        return latitude_from_arc(g0 + s_north, h, plan.lat0 + s_north / (r_m0 + h))
+
+    s, psi, v, r, a = kin(t)
+    lat = lat_of(s.real)
+    bad = np.flatnonzero(np.abs(lat) > _LAT_LIMIT)
+    if bad.size:
+        k = bad[0]
+        raise InputError(f"the route reaches latitude {math.degrees(lat[k]):.2f} deg at t = {t[k]:.0f} s; "
+                         f"it must stay within +-{math.degrees(_LAT_LIMIT):g} deg.", file=source, key="route")
+    s_mid = kin(t_mid)[0]
+    lat_mid = lat_of(s_mid.real)
+    _, r_n_mid = radii(lat_mid)
+    dlon = np.diff(s.imag) / ((r_n_mid + h) * np.cos(lat_mid))
+    lon = plan.lon0 + np.concatenate([[0.0], np.cumsum(dlon)])
+
+    cos_p, sin_p = np.cos(psi), np.sin(psi)
+    zeros = np.zeros_like(t)
+    return Trajectory(
+        time_s=t, lat_rad=lat, lon_rad=lon, h_m=np.full_like(t, h),
+        vel_e=v * sin_p, vel_n=v * cos_p, vel_u=zeros,
+        acc_e=a * sin_p + v * r * cos_p, acc_n=a * cos_p - v * r * sin_p, acc_u=zeros.copy(),
+        heading_rad=psi, heading_rate=r.copy(), speed=v,
+    )
+
+
+def build_trajectory(route: dict, *, dt_s: float, duration_s: float, source: str = "<route>") -> Trajectory:
+    """Truth trajectory for the `[route]` table `route`, sampled every `dt_s` seconds over [0, duration_s].
+
+    Route keys (all validated; bad ones raise InputError naming `source` and `route.<key>`):
+    common: kind ("legs" | "waypoints" | "lawnmower" | "racetrack"), start_lat_deg, start_lon_deg (not for
+    waypoints: the start is the first waypoint), depth_m (default 100; h = -depth), speed_m_s, turn_rate_deg_s
+    (default 0.5), max_accel_m_s2 (default 0.05).
+    legs: legs = [{heading_deg, length_km | duration_h, speed_m_s?, turn_side?}, ...]; continues on the last heading.
+    waypoints: waypoints = [[lat_deg, lon_deg], ...], rhumb-line legs flown over each waypoint; continues on the last
+    heading. lawnmower: line_length_km, line_spacing_km, line_count, heading_deg, turn_side (default "right"); sweeps
+    back and forth over the area. racetrack: line_length_km, width_km, heading_deg, turn_side (default "right");
+    repeats the (exactly closed) lap. See the module docstring for the turn constructions and the numerics.
+
+    Samples are at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s). A 48 h track at dt_s = 1 s takes ~0.1 s.
+    A route that comes within 1 degree of a pole raises InputError naming the time and the latitude.
+    """
+    for key, val in (("dt_s", dt_s), ("duration_s", duration_s)):
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
+            raise InputError(f"expected a positive number, got {val!r}.", file=source, key=key)
+    n = int(math.floor(duration_s / dt_s + 1e-9)) + 1
+    if n > 50_000_000:
+        raise InputError(f"{n} samples are too many; use a larger step.", file=source, key="dt_s")
+    plan = plan_route(route, duration_s=float(duration_s), source=source)
+    return sample_plan(plan, np.arange(n) * float(dt_s), source)

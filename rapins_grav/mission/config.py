@@ -1,0 +1,207 @@
+"""Scenario files: TOML with unit-suffixed keys, defaults, validation and `--set` overrides.
+
+A scenario is a TOML table. Sections that this module knows are checked against SCHEMA (unknown key, wrong type,
+out-of-range value -> InputError naming the file and the dotted key). Sections owned by other modules
+(`route`, `gravity`, `fusion`) are passed through and validated by their consumers with the same file name.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rapins_grav.errors import InputError
+
+
+@dataclass(frozen=True)
+class Field:
+    """One configuration key: its type, default, lower bound and allowed values."""
+
+    kind: type | tuple            # float, int, bool, str, or (float, list) for "scalar or per-axis list"
+    default: Any
+    minimum: float | None = None  # inclusive lower bound
+    exclusive_min: bool = False   # the bound is exclusive (> minimum)
+    choices: tuple | None = None
+    doc: str = ""
+
+
+NONNEG = dict(minimum=0.0)
+POS = dict(minimum=0.0, exclusive_min=True)
+AXES = (float, list)  # a scalar for every axis, or a list with one value per axis
+
+_GYRO = {
+    "bias_deg_per_h": Field(AXES, 0.0, doc="deterministic constant drift (signed), deg/h"),
+    "bias_sigma_deg_per_h": Field(float, 0.0, **NONNEG, doc="random-constant drift, 1 sigma, deg/h"),
+    "markov_sigma_deg_per_h": Field(float, 0.0, **NONNEG, doc="first-order Markov drift, 1 sigma, deg/h"),
+    "markov_tau_h": Field(float, 1.0, **POS, doc="Markov correlation time, h"),
+    "random_walk_deg_per_h_per_sqrt_h": Field(float, 0.0, **NONNEG, doc="Wiener drift rate"),
+    "arw_deg_per_sqrt_h": Field(float, 0.0, **NONNEG, doc="angle random walk (white rate noise density)"),
+    "scale_factor_ppm": Field(AXES, 0.0, doc="deterministic scale-factor error (signed), ppm"),
+    "scale_factor_sigma_ppm": Field(float, 0.0, **NONNEG, doc="random-constant scale-factor error, 1 sigma"),
+}
+
+SCHEMA: dict[str, Any] = {
+    "name": Field(str, "scenario"),
+    "description": Field(str, ""),
+    "duration_h": Field(float, 24.0, **POS),
+    "simulation": {
+        "step_s": Field(float, 1.0, **POS, doc="navigator integration step"),
+        "output_interval_s": Field(float, 60.0, **POS, doc="sampling of result.nc"),
+        "seed": Field(int, 0, **NONNEG),
+    },
+    "initial_errors": {
+        "pitch_arcsec": Field(float, 0.0), "roll_arcsec": Field(float, 0.0),
+        "azimuth_deg": Field(float, 0.0),
+        "north_m": Field(float, 0.0), "east_m": Field(float, 0.0),
+        "north_sigma_m": Field(float, 0.0, **NONNEG), "east_sigma_m": Field(float, 0.0, **NONNEG),
+        "vel_e_m_s": Field(float, 0.0), "vel_n_m_s": Field(float, 0.0),
+    },
+    "gyro": {"level": dict(_GYRO), "rate": dict(_GYRO)},
+    "accelerometer": {
+        "bias_ug": Field(AXES, 0.0, doc="deterministic bias (signed), ug; scalar or [x, y, z]"),
+        "bias_sigma_ug": Field(float, 0.0, **NONNEG),
+        "random_walk_ug_per_sqrt_h": Field(float, 0.0, **NONNEG),
+        "vrw_ug_per_sqrt_hz": Field(float, 0.0, **NONNEG, doc="white noise density"),
+        "scale_factor_ppm": Field(AXES, 0.0),
+        "scale_factor_sigma_ppm": Field(float, 0.0, **NONNEG),
+    },
+    "log": {
+        "current_mean_e_m_s": Field(float, 0.0), "current_mean_n_m_s": Field(float, 0.0),
+        "current_sigma_m_s": Field(float, 0.0, **NONNEG, doc="2-D Gauss-Markov current, 1 sigma per axis"),
+        "current_corr_length_km": Field(float, 100.0, **POS, doc="tau = L / mean speed"),
+        "tidal_amplitude_m_s": Field(float, 0.0, **NONNEG, doc="M2 (12.42 h) tidal current amplitude"),
+        "scale_factor_ppm": Field(float, 0.0), "scale_factor_sigma_ppm": Field(float, 0.0, **NONNEG),
+        "noise_m_s": Field(float, 0.0, **NONNEG, doc="white noise at the navigator step, per axis"),
+    },
+    "depth_gauge": {
+        "noise_m": Field(float, 0.1, **NONNEG), "bias_m": Field(float, 0.0),
+        "loop_period_s": Field(float, 300.0, **POS, doc="vertical-channel loop natural period"),
+    },
+    "damping": {
+        "enabled": Field(bool, False),
+        "natural_period_min": Field(float, 5.0, **POS, doc="damped natural period, <= Schuler period"),
+        "damping_ratio": Field(float, 0.707, **POS),
+        "azimuth_loop": Field(bool, False, doc="gyrocompass-type azimuth correction from the log"),
+        "azimuth_time_constant_h": Field(float, 2.0, **POS),
+    },
+    "output": {
+        "figures": Field(bool, True),
+    },
+    # owned by other modules: validated by their consumers
+    "route": None,
+    "gravity": None,
+    "fusion": None,
+}
+
+
+def _check(value: Any, spec: Field, key: str, source: str) -> Any:
+    kind = spec.kind
+    if kind == AXES:
+        if isinstance(value, list):
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise InputError("expected a number or a list of numbers", file=source, key=key)
+            return [float(v) for v in value]
+        kind = float
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(f"expected a number, got {value!r}", file=source, key=key)
+        value = float(value)
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"expected an integer, got {value!r}", file=source, key=key)
+    elif kind is bool:
+        if not isinstance(value, bool):
+            raise InputError(f"expected true or false, got {value!r}", file=source, key=key)
+    elif kind is str:
+        if not isinstance(value, str):
+            raise InputError(f"expected a string, got {value!r}", file=source, key=key)
+    if spec.minimum is not None and isinstance(value, (int, float)):
+        if value < spec.minimum or (spec.exclusive_min and value <= spec.minimum):
+            rel = ">" if spec.exclusive_min else ">="
+            raise InputError(f"expected a value {rel} {spec.minimum:g}, got {value!r}", file=source, key=key)
+    if spec.choices is not None and value not in spec.choices:
+        raise InputError(f"expected one of {', '.join(map(str, spec.choices))}, got {value!r}", file=source, key=key)
+    return value
+
+
+def _resolve(table: dict, schema: dict, prefix: str, source: str) -> dict:
+    """Validate `table` against `schema`, filling defaults; returns a new dict."""
+    if not isinstance(table, dict):
+        raise InputError("expected a table", file=source, key=prefix.rstrip("."))
+    out: dict[str, Any] = {}
+    for key in table:
+        if key not in schema:
+            known = ", ".join(sorted(schema))
+            raise InputError(f"unknown key (known here: {known})", file=source, key=prefix + key)
+    for key, spec in schema.items():
+        if spec is None:  # passthrough section
+            if key in table:
+                if not isinstance(table[key], dict):
+                    raise InputError("expected a table", file=source, key=prefix + key)
+                out[key] = copy.deepcopy(table[key])
+            continue
+        if isinstance(spec, dict):
+            out[key] = _resolve(table.get(key, {}), spec, prefix + key + ".", source)
+        else:
+            out[key] = _check(table[key], spec, prefix + key, source) if key in table else copy.deepcopy(spec.default)
+    return out
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'a.b.c=value' -> (['a', 'b', 'c'], value); the value is read as a TOML value, else as a string."""
+    if "=" not in text:
+        raise InputError(f"--set expects dotted.key=value, got {text!r}")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise InputError(f"--set expects dotted.key=value, got {text!r}")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def apply_overrides(raw: dict, overrides: list[str]) -> dict:
+    """Return a copy of `raw` with each 'dotted.key=value' set (tables are created as needed)."""
+    raw = copy.deepcopy(raw)
+    for text in overrides or []:
+        parts, value = parse_override(text)
+        node = raw
+        for part in parts[:-1]:
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise InputError(f"cannot set {'.'.join(parts)}: {part} is not a table")
+            node = nxt
+        node[parts[-1]] = value
+    return raw
+
+
+def read_toml(path: str | Path) -> dict:
+    """Read a TOML file; a missing or malformed file is one clear InputError."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", file=str(path))
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"not valid TOML ({err})", file=str(path)) from None
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None) -> dict:
+    """Read, override and validate a scenario. Returns the resolved configuration (plain dict, defaults filled).
+
+    The resolved dict carries '_source' (the file name) for later error messages by the consumers.
+    """
+    source = str(path)
+    raw = apply_overrides(read_toml(path), overrides or [])
+    cfg = _resolve(raw, SCHEMA, "", source)
+    if "route" not in cfg:
+        raise InputError("missing the [route] table", file=source, key="route")
+    cfg["_source"] = source
+    return cfg
+

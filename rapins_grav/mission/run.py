@@ -1,0 +1,246 @@
+"""One run of a scenario: truth -> environment -> sensors -> RAPINS -> gravimeter -> fusion -> evaluation.
+
+`run_scenario(cfg, seed)` returns a RunResult (an xarray Dataset that follows the data contract of result.nc, and
+the summary dict of summary.json). Nothing here reads or writes files except through `outputs.write_outputs`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import tomli_w
+import xarray as xr
+
+from rapins_grav import __version__
+from rapins_grav.ins import earth
+from rapins_grav.errors import InputError
+from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
+from rapins_grav.ins.sensors import realize_sensor_errors, stream
+from rapins_grav.ins.trajectory import build_trajectory
+from rapins_grav.units import ARCMIN, ARCSEC, HOUR, MGAL
+from rapins_grav.mission import metrics
+from rapins_grav.mission.progress import Progress
+
+
+@dataclass(frozen=True)
+class RunResult:
+    dataset: xr.Dataset
+    summary: dict
+    internals: dict = field(default_factory=dict, repr=False)  # traj, nav, sensors, env, meas (for tests/figures)
+
+
+def _clean_config(cfg: dict) -> dict:
+    return {k: v for k, v in cfg.items() if not k.startswith("_")}
+
+
+def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, keep_internals: bool = False
+                 ) -> RunResult:
+    """Simulate scenario `cfg` (resolved by config.load_scenario) for run `seed` (default: simulation.seed).
+
+    BLAS runs on one thread: the hot linear algebra is many small matrices (batched 48x48 expm in the error model,
+    GTSAM's own elimination), where threaded OpenBLAS is up to 15x slower on this 2-core machine, and sweeps run one
+    process per core anyway.
+    """
+    from threadpoolctl import threadpool_limits
+
+    seed = cfg["simulation"]["seed"] if seed is None else int(seed)
+    has_gravity = "gravity" in cfg
+    has_fusion = "fusion" in cfg
+    if has_fusion and not has_gravity:
+        raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)",
+                         file=cfg["_source"], key="fusion")
+    bar = Progress(4 + 2 * has_gravity + 3 * has_fusion, enabled=progress)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            return _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals)
+    except BaseException:
+        bar.clear()  # the error message must start on a clean line
+        raise
+
+
+def _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals) -> RunResult:
+    src = cfg["_source"]
+    gc = None
+    timing: dict[str, float] = {}
+    t_all = time.perf_counter()
+
+    # truth trajectory
+    t0 = time.perf_counter()
+    dt = cfg["simulation"]["step_s"]
+    duration_s = cfg["duration_h"] * HOUR
+    out_dt = cfg["simulation"]["output_interval_s"]
+    if out_dt < dt or abs(out_dt / dt - round(out_dt / dt)) > 1e-9:
+        raise InputError(f"expected a multiple of simulation.step_s ({dt:g} s), got {out_dt:g} s", file=src,
+                         key="simulation.output_interval_s")
+    traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=duration_s, source=src)
+    timing["trajectory"] = time.perf_counter() - t0
+    # everything that can be invalid is checked before the progress bar first draws (one clean error line)
+    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
+    if has_gravity:
+        from rapins_grav.gravity.environment import gravity_config
+
+        gc = gravity_config(cfg["gravity"], src)
+        if has_fusion:
+            from rapins_grav.mission.fusion import fusion_config
+
+            fusion_config(cfg["fusion"], src, step_s=cfg["simulation"]["step_s"],
+                          gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    bar.step("trajectory")
+
+    # gravity environment: the true field at the true positions
+    env = None
+    dg = xi = eta = None
+    if has_gravity:
+        from rapins_grav.gravity.environment import build_environment
+
+        t0 = time.perf_counter()
+        map_seed = int(stream(seed, "map").integers(2**31))
+        env = build_environment(gc, map_seed, src)
+        dg_mgal, _, _ = env.truth_dg.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)
+        dg = dg_mgal * MGAL
+        if env.truth_xi is not None:
+            xi = env.truth_xi.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
+            eta = env.truth_eta.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
+        timing["gravity_field"] = time.perf_counter() - t0
+        bar.step("gravity field and map")
+
+    # sensors and the navigator
+    t0 = time.perf_counter()
+    mean_speed = float(np.mean(traj.speed))
+    sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, mean_speed, seed)
+    timing["sensors"] = time.perf_counter() - t0
+    bar.step("sensors")
+    t0 = time.perf_counter()
+    nav = navigate(traj, sensors, cfg["initial_errors"], gains, depth_loop_period_s=cfg["depth_gauge"]["loop_period_s"],
+                   dg=dg, xi=xi, eta=eta)
+    err = navigation_errors(traj, nav)
+    timing["navigator"] = time.perf_counter() - t0
+    bar.step("RAPINS navigator")
+
+    # output grid
+    step = int(round(out_dt / dt))
+    ix = np.arange(0, traj.time_s.size, step)
+    t_out = traj.time_s[ix]
+    deg = np.degrees
+    ds = xr.Dataset(coords={"time": ("time", t_out, {"units": "s", "long_name": "time since mission start"})})
+
+    def put(name, values, units, long_name, dim="time"):
+        ds[name] = (dim, np.asarray(values, dtype=float), {"units": units, "long_name": long_name})
+
+    put("lat_true", deg(traj.lat_rad[ix]), "degrees_north", "true latitude")
+    put("lon_true", deg(traj.lon_rad[ix]), "degrees_east", "true longitude")
+    put("vel_e_true", traj.vel_e[ix], "m s-1", "true east velocity")
+    put("vel_n_true", traj.vel_n[ix], "m s-1", "true north velocity")
+    put("heading_true", np.mod(deg(traj.heading_rad[ix]), 360.0), "degrees", "true heading, clockwise from north")
+    put("lat_ins", deg(nav.lat[ix]), "degrees_north", "RAPINS latitude")
+    put("lon_ins", deg(nav.lon[ix]), "degrees_east", "RAPINS longitude")
+    put("vel_e_ins", nav.vel_e[ix], "m s-1", "RAPINS east velocity")
+    put("vel_n_ins", nav.vel_n[ix], "m s-1", "RAPINS north velocity")
+    put("azimuth_ins", np.mod(deg(nav.azimuth[ix]), 360.0), "degrees", "RAPINS platform azimuth K_C")
+    put("err_north_ins", err["err_north"][ix], "m", "RAPINS north position error (computed - true)")
+    put("err_east_ins", err["err_east"][ix], "m", "RAPINS east position error (computed - true)")
+    put("err_vel_e_ins", err["err_vel_e"][ix], "m s-1", "RAPINS east velocity error")
+    put("err_vel_n_ins", err["err_vel_n"][ix], "m s-1", "RAPINS north velocity error")
+    put("err_pitch", err["err_pitch"][ix] / ARCSEC, "arcsec", "platform attitude error about x (pitch)")
+    put("err_roll", err["err_roll"][ix] / ARCSEC, "arcsec", "platform attitude error about y (roll)")
+    put("err_azimuth", err["err_azimuth"][ix] / ARCMIN, "arcmin", "platform azimuth error K_C - K")
+    put("err_depth_ins", err["err_h"][ix] * -1.0, "m", "depth error of the vertical channel")
+    put("current_e_true", sensors.current_e[ix], "m s-1", "sea current east (the log's error)")
+    put("current_n_true", sensors.current_n[ix], "m s-1", "sea current north")
+
+    summary: dict = {
+        "scenario": cfg["name"],
+        "seed": seed,
+        "duration_h": cfg["duration_h"],
+        "ins": {
+            "position_error_m": metrics.position_stats(err["err_north"], err["err_east"]),
+            "drift_rate_nmi_per_h": metrics.drift_rate_nmi_per_h(traj.time_s, err["err_north"], err["err_east"]),
+            "drift_rate_24h_nmi_per_h": metrics.drift_rate_nmi_per_h(traj.time_s, err["err_north"], err["err_east"],
+                                                                     until_s=24 * HOUR),
+            "pitch_error_arcsec_max": float(np.max(np.abs(err["err_pitch"])) / ARCSEC),
+            "roll_error_arcsec_max": float(np.max(np.abs(err["err_roll"])) / ARCSEC),
+            "azimuth_error_arcmin_max": float(np.max(np.abs(err["err_azimuth"])) / ARCMIN),
+        },
+        "damping": {"enabled": gains.enabled, "k1_per_s": gains.k1, "k2": gains.k2,
+                    "natural_period_min": gains.natural_period_s / 60.0, "damping_ratio": gains.damping_ratio,
+                    "azimuth_loop": gains.azimuth_loop,
+                    "schuler_period_min": earth.schuler_period(float(traj.lat_rad[0])) / 60.0},
+    }
+
+    internals = {"traj": traj, "nav": nav, "sensors": sensors, "gains": gains, "err": err} if keep_internals else {}
+    meas = None
+    if has_gravity:
+        from rapins_grav.gravity.gravimeter import process_gravimeter, read_gravimeter
+
+        t0 = time.perf_counter()
+        reading = read_gravimeter(traj.time_s, nav.f_z_platform, gc.gravimeter, stream(seed, "gravimeter"))
+        meas = process_gravimeter(traj.time_s, reading, nav.lat, nav.h, nav.vel_e, nav.vel_n, gc.gravimeter)
+        if meas.time_s.size == 0:
+            raise InputError("the mission is too short for the gravimeter filter start-up", file=src,
+                             key="duration_h")
+        lat_t = np.interp(meas.time_s, traj.time_s, traj.lat_rad)
+        lon_t = np.interp(meas.time_s, traj.time_s, traj.lon_rad)
+        lat_i = np.interp(meas.time_s, traj.time_s, nav.lat)
+        lon_i = np.interp(meas.time_s, traj.time_s, nav.lon)
+        dg_true_meas = env.truth_dg.sample(lat_t, lon_t, times_s=meas.time_s)[0]
+        dg_map_ins = env.map_sampler.sample(lat_i, lon_i, outside="flag", times_s=meas.time_s)[0]
+        dg_map_true = env.map_sampler.sample(lat_t, lon_t, times_s=meas.time_s)[0]
+        # gravity along the output grid (truth at the true position, map at the INS position)
+        put("dg_true", dg[ix] / MGAL, "mGal", "gravity anomaly at the true position")
+        on_grid = np.full(t_out.size, np.nan)
+        j = np.searchsorted(t_out, meas.time_s)
+        hit = (j < t_out.size) & (np.abs(t_out[np.minimum(j, t_out.size - 1)] - meas.time_s) < 0.5 * dt)
+        on_grid[j[hit]] = meas.dg_mgal[hit]
+        put("dg_meas", on_grid, "mGal", "processed gravimeter anomaly at measurement times (NaN between)")
+        put("dg_map_ins", env.map_sampler.sample(nav.lat[ix], nav.lon[ix], outside="flag")[0], "mGal",
+            "map anomaly at the RAPINS position")
+        put("xi_true", (xi[ix] / ARCSEC) if xi is not None else np.zeros(ix.size), "arcsec",
+            "north-south deflection of the vertical at the true position")
+        put("eta_true", (eta[ix] / ARCSEC) if eta is not None else np.zeros(ix.size), "arcsec",
+            "east-west deflection of the vertical at the true position")
+        ds = ds.assign_coords(meas_time=("meas_time", meas.time_s, {"units": "s", "long_name": "gravimeter "
+                                                                    "measurement time (delay compensated)"}))
+        put("dg_meas_m", meas.dg_mgal, "mGal", "processed gravimeter anomaly", dim="meas_time")
+        put("dg_true_m", dg_true_meas, "mGal", "true anomaly at the true position", dim="meas_time")
+        put("dg_map_ins_m", dg_map_ins, "mGal", "map anomaly at the RAPINS position", dim="meas_time")
+        put("dg_map_true_m", dg_map_true, "mGal", "map anomaly at the true position", dim="meas_time")
+        resid = meas.dg_mgal - dg_true_meas
+        summary["gravity"] = {
+            "environment": env.description,
+            "map_sigma_mgal": env.map_sigma_mgal,
+            "gravimeter_sigma_mgal": meas.sigma_mgal,
+            "n_measurements": int(meas.time_s.size),
+            "meas_minus_true_mgal": {"mean": float(np.mean(resid)), "std": float(np.std(resid))},
+            "map_minus_true_rms_mgal": float(np.sqrt(np.mean((dg_map_true - dg_true_meas) ** 2))),
+            "truth_std_mgal": float(np.std(dg_true_meas)),
+        }
+        timing["gravimeter"] = time.perf_counter() - t0
+        bar.step("gravimeter")
+        internals.update(env=env, meas=meas, gc=gc) if keep_internals else None
+
+    if has_fusion:
+        from rapins_grav.mission.fusion import run_fusion
+
+        fused = run_fusion(cfg, traj=traj, nav=nav, sensors=sensors, gains=gains, env=env, meas=meas, seed=seed,
+                           progress=bar)
+        ds = ds.merge(fused.dataset)
+        summary.update(fused.summary)
+        timing.update(fused.timing)
+        if keep_internals:
+            internals["fusion"] = fused
+
+    timing["total_run"] = time.perf_counter() - t_all
+    summary["timing_s"] = {k: round(v, 4) for k, v in timing.items()}
+    ds.attrs.update({
+        "title": f"rapins-grav run of scenario {cfg['name']}",
+        "scenario": cfg["name"],
+        "seed": seed,
+        "package_version": __version__,
+        "Conventions": "CF-1.8",
+        "error_convention": "error = computed - true",
+        "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
+    })
+    bar.step("done", bar.total)
+    return RunResult(ds, summary, internals)
