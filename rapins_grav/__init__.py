@@ -16,7 +16,7 @@ The public API, one concept per module (see README "Using it as a library"):
     InputError                                          the one exception for bad input
 """
 
-__version__ = "0.1.0"
+from rapins_grav.version import __version__  # noqa: E402
 
 from rapins_grav.ins import earth  # noqa: E402,F401
 from rapins_grav.ins import error_model  # noqa: E402,F401

@@ -13,8 +13,9 @@ from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
 from rapins_grav.mission.run import run_scenario
 from rapins_grav.studies.sweep.execution import summary_figures
-from rapins_grav.mission import fusion as pl
-from rapins_grav.mission.fusion_figures import fusion_figures
+from rapins_grav.mission import fusion_config as fcm
+from rapins_grav.mission import measurement as pl
+from rapins_grav.mission.figures import fusion_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"
@@ -30,7 +31,7 @@ def runs():
 def test_every_baseline_has_its_block_and_variables(runs):
     r = runs[0]
     ds, s = r.dataset, r.summary
-    for name in pl.BASELINES:
+    for name in fcm.BASELINES:
         b = s[name]
         assert set(b["position_error_m"]) == {"rms", "max", "final"}
         assert b["bound"] == "filtering PCRB"
@@ -48,8 +49,8 @@ def test_every_baseline_has_its_block_and_variables(runs):
         assert b["position_error_m"]["final"] < ins_final, (name, b["position_error_m"], ins_final)
     # the sweep collects each of them as an estimator, with a CEP50 from the dataset
     est, _ = summary_figures(s, ds)
-    assert set(pl.BASELINES) | {"fused", "online"} <= set(est)
-    assert all(np.isfinite(est[n]["cep50_m"]) for n in pl.BASELINES)
+    assert set(fcm.BASELINES) | {"fused", "online"} <= set(est)
+    assert all(np.isfinite(est[n]["cep50_m"]) for n in fcm.BASELINES)
 
 
 def test_factor_graph_at_least_as_accurate_as_every_baseline(runs):
@@ -58,7 +59,7 @@ def test_factor_graph_at_least_as_accurate_as_every_baseline(runs):
     pooled = lambda blk: float(np.sqrt(np.mean([r.summary[blk]["position_error_m"]["rms"] ** 2 for r in runs])))
     batch = pooled("fused")
     online = pooled("online")
-    table = {n: pooled(n) for n in pl.BASELINES}
+    table = {n: pooled(n) for n in fcm.BASELINES}
     print({"batch": batch, "online": online, **table})
     for n, v in table.items():
         assert batch <= v, (n, batch, table)
@@ -76,18 +77,18 @@ def test_estimators_figure(runs, tmp_path):
 
 
 def test_default_estimators_are_the_factor_graph():
-    fc = pl.fusion_config({}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    fc = fcm.fusion_config({}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
     assert fc.estimators == ("batch", "online") and fc.solvers == ("batch", "online")
-    fc = pl.fusion_config({"estimators": ["ekf", "batch"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    fc = fcm.fusion_config({"estimators": ["ekf", "batch"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
     assert fc.estimators == ("batch", "ekf") and fc.solvers == ("batch",)
-    fc = pl.fusion_config({"solvers": ["online"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    fc = fcm.fusion_config({"solvers": ["online"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
     assert fc.estimators == ("online",)
 
 
 @pytest.mark.parametrize("value", [["batch", "kalman"], [], ["pmf", "pmf"], "tercom2", 3])
 def test_bad_estimators_name_the_key(value):
     with pytest.raises(InputError) as ei:
-        pl.fusion_config({"estimators": value}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+        fcm.fusion_config({"estimators": value}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
     assert ei.value.key == "fusion.estimators" and ei.value.file == "s.toml"
 
 

@@ -13,7 +13,8 @@ from rapins_grav.ins import earth
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
 from rapins_grav.mission.run import run_scenario
-from rapins_grav.mission import fusion as pl
+from rapins_grav.mission import fusion_config as fcm
+from rapins_grav.mission import measurement as pl
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"
@@ -164,7 +165,7 @@ def test_noise_budget_is_the_documented_one(survey6):
 ])
 def test_bad_fusion_table_names_the_key(table, key):
     with pytest.raises(InputError) as ei:
-        pl.fusion_config(table, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+        fcm.fusion_config(table, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
     assert ei.value.key == key and ei.value.file == "s.toml"
 
 

@@ -24,7 +24,7 @@ import pytest
 
 from rapins_grav.ins import earth
 from rapins_grav.mission.config import load_scenario
-from rapins_grav.mission import metrics
+from rapins_grav.mission import evaluate as metrics
 from rapins_grav.mission.run import run_scenario
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H, HOUR
 

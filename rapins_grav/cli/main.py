@@ -36,19 +36,9 @@ def _print_summary(summary: dict, out_dir) -> None:
 
 
 def cmd_run(args) -> int:
-    from rapins_grav.mission.config import load_scenario
-    from rapins_grav.mission.outputs import write_outputs
-    from rapins_grav.mission.run import run_scenario
+    from rapins_grav.mission.outputs import run_to_folder
 
-    cfg = load_scenario(args.scenario, args.set)
-    t0 = time.perf_counter()
-    result = run_scenario(cfg, seed=args.seed, progress=not args.quiet)
-    out = args.out or f"out/{cfg['name']}"
-    write_outputs(result, out, figures=cfg["output"]["figures"])
-    result.summary["timing_s"]["run_and_outputs"] = round(time.perf_counter() - t0, 3)
-    from rapins_grav.mission.outputs import write_json
-    from pathlib import Path
-    write_json(result.summary, Path(out) / "summary.json")
+    result, out = run_to_folder(args.scenario, args.out, seed=args.seed, overrides=args.set, progress=not args.quiet)
     _print_summary(result.summary, out)
     return 0
 

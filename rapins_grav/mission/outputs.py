@@ -14,7 +14,6 @@ import numpy as np
 from rapins_grav.atomic import atomic_write
 
 
-atomic_path_write = atomic_write  # the name used by the figure writers
 
 
 def _json_default(o):
@@ -32,22 +31,40 @@ def write_json(obj: dict, path: Path) -> None:
         with open(tmp, "w") as fh:
             json.dump(obj, fh, indent=2, default=_json_default, allow_nan=True)
             fh.write("\n")
-    atomic_path_write(path, w)
+    atomic_write(path, w)
 
 
 def write_netcdf(ds, path: Path) -> None:
     encoding = {v: {"zlib": True, "complevel": 4} for v in ds.data_vars}
-    atomic_path_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding))
+    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding))
 
 
 def write_outputs(result, out_dir: str | Path, *, figures: bool = True) -> list[Path]:
     """Write result.nc, summary.json and (if `figures`) the PNG figures of a RunResult into out_dir."""
-    from rapins_grav.mission import figures as plots
+    from rapins_grav.mission.figures import run_figures
 
     out = Path(out_dir)
     written = [out / "result.nc", out / "summary.json"]
     write_netcdf(result.dataset, written[0])
     write_json(result.summary, written[1])
     if figures:
-        written += plots.run_figures(result.dataset, result.summary, out)
+        written += run_figures(result.dataset, result.summary, out)
     return written
+
+
+def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=None, progress: bool = False):
+    """`rapins-grav run`: load the scenario (with `overrides`), run it, write every output into `out_dir`
+    (default out/<scenario name>). Returns (RunResult, out_dir)."""
+    import time
+
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.run import run_scenario
+
+    cfg = load_scenario(scenario, overrides or [])
+    t0 = time.perf_counter()
+    result = run_scenario(cfg, seed=seed, progress=progress)
+    out = Path(out_dir or f"out/{cfg['name']}")
+    write_outputs(result, out, figures=cfg["output"]["figures"])
+    result.summary["timing_s"]["run_and_outputs"] = round(time.perf_counter() - t0, 3)
+    write_json(result.summary, out / "summary.json")
+    return result, out

@@ -13,15 +13,15 @@ import numpy as np
 import tomli_w
 import xarray as xr
 
-from rapins_grav import __version__
-from rapins_grav.ins import earth
 from rapins_grav.errors import InputError
+from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
 from rapins_grav.ins.trajectory import build_trajectory
-from rapins_grav.units import ARCMIN, ARCSEC, HOUR, MGAL
-from rapins_grav.mission import metrics
+from rapins_grav.mission import evaluate
 from rapins_grav.mission.progress import Progress
+from rapins_grav.units import ARCMIN, ARCSEC, HOUR, MGAL
+from rapins_grav.version import __version__
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,23 @@ class RunResult:
     dataset: xr.Dataset
     summary: dict
     internals: dict = field(default_factory=dict, repr=False)  # traj, nav, sensors, env, meas (for tests/figures)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """What the simulator made for one run: truth, environment, sensors, the navigator's output, the gravimeter."""
+
+    traj: object                 # ins.trajectory.Trajectory (truth)
+    gains: object                # ins.rapins.DampingGains
+    sensors: object              # ins.sensors.SensorErrors
+    nav: object                  # the navigator's output (ins.rapins.navigate)
+    err: dict                    # navigation errors against the truth (ins.rapins.navigation_errors)
+    gc: object = None            # gravity.environment.GravityConfig
+    env: object = None           # gravity.environment.GravityEnvironment
+    dg: np.ndarray | None = None     # true anomaly along the truth track, m/s^2
+    xi: np.ndarray | None = None     # true deflections along the truth track, rad
+    eta: np.ndarray | None = None
+    meas: object = None          # gravity.gravimeter processed measurements
 
 
 def _clean_config(cfg: dict) -> dict:
@@ -54,62 +71,98 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
     bar = Progress(4 + 2 * has_gravity + 3 * has_fusion, enabled=progress)
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            return _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals)
+            return _run(cfg, seed, bar, keep_internals)
     except BaseException:
         bar.clear()  # the error message must start on a clean line
         raise
 
 
-def _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals) -> RunResult:
-    src = cfg["_source"]
-    gc = None
+def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
+    sim = simulate(cfg, seed, bar, timing)
+    ds = ins_dataset(cfg, sim)
+    summary = ins_summary(cfg, seed, sim)
+    internals = {"traj": sim.traj, "nav": sim.nav, "sensors": sim.sensors, "gains": sim.gains, "err": sim.err}
+    if sim.meas is not None:
+        t0 = time.perf_counter()
+        ds, summary["gravity"] = gravity_outputs(cfg, ds, sim)
+        timing["gravimeter"] += time.perf_counter() - t0
+        bar.step("gravimeter")
+        internals.update(env=sim.env, meas=sim.meas, gc=sim.gc)
+    if "fusion" in cfg:
+        from rapins_grav.mission.fusion import run_fusion
 
-    # truth trajectory
+        fused = run_fusion(cfg, traj=sim.traj, nav=sim.nav, gains=sim.gains, env=sim.env, meas=sim.meas,
+                           progress=bar)
+        ds = ds.merge(fused.dataset)
+        summary.update(fused.summary)
+        timing.update(fused.timing)
+        internals["fusion"] = fused
+    timing["total_run"] = time.perf_counter() - t_all
+    summary["timing_s"] = {k: round(v, 4) for k, v in timing.items()}
+    ds.attrs.update({
+        "title": f"rapins-grav run of scenario {cfg['name']}",
+        "scenario": cfg["name"],
+        "seed": seed,
+        "package_version": __version__,
+        "Conventions": "CF-1.8",
+        "error_convention": "error = computed - true",
+        "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
+    })
+    bar.step("done", bar.total)
+    return RunResult(ds, summary, internals if keep_internals else {})
+
+
+def _validate(cfg: dict, traj):
+    """Everything that can be invalid, checked before the progress bar first draws (one clean error line).
+    Returns (damping gains, gravity config or None)."""
+    src = cfg["_source"]
+    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
+    gc = None
+    if "gravity" in cfg:
+        from rapins_grav.gravity.environment import gravity_config
+
+        gc = gravity_config(cfg["gravity"], src)
+        if "fusion" in cfg:
+            from rapins_grav.mission.fusion_config import fusion_config
+
+            fusion_config(cfg["fusion"], src, step_s=cfg["simulation"]["step_s"],
+                          gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    return gains, gc
+
+
+def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
+    """The simulated world of run `seed`: truth trajectory, gravity environment, sensor errors, the RAPINS
+    navigator and the gravimeter (each stochastic part from its own seeded stream). `timing` gets one entry per
+    stage, s."""
+    src = cfg["_source"]
     t0 = time.perf_counter()
     dt = cfg["simulation"]["step_s"]
-    duration_s = cfg["duration_h"] * HOUR
     out_dt = cfg["simulation"]["output_interval_s"]
     if out_dt < dt or abs(out_dt / dt - round(out_dt / dt)) > 1e-9:
         raise InputError(f"expected a multiple of simulation.step_s ({dt:g} s), got {out_dt:g} s", file=src,
                          key="simulation.output_interval_s")
-    traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=duration_s, source=src)
+    traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
     timing["trajectory"] = time.perf_counter() - t0
-    # everything that can be invalid is checked before the progress bar first draws (one clean error line)
-    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
-    if has_gravity:
-        from rapins_grav.gravity.environment import gravity_config
-
-        gc = gravity_config(cfg["gravity"], src)
-        if has_fusion:
-            from rapins_grav.mission.fusion import fusion_config
-
-            fusion_config(cfg["fusion"], src, step_s=cfg["simulation"]["step_s"],
-                          gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    gains, gc = _validate(cfg, traj)
     bar.step("trajectory")
 
-    # gravity environment: the true field at the true positions
-    env = None
-    dg = xi = eta = None
-    if has_gravity:
+    env = dg = xi = eta = None
+    if gc is not None:  # the true field at the true positions
         from rapins_grav.gravity.environment import build_environment
 
         t0 = time.perf_counter()
-        map_seed = int(stream(seed, "map").integers(2**31))
-        env = build_environment(gc, map_seed, src)
-        dg_mgal, _, _ = env.truth_dg.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)
-        dg = dg_mgal * MGAL
+        env = build_environment(gc, int(stream(seed, "map").integers(2**31)), src)
+        dg = env.truth_dg.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * MGAL
         if env.truth_xi is not None:
             xi = env.truth_xi.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
             eta = env.truth_eta.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
         timing["gravity_field"] = time.perf_counter() - t0
         bar.step("gravity field and map")
 
-    # sensors and the navigator
     t0 = time.perf_counter()
-    mean_speed = float(np.mean(traj.speed))
-    sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, mean_speed, seed)
+    sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, float(np.mean(traj.speed)), seed)
     timing["sensors"] = time.perf_counter() - t0
     bar.step("sensors")
     t0 = time.perf_counter()
@@ -119,15 +172,34 @@ def _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals) -> RunResul
     timing["navigator"] = time.perf_counter() - t0
     bar.step("RAPINS navigator")
 
-    # output grid
-    step = int(round(out_dt / dt))
-    ix = np.arange(0, traj.time_s.size, step)
-    t_out = traj.time_s[ix]
-    deg = np.degrees
-    ds = xr.Dataset(coords={"time": ("time", t_out, {"units": "s", "long_name": "time since mission start"})})
+    meas = None
+    if gc is not None:
+        from rapins_grav.gravity.gravimeter import process_gravimeter, read_gravimeter
 
-    def put(name, values, units, long_name, dim="time"):
-        ds[name] = (dim, np.asarray(values, dtype=float), {"units": units, "long_name": long_name})
+        t0 = time.perf_counter()
+        reading = read_gravimeter(traj.time_s, nav.f_z_platform, gc.gravimeter, stream(seed, "gravimeter"))
+        meas = process_gravimeter(traj.time_s, reading, nav.lat, nav.h, nav.vel_e, nav.vel_n, gc.gravimeter)
+        if meas.time_s.size == 0:
+            raise InputError("the mission is too short for the gravimeter filter start-up", file=src,
+                             key="duration_h")
+        timing["gravimeter"] = time.perf_counter() - t0
+    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas)
+
+
+def _output_index(cfg: dict, n: int) -> np.ndarray:
+    step = int(round(cfg["simulation"]["output_interval_s"] / cfg["simulation"]["step_s"]))
+    return np.arange(0, n, step)
+
+
+def ins_dataset(cfg: dict, sim: Simulation) -> xr.Dataset:
+    """The `time` part of result.nc: truth, RAPINS state and errors, the sea current (see README "Conventions")."""
+    traj, nav, err, sensors = sim.traj, sim.nav, sim.err, sim.sensors
+    ix = _output_index(cfg, traj.time_s.size)
+    deg = np.degrees
+    ds = xr.Dataset(coords={"time": ("time", traj.time_s[ix], {"units": "s", "long_name": "time since mission start"})})
+
+    def put(name, values, units, long_name):
+        ds[name] = ("time", np.asarray(values, dtype=float), {"units": units, "long_name": long_name})
 
     put("lat_true", deg(traj.lat_rad[ix]), "degrees_north", "true latitude")
     put("lon_true", deg(traj.lon_rad[ix]), "degrees_east", "true longitude")
@@ -149,16 +221,21 @@ def _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals) -> RunResul
     put("err_depth_ins", err["err_h"][ix] * -1.0, "m", "depth error of the vertical channel")
     put("current_e_true", sensors.current_e[ix], "m s-1", "sea current east (the log's error)")
     put("current_n_true", sensors.current_n[ix], "m s-1", "sea current north")
+    return ds
 
-    summary: dict = {
+
+def ins_summary(cfg: dict, seed: int, sim: Simulation) -> dict:
+    """The `scenario`, `seed`, `duration_h`, `ins` and `damping` blocks of summary.json."""
+    traj, err, gains = sim.traj, sim.err, sim.gains
+    return {
         "scenario": cfg["name"],
         "seed": seed,
         "duration_h": cfg["duration_h"],
         "ins": {
-            "position_error_m": metrics.position_stats(err["err_north"], err["err_east"]),
-            "drift_rate_nmi_per_h": metrics.drift_rate_nmi_per_h(traj.time_s, err["err_north"], err["err_east"]),
-            "drift_rate_24h_nmi_per_h": metrics.drift_rate_nmi_per_h(traj.time_s, err["err_north"], err["err_east"],
-                                                                     until_s=24 * HOUR),
+            "position_error_m": evaluate.position_stats(err["err_north"], err["err_east"]),
+            "drift_rate_nmi_per_h": evaluate.drift_rate_nmi_per_h(traj.time_s, err["err_north"], err["err_east"]),
+            "drift_rate_24h_nmi_per_h": evaluate.drift_rate_nmi_per_h(traj.time_s, err["err_north"],
+                                                                      err["err_east"], until_s=24 * HOUR),
             "pitch_error_arcsec_max": float(np.max(np.abs(err["err_pitch"])) / ARCSEC),
             "roll_error_arcsec_max": float(np.max(np.abs(err["err_roll"])) / ARCSEC),
             "azimuth_error_arcmin_max": float(np.max(np.abs(err["err_azimuth"])) / ARCMIN),
@@ -169,78 +246,50 @@ def _stages(cfg, seed, bar, has_gravity, has_fusion, keep_internals) -> RunResul
                     "schuler_period_min": earth.schuler_period(float(traj.lat_rad[0])) / 60.0},
     }
 
-    internals = {"traj": traj, "nav": nav, "sensors": sensors, "gains": gains, "err": err} if keep_internals else {}
-    meas = None
-    if has_gravity:
-        from rapins_grav.gravity.gravimeter import process_gravimeter, read_gravimeter
 
-        t0 = time.perf_counter()
-        reading = read_gravimeter(traj.time_s, nav.f_z_platform, gc.gravimeter, stream(seed, "gravimeter"))
-        meas = process_gravimeter(traj.time_s, reading, nav.lat, nav.h, nav.vel_e, nav.vel_n, gc.gravimeter)
-        if meas.time_s.size == 0:
-            raise InputError("the mission is too short for the gravimeter filter start-up", file=src,
-                             key="duration_h")
-        lat_t = np.interp(meas.time_s, traj.time_s, traj.lat_rad)
-        lon_t = np.interp(meas.time_s, traj.time_s, traj.lon_rad)
-        lat_i = np.interp(meas.time_s, traj.time_s, nav.lat)
-        lon_i = np.interp(meas.time_s, traj.time_s, nav.lon)
-        dg_true_meas = env.truth_dg.sample(lat_t, lon_t, times_s=meas.time_s)[0]
-        dg_map_ins = env.map_sampler.sample(lat_i, lon_i, outside="flag", times_s=meas.time_s)[0]
-        dg_map_true = env.map_sampler.sample(lat_t, lon_t, times_s=meas.time_s)[0]
-        # gravity along the output grid (truth at the true position, map at the INS position)
-        put("dg_true", dg[ix] / MGAL, "mGal", "gravity anomaly at the true position")
-        on_grid = np.full(t_out.size, np.nan)
-        j = np.searchsorted(t_out, meas.time_s)
-        hit = (j < t_out.size) & (np.abs(t_out[np.minimum(j, t_out.size - 1)] - meas.time_s) < 0.5 * dt)
-        on_grid[j[hit]] = meas.dg_mgal[hit]
-        put("dg_meas", on_grid, "mGal", "processed gravimeter anomaly at measurement times (NaN between)")
-        put("dg_map_ins", env.map_sampler.sample(nav.lat[ix], nav.lon[ix], outside="flag")[0], "mGal",
-            "map anomaly at the RAPINS position")
-        put("xi_true", (xi[ix] / ARCSEC) if xi is not None else np.zeros(ix.size), "arcsec",
-            "north-south deflection of the vertical at the true position")
-        put("eta_true", (eta[ix] / ARCSEC) if eta is not None else np.zeros(ix.size), "arcsec",
-            "east-west deflection of the vertical at the true position")
-        ds = ds.assign_coords(meas_time=("meas_time", meas.time_s, {"units": "s", "long_name": "gravimeter "
-                                                                    "measurement time (delay compensated)"}))
-        put("dg_meas_m", meas.dg_mgal, "mGal", "processed gravimeter anomaly", dim="meas_time")
-        put("dg_true_m", dg_true_meas, "mGal", "true anomaly at the true position", dim="meas_time")
-        put("dg_map_ins_m", dg_map_ins, "mGal", "map anomaly at the RAPINS position", dim="meas_time")
-        put("dg_map_true_m", dg_map_true, "mGal", "map anomaly at the true position", dim="meas_time")
-        resid = meas.dg_mgal - dg_true_meas
-        summary["gravity"] = {
-            "environment": env.description,
-            "map_sigma_mgal": env.map_sigma_mgal,
-            "gravimeter_sigma_mgal": meas.sigma_mgal,
-            "n_measurements": int(meas.time_s.size),
-            "meas_minus_true_mgal": {"mean": float(np.mean(resid)), "std": float(np.std(resid))},
-            "map_minus_true_rms_mgal": float(np.sqrt(np.mean((dg_map_true - dg_true_meas) ** 2))),
-            "truth_std_mgal": float(np.std(dg_true_meas)),
-        }
-        timing["gravimeter"] = time.perf_counter() - t0
-        bar.step("gravimeter")
-        internals.update(env=env, meas=meas, gc=gc) if keep_internals else None
+def gravity_outputs(cfg: dict, ds: xr.Dataset, sim: Simulation) -> tuple[xr.Dataset, dict]:
+    """Gravity along the output grid and per measurement (`meas_time`), and the summary's `gravity` block."""
+    traj, nav, env, meas = sim.traj, sim.nav, sim.env, sim.meas
+    t_out = ds["time"].values
+    ix = _output_index(cfg, traj.time_s.size)
+    dt = cfg["simulation"]["step_s"]
+    lat_t = np.interp(meas.time_s, traj.time_s, traj.lat_rad)
+    lon_t = np.interp(meas.time_s, traj.time_s, traj.lon_rad)
+    lat_i = np.interp(meas.time_s, traj.time_s, nav.lat)
+    lon_i = np.interp(meas.time_s, traj.time_s, nav.lon)
+    dg_true_meas = env.truth_dg.sample(lat_t, lon_t, times_s=meas.time_s)[0]
+    dg_map_ins = env.map_sampler.sample(lat_i, lon_i, outside="flag", times_s=meas.time_s)[0]
+    dg_map_true = env.map_sampler.sample(lat_t, lon_t, times_s=meas.time_s)[0]
 
-    if has_fusion:
-        from rapins_grav.mission.fusion import run_fusion
+    def put(name, values, units, long_name, dim="time"):
+        ds[name] = (dim, np.asarray(values, dtype=float), {"units": units, "long_name": long_name})
 
-        fused = run_fusion(cfg, traj=traj, nav=nav, sensors=sensors, gains=gains, env=env, meas=meas, seed=seed,
-                           progress=bar)
-        ds = ds.merge(fused.dataset)
-        summary.update(fused.summary)
-        timing.update(fused.timing)
-        if keep_internals:
-            internals["fusion"] = fused
-
-    timing["total_run"] = time.perf_counter() - t_all
-    summary["timing_s"] = {k: round(v, 4) for k, v in timing.items()}
-    ds.attrs.update({
-        "title": f"rapins-grav run of scenario {cfg['name']}",
-        "scenario": cfg["name"],
-        "seed": seed,
-        "package_version": __version__,
-        "Conventions": "CF-1.8",
-        "error_convention": "error = computed - true",
-        "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
-    })
-    bar.step("done", bar.total)
-    return RunResult(ds, summary, internals)
+    put("dg_true", sim.dg[ix] / MGAL, "mGal", "gravity anomaly at the true position")
+    on_grid = np.full(t_out.size, np.nan)
+    j = np.searchsorted(t_out, meas.time_s)
+    hit = (j < t_out.size) & (np.abs(t_out[np.minimum(j, t_out.size - 1)] - meas.time_s) < 0.5 * dt)
+    on_grid[j[hit]] = meas.dg_mgal[hit]
+    put("dg_meas", on_grid, "mGal", "processed gravimeter anomaly at measurement times (NaN between)")
+    put("dg_map_ins", env.map_sampler.sample(nav.lat[ix], nav.lon[ix], outside="flag")[0], "mGal",
+        "map anomaly at the RAPINS position")
+    put("xi_true", (sim.xi[ix] / ARCSEC) if sim.xi is not None else np.zeros(ix.size), "arcsec",
+        "north-south deflection of the vertical at the true position")
+    put("eta_true", (sim.eta[ix] / ARCSEC) if sim.eta is not None else np.zeros(ix.size), "arcsec",
+        "east-west deflection of the vertical at the true position")
+    ds = ds.assign_coords(meas_time=("meas_time", meas.time_s, {"units": "s", "long_name": "gravimeter "
+                                                                "measurement time (delay compensated)"}))
+    put("dg_meas_m", meas.dg_mgal, "mGal", "processed gravimeter anomaly", dim="meas_time")
+    put("dg_true_m", dg_true_meas, "mGal", "true anomaly at the true position", dim="meas_time")
+    put("dg_map_ins_m", dg_map_ins, "mGal", "map anomaly at the RAPINS position", dim="meas_time")
+    put("dg_map_true_m", dg_map_true, "mGal", "map anomaly at the true position", dim="meas_time")
+    resid = meas.dg_mgal - dg_true_meas
+    summary = {
+        "environment": env.description,
+        "map_sigma_mgal": env.map_sigma_mgal,
+        "gravimeter_sigma_mgal": meas.sigma_mgal,
+        "n_measurements": int(meas.time_s.size),
+        "meas_minus_true_mgal": {"mean": float(np.mean(resid)), "std": float(np.std(resid))},
+        "map_minus_true_rms_mgal": float(np.sqrt(np.mean((dg_map_true - dg_true_meas) ** 2))),
+        "truth_std_mgal": float(np.std(dg_true_meas)),
+    }
+    return ds, summary

@@ -42,13 +42,10 @@ def bench_navigator(hours: float = 48.0, repeats: int = 3) -> dict:
 
 def bench_cli_run(scenario: str, repeats: int = 1) -> float:
     """`rapins-grav run SCENARIO` end to end (simulation, outputs, figures) in this process."""
-    import contextlib
-    import io
+    from rapins_grav.mission.outputs import run_to_folder
 
-    from rapins_grav.cli.main import main
-
-    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()):
-        return _best(lambda: main(["run", str(REPO / "scenarios" / scenario), "--out", tmp, "--quiet"]), repeats)
+    with tempfile.TemporaryDirectory() as tmp:
+        return _best(lambda: run_to_folder(REPO / "scenarios" / scenario, tmp), repeats)
 
 
 def main(args=None) -> int:

@@ -25,7 +25,7 @@ import numpy as np
 from rapins_grav.ins import earth
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.units import ARCMIN, ARCSEC, HOUR
-from rapins_grav.mission import metrics
+from rapins_grav.mission import evaluate as metrics
 from rapins_grav.mission.run import run_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"

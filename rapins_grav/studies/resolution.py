@@ -81,7 +81,7 @@ def plot_table(table: dict, path, resolutions_arcmin=RESOLUTIONS_ARCMIN) -> Path
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter, NullFormatter
 
-    from rapins_grav.mission.outputs import atomic_path_write
+    from rapins_grav.atomic import atomic_write
 
     res = np.asarray(resolutions_arcmin, float)
     fig, ax = plt.subplots(figsize=(6.4, 4.3), dpi=110)
@@ -103,7 +103,7 @@ def plot_table(table: dict, path, resolutions_arcmin=RESOLUTIONS_ARCMIN) -> Path
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_path_write(path, lambda tmp: fig.savefig(tmp, format="png"))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
     plt.close(fig)
     return path
 

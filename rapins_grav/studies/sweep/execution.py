@@ -55,7 +55,8 @@ from typing import Any, Iterator
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.mission.outputs import atomic_path_write, write_json
+from rapins_grav.atomic import atomic_write
+from rapins_grav.mission.outputs import write_json
 
 SWEEP_KEYS = {"name", "description", "base", "runs", "seed", "common_seeds", "grid", "set"}
 # per-estimator figures: record key -> (netCDF variable, units, long name)
@@ -243,7 +244,7 @@ def _validate_consumers(cfg: dict) -> None:
         if "gravity" not in cfg:
             raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
                              key="fusion")
-        from rapins_grav.mission.fusion import fusion_config
+        from rapins_grav.mission.fusion_config import fusion_config
 
         fusion_config(cfg["fusion"], src, step_s=float(cfg["simulation"]["step_s"]),
                       gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
@@ -309,7 +310,7 @@ def _num(v) -> float:
 
 def summary_figures(summary: dict, dataset=None) -> tuple[dict, dict]:
     """(estimators, extra) from a run summary: every block with a `position_error_m` dict is an estimator."""
-    from rapins_grav.mission.metrics import cep50
+    from rapins_grav.mission.evaluate import cep50
 
     est: dict[str, dict] = {}
     for name, block in summary.items():
@@ -558,7 +559,7 @@ def collect(spec: SweepSpec, out_dir: str | Path):
     """The sweep's run records as an xarray Dataset: dims (*spec.keys, run, estimator); missing runs are NaN."""
     import xarray as xr
 
-    from rapins_grav import __version__
+    from rapins_grav.version import __version__
 
     recs = read_records(out_dir)
     shape = spec.shape + (spec.runs,)
@@ -657,7 +658,7 @@ def write_results(ds, out_dir: str | Path) -> list[Path]:
     def write_csv(tmp):
         with open(tmp, "w", newline="") as fh:
             fh.write(buf.getvalue())
-    atomic_path_write(files[1], write_csv)
+    atomic_write(files[1], write_csv)
     if RES_KEY in ds.dims:
         files += plot_resolution_effect(ds, out)
     return files
@@ -742,7 +743,7 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
                      f"runs" + (f"\n{extra}" if extra else ""), fontsize=10)
         fig.tight_layout(rect=(0, 0.06, 1, 0.96))
         path = out / ("resolution_effect.png" if len(combos) == 1 else f"resolution_effect_{ci}.png")
-        atomic_path_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
         plt.close(fig)
         files.append(path)
     return files

@@ -1,0 +1,223 @@
+"""Evaluation against the truth: summary statistics of navigation errors (RMS/max/final, drift rate, spectral
+peaks, CEP) and the fusion stage's errors, bounds and consistency."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import xarray as xr
+
+from rapins_grav.errors import InputError
+from rapins_grav.estimation.pcrb import nees, pcrb_filter, pcrb_smoother
+from rapins_grav.ins import earth
+from rapins_grav.ins.rapins import navigation_errors
+from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
+from rapins_grav.mission.measurement import I_E, I_N, true_jacobian
+from rapins_grav.units import HOUR, NMI
+
+
+def position_stats(err_north_m: np.ndarray, err_east_m: np.ndarray) -> dict:
+    """RMS, max and final of the horizontal position error, m."""
+    hor = np.hypot(err_north_m, err_east_m)
+    ok = np.isfinite(hor)
+    if not ok.any():
+        return {"rms": float("nan"), "max": float("nan"), "final": float("nan")}
+    hor = hor[ok]
+    return {"rms": float(np.sqrt(np.mean(hor**2))), "max": float(hor.max()), "final": float(hor[-1])}
+
+
+def drift_rate_nmi_per_h(time_s: np.ndarray, err_north_m: np.ndarray, err_east_m: np.ndarray,
+                         until_s: float | None = None) -> float:
+    """Least-squares slope through the origin of the horizontal error against time, nmi/h."""
+    t = np.asarray(time_s)
+    hor = np.hypot(err_north_m, err_east_m)
+    m = np.isfinite(hor) if until_s is None else (np.isfinite(hor) & (t <= until_s))
+    return float(np.sum(hor[m] * t[m]) / np.sum(t[m] ** 2) * HOUR / NMI)
+
+
+def amplitude_spectrum(time_s: np.ndarray, x: np.ndarray, pad_factor: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided amplitude spectrum (units of x) of a uniformly sampled record, mean and linear trend removed,
+    Hann window (amplitude-corrected), zero-padded `pad_factor` times for a fine frequency grid. Returns (f_hz, amp)."""
+    t = np.asarray(time_s, dtype=float)
+    x = np.asarray(x, dtype=float)
+    dt = float(t[1] - t[0])
+    x = x - np.polyval(np.polyfit(t, x, 1), t)
+    w = np.hanning(x.size)
+    nfft = int(2 ** np.ceil(np.log2(x.size * pad_factor)))
+    spec = np.fft.rfft(x * w, nfft)
+    amp = 2.0 * np.abs(spec) / w.sum()
+    return np.fft.rfftfreq(nfft, dt), amp
+
+
+def spectral_peak_period_s(time_s, x, period_min_s: float, period_max_s: float) -> tuple[float, float]:
+    """Period (s) and amplitude of the largest amplitude-spectrum peak with period in [period_min_s, period_max_s]."""
+    f, amp = amplitude_spectrum(time_s, x)
+    band = (f >= 1.0 / period_max_s) & (f <= 1.0 / period_min_s)
+    i = np.argmax(np.where(band, amp, -np.inf))
+    return float(1.0 / f[i]), float(amp[i])
+
+
+def band_amplitude(time_s, x, period_s: float, rel_halfwidth: float = 0.1) -> float:
+    """Largest spectral amplitude within +-rel_halfwidth of `period_s` (e.g. the Schuler line)."""
+    return spectral_peak_period_s(time_s, x, period_s / (1 + rel_halfwidth), period_s * (1 + rel_halfwidth))[1]
+
+
+def cep50(err_north_m: np.ndarray, err_east_m: np.ndarray) -> float:
+    """Circular error probable: the median horizontal error, m."""
+    hor = np.hypot(err_north_m, err_east_m)
+    return float(np.nanmedian(hor))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the fusion stage against the truth
+
+SOLUTION_NAMES = {"batch": ("fused", "_fused", "batch smoother"), "online": ("online", "_online", "fixed-lag smoother"),
+                  **{b: (b, "_" + b, f"{b.upper()} baseline") for b in BASELINES}}
+"""estimator -> (summary block, result.nc suffix, description); the batch smoother keeps its 0.1 names `fused`."""
+MAP_FIGURE_NODES = 240     # the stored map subset is decimated to at most this many nodes a side
+
+
+def _quarters(t, e_n, e_e) -> list:
+    hor = np.hypot(e_n, e_e)
+    edges = np.linspace(t[0], t[-1], 5)
+    out = []
+    for i in range(4):
+        m = (t >= edges[i]) & ((t < edges[i + 1]) if i < 3 else (t <= edges[i + 1])) & np.isfinite(hor)
+        out.append(float(np.sqrt(np.mean(hor[m] ** 2))) if m.any() else float("nan"))
+    return out
+
+
+def _block(t, e_n, e_e, pos_cov, bound, sol, amb) -> dict:
+    ok = np.all(np.isfinite(pos_cov.reshape(len(t), -1)), axis=1) & np.isfinite(e_n) & np.isfinite(e_e)
+    ne = nees(np.column_stack([e_n[ok], e_e[ok]]), pos_cov[ok]) if ok.any() else np.array([np.nan])
+    pb = np.sqrt(bound[:, 0, 0] + bound[:, 1, 1])
+    return {
+        "position_error_m": position_stats(e_n, e_e),
+        "pcrb_m_rms": float(np.sqrt(np.mean(pb ** 2))),
+        "sigma_m_rms": float(np.sqrt(np.nanmean(pos_cov[:, 0, 0] + pos_cov[:, 1, 1]))),
+        "nees_mean": float(np.mean(ne)),
+        "nees_median": float(np.median(ne)),
+        "quarter_rms_m": _quarters(t, e_n, e_e),
+        "ambiguity": amb,
+        "converged": bool(sol.converged),
+        "iterations": int(sol.iterations),
+        "message": sol.message,
+        "epochs_valid": int(ok.sum()),
+    }
+
+
+
+def _map_subset(env, lat, lon, margin_deg=0.15) -> xr.Dataset:
+    mp = env.map["dg"].transpose("lat", "lon")
+    sub = mp.sel(lat=slice(np.nanmin(lat) - margin_deg, np.nanmax(lat) + margin_deg),
+                 lon=slice(np.nanmin(lon) - margin_deg, np.nanmax(lon) + margin_deg))
+    s_lat = max(1, int(np.ceil(sub.sizes["lat"] / MAP_FIGURE_NODES)))
+    s_lon = max(1, int(np.ceil(sub.sizes["lon"] / MAP_FIGURE_NODES)))
+    sub = sub.isel(lat=slice(None, None, s_lat), lon=slice(None, None, s_lon))
+    return xr.Dataset(
+        {"map_dg": (("map_lat", "map_lon"), np.asarray(sub.values, float),
+                    {"units": "mGal", "long_name": "navigator's gravity anomaly map (subset around the track)"})},
+        coords={"map_lat": ("map_lat", np.asarray(sub["lat"].values, float), {"units": "degrees_north"}),
+                "map_lon": ("map_lon", np.asarray(sub["lon"].values, float), {"units": "degrees_east"})})
+
+
+
+def position_bounds(parts, sols: dict, traj, env) -> dict:
+    """Horizontal PCRB (K, 2, 2), m^2, per estimator: smoothing for the batch, filtering for the causal ones. The
+    Jacobian is taken at the TRUE track; no bound (empty) if the true track left the map."""
+    p = parts.problem
+    bounds = {}
+    try:
+        H = true_jacobian(parts, traj, env)
+        if "batch" in sols:
+            bounds["batch"] = pcrb_smoother(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+        if any(name != "batch" for name in sols):
+            filt = pcrb_filter(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+            for name in sols:
+                if name != "batch":
+                    bounds[name] = filt
+    except InputError as exc:   # the true track left the map: no bound
+        print(f"warning: no PCRB: {exc}", file=sys.stderr)
+    return bounds
+
+
+def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict) -> tuple[xr.Dataset, dict]:
+    """Errors of every solution against the truth, their bounds and NEES (truth is read here only).
+
+    Dataset (dimension `epoch_time`, s): lat/lon<suffix> (degrees), err_north/east<suffix>, sigma_north/east<suffix>,
+    pcrb_north/east<suffix> (m) per estimator (suffixes in SOLUTION_NAMES), err_north/east_ins_epoch (m) and the
+    map subset map_dg(map_lat, map_lon). Summary blocks: one per estimator, "fusion" (configuration, noise budget,
+    timing per update) and "quarter_rms_m".
+    """
+    p = parts.problem
+    ix = parts.epoch_index
+    err = navigation_errors(traj, nav)
+    t_ep = p.epoch_time_s
+    lat_t, lon_t, h_t = traj.lat_rad[ix], traj.lon_rad[ix], traj.h_m[ix]
+    lat_i, lon_i = nav.lat[ix], nav.lon[ix]
+    r_mt, r_nt = earth.radii(lat_t)
+    r_mi, r_ni = earth.radii(lat_i)
+    bounds = position_bounds(parts, sols, traj, env)
+    dsv = xr.Dataset(coords={"epoch_time": ("epoch_time", t_ep, {"units": "s",
+                                                                   "long_name": "fusion epoch time since start"})})
+
+    def put(name, values, units, long_name):
+        dsv[name] = ("epoch_time", np.asarray(values, dtype=float), {"units": units, "long_name": long_name})
+
+    e_ins_n, e_ins_e = err["err_north"][ix], err["err_east"][ix]
+    put("err_north_ins_epoch", e_ins_n, "m", "RAPINS north position error at the fusion epochs")
+    put("err_east_ins_epoch", e_ins_e, "m", "RAPINS east position error at the fusion epochs")
+    summary = {}
+    quarters = {"ins": _quarters(t_ep, e_ins_n, e_ins_e)}
+    for solver, sol in sols.items():
+        block, suf, what = SOLUTION_NAMES[solver]
+        lat_f = lat_i - sol.mean[:, I_N] / (r_mi + h_t)
+        lon_f = lon_i - sol.mean[:, I_E] / ((r_ni + h_t) * np.cos(lat_i))
+        e_n = (lat_f - lat_t) * (r_mt + h_t)
+        e_e = (lon_f - lon_t) * (r_nt + h_t) * np.cos(lat_t)
+        bound = bounds.get(solver, np.full((p.n_epochs, 2, 2), np.nan))
+        put("lat" + suf, np.degrees(lat_f), "degrees_north", f"latitude corrected by the {what}")
+        put("lon" + suf, np.degrees(lon_f), "degrees_east", f"longitude corrected by the {what}")
+        put("err_north" + suf, e_n, "m", f"north position error after the {what} (computed - true)")
+        put("err_east" + suf, e_e, "m", f"east position error after the {what} (computed - true)")
+        put("sigma_north" + suf, np.sqrt(sol.pos_cov[:, 0, 0]), "m", f"reported north sigma of the {what}")
+        put("sigma_east" + suf, np.sqrt(sol.pos_cov[:, 1, 1]), "m", f"reported east sigma of the {what}")
+        put("pcrb_north" + suf, np.sqrt(bound[:, 0, 0]), "m",
+            f"posterior Cramer-Rao bound, north ({'smoothing' if solver == 'batch' else 'filtering'})")
+        put("pcrb_east" + suf, np.sqrt(bound[:, 1, 1]), "m",
+            f"posterior Cramer-Rao bound, east ({'smoothing' if solver == 'batch' else 'filtering'})")
+        summary[block] = _block(t_ep, e_n, e_e, sol.pos_cov, bound, sol, amb if solver in SOLVERS else None)
+        if solver in BASELINES:
+            summary[block]["bound"] = "filtering PCRB"
+            summary[block]["estimator_time_s"] = timing.get(f"estimator_{solver}")
+        summary[block]["solver_time_s"] = sol.timing_s
+        quarters[block] = summary[block]["quarter_rms_m"]
+        if sol.message or not sol.converged:
+            print(f"warning: {what}: {'not converged; ' if not sol.converged else ''}{sol.message}", file=sys.stderr)
+    for block in ("fused", "online"):
+        summary.setdefault(block, None)
+    summary["fusion"] = _fusion_block(parts, fc, sols, amb)
+    summary["quarter_rms_m"] = quarters
+    dsv = dsv.merge(_map_subset(env, np.degrees(np.r_[lat_t, lat_i]), np.degrees(np.r_[lon_t, lon_i])))
+    return dsv, summary
+
+
+def _fusion_block(parts, fc, sols: dict, amb) -> dict:
+    """The summary's "fusion" block: configuration, problem size, noise budget, online update timing."""
+    p = parts.problem
+    t_ep = p.epoch_time_s
+    upd = sols["online"].update_time_s if "online" in sols else None
+    mission_s = float(t_ep[-1] - t_ep[0]) + fc.epoch_s
+    return {
+        "epoch_s": fc.epoch_s, "lag_s": fc.lag_s, "robust": fc.robust, "robust_k": fc.robust_k,
+        "solvers": list(fc.solvers), "estimators": list(fc.estimators), "n_states": p.n_states,
+        "n_epochs": p.n_epochs, "n_meas": p.n_meas,
+        "noise": parts.noise, "field_length_km": parts.field_length_m / 1e3,
+        "prior_position_sigma_m": parts.prior_position_sigma_m,
+        "basin_search": amb,
+        "online_realtime_factor": (mission_s / float(np.nansum(upd))) if upd is not None and np.nansum(upd) > 0
+        else None,
+        "online_update_ms_median": 1e3 * float(np.nanmedian(upd)) if upd is not None else None,
+        "online_update_ms_max": 1e3 * float(np.nanmax(upd)) if upd is not None else None,
+    }
