@@ -25,7 +25,7 @@ from rapins_grav.mission.config import load_scenario  # noqa: E402
 from rapins_grav.errors import InputError  # noqa: E402
 from rapins_grav.mission.outputs import write_outputs  # noqa: E402
 from rapins_grav.mission.run import RunResult, run_scenario  # noqa: E402
-from rapins_grav.studies.sweep.execution import load_sweep, run_sweep  # noqa: E402
+from rapins_grav.studies.sweep import load_sweep, run_sweep  # noqa: E402
 from rapins_grav.estimation.ambiguity import basin_search  # noqa: E402
 from rapins_grav.estimation.pcrb import nees, pcrb_filter, pcrb_smoother  # noqa: E402
 from rapins_grav.estimation.problem import FusionProblem, FusionSolution  # noqa: E402

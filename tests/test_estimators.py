@@ -12,7 +12,7 @@ import pytest
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
 from rapins_grav.mission.run import run_scenario
-from rapins_grav.studies.sweep.execution import summary_figures
+from rapins_grav.studies.sweep import summary_figures
 from rapins_grav.mission import fusion_config as fcm
 from rapins_grav.mission import measurement as pl
 from rapins_grav.mission.figures import fusion_figures

@@ -18,7 +18,8 @@ import xarray as xr
 from rapins_grav.cli import main as cli
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
-from rapins_grav.studies.sweep import execution as sw
+
+from rapins_grav.studies import sweep as sw
 from rapins_grav.mission.run import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,7 +105,7 @@ def test_resume_after_interruption_redoes_nothing(tmp_path, monkeypatch, capsys)
         calls.append((task["point"], task["run"]))
         return real(task)
 
-    monkeypatch.setattr(sw, "run_one", interrupted)
+    monkeypatch.setattr(sw.execution, "run_one", interrupted)
     argv = ["sweep", str(path), "--workers", "1", "--out", str(out), "--quiet"]
     assert cli.main(argv) == 130  # Ctrl-C after two runs
     first = {p.name: p.read_bytes() for p in (out / "runs").glob("*.json")}
@@ -113,7 +114,7 @@ def test_resume_after_interruption_redoes_nothing(tmp_path, monkeypatch, capsys)
     assert not list(out.rglob("*.part"))  # nothing half-written
 
     calls.clear()
-    monkeypatch.setattr(sw, "run_one", lambda task: (calls.append((task["point"], task["run"])), real(task))[1])
+    monkeypatch.setattr(sw.execution, "run_one", lambda task: (calls.append((task["point"], task["run"])), real(task))[1])
     assert cli.main(argv) == 0
     assert calls == [(0, 2), (1, 0), (1, 1), (1, 2)]  # only the rest ran
     for name, data in first.items():
@@ -131,7 +132,7 @@ def test_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path):
     out = tmp_path / "out"
     oc = sw.run_sweep(spec, out, workers=2, progress=False, _fail={(1, 1): "boom in run 1"})
     assert oc.n_ran == 6 and oc.n_failed == 1
-    rec = json.loads(sw.record_path(out, 1, 1).read_text())
+    rec = json.loads(sw.records.record_path(out, 1, 1).read_text())
     assert rec["status"] == "failed" and rec["error"] == "RuntimeError: boom in run 1"
     ds = xr.open_dataset(out / "sweep.nc")
     assert ds["status"].values.tolist() == [["ok", "ok", "ok"], ["ok", "failed", "ok"]]
@@ -209,7 +210,7 @@ def test_bad_input_is_one_sentence_exit_2(tmp_path, capsys, grid, extra, match):
 
 def test_unreachable_scheduler_is_input_error(tmp_path, capsys, monkeypatch):
     pytest.importorskip("distributed")
-    monkeypatch.setattr(sw, "DASK_CONNECT_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(sw.execution, "DASK_CONNECT_TIMEOUT_S", 2.0)
     path = write_sweep(tmp_path)
     code = cli.main(["sweep", str(path), "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "o"), "--quiet"])
     err = capsys.readouterr().err.strip()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 
 def _print_summary(summary: dict, out_dir) -> None:
@@ -68,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="shorter runs")
     b.set_defaults(func=cmd_bench)
     try:
-        from rapins_grav.studies.sweep.execution import add_sweep_command
+        from rapins_grav.cli.sweep import add_sweep_command
         add_sweep_command(sub)
     except ImportError:
         pass

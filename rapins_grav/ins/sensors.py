@@ -9,6 +9,7 @@ axes x, y, so the sea current is its error.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
