@@ -29,7 +29,8 @@ from rapins_grav.studies.sweep import load_sweep, run_sweep  # noqa: E402
 from rapins_grav.estimation.ambiguity import basin_search  # noqa: E402
 from rapins_grav.estimation.pcrb import nees, pcrb_filter, pcrb_smoother  # noqa: E402
 from rapins_grav.estimation.problem import FusionProblem, FusionSolution  # noqa: E402
-from rapins_grav.estimation.smoother import smooth_batch, smooth_fixed_lag  # noqa: E402
+from rapins_grav.estimation.batch import smooth_batch
+from rapins_grav.estimation.fixed_lag import smooth_fixed_lag  # noqa: E402
 from rapins_grav.gravity.area import load_area  # noqa: E402
 from rapins_grav.gravity.field import synthesize_truth  # noqa: E402
 from rapins_grav.gravity.gravimeter import GravimeterConfig, process_gravimeter, read_gravimeter  # noqa: E402

@@ -15,7 +15,8 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.ambiguity import basin_search
 from rapins_grav.estimation.pcrb import nees, pcrb_filter, pcrb_smoother
 from rapins_grav.estimation.problem import FusionProblem, sample_map_safe
-from rapins_grav.estimation.smoother import smooth_batch, smooth_fixed_lag
+from rapins_grav.estimation.batch import smooth_batch
+from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
 
 from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_model  # noqa: E402  (shared test map)
 

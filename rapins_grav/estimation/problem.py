@@ -12,6 +12,13 @@ gravimeter gives scalar measurements z_j (mGal), each attached to a fusion epoch
 
 The true position is the INS position minus the error. ``c_j`` (mGal per state unit) is the linear part (Eotvos
 error from the east-velocity error, normal-gravity error from the north-position error, gravimeter bias).
+
+With a ``map_field`` (`estimation.map_field.MapErrorField`) the map error is a field in space: N scalar node
+variables n (mGal) besides the epoch states, read at the measurement's true position by bilinear weights,
+
+    z_j = map(p_j) - sum_i w_i(p_j) n_i + c_j . x_{k_j} + v_j,     n ~ the field's sparse Gaussian prior.
+
+Without one, any map-error model lives in the state (e.g. a Gauss-Markov state in time with c_j = -1 on it).
 ``map_sample(lat, lon) -> (value_mgal, d_dnorth_mgal_per_m, d_deast_mgal_per_m)`` is a vectorized sampler of the
 gravity anomaly map (radians in); it raises InputError outside the map.
 
@@ -56,6 +63,7 @@ class FusionProblem:
     robust: str = "huber"           # "none" | "huber" | "cauchy"
     robust_k: float = 1.345         # kernel parameter, in units of whitened residual
     state_names: tuple = ()
+    map_field: object = None        # MapErrorField: map-error nodes (spatial model), or None
 
     def __post_init__(self):
         f = lambda name, dtype=float: object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
@@ -88,6 +96,11 @@ class FusionProblem:
     def n_meas(self) -> int:
         return int(self.meas_value_mgal.shape[0])
 
+    @property
+    def n_nodes(self) -> int:
+        """Map-error nodes of the spatial model (0 without a map field)."""
+        return 0 if self.map_field is None else int(self.map_field.n_nodes)
+
 
 @dataclass(frozen=True)
 class FusionSolution:
@@ -103,6 +116,8 @@ class FusionSolution:
     message: str                    # "" or what went wrong, with the epoch
     timing_s: float
     update_time_s: np.ndarray | None = None   # fixed-lag only: (K,) wall time of each smoother update, s
+    node_mean_mgal: np.ndarray | None = None  # spatial model: (N,) estimated map error at the nodes, mGal
+    node_sd_mgal: np.ndarray | None = None    # (N,) its marginal sigma, mGal
 
 
 def _fail(key: str, what: str):
@@ -162,6 +177,8 @@ def validate(p: FusionProblem) -> None:
         _fail("robust_k", f"must be a positive number of whitened-residual units, got {p.robust_k}")
     if p.state_names and len(p.state_names) != n:
         _fail("state_names", f"must name all {n} states or be empty")
+    if p.map_field is not None and not (hasattr(p.map_field, "interpolate") and p.map_field.n_nodes >= 1):
+        _fail("map_field", "must be a MapErrorField with at least one node, or None")
     _check_sym_psd(p.prior_cov[None], "prior_cov")
     if k_ep > 1:
         _check_sym_psd(p.process_cov, "process_cov")
@@ -194,6 +211,14 @@ def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
     shape = lat.shape
+    try:  # the common case: every point inside, one call and no book-keeping
+        v, dn, de = (np.asarray(a, dtype=float) for a in map_sample(lat, lon))
+        if v.shape == shape and dn.shape == shape and de.shape == shape:
+            inside = np.isfinite(v) & np.isfinite(dn) & np.isfinite(de)
+            if inside.all():
+                return v, dn, de, inside
+    except InputError:
+        pass
     lat = lat.ravel()
     lon = lon.ravel()
     out = np.full((3, lat.size), np.nan)
@@ -276,6 +301,28 @@ def predict_measurements(p: FusionProblem, x_meas: np.ndarray):
     jac[:, p.i_north] -= np.where(inside, dn * sn, 0.0)
     jac[:, p.i_east] -= np.where(inside, de * se, 0.0)
     return h, jac, inside
+
+
+def predict_spatial(p: FusionProblem, x_meas: np.ndarray, nodes: np.ndarray):
+    """`predict_measurements` with the map-error field: h_j(x, n) and its Jacobian, one vectorized call.
+
+    x_meas (M, n) states at the measurements' epochs, nodes (N,) node values, mGal. Returns (h (M,), H_x (M, n),
+    node_ids (M, 4), H_n (M, 4) = dh/dn at those ids, inside (M,)): inside means on the map and on the nodes.
+    """
+    f = p.map_field
+    lat_pt, lon_pt = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
+    v, dn, de, on_map = sample_map_safe(p.map_sample, lat_pt, lon_pt)
+    ids, w, wn, we, on_nodes = f.interpolate(lat_pt, lon_pt)
+    inside = on_map & on_nodes
+    sn, se = jacobian_scales(p.meas_lat_ins_rad, lat_pt)
+    nv = nodes[ids]
+    e = np.sum(w * nv, axis=1)
+    h = np.where(inside, v - e, np.nan) + np.einsum("mi,mi->m", p.meas_linear, x_meas)
+    jac = p.meas_linear.copy()
+    # p = INS - x: d(map - e)/dx_north = -(d map/d north - d e/d north) * sn
+    jac[:, p.i_north] -= np.where(inside, (dn - np.sum(wn * nv, axis=1)) * sn, 0.0)
+    jac[:, p.i_east] -= np.where(inside, (de - np.sum(we * nv, axis=1)) * se, 0.0)
+    return h, jac, ids, np.where(inside[:, None], -w, 0.0), inside
 
 
 def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:

@@ -20,7 +20,8 @@ import xarray as xr
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.ambiguity import basin_search
 from rapins_grav.estimation.problem import FusionProblem, FusionSolution
-from rapins_grav.estimation.smoother import smooth_batch, smooth_fixed_lag
+from rapins_grav.estimation.batch import smooth_batch
+from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
 from rapins_grav.mission.evaluate import evaluate_fusion
 from rapins_grav.mission.fusion_config import ESTIMATORS, SOLVERS, FusionConfig, fusion_config
 from rapins_grav.mission.measurement import I_E, I_N, ProblemParts, build_problem

@@ -1,0 +1,125 @@
+"""The factor graph of a FusionProblem in normalized unknowns, shared by the batch and the fixed-lag smoothers.
+
+Unknowns: the epoch states y_k = x_k / s (s: each state's prior sigma, so that rad, m, m/s and mGal states have
+comparable magnitudes in the factorization), GTSAM keys 0..K-1; with a map field, the nodes y_n = n / sigma_map,
+keys K..K+N-1 (dimension 1). Factors: the prior on y_0, one linear process factor per epoch [Phi_k, -I] whitened by
+Q_k, the nodes' Vecchia prior, and one robust scalar gravity factor per measurement.
+
+GTSAM's Python constructors of `JacobianFactor` take at most three keys, while a gravity row of the spatial model
+touches its epoch and four nodes and a Vecchia factor up to 13 nodes. `linear_factors` builds such factors by
+linearizing `CustomFactor`s whose callbacks only return precomputed rows, at a zero `Values` (so the factor is in
+absolute form A y - b): one C++ pass, ~15 us per factor, no Python work per variable.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from rapins_grav.estimation.problem import FusionProblem, state_scale, whitening
+
+
+class Normalized:
+    """The problem in normalized unknowns: whitened linear factors, per-epoch measurement slices, node keys."""
+
+    def __init__(self, p: FusionProblem):
+        self.p = p
+        self.s = state_scale(p)
+        s = self.s
+        n, K = p.n_states, p.n_epochs
+        self.phi = p.transition * s[None, None, :] / s[None, :, None]        # S^-1 Phi S
+        q = p.process_cov / (s[None, :, None] * s[None, None, :])
+        self.wq = whitening(q) if K > 1 else np.zeros((0, n, n))              # W^T W = Q^-1
+        self.wp = whitening(p.prior_cov / np.outer(s, s))
+        self.y0 = p.prior_mean / s
+        self.bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))        # measurements of epoch k: b[k]:b[k+1]
+        self.n_nodes = p.n_nodes
+        self.s_node = float(p.map_field.cov.sigma_mgal) if p.map_field is not None else 1.0
+        self.node_keys = K + np.arange(self.n_nodes)
+        self.ordering = gtsam.Ordering()
+        for k in range(K + self.n_nodes):
+            self.ordering.push_back(k)
+
+    def base_graph(self) -> gtsam.GaussianFactorGraph:
+        """Prior, process and (spatial model) node-prior factors in absolute form (linear: built once)."""
+        n = self.p.n_states
+        unit = gtsam.noiseModel.Unit.Create(n)
+        g = gtsam.GaussianFactorGraph()
+        g.add(gtsam.JacobianFactor(0, self.wp, self.wp @ self.y0, unit))
+        a1 = -np.einsum("kij,kjl->kil", self.wq, self.phi)
+        zero = np.zeros(n)
+        for k in range(self.p.n_epochs - 1):
+            g.add(gtsam.JacobianFactor(k, a1[k], k + 1, self.wq[k], zero, unit))
+        if self.n_nodes:
+            g.push_back(self.node_prior_graph())
+        return g
+
+    def node_prior_rows(self, ids=None):
+        """The Vecchia factors of nodes `ids` (default all) as (keys, blocks, b) rows in normalized node units:
+        (y_k - sum_i b_i y_P(i)) sigma / sqrt(d_k) ~ N(0, 1)."""
+        f = self.p.map_field
+        ids = range(self.n_nodes) if ids is None else ids
+        rows = []
+        for k in ids:
+            par = f.parents[k]
+            ok = par >= 0
+            w = self.s_node / f.cond_sd_mgal[k]
+            keys = [int(self.node_keys[k])] + [int(self.node_keys[i]) for i in par[ok]]
+            blocks = [np.array([[w]])] + [np.array([[-c * w]]) for c in f.coef[k][ok]]
+            rows.append((keys, blocks, np.zeros(1)))
+        return rows
+
+    def node_prior_graph(self) -> gtsam.GaussianFactorGraph:
+        return linear_factors(self.node_prior_rows(), self.zero_values())
+
+    def node_prior_cost(self, yn: np.ndarray) -> float:
+        """0.5 * squared whitened residuals of the node prior."""
+        f = self.p.map_field
+        par = np.where(f.parents >= 0, f.parents, 0)
+        mean = np.sum(np.where(f.parents >= 0, f.coef * yn[par], 0.0), axis=1)
+        r = (yn - mean) * self.s_node / f.cond_sd_mgal
+        return 0.5 * float(r @ r)
+
+    def zero_values(self) -> gtsam.Values:
+        """A Values with zeros for every key (the linearization point of `linear_factors`)."""
+        if getattr(self, "_zero", None) is None:
+            v = gtsam.Values()
+            z = np.zeros(self.p.n_states)
+            for k in range(self.p.n_epochs):
+                v.insert(k, z)
+            for k in self.node_keys:
+                v.insert(int(k), np.zeros(1))
+            self._zero = v
+        return self._zero
+
+    def linear_cost(self, y: np.ndarray) -> float:
+        """0.5 * squared whitened residuals of prior and process factors."""
+        r0 = self.wp @ (y[0] - self.y0)
+        c = 0.5 * float(r0 @ r0)
+        if len(y) > 1:
+            d = y[1:] - np.einsum("kij,kj->ki", self.phi, y[:-1])
+            r = np.einsum("kij,kj->ki", self.wq, d)
+            c += 0.5 * float(np.sum(r * r))
+        return c
+
+
+def linear_factors(rows, zero: gtsam.Values) -> gtsam.GaussianFactorGraph:
+    """JacobianFactors A y = b over any number of keys from rows [(keys, blocks, b)] (unit noise; blocks (m, dim)).
+
+    Built by linearizing CustomFactors at zero, whose error there is -b (see the module docstring)."""
+    g = gtsam.NonlinearFactorGraph()
+    for keys, blocks, b in rows:
+        g.add(_row_factor(list(keys), blocks, np.asarray(b, dtype=float)))
+    return g.linearize(zero)
+
+
+def _row_factor(keys, blocks, b):
+    minus_b = -b
+
+    def error(this, values, jac):
+        if jac is not None:
+            for i, blk in enumerate(blocks):
+                jac[i] = blk
+        return minus_b
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(b.size), keys, error)

@@ -1,0 +1,297 @@
+"""The map error as a spatial random field: nodes on a coarse grid over the track's corridor, a sparse Gaussian
+prior (Vecchia's approximation), and bilinear interpolation of the correction at any point.
+
+A map's error e(p) = map(p) - truth(p) is a field in space: two passes over the same ground see the same error and
+neighbouring lines see correlated errors. Here e is represented by scalar node variables n_i (mGal) on a regular
+lat/lon grid of spacing h (metres at the reference latitude), read at a point by bilinear interpolation:
+e(p) ~= sum_i w_i(p) n_i over the 4 corners of p's cell.
+
+Prior. The nodes are a zero-mean Gaussian vector whose covariance has the target's sigma and correlation length
+(`CovarianceModel`). Its sparse form is Vecchia's (1988) factorization in the nodes' creation order:
+p(n) = prod_k p(n_k | n_P(k)), with P(k) the (at most `n_parents`) nearest earlier nodes and each conditional exact
+for the prior covariance, n_k = b_k . n_P(k) + sqrt(d_k) u_k. Each factor touches a node and its parents, so the
+graph stays sparse; the implied covariance ((I - B)^T D^-1 (I - B))^-1 is checked against the target
+(`implied_covariance`, tests). Nodes are created in the order the INS track first reaches their neighbourhood, so a
+fixed-lag smoother can add them causally with the same factors.
+
+A Gaussian covariance exp(-(r/L)^2) itself has no usable sparse form: it is so smooth that the node covariance at
+L/3 spacing has a condition number of ~2e14, and its Vecchia factors with 12 parents miss the node variance by up to
+17 % (measured). The prior therefore replaces each Gaussian component by a second-order Markov (Matern-3/2)
+component of the same sigma and the same 1/e distance (`sparse_surrogate`): rougher at short range (correlation
+0.84 instead of 0.90 one node apart), heavier-tailed beyond 2 L; with 12 parents its implied node sigma is within
+2 % and its 1/e distance within 3 % of the target's.
+
+Interpolation error. Bilinear reading of a field of correlation length L from nodes h apart misses part of its
+variance between the nodes; its mean variance over a cell (`interpolation_error_variance`) belongs in the white
+noise budget of the measurements, correlated over about one cell.
+
+Units: rad for lat/lon, m for distances, mGal for the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rapins_grav.errors import InputError
+from rapins_grav.ins.earth import radii
+
+HALF_VALUE_X_MARKOV2 = 1.6783469900166608    # root of (1 + x) exp(-x) = 1/2
+KINDS = ("gaussian", "markov2")
+
+
+@dataclass(frozen=True)
+class CovarianceModel:
+    """Isotropic covariance of a map error, a sum of components (kind, sigma_mgal, length_m):
+
+    "gaussian": sigma^2 exp(-(r / L)^2), L the 1/e distance (the map products' error model, `gravity.maps`);
+    "markov2":  sigma^2 (1 + r/a) exp(-r/a), a = L / 1.678 with L the half-value distance (the synthetic fields').
+    """
+
+    components: tuple
+
+    def __post_init__(self):
+        comps = tuple((str(k), float(s), float(ln)) for k, s, ln in self.components)
+        for kind, sigma, length in comps:
+            if kind not in KINDS:
+                raise InputError(f"covariance kind must be one of {KINDS}, got {kind!r}", key="map_error_model")
+            if not (math.isfinite(sigma) and sigma >= 0 and math.isfinite(length) and length > 0):
+                raise InputError(f"covariance component needs sigma >= 0 and length > 0, got {sigma}, {length}",
+                                 key="map_error_model")
+        if not comps or sum(s * s for _, s, _ in comps) <= 0:
+            raise InputError("the map-error covariance has no variance", key="map_error_model")
+        object.__setattr__(self, "components", comps)
+
+    def __call__(self, r_m) -> np.ndarray:
+        r = np.abs(np.asarray(r_m, dtype=float))
+        out = np.zeros_like(r)
+        for kind, sigma, length in self.components:
+            if kind == "gaussian":
+                out += sigma * sigma * np.exp(-(r / length) ** 2)
+            else:
+                x = r * HALF_VALUE_X_MARKOV2 / length
+                out += sigma * sigma * (1.0 + x) * np.exp(-x)
+        return out
+
+    @property
+    def sigma_mgal(self) -> float:
+        return float(math.sqrt(self(0.0)))
+
+    @property
+    def e_folding_m(self) -> float:
+        """Distance at which the correlation falls to 1/e, m."""
+        c0 = float(self(0.0))
+        lo, hi = 0.0, max(ln for _, _, ln in self.components)
+        while float(self(hi)) > c0 / math.e:
+            hi *= 2.0
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if float(self(mid)) > c0 / math.e else (lo, mid)
+        return 0.5 * (lo + hi)
+
+
+X_EFOLD_MARKOV2 = 2.1461932206205825       # root of (1 + x) exp(-x) = 1/e
+
+
+def sparse_surrogate(cov: CovarianceModel) -> CovarianceModel:
+    """The prior actually factorized: each Gaussian component replaced by a second-order Markov one with the same
+    sigma and 1/e distance (its half-value distance is L * 1.678 / 2.146)."""
+    return CovarianceModel(tuple((("markov2", s, ln * HALF_VALUE_X_MARKOV2 / X_EFOLD_MARKOV2) if k == "gaussian"
+                                  else (k, s, ln)) for k, s, ln in cov.components))
+
+
+def gaussian_covariance(sigma_mgal: float, corr_m: float) -> CovarianceModel:
+    """The map products' error model: sigma^2 exp(-(r / L)^2)."""
+    return CovarianceModel((("gaussian", sigma_mgal, corr_m),))
+
+
+@dataclass(frozen=True)
+class MapErrorField:
+    """Map-error nodes and their sparse prior. Node k is the k-th created (the INS track's first-reach order).
+
+    lat0_rad, lon0_rad : grid origin (node (0, 0)); dlat_rad, dlon_rad : spacing; spacing_m : h at lat0
+    node_ij            : (N, 2) int grid indices of the nodes;  node_lat_rad, node_lon_rad : (N,)
+    node_ne_m          : (N, 2) local north/east coordinates, m (for distances)
+    parents            : (N, m) int, earlier nodes each node is conditioned on (-1: none)
+    coef               : (N, m) conditional-mean coefficients b_k;  cond_sd_mgal : (N,) sqrt(d_k)
+    first_index        : (N,) index of the first track point whose corridor reached the node
+    index_grid         : dense (i, j) -> node id lookup over the nodes' bounding box (-1: no node), with i_min, j_min
+    """
+
+    cov: CovarianceModel            # the target (the map's error model)
+    prior_cov: CovarianceModel      # the one the Vecchia factors are exact for (`sparse_surrogate(cov)`)
+    lat0_rad: float
+    lon0_rad: float
+    dlat_rad: float
+    dlon_rad: float
+    spacing_m: float
+    node_ij: np.ndarray
+    node_lat_rad: np.ndarray
+    node_lon_rad: np.ndarray
+    node_ne_m: np.ndarray
+    parents: np.ndarray
+    coef: np.ndarray
+    cond_sd_mgal: np.ndarray
+    first_index: np.ndarray
+    index_grid: np.ndarray
+    i_min: int
+    j_min: int
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.node_ij.shape[0])
+
+    def interpolate(self, lat_rad, lon_rad):
+        """Bilinear stencil at points: (ids (M, 4), w (M, 4), dw_dnorth (M, 4) 1/m, dw_deast (M, 4) 1/m, inside (M,)).
+
+        Outside the nodes (a corner missing) ids are 0, weights 0 and inside False."""
+        lat = np.asarray(lat_rad, dtype=float).ravel()
+        lon = np.asarray(lon_rad, dtype=float).ravel()
+        u = (lat - self.lat0_rad) / self.dlat_rad
+        v = (lon - self.lon0_rad) / self.dlon_rad
+        i = np.floor(u).astype(np.int64)
+        j = np.floor(v).astype(np.int64)
+        fu, fv = u - i, v - j
+        ii = np.stack([i, i, i + 1, i + 1], axis=1) - self.i_min
+        jj = np.stack([j, j + 1, j, j + 1], axis=1) - self.j_min
+        ny, nx = self.index_grid.shape
+        ok_idx = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
+        ids = np.where(ok_idx, self.index_grid[np.clip(ii, 0, ny - 1), np.clip(jj, 0, nx - 1)], -1)
+        inside = np.all(ids >= 0, axis=1) & np.isfinite(u) & np.isfinite(v)
+        w = np.stack([(1 - fu) * (1 - fv), (1 - fu) * fv, fu * (1 - fv), fu * fv], axis=1)
+        dwu = np.stack([-(1 - fv), -fv, 1 - fv, fv], axis=1)
+        dwv = np.stack([-(1 - fu), 1 - fu, -fu, fu], axis=1)
+        r_m, r_n = radii(lat)
+        dn = dwu / (self.dlat_rad * r_m)[:, None]
+        de = dwv / (self.dlon_rad * r_n * np.cos(lat))[:, None]
+        out = inside[:, None]
+        return (np.where(out, ids, 0), np.where(out, w, 0.0), np.where(out, dn, 0.0), np.where(out, de, 0.0),
+                inside)
+
+
+def _local_ne(lat, lon, lat0, lon0):
+    r_m, r_n = radii(lat)
+    return np.column_stack([(lat - lat0) * r_m, (lon - lon0) * r_n * np.cos(lat)])
+
+
+def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, spacing_m: float, *,
+                n_parents: int = 12) -> MapErrorField:
+    """Nodes within `radius_m` (+ 1.5 spacings, so every cell a point inside the corridor can reach is complete) of
+    the track points (in time order), created in the order the track first reaches them, with the Vecchia prior.
+
+    track_lat_rad, track_lon_rad : (M,) INS positions, rad;  radius_m : scalar or (M,) corridor radius, m
+    """
+    lat = np.asarray(track_lat_rad, dtype=float).ravel()
+    lon = np.asarray(track_lon_rad, dtype=float).ravel()
+    if lat.size == 0 or not (np.all(np.isfinite(lat)) and np.all(np.isfinite(lon))):
+        raise InputError("the map-error field needs a finite, non-empty track", key="map_field")
+    if not (math.isfinite(spacing_m) and spacing_m > 0):
+        raise InputError(f"node spacing must be a positive number of metres, got {spacing_m}", key="map_field")
+    rad = np.broadcast_to(np.asarray(radius_m, dtype=float), lat.shape)
+    lat0, lon0 = float(lat[0]), float(lon[0])
+    r_m0, r_n0 = radii(lat0)
+    dlat = spacing_m / float(r_m0)
+    dlon = spacing_m / (float(r_n0) * math.cos(lat0))
+    reach = rad + 1.5 * spacing_m
+    # candidate nodes of every point: the index box of its reach, then the distance test (vectorized per point)
+    r_m, r_n = radii(lat)
+    di = np.ceil(reach / (r_m * dlat)).astype(np.int64)
+    dj = np.ceil(reach / (r_n * np.cos(lat) * dlon)).astype(np.int64)
+    ci = np.rint((lat - lat0) / dlat).astype(np.int64)
+    cj = np.rint((lon - lon0) / dlon).astype(np.int64)
+    # thin the track to points h/2 apart along it (a skipped point is within h/4 of a kept one: margin h/4)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(lat) * r_m[1:], np.diff(lon) * r_n[1:] * np.cos(lat[1:])))])
+    keep = np.flatnonzero(np.diff(np.floor(s / (0.5 * spacing_m)), prepend=-1.0) > 0)
+    keep = np.union1d(keep, [lat.size - 1])
+    first = {}
+    for p in keep:
+        ii, jj = np.meshgrid(np.arange(ci[p] - di[p] - 1, ci[p] + di[p] + 2),
+                             np.arange(cj[p] - dj[p] - 1, cj[p] + dj[p] + 2), indexing="ij")
+        ne = _local_ne(lat0 + ii.ravel() * dlat, lon0 + jj.ravel() * dlon, lat[p], lon[p])
+        near = np.hypot(ne[:, 0], ne[:, 1]) <= reach[p] + 0.25 * spacing_m
+        for a, b in zip(ii.ravel()[near], jj.ravel()[near]):
+            first.setdefault((int(a), int(b)), int(p))
+    keys = sorted(first, key=lambda ij: (first[ij], ij))
+    node_ij = np.array(keys, dtype=np.int64).reshape(-1, 2)
+    node_lat = lat0 + node_ij[:, 0] * dlat
+    node_lon = lon0 + node_ij[:, 1] * dlon
+    ne = _local_ne(node_lat, node_lon, lat0, lon0)
+    prior_cov = sparse_surrogate(cov)
+    parents, coef, sd = vecchia(ne, prior_cov, n_parents)
+    i_min, j_min = node_ij.min(axis=0)
+    grid = -np.ones((node_ij[:, 0].max() - i_min + 1, node_ij[:, 1].max() - j_min + 1), dtype=np.int64)
+    grid[node_ij[:, 0] - i_min, node_ij[:, 1] - j_min] = np.arange(node_ij.shape[0])
+    return MapErrorField(cov, prior_cov, lat0, lon0, dlat, dlon, float(spacing_m), node_ij, node_lat, node_lon, ne, parents,
+                         coef, sd, np.array([first[k] for k in keys], dtype=np.int64), grid, int(i_min), int(j_min))
+
+
+def vecchia(ne_m: np.ndarray, cov: CovarianceModel, n_parents: int):
+    """Vecchia factors of nodes at local coordinates `ne_m` (N, 2) in their given order: for node k the (at most
+    n_parents) nearest earlier nodes P(k), b_k = C_PP^-1 C_Pk and d_k = C_kk - C_kP b_k.
+    Returns parents (N, m) int (-1 padded), coef (N, m), sqrt(d) (N,)."""
+    n = ne_m.shape[0]
+    m = max(0, int(n_parents))
+    parents = -np.ones((n, m), dtype=np.int64)
+    coef = np.zeros((n, m))
+    sd = np.empty(n)
+    c0 = float(cov(0.0))
+    tree = cKDTree(ne_m) if n else None
+    for k in range(n):
+        cand = []
+        if k and m:
+            want = min(n, 4 * m + 8)
+            while True:
+                dist, idx = tree.query(ne_m[k], k=want)
+                idx = np.atleast_1d(idx)
+                cand = [int(i) for i in idx if i < k][:m]
+                if len(cand) >= min(m, k) or want >= n:
+                    break
+                want = min(n, 2 * want)
+        if cand:
+            P = np.array(cand)
+            d_pp = np.hypot(*(ne_m[P][:, None, :] - ne_m[P][None, :, :]).transpose(2, 0, 1))
+            c_pp = cov(d_pp) + 1e-10 * c0 * np.eye(P.size)
+            c_pk = cov(np.hypot(*(ne_m[P] - ne_m[k]).T))
+            b = np.linalg.solve(c_pp, c_pk)
+            parents[k, :P.size] = P
+            coef[k, :P.size] = b
+            sd[k] = math.sqrt(max(c0 - float(c_pk @ b), 1e-12 * c0))
+        else:
+            sd[k] = math.sqrt(c0)
+    return parents, coef, sd
+
+
+def prior_precision(field: MapErrorField) -> np.ndarray:
+    """Dense precision matrix (N, N) implied by the Vecchia factors, 1/mGal^2 (for checks; O(N^2) memory)."""
+    n = field.n_nodes
+    a = np.eye(n)
+    rows = np.repeat(np.arange(n), field.parents.shape[1])
+    cols = field.parents.ravel()
+    ok = cols >= 0
+    a[rows[ok], cols[ok]] -= field.coef.ravel()[ok]
+    a /= field.cond_sd_mgal[:, None]
+    return a.T @ a
+
+
+def implied_covariance(field: MapErrorField) -> np.ndarray:
+    """Dense covariance (N, N) of the nodes under their sparse prior, mGal^2 (to compare with the target)."""
+    return np.linalg.inv(prior_precision(field))
+
+
+def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int = 24) -> float:
+    """Mean over a cell of the variance of (field - its bilinear interpolant from the 4 corner values), mGal^2,
+    for a field of covariance `cov` on a square grid of spacing `spacing_m` (the prior error of reading the node
+    field between the nodes)."""
+    t = (np.arange(n) + 0.5) / n
+    fu, fv = np.meshgrid(t, t, indexing="ij")
+    fu, fv = fu.ravel(), fv.ravel()
+    corners = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=float) * spacing_m
+    w = np.stack([(1 - fu) * (1 - fv), (1 - fu) * fv, fu * (1 - fv), fu * fv], axis=1)
+    p = np.column_stack([fu, fv]) * spacing_m
+    c_pc = cov(np.hypot(*(p[:, None, :] - corners[None, :, :]).transpose(2, 0, 1)))
+    c_cc = cov(np.hypot(*(corners[:, None, :] - corners[None, :, :]).transpose(2, 0, 1)))
+    var = float(cov(0.0)) - 2 * np.sum(w * c_pc, axis=1) + np.einsum("mi,ij,mj->m", w, c_cc, w)
+    return float(np.mean(var))
