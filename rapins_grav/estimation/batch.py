@@ -14,7 +14,7 @@ Unknowns are normalized (`estimation.graph.Normalized`); results are converted b
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import gtsam
@@ -22,8 +22,11 @@ import numpy as np
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.graph import Normalized, linear_factors
+from rapins_grav.estimation.forward import ForwardFilter
+from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_scale, run_monitor
 from rapins_grav.estimation.problem import (
     FusionProblem,
+    true_position,
     FusionSolution,
     predict_measurements,
     predict_spatial,
@@ -97,6 +100,20 @@ def _ordering(nz: Normalized, graph: gtsam.GaussianFactorGraph) -> gtsam.Orderin
     return nz.ordering if nz.n_nodes == 0 else gtsam.Ordering.ColamdGaussianFactorGraph(graph)
 
 
+def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str):
+    """optimize() or eliminateMultifrontal() of the linear system. With map nodes GTSAM's default (Cholesky where it
+    can) is 3x faster than QR and succeeds (measured on the survey); the temporal model's chain needs QR (its
+    Cholesky pivots fail), and QR is the fallback whenever Cholesky reports an indeterminate system."""
+    order = _ordering(nz, graph)
+    call = graph.optimize if what == "optimize" else graph.eliminateMultifrontal
+    if nz.n_nodes:
+        try:
+            return call(order)
+        except RuntimeError:
+            pass
+    return call(order, gtsam.EliminateQR)
+
+
 def _unpack(nz: Normalized, vv: gtsam.VectorValues) -> tuple[np.ndarray, np.ndarray]:
     K, n = nz.p.n_epochs, nz.p.n_states
     y = vv.vector(list(range(K))).reshape(K, n)
@@ -144,7 +161,8 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
                  initial_offset=None, basin_kwargs: dict | None = None,
-                 progress: Callable | None = None, cost_rtol: float | None = None) -> FusionSolution:
+                 progress: Callable | None = None, cost_rtol: float | None = None,
+                 monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     init: "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
@@ -156,27 +174,86 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     weights converges linearly: on the 72 h transit the cost is flat to 1e-9 after 15 iterations while the largest
     normalized step, in units of a 10 m prior sigma, still exceeds 1e-4 until iteration 30).
     A solver that fails returns its current estimate with ``converged=False`` and a message.
+
+    With map-error nodes or a map-error gradient variance (``meas_grad_var``) the problem is solved in `passes`
+    passes: each reads the nodes at the previous pass's estimate of the true track (``node_ref``) and adds the
+    gradient term's variance from the previous pass's (filtered) position covariance. monitor: the consistency
+    monitor's settings (`estimation.monitor`; None: none), run on the final pass's linearization; alerts scale the
+    variances of the measurements in their spans and the problem is solved once more. start: (x (K, n), nodes
+    (N,) mGal) to start from.
     """
     t_start = time.perf_counter()
     p = problem
     nz = Normalized(p)
-    K, n = p.n_epochs, p.n_states
-    x_init, note = _initial_trajectory(p, init, initial_offset, basin_kwargs)
-    y = x_init / nz.s
-    yn = np.zeros(nz.n_nodes)
+    if start is not None:
+        y, yn, note = start[0] / nz.s, np.asarray(start[1], float) / nz.s_node, ""
+    else:
+        x_init, note = _initial_trajectory(p, init, initial_offset, basin_kwargs)
+        y, yn = x_init / nz.s, np.zeros(nz.n_nodes)
+    opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress)
+    messages = [note] if note else []
+    iterations = 0
+    two_stage = nz.n_nodes > 0 or p.meas_grad_var > 0
+    pos_cov = None
+    for _ in range(max(1, passes) if two_stage else 1):
+        q = _pass_problem(p, nz, y, pos_cov)
+        nzq = Normalized(q)
+        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
+        iterations += it
+        if two_stage:
+            pos_cov = _forward(nzq, y, yn, rows)[2]
+    mon = None
+    if monitor is not None:
+        nu, s, _ = _forward(nzq, y, yn, rows)
+        ok = np.isfinite(nu)
+        mon = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
+        if mon.alerts and monitor.adapt:
+            q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(alert_scale(mon, q.meas_time_s)))
+            nzq = Normalized(q)
+            y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
+            iterations += it
+    messages += [m for m in msg if m]
+    cov_y, node_var, err = _marginals(nzq, y, yn, rows)
+    if err:
+        messages.append(f"GTSAM failed computing the marginals: {err}")
+    out_note = _outside_note(q, rows.inside)
+    if out_note:
+        messages.append(out_note)
+    sol = _solution(q, nzq.s, y, cov_y, iterations, converged and not err, "; ".join(messages),
+                    time.perf_counter() - t_start)
+    if nzq.n_nodes:
+        sol = _with_nodes(sol, yn * nzq.s_node, np.sqrt(node_var) * nzq.s_node)
+    if mon is not None:
+        sol = _with_monitor(sol, mon, alert_scale(mon, q.epoch_time_s))
+    return sol
+
+
+def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> FusionProblem:
+    """The problem of one pass: nodes read at the estimated true track of `y`, and the measurement variance plus
+    the map-error gradient term meas_grad_var x trace(P_pos) (from the previous pass's position covariance)."""
+    if p.map_field is None and p.meas_grad_var == 0:
+        return p
+    x_meas = y[p.meas_epoch] * nz.s
+    lat, lon = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
+    kw = {"node_ref": np.column_stack([lat, lon])} if p.map_field is not None else {}
+    if pos_cov is not None and p.meas_grad_var > 0:
+        tr = np.einsum("kii->k", pos_cov)[p.meas_epoch]
+        kw["meas_sigma_mgal"] = np.sqrt(p.meas_sigma_mgal ** 2 + p.meas_grad_var * tr)
+    return replace(p, **kw)
+
+
+def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress):
+    """Robust Gauss-Newton from (y, yn): returns (y, yn, rows at them, iterations, converged, messages)."""
     base = nz.base_graph()
     rows = _gravity_eval(nz, y, yn)
     cost = _cost(nz, y, yn, rows)
-    converged = False
-    it = 0
-    messages = [note] if note else []
-    node_cov = None
+    converged, it, messages = False, 0, []
     try:
         for it in range(1, max_iterations + 1):
             g = gtsam.GaussianFactorGraph()
             g.push_back(base)
             _gravity_factors(nz, y, yn, rows, g)
-            y_gn, yn_gn = _unpack(nz, g.optimize(_ordering(nz, g), gtsam.EliminateQR))
+            y_gn, yn_gn = _unpack(nz, _eliminate(nz, g, "optimize"))
             step, step_n = y_gn - y, yn_gn - yn
             alpha = 1.0
             for _ in range(7):
@@ -203,31 +280,68 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                 break
         else:
             messages.append(f"not converged after {max_iterations} iterations")
-        # Marginals of the final (IRLS-weighted) linear system.
-        g = gtsam.GaussianFactorGraph()
-        g.push_back(base)
-        _gravity_factors(nz, y, yn, rows, g)
-        bt = g.eliminateMultifrontal(_ordering(nz, g), gtsam.EliminateQR)
-        cov_y = np.array([bt.marginalCovariance(k) for k in range(K)])
-        if nz.n_nodes:
-            node_cov = np.array([bt.marginalCovariance(int(k))[0, 0] for k in nz.node_keys])
     except RuntimeError as exc:  # GTSAM indeterminant system etc.
         messages.append(f"GTSAM failed at iteration {it}: {exc}")
-        cov_y = np.full((K, n, n), np.nan)
-    out_note = _outside_note(p, rows.inside)
-    if out_note:
-        messages.append(out_note)
-    sol = _solution(p, nz.s, y, cov_y, it, converged, "; ".join(messages), time.perf_counter() - t_start)
-    if nz.n_nodes:
-        sd = np.sqrt(node_cov) * nz.s_node if node_cov is not None else np.full(nz.n_nodes, np.nan)
-        sol = _with_nodes(sol, yn * nz.s_node, sd)
-    return sol
+    return y, yn, rows, it, converged, messages
+
+
+def _marginals(nz: Normalized, y, yn, rows: _Rows):
+    """Marginal covariances (normalized) of the epochs (K, n, n) and node variances (N,) of the final (IRLS-
+    weighted) linear system, from GTSAM's Bayes tree; NaN and the error message if elimination fails."""
+    K, n = nz.p.n_epochs, nz.p.n_states
+    g = gtsam.GaussianFactorGraph()
+    g.push_back(nz.base_graph())
+    _gravity_factors(nz, y, yn, rows, g)
+    try:
+        bt = _eliminate(nz, g, "eliminate")
+        cov = np.array([bt.marginalCovariance(k) for k in range(K)])
+    except RuntimeError as exc:
+        return np.full((K, n, n), np.nan), np.full(nz.n_nodes, np.nan), str(exc).strip().splitlines()[0]
+    var = np.full(nz.n_nodes, np.nan)
+    for i, key in enumerate(nz.node_keys):
+        try:
+            var[i] = bt.marginalCovariance(int(key))[0, 0]
+        except RuntimeError:   # a node's shortcut can fail on its own (Cholesky); its variance stays NaN
+            pass
+    return cov, var, ""
+
+
+def _forward(nz: Normalized, y, yn, rows: _Rows):
+    """The forward filter over the linearization (y, yn), IRLS weights included: innovations and their variances
+    (whitened; NaN off the map) and the filtered position covariance (K, 2, 2), m^2."""
+    p = nz.p
+    ff = ForwardFilter(p)
+    r = np.where(rows.inside, rows.r, 0.0)
+    sw = np.sqrt(robust_weight(r, p.robust, p.robust_k)) * rows.inside
+    z = sw * (np.einsum("mi,mi->m", rows.a, y[p.meas_epoch]) - r)
+    if rows.ids is not None:
+        z = z + sw * np.sum(rows.an * yn[rows.ids], axis=1)
+    nu = np.full(p.n_meas, np.nan)
+    s = np.full(p.n_meas, np.nan)
+    ij = [p.i_north, p.i_east]
+    pos = np.empty((p.n_epochs, 2, 2))
+    for k in range(p.n_epochs):
+        if k:
+            ff.predict()
+        for j in range(nz.bounds[k], nz.bounds[k + 1]):
+            if not rows.inside[j]:
+                continue
+            ids = None if rows.ids is None else rows.ids[j]
+            if ids is not None:
+                ff.add_nodes(ids)
+            nu[j], s[j] = ff.update(sw[j] * rows.a[j], ids, None if ids is None else sw[j] * rows.an[j] / nz.s_node,
+                                    resid=float(z[j]))
+        pos[k] = ff.P_x[np.ix_(ij, ij)] * np.outer(nz.s[ij], nz.s[ij])
+    return nu, s, pos
 
 
 def _with_nodes(sol: FusionSolution, node_mean, node_sd) -> FusionSolution:
-    from dataclasses import replace
-
     return replace(sol, node_mean_mgal=np.asarray(node_mean, float), node_sd_mgal=np.asarray(node_sd, float))
+
+
+def _with_monitor(sol: FusionSolution, mon: Monitor, lam_epoch: np.ndarray) -> FusionSolution:
+    return replace(sol, monitor=mon.summary(), monitor_flag=mon.epoch_flags(sol.epoch_time_s),
+                   monitor_scale=np.asarray(lam_epoch, float))
 
 
 def _solution(p, s, y, cov_y, iterations, converged, message, timing, update_time=None) -> FusionSolution:

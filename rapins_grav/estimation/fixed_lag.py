@@ -38,6 +38,8 @@ import gtsam
 import numpy as np
 
 from rapins_grav.errors import InputError
+from rapins_grav.estimation.forward import ForwardFilter, conditional
+from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
 from rapins_grav.estimation.problem import (
     FusionProblem,
@@ -62,8 +64,6 @@ class _NodeState:
         self.stamp = np.full(self.f.n_nodes, -np.inf)         # last timestamp given to its key
         self.next_key = first_key
         self.reentries = 0
-        self.order = np.argsort(self.f.first_index, kind="stable")
-        self.n_entered = 0                                     # nodes of self.order entered so far
 
     def _new_key(self, i: int, theta, stamps: dict, t_now: float) -> int:
         key = self.next_key
@@ -75,18 +75,27 @@ class _NodeState:
         self.stamp[i] = t_now
         return key
 
-    def enter_new(self, j_last: int, graph, theta, stamps: dict, t_now: float):
-        """Nodes the corridor reaches by measurement j_last enter with their Vecchia factor on the nodes present
-        (recomputed on the present parents when some have left)."""
+    def ensure(self, ids: np.ndarray, graph, theta, stamps: dict, t_now: float):
+        """Make nodes `ids` live: a node met for the first time enters with its Vecchia factor on the nodes live now
+        (recomputed on them when some of its parents are not); a node that left re-enters with its carried
+        marginal as prior. New nodes enter in the field's creation order, parents first."""
         f, s = self.f, self.nz.s_node
-        while self.n_entered < self.order.size and f.first_index[self.order[self.n_entered]] <= j_last:
-            i = int(self.order[self.n_entered])
-            self.n_entered += 1
+        ids = np.unique(ids)
+        ids = ids[self.key[ids] < 0]
+        for i in ids[np.argsort(f.first_index[ids], kind="stable")]:
+            i = int(i)
+            if self.entered[i]:
+                key = self._new_key(i, theta, stamps, t_now)
+                self.reentries += 1
+                graph.add(_lcf(gtsam.JacobianFactor(key, np.array([[1.0 / self.sd[i]]]),
+                                                    np.array([self.value[i] / self.sd[i]]),
+                                                    gtsam.noiseModel.Unit.Create(1)), {key: 1}))
+                continue
             mask = f.parents[i] >= 0
             par, coef, sd = f.parents[i][mask], f.coef[i][mask], f.cond_sd_mgal[i]
             if par.size and not np.all(self.key[par] >= 0):
                 par = par[self.key[par] >= 0]
-                coef, sd = _conditional(f, i, par)
+                coef, sd = conditional(f, i, par)
             self.value[i] = float(coef @ self.value[par]) if par.size else 0.0
             self.sd[i] = sd / s
             keys = [self._new_key(i, theta, stamps, t_now)] + [int(self.key[q]) for q in par]
@@ -94,18 +103,6 @@ class _NodeState:
             blocks = [np.array([[w]])] + [np.array([[-c * w]]) for c in coef]
             dims = {kk: 1 for kk in keys}
             graph.add(_lcf(linear_factors([(keys, blocks, np.zeros(1))], _zeros(dims)).at(0), dims))
-
-    def ensure(self, ids: np.ndarray, graph, theta, stamps: dict, t_now: float):
-        """Nodes `ids` that left the smoother re-enter with their carried marginal as prior."""
-        for i in np.unique(ids):
-            i = int(i)
-            if self.key[i] >= 0 or not self.entered[i]:
-                continue
-            key = self._new_key(i, theta, stamps, t_now)
-            self.reentries += 1
-            graph.add(_lcf(gtsam.JacobianFactor(key, np.array([[1.0 / self.sd[i]]]),
-                                                np.array([self.value[i] / self.sd[i]]),
-                                                gtsam.noiseModel.Unit.Create(1)), {key: 1}))
 
     def touch(self, ids: np.ndarray, stamps: dict, t_now: float):
         for i in np.unique(ids):
@@ -126,79 +123,85 @@ class _NodeState:
             self.value[i] = float(smoother.calculateEstimateVector(int(self.key[i]))[0])
 
 
-def _conditional(f, i: int, par: np.ndarray):
-    """Vecchia conditional of node i given the subset `par` of earlier nodes: (coef, sigma in mGal)."""
-    ne, cov = f.node_ne_m, f.prior_cov
-    c0 = float(cov(0.0))
-    d_pp = np.hypot(*(ne[par][:, None, :] - ne[par][None, :, :]).transpose(2, 0, 1))
-    c_pk = cov(np.hypot(*(ne[par] - ne[i]).T))
-    b = np.linalg.solve(cov(d_pp) + 1e-10 * c0 * np.eye(par.size), c_pk)
-    return b, math.sqrt(max(c0 - float(c_pk @ b), 1e-12 * c0))
-
-
 class _Rows:
-    """Gravity rows evaluated at given states, vectorized: whitened residual r, normalized rows a (epoch state) and
-    an (stencil nodes `ids`), the predicted value h, validity."""
+    """Gravity rows evaluated at given states, vectorized: the predicted value h, the whitened residual r, the
+    normalized rows a (epoch state) and an (stencil nodes `ids`), validity, and the IRLS-weighted rows in absolute
+    form (aw, anw, bw: sqrt(w) (A u - r)) that both the smoother and the monitor's filter take. `lam` multiplies
+    the measurement variances (the monitor's adaptation)."""
 
-    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState | None):
+    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState | None, lam=1.0,
+                 extra_var=0.0):
         p = nz.p
         self.js = js
         x = y_rows * nz.s
-        sub = _Subset(p, js)
+        sub = _Subset(p, js, x)
+        lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
+        self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
         if nodes is None:
             h, jac, inside = predict_measurements(sub, x)
-            self.ids = self.an = None
-            self.node_val = None
+            self.ids = self.an = self.node_val = None
         else:
             h, jac, ids, jn, inside = predict_spatial(sub, x, nodes.value * nz.s_node)
             inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
             self.ids, self.node_val = ids, nodes.value[ids]
-            self.an = jn * nz.s_node / p.meas_sigma_mgal[js][:, None]
-        sig = p.meas_sigma_mgal[js]
+            self.an = jn * nz.s_node / self.sig[:, None]
         self.h = h
-        self.r = (h - p.meas_value_mgal[js]) / sig
-        self.a = jac * nz.s[None, :] / sig[:, None]
+        self.r = (h - p.meas_value_mgal[js]) / self.sig
+        self.a = jac * nz.s[None, :] / self.sig[:, None]
         self.inside = inside
         self.y = y_rows
+        rr = np.where(inside, self.r, 0.0)
+        sw = np.sqrt(robust_weight(rr, p.robust, p.robust_k)) * inside
+        self.aw = self.a * sw[:, None]
+        self.bw = sw * (np.einsum("mi,mi->m", self.a, y_rows) - rr)
+        self.anw = None
+        if nodes is not None:
+            self.anw = self.an * sw[:, None]
+            self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
 
     def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState | None) -> list:
-        """IRLS-weighted rows in absolute form sqrt(w) (A u - r) as LinearContainerFactors, for the inside rows."""
-        p = nz.p
-        rr = np.where(self.inside, self.r, 0.0)
-        sw = np.sqrt(robust_weight(rr, p.robust, p.robust_k)) * self.inside
-        bw = sw * (np.einsum("mi,mi->m", self.a, self.y) - rr)
+        """The weighted rows as LinearContainerFactors, for the inside rows."""
+        n = nz.p.n_states
         out = []
-        n = p.n_states
         for m in np.flatnonzero(self.inside):
             k = int(ks[m])
             if nodes is None:
-                f = gtsam.JacobianFactor(k, (self.a[m] * sw[m])[None, :], bw[m:m + 1],
-                                         gtsam.noiseModel.Unit.Create(1))
+                f = gtsam.JacobianFactor(k, self.aw[m][None, :], self.bw[m:m + 1], gtsam.noiseModel.Unit.Create(1))
                 out.append(_lcf(f, {k: n}))
                 continue
-            an = self.an[m] * sw[m]
             keys = [k] + [int(nodes.key[i]) for i in self.ids[m]]
-            blocks = [(self.a[m] * sw[m])[None, :]] + [np.array([[v]]) for v in an]
+            blocks = [self.aw[m][None, :]] + [np.array([[v]]) for v in self.anw[m]]
             dims = {kk: (n if kk == k else 1) for kk in keys}
-            b = bw[m:m + 1] + an @ self.node_val[m]
-            out.append(_lcf(linear_factors([(keys, blocks, b)], _zeros(dims)).at(0), dims))
+            out.append(_lcf(linear_factors([(keys, blocks, self.bw[m:m + 1])], _zeros(dims)).at(0), dims))
         return out
+
+    def take(self, idx: np.ndarray) -> "_Rows":
+        sub = _Rows.__new__(_Rows)
+        for name in ("js", "sig", "h", "r", "a", "inside", "y", "aw", "bw", "ids", "an", "node_val", "anw"):
+            v = getattr(self, name)
+            setattr(sub, name, None if v is None else v[idx])
+        return sub
 
 
 class _Subset:
-    """Measurements `js` of a problem with the fields `predict_*` read (no validation, no copy of the model)."""
+    """Measurements `js` of a problem with the fields `predict_*` read (no validation, no copy of the model); the
+    nodes are read at the linearization point (the true position implied by x)."""
 
-    def __init__(self, p: FusionProblem, js: np.ndarray):
+    def __init__(self, p: FusionProblem, js: np.ndarray, x: np.ndarray):
         self.meas_lat_ins_rad = p.meas_lat_ins_rad[js]
         self.meas_lon_ins_rad = p.meas_lon_ins_rad[js]
         self.meas_linear = p.meas_linear[js]
         self.map_sample, self.map_field, self.i_north, self.i_east = p.map_sample, p.map_field, p.i_north, p.i_east
+        self.node_ref = None
+        if p.map_field is not None:
+            self.node_ref = p.node_ref[js] if p.node_ref is not None else np.column_stack(
+                true_position(self.meas_lat_ins_rad, self.meas_lon_ins_rad, x[:, p.i_north], x[:, p.i_east]))
 
 
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
                      relinearize_tol: float = 0.05, relinearize_grad_tol: float = 0.02, relinearize_every: int = 4,
                      relinearize_window: int = 12, block_s: float | None = None,
-                     factorization: str = "QR") -> FusionSolution:
+                     factorization: str = "QR", monitor: MonitorConfig | None = None) -> FusionSolution:
     """Online solution of `problem` with `gtsam.IncrementalFixedLagSmoother` (see the module docstring).
 
     lag_s: smoother lag, s (keys older than newest - lag are marginalized). A row of the last `relinearize_window`
@@ -209,7 +212,10 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     1.27 without any (recent rows move most as data arrive; relinearizing the whole window cost 1.6 ms per epoch for
     406 m). block_s: timestamp quantization, s (default lag_s / 2 with map-error nodes, none without);
     factorization: ISAM2's, "QR" (Cholesky fails on the nearly singular process noise of constant states).
-    ``update_time_s`` holds each epoch's wall time; ``progress(k, K)`` is called after each epoch.
+    monitor: the consistency monitor's settings (`estimation.monitor`; None: no monitor). Its innovations come from
+    a covariance-form filter fed the same rows (`estimation.forward`); its adaptation scales the variances of the
+    measurements that follow an alert. ``update_time_s`` holds each epoch's wall time; ``progress(k, K)`` is
+    called after each epoch.
     """
     if not (np.isfinite(lag_s) and lag_s > 0):
         raise InputError(f"lag_s must be a positive number of seconds, got {lag_s}.", key="lag_s")
@@ -225,6 +231,12 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     params.enableRelinearization = False
     params.findUnusedFactorSlots = True
     params.setFactorization(factorization)
+    # ISAM2 back-substitutes only where the solution moved by more than a "wildfire" threshold (1e-3 by default);
+    # with map-error nodes that left stale deltas and a filtered estimate 1.3 km off the batch's on a linear test
+    # problem (measured). Zero makes every update's estimate exact.
+    gn = gtsam.ISAM2GaussNewtonParams()
+    gn.setWildfireThreshold(0.0)
+    params.setOptimizationParams(gn)
     smoother = gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
     unit = gtsam.noiseModel.Unit.Create(n)
     zero_n = np.zeros(n)
@@ -235,7 +247,10 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     messages, skipped = [], 0
     window = _Window()
     nodes = _NodeState(nz, first_key=K) if spatial else None
-    y_prev = None
+    mon = Monitor(monitor, t0=float(p.epoch_time_s[0])) if monitor is not None else None
+    ff = ForwardFilter(p) if mon is not None else None
+    lam_out = np.ones(K)
+    y_prev = cov_prev = None
     k = -1
     try:
         for k in range(K):
@@ -252,6 +267,8 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 graph.add(_lcf(gtsam.JacobianFactor(k - 1, -nz.wq[k - 1] @ nz.phi[k - 1], k, nz.wq[k - 1], zero_n,
                                                     unit), {k - 1: n, k: n}))
             theta.insert(k, y_pred)
+            if ff is not None and k:
+                ff.predict()
             js = np.arange(nz.bounds[k], nz.bounds[k + 1])
             if spatial:
                 nodes.leaving(smoother, t_now, lag_s)
@@ -259,12 +276,18 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             if js.size:
                 y_rows = np.repeat(y_pred[None, :], js.size, axis=0)
                 if spatial:
-                    nodes.enter_new(int(js[-1]), graph, theta, stamps, t_now)
-                    lat, lon = true_position(p.meas_lat_ins_rad[js], p.meas_lon_ins_rad[js],
-                                             y_rows[:, p.i_north] * nz.s[p.i_north],
-                                             y_rows[:, p.i_east] * nz.s[p.i_east])
-                    nodes.ensure(p.map_field.interpolate(lat, lon)[0].ravel(), graph, theta, stamps, t_now)
-                rows = _Rows(nz, js, y_rows, nodes)
+                    ref = _Subset(p, js, y_rows * nz.s).node_ref
+                    nodes.ensure(p.map_field.interpolate(ref[:, 0], ref[:, 1])[0].ravel(), graph, theta, stamps, t_now)
+                lam = mon.scale if mon is not None else 1.0
+                lam_out[k] = lam
+                extra = 0.0
+                if p.meas_grad_var > 0 and cov_prev is not None:    # the map-error gradient x position error
+                    pc = nz.phi[k - 1] @ cov_prev @ nz.phi[k - 1].T + nz.q[k - 1]
+                    extra = p.meas_grad_var * float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2
+                                                    + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
+                rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra)
+                if ff is not None:
+                    _monitor_rows(ff, mon, rows, p, nz)
                 if not np.all(rows.inside):
                     skipped += int(np.sum(~rows.inside))
                     if skipped == int(np.sum(~rows.inside)):
@@ -285,7 +308,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             if spatial:
                 nodes.read(smoother)
             y_out[k] = y_prev
-            cov_out[k] = smoother.marginalCovariance(k)
+            cov_out[k] = cov_prev = smoother.marginalCovariance(k)
             upd_t[k] = time.perf_counter() - t0
             if progress is not None:
                 progress(k, K)
@@ -295,21 +318,38 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
         converged = False
     if skipped > 1:
         messages.append(f"{skipped} measurements in all were outside the map at prediction")
-    from rapins_grav.estimation.batch import _solution, _with_nodes
+    from rapins_grav.estimation.batch import _solution, _with_monitor, _with_nodes
 
     sol = _solution(p, nz.s, y_out, cov_out, K, converged, "; ".join(messages), time.perf_counter() - t_start, upd_t)
     if spatial:
         sol = _with_nodes(sol, nodes.value * nz.s_node, nodes.sd * nz.s_node)
+    if mon is not None:
+        mon.finish()
+        sol = _with_monitor(sol, mon, lam_out)
     return sol
 
 
+def _monitor_rows(ff: ForwardFilter, mon: Monitor, rows: _Rows, p: FusionProblem, nz: Normalized):
+    """Feed the epoch's weighted rows to the monitor's filter (innovations before the update) and to the monitor."""
+    for m in np.flatnonzero(rows.inside):
+        ids = None if rows.ids is None else rows.ids[m]
+        if ids is not None:
+            ff.add_nodes(ids)
+        nu, s = ff.update(rows.aw[m], ids, None if ids is None else rows.anw[m] / nz.s_node,
+                          resid=float(rows.bw[m]))
+        mon.add(float(p.meas_time_s[rows.js[m]]), nu, s)
+
+
 class _Window:
-    """The gravity rows still in the smoother: slot, epoch, measurement, linearization (h, rows, point)."""
+    """The gravity rows still in the smoother: slot, epoch, measurement, and their linearization (value h, rows a
+    and an, point y and node values, sigma)."""
+
+    FIELDS = ("slot", "k", "j", "h", "a", "y", "sig", "an", "nv", "ids")
 
     def __init__(self):
         self.n_relin = 0
-        self.slot, self.k, self.j = [], [], []
-        self.h, self.a, self.an, self.y, self.nv, self.ids = [], [], [], [], [], []
+        for name in self.FIELDS:
+            setattr(self, name, [])
 
     def add(self, smoother, rows: _Rows, ks: np.ndarray):
         keep = np.flatnonzero(rows.inside)
@@ -323,13 +363,14 @@ class _Window:
             self.h.append(rows.h[m])
             self.a.append(rows.a[m])
             self.y.append(rows.y[m])
+            self.sig.append(rows.sig[m])
             if rows.ids is not None:
                 self.an.append(rows.an[m])
                 self.nv.append(rows.node_val[m])
                 self.ids.append(rows.ids[m])
 
     def _keep(self, mask):
-        for name in ("slot", "k", "j", "h", "a", "y", "an", "nv", "ids"):
+        for name in self.FIELDS:
             v = getattr(self, name)
             if v:
                 setattr(self, name, [x for x, m in zip(v, mask) if m])
@@ -350,8 +391,9 @@ class _Window:
         ks = ks_all[cand]
         uk, inv = np.unique(ks, return_inverse=True)
         y_now = np.array([smoother.calculateEstimateVector(int(k)) for k in uk])[inv]
-        rows = _Rows(nz, np.array(self.j)[cand], y_now, nodes)
-        sig = p.meas_sigma_mgal[rows.js]
+        js = np.array(self.j)[cand]
+        sig = np.array(self.sig)[cand]
+        rows = _Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
         a_old = np.array(self.a)[cand]
         h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - np.array(self.y)[cand]) * sig
         if nodes is not None:
@@ -365,12 +407,7 @@ class _Window:
             return False
         idx = np.flatnonzero(stale)
         self.n_relin += idx.size
-        sub = _Rows.__new__(_Rows)
-        for name in ("h", "r", "a", "inside", "y", "js"):
-            setattr(sub, name, getattr(rows, name)[idx])
-        for name in ("ids", "an", "node_val"):
-            v = getattr(rows, name)
-            setattr(sub, name, None if v is None else v[idx])
+        sub = rows.take(idx)
         graph = gtsam.NonlinearFactorGraph()
         for f in sub.factors(nz, ks[idx], nodes):
             graph.add(f)

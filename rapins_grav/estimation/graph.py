@@ -29,6 +29,7 @@ class Normalized:
         n, K = p.n_states, p.n_epochs
         self.phi = p.transition * s[None, None, :] / s[None, :, None]        # S^-1 Phi S
         q = p.process_cov / (s[None, :, None] * s[None, None, :])
+        self.q = q
         self.wq = whitening(q) if K > 1 else np.zeros((0, n, n))              # W^T W = Q^-1
         self.wp = whitening(p.prior_cov / np.outer(s, s))
         self.y0 = p.prior_mean / s

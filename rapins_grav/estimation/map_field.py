@@ -1,10 +1,12 @@
 """The map error as a spatial random field: nodes on a coarse grid over the track's corridor, a sparse Gaussian
-prior (Vecchia's approximation), and bilinear interpolation of the correction at any point.
+prior (Vecchia's approximation), and bicubic (Catmull-Rom) interpolation of the correction at any point.
 
 A map's error e(p) = map(p) - truth(p) is a field in space: two passes over the same ground see the same error and
 neighbouring lines see correlated errors. Here e is represented by scalar node variables n_i (mGal) on a regular
-lat/lon grid of spacing h (metres at the reference latitude), read at a point by bilinear interpolation:
-e(p) ~= sum_i w_i(p) n_i over the 4 corners of p's cell.
+lat/lon grid of spacing h (metres at the reference latitude), read at a point by Catmull-Rom interpolation over
+the 4 x 4 nodes around p's cell: e(p) ~= sum_i w_i(p) n_i. The interpolant is C1, so the correction's gradient
+(which enters the measurement's position Jacobian) is continuous; with bilinear weights its jumps at cell edges
+made Gauss-Newton cycle between two points 7 m apart (measured).
 
 Prior. The nodes are a zero-mean Gaussian vector whose covariance has the target's sigma and correlation length
 (`CovarianceModel`). Its sparse form is Vecchia's (1988) factorization in the nodes' creation order:
@@ -21,9 +23,10 @@ component of the same sigma and the same 1/e distance (`sparse_surrogate`): roug
 0.84 instead of 0.90 one node apart), heavier-tailed beyond 2 L; with 12 parents its implied node sigma is within
 2 % and its 1/e distance within 3 % of the target's.
 
-Interpolation error. Bilinear reading of a field of correlation length L from nodes h apart misses part of its
-variance between the nodes; its mean variance over a cell (`interpolation_error_variance`) belongs in the white
-noise budget of the measurements, correlated over about one cell.
+Interpolation error. Reading a field of correlation length L from nodes h apart misses part of its variance between
+the nodes; its mean variance over a cell (`interpolation_error_variance`) belongs in the white noise budget of the
+measurements, correlated over about one cell. For the Gaussian map error at h = L/2 it is 0.046 sigma (bilinear
+weights: 0.12 sigma; bilinear at L/3: 0.054 sigma).
 
 Units: rad for lat/lon, m for distances, mGal for the field.
 """
@@ -40,7 +43,8 @@ from rapins_grav.errors import InputError
 from rapins_grav.ins.earth import radii
 
 HALF_VALUE_X_MARKOV2 = 1.6783469900166608    # root of (1 + x) exp(-x) = 1/2
-KINDS = ("gaussian", "markov2")
+KINDS = ("gaussian", "markov2", "matern52")
+X_EFOLD_MATERN52 = 2.904629975029914        # root of (1 + x + x^2/3) exp(-x) = 1/e
 
 
 @dataclass(frozen=True)
@@ -48,12 +52,23 @@ class CovarianceModel:
     """Isotropic covariance of a map error, a sum of components (kind, sigma_mgal, length_m):
 
     "gaussian": sigma^2 exp(-(r / L)^2), L the 1/e distance (the map products' error model, `gravity.maps`);
-    "markov2":  sigma^2 (1 + r/a) exp(-r/a), a = L / 1.678 with L the half-value distance (the synthetic fields').
+    "markov2":  sigma^2 (1 + r/a) exp(-r/a), a = L / 1.678 with L the half-value distance (the synthetic fields');
+    "matern52": sigma^2 (1 + r/a + r^2/(3 a^2)) exp(-r/a), a = L / 2.905 with L the 1/e distance;
+    plus an optional tabulated part `table` = (r_m, c_mgal2) (e.g. a Wiener-filtered map's error, `gravity.wiener`),
+    read by linear interpolation and zero beyond its last lag.
     """
 
-    components: tuple
+    components: tuple = ()
+    table: tuple = ()
 
     def __post_init__(self):
+        if self.table:
+            r, c = (np.asarray(a, dtype=float) for a in self.table)
+            if r.ndim != 1 or r.shape != c.shape or r.size < 2 or r[0] != 0 or np.any(np.diff(r) <= 0) \
+                    or not np.all(np.isfinite(c)) or c[0] <= 0:
+                raise InputError("a tabulated covariance needs increasing lags from 0 and a positive C(0)",
+                                 key="map_error_model")
+            object.__setattr__(self, "table", (r, c))
         comps = tuple((str(k), float(s), float(ln)) for k, s, ln in self.components)
         for kind, sigma, length in comps:
             if kind not in KINDS:
@@ -61,7 +76,7 @@ class CovarianceModel:
             if not (math.isfinite(sigma) and sigma >= 0 and math.isfinite(length) and length > 0):
                 raise InputError(f"covariance component needs sigma >= 0 and length > 0, got {sigma}, {length}",
                                  key="map_error_model")
-        if not comps or sum(s * s for _, s, _ in comps) <= 0:
+        if sum(s * s for _, s, _ in comps) + (float(self.table[1][0]) if self.table else 0.0) <= 0:
             raise InputError("the map-error covariance has no variance", key="map_error_model")
         object.__setattr__(self, "components", comps)
 
@@ -71,9 +86,14 @@ class CovarianceModel:
         for kind, sigma, length in self.components:
             if kind == "gaussian":
                 out += sigma * sigma * np.exp(-(r / length) ** 2)
-            else:
+            elif kind == "markov2":
                 x = r * HALF_VALUE_X_MARKOV2 / length
                 out += sigma * sigma * (1.0 + x) * np.exp(-x)
+            else:
+                x = r * X_EFOLD_MATERN52 / length
+                out += sigma * sigma * (1.0 + x + x * x / 3.0) * np.exp(-x)
+        if self.table:
+            out += np.interp(r, self.table[0], self.table[1], right=0.0)
         return out
 
     @property
@@ -81,10 +101,23 @@ class CovarianceModel:
         return float(math.sqrt(self(0.0)))
 
     @property
+    def gradient_variance(self) -> float:
+        """Variance of the field's derivative along any horizontal axis, -C''(0), mGal^2/m^2."""
+        g = 0.0
+        if self.components:
+            h = 1e-3 * min(ln for _, _, ln in self.components)
+            g += float(-(CovarianceModel(self.components)(h) - 2.0 * CovarianceModel(self.components)(0.0)
+                         + CovarianceModel(self.components)(-h)) / (h * h))
+        if self.table:   # C(r) ~ C0 - g r^2 / 2 over the first lag of the table
+            r1 = float(self.table[0][1])
+            g += 2.0 * float(self.table[1][0] - self.table[1][1]) / (r1 * r1)
+        return g
+
+    @property
     def e_folding_m(self) -> float:
         """Distance at which the correlation falls to 1/e, m."""
         c0 = float(self(0.0))
-        lo, hi = 0.0, max(ln for _, _, ln in self.components)
+        lo, hi = 0.0, max([ln for _, _, ln in self.components] + ([float(self.table[0][1])] if self.table else []))
         while float(self(hi)) > c0 / math.e:
             hi *= 2.0
         for _ in range(60):
@@ -97,10 +130,14 @@ X_EFOLD_MARKOV2 = 2.1461932206205825       # root of (1 + x) exp(-x) = 1/e
 
 
 def sparse_surrogate(cov: CovarianceModel) -> CovarianceModel:
-    """The prior actually factorized: each Gaussian component replaced by a second-order Markov one with the same
-    sigma and 1/e distance (its half-value distance is L * 1.678 / 2.146)."""
-    return CovarianceModel(tuple((("markov2", s, ln * HALF_VALUE_X_MARKOV2 / X_EFOLD_MARKOV2) if k == "gaussian"
-                                  else (k, s, ln)) for k, s, ln in cov.components))
+    """The prior actually factorized: each Gaussian component (and a tabulated part) replaced by a second-order
+    Markov one with the same sigma and 1/e distance (its half-value distance is L * 1.678 / 2.146)."""
+    comps = [(("markov2", s, ln * HALF_VALUE_X_MARKOV2 / X_EFOLD_MARKOV2) if k == "gaussian" else (k, s, ln))
+             for k, s, ln in cov.components]
+    if cov.table:
+        tab = CovarianceModel(table=cov.table)
+        comps.append(("markov2", tab.sigma_mgal, tab.e_folding_m * HALF_VALUE_X_MARKOV2 / X_EFOLD_MARKOV2))
+    return CovarianceModel(tuple(comps))
 
 
 def gaussian_covariance(sigma_mgal: float, corr_m: float) -> CovarianceModel:
@@ -145,31 +182,45 @@ class MapErrorField:
         return int(self.node_ij.shape[0])
 
     def interpolate(self, lat_rad, lon_rad):
-        """Bilinear stencil at points: (ids (M, 4), w (M, 4), dw_dnorth (M, 4) 1/m, dw_deast (M, 4) 1/m, inside (M,)).
-
-        Outside the nodes (a corner missing) ids are 0, weights 0 and inside False."""
+        """Catmull-Rom stencil at points: (ids (M, 16), w (M, 16), dw_dnorth (M, 16) 1/m, dw_deast (M, 16) 1/m,
+        inside (M,)). Outside the nodes (a stencil node missing) ids are 0, weights 0 and inside False."""
         lat = np.asarray(lat_rad, dtype=float).ravel()
         lon = np.asarray(lon_rad, dtype=float).ravel()
         u = (lat - self.lat0_rad) / self.dlat_rad
         v = (lon - self.lon0_rad) / self.dlon_rad
+        ok_uv = np.isfinite(u) & np.isfinite(v)
+        u, v = np.where(ok_uv, u, 0.0), np.where(ok_uv, v, 0.0)
         i = np.floor(u).astype(np.int64)
         j = np.floor(v).astype(np.int64)
-        fu, fv = u - i, v - j
-        ii = np.stack([i, i, i + 1, i + 1], axis=1) - self.i_min
-        jj = np.stack([j, j + 1, j, j + 1], axis=1) - self.j_min
+        wu, du = _catmull_rom(u - i)
+        wv, dv = _catmull_rom(v - j)
+        off = np.arange(-1, 3)
+        ii = (i[:, None] + off[None, :])[:, :, None] - self.i_min          # (M, 4, 1)
+        jj = (j[:, None] + off[None, :])[:, None, :] - self.j_min          # (M, 1, 4)
         ny, nx = self.index_grid.shape
-        ok_idx = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
-        ids = np.where(ok_idx, self.index_grid[np.clip(ii, 0, ny - 1), np.clip(jj, 0, nx - 1)], -1)
-        inside = np.all(ids >= 0, axis=1) & np.isfinite(u) & np.isfinite(v)
-        w = np.stack([(1 - fu) * (1 - fv), (1 - fu) * fv, fu * (1 - fv), fu * fv], axis=1)
-        dwu = np.stack([-(1 - fv), -fv, 1 - fv, fv], axis=1)
-        dwv = np.stack([-(1 - fu), 1 - fu, -fu, fu], axis=1)
+        ok = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
+        ids = np.where(ok, self.index_grid[np.clip(ii, 0, ny - 1), np.clip(jj, 0, nx - 1)], -1).reshape(-1, 16)
+        inside = np.all(ids >= 0, axis=1) & ok_uv
+        w = (wu[:, :, None] * wv[:, None, :]).reshape(-1, 16)
+        wdu = (du[:, :, None] * wv[:, None, :]).reshape(-1, 16)
+        wdv = (wu[:, :, None] * dv[:, None, :]).reshape(-1, 16)
         r_m, r_n = radii(lat)
-        dn = dwu / (self.dlat_rad * r_m)[:, None]
-        de = dwv / (self.dlon_rad * r_n * np.cos(lat))[:, None]
+        dn = wdu / (self.dlat_rad * r_m)[:, None]
+        de = wdv / (self.dlon_rad * r_n * np.cos(lat))[:, None]
         out = inside[:, None]
         return (np.where(out, ids, 0), np.where(out, w, 0.0), np.where(out, dn, 0.0), np.where(out, de, 0.0),
                 inside)
+
+
+def _catmull_rom(t: np.ndarray):
+    """Catmull-Rom weights (M, 4) of nodes -1, 0, 1, 2 at fractions t in [0, 1), and their t-derivatives."""
+    t = t[:, None]
+    t2, t3 = t * t, t * t * t
+    w = np.concatenate([0.5 * (-t3 + 2 * t2 - t), 0.5 * (3 * t3 - 5 * t2 + 2), 0.5 * (-3 * t3 + 4 * t2 + t),
+                        0.5 * (t3 - t2)], axis=1)
+    d = np.concatenate([0.5 * (-3 * t2 + 4 * t - 1), 0.5 * (9 * t2 - 10 * t), 0.5 * (-9 * t2 + 8 * t + 1),
+                        0.5 * (3 * t2 - 2 * t)], axis=1)
+    return w, d
 
 
 def _local_ne(lat, lon, lat0, lon0):
@@ -179,7 +230,7 @@ def _local_ne(lat, lon, lat0, lon0):
 
 def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, spacing_m: float, *,
                 n_parents: int = 12) -> MapErrorField:
-    """Nodes within `radius_m` (+ 1.5 spacings, so every cell a point inside the corridor can reach is complete) of
+    """Nodes within `radius_m` (+ 3 spacings, so the 4 x 4 stencil of every point inside the corridor is complete) of
     the track points (in time order), created in the order the track first reaches them, with the Vecchia prior.
 
     track_lat_rad, track_lon_rad : (M,) INS positions, rad;  radius_m : scalar or (M,) corridor radius, m
@@ -195,7 +246,7 @@ def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, sp
     r_m0, r_n0 = radii(lat0)
     dlat = spacing_m / float(r_m0)
     dlon = spacing_m / (float(r_n0) * math.cos(lat0))
-    reach = rad + 1.5 * spacing_m
+    reach = rad + 3.0 * spacing_m       # the 4 x 4 stencil's corner nodes lie up to 2.83 h from the point
     # candidate nodes of every point: the index box of its reach, then the distance test (vectorized per point)
     r_m, r_n = radii(lat)
     di = np.ceil(reach / (r_m * dlat)).astype(np.int64)
@@ -281,17 +332,55 @@ def implied_covariance(field: MapErrorField) -> np.ndarray:
     return np.linalg.inv(prior_precision(field))
 
 
-def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int = 24) -> float:
-    """Mean over a cell of the variance of (field - its bilinear interpolant from the 4 corner values), mGal^2,
+def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int = 20) -> float:
+    """Mean over a cell of the variance of (field - its Catmull-Rom interpolant from the 4 x 4 node values), mGal^2,
     for a field of covariance `cov` on a square grid of spacing `spacing_m` (the prior error of reading the node
     field between the nodes)."""
     t = (np.arange(n) + 0.5) / n
     fu, fv = np.meshgrid(t, t, indexing="ij")
     fu, fv = fu.ravel(), fv.ravel()
-    corners = np.array([[0, 0], [0, 1], [1, 0], [1, 1]], dtype=float) * spacing_m
-    w = np.stack([(1 - fu) * (1 - fv), (1 - fu) * fv, fu * (1 - fv), fu * fv], axis=1)
+    wu, wv = _catmull_rom(fu)[0], _catmull_rom(fv)[0]
+    w = (wu[:, :, None] * wv[:, None, :]).reshape(-1, 16)
+    cu, cv = np.meshgrid(np.arange(-1, 3), np.arange(-1, 3), indexing="ij")
+    corners = np.column_stack([cu.ravel(), cv.ravel()]).astype(float) * spacing_m
     p = np.column_stack([fu, fv]) * spacing_m
     c_pc = cov(np.hypot(*(p[:, None, :] - corners[None, :, :]).transpose(2, 0, 1)))
     c_cc = cov(np.hypot(*(corners[:, None, :] - corners[None, :, :]).transpose(2, 0, 1)))
     var = float(cov(0.0)) - 2 * np.sum(w * c_pc, axis=1) + np.einsum("mi,ij,mj->m", w, c_cc, w)
     return float(np.mean(var))
+
+
+def restrict(field: MapErrorField, keep_ids) -> MapErrorField:
+    """The field on a subset of its nodes (in their creation order), each node's Vecchia conditional recomputed on
+    the parents that remain (a valid sparse prior of the same target on fewer nodes)."""
+    from rapins_grav.estimation.forward import conditional
+
+    keep = np.unique(np.asarray(keep_ids, dtype=np.int64))
+    keep = keep[np.argsort(field.first_index[keep], kind="stable")]
+    new_id = -np.ones(field.n_nodes, dtype=np.int64)
+    new_id[keep] = np.arange(keep.size)
+    m = field.parents.shape[1]
+    parents = -np.ones((keep.size, m), dtype=np.int64)
+    coef = np.zeros((keep.size, m))
+    sd = field.cond_sd_mgal[keep].copy()
+    for a, i in enumerate(keep):
+        ok = field.parents[i] >= 0
+        par = field.parents[i][ok]
+        if par.size and np.all(new_id[par] >= 0):
+            parents[a, :par.size], coef[a, :par.size] = new_id[par], field.coef[i][ok]
+            continue
+        par = par[new_id[par] >= 0]
+        if par.size:
+            b, sd[a] = conditional(field, int(i), par)
+            parents[a, :par.size], coef[a, :par.size] = new_id[par], b
+        else:
+            sd[a] = field.prior_cov.sigma_mgal
+    ij = field.node_ij[keep]
+    i_min, j_min = ij.min(axis=0)
+    grid = -np.ones((ij[:, 0].max() - i_min + 1, ij[:, 1].max() - j_min + 1), dtype=np.int64)
+    grid[ij[:, 0] - i_min, ij[:, 1] - j_min] = np.arange(keep.size)
+    from dataclasses import replace
+
+    return replace(field, node_ij=ij, node_lat_rad=field.node_lat_rad[keep], node_lon_rad=field.node_lon_rad[keep],
+                   node_ne_m=field.node_ne_m[keep], parents=parents, coef=coef, cond_sd_mgal=sd,
+                   first_index=field.first_index[keep], index_grid=grid, i_min=int(i_min), j_min=int(j_min))

@@ -86,3 +86,38 @@ def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
     if err.ndim != 2 or cov.shape != err.shape + (err.shape[1],):
         raise InputError(f"nees needs err (K, d) and cov (K, d, d), got {err.shape} and {cov.shape}.", key="cov")
     return np.einsum("ki,ki->k", err, np.linalg.solve(cov, err[..., None])[..., 0])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the spatial model: bounds over the epoch states and the map-error nodes
+
+
+def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
+                          ) -> np.ndarray:
+    """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements), (K, n, n): the
+    marginal covariances of the linear information system with the rows H (M, n) on the epoch states and H_n (M, S)
+    on the nodes `node_ids` (M, S), from GTSAM's Bayes tree."""
+    import gtsam
+
+    from rapins_grav.estimation.graph import Normalized, linear_factors
+
+    p = problem
+    nz = Normalized(p)
+    g = nz.base_graph()
+    a = H * nz.s[None, :] / p.meas_sigma_mgal[:, None]
+    an = H_n * nz.s_node / p.meas_sigma_mgal[:, None]
+    rows = [([int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in node_ids[j]],
+             [a[j][None, :]] + [np.array([[v]]) for v in an[j]], np.zeros(1)) for j in range(p.n_meas)]
+    g.push_back(linear_factors(rows, nz.zero_values()))
+    bt = g.eliminateMultifrontal(gtsam.Ordering.ColamdGaussianFactorGraph(g), gtsam.EliminateQR)
+    cov = np.array([bt.marginalCovariance(k) for k in range(p.n_epochs)])
+    return cov * np.outer(nz.s, nz.s)[None]
+
+
+def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
+                        ) -> np.ndarray:
+    """Filtering PCRB of the spatial model, (K, n, n): the covariance-form recursion over the epoch states and the
+    nodes met so far (`estimation.forward`)."""
+    from rapins_grav.estimation.forward import filtered_covariance
+
+    return filtered_covariance(problem, H, node_ids, H_n)

@@ -14,9 +14,17 @@ The true position is the INS position minus the error. ``c_j`` (mGal per state u
 error from the east-velocity error, normal-gravity error from the north-position error, gravimeter bias).
 
 With a ``map_field`` (`estimation.map_field.MapErrorField`) the map error is a field in space: N scalar node
-variables n (mGal) besides the epoch states, read at the measurement's true position by bilinear weights,
+variables n (mGal) besides the epoch states, read by interpolation weights at a reference position r_j,
 
-    z_j = map(p_j) - sum_i w_i(p_j) n_i + c_j . x_{k_j} + v_j,     n ~ the field's sparse Gaussian prior.
+    z_j = map(p_j) - sum_i w_i(r_j) n_i + c_j . x_{k_j} + v_j,     n ~ the field's sparse Gaussian prior,
+
+with r_j = ``node_ref`` (the solvers set it to their latest estimate of the true position and keep it fixed while
+they solve). Reading the nodes at the moving estimate instead makes the model bilinear in position and node values
+(the map error's gradient times the position error), and the Gauss-Newton covariance at the mode is then
+overconfident where the map is flat: on the abyssal plain with the truth drawn from the model itself (map replaced
+by its linearization), 95 %-ellipse coverage 0.84 and a run with NEES 13, against 0.98 and a NEES of at most 3.8
+with the nodes read at a fixed reference (measured). What the fixed reference leaves out, (grad e) . (p - r), is
+noise of variance ``meas_grad_var`` x trace(P_pos), which the solvers add from their own position covariance.
 
 Without one, any map-error model lives in the state (e.g. a Gauss-Markov state in time with c_j = -1 on it).
 ``map_sample(lat, lon) -> (value_mgal, d_dnorth_mgal_per_m, d_deast_mgal_per_m)`` is a vectorized sampler of the
@@ -64,6 +72,9 @@ class FusionProblem:
     robust_k: float = 1.345         # kernel parameter, in units of whitened residual
     state_names: tuple = ()
     map_field: object = None        # MapErrorField: map-error nodes (spatial model), or None
+    node_ref: np.ndarray | None = None   # (M, 2) lat, lon (rad) where the nodes are read (None: the estimate)
+    meas_grad_var: float = 0.0      # mGal^2 per m^2 of position variance: the map error's gradient times the
+                                    #   position error, as noise (added as meas_grad_var * trace(P_pos) per row)
 
     def __post_init__(self):
         f = lambda name, dtype=float: object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
@@ -118,6 +129,9 @@ class FusionSolution:
     update_time_s: np.ndarray | None = None   # fixed-lag only: (K,) wall time of each smoother update, s
     node_mean_mgal: np.ndarray | None = None  # spatial model: (N,) estimated map error at the nodes, mGal
     node_sd_mgal: np.ndarray | None = None    # (N,) its marginal sigma, mGal
+    monitor: dict | None = None               # the consistency monitor's summary (estimation.monitor)
+    monitor_flag: np.ndarray | None = None    # (K,) 1 inside an alert's time span
+    monitor_scale: np.ndarray | None = None   # (K,) measurement-variance factor lambda applied at each epoch
 
 
 def _fail(key: str, what: str):
@@ -179,6 +193,10 @@ def validate(p: FusionProblem) -> None:
         _fail("state_names", f"must name all {n} states or be empty")
     if p.map_field is not None and not (hasattr(p.map_field, "interpolate") and p.map_field.n_nodes >= 1):
         _fail("map_field", "must be a MapErrorField with at least one node, or None")
+    if p.node_ref is not None and (np.shape(p.node_ref) != (m, 2) or not np.all(np.isfinite(p.node_ref))):
+        _fail("node_ref", f"must be None or finite (lat, lon) in radians of shape ({m}, 2)")
+    if not (np.isfinite(p.meas_grad_var) and p.meas_grad_var >= 0):
+        _fail("meas_grad_var", f"must be a non-negative variance rate, got {p.meas_grad_var}")
     _check_sym_psd(p.prior_cov[None], "prior_cov")
     if k_ep > 1:
         _check_sym_psd(p.process_cov, "process_cov")
@@ -306,22 +324,24 @@ def predict_measurements(p: FusionProblem, x_meas: np.ndarray):
 def predict_spatial(p: FusionProblem, x_meas: np.ndarray, nodes: np.ndarray):
     """`predict_measurements` with the map-error field: h_j(x, n) and its Jacobian, one vectorized call.
 
-    x_meas (M, n) states at the measurements' epochs, nodes (N,) node values, mGal. Returns (h (M,), H_x (M, n),
-    node_ids (M, 4), H_n (M, 4) = dh/dn at those ids, inside (M,)): inside means on the map and on the nodes.
+    x_meas (M, n) states at the measurements' epochs, nodes (N,) node values, mGal. The nodes are read at
+    ``p.node_ref`` (or, without one, at the estimated true position, with the correction's gradient in the
+    position Jacobian). Returns (h (M,), H_x (M, n), node_ids (M, S), H_n (M, S) = dh/dn at those ids,
+    inside (M,)), S = 16 stencil nodes: inside means on the map and on the nodes.
     """
     f = p.map_field
     lat_pt, lon_pt = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
     v, dn, de, on_map = sample_map_safe(p.map_sample, lat_pt, lon_pt)
-    ids, w, wn, we, on_nodes = f.interpolate(lat_pt, lon_pt)
+    ref = p.node_ref
+    ids, w, wn, we, on_nodes = f.interpolate(lat_pt, lon_pt) if ref is None else f.interpolate(ref[:, 0], ref[:, 1])
     inside = on_map & on_nodes
     sn, se = jacobian_scales(p.meas_lat_ins_rad, lat_pt)
     nv = nodes[ids]
-    e = np.sum(w * nv, axis=1)
-    h = np.where(inside, v - e, np.nan) + np.einsum("mi,mi->m", p.meas_linear, x_meas)
+    h = np.where(inside, v - np.sum(w * nv, axis=1), np.nan) + np.einsum("mi,mi->m", p.meas_linear, x_meas)
     jac = p.meas_linear.copy()
-    # p = INS - x: d(map - e)/dx_north = -(d map/d north - d e/d north) * sn
-    jac[:, p.i_north] -= np.where(inside, (dn - np.sum(wn * nv, axis=1)) * sn, 0.0)
-    jac[:, p.i_east] -= np.where(inside, (de - np.sum(we * nv, axis=1)) * se, 0.0)
+    gn, ge = (dn, de) if ref is not None else (dn - np.sum(wn * nv, axis=1), de - np.sum(we * nv, axis=1))
+    jac[:, p.i_north] -= np.where(inside, gn * sn, 0.0)
+    jac[:, p.i_east] -= np.where(inside, ge * se, 0.0)
     return h, jac, ids, np.where(inside[:, None], -w, 0.0), inside
 
 
@@ -344,9 +364,11 @@ def state_scale(p: FusionProblem) -> np.ndarray:
 
 
 # Smallest eigenvalue kept when whitening a (normalized) covariance, relative to the prior variance 1 of each
-# normalized state: a singular Q_k (an exactly constant state) becomes a process noise of 1e-10 prior variances per
-# epoch, negligible over 1e4 epochs and conditioning the information matrix no worse than ~1e10.
-COV_FLOOR = 1e-10
+# normalized state: a singular Q_k (an exactly constant state) becomes a process noise of 1e-8 prior variances per
+# epoch (a 0.4 % sigma after 1441 epochs: negligible), conditioning the information matrix no worse than ~1e8.
+# With 1e-10 the Bayes tree's marginals of the spatial model's map nodes failed as indeterminate (GTSAM computes
+# their shortcuts by Cholesky).
+COV_FLOOR = 1e-8
 
 
 def whitening(cov: np.ndarray) -> np.ndarray:

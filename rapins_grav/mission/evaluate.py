@@ -3,13 +3,15 @@ peaks, CEP) and the fusion stage's errors, bounds and consistency."""
 
 from __future__ import annotations
 
+import math
 import sys
 
 import numpy as np
 import xarray as xr
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.pcrb import nees, pcrb_filter, pcrb_smoother
+from rapins_grav.estimation.pcrb import (nees, pcrb_filter, pcrb_filter_spatial, pcrb_smoother,
+                                         pcrb_smoother_spatial)
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import navigation_errors
 from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
@@ -88,16 +90,46 @@ def _quarters(t, e_n, e_e) -> list:
     return out
 
 
-def _block(t, e_n, e_e, pos_cov, bound, sol, amb) -> dict:
-    ok = np.all(np.isfinite(pos_cov.reshape(len(t), -1)), axis=1) & np.isfinite(e_n) & np.isfinite(e_e)
-    ne = nees(np.column_stack([e_n[ok], e_e[ok]]), pos_cov[ok]) if ok.any() else np.array([np.nan])
+CHI2_2DOF_95 = 5.991464547107979       # the 95 % ellipse of a 2-D Gaussian: NEES <= chi2(2).ppf(0.95)
+
+
+def protection_level_factor(integrity_risk: float) -> float:
+    """k with P(|e| > k sigma_major) <= integrity_risk for a 2-D Gaussian error: exp(-k^2 / 2) bounds that tail
+    (exact for a circular error, conservative for an elongated one), so k = sqrt(-2 ln risk): 3.72 at 1e-3."""
+    return math.sqrt(-2.0 * math.log(integrity_risk))
+
+
+def integrity(e_n, e_e, pos_cov, integrity_risk: float) -> dict:
+    """Per-epoch NEES, horizontal protection level (k x the major-axis sigma, m) and misleading flags (error > HPL)
+    of a solution against the truth. NaN where the covariance or the error is not finite."""
+    ok = np.all(np.isfinite(pos_cov.reshape(len(e_n), -1)), axis=1) & np.isfinite(e_n) & np.isfinite(e_e)
+    ne = np.full(len(e_n), np.nan)
+    hpl = np.full(len(e_n), np.nan)
+    if ok.any():
+        ne[ok] = nees(np.column_stack([e_n[ok], e_e[ok]]), pos_cov[ok])
+        lam = np.linalg.eigvalsh(0.5 * (pos_cov[ok] + np.swapaxes(pos_cov[ok], 1, 2)))[:, -1]
+        hpl[ok] = protection_level_factor(integrity_risk) * np.sqrt(np.maximum(lam, 0.0))
+    mis = np.where(ok, np.hypot(e_n, e_e) > hpl, False)
+    return {"nees": ne, "hpl": hpl, "misleading": mis, "ok": ok}
+
+
+def _block(t, e_n, e_e, pos_cov, bound, sol, amb, integrity_risk) -> tuple[dict, dict]:
+    it = integrity(e_n, e_e, pos_cov, integrity_risk)
+    ok = it["ok"]
+    ne = it["nees"][ok] if ok.any() else np.array([np.nan])
     pb = np.sqrt(bound[:, 0, 0] + bound[:, 1, 1])
-    return {
+    block = {
         "position_error_m": position_stats(e_n, e_e),
         "pcrb_m_rms": float(np.sqrt(np.mean(pb ** 2))),
         "sigma_m_rms": float(np.sqrt(np.nanmean(pos_cov[:, 0, 0] + pos_cov[:, 1, 1]))),
         "nees_mean": float(np.mean(ne)),
         "nees_median": float(np.median(ne)),
+        "coverage_95": float(np.mean(ne <= CHI2_2DOF_95)) if ok.any() else float("nan"),
+        "hpl_m": {"integrity_risk": integrity_risk, "k": protection_level_factor(integrity_risk),
+                  "median": float(np.nanmedian(it["hpl"])) if ok.any() else float("nan"),
+                  "max": float(np.nanmax(it["hpl"])) if ok.any() else float("nan"),
+                  "misleading_epochs": int(it["misleading"].sum()), "epochs": int(ok.sum()),
+                  "misleading_fraction": float(it["misleading"][ok].mean()) if ok.any() else float("nan")},
         "quarter_rms_m": _quarters(t, e_n, e_e),
         "ambiguity": amb,
         "converged": bool(sol.converged),
@@ -105,7 +137,9 @@ def _block(t, e_n, e_e, pos_cov, bound, sol, amb) -> dict:
         "message": sol.message,
         "epochs_valid": int(ok.sum()),
     }
-
+    if sol.monitor is not None:
+        block["monitor"] = sol.monitor
+    return block, it
 
 
 def _map_subset(env, lat, lon, margin_deg=0.15) -> xr.Dataset:
@@ -129,11 +163,13 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
     p = parts.problem
     bounds = {}
     try:
-        H = true_jacobian(parts, traj, env)
+        H, ids, hn = true_jacobian(parts, traj, env)
+        smooth = pcrb_smoother if ids is None else (lambda q, h: pcrb_smoother_spatial(q, h, ids, hn))
+        filt_fn = pcrb_filter if ids is None else (lambda q, h: pcrb_filter_spatial(q, h, ids, hn))
         if "batch" in sols:
-            bounds["batch"] = pcrb_smoother(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+            bounds["batch"] = smooth(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
         if any(name != "batch" for name in sols):
-            filt = pcrb_filter(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+            filt = filt_fn(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
             for name in sols:
                 if name != "batch":
                     bounds[name] = filt
@@ -187,7 +223,19 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict)
             f"posterior Cramer-Rao bound, north ({'smoothing' if solver == 'batch' else 'filtering'})")
         put("pcrb_east" + suf, np.sqrt(bound[:, 1, 1]), "m",
             f"posterior Cramer-Rao bound, east ({'smoothing' if solver == 'batch' else 'filtering'})")
-        summary[block] = _block(t_ep, e_n, e_e, sol.pos_cov, bound, sol, amb if solver in SOLVERS else None)
+        summary[block], it = _block(t_ep, e_n, e_e, sol.pos_cov, bound, sol, amb if solver in SOLVERS else None,
+                                    fc.integrity_risk)
+        put("cov_ne" + suf, sol.pos_cov[:, 0, 1], "m2", f"north-east covariance of the {what}")
+        put("nees" + suf, it["nees"], "1", f"normalized estimation error squared of the {what} (2 dof)")
+        if solver in SOLVERS:
+            put("hpl" + suf, it["hpl"], "m", f"horizontal protection level of the {what} (integrity risk "
+                f"{fc.integrity_risk:g} per epoch)")
+            if sol.monitor_flag is not None:
+                dsv["monitor_alert" + suf] = ("epoch_time", sol.monitor_flag.astype(np.int8),
+                                              {"units": "1", "long_name": f"1 inside a consistency-monitor alert "
+                                                                          f"of the {what}"})
+                put("monitor_scale" + suf, sol.monitor_scale, "1", f"measurement-variance factor applied by the "
+                    f"{what}'s consistency monitor")
         if solver in BASELINES:
             summary[block]["bound"] = "filtering PCRB"
             summary[block]["estimator_time_s"] = timing.get(f"estimator_{solver}")

@@ -37,8 +37,9 @@ class FusedRun:
 
 
 def _basin(parts: ProblemParts, fc: FusionConfig):
-    """Run the basin search if asked; returns (BasinResult | None, offset, posterior sigma of the offset, m)."""
-    p = parts.problem
+    """Run the basin search if asked; returns (BasinResult | None, offset, posterior sigma of the offset, m).
+    It searches the initial offset on the temporal twin (the map error as correlated noise in its window)."""
+    p = parts.temporal
     run = fc.basin_search is True or (fc.basin_search == "auto"
                                       and parts.prior_position_sigma_m > fc.basin_auto_fraction
                                       * parts.field_length_m)
@@ -66,7 +67,6 @@ def _basin(parts: ProblemParts, fc: FusionConfig):
     return res, (res.offset_north_m, res.offset_east_m), post_sigma
 
 
-
 def _failed_solution(p: FusionProblem, message: str) -> FusionSolution:
     K, n = p.n_epochs, p.n_states
     return FusionSolution(epoch_time_s=p.epoch_time_s.copy(), mean=np.full((K, n), np.nan),
@@ -75,8 +75,9 @@ def _failed_solution(p: FusionProblem, message: str) -> FusionSolution:
 
 
 def run_baseline(name: str, parts: ProblemParts):
-    """One classical baseline on the run's FusionProblem with the defaults of docs/fusion.md ("Baselines")."""
-    p = parts.problem
+    """One classical baseline on the run's data with the defaults of docs/fusion.md ("Baselines"). The baselines
+    model the map error as a state in time (the temporal twin of the problem)."""
+    p = parts.temporal
     n = parts.noise
     if name == "tercom":
         from rapins_grav.estimation.baselines.tercom import tercom
@@ -98,7 +99,6 @@ def run_baseline(name: str, parts: ProblemParts):
 
         return ekf(p)
     raise InputError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})", key="fusion.estimators")
-
 
 
 def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None) -> FusedRun:
@@ -148,7 +148,8 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step) -> tuple[d
     sols = {}
     if "batch" in fc.solvers:
         try:
-            sols["batch"] = smooth_batch(p, initial_offset=offset, max_iterations=40, cost_rtol=1e-9)
+            sols["batch"] = smooth_batch(p, initial_offset=offset, max_iterations=40, cost_rtol=1e-9,
+                                          monitor=fc.monitor_config())
         except Exception as exc:  # noqa: BLE001 - a solver failure must not lose the run
             sols["batch"] = _failed_solution(p, f"batch smoother failed: {type(exc).__name__}: {exc}")
     timing["fusion_batch"] = time.perf_counter() - t0
@@ -168,7 +169,7 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step) -> tuple[d
             p0[I_N, I_N] = p0[I_E, I_E] = post_sigma ** 2
             p_on = replace(p, prior_mean=x0, prior_cov=p0)
         try:
-            sols["online"] = smooth_fixed_lag(p_on, lag_s=fc.lag_s)
+            sols["online"] = smooth_fixed_lag(p_on, lag_s=fc.lag_s, monitor=fc.monitor_config())
         except Exception as exc:  # noqa: BLE001
             sols["online"] = _failed_solution(p, f"fixed-lag smoother failed: {type(exc).__name__}: {exc}")
     timing["fusion_online"] = time.perf_counter() - t0

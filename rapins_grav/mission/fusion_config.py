@@ -17,6 +17,22 @@ Keys (units in the names; every key optional), with the reasons for the defaults
     initial_position_sigma_m       overrides the prior horizontal position sigma, m
     gravimeter_bias_sigma_mgal     prior sigma of the gravimeter bias, mGal (default: from the gravimeter spec)
     substeps = 3                   pieces per epoch in the exact discretization of the error model
+    map_error_model = "spatial"    "spatial": the map error as a field of nodes over the track's corridor, estimated
+                                   in the graph; "temporal": a Gauss-Markov state in time along the track (0.1's)
+    map_filter = "wiener"          "wiener": the map Wiener-filtered against its own error before use (the map's
+                                   short-wavelength content on a flat field is largely error, gravity.wiener);
+                                   "none": the map as it is
+    map_node_spacing_km            node spacing, km (default: the map error's 1/e distance / 2)
+    map_node_parents = 12          earlier nodes each node's prior factor conditions on (Vecchia)
+    map_node_min_length_km = 5.0   map-error components correlated over less than this join the white noise budget
+    map_corridor_max_km = 20.0     cap of the node corridor's radius (3 x the INS-alone position sigma), km
+    monitor = true                 the consistency monitor (windowed normalized-innovation test, estimation.monitor)
+    monitor_block_s = 600.0        innovations are summed over blocks of this length, s (>= 2 x the gravimeter
+                                   noise correlation time, ~5 min)
+    monitor_window_blocks = 6      blocks per test window (1 h)
+    monitor_false_alarm = 0.01     design false-alarm probability per window
+    monitor_adapt = true           on an alert, scale the measurement variances by the measured ratio
+    integrity_risk = 1e-3          per-epoch probability that the horizontal error exceeds the protection level
 """
 
 from __future__ import annotations
@@ -49,10 +65,31 @@ class FusionConfig:
     initial_position_sigma_m: float | None = None
     gravimeter_bias_sigma_mgal: float | None = None
     substeps: int = 3
+    map_error_model: str = "spatial"
+    map_filter: str = "wiener"
+    map_node_spacing_km: float | None = None
+    map_node_parents: int = 12
+    map_node_min_length_km: float = 5.0
+    map_corridor_max_km: float = 20.0
+    monitor: bool = True
+    monitor_block_s: float = 600.0
+    monitor_window_blocks: int = 6
+    monitor_false_alarm: float = 0.01
+    monitor_adapt: bool = True
+    integrity_risk: float = 1e-3
+
+    def monitor_config(self):
+        """The estimation layer's MonitorConfig, or None when the monitor is off."""
+        from rapins_grav.estimation.monitor import MonitorConfig
+
+        return MonitorConfig(self.monitor_block_s, self.monitor_window_blocks, self.monitor_false_alarm,
+                             self.monitor_adapt) if self.monitor else None
 
 
 _POSITIVE = ("epoch_s", "lag_s", "robust_k", "measurement_interval_s", "basin_auto_fraction", "basin_window_s",
-             "initial_position_sigma_m", "gravimeter_bias_sigma_mgal")
+             "initial_position_sigma_m", "gravimeter_bias_sigma_mgal", "map_node_spacing_km", "map_node_min_length_km",
+             "map_corridor_max_km", "monitor_block_s")
+MAP_ERROR_MODELS = ("spatial", "temporal")
 
 
 def _distinct_choices(value, allowed: tuple, source: str, key: str) -> list:
@@ -100,6 +137,39 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
         if not (isinstance(b, bool) or b == "auto"):
             raise InputError(f"expected true, false or \"auto\", got {b!r}", file=source, key="fusion.basin_search")
         out["basin_search"] = b
+    if "map_error_model" in table:
+        if table["map_error_model"] not in MAP_ERROR_MODELS:
+            raise InputError(f"expected one of {', '.join(MAP_ERROR_MODELS)}, got {table['map_error_model']!r}",
+                             file=source, key="fusion.map_error_model")
+        out["map_error_model"] = table["map_error_model"]
+    for key in ("monitor", "monitor_adapt"):
+        if key in table:
+            if not isinstance(table[key], bool):
+                raise InputError(f"expected true or false, got {table[key]!r}", file=source, key=f"fusion.{key}")
+            out[key] = table[key]
+    for key, lo, hi in (("monitor_false_alarm", 1e-6, 0.5), ("integrity_risk", 1e-12, 0.5)):
+        if key in table:
+            v = table[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
+                raise InputError(f"expected a probability from {lo:g} to {hi:g}, got {v!r}", file=source,
+                                 key=f"fusion.{key}")
+            out[key] = float(v)
+    if "monitor_window_blocks" in table:
+        v = table["monitor_window_blocks"]
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
+            raise InputError(f"expected an integer from 1 to 1000, got {v!r}", file=source,
+                             key="fusion.monitor_window_blocks")
+        out["monitor_window_blocks"] = v
+    if "map_filter" in table:
+        if table["map_filter"] not in ("wiener", "none"):
+            raise InputError(f"expected \"wiener\" or \"none\", got {table['map_filter']!r}", file=source,
+                             key="fusion.map_filter")
+        out["map_filter"] = table["map_filter"]
+    if "map_node_parents" in table:
+        v = table["map_node_parents"]
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 40:
+            raise InputError(f"expected an integer from 1 to 40, got {v!r}", file=source, key="fusion.map_node_parents")
+        out["map_node_parents"] = v
     if "substeps" in table:
         v = table["substeps"]
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 60:

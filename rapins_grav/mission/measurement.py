@@ -15,7 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from rapins_grav.errors import InputError
+from rapins_grav.estimation.map_field import CovarianceModel, build_field, interpolation_error_variance
 from rapins_grav.estimation.problem import FusionProblem
+from rapins_grav.gravity.interp import MapSampler
 from rapins_grav.ins import earth, error_model
 from rapins_grav.mission.fusion_config import FusionConfig
 from rapins_grav.units import HOUR, MGAL
@@ -28,6 +30,9 @@ I_VE, I_VN = error_model.IDX["dVE"], error_model.IDX["dVN"]
 I_BGRAV = error_model.IDX["bgrav"]
 I_EMAP = N_STATES - 1
 GAUSS_TO_MARKOV = math.sqrt(math.pi) / 2.0     # integral-matched GM length of a Gaussian correlation exp(-(r/L)^2)
+WIENER_MAX_NODES = 4_000_000                    # larger maps are Wiener-filtered on a region around the track
+WIENER_MIN_MARGIN_KM = 120.0                    # of at least this margin (the spectrum needs room)
+WIENER_LOCAL = True
 
 # ----------------------------------------------------------------------------------------------------------------
 # measurement model
@@ -78,11 +83,6 @@ def integral_correlation_time_s(gcfg, dt_s: float) -> float:
     return float(dt_s * (2 * rho.sum() - rho[0]))
 
 
-def _map_sampler(env):
-    ms = env.map_sampler
-    return lambda lat, lon: ms.sample(lat, lon)
-
-
 # ----------------------------------------------------------------------------------------------------------------
 # problem
 
@@ -91,58 +91,114 @@ def _map_sampler(env):
 class ProblemParts:
     """The problem and what the evaluation needs next to it."""
 
-    problem: FusionProblem
+    problem: FusionProblem         # what the factor graph solves (fusion.map_error_model)
+    temporal: FusionProblem        # the same data with the map error as a state in time (baselines, comparisons)
     epoch_index: np.ndarray        # (K,) navigator sample of each epoch
     meas_index: np.ndarray         # (M,) index into the gravimeter measurements kept
     noise: dict                    # the noise budget (summary)
     field_length_m: float          # length scale L = std(dg) / std(gradient) of the map along the track region
     prior_position_sigma_m: float
+    map_error_cov: object = None   # estimation.map_field.CovarianceModel of the correlated map error, or None
+
+
+def navigation_map(gc, env, fc, lat_ins, lon_ins):
+    """The map the fusion reads and the correlated part of its error: (sampler, CovarianceModel or None, white
+    variance mGal^2, its 1/e length m, diagnostics).
+
+    The map's own error (synthetic maps: the product's error field, sigma and 1/e length from its attributes; real
+    grids: gravity.map_error_mgal / map_error_corr_km) is added to the map, so with `fusion.map_filter = "wiener"`
+    the map is Wiener-filtered against it (`gravity.wiener`) over the track's region, and that part of the error
+    model becomes the filtered map's error covariance. The residual a real grid's truth adds (residual_sigma_mgal,
+    second-order Markov with half-value distance residual_corr_km) is independent of the map and stays as it is.
+    Components whose 1/e distance is below fusion.map_node_min_length_km carry little revisit information and
+    would need dense nodes: they join the white budget instead."""
+    from rapins_grav.gravity.wiener import wiener_map
+
+    if gc.area is not None:
+        own = (float(env.map.attrs.get("map_error_mgal", 0.0)), float(env.map.attrs.get("map_error_corr_km", 10.0)))
+    else:
+        own = (gc.map_error_mgal, gc.map_error_corr_km)
+    residual = [("markov2", gc.residual_sigma_mgal, gc.residual_corr_km * 1e3)] \
+        if gc.area is None and gc.residual_sigma_mgal > 0 else []
+    sampler, diag = env.map_sampler.sample, {"map_filter": "none"}
+    parts = list(residual)
+    table = ()
+    if own[0] > 0:
+        err = CovarianceModel((("gaussian", own[0], own[1] * 1e3),))
+        if fc.map_filter == "wiener":
+            # the field's spectrum is estimated from the map itself: on the whole map where it is small enough (a
+            # 170 km subset's periodogram was too noisy: the filtered map's error 1.68 mGal where 1.07 was claimed,
+            # against 1.27 / 1.27 from the whole 330 km map, measured on the abyssal plain over 8 seeds)
+            mp = env.map["dg"].transpose("lat", "lon")
+            sub = mp
+            if mp.size > WIENER_MAX_NODES or WIENER_LOCAL:
+                margin = max(fc.map_corridor_max_km + 3.0 * own[1], WIENER_MIN_MARGIN_KM) / 111.0
+                sub = mp.sel(lat=slice(float(np.degrees(lat_ins.min())) - margin,
+                                       float(np.degrees(lat_ins.max())) + margin),
+                             lon=slice(float(np.degrees(lon_ins.min())) - margin,
+                                       float(np.degrees(lon_ins.max())) + margin))
+            filt, r_tab, c_tab, diag = wiener_map(sub, err)
+            diag["map_filter"] = "wiener"
+            sampler = MapSampler.from_dataarray(filt, name=env.map_sampler.name + ", Wiener-filtered").sample
+            table = (r_tab, np.maximum(c_tab, 0.0) if c_tab[0] > 0 else c_tab)
+        else:
+            parts.append(("gaussian", own[0], own[1] * 1e3))
+    keep, white, white_len = [], 0.0, 0.0
+    for c in parts:
+        e_fold = CovarianceModel((c,)).e_folding_m
+        if e_fold < fc.map_node_min_length_km * 1e3:
+            white += c[1] ** 2
+            white_len = max(white_len, e_fold)
+        else:
+            keep.append(c)
+    if table and CovarianceModel(table=table).e_folding_m < fc.map_node_min_length_km * 1e3:
+        white += float(table[1][0])
+        white_len = max(white_len, CovarianceModel(table=table).e_folding_m)
+        table = ()
+    cov = CovarianceModel(tuple(keep), table) if (keep or table) else None
+    return sampler, cov, white, white_len, diag
+
+
+def _open_loop_position_sigma(phi, q, p0) -> np.ndarray:
+    """Horizontal position sigma (K,) of the INS alone, m: the prior propagated without measurements."""
+    s = np.sqrt(np.clip(np.diag(p0), 1e-300, None))
+    phin = phi * s[None, None, :] / s[None, :, None]
+    qn = q / (s[None, :, None] * s[None, None, :])
+    P = p0 / np.outer(s, s)
+    out = np.empty(phi.shape[0] + 1)
+    out[0] = math.sqrt(p0[I_N, I_N] + p0[I_E, I_E])
+    for k in range(phi.shape[0]):
+        P = phin[k] @ P @ phin[k].T + qn[k]
+        out[k + 1] = math.sqrt(P[I_N, I_N] * s[I_N] ** 2 + P[I_E, I_E] * s[I_E] ** 2)
+    return out
 
 
 def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed_m_s: float, gains
                   ) -> ProblemParts:
-    """The FusionProblem along the INS track (no truth is read here)."""
+    """The FusionProblem along the INS track (no truth is read here), with the map error as the configured model
+    (`fusion.map_error_model`: "spatial" nodes or a "temporal" Gauss-Markov state), and its temporal twin."""
     src = cfg["_source"]
     dt = float(cfg["simulation"]["step_s"])
-    n_nav = nav.time_s.size
-    step = int(round(fc.epoch_s / dt))
-    epoch_index = np.arange(0, n_nav, step)
+    epoch_index = np.arange(0, nav.time_s.size, int(round(fc.epoch_s / dt)))
     t_ep = nav.time_s[epoch_index]
     K = epoch_index.size
     if K < 2:
         raise InputError(f"the mission is shorter than two fusion epochs ({fc.epoch_s:g} s)", file=src,
                          key="fusion.epoch_s")
-
     g = gc.gravimeter
     T_h = float(nav.time_s[-1] - nav.time_s[0]) / HOUR
     rw_eff = math.sqrt(g.random_walk_mgal_per_sqrt_h ** 2 + (g.drift_mgal_per_day / 24.0) ** 2 * max(T_h, 1e-9))
     params = error_model.params_from_config(cfg, gains, mean_speed_m_s, rw_eff)
-    track = error_model.track_from_navigator(nav)
-    phi24, q24 = error_model.epoch_transitions(params, track, epoch_index, substeps=fc.substeps)
-
-    # map error state
-    map_err = float(env.map.attrs.get("map_error_mgal", 0.0)) if gc.area is not None else 0.0
-    map_err_corr_m = float(env.map.attrs.get("map_error_corr_km", gc.map_error_corr_km)) * 1e3
-    sig_emap = max(map_err, 1e-3)
-    tau_emap = GAUSS_TO_MARKOV * map_err_corr_m / max(mean_speed_m_s, 0.1)
-    a = np.exp(-np.diff(t_ep) / tau_emap)
-    phi = np.zeros((K - 1, N_STATES, N_STATES))
-    q = np.zeros((K - 1, N_STATES, N_STATES))
-    phi[:, :24, :24] = phi24
-    q[:, :24, :24] = q24
-    phi[:, I_EMAP, I_EMAP] = a
-    q[:, I_EMAP, I_EMAP] = sig_emap ** 2 * (1 - a * a)
-
-    # prior
+    phi24, q24 = error_model.epoch_transitions(params, error_model.track_from_navigator(nav), epoch_index,
+                                               substeps=fc.substeps)
+    q24 = 0.5 * (q24 + np.swapaxes(q24, 1, 2))
     bsig = fc.gravimeter_bias_sigma_mgal
     if bsig is None:
         bsig = max(1.0, math.hypot(g.bias_mgal, 0.98 * g.scale_factor_ppm))
-    p0 = np.zeros((N_STATES, N_STATES))
-    p0[:24, :24] = error_model.initial_covariance(cfg, bsig)
-    p0[I_EMAP, I_EMAP] = sig_emap ** 2
+    p0_24 = error_model.initial_covariance(cfg, bsig)
     if fc.initial_position_sigma_m is not None:
-        p0[I_N, I_N] = p0[I_E, I_E] = fc.initial_position_sigma_m ** 2
-    prior_pos_sigma = float(np.sqrt(0.5 * (p0[I_N, I_N] + p0[I_E, I_E])))
+        p0_24[I_N, I_N] = p0_24[I_E, I_E] = fc.initial_position_sigma_m ** 2
+    prior_pos_sigma = float(np.sqrt(0.5 * (p0_24[I_N, I_N] + p0_24[I_E, I_E])))
 
     # thinned measurements attached to the nearest epoch
     thin = int(round(fc.measurement_interval_s / g.measurement_interval_s))
@@ -153,46 +209,107 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
     lat_i = np.interp(tm, nav.time_s, nav.lat)
     lon_i = np.interp(tm, nav.time_s, np.unwrap(nav.lon))
     h_i = np.interp(tm, nav.time_s, nav.h)
-    ve_i = np.interp(tm, nav.time_s, nav.vel_e)
-    vn_i = np.interp(tm, nav.time_s, nav.vel_n)
     try:  # the navigator's own track must be on its map
         env.map_sampler.sample(lat_i, lon_i, times_s=tm)
     except InputError as exc:
         raise InputError(f"the gravity map does not cover the track: {exc}", file=src, key="gravity") from None
-    c = measurement_linear(lat_i, h_i, ve_i, vn_i)
+    c = measurement_linear(lat_i, h_i, np.interp(tm, nav.time_s, nav.vel_e), np.interp(tm, nav.time_s, nav.vel_n))
 
-    # noise budget
-    tau_g = integral_correlation_time_s(g, dt)
-    infl_g = max(1.0, tau_g / fc.measurement_interval_s)
-    white_map = math.sqrt(max(env.map_sigma_mgal ** 2 - map_err ** 2, 0.0))
-    cell_m = float(env.map.attrs.get("resolution_arcmin", gc.map_resolution_arcmin)) * 1852.0
-    tau_o = cell_m / max(mean_speed_m_s, 0.1)
-    infl_o = max(1.0, tau_o / fc.measurement_interval_s)
-    sigma = math.sqrt(meas.sigma_mgal ** 2 * infl_g + white_map ** 2 * infl_o)
-    sigma = max(sigma, 1e-3)
-    noise = {"gravimeter_sigma_mgal": float(meas.sigma_mgal), "gravimeter_corr_time_s": tau_g,
-             "gravimeter_inflation": math.sqrt(infl_g), "map_white_sigma_mgal": white_map,
-             "map_white_inflation": math.sqrt(infl_o), "white_sigma_mgal": sigma,
-             "map_error_state_sigma_mgal": sig_emap, "map_error_state_tau_s": tau_emap,
-             "gravimeter_bias_prior_mgal": float(bsig), "gravimeter_rw_mgal_per_sqrt_h": rw_eff,
-             "n_used": int(sel.size), "measurement_interval_s": fc.measurement_interval_s}
+    sampler, cov, white_corr, white_corr_len, map_diag = navigation_map(gc, env, fc, lat_i, lon_i)
+    budget = _noise_budget(g, dt, fc, env, gc, meas, mean_speed_m_s, white_corr, white_corr_len)
+    budget.update({k: v for k, v in map_diag.items()})
+    common = dict(epoch_time_s=t_ep, meas_epoch=k_of, meas_time_s=tm, meas_value_mgal=meas.dg_mgal[sel],
+                  meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, i_north=I_N, i_east=I_E,
+                  map_sample=sampler, robust=fc.robust, robust_k=fc.robust_k)
+    if cov is not None:   # the map error's gradient times the position error, as noise (docs/fusion.md)
+        # the cross-track component of the gradient is correlated along the track like the error itself (tau); the
+        # along-track one is the derivative of the along-track error, whose correlation integrates to zero (white)
+        tau = GAUSS_TO_MARKOV * cov.e_folding_m / max(mean_speed_m_s, 0.1)
+        common["meas_grad_var"] = cov.gradient_variance * 0.5 * (1.0 + max(1.0, tau / fc.measurement_interval_s))
+        budget["map_error_gradient_sigma_mgal_per_km"] = math.sqrt(cov.gradient_variance) * 1e3
+    temporal = _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, mean_speed_m_s)
+    problem = temporal
+    if fc.map_error_model == "spatial" and cov is not None:
+        sig_ol = _open_loop_position_sigma(phi24, q24, p0_24)
+        problem = _spatial_problem(common, phi24, q24, p0_24, c[:, :24], cov, budget, mean_speed_m_s, fc,
+                                   np.interp(tm, t_ep, sig_ol))
+    noise = dict(budget, gravimeter_bias_prior_mgal=float(bsig), gravimeter_rw_mgal_per_sqrt_h=rw_eff,
+                 n_used=int(sel.size), measurement_interval_s=fc.measurement_interval_s,
+                 map_error_model=fc.map_error_model if problem is not temporal else "temporal",
+                 white_sigma_mgal=float(problem.meas_sigma_mgal[0]) if sel.size else float("nan"),
+                 map_nodes=problem.n_nodes)
+    if problem is not temporal:
+        noise.update(map_node_spacing_m=problem.map_field.spacing_m,
+                     map_field_sigma_mgal=cov.sigma_mgal, map_field_e_folding_m=cov.e_folding_m)
 
     # field length scale over the track region: L = std(dg) / std(directional derivative)
     v, dn, de = env.map_sampler.sample(lat_i, lon_i)
     grad = math.sqrt(0.5 * (np.var(dn) + np.var(de)) + 1e-30)
     field_length = float(np.std(v) / grad) if grad > 0 else float("inf")
-
-    prob = FusionProblem(
-        epoch_time_s=t_ep, transition=phi, process_cov=0.5 * (q + np.swapaxes(q, 1, 2)),
-        prior_mean=np.zeros(N_STATES), prior_cov=p0, meas_epoch=k_of, meas_time_s=tm,
-        meas_value_mgal=meas.dg_mgal[sel], meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, meas_linear=c,
-        meas_sigma_mgal=np.full(sel.size, sigma), i_north=I_N, i_east=I_E, map_sample=_map_sampler(env),
-        robust=fc.robust, robust_k=fc.robust_k, state_names=STATE_NAMES)
-    return ProblemParts(prob, epoch_index, sel, noise, field_length, prior_pos_sigma)
+    return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov)
 
 
-def true_jacobian(parts: ProblemParts, traj, env) -> np.ndarray:
-    """H_j at the TRUE track (evaluation only): c_j at the true state, map gradient at the true position."""
+def _noise_budget(g, dt, fc, env, gc, meas, speed, white_corr, white_corr_len) -> dict:
+    """The white part of the measurement noise (see docs/fusion.md "Noise budget"): the processed gravimeter noise
+    and the map's interpolation/omission errors, each inflated for its correlation time."""
+    tau_g = integral_correlation_time_s(g, dt)
+    infl_g = max(1.0, tau_g / fc.measurement_interval_s)
+    white_map = math.sqrt(float(env.map.attrs.get("interp_error_mgal", 0.0)) ** 2
+                          + float(env.map.attrs.get("omission_error_mgal", 0.0)) ** 2)
+    cell_m = float(env.map.attrs.get("resolution_arcmin", gc.map_resolution_arcmin)) * 1852.0
+    infl_o = max(1.0, cell_m / max(speed, 0.1) / fc.measurement_interval_s)
+    infl_c = max(1.0, GAUSS_TO_MARKOV * white_corr_len / max(speed, 0.1) / fc.measurement_interval_s)
+    var = meas.sigma_mgal ** 2 * infl_g + white_map ** 2 * infl_o + white_corr * infl_c
+    return {"gravimeter_sigma_mgal": float(meas.sigma_mgal), "gravimeter_corr_time_s": tau_g,
+            "gravimeter_inflation": math.sqrt(infl_g), "map_white_sigma_mgal": white_map,
+            "map_white_inflation": math.sqrt(infl_o), "short_correlated_sigma_mgal": math.sqrt(white_corr),
+            "short_correlated_inflation": math.sqrt(infl_c), "white_variance_mgal2": var}
+
+
+def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed) -> FusionProblem:
+    """The map error as a first-order Gauss-Markov state `emap` in time (tau = 0.886 L / V)."""
+    K = common["epoch_time_s"].size
+    sig_emap = max(cov.sigma_mgal, 1e-3) if cov is not None else 1e-3
+    length = cov.e_folding_m if cov is not None else 10e3
+    tau_emap = GAUSS_TO_MARKOV * length / max(speed, 0.1)
+    a = np.exp(-np.diff(common["epoch_time_s"]) / tau_emap)
+    phi = np.zeros((K - 1, N_STATES, N_STATES))
+    q = np.zeros((K - 1, N_STATES, N_STATES))
+    phi[:, :24, :24] = phi24
+    q[:, :24, :24] = q24
+    phi[:, I_EMAP, I_EMAP] = a
+    q[:, I_EMAP, I_EMAP] = sig_emap ** 2 * (1 - a * a)
+    p0 = np.zeros((N_STATES, N_STATES))
+    p0[:24, :24] = p0_24
+    p0[I_EMAP, I_EMAP] = sig_emap ** 2
+    sigma = max(math.sqrt(budget["white_variance_mgal2"]), 1e-3)
+    budget["map_error_state_sigma_mgal"], budget["map_error_state_tau_s"] = sig_emap, tau_emap
+    return FusionProblem(transition=phi, process_cov=q, prior_mean=np.zeros(N_STATES), prior_cov=p0, meas_linear=c,
+                         meas_sigma_mgal=np.full(c.shape[0], sigma), state_names=STATE_NAMES, **common)
+
+
+def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m) -> FusionProblem:
+    """The map error as a field of nodes over the INS track's corridor (radius 3 x the INS-alone position sigma,
+    capped at fusion.map_corridor_max_km), read by Catmull-Rom interpolation; its interpolation error joins the
+    white budget."""
+    h = fc.map_node_spacing_km * 1e3 if fc.map_node_spacing_km is not None else cov.e_folding_m / 2.0
+    radius = np.minimum(3.0 * sigma_ol_m, fc.map_corridor_max_km * 1e3)
+    field = build_field(common["meas_lat_ins_rad"], common["meas_lon_ins_rad"], radius, cov, h,
+                        n_parents=fc.map_node_parents)
+    interp = interpolation_error_variance(cov, h)
+    infl = max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s)
+    sigma = max(math.sqrt(budget["white_variance_mgal2"] + interp * infl), 1e-3)
+    budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
+        math.sqrt(infl)
+    return FusionProblem(transition=phi24, process_cov=q24, prior_mean=np.zeros(24), prior_cov=p0_24,
+                         meas_linear=c24, meas_sigma_mgal=np.full(c24.shape[0], sigma),
+                         state_names=STATE_NAMES[:24], map_field=field, **common)
+
+
+def true_jacobian(parts: ProblemParts, traj, env):
+    """Measurement Jacobian at the TRUE track (evaluation only): c_j at the true state, map gradient at the true
+    position. Returns (H (M, n), node_ids (M, S) or None, H_n (M, S) or None): with map-error nodes, the rows on
+    the nodes are the (negated) bilinear weights at the true position."""
     p = parts.problem
     tm = p.meas_time_s
     lat_t = np.interp(tm, traj.time_s, traj.lat_rad)
@@ -202,5 +319,11 @@ def true_jacobian(parts: ProblemParts, traj, env) -> np.ndarray:
     _, dn, de = env.map_sampler.sample(lat_t, lon_t, times_s=tm)
     H[:, I_N] -= dn
     H[:, I_E] -= de
-    return H
-
+    if p.map_field is None:
+        return H, None, None
+    ids, w, _, _, inside = p.map_field.interpolate(lat_t, lon_t)
+    if not inside.all():
+        j = int(np.argmin(inside))
+        raise InputError(f"the true track at t = {tm[j]:.0f} s is outside the map-error nodes' corridor (no bound)",
+                         key="fusion.map_corridor_max_km")
+    return H[:, :p.n_states], ids, -w

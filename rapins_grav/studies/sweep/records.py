@@ -19,6 +19,10 @@ EST_FIELDS = {
     "nees_mean": ("nees_mean", "1", "mean normalized estimation error squared"),
     "ambiguous": ("ambiguous", "1", "1 if the basin search flagged the start as ambiguous, 0 if not"),
     "converged": ("converged", "1", "1 if the solver converged, 0 if not"),
+    "coverage_95": ("coverage_95", "1", "fraction of epochs whose error lies inside the reported 95 % ellipse"),
+    "misleading_fraction": ("misleading_fraction", "1", "fraction of epochs whose error exceeds the protection level"),
+    "epochs": ("epochs", "1", "epochs with a finite error and covariance (weights of pooled fractions)"),
+    "monitor_failed_fraction": ("monitor_failed_fraction", "1", "fraction of consistency-monitor windows that failed"),
 }
 # error variables of the run dataset per estimator, for CEP50
 _ERR_VARS = {"ins": ("err_north_ins", "err_east_ins")}
@@ -55,7 +59,11 @@ def summary_figures(summary: dict, dataset=None) -> tuple[dict, dict]:
         rec = {"rms_m": _num(pe.get("rms")), "max_m": _num(pe.get("max")), "final_m": _num(pe.get("final")),
                "cep50_m": _num(block.get("cep50_m", math.nan)), "pcrb_rms_m": _num(block.get("pcrb_m_rms", math.nan)),
                "nees_mean": _num(block.get("nees_mean", math.nan)), "ambiguous": _flag(block.get("ambiguity")),
-               "converged": _flag(block["converged"]) if "converged" in block else math.nan}
+               "converged": _flag(block["converged"]) if "converged" in block else math.nan,
+               "coverage_95": _num(block.get("coverage_95", math.nan)),
+               "misleading_fraction": _num((block.get("hpl_m") or {}).get("misleading_fraction", math.nan)),
+               "epochs": _num(block.get("epochs_valid", math.nan)),
+               "monitor_failed_fraction": _num((block.get("monitor") or {}).get("failed_fraction", math.nan))}
         if dataset is not None and math.isnan(rec["cep50_m"]):
             vn, ve = _ERR_VARS.get(name, (f"err_north_{name}", f"err_east_{name}"))
             if vn in dataset and ve in dataset:

@@ -1,0 +1,129 @@
+"""Consistency monitor: a windowed normalized-innovation test with its chi-square threshold, and the adaptation rule.
+
+Statistic. Innovations nu_j (measured minus predicted, whitened by sigma_j) and their variances S_j (whitened:
+H P_pred H^T / sigma^2 + 1) come from a forward filter (`estimation.forward`). They are summed over blocks of
+`block_s` (u_b = sum nu_j, v_b = sum S_j): the processed gravimeter noise is correlated over ~5 min while the model
+treats it as white with an inflated variance, which is right for sums over many correlation times but not for a
+single innovation, so the test works on block sums of about twice that time. Under the model each u_b ~ N(0, v_b)
+and the blocks are independent, so over a window of W blocks T = sum u_b^2 / v_b ~ chi-square(W). The window fails
+(an alert) when T exceeds the chi-square quantile 1 - `false_alarm`.
+
+Adaptation (documented rule). While the latest window fails, every measurement variance is multiplied by
+lambda = T / W (the measured ratio of the innovations' power to the model's), at least 1; lambda returns to 1 when
+a window passes. The online solution applies it causally to the following measurements; the batch solution applies
+each alert's lambda to the measurements of its time span and is solved again. Both report the alerts (time span,
+ratio) and per-epoch flags.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    block_s: float = 600.0        # block of innovations summed (>= 2 x the gravimeter noise correlation time)
+    window_blocks: int = 6        # W: blocks per window (1 h with 10 min blocks)
+    false_alarm: float = 0.01     # per window, under the model
+    adapt: bool = True
+
+    @property
+    def threshold(self) -> float:
+        return float(chi2.ppf(1.0 - self.false_alarm, self.window_blocks))
+
+
+@dataclass
+class Monitor:
+    """Causal state of the test: feed (time, nu, S) in time order with `add`; `scale` is the current lambda."""
+
+    cfg: MonitorConfig = field(default_factory=MonitorConfig)
+    t0: float = 0.0
+    scale: float = 1.0
+    _block: int = -1
+    _u: float = 0.0
+    _v: float = 0.0
+    blocks: list = field(default_factory=list)      # (block start s, u, v)
+    windows: list = field(default_factory=list)     # (window end s, T, failed)
+    alerts: list = field(default_factory=list)      # [start s, end s, max lambda]
+
+    def add(self, t_s: float, nu: float, s: float) -> float:
+        """One innovation (whitened) at time t_s; returns lambda for the measurements that follow."""
+        b = int(math.floor((t_s - self.t0) / self.cfg.block_s))
+        if b != self._block:
+            self._close_block()
+            self._block = b
+        if math.isfinite(nu) and math.isfinite(s) and s > 0:
+            self._u += nu
+            self._v += s
+        return self.scale
+
+    def _close_block(self):
+        if self._block < 0 or self._v <= 0:
+            self._u = self._v = 0.0
+            return
+        start = self.t0 + self._block * self.cfg.block_s
+        self.blocks.append((start, self._u, self._v))
+        self._u = self._v = 0.0
+        W = self.cfg.window_blocks
+        if len(self.blocks) < W:
+            return
+        win = self.blocks[-W:]
+        T = float(sum(u * u / v for _, u, v in win))
+        failed = T > self.cfg.threshold
+        end = start + self.cfg.block_s
+        self.windows.append((end, T, failed))
+        if failed:
+            lam = max(1.0, T / W)
+            if self.alerts and self.alerts[-1][1] >= win[0][0] - 1e-9:
+                self.alerts[-1][1] = end
+                self.alerts[-1][2] = max(self.alerts[-1][2], lam)
+            else:
+                self.alerts.append([win[0][0], end, lam])
+            self.scale = lam if self.cfg.adapt else 1.0
+        else:
+            self.scale = 1.0
+
+    def finish(self):
+        self._close_block()
+        self._block = -1
+
+    def epoch_flags(self, epoch_time_s: np.ndarray) -> np.ndarray:
+        """1 at the epochs inside an alert's time span, else 0."""
+        flag = np.zeros(epoch_time_s.size, dtype=np.int8)
+        for a, b, _ in self.alerts:
+            flag[(epoch_time_s >= a) & (epoch_time_s < b)] = 1
+        return flag
+
+    def summary(self) -> dict:
+        n_win = len(self.windows)
+        n_fail = int(sum(f for _, _, f in self.windows))
+        return {"windows": n_win, "failed_windows": n_fail,
+                "failed_fraction": (n_fail / n_win) if n_win else None,
+                "design_false_alarm": self.cfg.false_alarm, "threshold": self.cfg.threshold,
+                "window_blocks": self.cfg.window_blocks, "block_s": self.cfg.block_s,
+                "mean_statistic_per_block": (float(np.mean([T for _, T, _ in self.windows])) / self.cfg.window_blocks
+                                             if n_win else None),
+                "alerts": [{"start_s": a, "end_s": b, "ratio": lam} for a, b, lam in self.alerts]}
+
+
+def run_monitor(times_s: np.ndarray, nu: np.ndarray, s: np.ndarray, cfg: MonitorConfig | None = None,
+                t0: float = 0.0) -> Monitor:
+    """The test over a whole innovation sequence (non-causal use: the batch's check)."""
+    m = Monitor(cfg or MonitorConfig(), t0=t0)
+    for t, a, b in zip(times_s, nu, s):
+        m.add(float(t), float(a), float(b))
+    m.finish()
+    return m
+
+
+def alert_scale(m: Monitor, times_s: np.ndarray) -> np.ndarray:
+    """lambda per measurement time from the alerts' spans and ratios (1 outside alerts)."""
+    lam = np.ones(times_s.size)
+    for a, b, r in m.alerts:
+        sel = (times_s >= a) & (times_s < b)
+        lam[sel] = np.maximum(lam[sel], r)
+    return lam
