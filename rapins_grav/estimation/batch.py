@@ -23,7 +23,9 @@ import numpy as np
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.graph import Normalized, linear_factors
 from rapins_grav.estimation.forward import ForwardFilter
-from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_scale, run_monitor
+from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
+
+MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
 from rapins_grav.estimation.problem import (
     FusionProblem,
     true_position,
@@ -203,15 +205,20 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         if two_stage:
             pos_cov = _forward(nzq, y, yn, rows)[2]
     mon = None
-    if monitor is not None:
+    lam = np.ones(q.n_meas)
+    for _ in range(MONITOR_ROUNDS if monitor is not None else 0):
         nu, s, _ = _forward(nzq, y, yn, rows)
         ok = np.isfinite(nu)
-        mon = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
-        if mon.alerts and monitor.adapt:
-            q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(alert_scale(mon, q.meas_time_s)))
-            nzq = Normalized(q)
-            y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
-            iterations += it
+        m = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
+        mon = mon or m                                   # the alerts reported are the first test's
+        if not (m.alerts and monitor.adapt):
+            break
+        step = alert_step(m, q.meas_time_s)
+        lam *= step
+        q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
+        nzq = Normalized(q)
+        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
+        iterations += it
     messages += [m for m in msg if m]
     cov_y, node_var, err = _marginals(nzq, y, yn, rows)
     if err:
@@ -224,7 +231,8 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     if nzq.n_nodes:
         sol = _with_nodes(sol, yn * nzq.s_node, np.sqrt(node_var) * nzq.s_node)
     if mon is not None:
-        sol = _with_monitor(sol, mon, alert_scale(mon, q.epoch_time_s))
+        sol = _with_monitor(sol, mon, np.interp(q.epoch_time_s, q.meas_time_s, lam) if q.n_meas else
+                            np.ones(q.n_epochs))
     return sol
 
 

@@ -8,11 +8,15 @@ single innovation, so the test works on block sums of about twice that time. Und
 and the blocks are independent, so over a window of W blocks T = sum u_b^2 / v_b ~ chi-square(W). The window fails
 (an alert) when T exceeds the chi-square quantile 1 - `false_alarm`.
 
-Adaptation (documented rule). While the latest window fails, every measurement variance is multiplied by
-lambda = T / W (the measured ratio of the innovations' power to the model's), at least 1; lambda returns to 1 when
-a window passes. The online solution applies it causally to the following measurements; the batch solution applies
-each alert's lambda to the measurements of its time span and is solved again. Both report the alerts (time span,
-ratio) and per-epoch flags.
+Adaptation (documented rule). After each window that fails, and after each window while lambda > 1, the factor
+lambda on every measurement variance becomes max(1, lambda x (T / (W g))^0.5): T / W is the measured ratio of the
+innovations' power to the model's (already scaled by lambda), g its geometric mean under the model (0.84 for 6
+blocks) and the square root halves the step's scatter, so lambda settles where the ratio is 1 and returns to 1 once
+the innovations no longer need it; after a change, the next one waits for a full window of blocks measured
+with the new lambda (windows straddling the change overshot to 8x the true ratio; resetting lambda to 1 at the first
+passing window made it cycle between 1 and the ratio; both measured). The online solution applies lambda causally to the following measurements; the batch
+solution applies each alert's factor to the measurements of its time span, is solved again, and repeats the test
+on the new solution (at most 3 times). Both report the alerts (time span, ratio) and per-epoch flags.
 """
 
 from __future__ import annotations
@@ -22,6 +26,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import chi2
+
+
+ADAPT_GAIN = 0.5      # lambda moves by the square root of the measured ratio per window: halves its scatter
+
+
+def _geometric_mean_chi2(w: int) -> float:
+    """exp E[log(chi2_w / w)]: the ratio's geometric mean under the model (0.84 for w = 6), so that lambda's
+    multiplicative updates settle on the true ratio rather than 16 % below it."""
+    from scipy.special import digamma
+
+    return float(math.exp(digamma(w / 2.0) + math.log(2.0 / w)))
 
 
 @dataclass(frozen=True)
@@ -46,6 +61,7 @@ class Monitor:
     _block: int = -1
     _u: float = 0.0
     _v: float = 0.0
+    _fresh: int = 10**9                               # blocks since lambda last changed
     blocks: list = field(default_factory=list)      # (block start s, u, v)
     windows: list = field(default_factory=list)     # (window end s, T, failed)
     alerts: list = field(default_factory=list)      # [start s, end s, max lambda]
@@ -83,9 +99,12 @@ class Monitor:
                 self.alerts[-1][2] = max(self.alerts[-1][2], lam)
             else:
                 self.alerts.append([win[0][0], end, lam])
-            self.scale = lam if self.cfg.adapt else 1.0
-        else:
-            self.scale = 1.0
+        self._fresh += 1
+        if self.cfg.adapt and (failed or self.scale > 1.0) and self._fresh >= W:
+            new = max(1.0, self.scale * (T / (W * _geometric_mean_chi2(W))) ** ADAPT_GAIN)
+            if new != self.scale:
+                self.scale = new
+                self._fresh = 0      # the next change waits for a window of blocks measured with this lambda
 
     def finish(self):
         self._close_block()
@@ -120,10 +139,12 @@ def run_monitor(times_s: np.ndarray, nu: np.ndarray, s: np.ndarray, cfg: Monitor
     return m
 
 
-def alert_scale(m: Monitor, times_s: np.ndarray) -> np.ndarray:
-    """lambda per measurement time from the alerts' spans and ratios (1 outside alerts)."""
+def alert_step(m: Monitor, times_s: np.ndarray) -> np.ndarray:
+    """The batch's adaptation step per measurement time: max(1, (ratio / g)^0.5) inside each alert's span (the same
+    damped rule as the causal one, applied to the alert's ratio), 1 outside."""
+    g = _geometric_mean_chi2(m.cfg.window_blocks)
     lam = np.ones(times_s.size)
     for a, b, r in m.alerts:
         sel = (times_s >= a) & (times_s < b)
-        lam[sel] = np.maximum(lam[sel], r)
+        lam[sel] = np.maximum(lam[sel], max(1.0, (r / g) ** ADAPT_GAIN))
     return lam
