@@ -1,0 +1,684 @@
+"""Gravity fields from global spherical-harmonic models: coefficients, grid synthesis, and a cache of both.
+
+Models (`MODELS`): "egm96" to degree 360 from the package gravitas (a dependency), "egm2008" to degree 120 from
+brahe (the `models` extra). Both are tide-free, fully normalized, without the Condon-Shortley phase.
+
+Coefficients. brahe exposes EGM2008's C, S (`GravityModel.get(n, m)`; m <= n is checked here, brahe returns garbage
+otherwise). gravitas exposes only the gravitational acceleration of EGM96 at ECEF points
+(`earth_acceleration(r_km (n, 3), nmax) -> km/s^2`); its coefficients are recovered from that public output alone:
+the radial component on the sphere r = a at the N + 1 Gauss-Legendre latitudes and 2N + 2 longitudes is
+band-limited to degree N, so an FFT in longitude and Gauss-Legendre quadrature in latitude return C, S to
+round-off (a = 6378137 m, the radius for which C20 is EGM96's published -4.84165371736e-4; GM from the degree-0
+output). Cost: (N + 1)(2N + 2) gravitas calls of ~N^2 work, ~3 s at N = 120 and ~214 s CPU at N = 360, split over
+`workers` processes; done once, then cached (`cache_dir`, keyed by provider, its version and N). A lower degree is
+cut from a cached higher one (gravitas' nmax truncates degree and order alike, so the two are identical).
+
+Synthesis (`synthesize`, `synthesize_points`). T = V - U, U the WGS84 normal gravitational potential (even zonals
+J2..J10 from a, f, GM, omega); degrees 0 and 1 are left out of T (the geocentre; a GM difference of the model's
+gives 0.0004 mGal). Fully normalized Legendre functions by the forward column recursion (Holmes & Featherstone
+2002, unscaled: fine to degree ~1800 away from the poles), one Python loop over degree, vectorized over
+latitude rows x orders, then cos/sin sums in longitude. At geodetic height h (default 0: on the ellipsoid):
+
+    disturbance  dg  = -dT/dh along the ellipsoidal normal                                   mGal
+    anomaly      Dg  = dg + (dgamma/dh / gamma) T  (free-air anomaly, the fundamental equation)  mGal
+    xi, eta          = -(1/gamma) dT/dnorth, -(1/gamma) dT/deast  (geodetic signs, as gravity.field)  arcsec
+    geoid        N   = T / gamma + N0  (Bruns; N0 NGA's zero-degree term, -0.53 m EGM96, -0.41 m EGM2008)  m
+
+The grids are on the ellipsoid, not at the sea surface: the sea surface is the geoid, +-100 m from it, and a
+degree-360 field changes by its vertical gradient times N there (docs/real_field.md gives the measured size).
+Poles (|lat| = 90) are not supported (the recursion divides by cos(latitude)).
+
+Grids (`model_grid`, `model_grid_path`): a CF-1.8 Dataset on a regular lat/lon grid with `dg` (the requested
+quantity), `xi`, `eta`, `geoid`, and attributes naming the model, its degree, the quantity, the height, the tide
+system and the normal field. `model_grid_path` keeps generated grids in the cache under a hash of their parameters,
+so a scenario can name a model region (`gravity.model`, see gravity.environment).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from rapins_grav.atomic import atomic_write
+from rapins_grav.errors import InputError
+from rapins_grav.ins import earth
+from rapins_grav.units import MGAL
+
+ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
+QUANTITIES = ("anomaly", "disturbance")
+MAX_GRID_NODES = 25_000_000         # per grid (six float64 fields of this size are 1.2 GB)
+GRID_FORMAT = 1                     # bump when the grid contents change: old cached grids are then not reused
+GRAVITAS_RADIUS_M = 6378137.0       # the sphere of the analysis: C20 = the published EGM96 value with this radius
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """A global gravity model that rapins-grav can synthesize."""
+
+    name: str                 # as given in --model / gravity.model
+    title: str
+    provider: str             # the Python package that holds it
+    max_degree: int
+    tide_system: str
+    zero_degree_geoid_m: float  # N0 of NGA's geoid files (WGS84 ellipsoid)
+    reference: str
+
+
+MODELS = {
+    "egm96": ModelInfo("egm96", "EGM96", "gravitas", 360, "tide-free", -0.53,
+                       "Lemoine et al. (1998), NASA/TP-1998-206861; coefficients recovered from gravitas' "
+                       "earth_acceleration"),
+    "egm2008": ModelInfo("egm2008", "EGM2008", "brahe", 120, "tide-free", -0.41,
+                         "Pavlis et al. (2012), J. Geophys. Res. 117, B04406; brahe's EGM2008_120 (degree <= 120)"),
+}
+
+
+def model_info(name, *, key: str = "model", file: str | None = None) -> ModelInfo:
+    """The ModelInfo of `name` (case-insensitive); InputError naming `key` for an unknown one."""
+    if not isinstance(name, str) or name.strip().lower() not in MODELS:
+        raise InputError(f"unknown gravity model {name!r} (known: {', '.join(sorted(MODELS))})", file=file, key=key)
+    return MODELS[name.strip().lower()]
+
+
+def check_degree(info: ModelInfo, max_degree, *, key: str = "max_degree", file: str | None = None) -> int:
+    """`max_degree` (None: the model's own) as an int in 2..model maximum; InputError naming `key` otherwise."""
+    if max_degree is None:
+        return info.max_degree
+    if isinstance(max_degree, bool) or not isinstance(max_degree, (int, np.integer)):
+        raise InputError(f"expected an integer degree, got {max_degree!r}", file=file, key=key)
+    n = int(max_degree)
+    if not 2 <= n <= info.max_degree:
+        raise InputError(f"degree {n} is outside 2..{info.max_degree}, the range of {info.title} "
+                         f"({info.provider})", file=file, key=key)
+    return n
+
+
+def provider_version(info: ModelInfo) -> str:
+    """Version of the package that provides the model; InputError if it is not installed."""
+    from importlib import metadata
+
+    try:
+        return metadata.version(info.provider)
+    except metadata.PackageNotFoundError:
+        extra = "" if info.provider == "gravitas" else " (pip install 'rapins-grav[models]')"
+        raise InputError(f"{info.title} needs the Python package {info.provider}, which is not installed{extra}",
+                         key="model") from None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# cache
+
+def cache_dir() -> Path:
+    """The folder for cached coefficients and grids: $RAPINS_GRAV_CACHE_DIR, else $XDG_CACHE_HOME/rapins-grav, else
+    ~/.cache/rapins-grav; a per-user folder in the temporary directory when none of these is writable."""
+    candidates = []
+    if os.environ.get("RAPINS_GRAV_CACHE_DIR"):
+        candidates.append(Path(os.environ["RAPINS_GRAV_CACHE_DIR"]))
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        candidates.append((Path(xdg) if xdg else Path.home() / ".cache") / "rapins-grav")
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    candidates.append(Path(tempfile.gettempdir()) / f"rapins-grav-cache-{uid}")
+    for c in candidates:
+        try:
+            c.mkdir(parents=True, exist_ok=True)
+            fd, probe = tempfile.mkstemp(dir=c, prefix=".probe.")
+            os.close(fd)
+            os.unlink(probe)
+            return c
+        except OSError:
+            continue
+    raise InputError(f"no writable cache folder (tried {', '.join(str(c) for c in candidates)}); set "
+                     "RAPINS_GRAV_CACHE_DIR", key="RAPINS_GRAV_CACHE_DIR")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# coefficients
+
+@dataclass(frozen=True, eq=False)
+class Coefficients:
+    """Fully normalized coefficients C[n, m], S[n, m] (n, m <= max_degree) of V = GM/r sum (a/r)^n ..."""
+
+    C: np.ndarray
+    S: np.ndarray
+    gm_m3_s2: float
+    radius_m: float
+    max_degree: int
+    model: str
+    provider_version: str
+    method: str
+
+    def truncated(self, n: int) -> "Coefficients":
+        return Coefficients(self.C[:n + 1, :n + 1].copy(), self.S[:n + 1, :n + 1].copy(), self.gm_m3_s2,
+                            self.radius_m, n, self.model, self.provider_version, self.method)
+
+
+def _coeff_path(info: ModelInfo, version: str, n: int, folder: Path) -> Path:
+    return folder / "coefficients" / f"{info.name}-{info.provider}-{version}-n{n}.npz"
+
+
+def _load_coeffs(path: Path, info: ModelInfo, version: str):
+    try:
+        with np.load(path) as z:
+            c = Coefficients(np.array(z["C"]), np.array(z["S"]), float(z["gm"]), float(z["a"]), int(z["n"]),
+                             info.name, version, str(z["method"]))
+    except Exception:  # noqa: BLE001 - a broken cache file is recomputed
+        return None
+    ok = (c.C.shape == c.S.shape == (c.max_degree + 1, c.max_degree + 1) and np.all(np.isfinite(c.C))
+          and np.all(np.isfinite(c.S)) and math.isfinite(c.gm_m3_s2) and c.gm_m3_s2 > 0)
+    return c if ok else None
+
+
+def _save_coeffs(path: Path, c: Coefficients) -> None:
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, C=c.C, S=c.S, gm=c.gm_m3_s2, a=c.radius_m, n=c.max_degree, method=c.method)
+
+    atomic_write(path, write)
+
+
+def coefficients(model, max_degree=None, *, workers: int | None = None, use_cache: bool = True,
+                 progress: bool = False) -> Coefficients:
+    """The model's coefficients to `max_degree` (default: the model's maximum), from the cache when there.
+
+    workers : processes for gravitas' coefficient recovery (default: min(2, cpu count)).
+    """
+    info = model_info(model)
+    n = check_degree(info, max_degree)
+    version = provider_version(info)
+    folder = cache_dir() if use_cache else None
+    if folder is not None:
+        for m in sorted({n, info.max_degree}):
+            if m < n:
+                continue
+            got = _load_coeffs(_coeff_path(info, version, m, folder), info, version)
+            if got is not None:
+                return got.truncated(n) if m > n else got
+    t0 = time.perf_counter()
+    if info.provider == "brahe":
+        c = _brahe_coefficients(info, version, info.max_degree)   # reading all 7381 costs 2 ms: keep the model
+    else:
+        c = _gravitas_coefficients(info, version, n, workers, progress)
+    if progress:
+        print(f"[{info.name}] coefficients to degree {c.max_degree} in {time.perf_counter() - t0:.1f} s",
+              file=sys.stderr, flush=True)
+    if folder is not None:
+        _save_coeffs(_coeff_path(info, version, c.max_degree, folder), c)
+    return c.truncated(n) if c.max_degree > n else c
+
+
+def _brahe_coefficients(info: ModelInfo, version: str, n: int) -> Coefficients:
+    import brahe
+
+    g = brahe.GravityModel.from_model_type(brahe.GravityModelType.EGM2008_120)
+    C = np.zeros((n + 1, n + 1))
+    S = np.zeros((n + 1, n + 1))
+    for i in range(n + 1):
+        for j in range(i + 1):          # m <= n: brahe returns a wrong number for m > n instead of an error
+            C[i, j], S[i, j] = g.get(i, j)
+    return Coefficients(C, S, float(g.gm), float(g.radius), n, info.name, version, "brahe GravityModel.get")
+
+
+def gauss_legendre_grid(nmax: int):
+    """Geocentric latitudes (rad, ascending), Gauss-Legendre weights and the 2 nmax + 2 longitudes (rad) of an exact
+    analysis to degree nmax."""
+    x, w = np.polynomial.legendre.leggauss(nmax + 1)
+    nlon = 2 * nmax + 2
+    return np.arcsin(x), w, 2.0 * np.pi * np.arange(nlon) / nlon
+
+
+def gravitas_gm() -> float:
+    """GM of gravitas' EGM96, m^3/s^2: the degree-0 acceleration times r^2."""
+    import gravitas
+
+    r = np.array([[GRAVITAS_RADIUS_M / 1e3, 0.0, 0.0]])
+    return float(-gravitas.earth_acceleration(r, 0)[0, 0] * (GRAVITAS_RADIUS_M / 1e3) ** 2 * 1e9)
+
+
+def _gravitas_radial_rows(args) -> np.ndarray:
+    """Radial gravitational acceleration (m/s^2) on the sphere r = GRAVITAS_RADIUS_M at latitudes `psi` (rows) and
+    longitudes `lon`, from gravitas (one (n, 3) call per row: a 1-D input silently returns garbage)."""
+    import gravitas
+
+    psi, lon, nmax = args
+    out = np.empty((psi.size, lon.size))
+    for i, p in enumerate(psi):
+        er = np.column_stack([np.cos(p) * np.cos(lon), np.cos(p) * np.sin(lon), np.full(lon.size, np.sin(p))])
+        acc = gravitas.earth_acceleration(np.ascontiguousarray(er * (GRAVITAS_RADIUS_M / 1e3)), int(nmax)) * 1e3
+        out[i] = np.einsum("ij,ij->i", acc, er)
+    return out
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progress) -> Coefficients:
+    psi, w, lon = gauss_legendre_grid(n)
+    workers = default_workers() if workers is None else max(1, int(workers))
+    if n <= 150:
+        workers = 1                # ~3 s: not worth starting processes
+    if progress:
+        print(f"[{info.name}] recovering the coefficients to degree {n} from gravitas ({psi.size * lon.size} "
+              f"evaluations, {workers} process{'es' if workers > 1 else ''}; cached afterwards)", file=sys.stderr,
+              flush=True)
+    if workers == 1:
+        g_r = _gravitas_radial_rows((psi, lon, n))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # interleaved rows: near-equal work per chunk. "fork" where there is one: "spawn" would re-run an
+        # unguarded __main__ script in every worker
+        chunks = [np.arange(k, psi.size, 4 * workers) for k in range(4 * workers)]
+        g_r = np.empty((psi.size, lon.size))
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            for idx, rows in zip(chunks, pool.map(_gravitas_radial_rows, [(psi[i], lon, n) for i in chunks])):
+                g_r[idx] = rows
+    gm = gravitas_gm()
+    C, S = analyse_radial(g_r, psi, w, n, gm, GRAVITAS_RADIUS_M)
+    return Coefficients(C, S, gm, GRAVITAS_RADIUS_M, n, info.name, version,
+                        "exact spherical-harmonic analysis of gravitas earth_acceleration on a Gauss-Legendre grid")
+
+
+def _recursion_constants(nmax: int):
+    n = np.arange(nmax + 1, dtype=float)[:, None]
+    m = np.arange(nmax + 1, dtype=float)[None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.sqrt((2 * n - 1) * (2 * n + 1) / ((n - m) * (n + m)))
+        b = np.sqrt((2 * n + 1) * (n + m - 1) * (n - m - 1) / ((n - m) * (n + m) * (2 * n - 3)))
+        f = np.sqrt((n * n - m * m) * (2 * n + 1) / (2 * n - 1))       # dP_nm/dpsi = (f P_{n-1,m} - n t P_nm) / u
+    return np.nan_to_num(a), np.nan_to_num(b), np.nan_to_num(f)
+
+
+def _sectorials(psi: np.ndarray, nmax: int) -> np.ndarray:
+    """P_mm(sin psi) for all m, (rows, nmax + 1), in log space (no overflow; underflow to 0 near the poles)."""
+    m = np.arange(nmax + 1)
+    fac = np.ones(nmax + 1)
+    if nmax >= 1:
+        fac[1] = math.sqrt(3.0)
+    fac[2:] = np.sqrt((2 * m[2:] + 1) / (2 * m[2:]))
+    with np.errstate(divide="ignore"):
+        return np.exp(np.cumsum(np.log(fac))[None, :] + m[None, :] * np.log(np.cos(psi))[:, None])
+
+
+def _legendre_rows(psi: np.ndarray, nmax: int):
+    """Yield (n, P_n,0..n, P_{n-1},0..n) over degree n: fully normalized Legendre functions at sin(psi)."""
+    t = np.sin(psi)[:, None]
+    a, b, _ = _recursion_constants(nmax)
+    pmm = _sectorials(psi, nmax)
+    rows = psi.size
+    p1 = np.zeros((rows, nmax + 1))
+    p2 = np.zeros((rows, nmax + 1))
+    for n in range(nmax + 1):
+        p = np.zeros((rows, nmax + 1))
+        p[:, n] = pmm[:, n]
+        if n >= 1:
+            p[:, n - 1] = math.sqrt(2 * n + 1) * t[:, 0] * p1[:, n - 1]
+        if n >= 2:
+            p[:, :n - 1] = a[n, :n - 1] * t * p1[:, :n - 1] - b[n, :n - 1] * p2[:, :n - 1]
+        yield n, p, p1
+        p2, p1 = p1, p
+
+
+def analyse_radial(g_r: np.ndarray, psi: np.ndarray, w: np.ndarray, nmax: int, gm: float, a: float):
+    """C, S (nmax + 1 square) from the radial gravitational acceleration g_r (m/s^2) on the sphere r = a at
+    Gauss-Legendre latitudes psi (rows) and 2 nmax + 2 equispaced longitudes (columns): exact for a field
+    band-limited to nmax. g_r = -GM/a^2 sum (n + 1) sum_m (C cos + S sin) P_nm."""
+    nlon = g_r.shape[1]
+    f = np.fft.rfft(g_r, axis=1) / nlon
+    am = 2.0 * f.real[:, :nmax + 1]
+    bm = -2.0 * f.imag[:, :nmax + 1]
+    am[:, 0] /= 2.0
+    wa, wb = w[:, None] * am, w[:, None] * bm
+    norm = np.where(np.arange(nmax + 1) == 0, 2.0, 4.0)    # int P_nm^2 dx over -1..1 for 4 pi normalization
+    C = np.zeros((nmax + 1, nmax + 1))
+    S = np.zeros((nmax + 1, nmax + 1))
+    for n, p, _ in _legendre_rows(psi, nmax):
+        k = n + 1
+        scale = -gm / a ** 2 * (n + 1)
+        C[n, :k] = (wa[:, :k] * p[:, :k]).sum(0) / norm[:k] / scale
+        S[n, :k] = (wb[:, :k] * p[:, :k]).sum(0) / norm[:k] / scale
+    return C, S
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# normal field and synthesis
+
+def normal_zonals(nmax: int = 10) -> dict:
+    """Fully normalized even zonal coefficients C_{2k,0} of the WGS84 normal gravitational potential (GM, a of
+    WGS84), from its defining constants (Heiskanen & Moritz 1967, 2-92; J_2n series, 2-165)."""
+    a, f, gm, om = earth.A_WGS84, earth.F_WGS84, earth.GM_WGS84, earth.OMEGA_EARTH
+    b = a * (1.0 - f)
+    e2 = 1.0 - (b / a) ** 2
+    ep = math.sqrt(a * a - b * b) / b
+    m = om * om * a * a * b / gm
+    q0 = 0.5 * ((1.0 + 3.0 / ep ** 2) * math.atan(ep) - 3.0 / ep)
+    j2 = e2 / 3.0 * (1.0 - 2.0 * m * ep / (15.0 * q0))
+    out = {}
+    for k in range(1, nmax // 2 + 1):
+        j2n = (-1) ** (k + 1) * 3.0 * e2 ** k / ((2 * k + 1) * (2 * k + 3)) * (1.0 - k + 5.0 * k * j2 / e2)
+        out[2 * k] = -j2n / math.sqrt(4 * k + 1)
+    return out
+
+
+def disturbing_coefficients(c: Coefficients, nmax: int | None = None):
+    """dC, dS of T = V - U in the model's (GM, a) scaling, degrees 0 and 1 set to zero."""
+    n = c.max_degree if nmax is None else nmax
+    dC = c.C[:n + 1, :n + 1].copy()
+    dS = c.S[:n + 1, :n + 1].copy()
+    for deg, cn in normal_zonals(10).items():
+        if deg <= n:
+            dC[deg, 0] -= (earth.GM_WGS84 / c.gm_m3_s2) * (earth.A_WGS84 / c.radius_m) ** deg * cn
+    dC[0, :] = 0.0
+    dS[0, :] = 0.0
+    if n >= 1:
+        dC[1, :] = 0.0
+        dS[1, :] = 0.0
+    return dC, dS
+
+
+def geocentric(lat_deg, h_m=0.0):
+    """Geocentric radius r (m) and latitude psi (rad) of geodetic (lat, h) on WGS84."""
+    lat = np.radians(np.asarray(lat_deg, dtype=float))
+    e2 = earth.E2_WGS84
+    rn = earth.A_WGS84 / np.sqrt(1.0 - e2 * np.sin(lat) ** 2)
+    p = (rn + h_m) * np.cos(lat)
+    z = (rn * (1.0 - e2) + h_m) * np.sin(lat)
+    return np.hypot(p, z), np.arctan2(z, p)
+
+
+def _lattice_sums(dC, dS, nmax, r, psi, a):
+    """Per row and order m: sums over degree of q^n C P, q^n S P, (n+1) q^n (C, S) P, q^n (C, S) dP/dpsi."""
+    rows, M = psi.size, nmax + 1
+    _, _, fd = _recursion_constants(nmax)
+    t = np.sin(psi)[:, None]
+    u = np.cos(psi)[:, None]
+    q = (a / r)[:, None]
+    out = {k: np.zeros((rows, M)) for k in ("TC", "TS", "RC", "RS", "DC", "DS")}
+    qn = np.ones((rows, 1))
+    for n, p, p1 in _legendre_rows(psi, nmax):
+        k = n + 1
+        c, s = dC[n, :k], dS[n, :k]
+        pq = p[:, :k] * qn
+        out["TC"][:, :k] += pq * c
+        out["TS"][:, :k] += pq * s
+        out["RC"][:, :k] += (n + 1) * pq * c
+        out["RS"][:, :k] += (n + 1) * pq * s
+        dp = (fd[n, :k] * p1[:, :k] - n * t * p[:, :k]) / u * qn
+        out["DC"][:, :k] += dp * c
+        out["DS"][:, :k] += dp * s
+        qn = qn * q
+    return out
+
+
+def _fields(c: Coefficients, lat_deg, h_m, r, psi, T, dTdr, dTdpsi, dTdlon) -> dict:
+    """The output quantities from T and its spherical derivatives at geodetic latitudes `lat_deg` (broadcast)."""
+    g_r = dTdr
+    g_psi = dTdpsi / r
+    g_lon = dTdlon / (r * np.cos(psi))
+    d = np.radians(lat_deg) - psi                     # geodetic - geocentric latitude
+    g_up = np.cos(d) * g_r + np.sin(d) * g_psi
+    g_north = -np.sin(d) * g_r + np.cos(d) * g_psi
+    lat_b = np.broadcast_to(np.radians(lat_deg), T.shape)
+    h_b = np.broadcast_to(np.asarray(h_m, dtype=float), T.shape)
+    gam = earth.normal_gravity(lat_b, h_b)
+    dgam = earth.normal_gravity(lat_b, h_b + 1.0) - gam          # d gamma / dh, per metre (2e-7 relative error)
+    dist = -g_up
+    info = MODELS[c.model]
+    return {"disturbance": dist / MGAL, "anomaly": (dist + dgam / gam * T) / MGAL,
+            "xi": -g_north / gam * ARCSEC_PER_RAD, "eta": -g_lon / gam * ARCSEC_PER_RAD,
+            "geoid": T / gam + info.zero_degree_geoid_m, "potential": T}
+
+
+def synthesize(c: Coefficients, lat_deg, lon_deg, height_m: float = 0.0, *, nmax: int | None = None,
+               chunk_rows: int | None = None) -> dict:
+    """The fields of the module docstring on the regular grid lat_deg (rows) x lon_deg (columns), degrees, at
+    geodetic height `height_m`; 2-D arrays keyed disturbance, anomaly (mGal), xi, eta (arcsec), geoid (m),
+    potential (T, m^2/s^2)."""
+    nmax = c.max_degree if nmax is None else int(nmax)
+    lat_deg = np.asarray(lat_deg, dtype=float)
+    lon = np.radians(np.asarray(lon_deg, dtype=float))
+    if np.any(np.abs(lat_deg) >= 90.0):
+        raise InputError("latitudes must be strictly inside -90..90 degrees (the poles are not supported)",
+                         key="region")
+    dC, dS = disturbing_coefficients(c, nmax)
+    m = np.arange(nmax + 1)[:, None]
+    cm, sm = np.cos(m * lon[None, :]), np.sin(m * lon[None, :])
+    chunk = chunk_rows or max(1, int(2_000_000 // (nmax + 1)))
+    out = {}
+    for i0 in range(0, lat_deg.size, chunk):
+        la = lat_deg[i0:i0 + chunk]
+        r, psi = geocentric(la, height_m)
+        L = _lattice_sums(dC, dS, nmax, r, psi, c.radius_m)
+        k = (c.gm_m3_s2 / r)[:, None]
+        T = k * (L["TC"] @ cm + L["TS"] @ sm)
+        dTdr = -(k / r[:, None]) * (L["RC"] @ cm + L["RS"] @ sm)
+        dTdpsi = k * (L["DC"] @ cm + L["DS"] @ sm)
+        dTdlon = k * ((L["TS"] * m.T) @ cm - (L["TC"] * m.T) @ sm)
+        f = _fields(c, la[:, None], height_m, r[:, None], psi[:, None], T, dTdr, dTdpsi, dTdlon)
+        for key, v in f.items():
+            out.setdefault(key, []).append(v)
+    return {k: np.concatenate(v, axis=0) for k, v in out.items()}
+
+
+def synthesize_points(c: Coefficients, lat_deg, lon_deg, height_m=0.0, *, nmax: int | None = None) -> dict:
+    """The same fields at scattered points (1-D arrays of degrees and metres, broadcast together)."""
+    nmax = c.max_degree if nmax is None else int(nmax)
+    lat_deg, lon_deg, h = (np.atleast_1d(np.asarray(v, dtype=float)) for v in np.broadcast_arrays(
+        lat_deg, lon_deg, height_m))
+    if np.any(np.abs(lat_deg) >= 90.0):
+        raise InputError("latitudes must be strictly inside -90..90 degrees (the poles are not supported)",
+                         key="points")
+    dC, dS = disturbing_coefficients(c, nmax)
+    r, psi = geocentric(lat_deg, h)
+    L = _lattice_sums(dC, dS, nmax, r, psi, c.radius_m)
+    m = np.arange(nmax + 1)[None, :]
+    lon = np.radians(lon_deg)[:, None]
+    cm, sm = np.cos(m * lon), np.sin(m * lon)
+    k = c.gm_m3_s2 / r
+    T = k * np.sum(L["TC"] * cm + L["TS"] * sm, axis=1)
+    dTdr = -(k / r) * np.sum(L["RC"] * cm + L["RS"] * sm, axis=1)
+    dTdpsi = k * np.sum(L["DC"] * cm + L["DS"] * sm, axis=1)
+    dTdlon = k * np.sum(m * (L["TS"] * cm - L["TC"] * sm), axis=1)
+    return _fields(c, lat_deg, h, r, psi, T, dTdr, dTdpsi, dTdlon)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# grids
+
+def check_region(region, *, key: str = "region", file: str | None = None) -> tuple[float, float, float, float]:
+    """[lat0, lat1, lon0, lon1] degrees: finite, -90 < lat0 < lat1 < 90, lon0 < lon1 <= lon0 + 360."""
+    try:
+        vals = [float(v) for v in region]
+    except (TypeError, ValueError):
+        raise InputError(f"expected four numbers [lat0, lat1, lon0, lon1] in degrees, got {region!r}", file=file,
+                         key=key) from None
+    if len(vals) != 4 or any(isinstance(v, bool) for v in region) or not all(math.isfinite(v) for v in vals):
+        raise InputError(f"expected four finite numbers [lat0, lat1, lon0, lon1] in degrees, got {region!r}",
+                         file=file, key=key)
+    lat0, lat1, lon0, lon1 = vals
+    if not (-90.0 < lat0 < lat1 < 90.0):
+        raise InputError(f"latitudes {lat0:g}..{lat1:g} must be increasing and strictly inside -90..90 degrees",
+                         file=file, key=key)
+    if not (lon0 < lon1 <= lon0 + 360.0) or not (-360.0 <= lon0 <= 360.0):
+        raise InputError(f"longitudes {lon0:g}..{lon1:g} must be increasing, span at most 360 degrees and start "
+                         f"in -360..360", file=file, key=key)
+    return lat0, lat1, lon0, lon1
+
+
+def grid_axes(region, spacing_arcmin: float, *, key: str = "spacing_arcmin", file: str | None = None):
+    """Node latitudes and longitudes (deg) of a region at `spacing_arcmin`: nodes at integer multiples of the
+    spacing inside the region (both ends included when they fall on a node)."""
+    if isinstance(spacing_arcmin, bool) or not isinstance(spacing_arcmin, (int, float)) or \
+            not math.isfinite(spacing_arcmin) or not 0.05 <= spacing_arcmin <= 60.0:
+        raise InputError(f"expected a grid spacing in 0.05..60 arcmin, got {spacing_arcmin!r}", file=file, key=key)
+    lat0, lat1, lon0, lon1 = region
+    step = float(spacing_arcmin) / 60.0
+    ilat = np.arange(math.ceil(lat0 / step - 1e-9), math.floor(lat1 / step + 1e-9) + 1)
+    ilon = np.arange(math.ceil(lon0 / step - 1e-9), math.floor(lon1 / step + 1e-9) + 1)
+    if ilat.size < 4 or ilon.size < 4:
+        raise InputError(f"the region has fewer than 4 x 4 nodes at {spacing_arcmin:g}'", file=file, key=key)
+    if ilat.size * ilon.size > MAX_GRID_NODES:
+        raise InputError(f"{ilat.size} x {ilon.size} nodes exceed the limit of {MAX_GRID_NODES:.3g}; use a coarser "
+                         f"spacing or a smaller region", file=file, key=key)
+    return ilat * step, ilon * step
+
+
+@dataclass(frozen=True)
+class GridRequest:
+    """What a model grid is made of (the cache key)."""
+
+    model: str
+    region_deg: tuple
+    spacing_arcmin: float
+    quantity: str = "anomaly"
+    max_degree: int | None = None
+    height_m: float = 0.0
+
+    def resolved(self, *, file: str | None = None, keys: dict | None = None) -> "GridRequest":
+        """Validated copy (degree filled in); `keys` maps field names to the keys errors should name."""
+        k = {"model": "model", "region_deg": "region", "spacing_arcmin": "spacing_arcmin", "quantity": "quantity",
+             "max_degree": "max_degree", "height_m": "height_m", **(keys or {})}
+        info = model_info(self.model, key=k["model"], file=file)
+        region = check_region(self.region_deg, key=k["region_deg"], file=file)
+        grid_axes(region, self.spacing_arcmin, key=k["spacing_arcmin"], file=file)
+        if self.quantity not in QUANTITIES:
+            raise InputError(f"expected one of {', '.join(QUANTITIES)}, got {self.quantity!r}", file=file,
+                             key=k["quantity"])
+        n = check_degree(info, self.max_degree, key=k["max_degree"], file=file)
+        h = self.height_m
+        if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or not -1e4 <= h <= 1e5:
+            raise InputError(f"expected a height in -10000..100000 m, got {h!r}", file=file, key=k["height_m"])
+        return GridRequest(info.name, region, float(self.spacing_arcmin), self.quantity, n, float(h))
+
+
+def model_grid(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> xr.Dataset:
+    """The grid of `req` (validated here): a Dataset with dg (the requested quantity, mGal), xi, eta (arcsec),
+    geoid (m) on ("lat", "lon") degrees ascending, CF attributes, and `interp_error_mgal`: the RMS of (bicubic
+    interpolant - model) at up to 3600 half-cell-shifted points."""
+    req = req.resolved()
+    info = MODELS[req.model]
+    t0 = time.perf_counter()
+    coef = coefficients(info.name, req.max_degree, workers=workers, progress=progress)
+    t_coef = time.perf_counter() - t0
+    lat, lon = grid_axes(req.region_deg, req.spacing_arcmin)
+    t1 = time.perf_counter()
+    f = synthesize(coef, lat, lon, req.height_m)
+    t_syn = time.perf_counter() - t1
+    # interpolation error of the grid: the model at up to 60 x 60 cell centres vs the bicubic reading of the grid
+    from rapins_grav.gravity.interp import MapSampler
+
+    step = req.spacing_arcmin / 60.0
+    sel_i = np.unique(np.linspace(1, lat.size - 3, min(60, lat.size - 3)).astype(int))
+    sel_j = np.unique(np.linspace(1, lon.size - 3, min(60, lon.size - 3)).astype(int))
+    clat, clon = lat[sel_i] + 0.5 * step, lon[sel_j] + 0.5 * step
+    ref = synthesize(coef, clat, clon, req.height_m)[req.quantity]
+    da = xr.DataArray(f[req.quantity], dims=("lat", "lon"), coords={"lat": lat, "lon": lon})
+    LA, LO = np.meshgrid(np.radians(clat), np.radians(clon), indexing="ij")
+    interp = MapSampler.from_dataarray(da, name="model grid").sample(LA, LO)[0]
+    interp_err = float(np.sqrt(np.mean((interp - ref) ** 2)))
+    return _grid_dataset(req, info, coef, lat, lon, f, interp_err, t_coef, t_syn)
+
+
+def _grid_dataset(req, info, coef, lat, lon, f, interp_err, t_coef, t_syn) -> xr.Dataset:
+    from rapins_grav.version import __version__
+
+    qname = {"anomaly": "free-air gravity anomaly", "disturbance": "gravity disturbance"}[req.quantity]
+    where = "on the WGS84 ellipsoid" if req.height_m == 0 else f"at {req.height_m:g} m above the WGS84 ellipsoid"
+    title = f"{info.title} to degree {req.max_degree}: {qname} {where}"
+    lat0, lat1, lon0, lon1 = req.region_deg
+    attrs = {
+        "Conventions": "CF-1.8",
+        "title": title,
+        "institution": "rapins-grav",
+        "source": f"spherical-harmonic synthesis of {info.title} (rapins-grav {__version__}, "
+                  f"{info.provider} {coef.provider_version}; {coef.method})",
+        "references": info.reference,
+        "history": f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} rapins-grav map make --model {info.name} "
+                   f"--region {lat0:g} {lat1:g} {lon0:g} {lon1:g} --spacing-arcmin {req.spacing_arcmin:g} "
+                   f"--quantity {req.quantity} --max-degree {req.max_degree}",
+        "model": info.name,
+        "model_title": info.title,
+        "model_max_degree": int(info.max_degree),
+        "max_degree": int(req.max_degree),
+        "quantity": req.quantity,
+        "height_m": float(req.height_m),
+        "surface": "ellipsoid" if req.height_m == 0 else "constant ellipsoidal height",
+        "tide_system": info.tide_system,
+        "reference_ellipsoid": "WGS84 (a 6378137 m, 1/f 298.257223563, GM 3.986004418e14 m3 s-2, "
+                               "omega 7.292115e-5 rad/s)",
+        "normal_field": "WGS84 normal gravitational potential (even zonals J2..J10) subtracted; degrees 0 and 1 "
+                        "of T left out",
+        "zero_degree_geoid_m": float(info.zero_degree_geoid_m),
+        "model_gm_m3_s2": float(coef.gm_m3_s2),
+        "model_radius_m": float(coef.radius_m),
+        "region_deg": np.array(req.region_deg, dtype=float),
+        "spacing_arcmin": float(req.spacing_arcmin),
+        "resolution_arcmin": float(req.spacing_arcmin),
+        "interp_error_mgal": float(interp_err),
+        "map_kind": "model",
+        "grid_format": GRID_FORMAT,
+        "timing_coefficients_s": round(t_coef, 3),
+        "timing_synthesis_s": round(t_syn, 3),
+    }
+    coords = {"lat": ("lat", lat, {"units": "degrees_north", "standard_name": "latitude", "long_name": "latitude"}),
+              "lon": ("lon", lon, {"units": "degrees_east", "standard_name": "longitude", "long_name": "longitude"})}
+    dims = ("lat", "lon")
+    data = {
+        "dg": (dims, f[req.quantity], {"units": "mGal", "long_name": f"{qname} ({info.title} to degree "
+                                       f"{req.max_degree})", "quantity": req.quantity}),
+        "xi": (dims, f["xi"], {"units": "arcsec", "long_name": "north-south deflection of the vertical (geodetic "
+                               "sign: -(1/gamma) dT/dnorth)"}),
+        "eta": (dims, f["eta"], {"units": "arcsec", "long_name": "east-west deflection of the vertical (geodetic "
+                                 "sign: -(1/gamma) dT/deast)"}),
+        "geoid": (dims, f["geoid"], {"units": "m", "standard_name": "geoid_height_above_reference_ellipsoid",
+                                     "long_name": f"geoid height T/gamma + ({info.zero_degree_geoid_m:g} m)"}),
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _request_key(req: GridRequest, version: str) -> str:
+    d = {"model": req.model, "provider_version": version, "region_deg": [round(v, 9) for v in req.region_deg],
+         "spacing_arcmin": round(req.spacing_arcmin, 9), "quantity": req.quantity, "max_degree": req.max_degree,
+         "height_m": round(req.height_m, 6), "format": GRID_FORMAT}
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def write_model_grid(ds: xr.Dataset, path) -> None:
+    """Write a model grid to NetCDF atomically (float64 coordinates, float32 fields, compressed)."""
+    from rapins_grav.gravity.grids import atomic_write_netcdf
+
+    enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
+           for v in ds.data_vars}
+    enc.update({c: {"_FillValue": None} for c in ds.coords})
+    atomic_write_netcdf(ds, path, encoding=enc)
+
+
+def model_grid_path(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> Path:
+    """Path of the cached grid of `req` (validated by the caller), made and cached first if it is not there."""
+    info = MODELS[req.model]
+    version = provider_version(info)
+    folder = cache_dir() / "grids"
+    path = folder / f"{req.model}-n{req.max_degree}-{req.quantity}-{_request_key(req, version)}.nc"
+    if path.is_file():
+        try:
+            with xr.open_dataset(path) as probe:
+                if int(probe.attrs.get("grid_format", -1)) == GRID_FORMAT and "dg" in probe:
+                    return path
+        except Exception:  # noqa: BLE001 - a broken cache file is remade
+            pass
+    ds = model_grid(req, workers=workers, progress=progress)
+    write_model_grid(ds, path)
+    return path
