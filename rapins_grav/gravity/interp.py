@@ -261,6 +261,32 @@ class MapSampler:
         return self._eval(u, v)[3].reshape(shape)
 
 
+
+@dataclass(frozen=True, eq=False)
+class SumSampler:
+    """The sum of samplers on different grids (e.g. a real grid plus a residual over the track's corridor): value
+    and gradients add; a point must be covered by every part (the first part that misses it raises)."""
+
+    parts: tuple
+    name: str = "sum"
+
+    def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
+        outs = [p.sample(lat_rad, lon_rad, outside=outside, times_s=times_s) for p in self.parts]
+        total = tuple(sum(o[i] for o in outs) for i in range(3))
+        if outside == "flag":
+            ok = outs[0][3]
+            for o in outs[1:]:
+                ok = ok & o[3]
+            return total + (ok,)
+        return total
+
+    def covers(self, lat_rad, lon_rad) -> np.ndarray:
+        ok = self.parts[0].covers(lat_rad, lon_rad)
+        for p in self.parts[1:]:
+            ok = ok & p.covers(lat_rad, lon_rad)
+        return ok
+
+
 def benchmark_interp(n: int = 1_000_000, *, repeats: int = 3, seed: int = 0) -> float:
     """Best wall time [s] of `MapSampler.sample` for n random points (value + both gradients) on a 1' grid of
     10 x 10 deg (601 x 601 nodes); compilation is done before timing."""
