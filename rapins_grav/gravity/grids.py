@@ -1,4 +1,5 @@
-"""Read gravity anomaly grids as users have them (GMT/COARDS, GMT's old 1-D format, CF) and write test grids.
+"""Read gravity anomaly grids as users have them (GMT/COARDS, GMT's old 1-D format, CF, ICGEM .gdf) and write
+test grids.
 
 `read_grid` returns one `xr.DataArray` with dims ("lat", "lon"), coordinates in degrees, both ascending, values in
 mGal, NaN where the file has no data. Longitudes come back as one continuous ascending range that covers the data
@@ -9,10 +10,16 @@ Registration: in COARDS/CF files the coordinate variables hold the positions of 
 pixel-registered grid, GMT's `node_offset = 1`), so they are used as they are. In GMT's old 1-D format
 (`x_range`, `y_range`, `spacing`, `dimension`, `z`) the ranges are the grid's outer limits: cell edges for pixel
 registration, so the value positions are offset by half a cell.
+
+ICGEM .gdf (the grids of the ICGEM calculation service, e.g. `gravity_anomaly_cl`): read by harmonica's
+`load_icgem_gdf`; the data column is the one whose unit is a gravity unit (or `variable`), the header's
+`gapvalue` becomes NaN, and the header (modelname, max_used_degree, functional, tide_system, ...) is kept in the
+attributes. Selected by the file name's `.gdf` suffix.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -49,17 +56,75 @@ def mgal_factor(units: str | None, *, file: str, variable: str) -> float:
     return _UNITS_TO_MGAL[key]
 
 
+def _why(exc: Exception) -> str:
+    """An exception as a short one-line reason: its type and the first line of its message, at most 120 chars."""
+    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    msg = msg if len(msg) <= 120 else msg[:117].rstrip() + "..."
+    return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
+
+
 def _open(path) -> xr.Dataset:
     p = Path(path)
     if not p.exists():
         raise InputError("file not found, expected a NetCDF grid", file=str(path))
     if p.is_dir():
         raise InputError("is a directory, expected a NetCDF grid file", file=str(path))
+    if p.suffix.lower() == ".gdf":
+        return _open_gdf(p)
     try:
         ds = xr.open_dataset(p, mask_and_scale=True, decode_times=False)
         return ds.load()
     except Exception as exc:  # noqa: BLE001 - any failure to open means "not a NetCDF file we can read"
-        raise InputError(f"cannot be read as NetCDF ({type(exc).__name__}: {exc})".rstrip(), file=str(path)) from exc
+        raise InputError(f"cannot be read as NetCDF ({_why(exc)})", file=str(path)) from exc
+
+
+def _open_gdf(p: Path) -> xr.Dataset:
+    """An ICGEM .gdf grid as a Dataset with (latitude, longitude) coordinates in degrees and each column's unit."""
+    import warnings
+
+    try:
+        from harmonica import load_icgem_gdf
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")          # numpy's "no data" warning: the error below says it
+            ds = load_icgem_gdf(p)
+    except Exception as exc:  # noqa: BLE001 - any failure means "not a .gdf file we can read"
+        raise InputError(f"cannot be read as an ICGEM .gdf grid ({_why(exc)})", file=str(p)) from exc
+    names = str(ds.attrs.get("attributes", "")).split()
+    unit_list = str(ds.attrs.get("attributes_units", "")).split()
+    units = dict(zip(names, unit_list))
+    try:
+        gap = float(str(ds.attrs.get("gapvalue", "nan")).split()[0])
+    except ValueError:
+        gap = float("nan")
+    for name in list(ds.data_vars):
+        v = ds[name]
+        if name == "height_over_ell":
+            ds = ds.drop_vars(name)
+            continue
+        vals = np.asarray(v.values, dtype=float)
+        if np.isfinite(gap):
+            vals = np.where(np.isclose(vals, gap, rtol=1e-9, atol=0.0), np.nan, vals)
+        u = units.get(name, "")
+        ds[name] = (v.dims, vals, {"units": u, "long_name": name})
+        if u.strip().lower().replace(" ", "") not in _UNITS_TO_MGAL:
+            ds = ds.drop_vars(name)     # heights, geoid values: not a gravity grid
+    # the service prints coordinates to 4-6 decimals: rebuild them from the header's limits and grid step
+    try:
+        step = float(str(ds.attrs.get("gridstep", "nan")).split()[0])
+    except ValueError:
+        step = float("nan")
+    for name, start in (("latitude", "latlimit_south"), ("longitude", "longlimit_west")):
+        c = np.asarray(ds[name].values, dtype=float)
+        if math.isfinite(step) and step > 0 and c.size > 1:
+            exact = float(ds.attrs[start]) + step * np.arange(c.size)
+            if np.max(np.abs(exact - c)) < 0.01 * step:
+                ds = ds.assign_coords({name: exact})
+    ds["latitude"].attrs.update(units="degrees_north", standard_name="latitude")
+    ds["longitude"].attrs.update(units="degrees_east", standard_name="longitude")
+    ds.attrs["attributes"] = " ".join(names)
+    ds.attrs["file_format"] = "ICGEM gdf"
+    return ds
 
 
 def _is_axis(ds: xr.Dataset, name: str, units: set | tuple, standard_name: str, names) -> bool:
@@ -310,3 +375,37 @@ def write_gmt_grid(da: xr.DataArray, path, *, registration: str = "gridline", y_
     else:
         enc[variable] = {"dtype": "float32", "_FillValue": np.float32(np.nan)}
     atomic_write_netcdf(ds, path, encoding=enc)
+
+
+def write_icgem_gdf(da: xr.DataArray, path, *, functional: str = "gravity_anomaly_cl", modelname: str = "test",
+                    max_degree: int | None = None, units: str = "mgal", gap: float = 9999999.0) -> None:
+    """Write `da` (dims lat, lon ascending, degrees) as an ICGEM .gdf grid, rows from north to south, NaN as the
+    gap value; a test helper in the calculation service's layout (long_lat_value)."""
+    lat = np.asarray(da["lat"].values, dtype=float)
+    lon = np.asarray(da["lon"].values, dtype=float)
+    z = np.asarray(da.transpose("lat", "lon").values, dtype=float)
+    step = float(lat[1] - lat[0])
+    head = [("generating_institute", "rapins-grav"), ("product_type", "gravity_field"), ("body", "earth"),
+            ("modelname", modelname), ("max_used_degree", str(max_degree if max_degree is not None else 0)),
+            ("tide_system", "tide_free"), ("functional", functional), ("unit", units), ("refsysname", "WGS84"),
+            ("long_lat_unit", "degree"), ("latlimit_north", f"{lat[-1]:.10f}"),
+            ("latlimit_south", f"{lat[0]:.10f}"), ("longlimit_west", f"{lon[0]:.10f}"),
+            ("longlimit_east", f"{lon[-1]:.10f}"), ("gridstep", f"{step:.10f}"),
+            ("latitude_parallels", str(lat.size)), ("longitude_parallels", str(lon.size)),
+            ("number_of_gridpoints", str(lat.size * lon.size)), ("gapvalue", f"{gap:.4f}"),
+            ("grid_format", "long_lat_value")]
+
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            for k, v in head:
+                fh.write(f"{k:>20s}     {v}\n")
+            fh.write("\n")
+            fh.write(f"{'longitude':>19s} {'latitude':>11s} {functional:>20s}\n")
+            fh.write(f"{'[deg.]':>19s} {'[deg.]':>11s} {'[' + units + ']':>20s}\n")
+            fh.write("end_of_head " + "=" * 44 + "\n")
+            for i in range(lat.size - 1, -1, -1):
+                for j in range(lon.size):
+                    v = z[i, j]
+                    fh.write(f"{lon[j]:19.6f} {lat[i]:11.6f} {gap if not np.isfinite(v) else v:20.6f}\n")
+
+    atomic_write(path, write)
