@@ -244,7 +244,9 @@ def test_real_grid_without_residual_is_the_truth(real_grid):
     from rapins_grav.gravity.interp import MapSampler
 
     path, da = real_grid
-    res = _run(f'gravity={{map_file="{path}", map_resolution_arcmin=1.0}}')
+    # the table merges into the demo's [gravity]: the file replaces the area, the gravimeter stays; no map error
+    res = _run(f'gravity={{map_file="{path}", map_error_mgal=0.0}}')
+    assert res.internals["gc"].gravimeter.noise_mgal == 0.5 and res.internals["gc"].area is None
     ds = res.dataset
     d = ds["dg_map_true_m"].values - ds["dg_true_m"].values
     assert np.max(np.abs(d)) < 1e-9
@@ -260,13 +262,15 @@ def test_real_grid_without_residual_is_the_truth(real_grid):
 def test_real_grid_with_residual(real_grid):
     path, _ = real_grid
     sigma = 1.5
-    res = _run(f'gravity={{map_file="{path}", residual_sigma_mgal={sigma}, residual_corr_km=3.0}}')
+    res = _run(f'gravity={{map_file="{path}", residual_sigma_mgal={sigma}, residual_corr_km=3.0, map_error_mgal=0.0}}')
     ds = res.dataset
     d = ds["dg_map_true_m"].values - ds["dg_true_m"].values      # = -residual at the true track
     # ~90 km of track, 3 km half-value distance: tens of independent values; the 1' map also smooths nothing here
     assert 0.5 * sigma < np.std(d) < 1.6 * sigma
     assert abs(np.mean(d)) < 1.0 * sigma
-    assert res.summary["gravity"]["map_sigma_mgal"] == pytest.approx(sigma, rel=1e-9)
+    # the noise budget has the synthesized band's sigma (99.93 % of the variance is resolved at 500 m)
+    assert res.summary["gravity"]["map_sigma_mgal"] == pytest.approx(sigma, rel=1e-3)
+    assert res.summary["gravity"]["residual"]["half_value_km"] == 3.0
 
 
 # ------------------------------------------------------------------------------------------------- 5. bad input

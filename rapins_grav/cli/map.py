@@ -5,12 +5,16 @@ The main CLI calls `add_map_commands(sub)` with `sub = parser.add_subparsers(des
 
     rapins-grav map make SPEC.toml --resolution-arcmin R --out MAP.nc [--truth-out TRUTH.nc]
                          [--map-error-mgal S] [--map-error-corr-km L] [--seed N]
+    rapins-grav map make --model egm96|egm2008 --region LAT0 LAT1 LON0 LON1 --spacing-arcmin S --out MAP.nc
+                         [--quantity anomaly|disturbance] [--max-degree N] [--height-m H] [--workers W]
     rapins-grav map info MAP.nc
     rapins-grav map show MAP.nc [--track result.nc] --out MAP.png
     rapins-grav map sample MAP.nc --points PTS.csv          (CSV lat,lon in degrees -> CSV on stdout)
 
 SPEC is an area TOML path or a preset name (maps/NAME.toml). Its optional [map] table gives defaults:
 resolution_arcmin, map_error_mgal, map_error_corr_km, seed (the command-line options win).
+With --model instead of SPEC the map is a global model's field on the ellipsoid (gravity.models): dg (the
+quantity), xi, eta, geoid, with CF attributes naming the model, its degree and the quantity.
 """
 
 from __future__ import annotations
@@ -38,8 +42,19 @@ def add_map_commands(subparsers) -> argparse.ArgumentParser:
     msub = p.add_subparsers(dest="map_command", metavar="{make,info,show,sample}")
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
-    mk = msub.add_parser("make", help="synthesize the truth of an area and make a map product from it")
-    mk.add_argument("spec", metavar="SPEC", help="area TOML file or preset name (maps/NAME.toml)")
+    mk = msub.add_parser("make", help="make a map product from an area's truth, or a global model's grid")
+    mk.add_argument("spec", metavar="SPEC", nargs="?", default=None,
+                    help="area TOML file or preset name (maps/NAME.toml); or use --model")
+    mk.add_argument("--model", default=None, help="global model instead of SPEC: egm96 (degree 360, gravitas) or "
+                    "egm2008 (degree 120, brahe)")
+    mk.add_argument("--region", nargs=4, type=float, default=None, metavar=("LAT0", "LAT1", "LON0", "LON1"),
+                    help="model region, degrees")
+    mk.add_argument("--spacing-arcmin", type=float, default=None, help="model grid spacing, arcmin")
+    mk.add_argument("--quantity", default="anomaly", help="anomaly (free-air, default) or disturbance")
+    mk.add_argument("--max-degree", type=int, default=None, help="truncation degree (default: the model's)")
+    mk.add_argument("--height-m", type=float, default=0.0, help="ellipsoidal height of the grid, m (default 0)")
+    mk.add_argument("--workers", type=int, default=None, help="processes for a first coefficient recovery "
+                    "(default 2)")
     mk.add_argument("--resolution-arcmin", type=float, default=None,
                     help="node spacing of the map, arcmin (0.1..10); default: the spec's [map] table")
     mk.add_argument("--out", required=True, help="output map NetCDF")
@@ -105,10 +120,49 @@ def _load_spec(spec: str):
     return area, map_table
 
 
+def cmd_make_model(args) -> int:
+    """`map make --model ...`: a model grid, validated before anything is computed or written."""
+    import time
+
+    from rapins_grav.gravity import models
+
+    if args.spec is not None:
+        raise InputError("give either SPEC (an area) or --model, not both", key="--model")
+    for opt, v in (("--region", args.region), ("--spacing-arcmin", args.spacing_arcmin)):
+        if v is None:
+            raise InputError("is required with --model", key=opt)
+    keys = {"model": "--model", "region_deg": "--region", "spacing_arcmin": "--spacing-arcmin",
+            "quantity": "--quantity", "max_degree": "--max-degree", "height_m": "--height-m"}
+    req = models.GridRequest(args.model, tuple(args.region), args.spacing_arcmin, args.quantity, args.max_degree,
+                             args.height_m).resolved(keys=keys)
+    models.provider_version(models.MODELS[req.model])
+    out = Path(args.out)
+    if out.is_dir():
+        raise InputError("is a folder, expected the output NetCDF file", key="--out")
+    t0 = time.perf_counter()
+    ds = models.model_grid(req, workers=args.workers, progress=True)
+    models.write_model_grid(ds, out)
+    v = ds["dg"].values
+    print(f"wrote {out}: {ds.sizes['lat']} x {ds.sizes['lon']} nodes at {req.spacing_arcmin:g}', "
+          f"{ds.attrs['model_title']} to degree {req.max_degree}, {req.quantity} on the ellipsoid"
+          f"{'' if req.height_m == 0 else f' + {req.height_m:g} m'}: mean {v.mean():.2f}, std {v.std():.2f}, "
+          f"min {v.min():.1f}, max {v.max():.1f} mGal; interpolation error {ds.attrs['interp_error_mgal']:.3g} "
+          f"mGal; {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def cmd_make(args) -> int:
     from rapins_grav.gravity.field import synthesize_truth
     from rapins_grav.gravity.maps import make_map, write_map
 
+    if args.model is not None:
+        return cmd_make_model(args)
+    for opt, v in (("--region", args.region), ("--spacing-arcmin", args.spacing_arcmin),
+                   ("--max-degree", args.max_degree)):
+        if v is not None:
+            raise InputError("applies to --model only", key=opt)
+    if args.spec is None:
+        raise InputError("give SPEC (an area TOML or preset name) or --model", key="SPEC")
     area, mt = _load_spec(args.spec)
     res = args.resolution_arcmin if args.resolution_arcmin is not None else mt.get("resolution_arcmin")
     if res is None:

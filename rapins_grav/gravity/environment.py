@@ -1,19 +1,35 @@
 """The gravity environment of a run: the true field the vehicle moves through and the map the navigator carries.
 
-A scenario's `[gravity]` table (keys below, units in the names) selects an area preset (maps/*.toml) or a real grid:
+A scenario's `[gravity]` table (keys below, units in the names) names exactly one source of the field:
 
-    area = "philippine_sea_rough"   # preset name or path to an area TOML (synthetic truth)
-    map_resolution_arcmin = 1.0     # node spacing of the navigator's map
-    map_error_mgal = 2.0            # correlated map error, 1 sigma (altimetry maps: 2-3 mGal)
-    map_error_corr_km = 10.0        # its correlation length (1/e)
-    map_file = "grid.nc"            # instead of `area`: a real grid is the navigator's map; the truth is that grid
-                                    #   (its deflections by planar FFT, see deflections_of_grid)
-    residual_sigma_mgal = 0.0       #   plus a synthetic residual below its resolution (sigma, half-value distance)
+    area = "philippine_sea_rough"   # preset name or path to an area TOML: synthetic truth, a map product made from it
+    map_resolution_arcmin = 1.0     #   node spacing of that product
+    map_file = "grid.nc"            # or a real grid (NetCDF as gravity.grids reads, or an ICGEM .gdf); a relative path
+                                    #   is taken from the working directory
+    model = "egm96"                 # or a global model region (gravity.models), made once and cached:
+    model_region_deg = [20.0, 30.0, 128.0, 136.0]   # lat0, lat1, lon0, lon1
+    model_spacing_arcmin = 2.0
+    model_max_degree = 360          #   default: the model's maximum
+    model_quantity = "anomaly"      #   or "disturbance"
+    map_error_mgal = 2.0            # correlated map error, 1 sigma (altimetry maps: 2-3 mGal), added to the map
+    map_error_corr_km = 10.0        #   its 1/e length
+    residual_model = "tscherning_rapp"  # real grids: what the truth adds to the grid (gravity.residual): "none",
+                                    #   "markov2" (residual_sigma_mgal, residual_corr_km = half-value distance) or
+                                    #   "tscherning_rapp" (the degree variances beyond the grid's max_degree; default
+                                    #   for `model`; residual_sigma_mgal > 0 rescales them)
+    residual_sigma_mgal = 0.0
     residual_corr_km = 3.0
+    map_lowpass_arcmin = 0.0        # real grids: Gaussian low-pass of the map (half-power wavelength 2 x this)
     deflections = true              # force the INS with the deflections of the vertical of the same field
     [gravity.gravimeter]            # see gravity.gravimeter.GravimeterConfig
 
-The truth is deterministic from the area (its own seed); the map error is drawn from the run's "map" stream.
+Synthetic area: the truth is deterministic from the area (its own seed); the map is the truth low-passed to the
+map's resolution plus the map error (gravity.maps). Real grid or model: the truth is the grid plus the residual,
+synthesized over the track's corridor only from the run's "residual" stream; the map is the grid (low-passed if
+asked) plus the same kind of correlated map error as a synthetic map's, drawn from the run's "map" stream: on a real
+map `map_error_mgal` perturbs the map (and the fusion's noise budget knows it), exactly as on a synthetic one.
+Deflections: a model grid's own (synthesized from the model), else the grid's FFT deflections
+(`deflections_of_grid`); the residual's come from its own FFT.
 """
 
 from __future__ import annotations
@@ -27,14 +43,31 @@ import numpy as np
 import xarray as xr
 
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.area import MAPS_DIR, area_from_dict, load_area, resolve_area_path
+from rapins_grav.gravity.area import MAPS_DIR, load_area, resolve_area_path
 from rapins_grav.gravity.field import synthesize_truth
 from rapins_grav.gravity.gravimeter import GravimeterConfig, gravimeter_config_from_dict
-from rapins_grav.gravity.interp import MapSampler
-from rapins_grav.gravity.maps import make_map, read_map
+from rapins_grav.gravity.interp import MapSampler, SumSampler
+from rapins_grav.gravity.maps import correlated_error, lowpass, make_map, read_map
 
+MODEL_KEYS = ("model", "model_region_deg", "model_spacing_arcmin", "model_max_degree", "model_quantity")
+SOURCE_KEYS = {"area": ("area", "map_resolution_arcmin"), "map_file": ("map_file",), "model": MODEL_KEYS}
+REAL_KEYS = ("residual_model", "map_lowpass_arcmin")
 KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
-        "residual_corr_km", "deflections", "gravimeter"}
+        "residual_corr_km", "deflections", "gravimeter", *MODEL_KEYS, *REAL_KEYS}
+RESIDUAL_MODELS = ("none", "markov2", "tscherning_rapp")
+MAP_CROP_NODES = 4_000_000      # real grids larger than this are cut to the track's region (+ MAP_CROP_MARGIN_DEG)
+MAP_CROP_MARGIN_DEG = 3.0
+
+
+def exclusive_sources(gravity: dict, set_keys) -> dict:
+    """`gravity` without the keys of the other field sources when an override set one source's key (e.g.
+    --set gravity.map_file=... on a scenario that names an area: the file replaces the area). `set_keys`: the
+    gravity keys the override set. Keys of two sources set together are left for gravity_config to refuse."""
+    chosen = [src for src, keys in SOURCE_KEYS.items() if keys[0] in set_keys]
+    if len(chosen) != 1:
+        return gravity
+    drop = {k for src, keys in SOURCE_KEYS.items() if src != chosen[0] for k in keys}
+    return {k: v for k, v in gravity.items() if k not in drop or k in set_keys}
 
 
 @dataclass(frozen=True)
@@ -48,6 +81,13 @@ class GravityConfig:
     residual_corr_km: float
     deflections: bool
     gravimeter: GravimeterConfig
+    model: object = None                 # gravity.models.GridRequest (validated) or None
+    residual_model: str = "none"
+    map_lowpass_arcmin: float = 0.0
+
+    @property
+    def real(self) -> bool:
+        return self.area is None
 
 
 def gravity_config(table: dict, source: str) -> GravityConfig:
@@ -67,22 +107,54 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
 
     area = table.get("area")
     map_file = table.get("map_file")
-    if (area is None) == (map_file is None):
-        raise InputError("give exactly one of 'area' (synthetic truth) or 'map_file' (a real grid)", file=source,
-                         key="gravity.area")
-    for key, v in (("area", area), ("map_file", map_file)):
+    model = table.get("model")
+    given = [k for k, v in (("area", area), ("map_file", map_file), ("model", model)) if v is not None]
+    if len(given) != 1:
+        raise InputError("give exactly one of 'area' (synthetic truth), 'map_file' (a real grid) or 'model' (a "
+                         f"global model region){'; got ' + ', '.join(given) if given else ''}", file=source,
+                         key="gravity.area" if not given else f"gravity.{given[-1]}")
+    for key, v in (("area", area), ("map_file", map_file), ("model", model)):
         if v is not None and not isinstance(v, str):
             raise InputError(f"expected a string, got {v!r}", file=source, key=f"gravity.{key}")
+    if model is None:
+        for k in MODEL_KEYS[1:]:
+            if k in table:
+                raise InputError("applies to a model region only: set gravity.model too", file=source,
+                                 key=f"gravity.{k}")
+    if area is None and "map_resolution_arcmin" in table:
+        raise InputError("applies to synthetic areas only: a real grid keeps its own spacing (smooth it with "
+                         "gravity.map_lowpass_arcmin)", file=source, key="gravity.map_resolution_arcmin")
+    if area is not None:
+        for k in REAL_KEYS:
+            if k in table:
+                raise InputError("applies to real grids (map_file, model) only, not to a synthetic area",
+                                 file=source, key=f"gravity.{k}")
     if map_file is not None:
-        if not Path(map_file).is_absolute():
-            map_file = str((Path(source).parent / map_file))  # relative to the scenario file
-        if not Path(map_file).is_file():
-            raise InputError(f"map file {map_file} not found (expected a NetCDF gravity grid)", file=source,
-                             key="gravity.map_file")
+        p = Path(map_file).expanduser()
+        if not p.is_absolute():
+            p = Path.cwd() / p      # relative to the working directory, like any command-line path
+        if not p.is_file():
+            where = "" if Path(map_file).is_absolute() else f" (relative paths are taken from the working " \
+                                                             f"directory {Path.cwd()})"
+            raise InputError(f"map file {map_file} not found{where}; expected a NetCDF or ICGEM .gdf gravity grid",
+                             file=source, key="gravity.map_file")
+        map_file = str(p)
+    req = None
+    if model is not None:
+        from rapins_grav.gravity.models import GridRequest
+
+        if "model_region_deg" not in table:
+            raise InputError("a model region needs gravity.model_region_deg = [lat0, lat1, lon0, lon1]",
+                             file=source, key="gravity.model_region_deg")
+        req = GridRequest(model, table["model_region_deg"], table.get("model_spacing_arcmin", 2.0),
+                          table.get("model_quantity", "anomaly"), table.get("model_max_degree")).resolved(
+            file=source, keys={"model": "gravity.model", "region_deg": "gravity.model_region_deg",
+                               "spacing_arcmin": "gravity.model_spacing_arcmin",
+                               "quantity": "gravity.model_quantity", "max_degree": "gravity.model_max_degree"})
     if area is not None:
         path = resolve_area_path(area)
         if path != MAPS_DIR / f"{area}.toml" and not path.is_absolute():
-            path = Path(source).parent / path  # an area TOML path is relative to the scenario file, like map_file
+            path = Path(source).parent / path  # an area TOML path is relative to the scenario file
         if not path.is_file():
             presets = sorted(q.stem for q in MAPS_DIR.glob("*.toml")) if MAPS_DIR.is_dir() else []
             raise InputError(f"no area preset or file {path} (presets: {', '.join(presets) or 'none'})",
@@ -94,22 +166,37 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     gm = table.get("gravimeter", {})
     if not isinstance(gm, dict):
         raise InputError("expected a table", file=source, key="gravity.gravimeter")
+    res_sigma = num("residual_sigma_mgal", 0.0)
+    default_res = "tscherning_rapp" if model is not None else ("markov2" if res_sigma > 0 else "none")
+    res_model = table.get("residual_model", default_res if area is None else "none")
+    if res_model not in RESIDUAL_MODELS:
+        raise InputError(f"expected one of {', '.join(RESIDUAL_MODELS)}, got {res_model!r}", file=source,
+                         key="gravity.residual_model")
+    if res_model == "markov2" and res_sigma <= 0:
+        raise InputError("a markov2 residual needs gravity.residual_sigma_mgal > 0", file=source,
+                         key="gravity.residual_sigma_mgal")
+    if area is not None and res_sigma > 0:
+        raise InputError("applies to real grids (map_file, model) only, not to a synthetic area", file=source,
+                         key="gravity.residual_sigma_mgal")
     return GravityConfig(area, map_file, num("map_resolution_arcmin", 1.0, True), num("map_error_mgal", 0.0),
-                         num("map_error_corr_km", 10.0, True), num("residual_sigma_mgal", 0.0),
-                         num("residual_corr_km", 3.0, True), defl, gravimeter_config_from_dict(gm, source))
+                         num("map_error_corr_km", 10.0, True), res_sigma,
+                         num("residual_corr_km", 3.0, True), defl, gravimeter_config_from_dict(gm, source),
+                         req, res_model, num("map_lowpass_arcmin", 0.0))
 
 
 @dataclass(frozen=True)
 class GravityEnvironment:
     """Truth samplers (dg mGal, xi/eta arcsec) and the navigator's map (Dataset and sampler)."""
 
-    truth_dg: MapSampler
-    truth_xi: MapSampler | None
-    truth_eta: MapSampler | None
+    truth_dg: object                 # MapSampler, or SumSampler (a real grid + its residual)
+    truth_xi: object | None
+    truth_eta: object | None
     map: xr.Dataset
     map_sampler: MapSampler
     map_sigma_mgal: float       # total 1-sigma of map - truth at a point: map error, interpolation, omission
     description: str
+    residual: object = None      # gravity.residual.ResidualStats of a real grid's residual, or None
+    source: dict = None          # what the field is made of (summary.json)
 
 
 MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no deflections: the padded FFT would need GBs
@@ -158,44 +245,159 @@ def _map_noiseless(area_path: str, resolution_arcmin: float) -> xr.Dataset:
     return make_map(_truth(area_path), resolution_arcmin=resolution_arcmin, map_error_mgal=0.0, seed=0)
 
 
-def build_environment(gc: GravityConfig, map_seed: int, source: str) -> GravityEnvironment:
-    """Truth and map of a run. The map error realization comes from `map_seed`."""
-    if gc.area is not None:
-        truth = _truth(gc.area)
-        mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
-                      map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
-        name = Path(gc.area).stem
-        desc = f"area {name}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
-        # sampler names are the `file` of out-of-area errors: name the area file
-        tdg = MapSampler.from_dataarray(truth["dg"], name=f"{gc.area} (truth field)")
-        txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
-        teta = MapSampler.from_dataarray(truth["eta"], name=f"{gc.area} (truth deflections)")
-        map_name = f"{gc.area} ({gc.map_resolution_arcmin:g}' map)"
-    else:
-        mp = read_map(gc.map_file)
-        desc = f"real grid {gc.map_file}"
-        truth_dg = mp["dg"]
-        if gc.residual_sigma_mgal > 0.0:
-            lat, lon = mp["lat"].values, mp["lon"].values
-            spec = area_from_dict({
-                "name": "residual", "lat_min_deg": float(lat.min()), "lat_max_deg": float(lat.max()),
-                "lon_min_deg": float(lon.min()), "lon_max_deg": float(lon.max()),
-                "truth_spacing_m": 250.0, "seed": int(map_seed),
-                "field": {"kind": "spectral", "model": "markov2", "sigma_mgal": gc.residual_sigma_mgal,
-                          "correlation_length_km": gc.residual_corr_km}}, source=source)
-            res = synthesize_truth(spec)
-            truth_dg = res["dg"] + mp["dg"].interp(lat=res["lat"], lon=res["lon"], method="cubic")
-            truth_dg = truth_dg.dropna("lat", how="all").dropna("lon", how="all")
-        tdg = MapSampler.from_dataarray(truth_dg, name=f"{gc.map_file} (truth: grid + residual)")
-        txi = teta = None
-        if gc.deflections:
-            defl = deflections_of_grid(truth_dg)
-            if defl is not None:
-                txi = MapSampler.from_dataarray(defl[0], name=f"{gc.map_file} (truth deflections)")
-                teta = MapSampler.from_dataarray(defl[1], name=f"{gc.map_file} (truth deflections)")
-        map_name = f"{gc.map_file} (map)"
-    ms = MapSampler.from_dataarray(mp["dg"], name=map_name)
+def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
+    truth = _truth(gc.area)
+    mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
+                  map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
+    name = Path(gc.area).stem
+    desc = f"area {name}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
+    # sampler names are the `file` of out-of-area errors: name the area file
+    tdg = MapSampler.from_dataarray(truth["dg"], name=f"{gc.area} (truth field)")
+    txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
+    teta = MapSampler.from_dataarray(truth["eta"], name=f"{gc.area} (truth deflections)")
+    ms = MapSampler.from_dataarray(mp["dg"], name=f"{gc.area} ({gc.map_resolution_arcmin:g}' map)")
     sig = math.sqrt(gc.map_error_mgal ** 2 + float(mp.attrs.get("interp_error_mgal", 0.0)) ** 2
-                    + float(mp.attrs.get("omission_error_mgal", 0.0)) ** 2 + gc.residual_sigma_mgal ** 2)
+                    + float(mp.attrs.get("omission_error_mgal", 0.0)) ** 2)
     return GravityEnvironment(tdg, txi if gc.deflections else None, teta if gc.deflections else None, mp, ms,
-                              sig, desc)
+                              sig, desc, None, {"kind": "area", "area": name})
+
+
+def _grid_extras(path: str) -> dict:
+    """The xi, eta variables of a model grid file (arcsec, on its lat/lon), if it has them."""
+    if str(path).lower().endswith(".gdf"):
+        return {}
+    try:
+        with xr.open_dataset(path, decode_times=False) as ds:
+            if "xi" in ds and "eta" in ds and set(ds["xi"].dims) == {"lat", "lon"}:
+                return {k: ds[k].load().transpose("lat", "lon").astype(float) for k in ("xi", "eta")}
+    except Exception:  # noqa: BLE001 - read_map has already read this file; no extras then
+        pass
+    return {}
+
+
+def _check_covers(sampler: MapSampler, track, source: str, key: str, what: str) -> None:
+    """InputError naming `key` when the true track leaves the grid (before anything is synthesized)."""
+    lat, lon, t = track
+    ok = sampler.covers(lat, lon)
+    if not np.all(ok):
+        k = int(np.argmin(ok))
+        raise InputError(
+            f"{what} (lat {sampler.lat0_deg:.4f}..{sampler.lat_max_deg:.4f}, lon {sampler.lon0_deg:.4f}.."
+            f"{sampler.lon_max_deg:.4f} deg) does not cover the route: at t = {t[k]:.0f} s the track is at lat "
+            f"{np.degrees(lat[k]):.4f}, lon {np.degrees(lon[k]):.4f} deg", file=source, key=key)
+
+
+def _crop_to_track(dg: xr.DataArray, track) -> xr.DataArray:
+    if dg.size <= MAP_CROP_NODES or track is None:
+        return dg
+    lat, lon = np.degrees(track[0]), np.degrees(track[1])
+    lon0 = float(dg["lon"].values[0])
+    lon = lon0 + np.mod(lon - lon0, 360.0)
+    return dg.sel(lat=slice(lat.min() - MAP_CROP_MARGIN_DEG, lat.max() + MAP_CROP_MARGIN_DEG),
+                  lon=slice(lon.min() - MAP_CROP_MARGIN_DEG, lon.max() + MAP_CROP_MARGIN_DEG))
+
+
+def _real_environment(gc: GravityConfig, map_seed: int, source: str, track, residual_seed) -> GravityEnvironment:
+    from rapins_grav.gravity import residual as res_mod
+
+    if gc.model is not None:
+        from rapins_grav.gravity.models import MODELS, model_grid_path
+
+        req = gc.model
+        path = str(model_grid_path(req, progress=True))
+        key = "gravity.model_region_deg"
+        label = f"{MODELS[req.model].title} to degree {req.max_degree}"
+        what = f"the {label} region"
+    else:
+        path, key, label = gc.map_file, "gravity.map_file", f"real grid {gc.map_file}"
+        what = f"the map file {gc.map_file}"
+    try:
+        grid = read_map(path)
+    except InputError as exc:
+        raise InputError(f"{exc}", file=source, key=key) from None
+    dg = grid["dg"]
+    extras = _grid_extras(path) if gc.deflections else {}
+    base = MapSampler.from_dataarray(dg, name=f"{path} (truth: grid)")
+    if track is not None:
+        _check_covers(base, track, source, key, what)
+        dg = _crop_to_track(dg, track)
+        base = MapSampler.from_dataarray(dg, name=f"{path} (truth: grid)")
+
+    # the truth: the grid plus its residual over the track's corridor
+    stats = None
+    parts_dg, parts_xi, parts_eta = [base], [], []
+    if gc.deflections:
+        if extras:
+            parts_xi.append(MapSampler.from_dataarray(extras["xi"], name=f"{path} (model deflections)"))
+            parts_eta.append(MapSampler.from_dataarray(extras["eta"], name=f"{path} (model deflections)"))
+        else:
+            defl = deflections_of_grid(dg)
+            if defl is not None:
+                parts_xi.append(MapSampler.from_dataarray(defl[0], name=f"{path} (truth deflections)"))
+                parts_eta.append(MapSampler.from_dataarray(defl[1], name=f"{path} (truth deflections)"))
+    if gc.residual_model != "none":
+        if track is None:
+            raise InputError("a residual is synthesized over the track's corridor: build_environment needs the "
+                             "track", file=source, key="gravity.residual_model")
+        if gc.residual_model == "markov2":
+            spec = res_mod.ResidualSpec("markov2", gc.residual_sigma_mgal, gc.residual_corr_km)
+        else:
+            n = grid.attrs.get("max_degree", grid.attrs.get("max_used_degree"))
+            try:
+                n = int(str(n).split()[0])
+            except (TypeError, ValueError):
+                raise InputError("a tscherning_rapp residual needs the grid's maximum degree (attribute max_degree "
+                                 "or max_used_degree), which this grid does not give; use residual_model = "
+                                 "\"markov2\"", file=source, key="gravity.residual_model") from None
+            spec = res_mod.ResidualSpec("tscherning_rapp", gc.residual_sigma_mgal or None, None, n)
+        rds, stats = res_mod.synthesize_residual(spec, track[0], track[1], seed=residual_seed,
+                                                 deflections=gc.deflections and bool(parts_xi))
+        parts_dg.append(MapSampler.from_dataarray(rds["dg"], name=f"{path} (truth: residual over the corridor)"))
+        if gc.deflections and parts_xi:
+            parts_xi.append(MapSampler.from_dataarray(rds["xi"], name=f"{path} (residual deflections)"))
+            parts_eta.append(MapSampler.from_dataarray(rds["eta"], name=f"{path} (residual deflections)"))
+    name = f"{path} (truth: grid + residual)" if len(parts_dg) > 1 else f"{path} (truth: grid)"
+    tdg = SumSampler(tuple(parts_dg), name) if len(parts_dg) > 1 else base
+    txi = teta = None
+    if parts_xi:
+        txi = SumSampler(tuple(parts_xi), f"{path} (truth deflections)") if len(parts_xi) > 1 else parts_xi[0]
+        teta = SumSampler(tuple(parts_eta), f"{path} (truth deflections)") if len(parts_eta) > 1 else parts_eta[0]
+
+    # the map: the grid (low-passed if asked) plus a correlated map error, as a synthetic map product
+    mdg = dg.transpose("lat", "lon")
+    omission = 0.0
+    if gc.map_lowpass_arcmin > 0:
+        sm = lowpass(mdg, gc.map_lowpass_arcmin)
+        omission = float(np.sqrt(np.nanmean((sm.values - mdg.values) ** 2)))
+        mdg = sm
+    lat, lon = mdg["lat"].values, mdg["lon"].values
+    err = correlated_error(lat, lon, gc.map_error_mgal, gc.map_error_corr_km, np.random.default_rng(map_seed))
+    spacing = 60.0 * float(lat[1] - lat[0])
+    attrs = dict(grid.attrs)
+    attrs.update(resolution_arcmin=spacing, map_error_mgal=gc.map_error_mgal, map_error_corr_km=gc.map_error_corr_km,
+                 map_seed=int(map_seed), interp_error_mgal=float(grid.attrs.get("interp_error_mgal", 0.0)),
+                 omission_error_mgal=omission, map_lowpass_arcmin=gc.map_lowpass_arcmin)
+    mp = xr.Dataset({"dg": (("lat", "lon"), mdg.values + err, {"units": "mGal", "long_name": "map anomaly"})},
+                    coords={"lat": ("lat", lat, {"units": "degrees_north"}),
+                            "lon": ("lon", lon, {"units": "degrees_east"})}, attrs=attrs)
+    ms = MapSampler.from_dataarray(mp["dg"], name=f"{path} (map)")
+    res_sig = stats.sigma_mgal if stats is not None else 0.0
+    sig = math.sqrt(gc.map_error_mgal ** 2 + attrs["interp_error_mgal"] ** 2 + omission ** 2 + res_sig ** 2)
+    desc = f"{label}, map error {gc.map_error_mgal:g} mGal"
+    if stats is not None:
+        desc += f", {stats.kind} residual {stats.sigma_mgal:.2f} mGal (half-value {stats.half_value_km:.1f} km)"
+    src = {"kind": "model" if gc.model is not None else "map_file", "path": path, "residual_model": gc.residual_model}
+    if gc.model is not None:
+        src.update(model=gc.model.model, max_degree=gc.model.max_degree, quantity=gc.model.quantity,
+                   region_deg=list(gc.model.region_deg), spacing_arcmin=gc.model.spacing_arcmin)
+    return GravityEnvironment(tdg, txi, teta, mp, ms, sig, desc, stats, src)
+
+
+def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=None, residual_seed=None
+                      ) -> GravityEnvironment:
+    """Truth and map of a run. The map error realization comes from `map_seed`; a real grid's residual from
+    `residual_seed` over the corridor of `track` = (lat rad, lon rad, time s) of the true route, which a real grid
+    must cover (InputError naming gravity.map_file or gravity.model_region_deg otherwise)."""
+    if gc.area is not None:
+        return _area_environment(gc, map_seed)
+    return _real_environment(gc, map_seed, source, track, residual_seed)

@@ -165,8 +165,23 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return key.split("."), value
 
 
+def _merge(old: Any, new: Any) -> Any:
+    """`new` merged into `old`: tables merge key by key (recursively), anything else replaces; so does a table with
+    another `kind` (route={kind="legs", ...} on a lawnmower route is a new route, not a lawnmower with legs)."""
+    if isinstance(old, dict) and isinstance(new, dict) and not ("kind" in new and new["kind"] != old.get("kind")):
+        out = dict(old)
+        for k, v in new.items():
+            out[k] = _merge(old.get(k), v)
+        return out
+    return copy.deepcopy(new)
+
+
 def apply_overrides(raw: dict, overrides: list[str]) -> dict:
-    """Return a copy of `raw` with each 'dotted.key=value' set (tables are created as needed)."""
+    """Return a copy of `raw` with each 'dotted.key=value' set (tables are created as needed). A table value
+    (e.g. gravity={map_file="g.nc"}) merges into the table there: its siblings (gravity.gravimeter) stay, unless
+    it names another `kind` (then it replaces the table). Setting
+    the key of one gravity field source (area, map_file, model) removes the other sources' keys, so that
+    --set gravity.map_file=g.nc works on a scenario that names an area (gravity.environment.exclusive_sources)."""
     raw = copy.deepcopy(raw)
     for text in overrides or []:
         parts, value = parse_override(text)
@@ -176,7 +191,13 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
             if not isinstance(nxt, dict):
                 raise InputError(f"cannot set {'.'.join(parts)}: {part} is not a table")
             node = nxt
-        node[parts[-1]] = value
+        node[parts[-1]] = _merge(node.get(parts[-1]), value)
+        set_keys = set(value) if parts == ["gravity"] and isinstance(value, dict) else \
+            {parts[1]} if len(parts) == 2 and parts[0] == "gravity" else set()
+        if set_keys and isinstance(raw.get("gravity"), dict):
+            from rapins_grav.gravity.environment import exclusive_sources
+
+            raw["gravity"] = exclusive_sources(raw["gravity"], set_keys)
     return raw
 
 

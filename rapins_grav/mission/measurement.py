@@ -106,10 +106,11 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins):
     variance mGal^2, its 1/e length m, diagnostics).
 
     The map's own error (synthetic maps: the product's error field, sigma and 1/e length from its attributes; real
-    grids: gravity.map_error_mgal / map_error_corr_km) is added to the map, so with `fusion.map_filter = "wiener"`
-    the map is Wiener-filtered against it (`gravity.wiener`) over the track's region, and that part of the error
-    model becomes the filtered map's error covariance. The residual a real grid's truth adds (residual_sigma_mgal,
-    second-order Markov with half-value distance residual_corr_km) is independent of the map and stays as it is.
+    grids: gravity.map_error_mgal / map_error_corr_km, added to the grid by gravity.environment) is in the map, so
+    with `fusion.map_filter = "wiener"` the map is Wiener-filtered against it (`gravity.wiener`) over the track's
+    region, and that part of the error model becomes the filtered map's error covariance. The residual a real
+    grid's truth adds (gravity.residual; its sigma and half-value distance, as a second-order Markov component) is
+    independent of the map and stays as it is.
     Components whose 1/e distance is below fusion.map_node_min_length_km carry little revisit information and
     would need dense nodes: they join the white budget instead."""
     from rapins_grav.gravity.wiener import wiener_map
@@ -118,8 +119,8 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins):
         own = (float(env.map.attrs.get("map_error_mgal", 0.0)), float(env.map.attrs.get("map_error_corr_km", 10.0)))
     else:
         own = (gc.map_error_mgal, gc.map_error_corr_km)
-    residual = [("markov2", gc.residual_sigma_mgal, gc.residual_corr_km * 1e3)] \
-        if gc.area is None and gc.residual_sigma_mgal > 0 else []
+    r = getattr(env, "residual", None)
+    residual = [("markov2", r.sigma_mgal, r.half_value_km * 1e3)] if r is not None and r.sigma_mgal > 0 else []
     sampler, diag = env.map_sampler.sample, {"map_filter": "none"}
     parts = list(residual)
     table = ()

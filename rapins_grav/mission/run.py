@@ -153,7 +153,9 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         from rapins_grav.gravity.environment import build_environment
 
         t0 = time.perf_counter()
-        env = build_environment(gc, int(stream(seed, "map").integers(2**31)), src)
+        env = build_environment(gc, int(stream(seed, "map").integers(2**31)), src,
+                                track=(traj.lat_rad, traj.lon_rad, traj.time_s),
+                                residual_seed=int(stream(seed, "residual").integers(2**31)))
         dg = env.truth_dg.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * MGAL
         if env.truth_xi is not None:
             xi = env.truth_xi.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
@@ -292,4 +294,11 @@ def gravity_outputs(cfg: dict, ds: xr.Dataset, sim: Simulation) -> tuple[xr.Data
         "map_minus_true_rms_mgal": float(np.sqrt(np.mean((dg_map_true - dg_true_meas) ** 2))),
         "truth_std_mgal": float(np.std(dg_true_meas)),
     }
+    if env.source:
+        summary["source"] = dict(env.source)
+    if env.residual is not None:
+        r = env.residual
+        summary["residual"] = {"kind": r.kind, "sigma_mgal": r.sigma_mgal, "half_value_km": r.half_value_km,
+                               "spacing_m": r.spacing_m, "resolved_fraction": r.resolved_fraction,
+                               "synthesis_nodes": r.nodes, "synthesis_s": round(r.seconds, 4)}
     return ds, summary

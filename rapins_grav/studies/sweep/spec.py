@@ -179,7 +179,7 @@ def _validate_consumers(cfg: dict) -> None:
                 load_area(gc.area)
             except InputError as err:
                 raise InputError(_strip_where(err), file=src, key="gravity.area") from None
-        elif not Path(gc.map_file).is_file():
+        elif gc.map_file is not None and not Path(gc.map_file).is_file():
             raise InputError(f"the map file {gc.map_file!r} does not exist", file=src, key="gravity.map_file")
     if "fusion" in cfg:
         if "gravity" not in cfg:
