@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_map_commands(sub)
     b = sub.add_parser("bench", help="time the hot paths (navigator, map look-ups, smoothers) and print figures")
     b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--real", action="store_true", help="the real-field figures instead: an EGM96 grid, the residual "
+                   "of scenarios/real_egm96_philippine_sea.toml")
+    b.add_argument("--cold", action="store_true", help="with --real: also time the EGM96 grid from an empty cache")
     b.set_defaults(func=cmd_bench)
     try:
         from rapins_grav.cli.sweep import add_sweep_command

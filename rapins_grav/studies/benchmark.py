@@ -48,7 +48,88 @@ def bench_cli_run(scenario: str, repeats: int = 1) -> float:
         return _best(lambda: run_to_folder(REPO / "scenarios" / scenario, tmp), repeats)
 
 
+def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 2.0, *, cold: bool = False,
+                     workers: int | None = None) -> dict:
+    """`map make --model egm96` of a 10 x 10 deg grid at 2' (degree 360): seconds with the cached coefficients and,
+    with `cold`, from nothing (the coefficient recovery in a fresh temporary cache, `workers` processes)."""
+    from rapins_grav.gravity import models
+
+    req = models.GridRequest("egm96", region, spacing_arcmin, "anomaly", 360)
+    out = {}
+    if cold:
+        old = os.environ.get("RAPINS_GRAV_CACHE_DIR")
+        with tempfile.TemporaryDirectory() as tmp:
+            os.environ["RAPINS_GRAV_CACHE_DIR"] = tmp
+            try:
+                t0 = time.perf_counter()
+                models.model_grid(req, workers=workers)
+                out["cold_s"] = time.perf_counter() - t0
+            finally:
+                if old is None:
+                    os.environ.pop("RAPINS_GRAV_CACHE_DIR", None)
+                else:
+                    os.environ["RAPINS_GRAV_CACHE_DIR"] = old
+    models.coefficients("egm96", 360, workers=workers, progress=True)      # warm the cache if needed
+    t0 = time.perf_counter()
+    ds = models.model_grid(req)
+    out["warm_s"] = time.perf_counter() - t0
+    out["nodes"] = int(ds.sizes["lat"] * ds.sizes["lon"])
+    out["synthesis_s"] = float(ds.attrs["timing_synthesis_s"])
+    return out
+
+
+def bench_residual(scenario: str = "real_egm96_philippine_sea.toml", repeats: int = 3) -> dict:
+    """The residual of a real-data scenario over its route's corridor (gravity.residual), as a run makes it: best
+    wall time and the peak of memory allocated during the synthesis (tracemalloc, which numpy reports to)."""
+    import tracemalloc
+
+    from rapins_grav.gravity import residual as res_mod
+    from rapins_grav.gravity.environment import gravity_config
+    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.units import HOUR
+
+    cfg = load_scenario(REPO / "scenarios" / scenario)
+    gc = gravity_config(cfg["gravity"], cfg["_source"])
+    traj = build_trajectory(cfg["route"], dt_s=cfg["simulation"]["step_s"], duration_s=cfg["duration_h"] * HOUR)
+    n = gc.model.max_degree if gc.model is not None else None
+    spec = res_mod.ResidualSpec("tscherning_rapp", gc.residual_sigma_mgal or None, None, n) \
+        if gc.residual_model == "tscherning_rapp" else \
+        res_mod.ResidualSpec("markov2", gc.residual_sigma_mgal, gc.residual_corr_km)
+    best, peak, stats = float("inf"), 0, None
+    for k in range(repeats):
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        _, stats = res_mod.synthesize_residual(spec, traj.lat_rad, traj.lon_rad, seed=k)
+        best = min(best, time.perf_counter() - t0)
+        peak = max(peak, tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    return {"hours": cfg["duration_h"], "seconds": best, "peak_mb": peak / 1e6, "nodes": stats.nodes,
+            "sigma_mgal": stats.sigma_mgal, "half_value_km": stats.half_value_km}
+
+
+def main_real(args=None) -> int:
+    """`rapins-grav bench --real [--cold]`: the real-field figures (model grid, residual)."""
+    rows = []
+    g = bench_model_grid(cold=bool(getattr(args, "cold", False)))
+    rows.append((f"EGM96 to 360, 10 x 10 deg at 2' ({g['nodes']} nodes), cached coefficients",
+                 f"{g['warm_s']:.2f} s  (synthesis {g['synthesis_s']:.2f} s)"))
+    if "cold_s" in g:
+        rows.append(("  the same from nothing (coefficient recovery, 2 processes)", f"{g['cold_s']:.1f} s"))
+    r = bench_residual()
+    rows.append((f"residual of real_egm96_philippine_sea ({r['hours']:g} h route, {r['nodes']} FFT nodes)",
+                 f"{r['seconds']:.2f} s, peak {r['peak_mb']:.0f} MB  (sigma {r['sigma_mgal']:.2f} mGal, "
+                 f"half-value {r['half_value_km']:.1f} km)"))
+    w = max(len(k) for k, _ in rows)
+    print(f"rapins-grav real-field benchmark on {os.cpu_count()} cores (best of repeats, wall clock)")
+    for k, v in rows:
+        print(f"  {k:<{w}}  {v}")
+    return 0
+
+
 def main(args=None) -> int:
+    if getattr(args, "real", False):
+        return main_real(args)
     quick = bool(getattr(args, "quick", False))
     rows = []
     nav = bench_navigator(24.0 if quick else 48.0)
