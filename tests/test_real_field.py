@@ -127,6 +127,22 @@ def test_map_error_perturbs_a_real_map(grids):
     assert runs[2.0].summary["gravity"]["map_sigma_mgal"] == pytest.approx(2.0, abs=1e-3)
 
 
+def test_low_passed_real_map_knows_its_omission(grids):
+    """gravity.map_lowpass_arcmin smooths the navigator's map (not the truth) and the budget gets the difference."""
+    from rapins_grav.gravity.environment import build_environment
+
+    d, _ = grids
+    cfg = load_scenario(DEMO, [f"gravity.map_file={d / 'grid.nc'}", "gravity.map_error_mgal=0.0",
+                               "gravity.map_lowpass_arcmin=30.0"])
+    gc = gravity_config(cfg["gravity"], cfg["_source"])
+    lat, lon = np.radians(np.full(50, 30.0)), np.radians(np.linspace(134.9, 135.2, 50))
+    env = build_environment(gc, 1, cfg["_source"], track=(lat, lon, np.arange(50.0)))
+    miss = env.map_sampler.sample(lat, lon)[0] - env.truth_dg.sample(lat, lon)[0]
+    om = env.map.attrs["omission_error_mgal"]
+    assert 0.05 < om < 5.0 and 0.05 < np.sqrt(np.mean(miss ** 2)) < 5.0 * om
+    assert env.map_sigma_mgal == pytest.approx(om, rel=1e-6)
+
+
 def test_icgem_gdf_reads_like_the_netcdf(grids, tmp_path):
     from rapins_grav.gravity.grids import write_icgem_gdf
     from rapins_grav.gravity.maps import read_map

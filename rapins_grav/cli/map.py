@@ -128,6 +128,11 @@ def cmd_make_model(args) -> int:
 
     if args.spec is not None:
         raise InputError("give either SPEC (an area) or --model, not both", key="--model")
+    for opt, v in (("--resolution-arcmin", args.resolution_arcmin), ("--truth-out", args.truth_out),
+                   ("--map-error-mgal", args.map_error_mgal), ("--map-error-corr-km", args.map_error_corr_km),
+                   ("--seed", args.seed)):
+        if v is not None:
+            raise InputError("applies to an area's map product (SPEC), not to --model", key=opt)
     for opt, v in (("--region", args.region), ("--spacing-arcmin", args.spacing_arcmin)):
         if v is None:
             raise InputError("is required with --model", key=opt)
@@ -312,7 +317,11 @@ def cmd_show(args) -> int:
     ax.set_xlabel("longitude [deg]")
     ax.set_ylabel("latitude [deg]")
     res = ds.attrs.get("resolution_arcmin")
-    ax.set_title(f"{Path(args.map).name}" + (f"  ({float(res):g}' map)" if res is not None else ""))
+    if "model_title" in ds.attrs:      # a model grid (gravity.models): say which field it is
+        ax.set_title(f"{ds.attrs['model_title']} to degree {ds.attrs.get('max_degree')}: {ds.attrs.get('quantity')}"
+                     f" on the ellipsoid ({float(res):g}' grid)", fontsize=10)
+    else:
+        ax.set_title(f"{Path(args.map).name}" + (f"  ({float(res):g}' map)" if res is not None else ""))
     fig.tight_layout()
     out = Path(args.out)
     try:

@@ -577,6 +577,9 @@ def model_grid(req: GridRequest, *, workers: int | None = None, progress: bool =
     t1 = time.perf_counter()
     f = synthesize(coef, lat, lon, req.height_m)
     t_syn = time.perf_counter() - t1
+    bad = [k for k in ("anomaly", "disturbance", "xi", "eta", "geoid") if not np.all(np.isfinite(f[k]))]
+    if bad:
+        raise InputError(f"the synthesis gave non-finite {', '.join(bad)} (too close to a pole?)", key="region")
     # interpolation error of the grid: the model at up to 60 x 60 cell centres vs the bicubic reading of the grid
     from rapins_grav.gravity.interp import MapSampler
 

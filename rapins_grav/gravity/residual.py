@@ -296,6 +296,8 @@ def synthesize_residual(spec: ResidualSpec, lat_rad, lon_rad, *, seed, deflectio
         for n in names:
             da = xr.DataArray(out[n], dims=("lat", "lon"), coords={"lat": b_lat, "lon": b_lon})
             total[n] += MapSampler.from_dataarray(da, name="residual band").sample(LA, LO)[0]
+    if not all(np.all(np.isfinite(v)) for v in total.values()):
+        raise InputError("the residual synthesis gave non-finite values", key="residual_model")
     gamma = normal_gravity_ellipsoid(np.radians(lat_ax))[:, None]
     coords = {"lat": ("lat", lat_ax, {"units": "degrees_north"}), "lon": ("lon", lon_ax, {"units": "degrees_east"})}
     data = {"dg": (("lat", "lon"), total["dg"], {"units": "mGal", "long_name": "residual gravity anomaly"})}
