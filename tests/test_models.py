@@ -249,6 +249,6 @@ def test_nga_egm96_test_points():
                     (46.8743190, 102.4487290, -43.575), (-23.6174460, 133.8747120, 15.871),
                     (38.6254730, 359.9995000, 50.066), (-0.4667440, 0.0023000, 17.329)])
     d = M.synthesize_points(c, pts[:, 0], pts[:, 1], 0.0)["geoid"] - pts[:, 2]
-    assert np.all(np.abs(d[[0, 4, 5]]) < 0.01)          # USA (low), Spain coast, Gulf of Guinea
-    assert abs(d[1]) < 0.05                              # Amazon basin (low land)
-    assert abs(d[2]) < 0.5 and abs(d[3]) < 0.1           # Mongolia (1.5 km up), central Australia
+    assert np.all(np.abs(d[[0, 4, 5]]) < 0.01)          # St. Louis, the Spanish coast, the Gulf of Guinea
+    assert abs(d[1]) < 0.05                              # central Brazil
+    assert abs(d[2]) < 0.5 and abs(d[3]) < 0.1           # Mongolia, central Australia (land: CORRCOEF)

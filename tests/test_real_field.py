@@ -72,8 +72,10 @@ def test_nested_tables_merge_and_sources_replace_each_other(grids):
     g = load_scenario(SURVEY, ['gravity.model="egm96"', "gravity.model_region_deg=[28, 31, 134, 136]"])["gravity"]
     assert g["model"] == "egm96" and "area" not in g and g["gravimeter"] == survey_gm
     # back to an area from a model scenario; a route of another kind replaces the route
-    g = load_scenario(REAL, ['gravity.area="philippine_sea_rough"'])["gravity"]
-    assert not any(k.startswith("model") for k in g) and g["area"] == "philippine_sea_rough"
+    cfg = load_scenario(REAL, ['gravity.area="philippine_sea_rough"'])
+    g = cfg["gravity"]
+    assert not any(k.startswith("model") or k.startswith("residual") for k in g) and g["area"] == "philippine_sea_rough"
+    assert gravity_config(g, cfg["_source"]).area.endswith("philippine_sea_rough.toml")
     r = load_scenario(SURVEY, ['route={kind="legs", start_lat_deg=30.0, start_lon_deg=135.0, speed_m_s=5.0, '
                                'legs=[{heading_deg=0.0, duration_h=1.0}]}'])["route"]
     assert r["kind"] == "legs" and "line_count" not in r

@@ -67,6 +67,8 @@ def exclusive_sources(gravity: dict, set_keys) -> dict:
     if len(chosen) != 1:
         return gravity
     drop = {k for src, keys in SOURCE_KEYS.items() if src != chosen[0] for k in keys}
+    if chosen[0] == "area":      # and what only a real grid takes
+        drop |= {*REAL_KEYS, "residual_sigma_mgal", "residual_corr_km"}
     return {k: v for k, v in gravity.items() if k not in drop or k in set_keys}
 
 
