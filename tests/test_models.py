@@ -54,6 +54,15 @@ def test_recovery_truncates_exactly(egm96_120):
     assert np.max(np.abs(c40.S - egm96_120.S[:41, :41])) < 1e-13
 
 
+def test_recovery_in_worker_processes_is_the_same(monkeypatch):
+    """The process pool (used above degree 150) gives the in-process result, bit for bit."""
+    monkeypatch.setattr(M, "INPROCESS_MAX_DEGREE", 0)
+    pooled = M.coefficients("egm96", 20, workers=2, use_cache=False)
+    monkeypatch.setattr(M, "INPROCESS_MAX_DEGREE", 150)
+    alone = M.coefficients("egm96", 20, workers=2, use_cache=False)
+    assert np.array_equal(pooled.C, alone.C) and np.array_equal(pooled.S, alone.S)
+
+
 def _gravitas_point_values(lat, lon, h, nmax):
     """Disturbance |g| - gamma (mGal) and deflections (arcsec) straight from gravitas' accelerations at h = 0 (the
     normal gravity vector is along the ellipsoidal normal there): no coefficients involved."""

@@ -9,7 +9,7 @@ otherwise). gravitas exposes only the gravitational acceleration of EGM96 at ECE
 the radial component on the sphere r = a at the N + 1 Gauss-Legendre latitudes and 2N + 2 longitudes is
 band-limited to degree N, so an FFT in longitude and Gauss-Legendre quadrature in latitude return C, S to
 round-off (a = 6378137 m, the radius for which C20 is EGM96's published -4.84165371736e-4; GM from the degree-0
-output). Cost: (N + 1)(2N + 2) gravitas calls of ~N^2 work, ~3 s at N = 120 and ~214 s CPU at N = 360, split over
+output). Cost: (N + 1)(2N + 2) gravitas calls of ~N^2 work, ~3 s at N = 120 and ~205 s CPU at N = 360, split over
 `workers` processes; done once, then cached (`cache_dir`, keyed by provider, its version and N). A lower degree is
 cut from a cached higher one (gravitas' nmax truncates degree and order alike, so the two are identical).
 
@@ -59,6 +59,7 @@ QUANTITIES = ("anomaly", "disturbance")
 MAX_GRID_NODES = 25_000_000         # per grid (six float64 fields of this size are 1.2 GB)
 GRID_FORMAT = 1                     # bump when the grid contents change: old cached grids are then not reused
 GRAVITAS_RADIUS_M = 6378137.0       # the sphere of the analysis: C20 = the published EGM96 value with this radius
+INPROCESS_MAX_DEGREE = 150          # recoveries up to this degree run in the calling process
 
 
 @dataclass(frozen=True)
@@ -266,8 +267,8 @@ def default_workers() -> int:
 def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progress) -> Coefficients:
     psi, w, lon = gauss_legendre_grid(n)
     workers = default_workers() if workers is None else max(1, int(workers))
-    if n <= 150:
-        workers = 1                # ~3 s: not worth starting processes
+    if n <= INPROCESS_MAX_DEGREE:
+        workers = 1                # ~3 s at 120: not worth starting processes
     if progress:
         print(f"[{info.name}] recovering the coefficients to degree {n} from gravitas ({psi.size * lon.size} "
               f"evaluations, {workers} process{'es' if workers > 1 else ''}; cached afterwards)", file=sys.stderr,
