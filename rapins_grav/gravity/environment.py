@@ -323,6 +323,7 @@ def _real_environment(gc: GravityConfig, map_seed: int, source: str, track, resi
     if track is not None:
         _check_covers(base, track, source, key, what)
         dg = _crop_to_track(dg, track)
+        extras = {k: _crop_to_track(v, track) for k, v in extras.items()}
         base = MapSampler.from_dataarray(dg, name=f"{path} (truth: grid)")
 
     # the truth: the grid plus its residual over the track's corridor
