@@ -37,6 +37,13 @@ def grids(tmp_path_factory):
     write_gmt_grid(ds["dg"], d / "grid.nc")
     write_icgem_gdf(ds["dg"], d / "grid.gdf", max_degree=120, modelname="EGM96")
     write_gmt_grid(ds["dg"].sel(lat=slice(29.9, 30.1)), d / "small.nc")
+    holed = ds["dg"].copy()
+    holed.values[12:18, 12:18] = np.nan                                  # a gap around the demo's start (30 N, 135 E)
+    write_gmt_grid(holed, d / "holed.nc")
+    xr.full_like(ds["dg"], np.nan).to_dataset(name="dg").to_netcdf(d / "empty.nc")
+    inf = ds["dg"].copy()
+    inf.values[0, 0] = np.inf
+    write_gmt_grid(inf, d / "inf.nc")
     (d / "bad.nc").write_text("this is not NetCDF\n")
     (d / "bad.gdf").write_text("this is not a gdf grid\n")
     return d, ds
@@ -100,6 +107,9 @@ def test_relative_map_file_is_taken_from_the_working_directory(grids, tmp_path, 
     ("gravity.map_file={d}/bad.nc", ("gravity.map_file", "bad.nc", "cannot be read as NetCDF")),
     ("gravity.map_file={d}/bad.gdf", ("gravity.map_file", "bad.gdf", "cannot be read as an ICGEM .gdf")),
     ("gravity.map_file={d}/small.nc", ("gravity.map_file", "does not cover the route", "t = ")),
+    ("gravity.map_file={d}/holed.nc", ("gravity.map_file", "holed.nc", "missing (NaN) values under the route", "t = ")),
+    ("gravity.map_file={d}/empty.nc", ("gravity.map_file", "empty.nc", "has no values")),
+    ("gravity.map_file={d}/inf.nc", ("gravity.map_file", "inf.nc", "1 infinite value")),
     ("gravity.map_resolution_arcmin=2.0", ("gravity.map_resolution_arcmin", "synthetic areas only")),
 ])
 def test_bad_map_files_are_one_sentence(grids, tmp_path, capsys, setting, words):

@@ -283,10 +283,14 @@ def _check_covers(sampler: MapSampler, track, source: str, key: str, what: str) 
     ok = sampler.covers(lat, lon)
     if not np.all(ok):
         k = int(np.argmin(ok))
+        la, lo = float(np.degrees(lat[k])), float(np.degrees(lon[k]))
+        inside = (sampler.lat0_deg <= la <= sampler.lat_max_deg
+                  and np.mod(lo - sampler.lon0_deg, 360.0) <= sampler.lon_max_deg - sampler.lon0_deg)
+        why = "has missing (NaN) values under the route" if inside else "does not cover the route"
         raise InputError(
             f"{what} (lat {sampler.lat0_deg:.4f}..{sampler.lat_max_deg:.4f}, lon {sampler.lon0_deg:.4f}.."
-            f"{sampler.lon_max_deg:.4f} deg) does not cover the route: at t = {t[k]:.0f} s the track is at lat "
-            f"{np.degrees(lat[k]):.4f}, lon {np.degrees(lon[k]):.4f} deg", file=source, key=key)
+            f"{sampler.lon_max_deg:.4f} deg) {why}: at t = {t[k]:.0f} s the track is at lat {la:.4f}, "
+            f"lon {lo:.4f} deg", file=source, key=key)
 
 
 def _crop_to_track(dg: xr.DataArray, track) -> xr.DataArray:

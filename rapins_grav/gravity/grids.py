@@ -203,7 +203,8 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
     units    : units to assume when the variable has no `units` attribute (e.g. "mGal"); never overrides the file.
 
     Raises InputError (one sentence naming the file) for a missing file, a file that is not NetCDF, no recognizable
-    latitude/longitude, an ambiguous or missing variable, units that are not gravity units.
+    latitude/longitude, an ambiguous or missing variable, units that are not gravity units, infinite values or no
+    finite value at all (NaN nodes are gaps: a run refuses a route that crosses one).
     """
     file = str(path)
     ds = _open(path)
@@ -260,6 +261,12 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
         raise InputError("latitude or longitude coordinate has non-finite values", file=file)
     if np.any(np.abs(lat) > 90.0 + 1e-9):
         raise InputError(f"latitude coordinate '{lat_dim}' is outside -90..90 degrees; expected degrees", file=file)
+    n_inf = int(np.isinf(data).sum())
+    if n_inf:
+        raise InputError(f"grid '{name}' has {n_inf} infinite value{'s' if n_inf > 1 else ''}; missing nodes must be "
+                         f"NaN or the _FillValue", file=file)
+    if not np.isfinite(data).any():
+        raise InputError(f"grid '{name}' has no values (every node is NaN or the _FillValue)", file=file)
 
     lon = _continuous_lon(lon)
     ilat = np.argsort(lat, kind="stable")
