@@ -21,7 +21,7 @@ import gtsam
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.graph import Normalized, linear_factors
+from rapins_grav.estimation.graph import Normalized, RowFactors, tree_marginals
 from rapins_grav.estimation.forward import ForwardFilter
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
 
@@ -89,12 +89,13 @@ def _gravity_factors(nz: Normalized, y, yn, rows: _Rows, graph: gtsam.GaussianFa
         return
     anw = rows.an * sw[:, None]
     bw = bw + sw * np.sum(rows.an * yn[rows.ids], axis=1)
-    out = []
-    for j in np.flatnonzero(inside):
-        keys = [int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in rows.ids[j]]
-        blocks = [aw[j][None, :]] + [np.array([[v]]) for v in anw[j]]
-        out.append((keys, blocks, bw[j:j + 1]))
-    graph.push_back(linear_factors(out, nz.zero_values()))
+    rf = getattr(nz, "_row_factors", None)
+    if rf is None or not np.array_equal(rf[0], rows.ids):      # the stencils fix the keys: build once per pass
+        keys = [[int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in rows.ids[j]] for j in range(p.n_meas)]
+        rf = (rows.ids.copy(), RowFactors(keys, nz.zero_values()))
+        nz._row_factors = rf
+    blocks = [[aw[j][None, :]] + [np.array([[v]]) for v in anw[j]] for j in range(p.n_meas)]
+    graph.push_back(rf[1].linearize(blocks, bw))
 
 
 def _ordering(nz: Normalized, graph: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
@@ -196,18 +197,21 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     messages = [note] if note else []
     iterations = 0
     two_stage = nz.n_nodes > 0 or p.meas_grad_var > 0
-    pos_cov = None
-    for _ in range(max(1, passes) if two_stage else 1):
+    pos_cov, fwd = None, None
+    n_pass = max(1, passes) if two_stage else 1
+    for i in range(n_pass):
         q = _pass_problem(p, nz, y, pos_cov)
         nzq = Normalized(q)
         y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
         iterations += it
-        if two_stage:
-            pos_cov = _forward(nzq, y, yn, rows)[2]
+        if two_stage and (i < n_pass - 1 or monitor is not None):
+            fwd = _forward(nzq, y, yn, rows)
+            pos_cov = fwd[2]
     mon = None
     lam = np.ones(q.n_meas)
     for _ in range(MONITOR_ROUNDS if monitor is not None else 0):
-        nu, s, _ = _forward(nzq, y, yn, rows)
+        nu, s, _ = fwd if fwd is not None else _forward(nzq, y, yn, rows)
+        fwd = None
         ok = np.isfinite(nu)
         m = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
         mon = mon or m                                   # the alerts reported are the first test's
@@ -295,22 +299,19 @@ def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, prog
 
 def _marginals(nz: Normalized, y, yn, rows: _Rows):
     """Marginal covariances (normalized) of the epochs (K, n, n) and node variances (N,) of the final (IRLS-
-    weighted) linear system, from GTSAM's Bayes tree; NaN and the error message if elimination fails."""
+    weighted) linear system, from GTSAM's Bayes tree (`graph.tree_marginals`); NaN and the error message if the
+    elimination fails."""
     K, n = nz.p.n_epochs, nz.p.n_states
     g = gtsam.GaussianFactorGraph()
     g.push_back(nz.base_graph())
     _gravity_factors(nz, y, yn, rows, g)
     try:
         bt = _eliminate(nz, g, "eliminate")
-        cov = np.array([bt.marginalCovariance(k) for k in range(K)])
+        m = tree_marginals(bt, list(range(K)) + [int(k) for k in nz.node_keys], lambda k: n if k < K else 1)
     except RuntimeError as exc:
         return np.full((K, n, n), np.nan), np.full(nz.n_nodes, np.nan), str(exc).strip().splitlines()[0]
-    var = np.full(nz.n_nodes, np.nan)
-    for i, key in enumerate(nz.node_keys):
-        try:
-            var[i] = bt.marginalCovariance(int(key))[0, 0]
-        except RuntimeError:   # a node's shortcut can fail on its own (Cholesky); its variance stays NaN
-            pass
+    cov = np.array([m[k] for k in range(K)])
+    var = np.array([m[int(k)][0, 0] for k in nz.node_keys]) if nz.n_nodes else np.zeros(0)
     return cov, var, ""
 
 

@@ -25,7 +25,11 @@ oldest epochs are marginalized together once per block instead of one per update
 shares cliques with nodes makes GTSAM re-eliminate those cliques (measured 2.5-14 ms per update one epoch at a
 time, 0.4-0.8 ms in 30 min blocks).
 
-The returned mean, pos_cov and var at epoch k are the *filtered* values: the estimate when k was the newest key.
+The returned mean at epoch k is the *filtered* estimate (when k was the newest key). Its covariance comes from a
+covariance-form filter fed the same rows (`estimation.forward`, which also gives the consistency monitor its
+innovations): exact for those rows and keeping every node (no carried-marginal approximation), where GTSAM's marginal
+of the newest key costs 0.45 ms per epoch with map nodes. Rows the smoother later relinearizes keep their first
+linearization in the filter.
 """
 
 from __future__ import annotations
@@ -54,8 +58,9 @@ from rapins_grav.estimation.problem import (
 class _NodeState:
     """The map-error nodes in the online smoother: current keys, estimates, carried marginals (normalized units)."""
 
-    def __init__(self, nz: Normalized, first_key: int):
+    def __init__(self, nz: Normalized, first_key: int, zeros: _Zeros):
         self.nz = nz
+        self.zeros = zeros
         self.f = nz.p.map_field
         self.key = -np.ones(self.f.n_nodes, dtype=np.int64)   # current GTSAM key, -1: not in the smoother
         self.entered = np.zeros(self.f.n_nodes, dtype=bool)
@@ -89,7 +94,7 @@ class _NodeState:
                 self.reentries += 1
                 graph.add(_lcf(gtsam.JacobianFactor(key, np.array([[1.0 / self.sd[i]]]),
                                                     np.array([self.value[i] / self.sd[i]]),
-                                                    gtsam.noiseModel.Unit.Create(1)), {key: 1}))
+                                                    gtsam.noiseModel.Unit.Create(1)), {key: 1}, self.zeros))
                 continue
             mask = f.parents[i] >= 0
             par, coef, sd = f.parents[i][mask], f.coef[i][mask], f.cond_sd_mgal[i]
@@ -102,7 +107,7 @@ class _NodeState:
             w = s / sd
             blocks = [np.array([[w]])] + [np.array([[-c * w]]) for c in coef]
             dims = {kk: 1 for kk in keys}
-            graph.add(_lcf(linear_factors([(keys, blocks, np.zeros(1))], _zeros(dims)).at(0), dims))
+            graph.add(_lcf(linear_factors([(keys, blocks, np.zeros(1))], self.zeros(dims)).at(0), dims, self.zeros))
 
     def touch(self, ids: np.ndarray, stamps: dict, t_now: float):
         for i in np.unique(ids):
@@ -110,17 +115,22 @@ class _NodeState:
                 stamps[int(self.key[i])] = t_now
                 self.stamp[i] = t_now
 
-    def leaving(self, smoother, t_now: float, lag_s: float):
-        """Before an update at time t_now: keep the marginal of the nodes it will marginalize."""
+    def leaving(self, smoother, t_now: float, lag_s: float, ff: ForwardFilter):
+        """Before an update at time t_now: keep the marginal of the nodes it will marginalize (the mean from the
+        smoother, the sigma from the forward filter, which keeps every node)."""
         for i in np.flatnonzero((self.key >= 0) & (self.stamp < t_now - lag_s)):
             key = int(self.key[i])
             self.value[i] = float(smoother.calculateEstimateVector(key)[0])
-            self.sd[i] = float(np.sqrt(smoother.marginalCovariance(key)[0, 0]))
+            c = ff.col[i]
+            var = ff.P[c, c] / self.nz.s_node ** 2 if c >= 0 else smoother.marginalCovariance(key)[0, 0]
+            self.sd[i] = float(np.sqrt(var))
             self.key[i] = -1
 
-    def read(self, smoother):
-        for i in np.flatnonzero(self.key >= 0):
-            self.value[i] = float(smoother.calculateEstimateVector(int(self.key[i]))[0])
+    def read(self, smoother, ids):
+        """Refresh the estimates of the live nodes among `ids` (only those a row is about to use)."""
+        for i in np.unique(ids):
+            if self.key[i] >= 0:
+                self.value[i] = float(smoother.calculateEstimateVector(int(self.key[i]))[0])
 
 
 class _Rows:
@@ -159,7 +169,7 @@ class _Rows:
             self.anw = self.an * sw[:, None]
             self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
 
-    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState | None) -> list:
+    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState | None, zeros: _Zeros) -> list:
         """The weighted rows as LinearContainerFactors, for the inside rows."""
         n = nz.p.n_states
         out = []
@@ -167,12 +177,12 @@ class _Rows:
             k = int(ks[m])
             if nodes is None:
                 f = gtsam.JacobianFactor(k, self.aw[m][None, :], self.bw[m:m + 1], gtsam.noiseModel.Unit.Create(1))
-                out.append(_lcf(f, {k: n}))
+                out.append(_lcf(f, {k: n}, zeros))
                 continue
             keys = [k] + [int(nodes.key[i]) for i in self.ids[m]]
             blocks = [self.aw[m][None, :]] + [np.array([[v]]) for v in self.anw[m]]
             dims = {kk: (n if kk == k else 1) for kk in keys}
-            out.append(_lcf(linear_factors([(keys, blocks, self.bw[m:m + 1])], _zeros(dims)).at(0), dims))
+            out.append(_lcf(linear_factors([(keys, blocks, self.bw[m:m + 1])], zeros(dims)).at(0), dims, zeros))
         return out
 
     def take(self, idx: np.ndarray) -> "_Rows":
@@ -246,9 +256,10 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     upd_t = np.full(K, np.nan)
     messages, skipped = [], 0
     window = _Window()
-    nodes = _NodeState(nz, first_key=K) if spatial else None
+    zeros = _Zeros()
+    nodes = _NodeState(nz, first_key=K, zeros=zeros) if spatial else None
     mon = Monitor(monitor, t0=float(p.epoch_time_s[0])) if monitor is not None else None
-    ff = ForwardFilter(p) if mon is not None else None
+    ff = ForwardFilter(p)
     lam_out = np.ones(K)
     y_prev = cov_prev = None
     k = -1
@@ -261,23 +272,25 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             stamps = {k: t_now}
             if k == 0:
                 y_pred = nz.y0.copy()
-                graph.add(_lcf(gtsam.JacobianFactor(0, nz.wp, nz.wp @ nz.y0, unit), {0: n}))
+                graph.add(_lcf(gtsam.JacobianFactor(0, nz.wp, nz.wp @ nz.y0, unit), {0: n}, zeros))
             else:
                 y_pred = nz.phi[k - 1] @ y_prev
                 graph.add(_lcf(gtsam.JacobianFactor(k - 1, -nz.wq[k - 1] @ nz.phi[k - 1], k, nz.wq[k - 1], zero_n,
-                                                    unit), {k - 1: n, k: n}))
+                                                    unit), {k - 1: n, k: n}, zeros))
             theta.insert(k, y_pred)
-            if ff is not None and k:
+            if k:
                 ff.predict()
             js = np.arange(nz.bounds[k], nz.bounds[k + 1])
             if spatial:
-                nodes.leaving(smoother, t_now, lag_s)
+                nodes.leaving(smoother, t_now, lag_s, ff)
             rows = None
             if js.size:
                 y_rows = np.repeat(y_pred[None, :], js.size, axis=0)
                 if spatial:
                     ref = _Subset(p, js, y_rows * nz.s).node_ref
-                    nodes.ensure(p.map_field.interpolate(ref[:, 0], ref[:, 1])[0].ravel(), graph, theta, stamps, t_now)
+                    stencil = p.map_field.interpolate(ref[:, 0], ref[:, 1])[0].ravel()
+                    nodes.read(smoother, stencil)
+                    nodes.ensure(stencil, graph, theta, stamps, t_now)
                 lam = mon.scale if mon is not None else 1.0
                 lam_out[k] = lam
                 extra = 0.0
@@ -286,15 +299,14 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                     extra = p.meas_grad_var * float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2
                                                     + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
                 rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra)
-                if ff is not None:
-                    _monitor_rows(ff, mon, rows, p, nz)
+                _filter_rows(ff, mon, rows, p, nz)
                 if not np.all(rows.inside):
                     skipped += int(np.sum(~rows.inside))
                     if skipped == int(np.sum(~rows.inside)):
                         j = int(js[np.argmin(rows.inside)])
                         messages.append(f"measurement {j} (epoch {k}, t = {p.meas_time_s[j]:.0f} s) was outside the "
                                         "map at prediction and not used")
-                for f in rows.factors(nz, np.full(js.size, k), nodes):
+                for f in rows.factors(nz, np.full(js.size, k), nodes, zeros):
                     graph.add(f)
                 if spatial:
                     nodes.touch(rows.ids[rows.inside].ravel(), stamps, t_now)
@@ -303,12 +315,11 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 window.add(smoother, rows, np.full(js.size, k))
             if relinearize_every and k % relinearize_every == 0:
                 window.forget_before(p, stamp, t_now - lag_s)
-                window.relinearize(smoother, nz, nodes, relinearize_tol, relinearize_grad_tol, relinearize_window)
+                window.relinearize(smoother, nz, nodes, relinearize_tol, relinearize_grad_tol, relinearize_window,
+                                  zeros)
             y_prev = np.asarray(smoother.calculateEstimateVector(k))
-            if spatial:
-                nodes.read(smoother)
             y_out[k] = y_prev
-            cov_out[k] = cov_prev = smoother.marginalCovariance(k)
+            cov_out[k] = cov_prev = ff.P_x.copy()
             upd_t[k] = time.perf_counter() - t0
             if progress is not None:
                 progress(k, K)
@@ -329,15 +340,16 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     return sol
 
 
-def _monitor_rows(ff: ForwardFilter, mon: Monitor, rows: _Rows, p: FusionProblem, nz: Normalized):
-    """Feed the epoch's weighted rows to the monitor's filter (innovations before the update) and to the monitor."""
+def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: _Rows, p: FusionProblem, nz: Normalized):
+    """Feed the epoch's weighted rows to the forward filter (its innovations before the update go to the monitor)."""
     for m in np.flatnonzero(rows.inside):
         ids = None if rows.ids is None else rows.ids[m]
         if ids is not None:
             ff.add_nodes(ids)
         nu, s = ff.update(rows.aw[m], ids, None if ids is None else rows.anw[m] / nz.s_node,
                           resid=float(rows.bw[m]))
-        mon.add(float(p.meas_time_s[rows.js[m]]), nu, s)
+        if mon is not None:
+            mon.add(float(p.meas_time_s[rows.js[m]]), nu, s)
 
 
 class _Window:
@@ -380,7 +392,8 @@ class _Window:
         if self.k:
             self._keep([stamp(p.epoch_time_s[k]) >= t_oldest for k in self.k])
 
-    def relinearize(self, smoother, nz: Normalized, nodes, tol: float, grad_tol: float, recent: int) -> bool:
+    def relinearize(self, smoother, nz: Normalized, nodes, tol: float, grad_tol: float, recent: int,
+                    zeros: _Zeros) -> bool:
         """Replace the rows of the last `recent` epochs whose linearization at the current estimate is off by more
         than tol sigma in value or by more than grad_tol (relative) in the position gradient."""
         if not self.k:
@@ -393,6 +406,8 @@ class _Window:
         y_now = np.array([smoother.calculateEstimateVector(int(k)) for k in uk])[inv]
         js = np.array(self.j)[cand]
         sig = np.array(self.sig)[cand]
+        if nodes is not None:
+            nodes.read(smoother, np.array(self.ids)[cand].ravel())
         rows = _Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
         a_old = np.array(self.a)[cand]
         h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - np.array(self.y)[cand]) * sig
@@ -409,7 +424,7 @@ class _Window:
         self.n_relin += idx.size
         sub = rows.take(idx)
         graph = gtsam.NonlinearFactorGraph()
-        for f in sub.factors(nz, ks[idx], nodes):
+        for f in sub.factors(nz, ks[idx], nodes, zeros):
             graph.add(f)
         smoother.update(graph, gtsam.Values(), {}, [self.slot[cand[i]] for i in idx])
         drop = np.zeros(len(self.k), dtype=bool)
@@ -419,13 +434,22 @@ class _Window:
         return True
 
 
-def _zeros(dims: dict) -> gtsam.Values:
-    v = gtsam.Values()
-    for key, d in dims.items():
-        v.insert(int(key), np.zeros(d))
-    return v
+class _Zeros:
+    """One Values holding zeros for every key used so far in a run: the linearization point of the absolute-form
+    factors (LinearContainerFactor and CustomFactor copy only their own keys from it), so no Values is built per
+    factor. One per smoother run."""
+
+    def __init__(self):
+        self.values = gtsam.Values()
+
+    def __call__(self, dims: dict) -> gtsam.Values:
+        v = self.values
+        for key, d in dims.items():
+            if not v.exists(int(key)):
+                v.insert(int(key), np.zeros(d))
+        return v
 
 
-def _lcf(factor, dims: dict) -> gtsam.LinearContainerFactor:
+def _lcf(factor, dims: dict, zeros: _Zeros) -> gtsam.LinearContainerFactor:
     """A linear factor in absolute form as a nonlinear one: linearization point zero for its keys."""
-    return gtsam.LinearContainerFactor(factor, _zeros(dims))
+    return gtsam.LinearContainerFactor(factor, zeros(dims))

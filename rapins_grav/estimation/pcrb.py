@@ -99,7 +99,7 @@ def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.nd
     on the nodes `node_ids` (M, S), from GTSAM's Bayes tree."""
     import gtsam
 
-    from rapins_grav.estimation.graph import Normalized, linear_factors
+    from rapins_grav.estimation.graph import Normalized, linear_factors, tree_marginals
 
     p = problem
     nz = Normalized(p)
@@ -109,9 +109,14 @@ def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.nd
     rows = [([int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in node_ids[j]],
              [a[j][None, :]] + [np.array([[v]]) for v in an[j]], np.zeros(1)) for j in range(p.n_meas)]
     g.push_back(linear_factors(rows, nz.zero_values()))
-    bt = g.eliminateMultifrontal(gtsam.Ordering.ColamdGaussianFactorGraph(g), gtsam.EliminateQR)
-    cov = np.array([bt.marginalCovariance(k) for k in range(p.n_epochs)])
-    return cov * np.outer(nz.s, nz.s)[None]
+    order = gtsam.Ordering.ColamdGaussianFactorGraph(g)
+    try:
+        bt = g.eliminateMultifrontal(order)
+    except RuntimeError:       # GTSAM's default (Cholesky) found it indeterminate: QR
+        bt = g.eliminateMultifrontal(order, gtsam.EliminateQR)
+    K, n = p.n_epochs, p.n_states
+    m = tree_marginals(bt, list(range(K)), lambda k: n if k < K else 1)
+    return np.array([m[k] for k in range(K)]) * np.outer(nz.s, nz.s)[None]
 
 
 def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray

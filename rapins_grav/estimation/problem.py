@@ -197,22 +197,27 @@ def validate(p: FusionProblem) -> None:
         _fail("node_ref", f"must be None or finite (lat, lon) in radians of shape ({m}, 2)")
     if not (np.isfinite(p.meas_grad_var) and p.meas_grad_var >= 0):
         _fail("meas_grad_var", f"must be a non-negative variance rate, got {p.meas_grad_var}")
-    _check_sym_psd(p.prior_cov[None], "prior_cov")
+    s = np.sqrt(np.clip(np.diag(p.prior_cov), 0.0, None))
+    s = np.where(s > 1e-12 * max(float(s.max()), 1e-300), s, max(float(s.max()), 1.0))
+    _check_sym_psd(p.prior_cov[None], "prior_cov", s)
     if k_ep > 1:
-        _check_sym_psd(p.process_cov, "process_cov")
+        _check_sym_psd(p.process_cov, "process_cov", s)
 
 
-def _check_sym_psd(a: np.ndarray, key: str) -> None:
-    scale = np.maximum(np.abs(a).max(axis=(1, 2)), 1e-300)
-    asym = np.abs(a - np.swapaxes(a, 1, 2)).max(axis=(1, 2)) / scale
+def _check_sym_psd(a: np.ndarray, key: str, scale: np.ndarray) -> None:
+    """Symmetric and positive semidefinite, judged on a / (s_i s_j) with s the prior sigmas (so that states in very
+    different units do not mask each other, and a state without noise, an exact zero row, is fine)."""
+    mx = np.maximum(np.abs(a).max(axis=(1, 2)), 1e-300)
+    asym = np.abs(a - np.swapaxes(a, 1, 2)).max(axis=(1, 2)) / mx
     if np.any(asym > 1e-8):
         _fail(key, f"must be symmetric (relative asymmetry {asym.max():.1e} at index {int(np.argmax(asym))})")
-    # PSD in the scaled sense (correlation-like), so that states with very different units do not mask each other.
-    d = np.sqrt(np.maximum(np.einsum("kii->ki", a), 1e-300))
-    lam = np.linalg.eigvalsh(a / (d[:, :, None] * d[:, None, :]))[:, 0]
-    if np.any(lam < -1e-8):
-        _fail(key, f"must be positive semidefinite (eigenvalue {lam.min():.2e} of the correlation matrix at "
-              f"index {int(np.argmin(lam))})")
+    an = a / (scale[None, :, None] * scale[None, None, :])
+    lam = np.linalg.eigvalsh(0.5 * (an + np.swapaxes(an, 1, 2)))
+    tol = 1e-8 * np.maximum(1.0, lam[:, -1])
+    if np.any(lam[:, 0] < -tol):
+        k = int(np.argmin(lam[:, 0] / tol))
+        _fail(key, f"must be positive semidefinite (eigenvalue {lam[k, 0]:.2e} of the prior-normalized matrix at "
+              f"index {k})")
 
 
 # ----------------------------------------------------------------------------------------------------------------
