@@ -18,7 +18,8 @@ from rapins_grav.errors import InputError
 from rapins_grav.units import DEG_PER_H, HOUR, KM, MICRO_G, PPM
 
 # Fixed stream numbers: adding a stream never changes the others (SeedSequence spawn keys).
-STREAMS = {"gyro": 0, "accel": 1, "log": 2, "depth": 3, "gravimeter": 4, "map": 5, "fusion": 6, "initial": 7}
+STREAMS = {"gyro": 0, "accel": 1, "log": 2, "depth": 3, "gravimeter": 4, "map": 5, "fusion": 6, "initial": 7,
+           "map_faults": 8, "gravimeter_faults": 9}
 
 
 

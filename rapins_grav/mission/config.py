@@ -90,6 +90,12 @@ SCHEMA: dict[str, Any] = {
     "output": {
         "figures": Field(bool, True),
     },
+    "faults": {   # fault injection (gravity.faults): the truth stays clean, the map or the readings are corrupted
+        "map_blunder_fraction": Field(float, 0.0, **NONNEG, doc="fraction of the map's nodes off by a blunder"),
+        "map_blunder_mgal": Field(float, 20.0, **NONNEG, doc="blunder size (random sign), mGal"),
+        "gravimeter_outlier_fraction": Field(float, 0.0, **NONNEG, doc="fraction of processed readings off"),
+        "gravimeter_outlier_mgal": Field(float, 20.0, **NONNEG, doc="outlier size (random sign), mGal"),
+    },
     # owned by other modules: validated by their consumers
     "route": None,
     "gravity": None,

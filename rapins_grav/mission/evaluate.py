@@ -178,13 +178,15 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
     return bounds
 
 
-def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict) -> tuple[xr.Dataset, dict]:
+def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict, faults=None
+                    ) -> tuple[xr.Dataset, dict]:
     """Errors of every solution against the truth, their bounds and NEES (truth is read here only).
 
     Dataset (dimension `epoch_time`, s): lat/lon<suffix> (degrees), err_north/east<suffix>, sigma_north/east<suffix>,
-    pcrb_north/east<suffix> (m) per estimator (suffixes in SOLUTION_NAMES), err_north/east_ins_epoch (m) and the
-    map subset map_dg(map_lat, map_lon). Summary blocks: one per estimator, "fusion" (configuration, noise budget,
-    timing per update) and "quarter_rms_m".
+    pcrb_north/east<suffix> (m) per estimator (suffixes in SOLUTION_NAMES), err_north/east_ins_epoch (m), the
+    map subset map_dg(map_lat, map_lon) and the blunder screen's flagged nodes (dimension `screen_node`). Summary
+    blocks: one per estimator, "fusion" (configuration, noise budget, timing per update), "quarter_rms_m", and
+    "map_screening" when the screen ran.
     """
     p = parts.problem
     ix = parts.epoch_index
@@ -248,7 +250,50 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict)
     summary["fusion"] = _fusion_block(parts, fc, sols, amb)
     summary["quarter_rms_m"] = quarters
     dsv = dsv.merge(_map_subset(env, np.degrees(np.r_[lat_t, lat_i]), np.degrees(np.r_[lon_t, lon_i])))
+    if parts.map_flagged is not None or (faults or {}).get("map_blunders") is not None:
+        screen_ds, summary["map_screening"] = _screening(parts, env, faults or {})
+        dsv = dsv.merge(screen_ds)
     return dsv, summary
+
+
+def _screening(parts, env, faults: dict) -> tuple[xr.Dataset, dict]:
+    """The blunder screen's flagged nodes (and the injected blunders, when faults were injected) inside the screened
+    region: a `screen_node` table for result.nc and the summary block (counts; detection against the injection)."""
+    flagged = parts.map_flagged
+    noise = parts.noise
+    block = {"nodes_screened": noise.get("map_screen_nodes", 0), "nodes_flagged": noise.get("map_screen_flagged", 0),
+             "rounds": noise.get("map_screen_rounds", 0),
+             "fill_sigma_mgal_median": noise.get("map_screen_fill_sigma_mgal_median"),
+             "measurements_affected_fraction": noise.get("map_screen_affected_fraction", 0.0)}
+    ds = xr.Dataset()
+    if flagged is not None:
+        ii, jj = np.nonzero(flagged.values)
+        ds = xr.Dataset({
+            "screen_lat": ("screen_node", flagged["lat"].values[ii], {"units": "degrees_north",
+                                                                     "long_name": "latitude of a map node the "
+                                                                     "blunder screen replaced"}),
+            "screen_lon": ("screen_node", flagged["lon"].values[jj], {"units": "degrees_east",
+                                                                     "long_name": "longitude of a map node the "
+                                                                     "blunder screen replaced"})})
+    inj = faults.get("map_blunders")
+    if inj is not None:
+        mp = env.map["dg"].transpose("lat", "lon")
+        mask = xr.DataArray(inj, coords=mp.coords, dims=mp.dims)
+        if flagged is not None:
+            mask = mask.sel(lat=flagged["lat"], lon=flagged["lon"])
+            hit = mask.values & (flagged.values > 0)
+            block.update(injected_in_region=int(mask.values.sum()), injected_flagged=int(hit.sum()),
+                         false_flags=int(((flagged.values > 0) & ~mask.values).sum()))
+        else:
+            block.update(injected_in_region=int(mask.values.sum()))
+        ii, jj = np.nonzero(mask.values)
+        ds["blunder_lat"] = ("blunder_node", mask["lat"].values[ii], {"units": "degrees_north",
+                                                                     "long_name": "latitude of an injected map "
+                                                                     "blunder (fault injection)"})
+        ds["blunder_lon"] = ("blunder_node", mask["lon"].values[jj], {"units": "degrees_east",
+                                                                     "long_name": "longitude of an injected map "
+                                                                     "blunder (fault injection)"})
+    return ds, block
 
 
 def _fusion_block(parts, fc, sols: dict, amb) -> dict:

@@ -202,8 +202,41 @@ def estimators_figure(ds, summary: dict, title: str, path: Path) -> Path:
     return save_figure(fig, path)
 
 
+def map_screening_figure(ds, summary: dict, title: str, path: Path) -> Path:
+    """The map (mGal) around the track with the nodes the blunder screen replaced (x) and, under fault injection,
+    the injected blunders (o)."""
+    fig, ax = plt.subplots(figsize=(8, 6.5))
+    if "map_dg" in ds:
+        im = ax.pcolormesh(ds["map_lon"].values, ds["map_lat"].values, ds["map_dg"].values, cmap="RdBu_r",
+                           shading="auto", rasterized=True)
+        fig.colorbar(im, ax=ax, label="navigator's map, gravity anomaly (mGal)", shrink=0.85)
+    ax.plot(ds["lon_true"].values, ds["lat_true"].values, "k-", lw=1.0, label="truth")
+    if "blunder_lat" in ds:
+        ax.plot(ds["blunder_lon"].values, ds["blunder_lat"].values, "o", mfc="none", mec="k", ms=4, mew=0.6,
+                label="injected blunder")
+    if "screen_lat" in ds:
+        ax.plot(ds["screen_lon"].values, ds["screen_lat"].values, "x", color=PALETTE["fused"], ms=3.5, mew=0.8,
+                label="flagged and replaced")
+    b = summary.get("map_screening") or {}
+    if "map_lat" in ds:
+        ax.set_xlim(ds["map_lon"].values.min(), ds["map_lon"].values.max())
+        ax.set_ylim(ds["map_lat"].values.min(), ds["map_lat"].values.max())
+    ax.set_xlabel("longitude (deg E)")
+    ax.set_ylabel("latitude (deg N)")
+    ax.set_aspect(1.0 / np.cos(np.radians(float(np.nanmean(ds["lat_true"].values)))))
+    ax.legend(loc="upper right", fontsize=8)
+    sub = f"screened region: {b.get('nodes_flagged', 0)} of {b.get('nodes_screened', 0)} nodes replaced"
+    if "injected_flagged" in b:
+        sub += f"\n{b['injected_flagged']} of {b['injected_in_region']} injected blunders found, " \
+               f"{b['false_flags']} false flags"
+    ax.set_title(f"{title}\n{sub}", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def fusion_figures(ds, summary: dict, out_dir) -> list[Path]:
-    """track_map.png and fused_errors.png in out_dir, and estimators.png when the run holds a baseline."""
+    """track_map.png and fused_errors.png in out_dir, estimators.png when the run holds a baseline, and
+    map_screening.png when the blunder screen replaced nodes (or faults were injected)."""
     out = Path(out_dir)
     name = summary.get("scenario", "run")
     figs = [track_map_figure(ds, f"{name}: tracks over the map", out / "track_map.png"),
@@ -211,4 +244,6 @@ def fusion_figures(ds, summary: dict, out_dir) -> list[Path]:
     if any("err_north" + suf in ds for suf, *_ in ESTIMATOR_STYLES[2:]):
         figs.append(estimators_figure(ds, summary, f"{name}: horizontal error of every estimator",
                                       out / "estimators.png"))
+    if "screen_lat" in ds or "blunder_lat" in ds:
+        figs.append(map_screening_figure(ds, summary, f"{name}: map blunder screen", out / "map_screening.png"))
     return figs

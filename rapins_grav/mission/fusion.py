@@ -101,11 +101,12 @@ def run_baseline(name: str, parts: ProblemParts):
     raise InputError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})", key="fusion.estimators")
 
 
-def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None) -> FusedRun:
+def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
     """Fuse the run: build the problem, run the estimators of `[fusion].estimators`, evaluate against the truth.
 
     Dataset (dimension `epoch_time`, s) and summary blocks: see `mission.evaluate.evaluate_fusion`; timing keys
-    fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s).
+    fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s). `faults`: the injected faults
+    (run.Simulation.faults), for the evaluation of the blunder screen.
     """
     from rapins_grav.gravity.environment import gravity_config
 
@@ -121,7 +122,8 @@ def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None) -> Fuse
     timing["fusion_problem"] = time.perf_counter() - t0
     sols, amb = _solve(parts, fc, timing, step)
     t0 = time.perf_counter()
-    dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing)
+    dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
+                                   faults=faults)
     timing["fusion_eval"] = time.perf_counter() - t0
     step("fusion: evaluation")
     return FusedRun(dsv, summary, timing)

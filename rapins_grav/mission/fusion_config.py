@@ -27,6 +27,10 @@ Keys (units in the names; every key optional), with the reasons for the defaults
     map_node_parents = 12          earlier nodes each node's prior factor conditions on (Vecchia)
     map_node_min_length_km = 5.0   map-error components correlated over less than this join the white noise budget
     map_corridor_max_km = 20.0     cap of the node corridor's radius (3 x the INS-alone position sigma), km
+    map_screening = true           blunder screening of the map (gravity.screening): nodes their neighbours do not
+                                   predict are replaced and their prediction variance carried as noise
+    map_screening_z = 4.0          screening threshold, leave-one-out residual / local robust scale (Gaussian
+                                   two-sided 6e-5; measured 3-32 false flags per 31,000 clean 1' nodes)
     monitor = true                 the consistency monitor (windowed normalized-innovation test, estimation.monitor)
     monitor_block_s = 600.0        innovations are summed over blocks of this length, s (>= 2 x the gravimeter
                                    noise correlation time, ~5 min)
@@ -72,6 +76,8 @@ class FusionConfig:
     map_node_parents: int = 12
     map_node_min_length_km: float = 5.0
     map_corridor_max_km: float = 20.0
+    map_screening: bool = True
+    map_screening_z: float = 4.0
     monitor: bool = True
     monitor_block_s: float = 600.0
     monitor_window_blocks: int = 6
@@ -89,7 +95,7 @@ class FusionConfig:
 
 _POSITIVE = ("epoch_s", "lag_s", "robust_k", "measurement_interval_s", "basin_auto_fraction", "basin_window_s",
              "initial_position_sigma_m", "gravimeter_bias_sigma_mgal", "map_node_spacing_km", "map_node_min_length_km",
-             "map_corridor_max_km", "monitor_block_s")
+             "map_corridor_max_km", "monitor_block_s", "map_screening_z")
 MAP_ERROR_MODELS = ("spatial", "temporal")
 
 
@@ -143,7 +149,7 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
             raise InputError(f"expected one of {', '.join(MAP_ERROR_MODELS)}, got {table['map_error_model']!r}",
                              file=source, key="fusion.map_error_model")
         out["map_error_model"] = table["map_error_model"]
-    for key in ("monitor", "monitor_adapt"):
+    for key in ("monitor", "monitor_adapt", "map_screening"):
         if key in table:
             if not isinstance(table[key], bool):
                 raise InputError(f"expected true or false, got {table[key]!r}", file=source, key=f"fusion.{key}")

@@ -33,6 +33,8 @@ GAUSS_TO_MARKOV = math.sqrt(math.pi) / 2.0     # integral-matched GM length of a
 WIENER_MAX_NODES = 4_000_000                    # larger maps are Wiener-filtered on a region around the track
 WIENER_MIN_MARGIN_KM = 120.0                    # of at least this margin (the spectrum needs room)
 WIENER_LOCAL = True
+SCREEN_SPREAD_CELLS = 1                         # a replaced node's variance, read bilinearly, reaches one cell more
+                                                # (the track is read at the INS position, a cell or so off)
 
 # ----------------------------------------------------------------------------------------------------------------
 # measurement model
@@ -99,19 +101,23 @@ class ProblemParts:
     field_length_m: float          # length scale L = std(dg) / std(gradient) of the map along the track region
     prior_position_sigma_m: float
     map_error_cov: object = None   # estimation.map_field.CovarianceModel of the correlated map error, or None
+    map_flagged: object = None     # xr.DataArray (lat, lon) int8: map nodes the blunder screen replaced, or None
 
 
 def navigation_map(gc, env, fc, lat_ins, lon_ins):
     """The map the fusion reads and the correlated part of its error: (sampler, CovarianceModel or None, white
-    variance mGal^2, its 1/e length m, diagnostics).
+    variance mGal^2, its 1/e length m, extra variance (M,) mGal^2 at the measurements, diagnostics).
 
-    The map's own error (synthetic maps: the product's error field, sigma and 1/e length from its attributes; real
-    grids: gravity.map_error_mgal / map_error_corr_km) is added to the map, so with `fusion.map_filter = "wiener"`
-    the map is Wiener-filtered against it (`gravity.wiener`) over the track's region, and that part of the error
-    model becomes the filtered map's error covariance. The residual a real grid's truth adds (residual_sigma_mgal,
-    second-order Markov with half-value distance residual_corr_km) is independent of the map and stays as it is.
-    Components whose 1/e distance is below fusion.map_node_min_length_km carry little revisit information and
-    would need dense nodes: they join the white budget instead."""
+    With `fusion.map_screening` the map's region around the track is first screened for blunders
+    (`gravity.screening`): flagged nodes are replaced by their neighbours' prediction and their prediction variance
+    is carried as extra white variance by the measurements near them. The map's own error (synthetic maps: the
+    product's error field, sigma and 1/e length from its attributes; real grids: gravity.map_error_mgal /
+    map_error_corr_km) is added to the map, so with `fusion.map_filter = "wiener"` the map is Wiener-filtered
+    against it (`gravity.wiener`) over the track's region, and that part of the error model becomes the filtered
+    map's error covariance. The residual a real grid's truth adds (residual_sigma_mgal, second-order Markov with
+    half-value distance residual_corr_km) is independent of the map and stays as it is. Components whose 1/e
+    distance is below fusion.map_node_min_length_km carry little revisit information and would need dense nodes:
+    they join the white budget instead."""
     from rapins_grav.gravity.wiener import wiener_map
 
     if gc.area is not None:
@@ -121,24 +127,30 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins):
     residual = [("markov2", gc.residual_sigma_mgal, gc.residual_corr_km * 1e3)] \
         if gc.area is None and gc.residual_sigma_mgal > 0 else []
     sampler, diag = env.map_sampler.sample, {"map_filter": "none"}
+    extra_var = np.zeros(np.size(lat_ins))
+    mp = env.map["dg"].transpose("lat", "lon")
+    if (fc.map_filter == "wiener" and own[0] > 0) or fc.map_screening:
+        # the track's region: the Wiener filter's spectrum needs room around the corridor (a 170 km subset's
+        # periodogram was too noisy: the filtered map's error 1.68 mGal where 1.07 was claimed, against 1.27 / 1.27
+        # from the whole 330 km map, measured on the abyssal plain over 8 seeds)
+        if mp.size > WIENER_MAX_NODES or WIENER_LOCAL:
+            margin = max(fc.map_corridor_max_km + 3.0 * own[1], WIENER_MIN_MARGIN_KM) / 111.0
+            mp = mp.sel(lat=slice(float(np.degrees(lat_ins.min())) - margin,
+                                  float(np.degrees(lat_ins.max())) + margin),
+                        lon=slice(float(np.degrees(lon_ins.min())) - margin,
+                                  float(np.degrees(lon_ins.max())) + margin))
+    if fc.map_screening:
+        mp, extra_var, screen = _screened_map(mp, fc, lat_ins, lon_ins, env.map_sampler.name)
+        diag.update(screen)
+        if screen["map_screen_flagged"]:
+            sampler = MapSampler.from_dataarray(mp, name=env.map_sampler.name + ", screened").sample
     parts = list(residual)
     table = ()
     if own[0] > 0:
         err = CovarianceModel((("gaussian", own[0], own[1] * 1e3),))
         if fc.map_filter == "wiener":
-            # the field's spectrum is estimated from the map itself: on the whole map where it is small enough (a
-            # 170 km subset's periodogram was too noisy: the filtered map's error 1.68 mGal where 1.07 was claimed,
-            # against 1.27 / 1.27 from the whole 330 km map, measured on the abyssal plain over 8 seeds)
-            mp = env.map["dg"].transpose("lat", "lon")
-            sub = mp
-            if mp.size > WIENER_MAX_NODES or WIENER_LOCAL:
-                margin = max(fc.map_corridor_max_km + 3.0 * own[1], WIENER_MIN_MARGIN_KM) / 111.0
-                sub = mp.sel(lat=slice(float(np.degrees(lat_ins.min())) - margin,
-                                       float(np.degrees(lat_ins.max())) + margin),
-                             lon=slice(float(np.degrees(lon_ins.min())) - margin,
-                                       float(np.degrees(lon_ins.max())) + margin))
-            filt, r_tab, c_tab, diag = wiener_map(sub, err)
-            diag["map_filter"] = "wiener"
+            filt, r_tab, c_tab, wdiag = wiener_map(mp, err)
+            diag.update(wdiag, map_filter="wiener")
             sampler = MapSampler.from_dataarray(filt, name=env.map_sampler.name + ", Wiener-filtered").sample
             table = (r_tab, np.maximum(c_tab, 0.0) if c_tab[0] > 0 else c_tab)
         else:
@@ -156,7 +168,37 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins):
         white_len = max(white_len, CovarianceModel(table=table).e_folding_m)
         table = ()
     cov = CovarianceModel(tuple(keep), table) if (keep or table) else None
-    return sampler, cov, white, white_len, diag
+    return sampler, cov, white, white_len, extra_var, diag
+
+
+def _screened_map(mp, fc, lat_ins, lon_ins, name):
+    """Blunder screening of the map region `mp` (lat, lon): (repaired DataArray, extra variance (M,) mGal^2 at the
+    measurement positions, diagnostics). A replaced node's prediction variance is read bilinearly (the weights
+    sum to one: above the bicubic sum of squared weights) after a one-cell dilation (the track is read at the INS
+    position, off the true one by about a cell)."""
+    from scipy import ndimage
+    from scipy.interpolate import RegularGridInterpolator
+
+    from rapins_grav.gravity.screening import screen_map
+
+    res = screen_map(mp.values, z_threshold=fc.map_screening_z)
+    n = int(res.flagged.sum())
+    diag = {"map_screen_nodes": int(np.isfinite(mp.values).sum()), "map_screen_flagged": n,
+            "map_screen_rounds": res.rounds}
+    extra = np.zeros(np.size(lat_ins))
+    if not n:
+        return mp, extra, diag
+    var = ndimage.maximum_filter(res.fill_sigma_mgal ** 2, size=2 * SCREEN_SPREAD_CELLS + 1, mode="constant")
+    grid = RegularGridInterpolator((np.radians(mp["lat"].values), np.radians(mp["lon"].values)), var,
+                                   bounds_error=False, fill_value=0.0)
+    extra = grid(np.column_stack([lat_ins, lon_ins]))
+    diag.update(map_screen_fill_sigma_mgal_median=float(np.median(res.fill_sigma_mgal[res.flagged])),
+                map_screen_affected_fraction=float(np.mean(extra > 0)))
+    out = mp.copy(data=res.repaired)
+    out.attrs = dict(mp.attrs)
+    screened = mp.copy(data=res.flagged.astype(np.int8))
+    diag["_flagged"] = screened
+    return out, extra, diag
 
 
 def _open_loop_position_sigma(phi, q, p0) -> np.ndarray:
@@ -215,8 +257,9 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
         raise InputError(f"the gravity map does not cover the track: {exc}", file=src, key="gravity") from None
     c = measurement_linear(lat_i, h_i, np.interp(tm, nav.time_s, nav.vel_e), np.interp(tm, nav.time_s, nav.vel_n))
 
-    sampler, cov, white_corr, white_corr_len, map_diag = navigation_map(gc, env, fc, lat_i, lon_i)
+    sampler, cov, white_corr, white_corr_len, extra_var, map_diag = navigation_map(gc, env, fc, lat_i, lon_i)
     budget = _noise_budget(g, dt, fc, env, gc, meas, mean_speed_m_s, white_corr, white_corr_len)
+    flagged_map = map_diag.pop("_flagged", None)
     budget.update({k: v for k, v in map_diag.items()})
     common = dict(epoch_time_s=t_ep, meas_epoch=k_of, meas_time_s=tm, meas_value_mgal=meas.dg_mgal[sel],
                   meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, i_north=I_N, i_east=I_E,
@@ -227,16 +270,18 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
         tau = GAUSS_TO_MARKOV * cov.e_folding_m / max(mean_speed_m_s, 0.1)
         common["meas_grad_var"] = cov.gradient_variance * 0.5 * (1.0 + max(1.0, tau / fc.measurement_interval_s))
         budget["map_error_gradient_sigma_mgal_per_km"] = math.sqrt(cov.gradient_variance) * 1e3
-    temporal = _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, mean_speed_m_s)
+    # a repaired blunder's error is as correlated along the track as the map's cell-scale errors
+    extra = extra_var * budget["map_white_inflation"] ** 2
+    temporal = _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, mean_speed_m_s, extra)
     problem = temporal
     if fc.map_error_model == "spatial" and cov is not None:
         sig_ol = _open_loop_position_sigma(phi24, q24, p0_24)
         problem = _spatial_problem(common, phi24, q24, p0_24, c[:, :24], cov, budget, mean_speed_m_s, fc,
-                                   np.interp(tm, t_ep, sig_ol))
+                                   np.interp(tm, t_ep, sig_ol), extra)
     noise = dict(budget, gravimeter_bias_prior_mgal=float(bsig), gravimeter_rw_mgal_per_sqrt_h=rw_eff,
                  n_used=int(sel.size), measurement_interval_s=fc.measurement_interval_s,
                  map_error_model=fc.map_error_model if problem is not temporal else "temporal",
-                 white_sigma_mgal=float(problem.meas_sigma_mgal[0]) if sel.size else float("nan"),
+                 white_sigma_mgal=float(np.min(problem.meas_sigma_mgal)) if sel.size else float("nan"),
                  map_nodes=problem.n_nodes)
     if problem is not temporal:
         noise.update(map_node_spacing_m=problem.map_field.spacing_m,
@@ -246,7 +291,8 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
     v, dn, de = env.map_sampler.sample(lat_i, lon_i)
     grad = math.sqrt(0.5 * (np.var(dn) + np.var(de)) + 1e-30)
     field_length = float(np.std(v) / grad) if grad > 0 else float("inf")
-    return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov)
+    return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov,
+                        flagged_map)
 
 
 def _noise_budget(g, dt, fc, env, gc, meas, speed, white_corr, white_corr_len) -> dict:
@@ -266,7 +312,7 @@ def _noise_budget(g, dt, fc, env, gc, meas, speed, white_corr, white_corr_len) -
             "short_correlated_inflation": math.sqrt(infl_c), "white_variance_mgal2": var}
 
 
-def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed) -> FusionProblem:
+def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed, extra_var) -> FusionProblem:
     """The map error as a first-order Gauss-Markov state `emap` in time (tau = 0.886 L / V)."""
     K = common["epoch_time_s"].size
     sig_emap = max(cov.sigma_mgal, 1e-3) if cov is not None else 1e-3
@@ -285,10 +331,11 @@ def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed) -> Fusio
     sigma = max(math.sqrt(budget["white_variance_mgal2"]), 1e-3)
     budget["map_error_state_sigma_mgal"], budget["map_error_state_tau_s"] = sig_emap, tau_emap
     return FusionProblem(transition=phi, process_cov=q, prior_mean=np.zeros(N_STATES), prior_cov=p0, meas_linear=c,
-                         meas_sigma_mgal=np.full(c.shape[0], sigma), state_names=STATE_NAMES, **common)
+                         meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var), state_names=STATE_NAMES, **common)
 
 
-def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m) -> FusionProblem:
+def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var
+                     ) -> FusionProblem:
     """The map error as a field of nodes over the INS track's corridor (radius 3 x the INS-alone position sigma,
     capped at fusion.map_corridor_max_km), read by Catmull-Rom interpolation; its interpolation error joins the
     white budget."""
@@ -302,7 +349,7 @@ def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sig
     budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
         math.sqrt(infl)
     return FusionProblem(transition=phi24, process_cov=q24, prior_mean=np.zeros(24), prior_cov=p0_24,
-                         meas_linear=c24, meas_sigma_mgal=np.full(c24.shape[0], sigma),
+                         meas_linear=c24, meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var),
                          state_names=STATE_NAMES[:24], map_field=field, **common)
 
 

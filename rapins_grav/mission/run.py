@@ -6,6 +6,7 @@ the summary dict of summary.json). Nothing here reads or writes files except thr
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -14,6 +15,7 @@ import tomli_w
 import xarray as xr
 
 from rapins_grav.errors import InputError
+from rapins_grav.gravity.faults import FaultConfig, blunder_map, outlier_readings
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
@@ -46,6 +48,7 @@ class Simulation:
     xi: np.ndarray | None = None     # true deflections along the truth track, rad
     eta: np.ndarray | None = None
     meas: object = None          # gravity.gravimeter processed measurements
+    faults: dict = field(default_factory=dict)  # injected faults: "map_blunders" (map-shaped mask), "outliers" (M,)
 
 
 def _clean_config(cfg: dict) -> dict:
@@ -94,7 +97,7 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         from rapins_grav.mission.fusion import run_fusion
 
         fused = run_fusion(cfg, traj=sim.traj, nav=sim.nav, gains=sim.gains, env=sim.env, meas=sim.meas,
-                           progress=bar)
+                           progress=bar, faults=sim.faults)
         ds = ds.merge(fused.dataset)
         summary.update(fused.summary)
         timing.update(fused.timing)
@@ -119,6 +122,10 @@ def _validate(cfg: dict, traj):
     Returns (damping gains, gravity config or None)."""
     src = cfg["_source"]
     gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
+    for key in ("map_blunder_fraction", "gravimeter_outlier_fraction"):
+        if cfg["faults"][key] > 1.0:
+            raise InputError(f"expected a fraction from 0 to 1, got {cfg['faults'][key]!r}", file=src,
+                             key=f"faults.{key}")
     gc = None
     if "gravity" in cfg:
         from rapins_grav.gravity.environment import gravity_config
@@ -160,6 +167,10 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
             eta = env.truth_eta.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
         timing["gravity_field"] = time.perf_counter() - t0
         bar.step("gravity field and map")
+    faults = {}
+    fcfg = FaultConfig(**cfg["faults"])
+    if env is not None and fcfg.map_blunder_fraction > 0:
+        env, faults["map_blunders"] = _blunder_environment(env, fcfg, stream(seed, "map_faults"))
 
     t0 = time.perf_counter()
     sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, float(np.mean(traj.speed)), seed)
@@ -182,8 +193,25 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         if meas.time_s.size == 0:
             raise InputError("the mission is too short for the gravimeter filter start-up", file=src,
                              key="duration_h")
+        if fcfg.gravimeter_outlier_fraction > 0:
+            dgm, faults["outliers"] = outlier_readings(meas.dg_mgal, fcfg.gravimeter_outlier_fraction,
+                                                       fcfg.gravimeter_outlier_mgal, stream(seed, "gravimeter_faults"))
+            meas = dataclasses.replace(meas, dg_mgal=dgm)
         timing["gravimeter"] = time.perf_counter() - t0
-    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas)
+    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults)
+
+
+def _blunder_environment(env, fcfg: FaultConfig, rng):
+    """The environment with blunders in its map (the truth untouched). Returns (environment, mask (lat, lon))."""
+    from rapins_grav.gravity.interp import MapSampler
+
+    dg = env.map["dg"].transpose("lat", "lon")
+    vals, mask = blunder_map(dg.values, fcfg.map_blunder_fraction, fcfg.map_blunder_mgal, rng)
+    mp = env.map.copy()
+    mp["dg"] = dg.copy(data=vals)
+    sampler = MapSampler.from_dataarray(mp["dg"], name=env.map_sampler.name)
+    desc = f"{env.description}; {fcfg.map_blunder_fraction:g} of the map's nodes off by +-{fcfg.map_blunder_mgal:g} mGal"
+    return dataclasses.replace(env, map=mp, map_sampler=sampler, description=desc), mask
 
 
 def _output_index(cfg: dict, n: int) -> np.ndarray:

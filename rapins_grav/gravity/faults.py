@@ -1,0 +1,47 @@
+"""Fault injection (a research feature): blunders in the navigation map and outliers in the gravimeter readings.
+
+The truth stays clean; only what the navigator carries (the map) or reads (the processed gravimeter output) is
+corrupted, from the run's own random streams ("map_faults", "gravimeter_faults"), so a faulty run and its clean twin share every other draw.
+
+- map blunders: a fraction `map_blunder_fraction` of the map's nodes, each off by +-`map_blunder_mgal` (random
+  sign), as a bad survey line crossing or a gridding error would leave them;
+- gravimeter outliers: a fraction `gravimeter_outlier_fraction` of the processed readings (the fusion's input) off
+  by +-`gravimeter_outlier_mgal`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """The `[faults]` table (fractions 0-1, mGal)."""
+
+    map_blunder_fraction: float = 0.0
+    map_blunder_mgal: float = 20.0
+    gravimeter_outlier_fraction: float = 0.0
+    gravimeter_outlier_mgal: float = 20.0
+
+    @property
+    def any(self) -> bool:
+        return self.map_blunder_fraction > 0 or self.gravimeter_outlier_fraction > 0
+
+
+def blunder_map(values: np.ndarray, fraction: float, mgal: float, rng: np.random.Generator
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """`values` (any shape, mGal) with a random `fraction` of its finite nodes off by +-mgal. Returns (corrupted
+    copy, bool mask of the blunder nodes)."""
+    hit = (rng.random(values.shape) < fraction) & np.isfinite(values)
+    sign = np.where(rng.random(values.shape) < 0.5, -1.0, 1.0)
+    return values + np.where(hit, sign * mgal, 0.0), hit
+
+
+def outlier_readings(dg_mgal: np.ndarray, fraction: float, mgal: float, rng: np.random.Generator
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Processed readings (M,) mGal with a random `fraction` off by +-mgal. Returns (corrupted copy, mask)."""
+    hit = rng.random(dg_mgal.shape) < fraction
+    sign = np.where(rng.random(dg_mgal.shape) < 0.5, -1.0, 1.0)
+    return dg_mgal + np.where(hit, sign * mgal, 0.0), hit

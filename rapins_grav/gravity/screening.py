@@ -1,0 +1,155 @@
+"""Blunder screening of a gravity map: nodes that their neighbours do not predict.
+
+A map node off by a blunder (a bad survey line, a digitizing or gridding error) biases every measurement within the
+bicubic stencil around it, and its gradients with them: the fusion sees a smooth, locally consistent bias, which a
+per-measurement robust kernel cannot tell from a position error (docs/robustness.md). It is visible in the map
+itself, though: a real anomaly field is smooth at the node spacing, a blunder is not.
+
+Each node is predicted from the nodes around it (a least-squares quadratic surface over the 5 x 5 window, the node
+itself left out; normalized convolution, so holes and excluded nodes are allowed). The leave-one-out residual is
+scaled by a robust local scale (1.4826 x the median absolute residual over a 9 x 9 window), so rough areas
+(seamounts, trench walls) get a threshold of their own. Nodes above `z_threshold` that are the largest in their 5 x 5
+neighbourhood are flagged, excluded from their neighbours' predictions, and the screen repeats until no new node is
+flagged. Within the window of an earlier flag a node qualifies only if its residual with every neighbour in use
+(the first round's) is above the threshold too, so excluding a real sharp feature's peak (a seamount) cannot make
+its flanks look like blunders one after another. A flagged node is replaced by its prediction; its prediction
+sigma (the larger of the local scale and the RMS residual of the clean nodes within 2 nodes, mGal) is returned so
+the fusion can carry it as map error. Limits (docs/robustness.md): a map that does not oversample its field (a
+rough field at 2' and coarser) hides blunders in its own signal; a real feature as sharp as 1-2 nodes (a seamount
+on a 2-5' map) can be flagged like one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+WINDOW = 2                # prediction window half-width, nodes (5 x 5)
+SCALE_WINDOW = 9          # robust-scale window, nodes
+MAX_ROUNDS = 20
+MAD_TO_SIGMA = 1.4826
+SCALE_FLOOR_MGAL = 0.05   # z x 0.05 = 0.2 mGal at z = 4: a fifth of a marine gravimeter's 1 mGal noise; smaller
+                          # departures do not matter to the fusion (and grids are stored to 0.01-0.1 mGal)
+
+
+@dataclass(frozen=True)
+class Screening:
+    """Result of `screen_map` on a (ny, nx) grid of values (mGal)."""
+
+    repaired: np.ndarray       # the map with flagged nodes replaced by their prediction, mGal
+    flagged: np.ndarray        # bool (ny, nx)
+    z: np.ndarray              # leave-one-out residual / local scale at the last round (flagged: at flagging)
+    fill_sigma_mgal: np.ndarray  # prediction sigma at the flagged nodes, 0 elsewhere, mGal
+    rounds: int
+
+
+def _monomials(r: int, degree: int):
+    d = np.arange(-r, r + 1, dtype=float)
+    dy, dx = np.meshgrid(d, d, indexing="ij")
+    return np.stack([dx ** i * dy ** (n - i) for n in range(degree + 1) for i in range(n + 1)])  # (nb, 2r+1, 2r+1)
+
+
+def loo_prediction(values: np.ndarray, use: np.ndarray, r: int = WINDOW, degree: int = 2
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Leave-one-out prediction of every node from the `use` nodes of its (2r+1)^2 window, by a weighted
+    least-squares quadratic in index coordinates (normalized convolution). Returns (prediction, ok) where ok is
+    False where fewer than 10 neighbours are usable or the fit is singular."""
+    phi = _monomials(r, degree)
+    centre = np.zeros_like(phi[0])
+    centre[r, r] = 1.0
+    ring = 1.0 - centre
+    m = use.astype(float)
+    v = np.where(use, values, 0.0)
+    nb = phi.shape[0]
+    # normal matrix entries sum m phi_i phi_j over the window (correlate: the kernel is indexed by offset)
+    A = np.empty(values.shape + (nb, nb))
+    for i in range(nb):
+        for j in range(i, nb):
+            A[..., i, j] = A[..., j, i] = ndimage.correlate(m, phi[i] * phi[j] * ring, mode="constant")
+    b = np.stack([ndimage.correlate(m * v, phi[i] * ring, mode="constant") for i in range(nb)], axis=-1)
+    count = ndimage.correlate(m, ring, mode="constant")
+    ok = count >= max(10, 2 * nb)
+    A[~ok] = np.eye(nb)
+    b[~ok] = 0.0
+    A += 1e-9 * np.trace(A, axis1=-2, axis2=-1)[..., None, None] * np.eye(nb)   # ridge: degenerate layouts
+    coef = np.linalg.solve(A, b[..., None])[..., 0]
+    return coef[..., 0], ok
+
+
+def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW, degree: int = 2) -> Screening:
+    """Flag and repair the blunder nodes of a regular grid (see the module docstring). NaN nodes are holes."""
+    values = np.asarray(values, dtype=float)
+    valid = np.isfinite(values)
+    flagged = np.zeros(values.shape, dtype=bool)
+    z_at = np.zeros(values.shape)
+    e_all = None                  # the first round's residuals: every neighbour in use
+    rounds = 0
+    while rounds < MAX_ROUNDS:
+        rounds += 1
+        pred, ok = loo_prediction(values, valid & ~flagged, r, degree)
+        e = np.where(valid & ok, values - pred, np.nan)
+        scale = np.maximum(_local_mad(np.abs(np.where(flagged, np.nan, e))), SCALE_FLOOR_MGAL)
+        z = e / scale
+        az = np.where(valid & ok & ~flagged, np.abs(z), 0.0)
+        peak = az >= ndimage.maximum_filter(az, size=2 * r + 1, mode="constant")
+        # a node near an earlier flag qualifies only if it is implausible with every neighbour in use as well:
+        # excluding a real sharp feature's peak must not make its flanks look like blunders one after another
+        if e_all is None:
+            e_all = np.where(np.isfinite(e), e, 0.0)
+        near = ndimage.maximum_filter(flagged, size=2 * r + 1, mode="constant")
+        new = (az > z_threshold) & peak & ((np.abs(e_all) / scale > z_threshold) | ~near)
+        if not new.any():
+            break
+        flagged |= new
+        z_at[new] = z[new]
+    # the prediction error of a replaced node: the local scale of the clean nodes' residuals at the last round
+    # (the scale at flagging time still carries the blunders around it)
+    clean = np.where(flagged, np.nan, e)
+    scale = np.maximum(_local_mad(np.abs(clean)), SCALE_FLOOR_MGAL)
+    # ... or, where the field itself is poorly predicted (a seamount's peak, which the screen may flag), the RMS
+    # residual of the clean nodes right around it
+    have = np.isfinite(clean)
+    k = np.ones((2 * WINDOW + 1, 2 * WINDOW + 1))
+    n_near = ndimage.correlate(have.astype(float), k, mode="constant")
+    ms_near = ndimage.correlate(np.where(have, clean, 0.0) ** 2, k, mode="constant") / np.maximum(n_near, 1.0)
+    sig = np.maximum(scale, np.sqrt(ms_near))
+    # soft decision: a flagged node is a blunder with the posterior probability of a two-component mixture,
+    # residual ~ (1 - q) N(0, sig^2) + q N(0, sig^2 + B^2), q the flagged fraction and B^2 the flagged nodes'
+    # mean excess residual variance; the repaired value is the posterior mean v - P e and its sigma the posterior
+    # one, sqrt(P sig^2 + P (1 - P) e^2), so a real feature's node flagged by chance keeps part of its value and an
+    # honest sigma, and a blunder gets its prediction
+    fix = flagged & ok & np.isfinite(e)
+    ef, sf = e[fix], sig[fix]
+    repaired = values.copy()
+    fill = np.zeros(values.shape)
+    if ef.size:
+        q = min(max(ef.size / max(int((valid & ok).sum()), 1), 1e-6), 0.5)
+        b2 = max(float(np.mean(ef ** 2 - sf ** 2)), float(np.max(sf ** 2)))
+        s1 = sf ** 2 + b2
+        log_lr = 0.5 * np.log(sf ** 2 / s1) + 0.5 * ef ** 2 * (1.0 / sf ** 2 - 1.0 / s1)
+        post = 1.0 / (1.0 + np.exp(-(log_lr + np.log(q / (1.0 - q)))))
+        repaired[fix] = values[fix] - post * ef
+        fill[fix] = np.sqrt(post * sf ** 2 + post * (1.0 - post) * ef ** 2)
+    flagged = fix                 # (a node whose window lost too many neighbours to the flags stays as it is)
+    z_out = np.where(flagged, z_at, np.where(np.isfinite(z), z, 0.0))
+    return Screening(repaired, flagged, z_out, fill, rounds)
+
+
+def _local_mad(a: np.ndarray, size: int = SCALE_WINDOW, rows_per_chunk: int = 64) -> np.ndarray:
+    """1.4826 x the median of the finite values of `a` over a size x size window (NaN ignored; where a window has
+    none, the global median), in chunks of rows so memory stays at rows_per_chunk x nx x size^2."""
+    r = size // 2
+    pad = np.pad(np.where(np.isfinite(a), a, np.inf), r, mode="constant", constant_values=np.inf)
+    win = np.lib.stride_tricks.sliding_window_view(pad, (size, size))      # (ny, nx, size, size), a view
+    med = np.empty(a.shape)
+    for i0 in range(0, a.shape[0], rows_per_chunk):
+        blk = np.sort(win[i0:i0 + rows_per_chunk].reshape(-1, size * size), axis=-1)   # inf (NaN) last
+        n = np.sum(np.isfinite(blk), axis=-1)
+        lo = blk[np.arange(blk.shape[0]), np.maximum((n - 1) // 2, 0)]
+        hi = blk[np.arange(blk.shape[0]), np.maximum(n // 2, 0)]
+        med[i0:i0 + rows_per_chunk] = np.where(n > 0, 0.5 * (lo + hi), np.nan).reshape(-1, a.shape[1])
+    finite = a[np.isfinite(a)]
+    glob = float(np.median(finite)) if finite.size else 0.0
+    return MAD_TO_SIGMA * np.where(np.isfinite(med), med, glob)

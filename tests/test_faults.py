@@ -1,0 +1,106 @@
+"""Fault injection and the map blunder screen (gravity.faults, gravity.screening): detection and repair on
+synthetic fields, calibration of the repair sigma, no cascade on a sharp real feature, and the navigation ratio
+faulty / clean on the survey."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rapins_grav.errors import InputError
+from rapins_grav.gravity.faults import blunder_map, outlier_readings
+from rapins_grav.gravity.screening import screen_map
+from rapins_grav.mission.config import load_scenario
+from rapins_grav.mission.run import run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"
+
+
+def _field(n=160, length_nodes=6.0, sigma=25.0, seed=0):
+    """A band-limited random field (mGal) on an n x n grid: white noise low-passed by a Gaussian of 1/e radius
+    `length_nodes`, scaled to `sigma`."""
+    rng = np.random.default_rng(seed)
+    k = np.fft.fftfreq(n)
+    kk = np.hypot(*np.meshgrid(k, k, indexing="ij"))
+    f = np.real(np.fft.ifft2(np.fft.fft2(rng.standard_normal((n, n))) * np.exp(-(np.pi * kk * length_nodes) ** 2)))
+    return sigma * f / f.std()
+
+
+def test_clean_field_is_left_alone():
+    for seed in range(3):
+        v = _field(seed=seed)
+        s = screen_map(v)
+        assert s.flagged.mean() < 1e-3, s.flagged.sum()
+        assert np.array_equal(s.repaired[~s.flagged], v[~s.flagged])
+
+
+@pytest.mark.parametrize("fraction,mgal", [(0.05, 20.0), (0.01, 20.0)])
+def test_blunders_found_and_repaired(fraction, mgal):
+    """Blunders of 20 mGal (a node's LOO prediction error here is ~0.1 mGal) are found, false flags stay under
+    0.5 % of the nodes, and away from the grid's outer two rows (one-sided windows; in a run the screened region
+    extends >= 120 km beyond the track) the repaired map is within 2 % of the blunders' RMS of the clean one."""
+    v = _field(seed=1)
+    vb, mask = blunder_map(v, fraction, mgal, np.random.default_rng(7))
+    s = screen_map(vb)
+    assert np.sum(s.flagged & mask) >= 0.995 * mask.sum()
+    assert np.sum(s.flagged & ~mask) <= 0.005 * v.size
+    inner = (slice(2, -2), slice(2, -2))
+    rms_before = np.sqrt(np.mean((vb - v)[inner] ** 2))
+    assert np.sqrt(np.mean((s.repaired - v)[inner] ** 2)) < 0.02 * rms_before
+
+
+def test_repair_sigma_is_calibrated():
+    """|repair error| / fill sigma over the replaced nodes has the median of |N(0,1)| (0.674) within 25 % and its
+    90th percentile (1.645) within 30 %."""
+    v = _field(seed=2, length_nodes=4.0)
+    vb, mask = blunder_map(v, 0.05, 20.0, np.random.default_rng(3))
+    s = screen_map(vb)
+    r = np.abs(s.repaired - v)[s.flagged] / s.fill_sigma_mgal[s.flagged]
+    assert abs(np.median(r) / 0.674 - 1) < 0.25, np.median(r)
+    assert abs(np.percentile(r, 90) / 1.645 - 1) < 0.30, np.percentile(r, 90)
+
+
+def test_sharp_feature_does_not_cascade():
+    """A seamount-like bump (1/e radius 2.5 nodes, 60 mGal) on a smooth background: at most its peak region is
+    flagged (the first-round rule), not its flanks one after another."""
+    n = 120
+    yy, xx = np.mgrid[:n, :n]
+    v = _field(n=n, length_nodes=10.0, sigma=3.0, seed=4) + 60 * np.exp(-((xx - 60) ** 2 + (yy - 60) ** 2) / 2.5 ** 2)
+    s = screen_map(v)
+    assert s.flagged.sum() <= 5, s.flagged.sum()
+
+
+def test_fault_draws_are_seeded_and_sized():
+    rng = np.random.default_rng(0)
+    v = np.zeros((300, 300))
+    vb, mask = blunder_map(v, 0.05, 20.0, rng)
+    assert abs(mask.mean() - 0.05) < 0.005 and set(np.unique(np.abs(vb[mask]))) == {20.0}
+    d, hit = outlier_readings(np.zeros(10000), 0.05, 20.0, np.random.default_rng(1))
+    assert abs(hit.mean() - 0.05) < 0.01 and abs(d[hit].mean()) < 2.0   # random signs
+
+
+def test_fault_fraction_above_one_is_rejected():
+    cfg = load_scenario(SURVEY, ["duration_h=1", "faults.map_blunder_fraction=1.5"])
+    with pytest.raises(InputError, match="faults.map_blunder_fraction"):
+        run_scenario(cfg, seed=1)
+
+
+def _rms(overrides, seed):
+    r = run_scenario(load_scenario(SURVEY, ["duration_h=6", "output.figures=false", *overrides]), seed=seed)
+    return r.summary["fused"]["position_error_m"]["rms"], r.summary
+
+
+def test_map_blunders_do_not_break_the_survey():
+    """5 % of the map's nodes off by +-20 mGal: with the screen the batch RMS stays within 1.3 x the clean run's
+    (10 seeds at 8 h: median 1.0x, see docs/robustness.md); without it the same seed is several times worse."""
+    blunders = ["faults.map_blunder_fraction=0.05", "faults.map_blunder_mgal=20"]
+    clean, _ = _rms([], 2)
+    faulty, summ = _rms(blunders, 2)
+    unscreened, _ = _rms(blunders + ["fusion.map_screening=false", "fusion.estimators=['batch']"], 2)
+    assert faulty <= 1.3 * clean, (faulty, clean)
+    assert unscreened > 2.0 * clean, (unscreened, clean)
+    ms = summ["map_screening"]
+    assert ms["injected_flagged"] >= 0.99 * ms["injected_in_region"] and ms["false_flags"] < 0.01 * ms["nodes_screened"]
