@@ -176,14 +176,16 @@ class MapErrorField:
     index_grid: np.ndarray
     i_min: int
     j_min: int
+    stencil: str = "cubic"          # "cubic": Catmull-Rom over 4 x 4 nodes; "linear": bilinear over 2 x 2
 
     @property
     def n_nodes(self) -> int:
         return int(self.node_ij.shape[0])
 
     def interpolate(self, lat_rad, lon_rad):
-        """Catmull-Rom stencil at points: (ids (M, 16), w (M, 16), dw_dnorth (M, 16) 1/m, dw_deast (M, 16) 1/m,
-        inside (M,)). Outside the nodes (a stencil node missing) ids are 0, weights 0 and inside False."""
+        """The stencil at points: (ids (M, S), w (M, S), dw_dnorth (M, S) 1/m, dw_deast (M, S) 1/m, inside (M,)),
+        S = 16 (Catmull-Rom) or 4 (bilinear). Outside the nodes (a stencil node missing) ids are 0, weights 0 and
+        inside False."""
         lat = np.asarray(lat_rad, dtype=float).ravel()
         lon = np.asarray(lon_rad, dtype=float).ravel()
         u = (lat - self.lat0_rad) / self.dlat_rad
@@ -192,18 +194,19 @@ class MapErrorField:
         u, v = np.where(ok_uv, u, 0.0), np.where(ok_uv, v, 0.0)
         i = np.floor(u).astype(np.int64)
         j = np.floor(v).astype(np.int64)
-        wu, du = _catmull_rom(u - i)
-        wv, dv = _catmull_rom(v - j)
-        off = np.arange(-1, 3)
-        ii = (i[:, None] + off[None, :])[:, :, None] - self.i_min          # (M, 4, 1)
-        jj = (j[:, None] + off[None, :])[:, None, :] - self.j_min          # (M, 1, 4)
+        kernel, off = STENCILS[self.stencil]
+        wu, du = kernel(u - i)
+        wv, dv = kernel(v - j)
+        S = off.size ** 2
+        ii = (i[:, None] + off[None, :])[:, :, None] - self.i_min          # (M, n, 1)
+        jj = (j[:, None] + off[None, :])[:, None, :] - self.j_min          # (M, 1, n)
         ny, nx = self.index_grid.shape
         ok = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
-        ids = np.where(ok, self.index_grid[np.clip(ii, 0, ny - 1), np.clip(jj, 0, nx - 1)], -1).reshape(-1, 16)
+        ids = np.where(ok, self.index_grid[np.clip(ii, 0, ny - 1), np.clip(jj, 0, nx - 1)], -1).reshape(-1, S)
         inside = np.all(ids >= 0, axis=1) & ok_uv
-        w = (wu[:, :, None] * wv[:, None, :]).reshape(-1, 16)
-        wdu = (du[:, :, None] * wv[:, None, :]).reshape(-1, 16)
-        wdv = (wu[:, :, None] * dv[:, None, :]).reshape(-1, 16)
+        w = (wu[:, :, None] * wv[:, None, :]).reshape(-1, S)
+        wdu = (du[:, :, None] * wv[:, None, :]).reshape(-1, S)
+        wdv = (wu[:, :, None] * dv[:, None, :]).reshape(-1, S)
         r_m, r_n = radii(lat)
         dn = wdu / (self.dlat_rad * r_m)[:, None]
         de = wdv / (self.dlon_rad * r_n * np.cos(lat))[:, None]
@@ -223,13 +226,22 @@ def _catmull_rom(t: np.ndarray):
     return w, d
 
 
+def _linear(t: np.ndarray):
+    """Linear weights (M, 2) of nodes 0, 1 at fractions t in [0, 1), and their t-derivatives."""
+    t = t[:, None]
+    return np.concatenate([1.0 - t, t], axis=1), np.concatenate([-np.ones_like(t), np.ones_like(t)], axis=1)
+
+
+STENCILS = {"cubic": (_catmull_rom, np.arange(-1, 3)), "linear": (_linear, np.arange(0, 2))}
+
+
 def _local_ne(lat, lon, lat0, lon0):
     r_m, r_n = radii(lat)
     return np.column_stack([(lat - lat0) * r_m, (lon - lon0) * r_n * np.cos(lat)])
 
 
 def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, spacing_m: float, *,
-                n_parents: int = 12) -> MapErrorField:
+                n_parents: int = 12, stencil: str = "cubic") -> MapErrorField:
     """Nodes within `radius_m` (+ 3 spacings, so the 4 x 4 stencil of every point inside the corridor is complete) of
     the track points (in time order), created in the order the track first reaches them, with the Vecchia prior.
 
@@ -276,7 +288,8 @@ def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, sp
     grid = -np.ones((node_ij[:, 0].max() - i_min + 1, node_ij[:, 1].max() - j_min + 1), dtype=np.int64)
     grid[node_ij[:, 0] - i_min, node_ij[:, 1] - j_min] = np.arange(node_ij.shape[0])
     return MapErrorField(cov, prior_cov, lat0, lon0, dlat, dlon, float(spacing_m), node_ij, node_lat, node_lon, ne, parents,
-                         coef, sd, np.array([first[k] for k in keys], dtype=np.int64), grid, int(i_min), int(j_min))
+                         coef, sd, np.array([first[k] for k in keys], dtype=np.int64), grid, int(i_min), int(j_min),
+                         stencil)
 
 
 def vecchia(ne_m: np.ndarray, cov: CovarianceModel, n_parents: int):
@@ -332,16 +345,18 @@ def implied_covariance(field: MapErrorField) -> np.ndarray:
     return np.linalg.inv(prior_precision(field))
 
 
-def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int = 20) -> float:
-    """Mean over a cell of the variance of (field - its Catmull-Rom interpolant from the 4 x 4 node values), mGal^2,
-    for a field of covariance `cov` on a square grid of spacing `spacing_m` (the prior error of reading the node
-    field between the nodes)."""
+def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int = 20, stencil: str = "cubic"
+                                 ) -> float:
+    """Mean over a cell of the variance of (field - its interpolant from the stencil's node values), mGal^2, for a
+    field of covariance `cov` on a square grid of spacing `spacing_m` (the prior error of reading the node field
+    between the nodes)."""
+    kernel, off = STENCILS[stencil]
     t = (np.arange(n) + 0.5) / n
     fu, fv = np.meshgrid(t, t, indexing="ij")
     fu, fv = fu.ravel(), fv.ravel()
-    wu, wv = _catmull_rom(fu)[0], _catmull_rom(fv)[0]
-    w = (wu[:, :, None] * wv[:, None, :]).reshape(-1, 16)
-    cu, cv = np.meshgrid(np.arange(-1, 3), np.arange(-1, 3), indexing="ij")
+    wu, wv = kernel(fu)[0], kernel(fv)[0]
+    w = (wu[:, :, None] * wv[:, None, :]).reshape(-1, off.size ** 2)
+    cu, cv = np.meshgrid(off, off, indexing="ij")
     corners = np.column_stack([cu.ravel(), cv.ravel()]).astype(float) * spacing_m
     p = np.column_stack([fu, fv]) * spacing_m
     c_pc = cov(np.hypot(*(p[:, None, :] - corners[None, :, :]).transpose(2, 0, 1)))

@@ -12,9 +12,9 @@ scaled by a robust local scale (1.4826 x the median absolute residual over a 9 x
 neighbourhood are flagged, excluded from their neighbours' predictions, and the screen repeats until no new node is
 flagged. Within the window of an earlier flag a node qualifies only if its residual with every neighbour in use
 (the first round's) is above the threshold too, so excluding a real sharp feature's peak (a seamount) cannot make
-its flanks look like blunders one after another. A flagged node is replaced by its prediction; its prediction
-sigma (the larger of the local scale and the RMS residual of the clean nodes within 2 nodes, mGal) is returned so
-the fusion can carry it as map error. Limits (docs/robustness.md): a map that does not oversample its field (a
+its flanks look like blunders one after another. A flagged node is moved towards its prediction by its posterior
+probability of being a blunder (a two-component mixture fitted to the flagged residuals), and its posterior sigma
+(mGal) is returned so the fusion can carry it as map error. Limits (docs/robustness.md): a map that does not oversample its field (a
 rough field at 2' and coarser) hides blunders in its own signal; a real feature as sharp as 1-2 nodes (a seamount
 on a 2-5' map) can be flagged like one.
 """

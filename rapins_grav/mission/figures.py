@@ -127,7 +127,8 @@ def track_map_figure(ds, title: str, path: Path) -> Path:
 
 
 def fused_errors_figure(ds, summary: dict, title: str, path: Path) -> Path:
-    """North and east position errors (m) against hours: INS only, batch with +-3 sigma and +-3 PCRB, online."""
+    """North and east position errors (m) against hours: INS only, batch with +-3 sigma and +-3 PCRB, online; the
+    horizontal error against the PCRB and the protection level (HPL) of each solver."""
     t = ds["epoch_time"].values / 3600.0
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for a, comp in ((ax[0], "north"), (ax[1], "east")):
@@ -160,14 +161,18 @@ def fused_errors_figure(ds, summary: dict, title: str, path: Path) -> Path:
             ax[2].semilogy(t, hor("err_north" + suf, "err_east" + suf), color=col, lw=0.8, label=lab)
             ax[2].semilogy(t, hor("pcrb_north" + suf, "pcrb_east" + suf), color=col, lw=0.7, ls=":",
                            label=f"PCRB ({lab})")
+            if "hpl" + suf in ds:
+                ax[2].semilogy(t, ds["hpl" + suf].values, color=col, lw=0.7, ls="--", label=f"HPL ({lab})")
     ax[2].set_ylabel("horizontal error (m)")
     ax[2].set_xlabel("time (h)")
     ax[2].grid(alpha=0.3, which="both")
     ax[2].legend(loc="best", fontsize=7, ncol=3)
     f = summary.get("fused") or {}
     if f:
+        cov = f.get("coverage_95")
         ax[0].set_title(f"{title}\nbatch RMS {f['position_error_m']['rms']:.0f} m, PCRB RMS {f['pcrb_m_rms']:.0f} m, "
-                        f"NEES {f['nees_mean']:.2f}", fontsize=10)
+                        f"NEES {f['nees_mean']:.2f}" + (f", 95 % coverage {cov:.2f}" if cov is not None else ""),
+                        fontsize=10)
     else:
         ax[0].set_title(title)
     fig.tight_layout()

@@ -25,6 +25,7 @@ Keys (units in the names; every key optional), with the reasons for the defaults
                                    "none": the map as it is
     map_node_spacing_km            node spacing, km (default: the map error's 1/e distance / 2)
     map_node_parents = 12          earlier nodes each node's prior factor conditions on (Vecchia)
+    map_node_stencil = "cubic"     reading of the node field: "cubic" (Catmull-Rom, 4 x 4 nodes) | "linear" (2 x 2)
     map_node_min_length_km = 5.0   map-error components correlated over less than this join the white noise budget
     map_corridor_max_km = 20.0     cap of the node corridor's radius (3 x the INS-alone position sigma), km
     map_screening = true           blunder screening of the map (gravity.screening): nodes their neighbours do not
@@ -74,6 +75,7 @@ class FusionConfig:
     map_filter: str = "wiener"
     map_node_spacing_km: float | None = None
     map_node_parents: int = 12
+    map_node_stencil: str = "cubic"
     map_node_min_length_km: float = 5.0
     map_corridor_max_km: float = 20.0
     map_screening: bool = True
@@ -172,6 +174,11 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
             raise InputError(f"expected \"wiener\" or \"none\", got {table['map_filter']!r}", file=source,
                              key="fusion.map_filter")
         out["map_filter"] = table["map_filter"]
+    if "map_node_stencil" in table:
+        if table["map_node_stencil"] not in ("cubic", "linear"):
+            raise InputError(f"expected \"cubic\" or \"linear\", got {table['map_node_stencil']!r}", file=source,
+                             key="fusion.map_node_stencil")
+        out["map_node_stencil"] = table["map_node_stencil"]
     if "map_node_parents" in table:
         v = table["map_node_parents"]
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 40:

@@ -342,8 +342,8 @@ def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sig
     h = fc.map_node_spacing_km * 1e3 if fc.map_node_spacing_km is not None else cov.e_folding_m / 2.0
     radius = np.minimum(3.0 * sigma_ol_m, fc.map_corridor_max_km * 1e3)
     field = build_field(common["meas_lat_ins_rad"], common["meas_lon_ins_rad"], radius, cov, h,
-                        n_parents=fc.map_node_parents)
-    interp = interpolation_error_variance(cov, h)
+                        n_parents=fc.map_node_parents, stencil=fc.map_node_stencil)
+    interp = interpolation_error_variance(cov, h, stencil=fc.map_node_stencil)
     infl = max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s)
     sigma = max(math.sqrt(budget["white_variance_mgal2"] + interp * infl), 1e-3)
     budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
