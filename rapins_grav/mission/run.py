@@ -6,6 +6,10 @@ the summary dict of summary.json). Nothing here reads or writes files except thr
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -52,13 +56,14 @@ def _clean_config(cfg: dict) -> dict:
     return {k: v for k, v in cfg.items() if not k.startswith("_")}
 
 
-def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, keep_internals: bool = False
-                 ) -> RunResult:
+def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool | Progress = False,
+                 keep_internals: bool = False) -> RunResult:
     """Simulate scenario `cfg` (resolved by config.load_scenario) for run `seed` (default: simulation.seed).
 
     BLAS runs on one thread: the hot linear algebra is many small matrices (batched 48x48 expm in the error model,
     GTSAM's own elimination), where threaded OpenBLAS is up to 15x slower on this 2-core machine, and sweeps run one
-    process per core anyway.
+    process per core anyway. progress: True for a bar on stderr over the run's stages (weighted by their cost,
+    see `run_stages`), or a caller's `Progress` made from `run_stages(cfg, ...)` (then not finished here).
     """
     from threadpoolctl import threadpool_limits
 
@@ -68,13 +73,152 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
     if has_fusion and not has_gravity:
         raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)",
                          file=cfg["_source"], key="fusion")
-    bar = Progress(4 + 2 * has_gravity + 3 * has_fusion, enabled=progress)
+    own = not isinstance(progress, Progress)   # a caller's bar (e.g. with an outputs stage) is finished by it
+    bar = Progress(stages=run_stages(cfg), enabled=bool(progress)) if own else progress
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
-            return _run(cfg, seed, bar, keep_internals)
+        with threadpool_limits(limits=1, user_api="blas"), _fusion_progress(bar):
+            res = _run(cfg, seed, bar, keep_internals)
     except BaseException:
         bar.clear()  # the error message must start on a clean line
         raise
+    if own:
+        bar.finish()
+    return res
+
+
+# Measured cost of each stage, the progress bar's weights: (fixed s, s per unit), the unit being a navigator step
+# (simulation.step_s) or a fusion epoch (fusion.epoch_s). From timing_s of summary.json on the 2-core reference
+# machine: survey_lawnmower 8 h and 24 h (all six estimators at 8 h), paper_damped 48 h. Only the ratios matter;
+# they need not be exact for the bar to advance with the work (tests/test_progress.py checks it does).
+STAGE_COST = {
+    "trajectory": (0.0, 2e-7),
+    "gravity field and map": (1.5, 0.0),      # the truth field and map products of the area (first run in a process)
+    "sensors": (0.0, 2e-7),
+    "RAPINS navigator": (0.0, 7e-7),
+    "gravimeter": (0.0, 1e-6),                # processing and the gravity outputs
+    "fusion: batch smoother": (0.4, 2.8e-3),  # problem build, Gauss-Newton passes, marginals
+    "fusion: fixed-lag smoother": (0.0, 4.0e-3),
+    "estimator tercom": (0.0, 1.5e-3),
+    "estimator iccp": (0.0, 3.2e-3),
+    "estimator pmf": (0.0, 5.0e-3),
+    "estimator ekf": (0.0, 0.2e-3),
+    "fusion: evaluation": (0.1, 0.7e-3),
+    "outputs": (0.0, 1e-7),                   # result.nc and summary.json
+    "figures": (0.4, 0.0),                    # + "gravity figures" with a [gravity] table
+    "gravity figures": (0.8, 0.0),
+}
+ONLINE_STAGE, BATCH_STAGE = "fusion: fixed-lag smoother", "fusion: batch smoother"
+
+
+def run_stages(cfg: dict, *, outputs: bool = False) -> list[tuple[str, float]]:
+    """The stages of a run of `cfg` in order, each with its estimated cost (s on the reference machine);
+    `outputs`: include writing result.nc, summary.json and the figures. Never raises: the configuration is
+    validated elsewhere, a value it cannot read here gives a default weight."""
+    from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
+
+    def num(get, default):
+        try:
+            v = float(get())
+            return v if math.isfinite(v) and v > 0 else default
+        except (KeyError, TypeError, ValueError):
+            return default
+
+    def cost(name, units=0.0, on=True):
+        fixed, per = STAGE_COST[name]
+        return (fixed + per * units) * bool(on)
+
+    hours = num(lambda: cfg["duration_h"], 24.0)
+    steps = hours * HOUR / num(lambda: cfg["simulation"]["step_s"], 1.0)
+    gravity = "gravity" in cfg
+    stages = [("trajectory", cost("trajectory", steps))]
+    if gravity:
+        stages.append(("gravity field and map", cost("gravity field and map")))
+    stages += [("sensors", cost("sensors", steps)), ("RAPINS navigator", cost("RAPINS navigator", steps))]
+    if gravity:
+        stages.append(("gravimeter", cost("gravimeter", steps)))
+    fusion = cfg.get("fusion")
+    if isinstance(fusion, dict):
+        est = fusion.get("estimators", fusion.get("solvers", SOLVERS))
+        est = set(est) if isinstance(est, (list, tuple)) else set(SOLVERS)
+        epochs = hours * HOUR / num(lambda: fusion["epoch_s"], 60.0)
+        stages.append((BATCH_STAGE, cost(BATCH_STAGE, epochs, "batch" in est)))
+        stages.append((ONLINE_STAGE, cost(ONLINE_STAGE, epochs, "online" in est)))
+        stages += [(f"estimator {b}", cost(f"estimator {b}", epochs)) for b in BASELINES if b in est]
+        stages.append(("fusion: evaluation", cost("fusion: evaluation", epochs)))
+    if outputs:
+        figures = bool((cfg.get("output") or {}).get("figures", True))
+        stages.append(("outputs", cost("outputs", steps) + cost("figures", on=figures)
+                       + cost("gravity figures", on=figures and gravity)))
+    return stages
+
+
+_bridge = threading.local()
+
+
+@contextlib.contextmanager
+def _fusion_progress(bar: Progress):
+    """Progress inside the fusion stages: the smoothers' per-epoch / per-iteration callbacks and one step per
+    baseline estimator, for the duration of one run on this thread.
+
+    `mission.fusion` calls the smoothers without a `progress` callback, so its module-level names are wrapped once
+    (idempotent, thread-safe: a wrapper only adds a callback while a run with an enabled bar is active on its
+    thread, and never replaces one given by the caller). Should mission.fusion pass its own callbacks one day, the
+    wrappers step aside."""
+    if not bar.enabled:
+        yield
+        return
+    _install_fusion_bridge()
+    prev, _bridge.bar = getattr(_bridge, "bar", None), bar
+    try:
+        yield
+    finally:
+        _bridge.bar = prev
+
+
+def _install_fusion_bridge() -> None:
+    from rapins_grav.mission import fusion as fu
+
+    if getattr(fu, "_progress_bridge", False):
+        return
+
+    def wrap(name, make_callback):
+        orig = getattr(fu, name, None)
+        if orig is None:
+            return
+
+        @functools.wraps(orig)
+        def wrapper(*args, **kwargs):
+            bar = getattr(_bridge, "bar", None)
+            if bar is not None and kwargs.get("progress") is None:
+                kwargs["progress"] = make_callback(bar)
+            return orig(*args, **kwargs)
+        setattr(fu, name, wrapper)
+
+    def online(bar):
+        return lambda k, n: bar.within(ONLINE_STAGE, (k + 1) / max(n, 1))
+
+    def batch(bar):
+        calls = [0]
+
+        def cb(iteration, cost):  # the number of iterations is not known ahead: approach the end, never reach it
+            calls[0] += 1
+            bar.within(BATCH_STAGE, calls[0] / (calls[0] + 8.0))
+        return cb
+
+    wrap("smooth_fixed_lag", online)
+    wrap("smooth_batch", batch)
+    base = getattr(fu, "run_baseline", None)
+    if base is not None:
+        @functools.wraps(base)
+        def run_baseline(name, *args, **kwargs):
+            try:
+                return base(name, *args, **kwargs)
+            finally:
+                bar = getattr(_bridge, "bar", None)
+                if bar is not None:
+                    bar.step(f"estimator {name}")
+        fu.run_baseline = run_baseline
+    fu._progress_bridge = True
 
 
 def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
@@ -110,7 +254,6 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         "error_convention": "error = computed - true",
         "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
     })
-    bar.step("done", bar.total)
     return RunResult(ds, summary, internals if keep_internals else {})
 
 
