@@ -26,3 +26,65 @@ def atomic_write(path, write) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+# ---- folders: stale temporaries and the completion marker
+#
+# A process killed in the middle of `atomic_write` (SIGKILL, power loss) cannot remove its temporary file; the next
+# writer into the same folder does (`begin_folder`). A folder of outputs is complete when its marker exists: the
+# marker is written LAST (`mark_complete`), after every other file, and removed first when the folder is rewritten,
+# so a folder interrupted at any point (even between summary.json and the figures) has no marker.
+
+MARKER = "complete.json"
+PART_GLOB = ".*.part"  # atomic_write's temporary names: .<name>.<random>.part
+
+
+def remove_stale_parts(folder) -> list[Path]:
+    """Remove the temporary files that an interrupted `atomic_write` left in `folder` (not recursive); returns
+    them. Only for a folder this process is about to write: another process writing into it at the same time would
+    lose its temporary file."""
+    removed = []
+    folder = Path(folder)
+    if folder.is_dir():
+        for p in folder.glob(PART_GLOB):
+            try:
+                if p.is_file():
+                    p.unlink()
+                    removed.append(p)
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+def begin_folder(folder) -> list[Path]:
+    """Before (re)writing the outputs of `folder`: remove stale temporaries and the completion marker (the
+    folder is incomplete until `mark_complete`). Returns the temporaries removed."""
+    removed = remove_stale_parts(folder)
+    try:
+        (Path(folder) / MARKER).unlink()
+    except FileNotFoundError:
+        pass
+    return removed
+
+
+def mark_complete(folder, files=(), **info) -> Path:
+    """Write the completion marker of `folder` (call it after every other output): the UTC time, the files
+    written (names relative to the folder) and `info`."""
+    import json
+    import time
+
+    folder = Path(folder)
+    names = [os.path.relpath(f, folder) for f in files]
+    doc = {"complete": True, "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "files": names,
+           **info}
+
+    def w(tmp):
+        with open(tmp, "w") as fh:
+            json.dump(doc, fh, indent=2)
+            fh.write("\n")
+    return atomic_write(folder / MARKER, w)
+
+
+def is_complete(folder) -> bool:
+    """True if `folder` holds a finished set of outputs (its completion marker)."""
+    return (Path(folder) / MARKER).is_file()

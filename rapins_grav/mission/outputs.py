@@ -1,17 +1,20 @@
-"""Writing a run's outputs atomically: result.nc, summary.json and the figures.
+"""Writing a run's outputs atomically: result.nc, summary.json, the figures and, last, complete.json.
 
 Every file is written under a temporary name in the output folder and renamed into place, so an interrupted or
-failed run never leaves a half-written file under a final name.
+failed run never leaves a half-written file under a final name. A run killed outright (SIGKILL) cannot remove its
+temporary file: the next run into the same folder does. The completion marker complete.json is written after
+everything else (and removed before a folder is rewritten), so a folder without it was interrupted.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
-from rapins_grav.atomic import atomic_write
+from rapins_grav.atomic import atomic_write, begin_folder, mark_complete
 
 
 
@@ -39,32 +42,49 @@ def write_netcdf(ds, path: Path) -> None:
     atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding))
 
 
-def write_outputs(result, out_dir: str | Path, *, figures: bool = True) -> list[Path]:
-    """Write result.nc, summary.json and (if `figures`) the PNG figures of a RunResult into out_dir."""
+def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress=None, t_start: float | None = None
+                  ) -> list[Path]:
+    """Write result.nc, the PNG figures (if `figures`), summary.json and, last, the completion marker
+    (complete.json) of a RunResult into out_dir. Stale temporaries of an interrupted earlier run into the folder and
+    its old marker are removed first, so a folder without the marker is an interrupted one. t_start: a
+    time.perf_counter() value; the summary's timing_s gets run_and_outputs = the time since then (written into
+    summary.json). progress: a `Progress` with an "outputs" stage."""
     from rapins_grav.mission.figures import run_figures
 
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    begin_folder(out)
     written = [out / "result.nc", out / "summary.json"]
     write_netcdf(result.dataset, written[0])
-    write_json(result.summary, written[1])
+    if progress is not None:
+        progress.within("outputs", 0.2)
     if figures:
         written += run_figures(result.dataset, result.summary, out)
+    if t_start is not None:
+        result.summary.setdefault("timing_s", {})["run_and_outputs"] = round(time.perf_counter() - t_start, 3)
+    write_json(result.summary, written[1])
+    mark_complete(out, written, scenario=result.summary.get("scenario"), seed=result.summary.get("seed"))
+    if progress is not None:
+        progress.step("outputs")
     return written
 
 
 def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=None, progress: bool = False):
     """`rapins-grav run`: load the scenario (with `overrides`), run it, write every output into `out_dir`
     (default out/<scenario name>). Returns (RunResult, out_dir)."""
-    import time
-
     from rapins_grav.mission.config import load_scenario
-    from rapins_grav.mission.run import run_scenario
+    from rapins_grav.mission.progress import Progress
+    from rapins_grav.mission.run import run_scenario, run_stages
 
     cfg = load_scenario(scenario, overrides or [])
     t0 = time.perf_counter()
-    result = run_scenario(cfg, seed=seed, progress=progress)
+    bar = Progress(stages=run_stages(cfg, outputs=True), enabled=progress)
+    result = run_scenario(cfg, seed=seed, progress=bar)
     out = Path(out_dir or f"out/{cfg['name']}")
-    write_outputs(result, out, figures=cfg["output"]["figures"])
-    result.summary["timing_s"]["run_and_outputs"] = round(time.perf_counter() - t0, 3)
-    write_json(result.summary, out / "summary.json")
+    try:
+        write_outputs(result, out, figures=cfg["output"]["figures"], progress=bar, t_start=t0)
+    except BaseException:
+        bar.clear()
+        raise
+    bar.finish()
     return result, out
