@@ -1,8 +1,15 @@
-"""`rapins-grav sweep`: Monte Carlo sweeps over a parameter grid (local processes or a Dask cluster)."""
+"""`rapins-grav sweep`: Monte Carlo sweeps over a parameter grid (local processes or a Dask cluster).
+
+Exit status: 0 every run of the sweep finished ok; 3 the sweep finished but some runs failed (the count is printed
+on stderr; a run whose worker process died twice counts as failed); 2 bad input; 1 another error; 130 interrupted
+(rerun the same command to resume).
+"""
 
 from __future__ import annotations
 
 from rapins_grav.errors import InputError
+
+EXIT_RUNS_FAILED = 3
 
 
 def cmd_sweep(args) -> int:
@@ -27,6 +34,11 @@ def cmd_sweep(args) -> int:
           f"{oc.n_failed} failed")
     for f in oc.files:
         print(f"  wrote {f}")
+    if oc.n_failed:
+        import sys
+        print(f"rapins-grav: {oc.n_failed} of {oc.n_total} runs failed (their errors are in sweep.csv and "
+              f"{oc.out_dir}/runs/); rerun with --retry-failed to redo them", file=sys.stderr)
+        return EXIT_RUNS_FAILED
     return 0
 
 

@@ -30,9 +30,13 @@ Output folder DIR:
     DIR/sweep.nc             xarray Dataset, dims (<one per grid key>, run, estimator)
     DIR/sweep.csv            one row per run
     DIR/resolution_effect.png when gravity.map_resolution_arcmin is swept
+    DIR/complete.json        written last, when the sweep has finished (removed while a sweep runs into DIR)
 
 An interrupted sweep is resumed by running the same command again: runs with a record are not redone (failed runs
-neither, unless --retry-failed). Every dict in the run summary that has a `position_error_m` block (ins, fused,
+neither, unless --retry-failed); temporaries an interrupted sweep left behind are removed. Faults (`pool`): the
+local workers die with the sweep's main process (even after kill -9); a run whose worker dies (killed, out of
+memory) is run again once in a new worker, then recorded as failed ("WorkerLost"), and the sweep goes on; on Dask
+the scheduler reschedules it and records KilledWorker. `rapins-grav sweep` exits with status 3 when runs failed. Every dict in the run summary that has a `position_error_m` block (ins, fused,
 online, tercom, pmf, ...) is collected as an "estimator".
 """
 

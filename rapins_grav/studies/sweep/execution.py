@@ -22,13 +22,16 @@ from rapins_grav.studies.sweep.reduce import collect, write_results
 from rapins_grav.studies.sweep.spec import SweepSpec, _definition, run_seed, validate_sweep
 
 DASK_CONNECT_TIMEOUT_S = 10.0  # how long to try to reach a Dask scheduler
+RUN_RETRIES = 1               # a run whose worker process dies is run again this many times, then failed
 
 
-def run_one(task: dict) -> dict:
+def run_one(task: dict, progress=None) -> dict:
     """Run one Monte Carlo run; never raises for a failing run: the record has status 'failed' and the error.
 
-    `task`: point (index), run, seed, values ({key: value}) and cfg (the resolved scenario)."""
-    from rapins_grav.mission.run import run_scenario
+    `task`: point (index), run, seed, values ({key: value}) and cfg (the resolved scenario). progress: a callable
+    that receives the fraction of the run done (weighted by stage cost), or None."""
+    from rapins_grav.mission.progress import Progress
+    from rapins_grav.mission.run import run_scenario, run_stages
 
     t0 = time.perf_counter()
     rec = {"point": task["point"], "run": task["run"], "seed": task["seed"], "values": task["values"],
@@ -38,7 +41,10 @@ def run_one(task: dict) -> dict:
         with contextlib.redirect_stderr(captured):
             if task.get("fail"):  # test hook: a run that fails inside the worker
                 raise RuntimeError(str(task["fail"]))
-            res = run_scenario(task["cfg"], seed=task["seed"], progress=False)
+            if task.get("kill"):  # test hook: the worker process dies (SIGKILL) in this run
+                _kill_hook(task["kill"])
+            bar = Progress(stages=run_stages(task["cfg"]), sink=progress) if progress is not None else False
+            res = run_scenario(task["cfg"], seed=task["seed"], progress=bar)
             est, extra = summary_figures(res.summary, res.dataset)
         rec.update(status="ok", error="", estimators=est, extra=extra)
     except Exception as exc:  # noqa: BLE001 - a failed run is recorded and the sweep goes on
@@ -51,29 +57,45 @@ def run_one(task: dict) -> dict:
 
 
 
-def _local_results(tasks: list[dict], workers: int) -> Iterator[tuple[dict, dict]]:
-    if workers <= 1:  # in-process: no pool start-up
-        for t in tasks:
-            yield t, run_one(t)
-        return
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
+def _kill_hook(spec) -> None:
+    """Test hook: ("always", _) kills this process; ("once", flag file) kills it on the first attempt only."""
+    import signal
 
-    ex = ProcessPoolExecutor(max_workers=workers)
-    try:
-        futs = {ex.submit(run_one, t): t for t in tasks}
-        for f in as_completed(futs):
-            t = futs[f]
-            try:
-                rec = f.result()
-            except BrokenProcessPool:
-                raise RuntimeError("a worker process died (out of memory?); rerun the same command to resume "
-                                   "the sweep") from None
-            except Exception as exc:  # noqa: BLE001 - e.g. a task that cannot be pickled
-                rec = _engine_failure(t, exc)
-            yield t, rec
-    finally:
-        ex.shutdown(wait=True, cancel_futures=True)
+    mode, flag = spec
+    if mode == "once":
+        if Path(flag).exists():
+            return
+        Path(flag).touch()
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _local_results(tasks: list[dict], workers: int, on_progress=None) -> Iterator[tuple[dict, dict]]:
+    """Run the tasks here (workers <= 1) or on `workers` local processes that survive faults (`pool.run_pool`): a
+    run whose worker dies is retried once, then recorded as failed; the workers die with this process."""
+    if workers <= 1:  # in-process: no pool start-up
+        for i, t in enumerate(tasks):
+            yield t, (run_one(t) if on_progress is None else run_one(t, progress=lambda f, i=i: on_progress(i, f)))
+        return
+    from rapins_grav.studies.sweep.pool import run_pool
+
+    for task, rec, attempts in run_pool(_pool_task, tasks, workers, retries=RUN_RETRIES, lost_record=_lost_record,
+                                        engine_failure=_engine_failure, on_progress=on_progress):
+        if attempts > 1:
+            rec["attempts"] = attempts  # the record says that its run was retried after a lost worker
+        yield task, rec
+
+
+def _pool_task(task: dict, progress) -> dict:
+    """A worker's call: `run_one` looked up at call time (a test may replace it), with the run's progress."""
+    return run_one(task, progress=progress)
+
+
+def _lost_record(task: dict, reason: str) -> dict:
+    return _engine_failure(task, WorkerLost(f"{reason}; the run was not finished"))
+
+
+class WorkerLost(RuntimeError):
+    """The process running a sweep run died (killed, out of memory, crashed in native code)."""
 
 
 def connect_dask(address: str):
@@ -130,13 +152,21 @@ class SweepOutcome:
 
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = None, scheduler: str | None = None,
-              progress: bool = True, retry_failed: bool = False, _fail: dict | None = None) -> SweepOutcome:
-    """Run (or resume) the sweep into `out_dir` and write sweep.nc, sweep.csv and the figures.
+              progress: bool = True, retry_failed: bool = False, _fail: dict | None = None,
+              _kill: dict | None = None) -> SweepOutcome:
+    """Run (or resume) the sweep into `out_dir` and write sweep.nc, sweep.csv, the figures and, last, the
+    completion marker complete.json.
 
     workers: local worker processes (default os.cpu_count(); 1 runs in this process). scheduler: a Dask scheduler
-    address (tcp://host:port): the runs go to that cluster instead. `_fail` maps (point, run) to an error message
-    for tests (that run raises inside the worker)."""
+    address (tcp://host:port): the runs go to that cluster instead. A run whose worker process dies is run again
+    once, then recorded as failed (locally: `pool.run_pool`; on Dask the scheduler reschedules it, then records
+    KilledWorker). Stale temporaries of an interrupted earlier sweep into the folder are removed, and the marker
+    until the sweep has finished. Test hooks: `_fail` maps (point, run) to an error message (that run raises inside
+    the worker); `_kill` maps (point, run) to "once" or "always" (its worker process SIGKILLs itself: on the first
+    attempt only, or on every attempt)."""
+    from rapins_grav.atomic import begin_folder, mark_complete, remove_stale_parts
     from rapins_grav.mission.progress import Progress
+    from rapins_grav.studies.sweep.records import RUN_DIR
 
     out = Path(out_dir)
     cfgs = validate_sweep(spec)
@@ -153,6 +183,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
                 diff = [k for k in definition if (old.get("definition") or {}).get(k) != definition[k]]
                 raise InputError(f"the folder holds the runs of a different sweep (differs in: {', '.join(diff)}); "
                                  "use another --out or delete it", file=str(out), key="--out")
+        begin_folder(out)                   # our folder: an interrupted sweep's leftovers go, and the old marker
+        remove_stale_parts(out / RUN_DIR)
         write_json({"definition": definition, "runs": spec.runs, "sweep_file": spec.path}, manifest)
 
         done = read_records(out)
@@ -169,19 +201,33 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
                         "values": {k: v for k, v in zip(spec.keys, point)}}
                 if _fail and (p, r) in _fail:
                     task["fail"] = _fail[(p, r)]
+                if _kill and (p, r) in _kill:
+                    task["kill"] = (_kill[(p, r)], str(out / f".kill-p{p:04d}-r{r:04d}"))
                 tasks.append(task)
 
         n_workers = max(1, min(workers or os.cpu_count() or 1, max(len(tasks), 1)))
-        bar = Progress(len(tasks), enabled=progress and bool(tasks))
-        t0 = time.perf_counter()
+        bar = Progress(len(tasks), enabled=progress and bool(tasks), desc=f"{spec.name}")
+        inflight: dict[int, float] = {}
         n_ran = n_fail_now = 0
-        results = _dask_results(tasks, client) if client is not None else _local_results(tasks, n_workers)
+
+        def on_progress(tid: int, frac: float) -> None:  # a worker's run advanced: show finished + in flight
+            inflight[tid] = frac
+            bar.set(n_ran + sum(inflight.values()), f"{n_ran}/{len(tasks)} runs, {n_fail_now} failed")
+
+        t0 = time.perf_counter()
+        if client is not None:
+            results = _dask_results(tasks, client)
+        else:
+            results = _local_results(tasks, n_workers, on_progress=on_progress if bar.enabled else None)
+        index = {(t["point"], t["run"]): i for i, t in enumerate(tasks)}
         try:
             for task, rec in results:
                 write_json(rec, record_path(out, task["point"], task["run"]))
                 n_ran += 1
                 n_fail_now += rec["status"] != "ok"
-                bar.step(f"{n_ran}/{len(tasks)} runs, {n_fail_now} failed")
+                inflight.pop(index[(task["point"], task["run"])], None)
+                bar.step(f"run p{task['point']:04d} r{task['run']:04d} {rec['status']} ({n_ran}/{len(tasks)} runs, "
+                         f"{n_fail_now} failed)", at=n_ran + sum(inflight.values()))
         finally:
             bar.close()
             close = getattr(results, "close", None)
@@ -194,6 +240,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
 
     ds = collect(spec, out)
     files = write_results(ds, out)
-    n_failed = int((ds["status"].values == "failed").sum())
+    status = ds["status"].values
+    n_failed = int((status == "failed").sum())
+    mark_complete(out, files, sweep=spec.name, runs_total=int(status.size), runs_failed=n_failed,
+                  runs_missing=int((status == "missing").sum()))
     return SweepOutcome(out, spec.n_points * spec.runs, n_before, n_ran, n_failed, elapsed, tuple(files))
-

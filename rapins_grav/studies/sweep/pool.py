@@ -1,0 +1,209 @@
+"""The sweep's local worker processes: a small process pool that survives faults.
+
+`concurrent.futures.ProcessPoolExecutor` breaks as a whole when one worker dies (BrokenProcessPool: every in-flight
+run is lost and the sweep aborts), and its workers outlive a parent killed with SIGKILL. This pool:
+
+- gives each worker one task at a time over its own pipe, so the parent always knows which run a worker holds;
+- notices a dead worker (its process sentinel, or end-of-file on its pipe), starts a replacement and runs the lost
+  task again once (`retries`); a task whose worker dies on every attempt comes back as a failed record
+  (`lost_record`) and the pool goes on with the others;
+- makes the workers die with the parent: on Linux the kernel sends them SIGKILL when the parent dies
+  (prctl PR_SET_PDEATHSIG, set first thing in the worker, then a check that the parent did not die before it
+  took effect); elsewhere a watchdog thread in each worker polls os.getppid() every 0.5 s;
+- ignores SIGINT in the workers: Ctrl-C reaches the parent, which stops them (no traceback from each worker).
+
+Workers are forked where fork exists (no re-import, and a test's monkeypatched task function is inherited);
+a worker's task function is called as fn(task, progress) with progress(fraction) a throttled report to the parent.
+"""
+
+from __future__ import annotations
+
+import collections
+import ctypes
+import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import wait
+from typing import Callable, Iterator
+
+PR_SET_PDEATHSIG = 1        # linux/prctl.h
+PROGRESS_INTERVAL_S = 0.5   # a worker reports its run's progress at most this often
+WATCHDOG_INTERVAL_S = 0.5   # the fallback parent watchdog's poll
+
+
+def _die_with_parent(parent_pid: int) -> str:
+    """Make this (worker) process die when `parent_pid` dies. Returns the mechanism used (for tests)."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            ok = libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            ok = False
+        if ok:
+            if os.getppid() != parent_pid:  # the parent died before prctl took effect
+                os._exit(1)
+            return "pdeathsig"
+
+    def watch():
+        while True:
+            if os.getppid() != parent_pid:
+                os._exit(1)
+            time.sleep(WATCHDOG_INTERVAL_S)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+    return "watchdog"
+
+
+def _worker_main(conn, parent_pid: int, fn: Callable) -> None:
+    _die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):  # the parent closed the pipe or died
+            os._exit(0)
+        if msg is None:
+            break
+        tid, task = msg
+        last = [0.0]
+
+        def progress(frac: float, _tid=tid) -> None:
+            now = time.monotonic()
+            if now - last[0] >= PROGRESS_INTERVAL_S:
+                last[0] = now
+                try:
+                    conn.send(("progress", _tid, float(frac)))
+                except (OSError, ValueError):
+                    pass
+
+        rec = fn(task, progress)
+        try:
+            conn.send(("done", tid, rec))
+        except (OSError, ValueError):
+            os._exit(0)
+    conn.close()
+
+
+@dataclass
+class _Worker:
+    proc: object
+    conn: object
+    tid: int | None = None   # the task it holds
+
+
+def _death(proc) -> str:
+    code = proc.exitcode
+    if code is None:
+        return "the worker process stopped answering"
+    if code < 0:
+        try:
+            return f"the worker process was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"the worker process was killed by signal {-code}"
+    return f"the worker process exited with status {code}"
+
+
+def run_pool(fn: Callable, tasks: list, workers: int, *, lost_record: Callable, retries: int = 1,
+             on_progress: Callable | None = None, engine_failure: Callable | None = None
+             ) -> Iterator[tuple[object, object, int]]:
+    """Yield (task, result, attempts) for every task, in order of completion, from `workers` processes running
+    fn(task, progress). A task whose worker dies is run again up to `retries` times, then yields
+    lost_record(task, reason). on_progress(task index, fraction) receives the workers' progress reports;
+    engine_failure(task, exc) makes the result of a task that cannot be sent to a worker (e.g. not picklable).
+    Closing the generator (or an exception in the consumer) stops every worker."""
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    pending = collections.deque(range(len(tasks)))
+    attempts = [0] * len(tasks)
+    pool: list[_Worker] = []
+    parent = os.getpid()
+
+    def spawn() -> _Worker:
+        mine, theirs = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker_main, args=(theirs, parent, fn), daemon=True,
+                           name="rapins-sweep-worker")
+        proc.start()
+        theirs.close()  # only the worker holds its end: its death is end-of-file here
+        w = _Worker(proc, mine)
+        pool.append(w)
+        return w
+
+    def bury(w: _Worker) -> tuple | None:
+        """Remove a dead worker; returns (task, lost record, attempts) if its task has no attempt left, else requeues it."""
+        pool.remove(w)
+        w.proc.join(timeout=5.0)
+        w.conn.close()
+        tid, w.tid = w.tid, None
+        if tid is None:
+            return None
+        if attempts[tid] <= retries:
+            pending.appendleft(tid)
+            return None
+        return (tasks[tid], lost_record(tasks[tid], f"{_death(w.proc)} on each of {attempts[tid]} attempts"),
+                attempts[tid])
+
+    try:
+        while pending or any(w.tid is not None for w in pool):
+            busy = sum(w.tid is not None for w in pool)
+            while len(pool) < min(workers, busy + len(pending)):
+                spawn()
+            for w in pool:
+                if w.tid is None and pending:
+                    tid = pending.popleft()
+                    try:
+                        w.conn.send((tid, tasks[tid]))
+                    except (BrokenPipeError, ConnectionResetError, EOFError):
+                        pending.appendleft(tid)  # the worker died idle: not this task's attempt
+                        continue
+                    except Exception as exc:  # noqa: BLE001 - e.g. a task that cannot be pickled
+                        if engine_failure is None:
+                            raise
+                        yield tasks[tid], engine_failure(tasks[tid], exc), 0
+                        continue
+                    w.tid = tid
+                    attempts[tid] += 1
+            by_fd = {}
+            for w in pool:
+                by_fd[w.conn] = w
+                by_fd[w.proc.sentinel] = w
+            ready = wait(list(by_fd), timeout=1.0)
+            handled = set()
+            for obj in ready:
+                w = by_fd[obj]
+                if id(w) in handled or w not in pool:
+                    continue
+                dead = obj is w.proc.sentinel
+                try:
+                    while w.conn.poll():  # drain: a result may have been sent just before the worker exited
+                        kind, tid, payload = w.conn.recv()
+                        if kind == "progress":
+                            if on_progress is not None and tid == w.tid:
+                                on_progress(tid, payload)
+                        else:
+                            w.tid = None
+                            yield tasks[tid], payload, attempts[tid]
+                except (EOFError, OSError):
+                    dead = True
+                if dead or not w.proc.is_alive():
+                    handled.add(id(w))
+                    lost = bury(w)
+                    if lost is not None:
+                        yield lost
+    finally:
+        for w in pool:
+            try:
+                w.conn.send(None)
+            except (OSError, ValueError):
+                pass
+        deadline = time.monotonic() + 2.0
+        for w in pool:
+            if w.tid is not None:  # interrupted in the middle of a run: no need to wait for it
+                w.proc.kill()
+            w.proc.join(timeout=max(0.0, deadline - time.monotonic()))
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(timeout=2.0)
+            w.conn.close()
