@@ -215,3 +215,27 @@ def test_a_run_cleans_stale_temporaries_and_writes_its_marker_last(tmp_path, mon
     with pytest.raises(OSError):
         run_to_folder(BASE, out, overrides=["duration_h=1"])
     assert not is_complete(out)
+
+
+def test_dask_lost_worker_is_rescheduled_and_a_lost_run_recorded(tmp_path):
+    """On Dask the scheduler reschedules a run whose worker died (the nanny starts a new worker); a run that kills
+    every worker it lands on ends as KilledWorker, recorded as failed, and the sweep finishes. With more than one
+    task per worker (Dask's default queuing) the run that died once was failed too: the scheduler counted the
+    other run's kills against it; the sweep hands out one run per worker thread."""
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    spec = sw.load_sweep(write_sweep(tmp_path, runs=2))
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                           dashboard_address=None)
+        try:
+            oc = sw.run_sweep(spec, tmp_path / "out", scheduler=cluster.scheduler_address, progress=False,
+                              _kill={(0, 1): "once", (1, 0): "always"})
+        finally:
+            cluster.close()
+    recs = {(p, r): json.loads(sw.records.record_path(tmp_path / "out", p, r).read_text())
+            for p in (0, 1) for r in (0, 1)}
+    assert recs[(0, 1)]["status"] == "ok"
+    assert recs[(1, 0)]["status"] == "failed" and recs[(1, 0)]["error"].startswith("KilledWorker")
+    assert oc.n_failed == 1 and is_complete(tmp_path / "out")

@@ -113,24 +113,49 @@ def connect_dask(address: str):
 
 
 def _dask_results(tasks: list[dict], client) -> Iterator[tuple[dict, dict]]:
+    """Run the tasks on the Dask cluster of `client`, at most one per worker thread at a time.
+
+    The cap matters for faults: the scheduler counts a worker's death against every task assigned to it (with
+    queuing, up to two per single-threaded worker), and fails a task as KilledWorker once it has been on more than
+    `distributed.scheduler.allowed-failures` (default 3) dying workers. With one task per thread a lost worker costs
+    only the run it held, which the scheduler reschedules; a run that kills every worker ends as KilledWorker and is
+    recorded as failed while the sweep goes on. Topping up as results arrive keeps every thread busy."""
+    import collections
+
     from distributed import as_completed
 
     token = hashlib.sha1(f"{time.time()}:{os.getpid()}".encode()).hexdigest()[:8]
-    futs = {}
-    for t in tasks:
+    queue = collections.deque(tasks)
+    live: dict[str, tuple] = {}
+
+    def slots() -> int:
+        try:
+            return max(1, sum(client.nthreads().values()))
+        except Exception:  # noqa: BLE001 - scheduler busy or gone: one at a time, the result will tell
+            return 1
+
+    def submit():
+        t = queue.popleft()
         f = client.submit(run_one, t, key=f"rapins-sweep-p{t['point']}-r{t['run']}-{token}", pure=False)
-        futs[f.key] = (f, t)
+        live[f.key] = (f, t)
+        return f
+
+    first = [submit() for _ in range(min(slots(), len(queue)))]
+    pending = as_completed(first, loop=client.loop)
     try:
-        for f in as_completed([f for f, _ in futs.values()], loop=client.loop):
-            t = futs[f.key][1]
+        for f in pending:
+            t = live.pop(f.key)[1]
             try:
                 rec = f.result()
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: record it, go on
                 rec = _engine_failure(t, exc)
             f.release()
+            if queue:
+                for _ in range(min(len(queue), slots() - len(live))):
+                    pending.add(submit())
             yield t, rec
     finally:
-        client.cancel([f for f, _ in futs.values()])
+        client.cancel([f for f, _ in live.values()])
 
 
 def _engine_failure(task: dict, exc: BaseException) -> dict:
