@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean
+.PHONY: demo test test-slow bench bench-memory clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,9 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/rapins-grav bench
+
+bench-memory: $(STAMP)   # peak RSS of one mission (default the 72 h transit); e.g. ARGS="--hours 720 --limit-gb 2"
+	$(VENV)/bin/rapins-grav bench --memory $(ARGS)
 
 clean:
 	rm -rf out .pytest_cache

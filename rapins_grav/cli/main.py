@@ -63,8 +63,18 @@ def build_parser() -> argparse.ArgumentParser:
     from rapins_grav.cli.map import add_map_commands
 
     add_map_commands(sub)
-    b = sub.add_parser("bench", help="time the hot paths (navigator, map look-ups, smoothers) and print figures")
+    b = sub.add_parser("bench", help="time the hot paths (navigator, error model, map look-ups, smoothers, a "
+                       "mission, a small sweep) as rates beside references measured in the same call")
     b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--memory", action="store_true", help="instead: the peak resident memory of one mission, run "
+                   "in a subprocess (default scenarios/transit_72h.toml)")
+    b.add_argument("--scenario", help="with --memory: the scenario TOML file")
+    b.add_argument("--hours", type=float, help="with --memory: the mission length (duration_h)")
+    b.add_argument("--set", action="append", default=[], metavar="dotted.key=value",
+                   help="with --memory: override a scenario value, may repeat")
+    b.add_argument("--outputs", action="store_true", help="with --memory: also write result.nc, summary.json "
+                   "and the figures")
+    b.add_argument("--limit-gb", type=float, help="with --memory: exit 1 if the peak exceeds this many GiB")
     b.set_defaults(func=cmd_bench)
     try:
         from rapins_grav.cli.sweep import add_sweep_command

@@ -1,17 +1,31 @@
-"""`rapins-grav bench`: time the hot paths on this machine and print the figures.
+"""`rapins-grav bench` (`make bench`): the hot paths as rates, each beside a reference measured in the same call.
 
-Not a test: numbers, not pass/fail. Each item reports the best of a few repeats (wall clock).
+Not a test: numbers, not pass/fail. A shared or loaded machine slows everything down by a common factor, so every
+row carries a reference timed in the same call (the navigator against the same loop in plain Python, the batched
+error-model discretization against one matrix exponential per epoch, the online smoother against the batch
+smoother per epoch and against a bare GTSAM IncrementalFixedLagSmoother loop -- the engine's floor --, the sweep
+against one mission in this process): the ratios can be compared across commits and machines, the absolute
+figures only on the same quiet machine. The load average is printed with the table.
+
+`rapins-grav bench --memory [--scenario S] [--set k=v ...] [--limit-gb G]` runs one mission in a fresh subprocess
+and reports its peak resident memory (resource.getrusage of that process: ru_maxrss), e.g. for a 30-day transit.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
+SCENARIOS = REPO / "scenarios"
 
 
 def _best(fn, repeats: int) -> float:
@@ -23,61 +37,315 @@ def _best(fn, repeats: int) -> float:
     return best
 
 
-def bench_navigator(hours: float = 48.0, repeats: int = 3) -> dict:
-    """The RAPINS navigator alone (numba loop) on the paper's damped scenario."""
-    from rapins_grav.mission.config import load_scenario
+def _si(x: float, unit: str = "") -> str:
+    """1234567 -> '1.23 M' (engineering prefix, 3 significant digits)."""
+    for f, p in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= f:
+            return f"{x / f:.3g} {p}{unit}"
+    return f"{x:.3g} {unit}".rstrip()
+
+
+def _xrt(x: float) -> str:
+    return f"{x:,.0f} x real time"
+
+
+# ---- the hot paths
+
+def bench_navigator(hours: float = 24.0, repeats: int = 3, ref_steps: int = 300) -> dict:
+    """The RAPINS navigator (numba kernel) on the paper's damped scenario, and the same per-step loop as plain
+    Python (the kernel's py_func) over `ref_steps` steps."""
+    from rapins_grav.ins import rapins
     from rapins_grav.ins.rapins import damping_gains, navigate
     from rapins_grav.ins.sensors import realize_sensor_errors
     from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.mission.config import load_scenario
 
-    cfg = load_scenario(REPO / "scenarios" / "paper_damped.toml", [f"duration_h={hours}"])
-    traj = build_trajectory(cfg["route"], dt_s=cfg["simulation"]["step_s"], duration_s=hours * 3600.0)
-    sens = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, 20.0, 1)
-    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]))
-    navigate(traj, sens, cfg["initial_errors"], gains)  # JIT warm-up (cached on disk after the first call)
+    def setup(h):
+        cfg = load_scenario(SCENARIOS / "paper_damped.toml", [f"duration_h={h}"])
+        traj = build_trajectory(cfg["route"], dt_s=cfg["simulation"]["step_s"], duration_s=h * 3600.0)
+        sens = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, 20.0, 1)
+        return cfg, traj, sens, damping_gains(cfg["damping"], float(traj.lat_rad[0]))
+
+    cfg, traj, sens, gains = setup(hours)
+    nav = navigate(traj, sens, cfg["initial_errors"], gains)  # JIT warm-up (cached on disk after the first call)
     t = _best(lambda: navigate(traj, sens, cfg["initial_errors"], gains), repeats)
-    return {"hours": hours, "steps": int(traj.time_s.size), "seconds": t, "us_per_step": 1e6 * t / traj.time_s.size,
-            "x_real_time": hours * 3600.0 / t}
+    steps = int(traj.time_s.size)
+    rcfg, rtraj, rsens, rgains = setup(ref_steps * cfg["simulation"]["step_s"] / 3600.0)
+    kernel = rapins._navigate
+    rapins._navigate = kernel.py_func
+    try:
+        t_ref = _best(lambda: navigate(rtraj, rsens, rcfg["initial_errors"], rgains), 2)  # 1st: helpers compile
+    finally:
+        rapins._navigate = kernel
+    return {"hours": hours, "steps": steps, "seconds": t, "steps_per_s": steps / t, "x_real_time": hours * 3600 / t,
+            "ref_steps": int(rtraj.time_s.size), "ref_steps_per_s": rtraj.time_s.size / t_ref,
+            "cfg": cfg, "nav": nav, "gains": gains}
 
 
-def bench_cli_run(scenario: str, repeats: int = 1) -> float:
-    """`rapins-grav run SCENARIO` end to end (simulation, outputs, figures) in this process."""
+def bench_error_model(cfg, nav, gains, *, epoch_s: float = 60.0, ref_epochs: int = 60) -> dict:
+    """The error model's discretization (Van Loan, batched matrix exponentials) of every fusion epoch along the
+    navigator's track, against one exponential per epoch in a Python loop over `ref_epochs` epochs."""
+    import scipy.linalg
+
+    from rapins_grav.ins import error_model as em
+
+    params = em.params_from_config(cfg, gains, 20.0, 0.0)
+    track = em.track_from_navigator(nav)
+    step = int(round(epoch_s / cfg["simulation"]["step_s"]))
+    idx = np.arange(0, nav.time_s.size, step)
+    t = _best(lambda: em.epoch_transitions(params, track, idx, substeps=1), 2)
+    epochs = idx.size - 1
+    # reference: the same exact discretization, one epoch at a time (scipy expm of one 2n x 2n matrix each)
+    sub = em.Track(*(getattr(track, f)[idx[:ref_epochs]] for f in em.Track.__dataclass_fields__))
+    F, Q = em.continuous_model(params, sub)
+    n = F.shape[1]
+
+    def one_by_one():
+        for i in range(ref_epochs):
+            M = np.zeros((2 * n, 2 * n))
+            M[:n, :n], M[:n, n:], M[n:, n:] = -F[i] * epoch_s, Q[i] * epoch_s, F[i].T * epoch_s
+            scipy.linalg.expm(M)
+
+    t_ref = _best(one_by_one, 1)
+    return {"epochs": epochs, "seconds": t, "epochs_per_s": epochs / t,
+            "x_real_time": (nav.time_s[idx[-1]] - nav.time_s[0]) / t, "ref_epochs_per_s": ref_epochs / t_ref,
+            "states": n}
+
+
+def bench_map_lookups(n: int = 1_000_000) -> dict:
+    """Map look-ups with value and both gradients (bicubic, numba), against scipy's RectBivariateSpline (value and
+    the two derivatives) on the same 1' grid."""
+    import scipy.interpolate
+
+    from rapins_grav.gravity.interp import benchmark_interp
+
+    t = benchmark_interp(n)
+    rng = np.random.default_rng(0)
+    lat, lon = np.linspace(10.0, 20.0, 601), np.linspace(125.0, 135.0, 601)
+    spl = scipy.interpolate.RectBivariateSpline(lat, lon, rng.normal(0.0, 30.0, (601, 601)), kx=3, ky=3)
+    m = max(n // 10, 1000)
+    qa, qo = rng.uniform(10.0, 20.0, m), rng.uniform(125.0, 135.0, m)
+    t_ref = _best(lambda: (spl.ev(qa, qo), spl.ev(qa, qo, dx=1), spl.ev(qa, qo, dy=1)), 2)
+    return {"points": n, "seconds": t, "per_s": n / t, "ref_per_s": m / t_ref}
+
+
+def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0, n: int = 25) -> dict:
+    """The engine's floor: a bare gtsam.IncrementalFixedLagSmoother loop with one n-state process factor and one
+    scalar measurement factor per update (linear factors, as the online smoother hands them over)."""
+    import gtsam
+
+    rng = np.random.default_rng(1)
+    phi = np.eye(n) + 1e-3 * rng.standard_normal((n, n))
+    h = rng.standard_normal((1, n))
+    unit_n, unit_1 = gtsam.noiseModel.Unit.Create(n), gtsam.noiseModel.Unit.Create(1)
+    params = gtsam.ISAM2Params()
+    params.enableRelinearization = False
+    params.findUnusedFactorSlots = True
+    params.setFactorization("QR")
+    smoother = gtsam.IncrementalFixedLagSmoother(lag_s, params)
+    zeros = gtsam.Values()
+    t0 = time.perf_counter()
+    for k in range(epochs):
+        graph, theta = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        zeros.insert(k, np.zeros(n))
+        if k == 0:
+            jf = gtsam.JacobianFactor(0, np.eye(n), np.zeros(n), unit_n)
+        else:
+            jf = gtsam.JacobianFactor(k - 1, -phi, k, np.eye(n), np.zeros(n), unit_n)
+        graph.add(gtsam.LinearContainerFactor(jf, zeros))
+        graph.add(gtsam.LinearContainerFactor(gtsam.JacobianFactor(k, h, np.array([0.1]), unit_1), zeros))
+        theta.insert(k, np.zeros(n))
+        smoother.update(graph, theta, {k: float(k * epoch_s)})
+        smoother.calculateEstimateVector(k)
+    t = time.perf_counter() - t0
+    return {"epochs": epochs, "seconds": t, "ms_per_epoch": 1e3 * t / epochs}
+
+
+def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None = None) -> dict:
+    """`rapins-grav run` end to end in this process (simulation, every estimator, outputs, figures), with the
+    stage timing of its summary.json."""
     from rapins_grav.mission.outputs import run_to_folder
 
+    overrides = [f"duration_h={hours}"] if hours else []
     with tempfile.TemporaryDirectory() as tmp:
-        return _best(lambda: run_to_folder(REPO / "scenarios" / scenario, tmp), repeats)
+        t0 = time.perf_counter()
+        res, _ = run_to_folder(SCENARIOS / scenario, tmp, overrides=overrides)
+        t = time.perf_counter() - t0
+    s = res.summary
+    ts = s["timing_s"]
+    epochs = res.dataset.sizes.get("epoch_time", 0)
+    return {"scenario": s["scenario"], "hours": s["duration_h"], "seconds": t, "timing": ts, "epochs": int(epochs),
+            "batch_iterations": (s.get("fused") or {}).get("iterations")}
 
+
+def bench_sweep(n_points: int = 2, runs: int = 2, hours: float = 2.0, workers: int | None = None) -> dict:
+    """Missions per minute of a small sweep (the resolution sweep's missions: survey, all six estimators) on the
+    local worker processes, against one such mission run in this process first."""
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.run import run_scenario
+    from rapins_grav.studies.sweep import load_sweep, run_sweep
+
+    estimators = '["batch", "online", "tercom", "iccp", "pmf", "ekf"]'
+    res_values = [1.0, 2.0, 0.5, 5.0, 0.25][:n_points]
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench_sweep.toml"
+        path.write_text(f'name = "bench_sweep"\nbase = "{SCENARIOS / "survey_lawnmower.toml"}"\nruns = {runs}\n'
+                        f'seed = 1\n[grid]\n"gravity.map_resolution_arcmin" = {res_values}\n'
+                        f'[set]\nduration_h = {hours}\n"fusion.estimators" = {estimators}\n')
+        cfg = load_scenario(SCENARIOS / "survey_lawnmower.toml",
+                            [f"duration_h={hours}", f"fusion.estimators={estimators}"])
+        import contextlib
+        import io
+
+        with contextlib.redirect_stderr(io.StringIO()):  # the baselines' warnings
+            run_scenario(cfg, seed=12345)                # warm-up: the area's field and map, compiled kernels
+            t0 = time.perf_counter()
+            run_scenario(cfg, seed=12346)
+            t_one = time.perf_counter() - t0
+        oc = run_sweep(load_sweep(path), Path(tmp) / "out", workers=workers, progress=False)
+    n = oc.n_ran
+    workers = workers or os.cpu_count() or 1
+    return {"missions": n, "hours": hours, "seconds": oc.elapsed_s, "per_min": 60.0 * n / oc.elapsed_s,
+            "one_per_min": 60.0 / t_one, "workers": min(workers, n), "failed": oc.n_failed}
+
+
+# ---- peak memory of one mission, in a subprocess
+
+_MEMORY_CHILD = r"""
+import json, resource, sys, time
+def peak():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+from rapins_grav.mission.config import load_scenario
+from rapins_grav.mission.run import run_scenario
+from rapins_grav.mission.outputs import write_outputs
+args = json.loads(sys.argv[1])
+cfg = load_scenario(args["scenario"], args["overrides"])
+base = peak()
+t0 = time.perf_counter()
+res = run_scenario(cfg)
+t_run = time.perf_counter() - t0
+if args["outputs"]:
+    write_outputs(res, args["outputs"], figures=cfg["output"]["figures"])
+print(json.dumps({"peak_bytes": peak(), "after_imports_bytes": base, "run_s": t_run,
+                  "total_s": time.perf_counter() - t0, "duration_h": cfg["duration_h"]}))
+"""
+
+
+def measure_memory(scenario: str | Path, overrides: list[str] | None = None, *, outputs: bool = False,
+                   timeout_s: float | None = None) -> dict:
+    """Peak resident memory (bytes) of one mission of `scenario` run in a fresh Python process: ru_maxrss of
+    that process (imports included; `after_imports_bytes` is the peak before the run). outputs: also write
+    result.nc, summary.json and the figures (into a temporary folder). A child that dies (e.g. killed by the
+    out-of-memory killer) gives status 'failed' and its exit code."""
+    import resource
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    with tempfile.TemporaryDirectory() as tmp:
+        args = {"scenario": str(scenario), "overrides": list(overrides or []),
+                "outputs": str(Path(tmp) / "out") if outputs else ""}
+        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, json.dumps(args)], capture_output=True,
+                              text=True, env=env, timeout=timeout_s)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    out = {"scenario": str(scenario), "overrides": list(overrides or []), "outputs": outputs, "wall_s": wall,
+           "exit_code": proc.returncode}
+    line = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+    if proc.returncode == 0 and line.startswith("{"):
+        out.update(json.loads(line), status="ok")
+    else:
+        err = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+        out.update(status="failed", error=err[-1] if err else f"exit status {proc.returncode}",
+                   peak_bytes=after * 1024 if after > before else math.nan)
+    return out
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2**30:.2f} GiB"
+
+
+def memory_main(args) -> int:
+    scen = getattr(args, "scenario", None) or str(SCENARIOS / "transit_72h.toml")
+    overrides = list(getattr(args, "set", None) or [])
+    if getattr(args, "hours", None):
+        overrides.append(f"duration_h={args.hours}")
+    r = measure_memory(scen, overrides, outputs=bool(getattr(args, "outputs", False)))
+    what = f"{Path(scen).stem}" + (f" ({', '.join(overrides)})" if overrides else "")
+    limit = getattr(args, "limit_gb", None)
+    if r["status"] != "ok":
+        print(f"peak RSS of {what}: the mission failed ({r['error']}; exit status {r['exit_code']}) after "
+              f"{r['wall_s']:.1f} s" + (f"; peak at least {_gib(r['peak_bytes'])}" if math.isfinite(r['peak_bytes'])
+                                        else ""))
+        return 1
+    print(f"peak RSS of {what}: {_gib(r['peak_bytes'])} ({r['duration_h']:g} h mission, "
+          f"{'run and outputs' if r['outputs'] else 'run only'}; {_gib(r['after_imports_bytes'])} after imports), "
+          f"run {r['run_s']:.1f} s ({r['run_s'] / r['duration_h']:.2f} s per mission hour), wall {r['wall_s']:.1f} s")
+    if limit is not None:
+        ok = r["peak_bytes"] <= limit * 2**30
+        print(f"limit {limit:g} GiB: {'ok' if ok else 'EXCEEDED'}")
+        return 0 if ok else 1
+    return 0
+
+
+# ---- the table
 
 def main(args=None) -> int:
+    if getattr(args, "memory", False):
+        return memory_main(args)
     quick = bool(getattr(args, "quick", False))
-    rows = []
-    nav = bench_navigator(24.0 if quick else 48.0)
-    rows.append((f"navigator, {nav['hours']:g} h at 1 s ({nav['steps']} steps)",
-                 f"{nav['seconds']:.3f} s  ({nav['us_per_step']:.2f} us/step, {nav['x_real_time']:.0f}x real time)"))
-    rows.append(("rapins-grav run paper_damped (48 h, outputs + figures)", f"{bench_cli_run('paper_damped.toml'):.2f} s"))
-    from rapins_grav.gravity.interp import benchmark_interp
-    rows.append(("map look-ups with gradients, 1e6 points", f"{benchmark_interp(1_000_000):.3f} s"))
-    from rapins_grav.gravity.field import benchmark_synthesis
-    rows.append(("spectral truth 300 km x 300 km at 250 m", f"{benchmark_synthesis():.2f} s"))
-    survey = REPO / "scenarios" / "survey_lawnmower.toml"
-    if survey.exists():
-        from rapins_grav.mission.config import load_scenario
-        from rapins_grav.mission.run import run_scenario
+    from threadpoolctl import threadpool_limits
 
-        cfg = load_scenario(survey, ["duration_h=6"] if quick else [])
-        t0 = time.perf_counter()
-        res = run_scenario(cfg)
-        total = time.perf_counter() - t0
-        ts = res.summary["timing_s"]
-        hours = cfg["duration_h"]
-        rows.append((f"survey_lawnmower {hours:g} h: whole run", f"{total:.2f} s"))
-        for key in ("fusion_batch", "fusion_online"):
-            if key in ts:
-                rows.append((f"  {key}", f"{ts[key]:.2f} s  ({hours * 3600.0 / max(ts[key], 1e-9):.0f}x real time)"))
-        if not quick:
-            rows.append(("rapins-grav run survey_lawnmower (end to end)", f"{bench_cli_run('survey_lawnmower.toml'):.2f} s"))
-    w = max(len(r[0]) for r in rows)
-    print(f"rapins-grav benchmark on {os.cpu_count()} cores (best of repeats, wall clock)")
-    for k, v in rows:
-        print(f"  {k:<{w}}  {v}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    rows: list[tuple[str, str, str]] = []
+    t_all = time.perf_counter()
+
+    def show(row):
+        rows.append(row)
+        print(f"  {row[0]:<52} {row[1]:<48} {row[2]}", flush=True)
+
+    print(f"rapins-grav bench: {os.cpu_count()} cores, load average {load:.1f} (on a loaded machine every figure is "
+          "slower by a common factor: compare the reference column)")
+    print(f"  {'hot path':<52} {'rate':<48} reference measured in the same call")
+    with threadpool_limits(limits=1, user_api="blas"):  # as in a run
+        nav = bench_navigator(12.0 if quick else 24.0)
+        show((f"navigator, {nav['hours']:g} h at 1 s ({nav['steps']:,} steps)",
+              f"{_si(nav['steps_per_s'], 'steps/s')}, {_xrt(nav['x_real_time'])}",
+              f"plain Python loop ({nav['ref_steps']} steps): {_si(nav['ref_steps_per_s'], 'steps/s')} -> numba "
+              f"{nav['steps_per_s'] / nav['ref_steps_per_s']:.0f} x"))
+        em = bench_error_model(nav["cfg"], nav["nav"], nav["gains"])
+        show((f"error-model discretization, {em['epochs']} epochs of 60 s",
+              f"{_si(em['epochs_per_s'], 'epochs/s')}, {_xrt(em['x_real_time'])}",
+              f"one {2 * em['states']}x{2 * em['states']} expm per epoch: {_si(em['ref_epochs_per_s'], 'epochs/s')} "
+              f"-> batched {em['epochs_per_s'] / em['ref_epochs_per_s']:.1f} x"))
+        mp = bench_map_lookups(200_000 if quick else 1_000_000)
+        show((f"map look-ups with gradients, {mp['points']:,} points", f"{_si(mp['per_s'], 'points/s')}",
+              f"scipy RectBivariateSpline (value + 2 gradients): {_si(mp['ref_per_s'], 'points/s')} -> "
+              f"{mp['per_s'] / mp['ref_per_s']:.1f} x"))
+        ms = bench_mission(hours=8.0 if quick else None)
+        ts, K, T = ms["timing"], max(ms["epochs"], 1), ms["hours"] * 3600.0
+        floor = bench_gtsam_floor(K)
+        if "fusion_batch" in ts:
+            it = ms["batch_iterations"]
+            show((f"batch smoother ({K} epochs, {ms['hours']:g} h)",
+                  f"{1e3 * ts['fusion_batch'] / K:.2f} ms/epoch, {_xrt(T / ts['fusion_batch'])}",
+                  (f"{it} Gauss-Newton iterations: {1e3 * ts['fusion_batch'] / K / it:.3f} ms/epoch/iteration; "
+                   if it else "") + f"engine floor {floor['ms_per_epoch']:.2f} ms/epoch"))
+        if "fusion_online" in ts:
+            on = 1e3 * ts["fusion_online"] / K
+            show((f"online (fixed-lag) smoother ({K} epochs)", f"{on:.2f} ms/epoch, {_xrt(T / ts['fusion_online'])}",
+                  f"batch {1e3 * ts.get('fusion_batch', math.nan) / K:.2f} ms/epoch -> online/batch "
+                  f"{ts['fusion_online'] / ts.get('fusion_batch', math.nan):.2f}"))
+            show(("  engine floor: bare GTSAM IncrementalFixedLagSmoother", f"{floor['ms_per_epoch']:.2f} ms/epoch "
+                  "(25-state process + 1 scalar factor)", f"online / floor {on / floor['ms_per_epoch']:.2f}"))
+        show((f"mission end to end: {ms['scenario']} {ms['hours']:g} h", f"{ms['seconds']:.2f} s, "
+              f"{_xrt(T / ms['seconds'])}, {ms['seconds'] / ms['hours']:.2f} s per mission hour",
+              "stages: " + ", ".join(f"{k} {v:.2f}" for k, v in ts.items()
+                                     if k not in ("total_run", "run_and_outputs") and v >= 0.05)))
+    sw = bench_sweep(n_points=2, runs=1 if quick else 3, hours=2.0)
+    show((f"small sweep: {sw['missions']} missions of {sw['hours']:g} h, 6 estimators",
+          f"{sw['per_min']:.1f} missions/min on {sw['workers']} workers ({1000 / sw['per_min']:.0f} min per 1000)",
+          f"one mission in this process: {sw['one_per_min']:.1f} /min -> {sw['per_min'] / sw['one_per_min']:.2f} x"))
+    print(f"  (bench total {time.perf_counter() - t_all:.0f} s; load average now {os.getloadavg()[0]:.1f})")
     return 0
