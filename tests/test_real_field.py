@@ -183,7 +183,9 @@ def test_model_region_scenario_runs(tmp_path):
     assert g["source"]["kind"] == "model" and g["source"]["model"] == "egm96" and g["source"]["max_degree"] == 120
     r = g["residual"]
     assert r["kind"] == "tscherning_rapp" and r["sigma_mgal"] == pytest.approx(31.93, abs=0.05)
-    assert r["synthesis_s"] < 5.0 and r["synthesis_nodes"] < 2_000_000
+    # the cost: nodes are deterministic; the wall time only guards gross regressions on a shared machine (the
+    # timed figure, 0.4-1.1 s for the 24 h route, is `rapins-grav bench --real`)
+    assert r["synthesis_nodes"] < 2_000_000 and r["synthesis_s"] < 30.0
     ds = res.dataset
     miss = ds["dg_map_true_m"].values - ds["dg_true_m"].values          # -(residual) + map error
     assert 5.0 < np.std(miss) < 60.0
@@ -238,6 +240,6 @@ def test_real_data_scenario_full(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     for k in ("ins", "fused", "online", "tercom", "iccp", "pmf", "ekf"):
         assert np.isfinite(s[k]["position_error_m"]["rms"]), k
-    assert s["gravity"]["residual"]["synthesis_s"] < 5.0
+    assert s["gravity"]["residual"]["synthesis_nodes"] < 2_000_000 and s["gravity"]["residual"]["synthesis_s"] < 30.0
     assert 0.2 < s["fused"]["nees_mean"] < 3.0 and s["fused"]["monitor"]["failed_fraction"] < 0.2
     assert s["fused"]["hpl_m"]["misleading_fraction"] < 0.01

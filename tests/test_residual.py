@@ -62,7 +62,7 @@ def test_realizations_have_the_specified_variance_and_correlation(spec, lat):
 def test_only_the_corridor_is_kept_and_the_cost_is_bounded():
     """The 24 h route of scenarios/real_egm96_philippine_sea.toml (690 km, diagonal): the residual grid covers the
     track's box plus the margin, and its synthesis stays far inside 1 GB (measured: ~70 MB, 0.4-1.8 s; the timed
-    figure is `rapins-grav bench --residual`)."""
+    figure is `rapins-grav bench --real`)."""
     la, lo = _track(27.4, 128.5, 24.0, 134.2, 86_400)
     tracemalloc.start()
     try:
