@@ -179,27 +179,31 @@ def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None =
 
 
 def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 2.0, *, cold: bool = False,
-                     workers: int | None = None) -> dict:
+                     workers: int | None = None, max_degree: int = 360) -> dict:
     """`map make --model egm96` of a 10 x 10 deg grid at 2' (degree 360): seconds with the cached coefficients and,
     with `cold`, from nothing (the coefficient recovery in a fresh temporary cache, `workers` processes)."""
     from rapins_grav.gravity import models
 
-    req = models.GridRequest("egm96", region, spacing_arcmin, "anomaly", 360)
+    req = models.GridRequest("egm96", region, spacing_arcmin, "anomaly", max_degree)
     out = {}
     if cold:
         old = os.environ.get("RAPINS_GRAV_CACHE_DIR")
         with tempfile.TemporaryDirectory() as tmp:
             os.environ["RAPINS_GRAV_CACHE_DIR"] = tmp
             try:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), os.times()
                 models.model_grid(req, workers=workers)
                 out["cold_s"] = time.perf_counter() - t0
+                c1 = os.times()   # the worker processes' CPU (reaped when the pool closes) and this process's
+                out["cold_cpu_s"] = (c1.children_user + c1.children_system + c1.user + c1.system
+                                     - c0.children_user - c0.children_system - c0.user - c0.system)
+                out["cold_workers"] = workers or models.default_workers()
             finally:
                 if old is None:
                     os.environ.pop("RAPINS_GRAV_CACHE_DIR", None)
                 else:
                     os.environ["RAPINS_GRAV_CACHE_DIR"] = old
-    models.coefficients("egm96", 360, workers=workers, progress=True)      # warm the cache if needed
+    models.coefficients("egm96", max_degree, workers=workers, progress=True)      # warm the cache if needed
     t0 = time.perf_counter()
     ds = models.model_grid(req)
     out["warm_s"] = time.perf_counter() - t0
@@ -245,13 +249,18 @@ def main_real(args=None) -> int:
     rows.append((f"EGM96 to 360, 10 x 10 deg at 2' ({g['nodes']} nodes), cached coefficients",
                  f"{g['warm_s']:.2f} s  (synthesis {g['synthesis_s']:.2f} s)"))
     if "cold_s" in g:
-        rows.append(("  the same from nothing (coefficient recovery, 2 processes)", f"{g['cold_s']:.1f} s"))
+        w = g["cold_workers"]
+        rows.append((f"  the same from nothing (coefficient recovery, {w} process{'es' if w > 1 else ''})",
+                     f"{g['cold_s']:.1f} s wall, {g['cold_cpu_s']:.1f} s CPU (on {w} idle cores: "
+                     f"~{g['cold_cpu_s'] / w:.0f} s)"))
     r = bench_residual()
     rows.append((f"residual of real_egm96_philippine_sea ({r['hours']:g} h route, {r['nodes']} FFT nodes)",
                  f"{r['seconds']:.2f} s, peak {r['peak_mb']:.0f} MB  (sigma {r['sigma_mgal']:.2f} mGal, "
                  f"half-value {r['half_value_km']:.1f} km)"))
     w = max(len(k) for k, _ in rows)
-    print(f"rapins-grav real-field benchmark on {os.cpu_count()} cores (best of repeats, wall clock)")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    print(f"rapins-grav real-field benchmark on {os.cpu_count()} cores, load average {load:.1f} (best of repeats, "
+          "wall clock)")
     for k, v in rows:
         print(f"  {k:<{w}}  {v}")
     return 0
