@@ -204,6 +204,24 @@ def checks(out=sys.stdout) -> dict:
         p(f"  beyond degree {n}: {math.sqrt(float(np.sum(c[n + 1:]))):.1f} mGal, half-value distance "
           f"{R.half_value_distance_km(spec, sp):.1f} km")
 
+    p("== residual realizations, 4 seeds on a 400 km x 200 km corridor at 25 N (the test's set-up)")
+    la = np.radians(np.linspace(25.0, 26.8, 4000))
+    lo = np.radians(np.linspace(128.0, 132.0, 4000))
+    for spec in (R.ResidualSpec("tscherning_rapp", None, None, 360), R.ResidualSpec("markov2", 4.0, 6.0)):
+        var, corr = [], []
+        for seed in range(4):
+            rds, st = R.synthesize_residual(spec, la, lo, seed=seed)
+            v = rds["dg"].values
+            var.append(np.var(v))
+            dx = math.radians(float(rds.lon[1] - rds.lon[0])) * 6378137.0 * math.cos(math.radians(25.9))
+            lag = int(round(st.half_value_km * 1e3 / dx))
+            a = v - v.mean()
+            corr.append(float(np.mean(a[:, :-lag] * a[:, lag:]) / np.mean(a * a)))
+        p(f"  {spec.kind:15s} sigma {math.sqrt(np.mean(var)):.2f} mGal of a {st.sigma_mgal:.2f} target "
+          f"({100 * (math.sqrt(np.mean(var)) / st.sigma_mgal - 1):+.1f} %), correlation at the half-value distance "
+          f"({st.half_value_km:.1f} km) {np.mean(corr):.3f}; finest spacing {st.spacing_m:.0f} m resolves "
+          f"{100 * st.resolved_fraction:.3f} % of the variance")
+
     p("== the anomaly at the sea surface (the geoid) vs on the ellipsoid, EGM96 to 360, the region at 2'")
     lat2 = np.arange(REGION[0], REGION[1] + 1e-9, 2 / 60)
     lon2 = np.arange(REGION[2], REGION[3] + 1e-9, 2 / 60)
