@@ -304,8 +304,8 @@ def markdown(summaries: dict, seeds) -> str:
     for label, f in rows:
         out.append(f"| {label} | " + " | ".join(f(s) for s in S) + " |")
     out += ["", "The scenario over the seeds (rms, m):", "",
-            "| seed | INS | batch | online | PMF | EKF | TERCOM | ICCP | NEES batch / online | monitor failed windows "
-            "| HPL median |", "|---:|" + "---:|" * 10]
+            "| seed | INS | batch | online | PMF | EKF | TERCOM | ICCP | NEES batch / online | 95 % coverage batch / "
+            "online | monitor failed windows | HPL median, misleading epochs |", "|---:|" + "---:|" * 11]
     keys = ("ins", "fused", "online", "pmf", "ekf", "tercom", "iccp")
     per = []
     for sd in seeds:
@@ -316,11 +316,12 @@ def markdown(summaries: dict, seeds) -> str:
         per.append(v)
         out.append(f"| {int(sd)} | " + " | ".join(f"{x:.0f}" for x in v)
                    + f" | {s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f} | "
+                   f"{s['fused']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f} | "
                    f"{s['fused']['monitor']['failed_windows']} / {s['fused']['monitor']['windows']} | "
-                   f"{s['fused']['hpl_m']['median'] / 1e3:.1f} km |")
+                   f"{s['fused']['hpl_m']['median'] / 1e3:.1f} km, {s['fused']['hpl_m']['misleading_epochs']} |")
     if per:
         m = np.mean(np.array(per), axis=0)
-        out.append("| mean | " + " | ".join(f"{x:.0f}" for x in m) + " | | | |")
+        out.append("| mean | " + " | ".join(f"{x:.0f}" for x in m) + " | | | | |")
         gain = [1 - r[1] / r[0] for r in per]
         out += ["", "batch gain over the INS per seed: " + ", ".join(f"{100 * g:+.0f} %" for g in gain)
                 + f"; of the mean rms: {100 * (1 - m[1] / m[0]):.0f} %"]
