@@ -11,7 +11,7 @@ import pytest
 
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.faults import blunder_map, outlier_readings
-from rapins_grav.gravity.screening import screen_map
+from rapins_grav.gravity.screening import screen_map, screen_readings
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
 
@@ -84,6 +84,37 @@ def test_sharp_feature_does_not_cascade(radius_nodes, amplitude_mgal):
     assert np.max(np.abs(s.repaired - v)) < 0.01 * abs(amplitude_mgal)
 
 
+def _processed_series(seed, n=2000, dt_s=30.0):
+    """A processed-gravimeter-like series (mGal) every dt_s: a field signal along the track (random walk smoothed
+    over ~10 min, 0.5-1 mGal per reading) plus 0.7 mGal white sensor noise at 1 s, both through the gravimeter's
+    two first-order 120 s lags, sampled every dt_s."""
+    rng = np.random.default_rng(seed)
+    m = int(n * dt_s)
+    x = np.cumsum(rng.standard_normal(m)) * 0.03 + 0.7 * rng.standard_normal(m)
+    for _ in range(2):
+        a = 1.0 / 120.0
+        y = np.empty(m)
+        acc = x[0]
+        for i in range(m):   # 60 000 samples: fine in a test
+            acc += a * (x[i] - acc)
+            y[i] = acc
+        x = y
+    return x[::int(dt_s)]
+
+
+@pytest.mark.parametrize("mgal", [2.0, 5.0, 20.0])
+def test_reading_outliers_found(mgal):
+    """Processed readings (low-passed, so a reading differs from its neighbours' prediction by ~0.1 mGal): no clean
+    reading is flagged on a clean series, and 5 % outliers of 2-20 mGal are all found with at most 2 % of the clean
+    readings left out with them (neighbours of outlier pairs; measured 0-1 % on the simulated survey)."""
+    v = _processed_series(seed=int(mgal))
+    assert not screen_readings(v).any()
+    vb, hit = outlier_readings(v, 0.05, mgal, np.random.default_rng(5))
+    f = screen_readings(vb)
+    assert np.all(f[hit]), (hit & ~f).sum()
+    assert (f & ~hit).sum() <= 0.02 * v.size
+
+
 def test_fault_draws_are_seeded_and_sized():
     rng = np.random.default_rng(0)
     v = np.zeros((300, 300))
@@ -115,3 +146,17 @@ def test_map_blunders_do_not_break_the_survey():
     assert unscreened > 2.0 * clean, (unscreened, clean)
     ms = summ["map_screening"]
     assert ms["injected_flagged"] >= 0.99 * ms["injected_in_region"] and ms["false_flags"] < 0.01 * ms["nodes_screened"]
+
+
+def test_gravimeter_outliers_do_not_break_the_survey():
+    """5 % of the readings off by +-20 mGal, the 8 h survey's worst seed of 10 (seed 10: 1.38 x with the Huber
+    kernel alone): with the reading screen the batch RMS is within 1.05 x the clean run's; every outlier is found."""
+    out = ["faults.gravimeter_outlier_fraction=0.05", "faults.gravimeter_outlier_mgal=20"]
+    batch = ["duration_h=8", "fusion.estimators=['batch']"]
+    clean, _ = _rms(batch, 10)
+    faulty, summ = _rms(batch + out, 10)
+    kernel_only, _ = _rms(batch + out + ["fusion.reading_screening=false"], 10)
+    assert faulty <= 1.05 * clean, (faulty, clean)
+    assert kernel_only > 1.2 * clean, (kernel_only, clean)
+    rs = summ["reading_screening"]
+    assert rs["injected_flagged"] == rs["injected"] and rs["false_flags"] <= 0.02 * rs["readings_screened"]

@@ -21,6 +21,7 @@ on a 2-5' map) can be flagged like one.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,3 +154,55 @@ def _local_mad(a: np.ndarray, size: int = SCALE_WINDOW, rows_per_chunk: int = 64
     finite = a[np.isfinite(a)]
     glob = float(np.median(finite)) if finite.size else 0.0
     return MAD_TO_SIGMA * np.where(np.isfinite(med), med, glob)
+
+
+READ_SCALE_WINDOW = 15         # readings each side of the robust scale (+-7.5 min at 30 s)
+READ_SCALE_FLOOR_MGAL = 0.02   # the processed series' prediction residual is ~0.15 mGal (measured, 3 areas)
+# two-point predictions of reading i, exact for a straight line: (offset, weight) pairs. An outlier at i + k
+# corrupts only the predictions that use it (at most 3 of 7), so their median is not pulled by one neighbour
+PREDICTORS = (((-1, 0.5), (1, 0.5)), ((-2, 0.5), (2, 0.5)), ((-3, 0.5), (3, 0.5)), ((-1, 2.0), (-2, -1.0)),
+              ((1, 2.0), (2, -1.0)), ((-2, 1 / 3), (1, 2 / 3)), ((-1, 2 / 3), (2, 1 / 3)))
+
+
+def _median_prediction_residual(v: np.ndarray, flagged: np.ndarray) -> np.ndarray:
+    m = v.size
+    xp = np.pad(np.where(flagged, np.nan, v), 3, constant_values=np.nan)
+    preds = np.stack([sum(w * xp[3 + o:3 + o + m] for o, w in p) for p in PREDICTORS])
+    with warnings.catch_warnings():   # all predictions missing (a run of flags): NaN, handled by the caller
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return v - np.nanmedian(preds, axis=0)
+
+
+def screen_readings(values: np.ndarray, *, z_threshold: float = 5.0, max_rounds: int = 5) -> np.ndarray:
+    """Isolated bad readings in a processed gravimeter series (M,) mGal, equally spaced in time: bool (M,) flags.
+
+    The processed output is low-passed (the gravimeter's filter spans several samples), so neither the field along
+    the track nor the sensor noise makes a reading differ from what its neighbours predict by more than a few
+    tenths of a mGal. Each reading is predicted by the median of seven two-point predictions from its neighbours
+    within +-3 readings (PREDICTORS: robust to a bad neighbour, unlike a least-squares fit, which spreads one bad
+    reading into the residuals of all its neighbours); the residual is scaled by 1.4826 x the median |residual| over
+    +-READ_SCALE_WINDOW readings (floored at READ_SCALE_FLOOR_MGAL) and readings above `z_threshold` are flagged and
+    dropped from the predictions; the test repeats, and at the end each flagged reading is tested again against
+    its unflagged neighbours only and readmitted if it passes. Non-finite readings are flagged. A spike of the raw
+    sensor is spread by the filter over minutes and is not what this finds (the fusion's robust kernel handles it).
+    """
+    v = np.asarray(values, dtype=float)
+    flagged = ~np.isfinite(v)
+    if v.size < 7:
+        return flagged
+    r = READ_SCALE_WINDOW
+    scale = np.full(v.shape, READ_SCALE_FLOOR_MGAL)
+    for _ in range(max_rounds):
+        e = np.where(flagged, np.nan, _median_prediction_residual(v, flagged))
+        win = np.lib.stride_tricks.sliding_window_view(np.pad(np.abs(e), r, constant_values=np.nan), 2 * r + 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            s = MAD_TO_SIGMA * np.nanmedian(win, axis=1)
+        scale = np.maximum(np.where(np.isfinite(s), s, READ_SCALE_FLOOR_MGAL), READ_SCALE_FLOOR_MGAL)
+        new = np.isfinite(e) & (np.abs(e) > z_threshold * scale)
+        if not new.any():
+            break
+        flagged |= new
+    e = _median_prediction_residual(v, flagged)
+    back = flagged & np.isfinite(v) & np.isfinite(e) & (np.abs(e) <= z_threshold * scale)
+    return flagged & ~back

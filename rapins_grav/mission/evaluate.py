@@ -186,7 +186,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     pcrb_north/east<suffix> (m) per estimator (suffixes in SOLUTION_NAMES), err_north/east_ins_epoch (m), the
     map subset map_dg(map_lat, map_lon) and the blunder screen's flagged nodes (dimension `screen_node`). Summary
     blocks: one per estimator, "fusion" (configuration, noise budget, timing per update), "quarter_rms_m", and
-    "map_screening" when the screen ran.
+    "map_screening" when the map screen ran, "reading_screening" when the reading screen ran.
     """
     p = parts.problem
     ix = parts.epoch_index
@@ -253,6 +253,8 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     if parts.map_flagged is not None or (faults or {}).get("map_blunders") is not None:
         screen_ds, summary["map_screening"] = _screening(parts, env, faults or {})
         dsv = dsv.merge(screen_ds)
+    if parts.reading_flags is not None:
+        summary["reading_screening"] = _reading_screening(parts.reading_flags, (faults or {}).get("outliers"))
     return dsv, summary
 
 
@@ -294,6 +296,17 @@ def _screening(parts, env, faults: dict) -> tuple[xr.Dataset, dict]:
                                                                      "long_name": "longitude of an injected map "
                                                                      "blunder (fault injection)"})
     return ds, block
+
+
+def _reading_screening(flags: np.ndarray, injected) -> dict:
+    """The reading screen's summary block: readings screened and left out; with injected outliers, how many of
+    them were found and how many clean readings were left out."""
+    block = {"readings_screened": int(flags.size), "readings_flagged": int(flags.sum())}
+    if injected is not None:
+        injected = np.asarray(injected, dtype=bool)
+        block.update(injected=int(injected.sum()), injected_flagged=int((flags & injected).sum()),
+                     false_flags=int((flags & ~injected).sum()))
+    return block
 
 
 def _fusion_block(parts, fc, sols: dict, amb) -> dict:

@@ -32,6 +32,10 @@ Keys (units in the names; every key optional), with the reasons for the defaults
                                    predict are replaced and their prediction variance carried as noise
     map_screening_z = 4.0          screening threshold, leave-one-out residual / local robust scale (Gaussian
                                    two-sided 6e-5; measured 3-32 false flags per 31,000 clean 1' nodes)
+    reading_screening = true       screening of the processed gravimeter readings (gravity.screening): readings
+                                   their neighbours do not predict are left out of the fusion
+    reading_screening_z = 5.0      its threshold, residual / local robust scale (measured: no flag on 9 clean 8 h
+                                   series of 3 areas, every injected 2-20 mGal outlier found)
     monitor = true                 the consistency monitor (windowed normalized-innovation test, estimation.monitor)
     monitor_block_s = 600.0        innovations are summed over blocks of this length, s (>= 2 x the gravimeter
                                    noise correlation time, ~5 min)
@@ -80,6 +84,8 @@ class FusionConfig:
     map_corridor_max_km: float = 20.0
     map_screening: bool = True
     map_screening_z: float = 4.0
+    reading_screening: bool = True
+    reading_screening_z: float = 5.0
     monitor: bool = True
     monitor_block_s: float = 600.0
     monitor_window_blocks: int = 6
@@ -97,7 +103,8 @@ class FusionConfig:
 
 _POSITIVE = ("epoch_s", "lag_s", "robust_k", "measurement_interval_s", "basin_auto_fraction", "basin_window_s",
              "initial_position_sigma_m", "gravimeter_bias_sigma_mgal", "map_node_spacing_km", "map_node_min_length_km",
-             "map_corridor_max_km", "monitor_block_s", "map_screening_z")
+             "map_corridor_max_km", "monitor_block_s", "map_screening_z",
+             "reading_screening_z")
 MAP_ERROR_MODELS = ("spatial", "temporal")
 
 
@@ -151,7 +158,7 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
             raise InputError(f"expected one of {', '.join(MAP_ERROR_MODELS)}, got {table['map_error_model']!r}",
                              file=source, key="fusion.map_error_model")
         out["map_error_model"] = table["map_error_model"]
-    for key in ("monitor", "monitor_adapt", "map_screening"):
+    for key in ("monitor", "monitor_adapt", "map_screening", "reading_screening"):
         if key in table:
             if not isinstance(table[key], bool):
                 raise InputError(f"expected true or false, got {table[key]!r}", file=source, key=f"fusion.{key}")

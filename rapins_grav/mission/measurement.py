@@ -18,6 +18,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.map_field import CovarianceModel, build_field, interpolation_error_variance
 from rapins_grav.estimation.problem import FusionProblem
 from rapins_grav.gravity.interp import MapSampler
+from rapins_grav.gravity.screening import screen_readings
 from rapins_grav.ins import earth, error_model
 from rapins_grav.mission.fusion_config import FusionConfig
 from rapins_grav.units import HOUR, MGAL
@@ -102,6 +103,7 @@ class ProblemParts:
     prior_position_sigma_m: float
     map_error_cov: object = None   # estimation.map_field.CovarianceModel of the correlated map error, or None
     map_flagged: object = None     # xr.DataArray (lat, lon) int8: map nodes the blunder screen replaced, or None
+    reading_flags: object = None   # (N,) bool over all processed readings: left out by the reading screen, or None
 
 
 def navigation_map(gc, env, fc, lat_ins, lon_ins):
@@ -245,6 +247,10 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
     # thinned measurements attached to the nearest epoch
     thin = int(round(fc.measurement_interval_s / g.measurement_interval_s))
     sel = np.arange(0, meas.time_s.size, thin)
+    reading_flags = None
+    if fc.reading_screening:   # isolated bad readings are left out (gravity.screening.screen_readings)
+        reading_flags = screen_readings(meas.dg_mgal, z_threshold=fc.reading_screening_z)
+        sel = sel[~reading_flags[sel]]
     sel = sel[(meas.time_s[sel] >= t_ep[0]) & (meas.time_s[sel] <= t_ep[-1])]
     tm = meas.time_s[sel]
     k_of = np.clip(np.rint((tm - t_ep[0]) / fc.epoch_s).astype(np.int64), 0, K - 1)
@@ -291,8 +297,10 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
     v, dn, de = env.map_sampler.sample(lat_i, lon_i)
     grad = math.sqrt(0.5 * (np.var(dn) + np.var(de)) + 1e-30)
     field_length = float(np.std(v) / grad) if grad > 0 else float("inf")
+    if reading_flags is not None:
+        noise.update(readings_screened=int(reading_flags.size), readings_flagged=int(reading_flags.sum()))
     return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov,
-                        flagged_map)
+                        flagged_map, reading_flags)
 
 
 def _noise_budget(g, dt, fc, env, gc, meas, speed, white_corr, white_corr_len) -> dict:

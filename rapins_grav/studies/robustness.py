@@ -34,6 +34,8 @@ CASES = {
     "grav5x20": ["faults.gravimeter_outlier_fraction=0.05", "faults.gravimeter_outlier_mgal=20"],
     "map5x20_noscreen": ["faults.map_blunder_fraction=0.05", "faults.map_blunder_mgal=20",
                                      "fusion.map_screening=false", "fusion.estimators=['batch']"],
+    # both screens off on the clean data: ratio ~1 means the screens cost nothing where there is no fault
+    "clean_noscreen": ["fusion.map_screening=false", "fusion.reading_screening=false"],
     # the kernels alone (no screen): Huber is the default above; none and Cauchy show what the kernel buys
     "map5x20_noscreen_nokernel": ["faults.map_blunder_fraction=0.05", "faults.map_blunder_mgal=20",
                                   "fusion.map_screening=false", "fusion.estimators=['batch']", "fusion.robust='none'"],
@@ -55,9 +57,11 @@ def _one(job):
             online["position_error_m"]["rms"] if online else None, s["ins"]["position_error_m"]["rms"])
 
 
-def run_study(seeds, duration_h=8.0, workers=1, scenario=SCENARIO, cases=CASES, log=print):
-    """RMS per case and seed and the ratios to the clean run: dict case -> {batch, online, ins: lists}, ratios."""
-    jobs = [(c, s, str(scenario), [f"duration_h={duration_h}", *ov]) for c, ov in cases.items() for s in seeds]
+def run_study(seeds, duration_h=8.0, workers=1, scenario=SCENARIO, cases=CASES, log=print, overrides=()):
+    """RMS per case and seed and the ratios to the clean run: dict case -> {batch, online, ins: lists}, ratios.
+    `overrides`: --set values applied to every case (another area or map resolution)."""
+    jobs = [(c, s, str(scenario), [f"duration_h={duration_h}", *overrides, *ov]) for c, ov in cases.items()
+            for s in seeds]
     rms = {c: {} for c in cases}
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -70,7 +74,8 @@ def run_study(seeds, duration_h=8.0, workers=1, scenario=SCENARIO, cases=CASES, 
             c, s, b, o, ins = _one(job)
             rms[c][s] = (b, o, ins)
             log(f"[{i}/{len(jobs)}] {c}, seed {s}: batch {b:.0f} m" + (f", online {o:.0f} m" if o else ""))
-    out = {"scenario": Path(scenario).name, "duration_h": duration_h, "seeds": list(seeds), "cases": {}}
+    out = {"scenario": Path(scenario).name, "duration_h": duration_h, "seeds": list(seeds), "set": list(overrides),
+           "cases": {}}
     clean = rms["clean"]
     for c in cases:
         row = {"batch_rms_m": [rms[c][s][0] for s in seeds], "online_rms_m": [rms[c][s][1] for s in seeds],
@@ -107,6 +112,8 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--cases", default=",".join(CASES),
                    help=f"comma-separated case ids (default all: {','.join(CASES)}; clean is always run)")
+    p.add_argument("--set", action="append", default=[], metavar="dotted.key=value",
+                   help="override a scenario value for every case (TOML syntax), may repeat")
     p.add_argument("--out", default="out/robustness", help="folder for robustness.json (default out/robustness)")
     a = p.parse_args(argv)
     if a.seeds < 1 or a.workers < 1 or not np.isfinite(a.duration_h) or a.duration_h <= 0:
@@ -119,7 +126,14 @@ def main(argv=None) -> int:
         print(f"robustness: unknown case {unknown[0]!r} in --cases (known: {', '.join(CASES)})", file=sys.stderr)
         return 2
     cases = {c: CASES[c] for c in CASES if c == "clean" or c in wanted}
-    out = run_study(list(range(1, a.seeds + 1)), a.duration_h, a.workers, cases=cases,
+    from rapins_grav.errors import InputError
+    from rapins_grav.mission.config import load_scenario
+    try:   # bad --set values are one sentence, before anything runs
+        load_scenario(SCENARIO, [f"duration_h={a.duration_h}", *a.set])
+    except InputError as exc:
+        print(f"robustness: {exc}", file=sys.stderr)
+        return 2
+    out = run_study(list(range(1, a.seeds + 1)), a.duration_h, a.workers, cases=cases, overrides=a.set,
                     log=lambda m: print(m, file=sys.stderr, flush=True))
     print(table(out))
     path = Path(a.out) / "robustness.json"
