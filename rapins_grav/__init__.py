@@ -16,6 +16,10 @@ The public API, one concept per module (see README "Using it as a library"):
     InputError                                          the one exception for bad input
 """
 
+from rapins_grav.files import numba_cache_fallback  # noqa: E402
+
+numba_cache_fallback()  # before numba is first imported: a read-only install and home must not fail
+
 from rapins_grav.version import __version__  # noqa: E402
 
 from rapins_grav.ins import earth  # noqa: E402,F401

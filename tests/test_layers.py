@@ -13,6 +13,7 @@ PKG = Path(__file__).resolve().parents[1] / "rapins_grav"
 # leaves < ins < gravity < estimation < mission < studies < cli < the package's own __init__/__main__
 RANK = {"units": 0, "errors": 0, "atomic": 0, "version": 0, "ins": 1, "gravity": 2, "estimation": 3, "mission": 4,
         "studies": 5, "cli": 6, "__init__": 7, "__main__": 7}
+RANK["files"] = 0  # file checks and the numba cache fallback: a leaf
 
 
 def _module(path: Path) -> str:
