@@ -1,7 +1,7 @@
-"""The one exception type that user-facing code raises for bad input.
+"""The exceptions user-facing code raises: InputError for bad input, RunFailed for a run without a valid result.
 
-The CLI turns it into a single line on stderr and exit status 2. Its message is one sentence that names the
-file, the key (or time and position) and what was expected.
+The CLI turns an InputError into a single line on stderr and exit status 2. Its message is one sentence that names
+the file, the key (or time and position) and what was expected.
 """
 
 
@@ -19,3 +19,8 @@ class InputError(ValueError):
         elif key:
             where = f"key '{key}': "
         super().__init__(where + message)
+
+
+class RunFailed(RuntimeError):
+    """A run that cannot give a valid result (a diverged or non-finite estimate). The CLI prints `str(err)` as one
+    line and exits with status 1; a sweep records the run as failed with this message."""

@@ -8,12 +8,17 @@ out-of-range value -> InputError naming the file and the dotted key). Sections o
 from __future__ import annotations
 
 import copy
+import math
+import operator
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rapins_grav.errors import InputError
+from rapins_grav.files import read_text
+
+SEED_LIMIT = 2**63  # seeds are 0 <= seed < 2**63 (stored as int64 in result.nc)
 
 
 @dataclass(frozen=True)
@@ -24,6 +29,7 @@ class Field:
     default: Any
     minimum: float | None = None  # inclusive lower bound
     exclusive_min: bool = False   # the bound is exclusive (> minimum)
+    maximum: float | None = None  # inclusive upper bound
     choices: tuple | None = None
     doc: str = ""
 
@@ -50,7 +56,7 @@ SCHEMA: dict[str, Any] = {
     "simulation": {
         "step_s": Field(float, 1.0, **POS, doc="navigator integration step"),
         "output_interval_s": Field(float, 60.0, **POS, doc="sampling of result.nc"),
-        "seed": Field(int, 0, **NONNEG),
+        "seed": Field(int, 0, **NONNEG, maximum=SEED_LIMIT - 1),
     },
     "initial_errors": {
         "pitch_arcsec": Field(float, 0.0), "roll_arcsec": Field(float, 0.0),
@@ -103,11 +109,15 @@ def _check(value: Any, spec: Field, key: str, source: str) -> Any:
         if isinstance(value, list):
             if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
                 raise InputError("expected a number or a list of numbers", file=source, key=key)
+            if not all(math.isfinite(v) for v in value):
+                raise InputError(f"expected finite numbers, got {_toml(value)}", file=source, key=key)
             return [float(v) for v in value]
         kind = float
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"expected a number, got {value!r}", file=source, key=key)
+        if not math.isfinite(value):
+            raise InputError(f"expected a finite number, got {_toml(value)}", file=source, key=key)
         value = float(value)
     elif kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -122,6 +132,8 @@ def _check(value: Any, spec: Field, key: str, source: str) -> Any:
         if value < spec.minimum or (spec.exclusive_min and value <= spec.minimum):
             rel = ">" if spec.exclusive_min else ">="
             raise InputError(f"expected a value {rel} {spec.minimum:g}, got {value!r}", file=source, key=key)
+    if spec.maximum is not None and isinstance(value, (int, float)) and value > spec.maximum:
+        raise InputError(f"expected a value <= {spec.maximum}, got {value!r}", file=source, key=key)
     if spec.choices is not None and value not in spec.choices:
         raise InputError(f"expected one of {', '.join(map(str, spec.choices))}, got {value!r}", file=source, key=key)
     return value
@@ -180,14 +192,57 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     return raw
 
 
-def read_toml(path: str | Path) -> dict:
-    """Read a TOML file; a missing or malformed file is one clear InputError."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("file not found", file=str(path))
+def _toml(value: Any) -> str:
+    """A float as the user writes it in TOML (nan, inf, -inf); anything else as repr."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
+
+
+def _first_nonfinite(value: Any, key: str) -> tuple[str, Any] | None:
+    """(key, value) of the first NaN or infinity in a value (tables and arrays of tables included), else None."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            hit = _first_nonfinite(v, f"{key}.{k}" if key else k)
+            if hit:
+                return hit
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            hit = _first_nonfinite(v, f"{key}[{i}]" if isinstance(v, dict) else key)
+            if hit:
+                return hit if isinstance(v, dict) else (key, value)
+    elif isinstance(value, float) and not math.isfinite(value):
+        return key, value
+    return None
+
+
+def reject_nonfinite(table: dict, source: str) -> None:
+    """InputError naming the first key (dotted, as written) whose value is or holds NaN or an infinity."""
+    hit = _first_nonfinite({k: v for k, v in table.items() if not k.startswith("_")}, "")
+    if hit:
+        key, value = hit
+        what = "finite numbers" if isinstance(value, list) else "a finite number"
+        raise InputError(f"expected {what}, got {_toml(value)}", file=source, key=key)
+
+
+def check_seed(value: Any, key: str = "--seed", source: str | None = None) -> int:
+    """A run seed: an integer with 0 <= seed < 2**63; InputError naming `key` otherwise."""
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        seed = None if isinstance(value, bool) else operator.index(value)
+    except TypeError:
+        seed = None
+    if seed is None or not 0 <= seed < SEED_LIMIT:
+        raise InputError(f"expected an integer seed with 0 <= seed < 2**63, got {value!r}", file=source, key=key)
+    return seed
+
+
+def read_toml(path: str | Path) -> dict:
+    """Read a TOML file; a missing, unreadable, non-UTF-8 or malformed file is one clear InputError."""
+    text = read_text(path, "TOML file")
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise InputError(f"not valid TOML ({err})", file=str(path)) from None
 
@@ -195,13 +250,14 @@ def read_toml(path: str | Path) -> dict:
 def load_scenario(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read, override and validate a scenario. Returns the resolved configuration (plain dict, defaults filled).
 
-    The resolved dict carries '_source' (the file name) for later error messages by the consumers.
+    Every number, also in the sections validated by their consumers, must be finite. The resolved dict carries
+    '_source' (the file name) for later error messages by the consumers.
     """
     source = str(path)
     raw = apply_overrides(read_toml(path), overrides or [])
     cfg = _resolve(raw, SCHEMA, "", source)
+    reject_nonfinite(cfg, source)
     if "route" not in cfg:
         raise InputError("missing the [route] table", file=source, key="route")
     cfg["_source"] = source
     return cfg
-

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import xarray as xr
 
-from rapins_grav.errors import InputError
+from rapins_grav.errors import InputError, RunFailed
 from rapins_grav.estimation.pcrb import (nees, pcrb_filter, pcrb_filter_spatial, pcrb_smoother,
                                          pcrb_smoother_spatial)
 from rapins_grav.ins import earth
@@ -19,13 +19,22 @@ from rapins_grav.mission.measurement import I_E, I_N, true_jacobian
 from rapins_grav.units import HOUR, NMI
 
 
+def require_finite(what: str, time_s: np.ndarray | None, *arrays, detail: str = "") -> None:
+    """RunFailed naming `what` and the first time (s; sample index without `time_s`) at which any of `arrays` is
+    NaN or infinite."""
+    bad = ~np.all([np.isfinite(np.asarray(a, dtype=float)) for a in arrays], axis=0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        at = f"sample {i}" if time_s is None else f"t = {float(np.asarray(time_s)[i]):g} s"
+        why = detail.strip().splitlines()[0] if detail and detail.strip() else "it diverged"
+        raise RunFailed(f"the run failed: the {what} is not finite from {at} on ({why}); no statistics are made "
+                        "from a non-finite estimate")
+
+
 def position_stats(err_north_m: np.ndarray, err_east_m: np.ndarray) -> dict:
-    """RMS, max and final of the horizontal position error, m."""
+    """RMS, max and final of the horizontal position error, m; RunFailed if any sample is not finite."""
     hor = np.hypot(err_north_m, err_east_m)
-    ok = np.isfinite(hor)
-    if not ok.any():
-        return {"rms": float("nan"), "max": float("nan"), "final": float("nan")}
-    hor = hor[ok]
+    require_finite("horizontal position error", None, hor)
     return {"rms": float(np.sqrt(np.mean(hor**2))), "max": float(hor.max()), "final": float(hor[-1])}
 
 
@@ -34,7 +43,8 @@ def drift_rate_nmi_per_h(time_s: np.ndarray, err_north_m: np.ndarray, err_east_m
     """Least-squares slope through the origin of the horizontal error against time, nmi/h."""
     t = np.asarray(time_s)
     hor = np.hypot(err_north_m, err_east_m)
-    m = np.isfinite(hor) if until_s is None else (np.isfinite(hor) & (t <= until_s))
+    require_finite("horizontal position error", t, hor)
+    m = np.ones(t.shape, bool) if until_s is None else (t <= until_s)
     return float(np.sum(hor[m] * t[m]) / np.sum(t[m] ** 2) * HOUR / NMI)
 
 
@@ -68,7 +78,8 @@ def band_amplitude(time_s, x, period_s: float, rel_halfwidth: float = 0.1) -> fl
 def cep50(err_north_m: np.ndarray, err_east_m: np.ndarray) -> float:
     """Circular error probable: the median horizontal error, m."""
     hor = np.hypot(err_north_m, err_east_m)
-    return float(np.nanmedian(hor))
+    require_finite("horizontal position error", None, hor)
+    return float(np.median(hor))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -85,7 +96,7 @@ def _quarters(t, e_n, e_e) -> list:
     edges = np.linspace(t[0], t[-1], 5)
     out = []
     for i in range(4):
-        m = (t >= edges[i]) & ((t < edges[i + 1]) if i < 3 else (t <= edges[i + 1])) & np.isfinite(hor)
+        m = (t >= edges[i]) & ((t < edges[i + 1]) if i < 3 else (t <= edges[i + 1]))
         out.append(float(np.sqrt(np.mean(hor[m] ** 2))) if m.any() else float("nan"))
     return out
 
@@ -212,6 +223,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict)
         lon_f = lon_i - sol.mean[:, I_E] / ((r_ni + h_t) * np.cos(lat_i))
         e_n = (lat_f - lat_t) * (r_mt + h_t)
         e_e = (lon_f - lon_t) * (r_nt + h_t) * np.cos(lat_t)
+        require_finite(f"position estimate of the {what}", t_ep, e_n, e_e, detail=sol.message)
         bound = bounds.get(solver, np.full((p.n_epochs, 2, 2), np.nan))
         put("lat" + suf, np.degrees(lat_f), "degrees_north", f"latitude corrected by the {what}")
         put("lon" + suf, np.degrees(lon_f), "degrees_east", f"longitude corrected by the {what}")

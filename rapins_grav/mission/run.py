@@ -19,6 +19,7 @@ from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
 from rapins_grav.ins.trajectory import build_trajectory
 from rapins_grav.mission import evaluate
+from rapins_grav.mission.config import check_seed
 from rapins_grav.mission.progress import Progress
 from rapins_grav.units import ARCMIN, ARCSEC, HOUR, MGAL
 from rapins_grav.version import __version__
@@ -62,7 +63,7 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
     """
     from threadpoolctl import threadpool_limits
 
-    seed = cfg["simulation"]["seed"] if seed is None else int(seed)
+    seed = cfg["simulation"]["seed"] if seed is None else check_seed(seed, "seed")
     has_gravity = "gravity" in cfg
     has_fusion = "fusion" in cfg
     if has_fusion and not has_gravity:
@@ -124,6 +125,14 @@ def _validate(cfg: dict, traj):
         from rapins_grav.gravity.environment import gravity_config
 
         gc = gravity_config(cfg["gravity"], src)
+        if gc.area is not None:
+            from rapins_grav.gravity.area import load_area
+
+            load_area(gc.area)
+        else:
+            from rapins_grav.files import check_readable
+
+            check_readable(gc.map_file, "NetCDF gravity grid")
         if "fusion" in cfg:
             from rapins_grav.mission.fusion_config import fusion_config
 
@@ -227,6 +236,8 @@ def ins_dataset(cfg: dict, sim: Simulation) -> xr.Dataset:
 def ins_summary(cfg: dict, seed: int, sim: Simulation) -> dict:
     """The `scenario`, `seed`, `duration_h`, `ins` and `damping` blocks of summary.json."""
     traj, err, gains = sim.traj, sim.err, sim.gains
+    evaluate.require_finite("INS navigation error", traj.time_s, err["err_north"], err["err_east"], err["err_pitch"],
+                            err["err_roll"], err["err_azimuth"])
     return {
         "scenario": cfg["name"],
         "seed": seed,

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.errors import RunFailed
+
 # per-estimator figures: record key -> (netCDF variable, units, long name)
 EST_FIELDS = {
     "rms_m": ("rms_m", "m", "RMS horizontal position error over the mission"),
@@ -48,7 +50,10 @@ def _num(v) -> float:
 
 
 def summary_figures(summary: dict, dataset=None) -> tuple[dict, dict]:
-    """(estimators, extra) from a run summary: every block with a `position_error_m` dict is an estimator."""
+    """(estimators, extra) from a run summary: every block with a `position_error_m` dict is an estimator.
+
+    RunFailed if an estimator's RMS, max or final error is missing or not finite (a diverged run is a failed
+    record, never an "ok" one with made-up figures)."""
     from rapins_grav.mission.evaluate import cep50
 
     est: dict[str, dict] = {}
@@ -64,6 +69,9 @@ def summary_figures(summary: dict, dataset=None) -> tuple[dict, dict]:
                "misleading_fraction": _num((block.get("hpl_m") or {}).get("misleading_fraction", math.nan)),
                "epochs": _num(block.get("epochs_valid", math.nan)),
                "monitor_failed_fraction": _num((block.get("monitor") or {}).get("failed_fraction", math.nan))}
+        bad = [k for k in ("rms_m", "max_m", "final_m") if not math.isfinite(rec[k])]
+        if bad:
+            raise RunFailed(f"the run failed: the {name} position error ({', '.join(bad)}) is not finite")
         if dataset is not None and math.isnan(rec["cep50_m"]):
             vn, ve = _ERR_VARS.get(name, (f"err_north_{name}", f"err_east_{name}"))
             if vn in dataset and ve in dataset:
@@ -92,7 +100,7 @@ def read_records(out_dir: str | Path) -> dict[tuple[int, int], dict]:
         try:
             rec = json.loads(p.read_text())
             recs[(int(rec["point"]), int(rec["run"]))] = rec
-        except (ValueError, KeyError, OSError):
+        except (ValueError, KeyError, TypeError, OSError):
             continue  # unreadable: the run is redone
     return recs
 

@@ -87,7 +87,7 @@ def _label(v: Any) -> str:
 
 def load_sweep(path: str | Path, *, runs: int | None = None) -> SweepSpec:
     """Read and check a sweep file (not yet the scenario settings: see `validate_sweep`)."""
-    from rapins_grav.mission.config import read_toml
+    from rapins_grav.mission.config import check_seed, read_toml
 
     src = str(path)
     raw = read_toml(path)
@@ -127,9 +127,7 @@ def load_sweep(path: str | Path, *, runs: int | None = None) -> SweepSpec:
     if isinstance(n_runs, bool) or not isinstance(n_runs, int) or n_runs < 1:
         raise InputError(f"expected a positive integer number of runs, got {n_runs!r}", file=src,
                          key="runs" if runs is None else "--runs")
-    seed = raw.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(f"expected a non-negative integer, got {seed!r}", file=src, key="seed")
+    seed = check_seed(raw.get("seed", 0), "seed", src)
     common = raw.get("common_seeds", False)
     if not isinstance(common, bool):
         raise InputError(f"expected true or false, got {common!r}", file=src, key="common_seeds")
