@@ -1,9 +1,17 @@
-"""Command line: `rapins-grav run | map | bench`. Bad input: one line on stderr and exit status 2."""
+"""Command line: `rapins-grav run | map | bench | sweep`. Bad input or environment: one line on stderr and exit
+status 2; a run without a valid result (a diverged estimate): one line and exit status 1."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block): 'PROG: error: MESSAGE (see PROG --help)', exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
 
 
 def _print_summary(summary: dict, out_dir) -> None:
@@ -35,8 +43,11 @@ def _print_summary(summary: dict, out_dir) -> None:
 
 
 def cmd_run(args) -> int:
+    from rapins_grav.mission.config import check_seed
     from rapins_grav.mission.outputs import run_to_folder
 
+    if args.seed is not None:
+        check_seed(args.seed, "--seed")
     result, out = run_to_folder(args.scenario, args.out, seed=args.seed, overrides=args.set, progress=not args.quiet)
     _print_summary(result.summary, out)
     return 0
@@ -49,13 +60,18 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rapins-grav", description="Gravity-aided passive navigation with a rate "
-                                "azimuth platform INS (RAPINS), a platform gravimeter and a GTSAM smoother.")
+    from rapins_grav.version import __version__
+
+    p = Parser(prog="rapins-grav", description="Gravity-aided passive navigation with a rate azimuth platform INS "
+               "(RAPINS), a platform gravimeter and a GTSAM smoother. Exit status: 0 done, 1 a run without a valid "
+               "result, 2 bad input (one line on stderr).")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
+                   help="print the version and exit")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario and write result.nc, summary.json and figures")
     r.add_argument("scenario", help="scenario TOML file")
-    r.add_argument("--out", help="output folder (default out/<scenario name>)")
-    r.add_argument("--seed", type=int, help="run seed (default: simulation.seed of the scenario)")
+    r.add_argument("--out", help="output folder (default out/<scenario name>); checked before the run starts")
+    r.add_argument("--seed", type=int, help="run seed, 0 <= seed < 2**63 (default: simulation.seed of the scenario)")
     r.add_argument("--set", action="append", default=[], metavar="dotted.key=value",
                    help="override a scenario value (TOML syntax), may repeat")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -74,16 +90,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv=None) -> int:
-    from rapins_grav.errors import InputError
+    from rapins_grav.errors import InputError, RunFailed
 
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
         return int(args.func(args) or 0)
-    except InputError as err:
-        print(f"rapins-grav: error: {err}", file=sys.stderr)
+    except SystemExit as exc:  # argparse (--help, --version, a usage error): its status, also in-process
+        if exc.code is None or isinstance(exc.code, int):
+            return exc.code or 0
+        print(f"rapins-grav: error: {_one_line(exc.code)}", file=sys.stderr)
         return 2
+    except InputError as err:
+        print(f"rapins-grav: error: {_one_line(err)}", file=sys.stderr)
+        return 2
+    except RunFailed as err:
+        print(f"rapins-grav: error: {_one_line(err)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("rapins-grav: interrupted", file=sys.stderr)
         return 130
@@ -91,6 +119,12 @@ def main(argv=None) -> int:
         import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as err:  # an OS problem with a file that no check caught: still one sentence naming it
+        from rapins_grav.files import os_reason
+
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"rapins-grav: error: {where}{os_reason(err)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

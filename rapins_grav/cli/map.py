@@ -27,6 +27,8 @@ import numpy as np
 
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
+from rapins_grav.files import check_output_file, check_readable, read_text
+from rapins_grav.mission.config import check_seed
 
 _MAP_KEYS = {"resolution_arcmin", "map_error_mgal", "map_error_corr_km", "seed"}
 
@@ -36,7 +38,7 @@ def add_map_commands(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("map", help="gravity anomaly map products: make, info, show, sample",
                               description="Make, inspect, plot and sample gravity anomaly map products.")
     msub = p.add_subparsers(dest="map_command", metavar="{make,info,show,sample}")
-    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+    p.set_defaults(func=lambda args: p.error("expected a sub-command: make, info, show or sample"))
 
     mk = msub.add_parser("make", help="synthesize the truth of an area and make a map product from it")
     mk.add_argument("spec", metavar="SPEC", help="area TOML file or preset name (maps/NAME.toml)")
@@ -47,33 +49,53 @@ def add_map_commands(subparsers) -> argparse.ArgumentParser:
     mk.add_argument("--map-error-mgal", type=float, default=None, help="map error sigma, mGal (default 0)")
     mk.add_argument("--map-error-corr-km", type=float, default=None, help="map error correlation length, km "
                     "(default 10)")
-    mk.add_argument("--seed", type=int, default=None, help="map error seed (default 0)")
+    mk.add_argument("--seed", type=int, default=None, help="map error seed, 0 <= seed < 2**63 (default 0)")
     mk.set_defaults(func=cmd_make)
 
     inf = msub.add_parser("info", help="print size, extent, spacing, statistics and attributes of a grid")
-    inf.add_argument("map", metavar="MAP.nc")
-    inf.add_argument("--variable", default=None, help="grid variable if the file holds several")
-    inf.add_argument("--grid-units", default=None, help="units to assume if the variable has none (e.g. mGal)")
+    _grid_arguments(inf)
     inf.set_defaults(func=cmd_info)
 
     sh = msub.add_parser("show", help="plot the anomaly (and a track) to a PNG")
-    sh.add_argument("map", metavar="MAP.nc")
+    sh.add_argument("map", metavar="MAP.nc", help=_MAP_HELP)
     sh.add_argument("--track", default=None, help="result.nc with lat_true/lon_true (lat_ins/lon_ins, "
                     "lat_fused/lon_fused if present)")
     sh.add_argument("--out", required=True, help="output PNG")
-    sh.add_argument("--variable", default=None)
-    sh.add_argument("--grid-units", default=None)
+    _grid_arguments(sh, positional=False)
     sh.set_defaults(func=cmd_show)
 
     sa = msub.add_parser("sample", help="interpolate the map (value and gradient) at points from a CSV")
-    sa.add_argument("map", metavar="MAP.nc")
+    sa.add_argument("map", metavar="MAP.nc", help=_MAP_HELP)
     sa.add_argument("--points", required=True, help="CSV with columns lat, lon in degrees")
     sa.add_argument("--outside", choices=("raise", "flag"), default="raise",
                     help="points outside the map: error (default) or NaN")
-    sa.add_argument("--variable", default=None)
-    sa.add_argument("--grid-units", default=None)
+    _grid_arguments(sa, positional=False)
     sa.set_defaults(func=cmd_sample)
     return p
+
+
+_MAP_HELP = "map product or gravity grid (NetCDF: COARDS/CF, GMT .grd/.nc)"
+
+
+def _grid_arguments(parser, positional: bool = True) -> None:
+    """MAP.nc (if `positional`), --variable and --grid-units: how a grid file is read."""
+    if positional:
+        parser.add_argument("map", metavar="MAP.nc", help=_MAP_HELP)
+    parser.add_argument("--variable", default=None, help="grid variable to read if the file holds several "
+                        "(default: dg, or the only 2-D variable)")
+    parser.add_argument("--grid-units", default=None, help="units to assume if the variable has no units attribute "
+                        "(mGal, m/s^2, um/s^2 or gu); never overrides the file")
+
+
+def _finite(value, key: str, file: str | None = None, positive: bool = False, nonneg: bool = False):
+    """A finite number (> 0 if `positive`, >= 0 if `nonneg`) or InputError naming `key`."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or (positive and value <= 0) or (nonneg and value < 0):
+        want = "a positive" if positive else ("a non-negative" if nonneg else "a")
+        raise InputError(f"expected {want} finite number, got {value!r}", file=file, key=key)
+    return float(value)
 
 
 # --- make ---------------------------------------------------------------------------------------------------------
@@ -87,8 +109,7 @@ def _load_spec(spec: str):
     if not path.is_file():
         return area_mod.load_area(spec), {}   # load_area raises the InputError listing the presets
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        data = tomllib.loads(read_text(path, "area TOML file"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"is not valid TOML ({exc}).", file=str(path)) from None
     map_table = data.pop("map", {})
@@ -101,14 +122,28 @@ def _load_spec(spec: str):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or (k == "seed" and not isinstance(v, int)):
             raise InputError(f"expected {'an integer' if k == 'seed' else 'a number'}, got {v!r}.",
                              file=str(path), key=f"map.{k}")
+        if k == "seed":
+            check_seed(v, "map.seed", str(path))
+        else:
+            _finite(v, f"map.{k}", str(path), positive=k != "map_error_mgal", nonneg=True)
     area = area_mod.area_from_dict(data, source=str(path), default_name=path.stem)
     return area, map_table
 
 
 def cmd_make(args) -> int:
     from rapins_grav.gravity.field import synthesize_truth
-    from rapins_grav.gravity.maps import make_map, write_map
+    from rapins_grav.gravity.maps import make_map, write_maps
 
+    _finite(args.resolution_arcmin, "--resolution-arcmin", positive=True)
+    _finite(args.map_error_mgal, "--map-error-mgal", nonneg=True)
+    _finite(args.map_error_corr_km, "--map-error-corr-km", positive=True)
+    if args.seed is not None:
+        check_seed(args.seed, "--seed")
+    check_output_file(args.out, "--out")
+    if args.truth_out:
+        check_output_file(args.truth_out, "--truth-out")
+        if Path(args.truth_out).resolve() == Path(args.out).resolve():
+            raise InputError("is the same file as --out", file=args.truth_out, key="--truth-out")
     area, mt = _load_spec(args.spec)
     res = args.resolution_arcmin if args.resolution_arcmin is not None else mt.get("resolution_arcmin")
     if res is None:
@@ -120,9 +155,7 @@ def cmd_make(args) -> int:
     truth = synthesize_truth(area)
     m = make_map(truth, resolution_arcmin=float(res), map_error_mgal=float(err), map_error_corr_km=float(corr),
                  seed=int(seed))
-    if args.truth_out:
-        write_map(truth, args.truth_out)
-    write_map(m, args.out)
+    write_maps([(m, args.out)] + ([(truth, args.truth_out)] if args.truth_out else []))  # all or none
     print(f"wrote {args.out}: {m.sizes['lat']} x {m.sizes['lon']} nodes at {float(res):g}', "
           f"lat {float(m.lat[0]):.4f}..{float(m.lat[-1]):.4f}, lon {float(m.lon[0]):.4f}..{float(m.lon[-1]):.4f} deg, "
           f"map error {err:g} mGal / {corr:g} km, interp error {m.attrs['interp_error_mgal']:.3f} mGal")
@@ -203,6 +236,7 @@ def cmd_show(args) -> int:
 
     from rapins_grav.ins.earth import radii
 
+    check_output_file(args.out, "--out")
     ds = _read(args)
     dg = ds["dg"]
     lat = dg["lat"].values
@@ -210,14 +244,12 @@ def cmd_show(args) -> int:
     lat0 = 0.5 * (lat[0] + lat[-1])
     tracks = []
     if args.track:
-        tp = Path(args.track)
-        if not tp.is_file():
-            raise InputError("track file not found, expected a result NetCDF", file=args.track)
+        tp = check_readable(args.track, "result NetCDF (the track)")
         try:
             with xr.open_dataset(tp, decode_times=False) as r:
                 r = r.load()
         except Exception as exc:  # noqa: BLE001
-            raise InputError(f"cannot be read as NetCDF ({type(exc).__name__})", file=args.track) from exc
+            raise InputError(f"cannot be read as NetCDF ({type(exc).__name__})", file=args.track) from None
         if "lat_true" not in r or "lon_true" not in r:
             raise InputError("has no variables lat_true/lon_true", file=args.track)
         for tag, label, style in (("true", "true", dict(color="k", lw=1.6)),
@@ -272,11 +304,9 @@ def cmd_show(args) -> int:
 # --- sample -------------------------------------------------------------------------------------------------------
 
 def _read_points(path: str):
-    p = Path(path)
-    if not p.is_file():
-        raise InputError("points file not found, expected a CSV with columns lat, lon (degrees)", file=path)
-    with open(p, newline="") as fh:
-        rows = list(csv.reader(line for line in fh if line.strip() and not line.lstrip().startswith("#")))
+    text = read_text(path, "CSV with columns lat, lon (degrees)")
+    lines = text.splitlines()
+    rows = list(csv.reader(line for line in lines if line.strip() and not line.lstrip().startswith("#")))
     if not rows:
         raise InputError("is empty, expected a CSV header with columns lat, lon (degrees)", file=path)
     header = [h.strip().lower() for h in rows[0]]
@@ -294,6 +324,8 @@ def _read_points(path: str):
             lon.append(float(row[idx["lon"]]))
         except (ValueError, IndexError):
             raise InputError(f"line {n} has no numeric lat, lon: {row}", file=path) from None
+        if not (math.isfinite(lat[-1]) and math.isfinite(lon[-1])):
+            raise InputError(f"line {n} has a non-finite lat, lon: {row}", file=path)
     return np.asarray(lat), np.asarray(lon)
 
 

@@ -12,8 +12,11 @@ def cmd_sweep(args) -> int:
         raise InputError(f"expected a positive number of workers, got {args.workers}", key="--workers")
     from rapins_grav.studies.sweep import load_sweep, run_sweep
 
+    from rapins_grav.files import check_output_dir
+
     spec = load_sweep(args.sweep, runs=args.runs)
     out = args.out or f"out/sweeps/{spec.name}"
+    check_output_dir(out, "--out")
     try:
         oc = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,
                        retry_failed=args.retry_failed)

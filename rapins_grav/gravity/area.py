@@ -353,9 +353,10 @@ def load_area(name_or_path: str) -> AreaSpec:
     if not path.is_file():
         presets = sorted(q.stem for q in MAPS_DIR.glob("*.toml")) if MAPS_DIR.is_dir() else []
         raise InputError(f"no such area file (presets: {', '.join(presets) or 'none'}).", file=str(path))
+    from rapins_grav.files import read_text
+
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        data = tomllib.loads(read_text(path, "area TOML file"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"is not valid TOML ({exc}).", file=str(path)) from None
     return area_from_dict(data, source=str(path), default_name=path.stem)

@@ -50,16 +50,19 @@ def mgal_factor(units: str | None, *, file: str, variable: str) -> float:
 
 
 def _open(path) -> xr.Dataset:
-    p = Path(path)
-    if not p.exists():
-        raise InputError("file not found, expected a NetCDF grid", file=str(path))
-    if p.is_dir():
-        raise InputError("is a directory, expected a NetCDF grid file", file=str(path))
+    from rapins_grav.files import check_readable
+
+    p = check_readable(path, "NetCDF grid file")
     try:
         ds = xr.open_dataset(p, mask_and_scale=True, decode_times=False)
         return ds.load()
     except Exception as exc:  # noqa: BLE001 - any failure to open means "not a NetCDF file we can read"
-        raise InputError(f"cannot be read as NetCDF ({type(exc).__name__}: {exc})".rstrip(), file=str(path)) from exc
+        text = str(exc)
+        if "IO backends" in text or "engine" in text:  # xarray's several-line "no IO backend" text
+            text = "not a NetCDF or HDF5 file: no xarray IO backend recognises it"
+        text = " ".join(text.split())
+        text = text if len(text) <= 300 else text[:297] + "..."
+        raise InputError(f"cannot be read as NetCDF ({type(exc).__name__}: {text})", file=str(path)) from None
 
 
 def _is_axis(ds: xr.Dataset, name: str, units: set | tuple, standard_name: str, names) -> bool:

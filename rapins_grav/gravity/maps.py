@@ -38,7 +38,7 @@ from scipy import ndimage
 from rapins_grav.ins.earth import radii
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.grids import atomic_write_netcdf, read_grid
+from rapins_grav.gravity.grids import read_grid
 from rapins_grav.gravity.interp import MapSampler
 
 MIN_RESOLUTION_ARCMIN = 0.1
@@ -206,10 +206,20 @@ def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: flo
 
 def write_map(ds: xr.Dataset, path) -> None:
     """Write a map product (or a truth Dataset) to NetCDF atomically (temp file in the same folder, os.replace)."""
-    enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
-           for v in ds.data_vars}
-    enc.update({c: {"_FillValue": None} for c in ds.coords})
-    atomic_write_netcdf(ds, path, encoding=enc)
+    write_maps([(ds, path)])
+
+
+def write_maps(pairs) -> None:
+    """Write several (Dataset, path) like write_map, all or none (`atomic.atomic_write_all`)."""
+    from rapins_grav.atomic import atomic_write_all
+
+    def writer(d):
+        enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
+               for v in d.data_vars}
+        enc.update({c: {"_FillValue": None} for c in d.coords})
+        return lambda tmp: d.to_netcdf(tmp, encoding=enc, engine="netcdf4")
+
+    atomic_write_all([(p, writer(d)) for d, p in pairs])
 
 
 def read_map(path, *, variable: str | None = None, units: str | None = None) -> xr.Dataset:

@@ -7,13 +7,12 @@ failed run never leaves a half-written file under a final name.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from rapins_grav.atomic import atomic_write
-
-
 
 
 def _json_default(o):
@@ -26,11 +25,28 @@ def _json_default(o):
     raise TypeError(f"not JSON serializable: {type(o)}")
 
 
+def strict_json(obj):
+    """`obj` with every NaN or infinite number replaced by None (JSON null), numpy scalars and arrays as Python."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return strict_json(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def write_json(obj: dict, path: Path) -> None:
+    """Standard JSON (allow_nan=False): a missing or non-finite number is null."""
+    text = json.dumps(strict_json(obj), indent=2, default=_json_default, allow_nan=False) + "\n"
+
     def w(tmp):
-        with open(tmp, "w") as fh:
-            json.dump(obj, fh, indent=2, default=_json_default, allow_nan=True)
-            fh.write("\n")
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
     atomic_write(path, w)
 
 
@@ -60,10 +76,12 @@ def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.run import run_scenario
 
+    from rapins_grav.files import check_output_dir
+
     cfg = load_scenario(scenario, overrides or [])
+    out = check_output_dir(out_dir or f"out/{cfg['name']}", "--out")  # before the run, not after it
     t0 = time.perf_counter()
     result = run_scenario(cfg, seed=seed, progress=progress)
-    out = Path(out_dir or f"out/{cfg['name']}")
     write_outputs(result, out, figures=cfg["output"]["figures"])
     result.summary["timing_s"]["run_and_outputs"] = round(time.perf_counter() - t0, 3)
     write_json(result.summary, out / "summary.json")
