@@ -246,6 +246,22 @@ RUN_CASES = {
     "output interval not a multiple": (BASE_TEXT, ["--set", "simulation.output_interval_s=90.5"],
                                        ["'simulation.output_interval_s'"]),
     "unknown option": (BASE_TEXT, ["--bogus"], ["--bogus"]),
+    "too many navigator steps": (BASE_TEXT, ["--set", "simulation.step_s=1e-6"], ["'simulation.step_s'"]),
+    "absurd duration": (BASE_TEXT, ["--set", "duration_h=1e300"], ["'duration_h'"]),
+    "output interval beyond the mission": (BASE_TEXT, ["--set", "simulation.output_interval_s=1e300"],
+                                           ["'simulation.output_interval_s'"]),
+    "depth loop faster than a step": (BASE_TEXT, ["--set", "depth_gauge.loop_period_s=1e-300"],
+                                      ["'depth_gauge.loop_period_s'"]),
+    "damped period shorter than a step": (BASE_TEXT, ["--set", "damping.natural_period_min=1e-300"],
+                                          ["'damping.natural_period_min'"]),
+    "map resolution out of range": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\nmap_resolution_arcmin = 1e300\n',
+                                    [], ["'gravity.map_resolution_arcmin'"]),
+    "gravimeter filter beyond the mission": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\n[gravity.gravimeter]\n'
+                                             'filter_time_constant_s = 1e300\n', [],
+                                             ["'gravity.gravimeter.filter_time_constant_s'"]),
+    "gravimeter interval below a step": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\n[gravity.gravimeter]\n'
+                                         'measurement_interval_s = 1e-300\n', [],
+                                         ["'gravity.gravimeter.measurement_interval_s'"]),
 }
 
 
@@ -345,6 +361,7 @@ SWEEP_CASES = {
     "set NaN": ('[set]\nduration_h = nan\n' + GRID, [], ["'set.duration_h'"]),
     "set inf in the route": ('[set]\n"route.speed_m_s" = inf\n' + GRID, [], ["'set.route.speed_m_s'"]),
     "no grid": ("runs = 1\n", [], ["'grid'"]),
+    "grid step with too many steps": ('[grid]\n"simulation.step_s" = [1.0, 1e-6]\n', [], ["'grid.simulation.step_s'"]),
     "invalid TOML": ("runs = \n", [], ["not valid TOML"]),
     "non-UTF-8": (b'name = "caf\xe9"\n', [], ["UTF-8"]),
 }
@@ -644,6 +661,18 @@ def test_non_finite_estimate_is_a_failed_sweep_record_and_records_are_strict_jso
 
 def _reject(name):
     raise AssertionError(f"non-standard JSON constant {name}")
+
+
+def test_numerical_overflow_is_one_line(tmp_path, capsys, monkeypatch):
+    """The last net for a finite but absurd value that overflows deep in the numerics: one line, exit 1."""
+    from rapins_grav.mission import outputs
+
+    def overflow(*args, **kwargs):
+        raise OverflowError(34, "Numerical result out of range")
+    monkeypatch.setattr(outputs, "run_to_folder", overflow)
+    rc = main(["run", str(_scen(tmp_path, BASE_TEXT)), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and "OverflowError" in err[0] and "far out of range" in err[0], err
 
 
 def test_records_refuse_non_finite_figures():

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from numpy.linalg import LinAlgError  # the package imports numpy anyway
+
 
 class Parser(argparse.ArgumentParser):
     """argparse with its errors on one line (no usage block): 'PROG: error: MESSAGE (see PROG --help)', exit 2."""
@@ -90,6 +92,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _traceback_if_asked() -> None:
+    """RAPINS_GRAV_TRACEBACK=1: the last-resort nets below re-raise (for debugging) instead of printing one line."""
+    import os
+
+    if os.environ.get("RAPINS_GRAV_TRACEBACK"):
+        raise
+
+
 def _one_line(text) -> str:
     return " ".join(str(text).split())
 
@@ -112,6 +122,11 @@ def main(argv=None) -> int:
     except RunFailed as err:
         print(f"rapins-grav: error: {_one_line(err)}", file=sys.stderr)
         return 1
+    except (OverflowError, FloatingPointError, LinAlgError) as err:  # an absurd value deep in the numerics
+        _traceback_if_asked()
+        print(f"rapins-grav: error: the run failed: a numerical error ({type(err).__name__}: {_one_line(err)}); "
+              "check the scenario for values far out of range", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("rapins-grav: interrupted", file=sys.stderr)
         return 130
@@ -120,6 +135,7 @@ def main(argv=None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except OSError as err:  # an OS problem with a file that no check caught: still one sentence naming it
+        _traceback_if_asked()
         from rapins_grav.files import os_reason
 
         where = f"{err.filename}: " if err.filename else ""

@@ -57,6 +57,7 @@ __all__ = ["Trajectory", "MotionPlan", "build_trajectory", "plan_route", "sample
            "latitude_from_arc", "rhumb_course_distance"]
 
 _N3 = F_WGS84 / (2.0 - F_WGS84)  # third flattening n
+MAX_SAMPLES = 50_000_000  # navigator steps of one trajectory
 _LAT_LIMIT = math.radians(89.0)  # the route must stay equatorward of this (longitude is singular at the poles)
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)  # Gauss-Legendre nodes on [-1, 1] for per-segment quadrature
 
@@ -585,7 +586,7 @@ def build_trajectory(route: dict, *, dt_s: float, duration_s: float, source: str
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
             raise InputError(f"expected a positive number, got {val!r}.", file=source, key=key)
     n = int(math.floor(duration_s / dt_s + 1e-9)) + 1
-    if n > 50_000_000:
+    if n > MAX_SAMPLES:
         raise InputError(f"{n} samples are too many; use a larger step.", file=source, key="dt_s")
     plan = plan_route(route, duration_s=float(duration_s), source=source)
     return sample_plan(plan, np.arange(n) * float(dt_s), source)

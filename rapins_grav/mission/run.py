@@ -17,7 +17,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
-from rapins_grav.ins.trajectory import build_trajectory
+from rapins_grav.ins.trajectory import MAX_SAMPLES, build_trajectory
 from rapins_grav.mission import evaluate
 from rapins_grav.mission.config import check_seed
 from rapins_grav.mission.progress import Progress
@@ -115,6 +115,55 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
     return RunResult(ds, summary, internals if keep_internals else {})
 
 
+def check_scenario(cfg: dict) -> None:
+    """The checks of a resolved scenario that need no simulation, by the user's keys: the number of navigator
+    steps, the output interval, loops no faster than a step, the map resolution, the gravimeter's times, the area
+    or map file. `simulate` makes them first; a sweep makes them for every grid point before it starts."""
+    src = cfg["_source"]
+    dt = cfg["simulation"]["step_s"]
+    out_dt = cfg["simulation"]["output_interval_s"]
+    duration_s = cfg["duration_h"] * HOUR
+    n_steps = duration_s / dt
+    if not n_steps <= MAX_SAMPLES:  # before the trajectory's own check, which names its arguments
+        raise InputError(f"{cfg['duration_h']:g} h at a {dt:g} s step is {n_steps:.3g} navigator steps, more than "
+                         f"{MAX_SAMPLES:.0e}; use a larger simulation.step_s or a shorter duration_h", file=src,
+                         key="simulation.step_s" if dt < 1.0 else "duration_h")
+    if out_dt < dt or abs(out_dt / dt - round(out_dt / dt)) > 1e-9:
+        raise InputError(f"expected a multiple of simulation.step_s ({dt:g} s), got {out_dt:g} s", file=src,
+                         key="simulation.output_interval_s")
+    if out_dt > duration_s:
+        raise InputError(f"expected at most the mission duration ({duration_s:g} s), got {out_dt:g} s", file=src,
+                         key="simulation.output_interval_s")
+    for key, value, unit_s in (("depth_gauge.loop_period_s", cfg["depth_gauge"]["loop_period_s"], 1.0),
+                               ("damping.natural_period_min", cfg["damping"]["natural_period_min"], 60.0),
+                               ("damping.azimuth_time_constant_h", cfg["damping"]["azimuth_time_constant_h"], HOUR)):
+        if not value * unit_s >= dt:  # a loop faster than the navigator step cannot be integrated (and overflows)
+            raise InputError(f"expected at least one navigator step (simulation.step_s = {dt:g} s), got {value:g} "
+                             f"({value * unit_s:g} s)", file=src, key=key)
+    if "gravity" in cfg:
+        from rapins_grav.gravity.environment import gravity_config
+        from rapins_grav.gravity.maps import MAX_RESOLUTION_ARCMIN, MIN_RESOLUTION_ARCMIN
+
+        gc = gravity_config(cfg["gravity"], src)
+        res = gc.map_resolution_arcmin
+        if gc.area is not None and not MIN_RESOLUTION_ARCMIN <= res <= MAX_RESOLUTION_ARCMIN:
+            raise InputError(f"expected a map resolution in {MIN_RESOLUTION_ARCMIN:g}..{MAX_RESOLUTION_ARCMIN:g} "
+                             f"arcmin, got {res:g}", file=src, key="gravity.map_resolution_arcmin")
+        for name in ("measurement_interval_s", "filter_time_constant_s"):
+            v = getattr(gc.gravimeter, name)
+            if not dt <= v <= duration_s:
+                raise InputError(f"expected a time from one navigator step ({dt:g} s) to the mission duration "
+                                 f"({duration_s:g} s), got {v:g} s", file=src, key=f"gravity.gravimeter.{name}")
+        if gc.area is not None:
+            from rapins_grav.gravity.area import load_area
+
+            load_area(gc.area)
+        else:
+            from rapins_grav.files import check_readable
+
+            check_readable(gc.map_file, "NetCDF gravity grid")
+
+
 def _validate(cfg: dict, traj):
     """Everything that can be invalid, checked before the progress bar first draws (one clean error line).
     Returns (damping gains, gravity config or None)."""
@@ -125,14 +174,6 @@ def _validate(cfg: dict, traj):
         from rapins_grav.gravity.environment import gravity_config
 
         gc = gravity_config(cfg["gravity"], src)
-        if gc.area is not None:
-            from rapins_grav.gravity.area import load_area
-
-            load_area(gc.area)
-        else:
-            from rapins_grav.files import check_readable
-
-            check_readable(gc.map_file, "NetCDF gravity grid")
         if "fusion" in cfg:
             from rapins_grav.mission.fusion_config import fusion_config
 
@@ -148,10 +189,7 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
     src = cfg["_source"]
     t0 = time.perf_counter()
     dt = cfg["simulation"]["step_s"]
-    out_dt = cfg["simulation"]["output_interval_s"]
-    if out_dt < dt or abs(out_dt / dt - round(out_dt / dt)) > 1e-9:
-        raise InputError(f"expected a multiple of simulation.step_s ({dt:g} s), got {out_dt:g} s", file=src,
-                         key="simulation.output_interval_s")
+    check_scenario(cfg)
     traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
     timing["trajectory"] = time.perf_counter() - t0
     gains, gc = _validate(cfg, traj)

@@ -163,9 +163,11 @@ def _strip_where(err: InputError) -> str:
 def _validate_consumers(cfg: dict) -> None:
     """Call the validators of the sections that config.load_scenario passes through (route, gravity, fusion)."""
     from rapins_grav.ins.trajectory import plan_route
+    from rapins_grav.mission.run import check_scenario
     from rapins_grav.units import HOUR
 
     src = cfg["_source"]
+    check_scenario(cfg)
     plan_route(cfg["route"], duration_s=cfg["duration_h"] * HOUR, source=src)
     if "gravity" in cfg:
         from rapins_grav.gravity.area import load_area
