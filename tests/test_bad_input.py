@@ -262,6 +262,10 @@ RUN_CASES = {
     "gravimeter interval below a step": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\n[gravity.gravimeter]\n'
                                          'measurement_interval_s = 1e-300\n', [],
                                          ["'gravity.gravimeter.measurement_interval_s'"]),
+    "route off the area's map": (BASE_TEXT.replace("start_lat_deg = 30.0", "start_lat_deg = 31.3") +
+                                 '[gravity]\narea = "abyssal_plain"\n', [], ["'gravity.area'", "never extrapolated"]),
+    "route off the map by --set": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\n',
+                                   ["--set", "route.start_lon_deg=136.6"], ["'gravity.area'", "leaves"]),
 }
 
 
@@ -279,6 +283,35 @@ def test_run_missing_file_and_folder(tmp_path, capsys):
     bad(capsys, ["run", tmp_path / "nope.toml", "--out", tmp_path / "o"], tmp_path / "nope.toml", "not found",
         out=tmp_path / "o")
     bad(capsys, ["run", tmp_path, "--out", tmp_path / "o"], str(tmp_path), "folder", out=tmp_path / "o")
+
+
+@pytest.mark.parametrize("where", ["leaves the grid", "reaches a cell without data"])
+def test_route_off_a_map_file(where, grid_file, tmp_path, capsys):
+    """A real grid that does not cover the route (or has no data where the route goes): the key, never
+    extrapolation, before the simulation."""
+    grid = grid_file
+    if where != "leaves the grid":
+        with xr.open_dataset(grid_file) as ds:
+            ds = ds.load()
+        ds["dg"][2, 2] = np.nan
+        grid = tmp_path / "holes.nc"
+        ds.to_netcdf(grid)
+    route = dict(ROUTE, start_lat_deg=30.1, start_lon_deg=135.25 if where != "leaves the grid" else 135.3)
+    text = tomli_w.dumps({"name": "b", "duration_h": 1.0, "output": {"figures": False}, "route": route,
+                          "gravity": {"map_file": str(grid)}})
+    path = _scen(tmp_path, text)
+    line = bad(capsys, ["run", path, "--out", tmp_path / "o"], path, "'gravity.map_file'", where.split()[0],
+               out=tmp_path / "o")
+    assert "lat 30.0000..30.4000" in line, line
+
+
+def test_route_inside_the_map_passes(grid_file, tmp_path):
+    """The control: the same route and grid with the track inside reach the simulation."""
+    route = dict(ROUTE, start_lat_deg=30.05, start_lon_deg=135.25, legs=[{"heading_deg": 0.0, "duration_h": 0.5}])
+    text = tomli_w.dumps({"name": "b", "duration_h": 0.5, "output": {"figures": False}, "route": route,
+                          "gravity": {"map_file": str(grid_file)}})
+    with pytest.raises(SimulationStarted):
+        main(["run", str(_scen(tmp_path, text)), "--out", str(tmp_path / "o"), "--quiet"])
 
 
 def test_area_file_not_utf8(tmp_path, capsys):
@@ -362,6 +395,12 @@ SWEEP_CASES = {
     "set inf in the route": ('[set]\n"route.speed_m_s" = inf\n' + GRID, [], ["'set.route.speed_m_s'"]),
     "no grid": ("runs = 1\n", [], ["'grid'"]),
     "grid step with too many steps": ('[grid]\n"simulation.step_s" = [1.0, 1e-6]\n', [], ["'grid.simulation.step_s'"]),
+    "grid damped period beyond Schuler": ('[set]\n"damping.enabled" = true\n[grid]\n'
+                                          '"damping.natural_period_min" = [5.0, 100.0]\n', [],
+                                          ["'grid.damping.natural_period_min'", "Schuler"]),
+    "grid route off the map": ('[set]\n"gravity.area" = "abyssal_plain"\n[grid]\n'
+                               '"route.start_lat_deg" = [30.0, 31.3]\n', [], ["'set.gravity.area'", "never extrapolated",
+                                                                             "grid point route.start_lat_deg = 31.3"]),
     "invalid TOML": ("runs = \n", [], ["not valid TOML"]),
     "non-UTF-8": (b'name = "caf\xe9"\n', [], ["UTF-8"]),
 }

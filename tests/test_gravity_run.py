@@ -283,7 +283,9 @@ def test_track_leaving_the_map_is_one_input_error(capsys, tmp_path):
                          'route={kind="legs", start_lat_deg=30.0, start_lon_deg=135.0, speed_m_s=10.0, '
                          'legs=[{heading_deg=0.0, duration_h=5.0}]}')
     assert rc == 2 and len(err.splitlines()) == 1
-    assert "philippine_sea_rough.toml" in err and "t = " in err and "lat 31.40" in err and "lon 135.0" in err
+    # checked from the planned route before the simulation: at the navigator map's edge (not the truth's), by key
+    assert "'gravity.area'" in err and "philippine_sea_rough" in err and "t = " in err and "lat 31.36" in err
+    assert "lon 135.0" in err and "gravity_demo.toml" in err
     assert not (tmp_path / "o").exists()
 
 

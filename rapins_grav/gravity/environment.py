@@ -112,6 +112,58 @@ class GravityEnvironment:
     description: str
 
 
+def map_axes(gc: GravityConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """The (lat, lon) node axes in degrees of the map an area's run makes (from the area's box and spacing, without
+    synthesizing the truth); None for a map file."""
+    if gc.area is None:
+        return None
+    from rapins_grav.gravity.field import truth_axes
+    from rapins_grav.gravity.maps import product_axes
+
+    tlat, tlon = truth_axes(load_area(gc.area))
+    return product_axes(tlat, tlon, gc.map_resolution_arcmin)
+
+
+@functools.lru_cache(maxsize=2)
+def _file_sampler(path: str, mtime_ns: int) -> MapSampler:
+    return MapSampler.from_dataarray(read_map(path)["dg"], name=path)
+
+
+def check_track_on_map(gc: GravityConfig, lat_rad, lon_rad, times_s, source: str) -> None:
+    """InputError naming `gravity.area` or `gravity.map_file` when the track (lat, lon in radians at `times_s`)
+    leaves the navigator's map or, for a map file, reaches a cell without data. The map is never extrapolated;
+    checked from the planned route before the simulation."""
+    lat_d = np.degrees(np.asarray(lat_rad, float))
+    lon_d = np.degrees(np.asarray(lon_rad, float))
+    if gc.area is not None:
+        lat, lon = map_axes(gc)
+        key, what = "gravity.area", f"the {gc.map_resolution_arcmin:g}' map of area {Path(gc.area).stem}"
+        if lat.size < 4 or lon.size < 4:
+            raise InputError(f"{what} would have fewer than 4 x 4 nodes inside the area's filter margin", file=source,
+                             key="gravity.map_resolution_arcmin")
+        box = (lat[0], lat[-1], lon[0], lon[-1])
+        tol = 1e-9 * gc.map_resolution_arcmin / 60.0
+        lon_m = np.mod(lon_d - lon[0] + tol, 360.0) - tol + lon[0]
+        ok = (lat_d >= lat[0] - tol) & (lat_d <= lat[-1] + tol) & (lon_m <= lon[-1] + tol)
+        why = "leaves"
+    else:
+        sampler = _file_sampler(gc.map_file, Path(gc.map_file).stat().st_mtime_ns)
+        key, what = "gravity.map_file", f"the map {gc.map_file}"
+        box = (sampler.lat0_deg, sampler.lat_max_deg, sampler.lon0_deg, sampler.lon_max_deg)
+        ok = sampler.covers(lat_rad, lon_rad)
+        why = None
+    if ok.all():
+        return
+    k = int(np.argmin(ok))
+    if why is None:
+        inside = box[0] <= lat_d[k] <= box[1] and box[2] <= np.mod(lon_d[k] - box[2], 360.0) + box[2] <= box[3]
+        why = "reaches a cell without data of" if inside else "leaves"
+    raise InputError(f"the route {why} {what} at t = {float(times_s[k]):.0f} s (lat {lat_d[k]:.5f}, lon "
+                     f"{lon_d[k]:.5f} deg; the map covers lat {box[0]:.4f}..{box[1]:.4f}, lon {box[2]:.4f}.."
+                     f"{box[3]:.4f} deg and is never extrapolated): move the route or use a larger map",
+                     file=source, key=key)
+
+
 MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no deflections: the padded FFT would need GBs
 
 

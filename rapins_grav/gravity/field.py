@@ -53,6 +53,12 @@ def _grid(area: AreaSpec, spacing_m: float):
     return lat, lon, lat0, my, mx
 
 
+def truth_axes(area: AreaSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The (lat, lon) axes in degrees of `synthesize_truth(area)` (at the area's own spacing), without the field."""
+    lat, lon = _grid(area, float(area.truth_spacing_m))[:2]
+    return lat, lon
+
+
 def _padded_shape(ny: int, nx: int, margin: int) -> tuple[int, int]:
     return sfft.next_fast_len(ny + 2 * margin, real=True), sfft.next_fast_len(nx + 2 * margin, real=True)
 

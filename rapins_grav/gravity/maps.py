@@ -76,13 +76,29 @@ def lowpass(truth_dg: xr.DataArray, resolution_arcmin: float) -> xr.DataArray:
 
 def lowpass_margin_deg(truth: xr.Dataset, resolution_arcmin: float) -> tuple[float, float]:
     """(lat, lon) margin in degrees that a product keeps from the truth border: kernel radius + bicubic stencil."""
-    dlat = float(truth["lat"].values[1] - truth["lat"].values[0])
-    dlon = float(truth["lon"].values[1] - truth["lon"].values[0])
+    return _margin_deg(np.asarray(truth["lat"].values, float), np.asarray(truth["lon"].values, float),
+                       resolution_arcmin)
+
+
+def _margin_deg(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -> tuple[float, float]:
+    dlat = float(tlat[1] - tlat[0])
+    dlon = float(tlon[1] - tlon[0])
     s_deg = lowpass_sigma_arcmin(resolution_arcmin) / 60.0
     # gaussian_filter's kernel radius in nodes is int(truncate * sigma + 0.5)
     r_lat = int(FILTER_TRUNCATE * s_deg / dlat + 0.5)
     r_lon = int(FILTER_TRUNCATE * s_deg / dlon + 0.5)
     return (r_lat + 2) * dlat, (r_lon + 2) * dlon
+
+
+def product_axes(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The (lat, lon) node axes (degrees) of a product of `resolution_arcmin` made from a truth grid on the regular
+    axes `tlat`, `tlon`: integer multiples of the spacing inside the truth area minus the filter margin. Needs only
+    the truth's axes (the coverage check before a run uses it without synthesizing the truth)."""
+    m_lat, m_lon = _margin_deg(tlat, tlon, resolution_arcmin)
+    step = float(resolution_arcmin) / 60.0
+    k_lat = np.arange(math.ceil((tlat[0] + m_lat) / step - 1e-9), math.floor((tlat[-1] - m_lat) / step + 1e-9) + 1)
+    k_lon = np.arange(math.ceil((tlon[0] + m_lon) / step - 1e-9), math.floor((tlon[-1] - m_lon) / step + 1e-9) + 1)
+    return k_lat * step, k_lon * step
 
 
 def correlated_error(lat_deg: np.ndarray, lon_deg: np.ndarray, sigma_mgal: float, corr_km: float,
@@ -150,16 +166,11 @@ def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: flo
     _regular_axis(tlon, "lon", where)
 
     smooth = lowpass(dg, res)
-    m_lat, m_lon = lowpass_margin_deg(truth, res)
-    step = res / 60.0
-    k_lat = np.arange(math.ceil((tlat[0] + m_lat) / step - 1e-9), math.floor((tlat[-1] - m_lat) / step + 1e-9) + 1)
-    k_lon = np.arange(math.ceil((tlon[0] + m_lon) / step - 1e-9), math.floor((tlon[-1] - m_lon) / step + 1e-9) + 1)
-    if k_lat.size < 4 or k_lon.size < 4:
+    lat, lon = product_axes(tlat, tlon, res)
+    if lat.size < 4 or lon.size < 4:
         raise InputError(f"the truth area ({tlat[-1] - tlat[0]:.3f} x {tlon[-1] - tlon[0]:.3f} deg) is too small "
                          f"for a {res:g}' map: fewer than 4 x 4 nodes inside the filter margin",
                          key="resolution_arcmin")
-    lat = k_lat * step
-    lon = k_lon * step
     smooth_s = MapSampler.from_dataarray(smooth, name="low-passed truth")
     LAT, LON = np.meshgrid(np.radians(lat), np.radians(lon), indexing="ij")
     clean = smooth_s.sample(LAT, LON)[0]

@@ -6,6 +6,7 @@ the summary dict of summary.json). Nothing here reads or writes files except thr
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -17,7 +18,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
-from rapins_grav.ins.trajectory import MAX_SAMPLES, build_trajectory
+from rapins_grav.ins.trajectory import MAX_SAMPLES, build_trajectory, plan_route, sample_plan
 from rapins_grav.mission import evaluate
 from rapins_grav.mission.config import check_seed
 from rapins_grav.mission.progress import Progress
@@ -115,10 +116,15 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
     return RunResult(ds, summary, internals if keep_internals else {})
 
 
+MAX_CHECK_POINTS = 50_000  # positions of the planned route that the coverage check samples (<= 13 s apart for 72 h)
+
+
 def check_scenario(cfg: dict) -> None:
-    """The checks of a resolved scenario that need no simulation, by the user's keys: the number of navigator
-    steps, the output interval, loops no faster than a step, the map resolution, the gravimeter's times, the area
-    or map file. `simulate` makes them first; a sweep makes them for every grid point before it starts."""
+    """Every check of a resolved scenario that needs no simulation, by the user's keys (one InputError naming the
+    file and the key): the number of navigator steps, the output interval, loops no faster than a step, the route,
+    the damped period against the Schuler period at the start, the [gravity] table (map resolution, gravimeter
+    times, the area or map file, and that the map covers the planned route), the [fusion] table. `simulate` makes
+    them before anything else; a sweep makes them for every grid point before its first run."""
     src = cfg["_source"]
     dt = cfg["simulation"]["step_s"]
     out_dt = cfg["simulation"]["output_interval_s"]
@@ -140,33 +146,46 @@ def check_scenario(cfg: dict) -> None:
         if not value * unit_s >= dt:  # a loop faster than the navigator step cannot be integrated (and overflows)
             raise InputError(f"expected at least one navigator step (simulation.step_s = {dt:g} s), got {value:g} "
                              f"({value * unit_s:g} s)", file=src, key=key)
-    if "gravity" in cfg:
-        from rapins_grav.gravity.environment import gravity_config
-        from rapins_grav.gravity.maps import MAX_RESOLUTION_ARCMIN, MIN_RESOLUTION_ARCMIN
+    plan = plan_route(cfg["route"], duration_s=duration_s, source=src)
+    damping_gains(cfg["damping"], float(plan.lat0), src)
+    if "fusion" in cfg and "gravity" not in cfg:
+        raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
+                         key="fusion")
+    if "gravity" not in cfg:
+        return
+    from rapins_grav.gravity.environment import check_track_on_map, gravity_config
+    from rapins_grav.gravity.maps import MAX_RESOLUTION_ARCMIN, MIN_RESOLUTION_ARCMIN
 
-        gc = gravity_config(cfg["gravity"], src)
-        res = gc.map_resolution_arcmin
-        if gc.area is not None and not MIN_RESOLUTION_ARCMIN <= res <= MAX_RESOLUTION_ARCMIN:
-            raise InputError(f"expected a map resolution in {MIN_RESOLUTION_ARCMIN:g}..{MAX_RESOLUTION_ARCMIN:g} "
-                             f"arcmin, got {res:g}", file=src, key="gravity.map_resolution_arcmin")
-        for name in ("measurement_interval_s", "filter_time_constant_s"):
-            v = getattr(gc.gravimeter, name)
-            if not dt <= v <= duration_s:
-                raise InputError(f"expected a time from one navigator step ({dt:g} s) to the mission duration "
-                                 f"({duration_s:g} s), got {v:g} s", file=src, key=f"gravity.gravimeter.{name}")
-        if gc.area is not None:
-            from rapins_grav.gravity.area import load_area
+    gc = gravity_config(cfg["gravity"], src)
+    res = gc.map_resolution_arcmin
+    if gc.area is not None and not MIN_RESOLUTION_ARCMIN <= res <= MAX_RESOLUTION_ARCMIN:
+        raise InputError(f"expected a map resolution in {MIN_RESOLUTION_ARCMIN:g}..{MAX_RESOLUTION_ARCMIN:g} "
+                         f"arcmin, got {res:g}", file=src, key="gravity.map_resolution_arcmin")
+    for name in ("measurement_interval_s", "filter_time_constant_s"):
+        v = getattr(gc.gravimeter, name)
+        if not dt <= v <= duration_s:
+            raise InputError(f"expected a time from one navigator step ({dt:g} s) to the mission duration "
+                             f"({duration_s:g} s), got {v:g} s", file=src, key=f"gravity.gravimeter.{name}")
+    if gc.area is not None:
+        from rapins_grav.gravity.area import load_area
 
-            load_area(gc.area)
-        else:
-            from rapins_grav.files import check_readable
+        load_area(gc.area)
+    else:
+        from rapins_grav.files import check_readable
 
-            check_readable(gc.map_file, "NetCDF gravity grid")
+        check_readable(gc.map_file, "NetCDF gravity grid")
+    if "fusion" in cfg:
+        from rapins_grav.mission.fusion_config import fusion_config
+
+        fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    n_end = int(math.floor(duration_s / dt + 1e-9))  # the last navigator step
+    times = np.linspace(0.0, n_end * dt, min(n_end, MAX_CHECK_POINTS) + 1)
+    track = sample_plan(plan, times, src)
+    check_track_on_map(gc, track.lat_rad, track.lon_rad, times, src)
 
 
 def _validate(cfg: dict, traj):
-    """Everything that can be invalid, checked before the progress bar first draws (one clean error line).
-    Returns (damping gains, gravity config or None)."""
+    """The damping gains and the gravity configuration (or None) of a scenario that passed `check_scenario`."""
     src = cfg["_source"]
     gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
     gc = None
@@ -174,11 +193,6 @@ def _validate(cfg: dict, traj):
         from rapins_grav.gravity.environment import gravity_config
 
         gc = gravity_config(cfg["gravity"], src)
-        if "fusion" in cfg:
-            from rapins_grav.mission.fusion_config import fusion_config
-
-            fusion_config(cfg["fusion"], src, step_s=cfg["simulation"]["step_s"],
-                          gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
     return gains, gc
 
 

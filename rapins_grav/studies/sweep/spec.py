@@ -161,34 +161,10 @@ def _strip_where(err: InputError) -> str:
 
 
 def _validate_consumers(cfg: dict) -> None:
-    """Call the validators of the sections that config.load_scenario passes through (route, gravity, fusion)."""
-    from rapins_grav.ins.trajectory import plan_route
+    """Every check of a grid point's scenario that needs no simulation (`mission.run.check_scenario`)."""
     from rapins_grav.mission.run import check_scenario
-    from rapins_grav.units import HOUR
 
-    src = cfg["_source"]
     check_scenario(cfg)
-    plan_route(cfg["route"], duration_s=cfg["duration_h"] * HOUR, source=src)
-    if "gravity" in cfg:
-        from rapins_grav.gravity.area import load_area
-        from rapins_grav.gravity.environment import gravity_config
-
-        gc = gravity_config(cfg["gravity"], src)
-        if gc.area is not None:
-            try:
-                load_area(gc.area)
-            except InputError as err:
-                raise InputError(_strip_where(err), file=src, key="gravity.area") from None
-        elif not Path(gc.map_file).is_file():
-            raise InputError(f"the map file {gc.map_file!r} does not exist", file=src, key="gravity.map_file")
-    if "fusion" in cfg:
-        if "gravity" not in cfg:
-            raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
-                             key="fusion")
-        from rapins_grav.mission.fusion_config import fusion_config
-
-        fusion_config(cfg["fusion"], src, step_s=float(cfg["simulation"]["step_s"]),
-                      gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
 
 
 def validate_sweep(spec: SweepSpec) -> list[dict]:
