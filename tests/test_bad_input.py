@@ -262,6 +262,13 @@ RUN_CASES = {
     "gravimeter interval below a step": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\n[gravity.gravimeter]\n'
                                          'measurement_interval_s = 1e-300\n', [],
                                          ["'gravity.gravimeter.measurement_interval_s'"]),
+    "mission shorter than a step": (BASE_TEXT, ["--set", "duration_h=1e-300"], ["'duration_h'", "navigator step"]),
+    "initial position error beyond the Earth": (BASE_TEXT, ["--set", "initial_errors.north_m=1e300"],
+                                                ["'initial_errors.north_m'"]),
+    "initial pitch error beyond 90 deg": (BASE_TEXT, ["--set", "initial_errors.pitch_arcsec=-1e300"],
+                                          ["'initial_errors.pitch_arcsec'"]),
+    "initial azimuth error beyond 180 deg": (BASE_TEXT, ["--set", "initial_errors.azimuth_deg=1e300"],
+                                             ["'initial_errors.azimuth_deg'"]),
     "route off the area's map": (BASE_TEXT.replace("start_lat_deg = 30.0", "start_lat_deg = 31.3") +
                                  '[gravity]\narea = "abyssal_plain"\n', [], ["'gravity.area'", "never extrapolated"]),
     "route off the map by --set": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\n',
@@ -712,6 +719,19 @@ def test_numerical_overflow_is_one_line(tmp_path, capsys, monkeypatch):
     rc = main(["run", str(_scen(tmp_path, BASE_TEXT)), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and "OverflowError" in err[0] and "far out of range" in err[0], err
+
+
+def test_statistics_that_overflow_are_a_failed_run():
+    """Finite errors near the floating-point limit: the RMS and the drift rate overflow; RunFailed, not inf/null."""
+    from rapins_grav.errors import RunFailed
+    from rapins_grav.mission import evaluate
+
+    big, zero, t = np.full(3, 1e300), np.zeros(3), np.array([0.0, 1.0, 2.0])
+    with pytest.raises(RunFailed, match="RMS of the horizontal position error overflows"):
+        evaluate.position_stats(big, zero)
+    with pytest.raises(RunFailed, match="drift rate overflows"):
+        evaluate.drift_rate_nmi_per_h(t * 1e200, big, zero)
+    assert evaluate.position_stats(np.full(3, 3.0), np.full(3, 4.0)) == {"rms": 5.0, "max": 5.0, "final": 5.0}
 
 
 def test_records_refuse_non_finite_figures():

@@ -36,7 +36,17 @@ class Field:
 
 NONNEG = dict(minimum=0.0)
 POS = dict(minimum=0.0, exclusive_min=True)
-AXES = (float, list)  # a scalar for every axis, or a list with one value per axis
+AXES = (float, list)
+
+
+def SIGNED(limit: float) -> dict:
+    """-limit <= value <= limit: a bound for signed values far beyond any physical case, so that an absurd finite
+    value is an input error rather than an overflow deep in the simulation."""
+    return dict(minimum=-limit, maximum=limit)
+
+
+EARTH_M = 2.0e7          # half the Earth's circumference: no position error can be larger
+  # a scalar for every axis, or a list with one value per axis
 
 _GYRO = {
     "bias_deg_per_h": Field(AXES, 0.0, doc="deterministic constant drift (signed), deg/h"),
@@ -58,12 +68,13 @@ SCHEMA: dict[str, Any] = {
         "output_interval_s": Field(float, 60.0, **POS, doc="sampling of result.nc"),
         "seed": Field(int, 0, **NONNEG, maximum=SEED_LIMIT - 1),
     },
-    "initial_errors": {
-        "pitch_arcsec": Field(float, 0.0), "roll_arcsec": Field(float, 0.0),
-        "azimuth_deg": Field(float, 0.0),
-        "north_m": Field(float, 0.0), "east_m": Field(float, 0.0),
-        "north_sigma_m": Field(float, 0.0, **NONNEG), "east_sigma_m": Field(float, 0.0, **NONNEG),
-        "vel_e_m_s": Field(float, 0.0), "vel_n_m_s": Field(float, 0.0),
+    "initial_errors": {   # bounds: a level error within +-90 deg, azimuth +-180 deg, the Earth, the route's speed
+        "pitch_arcsec": Field(float, 0.0, **SIGNED(324_000.0)), "roll_arcsec": Field(float, 0.0, **SIGNED(324_000.0)),
+        "azimuth_deg": Field(float, 0.0, **SIGNED(180.0)),
+        "north_m": Field(float, 0.0, **SIGNED(EARTH_M)), "east_m": Field(float, 0.0, **SIGNED(EARTH_M)),
+        "north_sigma_m": Field(float, 0.0, minimum=0.0, maximum=EARTH_M),
+        "east_sigma_m": Field(float, 0.0, minimum=0.0, maximum=EARTH_M),
+        "vel_e_m_s": Field(float, 0.0, **SIGNED(100.0)), "vel_n_m_s": Field(float, 0.0, **SIGNED(100.0)),
     },
     "gyro": {"level": dict(_GYRO), "rate": dict(_GYRO)},
     "accelerometer": {
@@ -103,6 +114,10 @@ SCHEMA: dict[str, Any] = {
 }
 
 
+def _num_text(x: float | int) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
 def _check(value: Any, spec: Field, key: str, source: str) -> Any:
     kind = spec.kind
     if kind == AXES:
@@ -131,9 +146,10 @@ def _check(value: Any, spec: Field, key: str, source: str) -> Any:
     if spec.minimum is not None and isinstance(value, (int, float)):
         if value < spec.minimum or (spec.exclusive_min and value <= spec.minimum):
             rel = ">" if spec.exclusive_min else ">="
-            raise InputError(f"expected a value {rel} {spec.minimum:g}, got {value!r}", file=source, key=key)
+            raise InputError(f"expected a value {rel} {_num_text(spec.minimum)}, got {value!r}", file=source,
+                             key=key)
     if spec.maximum is not None and isinstance(value, (int, float)) and value > spec.maximum:
-        raise InputError(f"expected a value <= {spec.maximum}, got {value!r}", file=source, key=key)
+        raise InputError(f"expected a value <= {_num_text(spec.maximum)}, got {value!r}", file=source, key=key)
     if spec.choices is not None and value not in spec.choices:
         raise InputError(f"expected one of {', '.join(map(str, spec.choices))}, got {value!r}", file=source, key=key)
     return value

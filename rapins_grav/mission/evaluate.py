@@ -31,11 +31,22 @@ def require_finite(what: str, time_s: np.ndarray | None, *arrays, detail: str = 
                         "from a non-finite estimate")
 
 
+def _finite_statistic(what: str, value: float, hor: np.ndarray) -> float:
+    """`value`, or RunFailed when a statistic of finite errors overflows (errors near the floating-point limit)."""
+    if not math.isfinite(value):
+        raise RunFailed(f"the run failed: the {what} overflows (the horizontal position error reaches "
+                        f"{float(np.max(hor)):.3g} m); no statistics are made from it")
+    return value
+
+
 def position_stats(err_north_m: np.ndarray, err_east_m: np.ndarray) -> dict:
     """RMS, max and final of the horizontal position error, m; RunFailed if any sample is not finite."""
     hor = np.hypot(err_north_m, err_east_m)
     require_finite("horizontal position error", None, hor)
-    return {"rms": float(np.sqrt(np.mean(hor**2))), "max": float(hor.max()), "final": float(hor[-1])}
+    with np.errstate(over="ignore"):
+        rms = float(np.sqrt(np.mean(hor**2)))
+    return {"rms": _finite_statistic("RMS of the horizontal position error", rms, hor), "max": float(hor.max()),
+            "final": float(hor[-1])}
 
 
 def drift_rate_nmi_per_h(time_s: np.ndarray, err_north_m: np.ndarray, err_east_m: np.ndarray,
@@ -45,7 +56,9 @@ def drift_rate_nmi_per_h(time_s: np.ndarray, err_north_m: np.ndarray, err_east_m
     hor = np.hypot(err_north_m, err_east_m)
     require_finite("horizontal position error", t, hor)
     m = np.ones(t.shape, bool) if until_s is None else (t <= until_s)
-    return float(np.sum(hor[m] * t[m]) / np.sum(t[m] ** 2) * HOUR / NMI)
+    with np.errstate(over="ignore", invalid="ignore"):
+        rate = float(np.sum(hor[m] * t[m]) / np.sum(t[m] ** 2) * HOUR / NMI)
+    return _finite_statistic("drift rate", rate, hor)
 
 
 def amplitude_spectrum(time_s: np.ndarray, x: np.ndarray, pad_factor: int = 16) -> tuple[np.ndarray, np.ndarray]:

@@ -130,6 +130,9 @@ def check_scenario(cfg: dict) -> None:
     out_dt = cfg["simulation"]["output_interval_s"]
     duration_s = cfg["duration_h"] * HOUR
     n_steps = duration_s / dt
+    if not n_steps >= 1.0:
+        raise InputError(f"expected a mission of at least one navigator step (simulation.step_s = {dt:g} s), got "
+                         f"{cfg['duration_h']:g} h", file=src, key="duration_h")
     if not n_steps <= MAX_SAMPLES:  # before the trajectory's own check, which names its arguments
         raise InputError(f"{cfg['duration_h']:g} h at a {dt:g} s step is {n_steps:.3g} navigator steps, more than "
                          f"{MAX_SAMPLES:.0e}; use a larger simulation.step_s or a shorter duration_h", file=src,
