@@ -19,3 +19,7 @@ PERCENT = 1e-2                   # dimensionless per %
 NMI = 1852.0                     # m per international nautical mile
 KNOT = NMI / HOUR                # m/s per knot
 KM = 1000.0                      # m per km
+
+# Limits far beyond any physical case: an absurd finite setting is an input error, not an overflow in the numerics.
+MGAL_LIMIT = 1e5                 # mGal (1 m/s^2, 200 x the largest anomalies on Earth): anomalies, errors, sigmas
+EARTH_KM = 2e4                   # km, half the Earth's circumference: lengths and correlation distances

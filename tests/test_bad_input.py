@@ -168,6 +168,25 @@ def test_nonfinite_in_the_file(key, value, tmp_path, capsys):
     assert "finite" in line
 
 
+ABSURD = {  # finite values far beyond any physical case: rejected by key before the simulation, not an overflow
+    "gravity.map_error_mgal": 1e300, "gravity.map_error_corr_km": 1e300, "gravity.residual_sigma_mgal": 1e300,
+    "gravity.gravimeter.noise_mgal": 1e300, "gravity.gravimeter.bias_mgal": -1e300,
+    "gravity.gravimeter.drift_mgal_per_day": 1e300, "gravity.gravimeter.scale_factor_ppm": 1e300,
+    "fusion.robust_k": 1e300, "fusion.initial_position_sigma_m": 1e-300, "fusion.gravimeter_bias_sigma_mgal": 1e300,
+    "fusion.map_node_spacing_km": 1e-300, "fusion.basin_window_s": 1e300, "fusion.monitor_block_s": 1e-300,
+    "fusion.epoch_s": 1e300, "initial_errors.east_m": -1e300, "initial_errors.roll_arcsec": 1e300,
+    "initial_errors.vel_e_m_s": 1e300,
+}
+
+
+@pytest.mark.parametrize("key", sorted(ABSURD))
+def test_absurd_finite_value(key, tmp_path, capsys):
+    scen = json.loads(json.dumps(SCENARIO))
+    set_key(scen, key, ABSURD[key])
+    path = write_scenario(tmp_path, scen)
+    bad(capsys, ["run", path, "--out", tmp_path / "out", "--quiet"], path, f"'{key}'", out=tmp_path / "out")
+
+
 @pytest.mark.parametrize("key", SCHEMA_KEYS)
 def test_minus_inf_by_set(key, tmp_path, capsys):
     path = write_scenario(tmp_path)

@@ -184,8 +184,9 @@ def test_map_not_covering_the_track_names_time_and_position():
     # start 8 km south of the northern edge of the area (31.4 N) heading north: the track leaves the map
     with pytest.raises(InputError) as ei:
         _run(SURVEY, ["duration_h=1.5", "route.start_lat_deg=31.33"])
-    msg = str(ei.value)
-    assert "t = " in msg and "lat 31." in msg and "outside the map" in msg, msg
+    msg = str(ei.value)  # checked from the planned route before the simulation, by key; never extrapolated
+    assert ei.value.key == "gravity.area" and ei.value.file == str(SURVEY)
+    assert "t = " in msg and "lat 31." in msg and "leaves" in msg and "never extrapolated" in msg, msg
 
 
 # ------------------------------------------------------------------------------------------------- slow: missions

@@ -32,6 +32,7 @@ from rapins_grav.gravity.field import synthesize_truth
 from rapins_grav.gravity.gravimeter import GravimeterConfig, gravimeter_config_from_dict
 from rapins_grav.gravity.interp import MapSampler
 from rapins_grav.gravity.maps import make_map, read_map
+from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
 KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
         "residual_corr_km", "deflections", "gravimeter"}
@@ -63,6 +64,9 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
         if v < 0 or (positive and v == 0):
             raise InputError(f"expected a {'positive' if positive else 'non-negative'} number, got {v!r}",
                              file=source, key=f"gravity.{key}")
+        limit = MGAL_LIMIT if key.endswith("_mgal") else EARTH_KM if key.endswith("_km") else math.inf
+        if v > limit:
+            raise InputError(f"expected at most {limit:g}, got {v!r}", file=source, key=f"gravity.{key}")
         return float(v)
 
     area = table.get("area")

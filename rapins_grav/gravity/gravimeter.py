@@ -48,7 +48,7 @@ from scipy import signal, special
 
 from rapins_grav.ins.earth import eotvos, normal_gravity
 from rapins_grav.errors import InputError
-from rapins_grav.units import HOUR, MGAL, PPM
+from rapins_grav.units import HOUR, MGAL, MGAL_LIMIT, PPM
 
 _KEY = "gravity.gravimeter."
 DAY = 86400.0
@@ -103,6 +103,11 @@ class GravimeterConfig:
                 raise bad(name, "a number > 0 (seconds)")
         if self.scale_factor_ppm <= -1e6:
             raise bad("scale_factor_ppm", "a number > -1e6 ppm")
+        for name in ("noise_mgal", "random_walk_mgal_per_sqrt_h", "bias_mgal", "drift_mgal_per_day"):
+            if abs(getattr(self, name)) > MGAL_LIMIT:
+                raise bad(name, f"a size of at most {MGAL_LIMIT:g} (in its mGal unit)")
+        if self.scale_factor_ppm > 1e6:
+            raise bad("scale_factor_ppm", "at most 1e6 ppm")
 
 
 def gravimeter_config_from_dict(d: dict, source: str) -> GravimeterConfig:

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.problem import ROBUST_KERNELS
+from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
 SOLVERS = ("batch", "online")
 BASELINES = ("tercom", "iccp", "pmf", "ekf")
@@ -91,6 +92,13 @@ _POSITIVE = ("epoch_s", "lag_s", "robust_k", "measurement_interval_s", "basin_au
              "initial_position_sigma_m", "gravimeter_bias_sigma_mgal", "map_node_spacing_km", "map_node_min_length_km",
              "map_corridor_max_km", "monitor_block_s")
 MAP_ERROR_MODELS = ("spatial", "temporal")
+# upper (and a few lower) bounds of the positive keys, far beyond any sensible setting: an absurd finite value is an
+# input error, not an overflow or a memory blow-up in the estimators (time keys: at most the mission, see
+# mission.run.check_scenario)
+_RANGES = {"robust_k": (1e-3, 1e3), "initial_position_sigma_m": (1e-3, EARTH_KM * 1e3),
+           "gravimeter_bias_sigma_mgal": (1e-6, MGAL_LIMIT), "map_node_spacing_km": (0.1, 1000.0),
+           "map_node_min_length_km": (0.0, EARTH_KM), "map_corridor_max_km": (0.0, EARTH_KM),
+           "basin_window_s": (1.0, 1e8), "monitor_block_s": (1.0, 1e8)}   # 1e8 s: three years
 
 
 def _distinct_choices(value, allowed: tuple, source: str, key: str) -> list:
@@ -103,8 +111,10 @@ def _distinct_choices(value, allowed: tuple, source: str, key: str) -> list:
     return chosen
 
 
-def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interval_s: float) -> FusionConfig:
-    """Validate the `[fusion]` table; InputError(file=source, key='fusion.<key>') on the first bad entry."""
+def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interval_s: float,
+                  duration_s: float | None = None) -> FusionConfig:
+    """Validate the `[fusion]` table; InputError(file=source, key='fusion.<key>') on the first bad entry. With
+    `duration_s`, the epoch and the measurement interval must fit in the mission."""
     if not isinstance(table, dict):
         raise InputError("expected a table", file=source, key="fusion")
     known = set(FusionConfig.__dataclass_fields__)
@@ -121,6 +131,9 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
             raise InputError(f"expected a number, got {v!r}", file=source, key=f"fusion.{key}")
         if v <= 0:
             raise InputError(f"expected a positive number, got {v!r}", file=source, key=f"fusion.{key}")
+        lo, hi = _RANGES.get(key, (0.0, math.inf))
+        if not lo <= v <= hi:
+            raise InputError(f"expected a number from {lo:g} to {hi:g}, got {v!r}", file=source, key=f"fusion.{key}")
         out[key] = float(v)
     if "robust" in table:
         if table["robust"] not in ROBUST_KERNELS:
@@ -188,6 +201,10 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
         raise InputError(f"expected a multiple of gravity.gravimeter.measurement_interval_s "
                          f"({gravimeter_interval_s:g} s), got {fc.measurement_interval_s:g} s", file=source,
                          key="fusion.measurement_interval_s")
+    for name in ("epoch_s", "measurement_interval_s") if duration_s is not None else ():
+        if getattr(fc, name) > duration_s:
+            raise InputError(f"expected at most the mission duration ({duration_s:g} s), got {getattr(fc, name):g} s",
+                             file=source, key=f"fusion.{name}")
     if fc.epoch_s < fc.measurement_interval_s:
         raise InputError(f"the fusion epoch ({fc.epoch_s:g} s) is shorter than the measurement interval "
                          f"({fc.measurement_interval_s:g} s): epochs without a measurement; expected epoch_s >= "

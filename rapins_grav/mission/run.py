@@ -180,7 +180,8 @@ def check_scenario(cfg: dict) -> None:
     if "fusion" in cfg:
         from rapins_grav.mission.fusion_config import fusion_config
 
-        fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+        fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s,
+                      duration_s=duration_s)
     n_end = int(math.floor(duration_s / dt + 1e-9))  # the last navigator step
     times = np.linspace(0.0, n_end * dt, min(n_end, MAX_CHECK_POINTS) + 1)
     track = sample_plan(plan, times, src)
