@@ -288,6 +288,13 @@ RUN_CASES = {
                                           ["'initial_errors.pitch_arcsec'"]),
     "initial azimuth error beyond 180 deg": (BASE_TEXT, ["--set", "initial_errors.azimuth_deg=1e300"],
                                              ["'initial_errors.azimuth_deg'"]),
+    "fault fraction above one": (BASE_TEXT, ["--set", "faults.map_blunder_fraction=1.5"],
+                                 ["'faults.map_blunder_fraction'", "fraction"]),
+    "negative fault fraction": (BASE_TEXT, ["--set", "faults.gravimeter_outlier_fraction=-0.1"],
+                                ["'faults.gravimeter_outlier_fraction'"]),
+    "negative blunder size": (BASE_TEXT, ["--set", "faults.map_blunder_mgal=-5"], ["'faults.map_blunder_mgal'"]),
+    "absurd outlier size": (BASE_TEXT, ["--set", "faults.gravimeter_outlier_mgal=1e300"],
+                            ["'faults.gravimeter_outlier_mgal'"]),
     "route off the area's map": (BASE_TEXT.replace("start_lat_deg = 30.0", "start_lat_deg = 31.3") +
                                  '[gravity]\narea = "abyssal_plain"\n', [], ["'gravity.area'", "never extrapolated"]),
     "route off the map by --set": (BASE_TEXT + '[gravity]\narea = "abyssal_plain"\n',
@@ -427,6 +434,8 @@ SWEEP_CASES = {
     "grid route off the map": ('[set]\n"gravity.area" = "abyssal_plain"\n[grid]\n'
                                '"route.start_lat_deg" = [30.0, 31.3]\n', [], ["'set.gravity.area'", "never extrapolated",
                                                                              "grid point route.start_lat_deg = 31.3"]),
+    "grid fault fraction above one": ('[grid]\n"faults.map_blunder_fraction" = [0.05, 1.5]\n', [],
+                                      ["'grid.faults.map_blunder_fraction'"]),
     "invalid TOML": ("runs = \n", [], ["not valid TOML"]),
     "non-UTF-8": (b'name = "caf\xe9"\n', [], ["UTF-8"]),
 }
@@ -620,6 +629,19 @@ def test_map_sample_bad_points(case, grid_file, tmp_path, capsys):
     if data is not None:
         pts.write_bytes(data)
     bad(capsys, ["map", "sample", grid_file, "--points", pts], pts, word)
+
+
+@pytest.mark.parametrize("extra, word", [
+    (["--hours", "nan"], "'--hours'"), (["--hours", "-3"], "'--hours'"), (["--limit-gb", "inf"], "'--limit-gb'"),
+    (["--limit-gb", "0"], "'--limit-gb'"), (["--scenario", "nowhere.toml"], "nowhere.toml"),
+    (["--set", "duration_h=nan"], "'duration_h'"), (["--set", "faults.map_blunder_fraction=2"], "fraction"),
+])
+def test_bench_memory_bad_input(extra, word, capsys, monkeypatch):
+    """`bench --memory` checks its options and the scenario before it starts the subprocess."""
+    from rapins_grav.studies import benchmark
+
+    monkeypatch.setattr(benchmark, "measure_memory", lambda *a, **k: (_ for _ in ()).throw(SimulationStarted()))
+    bad(capsys, ["bench", "--memory"] + extra, word)
 
 
 @pytest.mark.parametrize("argv, word", [
