@@ -251,10 +251,13 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
     lat_i = np.interp(tm, nav.time_s, nav.lat)
     lon_i = np.interp(tm, nav.time_s, np.unwrap(nav.lon))
     h_i = np.interp(tm, nav.time_s, nav.h)
-    try:  # the navigator's own track must be on its map
+    try:  # the navigator's own track must be on its map (the true route was checked before the simulation; the
+        # navigator's drift can still take it off near an edge)
         env.map_sampler.sample(lat_i, lon_i, times_s=tm)
     except InputError as exc:
-        raise InputError(f"the gravity map does not cover the track: {exc}", file=src, key="gravity") from None
+        raise InputError(f"the gravity map does not cover the navigator's track (its position error takes it off "
+                         f"the map near the edge; move the route inward or use a larger map): {exc}", file=src,
+                         key="gravity.area" if gc.area is not None else "gravity.map_file") from None
     c = measurement_linear(lat_i, h_i, np.interp(tm, nav.time_s, nav.vel_e), np.interp(tm, nav.time_s, nav.vel_n))
 
     sampler, cov, white_corr, white_corr_len, extra_var, map_diag = navigation_map(gc, env, fc, lat_i, lon_i)
