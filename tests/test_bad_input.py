@@ -522,6 +522,19 @@ def test_map_make_bad_input(case, tmp_path, capsys):
     bad(capsys, argv, *words, out=tmp_path / "o")
 
 
+@pytest.mark.parametrize("old, new, key", [("sigma_mgal = 4.0", "sigma_mgal = 1e300", "field.sigma_mgal"),
+                                           ("correlation_length_km = 30.0", "correlation_length_km = 1e300",
+                                            "field.correlation_length_km")])
+def test_area_absurd_field_values(old, new, key, tmp_path, capsys):
+    text = (ROOT / "maps" / "abyssal_plain.toml").read_text()
+    assert old in text
+    spec = _area(tmp_path, raw=text.replace(old, new).encode())
+    bad(capsys, ["map", "make", spec, "--resolution-arcmin", "2", "--out", tmp_path / "o" / "m.nc"], spec, key,
+        out=tmp_path / "o")
+    path = _scen(tmp_path, BASE_TEXT + f'[gravity]\narea = "{spec}"\n')
+    bad(capsys, ["run", path, "--out", tmp_path / "o"], spec, key, out=tmp_path / "o")
+
+
 def test_map_make_spec_files(tmp_path, capsys):
     out = tmp_path / "o" / "map.nc"
     bad(capsys, ["map", "make", "atlantis", "--resolution-arcmin", "2", "--out", out], "atlantis", out=tmp_path / "o")

@@ -53,6 +53,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rapins_grav.errors import InputError
+from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
 def _maps_dir() -> Path:
     """The area presets: maps/ of the source tree (editable install), else the copy a wheel installs under
@@ -197,11 +198,11 @@ def _spectral_params(t: _Table, base: dict | None) -> dict:
     out = {"model": model}
     for k in _SPECTRAL_PARAMS[model]:
         if k in ("correlation_length_km", "rolloff_length_km"):
-            out[k] = t.float(k, base.get(k), lo=0.0, lo_open=True)
+            out[k] = t.float(k, base.get(k), lo=0.0, lo_open=True, hi=EARTH_KM)
         elif k == "spectral_slope":
             out[k] = t.float(k, base.get(k), lo=2.0, lo_open=True, hi=12.0)
         else:
-            out[k] = t.float(k, base.get(k), lo=0.0)
+            out[k] = t.float(k, base.get(k), lo=0.0, hi=MGAL_LIMIT)
     return out
 
 
@@ -216,7 +217,8 @@ def _validate_spectral(t: _Table, lon_min: float, lon_max: float, lat0: float) -
             if t.has(k):
                 lo_open = k != "sigma_mgal"
                 lo = 2.0 if k == "spectral_slope" else 0.0
-                base[k] = t.float(k, lo=lo, lo_open=lo_open)
+                hi = 12.0 if k == "spectral_slope" else MGAL_LIMIT if k == "sigma_mgal" else EARTH_KM
+                base[k] = t.float(k, lo=lo, lo_open=lo_open, hi=hi)
         transition_km = t.float("transition_km", 50.0, lo=0.0, lo_open=True)
         zones = []
         prev = -math.inf
