@@ -114,7 +114,7 @@ _RANGES = {"robust_k": (1e-3, 1e3), "initial_position_sigma_m": (1e-3, EARTH_KM 
            "gravimeter_bias_sigma_mgal": (1e-6, MGAL_LIMIT), "map_node_spacing_km": (0.1, 1000.0),
            "map_node_min_length_km": (0.0, EARTH_KM), "map_corridor_max_km": (0.0, EARTH_KM),
            "basin_window_s": (1.0, 1e8), "monitor_block_s": (1.0, 1e8),   # 1e8 s: three years
-           "map_screening_z": (0.1, 1e6)}
+           "map_screening_z": (0.1, 1e6), "reading_screening_z": (0.1, 1e6)}
 
 
 def _distinct_choices(value, allowed: tuple, source: str, key: str) -> list:
