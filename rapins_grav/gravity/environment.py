@@ -48,6 +48,7 @@ from rapins_grav.gravity.field import synthesize_truth
 from rapins_grav.gravity.gravimeter import GravimeterConfig, gravimeter_config_from_dict
 from rapins_grav.gravity.interp import MapSampler, SumSampler
 from rapins_grav.gravity.maps import correlated_error, lowpass, make_map, read_map
+from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
 MODEL_KEYS = ("model", "model_region_deg", "model_spacing_arcmin", "model_max_degree", "model_quantity")
 SOURCE_KEYS = {"area": ("area", "map_resolution_arcmin"), "map_file": ("map_file",), "model": MODEL_KEYS}
@@ -105,6 +106,10 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
         if v < 0 or (positive and v == 0):
             raise InputError(f"expected a {'positive' if positive else 'non-negative'} number, got {v!r}",
                              file=source, key=f"gravity.{key}")
+        limit = MGAL_LIMIT if key.endswith("_mgal") else EARTH_KM if key.endswith("_km") else \
+            60.0 * 180.0 if key.endswith("_arcmin") else math.inf      # arcmin: half the Earth's circumference
+        if v > limit:
+            raise InputError(f"expected at most {limit:g}, got {v!r}", file=source, key=f"gravity.{key}")
         return float(v)
 
     area = table.get("area")
@@ -126,11 +131,13 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     if area is None and "map_resolution_arcmin" in table:
         raise InputError("applies to synthetic areas only: a real grid keeps its own spacing (smooth it with "
                          "gravity.map_lowpass_arcmin)", file=source, key="gravity.map_resolution_arcmin")
-    if area is not None:
-        for k in REAL_KEYS:
-            if k in table:
-                raise InputError("applies to real grids (map_file, model) only, not to a synthetic area",
-                                 file=source, key=f"gravity.{k}")
+    if area is not None:   # at their neutral values (0, "none") these keys are allowed on an area: they do nothing
+        lp = table.get("map_lowpass_arcmin", 0.0)
+        if table.get("residual_model", "none") != "none" or (not isinstance(lp, bool) and isinstance(lp, (int, float))
+                                                             and math.isfinite(lp) and lp > 0):
+            k = "residual_model" if table.get("residual_model", "none") != "none" else "map_lowpass_arcmin"
+            raise InputError("applies to real grids (map_file, model) only, not to a synthetic area",
+                             file=source, key=f"gravity.{k}")
     if map_file is not None:
         p = Path(map_file).expanduser()
         if not p.is_absolute():
@@ -199,6 +206,74 @@ class GravityEnvironment:
     description: str
     residual: object = None      # gravity.residual.ResidualStats of a real grid's residual, or None
     source: dict = None          # what the field is made of (summary.json)
+
+
+def map_axes(gc: GravityConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """The (lat, lon) node axes in degrees of the map an area's run makes (from the area's box and spacing, without
+    synthesizing the truth); None for a map file."""
+    if gc.area is None:
+        return None
+    from rapins_grav.gravity.field import truth_axes
+    from rapins_grav.gravity.maps import product_axes
+
+    tlat, tlon = truth_axes(load_area(gc.area))
+    return product_axes(tlat, tlon, gc.map_resolution_arcmin)
+
+
+@functools.lru_cache(maxsize=2)
+def _file_sampler(path: str, mtime_ns: int) -> MapSampler:
+    return MapSampler.from_dataarray(read_map(path)["dg"], name=path)
+
+
+def check_track_on_map(gc: GravityConfig, lat_rad, lon_rad, times_s, source: str) -> None:
+    """InputError naming `gravity.area`, `gravity.map_file` or `gravity.model_region_deg` when the track (lat, lon
+    in radians at `times_s`) leaves the navigator's map or, for a map file, reaches a cell without data. The map is
+    never extrapolated; checked from the planned route before the simulation (a model region from its node axes,
+    without making the grid)."""
+    lat_d = np.degrees(np.asarray(lat_rad, float))
+    lon_d = np.degrees(np.asarray(lon_rad, float))
+    if gc.area is not None:
+        lat, lon = map_axes(gc)
+        key, what = "gravity.area", f"the {gc.map_resolution_arcmin:g}' map of area {Path(gc.area).stem}"
+        if lat.size < 4 or lon.size < 4:
+            raise InputError(f"{what} would have fewer than 4 x 4 nodes inside the area's filter margin", file=source,
+                             key="gravity.map_resolution_arcmin")
+        box = (lat[0], lat[-1], lon[0], lon[-1])
+        tol = 1e-9 * gc.map_resolution_arcmin / 60.0
+        lon_m = np.mod(lon_d - lon[0] + tol, 360.0) - tol + lon[0]
+        ok = (lat_d >= lat[0] - tol) & (lat_d <= lat[-1] + tol) & (lon_m <= lon[-1] + tol)
+        why = "leaves"
+    elif gc.model is not None:
+        from rapins_grav.gravity.models import MODELS, grid_axes
+
+        req = gc.model
+        lat, lon = grid_axes(req.region_deg, req.spacing_arcmin, key="gravity.model_spacing_arcmin", file=source)
+        key = "gravity.model_region_deg"
+        what = f"the {MODELS[req.model].title} region ({req.spacing_arcmin:g}' nodes)"
+        box = (lat[0], lat[-1], lon[0], lon[-1])
+        tol = 1e-9 * req.spacing_arcmin / 60.0
+        lon_m = np.mod(lon_d - lon[0] + tol, 360.0) - tol + lon[0]
+        ok = (lat_d >= lat[0] - tol) & (lat_d <= lat[-1] + tol) & (lon_m <= lon[-1] + tol)
+        why = "leaves"
+    else:
+        try:
+            sampler = _file_sampler(gc.map_file, Path(gc.map_file).stat().st_mtime_ns)
+        except InputError as exc:      # the reader names the grid; name the scenario's key too
+            raise InputError(str(exc), file=source, key="gravity.map_file") from None
+        key, what = "gravity.map_file", f"the map {gc.map_file}"
+        box = (sampler.lat0_deg, sampler.lat_max_deg, sampler.lon0_deg, sampler.lon_max_deg)
+        ok = sampler.covers(lat_rad, lon_rad)
+        why = None
+    if ok.all():
+        return
+    k = int(np.argmin(ok))
+    if why is None:
+        inside = box[0] <= lat_d[k] <= box[1] and box[2] <= np.mod(lon_d[k] - box[2], 360.0) + box[2] <= box[3]
+        why = "reaches a cell without data of" if inside else "leaves"
+    raise InputError(f"the route {why} {what} at t = {float(times_s[k]):.0f} s (lat {lat_d[k]:.5f}, lon "
+                     f"{lon_d[k]:.5f} deg; the map covers lat {box[0]:.4f}..{box[1]:.4f}, lon {box[2]:.4f}.."
+                     f"{box[3]:.4f} deg and is never extrapolated): move the route or use a larger map",
+                     file=source, key=key)
 
 
 MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no deflections: the padded FFT would need GBs

@@ -64,18 +64,21 @@ def _why(exc: Exception) -> str:
 
 
 def _open(path) -> xr.Dataset:
-    p = Path(path)
-    if not p.exists():
-        raise InputError("file not found, expected a NetCDF grid", file=str(path))
-    if p.is_dir():
-        raise InputError("is a directory, expected a NetCDF grid file", file=str(path))
+    from rapins_grav.files import check_readable
+
+    p = check_readable(path, "NetCDF grid file")
     if p.suffix.lower() == ".gdf":
         return _open_gdf(p)
     try:
         ds = xr.open_dataset(p, mask_and_scale=True, decode_times=False)
         return ds.load()
     except Exception as exc:  # noqa: BLE001 - any failure to open means "not a NetCDF file we can read"
-        raise InputError(f"cannot be read as NetCDF ({_why(exc)})", file=str(path)) from exc
+        text = str(exc)
+        if "IO backends" in text or "engine" in text:  # xarray's several-line "no IO backend" text
+            text = "not a NetCDF or HDF5 file: no xarray IO backend recognises it"
+        text = " ".join(text.split())
+        text = text if len(text) <= 300 else text[:297] + "..."
+        raise InputError(f"cannot be read as NetCDF ({type(exc).__name__}: {text})", file=str(path)) from None
 
 
 def _open_gdf(p: Path) -> xr.Dataset:

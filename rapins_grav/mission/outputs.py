@@ -9,14 +9,13 @@ everything else (and removed before a folder is rewritten), so a folder without 
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 
 from rapins_grav.atomic import atomic_write, begin_folder, mark_complete
-
-
 
 
 def _json_default(o):
@@ -29,11 +28,28 @@ def _json_default(o):
     raise TypeError(f"not JSON serializable: {type(o)}")
 
 
+def strict_json(obj):
+    """`obj` with every NaN or infinite number replaced by None (JSON null), numpy scalars and arrays as Python."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return strict_json(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def write_json(obj: dict, path: Path) -> None:
+    """Standard JSON (allow_nan=False): a missing or non-finite number is null."""
+    text = json.dumps(strict_json(obj), indent=2, default=_json_default, allow_nan=False) + "\n"
+
     def w(tmp):
-        with open(tmp, "w") as fh:
-            json.dump(obj, fh, indent=2, default=_json_default, allow_nan=True)
-            fh.write("\n")
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
     atomic_write(path, w)
 
 
@@ -72,15 +88,16 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
 def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=None, progress: bool = False):
     """`rapins-grav run`: load the scenario (with `overrides`), run it, write every output into `out_dir`
     (default out/<scenario name>). Returns (RunResult, out_dir)."""
+    from rapins_grav.files import check_output_dir
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.progress import Progress
     from rapins_grav.mission.run import run_scenario, run_stages
 
     cfg = load_scenario(scenario, overrides or [])
+    out = check_output_dir(out_dir or f"out/{cfg['name']}", "--out")  # before the run, not after it
     t0 = time.perf_counter()
     bar = Progress(stages=run_stages(cfg, outputs=True), enabled=progress)
     result = run_scenario(cfg, seed=seed, progress=bar)
-    out = Path(out_dir or f"out/{cfg['name']}")
     try:
         write_outputs(result, out, figures=cfg["output"]["figures"], progress=bar, t_start=t0)
     except BaseException:
