@@ -92,7 +92,8 @@ def run_study(seeds, duration_h=8.0, workers=1, scenario=SCENARIO, cases=CASES, 
 
 def table(out) -> str:
     lines = [f"{'case':26s} {'batch med':>9s} {'max':>6s} {'online med':>10s} {'max':>6s}   (ratio to the clean run, "
-             f"{len(out['seeds'])} seeds, {out['duration_h']:g} h {out['scenario']})"]
+             f"{len(out['seeds'])} seeds, {out['duration_h']:g} h {out['scenario']}"
+             + "".join(f" --set {v}" for v in out.get("set", [])) + ")"]
     c0 = out["cases"]["clean"]
     lines.append(f"{'clean median RMS m':26s} {np.median(c0['batch_rms_m']):9.0f} {'':6s} "
                  f"{np.median([v for v in c0['online_rms_m'] if v]):10.0f}   INS {np.median(c0['ins_rms_m']):.0f} m")
