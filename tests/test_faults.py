@@ -160,3 +160,16 @@ def test_gravimeter_outliers_do_not_break_the_survey():
     assert kernel_only > 1.2 * clean, (kernel_only, clean)
     rs = summ["reading_screening"]
     assert rs["injected_flagged"] == rs["injected"] and rs["false_flags"] <= 0.02 * rs["readings_screened"]
+
+
+def test_screen_applies_only_to_maps_that_oversample_their_field():
+    """field_length_nodes (robust std / gradient std, nodes) separates oversampled maps from coarse ones whatever
+    the blunders: a field of 1/e radius 6 nodes is above MIN_LENGTH_NODES clean and with 5 % +-20 mGal blunders; one
+    of radius 1.2 nodes (a 5' map of a seamount field) is below it."""
+    from rapins_grav.gravity.screening import MIN_LENGTH_NODES, field_length_nodes
+
+    smooth, coarse = _field(seed=3, length_nodes=6.0), _field(seed=3, length_nodes=1.2)
+    bad, _ = blunder_map(smooth, 0.05, 20.0, np.random.default_rng(1))
+    assert field_length_nodes(smooth) > MIN_LENGTH_NODES and field_length_nodes(bad) > MIN_LENGTH_NODES
+    assert field_length_nodes(coarse) < MIN_LENGTH_NODES
+    assert abs(field_length_nodes(bad) / field_length_nodes(smooth) - 1) < 0.15

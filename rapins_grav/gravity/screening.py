@@ -16,7 +16,7 @@ its flanks look like blunders one after another. A flagged node is moved towards
 probability of being a blunder (a two-component mixture fitted to the flagged residuals), and its posterior sigma
 (mGal) is returned so the fusion can carry it as map error. Limits (docs/robustness.md): a map that does not oversample its field (a
 rough field at 2' and coarser) hides blunders in its own signal; a real feature as sharp as 1-2 nodes (a seamount
-on a 2-5' map) can be flagged like one.
+on a 2-5' map) can be flagged like one, so the fusion skips the screen where `field_length_nodes` < MIN_LENGTH_NODES.
 """
 
 from __future__ import annotations
@@ -31,6 +31,10 @@ WINDOW = 2                # prediction window half-width, nodes (5 x 5)
 SCALE_WINDOW = 9          # robust-scale window, nodes
 MAX_ROUNDS = 20
 MAD_TO_SIGMA = 1.4826
+MIN_LENGTH_NODES = 3.0    # the screen needs a map that oversamples its field: a length scale L (field_length_nodes)
+                          # of at least 1.5 x the prediction window's half-width. Measured L: 7.5-9 nodes at 1',
+                          # 3.6-4.4 at 2', 1.7-2.0 at 5' (3 areas, clean and with 1-5 % blunders); at 5' the screen
+                          # flattened seamount peaks by up to 34 mGal
 SCALE_FLOOR_MGAL = 0.05   # z x 0.05 = 0.2 mGal at z = 4: a fifth of a marine gravimeter's 1 mGal noise; smaller
                           # departures do not matter to the fusion (and grids are stored to 0.01-0.1 mGal)
 
@@ -44,6 +48,16 @@ class Screening:
     z: np.ndarray              # leave-one-out residual / local scale at the last round (flagged: at flagging)
     fill_sigma_mgal: np.ndarray  # prediction sigma at the flagged nodes, 0 elsewhere, mGal
     rounds: int
+
+
+def field_length_nodes(values: np.ndarray) -> float:
+    """The map's length scale in nodes, L = MAD(values) / MAD(node-to-node differences) (finite nodes only):
+    std / gradient-std made robust, so blunders (up to 5 % of the nodes measured) barely move it."""
+    v = np.asarray(values, dtype=float)
+    mad = lambda a: float(np.median(np.abs(a - np.median(a)))) if a.size else 0.0   # noqa: E731
+    dy, dx = np.diff(v, axis=0), np.diff(v, axis=1)
+    g = np.sqrt(0.5 * (mad(dy[np.isfinite(dy)]) ** 2 + mad(dx[np.isfinite(dx)]) ** 2))
+    return mad(v[np.isfinite(v)]) / g if g > 0 else float("inf")
 
 
 def _monomials(r: int, degree: int):

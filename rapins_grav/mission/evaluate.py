@@ -275,7 +275,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     summary["fusion"] = _fusion_block(parts, fc, sols, amb)
     summary["quarter_rms_m"] = quarters
     dsv = dsv.merge(_map_subset(env, np.degrees(np.r_[lat_t, lat_i]), np.degrees(np.r_[lon_t, lon_i])))
-    if parts.map_flagged is not None or (faults or {}).get("map_blunders") is not None:
+    if "map_screen_nodes" in parts.noise or (faults or {}).get("map_blunders") is not None:
         screen_ds, summary["map_screening"] = _screening(parts, env, faults or {})
         dsv = dsv.merge(screen_ds)
     if parts.reading_flags is not None:
@@ -291,7 +291,9 @@ def _screening(parts, env, faults: dict) -> tuple[xr.Dataset, dict]:
     block = {"nodes_screened": noise.get("map_screen_nodes", 0), "nodes_flagged": noise.get("map_screen_flagged", 0),
              "rounds": noise.get("map_screen_rounds", 0),
              "fill_sigma_mgal_median": noise.get("map_screen_fill_sigma_mgal_median"),
-             "measurements_affected_fraction": noise.get("map_screen_affected_fraction", 0.0)}
+             "measurements_affected_fraction": noise.get("map_screen_affected_fraction", 0.0),
+             "skipped": noise.get("map_screen_skipped", False),
+             "field_length_nodes": noise.get("map_screen_field_length_nodes")}
     ds = xr.Dataset()
     if flagged is not None:
         ii, jj = np.nonzero(flagged.values)

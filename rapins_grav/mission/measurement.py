@@ -175,18 +175,26 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins):
 
 def _screened_map(mp, fc, lat_ins, lon_ins, name):
     """Blunder screening of the map region `mp` (lat, lon): (repaired DataArray, extra variance (M,) mGal^2 at the
-    measurement positions, diagnostics). A replaced node's prediction variance is read bilinearly (the weights
+    measurement positions, diagnostics). Skipped (the map as it is) where the map's length scale is under
+    gravity.screening.MIN_LENGTH_NODES nodes. A replaced node's prediction variance is read bilinearly (the weights
     sum to one: above the bicubic sum of squared weights) after a one-cell dilation (the track is read at the INS
     position, off the true one by about a cell)."""
     from scipy import ndimage
     from scipy.interpolate import RegularGridInterpolator
 
-    from rapins_grav.gravity.screening import screen_map
+    from rapins_grav.gravity.screening import MIN_LENGTH_NODES, field_length_nodes, screen_map
 
+    length = field_length_nodes(mp.values)
+    if length < MIN_LENGTH_NODES:   # the map does not oversample its field: real features look like blunders
+        return mp, np.zeros(np.size(lat_ins)), {"map_screen_nodes": int(np.isfinite(mp.values).sum()),
+                                                "map_screen_flagged": 0, "map_screen_rounds": 0,
+                                                "map_screen_skipped": True,
+                                                "map_screen_field_length_nodes": float(length)}
     res = screen_map(mp.values, z_threshold=fc.map_screening_z)
     n = int(res.flagged.sum())
     diag = {"map_screen_nodes": int(np.isfinite(mp.values).sum()), "map_screen_flagged": n,
-            "map_screen_rounds": res.rounds}
+            "map_screen_rounds": res.rounds, "map_screen_skipped": False,
+            "map_screen_field_length_nodes": float(length)}
     extra = np.zeros(np.size(lat_ins))
     if not n:
         return mp, extra, diag
