@@ -193,6 +193,13 @@ class MapSampler:
                    lon0_deg=float(lon[0]), dlon_deg=float(dlon), nlon=int(lon.size), periodic=periodic,
                    units=str(da.attrs.get("units", "mGal")), grid=_pad(values, periodic))
 
+    def to_dataarray(self) -> xr.DataArray:
+        """The grid's node values as a (lat, lon) DataArray in degrees (without the ghost nodes)."""
+        lat = self.lat0_deg + self.dlat_deg * np.arange(self.nlat)
+        lon = self.lon0_deg + self.dlon_deg * np.arange(self.nlon)
+        return xr.DataArray(self.grid[2:-2, 2:-2].copy(), dims=("lat", "lon"), coords={"lat": lat, "lon": lon},
+                            attrs={"units": self.units}, name="dg")
+
     # --- extent -------------------------------------------------------------------------------------------------
     @property
     def lat_max_deg(self) -> float:

@@ -390,3 +390,21 @@ def navigation_errors(traj, nav: NavigatorOutput) -> dict:
         "err_azimuth": nav.tilt_enu[:, 2],
         "err_h": nav.h - traj.h_m,
     }
+
+
+def ideal_output(traj, *, dg=None) -> NavigatorOutput:
+    """What an error-free RAPINS would output along the truth `traj`: the true position, velocity and heading
+    (K_C = K), the true specific force in ENU (normal gravity, plus the anomaly `dg` in m/s^2 if given) and the
+    rate-gyro reading of a level platform (the true ENU up-rate minus the heading rate), rad/s.
+
+    The linear error model only needs a track to be linearized along (ins.error_model.Track); a prediction
+    without simulated sensors (mission.predict) takes this one, the truth, where a run takes the INS track."""
+    n = traj.time_s.size
+    zero = np.zeros(n)
+    g_e, g_n, g_u = earth.gravity_vector_enu(traj.lat_rad, traj.h_m, zero if dg is None else dg, zero, zero)
+    f, w_in = true_specific_force(traj, g_e, g_n, g_u)
+    ck, sk = np.cos(traj.heading_rad), np.sin(traj.heading_rad)
+    c_pn = np.zeros((n, 3, 3))
+    c_pn[:, 0, 0], c_pn[:, 0, 1], c_pn[:, 1, 0], c_pn[:, 1, 1], c_pn[:, 2, 2] = ck, sk, -sk, ck, 1.0
+    return NavigatorOutput(traj.time_s, traj.lat_rad, traj.lon_rad, traj.h_m, traj.vel_e, traj.vel_n, traj.vel_u,
+                           traj.heading_rad, c_pn, f, w_in[:, 2] - traj.heading_rate, f[:, 2], np.zeros((n, 3)))

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.map_field import CovarianceModel, build_field, interpolation_error_variance
+from rapins_grav.estimation.map_field import (CovarianceModel, build_field, interpolation_error_variance,
+                                               sparse_surrogate)
 from rapins_grav.estimation.problem import FusionProblem
 from rapins_grav.gravity.interp import MapSampler
 from rapins_grav.ins import earth, error_model
@@ -101,9 +102,10 @@ class ProblemParts:
     map_error_cov: object = None   # estimation.map_field.CovarianceModel of the correlated map error, or None
 
 
-def navigation_map(gc, env, fc, lat_ins, lon_ins):
+def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
     """The map the fusion reads and the correlated part of its error: (sampler, CovarianceModel or None, white
-    variance mGal^2, its 1/e length m, diagnostics).
+    variance mGal^2, its 1/e length m, diagnostics). `own_error` = (sigma mGal, 1/e length km) overrides where the
+    map's own error is read from (below); env needs only `map` (Dataset) and `map_sampler`.
 
     The map's own error (synthetic maps: the product's error field, sigma and 1/e length from its attributes; real
     grids: gravity.map_error_mgal / map_error_corr_km) is added to the map, so with `fusion.map_filter = "wiener"`
@@ -114,7 +116,9 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins):
     would need dense nodes: they join the white budget instead."""
     from rapins_grav.gravity.wiener import wiener_map
 
-    if gc.area is not None:
+    if own_error is not None:
+        own = (float(own_error[0]), float(own_error[1]))
+    elif gc.area is not None:
         own = (float(env.map.attrs.get("map_error_mgal", 0.0)), float(env.map.attrs.get("map_error_corr_km", 10.0)))
     else:
         own = (gc.map_error_mgal, gc.map_error_corr_km)
@@ -173,6 +177,27 @@ def _open_loop_position_sigma(phi, q, p0) -> np.ndarray:
     return out
 
 
+def error_model_params(cfg: dict, gc, gains, mean_speed_m_s: float, duration_h: float):
+    """(ins.error_model.ErrorModelParams, the gravimeter's effective random walk mGal/sqrt(h)) of a mission of
+    `duration_h`: its drift rate enters as the random walk that reaches the same spread at the end."""
+    g = gc.gravimeter
+    rw_eff = math.sqrt(g.random_walk_mgal_per_sqrt_h ** 2 + (g.drift_mgal_per_day / 24.0) ** 2
+                       * max(duration_h, 1e-9))
+    return error_model.params_from_config(cfg, gains, mean_speed_m_s, rw_eff), rw_eff
+
+
+def prior_covariance(cfg: dict, fc: FusionConfig, gc) -> tuple[np.ndarray, float]:
+    """(P0 of the 24 error states in engineering units, the gravimeter bias prior sigma in mGal) of the fusion."""
+    g = gc.gravimeter
+    bsig = fc.gravimeter_bias_sigma_mgal
+    if bsig is None:
+        bsig = max(1.0, math.hypot(g.bias_mgal, 0.98 * g.scale_factor_ppm))
+    p0_24 = error_model.initial_covariance(cfg, bsig)
+    if fc.initial_position_sigma_m is not None:
+        p0_24[I_N, I_N] = p0_24[I_E, I_E] = fc.initial_position_sigma_m ** 2
+    return p0_24, bsig
+
+
 def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed_m_s: float, gains
                   ) -> ProblemParts:
     """The FusionProblem along the INS track (no truth is read here), with the map error as the configured model
@@ -187,17 +212,11 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
                          key="fusion.epoch_s")
     g = gc.gravimeter
     T_h = float(nav.time_s[-1] - nav.time_s[0]) / HOUR
-    rw_eff = math.sqrt(g.random_walk_mgal_per_sqrt_h ** 2 + (g.drift_mgal_per_day / 24.0) ** 2 * max(T_h, 1e-9))
-    params = error_model.params_from_config(cfg, gains, mean_speed_m_s, rw_eff)
+    params, rw_eff = error_model_params(cfg, gc, gains, mean_speed_m_s, T_h)
     phi24, q24 = error_model.epoch_transitions(params, error_model.track_from_navigator(nav), epoch_index,
                                                substeps=fc.substeps)
     q24 = 0.5 * (q24 + np.swapaxes(q24, 1, 2))
-    bsig = fc.gravimeter_bias_sigma_mgal
-    if bsig is None:
-        bsig = max(1.0, math.hypot(g.bias_mgal, 0.98 * g.scale_factor_ppm))
-    p0_24 = error_model.initial_covariance(cfg, bsig)
-    if fc.initial_position_sigma_m is not None:
-        p0_24[I_N, I_N] = p0_24[I_E, I_E] = fc.initial_position_sigma_m ** 2
+    p0_24, bsig = prior_covariance(cfg, fc, gc)
     prior_pos_sigma = float(np.sqrt(0.5 * (p0_24[I_N, I_N] + p0_24[I_E, I_E])))
 
     # thinned measurements attached to the nearest epoch
@@ -222,10 +241,7 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
                   meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, i_north=I_N, i_east=I_E,
                   map_sample=sampler, robust=fc.robust, robust_k=fc.robust_k)
     if cov is not None:   # the map error's gradient times the position error, as noise (docs/fusion.md)
-        # the cross-track component of the gradient is correlated along the track like the error itself (tau); the
-        # along-track one is the derivative of the along-track error, whose correlation integrates to zero (white)
-        tau = GAUSS_TO_MARKOV * cov.e_folding_m / max(mean_speed_m_s, 0.1)
-        common["meas_grad_var"] = cov.gradient_variance * 0.5 * (1.0 + max(1.0, tau / fc.measurement_interval_s))
+        common["meas_grad_var"] = map_error_gradient_variance(cov, fc, mean_speed_m_s)
         budget["map_error_gradient_sigma_mgal_per_km"] = math.sqrt(cov.gradient_variance) * 1e3
     temporal = _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, mean_speed_m_s)
     problem = temporal
@@ -247,6 +263,69 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
     grad = math.sqrt(0.5 * (np.var(dn) + np.var(de)) + 1e-30)
     field_length = float(np.std(v) / grad) if grad > 0 else float("inf")
     return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov)
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """The measurement noise a run's FusionProblem would carry on a map, without a track (information maps and
+    planning): the navigation map, the white part per thinned measurement and the correlated map error."""
+
+    map_sample: object             # the navigation map's sampler (Wiener-filtered if fusion.map_filter = "wiener")
+    map_sampler: object            # the same as a gravity.interp.MapSampler
+    map_error_cov: object          # CovarianceModel of the correlated map error (nodes / emap), or None
+    map_error_model: str           # "spatial" | "temporal": what a run would solve with
+    white_sigma_mgal: float        # white noise per thinned measurement, mGal (FusionProblem.meas_sigma_mgal)
+    meas_grad_var: float           # FusionProblem.meas_grad_var, mGal^2 per m^2 of position variance
+    measurement_interval_s: float
+    speed_m_s: float
+    budget: dict
+
+    @property
+    def white_density_mgal2_m(self) -> float:
+        """The white noise as a density along the track, mGal^2 m: sigma^2 x (speed x measurement interval)."""
+        return self.white_sigma_mgal ** 2 * self.speed_m_s * self.measurement_interval_s
+
+    def along_track_covariance(self, r_m):
+        """Covariance of the correlated map error at along-track lag r (m), mGal^2, as the run's model has it: the
+        nodes' sparse prior (spatial) or the Gauss-Markov state exp(-|r| / (V tau)) (temporal); 0 without one."""
+        r = np.abs(np.asarray(r_m, dtype=float))
+        if self.map_error_cov is None:
+            return np.zeros_like(r)
+        if self.map_error_model == "spatial":
+            return sparse_surrogate(self.map_error_cov)(r)
+        length = GAUSS_TO_MARKOV * self.map_error_cov.e_folding_m
+        return max(self.map_error_cov.sigma_mgal, 1e-3) ** 2 * np.exp(-r / length)
+
+
+def noise_model(gc, fc: FusionConfig, env, speed_m_s: float, lat_rad, lon_rad, *, step_s: float = 1.0,
+                own_error=None) -> NoiseModel:
+    """The noise budget of `build_problem` for a vehicle at `speed_m_s` over the region spanned by the points
+    (lat_rad, lon_rad) (the Wiener filter's region), from the same helpers: gravimeter noise inflated for its
+    correlation (processing at `step_s`), the map's omission and interpolation errors, the correlated map error
+    (after the Wiener filter) and, in the spatial model, the node interpolation error. `env` needs only `map` and
+    `map_sampler`; `own_error` as in `navigation_map`."""
+    from types import SimpleNamespace
+
+    from rapins_grav.gravity.interp import MapSampler as _Sampler
+
+    lat_rad = np.atleast_1d(np.asarray(lat_rad, dtype=float))
+    lon_rad = np.atleast_1d(np.asarray(lon_rad, dtype=float))
+    sampler, cov, white_corr, white_corr_len, diag = navigation_map(gc, env, fc, lat_rad, lon_rad,
+                                                                    own_error=own_error)
+    meas = SimpleNamespace(sigma_mgal=float(gc.gravimeter.noise_mgal))
+    budget = _noise_budget(gc.gravimeter, step_s, fc, env, gc, meas, speed_m_s, white_corr, white_corr_len)
+    budget.update(diag)
+    var = budget["white_variance_mgal2"]
+    model = "spatial" if (fc.map_error_model == "spatial" and cov is not None) else "temporal"
+    grad_var = 0.0
+    if cov is not None:
+        grad_var = map_error_gradient_variance(cov, fc, speed_m_s)
+        if model == "spatial":
+            _, interp, infl = node_interpolation(cov, fc, speed_m_s)
+            var += interp * infl
+    owner = getattr(sampler, "__self__", None)
+    return NoiseModel(sampler, owner if isinstance(owner, _Sampler) else env.map_sampler, cov, model,
+                      max(math.sqrt(var), 1e-3), grad_var, fc.measurement_interval_s, float(speed_m_s), budget)
 
 
 def _noise_budget(g, dt, fc, env, gc, meas, speed, white_corr, white_corr_len) -> dict:
@@ -288,16 +367,30 @@ def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed) -> Fusio
                          meas_sigma_mgal=np.full(c.shape[0], sigma), state_names=STATE_NAMES, **common)
 
 
+def map_error_gradient_variance(cov, fc, speed) -> float:
+    """`FusionProblem.meas_grad_var`, mGal^2 per m^2 of position variance: the map error's gradient variance, its
+    cross-track half inflated for its correlation time along the track (tau = 0.886 L / V) over the measurement
+    interval; the along-track half is the derivative of the along-track error, whose correlation integrates to
+    zero (white)."""
+    tau = GAUSS_TO_MARKOV * cov.e_folding_m / max(speed, 0.1)
+    return cov.gradient_variance * 0.5 * (1.0 + max(1.0, tau / fc.measurement_interval_s))
+
+
+def node_interpolation(cov, fc, speed) -> tuple[float, float, float]:
+    """The spatial model's node spacing h (m), the variance of reading the node field between the nodes (mGal^2)
+    and its inflation for its correlation over one node spacing along the track (variance factor)."""
+    h = fc.map_node_spacing_km * 1e3 if fc.map_node_spacing_km is not None else cov.e_folding_m / 2.0
+    return h, interpolation_error_variance(cov, h), max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s)
+
+
 def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m) -> FusionProblem:
     """The map error as a field of nodes over the INS track's corridor (radius 3 x the INS-alone position sigma,
     capped at fusion.map_corridor_max_km), read by Catmull-Rom interpolation; its interpolation error joins the
     white budget."""
-    h = fc.map_node_spacing_km * 1e3 if fc.map_node_spacing_km is not None else cov.e_folding_m / 2.0
+    h, interp, infl = node_interpolation(cov, fc, speed)
     radius = np.minimum(3.0 * sigma_ol_m, fc.map_corridor_max_km * 1e3)
     field = build_field(common["meas_lat_ins_rad"], common["meas_lon_ins_rad"], radius, cov, h,
                         n_parents=fc.map_node_parents)
-    interp = interpolation_error_variance(cov, h)
-    infl = max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s)
     sigma = max(math.sqrt(budget["white_variance_mgal2"] + interp * infl), 1e-3)
     budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
         math.sqrt(infl)

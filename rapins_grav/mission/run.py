@@ -132,6 +132,11 @@ def _validate(cfg: dict, traj):
     return gains, gc
 
 
+def map_seed(seed: int) -> int:
+    """The seed of run `seed`'s map-error realization (its own "map" stream)."""
+    return int(stream(seed, "map").integers(2**31))
+
+
 def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
     """The simulated world of run `seed`: truth trajectory, gravity environment, sensor errors, the RAPINS
     navigator and the gravimeter (each stochastic part from its own seeded stream). `timing` gets one entry per
@@ -153,7 +158,7 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         from rapins_grav.gravity.environment import build_environment
 
         t0 = time.perf_counter()
-        env = build_environment(gc, int(stream(seed, "map").integers(2**31)), src)
+        env = build_environment(gc, map_seed(seed), src)
         dg = env.truth_dg.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * MGAL
         if env.truth_xi is not None:
             xi = env.truth_xi.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
