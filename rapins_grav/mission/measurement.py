@@ -400,16 +400,22 @@ def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sig
 
 
 def true_jacobian(parts: ProblemParts, traj, env):
-    """Measurement Jacobian at the TRUE track (evaluation only): c_j at the true state, map gradient at the true
-    position. Returns (H (M, n), node_ids (M, S) or None, H_n (M, S) or None): with map-error nodes, the rows on
-    the nodes are the (negated) bilinear weights at the true position."""
+    """Measurement Jacobian at the TRUE track (evaluation only): c_j at the true state, the gradient of the map the
+    model reads (`problem.map_sample`: the Wiener-filtered navigation map when fusion.map_filter = "wiener") at the
+    true position. Returns (H (M, n), node_ids (M, S) or None, H_n (M, S) or None): with map-error nodes, the rows
+    on the nodes are the (negated) interpolation weights at the true position.
+
+    The gradient is the model's, not the raw product's: the raw map's gradient adds the gradient of its own error
+    (0.29 mGal/km on a 2 mGal / 10 km error, against the abyssal plain's 0.2 mGal/km field), information the model
+    does not have (its bound was 0.56-0.71 x the achieved median RMS on the abyssal plain, 5 runs per point;
+    docs/planning.md). `env` is kept for the signature."""
     p = parts.problem
     tm = p.meas_time_s
     lat_t = np.interp(tm, traj.time_s, traj.lat_rad)
     lon_t = np.interp(tm, traj.time_s, np.unwrap(traj.lon_rad))
     h_t = np.interp(tm, traj.time_s, traj.h_m)
     H = measurement_linear(lat_t, h_t, np.interp(tm, traj.time_s, traj.vel_e), np.interp(tm, traj.time_s, traj.vel_n))
-    _, dn, de = env.map_sampler.sample(lat_t, lon_t, times_s=tm)
+    _, dn, de = p.map_sample(lat_t, lon_t, times_s=tm)
     H[:, I_N] -= dn
     H[:, I_E] -= de
     if p.map_field is None:
