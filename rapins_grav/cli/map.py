@@ -8,6 +8,8 @@ The main CLI calls `add_map_commands(sub)` with `sub = parser.add_subparsers(des
     rapins-grav map info MAP.nc
     rapins-grav map show MAP.nc [--track result.nc] --out MAP.png
     rapins-grav map sample MAP.nc --points PTS.csv          (CSV lat,lon in degrees -> CSV on stdout)
+    rapins-grav map information MAP.nc [MAP.nc ...] --speed-m-s V [--scenario S.toml] [--window-km W]
+                         --out INFO.nc [--png]              (mission.information; several maps side by side)
 
 SPEC is an area TOML path or a preset name (maps/NAME.toml). Its optional [map] table gives defaults:
 resolution_arcmin, map_error_mgal, map_error_corr_km, seed (the command-line options win).
@@ -33,9 +35,9 @@ _MAP_KEYS = {"resolution_arcmin", "map_error_mgal", "map_error_corr_km", "seed"}
 
 def add_map_commands(subparsers) -> argparse.ArgumentParser:
     """Register `map` and its sub-commands on `subparsers` (from `parser.add_subparsers(dest="command")`)."""
-    p = subparsers.add_parser("map", help="gravity anomaly map products: make, info, show, sample",
+    p = subparsers.add_parser("map", help="gravity anomaly map products: make, info, show, information, sample",
                               description="Make, inspect, plot and sample gravity anomaly map products.")
-    msub = p.add_subparsers(dest="map_command", metavar="{make,info,show,sample}")
+    msub = p.add_subparsers(dest="map_command", metavar="{make,info,show,information,sample}")
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
     mk = msub.add_parser("make", help="synthesize the truth of an area and make a map product from it")
@@ -64,6 +66,17 @@ def add_map_commands(subparsers) -> argparse.ArgumentParser:
     sh.add_argument("--variable", default=None)
     sh.add_argument("--grid-units", default=None)
     sh.set_defaults(func=cmd_show)
+
+    im = msub.add_parser("information", help="Fisher information per km of track and the classical suitability "
+                         "statistics of one or more maps (several: e.g. one area at several resolutions)")
+    im.add_argument("maps", metavar="MAP.nc", nargs="+")
+    im.add_argument("--speed-m-s", type=float, required=True, help="vehicle speed, m/s (> 0)")
+    im.add_argument("--scenario", default=None, help="scenario TOML for the gravimeter and the fusion settings "
+                    "(default: GravimeterConfig() and FusionConfig() defaults)")
+    im.add_argument("--window-km", type=float, default=20.0, help="moving window of the statistics, km")
+    im.add_argument("--out", required=True, help="output NetCDF (several maps: one group per map)")
+    im.add_argument("--png", action="store_true", help="also write the figure next to --out (.png)")
+    im.set_defaults(func=cmd_information)
 
     sa = msub.add_parser("sample", help="interpolate the map (value and gradient) at points from a CSV")
     sa.add_argument("map", metavar="MAP.nc")
@@ -267,6 +280,55 @@ def cmd_show(args) -> int:
         plt.close(fig)
     print(f"wrote {out}")
     return 0
+
+
+# --- information ----------------------------------------------------------------------------------------------
+
+def cmd_information(args) -> int:
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.information import check_speed, information_dataset, read_map_file
+    from rapins_grav.mission.information_figures import information_figure
+
+    check_speed(args.speed_m_s)
+    cfg = load_scenario(args.scenario) if args.scenario else None
+    out = Path(args.out)
+    if out.suffix.lower() == ".png":
+        raise InputError("expected a NetCDF name for --out (the figure goes next to it with --png)", key="--out")
+    items = []
+    for path in args.maps:
+        ds = read_map_file(path)
+        items.append((Path(path).stem, information_dataset(ds, speed_m_s=args.speed_m_s, cfg=cfg,
+                                                           window_km=args.window_km, map_name=path)))
+    enc = lambda d: {v: {"zlib": True, "complevel": 1, "dtype": "float32"} for v in d.data_vars}
+    if len(items) == 1:
+        atomic_write(out, lambda tmp: items[0][1].to_netcdf(tmp, engine="netcdf4", encoding=enc(items[0][1])))
+    else:
+        names = _unique([n for n, _ in items])
+
+        def write(tmp):
+            for k, (name, d) in enumerate(zip(names, (d for _, d in items))):
+                d.to_netcdf(tmp, mode="w" if k == 0 else "a", group=name, engine="netcdf4", encoding=enc(d))
+        atomic_write(out, write)
+    print(f"wrote {out}" + (f" (groups {', '.join(_unique([n for n, _ in items]))})" if len(items) > 1 else ""))
+    for name, d in items:
+        tr = d["info_trace"].values
+        print(f"  {name}: information per km of track median {np.nanmedian(tr):.3g} m^-2 (10-90 % "
+              f"{np.nanpercentile(tr, 10):.3g}..{np.nanpercentile(tr, 90):.3g}); white noise "
+              f"{d.attrs['white_sigma_mgal']:.2f} mGal per {d.attrs['measurement_interval_s']:g} s, map error "
+              f"{d.attrs['map_error_sigma_mgal']:.2f} mGal ({d.attrs['map_error_model']})")
+    if args.png:
+        png = out.with_suffix(".png")
+        information_figure(items, png)
+        print(f"wrote {png}")
+    return 0
+
+
+def _unique(names):
+    seen, out = {}, []
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+        out.append(n if seen[n] == 1 else f"{n}_{seen[n]}")
+    return out
 
 
 # --- sample -------------------------------------------------------------------------------------------------------
