@@ -1,0 +1,177 @@
+"""Predicted accuracy of a scenario without simulating its sensors: the filtering and smoothing PCRB of the model a
+run would solve, along the scenario's route, with its sensors and its map.
+
+A run linearizes the error model along the INS track and takes the map gradient at the true track (`mission.
+evaluate.position_bounds`). The bound needs neither the sensor errors nor the INS: here the error model is
+linearized along the truth (`ins.rapins.ideal_output`: the error-free navigator's position, velocity, heading,
+specific force and rate-gyro reading), the gravimeter's measurement times come from its processing chain
+(`gravity.gravimeter.apply_processing_filter`, linear: no reading needed) and the rest is the run's own code:
+`measurement.build_problem` (noise budget, Wiener-filtered map, map-error nodes), `true_jacobian` and the
+`estimation.pcrb` recursions. The map is the one the run with the same seed would carry (its error realization
+from the seed's map stream). The difference to a run's bound is the INS-versus-true linearization point of the
+error model and of the node corridor (0.1 % on the 24 h survey, measured).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from rapins_grav.errors import InputError
+from rapins_grav.estimation.pcrb import pcrb_filter, pcrb_filter_spatial, pcrb_smoother, pcrb_smoother_spatial
+from rapins_grav.units import HOUR
+
+BOUND_NAMES = {"fused": ("smoothing", "_fused"), "online": ("filtering", "_online")}
+"""summary block -> (bound, result.nc suffix), as a run's summary and result.nc name them."""
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The predicted bounds of one scenario: (K,) epochs, (K, 2, 2) north/east covariance bounds in m^2."""
+
+    cfg: dict
+    seed: int
+    epoch_time_s: np.ndarray
+    lat_rad: np.ndarray           # true position at the epochs
+    lon_rad: np.ndarray
+    heading_rad: np.ndarray
+    filtering: np.ndarray
+    smoothing: np.ndarray
+    noise: dict
+    timing_s: dict
+    internals: dict = field(default_factory=dict, repr=False)    # traj, env, parts, gc
+
+    @property
+    def sigma_filtering_m(self) -> np.ndarray:
+        return np.sqrt(self.filtering[:, 0, 0] + self.filtering[:, 1, 1])
+
+    @property
+    def sigma_smoothing_m(self) -> np.ndarray:
+        return np.sqrt(self.smoothing[:, 0, 0] + self.smoothing[:, 1, 1])
+
+
+def bound_stats(sigma_m: np.ndarray) -> dict:
+    """rms, max, final of a horizontal sigma series, m."""
+    s = np.asarray(sigma_m, float)
+    return {"rms": float(np.sqrt(np.mean(s ** 2))), "max": float(s.max()), "final": float(s[-1])}
+
+
+def predict_scenario(cfg: dict, *, seed: int | None = None, env=None, traj=None) -> Prediction:
+    """The predicted PCRB of scenario `cfg` (resolved by `load_scenario`) for run `seed` (default simulation.seed):
+    its map is that of run `seed` unless `env` (a GravityEnvironment) is given; `traj` overrides the route."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _predict(cfg, seed, env, traj)
+
+
+def _predict(cfg, seed, env, traj) -> Prediction:
+    from rapins_grav.gravity.environment import build_environment, gravity_config
+    from rapins_grav.gravity.gravimeter import GravimeterMeasurements, apply_processing_filter
+    from rapins_grav.ins.rapins import damping_gains, ideal_output
+    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.mission.fusion_config import fusion_config
+    from rapins_grav.mission.measurement import I_E, I_N, build_problem, true_jacobian
+    from rapins_grav.mission.run import map_seed
+
+    src = cfg["_source"]
+    for table in ("gravity", "fusion"):
+        if table not in cfg:
+            raise InputError(f"a prediction needs a [{table}] table (the bound is that of the fusion's gravity "
+                             f"measurements)", file=src, key=table)
+    seed = cfg["simulation"]["seed"] if seed is None else int(seed)
+    timing = {}
+    t0 = time.perf_counter()
+    dt = float(cfg["simulation"]["step_s"])
+    if traj is None:
+        traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
+    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
+    gc = gravity_config(cfg["gravity"], src)
+    fc = fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    timing["trajectory"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if env is None:
+        env = build_environment(gc, map_seed(seed), src)
+    timing["map"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    nav = ideal_output(traj)
+    tm, _ = apply_processing_filter(traj.time_s, np.zeros(traj.time_s.size), gc.gravimeter)
+    if tm.size == 0:
+        raise InputError("the mission is too short for the gravimeter filter start-up", file=src, key="duration_h")
+    try:
+        z = env.map_sampler.sample(np.interp(tm, traj.time_s, traj.lat_rad),
+                                   np.interp(tm, traj.time_s, np.unwrap(traj.lon_rad)), times_s=tm)[0]
+    except InputError as exc:
+        raise InputError(f"the gravity map does not cover the route: {exc}", file=src, key="route") from None
+    meas = GravimeterMeasurements(tm, z, float(gc.gravimeter.noise_mgal), 0.0)
+    parts = build_problem(cfg, fc, nav=nav, env=env, meas=meas, gc=gc, mean_speed_m_s=float(np.mean(traj.speed)),
+                          gains=gains)
+    timing["problem"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    H, ids, hn = true_jacobian(parts, traj, env)
+    p = parts.problem
+    sel = np.ix_(np.arange(p.n_epochs), [I_N, I_E], [I_N, I_E])
+    if ids is None:
+        filt, smooth = pcrb_filter(p, H)[sel], pcrb_smoother(p, H)[sel]
+    else:
+        filt, smooth = pcrb_filter_spatial(p, H, ids, hn)[sel], pcrb_smoother_spatial(p, H, ids, hn)[sel]
+    timing["bounds"] = time.perf_counter() - t0
+    timing["total"] = sum(timing.values())
+    ix = parts.epoch_index
+    return Prediction(cfg, seed, p.epoch_time_s.copy(), traj.lat_rad[ix], traj.lon_rad[ix], traj.heading_rad[ix],
+                      filt, smooth, parts.noise, timing, {"traj": traj, "env": env, "parts": parts, "gc": gc})
+
+
+def prediction_summary(pred: Prediction) -> dict:
+    """summary.json of a prediction: the bounds in a run's key names (`fused`: smoothing, `online`: filtering;
+    `pcrb_m_rms` and `pcrb_m` {rms, max, final}), the noise budget and the timing (s)."""
+    out = {"scenario": pred.cfg["name"], "seed": pred.seed, "duration_h": pred.cfg["duration_h"],
+           "kind": "prediction (PCRB along the true route, no sensors simulated)"}
+    for block, (what, _) in BOUND_NAMES.items():
+        sig = pred.sigma_smoothing_m if what == "smoothing" else pred.sigma_filtering_m
+        st = bound_stats(sig)
+        out[block] = {"pcrb_m_rms": st["rms"], "pcrb_m": st, "bound": f"{what} PCRB"}
+    out["fusion"] = {"noise": pred.noise, "n_epochs": int(pred.epoch_time_s.size)}
+    out["timing_s"] = {k: round(v, 4) for k, v in pred.timing_s.items()}
+    return out
+
+
+def prediction_dataset(pred: Prediction) -> xr.Dataset:
+    """bound.nc: on `epoch_time` (s), the true position (degrees) and the bounds in result.nc's names
+    (pcrb_north/east_fused: smoothing, _online: filtering, m; pcrb_cov_ne_*: m^2; pcrb_horizontal_*: m)."""
+    ds = xr.Dataset(coords={"epoch_time": ("epoch_time", pred.epoch_time_s, {"units": "s", "long_name":
+                                                                            "fusion epoch time since start"})})
+
+    def put(name, values, units, long_name):
+        ds[name] = ("epoch_time", np.asarray(values, float), {"units": units, "long_name": long_name})
+
+    put("lat_true", np.degrees(pred.lat_rad), "degrees_north", "true latitude")
+    put("lon_true", np.degrees(pred.lon_rad), "degrees_east", "true longitude")
+    for block, (what, suf) in BOUND_NAMES.items():
+        b = pred.smoothing if what == "smoothing" else pred.filtering
+        put("pcrb_north" + suf, np.sqrt(b[:, 0, 0]), "m", f"posterior Cramer-Rao bound, north ({what})")
+        put("pcrb_east" + suf, np.sqrt(b[:, 1, 1]), "m", f"posterior Cramer-Rao bound, east ({what})")
+        put("pcrb_cov_ne" + suf, b[:, 0, 1], "m2", f"north-east covariance bound ({what})")
+        put("pcrb_horizontal" + suf, np.sqrt(b[:, 0, 0] + b[:, 1, 1]), "m", f"horizontal bound sqrt(trace) ({what})")
+    ds.attrs.update({"title": f"rapins-grav prediction of scenario {pred.cfg['name']}", "scenario": pred.cfg["name"],
+                     "seed": pred.seed, "Conventions": "CF-1.8"})
+    return ds
+
+
+def write_prediction(pred: Prediction, out_dir, *, figures: bool = True) -> list[Path]:
+    """summary.json, bound.nc and (if `figures`) prediction.png into out_dir (each written atomically)."""
+    from rapins_grav.mission.outputs import write_json, write_netcdf
+
+    out = Path(out_dir)
+    written = [out / "bound.nc", out / "summary.json"]
+    write_netcdf(prediction_dataset(pred), written[0])
+    write_json(prediction_summary(pred), written[1])
+    if figures:
+        from rapins_grav.mission.information_figures import prediction_figure
+
+        written.append(prediction_figure(pred, out / "prediction.png"))
+    return written
