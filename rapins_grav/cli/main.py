@@ -1,4 +1,5 @@
-"""Command line: `rapins-grav run | map | bench`. Bad input: one line on stderr and exit status 2."""
+"""Command line: `rapins-grav run | map | predict | plan | sweep | bench`. Bad input: one line on stderr and exit
+status 2."""
 
 from __future__ import annotations
 
@@ -66,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the hot paths (navigator, map look-ups, smoothers) and print figures")
     b.add_argument("--quick", action="store_true", help="shorter runs")
     b.set_defaults(func=cmd_bench)
+    from rapins_grav.cli.predict import add_predict_commands
+
+    add_predict_commands(sub)
     try:
         from rapins_grav.cli.sweep import add_sweep_command
         add_sweep_command(sub)

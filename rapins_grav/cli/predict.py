@@ -1,0 +1,113 @@
+"""`rapins-grav predict` and `rapins-grav plan`: the predicted PCRB of a scenario's route (no sensors simulated) and
+routes planned through informative ground (mission.predict, mission.planning)."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+from rapins_grav.errors import InputError
+
+
+def cmd_predict(args) -> int:
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.planning import with_route
+    from rapins_grav.mission.predict import predict_scenario, prediction_summary, write_prediction
+
+    t0 = time.perf_counter()
+    cfg = load_scenario(args.scenario, args.set)
+    if args.route:
+        cfg = with_route(cfg, args.route, keep_duration=any(s.startswith("duration_h") for s in args.set))
+    pred = predict_scenario(cfg, seed=args.seed)
+    out = Path(args.out or f"out/{cfg['name']}_predict")
+    write_prediction(pred, out, figures=not args.no_figures and cfg["output"]["figures"])
+    s = prediction_summary(pred)
+    f, o = s["fused"]["pcrb_m"], s["online"]["pcrb_m"]
+    print(f"  scenario                     {cfg['name']} (seed {pred.seed}, {cfg['duration_h']:g} h)")
+    print(f"  smoothing PCRB rms/max/final {f['rms']:.0f} / {f['max']:.0f} / {f['final']:.0f} m")
+    print(f"  filtering PCRB rms/max/final {o['rms']:.0f} / {o['max']:.0f} / {o['final']:.0f} m")
+    print(f"  bound time                   {pred.timing_s['problem'] + pred.timing_s['bounds']:.2f} s (map "
+          f"{pred.timing_s['map']:.2f} s; total with outputs {time.perf_counter() - t0:.2f} s)")
+    print(f"  outputs                      {out}")
+    return 0
+
+
+def _point(text: str, key: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"expected LAT,LON in degrees, got {text!r}", key=key) from None
+    if not (math.isfinite(a) and math.isfinite(b) and -90 < a < 90):
+        raise InputError(f"expected LAT,LON in degrees with |LAT| < 90, got {text!r}", key=key)
+    return a, b
+
+
+def cmd_plan(args) -> int:
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.information import check_speed, read_map_file
+    from rapins_grav.mission.planning import plan_on_map, write_route
+
+    start, goal = _point(args.from_, "--from"), _point(args.to, "--to")
+    speed = check_speed(args.speed_m_s)
+    out = Path(args.out)
+    if out.suffix.lower() != ".toml":
+        raise InputError(f"expected a .toml file name for the route, got {args.out!r}", key="--out")
+    cfg = load_scenario(args.scenario) if args.scenario else None
+    mp = read_map_file(args.map)
+    t0 = time.perf_counter()
+    plan, info, model = plan_on_map(mp, start, goal, speed, cfg=cfg, max_sigma_m=args.max_sigma_m,
+                                    max_detour=args.max_detour, grid_km=args.grid_km, map_name=args.map)
+    dt = time.perf_counter() - t0
+    header = (f"planned by rapins-grav plan --map {args.map} --from {args.from_} --to {args.to} --speed-m-s "
+              f"{speed:g}" + (f" --max-sigma-m {args.max_sigma_m:g}" if args.max_sigma_m is not None else "")
+              + (f" --max-detour {args.max_detour:g}" if args.max_detour is not None else "")
+              + f"\nuse [route] as a scenario's route (duration_h = [plan].duration_h); check the prediction with"
+              f"\n  rapins-grav predict SCENARIO.toml --route {out.name}")
+    depth = float(cfg["route"].get("depth_m", 100.0)) if cfg is not None else 100.0
+    write_route(plan, out, depth_m=depth, header=header)
+    print(f"  mode                      {plan.mode}")
+    print(f"  waypoints                 {len(plan.waypoints_deg)}; length {plan.length_m / 1e3:.1f} km "
+          f"(direct {plan.direct.length_m / 1e3:.1f} km, detour {plan.detour:.2f} x), {plan.duration_s / 3600:.2f} h")
+    print(f"  predicted sigma final/max {plan.path.final_sigma_m:.0f} / {plan.path.max_sigma_m:.0f} m "
+          f"(direct route {plan.direct.final_sigma_m:.0f} / {plan.direct.max_sigma_m:.0f} m)")
+    print(f"  search                    {plan.labels} labels on a {plan.grid_km:.2f} km grid, {dt:.1f} s")
+    print(f"  wrote                     {out}")
+    if args.png:
+        from rapins_grav.mission.information_figures import route_figure
+
+        png = out.with_suffix(".png")
+        route_figure(info, [("direct", [start[0], goal[0]], [start[1], goal[1]], "w"),
+                            ("planned", plan.waypoints_deg[:, 0], plan.waypoints_deg[:, 1], "tab:red")], png,
+                     title=f"planned: {plan.path.final_sigma_m:.0f} m final, detour {plan.detour:.2f} x; direct: "
+                           f"{plan.direct.final_sigma_m:.0f} m")
+        print(f"  wrote                     {png}")
+    return 0
+
+
+def add_predict_commands(sub) -> None:
+    """Register `predict` and `plan` on the CLI's subparsers."""
+    p = sub.add_parser("predict", help="predicted filtering and smoothing PCRB of a scenario's route (no sensors "
+                       "simulated): summary.json, bound.nc, prediction.png")
+    p.add_argument("scenario", help="scenario TOML file (with [gravity] and [fusion])")
+    p.add_argument("--out", help="output folder (default out/<scenario name>_predict)")
+    p.add_argument("--seed", type=int, help="run seed whose map realization to use (default simulation.seed)")
+    p.add_argument("--set", action="append", default=[], metavar="dotted.key=value",
+                   help="override a scenario value (TOML syntax), may repeat")
+    p.add_argument("--route", help="route TOML (from `plan`) replacing the scenario's [route] and duration")
+    p.add_argument("--no-figures", action="store_true", help="no prediction.png")
+    p.set_defaults(func=cmd_predict)
+
+    q = sub.add_parser("plan", help="plan a route through informative ground (least time under a sigma bound, or "
+                       "least final sigma within a detour)")
+    q.add_argument("--map", required=True, help="map NetCDF (e.g. from `map make`)")
+    q.add_argument("--from", dest="from_", required=True, metavar="LAT,LON", help="start, degrees")
+    q.add_argument("--to", required=True, metavar="LAT,LON", help="goal, degrees")
+    q.add_argument("--speed-m-s", type=float, required=True, help="vehicle speed, m/s (> 0)")
+    q.add_argument("--max-sigma-m", type=float, help="keep the predicted horizontal sigma below this, m")
+    q.add_argument("--max-detour", type=float, help="route length at most this x the direct length (>= 1)")
+    q.add_argument("--scenario", help="scenario TOML for the sensors (default scenarios/survey_lawnmower.toml)")
+    q.add_argument("--grid-km", type=float, help="graph spacing, km (default: direct length / 40, >= 1.5 km)")
+    q.add_argument("--out", required=True, help="route TOML to write")
+    q.add_argument("--png", action="store_true", help="also write the routes over the information map (.png)")
+    q.set_defaults(func=cmd_plan)

@@ -1,0 +1,621 @@
+"""Route planning through informative ground: a graph search over the information map with the navigation error
+covariance propagated along the candidate paths.
+
+Graph. Nodes on a grid aligned with the start -> goal line (spacing `grid_km`; the direct route is the grid's axis,
+so it is one of the candidates), 16 moves per node (headings every ~27 degrees), nodes only where the map is.
+
+Covariance along a path (the planner's approximation of the filtering PCRB, checked against it by `predict`):
+  * the 24 error states of the RAPINS model (`ins.error_model`) of the scenario, with F frozen along each move:
+    a straight leg at constant heading and speed at the region's mid latitude, discretized exactly (Van Loan);
+    turns and the latitude change along the route are ignored;
+  * every move in two halves, each propagated, then updated with
+      - the position information of the information map (`gravity.information`: the whitened map gradient, i.e.
+        the correlated map error marginalized for a straight track) integrated over the half at the move's
+        heading, its white noise raised by the map error's gradient term (`meas_grad_var` x trace P_pos, as the
+        fusion adds it);
+      - the non-map part of the gravity measurements (Eotvos on the velocity errors, normal gravity on dN, the
+        gravimeter bias) with the noise at low frequency (white + the map error's spectrum at k = 0): these signals
+        are slow against the map error's correlation time;
+    and no cross-information between the two (the whitened map gradient has no low-frequency content);
+  * the map-error nodes themselves are not states (their effect is in the whitening), so revisits of the same
+    map-error patch gain nothing (planned routes seldom revisit).
+
+Search: label setting (several covariance labels per node, pruned by dominance over (objective, position variance,
+velocity/current variance), at most LABELS_PER_NODE). Modes: least travel time with the predicted horizontal sigma
+at most `max_sigma_m` along the whole route (A*: remaining straight distance / speed), or least final sigma with the
+route at most `max_detour` x the direct length; both constraints together: least time under both. An unreachable
+sigma bound is reported with the best achievable (the least peak sigma, same search).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+import xarray as xr
+
+from rapins_grav.errors import InputError
+from rapins_grav.gravity.information import along_track_spectrum, information_along
+from rapins_grav.ins import earth, error_model
+from rapins_grav.ins.rapins import damping_gains, ideal_output
+from rapins_grav.mission.measurement import (I_E, I_N, NoiseModel, error_model_params, measurement_linear,
+                                             prior_covariance)
+
+N24 = error_model.N_STATES
+MOVES = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1),
+                  (2, 1), (1, 2), (-1, 2), (-2, 1), (-2, -1), (-1, -2), (1, -2), (2, -1)])
+LABELS_PER_NODE = 8
+SAMPLES_PER_HALF = 3             # information samples per half move (midpoint rule)
+VEL = [error_model.IDX[k] for k in ("dVE", "dVN", "cE", "cN")]
+DEFAULT_MAX_DETOUR = 2.0         # the sigma-bound mode's search corridor (and the best-achievable search)
+APPROXIMATION = ("24-state RAPINS error model frozen per straight move at the mid latitude (no turns); position "
+                 "information from the information map (map error marginalized by whitening, straight-track "
+                 "formula) and Eotvos/normal-gravity/bias information at low frequency; map-error nodes not states")
+
+
+@dataclass(frozen=True)
+class PlanningModel:
+    """What the search needs: the sensors' error model, the prior, the information map and the noise model."""
+
+    params: object               # ins.error_model.ErrorModelParams
+    p0: np.ndarray               # (24, 24) prior covariance, engineering units
+    info: xr.Dataset             # the information map (gravity.information.information_map variables)
+    noise: NoiseModel
+    speed_m_s: float
+    lat_mid_rad: float
+    h_m: float                   # -depth
+    sigma_lf2_mgal2: float       # per-measurement noise variance of the slow (non-map) signals
+    on_map: object               # callable (lat_rad, lon_rad) -> bool array: the map covers the point
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def piece(self, heading_rad: float, length_m: float):
+        """(Phi, Q, U (24, 3), number of measurements) of a straight piece of `length_m` at `heading_rad`."""
+        key = (round(float(heading_rad), 9), round(float(length_m), 6))
+        if key not in self._cache:
+            self._cache[key] = _piece(self, heading_rad, length_m)
+        return self._cache[key]
+
+
+def _straight(lat, heading, speed, h):
+    n = 1
+    z = np.zeros(n)
+    return SimpleNamespace(time_s=z, lat_rad=np.full(n, lat), lon_rad=z, h_m=np.full(n, h),
+                           vel_e=np.full(n, speed * math.sin(heading)), vel_n=np.full(n, speed * math.cos(heading)),
+                           vel_u=z, acc_e=z, acc_n=z, acc_u=z, heading_rad=np.full(n, heading), heading_rate=z,
+                           speed=np.full(n, speed))
+
+
+def _piece(model: PlanningModel, heading, length_m):
+    v = model.speed_m_s
+    tr = error_model.track_from_navigator(ideal_output(_straight(model.lat_mid_rad, heading, v, model.h_m)))
+    F, Qc = error_model.continuous_model(model.params, tr)
+    phi, q = error_model.van_loan(F, Qc, length_m / v)
+    c = measurement_linear(tr.lat, tr.h, tr.vel_e, tr.vel_n)[0, :N24]
+    u = np.zeros((N24, 3))
+    u[I_N, 0] = u[I_E, 1] = 1.0
+    u[:, 2] = c
+    return phi[0], 0.5 * (q[0] + q[0].T), u, length_m / v / model.noise.measurement_interval_s
+
+
+def planning_model(cfg: dict, info: xr.Dataset, noise: NoiseModel, *, lat_mid_rad: float, duration_h: float,
+                   on_map) -> PlanningModel:
+    """The planner's model of scenario `cfg` (sensors, damping, gravimeter, fusion prior) on an information map
+    `info` made with `noise` (same speed), for a mission of about `duration_h`."""
+    from rapins_grav.gravity.environment import gravity_config
+    from rapins_grav.mission.fusion_config import fusion_config
+
+    src = cfg["_source"]
+    gc = gravity_config(cfg["gravity"], src)
+    fc = fusion_config(cfg.get("fusion", {}), src, step_s=float(cfg["simulation"]["step_s"]),
+                       gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    gains = damping_gains(cfg["damping"], lat_mid_rad, src)
+    params, _ = error_model_params(cfg, gc, gains, noise.speed_m_s, duration_h)
+    p0, _ = prior_covariance(cfg, fc, gc)
+    # slow signals: white noise plus the map error's along-track spectrum at k = 0, per measurement
+    s0 = float(along_track_spectrum(noise.along_track_covariance, np.array([0.0]))[0]) \
+        if noise.map_error_cov is not None else 0.0
+    lf2 = noise.white_sigma_mgal ** 2 + s0 / (noise.speed_m_s * noise.measurement_interval_s)
+    depth = float(cfg["route"].get("depth_m", 100.0)) if isinstance(cfg.get("route"), dict) else 100.0
+    return PlanningModel(params, p0, info, noise, noise.speed_m_s, float(lat_mid_rad), -depth, lf2, on_map)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# one step of the covariance recursion (batched over candidate moves)
+
+
+def _step(model: PlanningModel, P, phi, q, u, n_meas, J):
+    """Propagate P (B, 24, 24) over a piece and update it with the position information J (B, 2, 2, m^-2) and the
+    slow-signal rows u[:, :, 2] (n_meas measurements)."""
+    P = phi @ P @ np.swapaxes(phi, 1, 2) + q
+    gv = model.noise.meas_grad_var * (P[:, I_N, I_N] + P[:, I_E, I_E])
+    w2 = model.noise.white_sigma_mgal ** 2
+    W = np.zeros((P.shape[0], 3, 3))
+    W[:, :2, :2] = J * (w2 / (w2 + gv))[:, None, None]
+    W[:, 2, 2] = n_meas / (model.sigma_lf2_mgal2 + gv)
+    PU = P @ u
+    M = np.eye(3)[None] + W @ np.swapaxes(u, 1, 2) @ PU
+    P = P - PU @ np.linalg.solve(M, W @ np.swapaxes(PU, 1, 2))
+    return 0.5 * (P + np.swapaxes(P, 1, 2))
+
+
+def _sigma(P):
+    return np.sqrt(np.maximum(P[..., I_N, I_N] + P[..., I_E, I_E], 0.0))
+
+
+@dataclass(frozen=True)
+class PathPrediction:
+    """The planner's predicted filtering sigma along a route: at the end of every piece (time s, position rad)."""
+
+    time_s: np.ndarray
+    lat_rad: np.ndarray
+    lon_rad: np.ndarray
+    sigma_m: np.ndarray
+    length_m: float
+
+    @property
+    def final_sigma_m(self) -> float:
+        return float(self.sigma_m[-1])
+
+    @property
+    def max_sigma_m(self) -> float:
+        return float(self.sigma_m.max())
+
+    @property
+    def rms_sigma_m(self) -> float:
+        return float(np.sqrt(np.mean(self.sigma_m ** 2)))
+
+
+def _local(lat0, lon0, lat_mid):
+    r_m, r_n = earth.radii(lat_mid)
+    return float(r_m), float(r_n * math.cos(lat_mid))
+
+
+def predict_path(model: PlanningModel, lat_deg, lon_deg, *, piece_m: float = 1500.0) -> PathPrediction:
+    """The planner's covariance recursion along a polyline of waypoints (degrees), in pieces of about `piece_m`."""
+    lat = np.radians(np.asarray(lat_deg, float))
+    lon = np.radians(np.asarray(lon_deg, float))
+    my, mx = _local(lat[0], lon[0], model.lat_mid_rad)
+    P = model.p0[None].copy()
+    t, s = [0.0], [float(_sigma(P)[0])]
+    out_lat, out_lon = [lat[0]], [lon[0]]
+    total = 0.0
+    for a in range(lat.size - 1):
+        dn, de = (lat[a + 1] - lat[a]) * my, (lon[a + 1] - lon[a]) * mx
+        length = math.hypot(dn, de)
+        if length < 1.0:
+            continue
+        head = math.atan2(de, dn)
+        n = max(1, int(math.ceil(length / piece_m)))
+        ell = length / n
+        phi, q, u, nm = model.piece(head, ell)
+        for k in range(n):
+            f = (k + (np.arange(SAMPLES_PER_HALF) + 0.5) / SAMPLES_PER_HALF) / n
+            J = information_along(model.info, lat[a] + f * (lat[a + 1] - lat[a]), lon[a] + f * (lon[a + 1] - lon[a]),
+                                  head).mean(axis=0) * ell
+            P = _step(model, P, phi[None], q[None], u[None], nm, J[None])
+            total += ell
+            t.append(total / model.speed_m_s)
+            s.append(float(_sigma(P)[0]))
+            out_lat.append(lat[a] + (k + 1) / n * (lat[a + 1] - lat[a]))
+            out_lon.append(lon[a] + (k + 1) / n * (lon[a + 1] - lon[a]))
+    return PathPrediction(np.array(t), np.array(out_lat), np.array(out_lon), np.array(s), total)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the graph and the search
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned route and what the planner predicts for it (and for the direct route)."""
+
+    waypoints_deg: np.ndarray      # (W, 2) lat, lon
+    mode: str
+    path: PathPrediction           # the planner's sigma along the planned route
+    direct: PathPrediction         # ... along the direct route
+    grid_km: float
+    labels: int                    # labels expanded (search effort)
+    max_sigma_m: float | None
+    max_detour: float | None
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m
+
+    @property
+    def detour(self) -> float:
+        return self.path.length_m / max(self.direct.length_m, 1e-9)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.path.time_s[-1])
+
+
+class _Grid:
+    """Nodes (i along 0..N, j across -J..J) on the start -> goal line; positions in rad."""
+
+    def __init__(self, model, start, goal, d_m, half_width_m):
+        self.lat0, self.lon0 = math.radians(start[0]), math.radians(start[1])
+        lat1, lon1 = math.radians(goal[0]), math.radians(goal[1])
+        my, mx = _local(self.lat0, self.lon0, model.lat_mid_rad)
+        dn, de = (lat1 - self.lat0) * my, (lon1 - self.lon0) * mx
+        self.dist = math.hypot(dn, de)
+        self.n = max(1, int(round(self.dist / d_m)))
+        self.d = self.dist / self.n
+        self.jmax = max(0, int(half_width_m // self.d))
+        self.axis = math.atan2(de, dn)
+        self.dlat, self.dlon = lat1 - self.lat0, lon1 - self.lon0
+        self.perp = (-math.sin(self.axis) * self.d / my, math.cos(self.axis) * self.d / mx)
+        ii, jj = np.meshgrid(np.arange(self.n + 1), np.arange(-self.jmax, self.jmax + 1), indexing="ij")
+        self.lat = self.lat0 + ii / self.n * self.dlat + jj * self.perp[0]
+        self.lon = self.lon0 + ii / self.n * self.dlon + jj * self.perp[1]
+        self.ok = model.on_map(self.lat, self.lon)
+
+    def index(self, i, j):
+        return i * (2 * self.jmax + 1) + (j + self.jmax)
+
+    def ij(self, k):
+        return k // (2 * self.jmax + 1), k % (2 * self.jmax + 1) - self.jmax
+
+    def position(self, i, j):
+        return self.lat0 + i / self.n * self.dlat + j * self.perp[0], self.lon0 + i / self.n * self.dlon \
+            + j * self.perp[1]
+
+
+def _edge_tables(model, g: _Grid):
+    """Per move: (Phi, Q, U, n_meas) of a half move, its geographic heading and length; per (node, move) the
+    information of each half (2, 2, 2) and whether the move stays on the map."""
+    my, mx = _local(g.lat0, g.lon0, model.lat_mid_rad)
+    n_nodes = (g.n + 1) * (2 * g.jmax + 1)
+    heads, lengths, pieces = [], [], []
+    for di, dj in MOVES:
+        dn = di * (g.dlat / g.n) * my + dj * g.perp[0] * my
+        de = di * (g.dlon / g.n) * mx + dj * g.perp[1] * mx
+        heads.append(math.atan2(de, dn))
+        lengths.append(math.hypot(dn, de))
+        pieces.append(model.piece(heads[-1], 0.5 * lengths[-1]))
+    phi = np.array([p[0] for p in pieces])
+    q = np.array([p[1] for p in pieces])
+    u = np.array([p[2] for p in pieces])
+    nm = np.array([p[3] for p in pieces])
+    ii, jj = np.divmod(np.arange(n_nodes), 2 * g.jmax + 1)
+    jj = jj - g.jmax
+    lat_a, lon_a = g.position(ii, jj)
+    J = np.zeros((n_nodes, MOVES.shape[0], 2, 2, 2))
+    valid = np.zeros((n_nodes, MOVES.shape[0]), dtype=bool)
+    target = -np.ones((n_nodes, MOVES.shape[0]), dtype=np.int64)
+    f = (np.arange(2 * SAMPLES_PER_HALF) + 0.5) / (2 * SAMPLES_PER_HALF)
+    for m, (di, dj) in enumerate(MOVES):
+        i2, j2 = ii + di, jj + dj
+        inside = (i2 >= 0) & (i2 <= g.n) & (np.abs(j2) <= g.jmax)
+        k2 = np.where(inside, g.index(np.clip(i2, 0, g.n), np.clip(j2, -g.jmax, g.jmax)), 0)
+        lat_b, lon_b = g.position(i2, j2)
+        la = lat_a[:, None] + f[None] * (lat_b - lat_a)[:, None]
+        lo = lon_a[:, None] + f[None] * (lon_b - lon_a)[:, None]
+        on = model.on_map(la, lo).all(axis=1) & g.ok.ravel() & inside & g.ok.ravel()[k2]
+        info = information_along(model.info, la.ravel(), lo.ravel(), heads[m]).reshape(n_nodes, 2,
+                                                                                        SAMPLES_PER_HALF, 2, 2)
+        J[:, m] = info.mean(axis=2) * (0.5 * lengths[m])
+        valid[:, m] = on
+        target[:, m] = np.where(on, k2, -1)
+    return phi, q, u, nm, np.array(heads), np.array(lengths), J, valid, target
+
+
+def _search(model, g: _Grid, tables, mode: str, max_sigma_m, max_length_m):
+    """Label-setting search; returns (goal label or None, labels list, expanded count)."""
+    phi, q, u, nm, heads, lengths, J, valid, target = tables
+    start, goal = g.index(0, 0), g.index(g.n, 0)
+    my, mx = _local(g.lat0, g.lon0, model.lat_mid_rad)
+    glat, glon = g.lat.ravel(), g.lon.ravel()
+    lat1, lon1 = glat[goal], glon[goal]
+    to_goal = np.hypot((glat - lat1) * my, (glon - lon1) * mx)
+    v = model.speed_m_s
+    P0 = model.p0.copy()
+    s0 = float(_sigma(P0))
+    # label: [node, time, length, sigma, peak, parent, P, alive]
+    labels = [[start, 0.0, 0.0, s0, s0, -1, P0, True]]
+    at_node = {start: [0]}
+
+    def key(lab):
+        if mode == "time":
+            return lab[1] + to_goal[lab[0]] / v
+        if mode == "final":
+            return lab[2]
+        return lab[4]
+
+    def crit(lab):
+        if len(lab) > 8:
+            return lab[8]
+        P = lab[6]
+        pos, vel = P[I_N, I_N] + P[I_E, I_E], float(sum(P[i, i] for i in VEL))
+        lab.append((lab[1] if mode == "time" else lab[2] if mode == "final" else lab[4], pos, vel))
+        return lab[8]
+
+    crit(labels[0])
+    heap = [(key(labels[0]), 0)]
+    best_goal, expanded = None, 0
+    while heap:
+        _, li = heapq.heappop(heap)
+        lab = labels[li]
+        if not lab[7]:
+            continue
+        node = lab[0]
+        if node == goal:
+            if mode in ("time", "peak"):
+                return li, labels, expanded
+            if best_goal is None or lab[3] < labels[best_goal][3]:
+                best_goal = li
+            continue
+        expanded += 1
+        ms = np.flatnonzero(valid[node])
+        if not ms.size:
+            continue
+        newlen = lab[2] + lengths[ms]
+        keep = newlen + to_goal[target[node, ms]] <= max_length_m * (1 + 1e-9)
+        ms, newlen = ms[keep], newlen[keep]
+        if not ms.size:
+            continue
+        P = np.broadcast_to(lab[6], (ms.size, N24, N24))
+        P1 = _step(model, P, phi[ms], q[ms], u[ms], nm[ms], J[node, ms, 0])
+        P2 = _step(model, P1, phi[ms], q[ms], u[ms], nm[ms], J[node, ms, 1])
+        s1, s2 = _sigma(P1), _sigma(P2)
+        peak = np.maximum(lab[4], np.maximum(s1, s2))
+        for a, m in enumerate(ms):
+            if max_sigma_m is not None and peak[a] > max_sigma_m:
+                continue
+            new = [int(target[node, m]), lab[1] + lengths[m] / v, float(newlen[a]), float(s2[a]), float(peak[a]),
+                   li, P2[a], True]
+            if _admit(labels, at_node, new, crit):
+                labels.append(new)
+                heapq.heappush(heap, (key(new), len(labels) - 1))
+                at_node[new[0]].append(len(labels) - 1)
+    return best_goal, labels, expanded
+
+
+def _admit(labels, at_node, new, crit) -> bool:
+    """Dominance pruning at the new label's node (tolerance 0.1 %); at most LABELS_PER_NODE alive labels.
+    `at_node[node]` lists the alive labels of a node (kept up to date here)."""
+    c_new = crit(new)
+    alive = at_node.setdefault(new[0], [])
+    for i in alive:
+        c = labels[i][8]
+        if c[0] <= c_new[0] * (1 + 1e-3) + 1e-12 and c[1] <= c_new[1] * (1 + 1e-3) + 1e-12 \
+                and c[2] <= c_new[2] * (1 + 1e-3) + 1e-12:
+            return False
+    keep = []
+    for i in alive:
+        c = labels[i][8]
+        if c_new[0] <= c[0] and c_new[1] <= c[1] and c_new[2] <= c[2]:
+            labels[i][7] = False
+        else:
+            keep.append(i)
+    if len(keep) >= LABELS_PER_NODE:
+        # keep the best objective; drop the worst position variance among the rest (possibly the new one)
+        best = min(keep, key=lambda i: labels[i][8][0])
+        worst = max((i for i in keep if i != best), key=lambda i: labels[i][8][1])
+        if labels[worst][8][0] >= c_new[0] or labels[worst][8][1] >= c_new[1]:
+            labels[worst][7] = False
+            keep.remove(worst)
+        else:
+            alive[:] = keep
+            return False
+    alive[:] = keep
+    return True
+
+
+def _waypoints(labels, li, g: _Grid) -> np.ndarray:
+    nodes = []
+    while li >= 0:
+        nodes.append(labels[li][0])
+        li = labels[li][5]
+    nodes = nodes[::-1]
+    ij = np.array([g.ij(k) for k in nodes])
+    keep = [0]
+    for a in range(1, len(nodes) - 1):
+        d1, d2 = ij[a] - ij[a - 1], ij[a + 1] - ij[a]
+        if d1[0] * d2[1] - d1[1] * d2[0] != 0 or np.dot(d1, d2) <= 0:
+            keep.append(a)
+    keep.append(len(nodes) - 1)
+    out = []
+    for a in keep:
+        la, lo = g.position(*ij[a])
+        out.append((math.degrees(la), math.degrees(lo)))
+    return np.array(out)
+
+
+SIMPLIFY_TOLERANCE = 0.01       # a waypoint goes if the route without it is at most 1 % worse in its objective
+
+
+def _simplify(model, wps, mode, max_sigma_m, max_len):
+    """Drop the grid path's waypoints whose removal (a straight leg instead of the stair steps) keeps the route
+    within its constraints and worsens its objective (final sigma, or time) by at most SIMPLIFY_TOLERANCE."""
+    def score(w):
+        p = predict_path(model, w[:, 0], w[:, 1])
+        ok = p.length_m <= max_len * (1 + 1e-9) and (max_sigma_m is None or p.max_sigma_m <= max_sigma_m)
+        return p, ok, (p.final_sigma_m if mode == "final" else p.time_s[-1])
+
+    path, _, best = score(wps)
+    changed = True
+    while changed and len(wps) > 2:
+        changed = False
+        for i in range(1, len(wps) - 1):
+            trial = np.delete(wps, i, axis=0)
+            p, ok, val = score(trial)
+            if ok and val <= best * (1 + SIMPLIFY_TOLERANCE) and np.all(model.on_map(np.radians(trial[:, 0]),
+                                                                                     np.radians(trial[:, 1]))):
+                wps, path, best, changed = trial, p, min(best, val), True
+                break
+    return wps, path
+
+
+def plan_route(model: PlanningModel, start_deg, goal_deg, *, max_sigma_m: float | None = None,
+               max_detour: float | None = None, grid_km: float | None = None) -> Plan:
+    """Plan a route from `start_deg` to `goal_deg` ((lat, lon) degrees) on the model's map: least time with the
+    predicted sigma <= max_sigma_m, or least final sigma within max_detour x the direct length (see the module
+    docstring). InputError: a point off the map, an unreachable sigma bound (with the best achievable)."""
+    for what, p in (("start", start_deg), ("goal", goal_deg)):
+        if not bool(np.all(model.on_map(np.radians(p[0]), np.radians(p[1])))):
+            lat, lon = model.info["lat"].values, model.info["lon"].values
+            raise InputError(f"the {what} {p[0]:.4f},{p[1]:.4f} is off the map (lat {lat[0]:.3f}..{lat[-1]:.3f}, "
+                             f"lon {lon[0]:.3f}..{lon[-1]:.3f} deg)", key="--from" if what == "start" else "--to")
+    if max_sigma_m is not None and not (math.isfinite(max_sigma_m) and max_sigma_m > 0):
+        raise InputError(f"expected a sigma bound above 0 m, got {max_sigma_m!r}", key="--max-sigma-m")
+    if max_detour is not None and not (math.isfinite(max_detour) and max_detour >= 1.0):
+        raise InputError(f"expected a detour factor of at least 1 (the direct route), got {max_detour!r}",
+                         key="--max-detour")
+    direct = predict_path(model, [start_deg[0], goal_deg[0]], [start_deg[1], goal_deg[1]])
+    if direct.length_m < 1e3:
+        raise InputError(f"the start and the goal are {direct.length_m:.0f} m apart: nothing to plan",
+                         key="--to")
+    d_m = (grid_km * 1e3) if grid_km is not None else max(1500.0, direct.length_m / 40.0)
+    if not (math.isfinite(d_m) and d_m > 0):
+        raise InputError(f"expected a grid spacing above 0 km, got {grid_km!r}", key="--grid-km")
+    detour = max_detour if max_detour is not None else DEFAULT_MAX_DETOUR
+    half = 0.5 * direct.length_m * math.sqrt(max(detour ** 2 - 1.0, 0.0))
+    g = _Grid(model, start_deg, goal_deg, d_m, half)
+    tables = _edge_tables(model, g)
+    max_len = detour * g.dist
+    mode = "time" if max_sigma_m is not None else ("final" if max_detour is not None else "time")
+    li, labels, expanded = _search(model, g, tables, mode, max_sigma_m, max_len)
+    if li is None:
+        if max_sigma_m is None:
+            raise InputError("no route on the map joins the start and the goal within the detour", key="--to")
+        lb, labs, _ = _search(model, g, tables, "peak", None, max_len)
+        best = labs[lb][4] if lb is not None else float("nan")
+        raise InputError(f"no route keeps the predicted sigma below {max_sigma_m:g} m (within a detour of "
+                         f"{detour:g} x); the best achievable is {best:.0f} m", key="--max-sigma-m")
+    wps = _waypoints(labels, li, g)
+    wps, path = _simplify(model, wps, mode, max_sigma_m, max_len)
+    return Plan(wps, {"time": "least time, sigma <= max_sigma_m", "final": "least final sigma within the detour"}
+                [mode], path, direct, g.d / 1e3, expanded, max_sigma_m, max_detour)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# from a map file to a plan, and route files
+
+
+ON_MAP_MARGIN_M = 3000.0         # nodes keep this far from the map's edge (INS drift, the map stencil)
+
+
+def default_scenario_path():
+    """The sensors the planner assumes without --scenario: scenarios/survey_lawnmower.toml (the demo's damped
+    RAPINS and 0.7 mGal gravimeter), from the source tree or the copy a wheel installs under share/."""
+    import sys
+    from pathlib import Path
+
+    for base in (Path(__file__).resolve().parents[2] / "scenarios", Path(sys.prefix) / "share" / "rapins-grav"
+                 / "scenarios"):
+        if (base / "survey_lawnmower.toml").is_file():
+            return base / "survey_lawnmower.toml"
+    raise InputError("no default scenario found (scenarios/survey_lawnmower.toml); pass --scenario",
+                     key="--scenario")
+
+
+def _on_map(sampler, margin_m):
+    def covers(lat_rad, lon_rad):
+        lat, lon = np.broadcast_arrays(np.asarray(lat_rad, float), np.asarray(lon_rad, float))
+        r_m, r_n = earth.radii(lat)
+        dl, dn = margin_m / r_m, margin_m / (r_n * np.cos(lat))
+        ok = np.ones(lat.shape, dtype=bool)
+        for a, b in ((dl, 0 * dn), (-dl, 0 * dn), (0 * dl, dn), (0 * dl, -dn)):
+            ok &= sampler.covers(lat + a, lon + b)
+        return ok
+    return covers
+
+
+def plan_on_map(map_ds: xr.Dataset, start_deg, goal_deg, speed_m_s: float, *, cfg: dict | None = None,
+                max_sigma_m=None, max_detour=None, grid_km=None, window_km: float = 20.0, map_name: str = "map"):
+    """Plan on a map product with the sensors of scenario `cfg` (default: `default_scenario_path()`). Returns
+    (Plan, information Dataset, PlanningModel)."""
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.information import check_speed, information_dataset
+
+    speed = check_speed(speed_m_s)
+    cfg = cfg if cfg is not None else load_scenario(default_scenario_path())
+    lat = map_ds["lat"].values
+    lon = map_ds["lon"].values
+    for what, p in (("start", start_deg), ("goal", goal_deg)):
+        if not (lat[0] <= p[0] <= lat[-1] and lon[0] <= p[1] <= lon[-1]):
+            raise InputError(f"the {what} {p[0]:.4f},{p[1]:.4f} is off the map (lat {lat[0]:.3f}..{lat[-1]:.3f}, "
+                             f"lon {lon[0]:.3f}..{lon[-1]:.3f} deg)", key="--from" if what == "start" else "--to")
+    d_km = 111.0 * math.hypot(goal_deg[0] - start_deg[0],
+                              (goal_deg[1] - start_deg[1]) * math.cos(math.radians(start_deg[0])))
+    detour = max_detour if max_detour is not None else DEFAULT_MAX_DETOUR
+    half_deg = 0.5 * d_km * math.sqrt(max(detour ** 2 - 1.0, 0.0)) / 111.0
+    pad = max(1.2, half_deg + 0.5)
+    sub = map_ds.sel(lat=slice(min(start_deg[0], goal_deg[0]) - pad, max(start_deg[0], goal_deg[0]) + pad),
+                     lon=slice(min(start_deg[1], goal_deg[1]) - pad / math.cos(math.radians(start_deg[0])),
+                               max(start_deg[1], goal_deg[1]) + pad / math.cos(math.radians(start_deg[0]))))
+    info = information_dataset(sub, speed_m_s=speed, cfg=cfg, window_km=window_km, map_name=map_name)
+    from rapins_grav.mission.information import map_noise
+
+    noise = map_noise(sub, speed_m_s=speed, cfg=cfg, map_name=map_name)
+    lat_mid = math.radians(0.5 * (start_deg[0] + goal_deg[0]))
+    model = planning_model(cfg, info, noise, lat_mid_rad=lat_mid, duration_h=detour * d_km * 1e3 / speed / 3600.0,
+                           on_map=_on_map(noise.map_sampler, ON_MAP_MARGIN_M))
+    plan = plan_route(model, start_deg, goal_deg, max_sigma_m=max_sigma_m, max_detour=max_detour, grid_km=grid_km)
+    return plan, info, model
+
+
+def route_table(plan: Plan, *, depth_m: float = 100.0) -> dict:
+    """The plan as a scenario's [route] table (waypoints, rhumb lines) plus a [plan] table of what the planner
+    predicts (duration_h: the travel time, for the scenario's duration)."""
+    return {
+        "route": {"kind": "waypoints", "speed_m_s": plan.path.length_m / plan.duration_s, "depth_m": float(depth_m),
+                  "waypoints": [[round(float(a), 6), round(float(b), 6)] for a, b in plan.waypoints_deg]},
+        "plan": {"mode": plan.mode, "duration_h": plan.duration_s / 3600.0, "length_km": plan.length_m / 1e3,
+                 "direct_length_km": plan.direct.length_m / 1e3, "detour": plan.detour,
+                 "predicted_sigma_final_m": plan.path.final_sigma_m, "predicted_sigma_max_m": plan.path.max_sigma_m,
+                 "predicted_sigma_rms_m": plan.path.rms_sigma_m,
+                 "direct_sigma_final_m": plan.direct.final_sigma_m, "direct_sigma_max_m": plan.direct.max_sigma_m,
+                 "max_sigma_m": plan.max_sigma_m if plan.max_sigma_m is not None else -1.0,
+                 "max_detour": plan.max_detour if plan.max_detour is not None else -1.0,
+                 "grid_km": plan.grid_km, "labels_expanded": plan.labels, "approximation": APPROXIMATION}}
+
+
+def write_route(plan: Plan, path, *, depth_m: float = 100.0, header: str = "") -> None:
+    """ROUTE.toml (atomic): [route] for a scenario and [plan] with the planner's prediction."""
+    import tomli_w
+
+    from rapins_grav.atomic import atomic_write
+
+    text = tomli_w.dumps(route_table(plan, depth_m=depth_m))
+    head = "".join(f"# {line}\n" for line in header.splitlines()) if header else ""
+
+    def w(tmp):
+        with open(tmp, "w") as fh:
+            fh.write(head + text)
+    atomic_write(path, w)
+
+
+def read_route(path) -> tuple[dict, dict]:
+    """([route], [plan] or {}) of a route file; InputError if it has no [route] table."""
+    import tomllib
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("route file not found (expected a TOML file with a [route] table)", file=str(path))
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"is not valid TOML ({exc})", file=str(path)) from None
+    if not isinstance(data.get("route"), dict):
+        raise InputError("has no [route] table", file=str(path), key="route")
+    return data["route"], data.get("plan", {}) if isinstance(data.get("plan", {}), dict) else {}
+
+
+def with_route(cfg: dict, route_path, *, keep_duration: bool = False) -> dict:
+    """A copy of scenario `cfg` flying the route of `route_path`; its duration becomes the route's travel time
+    ([plan] duration_h) unless `keep_duration`."""
+    import copy
+
+    route, plan = read_route(route_path)
+    out = copy.deepcopy(cfg)
+    out["route"] = route
+    if not keep_duration and isinstance(plan.get("duration_h"), (int, float)):
+        out["duration_h"] = float(plan["duration_h"])
+    return out
