@@ -1,0 +1,153 @@
+"""Study: does the information map / the predicted PCRB predict the achieved accuracy? Against a Monte Carlo sweep.
+
+    python -m rapins_grav.studies.prediction_check SWEEP_DIR [--sweep scenarios/resolution_sweep.toml] [--out F]
+
+For every grid point of the sweep (e.g. `rapins-grav sweep scenarios/resolution_sweep.toml --runs 5 --out DIR`):
+  * `predict` of the point's scenario for the seed of each of the sweep's runs (the map-error realization is the
+    run's): the smoothing PCRB RMS (the batch smoother's bound), reported as the median over the runs and for the
+    first run alone;
+  * the information map of that map along the route (mean trace of the heading-averaged information, and the
+    planner's recursion's sigma RMS along the route: `mission.planning.predict_path`);
+  * the classical suitability statistics along the route (means over the route of the windowed standard deviation,
+    roughness, mean absolute gradient, correlation length);
+and the achieved accuracy: the median over the runs of the batch smoother's horizontal RMS error. Reported: the
+ratio predicted / achieved per point, and Spearman's rank correlation of every predictor with the achieved
+accuracy over the points (expected sign: + for the bounds and the correlation length, - for the others).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+EXPECTED_SIGN = {"pcrb_smoothing_rms_m": 1, "pcrb_smoothing_rms_m_first_run": 1, "planner_sigma_rms_m": 1,
+                 "info_trace_mean": -1, "std_mgal": -1, "roughness_mgal": -1, "mean_abs_gradient_mgal_per_km": -1,
+                 "correlation_length_km": 1}
+
+
+def _along(ds, var, lat_deg, lon_deg) -> float:
+    v = ds[var].interp(lat=("p", lat_deg), lon=("p", lon_deg)).values
+    return float(np.nanmean(v))
+
+
+def check_point(cfg: dict, seeds: list[int]) -> dict:
+    """Predictors of one sweep point: the PCRB over the runs' seeds, and the map statistics along the route."""
+    from rapins_grav.mission.information import information_dataset
+    from rapins_grav.mission.planning import ON_MAP_MARGIN_M, _on_map, planning_model, predict_path
+    from rapins_grav.mission.information import map_noise
+    from rapins_grav.mission.predict import predict_scenario
+
+    pcrb = []
+    first = None
+    for k, seed in enumerate(seeds):
+        pred = predict_scenario(cfg, seed=seed)
+        pcrb.append(float(np.sqrt(np.mean(pred.sigma_smoothing_m ** 2))))
+        if k == 0:
+            first = pred
+    traj, env = first.internals["traj"], first.internals["env"]
+    lat, lon = np.degrees(traj.lat_rad), np.degrees(traj.lon_rad)
+    pad = 1.2
+    sub = env.map.sel(lat=slice(lat.min() - pad, lat.max() + pad), lon=slice(lon.min() - pad, lon.max() + pad))
+    speed = float(np.mean(traj.speed))
+    info = information_dataset(sub, speed_m_s=speed, cfg=cfg)
+    noise = map_noise(sub, speed_m_s=speed, cfg=cfg)
+    model = planning_model(cfg, info, noise, lat_mid_rad=float(np.mean(traj.lat_rad)),
+                           duration_h=cfg["duration_h"], on_map=_on_map(noise.map_sampler, ON_MAP_MARGIN_M))
+    step = max(1, int(1500.0 / speed / float(cfg["simulation"]["step_s"])))
+    ix = np.r_[np.arange(0, lat.size, step), lat.size - 1]
+    path = predict_path(model, lat[ix], lon[ix], piece_m=1600.0)
+    la, lo = lat[::60], lon[::60]
+    out = {"pcrb_smoothing_rms_m": float(np.median(pcrb)), "pcrb_smoothing_rms_m_first_run": pcrb[0],
+           "pcrb_smoothing_rms_m_runs": pcrb, "planner_sigma_rms_m": path.rms_sigma_m,
+           "info_trace_mean": _along(info, "info_trace", la, lo)}
+    for var in ("std_mgal", "roughness_mgal", "mean_abs_gradient_mgal_per_km", "correlation_length_km"):
+        out[var] = _along(info, var, la, lo)
+    return out
+
+
+def run_check(sweep_dir, sweep_file=None, *, progress: bool = True) -> dict:
+    """Every point of the sweep in `sweep_dir` against its predictors; returns the report dict."""
+    import xarray as xr
+    from scipy.stats import spearmanr
+
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.studies.sweep import load_sweep, point_overrides, run_seed
+
+    sweep_dir = Path(sweep_dir)
+    ds = xr.open_dataset(sweep_dir / "sweep.nc")
+    spec = load_sweep(sweep_file or ROOT / ds.attrs.get("sweep_file", "scenarios/resolution_sweep.toml"),
+                      runs=int(ds.sizes["run"]))
+    rows = []
+    for p, point in enumerate(spec.points()):
+        sel = {k: v for k, v in zip(spec.keys, point)}
+        runs = ds.sel(sel).sel(estimator="fused")
+        ok = np.isfinite(runs["rms_m"].values)
+        seeds = [run_seed(spec.seed, p, r, common=spec.common_seeds) for r in range(ds.sizes["run"])]
+        cfg = load_scenario(spec.base, point_overrides(spec, point))
+        pred = check_point(cfg, [s for s, o in zip(seeds, ok) if o])
+        row = {"point": {k: (v if isinstance(v, str) else float(v)) for k, v in sel.items()},
+               "achieved_batch_rms_median_m": float(np.median(runs["rms_m"].values[ok])),
+               "runs": int(ok.sum()),
+               "run_pcrb_rms_median_m": float(np.median(runs["pcrb_rms_m"].values[ok])), **pred}
+        row["ratio_predicted_to_achieved"] = row["pcrb_smoothing_rms_m"] / row["achieved_batch_rms_median_m"]
+        rows.append(row)
+        if progress:
+            print(f"  {p + 1}/{spec.n_points} {point}: achieved {row['achieved_batch_rms_median_m']:.0f} m, "
+                  f"predicted {row['pcrb_smoothing_rms_m']:.0f} m (ratio {row['ratio_predicted_to_achieved']:.2f})",
+                  file=sys.stderr, flush=True)
+    achieved = [r["achieved_batch_rms_median_m"] for r in rows]
+    rank = {}
+    for key, sign in EXPECTED_SIGN.items():
+        rho = float(spearmanr([r[key] for r in rows], achieved, nan_policy="omit").statistic)
+        rank[key] = {"spearman": rho, "expected_sign": sign, "signed": sign * rho}
+    ratios = [r["ratio_predicted_to_achieved"] for r in rows]
+    factor = max(max(ratios), 1.0 / min(ratios))
+    return {"sweep_dir": str(sweep_dir), "points": rows, "rank_correlation": rank,
+            "worst_agreement_factor": factor, "points_within_1.3": int(sum(1 / 1.3 <= x <= 1.3 for x in ratios))}
+
+
+def main(argv=None) -> int:
+    from rapins_grav.errors import InputError
+    from rapins_grav.mission.outputs import write_json
+
+    ap = argparse.ArgumentParser(prog="python -m rapins_grav.studies.prediction_check", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("sweep_dir", help="output folder of a finished `rapins-grav sweep` (sweep.nc)")
+    ap.add_argument("--sweep", default=None, help="the sweep TOML (default: the one sweep.nc names)")
+    ap.add_argument("--out", default=None, help="report JSON (default SWEEP_DIR/prediction_check.json)")
+    args = ap.parse_args(argv)
+    try:
+        if not (Path(args.sweep_dir) / "sweep.nc").is_file():
+            raise InputError("has no sweep.nc (run the sweep first)", file=args.sweep_dir)
+        rep = run_check(args.sweep_dir, args.sweep)
+    except InputError as err:
+        print(f"prediction_check: error: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out or Path(args.sweep_dir) / "prediction_check.json")
+    write_json(rep, out)
+    keys = list(rep["points"][0]["point"])
+    print("| " + " | ".join(keys) + " | runs | achieved batch RMS | predicted PCRB (median / run 0) | ratio | "
+          "run's PCRB | planner sigma | info trace |")
+    print("|" + "---|" * (len(keys) + 7))
+    for r in rep["points"]:
+        print("| " + " | ".join(str(r["point"][k]) for k in keys) + f" | {r['runs']} | "
+              f"{r['achieved_batch_rms_median_m']:.0f} | {r['pcrb_smoothing_rms_m']:.0f} / "
+              f"{r['pcrb_smoothing_rms_m_first_run']:.0f} | {r['ratio_predicted_to_achieved']:.2f} | "
+              f"{r['run_pcrb_rms_median_m']:.0f} | {r['planner_sigma_rms_m']:.0f} | {r['info_trace_mean']:.3g} |")
+    print(f"\nworst agreement factor {rep['worst_agreement_factor']:.2f}; {rep['points_within_1.3']} of "
+          f"{len(rep['points'])} points within 1.3")
+    print("Spearman rank correlation with the achieved accuracy (signed: + = predicts in the expected direction):")
+    for k, v in rep["rank_correlation"].items():
+        print(f"  {k:34s} {v['spearman']:+.2f} (signed {v['signed']:+.2f})")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
