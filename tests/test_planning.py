@@ -320,10 +320,15 @@ def test_route_file_round_trip(planning, tmp_path, transit_cfg):
       "r.toml"], "off the map"),
     (["plan", "--map", "MAP", "--from", "29.75,140.42", "--to", "30.25,140.42", "--speed-m-s", "5",
       "--max-sigma-m", "5", "--max-detour", "1.2", "--grid-km", "3", "--out", "r.toml"], "best achievable"),
+    (["plan", "--map", "MAP", "--from", "29.75,140.42", "--to", "29.75,150.0", "--speed-m-s", "5", "--out",
+      "r.toml"], "goal .* off the map"),
+    (["plan", "--map", "MAP", "--from", "29.75,140.42", "--to", "30.25,140.42", "--speed-m-s", "5",
+      "--max-detour", "0.9", "--out", "r.toml"], "detour factor of at least 1"),
     (["plan", "--map", "MAP", "--from", "29.75;140.42", "--to", "30.25,140.42", "--speed-m-s", "5", "--out",
       "r.toml"], "LAT,LON"),
     (["map", "information", "MAP", "--speed-m-s", "0", "--out", "i.nc"], "speed above 0"),
     (["predict", str(ROOT / "scenarios" / "paper_damped.toml")], "needs a \\[gravity\\] table"),
+    (["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--seed", "-1"], "seed >= 0"),
 ])
 def test_bad_input_one_sentence_exit_2(argv, match, area, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)

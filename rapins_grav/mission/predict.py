@@ -83,6 +83,8 @@ def _predict(cfg, seed, env, traj) -> Prediction:
         if table not in cfg:
             raise InputError(f"a prediction needs a [{table}] table (the bound is that of the fusion's gravity "
                              f"measurements)", file=src, key=table)
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise InputError(f"expected a run seed >= 0, got {seed!r}", key="--seed")
     seed = cfg["simulation"]["seed"] if seed is None else int(seed)
     timing = {}
     t0 = time.perf_counter()

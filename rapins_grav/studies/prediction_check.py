@@ -63,8 +63,11 @@ def check_point(cfg: dict, seeds: list[int]) -> dict:
     ix = np.r_[np.arange(0, lat.size, step), lat.size - 1]
     path = predict_path(model, lat[ix], lon[ix], piece_m=1600.0)
     la, lo = lat[::60], lon[::60]
+    filt = first.sigma_filtering_m
     out = {"pcrb_smoothing_rms_m": float(np.median(pcrb)), "pcrb_smoothing_rms_m_first_run": pcrb[0],
            "pcrb_smoothing_rms_m_runs": pcrb, "planner_sigma_rms_m": path.rms_sigma_m,
+           "pcrb_filtering_rms_m_first_run": float(np.sqrt(np.mean(filt ** 2))),
+           "pcrb_filtering_final_m_first_run": float(filt[-1]), "planner_sigma_final_m": path.final_sigma_m,
            "info_trace_mean": _along(info, "info_trace", la, lo)}
     for var in ("std_mgal", "roughness_mgal", "mean_abs_gradient_mgal_per_km", "correlation_length_km"):
         out[var] = _along(info, var, la, lo)
@@ -93,9 +96,14 @@ def run_check(sweep_dir, sweep_file=None, *, progress: bool = True) -> dict:
         pred = check_point(cfg, [s for s, o in zip(seeds, ok) if o])
         row = {"point": {k: (v if isinstance(v, str) else float(v)) for k, v in sel.items()},
                "achieved_batch_rms_median_m": float(np.median(runs["rms_m"].values[ok])),
+               "achieved_batch_rms_m_runs": [float(x) for x in runs["rms_m"].values[ok]],
                "runs": int(ok.sum()),
                "run_pcrb_rms_median_m": float(np.median(runs["pcrb_rms_m"].values[ok])), **pred}
         row["ratio_predicted_to_achieved"] = row["pcrb_smoothing_rms_m"] / row["achieved_batch_rms_median_m"]
+        # the planner's recursion against the full filtering PCRB of the same map (run 0's) along the same route
+        row["planner_over_filtering_pcrb_rms"] = row["planner_sigma_rms_m"] / row["pcrb_filtering_rms_m_first_run"]
+        row["planner_over_filtering_pcrb_final"] = (row["planner_sigma_final_m"]
+                                                    / row["pcrb_filtering_final_m_first_run"])
         rows.append(row)
         if progress:
             print(f"  {p + 1}/{spec.n_points} {point}: achieved {row['achieved_batch_rms_median_m']:.0f} m, "
@@ -106,9 +114,24 @@ def run_check(sweep_dir, sweep_file=None, *, progress: bool = True) -> dict:
     for key, sign in EXPECTED_SIGN.items():
         rho = float(spearmanr([r[key] for r in rows], achieved, nan_policy="omit").statistic)
         rank[key] = {"spearman": rho, "expected_sign": sign, "signed": sign * rho}
+    # within groups: the points that differ in one grid key only (e.g. the 5 resolutions of one area)
+    within = {}
+    for key in spec.keys:
+        others = [k for k in spec.keys if k != key]
+        groups = {}
+        for r in rows:
+            groups.setdefault(tuple(str(r["point"][k]) for k in others), []).append(r)
+        for label, grp in groups.items():
+            if len(grp) < 3 or not others:
+                continue
+            ach = [r["achieved_batch_rms_median_m"] for r in grp]
+            name = f"over {key} at " + ", ".join(f"{k}={v}" for k, v in zip(others, label))
+            within[name] = {k: sign * float(spearmanr([r[k] for r in grp], ach, nan_policy="omit").statistic)
+                            for k, sign in EXPECTED_SIGN.items()}
     ratios = [r["ratio_predicted_to_achieved"] for r in rows]
     factor = max(max(ratios), 1.0 / min(ratios))
     return {"sweep_dir": str(sweep_dir), "points": rows, "rank_correlation": rank,
+            "rank_correlation_within_signed": within,
             "worst_agreement_factor": factor, "points_within_1.3": int(sum(1 / 1.3 <= x <= 1.3 for x in ratios))}
 
 
@@ -145,6 +168,14 @@ def main(argv=None) -> int:
     print("Spearman rank correlation with the achieved accuracy (signed: + = predicts in the expected direction):")
     for k, v in rep["rank_correlation"].items():
         print(f"  {k:34s} {v['spearman']:+.2f} (signed {v['signed']:+.2f})")
+    for name, v in rep["rank_correlation_within_signed"].items():
+        print(f"  signed, {name}: " + ", ".join(f"{k} {x:+.2f}" for k, x in v.items()))
+    print("planner sigma / filtering PCRB of run 0's map (rms, final): " + "; ".join(
+        "/".join(str(r["point"][k]) for k in keys) + f" {r['planner_over_filtering_pcrb_rms']:.2f}, "
+        f"{r['planner_over_filtering_pcrb_final']:.2f}" for r in rep["points"]))
+    print("achieved batch RMS per run: " + "; ".join(
+        "/".join(str(r["point"][k]) for k in keys) + " " + ", ".join(f"{x:.0f}" for x in r["achieved_batch_rms_m_runs"])
+        for r in rep["points"]))
     print(f"wrote {out}")
     return 0
 
