@@ -429,7 +429,8 @@ def node_interpolation(cov, fc, speed) -> tuple[float, float, float]:
     """The spatial model's node spacing h (m), the variance of reading the node field between the nodes (mGal^2)
     and its inflation for its correlation over one node spacing along the track (variance factor)."""
     h = fc.map_node_spacing_km * 1e3 if fc.map_node_spacing_km is not None else cov.e_folding_m / 2.0
-    return h, interpolation_error_variance(cov, h), max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s)
+    return (h, interpolation_error_variance(cov, h, stencil=fc.map_node_stencil),
+            max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s))
 
 
 def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var
@@ -440,7 +441,7 @@ def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sig
     h, interp, infl = node_interpolation(cov, fc, speed)
     radius = np.minimum(3.0 * sigma_ol_m, fc.map_corridor_max_km * 1e3)
     field = build_field(common["meas_lat_ins_rad"], common["meas_lon_ins_rad"], radius, cov, h,
-                        n_parents=fc.map_node_parents)
+                        n_parents=fc.map_node_parents, stencil=fc.map_node_stencil)
     sigma = max(math.sqrt(budget["white_variance_mgal2"] + interp * infl), 1e-3)
     budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
         math.sqrt(infl)
