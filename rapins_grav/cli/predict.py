@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from rapins_grav.errors import InputError
+from rapins_grav.files import check_output_dir, check_output_file
 
 
 def cmd_predict(args) -> int:
@@ -19,8 +20,8 @@ def cmd_predict(args) -> int:
     cfg = load_scenario(args.scenario, args.set)
     if args.route:
         cfg = with_route(cfg, args.route, keep_duration=any(s.startswith("duration_h") for s in args.set))
+    out = check_output_dir(args.out or f"out/{cfg['name']}_predict", "--out")    # before the bound, not after it
     pred = predict_scenario(cfg, seed=args.seed)
-    out = Path(args.out or f"out/{cfg['name']}_predict")
     write_prediction(pred, out, figures=not args.no_figures and cfg["output"]["figures"])
     s = prediction_summary(pred)
     f, o = s["fused"]["pcrb_m"], s["online"]["pcrb_m"]
@@ -53,6 +54,7 @@ def cmd_plan(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() != ".toml":
         raise InputError(f"expected a .toml file name for the route, got {args.out!r}", key="--out")
+    check_output_file(out, "--out")
     cfg = load_scenario(args.scenario) if args.scenario else None
     mp = read_map_file(args.map)
     t0 = time.perf_counter()

@@ -16,11 +16,12 @@ its flanks look like blunders one after another. A flagged node is moved towards
 probability of being a blunder (a two-component mixture fitted to the flagged residuals), and its posterior sigma
 (mGal) is returned so the fusion can carry it as map error. Limits (docs/robustness.md): a map that does not oversample its field (a
 rough field at 2' and coarser) hides blunders in its own signal; a real feature as sharp as 1-2 nodes (a seamount
-on a 2-5' map) can be flagged like one.
+on a 2-5' map) can be flagged like one, so the fusion skips the screen where `field_length_nodes` < MIN_LENGTH_NODES.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,10 @@ WINDOW = 2                # prediction window half-width, nodes (5 x 5)
 SCALE_WINDOW = 9          # robust-scale window, nodes
 MAX_ROUNDS = 20
 MAD_TO_SIGMA = 1.4826
+MIN_LENGTH_NODES = 3.0    # the screen needs a map that oversamples its field: a length scale L (field_length_nodes)
+                          # of at least 1.5 x the prediction window's half-width. Measured L: 7.5-9 nodes at 1',
+                          # 3.6-4.4 at 2', 1.7-2.0 at 5' (3 areas, clean and with 1-5 % blunders); at 5' the screen
+                          # flattened seamount peaks by up to 34 mGal
 SCALE_FLOOR_MGAL = 0.05   # z x 0.05 = 0.2 mGal at z = 4: a fifth of a marine gravimeter's 1 mGal noise; smaller
                           # departures do not matter to the fusion (and grids are stored to 0.01-0.1 mGal)
 
@@ -43,6 +48,16 @@ class Screening:
     z: np.ndarray              # leave-one-out residual / local scale at the last round (flagged: at flagging)
     fill_sigma_mgal: np.ndarray  # prediction sigma at the flagged nodes, 0 elsewhere, mGal
     rounds: int
+
+
+def field_length_nodes(values: np.ndarray) -> float:
+    """The map's length scale in nodes, L = MAD(values) / MAD(node-to-node differences) (finite nodes only):
+    std / gradient-std made robust, so blunders (up to 5 % of the nodes measured) barely move it."""
+    v = np.asarray(values, dtype=float)
+    mad = lambda a: float(np.median(np.abs(a - np.median(a)))) if a.size else 0.0   # noqa: E731
+    dy, dx = np.diff(v, axis=0), np.diff(v, axis=1)
+    g = np.sqrt(0.5 * (mad(dy[np.isfinite(dy)]) ** 2 + mad(dx[np.isfinite(dx)]) ** 2))
+    return mad(v[np.isfinite(v)]) / g if g > 0 else float("inf")
 
 
 def _monomials(r: int, degree: int):
@@ -153,3 +168,55 @@ def _local_mad(a: np.ndarray, size: int = SCALE_WINDOW, rows_per_chunk: int = 64
     finite = a[np.isfinite(a)]
     glob = float(np.median(finite)) if finite.size else 0.0
     return MAD_TO_SIGMA * np.where(np.isfinite(med), med, glob)
+
+
+READ_SCALE_WINDOW = 15         # readings each side of the robust scale (+-7.5 min at 30 s)
+READ_SCALE_FLOOR_MGAL = 0.02   # the processed series' prediction residual is ~0.15 mGal (measured, 3 areas)
+# two-point predictions of reading i, exact for a straight line: (offset, weight) pairs. An outlier at i + k
+# corrupts only the predictions that use it (at most 3 of 7), so their median is not pulled by one neighbour
+PREDICTORS = (((-1, 0.5), (1, 0.5)), ((-2, 0.5), (2, 0.5)), ((-3, 0.5), (3, 0.5)), ((-1, 2.0), (-2, -1.0)),
+              ((1, 2.0), (2, -1.0)), ((-2, 1 / 3), (1, 2 / 3)), ((-1, 2 / 3), (2, 1 / 3)))
+
+
+def _median_prediction_residual(v: np.ndarray, flagged: np.ndarray) -> np.ndarray:
+    m = v.size
+    xp = np.pad(np.where(flagged, np.nan, v), 3, constant_values=np.nan)
+    preds = np.stack([sum(w * xp[3 + o:3 + o + m] for o, w in p) for p in PREDICTORS])
+    with warnings.catch_warnings():   # all predictions missing (a run of flags): NaN, handled by the caller
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return v - np.nanmedian(preds, axis=0)
+
+
+def screen_readings(values: np.ndarray, *, z_threshold: float = 5.0, max_rounds: int = 5) -> np.ndarray:
+    """Isolated bad readings in a processed gravimeter series (M,) mGal, equally spaced in time: bool (M,) flags.
+
+    The processed output is low-passed (the gravimeter's filter spans several samples), so neither the field along
+    the track nor the sensor noise makes a reading differ from what its neighbours predict by more than a few
+    tenths of a mGal. Each reading is predicted by the median of seven two-point predictions from its neighbours
+    within +-3 readings (PREDICTORS: robust to a bad neighbour, unlike a least-squares fit, which spreads one bad
+    reading into the residuals of all its neighbours); the residual is scaled by 1.4826 x the median |residual| over
+    +-READ_SCALE_WINDOW readings (floored at READ_SCALE_FLOOR_MGAL) and readings above `z_threshold` are flagged and
+    dropped from the predictions; the test repeats, and at the end each flagged reading is tested again against
+    its unflagged neighbours only and readmitted if it passes. Non-finite readings are flagged. A spike of the raw
+    sensor is spread by the filter over minutes and is not what this finds (the fusion's robust kernel handles it).
+    """
+    v = np.asarray(values, dtype=float)
+    flagged = ~np.isfinite(v)
+    if v.size < 7:
+        return flagged
+    r = READ_SCALE_WINDOW
+    scale = np.full(v.shape, READ_SCALE_FLOOR_MGAL)
+    for _ in range(max_rounds):
+        e = np.where(flagged, np.nan, _median_prediction_residual(v, flagged))
+        win = np.lib.stride_tricks.sliding_window_view(np.pad(np.abs(e), r, constant_values=np.nan), 2 * r + 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            s = MAD_TO_SIGMA * np.nanmedian(win, axis=1)
+        scale = np.maximum(np.where(np.isfinite(s), s, READ_SCALE_FLOOR_MGAL), READ_SCALE_FLOOR_MGAL)
+        new = np.isfinite(e) & (np.abs(e) > z_threshold * scale)
+        if not new.any():
+            break
+        flagged |= new
+    e = _median_prediction_residual(v, flagged)
+    back = flagged & np.isfinite(v) & np.isfinite(e) & (np.abs(e) <= z_threshold * scale)
+    return flagged & ~back
