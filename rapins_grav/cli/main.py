@@ -1,5 +1,5 @@
-"""Command line: `rapins-grav run | map | bench | sweep`. Bad input or environment: one line on stderr and exit
-status 2; a run without a valid result (a diverged estimate): one line and exit status 1."""
+"""Command line: `rapins-grav run | map | predict | plan | sweep | bench`. Bad input or environment: one line on
+stderr and exit status 2; a run without a valid result (a diverged estimate): one line and exit status 1."""
 
 from __future__ import annotations
 
@@ -97,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "and the figures")
     b.add_argument("--limit-gb", type=float, help="with --memory: exit 1 if the peak exceeds this many GiB")
     b.set_defaults(func=cmd_bench)
+    from rapins_grav.cli.predict import add_predict_commands
+
+    add_predict_commands(sub)
     try:
         from rapins_grav.cli.sweep import add_sweep_command
         add_sweep_command(sub)

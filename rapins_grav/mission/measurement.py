@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.map_field import CovarianceModel, build_field, interpolation_error_variance
+from rapins_grav.estimation.map_field import (CovarianceModel, build_field, interpolation_error_variance,
+                                               sparse_surrogate)
 from rapins_grav.estimation.problem import FusionProblem
 from rapins_grav.gravity.interp import MapSampler
 from rapins_grav.gravity.screening import screen_readings
@@ -106,9 +107,11 @@ class ProblemParts:
     reading_flags: object = None   # (N,) bool over all processed readings: left out by the reading screen, or None
 
 
-def navigation_map(gc, env, fc, lat_ins, lon_ins):
+def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
     """The map the fusion reads and the correlated part of its error: (sampler, CovarianceModel or None, white
-    variance mGal^2, its 1/e length m, extra variance (M,) mGal^2 at the measurements, diagnostics).
+    variance mGal^2, its 1/e length m, extra variance (M,) mGal^2 at the measurements, diagnostics). `own_error` =
+    (sigma mGal, 1/e length km) overrides where the map's own error is read from (below); env needs only `map`
+    (Dataset) and `map_sampler`.
 
     With `fusion.map_screening` the map's region around the track is first screened for blunders
     (`gravity.screening`): flagged nodes are replaced by their neighbours' prediction and their prediction variance
@@ -122,7 +125,9 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins):
     they join the white budget instead."""
     from rapins_grav.gravity.wiener import wiener_map
 
-    if gc.area is not None:
+    if own_error is not None:
+        own = (float(own_error[0]), float(own_error[1]))
+    elif gc.area is not None:
         own = (float(env.map.attrs.get("map_error_mgal", 0.0)), float(env.map.attrs.get("map_error_corr_km", 10.0)))
     else:
         own = (gc.map_error_mgal, gc.map_error_corr_km)
@@ -225,6 +230,27 @@ def _open_loop_position_sigma(phi, q, p0) -> np.ndarray:
     return out
 
 
+def error_model_params(cfg: dict, gc, gains, mean_speed_m_s: float, duration_h: float):
+    """(ins.error_model.ErrorModelParams, the gravimeter's effective random walk mGal/sqrt(h)) of a mission of
+    `duration_h`: its drift rate enters as the random walk that reaches the same spread at the end."""
+    g = gc.gravimeter
+    rw_eff = math.sqrt(g.random_walk_mgal_per_sqrt_h ** 2 + (g.drift_mgal_per_day / 24.0) ** 2
+                       * max(duration_h, 1e-9))
+    return error_model.params_from_config(cfg, gains, mean_speed_m_s, rw_eff), rw_eff
+
+
+def prior_covariance(cfg: dict, fc: FusionConfig, gc) -> tuple[np.ndarray, float]:
+    """(P0 of the 24 error states in engineering units, the gravimeter bias prior sigma in mGal) of the fusion."""
+    g = gc.gravimeter
+    bsig = fc.gravimeter_bias_sigma_mgal
+    if bsig is None:
+        bsig = max(1.0, math.hypot(g.bias_mgal, 0.98 * g.scale_factor_ppm))
+    p0_24 = error_model.initial_covariance(cfg, bsig)
+    if fc.initial_position_sigma_m is not None:
+        p0_24[I_N, I_N] = p0_24[I_E, I_E] = fc.initial_position_sigma_m ** 2
+    return p0_24, bsig
+
+
 def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed_m_s: float, gains
                   ) -> ProblemParts:
     """The FusionProblem along the INS track (no truth is read here), with the map error as the configured model
@@ -239,17 +265,11 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
                          key="fusion.epoch_s")
     g = gc.gravimeter
     T_h = float(nav.time_s[-1] - nav.time_s[0]) / HOUR
-    rw_eff = math.sqrt(g.random_walk_mgal_per_sqrt_h ** 2 + (g.drift_mgal_per_day / 24.0) ** 2 * max(T_h, 1e-9))
-    params = error_model.params_from_config(cfg, gains, mean_speed_m_s, rw_eff)
+    params, rw_eff = error_model_params(cfg, gc, gains, mean_speed_m_s, T_h)
     phi24, q24 = error_model.epoch_transitions(params, error_model.track_from_navigator(nav), epoch_index,
                                                substeps=fc.substeps)
     q24 = 0.5 * (q24 + np.swapaxes(q24, 1, 2))
-    bsig = fc.gravimeter_bias_sigma_mgal
-    if bsig is None:
-        bsig = max(1.0, math.hypot(g.bias_mgal, 0.98 * g.scale_factor_ppm))
-    p0_24 = error_model.initial_covariance(cfg, bsig)
-    if fc.initial_position_sigma_m is not None:
-        p0_24[I_N, I_N] = p0_24[I_E, I_E] = fc.initial_position_sigma_m ** 2
+    p0_24, bsig = prior_covariance(cfg, fc, gc)
     prior_pos_sigma = float(np.sqrt(0.5 * (p0_24[I_N, I_N] + p0_24[I_E, I_E])))
 
     # thinned measurements attached to the nearest epoch
@@ -282,10 +302,7 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
                   meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, i_north=I_N, i_east=I_E,
                   map_sample=sampler, robust=fc.robust, robust_k=fc.robust_k)
     if cov is not None:   # the map error's gradient times the position error, as noise (docs/fusion.md)
-        # the cross-track component of the gradient is correlated along the track like the error itself (tau); the
-        # along-track one is the derivative of the along-track error, whose correlation integrates to zero (white)
-        tau = GAUSS_TO_MARKOV * cov.e_folding_m / max(mean_speed_m_s, 0.1)
-        common["meas_grad_var"] = cov.gradient_variance * 0.5 * (1.0 + max(1.0, tau / fc.measurement_interval_s))
+        common["meas_grad_var"] = map_error_gradient_variance(cov, fc, mean_speed_m_s)
         budget["map_error_gradient_sigma_mgal_per_km"] = math.sqrt(cov.gradient_variance) * 1e3
     # a repaired blunder's error is as correlated along the track as the map's cell-scale errors
     extra = extra_var * budget["map_white_inflation"] ** 2
@@ -312,6 +329,71 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
         noise.update(readings_screened=int(reading_flags.size), readings_flagged=int(reading_flags.sum()))
     return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov,
                         flagged_map, reading_flags)
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """The measurement noise a run's FusionProblem would carry on a map, without a track (information maps and
+    planning): the navigation map, the white part per thinned measurement and the correlated map error."""
+
+    map_sample: object             # the navigation map's sampler (Wiener-filtered if fusion.map_filter = "wiener")
+    map_sampler: object            # the same as a gravity.interp.MapSampler
+    map_error_cov: object          # CovarianceModel of the correlated map error (nodes / emap), or None
+    map_error_model: str           # "spatial" | "temporal": what a run would solve with
+    white_sigma_mgal: float        # white noise per thinned measurement, mGal (FusionProblem.meas_sigma_mgal)
+    meas_grad_var: float           # FusionProblem.meas_grad_var, mGal^2 per m^2 of position variance
+    measurement_interval_s: float
+    speed_m_s: float
+    budget: dict
+
+    @property
+    def white_density_mgal2_m(self) -> float:
+        """The white noise as a density along the track, mGal^2 m: sigma^2 x (speed x measurement interval)."""
+        return self.white_sigma_mgal ** 2 * self.speed_m_s * self.measurement_interval_s
+
+    def along_track_covariance(self, r_m):
+        """Covariance of the correlated map error at along-track lag r (m), mGal^2, as the run's model has it: the
+        nodes' sparse prior (spatial) or the Gauss-Markov state exp(-|r| / (V tau)) (temporal); 0 without one."""
+        r = np.abs(np.asarray(r_m, dtype=float))
+        if self.map_error_cov is None:
+            return np.zeros_like(r)
+        if self.map_error_model == "spatial":
+            return sparse_surrogate(self.map_error_cov)(r)
+        length = GAUSS_TO_MARKOV * self.map_error_cov.e_folding_m
+        return max(self.map_error_cov.sigma_mgal, 1e-3) ** 2 * np.exp(-r / length)
+
+
+def noise_model(gc, fc: FusionConfig, env, speed_m_s: float, lat_rad, lon_rad, *, step_s: float = 1.0,
+                own_error=None) -> NoiseModel:
+    """The noise budget of `build_problem` for a vehicle at `speed_m_s` over the region spanned by the points
+    (lat_rad, lon_rad) (the Wiener filter's region), from the same helpers: gravimeter noise inflated for its
+    correlation (processing at `step_s`), the map's omission and interpolation errors, the correlated map error
+    (after the Wiener filter) and, in the spatial model, the node interpolation error. `env` needs only `map` and
+    `map_sampler`; `own_error` as in `navigation_map`."""
+    from types import SimpleNamespace
+
+    from rapins_grav.gravity.interp import MapSampler as _Sampler
+
+    lat_rad = np.atleast_1d(np.asarray(lat_rad, dtype=float))
+    lon_rad = np.atleast_1d(np.asarray(lon_rad, dtype=float))
+    # a screened map's repaired blunders add white variance near them only (per measurement in a run): not here
+    sampler, cov, white_corr, white_corr_len, _, diag = navigation_map(gc, env, fc, lat_rad, lon_rad,
+                                                                       own_error=own_error)
+    diag.pop("_flagged", None)
+    meas = SimpleNamespace(sigma_mgal=float(gc.gravimeter.noise_mgal))
+    budget = _noise_budget(gc.gravimeter, step_s, fc, env, gc, meas, speed_m_s, white_corr, white_corr_len)
+    budget.update(diag)
+    var = budget["white_variance_mgal2"]
+    model = "spatial" if (fc.map_error_model == "spatial" and cov is not None) else "temporal"
+    grad_var = 0.0
+    if cov is not None:
+        grad_var = map_error_gradient_variance(cov, fc, speed_m_s)
+        if model == "spatial":
+            _, interp, infl = node_interpolation(cov, fc, speed_m_s)
+            var += interp * infl
+    owner = getattr(sampler, "__self__", None)
+    return NoiseModel(sampler, owner if isinstance(owner, _Sampler) else env.map_sampler, cov, model,
+                      max(math.sqrt(var), 1e-3), grad_var, fc.measurement_interval_s, float(speed_m_s), budget)
 
 
 def _noise_budget(g, dt, fc, env, gc, meas, speed, white_corr, white_corr_len) -> dict:
@@ -353,17 +435,32 @@ def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed, extra_va
                          meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var), state_names=STATE_NAMES, **common)
 
 
+def map_error_gradient_variance(cov, fc, speed) -> float:
+    """`FusionProblem.meas_grad_var`, mGal^2 per m^2 of position variance: the map error's gradient variance, its
+    cross-track half inflated for its correlation time along the track (tau = 0.886 L / V) over the measurement
+    interval; the along-track half is the derivative of the along-track error, whose correlation integrates to
+    zero (white)."""
+    tau = GAUSS_TO_MARKOV * cov.e_folding_m / max(speed, 0.1)
+    return cov.gradient_variance * 0.5 * (1.0 + max(1.0, tau / fc.measurement_interval_s))
+
+
+def node_interpolation(cov, fc, speed) -> tuple[float, float, float]:
+    """The spatial model's node spacing h (m), the variance of reading the node field between the nodes (mGal^2)
+    and its inflation for its correlation over one node spacing along the track (variance factor)."""
+    h = fc.map_node_spacing_km * 1e3 if fc.map_node_spacing_km is not None else cov.e_folding_m / 2.0
+    return (h, interpolation_error_variance(cov, h, stencil=fc.map_node_stencil),
+            max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s))
+
+
 def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var
                      ) -> FusionProblem:
     """The map error as a field of nodes over the INS track's corridor (radius 3 x the INS-alone position sigma,
     capped at fusion.map_corridor_max_km), read by Catmull-Rom interpolation; its interpolation error joins the
     white budget."""
-    h = fc.map_node_spacing_km * 1e3 if fc.map_node_spacing_km is not None else cov.e_folding_m / 2.0
+    h, interp, infl = node_interpolation(cov, fc, speed)
     radius = np.minimum(3.0 * sigma_ol_m, fc.map_corridor_max_km * 1e3)
     field = build_field(common["meas_lat_ins_rad"], common["meas_lon_ins_rad"], radius, cov, h,
                         n_parents=fc.map_node_parents, stencil=fc.map_node_stencil)
-    interp = interpolation_error_variance(cov, h, stencil=fc.map_node_stencil)
-    infl = max(1.0, h / max(speed, 0.1) / fc.measurement_interval_s)
     sigma = max(math.sqrt(budget["white_variance_mgal2"] + interp * infl), 1e-3)
     budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
         math.sqrt(infl)
@@ -373,16 +470,22 @@ def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sig
 
 
 def true_jacobian(parts: ProblemParts, traj, env):
-    """Measurement Jacobian at the TRUE track (evaluation only): c_j at the true state, map gradient at the true
-    position. Returns (H (M, n), node_ids (M, S) or None, H_n (M, S) or None): with map-error nodes, the rows on
-    the nodes are the (negated) bilinear weights at the true position."""
+    """Measurement Jacobian at the TRUE track (evaluation only): c_j at the true state, the gradient of the map the
+    model reads (`problem.map_sample`: the Wiener-filtered navigation map when fusion.map_filter = "wiener") at the
+    true position. Returns (H (M, n), node_ids (M, S) or None, H_n (M, S) or None): with map-error nodes, the rows
+    on the nodes are the (negated) interpolation weights at the true position.
+
+    The gradient is the model's, not the raw product's: the raw map's gradient adds the gradient of its own error
+    (0.29 mGal/km on a 2 mGal / 10 km error, against the abyssal plain's 0.2 mGal/km field), information the model
+    does not have (its bound was 0.56-0.71 x the achieved median RMS on the abyssal plain, 5 runs per point;
+    docs/planning.md). `env` is kept for the signature."""
     p = parts.problem
     tm = p.meas_time_s
     lat_t = np.interp(tm, traj.time_s, traj.lat_rad)
     lon_t = np.interp(tm, traj.time_s, np.unwrap(traj.lon_rad))
     h_t = np.interp(tm, traj.time_s, traj.h_m)
     H = measurement_linear(lat_t, h_t, np.interp(tm, traj.time_s, traj.vel_e), np.interp(tm, traj.time_s, traj.vel_n))
-    _, dn, de = env.map_sampler.sample(lat_t, lon_t, times_s=tm)
+    _, dn, de = p.map_sample(lat_t, lon_t, times_s=tm)
     H[:, I_N] -= dn
     H[:, I_E] -= de
     if p.map_field is None:
