@@ -10,6 +10,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
+	@# compile the numba kernels and the bytecode now, so that the first run is as fast as the next ones
+	$(PY) -m compileall -q rapins_grav
+	$(PY) -c "import rapins_grav.ins.rapins as r, rapins_grav.gravity.interp as i; r.warm(); i.warm()"
 	touch $(STAMP)
 
 demo: $(STAMP)

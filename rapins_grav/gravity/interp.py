@@ -261,6 +261,16 @@ class MapSampler:
         return self._eval(u, v)[3].reshape(shape)
 
 
+def warm() -> None:
+    """Compile the bicubic kernel (or load it from numba's on-disk cache) with the argument types of
+    `MapSampler.sample`, so that the first run after installation does not pay the compilation (the Makefile's
+    install step runs it)."""
+    lat = np.linspace(10.0, 10.1, 4)
+    lon = np.linspace(125.0, 125.1, 4)
+    da = xr.DataArray(np.zeros((4, 4)), dims=("lat", "lon"), coords={"lat": lat, "lon": lon})
+    MapSampler.from_dataarray(da, name="warm-up").sample(np.radians([10.05]), np.radians([125.05]))
+
+
 def benchmark_interp(n: int = 1_000_000, *, repeats: int = 3, seed: int = 0) -> float:
     """Best wall time [s] of `MapSampler.sample` for n random points (value + both gradients) on a 1' grid of
     10 x 10 deg (601 x 601 nodes); compilation is done before timing."""

@@ -78,7 +78,7 @@ def damping_gains(cfg_damping: dict, lat_rad: float, source: str = "<scenario>")
                         cfg_damping["azimuth_time_constant_h"] * HOUR, t_n, cfg_damping["damping_ratio"])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _exp_so3(vx, vy, vz, out):
     """Rotation matrix of the rotation vector (vx, vy, vz), Rodrigues' formula, into out (3x3)."""
     th2 = vx * vx + vy * vy + vz * vz
@@ -100,21 +100,21 @@ def _exp_so3(vx, vy, vz, out):
     out[2, 1] = a * vx + b * vy * vz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _matmul3(a, b, out):
     for i in range(3):
         for j in range(3):
             out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _radii(lat, a, e2):
     s = math.sin(lat)
     w = math.sqrt(1.0 - e2 * s * s)
     return a * (1.0 - e2) / (w * w * w), a / w
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _gamma(lat, h, ge, ksom, e2, fa, uw):
     s2 = math.sin(lat) ** 2
     g0 = ge * (1.0 + ksom * s2) / math.sqrt(1.0 - e2 * s2)
@@ -260,6 +260,26 @@ def _navigate(dt, f_n, w_in, head_rate, gyro_drift, gyro_scale, accel_bias, acce
         ve, vn, vu = ve1, vn1, vu1
         kc += dt * kdot
     return 0
+
+
+def warm() -> None:
+    """Compile the navigator's kernels (or load them from numba's on-disk cache) with the argument types of a run.
+
+    `navigate` calls `_exp_so3` (from Python) and `_navigate` with float64 C arrays, Python floats and a bool; this
+    calls them the same way on a few steps, so the first run after installation does not pay the compilation
+    (about 4 s on the 2-core machine). The Makefile's install step runs it; it is idempotent and fast once cached.
+    """
+    n = 4
+    rot = np.empty((3, 3))
+    _exp_so3(1e-6, 2e-6, 0.0, rot)
+    z3 = np.zeros((n, 3))
+    f_n = z3.copy()
+    f_n[:, 2] = 9.8
+    consts = np.array([earth.OMEGA_EARTH, earth.A_WGS84, earth.E2_WGS84, earth.GAMMA_EQUATOR, earth._K_SOMIGLIANA,
+                       earth.FREE_AIR_GRADIENT, earth.UNDERWATER_GRADIENT])
+    _navigate(1.0, f_n, z3.copy(), np.zeros(n), z3.copy(), np.zeros(3), z3.copy(), np.zeros(3), np.zeros((n, 2)),
+              np.full(n, 100.0), np.eye(3), np.array([0.5, 2.0, -100.0, 0.0, 0.0, 0.0, 0.0]), 0.01, 1.0, True,
+              1e-4, 0.06, 1e-3, 1e-5, consts, np.empty((n, 7)), np.empty((n, 3, 3)), np.zeros((n, 4)))
 
 
 @dataclass(frozen=True)
