@@ -200,3 +200,18 @@ def test_covariance_matches_monte_carlo():
         print(f"{hours} h: model sd N {sd[0]:.0f} m, E {sd[1]:.0f} m, phiE {sd[2]:.2f}\", phiN {sd[3]:.2f}\", "
               f"phiU {sd[4]:.2f}'; sample/model variance {np.round(ratio, 2)} (accept {lo:.2f}-{hi:.2f})")
         assert np.all((ratio > lo) & (ratio < hi))
+
+
+def test_epoch_transitions_do_not_depend_on_the_chunking():
+    """The discretization works through the epochs in chunks (bounded memory for long missions); every interval is
+    computed on its own, so any chunk size gives the same bits."""
+    cfg = load_scenario("scenarios/paper_damped.toml", ["duration_h=1"])
+    rec = run_scenario(cfg, keep_internals=True).internals
+    p = em.params_from_config(cfg, rec["gains"], float(np.mean(rec["traj"].speed)))
+    tr = em.track_from_navigator(rec["nav"])
+    idx = np.arange(0, tr.time_s.size, 60)
+    ref = em.epoch_transitions(p, tr, idx, substeps=3, chunk=10**9)
+    for chunk in (1, 7, 59):
+        for a, b in zip(ref, em.epoch_transitions(p, tr, idx, substeps=3, chunk=chunk)):
+            assert a.shape == b.shape == (idx.size - 1, em.N_STATES, em.N_STATES)
+            assert np.array_equal(a, b)

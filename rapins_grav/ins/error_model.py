@@ -276,14 +276,33 @@ def van_loan(F: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.n
     return phi, 0.5 * (qd + np.transpose(qd, (0, 2, 1)))
 
 
-def epoch_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, substeps: int = 6
-                      ) -> tuple[np.ndarray, np.ndarray]:
+EPOCH_CHUNK = 1024   # epochs discretized at once: bounds the temporaries (Van Loan's 48 x 48 blocks) to ~100 MB
+
+
+def epoch_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, substeps: int = 6,
+                      chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Phi_k, Q_k from epoch k to k+1, with epochs at track samples `epoch_index` (increasing).
 
     Each interval is split into `substeps` pieces with F frozen at each piece's start (the track is sampled there),
     discretized exactly and composed: Phi = Phi_s ... Phi_1, Q accumulated as Q <- Phi_i Q Phi_i^T + Q_i.
+    The intervals are processed `chunk` (default EPOCH_CHUNK) at a time, so the memory beyond the (K-1, n, n)
+    results stays bounded for any mission length (a 720 h mission at 60 s epochs needed a 2.2 GiB array at once);
+    every interval is computed independently, so the numbers do not depend on the chunking.
     """
     epoch_index = np.asarray(epoch_index)
+    k = epoch_index.size - 1
+    chunk = max(1, int(EPOCH_CHUNK if chunk is None else chunk))
+    phi = np.empty((k, N_STATES, N_STATES))
+    q = np.empty((k, N_STATES, N_STATES))
+    for a in range(0, k, chunk):
+        b = min(a + chunk, k)
+        phi[a:b], q[a:b] = _interval_transitions(p, tr, epoch_index[a:b + 1], substeps)
+    return phi, q
+
+
+def _interval_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, substeps: int
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """`epoch_transitions` of the intervals between consecutive `epoch_index` entries, all at once."""
     k = epoch_index.size - 1
     # piece boundaries as track indices
     frac = np.linspace(0.0, 1.0, substeps + 1)
@@ -293,6 +312,7 @@ def epoch_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, s
     sub = Track(*(getattr(tr, f)[starts] for f in Track.__dataclass_fields__))
     F, Q = continuous_model(p, sub)
     phi_i, q_i = van_loan(F, Q, dts)
+    del F, Q
     phi_i = phi_i.reshape(k, substeps, N_STATES, N_STATES)
     q_i = q_i.reshape(k, substeps, N_STATES, N_STATES)
     phi = phi_i[:, 0]
