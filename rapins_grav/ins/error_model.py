@@ -292,12 +292,17 @@ def epoch_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, s
     epoch_index = np.asarray(epoch_index)
     k = epoch_index.size - 1
     chunk = max(1, int(EPOCH_CHUNK if chunk is None else chunk))
+    # Phi keeps the memory layout of the unchunked computation, whose consumers' BLAS and einsum kernels round
+    # differently on C- and F-ordered matrices: with one substep Phi is a transposed view (each matrix F-ordered),
+    # with more it is the C-ordered product of the pieces.
     phi = np.empty((k, N_STATES, N_STATES))
+    phi_f = substeps == 1
     q = np.empty((k, N_STATES, N_STATES))
     for a in range(0, k, chunk):
         b = min(a + chunk, k)
-        phi[a:b], q[a:b] = _interval_transitions(p, tr, epoch_index[a:b + 1], substeps)
-    return phi, q
+        ph, q[a:b] = _interval_transitions(p, tr, epoch_index[a:b + 1], substeps)
+        phi[a:b] = np.transpose(ph, (0, 2, 1)) if phi_f else ph
+    return (np.transpose(phi, (0, 2, 1)) if phi_f else phi), q
 
 
 def _interval_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, substeps: int

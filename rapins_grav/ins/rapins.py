@@ -330,17 +330,14 @@ def navigate(traj, sensors, init_errors: dict, gains: DampingGains, *, depth_loo
     """
     n = traj.time_s.size
     dt = float(traj.time_s[1] - traj.time_s[0])
-    zero = np.zeros(n)
-    g_e, g_n, g_u = earth.gravity_vector_enu(traj.lat_rad, traj.h_m, zero if dg is None else dg,
-                                             zero if xi is None else xi, zero if eta is None else eta)
-    f_n, w_in = true_specific_force(traj, g_e, g_n, g_u)
-
-    # log reading: water-relative velocity along hull axes, with scale factor and noise
-    v_rel_e = traj.vel_e - sensors.current_e
-    v_rel_n = traj.vel_n - sensors.current_n
-    ch, sh = np.cos(traj.heading_rad), np.sin(traj.heading_rad)
-    log_x = (ch * v_rel_e - sh * v_rel_n) * (1.0 + sensors.log_scale) + sensors.log_noise[:, 0]
-    log_y = (sh * v_rel_e + ch * v_rel_n) * (1.0 + sensors.log_scale) + sensors.log_noise[:, 1]
+    # the kernel's inputs, in chunks (elementwise, so the bits do not depend on the chunking): whole-mission
+    # temporaries took ~25 arrays of n samples, 0.5 GB for a 30-day mission at 1 s
+    f_n = np.empty((n, 3))
+    w_in = np.empty((n, 3))
+    log_xy = np.empty((n, 2))
+    for a in range(0, n, _CHUNK):
+        b = min(a + _CHUNK, n)
+        f_n[a:b], w_in[a:b], log_xy[a:b] = _kernel_inputs(traj, sensors, slice(a, b), dg, xi, eta)
 
     k0 = float(traj.heading_rad[0])
     c, s = math.cos(k0), math.sin(k0)
@@ -370,28 +367,66 @@ def navigate(traj, sensors, init_errors: dict, gains: DampingGains, *, depth_loo
     out_cpn = np.empty((n, 3, 3))
     out_extra = np.zeros((n, 4))
     az_gain = 1.0 / gains.azimuth_time_constant_s if gains.azimuth_loop else 0.0
-    _navigate(dt, np.ascontiguousarray(f_n), np.ascontiguousarray(w_in), np.ascontiguousarray(traj.heading_rate),
+    _navigate(dt, f_n, w_in, np.ascontiguousarray(traj.heading_rate),
               np.ascontiguousarray(sensors.gyro_drift), sensors.gyro_scale, np.ascontiguousarray(sensors.accel_bias),
-              sensors.accel_scale, np.ascontiguousarray(np.column_stack([log_x, log_y])),
+              sensors.accel_scale, log_xy,
               np.ascontiguousarray(sensors.depth_meas), c_pn0, state0, gains.k1 if gains.enabled else 0.0,
               gains.k2 if gains.enabled else 0.0, gains.enabled, az_gain, kv1, kv2, kv3, consts, out_state, out_cpn,
               out_extra)
     out_extra[-1] = out_extra[-2]
-    # attitude error of the computed frame: C_c^n = C_p^n C_p^c^T = I + [phi x]
     kc = out_state[:, 6]
-    cc, sc = np.cos(kc), np.sin(kc)
-    # C_p^c columns: x = (c, -s, 0), y = (s, c, 0), z = (0, 0, 1);  C_c^n = sum_j C_p^n[:, j] C_p^c[:, j]^T
-    cpc = np.zeros((n, 3, 3))
-    cpc[:, 0, 0], cpc[:, 1, 0] = cc, -sc
-    cpc[:, 0, 1], cpc[:, 1, 1] = sc, cc
-    cpc[:, 2, 2] = 1.0
-    ccn = np.einsum("nij,nkj->nik", out_cpn, cpc)
-    tilt = np.column_stack([0.5 * (ccn[:, 2, 1] - ccn[:, 1, 2]), 0.5 * (ccn[:, 0, 2] - ccn[:, 2, 0]),
-                            0.5 * (ccn[:, 1, 0] - ccn[:, 0, 1])])
-    f_z = np.einsum("ni,ni->n", out_cpn[:, :, 2], f_n)
+    tilt = np.empty((n, 3))
+    f_z = np.empty(n)
+    for a in range(0, n, _CHUNK):  # in chunks: the (n, 3, 3) temporaries of a 30-day mission would take 370 MB
+        b = min(a + _CHUNK, n)
+        tilt[a:b], f_z[a:b] = _tilt_and_vertical_force(out_cpn[a:b], kc[a:b], f_n[a:b])
     return NavigatorOutput(traj.time_s, out_state[:, 0], out_state[:, 1], out_state[:, 2], out_state[:, 3],
                            out_state[:, 4], out_state[:, 5], kc, out_cpn, out_extra[:, :3], out_extra[:, 3], f_z,
                            tilt)
+
+
+_CHUNK = 65536   # navigator samples per chunk of the pre- and post-processing
+
+
+def _kernel_inputs(traj, sensors, ix: slice, dg, xi, eta):
+    """True specific force (m, 3) and ENU rate (m, 3) in true ENU, and the log reading along the hull axes (m, 2),
+    at the navigator samples `ix`."""
+    tr = _TrajSlice(traj, ix)
+    zero = np.zeros(tr.lat_rad.size)
+    g_e, g_n, g_u = earth.gravity_vector_enu(tr.lat_rad, tr.h_m, zero if dg is None else dg[ix],
+                                             zero if xi is None else xi[ix], zero if eta is None else eta[ix])
+    f_n, w_in = true_specific_force(tr, g_e, g_n, g_u)
+    # log reading: water-relative velocity along hull axes, with scale factor and noise
+    v_rel_e = tr.vel_e - sensors.current_e[ix]
+    v_rel_n = tr.vel_n - sensors.current_n[ix]
+    ch, sh = np.cos(tr.heading_rad), np.sin(tr.heading_rad)
+    log_x = (ch * v_rel_e - sh * v_rel_n) * (1.0 + sensors.log_scale) + sensors.log_noise[ix, 0]
+    log_y = (sh * v_rel_e + ch * v_rel_n) * (1.0 + sensors.log_scale) + sensors.log_noise[ix, 1]
+    return f_n, w_in, np.column_stack([log_x, log_y])
+
+
+class _TrajSlice:
+    """The samples `ix` of a trajectory's arrays (what `true_specific_force` reads)."""
+
+    def __init__(self, traj, ix: slice):
+        for name in ("lat_rad", "h_m", "vel_e", "vel_n", "vel_u", "acc_e", "acc_n", "acc_u", "heading_rad"):
+            setattr(self, name, getattr(traj, name)[ix])
+
+
+def _tilt_and_vertical_force(cpn, kc, f_n):
+    """Attitude error (m, 3) of the computed frame and the specific force (m,) along the platform z axis."""
+    m = kc.size
+    # attitude error of the computed frame: C_c^n = C_p^n C_p^c^T = I + [phi x]
+    cc, sc = np.cos(kc), np.sin(kc)
+    # C_p^c columns: x = (c, -s, 0), y = (s, c, 0), z = (0, 0, 1);  C_c^n = sum_j C_p^n[:, j] C_p^c[:, j]^T
+    cpc = np.zeros((m, 3, 3))
+    cpc[:, 0, 0], cpc[:, 1, 0] = cc, -sc
+    cpc[:, 0, 1], cpc[:, 1, 1] = sc, cc
+    cpc[:, 2, 2] = 1.0
+    ccn = np.einsum("nij,nkj->nik", cpn, cpc)
+    tilt = np.column_stack([0.5 * (ccn[:, 2, 1] - ccn[:, 1, 2]), 0.5 * (ccn[:, 0, 2] - ccn[:, 2, 0]),
+                            0.5 * (ccn[:, 1, 0] - ccn[:, 0, 1])])
+    return tilt, np.einsum("ni,ni->n", cpn[:, :, 2], f_n)
 
 
 def navigation_errors(traj, nav: NavigatorOutput) -> dict:

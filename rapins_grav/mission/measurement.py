@@ -92,13 +92,22 @@ class ProblemParts:
     """The problem and what the evaluation needs next to it."""
 
     problem: FusionProblem         # what the factor graph solves (fusion.map_error_model)
-    temporal: FusionProblem        # the same data with the map error as a state in time (baselines, comparisons)
+    _temporal: object              # the temporal twin, or a function that builds it (see `temporal`)
     epoch_index: np.ndarray        # (K,) navigator sample of each epoch
     meas_index: np.ndarray         # (M,) index into the gravimeter measurements kept
     noise: dict                    # the noise budget (summary)
     field_length_m: float          # length scale L = std(dg) / std(gradient) of the map along the track region
     prior_position_sigma_m: float
     map_error_cov: object = None   # estimation.map_field.CovarianceModel of the correlated map error, or None
+
+    @property
+    def temporal(self) -> FusionProblem:
+        """The same data with the map error as a state in time (basin search, baselines), built on first use: its
+        (K, 25, 25) transition and process arrays are 0.4 GB on a 30-day mission, and a run with the spatial map
+        error and neither a basin search nor a baseline never reads them."""
+        if callable(self._temporal):
+            object.__setattr__(self, "_temporal", self._temporal())
+        return self._temporal
 
 
 def navigation_map(gc, env, fc, lat_ins, lon_ins):
@@ -227,12 +236,16 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
         tau = GAUSS_TO_MARKOV * cov.e_folding_m / max(mean_speed_m_s, 0.1)
         common["meas_grad_var"] = cov.gradient_variance * 0.5 * (1.0 + max(1.0, tau / fc.measurement_interval_s))
         budget["map_error_gradient_sigma_mgal_per_km"] = math.sqrt(cov.gradient_variance) * 1e3
-    temporal = _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, mean_speed_m_s)
-    problem = temporal
+    sig_emap, tau_emap = _map_error_state(cov, mean_speed_m_s)
+    budget["map_error_state_sigma_mgal"], budget["map_error_state_tau_s"] = sig_emap, tau_emap
+    temporal = lambda: _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget)  # noqa: E731
+    problem = None
     if fc.map_error_model == "spatial" and cov is not None:
         sig_ol = _open_loop_position_sigma(phi24, q24, p0_24)
         problem = _spatial_problem(common, phi24, q24, p0_24, c[:, :24], cov, budget, mean_speed_m_s, fc,
                                    np.interp(tm, t_ep, sig_ol))
+    else:
+        problem = temporal = temporal()
     noise = dict(budget, gravimeter_bias_prior_mgal=float(bsig), gravimeter_rw_mgal_per_sqrt_h=rw_eff,
                  n_used=int(sel.size), measurement_interval_s=fc.measurement_interval_s,
                  map_error_model=fc.map_error_model if problem is not temporal else "temporal",
@@ -266,12 +279,16 @@ def _noise_budget(g, dt, fc, env, gc, meas, speed, white_corr, white_corr_len) -
             "short_correlated_inflation": math.sqrt(infl_c), "white_variance_mgal2": var}
 
 
-def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed) -> FusionProblem:
-    """The map error as a first-order Gauss-Markov state `emap` in time (tau = 0.886 L / V)."""
-    K = common["epoch_time_s"].size
+def _map_error_state(cov, speed) -> tuple[float, float]:
+    """Sigma (mGal) and correlation time (s) of the temporal map-error state: tau = 0.886 L / V."""
     sig_emap = max(cov.sigma_mgal, 1e-3) if cov is not None else 1e-3
     length = cov.e_folding_m if cov is not None else 10e3
-    tau_emap = GAUSS_TO_MARKOV * length / max(speed, 0.1)
+    return sig_emap, GAUSS_TO_MARKOV * length / max(speed, 0.1)
+
+
+def _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget) -> FusionProblem:
+    """The map error as a first-order Gauss-Markov state `emap` in time (tau = 0.886 L / V)."""
+    K = common["epoch_time_s"].size
     a = np.exp(-np.diff(common["epoch_time_s"]) / tau_emap)
     phi = np.zeros((K - 1, N_STATES, N_STATES))
     q = np.zeros((K - 1, N_STATES, N_STATES))
@@ -283,7 +300,6 @@ def _temporal_problem(common, phi24, q24, p0_24, c, cov, budget, speed) -> Fusio
     p0[:24, :24] = p0_24
     p0[I_EMAP, I_EMAP] = sig_emap ** 2
     sigma = max(math.sqrt(budget["white_variance_mgal2"]), 1e-3)
-    budget["map_error_state_sigma_mgal"], budget["map_error_state_tau_s"] = sig_emap, tau_emap
     return FusionProblem(transition=phi, process_cov=q, prior_mean=np.zeros(N_STATES), prior_cov=p0, meas_linear=c,
                          meas_sigma_mgal=np.full(c.shape[0], sigma), state_names=STATE_NAMES, **common)
 

@@ -90,11 +90,16 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         timing["gravimeter"] += time.perf_counter() - t0
         bar.step("gravimeter")
         internals.update(env=sim.env, meas=sim.meas, gc=sim.gc)
+    traj, nav, gains, env, meas = sim.traj, sim.nav, sim.gains, sim.env, sim.meas
+    if not keep_internals:
+        # the sensor errors, the INS errors and the true gravity along the track (~20 arrays of the navigator's
+        # length, 0.4 GB on a 30-day mission) are in the outputs already: free them before the fusion
+        del sim
+        internals = {}
     if "fusion" in cfg:
         from rapins_grav.mission.fusion import run_fusion
 
-        fused = run_fusion(cfg, traj=sim.traj, nav=sim.nav, gains=sim.gains, env=sim.env, meas=sim.meas,
-                           progress=bar)
+        fused = run_fusion(cfg, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar)
         ds = ds.merge(fused.dataset)
         summary.update(fused.summary)
         timing.update(fused.timing)
@@ -154,10 +159,10 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
 
         t0 = time.perf_counter()
         env = build_environment(gc, int(stream(seed, "map").integers(2**31)), src)
-        dg = env.truth_dg.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * MGAL
+        dg = _sample_along(env.truth_dg, traj) * MGAL
         if env.truth_xi is not None:
-            xi = env.truth_xi.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
-            eta = env.truth_eta.sample(traj.lat_rad, traj.lon_rad, times_s=traj.time_s)[0] * ARCSEC
+            xi = _sample_along(env.truth_xi, traj) * ARCSEC
+            eta = _sample_along(env.truth_eta, traj) * ARCSEC
         timing["gravity_field"] = time.perf_counter() - t0
         bar.step("gravity field and map")
 
@@ -184,6 +189,21 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
                              key="duration_h")
         timing["gravimeter"] = time.perf_counter() - t0
     return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas)
+
+
+_CHUNK = 65536   # samples per map look-up along the truth track (bounded temporaries for long missions)
+
+
+def _sample_along(sampler, traj) -> np.ndarray:
+    """The sampler's value at every truth sample, in chunks: one look-up makes ~14 temporaries of the track's
+    length (values, gradients, indices), 0.4 GB on a 30-day mission at 1 s. Elementwise, so the same bits; the
+    first sample off the map still raises with its time."""
+    n = traj.time_s.size
+    out = np.empty(n)
+    for a in range(0, n, _CHUNK):
+        b = min(a + _CHUNK, n)
+        out[a:b] = sampler.sample(traj.lat_rad[a:b], traj.lon_rad[a:b], times_s=traj.time_s[a:b])[0]
+    return out
 
 
 def _output_index(cfg: dict, n: int) -> np.ndarray:
