@@ -22,7 +22,7 @@ import numpy as np
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.graph import Normalized, RowFactors, tree_marginals
-from rapins_grav.estimation.forward import ForwardFilter
+from rapins_grav.estimation.forward import ForwardFilter, retirement
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
 
 MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
@@ -329,6 +329,7 @@ def _forward(nz: Normalized, y, yn, rows: _Rows):
     s = np.full(p.n_meas, np.nan)
     ij = [p.i_north, p.i_east]
     pos = np.empty((p.n_epochs, 2, 2))
+    retire = retirement(p.map_field, rows.ids, rows.inside, nz.bounds) if rows.ids is not None else None
     for k in range(p.n_epochs):
         if k:
             ff.predict()
@@ -341,6 +342,8 @@ def _forward(nz: Normalized, y, yn, rows: _Rows):
             nu[j], s[j] = ff.update(sw[j] * rows.a[j], ids, None if ids is None else sw[j] * rows.an[j] / nz.s_node,
                                     resid=float(z[j]))
         pos[k] = ff.P_x[np.ix_(ij, ij)] * np.outer(nz.s[ij], nz.s[ij])
+        if retire is not None:
+            ff.retire(retire[k])
     return nu, s, pos
 
 

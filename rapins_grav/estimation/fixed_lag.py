@@ -122,7 +122,7 @@ class _NodeState:
             key = int(self.key[i])
             self.value[i] = float(smoother.calculateEstimateVector(key)[0])
             c = ff.col[i]
-            var = ff.P[c, c] / self.nz.s_node ** 2 if c >= 0 else smoother.marginalCovariance(key)[0, 0]
+            var = ff.node_var(c) / self.nz.s_node ** 2 if c >= 0 else smoother.marginalCovariance(key)[0, 0]
             self.sd[i] = float(np.sqrt(var))
             self.key[i] = -1
 

@@ -24,7 +24,15 @@ from rapins_grav.estimation.problem import FusionProblem, state_scale
 
 class ForwardFilter:
     """x_{k+1} = Phi_k x_k + w_k; rows z~ = a . x + an . n + v, v ~ N(0, 1) (whitened). Mean and covariance of
-    (x_k, nodes in) given the rows so far."""
+    (x_k, nodes in) given the rows so far.
+
+    The covariance is kept as P = P0 - U diag(d) U^T with up to RANK pending rank-1 updates (U's columns are the
+    gains P h of the rows since the last flush): a row costs O(m (nnz + RANK)) for its m live states and nodes, and
+    every RANK rows one matrix product folds U into P0 (BLAS-3) instead of an O(m^2) rank-1 pass per row (the nodes
+    met so far grow with the track: on a 72 h transit m reaches ~1,200 and the rank-1 passes took 40 % of the run).
+    The same arithmetic as the dense form up to rounding (the products are grouped differently, ~1e-15 relative)."""
+
+    RANK = 32
 
     def __init__(self, problem: FusionProblem, x0: np.ndarray | None = None):
         p = problem
@@ -36,22 +44,56 @@ class ForwardFilter:
         self.q = p.process_cov / (s[None, :, None] * s[None, None, :])
         self.f = p.map_field
         n_max = self.n + (self.f.n_nodes if self.f is not None else 0)
-        self.P = np.zeros((n_max, n_max))
-        self.P[:self.n, :self.n] = p.prior_cov / np.outer(s, s)
+        self._P = np.zeros((n_max, n_max))
+        self._P[:self.n, :self.n] = p.prior_cov / np.outer(s, s)
+        self._U = np.zeros((n_max, self.RANK))           # pending gains (rows >= m are zero for every column)
+        self._d = np.zeros(self.RANK)                     # their weights 1 / S
+        self._r = 0                                       # pending count
         self.x = np.zeros(n_max)
         self.x[:self.n] = (p.prior_mean if x0 is None else x0) / s
         self.m = self.n                                   # live block [:m]
         self.col = -np.ones(self.f.n_nodes if self.f is not None else 0, dtype=np.int64)
         self.k = 0
+        self._dead = []                                   # retired columns not yet compacted
+
+    def flush(self):
+        """Fold the pending updates into P0."""
+        r, m = self._r, self.m
+        if r:
+            u = self._U[:m, :r]
+            self._P[:m, :m] -= (u * self._d[:r]) @ u.T
+            self._r = 0
+
+    @property
+    def P(self) -> np.ndarray:
+        """The covariance buffer, live block [:m, :m] (pending updates folded in first)."""
+        self.flush()
+        return self._P
+
+    def _cols(self, cols: np.ndarray) -> np.ndarray:
+        """Columns `cols` of the live covariance, (m, len(cols))."""
+        m, r = self.m, self._r
+        out = self._P[:m, cols]
+        if r:
+            out = out - (self._U[:m, :r] * self._d[:r]) @ self._U[cols, :r].T
+        return out
+
+    def node_var(self, c: int) -> float:
+        """Variance of the live state or node in column c."""
+        r = self._r
+        u = self._U[c, :r]
+        return float(self._P[c, c] - u @ (self._d[:r] * u))
 
     def predict(self):
         """Advance one epoch (k -> k+1)."""
-        n, m = self.n, self.m
+        n, m, r = self.n, self.m, self._r
         phi, q = self.phi[self.k], self.q[self.k]
-        P = self.P
+        P = self._P
         P[:n, :m] = phi @ P[:n, :m]
         P[:m, :n] = P[:m, :n] @ phi.T
         P[:n, :n] += q
+        if r:
+            self._U[:n, :r] = phi @ self._U[:n, :r]
         self.x[:n] = phi @ self.x[:n]
         self.k += 1
 
@@ -59,20 +101,21 @@ class ForwardFilter:
         """Nodes `ids` join if not in yet (in the field's creation order), with their Vecchia conditional (prior
         mean zero)."""
         f = self.f
-        new = np.unique(ids[self.col[ids] < 0])
+        new = np.unique(ids[self.col[ids] == -1])
         for i in new[np.argsort(f.first_index[new], kind="stable")]:
             i = int(i)
             ok = f.parents[i] >= 0
             par, coef, sd = f.parents[i][ok], f.coef[i][ok], float(f.cond_sd_mgal[i])
-            if par.size and not np.all(self.col[par] >= 0):
+            if par.size and not np.all(self.col[par] >= 0):   # (a retired parent: no later child, see retire)
                 par = par[self.col[par] >= 0]
                 coef, sd = conditional(f, i, par)
             m = self.m
             cols = self.col[par]
-            pb = self.P[:m, cols] @ coef
-            self.P[:m, m] = pb
-            self.P[m, :m] = pb
-            self.P[m, m] = float(coef @ pb[cols]) + sd * sd
+            pb = self._cols(cols) @ coef
+            self._P[:m, m] = pb
+            self._P[m, :m] = pb
+            self._P[m, m] = float(coef @ pb[cols]) + sd * sd
+            self._U[m, :] = 0.0
             self.x[m] = float(coef @ self.x[cols])
             self.col[i] = m
             self.m += 1
@@ -82,24 +125,65 @@ class ForwardFilter:
         """One whitened row in absolute form, z~ = a . x + an . n + v (rows linearized at a point x_l carry
         z~ = (z - h(x_l)) / sigma + a . x_l). Returns (innovation nu~ = z~ - a . x_pred, its variance S~); nu~ is
         NaN without z~ (`resid`)."""
-        m = self.m
-        h = np.zeros(m)
-        h[:self.n] = a
-        if ids is not None:
-            h[self.col[ids]] += an
-        P = self.P[:m, :m]
-        ph = P @ h
-        s = float(h @ ph) + 1.0
+        m, n = self.m, self.n
+        if ids is None:
+            idx = np.arange(n)
+            hv = np.asarray(a, dtype=float)
+        else:
+            c, inv = np.unique(self.col[ids], return_inverse=True)
+            idx = np.concatenate([np.arange(n), c])
+            hv = np.concatenate([a, np.bincount(inv.ravel(), weights=an, minlength=c.size)])
+        ph = self._cols(idx) @ hv
+        s = float(hv @ ph[idx]) + 1.0
         nu = float("nan")
         if resid is not None:
-            nu = float(resid - h @ self.x[:m])
+            nu = float(resid - hv @ self.x[idx])
             self.x[:m] += ph * (nu / s)
-        P -= np.outer(ph, ph) / s
+        r = self._r
+        self._U[:m, r] = ph
+        self._d[r] = 1.0 / s
+        self._r = r + 1
+        if self._r == self.RANK:
+            self.flush()
         return nu, s
+
+    def retire(self, ids: np.ndarray):
+        """Nodes `ids` leave the state: no later row touches them and no later node is conditioned on them
+        (`retirement`). Dropping a node's row and column is its exact marginalization in covariance form, so the
+        rest is unchanged; the block is compacted once a quarter of it (at least 64 nodes) is retired, which keeps
+        the state as small as the live stencils and costs linear in mission length on a transit."""
+        ids = np.asarray(ids)[self.col[ids] >= 0]
+        if not ids.size:
+            return
+        cols = self.col[ids]
+        self.col[ids] = -2                                # retired (never re-enters: add_nodes skips col != -1)
+        self._dead.extend(int(c) for c in cols)
+        if len(self._dead) < max(64, (self.m - self.n) // 4):
+            return
+        self.flush()
+        m = self.m
+        keep = np.ones(m, dtype=bool)
+        keep[self._dead] = False
+        kk = np.flatnonzero(keep)
+        m2 = kk.size
+        self._P[:m2, :m2] = self._P[np.ix_(kk, kk)]
+        self.x[:m2] = self.x[kk]
+        new = -np.ones(m, dtype=np.int64)
+        new[kk] = np.arange(m2)
+        live = self.col >= 0
+        self.col[live] = new[self.col[live]]
+        self.m = m2
+        self._dead = []
 
     @property
     def P_x(self) -> np.ndarray:
-        return self.P[:self.n, :self.n]
+        """Covariance of the epoch state (n, n), a new array."""
+        n, r = self.n, self._r
+        out = self._P[:n, :n].copy()
+        if r:
+            u = self._U[:n, :r]
+            out -= (u * self._d[:r]) @ u.T
+        return out
 
 
 def conditional(f, i: int, par: np.ndarray):
@@ -113,6 +197,30 @@ def conditional(f, i: int, par: np.ndarray):
     return b, math.sqrt(max(c0 - float(c_pk @ b), 1e-12 * c0))
 
 
+def retirement(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray) -> list:
+    """Per epoch, the nodes a ForwardFilter fed rows `ids` (M, S) (only the rows `fed`, in order; epoch k holds
+    rows bounds[k]:bounds[k+1]) can retire after that epoch's rows: those no later row touches and on which no
+    node joining later is conditioned (a node joins at the first row touching it)."""
+    K = bounds.size - 1
+    if f is None or not np.any(fed):
+        return [np.zeros(0, dtype=np.int64)] * K
+    rows = np.flatnonzero(fed)
+    flat = ids[rows].ravel()
+    rr = np.repeat(rows, ids.shape[1])
+    first = np.full(f.n_nodes, np.iinfo(np.int64).max)
+    last = np.full(f.n_nodes, -1)
+    np.minimum.at(first, flat, rr)
+    np.maximum.at(last, flat, rr)
+    joined = np.flatnonzero(last >= 0)
+    par = f.parents[joined]
+    ok = par >= 0
+    np.maximum.at(last, par[ok], np.broadcast_to(first[joined][:, None], par.shape)[ok])
+    ep = np.searchsorted(bounds, last[joined], side="right") - 1       # the epoch of the last use
+    order = np.argsort(ep, kind="stable")
+    cut = np.searchsorted(ep[order], np.arange(K + 1))
+    return [joined[order[cut[k]:cut[k + 1]]] for k in range(K)]
+
+
 def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids=None, H_n=None) -> np.ndarray:
     """Filtered covariance (K, n, n) in state units^2 for rows H (M, n) (and H_n (M, S) on `node_ids`), mGal per
     unit; the rows are whitened by the problem's meas_sigma_mgal here."""
@@ -122,6 +230,8 @@ def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids=None, H_
     an = None if H_n is None else H_n / p.meas_sigma_mgal[:, None]
     bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
     out = np.empty((p.n_epochs, p.n_states, p.n_states))
+    if node_ids is not None:
+        retire = retirement(p.map_field, np.asarray(node_ids), np.ones(p.n_meas, dtype=bool), bounds)
     for k in range(p.n_epochs):
         if k:
             ff.predict()
@@ -130,4 +240,6 @@ def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids=None, H_
                 ff.add_nodes(node_ids[j])
             ff.update(a[j], None if node_ids is None else node_ids[j], None if an is None else an[j])
         out[k] = ff.P_x
+        if node_ids is not None:
+            ff.retire(retire[k])
     return out * np.outer(ff.s, ff.s)[None]
