@@ -297,3 +297,30 @@ def test_batch_monitor_restores_consistency_under_a_3x_wrong_gravimeter_sigma():
     print("NEES without / with the monitor:", np.round(plain, 2), np.round(adapted, 2))
     assert np.mean(plain) > 3.5, plain
     assert np.mean(adapted) < 0.6 * np.mean(plain) and np.mean(adapted) < 2.8, (plain, adapted)
+
+
+def test_forward_filter_low_rank_and_retirement_match_the_dense_recursion():
+    """The forward filter's pending low-rank updates and the retirement of nodes after their last use give the
+    covariances of the plain dense recursion (every row folded in at once, every node kept) to rounding."""
+    import rapins_grav.estimation.forward as fw
+
+    p, _, _, field = _revisit_problem(1, True)
+    rng = np.random.default_rng(3)
+    ids, w, _, _, inside = field.interpolate(p.meas_lat_ins_rad, p.meas_lon_ins_rad)
+    assert inside.all()
+    H = np.zeros((p.n_meas, p.n_states))
+    H[:, :2] = rng.normal(0.0, 2e-3, (p.n_meas, 2))
+    H[:, 4] = 1.0
+    fast = fw.filtered_covariance(p, H, ids, -w)
+    retire = fw.retirement(field, ids, np.ones(p.n_meas, bool), np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1)))
+    assert sum(r.size for r in retire) > 64          # the loop's nodes retire (and the block is compacted)
+    rank, ret = fw.ForwardFilter.RANK, fw.retirement
+    try:
+        fw.ForwardFilter.RANK = 1
+        fw.retirement = lambda f, ids, fed, bounds: [np.zeros(0, dtype=np.int64)] * (bounds.size - 1)
+        dense = fw.filtered_covariance(p, H, ids, -w)
+    finally:
+        fw.ForwardFilter.RANK, fw.retirement = rank, ret
+    scale = np.sqrt(np.einsum("kii->ki", dense))
+    np.testing.assert_allclose(fast / (scale[:, :, None] * scale[:, None, :]),
+                               dense / (scale[:, :, None] * scale[:, None, :]), atol=1e-9)
