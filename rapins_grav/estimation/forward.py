@@ -54,6 +54,7 @@ class ForwardFilter:
         self.m = self.n                                   # live block [:m]
         self.col = -np.ones(self.f.n_nodes if self.f is not None else 0, dtype=np.int64)
         self.k = 0
+        self._states = np.arange(self.n)
         self._dead = []                                   # retired columns not yet compacted
 
     def flush(self):
@@ -75,7 +76,7 @@ class ForwardFilter:
         m, r = self.m, self._r
         out = self._P[:m, cols]
         if r:
-            out = out - (self._U[:m, :r] * self._d[:r]) @ self._U[cols, :r].T
+            out -= self._U[:m, :r] @ (self._U[cols, :r] * self._d[:r]).T
         return out
 
     def node_var(self, c: int) -> float:
@@ -125,21 +126,22 @@ class ForwardFilter:
         """One whitened row in absolute form, z~ = a . x + an . n + v (rows linearized at a point x_l carry
         z~ = (z - h(x_l)) / sigma + a . x_l). Returns (innovation nu~ = z~ - a . x_pred, its variance S~); nu~ is
         NaN without z~ (`resid`)."""
-        m, n = self.m, self.n
+        m, n, r = self.m, self.n, self._r
         if ids is None:
-            idx = np.arange(n)
+            idx = self._states
             hv = np.asarray(a, dtype=float)
-        else:
-            c, inv = np.unique(self.col[ids], return_inverse=True)
-            idx = np.concatenate([np.arange(n), c])
-            hv = np.concatenate([a, np.bincount(inv.ravel(), weights=an, minlength=c.size)])
-        ph = self._cols(idx) @ hv
+        else:   # (a node twice in a row, as the zero rows off the nodes: its entries add up, as they should)
+            idx = np.concatenate([self._states, self.col[ids]])
+            hv = np.concatenate([a, an])
+        ph = hv @ self._P[idx, :m]             # (rows: P0 is symmetric up to rounding)
+        if r:
+            u = self._U[:m, :r]
+            ph -= u @ (self._d[:r] * (hv @ self._U[idx, :r]))
         s = float(hv @ ph[idx]) + 1.0
         nu = float("nan")
         if resid is not None:
             nu = float(resid - hv @ self.x[idx])
             self.x[:m] += ph * (nu / s)
-        r = self._r
         self._U[:m, r] = ph
         self._d[r] = 1.0 / s
         self._r = r + 1
