@@ -101,11 +101,12 @@ def run_baseline(name: str, parts: ProblemParts):
     raise InputError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})", key="fusion.estimators")
 
 
-def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None) -> FusedRun:
+def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
     """Fuse the run: build the problem, run the estimators of `[fusion].estimators`, evaluate against the truth.
 
     Dataset (dimension `epoch_time`, s) and summary blocks: see `mission.evaluate.evaluate_fusion`; timing keys
-    fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s).
+    fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s). `faults`: the injected faults
+    (run.Simulation.faults), for the evaluation of the blunder screen.
     """
     from rapins_grav.gravity.environment import gravity_config
 
@@ -119,18 +120,29 @@ def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None) -> Fuse
     parts = build_problem(cfg, fc, nav=nav, env=env, meas=meas, gc=gc, mean_speed_m_s=float(np.mean(traj.speed)),
                           gains=gains)
     timing["fusion_problem"] = time.perf_counter() - t0
-    sols, amb = _solve(parts, fc, timing, step)
+    sols, amb = _solve(parts, fc, timing, step, progress)
     t0 = time.perf_counter()
-    dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing)
+    dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
+                                   faults=faults)
     timing["fusion_eval"] = time.perf_counter() - t0
     step("fusion: evaluation")
     return FusedRun(dsv, summary, timing)
 
 
-def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step) -> tuple[dict, dict | None]:
+def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None
+           ) -> tuple[dict, dict | None]:
     """Run the estimators; a failing one is recorded with its message, the others go on. Returns (solutions by
-    estimator name, the basin-search summary or None)."""
+    estimator name, the basin-search summary or None). `progress`: the run's bar (mission.progress.Progress), advanced
+    within the smoothers' stages by their per-epoch / per-iteration callbacks."""
     p = parts.problem
+    online_cb = batch_cb = None
+    if progress is not None and progress.enabled:
+        online_cb = lambda k, n: progress.within("fusion: fixed-lag smoother", (k + 1) / max(n, 1))  # noqa: E731
+        calls = [0]
+
+        def batch_cb(iteration, cost):  # the number of iterations is not known ahead: approach the end
+            calls[0] += 1
+            progress.within("fusion: batch smoother", calls[0] / (calls[0] + 8.0))
     # batch (with the basin search, if any)
     t0 = time.perf_counter()
     basin, offset, post_sigma = (None, None, None)
@@ -149,7 +161,7 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step) -> tuple[d
     if "batch" in fc.solvers:
         try:
             sols["batch"] = smooth_batch(p, initial_offset=offset, max_iterations=40, cost_rtol=1e-9,
-                                          monitor=fc.monitor_config())
+                                          monitor=fc.monitor_config(), progress=batch_cb)
         except Exception as exc:  # noqa: BLE001 - a solver failure must not lose the run
             sols["batch"] = _failed_solution(p, f"batch smoother failed: {type(exc).__name__}: {exc}")
     timing["fusion_batch"] = time.perf_counter() - t0
@@ -169,7 +181,7 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step) -> tuple[d
             p0[I_N, I_N] = p0[I_E, I_E] = post_sigma ** 2
             p_on = replace(p, prior_mean=x0, prior_cov=p0)
         try:
-            sols["online"] = smooth_fixed_lag(p_on, lag_s=fc.lag_s, monitor=fc.monitor_config())
+            sols["online"] = smooth_fixed_lag(p_on, lag_s=fc.lag_s, monitor=fc.monitor_config(), progress=online_cb)
         except Exception as exc:  # noqa: BLE001
             sols["online"] = _failed_solution(p, f"fixed-lag smoother failed: {type(exc).__name__}: {exc}")
     timing["fusion_online"] = time.perf_counter() - t0
@@ -185,5 +197,6 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step) -> tuple[d
         except Exception as exc:  # noqa: BLE001 - a baseline failure must not lose the run
             sols[name] = _failed_solution(p, f"{name} failed: {type(exc).__name__}: {exc}")
         timing[f"estimator_{name}"] = time.perf_counter() - t0
+        step(f"estimator {name}")
 
     return sols, amb

@@ -6,6 +6,8 @@ the summary dict of summary.json). Nothing here reads or writes files except thr
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -14,6 +16,7 @@ import tomli_w
 import xarray as xr
 
 from rapins_grav.errors import InputError
+from rapins_grav.gravity.faults import FaultConfig, blunder_map, outlier_readings
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
@@ -46,19 +49,21 @@ class Simulation:
     xi: np.ndarray | None = None     # true deflections along the truth track, rad
     eta: np.ndarray | None = None
     meas: object = None          # gravity.gravimeter processed measurements
+    faults: dict = field(default_factory=dict)  # injected faults: "map_blunders" (map-shaped mask), "outliers" (M,)
 
 
 def _clean_config(cfg: dict) -> dict:
     return {k: v for k, v in cfg.items() if not k.startswith("_")}
 
 
-def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, keep_internals: bool = False
-                 ) -> RunResult:
+def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool | Progress = False,
+                 keep_internals: bool = False) -> RunResult:
     """Simulate scenario `cfg` (resolved by config.load_scenario) for run `seed` (default: simulation.seed).
 
     BLAS runs on one thread: the hot linear algebra is many small matrices (batched 48x48 expm in the error model,
     GTSAM's own elimination), where threaded OpenBLAS is up to 15x slower on this 2-core machine, and sweeps run one
-    process per core anyway.
+    process per core anyway. progress: True for a bar on stderr over the run's stages (weighted by their cost,
+    see `run_stages`), or a caller's `Progress` made from `run_stages(cfg, ...)` (then not finished here).
     """
     from threadpoolctl import threadpool_limits
 
@@ -68,13 +73,83 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool = False, 
     if has_fusion and not has_gravity:
         raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)",
                          file=cfg["_source"], key="fusion")
-    bar = Progress(4 + 2 * has_gravity + 3 * has_fusion, enabled=progress)
+    own = not isinstance(progress, Progress)   # a caller's bar (e.g. with an outputs stage) is finished by it
+    bar = Progress(stages=run_stages(cfg), enabled=bool(progress)) if own else progress
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            return _run(cfg, seed, bar, keep_internals)
+            res = _run(cfg, seed, bar, keep_internals)
     except BaseException:
         bar.clear()  # the error message must start on a clean line
         raise
+    if own:
+        bar.finish()
+    return res
+
+
+# Measured cost of each stage, the progress bar's weights: (fixed s, s per unit), the unit being a navigator step
+# (simulation.step_s) or a fusion epoch (fusion.epoch_s). From timing_s of summary.json on the 2-core reference
+# machine: survey_lawnmower 8 h and 24 h (all six estimators at 8 h), paper_damped 48 h. Only the ratios matter;
+# they need not be exact for the bar to advance with the work (tests/test_progress.py checks it does).
+STAGE_COST = {
+    "trajectory": (0.0, 2e-7),
+    "gravity field and map": (1.5, 0.0),      # the truth field and map products of the area (first run in a process)
+    "sensors": (0.0, 2e-7),
+    "RAPINS navigator": (0.0, 7e-7),
+    "gravimeter": (0.0, 1e-6),                # processing and the gravity outputs
+    "fusion: batch smoother": (0.4, 2.8e-3),  # problem build, Gauss-Newton passes, marginals
+    "fusion: fixed-lag smoother": (0.0, 4.0e-3),
+    "estimator tercom": (0.0, 1.5e-3),
+    "estimator iccp": (0.0, 3.2e-3),
+    "estimator pmf": (0.0, 5.0e-3),
+    "estimator ekf": (0.0, 0.2e-3),
+    "fusion: evaluation": (0.1, 0.7e-3),
+    "outputs": (0.0, 1e-7),                   # result.nc and summary.json
+    "figures": (0.4, 0.0),                    # + "gravity figures" with a [gravity] table
+    "gravity figures": (0.8, 0.0),
+}
+ONLINE_STAGE, BATCH_STAGE = "fusion: fixed-lag smoother", "fusion: batch smoother"
+
+
+def run_stages(cfg: dict, *, outputs: bool = False) -> list[tuple[str, float]]:
+    """The stages of a run of `cfg` in order, each with its estimated cost (s on the reference machine);
+    `outputs`: include writing result.nc, summary.json and the figures. Never raises: the configuration is
+    validated elsewhere, a value it cannot read here gives a default weight."""
+    from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
+
+    def num(get, default):
+        try:
+            v = float(get())
+            return v if math.isfinite(v) and v > 0 else default
+        except (KeyError, TypeError, ValueError):
+            return default
+
+    def cost(name, units=0.0, on=True):
+        fixed, per = STAGE_COST[name]
+        return (fixed + per * units) * bool(on)
+
+    hours = num(lambda: cfg["duration_h"], 24.0)
+    steps = hours * HOUR / num(lambda: cfg["simulation"]["step_s"], 1.0)
+    gravity = "gravity" in cfg
+    stages = [("trajectory", cost("trajectory", steps))]
+    if gravity:
+        stages.append(("gravity field and map", cost("gravity field and map")))
+    stages += [("sensors", cost("sensors", steps)), ("RAPINS navigator", cost("RAPINS navigator", steps))]
+    if gravity:
+        stages.append(("gravimeter", cost("gravimeter", steps)))
+    fusion = cfg.get("fusion")
+    if isinstance(fusion, dict):
+        est = fusion.get("estimators", fusion.get("solvers", SOLVERS))
+        est = set(est) if isinstance(est, (list, tuple)) else set(SOLVERS)
+        epochs = hours * HOUR / num(lambda: fusion["epoch_s"], 60.0)
+        stages.append((BATCH_STAGE, cost(BATCH_STAGE, epochs, "batch" in est)))
+        stages.append((ONLINE_STAGE, cost(ONLINE_STAGE, epochs, "online" in est)))
+        stages += [(f"estimator {b}", cost(f"estimator {b}", epochs)) for b in BASELINES if b in est]
+        stages.append(("fusion: evaluation", cost("fusion: evaluation", epochs)))
+    if outputs:
+        figures = bool((cfg.get("output") or {}).get("figures", True))
+        stages.append(("outputs", cost("outputs", steps) + cost("figures", on=figures)
+                       + cost("gravity figures", on=figures and gravity)))
+    return stages
 
 
 def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
@@ -90,7 +165,7 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         timing["gravimeter"] += time.perf_counter() - t0
         bar.step("gravimeter")
         internals.update(env=sim.env, meas=sim.meas, gc=sim.gc)
-    traj, nav, gains, env, meas = sim.traj, sim.nav, sim.gains, sim.env, sim.meas
+    traj, nav, gains, env, meas, faults = sim.traj, sim.nav, sim.gains, sim.env, sim.meas, sim.faults
     if not keep_internals:
         # the sensor errors, the INS errors and the true gravity along the track (~20 arrays of the navigator's
         # length, 0.4 GB on a 30-day mission) are in the outputs already: free them before the fusion
@@ -99,7 +174,7 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
     if "fusion" in cfg:
         from rapins_grav.mission.fusion import run_fusion
 
-        fused = run_fusion(cfg, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar)
+        fused = run_fusion(cfg, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar, faults=faults)
         ds = ds.merge(fused.dataset)
         summary.update(fused.summary)
         timing.update(fused.timing)
@@ -115,7 +190,6 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         "error_convention": "error = computed - true",
         "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
     })
-    bar.step("done", bar.total)
     return RunResult(ds, summary, internals if keep_internals else {})
 
 
@@ -124,6 +198,10 @@ def _validate(cfg: dict, traj):
     Returns (damping gains, gravity config or None)."""
     src = cfg["_source"]
     gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
+    for key in ("map_blunder_fraction", "gravimeter_outlier_fraction"):
+        if cfg["faults"][key] > 1.0:
+            raise InputError(f"expected a fraction from 0 to 1, got {cfg['faults'][key]!r}", file=src,
+                             key=f"faults.{key}")
     gc = None
     if "gravity" in cfg:
         from rapins_grav.gravity.environment import gravity_config
@@ -165,6 +243,10 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
             eta = _sample_along(env.truth_eta, traj) * ARCSEC
         timing["gravity_field"] = time.perf_counter() - t0
         bar.step("gravity field and map")
+    faults = {}
+    fcfg = FaultConfig(**cfg["faults"])
+    if env is not None and fcfg.map_blunder_fraction > 0:
+        env, faults["map_blunders"] = _blunder_environment(env, fcfg, stream(seed, "map_faults"))
 
     t0 = time.perf_counter()
     sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, float(np.mean(traj.speed)), seed)
@@ -187,8 +269,25 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         if meas.time_s.size == 0:
             raise InputError("the mission is too short for the gravimeter filter start-up", file=src,
                              key="duration_h")
+        if fcfg.gravimeter_outlier_fraction > 0:
+            dgm, faults["outliers"] = outlier_readings(meas.dg_mgal, fcfg.gravimeter_outlier_fraction,
+                                                       fcfg.gravimeter_outlier_mgal, stream(seed, "gravimeter_faults"))
+            meas = dataclasses.replace(meas, dg_mgal=dgm)
         timing["gravimeter"] = time.perf_counter() - t0
-    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas)
+    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults)
+
+
+def _blunder_environment(env, fcfg: FaultConfig, rng):
+    """The environment with blunders in its map (the truth untouched). Returns (environment, mask (lat, lon))."""
+    from rapins_grav.gravity.interp import MapSampler
+
+    dg = env.map["dg"].transpose("lat", "lon")
+    vals, mask = blunder_map(dg.values, fcfg.map_blunder_fraction, fcfg.map_blunder_mgal, rng)
+    mp = env.map.copy()
+    mp["dg"] = dg.copy(data=vals)
+    sampler = MapSampler.from_dataarray(mp["dg"], name=env.map_sampler.name)
+    desc = f"{env.description}; {fcfg.map_blunder_fraction:g} of the map's nodes off by +-{fcfg.map_blunder_mgal:g} mGal"
+    return dataclasses.replace(env, map=mp, map_sampler=sampler, description=desc), mask
 
 
 _CHUNK = 65536   # samples per map look-up along the truth track (bounded temporaries for long missions)
