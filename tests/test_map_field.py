@@ -311,7 +311,12 @@ def test_forward_filter_low_rank_and_retirement_match_the_dense_recursion():
     H = np.zeros((p.n_meas, p.n_states))
     H[:, :2] = rng.normal(0.0, 2e-3, (p.n_meas, 2))
     H[:, 4] = 1.0
-    fast = fw.filtered_covariance(p, H, ids, -w)
+    below = fw.ForwardFilter.DENSE_BELOW
+    try:
+        fw.ForwardFilter.DENSE_BELOW = 0             # the pending low-rank updates at this small size too
+        fast = fw.filtered_covariance(p, H, ids, -w)
+    finally:
+        fw.ForwardFilter.DENSE_BELOW = below
     retire = fw.retirement(field, ids, np.ones(p.n_meas, bool), np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1)))
     assert sum(r.size for r in retire) > 64          # the loop's nodes retire (and the block is compacted)
     rank, ret = fw.ForwardFilter.RANK, fw.retirement

@@ -29,10 +29,12 @@ class ForwardFilter:
     The covariance is kept as P = P0 - U diag(d) U^T with up to RANK pending rank-1 updates (U's columns are the
     gains P h of the rows since the last flush): a row costs O(m (nnz + RANK)) for its m live states and nodes, and
     every RANK rows one matrix product folds U into P0 (BLAS-3) instead of an O(m^2) rank-1 pass per row (the nodes
-    met so far grow with the track: on a 72 h transit m reaches ~1,200 and the rank-1 passes took 40 % of the run).
+    met so far grow with the track: on a 72 h transit m reaches ~1,200 and the rank-1 passes took 40 % of the run);
+    below DENSE_BELOW live states each row is folded in at once.
     The same arithmetic as the dense form up to rounding (the products are grouped differently, ~1e-15 relative)."""
 
     RANK = 32
+    DENSE_BELOW = 400   # a smaller live block folds each row in at once (the pending products cost more there)
 
     def __init__(self, problem: FusionProblem, x0: np.ndarray | None = None):
         p = problem
@@ -145,7 +147,7 @@ class ForwardFilter:
         self._U[:m, r] = ph
         self._d[r] = 1.0 / s
         self._r = r + 1
-        if self._r == self.RANK:
+        if self._r == self.RANK or self.m < self.DENSE_BELOW:
             self.flush()
         return nu, s
 
