@@ -38,7 +38,7 @@ from scipy import ndimage
 from rapins_grav.ins.earth import radii
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.grids import atomic_write_netcdf, read_grid
+from rapins_grav.gravity.grids import read_grid
 from rapins_grav.gravity.interp import MapSampler
 
 MIN_RESOLUTION_ARCMIN = 0.1
@@ -76,13 +76,29 @@ def lowpass(truth_dg: xr.DataArray, resolution_arcmin: float) -> xr.DataArray:
 
 def lowpass_margin_deg(truth: xr.Dataset, resolution_arcmin: float) -> tuple[float, float]:
     """(lat, lon) margin in degrees that a product keeps from the truth border: kernel radius + bicubic stencil."""
-    dlat = float(truth["lat"].values[1] - truth["lat"].values[0])
-    dlon = float(truth["lon"].values[1] - truth["lon"].values[0])
+    return _margin_deg(np.asarray(truth["lat"].values, float), np.asarray(truth["lon"].values, float),
+                       resolution_arcmin)
+
+
+def _margin_deg(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -> tuple[float, float]:
+    dlat = float(tlat[1] - tlat[0])
+    dlon = float(tlon[1] - tlon[0])
     s_deg = lowpass_sigma_arcmin(resolution_arcmin) / 60.0
     # gaussian_filter's kernel radius in nodes is int(truncate * sigma + 0.5)
     r_lat = int(FILTER_TRUNCATE * s_deg / dlat + 0.5)
     r_lon = int(FILTER_TRUNCATE * s_deg / dlon + 0.5)
     return (r_lat + 2) * dlat, (r_lon + 2) * dlon
+
+
+def product_axes(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The (lat, lon) node axes (degrees) of a product of `resolution_arcmin` made from a truth grid on the regular
+    axes `tlat`, `tlon`: integer multiples of the spacing inside the truth area minus the filter margin. Needs only
+    the truth's axes (the coverage check before a run uses it without synthesizing the truth)."""
+    m_lat, m_lon = _margin_deg(tlat, tlon, resolution_arcmin)
+    step = float(resolution_arcmin) / 60.0
+    k_lat = np.arange(math.ceil((tlat[0] + m_lat) / step - 1e-9), math.floor((tlat[-1] - m_lat) / step + 1e-9) + 1)
+    k_lon = np.arange(math.ceil((tlon[0] + m_lon) / step - 1e-9), math.floor((tlon[-1] - m_lon) / step + 1e-9) + 1)
+    return k_lat * step, k_lon * step
 
 
 def correlated_error(lat_deg: np.ndarray, lon_deg: np.ndarray, sigma_mgal: float, corr_km: float,
@@ -150,16 +166,11 @@ def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: flo
     _regular_axis(tlon, "lon", where)
 
     smooth = lowpass(dg, res)
-    m_lat, m_lon = lowpass_margin_deg(truth, res)
-    step = res / 60.0
-    k_lat = np.arange(math.ceil((tlat[0] + m_lat) / step - 1e-9), math.floor((tlat[-1] - m_lat) / step + 1e-9) + 1)
-    k_lon = np.arange(math.ceil((tlon[0] + m_lon) / step - 1e-9), math.floor((tlon[-1] - m_lon) / step + 1e-9) + 1)
-    if k_lat.size < 4 or k_lon.size < 4:
+    lat, lon = product_axes(tlat, tlon, res)
+    if lat.size < 4 or lon.size < 4:
         raise InputError(f"the truth area ({tlat[-1] - tlat[0]:.3f} x {tlon[-1] - tlon[0]:.3f} deg) is too small "
                          f"for a {res:g}' map: fewer than 4 x 4 nodes inside the filter margin",
                          key="resolution_arcmin")
-    lat = k_lat * step
-    lon = k_lon * step
     smooth_s = MapSampler.from_dataarray(smooth, name="low-passed truth")
     LAT, LON = np.meshgrid(np.radians(lat), np.radians(lon), indexing="ij")
     clean = smooth_s.sample(LAT, LON)[0]
@@ -206,10 +217,20 @@ def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: flo
 
 def write_map(ds: xr.Dataset, path) -> None:
     """Write a map product (or a truth Dataset) to NetCDF atomically (temp file in the same folder, os.replace)."""
-    enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
-           for v in ds.data_vars}
-    enc.update({c: {"_FillValue": None} for c in ds.coords})
-    atomic_write_netcdf(ds, path, encoding=enc)
+    write_maps([(ds, path)])
+
+
+def write_maps(pairs) -> None:
+    """Write several (Dataset, path) like write_map, all or none (`atomic.atomic_write_all`)."""
+    from rapins_grav.atomic import atomic_write_all
+
+    def writer(d):
+        enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
+               for v in d.data_vars}
+        enc.update({c: {"_FillValue": None} for c in d.coords})
+        return lambda tmp: d.to_netcdf(tmp, encoding=enc, engine="netcdf4")
+
+    atomic_write_all([(p, writer(d)) for d, p in pairs])
 
 
 def read_map(path, *, variable: str | None = None, units: str | None = None) -> xr.Dataset:
