@@ -14,7 +14,7 @@ Which numbers we expect, and why:
   single realization's line shape is ragged; the power spectrum averaged over the 8 seeds is the estimator;
 - the 24 h Earth-rate mode (frequency Omega, exactly, for a vehicle with no east velocity) is seen in the
   Schuler-averaged azimuth and velocity errors;
-- damped, the one-channel steady states of DESIGN.md hold (derived in the docstrings of the steady-state tests).
+- damped, the one-channel steady states of docs/physics.md ("Velocity damping") hold (derived in the docstrings of the steady-state tests).
 """
 
 import math
@@ -265,7 +265,7 @@ def _still(overrides):
 def test_damped_steady_state_under_level_gyro_drift():
     """Constant drift eps on both level gyros (heading north: eps_E = eps_x, eps_N = eps_y), damped, no azimuth loop.
 
-    North channel (one channel, DESIGN.md, with the signs of the navigator's commands w_EC = -(V_N + k2 d_N)/R_M):
+    North channel (one channel, docs/physics.md, with the signs of the navigator's commands w_EC = -(V_N + k2 d_N)/R_M):
         phi_E' = -(1 + k2) dV_N / R_M + eps_E = 0   =>  dV_N = + R_M eps_E / (1 + k2)
         dV_N'  = g phi_E - k1 dV_N = 0              =>  phi_E = k1 dV_N / g = 2 zeta eps_E / w_n,
     with w_n^2 = (1 + k2) g / R. East channel: phi_N' = (1 + k2) dV_E / R_N + eps_N = 0 => dV_E = -R_N eps_N/(1+k2),

@@ -18,7 +18,7 @@ Velocity damping by the relative log (switch `damping.enabled`): with d = V_C - 
 the computed ENU frame; V_log = the log's hull-axes velocity rotated by K_C), the computer uses
     dV_C/dt = ... - k1 d                 (velocity equations)
     w_EC    = -V_NC/R - k2 d_N / R,     w_NC = Omega cos(lat) + V_EC/R + k2 d_E / R   (platform commands)
-One channel (DESIGN.md): dV' = -g phi - k1 (dV - e), phi' = (1 + k2) dV/R - k2 e/R + eps, so
+One channel (docs/physics.md, "Velocity damping"): dV' = -g phi - k1 (dV - e), phi' = (1 + k2) dV/R - k2 e/R + eps, so
     w_n = w_s sqrt(1 + k2),  zeta = k1 / (2 w_n)    =>  k2 = (w_n/w_s)^2 - 1,  k1 = 2 zeta w_n.
 Steady state under a constant level gyro drift eps and a constant log error e:
     dV = (k2 e - R eps)/(1 + k2),  tilt = 2 zeta (eps/w_n) + 2 zeta e/(R w_n)   (magnitudes)

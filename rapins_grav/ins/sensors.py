@@ -101,7 +101,7 @@ def realize_sensor_errors(cfg: dict, time_s: np.ndarray, depth_true_m: np.ndarra
 
     rng = stream(seed, "log")
     lg = cfg["log"]
-    # Correlation time of the current met by the vehicle: tau = L / V (DESIGN.md: L ~ 100 km eddies, hours).
+    # Correlation time of the current met by the vehicle: tau = L / V (docs/physics.md: L ~ 100 km eddies, hours).
     tau_c = lg["current_corr_length_km"] * KM / max(mean_speed_m_s, 0.1)
     cur = []
     for mean in (lg["current_mean_e_m_s"], lg["current_mean_n_m_s"]):

@@ -39,8 +39,8 @@ LINEARIZATIONS = ("gradient", "plane")
 
 _U = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
 _SN, _SE = (a.ravel() for a in np.meshgrid(_U, _U, indexing="ij"))
-_DESIGN = np.stack([np.ones(25), _SN, _SE], axis=1)
-_PINV = np.linalg.pinv(_DESIGN)                     # (3, 25) least-squares plane on the unit stencil
+_PLANE_BASIS = np.stack([np.ones(25), _SN, _SE], axis=1)
+_PINV = np.linalg.pinv(_PLANE_BASIS)                     # (3, 25) least-squares plane on the unit stencil
 
 
 def ekf(problem: FusionProblem, *, linearization: str = "gradient", fit_sigmas: float = 1.0,
@@ -93,7 +93,7 @@ def ekf(problem: FusionProblem, *, linearization: str = "gradient", fit_sigmas: 
                 ok = bool(np.all(ins))
                 if ok:
                     coef = _PINV @ vs
-                    resid = vs - _DESIGN @ coef
+                    resid = vs - _PLANE_BASIS @ coef
                     extra_var = float(resid @ resid) / (25 - 3)
                     v, dn, de = float(coef[0]), float(coef[1]) / a, float(coef[2]) / a
             if not ok:
