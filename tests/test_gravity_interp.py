@@ -127,6 +127,24 @@ def test_outside_raises_naming_position_and_time():
     assert "outside" in msg
 
 
+def test_degrees_given_for_radians_get_a_message_naming_the_unit():
+    """A latitude in degrees passed where radians are expected (|lat| > pi/2) is refused with the unit named, in
+    both outside modes; sample_deg takes degrees and gives the same numbers as sample on radians."""
+    s = MapSampler.from_dataarray(grid(quad), name="test.nc")
+    for outside in ("raise", "flag"):
+        with pytest.raises(InputError, match="radians") as e:
+            s.sample(np.array([20.5]), np.array([130.7]), outside=outside)
+        assert "sample_deg" in str(e.value) and "20.5" in str(e.value)
+    with pytest.raises(InputError, match="radians"):
+        s.covers(20.5, 130.7)
+    la, lo = np.array([20.5, 20.61]), np.array([130.7, 130.9])
+    np.testing.assert_array_equal(np.array(s.sample_deg(la, lo)), np.array(s.sample(np.radians(la), np.radians(lo))))
+    with pytest.raises(InputError, match="degrees"):
+        s.sample_deg(np.array([120.0]), np.array([130.7]))
+    # the edge of the valid range is a latitude, not a unit error (outside this map, so flagged)
+    assert not s.sample(np.array([np.pi / 2]), np.array([2.28]), outside="flag")[3][0]
+
+
 def test_nan_hole_raises_and_flag_mask_matches_stencil():
     v = quad(*np.meshgrid(LAT, LON, indexing="ij"))
     i, j = 15, 20

@@ -140,7 +140,8 @@ def _pad(values: np.ndarray, periodic: bool) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class MapSampler:
-    """Bicubic (Catmull-Rom) sampler of a regular lat/lon grid; build once with `from_dataarray`.
+    """Bicubic (Catmull-Rom) sampler of a regular lat/lon grid; build once with `from_dataarray`, then
+    `sample(lat_rad, lon_rad)` (radians) or `sample_deg(lat_deg, lon_deg)` (degrees).
 
     lat0_deg, lon0_deg : first node (south-west), degrees;  dlat_deg, dlon_deg : node spacing, degrees
     nlat, nlon         : node counts;  periodic : the grid spans 360 deg of longitude
@@ -203,7 +204,14 @@ class MapSampler:
         return self.lon0_deg + (self.nlon - (0 if self.periodic else 1)) * self.dlon_deg
 
     def _indices(self, lat_rad, lon_rad):
-        lat_deg = np.degrees(np.asarray(lat_rad, dtype=float))
+        lat_rad = np.asarray(lat_rad, dtype=float)
+        with np.errstate(invalid="ignore"):
+            implausible = np.abs(lat_rad) > 0.5 * np.pi * (1 + 1e-12)
+        if implausible.any():
+            bad = float(lat_rad.ravel()[int(np.argmax(implausible.ravel()))])
+            raise InputError(f"latitude {bad:.6g} is not a latitude in radians (|lat| > pi/2): sample() and covers() "
+                             f"take radians; for degrees use sample_deg() or np.radians()", file=self.name)
+        lat_deg = np.degrees(lat_rad)
         lon_deg = np.degrees(np.asarray(lon_rad, dtype=float))
         lat_deg, lon_deg = np.broadcast_arrays(lat_deg, lon_deg)
         shape = lat_deg.shape
@@ -223,7 +231,8 @@ class MapSampler:
         return f, fu, fv, ok
 
     def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
-        """Value and gradient of the interpolant at geodetic (lat, lon) in radians (arrays broadcast together).
+        """Value and gradient of the interpolant at geodetic (lat, lon) in RADIANS (arrays broadcast together;
+        `sample_deg` takes degrees). A latitude beyond +-pi/2 is refused with a message naming the unit expected.
 
         Returns (value, d_dnorth, d_deast): value in the grid's units (mGal), gradients in those units per METRE
         north and east on the WGS84 ellipsoid (d/dnorth = d/dlat / R_M, d/deast = d/dlon / (R_N cos lat)).
@@ -254,6 +263,18 @@ class MapSampler:
         if outside == "flag":
             return out + (ok.reshape(shape),)
         return out
+
+    def sample_deg(self, lat_deg, lon_deg, *, outside: str = "raise", times_s=None):
+        """`sample` at geodetic (lat, lon) in DEGREES; the same outputs (value in the grid's units, gradients per
+        metre north and east)."""
+        lat_deg = np.asarray(lat_deg, dtype=float)
+        with np.errstate(invalid="ignore"):
+            implausible = np.abs(lat_deg) > 90.0 * (1 + 1e-12)
+        if implausible.any():
+            bad = float(lat_deg.ravel()[int(np.argmax(implausible.ravel()))])
+            raise InputError(f"latitude {bad:.6g} is not a latitude in degrees (|lat| > 90)", file=self.name)
+        return self.sample(np.radians(lat_deg), np.radians(np.asarray(lon_deg, dtype=float)), outside=outside,
+                           times_s=times_s)
 
     def covers(self, lat_rad, lon_rad) -> np.ndarray:
         """True where (lat, lon) [rad] is inside the grid and its bicubic stencil has no NaN node."""
