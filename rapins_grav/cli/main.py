@@ -7,31 +7,44 @@ import sys
 
 
 def _print_summary(summary: dict, out_dir) -> None:
+    """The end-of-run table: the INS errors and the environment, then one row per estimator with its horizontal
+    error (rms / max / final), its bound (PCRB rms), rms / PCRB, NEES mean and the gain over the INS alone (INS rms /
+    estimator rms)."""
+    from rapins_grav.mission.palette import label
+
+    nan = float("nan")
     ins = summary["ins"]
     pe = ins["position_error_m"]
     rows = [("scenario", summary["scenario"]), ("seed", summary["seed"]), ("duration", f"{summary['duration_h']:g} h"),
-            ("INS position error rms / max / final", f"{pe['rms']:.0f} / {pe['max']:.0f} / {pe['final']:.0f} m"),
             ("INS drift rate (LS slope)", f"{ins['drift_rate_nmi_per_h']:.2f} nmi/h"),
             ("max pitch / roll error", f"{ins['pitch_error_arcsec_max']:.1f} / {ins['roll_error_arcsec_max']:.1f} arcsec"),
             ("max azimuth error", f"{ins['azimuth_error_arcmin_max']:.1f} arcmin")]
     if "gravity" in summary:
         g = summary["gravity"]
+        rows.append(("environment", str(g.get("environment", "?"))))
+        rows.append(("field / map", f"truth std {g.get('truth_std_mgal', nan):.1f} mGal, map - truth rms "
+                                    f"{g.get('map_minus_true_rms_mgal', nan):.2f} mGal along the track"))
         rows.append(("gravimeter - truth mean / std", f"{g['meas_minus_true_mgal']['mean']:.2f} / "
                                                       f"{g['meas_minus_true_mgal']['std']:.2f} mGal"))
-    estimators = [k for k, v in summary.items() if isinstance(v, dict) and "position_error_m" in v and k != "ins"]
-    for block in estimators:  # fused, online, then any baseline estimator
-        if block in summary:
-            b = summary[block]
-            rows.append((f"{block} position error rms / max / final",
-                         f"{b['position_error_m']['rms']:.0f} / {b['position_error_m']['max']:.0f} / "
-                         f"{b['position_error_m']['final']:.0f} m"))
-            rows.append((f"{block} PCRB rms, NEES mean", f"{b.get('pcrb_m_rms', float('nan')):.0f} m, "
-                                                         f"{b.get('nees_mean', float('nan')):.2f}"))
-    rows.append(("run time", f"{summary['timing_s'].get('total_run', float('nan')):.2f} s"))
-    rows.append(("outputs", str(out_dir)))
     w = max(len(r[0]) for r in rows)
     for k, v in rows:
         print(f"  {k:<{w}}  {v}")
+    table = [("horizontal error, m", "rms", "max", "final", "PCRB", "rms/PCRB", "NEES", "gain"),
+             (label("ins"), f"{pe['rms']:.0f}", f"{pe['max']:.0f}", f"{pe['final']:.0f}", "", "", "", "1.0 x")]
+    # fused (the batch smoother), online, then any baseline estimator
+    for block in [k for k, v in summary.items() if isinstance(v, dict) and "position_error_m" in v and k != "ins"]:
+        b = summary[block]
+        e = b["position_error_m"]
+        pcrb = b.get("pcrb_m_rms", nan)
+        table.append((f"{label(block)} [{block}]", f"{e['rms']:.0f}", f"{e['max']:.0f}", f"{e['final']:.0f}",
+                      f"{pcrb:.0f}", f"{e['rms'] / pcrb if pcrb else nan:.2f}", f"{b.get('nees_mean', nan):.2f}",
+                      f"{pe['rms'] / e['rms'] if e['rms'] else nan:.1f} x"))
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    for r in table:
+        print("  " + f"{r[0]:<{widths[0]}}" + "".join(f"  {c:>{wd}}" for c, wd in zip(r[1:], widths[1:])))
+    print(f"  (PCRB: smoothing bound for the batch smoother, filtering bound for the causal estimators; NEES of 2 dof, "
+          f"expect 2; gain = INS rms / rms)")
+    print(f"  run time {summary['timing_s'].get('total_run', nan):.2f} s; outputs {out_dir}")
 
 
 def cmd_run(args) -> int:

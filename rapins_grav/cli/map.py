@@ -6,7 +6,7 @@ The main CLI calls `add_map_commands(sub)` with `sub = parser.add_subparsers(des
     rapins-grav map make SPEC.toml --resolution-arcmin R --out MAP.nc [--truth-out TRUTH.nc]
                          [--map-error-mgal S] [--map-error-corr-km L] [--seed N]
     rapins-grav map info MAP.nc
-    rapins-grav map show MAP.nc [--track result.nc] --out MAP.png
+    rapins-grav map show MAP.nc [--track result.nc] [--clip-percentile P] --out MAP.png
     rapins-grav map sample MAP.nc --points PTS.csv          (CSV lat,lon in degrees -> CSV on stdout)
 
 SPEC is an area TOML path or a preset name (maps/NAME.toml). Its optional [map] table gives defaults:
@@ -27,6 +27,7 @@ import numpy as np
 
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
+from rapins_grav.mission.palette import LABELS, PALETTE
 
 _MAP_KEYS = {"resolution_arcmin", "map_error_mgal", "map_error_corr_km", "seed"}
 
@@ -51,27 +52,30 @@ def add_map_commands(subparsers) -> argparse.ArgumentParser:
     mk.set_defaults(func=cmd_make)
 
     inf = msub.add_parser("info", help="print size, extent, spacing, statistics and attributes of a grid")
-    inf.add_argument("map", metavar="MAP.nc")
-    inf.add_argument("--variable", default=None, help="grid variable if the file holds several")
-    inf.add_argument("--grid-units", default=None, help="units to assume if the variable has none (e.g. mGal)")
+    inf.add_argument("map", metavar="MAP.nc", help="map product or gravity grid (NetCDF: GMT/COARDS or CF)")
+    inf.add_argument("--variable", default=None, help="grid variable to read when the file holds several 2-D variables (default: dg, or the only one)")
+    inf.add_argument("--grid-units", default=None, help="units of the grid values when the variable has no units attribute: mGal, gu or m/s^2 (converted to mGal)")
     inf.set_defaults(func=cmd_info)
 
     sh = msub.add_parser("show", help="plot the anomaly (and a track) to a PNG")
-    sh.add_argument("map", metavar="MAP.nc")
+    sh.add_argument("map", metavar="MAP.nc", help="map product or gravity grid (NetCDF: GMT/COARDS or CF)")
     sh.add_argument("--track", default=None, help="result.nc with lat_true/lon_true (lat_ins/lon_ins, "
                     "lat_fused/lon_fused if present)")
     sh.add_argument("--out", required=True, help="output PNG")
-    sh.add_argument("--variable", default=None)
-    sh.add_argument("--grid-units", default=None)
+    sh.add_argument("--variable", default=None, help="grid variable to read when the file holds several 2-D variables (default: dg, or the only one)")
+    sh.add_argument("--grid-units", default=None, help="units of the grid values when the variable has no units attribute: mGal, gu or m/s^2 (converted to mGal)")
+    sh.add_argument("--clip-percentile", type=float, default=99.5, metavar="P",
+                    help="colour limits at +-the P-th percentile of |value| (default 99.5; 100: no clipping); values "
+                         "beyond are shown by the colour bar's extend arrows and the stated data range")
     sh.set_defaults(func=cmd_show)
 
     sa = msub.add_parser("sample", help="interpolate the map (value and gradient) at points from a CSV")
-    sa.add_argument("map", metavar="MAP.nc")
+    sa.add_argument("map", metavar="MAP.nc", help="map product or gravity grid (NetCDF: GMT/COARDS or CF)")
     sa.add_argument("--points", required=True, help="CSV with columns lat, lon in degrees")
     sa.add_argument("--outside", choices=("raise", "flag"), default="raise",
                     help="points outside the map: error (default) or NaN")
-    sa.add_argument("--variable", default=None)
-    sa.add_argument("--grid-units", default=None)
+    sa.add_argument("--variable", default=None, help="grid variable to read when the file holds several 2-D variables (default: dg, or the only one)")
+    sa.add_argument("--grid-units", default=None, help="units of the grid values when the variable has no units attribute: mGal, gu or m/s^2 (converted to mGal)")
     sa.set_defaults(func=cmd_sample)
     return p
 
@@ -194,6 +198,40 @@ def _nice_km(x: float) -> float:
     return e
 
 
+def _colour_limits(v: np.ndarray, percentile: float):
+    """(symmetric limit, matplotlib `extend`, data min, data max) for the diverging colour scale: the limit is the
+    `percentile`-th percentile of |v|; `extend` says on which side values lie beyond it."""
+    fin = v[np.isfinite(v)]
+    if fin.size == 0:
+        return 1.0, "neither", math.nan, math.nan
+    lim = float(np.percentile(np.abs(fin), percentile)) or 1.0
+    lo, hi = float(fin.min()) < -lim, float(fin.max()) > lim
+    extend = {(True, True): "both", (True, False): "min", (False, True): "max"}.get((lo, hi), "neither")
+    return lim, extend, float(fin.min()), float(fin.max())
+
+
+def _variable_label(ds, args) -> str:
+    """The plotted variable's own name and long name (e.g. "dg: gravity anomaly (map product)")."""
+    name = ds.attrs.get("source_variable") or args.variable or "dg"
+    long = ds["dg"].attrs.get("long_name") or ds.attrs.get("long_name")
+    return f"{name}: {long}" if long and long != name else str(name)
+
+
+def _title(ds, path: str) -> str:
+    """File name, then what the grid is: the model or area it was made from and its resolution, when recorded."""
+    a = ds.attrs
+    what = []
+    for key in ("model", "provenance_area", "area"):
+        if a.get(key) not in (None, "", "unknown"):
+            what.append(("model " if key == "model" else "area ") + str(a[key]))
+            break
+    if a.get("resolution_arcmin") is not None:
+        what.append(f"{float(a['resolution_arcmin']):g}' map")
+    if a.get("map_error_mgal") is not None:
+        what.append(f"map error {float(a['map_error_mgal']):g} mGal")
+    return Path(path).name + ("\n" + ", ".join(what) if what else "")
+
+
 def cmd_show(args) -> int:
     import matplotlib
 
@@ -220,9 +258,9 @@ def cmd_show(args) -> int:
             raise InputError(f"cannot be read as NetCDF ({type(exc).__name__})", file=args.track) from exc
         if "lat_true" not in r or "lon_true" not in r:
             raise InputError("has no variables lat_true/lon_true", file=args.track)
-        for tag, label, style in (("true", "true", dict(color="k", lw=1.6)),
-                                  ("ins", "INS", dict(color="tab:red", lw=1.0, ls="--")),
-                                  ("fused", "fused", dict(color="tab:cyan", lw=1.2))):
+        for tag, label, style in (("true", LABELS["truth"], dict(color=PALETTE["truth"], lw=1.6)),
+                                  ("ins", LABELS["ins"], dict(color=PALETTE["ins"], lw=1.0, ls="--")),
+                                  ("fused", LABELS["fused"], dict(color=PALETTE["fused"], lw=1.2))):
             if f"lat_{tag}" in r and f"lon_{tag}" in r:
                 try:
                     la, lo = _track_deg(r, f"lat_{tag}"), _track_deg(r, f"lon_{tag}")
@@ -231,17 +269,25 @@ def cmd_show(args) -> int:
                 lo = lon[0] + np.mod(lo - lon[0] + 180.0, 360.0) - 180.0  # into the map's longitude range
                 tracks.append((la, lo, label, style))
 
+    if not 50.0 <= args.clip_percentile <= 100.0:
+        raise InputError(f"--clip-percentile {args.clip_percentile:g} is outside 50..100")
     fig, ax = plt.subplots(figsize=(7.5, 6.0), dpi=120)
     v = dg.values
-    lim = np.nanpercentile(np.abs(v), 99.5) if np.isfinite(v).any() else 1.0
+    lim, extend, vmin, vmax = _colour_limits(v, args.clip_percentile)
     dlat = (lat[-1] - lat[0]) / (lat.size - 1)
     dlon = (lon[-1] - lon[0]) / (lon.size - 1)
     im = ax.imshow(v, origin="lower", cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="nearest",
                    extent=(lon[0] - dlon / 2, lon[-1] + dlon / 2, lat[0] - dlat / 2, lat[-1] + dlat / 2))
     ax.set_aspect(1.0 / math.cos(math.radians(lat0)))
-    fig.colorbar(im, ax=ax, shrink=0.85, label="gravity anomaly [mGal]")
+    clip = (f"colours at ±{lim:.1f} (P{args.clip_percentile:g} of |value|)" if args.clip_percentile < 100
+            else f"colours at ±{lim:.1f} (full range)")
+    fig.colorbar(im, ax=ax, shrink=0.85, extend=extend,
+                 label=f"{_variable_label(ds, args)} [mGal]\n{clip}; data {vmin:.1f} .. {vmax:.1f}")
     for la, lo, label, style in tracks:
         ax.plot(lo, la, label=label, **style)
+    for la, lo, label, style in tracks[:1]:   # start and end markers of the true track
+        ax.plot(lo[0], la[0], "o", color=PALETTE["truth"], ms=6, label="start")
+        ax.plot(lo[-1], la[-1], "s", color=PALETTE["truth"], mfc="w", ms=6, label="end")
     if tracks:
         ax.legend(loc="upper right", fontsize=8)
     # km scale bar, bottom left, at the map's centre latitude
@@ -257,8 +303,7 @@ def cmd_show(args) -> int:
             bbox=dict(facecolor="white", alpha=0.7, edgecolor="none", pad=1))
     ax.set_xlabel("longitude [deg]")
     ax.set_ylabel("latitude [deg]")
-    res = ds.attrs.get("resolution_arcmin")
-    ax.set_title(f"{Path(args.map).name}" + (f"  ({float(res):g}' map)" if res is not None else ""))
+    ax.set_title(_title(ds, args.map), fontsize=10)
     fig.tight_layout()
     out = Path(args.out)
     try:

@@ -152,8 +152,10 @@ def _map_subset(env, lat, lon, margin_deg=0.15) -> xr.Dataset:
     return xr.Dataset(
         {"map_dg": (("map_lat", "map_lon"), np.asarray(sub.values, float),
                     {"units": "mGal", "long_name": "navigator's gravity anomaly map (subset around the track)"})},
-        coords={"map_lat": ("map_lat", np.asarray(sub["lat"].values, float), {"units": "degrees_north"}),
-                "map_lon": ("map_lon", np.asarray(sub["lon"].values, float), {"units": "degrees_east"})})
+        coords={"map_lat": ("map_lat", np.asarray(sub["lat"].values, float),
+                            {"units": "degrees_north", "long_name": "latitude of the stored map subset's nodes"}),
+                "map_lon": ("map_lon", np.asarray(sub["lon"].values, float),
+                            {"units": "degrees_east", "long_name": "longitude of the stored map subset's nodes"})})
 
 
 

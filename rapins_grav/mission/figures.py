@@ -1,7 +1,7 @@
 """Figures of a run, from its Dataset (result.nc) alone: attitude and position errors in the manner of the seed
 paper's Figs. 2-5 (hours on the x axis), the gravity profile, the tracks over the map, the fused errors with sigma
-and bounds, and every estimator's error. One palette (`PALETTE`) gives each estimator the same colour in every
-figure of the package."""
+and bounds, and every estimator's error. One palette (`mission.palette`) gives each estimator the same colour in
+every figure of the package."""
 
 from __future__ import annotations
 
@@ -15,11 +15,7 @@ import numpy as np  # noqa: E402
 
 from rapins_grav.atomic import atomic_write  # noqa: E402
 
-# one colour per estimator, used by every figure (run figures, sweep figures, studies)
-PALETTE = {"truth": "k", "ins": "tab:orange", "fused": "m", "online": "tab:green", "tercom": "tab:blue",
-           "iccp": "tab:cyan", "pmf": "tab:red", "ekf": "tab:brown", "bound": "k"}
-LABELS = {"truth": "truth", "ins": "INS only", "fused": "batch (factor graph)", "online": "fixed-lag (factor graph)",
-          "tercom": "TERCOM", "iccp": "ICCP", "pmf": "PMF", "ekf": "EKF (SITAN)"}
+from rapins_grav.mission.palette import LABELS, PALETTE  # noqa: E402  (one palette for every figure)
 
 
 def save_figure(fig, path: Path) -> Path:

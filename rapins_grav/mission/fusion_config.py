@@ -10,7 +10,9 @@ Keys (units in the names; every key optional), with the reasons for the defaults
     measurement_interval_s = 60.0  thinning of the processed gravimeter output, s (a multiple of
                                    gravity.gravimeter.measurement_interval_s)
     estimators = ["batch", "online"]  factor graph ("batch", "online") and baselines ("tercom", "iccp", "pmf",
-                                   "ekf") on the same FusionProblem; `solvers` is the older name (graph entries only)
+                                   "ekf") on the same FusionProblem; `solvers` is the older name (graph entries only).
+                                   The batch smoother's outputs are named "fused" (result.nc *_fused, summary.json
+                                   `fused`, sweep.nc estimator `fused`); "fused" is accepted here as an alias
     basin_search = "auto"          true | false | "auto": grid search of the initial position error first
     basin_auto_fraction = 0.25     "auto" runs it when the prior position sigma exceeds this x the field length
     basin_window_s = 7200.0        measurements used by the basin search, s
@@ -47,6 +49,7 @@ from dataclasses import dataclass
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.problem import ROBUST_KERNELS
+from rapins_grav.mission.palette import CONFIG_ALIASES
 
 SOLVERS = ("batch", "online")
 BASELINES = ("tercom", "iccp", "pmf", "ekf")
@@ -136,7 +139,10 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
     # `solvers` (the factor graph's two) is the older name of `estimators` (any of ESTIMATORS)
     for key, allowed in (("solvers", SOLVERS), ("estimators", ESTIMATORS)):
         if key in table:
-            chosen = _distinct_choices(table[key], allowed, source, f"fusion.{key}")
+            value = table[key]   # "fused" (the output name of the batch smoother) is accepted for "batch"
+            value = [CONFIG_ALIASES.get(x, x) if isinstance(x, str) else x for x in value] \
+                if isinstance(value, list) else CONFIG_ALIASES.get(value, value) if isinstance(value, str) else value
+            chosen = _distinct_choices(value, allowed, source, f"fusion.{key}")
             out["estimators"] = tuple(x for x in ESTIMATORS if x in chosen)
             out["solvers"] = tuple(x for x in SOLVERS if x in chosen)
     if "basin_search" in table:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from rapins_grav.atomic import atomic_write
+from rapins_grav.mission.palette import color, label
 from rapins_grav.studies.sweep.spec import _label
 
 RES_KEY = "gravity.map_resolution_arcmin"
@@ -42,7 +43,6 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
     areas = list(ds[AREA_KEY].values) if AREA_KEY in ds.dims else [None]
     names = [str(n) for n in ds["estimator"].values]
     ests = [n for n in names if n != "ins"]
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     files = []
     for ci, combo in enumerate(combos):
         sub = ds.isel(dict(zip(other, combo)))
@@ -55,8 +55,8 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
                 for k, n in enumerate(ests):
                     y = a[var].sel(estimator=n).transpose(RES_KEY, "run").values[order]
                     med, lo, hi = _band(y)
-                    c = colors[k % len(colors)]
-                    ax.plot(res[order], med, "o-", color=c, label=f"{n} (median)")
+                    c = color(n, default=f"C{k % 10}")
+                    ax.plot(res[order], med, "o-", color=c, label=f"{label(n)} (median)")
                     ax.fill_between(res[order], lo, hi, color=c, alpha=0.2, lw=0)
                 pc_src = [n for n in ("fused", "online") if n in ests] + ests
                 for n in pc_src:
@@ -67,8 +67,8 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
                 if "ins" in names:
                     y = a[var].sel(estimator="ins").transpose(RES_KEY, "run").values[order]
                     med, lo, hi = _band(y)
-                    ax.plot(res[order], med, "-.", color="0.45", label="INS only (median)")
-                    ax.fill_between(res[order], lo, hi, color="0.6", alpha=0.15, lw=0)
+                    ax.plot(res[order], med, "-.", color=color("ins"), label=f"{label('ins')} (median)")
+                    ax.fill_between(res[order], lo, hi, color=color("ins"), alpha=0.12, lw=0)
                 ax.set_xscale("log")
                 ax.set_yscale("log")
                 ax.xaxis.set_major_locator(FixedLocator(res[order]))

@@ -83,7 +83,9 @@ def collect(spec: SweepSpec, out_dir: str | Path):
     coords = {k: (k, _coord(v), {"units": _units_of(k), "long_name": f"swept scenario key {k}"} if _units_of(k)
                   else {"long_name": f"swept scenario key {k}"}) for k, v in zip(spec.keys, spec.values)}
     coords["run"] = ("run", np.arange(spec.runs), {"long_name": "Monte Carlo run index"})
-    coords["estimator"] = ("estimator", np.array(names, dtype=object), {"long_name": "estimator (summary block)"})
+    coords["estimator"] = ("estimator", np.array(names, dtype=object),
+                           {"long_name": "estimator (summary block)",
+                            "note": "fused = the batch smoother, configured as \"batch\" in fusion.estimators"})
     ds = xr.Dataset(coords=coords)
     for f, (var, units, long) in EST_FIELDS.items():
         ds[var] = (dims + ("estimator",), est[f], {"units": units, "long_name": long})
