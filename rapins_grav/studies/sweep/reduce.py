@@ -16,6 +16,13 @@ from rapins_grav.studies.sweep.figures import RES_KEY, plot_resolution_effect
 from rapins_grav.studies.sweep.spec import SweepSpec, _label, run_seed
 
 
+EXTRA_LONG_NAMES = {  # the per-run figures that records.py takes from a run summary besides the estimators
+    "map_minus_true_rms_mgal": "RMS of map - truth along the true track",
+    "gravimeter_minus_true_std_mgal": "standard deviation of processed gravimeter - truth",
+    "ins_drift_rate_nmi_per_h": "INS-alone drift rate (least-squares slope of the horizontal error)",
+}
+
+
 def _units_of(key: str) -> str:
     leaf = key.rsplit(".", 1)[-1]
     for suffix, units in (("_arcmin", "arcmin"), ("_arcsec", "arcsec"), ("_deg_per_h", "degree h-1"),
@@ -90,8 +97,8 @@ def collect(spec: SweepSpec, out_dir: str | Path):
     for f, (var, units, long) in EST_FIELDS.items():
         ds[var] = (dims + ("estimator",), est[f], {"units": units, "long_name": long})
     for f in extras:
-        ds[f] = (dims, ext[f], {"units": _units_of(f) or ("nmi h-1" if f.endswith("_nmi_per_h") else "1"),
-                                "long_name": f"run summary figure {f}"})
+        units = "nmi h-1" if f.endswith("_nmi_per_h") else (_units_of(f) or "1")
+        ds[f] = (dims, ext[f], {"units": units, "long_name": EXTRA_LONG_NAMES.get(f, f"run summary figure {f}")})
     ds["seed"] = (dims, seeds, {"long_name": "run seed (SeedSequence(root, spawn_key=(point, run)))"})
     ds["status"] = (dims, status, {"long_name": "ok, failed or missing"})
     ds["error"] = (dims, error, {"long_name": "error message of a failed run"})
