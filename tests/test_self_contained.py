@@ -52,3 +52,24 @@ def test_the_check_finds_a_planted_reference(tmp_path):
     g = tmp_path / "cfg.toml"
     g.write_text("x = 1  # see ../" + "shared/seed\n")
     assert len(offending_lines([f, g])) == 2
+
+
+LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)|<img src=\"([^\"]+)\"")
+
+
+def test_relative_links_of_the_readme_and_docs_resolve():
+    """Every relative link or image of README.md and docs/*.md points to a file or folder of the repository, and
+    docs/README.md links every page of docs/."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    broken = []
+    for page in pages:
+        for m in LINK.finditer(page.read_text(encoding="utf-8")):
+            target = m.group(1) or m.group(2)
+            if "://" in target or target.startswith("mailto:"):
+                continue
+            if not (page.parent / target).exists():
+                broken.append(f"{page.relative_to(ROOT)}: {target}")
+    assert not broken, "broken links: " + "; ".join(broken)
+    index = (ROOT / "docs" / "README.md").read_text(encoding="utf-8")
+    unlisted = [p.name for p in (ROOT / "docs").glob("*.md") if p.name != "README.md" and f"]({p.name})" not in index]
+    assert not unlisted, f"docs pages not linked from docs/README.md: {unlisted}"

@@ -1,6 +1,6 @@
 """One run of a scenario: truth -> environment -> sensors -> RAPINS -> gravimeter -> fusion -> evaluation.
 
-`run_scenario(cfg, seed)` returns a RunResult (an xarray Dataset that follows the data contract of result.nc, and
+`run_scenario(cfg, seed=...)` returns a RunResult (an xarray Dataset that follows the data contract of result.nc, and
 the summary dict of summary.json). Nothing here reads or writes files except through `outputs.write_outputs`.
 """
 
