@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean
+.PHONY: demo test test-slow bench readme-numbers check-readme clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,14 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/rapins-grav bench
+
+# rewrite the README's demo table and noise budget from a fresh demo run (after an intended change of the numbers)
+readme-numbers: $(STAMP)
+	$(PY) tests/test_readme.py --update
+
+# compare the README's demo numbers and library snippet with a fresh run (also part of `make test`)
+check-readme: $(STAMP)
+	$(PY) -m pytest -q tests/test_readme.py
 
 clean:
 	rm -rf out .pytest_cache
