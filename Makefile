@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench readme-numbers check-readme clean
+.PHONY: demo test test-slow bench bench-memory readme-numbers check-readme clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,9 @@ readme-numbers: $(STAMP)
 # compare the README's demo numbers and library snippet with a fresh run (also part of `make test`)
 check-readme: $(STAMP)
 	$(PY) -m pytest -q tests/test_readme.py
+
+bench-memory: $(STAMP)   # peak RSS of one mission (default the 72 h transit); e.g. ARGS="--hours 720 --limit-gb 2"
+	$(VENV)/bin/rapins-grav bench --memory $(ARGS)
 
 clean:
 	rm -rf out .pytest_cache
