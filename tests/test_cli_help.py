@@ -76,3 +76,23 @@ def test_map_show_rejects_a_percentile_outside_50_100(tmp_path, bad):
                coords={"lat": lat, "lon": lon}).to_netcdf(tmp_path / "m.nc")
     assert main(["map", "show", str(tmp_path / "m.nc"), "--out", str(tmp_path / "m.png"),
                  "--clip-percentile", bad]) == 2
+
+
+def test_end_of_run_table_has_environment_bound_ratio_and_gain(capsys):
+    from rapins_grav.cli.main import _print_summary
+
+    pe = lambda r: {"rms": r, "max": 2 * r, "final": 1.5 * r}  # noqa: E731
+    summary = {"scenario": "s", "seed": 1, "duration_h": 24.0,
+               "ins": {"position_error_m": pe(2000.0), "drift_rate_nmi_per_h": 0.1, "pitch_error_arcsec_max": 30.0,
+                       "roll_error_arcsec_max": 30.0, "azimuth_error_arcmin_max": 40.0},
+               "gravity": {"environment": "area philippine_sea_rough, map 1' with 2 mGal error",
+                           "truth_std_mgal": 29.3, "map_minus_true_rms_mgal": 2.3,
+                           "meas_minus_true_mgal": {"mean": 1.8, "std": 1.1}},
+               "fused": {"position_error_m": pe(250.0), "pcrb_m_rms": 200.0, "nees_mean": 1.5},
+               "online": None, "timing_s": {"total_run": 12.0}}
+    _print_summary(summary, "out/x")
+    out = capsys.readouterr().out
+    assert "area philippine_sea_rough, map 1' with 2 mGal error" in out
+    row = next(line for line in out.splitlines() if "[fused]" in line).split()
+    assert row[-8:] == ["250", "500", "375", "200", "1.25", "1.50", "8.0", "x"]   # rms max final PCRB ratio NEES gain
+    assert "rms/PCRB" in out and "gain" in out

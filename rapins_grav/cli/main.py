@@ -42,8 +42,9 @@ def _print_summary(summary: dict, out_dir) -> None:
     widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
     for r in table:
         print("  " + f"{r[0]:<{widths[0]}}" + "".join(f"  {c:>{wd}}" for c, wd in zip(r[1:], widths[1:])))
-    print(f"  (PCRB: smoothing bound for the batch smoother, filtering bound for the causal estimators; NEES of 2 dof, "
-          f"expect 2; gain = INS rms / rms)")
+    if len(table) > 2:
+        print("  (PCRB: smoothing bound for the batch smoother, filtering bound for the causal estimators; NEES of 2 "
+              "dof, expect 2; gain = INS rms / rms)")
     print(f"  run time {summary['timing_s'].get('total_run', nan):.2f} s; outputs {out_dir}")
 
 
