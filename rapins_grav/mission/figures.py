@@ -97,21 +97,30 @@ def run_figures(ds, summary: dict, out: Path) -> list[Path]:
     return paths
 
 
+def _map_background(fig, ax, ds, label: str) -> None:
+    """The stored map subset, diverging colours centred on zero over the full range (no clipping)."""
+    v = ds["map_dg"].values
+    lim = float(np.nanmax(np.abs(v))) if np.isfinite(v).any() else 1.0
+    im = ax.pcolormesh(ds["map_lon"].values, ds["map_lat"].values, v, cmap="RdBu_r", vmin=-lim, vmax=lim,
+                       shading="auto", rasterized=True)
+    fig.colorbar(im, ax=ax, label=f"{label}\ncolours at ±{lim:.1f} (full range)", shrink=0.85)
+
+
 def track_map_figure(ds, title: str, path: Path) -> Path:
     """Truth, INS and fused tracks (degrees) over the navigator's map anomaly (mGal)."""
     fig, ax = plt.subplots(figsize=(8, 6.5))
     if "map_dg" in ds:
-        im = ax.pcolormesh(ds["map_lon"].values, ds["map_lat"].values, ds["map_dg"].values, cmap="RdBu_r",
-                           shading="auto", rasterized=True)
-        fig.colorbar(im, ax=ax, label="map gravity anomaly (mGal)", shrink=0.85)
-    ax.plot(ds["lon_true"].values, ds["lat_true"].values, "k-", lw=1.2, label="truth")
-    ax.plot(ds["lon_ins"].values, ds["lat_ins"].values, "-", color=PALETTE["ins"], lw=1.0, label="INS only")
-    for name, style, lab in (("_online", dict(color=PALETTE["online"], lw=0.8, ls="--"), "fused, fixed-lag (online)"),
-                             ("_fused", dict(color=PALETTE["fused"], lw=0.9), "fused, batch")):
-        if "lat" + name in ds:
-            ax.plot(ds["lon" + name].values, ds["lat" + name].values, label=lab, **style)
+        _map_background(fig, ax, ds, "map_dg: navigator's gravity anomaly map [mGal]")
+    ax.plot(ds["lon_true"].values, ds["lat_true"].values, "-", color=PALETTE["truth"], lw=1.2, label=LABELS["truth"])
+    ax.plot(ds["lon_ins"].values, ds["lat_ins"].values, "-", color=PALETTE["ins"], lw=1.0, label=LABELS["ins"])
+    for name, style in (("online", dict(lw=0.8, ls="--")), ("fused", dict(lw=0.9))):
+        if "lat_" + name in ds:
+            ax.plot(ds["lon_" + name].values, ds["lat_" + name].values, color=PALETTE[name], label=LABELS[name],
+                    **style)
     ax.plot(ds["lon_true"].values[0], ds["lat_true"].values[0], "o", color="k", ms=6, label="start")
     ax.plot(ds["lon_true"].values[-1], ds["lat_true"].values[-1], "s", color="k", mfc="w", ms=6, label="end (truth)")
+    ax.plot(ds["lon_ins"].values[-1], ds["lat_ins"].values[-1], "s", color=PALETTE["ins"], mfc="w", ms=5,
+            label="end (INS only)")
     ax.set_xlabel("longitude (deg E)")
     ax.set_ylabel("latitude (deg N)")
     lat0 = float(np.nanmean(ds["lat_true"].values))
@@ -208,9 +217,7 @@ def map_screening_figure(ds, summary: dict, title: str, path: Path) -> Path:
     the injected blunders (o)."""
     fig, ax = plt.subplots(figsize=(8, 6.5))
     if "map_dg" in ds:
-        im = ax.pcolormesh(ds["map_lon"].values, ds["map_lat"].values, ds["map_dg"].values, cmap="RdBu_r",
-                           shading="auto", rasterized=True)
-        fig.colorbar(im, ax=ax, label="navigator's map, gravity anomaly (mGal)", shrink=0.85)
+        _map_background(fig, ax, ds, "map_dg: navigator's map, gravity anomaly [mGal]")
     ax.plot(ds["lon_true"].values, ds["lat_true"].values, "k-", lw=1.0, label="truth")
     if "blunder_lat" in ds:
         ax.plot(ds["blunder_lon"].values, ds["blunder_lat"].values, "o", mfc="none", mec="k", ms=4, mew=0.6,
