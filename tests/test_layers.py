@@ -5,6 +5,7 @@ module level and function level alike."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -94,3 +95,24 @@ def test_detector_finds_a_planted_cycle(tmp_path, monkeypatch):
     monkeypatch.setattr(__import__(__name__), "PKG", pkg)
     with pytest.raises(AssertionError, match="ins.a"):
         test_no_import_cycles()
+
+
+def long_functions(limit: int = 80) -> dict[str, int]:
+    """dotted.name -> lines (docstring included) of every function of the package longer than `limit` lines."""
+    out = {}
+    for path in PKG.rglob("*.py"):
+        mod = _module(path).removeprefix("rapins_grav.")
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > limit:
+                    out[f"{mod}.{node.name}"] = n
+    return out
+
+
+def test_every_function_over_80_lines_has_its_reason_in_docs_design():
+    """No function over ~80 lines without a reason: each is listed, with why it stays whole, in docs/design.md."""
+    text = (PKG.parent / "docs" / "design.md").read_text()
+    listed = set(re.findall(r"^\| `([\w.]+)` \| \d+ \|", text, flags=re.M))
+    missing = sorted(set(long_functions()) - listed)
+    assert not missing, f"functions over 80 lines not explained in docs/design.md: {missing}"
