@@ -266,11 +266,25 @@ def _gib(b: float) -> str:
     return f"{b / 2**30:.2f} GiB"
 
 
+def _check_memory_args(args, scen: str, overrides: list[str]) -> None:
+    """Bad input of `bench --memory` as one InputError (exit 2) before the subprocess starts: --hours and
+    --limit-gb positive and finite, the scenario and its overrides valid (`mission.run.check_scenario`)."""
+    from rapins_grav.errors import InputError
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.run import check_scenario
+
+    for opt, v in (("--hours", getattr(args, "hours", None)), ("--limit-gb", getattr(args, "limit_gb", None))):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"expected a positive finite number, got {v!r}", key=opt)
+    check_scenario(load_scenario(scen, overrides))
+
+
 def memory_main(args) -> int:
     scen = getattr(args, "scenario", None) or str(SCENARIOS / "transit_72h.toml")
     overrides = list(getattr(args, "set", None) or [])
-    if getattr(args, "hours", None):
+    if getattr(args, "hours", None) is not None:
         overrides.append(f"duration_h={args.hours}")
+    _check_memory_args(args, scen, overrides)
     r = measure_memory(scen, overrides, outputs=bool(getattr(args, "outputs", False)))
     what = f"{Path(scen).stem}" + (f" ({', '.join(overrides)})" if overrides else "")
     limit = getattr(args, "limit_gb", None)

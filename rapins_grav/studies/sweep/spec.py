@@ -87,7 +87,7 @@ def _label(v: Any) -> str:
 
 def load_sweep(path: str | Path, *, runs: int | None = None) -> SweepSpec:
     """Read and check a sweep file (not yet the scenario settings: see `validate_sweep`)."""
-    from rapins_grav.mission.config import read_toml
+    from rapins_grav.mission.config import check_seed, read_toml
 
     src = str(path)
     raw = read_toml(path)
@@ -127,9 +127,7 @@ def load_sweep(path: str | Path, *, runs: int | None = None) -> SweepSpec:
     if isinstance(n_runs, bool) or not isinstance(n_runs, int) or n_runs < 1:
         raise InputError(f"expected a positive integer number of runs, got {n_runs!r}", file=src,
                          key="runs" if runs is None else "--runs")
-    seed = raw.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(f"expected a non-negative integer, got {seed!r}", file=src, key="seed")
+    seed = check_seed(raw.get("seed", 0), "seed", src)
     common = raw.get("common_seeds", False)
     if not isinstance(common, bool):
         raise InputError(f"expected true or false, got {common!r}", file=src, key="common_seeds")
@@ -163,32 +161,10 @@ def _strip_where(err: InputError) -> str:
 
 
 def _validate_consumers(cfg: dict) -> None:
-    """Call the validators of the sections that config.load_scenario passes through (route, gravity, fusion)."""
-    from rapins_grav.ins.trajectory import plan_route
-    from rapins_grav.units import HOUR
+    """Every check of a grid point's scenario that needs no simulation (`mission.run.check_scenario`)."""
+    from rapins_grav.mission.run import check_scenario
 
-    src = cfg["_source"]
-    plan_route(cfg["route"], duration_s=cfg["duration_h"] * HOUR, source=src)
-    if "gravity" in cfg:
-        from rapins_grav.gravity.area import load_area
-        from rapins_grav.gravity.environment import gravity_config
-
-        gc = gravity_config(cfg["gravity"], src)
-        if gc.area is not None:
-            try:
-                load_area(gc.area)
-            except InputError as err:
-                raise InputError(_strip_where(err), file=src, key="gravity.area") from None
-        elif not Path(gc.map_file).is_file():
-            raise InputError(f"the map file {gc.map_file!r} does not exist", file=src, key="gravity.map_file")
-    if "fusion" in cfg:
-        if "gravity" not in cfg:
-            raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
-                             key="fusion")
-        from rapins_grav.mission.fusion_config import fusion_config
-
-        fusion_config(cfg["fusion"], src, step_s=float(cfg["simulation"]["step_s"]),
-                      gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    check_scenario(cfg)
 
 
 def validate_sweep(spec: SweepSpec) -> list[dict]:
