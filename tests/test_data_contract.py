@@ -1,4 +1,4 @@
-"""The data contract holds: on a short run with every estimator and an injected map blunder (so that every kind of
+"""The data contract holds: on a short run with every estimator, injected map blunders and gravimeter outliers (so that every kind of
 result.nc variable is there), each result.nc variable has `units` and `long_name` and is listed in
 docs/data_contract.md, and so is each key of summary.json. ~8 s."""
 
@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "data_contract.md"
 OUTPUT_NAMES = ("fused", "online", "tercom", "iccp", "pmf", "ekf")
 SETS = ["duration_h=2", "output.figures=false", 'fusion.estimators=["batch","online","tercom","iccp","pmf","ekf"]',
-        "faults.map_blunder_fraction=0.01"]
+        "faults.map_blunder_fraction=0.01", "faults.gravimeter_outlier_fraction=0.02"]
 
 
 def documented(section: str) -> set[str]:
