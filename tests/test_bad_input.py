@@ -564,7 +564,7 @@ def test_map_make_outputs_checked_first_and_no_truth_left(where, tmp_path, capsy
 
 MAP_FILES = {
     "text grid .xyz": ("g.xyz", b"135.0 30.0 1.5\n135.1 30.0 2.5\n", "NetCDF"),
-    "ICGEM .gdf": ("g.gdf", b"product_type gravity_field\nend_of_head ====\n135 30 1.0\n", "NetCDF"),
+    "ICGEM .gdf": ("g.gdf", b"product_type gravity_field\nend_of_head ====\n135 30 1.0\n", "ICGEM .gdf"),  # harmonica
     "garbage .grd": ("g.grd", b"\x00\x01\x02 not a grid", "NetCDF"),
     "empty .nc": ("g.nc", b"", "NetCDF"),
     "non-UTF-8 bytes .nc": ("h.nc", b"\xff\xfe\xe9\xe9", "NetCDF"),

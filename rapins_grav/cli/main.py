@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the hot paths (navigator, error model, map look-ups, smoothers, a "
                        "mission, a small sweep) as rates beside references measured in the same call")
     b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--real", action="store_true", help="the real-field figures instead: an EGM96 grid, the residual "
+                   "of scenarios/real_egm96_philippine_sea.toml")
+    b.add_argument("--cold", action="store_true", help="with --real: also time the EGM96 grid from an empty cache")
     b.add_argument("--memory", action="store_true", help="instead: the peak resident memory of one mission, run "
                    "in a subprocess (default scenarios/transit_72h.toml)")
     b.add_argument("--scenario", help="with --memory: the scenario TOML file")
