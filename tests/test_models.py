@@ -15,6 +15,7 @@ import xarray as xr
 from rapins_grav.errors import InputError
 from rapins_grav.gravity import models as M
 from rapins_grav.ins import earth
+from rapins_grav.studies.real_field_report import gravitas_point_values, radial_integral_geoid
 
 REGION = (20.0, 30.0, 128.0, 136.0)     # the Philippine Sea region of scenarios/real_egm96_philippine_sea.toml
 
@@ -63,32 +64,10 @@ def test_recovery_in_worker_processes_is_the_same(monkeypatch):
     assert np.array_equal(pooled.C, alone.C) and np.array_equal(pooled.S, alone.S)
 
 
-def _gravitas_point_values(lat, lon, h, nmax):
-    """Disturbance |g| - gamma (mGal) and deflections (arcsec) straight from gravitas' accelerations at h = 0 (the
-    normal gravity vector is along the ellipsoidal normal there): no coefficients involved."""
-    import gravitas
-
-    phi, lam = np.radians(lat), np.radians(lon)
-    e2 = earth.E2_WGS84
-    rn = earth.A_WGS84 / np.sqrt(1 - e2 * np.sin(phi) ** 2)
-    x = np.column_stack([(rn + h) * np.cos(phi) * np.cos(lam), (rn + h) * np.cos(phi) * np.sin(lam),
-                         (rn * (1 - e2) + h) * np.sin(phi)])
-    g = gravitas.earth_acceleration(np.ascontiguousarray(x / 1e3), nmax) * 1e3
-    g = g + earth.OMEGA_EARTH ** 2 * np.column_stack([x[:, 0], x[:, 1], 0 * x[:, 0]])
-    gam = earth.normal_gravity(phi, np.full(lat.size, float(h)))
-    east = np.column_stack([-np.sin(lam), np.cos(lam), 0 * lam])
-    north = np.column_stack([-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)])
-    up = np.column_stack([np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)])
-    g_up = np.einsum("ij,ij->i", g, up)
-    xi = np.einsum("ij,ij->i", g, north) / g_up * M.ARCSEC_PER_RAD     # g_N = -gamma xi, g_up = -gamma
-    eta = np.einsum("ij,ij->i", g, east) / g_up * M.ARCSEC_PER_RAD
-    return (np.linalg.norm(g, axis=1) - gam) / 1e-5, xi, eta
-
-
 def test_synthesis_matches_gravitas_accelerations(egm96_120):
     rng = np.random.default_rng(3)
     lat, lon = rng.uniform(REGION[0], REGION[1], 40), rng.uniform(REGION[2], REGION[3], 40)
-    dg, xi, eta = _gravitas_point_values(lat, lon, 0.0, 120)
+    dg, xi, eta = gravitas_point_values(lat, lon, 0.0, 120)
     p = M.synthesize_points(egm96_120, lat, lon, 0.0)
     assert np.std(p["disturbance"]) > 10.0                       # a real signal (~20 mGal)
     # |g| - gamma vs -dT/dh: they differ at second order (gamma xi^2 / 2, 4e-3 mGal here)
@@ -98,7 +77,7 @@ def test_synthesis_matches_gravitas_accelerations(egm96_120):
     g = M.synthesize(egm96_120, lat[:3], lon[:3])
     assert np.allclose(np.diag(g["anomaly"]), p["anomaly"][:3], atol=1e-9)
     up = M.synthesize_points(egm96_120, lat, lon, 1000.0)
-    dg_up = _gravitas_point_values(lat, lon, 1000.0, 120)[0]
+    dg_up = gravitas_point_values(lat, lon, 1000.0, 120)[0]
     assert np.max(np.abs(up["disturbance"] - dg_up)) < 0.01
     assert 0.0 < np.max(np.abs(up["disturbance"] - p["disturbance"])) < 1.0
 
@@ -107,27 +86,10 @@ def test_geoid_matches_an_independent_radial_integral(egm96_120):
     """T(r0) = r0 int_0^1 (-dT/dr)(r0/s) s^-2 ds is a polynomial in s of degree N for a degree-N model: Gauss-Legendre
     with 64 nodes on gravitas' radial accelerations (minus the normal field's, Legendre polynomials from numpy) is
     exact. No coefficients, no recursion, no latitude derivative: an independent check of the synthesized geoid."""
-    import gravitas
-
     rng = np.random.default_rng(1)
     lat, lon = rng.uniform(-60, 60, 8), rng.uniform(0, 360, 8)
-    r0, psi = M.geocentric(lat, 0.0)
-    x, w = np.polynomial.legendre.leggauss(64)
-    s, w = 0.5 * (x + 1), 0.5 * w
-    zon = M.normal_zonals(10)
-    t = np.empty(lat.size)
-    for i in range(lat.size):
-        u = np.array([math.cos(psi[i]) * math.cos(math.radians(lon[i])),
-                      math.cos(psi[i]) * math.sin(math.radians(lon[i])), math.sin(psi[i])])
-        r = r0[i] / s
-        g_r = (gravitas.earth_acceleration(np.ascontiguousarray(r[:, None] * u[None, :] / 1e3), 120) * 1e3) @ u
-        q = earth.A_WGS84 / r
-        du_dr = -earth.GM_WGS84 / r ** 2 * (1 + sum(
-            (k + 1) * q ** k * zon[k] * math.sqrt(2 * k + 1)
-            * np.polynomial.legendre.legval(math.sin(psi[i]), np.eye(k + 1)[k]) for k in zon))
-        t[i] = np.sum(w * -(g_r - du_dr) * r0[i] / s ** 2) - (M.gravitas_gm() - earth.GM_WGS84) / r0[i]
     p = M.synthesize_points(egm96_120, lat, lon, 0.0)
-    n_int = t / earth.normal_gravity(np.radians(lat), 0.0) + M.MODELS["egm96"].zero_degree_geoid_m
+    n_int = radial_integral_geoid(lat, lon, 120)
     assert np.std(p["geoid"]) > 5.0
     assert np.max(np.abs(n_int - p["geoid"])) < 1e-4              # metres (measured: 4e-8)
 
