@@ -14,6 +14,7 @@ Prints one row per case (median and maximum ratio, batch and online) and writes 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -63,15 +64,9 @@ def run_study(seeds, duration_h=8.0, workers=1, scenario=SCENARIO, cases=CASES, 
     jobs = [(c, s, str(scenario), [f"duration_h={duration_h}", *overrides, *ov]) for c, ov in cases.items()
             for s in seeds]
     rms = {c: {} for c in cases}
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            results = pool.map(_one, jobs)
-            for i, (c, s, b, o, ins) in enumerate(results, 1):
-                rms[c][s] = (b, o, ins)
-                log(f"[{i}/{len(jobs)}] {c}, seed {s}: batch {b:.0f} m" + (f", online {o:.0f} m" if o else ""))
-    else:
-        for i, job in enumerate(jobs, 1):
-            c, s, b, o, ins = _one(job)
+    with ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext() as pool:
+        results = pool.map(_one, jobs) if pool is not None else map(_one, jobs)
+        for i, (c, s, b, o, ins) in enumerate(results, 1):
             rms[c][s] = (b, o, ins)
             log(f"[{i}/{len(jobs)}] {c}, seed {s}: batch {b:.0f} m" + (f", online {o:.0f} m" if o else ""))
     out = {"scenario": Path(scenario).name, "duration_h": duration_h, "seeds": list(seeds), "set": list(overrides),
