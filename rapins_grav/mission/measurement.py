@@ -156,7 +156,7 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
                         lon=slice(float(np.degrees(lon_ins.min())) - margin,
                                   float(np.degrees(lon_ins.max())) + margin))
     if fc.map_screening:
-        mp, extra_var, screen = _screened_map(mp, fc, lat_ins, lon_ins, env.map_sampler.name)
+        mp, extra_var, screen = _screened_map(mp, fc, lat_ins, lon_ins)
         diag.update(screen)
         if screen["map_screen_flagged"]:
             sampler = MapSampler.from_dataarray(mp, name=env.map_sampler.name + ", screened").sample
@@ -187,7 +187,7 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
     return sampler, cov, white, white_len, extra_var, diag
 
 
-def _screened_map(mp, fc, lat_ins, lon_ins, name):
+def _screened_map(mp, fc, lat_ins, lon_ins):
     """Blunder screening of the map region `mp` (lat, lon): (repaired DataArray, extra variance (M,) mGal^2 at the
     measurement positions, diagnostics). Skipped (the map as it is) where the map's length scale is under
     gravity.screening.MIN_LENGTH_NODES nodes. A replaced node's prediction variance is read bilinearly (the weights
@@ -199,17 +199,15 @@ def _screened_map(mp, fc, lat_ins, lon_ins, name):
     from rapins_grav.gravity.screening import MIN_LENGTH_NODES, field_length_nodes, screen_map
 
     length = field_length_nodes(mp.values)
-    if length < MIN_LENGTH_NODES:   # the map does not oversample its field: real features look like blunders
-        return mp, np.zeros(np.size(lat_ins)), {"map_screen_nodes": int(np.isfinite(mp.values).sum()),
-                                                "map_screen_flagged": 0, "map_screen_rounds": 0,
-                                                "map_screen_skipped": True,
-                                                "map_screen_field_length_nodes": float(length)}
+    skipped = length < MIN_LENGTH_NODES   # the map does not oversample its field: real features look like blunders
+    diag = {"map_screen_nodes": int(np.isfinite(mp.values).sum()), "map_screen_flagged": 0, "map_screen_rounds": 0,
+            "map_screen_skipped": bool(skipped), "map_screen_field_length_nodes": float(length)}
+    extra = np.zeros(np.size(lat_ins))
+    if skipped:
+        return mp, extra, diag
     res = screen_map(mp.values, z_threshold=fc.map_screening_z)
     n = int(res.flagged.sum())
-    diag = {"map_screen_nodes": int(np.isfinite(mp.values).sum()), "map_screen_flagged": n,
-            "map_screen_rounds": res.rounds, "map_screen_skipped": False,
-            "map_screen_field_length_nodes": float(length)}
-    extra = np.zeros(np.size(lat_ins))
+    diag.update(map_screen_flagged=n, map_screen_rounds=res.rounds)
     if not n:
         return mp, extra, diag
     var = ndimage.maximum_filter(res.fill_sigma_mgal ** 2, size=2 * SCREEN_SPREAD_CELLS + 1, mode="constant")
