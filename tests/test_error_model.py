@@ -56,12 +56,12 @@ def _linear_vs_nonlinear(name, overrides=(), seed=None):
     idx = np.arange(0, traj.time_s.size, EPOCH)
     phi, q = em.epoch_transitions(p, em.track_from_navigator(nav), idx, substeps=2)
     x0 = em.initial_state(cfg, sens)
-    x0[em.IDX["phiE"]], x0[em.IDX["phiN"]] = em.initial_tilt_state(cfg, float(traj.heading_rad[0]))
+    x0[em.LAYOUT.index("phiE")], x0[em.LAYOUT.index("phiN")] = em.initial_tilt_state(cfg, float(traj.heading_rad[0]))
     x, _ = em.propagate(phi, q, x0)
-    return {"N": (x[:, em.IDX["dN"]], err["err_north"][idx]), "E": (x[:, em.IDX["dE"]], err["err_east"][idx]),
-            "phiE": (x[:, em.IDX["phiE"]], nav.tilt_enu[idx, 0] / ARCSEC),
-            "phiN": (x[:, em.IDX["phiN"]], nav.tilt_enu[idx, 1] / ARCSEC),
-            "phiU": (x[:, em.IDX["phiU"]], nav.tilt_enu[idx, 2] / ARCMIN)}
+    return {"N": (x[:, em.LAYOUT.index("dN")], err["err_north"][idx]), "E": (x[:, em.LAYOUT.index("dE")], err["err_east"][idx]),
+            "phiE": (x[:, em.LAYOUT.index("phiE")], nav.tilt_enu[idx, 0] / ARCSEC),
+            "phiN": (x[:, em.LAYOUT.index("phiN")], nav.tilt_enu[idx, 1] / ARCSEC),
+            "phiU": (x[:, em.LAYOUT.index("phiU")], nav.tilt_enu[idx, 2] / ARCMIN)}
 
 
 def _rel(pair):
@@ -188,10 +188,10 @@ def test_covariance_matches_monte_carlo():
     phi, q = em.epoch_transitions(p, em.track_from_navigator(nav), idx, substeps=2)
     p0 = np.zeros((em.N_STATES, em.N_STATES))
     for j, name in enumerate(("mgx", "mgy", "mgz")):         # the Markov states start stationary (as simulated)
-        p0[em.IDX[name], em.IDX[name]] = (p.gyro_markov_sigma[j] / DEG_PER_H) ** 2
-    p0[em.IDX["cE"], em.IDX["cE"]] = p0[em.IDX["cN"], em.IDX["cN"]] = p.current_sigma**2
+        p0[em.LAYOUT.index(name), em.LAYOUT.index(name)] = (p.gyro_markov_sigma[j] / DEG_PER_H) ** 2
+    p0[em.LAYOUT.index("cE"), em.LAYOUT.index("cE")] = p0[em.LAYOUT.index("cN"), em.LAYOUT.index("cN")] = p.current_sigma**2
     _, P = em.propagate(phi, q, np.zeros(em.N_STATES), p0)
-    cols = [em.IDX[k] for k in ("dN", "dE", "phiE", "phiN", "phiU")]
+    cols = [em.LAYOUT.index(k) for k in ("dN", "dE", "phiE", "phiN", "phiU")]
     lo, hi = stats.chi2.ppf([0.0005, 0.9995], n_seeds) / n_seeds
     for hours in (6, 12, 24):
         k = int(hours * 3600 / EPOCH)

@@ -14,7 +14,8 @@ from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
 from rapins_grav.mission.run import run_scenario
 from rapins_grav.mission import fusion_config as fcm
-from rapins_grav.mission import measurement as pl
+from rapins_grav.estimation import measurement_model as mm
+from rapins_grav.estimation.map_error import TEMPORAL_LAYOUT as L
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"
@@ -49,39 +50,39 @@ def test_measurement_jacobian_matches_finite_differences():
     lon = np.radians(rng.uniform(100, 200, m))
     h = -rng.uniform(0, 300, m)
     ve, vn = rng.uniform(-10, 10, m), rng.uniform(-10, 10, m)
-    x = np.zeros((m, pl.N_STATES))
-    x[:, pl.I_N], x[:, pl.I_E] = rng.normal(0, 800, m), rng.normal(0, 800, m)
-    x[:, pl.I_VE], x[:, pl.I_VN] = rng.normal(0, 0.2, m), rng.normal(0, 0.2, m)
-    c_ins = pl.measurement_linear(lat, h, ve, vn)
-    steps = {pl.I_N: 0.5, pl.I_E: 0.5, pl.I_VE: 1e-4, pl.I_VN: 1e-4, pl.I_BGRAV: 1e-3, pl.I_EMAP: 1e-3}
+    x = np.zeros((m, L.size))
+    x[:, L.north], x[:, L.east] = rng.normal(0, 800, m), rng.normal(0, 800, m)
+    x[:, L.vel_e], x[:, L.vel_n] = rng.normal(0, 0.2, m), rng.normal(0, 0.2, m)
+    c_ins = mm.measurement_linear(lat, h, ve, vn, L)
+    steps = {L.north: 0.5, L.east: 0.5, L.vel_e: 1e-4, L.vel_n: 1e-4, L.bgrav: 1e-3, L.emap: 1e-3}
     for i, d in steps.items():
         xp, xm = x.copy(), x.copy()
         xp[:, i] += d
         xm[:, i] -= d
-        fd = (pl.measurement_function(xp, lat, lon, h, ve, vn, _wavy_map)
-              - pl.measurement_function(xm, lat, lon, h, ve, vn, _wavy_map)) / (2 * d)
+        fd = (mm.measurement_function(xp, lat, lon, h, ve, vn, _wavy_map, L)
+              - mm.measurement_function(xm, lat, lon, h, ve, vn, _wavy_map, L)) / (2 * d)
         # analytic: linear part at the TRUE state (what the derivative at x means) + the map gradient there
         r_m, r_n = earth.radii(lat)
-        lat_t = lat - x[:, pl.I_N] / (r_m + h)
-        lon_t = lon - x[:, pl.I_E] / ((r_n + h) * np.cos(lat))
-        c_true = pl.measurement_linear(lat_t, h, ve - x[:, pl.I_VE], vn - x[:, pl.I_VN])
+        lat_t = lat - x[:, L.north] / (r_m + h)
+        lon_t = lon - x[:, L.east] / ((r_n + h) * np.cos(lat))
+        c_true = mm.measurement_linear(lat_t, h, ve - x[:, L.vel_e], vn - x[:, L.vel_n], L)
         # lat_t moves by -dN / (R_M(lat_ins) + h): the linear part at the true state times R(lat_t) / R(lat_ins)
         # (1 + 1e-4) and the map gradient (per metre at lat_t) times the same kind of ratio
         ana = c_true[:, i].copy()
-        if i == pl.I_N:
+        if i == L.north:
             ana -= _wavy_map(lat_t, lon_t)[1] * earth.radii(lat_t)[0] / (r_m + h)
-        if i == pl.I_E:
+        if i == L.east:
             ana -= _wavy_map(lat_t, lon_t)[2] * earth.radii(lat_t)[1] * np.cos(lat_t) / ((r_n + h) * np.cos(lat))
         scale = np.maximum(np.abs(ana), 1e-6)
         np.testing.assert_allclose(fd, ana, rtol=2e-3, atol=2e-3 * float(np.max(scale)), err_msg=str(i))
         # the linear part used by the estimator (at the INS state) differs only to second order: 2 dV / R per
         # m/s of velocity error (0.02 mGal per m/s for 0.2 m/s errors), 2 Omega sin(lat) dN / R in the cosine
-        if i in (pl.I_VE, pl.I_VN, pl.I_BGRAV, pl.I_EMAP):
+        if i in (L.vel_e, L.vel_n, L.bgrav, L.emap):
             np.testing.assert_allclose(c_ins[:, i], ana, rtol=0.0, atol=0.02)
     # physical magnitudes: Eotvos 2 Omega cos(lat) per m/s, normal gravity -0.81 sin(2 lat) mGal/km
-    c = pl.measurement_linear(np.radians([0.0, 45.0]), np.zeros(2), np.zeros(2), np.zeros(2))
-    assert c[0, pl.I_VE] == pytest.approx(2 * earth.OMEGA_EARTH / 1e-5, rel=1e-9)   # 14.58 mGal per m/s
-    assert c[1, pl.I_N] * 1e3 == pytest.approx(-0.81, abs=0.01)
+    c = mm.measurement_linear(np.radians([0.0, 45.0]), np.zeros(2), np.zeros(2), np.zeros(2), L)
+    assert c[0, L.vel_e] == pytest.approx(2 * earth.OMEGA_EARTH / 1e-5, rel=1e-9)   # 14.58 mGal per m/s
+    assert c[1, L.north] * 1e3 == pytest.approx(-0.81, abs=0.01)
 
 
 # ------------------------------------------------------------------------------------------------- short survey

@@ -30,8 +30,6 @@ from rapins_grav.estimation.problem import (
     FusionProblem,
     true_position,
     FusionSolution,
-    predict_measurements,
-    predict_spatial,
     propagate_mean,
     robust_loss,
     robust_weight,

@@ -48,8 +48,6 @@ from rapins_grav.estimation.graph import Normalized, linear_factors
 from rapins_grav.estimation.problem import (
     FusionProblem,
     FusionSolution,
-    predict_measurements,
-    predict_spatial,
     robust_weight,
     true_position,
 )

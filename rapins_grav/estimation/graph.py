@@ -35,7 +35,7 @@ class Normalized:
         self.y0 = p.prior_mean / s
         self.bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))        # measurements of epoch k: b[k]:b[k+1]
         self.n_nodes = p.n_nodes
-        self.s_node = float(p.map_field.cov.sigma_mgal) if p.map_field is not None else 1.0
+        self.s_node = p.node_scale_mgal
         self.node_keys = K + np.arange(self.n_nodes)
         self.ordering = gtsam.Ordering()
         for k in range(K + self.n_nodes):

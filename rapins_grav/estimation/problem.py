@@ -1,37 +1,22 @@
 """The generic fusion problem: a linear error-state model plus scalar gravity-map measurements.
 
-The state x_k is the RAPINS error state at fusion epoch k (error = INS computed - true). It evolves linearly,
+The state x_k is the error state at fusion epoch k (error = INS computed - true). It evolves linearly,
 
     x_{k+1} = Phi_k x_k + w_k,   w_k ~ N(0, Q_k),   x_0 ~ N(prior_mean, prior_cov).
 
 Two entries of x are the horizontal position errors in metres: north ``x[i_north]`` and east ``x[i_east]``. A
-gravimeter gives scalar measurements z_j (mGal), each attached to a fusion epoch k_j:
+gravimeter gives scalar measurements z_j (mGal), each attached to a fusion epoch k_j; their model, h(x) and its
+Jacobian, is `estimation.measurement_model` (its module docstring holds the equation). ``c_j`` = ``meas_linear``
+(mGal per state unit) is its linear part. With a ``map_field`` (`estimation.map_field.MapErrorField`) the map error
+is a field of N scalar node variables (mGal) besides the epoch states, read at a reference position ``node_ref``;
+without one, any map-error model lives in the state; `estimation.map_error.model_of` gives the problem's map-error
+model, which the solvers call. ``map_sample(lat, lon) -> (value_mgal, d_dnorth_mgal_per_m,
+d_deast_mgal_per_m)`` is a vectorized sampler of the gravity anomaly map (radians in); it raises InputError outside
+the map.
 
-    z_j = map(lat_ins_j - x[i_north]/R_M(lat_ins_j),  lon_ins_j - x[i_east]/(R_N(lat_ins_j) cos lat_ins_j))
-          + c_j . x_{k_j} + v_j,        v_j ~ N(0, sigma_j^2)
-
-The true position is the INS position minus the error. ``c_j`` (mGal per state unit) is the linear part (Eotvos
-error from the east-velocity error, normal-gravity error from the north-position error, gravimeter bias).
-
-With a ``map_field`` (`estimation.map_field.MapErrorField`) the map error is a field in space: N scalar node
-variables n (mGal) besides the epoch states, read by interpolation weights at a reference position r_j,
-
-    z_j = map(p_j) - sum_i w_i(r_j) n_i + c_j . x_{k_j} + v_j,     n ~ the field's sparse Gaussian prior,
-
-with r_j = ``node_ref`` (the solvers set it to their latest estimate of the true position and keep it fixed while
-they solve). Reading the nodes at the moving estimate instead makes the model bilinear in position and node values
-(the map error's gradient times the position error), and the Gauss-Newton covariance at the mode is then
-overconfident where the map is flat: on the abyssal plain with the truth drawn from the model itself (map replaced
-by its linearization), 95 %-ellipse coverage 0.84 and a run with NEES 13, against 0.98 and a NEES of at most 3.8
-with the nodes read at a fixed reference (measured). What the fixed reference leaves out, (grad e) . (p - r), is
-noise of variance ``meas_grad_var`` x trace(P_pos), which the solvers add from their own position covariance.
-
-Without one, any map-error model lives in the state (e.g. a Gauss-Markov state in time with c_j = -1 on it).
-``map_sample(lat, lon) -> (value_mgal, d_dnorth_mgal_per_m, d_deast_mgal_per_m)`` is a vectorized sampler of the
-gravity anomaly map (radians in); it raises InputError outside the map.
-
-This module holds only the data and its validation, plus two helpers that every solver shares: the measurement
-function with its exact Jacobian, and a map sampler that survives points outside the map.
+This module holds the data and its validation, plus the helpers every solver shares: the true position implied by
+an error, the chain-rule factors of the map's Jacobian, a map sampler that survives points outside the map, and
+the normalization and whitening of the states.
 """
 
 from __future__ import annotations
@@ -111,6 +96,11 @@ class FusionProblem:
     def n_nodes(self) -> int:
         """Map-error nodes of the spatial model (0 without a map field)."""
         return 0 if self.map_field is None else int(self.map_field.n_nodes)
+
+    @property
+    def node_scale_mgal(self) -> float:
+        """The map-error nodes' normalization in the solvers, mGal: the field's prior sigma (1 without a field)."""
+        return 1.0 if self.map_field is None else float(self.map_field.cov.sigma_mgal)
 
 
 @dataclass(frozen=True)
@@ -311,45 +301,6 @@ def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
     if kernel == "cauchy":
         return 0.5 * k**2 * np.log1p((a / k) ** 2)
     raise InputError(f"robust kernel must be one of {ROBUST_KERNELS}, got {kernel!r}.", key="robust")
-
-
-def predict_measurements(p: FusionProblem, x_meas: np.ndarray):
-    """h_j(x) and its Jacobian rows for states x_meas (M, n) at the measurements' epochs. One vectorized map call.
-
-    Returns (h (M,), H (M, n), inside (M,) bool). Outside the map h and the map part of H are NaN/0.
-    """
-    lat_pt, lon_pt = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
-    v, dn, de, inside = sample_map_safe(p.map_sample, lat_pt, lon_pt)
-    sn, se = jacobian_scales(p.meas_lat_ins_rad, lat_pt)
-    h = v + np.einsum("mi,mi->m", p.meas_linear, x_meas)
-    jac = p.meas_linear.copy()
-    jac[:, p.i_north] -= np.where(inside, dn * sn, 0.0)
-    jac[:, p.i_east] -= np.where(inside, de * se, 0.0)
-    return h, jac, inside
-
-
-def predict_spatial(p: FusionProblem, x_meas: np.ndarray, nodes: np.ndarray):
-    """`predict_measurements` with the map-error field: h_j(x, n) and its Jacobian, one vectorized call.
-
-    x_meas (M, n) states at the measurements' epochs, nodes (N,) node values, mGal. The nodes are read at
-    ``p.node_ref`` (or, without one, at the estimated true position, with the correction's gradient in the
-    position Jacobian). Returns (h (M,), H_x (M, n), node_ids (M, S), H_n (M, S) = dh/dn at those ids,
-    inside (M,)), S = 16 stencil nodes: inside means on the map and on the nodes.
-    """
-    f = p.map_field
-    lat_pt, lon_pt = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
-    v, dn, de, on_map = sample_map_safe(p.map_sample, lat_pt, lon_pt)
-    ref = p.node_ref
-    ids, w, wn, we, on_nodes = f.interpolate(lat_pt, lon_pt) if ref is None else f.interpolate(ref[:, 0], ref[:, 1])
-    inside = on_map & on_nodes
-    sn, se = jacobian_scales(p.meas_lat_ins_rad, lat_pt)
-    nv = nodes[ids]
-    h = np.where(inside, v - np.sum(w * nv, axis=1), np.nan) + np.einsum("mi,mi->m", p.meas_linear, x_meas)
-    jac = p.meas_linear.copy()
-    gn, ge = (dn, de) if ref is not None else (dn - np.sum(wn * nv, axis=1), de - np.sum(we * nv, axis=1))
-    jac[:, p.i_north] -= np.where(inside, gn * sn, 0.0)
-    jac[:, p.i_east] -= np.where(inside, ge * se, 0.0)
-    return h, jac, ids, np.where(inside[:, None], -w, 0.0), inside
 
 
 def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:

@@ -43,19 +43,15 @@ import numpy as np
 import scipy.linalg
 
 from rapins_grav.ins import earth
+from rapins_grav.ins.state_layout import INS as LAYOUT
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H, HOUR, KM, MGAL, MICRO_G, PPM
 
-STATE_NAMES = ("dN", "dE", "dVE", "dVN", "phiE", "phiN", "phiU",
-               "bgx", "bgy", "bgz", "mgx", "mgy", "mgz", "sgx", "sgy", "sgz",
-               "bax", "bay", "sax", "say", "cE", "cN", "slog", "bgrav")
-STATE_UNITS = ("m", "m", "m/s", "m/s", "arcsec", "arcsec", "arcmin",
-               "deg/h", "deg/h", "deg/h", "deg/h", "deg/h", "deg/h", "ppm", "ppm", "ppm",
-               "ug", "ug", "ppm", "ppm", "m/s", "m/s", "ppm", "mGal")
+STATE_NAMES = LAYOUT.names      # the state layout (ins.state_layout.INS): the order of the docstring above
+STATE_UNITS = LAYOUT.units
 _UNIT_SI = {"m": 1.0, "m/s": 1.0, "arcsec": ARCSEC, "arcmin": ARCMIN, "deg/h": DEG_PER_H, "ppm": PPM,
             "ug": MICRO_G, "mGal": MGAL}
 SCALE = np.array([_UNIT_SI[u] for u in STATE_UNITS])      # SI per engineering unit
-IDX = {name: i for i, name in enumerate(STATE_NAMES)}
-N_STATES = len(STATE_NAMES)
+N_STATES = LAYOUT.size
 
 
 @dataclass(frozen=True)
@@ -138,7 +134,7 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
     s = 2.0 * om + lam_dot
     ck, sk = np.cos(tr.azimuth), np.sin(tr.azimuth)
     k1, k2, ka = p.k1, p.k2, p.azimuth_gain
-    I = IDX
+    I = LAYOUT.index
 
     def add(row, col, val):
         F[:, I[row], I[col]] += val
@@ -155,16 +151,16 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
     # log error in the computed frame, as rows over the state: eE, eN
     eE = np.zeros((m, n))
     eN = np.zeros((m, n))
-    eE[:, I["cE"]] = -1.0
-    eE[:, I["slog"]] = ve
-    eE[:, I["phiU"]] = vn
-    eN[:, I["cN"]] = -1.0
-    eN[:, I["slog"]] = vn
-    eN[:, I["phiU"]] = -ve
+    eE[:, I("cE")] = -1.0
+    eE[:, I("slog")] = ve
+    eE[:, I("phiU")] = vn
+    eN[:, I("cN")] = -1.0
+    eN[:, I("slog")] = vn
+    eN[:, I("phiU")] = -ve
     dE_row = np.zeros((m, n))       # the damping signal error dVE - eE, as a row
     dN_row = np.zeros((m, n))
-    dE_row[:, I["dVE"]] = 1.0
-    dN_row[:, I["dVN"]] = 1.0
+    dE_row[:, I("dVE")] = 1.0
+    dN_row[:, I("dVN")] = 1.0
     dE_row -= eE
     dN_row -= eN
     # velocity (eq. 10)
@@ -177,8 +173,8 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
     add("dVN", "phiE", tr.f_u)
     add("dVN", "dVE", -s * sl - dlamdot_dVE * ve * sl)
     add("dVN", "dN", -dlat_dN * ve * s * cl - dlamdot_dN * ve * sl)
-    F[:, I["dVE"], :] -= k1 * dE_row
-    F[:, I["dVN"], :] -= k1 * dN_row
+    F[:, I("dVE"), :] -= k1 * dE_row
+    F[:, I("dVN"), :] -= k1 * dN_row
     # accelerometer errors: platform axes (x starboard, y forward) -> ENU
     f_x = ck * tr.f_e - sk * tr.f_n
     f_y = sk * tr.f_e + ck * tr.f_n
@@ -199,14 +195,14 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
     add("phiU", "phiE", w_n)
     # dw_C
     add("phiE", "dVN", -1.0 / r_m)
-    F[:, I["phiE"], :] -= (k2 / r_m)[:, None] * dN_row
+    F[:, I("phiE"), :] -= (k2 / r_m)[:, None] * dN_row
     add("phiN", "dVE", 1.0 / r_n)
     add("phiN", "dN", -om * sl * dlat_dN)
-    F[:, I["phiN"], :] += (k2 / r_n)[:, None] * dE_row
+    F[:, I("phiN"), :] += (k2 / r_n)[:, None] * dE_row
     add("phiU", "dVE", tl / r_n)
     add("phiU", "dN", (om * cl + ve / (r_n * cl * cl)) * dlat_dN)
     if ka > 0.0:
-        F[:, I["phiU"], :] += (ka * (1.0 + k2) / (r_m * om * cl))[:, None] * dN_row
+        F[:, I("phiU"), :] += (ka * (1.0 + k2) / (r_m * om * cl))[:, None] * dN_row
     # gyro errors: platform x, y -> ENU; commanded rates recomputed from the track (damping part neglected)
     w_x = ck * w_e - sk * w_n
     w_y = sk * w_e + ck * w_n
@@ -223,8 +219,8 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
     # sensor state dynamics
     for j, name in enumerate(("mgx", "mgy", "mgz")):
         F[:, I[name], I[name]] = -1.0 / p.gyro_markov_tau_s[j]
-    F[:, I["cE"], I["cE"]] = -1.0 / p.current_tau_s
-    F[:, I["cN"], I["cN"]] = -1.0 / p.current_tau_s
+    F[:, I("cE"), I("cE")] = -1.0 / p.current_tau_s
+    F[:, I("cN"), I("cN")] = -1.0 / p.current_tau_s
 
     # process noise: white inputs w = G u, Qc = G S G^T (SI)
     Q = np.zeros((m, n, n))
@@ -232,26 +228,26 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
         Q[:, I[name], I[name]] = 2.0 * p.gyro_markov_sigma[j] ** 2 / p.gyro_markov_tau_s[j]
     for j, name in enumerate(("bgx", "bgy", "bgz")):
         Q[:, I[name], I[name]] = p.gyro_rw[j] ** 2          # Wiener drift lives in the "constant" drift state
-    Q[:, I["phiE"], I["phiE"]] += p.gyro_arw[0] ** 2
-    Q[:, I["phiN"], I["phiN"]] += p.gyro_arw[1] ** 2
-    Q[:, I["phiU"], I["phiU"]] += p.gyro_arw[2] ** 2
-    Q[:, I["bax"], I["bax"]] = p.accel_rw ** 2
-    Q[:, I["bay"], I["bay"]] = p.accel_rw ** 2
-    Q[:, I["dVE"], I["dVE"]] += p.accel_vrw ** 2
-    Q[:, I["dVN"], I["dVN"]] += p.accel_vrw ** 2
-    Q[:, I["cE"], I["cE"]] = 2.0 * p.current_sigma ** 2 / p.current_tau_s
-    Q[:, I["cN"], I["cN"]] = 2.0 * p.current_sigma ** 2 / p.current_tau_s
-    Q[:, I["bgrav"], I["bgrav"]] = p.gravimeter_rw ** 2
+    Q[:, I("phiE"), I("phiE")] += p.gyro_arw[0] ** 2
+    Q[:, I("phiN"), I("phiN")] += p.gyro_arw[1] ** 2
+    Q[:, I("phiU"), I("phiU")] += p.gyro_arw[2] ** 2
+    Q[:, I("bax"), I("bax")] = p.accel_rw ** 2
+    Q[:, I("bay"), I("bay")] = p.accel_rw ** 2
+    Q[:, I("dVE"), I("dVE")] += p.accel_vrw ** 2
+    Q[:, I("dVN"), I("dVN")] += p.accel_vrw ** 2
+    Q[:, I("cE"), I("cE")] = 2.0 * p.current_sigma ** 2 / p.current_tau_s
+    Q[:, I("cN"), I("cN")] = 2.0 * p.current_sigma ** 2 / p.current_tau_s
+    Q[:, I("bgrav"), I("bgrav")] = p.gravimeter_rw ** 2
     if p.log_noise_psd > 0.0 and (k1 > 0.0 or k2 > 0.0):
         # white log noise u_E, u_N enters through the damping signals d = dV - e with e += u
         g_e = np.zeros((m, n))
         g_n = np.zeros((m, n))
-        g_e[:, I["dVE"]] = k1
-        g_e[:, I["phiN"]] = -k2 / r_n
-        g_n[:, I["dVN"]] = k1
-        g_n[:, I["phiE"]] = k2 / r_m
+        g_e[:, I("dVE")] = k1
+        g_e[:, I("phiN")] = -k2 / r_n
+        g_n[:, I("dVN")] = k1
+        g_n[:, I("phiE")] = k2 / r_m
         if ka > 0.0:
-            g_n[:, I["phiU"]] = -ka * (1.0 + k2) / (r_m * om * cl)
+            g_n[:, I("phiU")] = -ka * (1.0 + k2) / (r_m * om * cl)
         Q += p.log_noise_psd * (g_e[:, :, None] * g_e[:, None, :] + g_n[:, :, None] * g_n[:, None, :])
     # engineering units: x_SI = D x  =>  F_eng = D^-1 F D, Q_eng = D^-1 Q D^-1
     F = F * SCALE[None, None, :] / SCALE[None, :, None]
@@ -351,17 +347,17 @@ def initial_state(cfg: dict, sensors=None) -> np.ndarray:
     first value."""
     x = np.zeros(N_STATES)
     ie = cfg["initial_errors"]
-    x[IDX["dN"]], x[IDX["dE"]] = ie["north_m"], ie["east_m"]
-    x[IDX["dVE"]], x[IDX["dVN"]] = ie["vel_e_m_s"], ie["vel_n_m_s"]
-    x[IDX["phiU"]] = ie["azimuth_deg"] * 60.0
+    x[LAYOUT.north], x[LAYOUT.east] = ie["north_m"], ie["east_m"]
+    x[LAYOUT.vel_e], x[LAYOUT.vel_n] = ie["vel_e_m_s"], ie["vel_n_m_s"]
+    x[LAYOUT.index("phiU")] = ie["azimuth_deg"] * 60.0
     if sensors is not None:
-        x[IDX["bgx"]:IDX["bgz"] + 1] = sensors.gyro_bias / DEG_PER_H
-        x[IDX["mgx"]:IDX["mgz"] + 1] = (sensors.gyro_drift[0] - sensors.gyro_bias) / DEG_PER_H
-        x[IDX["sgx"]:IDX["sgz"] + 1] = sensors.gyro_scale / PPM
-        x[IDX["bax"]:IDX["bay"] + 1] = sensors.accel_bias[0, :2] / MICRO_G
-        x[IDX["sax"]:IDX["say"] + 1] = sensors.accel_scale[:2] / PPM
-        x[IDX["cE"]], x[IDX["cN"]] = sensors.current_e[0], sensors.current_n[0]
-        x[IDX["slog"]] = sensors.log_scale / PPM
+        x[LAYOUT.gyro_bias] = sensors.gyro_bias / DEG_PER_H
+        x[LAYOUT.gyro_markov] = (sensors.gyro_drift[0] - sensors.gyro_bias) / DEG_PER_H
+        x[LAYOUT.gyro_scale] = sensors.gyro_scale / PPM
+        x[LAYOUT.accel_bias] = sensors.accel_bias[0, :2] / MICRO_G
+        x[LAYOUT.accel_scale] = sensors.accel_scale[:2] / PPM
+        x[LAYOUT.current] = sensors.current_e[0], sensors.current_n[0]
+        x[LAYOUT.log_scale] = sensors.log_scale / PPM
     return x
 
 
@@ -383,21 +379,21 @@ def initial_covariance(cfg: dict, gravimeter_bias_sigma_mgal: float = 1.0) -> np
     def mag(v):
         return max(abs(x) for x in v) if isinstance(v, list) else abs(v)
     sd = np.zeros(N_STATES)
-    sd[IDX["dN"]] = max(ie["north_sigma_m"], abs(ie["north_m"]), 1.0)
-    sd[IDX["dE"]] = max(ie["east_sigma_m"], abs(ie["east_m"]), 1.0)
-    sd[IDX["dVE"]] = max(abs(ie["vel_e_m_s"]), 0.05)
-    sd[IDX["dVN"]] = max(abs(ie["vel_n_m_s"]), 0.05)
-    sd[IDX["phiE"]] = max(abs(ie["pitch_arcsec"]), abs(ie["roll_arcsec"]), 5.0)
-    sd[IDX["phiN"]] = sd[IDX["phiE"]]
-    sd[IDX["phiU"]] = max(abs(ie["azimuth_deg"]) * 60.0, 1.0)
-    for i, g in enumerate((lv, lv, rg)):
-        sd[IDX["bgx"] + i] = math.hypot(mag(g["bias_deg_per_h"]), g["bias_sigma_deg_per_h"]) or 1e-4
-        sd[IDX["mgx"] + i] = g["markov_sigma_deg_per_h"] or 1e-6
-        sd[IDX["sgx"] + i] = math.hypot(mag(g["scale_factor_ppm"]), g["scale_factor_sigma_ppm"]) or 1.0
-    sd[IDX["bax"]] = sd[IDX["bay"]] = math.hypot(mag(ac["bias_ug"]), ac["bias_sigma_ug"]) or 1.0
-    sd[IDX["sax"]] = sd[IDX["say"]] = math.hypot(mag(ac["scale_factor_ppm"]), ac["scale_factor_sigma_ppm"]) or 1.0
+    sd[LAYOUT.north] = max(ie["north_sigma_m"], abs(ie["north_m"]), 1.0)
+    sd[LAYOUT.east] = max(ie["east_sigma_m"], abs(ie["east_m"]), 1.0)
+    sd[LAYOUT.vel_e] = max(abs(ie["vel_e_m_s"]), 0.05)
+    sd[LAYOUT.vel_n] = max(abs(ie["vel_n_m_s"]), 0.05)
+    sd[LAYOUT.index("phiE")] = max(abs(ie["pitch_arcsec"]), abs(ie["roll_arcsec"]), 5.0)
+    sd[LAYOUT.index("phiN")] = sd[LAYOUT.index("phiE")]
+    sd[LAYOUT.index("phiU")] = max(abs(ie["azimuth_deg"]) * 60.0, 1.0)
+    for i, g in enumerate((lv, lv, rg)):     # x, y level gyros, z rate gyro
+        sd[LAYOUT.gyro_bias.start + i] = math.hypot(mag(g["bias_deg_per_h"]), g["bias_sigma_deg_per_h"]) or 1e-4
+        sd[LAYOUT.gyro_markov.start + i] = g["markov_sigma_deg_per_h"] or 1e-6
+        sd[LAYOUT.gyro_scale.start + i] = math.hypot(mag(g["scale_factor_ppm"]), g["scale_factor_sigma_ppm"]) or 1.0
+    sd[LAYOUT.accel_bias] = math.hypot(mag(ac["bias_ug"]), ac["bias_sigma_ug"]) or 1.0
+    sd[LAYOUT.accel_scale] = math.hypot(mag(ac["scale_factor_ppm"]), ac["scale_factor_sigma_ppm"]) or 1.0
     cur = math.hypot(lg["current_sigma_m_s"], math.hypot(lg["current_mean_e_m_s"], lg["current_mean_n_m_s"]))
-    sd[IDX["cE"]] = sd[IDX["cN"]] = cur or 1e-3
-    sd[IDX["slog"]] = math.hypot(lg["scale_factor_ppm"], lg["scale_factor_sigma_ppm"]) or 1.0
-    sd[IDX["bgrav"]] = gravimeter_bias_sigma_mgal
+    sd[LAYOUT.current] = cur or 1e-3
+    sd[LAYOUT.log_scale] = math.hypot(lg["scale_factor_ppm"], lg["scale_factor_sigma_ppm"]) or 1.0
+    sd[LAYOUT.gravimeter_bias] = gravimeter_bias_sigma_mgal
     return np.diag(sd ** 2)

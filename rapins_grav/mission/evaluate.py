@@ -10,12 +10,13 @@ import numpy as np
 import xarray as xr
 
 from rapins_grav.errors import InputError, RunFailed
-from rapins_grav.estimation.pcrb import (nees, pcrb_filter, pcrb_filter_spatial, pcrb_smoother,
-                                         pcrb_smoother_spatial)
+from rapins_grav.estimation.map_error import model_of
+from rapins_grav.estimation.pcrb import nees
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import navigation_errors
 from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
-from rapins_grav.mission.measurement import I_E, I_N, true_jacobian
+from rapins_grav.ins.state_layout import INS
+from rapins_grav.mission.measurement import true_jacobian
 from rapins_grav.units import HOUR, NMI
 
 
@@ -192,12 +193,11 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
     bounds = {}
     try:
         H, ids, hn = true_jacobian(parts, traj, env)
-        smooth = pcrb_smoother if ids is None else (lambda q, h: pcrb_smoother_spatial(q, h, ids, hn))
-        filt_fn = pcrb_filter if ids is None else (lambda q, h: pcrb_filter_spatial(q, h, ids, hn))
+        ij = INS.horizontal
         if "batch" in sols:
-            bounds["batch"] = smooth(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+            bounds["batch"] = model_of(p).bound_smoother(p, H, ids, hn)[:, ij][:, :, ij]
         if any(name != "batch" for name in sols):
-            filt = filt_fn(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+            filt = model_of(p).bound_filter(p, H, ids, hn)[:, ij][:, :, ij]
             for name in sols:
                 if name != "batch":
                     bounds[name] = filt
@@ -304,8 +304,8 @@ def _corrected(mean, traj, nav, ix):
     lat_i, lon_i = nav.lat[ix], nav.lon[ix]
     r_mt, r_nt = earth.radii(lat_t)
     r_mi, r_ni = earth.radii(lat_i)
-    lat_f = lat_i - mean[:, I_N] / (r_mi + h_t)
-    lon_f = lon_i - mean[:, I_E] / ((r_ni + h_t) * np.cos(lat_i))
+    lat_f = lat_i - mean[:, INS.north] / (r_mi + h_t)
+    lon_f = lon_i - mean[:, INS.east] / ((r_ni + h_t) * np.cos(lat_i))
     return lat_f, lon_f, (lat_f - lat_t) * (r_mt + h_t), (lon_f - lon_t) * (r_nt + h_t) * np.cos(lat_t)
 
 

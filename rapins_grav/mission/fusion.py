@@ -25,7 +25,8 @@ from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
 from rapins_grav.mission.config import cruise_speed_m_s
 from rapins_grav.mission.evaluate import evaluate_fusion
 from rapins_grav.mission.fusion_config import ESTIMATORS, SOLVERS, FusionConfig, fusion_config
-from rapins_grav.mission.measurement import I_E, I_N, ProblemParts, build_problem
+from rapins_grav.ins.state_layout import INS
+from rapins_grav.mission.measurement import ProblemParts, build_problem
 
 
 @dataclass(frozen=True)
@@ -192,12 +193,13 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
         p_on = p
         if offset is not None and not basin.ambiguous:
             x0 = p.prior_mean.copy()
-            x0[I_N] += offset[0]
-            x0[I_E] += offset[1]
+            i_n, i_e = INS.north, INS.east
+            x0[i_n] += offset[0]
+            x0[i_e] += offset[1]
             p0 = p.prior_cov.copy()
-            p0[I_N, :] = p0[:, I_N] = 0.0
-            p0[I_E, :] = p0[:, I_E] = 0.0
-            p0[I_N, I_N] = p0[I_E, I_E] = post_sigma ** 2
+            p0[i_n, :] = p0[:, i_n] = 0.0
+            p0[i_e, :] = p0[:, i_e] = 0.0
+            p0[i_n, i_n] = p0[i_e, i_e] = post_sigma ** 2
             p_on = replace(p, prior_mean=x0, prior_cov=p0)
         try:
             sols["online"] = smooth_fixed_lag(p_on, lag_s=fc.lag_s, monitor=fc.monitor_config(), progress=online_cb)

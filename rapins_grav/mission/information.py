@@ -22,7 +22,8 @@ from rapins_grav.gravity.gravimeter import GravimeterConfig
 from rapins_grav.gravity.information import DEFAULT_WINDOW_KM, information_map, suitability_statistics
 from rapins_grav.gravity.interp import MapSampler
 from rapins_grav.mission.fusion_config import FusionConfig, fusion_config
-from rapins_grav.mission.measurement import NoiseModel, noise_model
+from rapins_grav.estimation.measurement_model import NoiseModel
+from rapins_grav.mission.measurement import noise_model
 
 
 def check_speed(speed_m_s, key: str = "--speed-m-s") -> float:

@@ -11,9 +11,9 @@ Covariance along a path (the planner's approximation of the filtering PCRB that 
     first-order state; F frozen along each move: a straight leg at constant heading and speed at the region's mid
     latitude, discretized exactly (Van Loan); turns and the latitude change along the route are ignored;
   * every move in two halves, each propagated, then updated with the run's own measurement rows
-    (`measurement.measurement_linear`: Eotvos on the velocity errors, normal gravity on dN, the gravimeter bias,
-    -1 on emap; minus the gradient of the navigation map on dN/dE, as `measurement.true_jacobian`) at
-    SAMPLES_PER_HALF points of the half, each standing for its share of the half's measurements, with the run's
+    (`estimation.measurement_model.measurement_linear`: Eotvos on the velocity errors, normal gravity on dN, the
+    gravimeter bias, -1 on emap; minus the gradient of the navigation map on dN/dE, as `measurement.true_jacobian`)
+    at SAMPLES_PER_HALF points of the half, each standing for its share of the half's measurements, with the run's
     white noise per measurement (`measurement.noise_model`); the PCRB leaves out the map error's gradient term
     (`meas_grad_var`), so the planner does too;
   * the map error is a process along the track, not the run's spatial nodes: revisits of the same map-error patch
@@ -39,16 +39,17 @@ import xarray as xr
 from rapins_grav.errors import InputError
 from rapins_grav.ins import earth, error_model
 from rapins_grav.ins.rapins import damping_gains, ideal_output
-from rapins_grav.mission.measurement import (I_E, I_EMAP, I_N, N_STATES, NoiseModel, _map_error_state,
-                                             error_model_params, measurement_linear, prior_covariance)
+from rapins_grav.estimation.map_error import temporal_state
+from rapins_grav.estimation.measurement_model import NoiseModel, measurement_linear
+from rapins_grav.ins.state_layout import INS
+from rapins_grav.mission.measurement import error_model_params, prior_covariance
 
-N24 = error_model.N_STATES
 MOVES = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1),
                   (2, 1), (1, 2), (-1, 2), (-2, 1), (-2, -1), (-1, -2), (1, -2), (2, -1)])
 LABELS_PER_NODE = 8
 SAMPLES_PER_HALF = 3             # measurement rows per half move (midpoint rule; ~3 measurements of 60 s in a
                                  # half move of 0.9 km at 5 m/s)
-VEL = [error_model.IDX[k] for k in ("dVE", "dVN", "cE", "cN")]
+VEL_CURRENT = [*range(INS.size)[INS.velocity], *range(INS.size)[INS.current]]   # the dominance test's velocity
 DEFAULT_MAX_DETOUR = 2.0         # the sigma-bound mode's search corridor (and the best-achievable search)
 APPROXIMATION = ("24-state RAPINS error model frozen per straight move at the mid latitude (no turns) plus the map "
                  "error as a Gauss-Markov process along the track (second order with the spatial nodes' along-track "
@@ -77,7 +78,13 @@ class PlanningModel:
 
     @property
     def n_states(self) -> int:
-        return N24 + self.emap_order
+        """The INS error states and the map error's (`layout`)."""
+        return self.layout.size
+
+    @property
+    def layout(self):
+        """The state layout (`ins.state_layout`): the INS error states and a map-error block of `emap_order`."""
+        return INS.with_map_error(("emap", "emap_rate")[:self.emap_order], ("mGal", "mGal/s")[:self.emap_order])
 
     def piece(self, heading_rad: float, length_m: float):
         """(Phi (n, n), Q, c (n,) the non-map part of a measurement row, number of measurements) of a straight
@@ -103,21 +110,21 @@ def _piece(model: PlanningModel, heading, length_m):
     F, Qc = error_model.continuous_model(model.params, tr)
     dt = length_m / v
     phi24, q24 = error_model.van_loan(F, Qc, dt)
-    n = model.n_states
+    lay = model.layout
+    n, ins, e, me = lay.size, lay.ins_states, lay.emap, lay.map_error
     phi, q = np.zeros((n, n)), np.zeros((n, n))
-    phi[:N24, :N24], q[:N24, :N24] = phi24[0], 0.5 * (q24[0] + q24[0].T)
+    phi[ins, ins], q[ins, ins] = phi24[0], 0.5 * (q24[0] + q24[0].T)
     sig, tau = model.emap_sigma_mgal, model.emap_tau_s
     if model.emap_order == 1:
         a = math.exp(-dt / tau)
-        phi[I_EMAP, I_EMAP], q[I_EMAP, I_EMAP] = a, sig ** 2 * (1.0 - a * a)
+        phi[e, e], q[e, e] = a, sig ** 2 * (1.0 - a * a)
     else:   # critically damped second order: C(t) = sig^2 (1 + t / tau) exp(-t / tau)
         b = 1.0 / tau
         Fm = np.array([[[0.0, 1.0], [-b * b, -2.0 * b]]])
         Qm = np.array([[[0.0, 0.0], [0.0, 4.0 * b ** 3 * sig ** 2]]])
         pm, qm = error_model.van_loan(Fm, Qm, dt)
-        phi[N24:, N24:], q[N24:, N24:] = pm[0], 0.5 * (qm[0] + qm[0].T)
-    c = np.zeros(n)
-    c[:N_STATES] = measurement_linear(tr.lat, tr.h, tr.vel_e, tr.vel_n)[0]     # -1 on the map error itself
+        phi[me, me], q[me, me] = pm[0], 0.5 * (qm[0] + qm[0].T)
+    c = measurement_linear(tr.lat, tr.h, tr.vel_e, tr.vel_n, lay)[0]     # the run's rows; -1 on the map error itself
     return phi, q, c, dt / model.noise.measurement_interval_s
 
 
@@ -136,10 +143,13 @@ def planning_model(cfg: dict, info: xr.Dataset, noise: NoiseModel, *, lat_mid_ra
     params, _ = error_model_params(cfg, gc, gains, noise.speed_m_s, duration_h)
     p0_24, _ = prior_covariance(cfg, fc, gc)
     sig_emap, tau_emap, order = map_error_process(noise)
-    p0 = np.zeros((N24 + order, N24 + order))
-    p0[:N24, :N24], p0[I_EMAP, I_EMAP] = p0_24, sig_emap ** 2
+    lay = INS.with_map_error(("emap", "emap_rate")[:order], ("mGal", "mGal/s")[:order])
+    ins, e = lay.ins_states, lay.emap
+    p0 = np.zeros((lay.size, lay.size))
+    p0[ins, ins], p0[e, e] = p0_24, sig_emap ** 2
     if order == 2:
-        p0[I_EMAP + 1, I_EMAP + 1] = (sig_emap / tau_emap) ** 2      # the stationary rate: sig^2 beta^2
+        r = lay.index("emap_rate")
+        p0[r, r] = (sig_emap / tau_emap) ** 2      # the stationary rate: sig^2 beta^2
     depth = float(cfg["route"].get("depth_m", 100.0)) if isinstance(cfg.get("route"), dict) else 100.0
     return PlanningModel(params, p0, info, noise, noise.speed_m_s, float(lat_mid_rad), -depth, sig_emap, tau_emap,
                          order, on_map)
@@ -147,12 +157,12 @@ def planning_model(cfg: dict, info: xr.Dataset, noise: NoiseModel, *, lat_mid_ra
 
 def map_error_process(noise: NoiseModel) -> tuple[float, float, int]:
     """(sigma mGal, time constant s, order) of the planner's map error along the track. With the run's temporal
-    model: its own first-order state (`measurement._map_error_state`). With the spatial nodes (the default): a
+    model: its own first-order state (`estimation.map_error.temporal_state`). With the spatial nodes (the default): a
     critically damped second-order Gauss-Markov process C(t) = sigma^2 (1 + t / tau) exp(-t / tau) with the
     nodes' along-track covariance's sigma and integral (S(0) = 4 sigma^2 tau V, `along_track_spectrum` at k = 0):
     smooth like the nodes' Gaussian correlation, where the first-order state's exponential has more short-wavelength
     power and hides more of the map's gradient signal (docs/planning.md gives the measured difference)."""
-    sig1, tau1 = _map_error_state(noise.map_error_cov, noise.speed_m_s)
+    sig1, tau1 = temporal_state(noise.map_error_cov, noise.speed_m_s)
     if noise.map_error_cov is None or noise.map_error_model != "spatial":
         return sig1, tau1, 1
     from rapins_grav.gravity.information import along_track_spectrum
@@ -174,8 +184,8 @@ def _rows(model: PlanningModel, c, lat_rad, lon_rad):
     gradient where the map does not cover the point (such moves are not taken)."""
     _, gn, ge, ok = model.noise.map_sampler.sample(lat_rad, lon_rad, outside="flag")
     h = np.array(np.broadcast_to(c, np.shape(lat_rad) + (model.n_states,)))
-    h[..., I_N] -= np.where(ok, gn, 0.0)
-    h[..., I_E] -= np.where(ok, ge, 0.0)
+    h[..., INS.north] -= np.where(ok, gn, 0.0)
+    h[..., INS.east] -= np.where(ok, ge, 0.0)
     return h
 
 
@@ -194,7 +204,8 @@ def _step(model: PlanningModel, P, phi, q, rows, n_meas):
 
 
 def _sigma(P):
-    return np.sqrt(np.maximum(P[..., I_N, I_N] + P[..., I_E, I_E], 0.0))
+    i_n, i_e = INS.north, INS.east
+    return np.sqrt(np.maximum(P[..., i_n, i_n] + P[..., i_e, i_e], 0.0))
 
 
 @dataclass(frozen=True)
@@ -385,7 +396,7 @@ def _search(model, g: _Grid, tables, mode: str, max_sigma_m, max_length_m, progr
         if len(lab) > 8:
             return lab[8]
         P = lab[6]
-        pos, vel = P[I_N, I_N] + P[I_E, I_E], float(sum(P[i, i] for i in VEL))
+        pos, vel = P[INS.north, INS.north] + P[INS.east, INS.east], float(sum(P[i, i] for i in VEL_CURRENT))
         lab.append((lab[1] if mode == "time" else lab[2] if mode == "final" else lab[4], pos, vel))
         return lab[8]
 

@@ -22,7 +22,6 @@ import numpy as np
 import xarray as xr
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.pcrb import pcrb_filter, pcrb_filter_spatial, pcrb_smoother, pcrb_smoother_spatial
 from rapins_grav.mission.config import cruise_speed_m_s
 from rapins_grav.units import HOUR
 
@@ -76,7 +75,9 @@ def _predict(cfg, seed, env, traj) -> Prediction:
     from rapins_grav.ins.rapins import damping_gains, ideal_output
     from rapins_grav.ins.trajectory import build_trajectory
     from rapins_grav.mission.fusion_config import fusion_config
-    from rapins_grav.mission.measurement import I_E, I_N, build_problem, true_jacobian
+    from rapins_grav.estimation.map_error import model_of
+    from rapins_grav.ins.state_layout import INS
+    from rapins_grav.mission.measurement import build_problem, true_jacobian
     from rapins_grav.mission.run import map_seed
 
     src = cfg["_source"]
@@ -117,11 +118,8 @@ def _predict(cfg, seed, env, traj) -> Prediction:
     t0 = time.perf_counter()
     H, ids, hn = true_jacobian(parts, traj, env)
     p = parts.problem
-    sel = np.ix_(np.arange(p.n_epochs), [I_N, I_E], [I_N, I_E])
-    if ids is None:
-        filt, smooth = pcrb_filter(p, H)[sel], pcrb_smoother(p, H)[sel]
-    else:
-        filt, smooth = pcrb_filter_spatial(p, H, ids, hn)[sel], pcrb_smoother_spatial(p, H, ids, hn)[sel]
+    sel = np.ix_(np.arange(p.n_epochs), INS.horizontal, INS.horizontal)
+    filt, smooth = model_of(p).bound_filter(p, H, ids, hn)[sel], model_of(p).bound_smoother(p, H, ids, hn)[sel]
     timing["bounds"] = time.perf_counter() - t0
     timing["total"] = sum(timing.values())
     ix = parts.epoch_index

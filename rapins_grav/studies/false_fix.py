@@ -364,11 +364,12 @@ def diagnose(case: Case, *, window_s: float = 3600.0, grid_half_m: float = 12000
     grav_err = pt.meas_value_mgal - truth_dg
     # the gravimeter's own noise: minus its linear terms at the true INS errors (Eotvos from the velocity errors,
     # normal gravity from the north error); what remains is the sensor and its processing (and a constant bias)
-    from rapins_grav.mission.measurement import I_N, I_VE, I_VN
+    from rapins_grav.ins.state_layout import INS
 
     tt = ds["time"].values
     lin_true = sum(pt.meas_linear[:, i] * np.interp(pt.meas_time_s, tt, ds[v].values)
-                   for i, v in ((I_VE, "err_vel_e_ins"), (I_VN, "err_vel_n_ins"), (I_N, "err_north_ins")))
+                   for i, v in ((INS.vel_e, "err_vel_e_ins"), (INS.vel_n, "err_vel_n_ins"),
+                                (INS.north, "err_north_ins")))
     noise = grav_err - lin_true
     noise = noise - np.mean(noise)
     n = parts.noise

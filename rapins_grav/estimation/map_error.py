@@ -1,0 +1,255 @@
+"""The map-error models: how the error of the navigation map enters a FusionProblem.
+
+Two implementations of one interface (`MapErrorModel`), so that the solvers and the bounds call the model instead of
+asking which one they hold:
+
+* `TemporalMapError`: the map error, if modelled at all, lives in the state vector (``emap``, mGal, a first-order
+  Gauss-Markov process in time with tau = 0.886 L / V: `temporal_state`); no map-error nodes. Its prior and
+  process noise are the state's (`TemporalMapError.extend`), its measurement rows the -1 on ``emap`` of
+  `measurement_model.measurement_linear`.
+* `SpatialMapError`: the map error is a field of N scalar nodes (mGal) with a sparse Vecchia prior
+  (`estimation.map_field.MapErrorField`), read by interpolation weights at a reference position; the nodes are
+  extra unknowns next to the epoch states.
+
+The interface, for a problem `p` and states `x_meas` (M, n) at its measurements:
+
+* ``evaluate(p, x_meas, nodes_mgal)`` -> (h, H_x, node_ids (M, S), H_n (M, S), inside): the measurement function
+  and its Jacobian (`estimation.measurement_model`); S = 0 without nodes, so the solvers' arithmetic on the node
+  rows is the same code for both (it adds nothing when S = 0);
+* ``node_reference(lat, lon)`` -> the FusionProblem fields that fix where the nodes are read (none without nodes);
+  ``node_rows_at(lat, lon)`` -> (node_ids, H_n, inside): the rows on the nodes read there (the bounds' true track);
+* ``node_scale`` (mGal), ``n_nodes``, ``block_s(lag_s)``: the nodes' normalization, count and the fixed-lag
+  smoother's timestamp block;
+* ``batch_factors(...)`` / ``row_factor(...)``: the gravity rows as GTSAM factors (per epoch without nodes, per
+  measurement with them);
+* ``bound_filter(p, H, ids, H_n)`` / ``bound_smoother(...)``: the filtering and smoothing PCRB (`estimation.pcrb`).
+
+`model_of(p)` gives a problem's model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from rapins_grav.estimation.measurement_model import GAUSS_TO_MARKOV, predict_measurements, predict_spatial
+from rapins_grav.ins.state_layout import INS, StateLayout
+
+TEMPORAL_LAYOUT = INS.with_map_error(("emap",), ("mGal",))   # the 24 error states and the map error in time
+SPATIAL_LAYOUT = INS                                         # the nodes are not in the state vector
+
+
+def temporal_state(cov, speed) -> tuple[float, float]:
+    """Sigma (mGal) and correlation time (s) of the temporal map-error state: tau = 0.886 L / V.
+
+    Parameters
+    ----------
+    cov : estimation.map_field.CovarianceModel or None
+        The correlated map error (None: a nominal 1e-3 mGal, 10 km state).
+    speed : float
+        Vehicle speed, m/s.
+    """
+    sig_emap = max(cov.sigma_mgal, 1e-3) if cov is not None else 1e-3
+    length = cov.e_folding_m if cov is not None else 10e3
+    return sig_emap, GAUSS_TO_MARKOV * length / max(speed, 0.1)
+
+
+class MapErrorModel(Protocol):
+    """What the solvers and the bounds ask of a map-error model (see the module docstring)."""
+
+    name: str
+    layout: StateLayout
+    n_nodes: int
+    node_scale: float
+
+    def evaluate(self, p, x_meas: np.ndarray, nodes_mgal: np.ndarray) -> tuple: ...
+    def node_reference(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> dict: ...
+    def node_rows_at(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> tuple: ...
+    def block_s(self, lag_s: float) -> float: ...
+    def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None: ...
+    def row_factor(self, nz, k: int, aw, anw, bw, ids, node_keys, zeros) -> object: ...
+    def bound_filter(self, p, H, ids, H_n) -> np.ndarray: ...
+    def bound_smoother(self, p, H, ids, H_n) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class TemporalMapError:
+    """The map error as a state in time (or not modelled): no map-error nodes.
+
+    Attributes
+    ----------
+    sigma_mgal : float
+        The state's sigma, mGal (only `extend` reads it).
+    tau_s : float
+        Its correlation time, s.
+    """
+
+    sigma_mgal: float = 1e-3
+    tau_s: float = float("inf")
+    name = "temporal"
+    layout = TEMPORAL_LAYOUT
+    n_nodes = 0
+    node_scale = 1.0
+
+    def extend(self, epoch_time_s, phi_ins, q_ins, p0_ins) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The transition, process noise and prior of the INS layout's states extended by ``emap``.
+
+        Parameters
+        ----------
+        epoch_time_s : np.ndarray (K,)
+            s.
+        phi_ins, q_ins : np.ndarray (K-1, n, n)
+            The INS error model's epoch transitions (engineering units, n = INS.size).
+        p0_ins : np.ndarray (n, n)
+            Its prior covariance.
+
+        Returns
+        -------
+        (Phi (K-1, N, N), Q (K-1, N, N), P0 (N, N)), N = ``layout.size``.
+        """
+        n_ins, n, e = INS.size, self.layout.size, self.layout.emap
+        K = np.size(epoch_time_s)
+        a = np.exp(-np.diff(epoch_time_s) / self.tau_s)
+        phi = np.zeros((K - 1, n, n))
+        q = np.zeros((K - 1, n, n))
+        phi[:, :n_ins, :n_ins] = phi_ins
+        q[:, :n_ins, :n_ins] = q_ins
+        phi[:, e, e] = a
+        q[:, e, e] = self.sigma_mgal ** 2 * (1 - a * a)
+        p0 = np.zeros((n, n))
+        p0[:n_ins, :n_ins] = p0_ins
+        p0[e, e] = self.sigma_mgal ** 2
+        return phi, q, p0
+
+    def evaluate(self, p, x_meas, nodes_mgal):
+        """(h (M,), H_x (M, n), node_ids (M, 0), H_n (M, 0), inside (M,)): `predict_measurements`."""
+        h, jac, inside = predict_measurements(p, x_meas)
+        m = h.shape[0]
+        return h, jac, np.zeros((m, 0), dtype=np.int64), np.zeros((m, 0)), inside
+
+    def node_reference(self, lat_rad, lon_rad) -> dict:
+        """No nodes to read: no field to set."""
+        return {}
+
+    def node_rows_at(self, lat_rad, lon_rad):
+        """(node_ids (M, 0), H_n (M, 0), inside (M,) all True): no node rows."""
+        m = np.size(lat_rad)
+        return np.zeros((m, 0), dtype=np.int64), np.zeros((m, 0)), np.ones(m, dtype=bool)
+
+    def block_s(self, lag_s: float) -> float:
+        """The fixed-lag smoother's timestamp block, s: none (every epoch marginalized on its own)."""
+        return 0.0
+
+    def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None:
+        """The batch smoother's weighted gravity rows (aw (M, n), bw (M,)) as one JacobianFactor per epoch."""
+        import gtsam
+
+        b = nz.bounds
+        for k in np.flatnonzero(np.diff(b)):
+            lo, hi = b[k], b[k + 1]
+            graph.add(gtsam.JacobianFactor(int(k), aw[lo:hi], bw[lo:hi], gtsam.noiseModel.Unit.Create(int(hi - lo))))
+
+    def row_factor(self, nz, k, aw, anw, bw, ids, node_keys, zeros):
+        """One weighted row aw . y_k = bw as a JacobianFactor on epoch k, with its {key: dim}."""
+        import gtsam
+
+        return gtsam.JacobianFactor(k, aw[None, :], bw, gtsam.noiseModel.Unit.Create(1)), {k: nz.p.n_states}
+
+    def bound_filter(self, p, H, ids, H_n):
+        """Filtering PCRB (K, n, n) for true-track rows H (`pcrb.pcrb_filter`)."""
+        from rapins_grav.estimation.pcrb import pcrb_filter
+
+        return pcrb_filter(p, H)
+
+    def bound_smoother(self, p, H, ids, H_n):
+        """Smoothing PCRB (K, n, n) for true-track rows H (`pcrb.pcrb_smoother`)."""
+        from rapins_grav.estimation.pcrb import pcrb_smoother
+
+        return pcrb_smoother(p, H)
+
+
+@dataclass(frozen=True)
+class SpatialMapError:
+    """The map error as a field of nodes (`estimation.map_field.MapErrorField`) read by interpolation.
+
+    Attributes
+    ----------
+    field : estimation.map_field.MapErrorField
+    """
+
+    field: object
+    name = "spatial"
+    layout = SPATIAL_LAYOUT
+
+    @property
+    def n_nodes(self) -> int:
+        """The number of map-error nodes."""
+        return int(self.field.n_nodes)
+
+    @property
+    def node_scale(self) -> float:
+        """The nodes' normalization, mGal: the field's prior sigma (`FusionProblem.node_scale_mgal`)."""
+        return float(self.field.cov.sigma_mgal)
+
+    def evaluate(self, p, x_meas, nodes_mgal):
+        """(h (M,), H_x (M, n), node_ids (M, S), H_n (M, S), inside (M,)): `predict_spatial`."""
+        return predict_spatial(p, x_meas, nodes_mgal)
+
+    def node_reference(self, lat_rad, lon_rad) -> dict:
+        """The nodes are read at (lat_rad, lon_rad) (M,), rad: ``node_ref``."""
+        return {"node_ref": np.column_stack([lat_rad, lon_rad])}
+
+    def node_rows_at(self, lat_rad, lon_rad):
+        """The rows on the nodes read at (lat_rad, lon_rad) (M,), rad: (node_ids (M, S), H_n (M, S) the negated
+        interpolation weights, inside (M,) on the nodes)."""
+        ids, w, _, _, inside = self.field.interpolate(lat_rad, lon_rad)
+        return ids, -w, inside
+
+    def block_s(self, lag_s: float) -> float:
+        """The fixed-lag smoother's timestamp block, s: half the lag (see `estimation.fixed_lag`)."""
+        return 0.5 * lag_s
+
+    def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None:
+        """The batch smoother's weighted rows as one factor per measurement on its epoch and its stencil nodes (the
+        CustomFactors are built once per set of stencils, `graph.RowFactors`)."""
+        from rapins_grav.estimation.graph import RowFactors
+
+        p = nz.p
+        rf = getattr(nz, "_row_factors", None)
+        if rf is None or not np.array_equal(rf[0], ids):      # the stencils fix the keys: build once per pass
+            keys = [[int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in ids[j]] for j in range(p.n_meas)]
+            rf = (ids.copy(), RowFactors(keys, nz.zero_values()))
+            nz._row_factors = rf
+        blocks = [[aw[j][None, :]] + [np.array([[v]]) for v in anw[j]] for j in range(p.n_meas)]
+        graph.push_back(rf[1].linearize(blocks, bw))
+
+    def row_factor(self, nz, k, aw, anw, bw, ids, node_keys, zeros):
+        """One weighted row on epoch k and the nodes `ids` (GTSAM keys `node_keys`), with its {key: dim}."""
+        from rapins_grav.estimation.graph import linear_factors
+
+        n = nz.p.n_states
+        keys = [k] + [int(node_keys[i]) for i in ids]
+        blocks = [aw[None, :]] + [np.array([[v]]) for v in anw]
+        dims = {kk: (n if kk == k else 1) for kk in keys}
+        return linear_factors([(keys, blocks, bw)], zeros(dims)).at(0), dims
+
+    def bound_filter(self, p, H, ids, H_n):
+        """Filtering PCRB (K, n, n) over the epoch states and the nodes met so far (`pcrb.pcrb_filter_spatial`)."""
+        from rapins_grav.estimation.pcrb import pcrb_filter_spatial
+
+        return pcrb_filter_spatial(p, H, ids, H_n)
+
+    def bound_smoother(self, p, H, ids, H_n):
+        """Smoothing PCRB (K, n, n) of the epoch states and the nodes (`pcrb.pcrb_smoother_spatial`)."""
+        from rapins_grav.estimation.pcrb import pcrb_smoother_spatial
+
+        return pcrb_smoother_spatial(p, H, ids, H_n)
+
+
+def model_of(p) -> MapErrorModel:
+    """The map-error model of FusionProblem `p`: spatial with a ``map_field``, else temporal (the only place that
+    asks)."""
+    return TemporalMapError() if p.map_field is None else SpatialMapError(p.map_field)

@@ -1,0 +1,122 @@
+"""The layout of the error state: which entry of the state vector is which, as named contiguous blocks.
+
+The RAPINS error model (`ins.error_model`) defines the INS block (position, velocity, attitude) and the sensor
+blocks (gyro, accelerometer, log and current, gravimeter bias); an estimator that carries the map error as a state
+appends a map-error block (`StateLayout.with_map_error`). Every module that indexes the state asks the layout, so
+that no state index is written as a number anywhere else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Named contiguous blocks of an error-state vector.
+
+    Parameters
+    ----------
+    blocks : tuple of (block name, state names, state units)
+        The blocks in state order; every state name is unique. The units are the engineering units of the states
+        (``m``, ``m/s``, ``arcsec``, ``arcmin``, ``deg/h``, ``ppm``, ``ug``, ``mGal``).
+
+    Attributes
+    ----------
+    names, units : tuple of str
+        Every state's name and unit, in state order.
+    size : int
+        The number of states.
+    """
+
+    blocks: tuple
+    names: tuple = field(init=False)
+    units: tuple = field(init=False)
+    _slices: dict = field(init=False, repr=False, compare=False)
+    _index: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        blocks = tuple((str(b), tuple(n), tuple(u)) for b, n, u in self.blocks)
+        names, units, slices, start = [], [], {}, 0
+        for b, n, u in blocks:
+            if len(n) != len(u):
+                raise ValueError(f"state block {b!r} has {len(n)} names and {len(u)} units")
+            if b in slices:
+                raise ValueError(f"state block {b!r} appears twice")
+            slices[b] = slice(start, start + len(n))
+            start += len(n)
+            names += n
+            units += u
+        if len(set(names)) != len(names):
+            raise ValueError(f"state names must be unique, got {names}")
+        object.__setattr__(self, "blocks", blocks)
+        object.__setattr__(self, "names", tuple(names))
+        object.__setattr__(self, "units", tuple(units))
+        object.__setattr__(self, "_slices", slices)
+        object.__setattr__(self, "_index", {n: i for i, n in enumerate(names)})
+
+    @property
+    def size(self) -> int:
+        """Number of states."""
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        """Position of state `name` in the state vector."""
+        return self._index[name]
+
+    def block(self, name: str) -> slice:
+        """Slice of block `name` in the state vector (an empty slice at the end for a block the layout lacks)."""
+        return self._slices.get(name, slice(self.size, self.size))
+
+    def with_map_error(self, names: tuple, units: tuple) -> "StateLayout":
+        """This layout with a map-error block (states `names` in `units`) appended."""
+        return StateLayout(self.blocks + (("map_error", tuple(names), tuple(units)),))
+
+    # the blocks
+    position = property(lambda self: self.block("position"), doc="dN, dE [m].")
+    velocity = property(lambda self: self.block("velocity"), doc="dVE, dVN [m/s].")
+    attitude = property(lambda self: self.block("attitude"), doc="phiE, phiN [arcsec], phiU [arcmin].")
+    gyro_bias = property(lambda self: self.block("gyro_bias"), doc="bgx, bgy, bgz [deg/h] (constant + Wiener).")
+    gyro_markov = property(lambda self: self.block("gyro_markov"), doc="mgx, mgy, mgz [deg/h] (Gauss-Markov).")
+    gyro_scale = property(lambda self: self.block("gyro_scale"), doc="sgx, sgy, sgz [ppm].")
+    accel_bias = property(lambda self: self.block("accel_bias"), doc="bax, bay [ug].")
+    accel_scale = property(lambda self: self.block("accel_scale"), doc="sax, say [ppm].")
+    current = property(lambda self: self.block("current"), doc="cE, cN [m/s] (sea current).")
+    log_scale = property(lambda self: self.block("log_scale"), doc="slog [ppm].")
+    gravimeter_bias = property(lambda self: self.block("gravimeter_bias"), doc="bgrav [mGal].")
+    map_error = property(lambda self: self.block("map_error"), doc="The map-error states [mGal, ...] (may be "
+                                                                   "empty).")
+
+    # single states every consumer needs
+    north = property(lambda self: self.position.start, doc="Index of dN, the north position error [m].")
+    east = property(lambda self: self.position.start + 1, doc="Index of dE, the east position error [m].")
+    vel_e = property(lambda self: self.velocity.start, doc="Index of dVE [m/s].")
+    vel_n = property(lambda self: self.velocity.start + 1, doc="Index of dVN [m/s].")
+    bgrav = property(lambda self: self.gravimeter_bias.start, doc="Index of the gravimeter bias [mGal].")
+    emap = property(lambda self: self.map_error.start, doc="Index of the (first) map-error state [mGal].")
+
+    @property
+    def ins_states(self) -> slice:
+        """The INS and sensor states: everything before the map-error block."""
+        return slice(0, self.map_error.start)
+
+    @property
+    def horizontal(self) -> list:
+        """[north, east]: the horizontal position errors, for fancy indexing."""
+        return [self.north, self.east]
+
+
+# The RAPINS error model's 24 states (ins.error_model's module docstring gives their equations).
+INS = StateLayout((
+    ("position", ("dN", "dE"), ("m", "m")),
+    ("velocity", ("dVE", "dVN"), ("m/s", "m/s")),
+    ("attitude", ("phiE", "phiN", "phiU"), ("arcsec", "arcsec", "arcmin")),
+    ("gyro_bias", ("bgx", "bgy", "bgz"), ("deg/h",) * 3),
+    ("gyro_markov", ("mgx", "mgy", "mgz"), ("deg/h",) * 3),
+    ("gyro_scale", ("sgx", "sgy", "sgz"), ("ppm",) * 3),
+    ("accel_bias", ("bax", "bay"), ("ug", "ug")),
+    ("accel_scale", ("sax", "say"), ("ppm", "ppm")),
+    ("current", ("cE", "cN"), ("m/s", "m/s")),
+    ("log_scale", ("slog",), ("ppm",)),
+    ("gravimeter_bias", ("bgrav",), ("mGal",)),
+))
