@@ -244,7 +244,7 @@ def _plane_innovations(true_sigma_factor: float, K: int = 20000, seed: int = 1, 
         z = H @ x + rng.normal(0, true_sigma_factor)
         lam[k] = mon.scale if adapt else 1.0
         w = 1.0 / math.sqrt(lam[k])
-        nu[k], s[k] = ff.update(H * ff.s * w, None, None, resid=z * w)
+        nu[k], s[k] = ff.update(H * ff.s * w, np.zeros(0, dtype=np.int64), np.zeros(0), resid=z * w)   # no nodes
         mon.add(float(t[k]), nu[k], s[k])
     return t, nu, s, lam
 

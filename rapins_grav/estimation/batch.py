@@ -21,8 +21,9 @@ import gtsam
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.graph import Normalized, RowFactors, tree_marginals
+from rapins_grav.estimation.graph import Normalized, tree_marginals
 from rapins_grav.estimation.forward import ForwardFilter, retirement
+from rapins_grav.estimation.map_error import model_of
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
 
 MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
@@ -39,25 +40,22 @@ from rapins_grav.estimation.problem import (
 @dataclass(frozen=True)
 class _Rows:
     """Gravity rows linearized at (y, yn): whitened residuals r = (h - z)/sigma, normalized Jacobian rows on the
-    epoch states `a` and (spatial model) on the stencil nodes `an` at `ids`, and the inside mask."""
+    epoch states `a` and on the stencil nodes `an` at `ids` (M, S; S = 0 without map-error nodes), and the inside
+    mask."""
 
     r: np.ndarray
     a: np.ndarray
     inside: np.ndarray
-    ids: np.ndarray | None = None
-    an: np.ndarray | None = None
+    ids: np.ndarray
+    an: np.ndarray
 
 
 def _gravity_eval(nz: Normalized, y: np.ndarray, yn: np.ndarray) -> _Rows:
     """One map call for all measurements at the normalized unknowns (y, yn)."""
     p = nz.p
     x_meas = y[p.meas_epoch] * nz.s
-    if p.map_field is None:
-        h, jac, inside = predict_measurements(p, x_meas)
-        ids = an = None
-    else:
-        h, jac, ids, jn, inside = predict_spatial(p, x_meas, yn * nz.s_node)
-        an = jn * nz.s_node / p.meas_sigma_mgal[:, None]
+    h, jac, ids, jn, inside = model_of(p).evaluate(p, x_meas, yn * nz.s_node)
+    an = jn * nz.s_node / p.meas_sigma_mgal[:, None]
     r = (h - p.meas_value_mgal) / p.meas_sigma_mgal
     a = jac * nz.s[None, :] / p.meas_sigma_mgal[:, None]
     return _Rows(r, a, inside, ids, an)
@@ -71,29 +69,18 @@ def _cost(nz: Normalized, y: np.ndarray, yn: np.ndarray, rows: _Rows) -> float:
 
 def _gravity_factors(nz: Normalized, y, yn, rows: _Rows, graph: gtsam.GaussianFactorGraph):
     """Add the gravity rows linearized at (y, yn), IRLS-weighted, in absolute form:
-    sqrt(w) (r + A (u' - u)) -> A' = sqrt(w) A, b' = sqrt(w) (A u - r). Temporal model: one JacobianFactor per
-    epoch; spatial model: one factor per measurement on its epoch and its 4 stencil nodes."""
+    sqrt(w) (r + A (u' - u)) -> A' = sqrt(w) A, b' = sqrt(w) (A u - r), as the map-error model's factors
+    (`estimation.map_error`: temporal, one JacobianFactor per epoch; spatial, one factor per measurement on its epoch
+    and its stencil nodes)."""
     p = nz.p
     inside = rows.inside
     r = np.where(inside, rows.r, 0.0)
     sw = np.sqrt(robust_weight(r, p.robust, p.robust_k)) * inside
     aw = rows.a * sw[:, None]
     bw = sw * (np.einsum("mi,mi->m", rows.a, y[p.meas_epoch]) - r)
-    if rows.ids is None:
-        b = nz.bounds
-        for k in np.flatnonzero(np.diff(b)):
-            lo, hi = b[k], b[k + 1]
-            graph.add(gtsam.JacobianFactor(int(k), aw[lo:hi], bw[lo:hi], gtsam.noiseModel.Unit.Create(int(hi - lo))))
-        return
     anw = rows.an * sw[:, None]
     bw = bw + sw * np.sum(rows.an * yn[rows.ids], axis=1)
-    rf = getattr(nz, "_row_factors", None)
-    if rf is None or not np.array_equal(rf[0], rows.ids):      # the stencils fix the keys: build once per pass
-        keys = [[int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in rows.ids[j]] for j in range(p.n_meas)]
-        rf = (rows.ids.copy(), RowFactors(keys, nz.zero_values()))
-        nz._row_factors = rf
-    blocks = [[aw[j][None, :]] + [np.array([[v]]) for v in anw[j]] for j in range(p.n_meas)]
-    graph.push_back(rf[1].linearize(blocks, bw))
+    model_of(p).batch_factors(nz, graph, aw, bw, rows.ids, anw)
 
 
 def _ordering(nz: Normalized, graph: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
@@ -241,15 +228,13 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
 def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> FusionProblem:
     """The problem of one pass: nodes read at the estimated true track of `y`, and the measurement variance plus
     the map-error gradient term meas_grad_var x trace(P_pos) (from the previous pass's position covariance)."""
-    if p.map_field is None and p.meas_grad_var == 0:
-        return p
     x_meas = y[p.meas_epoch] * nz.s
     lat, lon = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
-    kw = {"node_ref": np.column_stack([lat, lon])} if p.map_field is not None else {}
+    kw = model_of(p).node_reference(lat, lon)
     if pos_cov is not None and p.meas_grad_var > 0:
         tr = np.einsum("kii->k", pos_cov)[p.meas_epoch]
         kw["meas_sigma_mgal"] = np.sqrt(p.meas_sigma_mgal ** 2 + p.meas_grad_var * tr)
-    return replace(p, **kw)
+    return replace(p, **kw) if kw else p
 
 
 def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress):
@@ -321,27 +306,23 @@ def _forward(nz: Normalized, y, yn, rows: _Rows):
     r = np.where(rows.inside, rows.r, 0.0)
     sw = np.sqrt(robust_weight(r, p.robust, p.robust_k)) * rows.inside
     z = sw * (np.einsum("mi,mi->m", rows.a, y[p.meas_epoch]) - r)
-    if rows.ids is not None:
-        z = z + sw * np.sum(rows.an * yn[rows.ids], axis=1)
+    z = z + sw * np.sum(rows.an * yn[rows.ids], axis=1)
     nu = np.full(p.n_meas, np.nan)
     s = np.full(p.n_meas, np.nan)
     ij = [p.i_north, p.i_east]
     pos = np.empty((p.n_epochs, 2, 2))
-    retire = retirement(p.map_field, rows.ids, rows.inside, nz.bounds) if rows.ids is not None else None
+    retire = retirement(p.map_field, rows.ids, rows.inside, nz.bounds)
     for k in range(p.n_epochs):
         if k:
             ff.predict()
         for j in range(nz.bounds[k], nz.bounds[k + 1]):
             if not rows.inside[j]:
                 continue
-            ids = None if rows.ids is None else rows.ids[j]
-            if ids is not None:
-                ff.add_nodes(ids)
-            nu[j], s[j] = ff.update(sw[j] * rows.a[j], ids, None if ids is None else sw[j] * rows.an[j] / nz.s_node,
+            ff.add_nodes(rows.ids[j])
+            nu[j], s[j] = ff.update(sw[j] * rows.a[j], rows.ids[j], sw[j] * rows.an[j] / nz.s_node,
                                     resid=float(z[j]))
         pos[k] = ff.P_x[np.ix_(ij, ij)] * np.outer(nz.s[ij], nz.s[ij])
-        if retire is not None:
-            ff.retire(retire[k])
+        ff.retire(retire[k])
     return nu, s, pos
 
 

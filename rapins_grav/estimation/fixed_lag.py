@@ -45,6 +45,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
+from rapins_grav.estimation.map_error import model_of
 from rapins_grav.estimation.problem import (
     FusionProblem,
     FusionSolution,
@@ -54,17 +55,19 @@ from rapins_grav.estimation.problem import (
 
 
 class _NodeState:
-    """The map-error nodes in the online smoother: current keys, estimates, carried marginals (normalized units)."""
+    """The map-error nodes in the online smoother: current keys, estimates, carried marginals (normalized units);
+    none without map-error nodes (every method is then a no-op)."""
 
     def __init__(self, nz: Normalized, first_key: int, zeros: _Zeros):
         self.nz = nz
         self.zeros = zeros
         self.f = nz.p.map_field
-        self.key = -np.ones(self.f.n_nodes, dtype=np.int64)   # current GTSAM key, -1: not in the smoother
-        self.entered = np.zeros(self.f.n_nodes, dtype=bool)
-        self.value = np.zeros(self.f.n_nodes)                 # last estimate
-        self.sd = np.ones(self.f.n_nodes)                     # marginal sigma when it left (or the prior's)
-        self.stamp = np.full(self.f.n_nodes, -np.inf)         # last timestamp given to its key
+        n_nodes = nz.p.n_nodes
+        self.key = -np.ones(n_nodes, dtype=np.int64)          # current GTSAM key, -1: not in the smoother
+        self.entered = np.zeros(n_nodes, dtype=bool)
+        self.value = np.zeros(n_nodes)                        # last estimate
+        self.sd = np.ones(n_nodes)                            # marginal sigma when it left (or the prior's)
+        self.stamp = np.full(n_nodes, -np.inf)                # last timestamp given to its key
         self.next_key = first_key
         self.reentries = 0
 
@@ -85,6 +88,8 @@ class _NodeState:
         f, s = self.f, self.nz.s_node
         ids = np.unique(ids)
         ids = ids[self.key[ids] < 0]
+        if not ids.size:
+            return
         for i in ids[np.argsort(f.first_index[ids], kind="stable")]:
             i = int(i)
             if self.entered[i]:
@@ -137,7 +142,7 @@ class _Rows:
     form (aw, anw, bw: sqrt(w) (A u - r)) that both the smoother and the monitor's filter take. `lam` multiplies
     the measurement variances (the monitor's adaptation)."""
 
-    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState | None, lam=1.0,
+    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState, lam=1.0,
                  extra_var=0.0):
         p = nz.p
         self.js = js
@@ -145,14 +150,10 @@ class _Rows:
         sub = _Subset(p, js, x)
         lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
         self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
-        if nodes is None:
-            h, jac, inside = predict_measurements(sub, x)
-            self.ids = self.an = self.node_val = None
-        else:
-            h, jac, ids, jn, inside = predict_spatial(sub, x, nodes.value * nz.s_node)
-            inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
-            self.ids, self.node_val = ids, nodes.value[ids]
-            self.an = jn * nz.s_node / self.sig[:, None]
+        h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.value * nz.s_node)
+        inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
+        self.ids, self.node_val = ids, nodes.value[ids]
+        self.an = jn * nz.s_node / self.sig[:, None]
         self.h = h
         self.r = (h - p.meas_value_mgal[js]) / self.sig
         self.a = jac * nz.s[None, :] / self.sig[:, None]
@@ -162,25 +163,17 @@ class _Rows:
         sw = np.sqrt(robust_weight(rr, p.robust, p.robust_k)) * inside
         self.aw = self.a * sw[:, None]
         self.bw = sw * (np.einsum("mi,mi->m", self.a, y_rows) - rr)
-        self.anw = None
-        if nodes is not None:
-            self.anw = self.an * sw[:, None]
-            self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
+        self.anw = self.an * sw[:, None]
+        self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
 
-    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState | None, zeros: _Zeros) -> list:
-        """The weighted rows as LinearContainerFactors, for the inside rows."""
-        n = nz.p.n_states
+    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState, zeros: _Zeros) -> list:
+        """The weighted rows as LinearContainerFactors, for the inside rows (the map-error model's row factors)."""
+        model = model_of(nz.p)
         out = []
         for m in np.flatnonzero(self.inside):
-            k = int(ks[m])
-            if nodes is None:
-                f = gtsam.JacobianFactor(k, self.aw[m][None, :], self.bw[m:m + 1], gtsam.noiseModel.Unit.Create(1))
-                out.append(_lcf(f, {k: n}, zeros))
-                continue
-            keys = [k] + [int(nodes.key[i]) for i in self.ids[m]]
-            blocks = [self.aw[m][None, :]] + [np.array([[v]]) for v in self.anw[m]]
-            dims = {kk: (n if kk == k else 1) for kk in keys}
-            out.append(_lcf(linear_factors([(keys, blocks, self.bw[m:m + 1])], zeros(dims)).at(0), dims, zeros))
+            f, dims = model.row_factor(nz, int(ks[m]), self.aw[m], self.anw[m], self.bw[m:m + 1], self.ids[m],
+                                       nodes.key, zeros)
+            out.append(_lcf(f, dims, zeros))
         return out
 
     def take(self, idx: np.ndarray) -> "_Rows":
@@ -192,18 +185,16 @@ class _Rows:
 
 
 class _Subset:
-    """Measurements `js` of a problem with the fields `predict_*` read (no validation, no copy of the model); the
-    nodes are read at the linearization point (the true position implied by x)."""
+    """Measurements `js` of a problem with the fields the measurement model reads (no validation, no copy of the
+    model); map-error nodes are read at the linearization point (the true position implied by x)."""
 
     def __init__(self, p: FusionProblem, js: np.ndarray, x: np.ndarray):
         self.meas_lat_ins_rad = p.meas_lat_ins_rad[js]
         self.meas_lon_ins_rad = p.meas_lon_ins_rad[js]
         self.meas_linear = p.meas_linear[js]
         self.map_sample, self.map_field, self.i_north, self.i_east = p.map_sample, p.map_field, p.i_north, p.i_east
-        self.node_ref = None
-        if p.map_field is not None:
-            self.node_ref = p.node_ref[js] if p.node_ref is not None else np.column_stack(
-                true_position(self.meas_lat_ins_rad, self.meas_lon_ins_rad, x[:, p.i_north], x[:, p.i_east]))
+        self.node_ref = p.node_ref[js] if p.node_ref is not None else np.column_stack(
+            true_position(self.meas_lat_ins_rad, self.meas_lon_ins_rad, x[:, p.i_north], x[:, p.i_east]))
 
 
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
@@ -233,8 +224,8 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     p = problem
     nz = Normalized(p)
     K, n = p.n_epochs, p.n_states
-    spatial = p.map_field is not None
-    block = (0.5 * lag_s if spatial else 0.0) if block_s is None else float(block_s)
+    model = model_of(p)
+    block = model.block_s(lag_s) if block_s is None else float(block_s)
     params = gtsam.ISAM2Params()
     params.enableRelinearization = False
     params.findUnusedFactorSlots = True
@@ -255,7 +246,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     messages, skipped = [], 0
     window = _Window()
     zeros = _Zeros()
-    nodes = _NodeState(nz, first_key=K, zeros=zeros) if spatial else None
+    nodes = _NodeState(nz, first_key=K, zeros=zeros)
     mon = Monitor(monitor, t0=float(p.epoch_time_s[0])) if monitor is not None else None
     ff = ForwardFilter(p)
     lam_out = np.ones(K)
@@ -279,16 +270,14 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             if k:
                 ff.predict()
             js = np.arange(nz.bounds[k], nz.bounds[k + 1])
-            if spatial:
-                nodes.leaving(smoother, t_now, lag_s, ff)
+            nodes.leaving(smoother, t_now, lag_s, ff)
             rows = None
             if js.size:
                 y_rows = np.repeat(y_pred[None, :], js.size, axis=0)
-                if spatial:
-                    ref = _Subset(p, js, y_rows * nz.s).node_ref
-                    stencil = p.map_field.interpolate(ref[:, 0], ref[:, 1])[0].ravel()
-                    nodes.read(smoother, stencil)
-                    nodes.ensure(stencil, graph, theta, stamps, t_now)
+                ref = _Subset(p, js, y_rows * nz.s).node_ref
+                stencil = model.node_rows_at(ref[:, 0], ref[:, 1])[0].ravel()
+                nodes.read(smoother, stencil)
+                nodes.ensure(stencil, graph, theta, stamps, t_now)
                 lam = mon.scale if mon is not None else 1.0
                 lam_out[k] = lam
                 extra = 0.0
@@ -306,8 +295,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                                         "map at prediction and not used")
                 for f in rows.factors(nz, np.full(js.size, k), nodes, zeros):
                     graph.add(f)
-                if spatial:
-                    nodes.touch(rows.ids[rows.inside].ravel(), stamps, t_now)
+                nodes.touch(rows.ids[rows.inside].ravel(), stamps, t_now)
             smoother.update(graph, theta, stamps)
             if rows is not None:
                 window.add(smoother, rows, np.full(js.size, k))
@@ -330,7 +318,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     from rapins_grav.estimation.batch import _solution, _with_monitor, _with_nodes
 
     sol = _solution(p, nz.s, y_out, cov_out, K, converged, "; ".join(messages), time.perf_counter() - t_start, upd_t)
-    if spatial:
+    if model.n_nodes:
         sol = _with_nodes(sol, nodes.value * nz.s_node, nodes.sd * nz.s_node)
     if mon is not None:
         mon.finish()
@@ -341,11 +329,8 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
 def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: _Rows, p: FusionProblem, nz: Normalized):
     """Feed the epoch's weighted rows to the forward filter (its innovations before the update go to the monitor)."""
     for m in np.flatnonzero(rows.inside):
-        ids = None if rows.ids is None else rows.ids[m]
-        if ids is not None:
-            ff.add_nodes(ids)
-        nu, s = ff.update(rows.aw[m], ids, None if ids is None else rows.anw[m] / nz.s_node,
-                          resid=float(rows.bw[m]))
+        ff.add_nodes(rows.ids[m])
+        nu, s = ff.update(rows.aw[m], rows.ids[m], rows.anw[m] / nz.s_node, resid=float(rows.bw[m]))
         if mon is not None:
             mon.add(float(p.meas_time_s[rows.js[m]]), nu, s)
 
@@ -374,10 +359,9 @@ class _Window:
             self.a.append(rows.a[m])
             self.y.append(rows.y[m])
             self.sig.append(rows.sig[m])
-            if rows.ids is not None:
-                self.an.append(rows.an[m])
-                self.nv.append(rows.node_val[m])
-                self.ids.append(rows.ids[m])
+            self.an.append(rows.an[m])
+            self.nv.append(rows.node_val[m])
+            self.ids.append(rows.ids[m])
 
     def _keep(self, mask):
         for name in self.FIELDS:
@@ -404,14 +388,12 @@ class _Window:
         y_now = np.array([smoother.calculateEstimateVector(int(k)) for k in uk])[inv]
         js = np.array(self.j)[cand]
         sig = np.array(self.sig)[cand]
-        if nodes is not None:
-            nodes.read(smoother, np.array(self.ids)[cand].ravel())
+        nodes.read(smoother, np.array(self.ids)[cand].ravel())
         rows = _Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
         a_old = np.array(self.a)[cand]
         h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - np.array(self.y)[cand]) * sig
-        if nodes is not None:
-            dn = nodes.value[np.array(self.ids)[cand]] - np.array(self.nv)[cand]
-            h_lin = h_lin + np.sum(np.array(self.an)[cand] * dn, axis=1) * sig
+        dn = nodes.value[np.array(self.ids)[cand]] - np.array(self.nv)[cand]
+        h_lin = h_lin + np.sum(np.array(self.an)[cand] * dn, axis=1) * sig
         err = np.abs(rows.h - h_lin) / sig
         ij = [p.i_north, p.i_east]
         gerr = np.hypot(*(rows.a[:, ij] - a_old[:, ij]).T) / np.maximum(np.hypot(*a_old[:, ij].T), 1e-12)

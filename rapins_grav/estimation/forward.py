@@ -45,7 +45,7 @@ class ForwardFilter:
         self.phi = p.transition * s[None, None, :] / s[None, :, None]
         self.q = p.process_cov / (s[None, :, None] * s[None, None, :])
         self.f = p.map_field
-        n_max = self.n + (self.f.n_nodes if self.f is not None else 0)
+        n_max = self.n + p.n_nodes
         self._P = np.zeros((n_max, n_max))
         self._P[:self.n, :self.n] = p.prior_cov / np.outer(s, s)
         self._U = np.zeros((n_max, self.RANK))           # pending gains (rows >= m are zero for every column)
@@ -54,7 +54,7 @@ class ForwardFilter:
         self.x = np.zeros(n_max)
         self.x[:self.n] = (p.prior_mean if x0 is None else x0) / s
         self.m = self.n                                   # live block [:m]
-        self.col = -np.ones(self.f.n_nodes if self.f is not None else 0, dtype=np.int64)
+        self.col = -np.ones(p.n_nodes, dtype=np.int64)
         self.k = 0
         self._states = np.arange(self.n)
         self._dead = []                                   # retired columns not yet compacted
@@ -105,6 +105,8 @@ class ForwardFilter:
         mean zero)."""
         f = self.f
         new = np.unique(ids[self.col[ids] == -1])
+        if not new.size:
+            return
         for i in new[np.argsort(f.first_index[new], kind="stable")]:
             i = int(i)
             ok = f.parents[i] >= 0
@@ -123,18 +125,16 @@ class ForwardFilter:
             self.col[i] = m
             self.m += 1
 
-    def update(self, a: np.ndarray, ids: np.ndarray | None, an: np.ndarray | None, resid: float | None = None
+    def update(self, a: np.ndarray, ids: np.ndarray, an: np.ndarray, resid: float | None = None
                ) -> tuple[float, float]:
         """One whitened row in absolute form, z~ = a . x + an . n + v (rows linearized at a point x_l carry
-        z~ = (z - h(x_l)) / sigma + a . x_l). Returns (innovation nu~ = z~ - a . x_pred, its variance S~); nu~ is
-        NaN without z~ (`resid`)."""
+        z~ = (z - h(x_l)) / sigma + a . x_l), on the epoch state (a (n,)) and the nodes `ids` (an (S,); S = 0
+        without map-error nodes). Returns (innovation nu~ = z~ - a . x_pred, its variance S~); nu~ is NaN without
+        z~ (`resid`)."""
         m, n, r = self.m, self.n, self._r
-        if ids is None:
-            idx = self._states
-            hv = np.asarray(a, dtype=float)
-        else:   # (a node twice in a row, as the zero rows off the nodes: its entries add up, as they should)
-            idx = np.concatenate([self._states, self.col[ids]])
-            hv = np.concatenate([a, an])
+        # (a node twice in a row, as the zero rows off the nodes: its entries add up, as they should)
+        idx = np.concatenate([self._states, self.col[ids]])
+        hv = np.concatenate([np.asarray(a, dtype=float), an])
         ph = hv @ self._P[idx, :m]             # (rows: P0 is symmetric up to rounding)
         if r:
             u = self._U[:m, :r]
@@ -225,25 +225,23 @@ def retirement(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray) -> list:
     return [joined[order[cut[k]:cut[k + 1]]] for k in range(K)]
 
 
-def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids=None, H_n=None) -> np.ndarray:
-    """Filtered covariance (K, n, n) in state units^2 for rows H (M, n) (and H_n (M, S) on `node_ids`), mGal per
-    unit; the rows are whitened by the problem's meas_sigma_mgal here."""
+def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
+                        ) -> np.ndarray:
+    """Filtered covariance (K, n, n) in state units^2 for rows H (M, n) and H_n (M, S) on `node_ids` (M, S; S = 0
+    without map-error nodes), mGal per unit; the rows are whitened by the problem's meas_sigma_mgal here."""
     p = problem
     ff = ForwardFilter(p)
     a = H * ff.s[None, :] / p.meas_sigma_mgal[:, None]
-    an = None if H_n is None else H_n / p.meas_sigma_mgal[:, None]
+    an = H_n / p.meas_sigma_mgal[:, None]
     bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
     out = np.empty((p.n_epochs, p.n_states, p.n_states))
-    if node_ids is not None:
-        retire = retirement(p.map_field, np.asarray(node_ids), np.ones(p.n_meas, dtype=bool), bounds)
+    retire = retirement(p.map_field, np.asarray(node_ids), np.ones(p.n_meas, dtype=bool), bounds)
     for k in range(p.n_epochs):
         if k:
             ff.predict()
         for j in range(bounds[k], bounds[k + 1]):
-            if node_ids is not None:
-                ff.add_nodes(node_ids[j])
-            ff.update(a[j], None if node_ids is None else node_ids[j], None if an is None else an[j])
+            ff.add_nodes(node_ids[j])
+            ff.update(a[j], node_ids[j], an[j])
         out[k] = ff.P_x
-        if node_ids is not None:
-            ff.retire(retire[k])
+        ff.retire(retire[k])
     return out * np.outer(ff.s, ff.s)[None]

@@ -137,7 +137,7 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
     I = LAYOUT.index
 
     def add(row, col, val):
-        F[:, I[row], I[col]] += val
+        F[:, I(row), I(col)] += val
 
     # d(lat) = dN / R_M ; d(lam') = dVE/(R_N cos) + dlat vE sin/(R_N cos^2)
     dlat_dN = 1.0 / r_m
@@ -218,16 +218,16 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
     add("phiU", "sgz", -tr.rate_z)
     # sensor state dynamics
     for j, name in enumerate(("mgx", "mgy", "mgz")):
-        F[:, I[name], I[name]] = -1.0 / p.gyro_markov_tau_s[j]
+        F[:, I(name), I(name)] = -1.0 / p.gyro_markov_tau_s[j]
     F[:, I("cE"), I("cE")] = -1.0 / p.current_tau_s
     F[:, I("cN"), I("cN")] = -1.0 / p.current_tau_s
 
     # process noise: white inputs w = G u, Qc = G S G^T (SI)
     Q = np.zeros((m, n, n))
     for j, name in enumerate(("mgx", "mgy", "mgz")):
-        Q[:, I[name], I[name]] = 2.0 * p.gyro_markov_sigma[j] ** 2 / p.gyro_markov_tau_s[j]
+        Q[:, I(name), I(name)] = 2.0 * p.gyro_markov_sigma[j] ** 2 / p.gyro_markov_tau_s[j]
     for j, name in enumerate(("bgx", "bgy", "bgz")):
-        Q[:, I[name], I[name]] = p.gyro_rw[j] ** 2          # Wiener drift lives in the "constant" drift state
+        Q[:, I(name), I(name)] = p.gyro_rw[j] ** 2          # Wiener drift lives in the "constant" drift state
     Q[:, I("phiE"), I("phiE")] += p.gyro_arw[0] ** 2
     Q[:, I("phiN"), I("phiN")] += p.gyro_arw[1] ** 2
     Q[:, I("phiU"), I("phiU")] += p.gyro_arw[2] ** 2
