@@ -24,6 +24,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.graph import Normalized, tree_marginals
 from rapins_grav.estimation.forward import ForwardFilter, retirement
 from rapins_grav.estimation.map_error import model_of
+from rapins_grav.estimation.measurement_model import gradient_term_variance
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
 
 MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
@@ -233,7 +234,7 @@ def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> F
     kw = model_of(p).node_reference(lat, lon)
     if pos_cov is not None and p.meas_grad_var > 0:
         tr = np.einsum("kii->k", pos_cov)[p.meas_epoch]
-        kw["meas_sigma_mgal"] = np.sqrt(p.meas_sigma_mgal ** 2 + p.meas_grad_var * tr)
+        kw["meas_sigma_mgal"] = np.sqrt(p.meas_sigma_mgal ** 2 + gradient_term_variance(p.meas_grad_var, tr))
     return replace(p, **kw) if kw else p
 
 

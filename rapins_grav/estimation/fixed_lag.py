@@ -46,6 +46,7 @@ from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
 from rapins_grav.estimation.map_error import model_of
+from rapins_grav.estimation.measurement_model import gradient_term_variance
 from rapins_grav.estimation.problem import (
     FusionProblem,
     FusionSolution,
@@ -283,8 +284,9 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 extra = 0.0
                 if p.meas_grad_var > 0 and cov_prev is not None:    # the map-error gradient x position error
                     pc = nz.phi[k - 1] @ cov_prev @ nz.phi[k - 1].T + nz.q[k - 1]
-                    extra = p.meas_grad_var * float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2
-                                                    + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
+                    tr_pos = float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2
+                                   + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
+                    extra = gradient_term_variance(p.meas_grad_var, tr_pos)
                 rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra)
                 _filter_rows(ff, mon, rows, p, nz)
                 if not np.all(rows.inside):

@@ -25,7 +25,8 @@ gravimeter noise inflated for its correlation time (`integral_correlation_time_s
 omission errors inflated for one map cell of travel, the map error's components too short to carry as a state,
 and, in the spatial model, the error of reading the node field between its nodes (`node_interpolation`). What
 reading the map error at a fixed reference leaves out, its gradient times the position error, is noise of variance
-``meas_grad_var`` x trace(P_pos) (`map_error_gradient_variance`).
+``meas_grad_var`` x trace(P_pos) (`map_error_gradient_variance`, `gradient_term_variance`), which the solvers add from
+their own position covariance.
 """
 
 from __future__ import annotations
@@ -184,25 +185,27 @@ def predict_spatial(p, x_meas: np.ndarray, nodes: np.ndarray):
     return h, jac, ids, np.where(inside[:, None], -w, 0.0), inside
 
 
-def map_gradient_rows(rows: np.ndarray, map_sample, lat_rad, lon_rad, layout: StateLayout, *, times_s=None):
-    """The rows c_j with minus the map's gradient at the given (true) positions added on dN and dE, in place.
+def map_gradient_rows(rows: np.ndarray, d_dnorth, d_deast, layout: StateLayout) -> np.ndarray:
+    """The rows c_j with minus the map's gradient added on dN and dE (the Jacobian of h at a given position), in
+    place.
 
     Parameters
     ----------
-    rows : np.ndarray (M, n)
+    rows : np.ndarray (..., n)
         `measurement_linear` rows, modified in place and returned.
-    map_sample : callable
-        The map the model reads, (lat_rad, lon_rad[, times_s]) -> (value, d/dnorth, d/deast) in mGal, mGal/m.
-    lat_rad, lon_rad : np.ndarray (M,)
-        Positions, rad.
+    d_dnorth, d_deast : array_like (...)
+        The gradient of the map the model reads at the positions, mGal/m.
     layout : StateLayout
-    times_s : np.ndarray (M,), optional
-        Passed to the sampler.
     """
-    _, dn, de = map_sample(lat_rad, lon_rad, times_s=times_s)
-    rows[:, layout.north] -= dn
-    rows[:, layout.east] -= de
+    rows[..., layout.north] -= d_dnorth
+    rows[..., layout.east] -= d_deast
     return rows
+
+
+def gradient_term_variance(meas_grad_var: float, position_trace_m2):
+    """The variance the map error's gradient times the position error adds to a measurement, mGal^2: ``meas_grad_var``
+    (mGal^2/m^2, `map_error_gradient_variance`) x trace of the horizontal position covariance (m^2)."""
+    return meas_grad_var * position_trace_m2
 
 
 # ----------------------------------------------------------------------------------------------------------------

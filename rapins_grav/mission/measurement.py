@@ -82,7 +82,8 @@ def error_model_params(cfg: dict, gc, gains, mean_speed_m_s: float, duration_h: 
 
 
 def prior_covariance(cfg: dict, fc: FusionConfig, gc) -> tuple[np.ndarray, float]:
-    """(P0 of the error states of `ins.error_model` (layout `ins.state_layout.INS`) in engineering units, the gravimeter bias prior sigma in mGal) of the fusion."""
+    """(P0 of the error states of `ins.error_model` (layout `ins.state_layout.INS`) in engineering units, the
+    gravimeter bias prior sigma in mGal) of the fusion."""
     g = gc.gravimeter
     bsig = fc.gravimeter_bias_sigma_mgal
     if bsig is None:
@@ -259,7 +260,8 @@ def true_jacobian(parts: ProblemParts, traj, env):
     h_t = np.interp(tm, traj.time_s, traj.h_m)
     H = measurement_linear(lat_t, h_t, np.interp(tm, traj.time_s, traj.vel_e), np.interp(tm, traj.time_s, traj.vel_n),
                            TEMPORAL_LAYOUT)
-    map_gradient_rows(H, p.map_sample, lat_t, lon_t, TEMPORAL_LAYOUT, times_s=tm)
+    _, dn, de = p.map_sample(lat_t, lon_t, times_s=tm)
+    map_gradient_rows(H, dn, de, TEMPORAL_LAYOUT)
     ids, h_n, inside = model_of(p).node_rows_at(lat_t, lon_t)
     if not inside.all():
         j = int(np.argmin(inside))

@@ -40,7 +40,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.ins import earth, error_model
 from rapins_grav.ins.rapins import damping_gains, ideal_output
 from rapins_grav.estimation.map_error import temporal_state
-from rapins_grav.estimation.measurement_model import NoiseModel, measurement_linear
+from rapins_grav.estimation.measurement_model import NoiseModel, map_gradient_rows, measurement_linear
 from rapins_grav.ins.state_layout import INS
 from rapins_grav.mission.measurement import error_model_params, prior_covariance
 
@@ -184,9 +184,7 @@ def _rows(model: PlanningModel, c, lat_rad, lon_rad):
     gradient where the map does not cover the point (such moves are not taken)."""
     _, gn, ge, ok = model.noise.map_sampler.sample(lat_rad, lon_rad, outside="flag")
     h = np.array(np.broadcast_to(c, np.shape(lat_rad) + (model.n_states,)))
-    h[..., INS.north] -= np.where(ok, gn, 0.0)
-    h[..., INS.east] -= np.where(ok, ge, 0.0)
-    return h
+    return map_gradient_rows(h, np.where(ok, gn, 0.0), np.where(ok, ge, 0.0), INS)
 
 
 def _step(model: PlanningModel, P, phi, q, rows, n_meas):
