@@ -154,22 +154,44 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                  monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
-    init: "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
-    ``basin_kwargs``; defaults: prior and search sigma from prior_cov, 1800 s window, step = sigma/20) and starts
-    from its best offset. ``initial_offset=(north_m, east_m)`` adds a given offset at epoch 0 instead.
-    Convergence: the largest step of any normalized state (state / prior sigma) is below ``tol``. A step that
-    raises the robust cost is halved (up to 6 times). ``progress(iteration, cost)`` is called after each iteration.
-    ``cost_rtol``: also converged when an iteration lowers the cost by less than this fraction (IRLS with Huber
-    weights converges linearly: on the 72 h transit the cost is flat to 1e-9 after 15 iterations while the largest
-    normalized step, in units of a 10 m prior sigma, still exceeds 1e-4 until iteration 30).
-    A solver that fails returns its current estimate with ``converged=False`` and a message.
-
     With map-error nodes or a map-error gradient variance (``meas_grad_var``) the problem is solved in `passes`
-    passes: each reads the nodes at the previous pass's estimate of the true track (``node_ref``) and adds the
-    gradient term's variance from the previous pass's (filtered) position covariance. monitor: the consistency
-    monitor's settings (`estimation.monitor`; None: none), run on the final pass's linearization; alerts scale the
-    variances of the measurements in their spans and the problem is solved once more. start: (x (K, n), nodes
-    (N,) mGal) to start from.
+    passes: each reads the nodes at the previous pass's estimate of the true track (the map-error model's node
+    reference) and adds the gradient term's variance from the previous pass's (filtered) position covariance. A step
+    that raises the robust cost is halved (up to 6 times). A solver that fails returns its current estimate with
+    ``converged=False`` and a message.
+
+    Parameters
+    ----------
+    problem : FusionProblem
+    max_iterations : int
+        Gauss-Newton iterations per solve at most.
+    tol : float
+        Converged when the largest step of any normalized state (state / prior sigma) is below it.
+    init : str
+        "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
+        ``basin_kwargs``; defaults: prior and search sigma from prior_cov, 1800 s window, step = sigma / 20) and
+        starts from its best offset.
+    initial_offset : (north_m, east_m), optional
+        A given horizontal offset at epoch 0 instead, m.
+    basin_kwargs : dict, optional
+    progress : callable, optional
+        ``progress(iteration, cost)`` after each iteration.
+    cost_rtol : float, optional
+        Also converged when an iteration lowers the cost by less than this fraction (IRLS with Huber weights
+        converges linearly: the cost flattens long before the largest normalized step drops below ``tol``).
+    monitor : MonitorConfig, optional
+        The consistency monitor's settings (`estimation.monitor`; None: none), run on the final pass's
+        linearization; alerts scale the variances of the measurements in their spans and the problem is solved once
+        more.
+    start : (x (K, n), nodes (N,) mGal), optional
+        The state to start from (state units).
+    passes : int
+        Passes with map-error nodes or a gradient variance.
+
+    Returns
+    -------
+    FusionSolution
+        Mean and marginal covariances from GTSAM's Bayes tree; with nodes their means and sigmas (mGal).
     """
     t_start = time.perf_counter()
     p = problem

@@ -204,18 +204,37 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                      factorization: str = "QR", monitor: MonitorConfig | None = None) -> FusionSolution:
     """Online solution of `problem` with `gtsam.IncrementalFixedLagSmoother` (see the module docstring).
 
-    lag_s: smoother lag, s (keys older than newest - lag are marginalized). A row of the last `relinearize_window`
-    epochs is relinearized when its value at the current estimate differs from its linearization by more than
-    `relinearize_tol` sigma or its position gradient by more than `relinearize_grad_tol` (relative); the check runs
-    every `relinearize_every` epochs (0: never). On the 24 h survey (temporal model) these defaults give 407 m RMS
-    and NEES 1.16 at 0.9 ms per epoch, against 402 m / 1.14 at 6.9 ms for ISAM2's own relinearization and 427 m /
-    1.27 without any (recent rows move most as data arrive; relinearizing the whole window cost 1.6 ms per epoch for
-    406 m). block_s: timestamp quantization, s (default lag_s / 2 with map-error nodes, none without);
-    factorization: ISAM2's, "QR" (Cholesky fails on the nearly singular process noise of constant states).
-    monitor: the consistency monitor's settings (`estimation.monitor`; None: no monitor). Its innovations come from
-    a covariance-form filter fed the same rows (`estimation.forward`); its adaptation scales the variances of the
-    measurements that follow an alert. ``update_time_s`` holds each epoch's wall time; ``progress(k, K)`` is
-    called after each epoch.
+    Parameters
+    ----------
+    problem : FusionProblem
+    lag_s : float
+        Smoother lag, s (keys older than newest - lag are marginalized).
+    progress : callable, optional
+        ``progress(k, K)`` after each epoch.
+    relinearize_tol : float
+        A row of the last `relinearize_window` epochs is relinearized when its value at the current estimate differs
+        from its linearization by more than this many sigma,
+    relinearize_grad_tol : float
+        or its position gradient by more than this (relative).
+    relinearize_every : int
+        The check runs every this many epochs (0: never).
+    relinearize_window : int
+        Epochs.
+    block_s : float, optional
+        Timestamp quantization, s (default: the map-error model's, `estimation.map_error`: half the lag with
+        map-error nodes, none without).
+    factorization : str
+        ISAM2's, "QR" (Cholesky fails on the nearly singular process noise of constant states).
+    monitor : MonitorConfig, optional
+        The consistency monitor's settings (`estimation.monitor`; None: no monitor). Its innovations come from a
+        covariance-form filter fed the same rows (`estimation.forward`); its adaptation scales the variances of the
+        measurements that follow an alert.
+
+    Returns
+    -------
+    FusionSolution
+        The filtered estimate at each epoch, ``update_time_s`` each epoch's wall time (s); with nodes their last
+        estimates and sigmas (mGal).
     """
     if not (np.isfinite(lag_s) and lag_s > 0):
         raise InputError(f"lag_s must be a positive number of seconds, got {lag_s}.", key="lag_s")

@@ -71,6 +71,7 @@ class Normalized:
         return rows
 
     def node_prior_graph(self) -> gtsam.GaussianFactorGraph:
+        """The nodes' Vecchia prior factors (`node_prior_rows`) as a linear graph."""
         return linear_factors(self.node_prior_rows(), self.zero_values())
 
     def node_prior_cost(self, yn: np.ndarray) -> float:
@@ -208,6 +209,8 @@ class RowFactors:
         return error
 
     def linearize(self, blocks: list, b: np.ndarray) -> gtsam.GaussianFactorGraph:
+        """The rows with new numbers: blocks[j] the Jacobian blocks of row j on its keys, b (M,) its right-hand
+        side (normalized units)."""
         self.blocks = blocks
         self.b = b
         return self.graph.linearize(self.zero)

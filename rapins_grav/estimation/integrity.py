@@ -119,6 +119,7 @@ class IntegrityResult:
     windows: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
+        """The false-fix check's summary for summary.json (alert, windows by kind, separations in m)."""
         kinds = np.asarray(self.windows.get("kind", []), dtype=int)
         return {"alert": bool(np.any(self.alert > 0)),
                 "alerted_epoch_fraction": float(np.mean(self.alert > 0)) if self.alert.size else 0.0,

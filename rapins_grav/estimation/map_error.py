@@ -65,14 +65,29 @@ class MapErrorModel(Protocol):
     n_nodes: int
     node_scale: float
 
-    def evaluate(self, p, x_meas: np.ndarray, nodes_mgal: np.ndarray) -> tuple: ...
-    def node_reference(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> dict: ...
-    def node_rows_at(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> tuple: ...
-    def block_s(self, lag_s: float) -> float: ...
-    def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None: ...
-    def row_factor(self, nz, k: int, aw, anw, bw, ids, node_keys, zeros) -> object: ...
-    def bound_filter(self, p, H, ids, H_n) -> np.ndarray: ...
-    def bound_smoother(self, p, H, ids, H_n) -> np.ndarray: ...
+    def evaluate(self, p, x_meas: np.ndarray, nodes_mgal: np.ndarray) -> tuple:
+        """(h (M,) mGal, H_x (M, n), node_ids (M, S), H_n (M, S), inside (M,)) at states x_meas (M, n)."""
+
+    def node_reference(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> dict:
+        """The FusionProblem fields that read the nodes at (lat_rad, lon_rad) (M,), rad."""
+
+    def node_rows_at(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> tuple:
+        """(node_ids (M, S), H_n (M, S), inside (M,)): the rows on the nodes read at (lat_rad, lon_rad), rad."""
+
+    def block_s(self, lag_s: float) -> float:
+        """The fixed-lag smoother's timestamp block for lag `lag_s`, s."""
+
+    def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None:
+        """Add the batch smoother's weighted gravity rows to `graph` (normalized units)."""
+
+    def row_factor(self, nz, k: int, aw, anw, bw, ids, node_keys, zeros) -> tuple:
+        """(GaussianFactor, {key: dim}): one weighted row on epoch k and nodes `ids` (normalized units)."""
+
+    def bound_filter(self, p, H, ids, H_n) -> np.ndarray:
+        """Filtering PCRB (K, n, n), state units squared, for true-track rows."""
+
+    def bound_smoother(self, p, H, ids, H_n) -> np.ndarray:
+        """Smoothing PCRB (K, n, n), state units squared, for true-track rows."""
 
 
 @dataclass(frozen=True)

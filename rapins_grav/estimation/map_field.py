@@ -98,6 +98,7 @@ class CovarianceModel:
 
     @property
     def sigma_mgal(self) -> float:
+        """The map error's standard deviation sqrt(C(0)), mGal."""
         return float(math.sqrt(self(0.0)))
 
     @property
@@ -180,6 +181,7 @@ class MapErrorField:
 
     @property
     def n_nodes(self) -> int:
+        """The number of nodes."""
         return int(self.node_ij.shape[0])
 
     def interpolate(self, lat_rad, lon_rad):

@@ -41,6 +41,8 @@ def _geometric_mean_chi2(w: int) -> float:
 
 @dataclass(frozen=True)
 class MonitorConfig:
+    """The consistency monitor's settings (the fields' comments give their units)."""
+
     block_s: float = 600.0        # block of innovations summed (>= 2 x the gravimeter noise correlation time)
     window_blocks: int = 6        # W: blocks per window (1 h with 10 min blocks)
     false_alarm: float = 0.01     # per window, under the model
@@ -48,6 +50,7 @@ class MonitorConfig:
 
     @property
     def threshold(self) -> float:
+        """The window statistic's alert threshold: the chi-square quantile at 1 - false_alarm."""
         return float(chi2.ppf(1.0 - self.false_alarm, self.window_blocks))
 
 
@@ -107,6 +110,7 @@ class Monitor:
                 self._fresh = 0      # the next change waits for a window of blocks measured with this lambda
 
     def finish(self):
+        """Close the last block and window (end of the data)."""
         self._close_block()
         self._block = -1
 
@@ -118,6 +122,7 @@ class Monitor:
         return flag
 
     def summary(self) -> dict:
+        """The monitor's summary for summary.json: windows tested, failed, the alerts (times in s)."""
         n_win = len(self.windows)
         n_fail = int(sum(f for _, _, f in self.windows))
         return {"windows": n_win, "failed_windows": n_fail,

@@ -25,8 +25,21 @@ def _spd_inv(a: np.ndarray) -> np.ndarray:
 
 
 def measurement_information(problem: FusionProblem, H: np.ndarray, s: np.ndarray | None = None) -> np.ndarray:
-    """Per-epoch Fisher information of the gravity measurements, (K, n, n), in units of 1/(state unit)^2
-    (or of the normalized states x / s when ``s`` is given)."""
+    """Per-epoch Fisher information of the gravity measurements.
+
+    Parameters
+    ----------
+    problem : FusionProblem
+    H : np.ndarray (M, n)
+        Jacobian rows at the true track, mGal per state unit (`measurement.true_jacobian`).
+    s : np.ndarray (n,), optional
+        State scales: the information of the normalized states x / s.
+
+    Returns
+    -------
+    np.ndarray (K, n, n)
+        In 1/(state unit)^2 (or of the normalized states).
+    """
     p = problem
     H = np.asarray(H, dtype=float)
     if H.shape != (p.n_meas, p.n_states):
@@ -60,15 +73,33 @@ def _forward(p: FusionProblem, H: np.ndarray):
 
 
 def pcrb_filter(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
-    """Filtering PCRB: the covariance bound J_k^{-1} at each epoch given the measurements up to it, (K, n, n),
-    in the state units squared (m^2 on the position states)."""
+    """Filtering PCRB: the covariance bound J_k^{-1} at each epoch given the measurements up to it.
+
+    Parameters
+    ----------
+    problem : FusionProblem
+        Without map-error nodes (with them: `pcrb_filter_spatial`; `estimation.map_error` chooses).
+    H : np.ndarray (M, n)
+        Jacobian rows at the true track, mGal per state unit.
+
+    Returns
+    -------
+    np.ndarray (K, n, n)
+        State units squared (m^2 on the position states).
+    """
     s, _, pf, _ = _forward(problem, H)
     return pf * np.outer(s, s)[None]
 
 
 def pcrb_smoother(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
     """Smoothing PCRB: the diagonal blocks of the inverse of the full block-tridiagonal information matrix (all
-    measurements of the mission), by the Rauch-Tung-Striebel backward recursion, (K, n, n)."""
+    measurements of the mission), by the Rauch-Tung-Striebel backward recursion; arguments as `pcrb_filter`.
+
+    Returns
+    -------
+    np.ndarray (K, n, n)
+        State units squared.
+    """
     s, phi, pf, pp = _forward(problem, H)
     ps = pf.copy()
     for k in range(problem.n_epochs - 2, -1, -1):
@@ -79,8 +110,19 @@ def pcrb_smoother(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
 
 
 def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """Normalized estimation error squared e^T P^{-1} e per epoch. err (K, d) (e.g. the 2-D position error in m,
-    estimate - truth), cov (K, d, d). Its expectation is d for a consistent estimator."""
+    """Normalized estimation error squared e^T P^{-1} e per epoch; its expectation is d for a consistent estimator.
+
+    Parameters
+    ----------
+    err : np.ndarray (K, d)
+        Estimate - truth (e.g. the 2-D position error, m).
+    cov : np.ndarray (K, d, d)
+        The estimator's covariance, in err's units squared.
+
+    Returns
+    -------
+    np.ndarray (K,), dimensionless.
+    """
     err = np.asarray(err, dtype=float)
     cov = np.asarray(cov, dtype=float)
     if err.ndim != 2 or cov.shape != err.shape + (err.shape[1],):
@@ -94,9 +136,25 @@ def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
 
 def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
                           ) -> np.ndarray:
-    """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements), (K, n, n): the
-    marginal covariances of the linear information system with the rows H (M, n) on the epoch states and H_n (M, S)
-    on the nodes `node_ids` (M, S), from GTSAM's Bayes tree."""
+    """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements): the marginal
+    covariances of the linear information system, from GTSAM's Bayes tree.
+
+    Parameters
+    ----------
+    problem : FusionProblem
+        With map-error nodes.
+    H : np.ndarray (M, n)
+        Rows on the epoch states at the true track, mGal per state unit.
+    node_ids : np.ndarray (M, S) int
+        The stencil nodes of each row.
+    H_n : np.ndarray (M, S)
+        The rows on them, mGal per mGal.
+
+    Returns
+    -------
+    np.ndarray (K, n, n)
+        State units squared.
+    """
     import gtsam
 
     from rapins_grav.estimation.graph import Normalized, linear_factors, tree_marginals
@@ -121,8 +179,14 @@ def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.nd
 
 def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
                         ) -> np.ndarray:
-    """Filtering PCRB of the spatial model, (K, n, n): the covariance-form recursion over the epoch states and the
-    nodes met so far (`estimation.forward`)."""
+    """Filtering PCRB of the spatial model: the covariance-form recursion over the epoch states and the nodes met
+    so far (`estimation.forward`); arguments as `pcrb_smoother_spatial`.
+
+    Returns
+    -------
+    np.ndarray (K, n, n)
+        State units squared.
+    """
     from rapins_grav.estimation.forward import filtered_covariance
 
     return filtered_covariance(problem, H, node_ids, H_n)

@@ -82,14 +82,17 @@ class FusionProblem:
 
     @property
     def n_states(self) -> int:
+        """n, the number of epoch states."""
         return int(self.prior_mean.shape[0])
 
     @property
     def n_epochs(self) -> int:
+        """K, the number of fusion epochs."""
         return int(self.epoch_time_s.shape[0])
 
     @property
     def n_meas(self) -> int:
+        """M, the number of gravity measurements."""
         return int(self.meas_value_mgal.shape[0])
 
     @property
@@ -131,7 +134,17 @@ def _fail(key: str, what: str):
 
 
 def validate(p: FusionProblem) -> None:
-    """Check shapes, finiteness and ranges; raise InputError with one sentence naming the field."""
+    """Check shapes, finiteness and ranges of a FusionProblem.
+
+    Parameters
+    ----------
+    p : FusionProblem
+
+    Raises
+    ------
+    InputError
+        One sentence naming the field that is wrong.
+    """
     if p.epoch_time_s.ndim != 1 or p.epoch_time_s.shape[0] < 1:
         _fail("epoch_time_s", "must be a 1-D array with at least one epoch")
     k_ep = p.epoch_time_s.shape[0]
@@ -261,7 +274,19 @@ def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
 
 
 def true_position(lat_ins, lon_ins, err_north_m, err_east_m):
-    """Position implied by the INS position and a horizontal error (error = INS - true), rad."""
+    """Position implied by the INS position and a horizontal error (error = INS - true).
+
+    Parameters
+    ----------
+    lat_ins, lon_ins : array_like
+        INS position, rad.
+    err_north_m, err_east_m : array_like
+        Horizontal error (INS - true), m.
+
+    Returns
+    -------
+    (lat, lon) : the true position, rad.
+    """
     r_m, r_n = radii(lat_ins)
     return lat_ins - err_north_m / r_m, lon_ins - err_east_m / (r_n * np.cos(lat_ins))
 
@@ -280,7 +305,17 @@ def jacobian_scales(lat_ins, lat_pt):
 
 
 def robust_weight(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
-    """IRLS weight w(r) = rho'(r)/r of the robust kernel on whitened residuals (the same weights GTSAM uses)."""
+    """IRLS weight w(r) = rho'(r)/r of the robust kernel on whitened residuals (the same weights GTSAM uses).
+
+    Parameters
+    ----------
+    r_white : np.ndarray
+        Whitened residuals (dimensionless).
+    kernel : str
+        "none" | "huber" | "cauchy".
+    k : float
+        The kernel's parameter, in whitened-residual units.
+    """
     a = np.abs(r_white)
     if kernel == "none":
         return np.ones_like(a)
@@ -292,7 +327,7 @@ def robust_weight(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
 
 
 def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
-    """rho(r) of the kernel (0.5 r^2 for least squares)."""
+    """rho(r) of the robust kernel (0.5 r^2 for least squares); arguments as `robust_weight`, dimensionless."""
     a = np.abs(r_white)
     if kernel == "none":
         return 0.5 * a**2
@@ -304,7 +339,7 @@ def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
 
 
 def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:
-    """Noise-free propagation x_{k+1} = Phi_k x_k of an initial error state, (K, n)."""
+    """Noise-free propagation x_{k+1} = Phi_k x_k of an initial error state x0 (n,), state units: (K, n)."""
     out = np.empty((p.n_epochs, p.n_states))
     out[0] = x0
     for k in range(p.n_epochs - 1):
@@ -330,7 +365,17 @@ COV_FLOOR = 1e-8
 
 
 def whitening(cov: np.ndarray) -> np.ndarray:
-    """W with W^T W = cov^{-1} (eigenvalues floored at COV_FLOOR * max(1, lambda_max)); cov (..., n, n)."""
+    """W with W^T W = cov^{-1} (eigenvalues floored at COV_FLOOR * max(1, lambda_max)).
+
+    Parameters
+    ----------
+    cov : np.ndarray (..., n, n)
+        Symmetric positive semidefinite covariances (normalized units).
+
+    Returns
+    -------
+    np.ndarray (..., n, n)
+    """
     lam, vec = np.linalg.eigh(cov)
     floor = COV_FLOOR * np.maximum(1.0, lam[..., -1:])
     lam = np.maximum(lam, floor)
