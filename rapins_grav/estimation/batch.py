@@ -84,23 +84,11 @@ def _gravity_factors(nz: Normalized, y, yn, rows: _Rows, graph: gtsam.GaussianFa
     model_of(p).batch_factors(nz, graph, aw, bw, rows.ids, anw)
 
 
-def _ordering(nz: Normalized, graph: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
-    """The epoch chain's natural order for the temporal model (its fill-in is minimal); COLAMD with map nodes."""
-    return nz.ordering if nz.n_nodes == 0 else gtsam.Ordering.ColamdGaussianFactorGraph(graph)
-
-
 def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str):
-    """optimize() or eliminateMultifrontal() of the linear system. With map nodes GTSAM's default (Cholesky where it
-    can) is 3x faster than QR and succeeds (measured on the survey); the temporal model's chain needs QR (its
-    Cholesky pivots fail), and QR is the fallback whenever Cholesky reports an indeterminate system."""
-    order = _ordering(nz, graph)
+    """optimize() or eliminateMultifrontal() of the linear system, in the map-error model's ordering and
+    factorization (`estimation.map_error`)."""
     call = graph.optimize if what == "optimize" else graph.eliminateMultifrontal
-    if nz.n_nodes:
-        try:
-            return call(order)
-        except RuntimeError:
-            pass
-    return call(order, gtsam.EliminateQR)
+    return model_of(nz.p).eliminate(nz, graph, call)
 
 
 def _unpack(nz: Normalized, vv: gtsam.VectorValues) -> tuple[np.ndarray, np.ndarray]:

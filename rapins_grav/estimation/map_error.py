@@ -21,7 +21,7 @@ The interface, for a problem `p` and states `x_meas` (M, n) at its measurements:
 * ``node_scale`` (mGal), ``n_nodes``, ``block_s(lag_s)``: the nodes' normalization, count and the fixed-lag
   smoother's timestamp block;
 * ``batch_factors(...)`` / ``row_factor(...)``: the gravity rows as GTSAM factors (per epoch without nodes, per
-  measurement with them);
+  measurement with them); ``eliminate(nz, graph, call)``: the batch system's ordering and factorization;
 * ``bound_filter(p, H, ids, H_n)`` / ``bound_smoother(...)``: the filtering and smoothing PCRB (`estimation.pcrb`).
 
 `model_of(p)` gives a problem's model.
@@ -82,6 +82,9 @@ class MapErrorModel(Protocol):
 
     def row_factor(self, nz, k: int, aw, anw, bw, ids, node_keys, zeros) -> tuple:
         """(GaussianFactor, {key: dim}): one weighted row on epoch k and nodes `ids` (normalized units)."""
+
+    def eliminate(self, nz, graph, call):
+        """`call(ordering[, eliminate function])` on the batch smoother's linear system in the model's ordering."""
 
     def bound_filter(self, p, H, ids, H_n) -> np.ndarray:
         """Filtering PCRB (K, n, n), state units squared, for true-track rows."""
@@ -173,6 +176,13 @@ class TemporalMapError:
 
         return gtsam.JacobianFactor(k, aw[None, :], bw, gtsam.noiseModel.Unit.Create(1)), {k: nz.p.n_states}
 
+    def eliminate(self, nz, graph, call):
+        """`call` (the graph's optimize or eliminateMultifrontal) in the epoch chain's natural order (its fill-in is
+        minimal) with QR (the chain's Cholesky pivots fail)."""
+        import gtsam
+
+        return call(nz.ordering, gtsam.EliminateQR)
+
     def bound_filter(self, p, H, ids, H_n):
         """Filtering PCRB (K, n, n) for true-track rows H (`pcrb.pcrb_filter`)."""
         from rapins_grav.estimation.pcrb import pcrb_filter
@@ -250,6 +260,17 @@ class SpatialMapError:
         blocks = [aw[None, :]] + [np.array([[v]]) for v in anw]
         dims = {kk: (n if kk == k else 1) for kk in keys}
         return linear_factors([(keys, blocks, bw)], zeros(dims)).at(0), dims
+
+    def eliminate(self, nz, graph, call):
+        """`call` (the graph's optimize or eliminateMultifrontal) in COLAMD order with GTSAM's default factorization
+        (Cholesky where it can: faster than QR with map nodes), QR where Cholesky reports an indeterminate system."""
+        import gtsam
+
+        order = gtsam.Ordering.ColamdGaussianFactorGraph(graph)
+        try:
+            return call(order)
+        except RuntimeError:
+            return call(order, gtsam.EliminateQR)
 
     def bound_filter(self, p, H, ids, H_n):
         """Filtering PCRB (K, n, n) over the epoch states and the nodes met so far (`pcrb.pcrb_filter_spatial`)."""
