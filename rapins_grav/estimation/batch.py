@@ -142,19 +142,17 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                  monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
-    With map-error nodes or a map-error gradient variance (``meas_grad_var``) the problem is solved in `passes`
-    passes: each reads the nodes at the previous pass's estimate of the true track (the map-error model's node
-    reference) and adds the gradient term's variance from the previous pass's (filtered) position covariance. A step
-    that raises the robust cost is halved (up to 6 times). A solver that fails returns its current estimate with
-    ``converged=False`` and a message.
+    With map-error nodes or a gradient variance (``meas_grad_var``) the problem is solved in `passes` passes, each
+    reading the nodes at the previous pass's estimate of the true track and adding the gradient term's variance from
+    its filtered position covariance. A step that raises the robust cost is halved (up to 6 times); a solver that
+    fails returns its current estimate with ``converged=False`` and a message.
 
     Parameters
     ----------
     problem : FusionProblem
-    max_iterations : int
-        Gauss-Newton iterations per solve at most.
-    tol : float
-        Converged when the largest step of any normalized state (state / prior sigma) is below it.
+    max_iterations, tol : int, float
+        Gauss-Newton iterations per solve at most; converged when the largest step of any normalized state (state /
+        prior sigma) is below `tol`.
     init : str
         "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
         ``basin_kwargs``; defaults: prior and search sigma from prior_cov, 1800 s window, step = sigma / 20) and
@@ -168,9 +166,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         Also converged when an iteration lowers the cost by less than this fraction (IRLS with Huber weights
         converges linearly: the cost flattens long before the largest normalized step drops below ``tol``).
     monitor : MonitorConfig, optional
-        The consistency monitor's settings (`estimation.monitor`; None: none), run on the final pass's
-        linearization; alerts scale the variances of the measurements in their spans and the problem is solved once
-        more.
+        The consistency monitor's settings (`estimation.monitor`, `_monitor_rounds`; None: none).
     start : (x (K, n), nodes (N,) mGal), optional
         The state to start from (state units).
     passes : int
@@ -178,8 +174,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
 
     Returns
     -------
-    FusionSolution
-        Mean and marginal covariances from GTSAM's Bayes tree; with nodes their means and sigmas (mGal).
+    FusionSolution : mean and marginal covariances (GTSAM's Bayes tree); with nodes their means and sigmas, mGal.
     """
     t_start = time.perf_counter()
     p = problem
@@ -203,22 +198,9 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         if two_stage and (i < n_pass - 1 or monitor is not None):
             fwd = _forward(nzq, y, yn, rows)
             pos_cov = fwd[2]
-    mon = None
-    lam = np.ones(q.n_meas)
-    for _ in range(MONITOR_ROUNDS if monitor is not None else 0):
-        nu, s, _ = fwd if fwd is not None else _forward(nzq, y, yn, rows)
-        fwd = None
-        ok = np.isfinite(nu)
-        m = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
-        mon = mon or m                                   # the alerts reported are the first test's
-        if not (m.alerts and monitor.adapt):
-            break
-        step = alert_step(m, q.meas_time_s)
-        lam *= step
-        q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
-        nzq = Normalized(q)
-        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
-        iterations += it
+    q, nzq, y, yn, rows, it, converged, msg, mon, lam = _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts,
+                                                                        converged, msg)
+    iterations += it
     messages += [m for m in msg if m]
     cov_y, node_var, err = _marginals(nzq, y, yn, rows)
     if err:
@@ -234,6 +216,30 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         sol = _with_monitor(sol, mon, np.interp(q.epoch_time_s, q.meas_time_s, lam) if q.n_meas else
                             np.ones(q.n_epochs))
     return sol
+
+
+def _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts, converged, msg):
+    """The consistency monitor's test-adapt-solve rounds (at most MONITOR_ROUNDS; none without `monitor`) after the
+    last pass: test the innovations of the forward filter over the linearization (`fwd` if given), scale the
+    variances of the measurements in the alerts' spans and solve again. Returns the final (problem, its Normalized,
+    y, yn, rows, iterations, converged, messages) and (the first test's Monitor or None, the variance factors (M,))."""
+    mon, iterations = None, 0
+    lam = np.ones(q.n_meas)
+    for _ in range(MONITOR_ROUNDS if monitor is not None else 0):
+        nu, s, _ = fwd if fwd is not None else _forward(nzq, y, yn, rows)
+        fwd = None
+        ok = np.isfinite(nu)
+        m = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
+        mon = mon or m                                   # the alerts reported are the first test's
+        if not (m.alerts and monitor.adapt):
+            break
+        step = alert_step(m, q.meas_time_s)
+        lam *= step
+        q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
+        nzq = Normalized(q)
+        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
+        iterations += it
+    return q, nzq, y, yn, rows, iterations, converged, msg, mon, lam
 
 
 def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> FusionProblem:

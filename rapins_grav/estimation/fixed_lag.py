@@ -211,30 +211,21 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
         Smoother lag, s (keys older than newest - lag are marginalized).
     progress : callable, optional
         ``progress(k, K)`` after each epoch.
-    relinearize_tol : float
+    relinearize_tol, relinearize_grad_tol, relinearize_every, relinearize_window : float, float, int, int
         A row of the last `relinearize_window` epochs is relinearized when its value at the current estimate differs
-        from its linearization by more than this many sigma,
-    relinearize_grad_tol : float
-        or its position gradient by more than this (relative).
-    relinearize_every : int
-        The check runs every this many epochs (0: never).
-    relinearize_window : int
-        Epochs.
+        from its linearization by more than `relinearize_tol` sigma or its position gradient by more than
+        `relinearize_grad_tol` (relative), checked every `relinearize_every` epochs (0: never).
     block_s : float, optional
-        Timestamp quantization, s (default: the map-error model's, `estimation.map_error`: half the lag with
-        map-error nodes, none without).
+        Timestamp quantization, s (default: the map-error model's, `estimation.map_error`).
     factorization : str
         ISAM2's, "QR" (Cholesky fails on the nearly singular process noise of constant states).
     monitor : MonitorConfig, optional
-        The consistency monitor's settings (`estimation.monitor`; None: no monitor). Its innovations come from a
-        covariance-form filter fed the same rows (`estimation.forward`); its adaptation scales the variances of the
-        measurements that follow an alert.
+        The consistency monitor (`estimation.monitor`; None: none), fed by a covariance-form filter of the same rows
+        (`estimation.forward`); its adaptation scales the variances of the measurements that follow an alert.
 
     Returns
     -------
-    FusionSolution
-        The filtered estimate at each epoch, ``update_time_s`` each epoch's wall time (s); with nodes their last
-        estimates and sigmas (mGal).
+    FusionSolution : the filtered estimate per epoch, ``update_time_s`` (s); with nodes their estimates, mGal.
     """
     if not (np.isfinite(lag_s) and lag_s > 0):
         raise InputError(f"lag_s must be a positive number of seconds, got {lag_s}.", key="lag_s")
@@ -246,17 +237,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     K, n = p.n_epochs, p.n_states
     model = model_of(p)
     block = model.block_s(lag_s) if block_s is None else float(block_s)
-    params = gtsam.ISAM2Params()
-    params.enableRelinearization = False
-    params.findUnusedFactorSlots = True
-    params.setFactorization(factorization)
-    # ISAM2 back-substitutes only where the solution moved by more than a "wildfire" threshold (1e-3 by default);
-    # with map-error nodes that left stale deltas and a filtered estimate 1.3 km off the batch's on a linear test
-    # problem (measured). Zero makes every update's estimate exact.
-    gn = gtsam.ISAM2GaussNewtonParams()
-    gn.setWildfireThreshold(0.0)
-    params.setOptimizationParams(gn)
-    smoother = gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
+    smoother = _smoother(lag_s, factorization)
     unit = gtsam.noiseModel.Unit.Create(n)
     zero_n = np.zeros(n)
     stamp = (lambda t: math.floor(t / block) * block) if block > 0 else (lambda t: float(t))
@@ -300,12 +281,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 nodes.ensure(stencil, graph, theta, stamps, t_now)
                 lam = mon.scale if mon is not None else 1.0
                 lam_out[k] = lam
-                extra = 0.0
-                if p.meas_grad_var > 0 and cov_prev is not None:    # the map-error gradient x position error
-                    pc = nz.phi[k - 1] @ cov_prev @ nz.phi[k - 1].T + nz.q[k - 1]
-                    tr_pos = float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2
-                                   + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
-                    extra = gradient_term_variance(p.meas_grad_var, tr_pos)
+                extra = _gradient_term(p, nz, cov_prev, k)
                 rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra)
                 _filter_rows(ff, mon, rows, p, nz)
                 if not np.all(rows.inside):
@@ -345,6 +321,31 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
         mon.finish()
         sol = _with_monitor(sol, mon, lam_out)
     return sol
+
+
+def _smoother(lag_s: float, factorization: str) -> gtsam.IncrementalFixedLagSmoother:
+    """The fixed-lag smoother with our own relinearization (ISAM2's off) and exact back-substitution."""
+    params = gtsam.ISAM2Params()
+    params.enableRelinearization = False
+    params.findUnusedFactorSlots = True
+    params.setFactorization(factorization)
+    # ISAM2 back-substitutes only where the solution moved by more than a "wildfire" threshold (1e-3 by default);
+    # with map-error nodes that left stale deltas and a filtered estimate 1.3 km off the batch's on a linear test
+    # problem (measured). Zero makes every update's estimate exact.
+    gn = gtsam.ISAM2GaussNewtonParams()
+    gn.setWildfireThreshold(0.0)
+    params.setOptimizationParams(gn)
+    return gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
+
+
+def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int) -> float:
+    """The map-error gradient x position error variance (mGal^2) of epoch k's rows, from the predicted position
+    covariance (the previous epoch's filtered one, normalized, `cov_prev`; 0 at the first epoch or without it)."""
+    if not (p.meas_grad_var > 0 and cov_prev is not None):
+        return 0.0
+    pc = nz.phi[k - 1] @ cov_prev @ nz.phi[k - 1].T + nz.q[k - 1]
+    tr_pos = float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2 + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
+    return gradient_term_variance(p.meas_grad_var, tr_pos)
 
 
 def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: _Rows, p: FusionProblem, nz: Normalized):

@@ -50,7 +50,7 @@ class ProblemParts:
     @property
     def temporal(self) -> FusionProblem:
         """The same data with the map error as a state in time (basin search, baselines), built on first use: its
-        (K, 25, 25) transition and process arrays are 0.4 GB on a 30-day mission, and a run with the spatial map
+        (K, n, n) transition and process arrays are 0.4 GB on a 30-day mission, and a run with the spatial map
         error and neither a basin search nor a baseline never reads them."""
         if callable(self._temporal):
             object.__setattr__(self, "_temporal", self._temporal())

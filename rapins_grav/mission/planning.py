@@ -109,11 +109,11 @@ def _piece(model: PlanningModel, heading, length_m):
     tr = error_model.track_from_navigator(ideal_output(_straight(model.lat_mid_rad, heading, v, model.h_m)))
     F, Qc = error_model.continuous_model(model.params, tr)
     dt = length_m / v
-    phi24, q24 = error_model.van_loan(F, Qc, dt)
+    phi_ins, q_ins = error_model.van_loan(F, Qc, dt)
     lay = model.layout
     n, ins, e, me = lay.size, lay.ins_states, lay.emap, lay.map_error
     phi, q = np.zeros((n, n)), np.zeros((n, n))
-    phi[ins, ins], q[ins, ins] = phi24[0], 0.5 * (q24[0] + q24[0].T)
+    phi[ins, ins], q[ins, ins] = phi_ins[0], 0.5 * (q_ins[0] + q_ins[0].T)
     sig, tau = model.emap_sigma_mgal, model.emap_tau_s
     if model.emap_order == 1:
         a = math.exp(-dt / tau)
@@ -141,12 +141,12 @@ def planning_model(cfg: dict, info: xr.Dataset, noise: NoiseModel, *, lat_mid_ra
                        gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
     gains = damping_gains(cfg["damping"], lat_mid_rad, src)
     params, _ = error_model_params(cfg, gc, gains, noise.speed_m_s, duration_h)
-    p0_24, _ = prior_covariance(cfg, fc, gc)
+    p0_ins, _ = prior_covariance(cfg, fc, gc)
     sig_emap, tau_emap, order = map_error_process(noise)
     lay = INS.with_map_error(("emap", "emap_rate")[:order], ("mGal", "mGal/s")[:order])
     ins, e = lay.ins_states, lay.emap
     p0 = np.zeros((lay.size, lay.size))
-    p0[ins, ins], p0[e, e] = p0_24, sig_emap ** 2
+    p0[ins, ins], p0[e, e] = p0_ins, sig_emap ** 2
     if order == 2:
         r = lay.index("emap_rate")
         p0[r, r] = (sig_emap / tau_emap) ** 2      # the stationary rate: sig^2 beta^2
@@ -327,7 +327,7 @@ class _Grid:
 
 def _edge_tables(model, g: _Grid):
     """Per move: (Phi, Q, c, n_meas) of a half move, its geographic heading and length; per (node, move) the
-    measurement rows of each half (2, S, 25) and whether the move stays on the map."""
+    measurement rows of each half (2, S, n) and whether the move stays on the map."""
     my, mx = _local(g.lat0, g.lon0, model.lat_mid_rad)
     n_nodes = (g.n + 1) * (2 * g.jmax + 1)
     heads, lengths, pieces = [], [], []
