@@ -191,8 +191,20 @@ class ForwardFilter:
 
 
 def conditional(f, i: int, par: np.ndarray):
-    """Vecchia conditional of node i given the subset `par` of earlier nodes under the field's prior covariance:
-    (coefficients, sigma in mGal)."""
+    """Vecchia conditional of node i given the subset `par` of earlier nodes under the field's prior covariance.
+
+    Parameters
+    ----------
+    f : estimation.map_field.MapErrorField
+    i : int
+        The node.
+    par : np.ndarray int
+        The nodes it is conditioned on.
+
+    Returns
+    -------
+    (coefficients (len(par),), conditional sigma mGal)
+    """
     ne, cov = f.node_ne_m, f.prior_cov
     c0 = float(cov(0.0))
     d_pp = np.hypot(*(ne[par][:, None, :] - ne[par][None, :, :]).transpose(2, 0, 1))
@@ -202,9 +214,24 @@ def conditional(f, i: int, par: np.ndarray):
 
 
 def retirement(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray) -> list:
-    """Per epoch, the nodes a ForwardFilter fed rows `ids` (M, S) (only the rows `fed`, in order; epoch k holds
-    rows bounds[k]:bounds[k+1]) can retire after that epoch's rows: those no later row touches and on which no
-    node joining later is conditioned (a node joins at the first row touching it)."""
+    """Per epoch, the nodes a ForwardFilter can retire after that epoch's rows: those no later row touches and on
+    which no node joining later is conditioned (a node joins at the first row touching it).
+
+    Parameters
+    ----------
+    f : estimation.map_field.MapErrorField or None
+        None (no map-error nodes): nothing retires.
+    ids : np.ndarray (M, S) int
+        The rows' stencil nodes (S = 0 without nodes).
+    fed : np.ndarray (M,) bool
+        The rows the filter is fed, in order.
+    bounds : np.ndarray (K + 1,)
+        Epoch k holds rows bounds[k]:bounds[k+1].
+
+    Returns
+    -------
+    list of K int arrays
+    """
     K = bounds.size - 1
     if f is None or not np.any(fed):
         return [np.zeros(0, dtype=np.int64)] * K

@@ -142,7 +142,8 @@ def sparse_surrogate(cov: CovarianceModel) -> CovarianceModel:
 
 
 def gaussian_covariance(sigma_mgal: float, corr_m: float) -> CovarianceModel:
-    """The map products' error model: sigma^2 exp(-(r / L)^2)."""
+    """The map products' error model: C(r) = sigma^2 exp(-(r / L)^2), with sigma `sigma_mgal` (mGal) and L `corr_m`
+    (m)."""
     return CovarianceModel((("gaussian", sigma_mgal, corr_m),))
 
 

@@ -136,7 +136,22 @@ class Monitor:
 
 def run_monitor(times_s: np.ndarray, nu: np.ndarray, s: np.ndarray, cfg: MonitorConfig | None = None,
                 t0: float = 0.0) -> Monitor:
-    """The test over a whole innovation sequence (non-causal use: the batch's check)."""
+    """The test over a whole innovation sequence (non-causal use: the batch's check).
+
+    Parameters
+    ----------
+    times_s : np.ndarray (M,)
+        Measurement times, s.
+    nu, s : np.ndarray (M,)
+        Innovations and their variances (whitened: dimensionless).
+    cfg : MonitorConfig, optional
+    t0 : float
+        Start of the first block, s.
+
+    Returns
+    -------
+    Monitor (finished)
+    """
     m = Monitor(cfg or MonitorConfig(), t0=t0)
     for t, a, b in zip(times_s, nu, s):
         m.add(float(t), float(a), float(b))
@@ -146,7 +161,20 @@ def run_monitor(times_s: np.ndarray, nu: np.ndarray, s: np.ndarray, cfg: Monitor
 
 def alert_step(m: Monitor, times_s: np.ndarray) -> np.ndarray:
     """The batch's adaptation step per measurement time: max(1, (ratio / g)^0.5) inside each alert's span (the same
-    damped rule as the causal one, applied to the alert's ratio), 1 outside."""
+    damped rule as the causal one, applied to the alert's ratio), 1 outside.
+
+    Parameters
+    ----------
+    m : Monitor
+        A finished monitor.
+    times_s : np.ndarray (M,)
+        Measurement times, s.
+
+    Returns
+    -------
+    np.ndarray (M,)
+        Factors (>= 1) on the measurement variances.
+    """
     g = _geometric_mean_chi2(m.cfg.window_blocks)
     lam = np.ones(times_s.size)
     for a, b, r in m.alerts:
