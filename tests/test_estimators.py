@@ -13,12 +13,14 @@ from rapins_grav.mission.config import load_scenario
 from rapins_grav.errors import InputError
 from rapins_grav.mission.run import run_scenario
 from rapins_grav.studies.sweep import summary_figures
+from rapins_grav.mission import estimators as registry
 from rapins_grav.mission import fusion_config as fcm
 from rapins_grav.mission import measurement as pl
 from rapins_grav.mission.figures import fusion_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"
+BASELINES = tuple(e.name for e in registry.registered() if not e.graph)
 ALL = "fusion.estimators=['batch','online','tercom','iccp','pmf','ekf']"
 
 
@@ -31,7 +33,7 @@ def runs():
 def test_every_baseline_has_its_block_and_variables(runs):
     r = runs[0]
     ds, s = r.dataset, r.summary
-    for name in fcm.BASELINES:
+    for name in BASELINES:
         b = s[name]
         assert set(b["position_error_m"]) == {"rms", "max", "final"}
         assert b["bound"] == "filtering PCRB"
@@ -52,8 +54,8 @@ def test_every_baseline_has_its_block_and_variables(runs):
             assert rr.summary[name]["position_error_m"]["rms"] < ins_rms, (name, rr.summary[name], ins_rms)
     # the sweep collects each of them as an estimator, with a CEP50 from the dataset
     est, _ = summary_figures(s, ds)
-    assert set(fcm.BASELINES) | {"fused", "online"} <= set(est)
-    assert all(np.isfinite(est[n]["cep50_m"]) for n in fcm.BASELINES)
+    assert set(BASELINES) | {"fused", "online"} <= set(est)
+    assert all(np.isfinite(est[n]["cep50_m"]) for n in BASELINES)
 
 
 def test_factor_graph_at_least_as_accurate_as_every_baseline(runs):
@@ -64,7 +66,7 @@ def test_factor_graph_at_least_as_accurate_as_every_baseline(runs):
     pooled = lambda blk: float(np.sqrt(np.mean([r.summary[blk]["position_error_m"]["rms"] ** 2 for r in runs])))
     batch = pooled("fused")
     online = pooled("online")
-    table = {n: pooled(n) for n in fcm.BASELINES}
+    table = {n: pooled(n) for n in BASELINES}
     print({"batch": batch, "online": online, **table})
     for n, v in table.items():
         assert batch <= v, (n, batch, table)

@@ -7,16 +7,15 @@ from __future__ import annotations
 import pytest
 
 from rapins_grav.errors import InputError
-from rapins_grav.mission import palette
-from rapins_grav.mission.evaluate import SOLUTION_NAMES
-from rapins_grav.mission.fusion_config import ESTIMATORS, fusion_config
+from rapins_grav.mission import estimators, palette
+from rapins_grav.mission.fusion_config import fusion_config
 
 
 def test_palette_mapping_matches_the_outputs():
-    assert set(palette.OUTPUT_NAME) == set(ESTIMATORS)
-    for name, (block, suffix, _) in SOLUTION_NAMES.items():
-        assert palette.output_name(name) == block and suffix == "_" + block
-        assert palette.color(name) == palette.PALETTE[block]     # a config name and its output name share a colour
+    for e in estimators.registered():
+        assert palette.output_name(e.name) == e.output and e.suffix == "_" + e.output
+        assert palette.color(e.name) == palette.color(e.output) == e.color   # a config name and its output name
+        assert estimators.resolve(e.output) == e.name
     assert palette.output_name("batch") == "fused" and palette.label("batch") == palette.label("fused")
 
 

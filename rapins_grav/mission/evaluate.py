@@ -14,7 +14,7 @@ from rapins_grav.estimation.pcrb import (nees, pcrb_filter, pcrb_filter_spatial,
                                          pcrb_smoother_spatial)
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import navigation_errors
-from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
+from rapins_grav.mission import estimators as registry
 from rapins_grav.mission.measurement import I_E, I_N, true_jacobian
 from rapins_grav.units import HOUR, NMI
 
@@ -98,9 +98,6 @@ def cep50(err_north_m: np.ndarray, err_east_m: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------------------------------
 # the fusion stage against the truth
 
-SOLUTION_NAMES = {"batch": ("fused", "_fused", "batch smoother"), "online": ("online", "_online", "fixed-lag smoother"),
-                  **{b: (b, "_" + b, f"{b.upper()} baseline") for b in BASELINES}}
-"""estimator -> (summary block, result.nc suffix, description); the batch smoother keeps its 0.1 names `fused`."""
 MAP_FIGURE_NODES = 240     # the stored map subset is decimated to at most this many nodes a side
 
 
@@ -186,21 +183,23 @@ def _map_subset(env, lat, lon, margin_deg=0.15) -> xr.Dataset:
 
 
 def position_bounds(parts, sols: dict, traj, env) -> dict:
-    """Horizontal PCRB (K, 2, 2), m^2, per estimator: smoothing for the batch, filtering for the causal ones. The
+    """Horizontal PCRB (K, 2, 2), m^2, per estimator, of the kind its registry entry names (mission.estimators):
+    smoothing for the batch, filtering for the causal ones, none (no entry) for an estimator without a bound. The
     Jacobian is taken at the TRUE track; no bound (empty) if the true track left the map."""
     p = parts.problem
     bounds = {}
+    kinds = {name: registry.get(name).bound for name in sols}
+    if all(k == "none" for k in kinds.values()):
+        return bounds
     try:
         H, ids, hn = true_jacobian(parts, traj, env)
         smooth = pcrb_smoother if ids is None else (lambda q, h: pcrb_smoother_spatial(q, h, ids, hn))
         filt_fn = pcrb_filter if ids is None else (lambda q, h: pcrb_filter_spatial(q, h, ids, hn))
-        if "batch" in sols:
-            bounds["batch"] = smooth(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
-        if any(name != "batch" for name in sols):
-            filt = filt_fn(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
-            for name in sols:
-                if name != "batch":
-                    bounds[name] = filt
+        by_kind = {}
+        for kind, fn in (("smoothing", smooth), ("filtering", filt_fn)):
+            if kind in kinds.values():
+                by_kind[kind] = fn(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+        bounds = {name: by_kind[k] for name, k in kinds.items() if k != "none"}
     except InputError as exc:   # the true track left the map: no bound
         print(f"warning: no PCRB: {exc}", file=sys.stderr)
     return bounds
@@ -211,7 +210,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     """Errors of every solution against the truth, their bounds and NEES (truth is read here only).
 
     Dataset (dimension `epoch_time`, s): lat/lon<suffix> (degrees), err_north/east<suffix>, sigma_north/east<suffix>,
-    pcrb_north/east<suffix> (m) per estimator (suffixes in SOLUTION_NAMES), err_north/east_ins_epoch (m), the
+    pcrb_north/east<suffix> (m) per estimator (suffix `_<output name>`, mission.estimators), err_north/east_ins_epoch (m), the
     map subset map_dg(map_lat, map_lon) and the blunder screen's flagged nodes (dimension `screen_node`). Summary
     blocks: one per estimator (with `unchecked`: the solutions before the false-fix check, by solver, their figures
     as the integrity block's "unchecked"), "fusion" (configuration, noise budget, timing per update), "quarter_rms_m", and
@@ -236,7 +235,8 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     summary = {}
     quarters = {"ins": _quarters(t_ep, e_ins_n, e_ins_e)}
     for solver, sol in sols.items():
-        block, suf, what = SOLUTION_NAMES[solver]
+        entry = registry.get(solver)
+        block, suf, what = entry.output, entry.suffix, entry.description
         lat_f, lon_f, e_n, e_e = _corrected(sol.mean, traj, nav, ix)
         require_finite(f"position estimate of the {what}", t_ep, e_n, e_e, detail=sol.message)
         bound = bounds.get(solver, np.full((p.n_epochs, 2, 2), np.nan))
@@ -246,27 +246,25 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
         put("err_east" + suf, e_e, "m", f"east position error after the {what} (computed - true)")
         put("sigma_north" + suf, np.sqrt(sol.pos_cov[:, 0, 0]), "m", f"reported north sigma of the {what}")
         put("sigma_east" + suf, np.sqrt(sol.pos_cov[:, 1, 1]), "m", f"reported east sigma of the {what}")
-        put("pcrb_north" + suf, np.sqrt(bound[:, 0, 0]), "m",
-            f"posterior Cramer-Rao bound, north ({'smoothing' if solver == 'batch' else 'filtering'})")
-        put("pcrb_east" + suf, np.sqrt(bound[:, 1, 1]), "m",
-            f"posterior Cramer-Rao bound, east ({'smoothing' if solver == 'batch' else 'filtering'})")
-        summary[block], it = _block(t_ep, e_n, e_e, sol.pos_cov, bound, sol, amb if solver in SOLVERS else None,
+        put("pcrb_north" + suf, np.sqrt(bound[:, 0, 0]), "m", f"posterior Cramer-Rao bound, north ({entry.bound})")
+        put("pcrb_east" + suf, np.sqrt(bound[:, 1, 1]), "m", f"posterior Cramer-Rao bound, east ({entry.bound})")
+        summary[block], it = _block(t_ep, e_n, e_e, sol.pos_cov, bound, sol, amb if entry.graph else None,
                                     fc.integrity_risk)
         raw = (unchecked or {}).get(solver)
         if raw is not None and "integrity" in summary[block]:
             summary[block]["integrity"]["unchecked"] = _unchecked_figures(raw, traj, nav, ix, bound, fc)
         put("cov_ne" + suf, sol.pos_cov[:, 0, 1], "m2", f"north-east covariance of the {what}")
         put("nees" + suf, it["nees"], "1", f"normalized estimation error squared of the {what} (2 dof)")
-        if solver in SOLVERS:
+        if entry.graph:
             _solver_flags(put, dsv, sol, suf, what, it["hpl"], fc.integrity_risk)
-        if solver in BASELINES:
-            summary[block]["bound"] = "filtering PCRB"
-            summary[block]["estimator_time_s"] = timing.get(f"estimator_{solver}")
+        else:
+            summary[block]["bound"] = f"{entry.bound} PCRB" if entry.bound != "none" else "none"
+            summary[block]["estimator_time_s"] = timing.get(entry.timing_key)
         summary[block]["solver_time_s"] = sol.timing_s
         quarters[block] = summary[block]["quarter_rms_m"]
         if sol.message or not sol.converged:
             print(f"warning: {what}: {'not converged; ' if not sol.converged else ''}{sol.message}", file=sys.stderr)
-    for block in ("fused", "online"):
+    for block in registry.graph_outputs():
         summary.setdefault(block, None)
     summary["fusion"] = _fusion_block(parts, fc, sols, amb)
     summary["quarter_rms_m"] = quarters
@@ -374,7 +372,8 @@ def _fusion_block(parts, fc, sols: dict, amb) -> dict:
     """The summary's "fusion" block: configuration, problem size, noise budget, online update timing."""
     p = parts.problem
     t_ep = p.epoch_time_s
-    upd = sols["online"].update_time_s if "online" in sols else None
+    online = registry.bound_owner("filtering").name    # the online solver: its per-update wall times
+    upd = sols[online].update_time_s if online in sols else None
     mission_s = float(t_ep[-1] - t_ep[0]) + fc.epoch_s
     return {
         "epoch_s": fc.epoch_s, "lag_s": fc.lag_s, "robust": fc.robust, "robust_k": fc.robust_k,

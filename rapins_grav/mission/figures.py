@@ -15,7 +15,21 @@ import numpy as np  # noqa: E402
 
 from rapins_grav.atomic import atomic_write  # noqa: E402
 
-from rapins_grav.mission.palette import LABELS, PALETTE  # noqa: E402  (one palette for every figure)
+from rapins_grav.mission import estimators as registry  # noqa: E402
+from rapins_grav.mission.palette import color, label  # noqa: E402  (one palette for every figure)
+
+
+def present(ds, graph_only: bool = False) -> list:
+    """The registry's entries (mission.estimators) whose errors `ds` holds, in registry order; `graph_only`: the
+    factor graph's solvers only."""
+    return [e for e in registry.registered() if "err_north" + e.suffix in ds and (e.graph or not graph_only)]
+
+
+def _primary(ds):
+    """The estimator the fusion figures centre on: the first factor-graph solver with a smoothing bound in `ds`
+    (the batch smoother), else the first factor-graph solver there, else None."""
+    graph = present(ds, graph_only=True)
+    return next((e for e in graph if e.bound == "smoothing"), graph[0] if graph else None)
 
 
 def save_figure(fig, path: Path) -> Path:
@@ -48,12 +62,13 @@ def position_figure(ds, title: str, path: Path) -> Path:
     big = np.nanmax(np.abs(np.concatenate([n, e]))) > 5000.0
     scale, unit = (1852.0, "nmi") if big else (1.0, "m")
     fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    ax[0].plot(t, n / scale, lw=0.9, color=PALETTE["ins"], label=LABELS["ins"])
-    ax[1].plot(t, e / scale, lw=0.9, color=PALETTE["ins"], label=LABELS["ins"])
-    for name, a in (("err_north_fused", ax[0]), ("err_east_fused", ax[1])):
-        if name in ds:
-            tf = ds["epoch_time"].values / 3600.0
-            a.plot(tf, ds[name].values / scale, lw=0.9, color=PALETTE["fused"], label=LABELS["fused"])
+    ax[0].plot(t, n / scale, lw=0.9, color=color("ins"), label=label("ins"))
+    ax[1].plot(t, e / scale, lw=0.9, color=color("ins"), label=label("ins"))
+    main = _primary(ds)
+    if main is not None:
+        tf = ds["epoch_time"].values / 3600.0
+        for comp, a in (("north", ax[0]), ("east", ax[1])):
+            a.plot(tf, ds[f"err_{comp}{main.suffix}"].values / scale, lw=0.9, color=main.color, label=main.label)
             a.legend(loc="best", fontsize=8)
     ax[0].set_ylabel(f"latitude error ({unit})")
     ax[1].set_ylabel(f"longitude error ({unit})")
@@ -92,7 +107,7 @@ def run_figures(ds, summary: dict, out: Path) -> list[Path]:
              position_figure(ds, f"{name}: position errors", out / "position_errors.png")]
     if "dg_meas_m" in ds:
         paths.append(gravity_profile_figure(ds, f"{name}: gravity along the track", out / "gravity_profile.png"))
-    if "err_north_fused" in ds or "err_north_online" in ds:
+    if present(ds):
         paths += fusion_figures(ds, summary, out)
     return paths
 
@@ -111,16 +126,15 @@ def track_map_figure(ds, title: str, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 6.5))
     if "map_dg" in ds:
         _map_background(fig, ax, ds, "map_dg: navigator's gravity anomaly map [mGal]")
-    ax.plot(ds["lon_true"].values, ds["lat_true"].values, "-", color=PALETTE["truth"], lw=1.2, label=LABELS["truth"])
-    ax.plot(ds["lon_ins"].values, ds["lat_ins"].values, "-", color=PALETTE["ins"], lw=1.0, label=LABELS["ins"])
-    for name, style in (("online", dict(lw=0.8, ls="--")), ("fused", dict(lw=0.9))):
-        if "lat_" + name in ds:
-            ax.plot(ds["lon_" + name].values, ds["lat_" + name].values, color=PALETTE[name], label=LABELS[name],
-                    **style)
+    ax.plot(ds["lon_true"].values, ds["lat_true"].values, "-", color=color("truth"), lw=1.2, label=label("truth"))
+    ax.plot(ds["lon_ins"].values, ds["lat_ins"].values, "-", color=color("ins"), lw=1.0, label=label("ins"))
+    for e in reversed(present(ds, graph_only=True)):     # the batch smoother's track on top
+        ax.plot(ds["lon" + e.suffix].values, ds["lat" + e.suffix].values, color=e.color, ls=e.linestyle, lw=0.9,
+                label=e.label)
     ax.plot(ds["lon_true"].values[0], ds["lat_true"].values[0], "o", color="k", ms=6, label="start")
     ax.plot(ds["lon_true"].values[-1], ds["lat_true"].values[-1], "s", color="k", mfc="w", ms=6, label="end (truth)")
-    ax.plot(ds["lon_ins"].values[-1], ds["lat_ins"].values[-1], "s", color=PALETTE["ins"], mfc="w", ms=5,
-            label=f"end ({LABELS['ins']})")
+    ax.plot(ds["lon_ins"].values[-1], ds["lat_ins"].values[-1], "s", color=color("ins"), mfc="w", ms=5,
+            label=f"end ({label('ins')})")
     ax.set_xlabel("longitude (deg E)")
     ax.set_ylabel("latitude (deg N)")
     lat0 = float(np.nanmean(ds["lat_true"].values))
@@ -132,32 +146,27 @@ def track_map_figure(ds, title: str, path: Path) -> Path:
 
 
 def fused_errors_figure(ds, summary: dict, title: str, path: Path) -> Path:
-    """North and east position errors (m) against hours: INS alone, batch with its +-3 sigma band (filled, edges
-    solid) and the +-3 PCRB (dashed black on top: where the two coincide both stay visible), online; the horizontal
-    error against the PCRB and the protection level (HPL) of each solver."""
+    """North and east position errors (m) against hours: INS alone, the batch smoother with its +-3 sigma band
+    (filled, edges solid) and the +-3 PCRB (dashed black on top: where the two coincide both stay visible), the
+    other factor-graph solvers (online); the horizontal error against the PCRB and the protection level (HPL) of
+    each solver."""
     t = ds["epoch_time"].values / 3600.0
+    main = _primary(ds)
+    others = [e for e in present(ds, graph_only=True) if e is not main]
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for a, comp in ((ax[0], "north"), (ax[1], "east")):
         ins = ds[f"err_{comp}_ins_epoch"].values
-        a.plot(t, ins, color=PALETTE["ins"], lw=0.8, label=LABELS["ins"])
-        if f"err_{comp}_online" in ds:
-            a.plot(t, ds[f"err_{comp}_online"].values, color=PALETTE["online"], lw=0.7, label=LABELS["online"])
-        if f"err_{comp}_fused" in ds:
-            s3 = 3 * ds[f"sigma_{comp}_fused"].values
-            a.fill_between(t, -s3, s3, color=PALETTE["fused"], alpha=0.18, lw=0,
-                           label=f"{LABELS['fused']} $\\pm 3\\sigma$ (its covariance)")
-            a.plot(t, s3, color=PALETTE["fused"], lw=1.0, alpha=0.8)
-            a.plot(t, -s3, color=PALETTE["fused"], lw=1.0, alpha=0.8)
-            pc = 3 * ds[f"pcrb_{comp}_fused"].values
-            a.plot(t, pc, color=PALETTE["bound"], ls=(0, (4, 3)), lw=1.1, zorder=5,
-                   label="$\\pm 3$ PCRB (smoothing bound)")
-            a.plot(t, -pc, color=PALETTE["bound"], ls=(0, (4, 3)), lw=1.1, zorder=5)
-            a.plot(t, ds[f"err_{comp}_fused"].values, color=PALETTE["fused"], lw=0.9, label=LABELS["fused"])
-        # keep the fused errors readable when the INS error is much larger
-        fused = [ds[v].values for v in (f"err_{comp}_fused", f"err_{comp}_online", f"sigma_{comp}_fused")
-                 if v in ds]
-        if fused:
-            lim = 4 * np.nanmax(np.abs(np.concatenate(fused)))
+        a.plot(t, ins, color=color("ins"), lw=0.8, label=label("ins"))
+        for e in others:
+            a.plot(t, ds[f"err_{comp}{e.suffix}"].values, color=e.color, lw=0.7, label=e.label)
+        if main is not None:
+            _band_and_bound(a, t, ds, comp, main)
+        # keep the solvers' errors readable when the INS error is much larger
+        shown = [ds[f"err_{comp}{e.suffix}"].values for e in [main, *others] if e is not None]
+        if main is not None:
+            shown.append(ds[f"sigma_{comp}{main.suffix}"].values)
+        if shown:
+            lim = 4 * np.nanmax(np.abs(np.concatenate(shown)))
             if np.isfinite(lim) and lim > 0 and np.nanmax(np.abs(ins)) > lim:
                 a.set_ylim(-lim, lim)
                 a.text(0.01, 0.03, "INS error clipped (see bottom panel)", transform=a.transAxes, fontsize=7)
@@ -165,24 +174,23 @@ def fused_errors_figure(ds, summary: dict, title: str, path: Path) -> Path:
         a.grid(alpha=0.3)
     ax[0].legend(loc="upper left", fontsize=7, ncol=3)
     hor = lambda n, e: np.hypot(ds[n].values, ds[e].values)
-    ax[2].semilogy(t, hor("err_north_ins_epoch", "err_east_ins_epoch"), color=PALETTE["ins"], lw=0.8,
-                   label=LABELS["ins"])
-    for suf, col, lab in (("_online", PALETTE["online"], LABELS["online"]),
-                          ("_fused", PALETTE["fused"], LABELS["fused"])):
-        if "err_north" + suf in ds:
-            ax[2].semilogy(t, hor("err_north" + suf, "err_east" + suf), color=col, lw=0.8, label=lab)
-            ax[2].semilogy(t, hor("pcrb_north" + suf, "pcrb_east" + suf), color=col, lw=0.7, ls=":",
-                           label=f"PCRB ({lab})")
-            if "hpl" + suf in ds:
-                ax[2].semilogy(t, ds["hpl" + suf].values, color=col, lw=0.7, ls="--", label=f"HPL ({lab})")
+    ax[2].semilogy(t, hor("err_north_ins_epoch", "err_east_ins_epoch"), color=color("ins"), lw=0.8,
+                   label=label("ins"))
+    for e in others + ([main] if main is not None else []):
+        suf, col, lab = e.suffix, e.color, e.label
+        ax[2].semilogy(t, hor("err_north" + suf, "err_east" + suf), color=col, lw=0.8, label=lab)
+        ax[2].semilogy(t, hor("pcrb_north" + suf, "pcrb_east" + suf), color=col, lw=0.7, ls=":",
+                       label=f"PCRB ({lab})")
+        if "hpl" + suf in ds:
+            ax[2].semilogy(t, ds["hpl" + suf].values, color=col, lw=0.7, ls="--", label=f"HPL ({lab})")
     ax[2].set_ylabel("horizontal error (m)")
     ax[2].set_xlabel("time (h)")
     ax[2].grid(alpha=0.3, which="both")
     ax[2].legend(loc="best", fontsize=7, ncol=3)
-    f = summary.get("fused") or {}
+    f = (summary.get(main.output) or {}) if main is not None else {}
     if f:
         cov = f.get("coverage_95")
-        ax[0].set_title(f"{title}\n{LABELS['fused']} RMS {f['position_error_m']['rms']:.0f} m, "
+        ax[0].set_title(f"{title}\n{main.label} RMS {f['position_error_m']['rms']:.0f} m, "
                         f"PCRB RMS {f['pcrb_m_rms']:.0f} m, "
                         f"NEES {f['nees_mean']:.2f}" + (f", 95 % coverage {cov:.2f}" if cov is not None else ""),
                         fontsize=10)
@@ -192,25 +200,31 @@ def fused_errors_figure(ds, summary: dict, title: str, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-# (dataset suffix, summary block, label, colour) of every estimator a run can hold
-ESTIMATOR_STYLES = tuple(("_" + b, b, LABELS[b], PALETTE[b]) for b in ("fused", "online", "tercom", "iccp", "pmf", "ekf"))
+def _band_and_bound(a, t, ds, comp: str, e) -> None:
+    """Estimator `e`'s error on axis `a` with its +-3 sigma band and its +-3 PCRB (component `comp`), m."""
+    s3 = 3 * ds[f"sigma_{comp}{e.suffix}"].values
+    a.fill_between(t, -s3, s3, color=e.color, alpha=0.18, lw=0, label=f"{e.label} $\\pm 3\\sigma$ (its covariance)")
+    a.plot(t, s3, color=e.color, lw=1.0, alpha=0.8)
+    a.plot(t, -s3, color=e.color, lw=1.0, alpha=0.8)
+    pc = 3 * ds[f"pcrb_{comp}{e.suffix}"].values
+    a.plot(t, pc, color=color("bound"), ls=(0, (4, 3)), lw=1.1, zorder=5, label=f"$\\pm 3$ PCRB ({e.bound} bound)")
+    a.plot(t, -pc, color=color("bound"), ls=(0, (4, 3)), lw=1.1, zorder=5)
+    a.plot(t, ds[f"err_{comp}{e.suffix}"].values, color=e.color, lw=0.9, label=e.label)
 
 
 def estimators_figure(ds, summary: dict, title: str, path: Path) -> Path:
-    """Horizontal position error (m, log scale) against hours: INS alone and one line per estimator in the run, the
-    legend with each estimator's RMS."""
+    """Horizontal position error (m, log scale) against hours: INS alone and one line per estimator in the run
+    (every registry entry, mission.estimators), the legend with each estimator's RMS."""
     t = ds["epoch_time"].values / 3600.0
     fig, ax = plt.subplots(figsize=(9, 5))
     ins = np.hypot(ds["err_north_ins_epoch"].values, ds["err_east_ins_epoch"].values)
-    ax.semilogy(t, np.maximum(ins, 1e-1), color=PALETTE["ins"], lw=1.0, label=LABELS["ins"])
-    for suf, block, lab, col in ESTIMATOR_STYLES:
-        if "err_north" + suf not in ds:
-            continue
-        hor = np.hypot(ds["err_north" + suf].values, ds["err_east" + suf].values)
-        b = summary.get(block) or {}
+    ax.semilogy(t, np.maximum(ins, 1e-1), color=color("ins"), lw=1.0, label=label("ins"))
+    for e in present(ds):
+        hor = np.hypot(ds["err_north" + e.suffix].values, ds["err_east" + e.suffix].values)
+        b = summary.get(e.output) or {}
         rms = (b.get("position_error_m") or {}).get("rms")
-        ax.semilogy(t, np.maximum(hor, 1e-1), color=col, lw=0.8,
-                    label=f"{lab}" + (f" (RMS {rms:.0f} m)" if rms is not None and np.isfinite(rms) else ""))
+        ax.semilogy(t, np.maximum(hor, 1e-1), color=e.color, ls=e.linestyle, lw=0.8,
+                    label=f"{e.label}" + (f" (RMS {rms:.0f} m)" if rms is not None and np.isfinite(rms) else ""))
     ax.set_xlabel("time (h)")
     ax.set_ylabel("horizontal position error (m)")
     ax.grid(alpha=0.3, which="both")
@@ -242,14 +256,14 @@ def map_screening_figure(ds, summary: dict, title: str, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 6.5))
     if "map_dg" in ds:
         _map_background(fig, ax, ds, "map_dg: navigator's map, gravity anomaly [mGal]")
-    ax.plot(ds["lon_true"].values, ds["lat_true"].values, "k-", lw=1.0, label=LABELS["truth"])
+    ax.plot(ds["lon_true"].values, ds["lat_true"].values, "k-", lw=1.0, label=label("truth"))
     n_shown = 0
     if "blunder_lat" in ds:
         ax.plot(ds["blunder_lon"].values, ds["blunder_lat"].values, "o", mfc="none", mec="k", ms=5, mew=0.8,
                 label="injected blunder")
     if "screen_lat" in ds:
         n_shown = int(np.isfinite(ds["screen_lat"].values).sum())
-        ax.plot(ds["screen_lon"].values, ds["screen_lat"].values, "x", color=PALETTE["fused"], ms=7, mew=1.6,
+        ax.plot(ds["screen_lon"].values, ds["screen_lat"].values, "x", color=color("flagged"), ms=7, mew=1.6,
                 label="flagged and replaced", zorder=6)
     b = summary.get("map_screening") or {}
     x0, x1, y0, y1 = screening_window(ds)
@@ -271,13 +285,14 @@ def map_screening_figure(ds, summary: dict, title: str, path: Path) -> Path:
 
 
 def fusion_figures(ds, summary: dict, out_dir) -> list[Path]:
-    """track_map.png and fused_errors.png in out_dir, estimators.png when the run holds a baseline, and
+    """track_map.png and fused_errors.png in out_dir, estimators.png when the run holds an estimator besides the
+    factor graph's solvers (a baseline), and
     map_screening.png when the blunder screen replaced nodes (or faults were injected)."""
     out = Path(out_dir)
     name = summary.get("scenario", "run")
     figs = [track_map_figure(ds, f"{name}: tracks over the map", out / "track_map.png"),
             fused_errors_figure(ds, summary, f"{name}: gravity-aided position errors", out / "fused_errors.png")]
-    if any("err_north" + suf in ds for suf, *_ in ESTIMATOR_STYLES[2:]):
+    if any(not e.graph for e in present(ds)):
         figs.append(estimators_figure(ds, summary, f"{name}: horizontal error of every estimator",
                                       out / "estimators.png"))
     if "screen_lat" in ds or "blunder_lat" in ds:

@@ -20,12 +20,12 @@ import xarray as xr
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.ambiguity import basin_search
 from rapins_grav.estimation.problem import FusionProblem, FusionSolution
-from rapins_grav.estimation.batch import smooth_batch
-from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
 from rapins_grav.mission.config import cruise_speed_m_s
 from rapins_grav.mission.evaluate import evaluate_fusion
-from rapins_grav.mission.fusion_config import ESTIMATORS, SOLVERS, FusionConfig, fusion_config
-from rapins_grav.mission.measurement import I_E, I_N, ProblemParts, build_problem
+from rapins_grav.mission import estimators as registry
+from rapins_grav.mission.estimators import BasinStart, EstimatorInput
+from rapins_grav.mission.fusion_config import FusionConfig, fusion_config
+from rapins_grav.mission.measurement import ProblemParts, build_problem
 
 
 @dataclass(frozen=True)
@@ -75,31 +75,15 @@ def _failed_solution(p: FusionProblem, message: str) -> FusionSolution:
                           converged=False, message=message, timing_s=0.0)
 
 
-def run_baseline(name: str, parts: ProblemParts):
-    """One classical baseline on the run's data with the defaults of docs/fusion.md ("Baselines"). The baselines
-    model the map error as a state in time (the temporal twin of the problem)."""
-    p = parts.temporal
-    n = parts.noise
-    if name == "tercom":
-        from rapins_grav.estimation.baselines.tercom import tercom
-
-        radius = max(3000.0, 3.0 * parts.prior_position_sigma_m)
-        step = 100.0 if radius <= 6000.0 else radius / 60.0        # at most ~121 x 121 offsets
-        return tercom(p, window_s=3600.0, search_radius_m=radius, grid_step_m=step, track=True,
-                      model_sigma_mgal=n["map_error_state_sigma_mgal"])
-    if name == "iccp":
-        from rapins_grav.estimation.baselines.iccp import iccp
-
-        return iccp(p, window_s=1800.0)
-    if name == "pmf":
-        from rapins_grav.estimation.baselines.pmf import pmf
-
-        return pmf(p)
-    if name == "ekf":
-        from rapins_grav.estimation.baselines.ekf import ekf
-
-        return ekf(p)
-    raise InputError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})", key="fusion.estimators")
+def run_estimator(name: str, parts: ProblemParts, fc: FusionConfig, start: BasinStart | None = None,
+                  progress=None):
+    """Run the registered estimator `name` (mission.estimators) on the run's problem; `start`: the basin search's
+    choice, `progress(fraction)` inside its stage. Returns its FusionSolution."""
+    entry = registry.find(name)
+    if entry is None:
+        raise InputError(f"unknown estimator {name!r} (known: {', '.join(registry.names())})",
+                         key="fusion.estimators")
+    return entry.runner(EstimatorInput(parts, fc, start, progress))
 
 
 def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
@@ -153,16 +137,7 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
     / per-iteration callbacks."""
-    p = parts.problem
-    online_cb = batch_cb = None
-    if progress is not None and progress.enabled:
-        online_cb = lambda k, n: progress.within("fusion: fixed-lag smoother", (k + 1) / max(n, 1))  # noqa: E731
-        calls = [0]
-
-        def batch_cb(iteration, cost):  # the number of iterations is not known ahead: approach the end
-            calls[0] += 1
-            progress.within("fusion: batch smoother", calls[0] / (calls[0] + 8.0))
-    # batch (with the basin search, if any)
+    # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
     t0 = time.perf_counter()
     basin, offset, post_sigma = (None, None, None)
     amb = None
@@ -176,53 +151,43 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
                "offset_north_m": basin.offset_north_m, "offset_east_m": basin.offset_east_m,
                "posterior_sigma_m": post_sigma, "window_s": fc.basin_window_s,
                "n_measurements": basin.n_measurements, "merit_threshold": basin.merit_threshold}
+    start = None if basin is None else BasinStart(offset[0], offset[1], post_sigma, bool(basin.ambiguous))
     sols, unchecked = {}, {}
-    if "batch" in fc.solvers:
-        try:
-            sols["batch"] = smooth_batch(p, initial_offset=offset, max_iterations=40, cost_rtol=1e-9,
-                                          monitor=fc.monitor_config(), progress=batch_cb)
-        except Exception as exc:  # noqa: BLE001 - a solver failure must not lose the run
-            sols["batch"] = _failed_solution(p, f"batch smoother failed: {type(exc).__name__}: {exc}")
-    timing["fusion_batch"] = time.perf_counter() - t0
-    step("fusion: batch smoother")
-
-    # online: the fixed-lag smoother; after a basin search it starts from the chosen basin
-    t0 = time.perf_counter()
-    if "online" in fc.solvers:
-        p_on = p
-        if offset is not None and not basin.ambiguous:
-            x0 = p.prior_mean.copy()
-            x0[I_N] += offset[0]
-            x0[I_E] += offset[1]
-            p0 = p.prior_cov.copy()
-            p0[I_N, :] = p0[:, I_N] = 0.0
-            p0[I_E, :] = p0[:, I_E] = 0.0
-            p0[I_N, I_N] = p0[I_E, I_E] = post_sigma ** 2
-            p_on = replace(p, prior_mean=x0, prior_cov=p0)
-        try:
-            sols["online"] = smooth_fixed_lag(p_on, lag_s=fc.lag_s, monitor=fc.monitor_config(), progress=online_cb)
-        except Exception as exc:  # noqa: BLE001
-            sols["online"] = _failed_solution(p, f"fixed-lag smoother failed: {type(exc).__name__}: {exc}")
-    timing["fusion_online"] = time.perf_counter() - t0
-    step("fusion: fixed-lag smoother")
-    if fc.integrity:
-        t0 = time.perf_counter()
-        cache = {}
-        for name in [n for n in SOLVERS if n in sols]:
-            unchecked[name] = sols[name]
-            sols[name] = _checked(parts, sols[name], fc, causal=name == "online", cache=cache)
-        timing["fusion_integrity"] = time.perf_counter() - t0
-
-    # classical baselines on the same problem
-    for name in fc.estimators:
-        if name in SOLVERS:
-            continue
-        t0 = time.perf_counter()
-        try:
-            sols[name] = run_baseline(name, parts)
-        except Exception as exc:  # noqa: BLE001 - a baseline failure must not lose the run
-            sols[name] = _failed_solution(p, f"{name} failed: {type(exc).__name__}: {exc}")
-        timing[f"estimator_{name}"] = time.perf_counter() - t0
-        step(f"estimator {name}")
-
+    order = registry.run_order(fc.estimators)
+    graph = [e for e in order if e.graph]
+    # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
+    for entry in graph:
+        _run_entry(entry, EstimatorInput(parts, fc, start), sols, timing, step, progress, None if sols else t0)
+    _check_all(parts, fc, sols, unchecked, timing)
+    for entry in order[len(graph):]:
+        _run_entry(entry, EstimatorInput(parts, fc, start), sols, timing, step, progress, None if sols else t0)
     return sols, amb, unchecked
+
+
+def _run_entry(entry, inp: EstimatorInput, sols: dict, timing: dict, step, progress, t0: float | None) -> None:
+    """Run one registered estimator into `sols` (a failure recorded as a failed solution with its message), its
+    time (s, from `t0` when given: the basin search before the first one) into `timing`, and finish its stage."""
+    t0 = time.perf_counter() if t0 is None else t0
+    if progress is not None and progress.enabled:
+        inp = replace(inp, progress=lambda f: progress.within(entry.stage, f))
+    try:
+        sols[entry.name] = entry.runner(inp)
+    except Exception as exc:  # noqa: BLE001 - an estimator's failure must not lose the run
+        sols[entry.name] = _failed_solution(inp.parts.problem, f"{entry.description} failed: "
+                                                              f"{type(exc).__name__}: {exc}")
+    timing[entry.timing_key] = time.perf_counter() - t0
+    step(entry.stage)
+
+
+def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dict, timing: dict) -> None:
+    """The false-fix checks of the factor graph's solutions (when fusion.integrity), in place; the solutions before
+    them into `unchecked`."""
+    if not fc.integrity:
+        return
+    t0 = time.perf_counter()
+    cache = {}
+    for entry in registry.registered():
+        if entry.graph and entry.name in sols:
+            unchecked[entry.name] = sols[entry.name]
+            sols[entry.name] = _checked(parts, sols[entry.name], fc, causal=entry.causal, cache=cache)
+    timing["fusion_integrity"] = time.perf_counter() - t0

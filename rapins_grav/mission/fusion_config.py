@@ -9,10 +9,10 @@ Keys (units in the names; every key optional), with the reasons for the defaults
     robust_k = 1.345               kernel parameter, whitened-residual units (Huber 1.345: 95 % efficiency)
     measurement_interval_s = 60.0  thinning of the processed gravimeter output, s (a multiple of
                                    gravity.gravimeter.measurement_interval_s)
-    estimators = ["batch", "online"]  factor graph ("batch", "online") and baselines ("tercom", "iccp", "pmf",
-                                   "ekf") on the same FusionProblem; `solvers` is the older name (graph entries only).
-                                   The batch smoother's outputs are named "fused" (result.nc *_fused, summary.json
-                                   `fused`, sweep.nc estimator `fused`); "fused" is accepted here as an alias
+    estimators                     names from the estimator registry (mission.estimators): the factor graph's
+                                   solvers (the default) and the baselines, on the same FusionProblem; an output
+                                   name is accepted as an alias of its name; `solvers` is the older name (graph
+                                   entries only)
     basin_search = "auto"          true | false | "auto": grid search of the initial position error first
     basin_auto_fraction = 0.25     "auto" runs it when the prior position sigma exceeds this x the field length
     basin_window_s = 7200.0        measurements used by the basin search, s
@@ -62,12 +62,10 @@ from dataclasses import dataclass
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.problem import ROBUST_KERNELS
-from rapins_grav.mission.palette import CONFIG_ALIASES
+from rapins_grav.mission import estimators as registry
 from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
-SOLVERS = ("batch", "online")
-BASELINES = ("tercom", "iccp", "pmf", "ekf")
-ESTIMATORS = SOLVERS + BASELINES
+SOLVERS = registry.graph_names()      # the default: the factor graph's solvers (names from mission.estimators)
 
 
 @dataclass(frozen=True)
@@ -180,15 +178,16 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
             raise InputError(f"expected one of {', '.join(ROBUST_KERNELS)}, got {table['robust']!r}", file=source,
                              key="fusion.robust")
         out["robust"] = table["robust"]
-    # `solvers` (the factor graph's two) is the older name of `estimators` (any of ESTIMATORS)
-    for key, allowed in (("solvers", SOLVERS), ("estimators", ESTIMATORS)):
+    # `solvers` (the factor graph's) is the older name of `estimators` (any registered estimator, mission.estimators)
+    known = registry.names()
+    for key, allowed in (("solvers", registry.graph_names()), ("estimators", known)):
         if key in table:
-            value = table[key]   # "fused" (the output name of the batch smoother) is accepted for "batch"
-            value = [CONFIG_ALIASES.get(x, x) if isinstance(x, str) else x for x in value] \
-                if isinstance(value, list) else CONFIG_ALIASES.get(value, value) if isinstance(value, str) else value
+            value = table[key]   # an output name (`fused` for the batch smoother) is accepted for its name
+            value = [registry.resolve(x) if isinstance(x, str) else x for x in value] \
+                if isinstance(value, list) else registry.resolve(value) if isinstance(value, str) else value
             chosen = _distinct_choices(value, allowed, source, f"fusion.{key}")
-            out["estimators"] = tuple(x for x in ESTIMATORS if x in chosen)
-            out["solvers"] = tuple(x for x in SOLVERS if x in chosen)
+            out["estimators"] = tuple(x for x in known if x in chosen)
+            out["solvers"] = tuple(x for x in registry.graph_names() if x in chosen)
     if "basin_search" in table:
         b = table["basin_search"]
         if not (isinstance(b, bool) or b == "auto"):

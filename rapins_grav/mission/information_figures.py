@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rapins_grav.mission.figures import PALETTE, plt, save_figure
+from rapins_grav.mission import estimators
+from rapins_grav.mission.figures import plt, save_figure
 
 ROWS = (("info_trace", "information [m$^{-2}$ km$^{-1}$]", "log"),
         ("std_mgal", "std [mGal]", "lin"),
@@ -129,8 +130,9 @@ def prediction_figure(pred, path: Path) -> Path:
     info = information_dataset(mp, speed_m_s=float(np.mean(pred.internals["traj"].speed)), cfg=pred.cfg)
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1.3, 1]})
     t = pred.epoch_time_s / 3600.0
-    a0.plot(t, pred.sigma_filtering_m, color=PALETTE["online"], label="filtering PCRB (online)")
-    a0.plot(t, pred.sigma_smoothing_m, color=PALETTE["fused"], label="smoothing PCRB (batch)")
+    for kind, sigma in (("filtering", pred.sigma_filtering_m), ("smoothing", pred.sigma_smoothing_m)):
+        e = estimators.bound_owner(kind)
+        a0.plot(t, sigma, color=e.color, label=f"{kind} PCRB ({e.short_label})")
     a0.set_xlabel("time [h]")
     a0.set_ylabel("predicted horizontal sigma [m]")
     a0.set_ylim(bottom=0)

@@ -1,35 +1,42 @@
-"""Estimator names, labels and colours: one table used by every figure and output of the package.
+"""Colours and labels of every line in the package's figures: the estimators' from the registry
+(`mission.estimators`), and those of the true track, the INS alone, the bound lines and flagged map nodes.
 
-Naming: the configuration (`fusion.estimators`) calls the factor graph's batch smoother "batch"; its outputs keep the
-data contract's name "fused" (result.nc `*_fused`, the summary.json block `fused`, the sweep.nc estimator `fused`).
-Every other estimator has one name everywhere. `OUTPUT_NAME` maps a configuration name to its output name, and the
-configuration accepts "fused" as an alias of "batch". See docs/data_contract.md.
-"""
+`color` and `label` take an estimator's configuration or output name (`batch` or `fused`). `PALETTE` and `LABELS`
+are the same tables as dicts keyed by output name, made when this module is imported (an estimator registered later
+is found by `color` and `label`)."""
 
 from __future__ import annotations
 
-OUTPUT_NAME = {"batch": "fused", "online": "online", "tercom": "tercom", "iccp": "iccp", "pmf": "pmf", "ekf": "ekf"}
-CONFIG_NAME = {v: k for k, v in OUTPUT_NAME.items()}
-CONFIG_ALIASES = {"fused": "batch"}
+from rapins_grav.mission import estimators
 
-# one colour per estimator (output names; "bound" for PCRB lines, "truth" for the true track)
-PALETTE = {"truth": "k", "ins": "tab:orange", "fused": "m", "online": "tab:green", "tercom": "tab:blue",
-           "iccp": "tab:cyan", "pmf": "tab:red", "ekf": "tab:brown", "bound": "k"}
+# the lines that are not estimators
+OTHER_COLORS = {"truth": "k", "ins": "tab:orange", "bound": "k", "flagged": "m"}
+OTHER_LABELS = {"truth": "truth", "ins": "INS alone"}
+
+PALETTE = {**OTHER_COLORS, **{e.output: e.color for e in estimators.registered()}}
 # one label per estimator, in every figure, table and report of the package (the README's demo table, too)
-LABELS = {"truth": "truth", "ins": "INS alone", "fused": "batch smoother", "online": "fixed-lag smoother",
-          "tercom": "TERCOM", "iccp": "ICCP", "pmf": "PMF", "ekf": "EKF (SITAN)"}
+LABELS = {**OTHER_LABELS, **{e.output: e.label for e in estimators.registered()}}
 
 
 def output_name(name: str) -> str:
     """The output name (result.nc suffix, summary block, sweep.nc estimator) of a configuration or output name."""
-    return OUTPUT_NAME.get(name, name)
+    e = estimators.find(name)
+    return e.output if e is not None else name
 
 
 def color(name: str, default: str = "0.4") -> str:
-    """Colour of an estimator given by its configuration or output name."""
-    return PALETTE.get(output_name(name), default)
+    """Colour of an estimator (configuration or output name) or of another line ("truth", "ins", "bound")."""
+    e = estimators.find(name)
+    return e.color if e is not None else OTHER_COLORS.get(name, default)
 
 
 def label(name: str) -> str:
-    """Legend label of an estimator given by its configuration or output name."""
-    return LABELS.get(output_name(name), name)
+    """Legend label of an estimator (configuration or output name), of the true track or of the INS alone."""
+    e = estimators.find(name)
+    return e.label if e is not None else OTHER_LABELS.get(name, name)
+
+
+def linestyle(name: str) -> str:
+    """Line style of an estimator (configuration or output name); solid for the others."""
+    e = estimators.find(name)
+    return e.linestyle if e is not None else "-"

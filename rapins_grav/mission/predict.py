@@ -23,11 +23,15 @@ import xarray as xr
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.pcrb import pcrb_filter, pcrb_filter_spatial, pcrb_smoother, pcrb_smoother_spatial
+from rapins_grav.mission import estimators
 from rapins_grav.mission.config import cruise_speed_m_s
 from rapins_grav.units import HOUR
 
-BOUND_NAMES = {"fused": ("smoothing", "_fused"), "online": ("filtering", "_online")}
-"""summary block -> (bound, result.nc suffix), as a run's summary and result.nc name them."""
+
+def bound_names() -> dict:
+    """summary block -> (bound, result.nc suffix) of the factor graph's solvers (mission.estimators), as a run's
+    summary and result.nc name them: the batch smoother's smoothing and the online solver's filtering bound."""
+    return {e.output: (e.bound, e.suffix) for e in estimators.registered() if e.graph}
 
 
 @dataclass(frozen=True)
@@ -134,7 +138,7 @@ def prediction_summary(pred: Prediction) -> dict:
     `pcrb_m_rms` and `pcrb_m` {rms, max, final}), the noise budget and the timing (s)."""
     out = {"scenario": pred.cfg["name"], "seed": pred.seed, "duration_h": pred.cfg["duration_h"],
            "kind": "prediction (PCRB along the true route, no sensors simulated)"}
-    for block, (what, _) in BOUND_NAMES.items():
+    for block, (what, _) in bound_names().items():
         sig = pred.sigma_smoothing_m if what == "smoothing" else pred.sigma_filtering_m
         st = bound_stats(sig)
         out[block] = {"pcrb_m_rms": st["rms"], "pcrb_m": st, "bound": f"{what} PCRB"}
@@ -154,7 +158,7 @@ def prediction_dataset(pred: Prediction) -> xr.Dataset:
 
     put("lat_true", np.degrees(pred.lat_rad), "degrees_north", "true latitude")
     put("lon_true", np.degrees(pred.lon_rad), "degrees_east", "true longitude")
-    for block, (what, suf) in BOUND_NAMES.items():
+    for block, (what, suf) in bound_names().items():
         b = pred.smoothing if what == "smoothing" else pred.filtering
         put("pcrb_north" + suf, np.sqrt(b[:, 0, 0]), "m", f"posterior Cramer-Rao bound, north ({what})")
         put("pcrb_east" + suf, np.sqrt(b[:, 1, 1]), "m", f"posterior Cramer-Rao bound, east ({what})")

@@ -21,6 +21,7 @@ from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
 from rapins_grav.ins.trajectory import build_trajectory
+from rapins_grav.mission import estimators as estimator_registry
 from rapins_grav.mission import evaluate
 from rapins_grav.mission.check import MAX_CHECK_POINTS, check_scenario  # noqa: F401 (re-exported)
 from rapins_grav.mission.config import check_seed, cruise_speed_m_s
@@ -90,34 +91,27 @@ def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool | Progres
 
 # Measured cost of each stage, the progress bar's weights: (fixed s, s per unit), the unit being a navigator step
 # (simulation.step_s) or a fusion epoch (fusion.epoch_s). From timing_s of summary.json on the 2-core reference
-# machine: survey_lawnmower 8 h and 24 h (all six estimators at 8 h), paper_damped 48 h. Only the ratios matter;
-# they need not be exact for the bar to advance with the work (tests/test_progress.py checks it does).
+# machine: survey_lawnmower 8 h and 24 h, paper_damped 48 h. Only the ratios matter; they need not be exact for the
+# bar to advance with the work (tests/test_progress.py checks it does). The estimators' own costs are in their
+# registry entries (mission.estimators), one stage each.
 STAGE_COST = {
     "trajectory": (0.0, 2e-7),
     "gravity field and map": (1.5, 0.0),      # the truth field and map products of the area (first run in a process)
     "sensors": (0.0, 2e-7),
     "RAPINS navigator": (0.0, 7e-7),
     "gravimeter": (0.0, 1e-6),                # processing and the gravity outputs
-    "fusion: batch smoother": (0.4, 2.8e-3),  # problem build, Gauss-Newton passes, marginals
-    "fusion: fixed-lag smoother": (0.0, 4.0e-3),
-    "estimator tercom": (0.0, 1.5e-3),
-    "estimator iccp": (0.0, 3.2e-3),
-    "estimator pmf": (0.0, 5.0e-3),
-    "estimator ekf": (0.0, 0.2e-3),
     "fusion: evaluation": (0.1, 0.7e-3),
     "outputs": (0.0, 1e-7),                   # result.nc and summary.json
     "figures": (0.4, 0.0),                    # + "gravity figures" with a [gravity] table
     "gravity figures": (0.8, 0.0),
 }
-ONLINE_STAGE, BATCH_STAGE = "fusion: fixed-lag smoother", "fusion: batch smoother"
+ONLINE_STAGE = estimator_registry.bound_owner("filtering").stage   # "fusion: fixed-lag smoother"
 
 
 def run_stages(cfg: dict, *, outputs: bool = False) -> list[tuple[str, float]]:
     """The stages of a run of `cfg` in order, each with its estimated cost (s on the reference machine);
     `outputs`: include writing result.nc, summary.json and the figures. Never raises: the configuration is
     validated elsewhere, a value it cannot read here gives a default weight."""
-    from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
-
     def num(get, default):
         try:
             v = float(get())
@@ -140,12 +134,12 @@ def run_stages(cfg: dict, *, outputs: bool = False) -> list[tuple[str, float]]:
         stages.append(("gravimeter", cost("gravimeter", steps)))
     fusion = cfg.get("fusion")
     if isinstance(fusion, dict):
-        est = fusion.get("estimators", fusion.get("solvers", SOLVERS))
-        est = set(est) if isinstance(est, (list, tuple)) else set(SOLVERS)
+        default = estimator_registry.graph_names()
+        est = fusion.get("estimators", fusion.get("solvers", default))
+        est = est if isinstance(est, (list, tuple)) else default
         epochs = hours * HOUR / num(lambda: fusion["epoch_s"], 60.0)
-        stages.append((BATCH_STAGE, cost(BATCH_STAGE, epochs, "batch" in est)))
-        stages.append((ONLINE_STAGE, cost(ONLINE_STAGE, epochs, "online" in est)))
-        stages += [(f"estimator {b}", cost(f"estimator {b}", epochs)) for b in BASELINES if b in est]
+        stages += [(e.stage, e.cost[0] + e.cost[1] * epochs)
+                   for e in estimator_registry.run_order([x for x in est if isinstance(x, str)])]
         stages.append(("fusion: evaluation", cost("fusion: evaluation", epochs)))
     if outputs:
         figures = bool((cfg.get("output") or {}).get("figures", True))

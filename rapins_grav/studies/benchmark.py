@@ -271,9 +271,10 @@ def bench_sweep(n_points: int = 2, runs: int = 2, hours: float = 2.0, workers: i
     local worker processes, against one such mission run in this process first."""
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.run import run_scenario
+    from rapins_grav.mission import estimators as registry
     from rapins_grav.studies.sweep import load_sweep, run_sweep
 
-    estimators = '["batch", "online", "tercom", "iccp", "pmf", "ekf"]'
+    estimators = json.dumps(list(registry.names()))     # every registered estimator (a TOML array)
     res_values = [1.0, 2.0, 0.5, 5.0, 0.25][:n_points]
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench_sweep.toml"

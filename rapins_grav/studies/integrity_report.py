@@ -1,5 +1,5 @@
 """The integrity table of a sweep (scenarios/integrity_sweep.toml, real_field_sweep.toml, real_resolution_sweep.toml):
-per grid point and solver (batch = "fused", "online", and the INS alone), from the per-run records of sweep.nc:
+per grid point and solver (the factor graph's: batch = `fused`, `online`; and the INS alone), from the per-run records of sweep.nc:
 
 - the runs that finished ("ok") and failed (a failed run is in no statistic: count it as a failure);
 - coverage of the 95 % ellipse pooled over the runs' epochs, the per-run NEES median and maximum;
@@ -28,7 +28,9 @@ import sys
 
 import numpy as np
 
-SOLVERS = ("fused", "online", "ins")
+from rapins_grav.mission import estimators as registry
+
+SOLVERS = registry.graph_outputs() + ("ins",)     # the factor graph's solvers (mission.estimators) and the INS
 MISLEADING_RUN_LIMIT = 0.05     # a run with more than 5 % misleading epochs is a failed run (issue 17)
 NEES_RUN_LIMIT = 8.0            # per-run NEES above 8 (2 dof: 4 x its expectation) is a failed run (issue 17)
 HARM_RATIO = 1.5                # a run worse than 1.5 x its own INS error does harm (issue 17)
@@ -171,7 +173,7 @@ def nees_figure(ds, path) -> None:
     for ax, idx in zip(axes.ravel(), points):
         pt = ds.isel(dict(zip(keys, idx)))
         ok = pt["status"].values == "ok"
-        for est in ("fused", "online"):
+        for est in registry.graph_outputs():
             if est not in [str(n) for n in ds["estimator"].values]:
                 continue
             s = pt.sel(estimator=est)

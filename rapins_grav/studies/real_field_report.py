@@ -24,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.mission import estimators as registry
+
 ROOT = Path(__file__).resolve().parents[2]
 REGION = (20.0, 30.0, 128.0, 136.0)      # the map of scenarios/real_egm96_philippine_sea.toml
-ESTIMATORS = ["batch", "online", "tercom", "iccp", "pmf", "ekf"]
+ESTIMATORS = list(registry.names())    # every registered estimator (mission.estimators) on the synthetic survey
 
 # EGM96 coefficient file (Lemoine et al. 1998), fully normalized: (n, m): (C, S)
 EGM96_PUBLISHED = {(2, 0): (-4.84165371736e-4, 0.0), (2, 1): (-1.86987635955e-10, 1.19528012031e-9),
@@ -285,7 +287,7 @@ def markdown(summaries: dict, seeds) -> str:
     S = [summaries[k] for k, _ in cols]
     from rapins_grav.mission.palette import label
 
-    rows = [(label(n), lambda s, n=n: _erms(s, n)) for n in ("ins", "fused", "online", "tercom", "iccp", "pmf", "ekf")]
+    rows = [(label(n), lambda s, n=n: _erms(s, n)) for n in ("ins", *registry.outputs())]
     rows += [
             ("PCRB rms, batch / filtering", lambda s: f"{s['fused']['pcrb_m_rms']:.0f} / {s['online']['pcrb_m_rms']:.0f}"),
             ("NEES mean, batch / online", lambda s: f"{s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f}"),
@@ -303,10 +305,11 @@ def markdown(summaries: dict, seeds) -> str:
            "| estimator | " + " | ".join(t for _, t in cols) + " |", "|---|" + "---:|" * len(cols)]
     for label, f in rows:
         out.append(f"| {label} | " + " | ".join(f(s) for s in S) + " |")
+    keys = ("ins", *registry.outputs())     # the INS alone first, the batch smoother second (the gain below)
     out += ["", "The scenario over the seeds (rms, m):", "",
-            "| seed | INS | batch | online | PMF | EKF | TERCOM | ICCP | NEES batch / online | 95 % coverage batch / "
-            "online | monitor failed windows | HPL median, misleading epochs |", "|---:|" + "---:|" * 11]
-    keys = ("ins", "fused", "online", "pmf", "ekf", "tercom", "iccp")
+            "| seed | INS | " + " | ".join(e.short_label for e in registry.registered())
+            + " | NEES batch / online | 95 % coverage batch / online | monitor failed windows | HPL median, "
+            "misleading epochs |", "|---:|" + "---:|" * (len(keys) + 4)]
     per = []
     for sd in seeds:
         s = summaries.get(f"real_s{int(sd)}")

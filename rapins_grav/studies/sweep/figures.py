@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from rapins_grav.atomic import atomic_write
+from rapins_grav.mission import estimators as registry
 from rapins_grav.mission.palette import color, label
 from rapins_grav.studies.sweep.spec import _label
 
@@ -58,7 +59,7 @@ def plot_resolution_effect(ds, out_dir: str | Path) -> list[Path]:
                     c = color(n, default=f"C{k % 10}")
                     ax.plot(res[order], med, "o-", color=c, label=f"{label(n)} (median)")
                     ax.fill_between(res[order], lo, hi, color=c, alpha=0.2, lw=0)
-                pc_src = [n for n in ("fused", "online") if n in ests] + ests
+                pc_src = [n for n in registry.graph_outputs() if n in ests] + ests
                 for n in pc_src:
                     pc = a["pcrb_rms_m"].sel(estimator=n).transpose(RES_KEY, "run").values[order]
                     if np.isfinite(pc).any():

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from rapins_grav.atomic import atomic_write
+from rapins_grav.mission import estimators as registry
 from rapins_grav.studies.sweep.records import EST_FIELDS, _num, read_records
 from rapins_grav.studies.sweep.figures import RES_KEY, plot_resolution_effect, plot_sweep_summary
 from rapins_grav.studies.sweep.spec import SweepSpec, _label, run_seed
@@ -71,8 +72,9 @@ def collect(spec: SweepSpec, out_dir: str | Path):
         for n in rec.get("extra", {}):
             if n not in extras:
                 extras.append(n)
-    order = {"ins": 0, "fused": 1, "online": 2}
-    names.sort(key=lambda n: (order.get(n, 3), n))
+    # the INS alone, the factor graph's solvers in registry order (mission.estimators), the others by name
+    order = {"ins": 0, **{n: 1 + i for i, n in enumerate(registry.graph_outputs())}}
+    names.sort(key=lambda n: (order.get(n, len(order)), n))
     est = {f: np.full(shape + (len(names),), np.nan) for f in EST_FIELDS}
     ext = {f: np.full(shape, np.nan) for f in extras}
     for (p, r), rec in keep.items():
@@ -92,7 +94,9 @@ def collect(spec: SweepSpec, out_dir: str | Path):
     coords["run"] = ("run", np.arange(spec.runs), {"long_name": "Monte Carlo run index"})
     coords["estimator"] = ("estimator", np.array(names, dtype=object),
                            {"long_name": "estimator (summary block)",
-                            "note": "fused = the batch smoother, configured as \"batch\" in fusion.estimators"})
+                            "note": "; ".join(f"{e.output} = the {e.description}, configured as \"{e.name}\" in "
+                                              "fusion.estimators" for e in registry.registered()
+                                              if e.output != e.name)})
     ds = xr.Dataset(coords=coords)
     for f, (var, units, long) in EST_FIELDS.items():
         ds[var] = (dims + ("estimator",), est[f], {"units": units, "long_name": long})
