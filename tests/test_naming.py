@@ -19,15 +19,16 @@ def test_palette_mapping_matches_the_outputs():
     assert palette.output_name("batch") == "fused" and palette.label("batch") == palette.label("fused")
 
 
-@pytest.mark.parametrize("value", ["fused", ["fused", "online"], ["online", "fused", "pmf"]])
+@pytest.mark.parametrize("value", ["fused", ["fused", "online"], ["online", "fused", "pmf"]])  # keep: fused
 def test_config_accepts_fused_for_batch(value):
     fc = fusion_config({"estimators": value}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
-    assert "batch" in fc.estimators and "fused" not in fc.estimators and "batch" in fc.solvers
+    assert "batch" in fc.estimators and "fused" not in fc.estimators and "batch" in fc.solvers  # keep: fused
 
 
 def test_batch_and_its_alias_together_are_a_duplicate():
     with pytest.raises(InputError, match="distinct"):
-        fusion_config({"estimators": ["batch", "fused"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+        fusion_config({"estimators": ["batch", "fused"]}, "s.toml",  # keep: fused
+                      step_s=1.0, gravimeter_interval_s=30.0)
 
 
 def test_one_label_per_estimator_everywhere():

@@ -82,6 +82,8 @@ class Estimator:
         The estimate at an epoch uses no later measurement (the false-fix check's trailing windows).
     stage, timing_key : str
         Progress-bar stage and timing_s key; default ``"estimator <name>"`` and ``"estimator_<name>"``.
+    aliases : tuple of str
+        Other names `fusion.estimators` accepts for it (an older output name).
     """
 
     name: str
@@ -98,6 +100,7 @@ class Estimator:
     causal: bool = True
     stage: str = ""
     timing_key: str = ""
+    aliases: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.bound not in BOUND_KINDS:
@@ -125,8 +128,8 @@ RESERVED = ("ins", "truth", "bound")   # output names of the INS alone, the true
 
 def register_estimator(entry: Estimator) -> Estimator:
     """Add `entry` to the registry (after the entries there); its name and output name must be new. Returns it."""
-    taken = {n for e in _REGISTRY.values() for n in (e.name, e.output)} | set(RESERVED)
-    clash = [n for n in {entry.name, entry.output} if n in taken]
+    taken = {n for e in _REGISTRY.values() for n in (e.name, e.output, *e.aliases)} | set(RESERVED)
+    clash = [n for n in sorted({entry.name, entry.output, *entry.aliases}) if n in taken]
     if clash:
         raise ValueError(f"estimator name {clash[0]!r} is taken")
     _REGISTRY[entry.name] = entry
@@ -164,9 +167,9 @@ def outputs() -> tuple[str, ...]:
 
 
 def resolve(name: str) -> str:
-    """The configuration name of a configuration or output name ("fused" -> "batch"); unknown names unchanged."""
+    """The configuration name of a configuration name, output name or alias; unknown names unchanged."""
     for e in _REGISTRY.values():
-        if name == e.output:
+        if name == e.output or name in e.aliases:
             return e.name
     return name
 
@@ -270,7 +273,8 @@ def _ekf(inp: EstimatorInput) -> FusionSolution:
 for _entry in (
         Estimator("batch", _batch, bound="smoothing", label="batch smoother", short_label="batch", color="m",
                   cost=(0.4, 2.8e-3), output="fused", graph=True, causal=False, stage="fusion: batch smoother",
-                  timing_key="fusion_batch"),
+                  timing_key="fusion_batch",
+                  aliases=("fused",)),  # keep: fused (its output name up to data contract 1, still accepted)
         Estimator("online", _online, bound="filtering", label="fixed-lag smoother", short_label="online",
                   color="tab:green", linestyle="--", cost=(0.0, 4.0e-3), graph=True,
                   stage="fusion: fixed-lag smoother", timing_key="fusion_online"),
