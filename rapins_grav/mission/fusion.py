@@ -75,17 +75,6 @@ def _failed_solution(p: FusionProblem, message: str) -> FusionSolution:
                           converged=False, message=message, timing_s=0.0)
 
 
-def run_estimator(name: str, parts: ProblemParts, fc: FusionConfig, start: BasinStart | None = None,
-                  progress=None):
-    """Run the registered estimator `name` (mission.estimators) on the run's problem; `start`: the basin search's
-    choice, `progress(fraction)` inside its stage. Returns its FusionSolution."""
-    entry = registry.find(name)
-    if entry is None:
-        raise InputError(f"unknown estimator {name!r} (known: {', '.join(registry.names())})",
-                         key="fusion.estimators")
-    return entry.runner(EstimatorInput(parts, fc, start, progress))
-
-
 def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
     """Fuse the run: build the problem, run the estimators of `[fusion].estimators`, evaluate against the truth.
 
@@ -164,7 +153,8 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     return sols, amb, unchecked
 
 
-def _run_entry(entry, inp: EstimatorInput, sols: dict, timing: dict, step, progress, t0: float | None) -> None:
+def _run_entry(entry: registry.Estimator, inp: EstimatorInput, sols: dict, timing: dict, step, progress,
+               t0: float | None) -> None:
     """Run one registered estimator into `sols` (a failure recorded as a failed solution with its message), its
     time (s, from `t0` when given: the basin search before the first one) into `timing`, and finish its stage."""
     t0 = time.perf_counter() if t0 is None else t0
