@@ -94,9 +94,9 @@ def collect(spec: SweepSpec, out_dir: str | Path):
     coords["run"] = ("run", np.arange(spec.runs), {"long_name": "Monte Carlo run index"})
     coords["estimator"] = ("estimator", np.array(names, dtype=object),
                            {"long_name": "estimator (summary block)",
-                            "note": "; ".join(f"{e.output} = the {e.description}, configured as \"{e.name}\" in "
-                                              "fusion.estimators" for e in registry.registered()
-                                              if e.output != e.name)})
+                            "note": "; ".join(f"{e.output}: the {e.description}" + (
+                                f" (configured as \"{e.name}\")" if e.output != e.name else "")
+                                for e in registry.registered())})
     ds = xr.Dataset(coords=coords)
     for f, (var, units, long) in EST_FIELDS.items():
         ds[var] = (dims + ("estimator",), est[f], {"units": units, "long_name": long})
