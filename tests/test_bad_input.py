@@ -812,8 +812,8 @@ def test_records_refuse_non_finite_figures():
     from rapins_grav.errors import RunFailed
     from rapins_grav.studies.sweep.records import summary_figures
 
-    with pytest.raises(RunFailed, match="fused position error"):
-        summary_figures({"fused": {"position_error_m": {"rms": float("nan"), "max": 1.0, "final": 1.0}}})
+    with pytest.raises(RunFailed, match="batch position error"):
+        summary_figures({"batch": {"position_error_m": {"rms": float("nan"), "max": 1.0, "final": 1.0}}})
 
 
 def test_write_json_is_strict(tmp_path):

@@ -88,11 +88,11 @@ def test_end_of_run_table_has_environment_bound_ratio_and_gain(capsys):
                "gravity": {"environment": "area philippine_sea_rough, map 1' with 2 mGal error",
                            "truth_std_mgal": 29.3, "map_minus_true_rms_mgal": 2.3,
                            "meas_minus_true_mgal": {"mean": 1.8, "std": 1.1}},
-               "fused": {"position_error_m": pe(250.0), "pcrb_m_rms": 200.0, "nees_mean": 1.5},
+               "batch": {"position_error_m": pe(250.0), "pcrb_m_rms": 200.0, "nees_mean": 1.5},
                "online": None, "timing_s": {"total_run": 12.0}}
     _print_summary(summary, "out/x")
     out = capsys.readouterr().out
     assert "area philippine_sea_rough, map 1' with 2 mGal error" in out
-    row = next(line for line in out.splitlines() if "[fused]" in line).split()
+    row = next(line for line in out.splitlines() if "[batch]" in line).split()
     assert row[-8:] == ["250", "500", "375", "200", "1.25", "1.50", "8.0", "x"]   # rms max final PCRB ratio NEES gain
     assert "rms/PCRB" in out and "gain" in out

@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "data_contract.md"
-OUTPUT_NAMES = ("fused", "online", "tercom", "iccp", "pmf", "ekf")
+OUTPUT_NAMES = ("batch", "online", "tercom", "iccp", "pmf", "ekf")
 SETS = ["duration_h=2", "output.figures=false", 'fusion.estimators=["batch","online","tercom","iccp","pmf","ekf"]',
         "faults.map_blunder_fraction=0.01", "faults.gravimeter_outlier_fraction=0.02"]
 
@@ -52,7 +52,7 @@ def test_every_result_variable_has_units_and_long_name_and_is_documented(full_ru
     ds = full_run.dataset
     doc = documented("result.nc")
     names = list(ds.coords) + list(ds.data_vars)
-    assert {"dg_meas_m", "dg_map_true_m", "blunder_lat", "screen_lat", "hpl_fused", "nees_pmf", "map_lat"} <= set(names)
+    assert {"dg_meas_m", "dg_map_true_m", "blunder_lat", "screen_lat", "hpl_batch", "nees_pmf", "map_lat"} <= set(names)
     missing_attrs = [n for n in names if not ds[n].attrs.get("units") or not ds[n].attrs.get("long_name")]
     assert not missing_attrs, f"variables without units or long_name: {missing_attrs}"
     undocumented = sorted(set(names) - doc)

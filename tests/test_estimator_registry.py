@@ -77,7 +77,7 @@ def test_null_estimator_in_result_summary_and_figures(null, tmp_path, monkeypatc
     np.testing.assert_allclose(ds["err_east_null"].values, ds["err_east_ins_epoch"].values, rtol=1e-6, atol=1e-3)
     assert np.all(ds["sigma_north_null"].values > 0)
     assert np.all(np.isnan(ds["pcrb_north_null"].values))          # bound "none": no PCRB
-    assert np.all(np.isfinite(ds["pcrb_north_fused"].values))      # the batch smoother keeps its smoothing bound
+    assert np.all(np.isfinite(ds["pcrb_north_batch"].values))      # the batch smoother keeps its smoothing bound
     assert "hpl_null" not in ds                                    # not a factor-graph solver
 
     s = json.loads((out / "summary.json").read_text())
@@ -90,7 +90,7 @@ def test_null_estimator_in_result_summary_and_figures(null, tmp_path, monkeypatc
     assert s["fusion"]["estimators"] == ["batch", "null"]
     assert s["online"] is None                                     # a default block not run stays null
     # the batch smoother corrects the INS; the null estimator does not
-    assert s["fused"]["position_error_m"]["rms"] < blk["position_error_m"]["rms"]
+    assert s["batch"]["position_error_m"]["rms"] < blk["position_error_m"]["rms"]
 
     assert (out / "estimators.png").is_file()
     assert any(t.startswith(NULL_LABEL) for t in legends["estimators.png"]), legends["estimators.png"]
@@ -118,9 +118,9 @@ def test_null_estimator_in_a_sweep(null, tmp_path):
 def test_register_refuses_a_taken_name_and_the_config_knows_the_new_one(null):
     from rapins_grav.mission.fusion_config import fusion_config
 
-    fc = fusion_config({"estimators": ["null", "fused"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+    fc = fusion_config({"estimators": ["null", "batch"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
     assert fc.estimators == ("batch", "null") and fc.solvers == ("batch",)
-    for name in ("null", "fused", "ins"):
+    for name in ("null", "batch", "fused", "ins"):  # keep: fused
         with pytest.raises(ValueError, match="taken"):
             estimators.register_estimator(estimators.Estimator(name, null_runner))
     with pytest.raises(ValueError, match="bound"):

@@ -54,7 +54,7 @@ def test_every_baseline_has_its_block_and_variables(runs):
             assert rr.summary[name]["position_error_m"]["rms"] < ins_rms, (name, rr.summary[name], ins_rms)
     # the sweep collects each of them as an estimator, with a CEP50 from the dataset
     est, _ = summary_figures(s, ds)
-    assert set(BASELINES) | {"fused", "online"} <= set(est)
+    assert set(BASELINES) | {"batch", "online"} <= set(est)
     assert all(np.isfinite(est[n]["cep50_m"]) for n in BASELINES)
 
 
@@ -64,7 +64,7 @@ def test_factor_graph_at_least_as_accurate_as_every_baseline(runs):
     Measured on seeds 1-2: online 604 / 402 m, PMF 614 / 267 m, EKF 668 / 468 m, batch 169 / 214 m: the fixed-lag
     smoother does not beat the point-mass filter on every seed (issue 17, docs/false_fix.md)."""
     pooled = lambda blk: float(np.sqrt(np.mean([r.summary[blk]["position_error_m"]["rms"] ** 2 for r in runs])))
-    batch = pooled("fused")
+    batch = pooled("batch")
     online = pooled("online")
     table = {n: pooled(n) for n in BASELINES}
     print({"batch": batch, "online": online, **table})
@@ -110,7 +110,7 @@ def test_flat_map_fused_not_worse_than_ins_and_consistent():
           "fusion.estimators=['batch']"]
     rs = [run_scenario(load_scenario(SURVEY, ov), seed=s).summary for s in (1, 2, 3, 4)]
     pooled = lambda blk: float(np.sqrt(np.mean([s[blk]["position_error_m"]["rms"] ** 2 for s in rs])))
-    nees = [s["fused"]["nees_mean"] for s in rs]
-    print("fused", pooled("fused"), "ins", pooled("ins"), "nees", nees)
-    assert pooled("fused") < pooled("ins")
+    nees = [s["batch"]["nees_mean"] for s in rs]
+    print("batch", pooled("batch"), "ins", pooled("ins"), "nees", nees)
+    assert pooled("batch") < pooled("ins")
     assert 0.5 <= np.mean(nees) / 2 <= 2.0, nees

@@ -132,7 +132,7 @@ def test_fault_fraction_above_one_is_rejected():
 
 def _rms(overrides, seed):
     r = run_scenario(load_scenario(SURVEY, ["duration_h=6", "output.figures=false", *overrides]), seed=seed)
-    return r.summary["fused"]["position_error_m"]["rms"], r.summary
+    return r.summary["batch"]["position_error_m"]["rms"], r.summary
 
 
 def test_map_blunders_do_not_break_the_survey():

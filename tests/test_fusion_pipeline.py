@@ -102,7 +102,7 @@ def test_short_survey_statistics(survey6):
     than the INS error."""
     nees_b, nees_o = [], []
     for r in survey6:
-        f, o = r.summary["fused"], r.summary["online"]
+        f, o = r.summary["batch"], r.summary["online"]
         assert f["converged"] and o["converged"], (f["message"], o["message"])
         assert f["position_error_m"]["rms"] <= 1.5 * f["pcrb_m_rms"], f
         assert o["position_error_m"]["rms"] <= 2.0 * o["pcrb_m_rms"], o
@@ -116,7 +116,7 @@ def test_short_survey_statistics(survey6):
 def test_short_survey_data_contract(survey6):
     r = survey6[0]
     ds = r.dataset
-    for suf in ("_fused", "_online"):
+    for suf in ("_batch", "_online"):
         for name, unit in (("lat", "degrees_north"), ("lon", "degrees_east"), ("err_north", "m"),
                            ("err_east", "m"), ("sigma_north", "m"), ("sigma_east", "m"), ("pcrb_north", "m"),
                            ("pcrb_east", "m")):
@@ -127,23 +127,23 @@ def test_short_survey_data_contract(survey6):
     assert ds["err_north_ins_epoch"].attrs["units"] == "m"
     assert ds["map_dg"].dims == ("map_lat", "map_lon") and ds["map_dg"].attrs["units"] == "mGal"
     est = r.internals["fusion"]
-    assert np.nanmax(np.abs(ds["err_north_fused"].values)) < np.nanmax(np.abs(ds["err_north_ins_epoch"].values))
+    assert np.nanmax(np.abs(ds["err_north_batch"].values)) < np.nanmax(np.abs(ds["err_north_ins_epoch"].values))
     # the reported horizontal sigma stays at or above the bound: the batch's up to numerical noise; the online one is
     # the exact filter covariance of rows linearized at the *estimate*, whose map gradient differs from the true one,
     # so an epoch may dip below (measured min 0.95 over seeds 1-3, per axis 0.88) while its RMS is 1.01-1.02 x
-    for suf in ("_fused", "_online"):
+    for suf in ("_batch", "_online"):
         sig = np.hypot(ds["sigma_north" + suf].values, ds["sigma_east" + suf].values)
         bound = np.hypot(ds["pcrb_north" + suf].values, ds["pcrb_east" + suf].values)
         assert np.all(sig >= 0.9 * bound), (suf, np.min(sig / bound))
         assert np.sqrt(np.mean(sig ** 2) / np.mean(bound ** 2)) >= 0.97, suf
     s = r.summary
-    for block in ("fused", "online"):
+    for block in ("batch", "online"):
         b = s[block]
         assert set(b["position_error_m"]) == {"rms", "max", "final"}
         assert {"pcrb_m_rms", "nees_mean", "ambiguity", "quarter_rms_m"} <= set(b)
         assert b["ambiguity"] is None            # 10 m prior: no basin search on "auto"
     assert {"fusion_batch", "fusion_online", "fusion_eval"} <= set(est.timing)
-    assert len(s["quarter_rms_m"]["fused"]) == 4
+    assert len(s["quarter_rms_m"]["batch"]) == 4
     assert s["fusion"]["online_realtime_factor"] > 1000.0
 
 
@@ -201,12 +201,12 @@ def test_survey_24h_criteria():
     r = _run(SURVEY)
     wall = time.perf_counter() - t0
     s = r.summary
-    f, o, q = s["fused"], s["online"], s["quarter_rms_m"]
+    f, o, q = s["batch"], s["online"], s["quarter_rms_m"]
     print({"batch": f, "online": o, "quarters": q, "wall_s": wall, "fusion": s["fusion"]})
     assert f["converged"] and o["converged"]
     assert f["position_error_m"]["rms"] <= 1.5 * f["pcrb_m_rms"]
     assert o["position_error_m"]["rms"] <= 2.0 * o["pcrb_m_rms"]
-    assert q["fused"][3] <= 1.5 * q["fused"][1]                 # bounded ...
+    assert q["batch"][3] <= 1.5 * q["batch"][1]                 # bounded ...
     assert q["ins"][3] > 1.2 * q["ins"][1]                      # ... while the INS alone grows
     assert 1.0 <= f["nees_mean"] <= 4.0
     assert s["fusion"]["online_realtime_factor"] >= 1000.0
@@ -217,11 +217,11 @@ def test_transit_72h_grows_over_flat_and_recovers():
     r = _run(TRANSIT)
     s = r.summary
     ds = r.dataset
-    print({k: s[k] for k in ("fused", "online", "quarter_rms_m")})
-    f = s["fused"]
+    print({k: s[k] for k in ("batch", "online", "quarter_rms_m")})
+    f = s["batch"]
     assert f["converged"], f["message"]
-    lon = ds["lon_fused"].values
-    hor = np.hypot(ds["err_north_fused"].values, ds["err_east_fused"].values)
+    lon = ds["lon_batch"].values
+    hor = np.hypot(ds["err_north_batch"].values, ds["err_east_batch"].values)
     rough1 = hor[lon < 139.0]
     flat = hor[(lon > 140.0) & (lon < 143.5)]
     rough2 = hor[lon > 145.0]
@@ -245,7 +245,7 @@ def test_basin_search_20_seeds_5km():
               f"initial_errors.east_m={5000 * np.sin(a)}", "fusion.initial_position_sigma_m=5000.0",
               "fusion.solvers=['batch']"]
         s = _run(SURVEY, ov, seed=sd).summary
-        b, f = s["fusion"]["basin_search"], s["fused"]
+        b, f = s["fusion"]["basin_search"], s["batch"]
         ok = f["position_error_m"]["rms"] <= 3 * f["pcrb_m_rms"]
         right += ok
         report.append((sd, round(b["figure_of_merit"], 3), b["ambiguous"], round(f["position_error_m"]["rms"]),

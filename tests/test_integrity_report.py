@@ -48,14 +48,14 @@ def test_report_numbers_are_the_records(tiny):
     with xr.open_dataset(tiny / "sweep.nc") as ds:
         rows, source = integrity_rows(ds.load())
     assert source == "integrity"                            # every factor-graph block has its integrity check
-    assert [r["solver"] for r in rows] == ["fused", "online", "ins"]
+    assert [r["solver"] for r in rows] == ["batch", "online", "ins"]
     for row in rows[:2]:
         want = _by_hand(recs, row["solver"])
         for k, v in want.items():
             assert row[k] == pytest.approx(v, rel=1e-12), k
         assert row["runs"] == 2 and row["runs_failed"] == 0
     ins = rows[2]
-    assert ins["rms_median_m"] == pytest.approx(_by_hand(recs, "fused")["ins_rms_median_m"], rel=1e-12)
+    assert ins["rms_median_m"] == pytest.approx(_by_hand(recs, "batch")["ins_rms_median_m"], rel=1e-12)
     assert ins["worst_ratio"] == pytest.approx(1.0) and np.isnan(ins["nees_median"])
 
 
@@ -66,7 +66,7 @@ def test_alert_bookkeeping(tiny, tmp_path, capsys):
         ds = ds.load()
     ia = np.zeros(ds["integrity_alert"].shape)                # (area, run, estimator)
     names = list(ds["estimator"].values)
-    f, o = names.index("fused"), names.index("online")
+    f, o = names.index("batch"), names.index("online")
     mis = ds["misleading_fraction"].values.copy()
     nees = ds["nees_mean"].values.copy()
     ia[:, :, f] = 1.0
@@ -87,7 +87,7 @@ def test_alert_bookkeeping(tiny, tmp_path, capsys):
     ds.to_netcdf(p)
     assert main([str(p)]) == 0
     out = capsys.readouterr().out
-    assert "Alert source: integrity" in out and "| philippine_sea_rough | fused | 2 | 0 |" in out
+    assert "Alert source: integrity" in out and "| philippine_sea_rough | batch | 2 | 0 |" in out
     assert main([str(tmp_path / "missing.nc")]) == 2
     assert "missing.nc" in capsys.readouterr().err
 

@@ -1,5 +1,6 @@
-"""One naming scheme for the estimators: the configuration's "batch" is the outputs' "fused" (result.nc *_fused,
-summary.json `fused`, sweep.nc estimator `fused`), the configuration accepts "fused" as its alias, and every
+"""One naming scheme for the estimators: one name from the configuration to the outputs (result.nc *_batch,
+summary.json `batch`, sweep.nc estimator `batch`), the configuration accepts the batch smoother's data-contract-1
+name fused as its alias, and every
 estimator has one colour in the one palette."""
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ def test_palette_mapping_matches_the_outputs():
         assert palette.output_name(e.name) == e.output and e.suffix == "_" + e.output
         assert palette.color(e.name) == palette.color(e.output) == e.color   # a config name and its output name
         assert estimators.resolve(e.output) == e.name
-    assert palette.output_name("batch") == "fused" and palette.label("batch") == palette.label("fused")
+    assert palette.output_name("batch") == "batch" and palette.label("batch") == palette.label("batch")
 
 
 @pytest.mark.parametrize("value", ["fused", ["fused", "online"], ["online", "fused", "pmf"]])  # keep: fused

@@ -209,10 +209,10 @@ def test_predict_matches_the_runs_own_bound(survey_pair):
 
     _, run, pred = survey_pair
     s = prediction_summary(pred)
-    for block in ("fused", "online"):
+    for block in ("batch", "online"):
         assert s[block]["pcrb_m_rms"] == pytest.approx(run[block]["pcrb_m_rms"], rel=0.02), block
         assert s[block]["pcrb_m"]["rms"] == s[block]["pcrb_m_rms"]
-    assert s["fused"]["pcrb_m"]["final"] == pytest.approx(s["online"]["pcrb_m"]["final"], rel=1e-4)
+    assert s["batch"]["pcrb_m"]["final"] == pytest.approx(s["online"]["pcrb_m"]["final"], rel=1e-4)
 
 
 def test_noise_model_is_build_problems(survey_pair):
@@ -239,11 +239,11 @@ def test_predict_cli_writes_summary_and_bound(tmp_path, capsys):
     assert main(["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--set", "duration_h=1",
                  "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert set(s["fused"]["pcrb_m"]) == {"rms", "max", "final"} and s["online"]["bound"] == "filtering PCRB"
+    assert set(s["batch"]["pcrb_m"]) == {"rms", "max", "final"} and s["online"]["bound"] == "filtering PCRB"
     with xr.open_dataset(out / "bound.nc") as ds:
-        assert ds["pcrb_north_fused"].attrs["units"] == "m"
+        assert ds["pcrb_north_batch"].attrs["units"] == "m"
         assert ds.sizes["epoch_time"] == 61
-        assert np.all(ds["pcrb_horizontal_fused"].values <= ds["pcrb_horizontal_online"].values * (1 + 1e-9))
+        assert np.all(ds["pcrb_horizontal_batch"].values <= ds["pcrb_horizontal_online"].values * (1 + 1e-9))
     assert (out / "prediction.png").is_file()
 
 

@@ -70,7 +70,7 @@ def render_demo_table(s: dict) -> str:
     rows = ["| estimator | horizontal RMS | max | final | bound RMS | RMS / bound | NEES mean (2 dof: expect 2) "
             "| gain over the INS |", "|---|---:|---:|---:|---:|---:|---:|---:|",
             f"| INS alone (damped RAPINS) | {ins['rms']:.0f} m | {ins['max']:.0f} m | {ins['final']:.0f} m | | | | |"]
-    for block, name, bound in (("fused", "**batch smoother** (`fused`)", "smoothing PCRB"),
+    for block, name, bound in (("batch", "**batch smoother** (`batch`)", "smoothing PCRB"),
                                ("online", "**fixed-lag, online** (`online`)", "filtering PCRB")):
         b = s.get(block)
         if not b:
@@ -81,7 +81,7 @@ def render_demo_table(s: dict) -> str:
                     f"{ins['rms'] / e['rms']:.1f} x |")
     q = s["quarter_rms_m"]
     quarters = "; ".join(f"{lab} {', '.join(f'{v:.0f}' for v in q[k])} m" for k, lab in
-                         (("ins", "INS alone"), ("fused", "batch"), ("online", "online")) if k in q)
+                         (("ins", "INS alone"), ("batch", "batch"), ("online", "online")) if k in q)
     rows += ["", f"RMS per quarter of the 24 h: {quarters}."]
     return "\n".join(rows)
 
@@ -167,9 +167,9 @@ def test_readme_demo_numbers_match_a_fresh_run(summary):
 def test_an_edited_readme_number_fails(summary):
     """A modified copy of the README: the batch smoother's RMS raised by 10 % (and, separately, a NEES edited)."""
     text = README.read_text(encoding="utf-8")
-    rms = f"**{summary['fused']['position_error_m']['rms']:.0f} m**"
+    rms = f"**{summary['batch']['position_error_m']['rms']:.0f} m**"
     assert rms in block(text, "demo-table")
-    edited = text.replace(rms, f"**{summary['fused']['position_error_m']['rms'] * 1.1:.0f} m**", 1)
+    edited = text.replace(rms, f"**{summary['batch']['position_error_m']['rms'] * 1.1:.0f} m**", 1)
     assert check(edited, summary)["demo-table"]
     white = f"**{summary['fusion']['noise']['white_sigma_mgal']:.2f} mGal**"
     edited = text.replace(white, f"**{summary['fusion']['noise']['white_sigma_mgal'] + 0.05:.2f} mGal**", 1)
@@ -190,7 +190,7 @@ def test_library_snippet_runs_verbatim(tmp_path, monkeypatch, capsys):
     namespace: dict = {}
     exec(compile(code, "README.md (library snippet)", "exec"), namespace)
     assert (tmp_path / "out" / "my_run" / "result.nc").is_file()
-    assert set(namespace["res"].summary["fused"]["position_error_m"]) == {"rms", "max", "final"}
+    assert set(namespace["res"].summary["batch"]["position_error_m"]) == {"rms", "max", "final"}
     assert abs(float(namespace["value"])) < 200.0     # an anomaly in mGal at a point of the seamount area
     out = capsys.readouterr().out
     assert "rms" in out

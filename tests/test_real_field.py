@@ -189,7 +189,7 @@ def test_model_region_scenario_runs(tmp_path):
     ds = res.dataset
     miss = ds["dg_map_true_m"].values - ds["dg_true_m"].values          # -(residual) + map error
     assert 5.0 < np.std(miss) < 60.0
-    for k in ("fused", "online", "pmf"):
+    for k in ("batch", "online", "pmf"):
         assert np.isfinite(res.summary[k]["position_error_m"]["rms"])
     # the INS feels the model's deflections plus the residual's: several arcsec
     assert 1.0 < float(np.sqrt(np.mean(ds["xi_true"].values ** 2))) < 30.0
@@ -238,8 +238,8 @@ def test_real_data_scenario_full(tmp_path):
 
     res, out = run_to_folder(REAL, tmp_path / "real", overrides=["output.figures=false"])
     s = json.loads((out / "summary.json").read_text())
-    for k in ("ins", "fused", "online", "tercom", "iccp", "pmf", "ekf"):
+    for k in ("ins", "batch", "online", "tercom", "iccp", "pmf", "ekf"):
         assert np.isfinite(s[k]["position_error_m"]["rms"]), k
     assert s["gravity"]["residual"]["synthesis_nodes"] < 2_000_000 and s["gravity"]["residual"]["synthesis_s"] < 30.0
-    assert 0.2 < s["fused"]["nees_mean"] < 3.0 and s["fused"]["monitor"]["failed_fraction"] < 0.2
-    assert s["fused"]["hpl_m"]["misleading_fraction"] < 0.01
+    assert 0.2 < s["batch"]["nees_mean"] < 3.0 and s["batch"]["monitor"]["failed_fraction"] < 0.2
+    assert s["batch"]["hpl_m"]["misleading_fraction"] < 0.01

@@ -39,7 +39,7 @@ RTOL_ESTIMATION = 3e-5
 
 def rtol(name: str) -> float:
     """The tolerance of variable `name`: the estimators' outputs live on the fusion epochs (`epoch_time`)."""
-    estimated = name.endswith(("_fused", "_online")) or name in ("pcrb_north", "pcrb_east")
+    estimated = name.endswith(("_batch", "_online")) or name in ("pcrb_north", "pcrb_east")
     return RTOL_ESTIMATION if estimated else RTOL_SIMULATION
 
 

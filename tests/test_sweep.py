@@ -174,15 +174,15 @@ def test_nc_and_csv_content(tmp_path):
 
 def test_summary_blocks_with_position_error_are_estimators():
     summary = {"scenario": "x", "ins": {"position_error_m": {"rms": 3.0, "max": 5.0, "final": 4.0}},
-               "fused": {"position_error_m": {"rms": 1.0, "max": 2.0, "final": 1.5}, "pcrb_m_rms": 0.8,
+               "batch": {"position_error_m": {"rms": 1.0, "max": 2.0, "final": 1.5}, "pcrb_m_rms": 0.8,
                          "nees_mean": 2.1, "ambiguity": {"ambiguous": True, "figure_of_merit": 0.5}},
                "pmf": {"position_error_m": {"rms": 1.2, "max": 2.2, "final": 1.1}, "pcrb_m_rms": 0.8,
                        "nees_mean": 1.9, "ambiguity": None},
                "fusion": {"timing": 1.0}, "gravity": {"map_minus_true_rms_mgal": 2.5}}
     est, extra = sw.summary_figures(summary)
-    assert sorted(est) == ["fused", "ins", "pmf"]
-    assert est["fused"]["ambiguous"] == 1.0 and np.isnan(est["pmf"]["ambiguous"])
-    assert est["pmf"]["rms_m"] == 1.2 and est["fused"]["pcrb_rms_m"] == 0.8
+    assert sorted(est) == ["batch", "ins", "pmf"]
+    assert est["batch"]["ambiguous"] == 1.0 and np.isnan(est["pmf"]["ambiguous"])
+    assert est["pmf"]["rms_m"] == 1.2 and est["batch"]["pcrb_rms_m"] == 0.8
     assert extra["map_minus_true_rms_mgal"] == 2.5
 
 

@@ -51,7 +51,7 @@ def _print_summary(summary: dict, out_dir, t_command: float | None = None) -> No
         print(f"  {k:<{w}}  {v}")
     table = [("horizontal error, m", "rms", "max", "final", "PCRB", "rms/PCRB", "NEES", "gain"),
              (label("ins"), f"{pe['rms']:.0f}", f"{pe['max']:.0f}", f"{pe['final']:.0f}", "", "", "", "1.0 x")]
-    # fused (the batch smoother), online, then any baseline estimator
+    # the estimators' blocks in the summary's order: batch, online, then the others
     for block in [k for k, v in summary.items() if isinstance(v, dict) and "position_error_m" in v and k != "ins"]:
         b = summary[block]
         e = b["position_error_m"]

@@ -75,7 +75,7 @@ def add_map_commands(subparsers) -> argparse.ArgumentParser:
     sh = msub.add_parser("show", help="plot the anomaly (and a track) to an image (PNG, JPEG, PDF or SVG)")
     sh.add_argument("map", metavar="MAP.nc", help=_MAP_HELP)
     sh.add_argument("--track", default=None, help="result.nc with lat_true/lon_true (lat_ins/lon_ins, "
-                    "lat_fused/lon_fused if present)")
+                    "lat_batch/lon_batch if present)")
     sh.add_argument("--out", required=True, help="output image; its suffix gives the format: .png, .jpg/.jpeg "
                     "(needs Pillow), .pdf or .svg")
     _grid_arguments(sh, positional=False)
@@ -412,7 +412,7 @@ def _read_tracks(track: str, lat, lon, map_attrs) -> list:
     tracks = []
     for tag, label, style in (("true", LABELS["truth"], dict(color=PALETTE["truth"], lw=1.6)),
                               ("ins", LABELS["ins"], dict(color=PALETTE["ins"], lw=1.0, ls="--")),
-                              ("fused", LABELS["fused"], dict(color=PALETTE["fused"], lw=1.2))):
+                              ("batch", LABELS["batch"], dict(color=PALETTE["batch"], lw=1.2))):
         if f"lat_{tag}" in r and f"lon_{tag}" in r:
             try:
                 la, lo = _track_deg(r, f"lat_{tag}"), _track_deg(r, f"lon_{tag}")

@@ -28,7 +28,7 @@ def cmd_predict(args) -> int:
     pred = predict_scenario(cfg, seed=args.seed)
     write_prediction(pred, out, figures=not args.no_figures and cfg["output"]["figures"])
     s = prediction_summary(pred)
-    f, o = s["fused"]["pcrb_m"], s["online"]["pcrb_m"]
+    f, o = s["batch"]["pcrb_m"], s["online"]["pcrb_m"]
     print(f"  scenario                     {cfg['name']} (seed {pred.seed}, {cfg['duration_h']:g} h)")
     print(f"  smoothing PCRB rms/max/final {f['rms']:.0f} / {f['max']:.0f} / {f['final']:.0f} m")
     print(f"  filtering PCRB rms/max/final {o['rms']:.0f} / {o['max']:.0f} / {o['final']:.0f} m")

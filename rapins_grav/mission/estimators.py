@@ -6,10 +6,10 @@ weight) and its output name. Every list of estimators in the package is derived 
 `fusion.estimators` accepts, the order the fusion stage runs them, the result.nc variables (suffix ``_<output>``),
 the summary.json blocks, the sweep's estimator coordinate, the figures' lines and the reports' columns.
 
-Naming: the configuration (`fusion.estimators`) calls the factor graph's batch smoother "batch"; its outputs keep the
-data contract's name "fused" (result.nc ``*_fused``, the summary.json block ``fused``, the sweep.nc estimator
-``fused``). Every other estimator has one name everywhere. The configuration accepts an entry's output name as an
-alias of its name (`resolve`). See docs/data_contract.md.
+Naming: one name from the configuration to the outputs (data contract 2): `fusion.estimators = ["batch"]` writes
+result.nc ``*_batch``, the summary.json block ``batch`` and the sweep.nc estimator ``batch``. An entry's aliases are
+accepted in the configuration too (the batch smoother's fused, its output name in data contract 1); `resolve` maps
+any of them to the name. See docs/data_contract.md.
 
 Adding an estimator is one `register_estimator` call with a runner, a function of an `EstimatorInput` that returns
 an `estimation.problem.FusionSolution` (the estimated error state INS - true per fusion epoch, m on the position
@@ -272,9 +272,8 @@ def _ekf(inp: EstimatorInput) -> FusionSolution:
 # estimators at 8 h). Only the ratios matter (tests/test_progress.py checks the bar advances with the work).
 for _entry in (
         Estimator("batch", _batch, bound="smoothing", label="batch smoother", short_label="batch", color="m",
-                  cost=(0.4, 2.8e-3), output="fused", graph=True, causal=False, stage="fusion: batch smoother",
-                  timing_key="fusion_batch",
-                  aliases=("fused",)),  # keep: fused (its output name up to data contract 1, still accepted)
+                  cost=(0.4, 2.8e-3), graph=True, causal=False, stage="fusion: batch smoother",
+                  timing_key="fusion_batch", aliases=("fused",)),  # keep: fused (data contract 1's name)
         Estimator("online", _online, bound="filtering", label="fixed-lag smoother", short_label="online",
                   color="tab:green", linestyle="--", cost=(0.0, 4.0e-3), graph=True,
                   stage="fusion: fixed-lag smoother", timing_key="fusion_online"),

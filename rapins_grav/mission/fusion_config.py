@@ -182,7 +182,7 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
     known = registry.names()
     for key, allowed in (("solvers", registry.graph_names()), ("estimators", known)):
         if key in table:
-            value = table[key]   # an output name (`fused` for the batch smoother) is accepted for its name
+            value = table[key]   # an output name (`batch` for the batch smoother) is accepted for its name
             value = [registry.resolve(x) if isinstance(x, str) else x for x in value] \
                 if isinstance(value, list) else registry.resolve(value) if isinstance(value, str) else value
             chosen = _distinct_choices(value, allowed, source, f"fusion.{key}")

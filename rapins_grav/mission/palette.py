@@ -1,8 +1,8 @@
 """Colours and labels of every line in the package's figures: the estimators' from the registry
 (`mission.estimators`), and those of the true track, the INS alone, the bound lines and flagged map nodes.
 
-`color` and `label` take an estimator's configuration or output name (`batch` or `fused`). `PALETTE` and `LABELS`
-are the same tables as dicts keyed by output name, made when this module is imported (an estimator registered later
+`color` and `label` take an estimator's configuration or output name or alias (`batch`, fused). `PALETTE` and
+`LABELS` are the same tables as dicts keyed by output name, made when this module is imported (an estimator registered later
 is found by `color` and `label`)."""
 
 from __future__ import annotations

@@ -134,7 +134,7 @@ def _predict(cfg, seed, env, traj) -> Prediction:
 
 
 def prediction_summary(pred: Prediction) -> dict:
-    """summary.json of a prediction: the bounds in a run's key names (`fused`: smoothing, `online`: filtering;
+    """summary.json of a prediction: the bounds in a run's key names (`batch`: smoothing, `online`: filtering;
     `pcrb_m_rms` and `pcrb_m` {rms, max, final}), the noise budget and the timing (s)."""
     out = {"scenario": pred.cfg["name"], "seed": pred.seed, "duration_h": pred.cfg["duration_h"],
            "kind": "prediction (PCRB along the true route, no sensors simulated)"}
@@ -149,7 +149,7 @@ def prediction_summary(pred: Prediction) -> dict:
 
 def prediction_dataset(pred: Prediction) -> xr.Dataset:
     """bound.nc: on `epoch_time` (s), the true position (degrees) and the bounds in result.nc's names
-    (pcrb_north/east_fused: smoothing, _online: filtering, m; pcrb_cov_ne_*: m^2; pcrb_horizontal_*: m)."""
+    (pcrb_north/east_batch: smoothing, _online: filtering, m; pcrb_cov_ne_*: m^2; pcrb_horizontal_*: m)."""
     ds = xr.Dataset(coords={"epoch_time": ("epoch_time", pred.epoch_time_s, {"units": "s", "long_name":
                                                                             "fusion epoch time since start"})})
 

@@ -175,7 +175,7 @@ def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None =
     ts = s["timing_s"]
     epochs = res.dataset.sizes.get("epoch_time", 0)
     return {"scenario": s["scenario"], "hours": s["duration_h"], "seconds": t, "timing": ts, "epochs": int(epochs),
-            "batch_iterations": (s.get("fused") or {}).get("iterations")}
+            "batch_iterations": (s.get("batch") or {}).get("iterations")}
 
 
 def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 2.0, *, cold: bool = False,

@@ -1,5 +1,5 @@
 """The consistency table of a sweep (`scenarios/consistency_sweep.toml`): per area and map-error model, for the
-batch (`fused`) and online solutions, the coverage of the 95 % ellipse pooled over all runs' epochs, the median and
+batch and online solutions, the coverage of the 95 % ellipse pooled over all runs' epochs, the median and
 maximum per-run NEES, the pooled fraction of misleading epochs (error > protection level), the monitor's
 failed-window fraction and the median RMS beside the INS alone's.
 

@@ -309,9 +309,9 @@ def load_case(seed: int, overrides=(), scenario: str = SCENARIO) -> Case:
     def est(tag):
         return tru - np.column_stack([ds[f"err_north_{tag}"].values, ds[f"err_east_{tag}"].values])
 
-    sn, se, cne = (ds[f"{k}_fused"].values for k in ("sigma_north", "sigma_east", "cov_ne"))
+    sn, se, cne = (ds[f"{k}_batch"].values for k in ("sigma_north", "sigma_east", "cov_ne"))
     cov = np.stack([np.stack([sn ** 2, cne], -1), np.stack([cne, se ** 2], -1)], -2)
-    return Case(seed, r.summary, ds, parts, tru, est("fused"), est("online"), cov)
+    return Case(seed, r.summary, ds, parts, tru, est("batch"), est("online"), cov)
 
 
 def _windows(p: FusionProblem, window_s: float) -> list:
@@ -394,7 +394,7 @@ def diagnose(case: Case, *, window_s: float = 3600.0, grid_half_m: float = 12000
                           sd_mgal_p90=float(np.percentile(sd_b, 90)),
                           frac_sd_above_sigma=float(np.mean(sd_b > pt.meas_sigma_mgal)))
     out["curvature"] = curv
-    out["iterations"] = case.summary["fused"]["iterations"]
+    out["iterations"] = case.summary["batch"]["iterations"]
     return out
 
 
@@ -551,7 +551,7 @@ def scan(seeds, overrides=()) -> list[dict]:
     for seed in seeds:
         s = run_scenario(cfg, seed=seed).summary
         row = {"seed": seed, "ins_rms": s["ins"]["position_error_m"]["rms"]}
-        for k in ("fused", "online"):
+        for k in ("batch", "online"):
             b = s[k]
             row[k] = dict(rms=b["position_error_m"]["rms"], nees=b["nees_mean"], cov=b["coverage_95"],
                           mis=b["hpl_m"]["misleading_fraction"], pcrb=b["pcrb_m_rms"], it=b["iterations"],
@@ -609,7 +609,7 @@ def _main(a, seeds) -> int:
               "online RMS m | online NEES | online misleading |")
         print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for r in rows:
-            f, o = r["fused"], r["online"]
+            f, o = r["batch"], r["online"]
             print(f"| {r['seed']} | {r['ins_rms']:.0f} | {f['rms']:.0f} | {f['nees']:.2f} | {f['cov']:.2f} | "
                   f"{f['mis']:.3f} | {f['it']} | {o['rms']:.0f} | {o['nees']:.2f} | {o['mis']:.3f} |")
         out = rows

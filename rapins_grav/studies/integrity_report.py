@@ -1,5 +1,6 @@
 """The integrity table of a sweep (scenarios/integrity_sweep.toml, real_field_sweep.toml, real_resolution_sweep.toml):
-per grid point and solver (the factor graph's: batch = `fused`, `online`; and the INS alone), from the per-run records of sweep.nc:
+per grid point and solver (the factor graph's `batch` and `online`, and the INS alone), from the per-run records of
+sweep.nc:
 
 - the runs that finished ("ok") and failed (a failed run is in no statistic: count it as a failure);
 - coverage of the 95 % ellipse pooled over the runs' epochs, the per-run NEES median and maximum;

@@ -38,12 +38,12 @@ def _run_one(task: dict) -> dict:
     t0 = time.perf_counter()
     res = run_scenario(task["cfg"], seed=task["seed"], progress=False)
     s, ds = res.summary, res.dataset
-    e = np.hypot(ds["err_north_fused"].values, ds["err_east_fused"].values)
+    e = np.hypot(ds["err_north_batch"].values, ds["err_east_batch"].values)
     return {"route": task["route"], "run": task["run"], "seed": task["seed"],
             "ins_final_m": s["ins"]["position_error_m"]["final"],
-            "batch": s["fused"]["position_error_m"], "online": s["online"]["position_error_m"],
-            "batch_pcrb_rms_m": s["fused"]["pcrb_m_rms"], "online_pcrb_rms_m": s["online"]["pcrb_m_rms"],
-            "batch_nees_mean": s["fused"]["nees_mean"], "online_nees_mean": s["online"]["nees_mean"],
+            "batch": s["batch"]["position_error_m"], "online": s["online"]["position_error_m"],
+            "batch_pcrb_rms_m": s["batch"]["pcrb_m_rms"], "online_pcrb_rms_m": s["online"]["pcrb_m_rms"],
+            "batch_nees_mean": s["batch"]["nees_mean"], "online_nees_mean": s["online"]["nees_mean"],
             "epoch_time_s": ds["epoch_time"].values.tolist(), "batch_error_m": e.tolist(),
             "run_time_s": time.perf_counter() - t0}
 
@@ -124,7 +124,7 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
             "duration_h": cfgs[name]["duration_h"],
             "planner_sigma_m": {"final": paths[name].final_sigma_m, "max": paths[name].max_sigma_m,
                                 "rms": paths[name].rms_sigma_m},
-            "pcrb_filtering_m": ps["online"]["pcrb_m"], "pcrb_smoothing_m": ps["fused"]["pcrb_m"],
+            "pcrb_filtering_m": ps["online"]["pcrb_m"], "pcrb_smoothing_m": ps["batch"]["pcrb_m"],
             "batch_final_m": {"median": _median([x["batch"]["final"] for x in rs]),
                               "rms": _rms([x["batch"]["final"] for x in rs])},
             "batch_rms_m": {"median": _median([x["batch"]["rms"] for x in rs])},

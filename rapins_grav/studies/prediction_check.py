@@ -89,7 +89,7 @@ def run_check(sweep_dir, sweep_file=None, *, progress: bool = True) -> dict:
     rows = []
     for p, point in enumerate(spec.points()):
         sel = {k: v for k, v in zip(spec.keys, point)}
-        runs = ds.sel(sel).sel(estimator="fused")
+        runs = ds.sel(sel).sel(estimator="batch")
         ok = np.isfinite(runs["rms_m"].values)
         seeds = [run_seed(spec.seed, p, r, common=spec.common_seeds) for r in range(ds.sizes["run"])]
         cfg = load_scenario(spec.base, point_overrides(spec, point))

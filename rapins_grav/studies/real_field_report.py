@@ -289,13 +289,13 @@ def markdown(summaries: dict, seeds) -> str:
 
     rows = [(label(n), lambda s, n=n: _erms(s, n)) for n in ("ins", *registry.outputs())]
     rows += [
-            ("PCRB rms, batch / filtering", lambda s: f"{s['fused']['pcrb_m_rms']:.0f} / {s['online']['pcrb_m_rms']:.0f}"),
-            ("NEES mean, batch / online", lambda s: f"{s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f}"),
-            ("95 % coverage, batch / online", lambda s: f"{s['fused']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f}"),
+            ("PCRB rms, batch / filtering", lambda s: f"{s['batch']['pcrb_m_rms']:.0f} / {s['online']['pcrb_m_rms']:.0f}"),
+            ("NEES mean, batch / online", lambda s: f"{s['batch']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f}"),
+            ("95 % coverage, batch / online", lambda s: f"{s['batch']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f}"),
             ("monitor: failed windows (batch)",
-             lambda s: f"{s['fused']['monitor']['failed_windows']} of {s['fused']['monitor']['windows']}"),
+             lambda s: f"{s['batch']['monitor']['failed_windows']} of {s['batch']['monitor']['windows']}"),
             ("HPL median (risk 1e-3), misleading epochs",
-             lambda s: f"{s['fused']['hpl_m']['median'] / 1e3:.2f} km, {s['fused']['hpl_m']['misleading_epochs']}"),
+             lambda s: f"{s['batch']['hpl_m']['median'] / 1e3:.2f} km, {s['batch']['hpl_m']['misleading_epochs']}"),
             ("map - truth along the track, rms (mGal)", lambda s: f"{s['gravity']['map_minus_true_rms_mgal']:.1f}"),
             ("truth std along the track (mGal)", lambda s: f"{s['gravity']['truth_std_mgal']:.1f}"),
             ("residual synthesis (s, nodes)", lambda s: (f"{s['gravity']['residual']['synthesis_s']:.2f}, "
@@ -318,10 +318,10 @@ def markdown(summaries: dict, seeds) -> str:
         v = [s[k]["position_error_m"]["rms"] for k in keys]
         per.append(v)
         out.append(f"| {int(sd)} | " + " | ".join(f"{x:.0f}" for x in v)
-                   + f" | {s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f} | "
-                   f"{s['fused']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f} | "
-                   f"{s['fused']['monitor']['failed_windows']} / {s['fused']['monitor']['windows']} | "
-                   f"{s['fused']['hpl_m']['median'] / 1e3:.1f} km, {s['fused']['hpl_m']['misleading_epochs']} |")
+                   + f" | {s['batch']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f} | "
+                   f"{s['batch']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f} | "
+                   f"{s['batch']['monitor']['failed_windows']} / {s['batch']['monitor']['windows']} | "
+                   f"{s['batch']['hpl_m']['median'] / 1e3:.1f} km, {s['batch']['hpl_m']['misleading_epochs']} |")
     if per:
         m = np.mean(np.array(per), axis=0)
         out.append("| mean | " + " | ".join(f"{x:.0f}" for x in m) + " | | | | |")
@@ -331,7 +331,7 @@ def markdown(summaries: dict, seeds) -> str:
     if f"survey_s{s0}" in summaries:
         s = summaries[f"survey_s{s0}"]
         out.append(f"synthetic survey, seed {s0}: batch gain "
-                   f"{100 * (1 - s['fused']['position_error_m']['rms'] / s['ins']['position_error_m']['rms']):.0f} %")
+                   f"{100 * (1 - s['batch']['position_error_m']['rms'] / s['ins']['position_error_m']['rms']):.0f} %")
     return "\n".join(out)
 
 

@@ -54,7 +54,7 @@ def _one(job):
     r = run_scenario(load_scenario(scenario, ["output.figures=false", *overrides]), seed=seed)
     s = r.summary
     online = s.get("online")
-    return (case, seed, s["fused"]["position_error_m"]["rms"],
+    return (case, seed, s["batch"]["position_error_m"]["rms"],
             online["position_error_m"]["rms"] if online else None, s["ins"]["position_error_m"]["rms"])
 
 
