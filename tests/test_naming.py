@@ -1,5 +1,6 @@
-"""One naming scheme for the estimators: the configuration's "batch" is the outputs' "fused" (result.nc *_fused,
-summary.json `fused`, sweep.nc estimator `fused`), the configuration accepts "fused" as its alias, and every
+"""One naming scheme for the estimators: one name from the configuration to the outputs (result.nc *_batch,
+summary.json `batch`, sweep.nc estimator `batch`), the configuration accepts the batch smoother's data-contract-1
+name fused as its alias, and every
 estimator has one colour in the one palette."""
 
 from __future__ import annotations
@@ -7,28 +8,28 @@ from __future__ import annotations
 import pytest
 
 from rapins_grav.errors import InputError
-from rapins_grav.mission import palette
-from rapins_grav.mission.evaluate import SOLUTION_NAMES
-from rapins_grav.mission.fusion_config import ESTIMATORS, fusion_config
+from rapins_grav.mission import estimators, palette
+from rapins_grav.mission.fusion_config import fusion_config
 
 
 def test_palette_mapping_matches_the_outputs():
-    assert set(palette.OUTPUT_NAME) == set(ESTIMATORS)
-    for name, (block, suffix, _) in SOLUTION_NAMES.items():
-        assert palette.output_name(name) == block and suffix == "_" + block
-        assert palette.color(name) == palette.PALETTE[block]     # a config name and its output name share a colour
-    assert palette.output_name("batch") == "fused" and palette.label("batch") == palette.label("fused")
+    for e in estimators.registered():
+        assert palette.output_name(e.name) == e.output and e.suffix == "_" + e.output
+        assert palette.color(e.name) == palette.color(e.output) == e.color   # a config name and its output name
+        assert estimators.resolve(e.output) == e.name
+    assert palette.output_name("batch") == "batch" and palette.label("batch") == palette.label("batch")
 
 
-@pytest.mark.parametrize("value", ["fused", ["fused", "online"], ["online", "fused", "pmf"]])
+@pytest.mark.parametrize("value", ["fused", ["fused", "online"], ["online", "fused", "pmf"]])  # keep: fused
 def test_config_accepts_fused_for_batch(value):
     fc = fusion_config({"estimators": value}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
-    assert "batch" in fc.estimators and "fused" not in fc.estimators and "batch" in fc.solvers
+    assert "batch" in fc.estimators and "fused" not in fc.estimators and "batch" in fc.solvers  # keep: fused
 
 
 def test_batch_and_its_alias_together_are_a_duplicate():
     with pytest.raises(InputError, match="distinct"):
-        fusion_config({"estimators": ["batch", "fused"]}, "s.toml", step_s=1.0, gravimeter_interval_s=30.0)
+        fusion_config({"estimators": ["batch", "fused"]}, "s.toml",  # keep: fused
+                      step_s=1.0, gravimeter_interval_s=30.0)
 
 
 def test_one_label_per_estimator_everywhere():
