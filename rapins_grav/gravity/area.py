@@ -306,7 +306,27 @@ def _validate_geological(t: _Table) -> dict:
 
 
 def area_from_dict(data: dict, source: str = "<dict>", default_name: str = "area") -> AreaSpec:
-    """Validate a parsed area table (as from TOML) and return the AreaSpec; errors name `source` and the key."""
+    """Validate a parsed area table (as read from a `maps/*.toml` file) into an AreaSpec.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML table (region in degrees, truth spacing in m, seed, the `[field]` table).
+    source : str, optional
+        File named in an error message.
+    default_name : str, optional
+        The area's name when the table gives none.
+
+    Returns
+    -------
+    AreaSpec
+        The validated area.
+
+    Raises
+    ------
+    InputError
+        One sentence naming `source` and the bad key.
+    """
     t = _Table(data, source, "")
     name = t.str("name", default_name)
     t.str("description", "")
@@ -345,7 +365,19 @@ def area_from_dict(data: dict, source: str = "<dict>", default_name: str = "area
 
 
 def resolve_area_path(name_or_path: str) -> Path:
-    """A preset name ("abyssal_plain") -> <repo>/maps/abyssal_plain.toml; anything with a suffix or a slash -> path."""
+    """The file of an area: a preset name ("abyssal_plain") is `maps/abyssal_plain.toml` of the repository; anything
+    with a suffix or a folder is taken as a path.
+
+    Parameters
+    ----------
+    name_or_path : str
+        Preset name or path.
+
+    Returns
+    -------
+    pathlib.Path
+        The area file (not checked to exist).
+    """
     p = Path(name_or_path)
     if p.suffix or len(p.parts) > 1:
         return p
@@ -353,7 +385,23 @@ def resolve_area_path(name_or_path: str) -> Path:
 
 
 def load_area(name_or_path: str) -> AreaSpec:
-    """Load and validate an area preset by name (from maps/) or from a TOML path. Bad input -> InputError."""
+    """Load and validate an area preset by name (from maps/) or from a TOML path.
+
+    Parameters
+    ----------
+    name_or_path : str
+        Preset name or path (see `resolve_area_path`).
+
+    Returns
+    -------
+    AreaSpec
+        The validated area.
+
+    Raises
+    ------
+    InputError
+        A missing, unreadable or invalid file, or a bad key (one sentence naming the file and the key).
+    """
     path = resolve_area_path(str(name_or_path))
     if not path.is_file():
         presets = sorted(q.stem for q in MAPS_DIR.glob("*.toml")) if MAPS_DIR.is_dir() else []
@@ -370,7 +418,25 @@ def load_area(name_or_path: str) -> AreaSpec:
 
 
 def truth_grid(area: AreaSpec, spacing_m: float):
-    """Crop grid: lat, lon (deg, ascending), lat0 (rad), and the metres-per-radian factors (R_M, R_N cos lat0)."""
+    """The planar truth grid of an area at a given spacing, covering its box.
+
+    Parameters
+    ----------
+    area : AreaSpec
+        The area (its box in degrees).
+    spacing_m : float
+        Node spacing, m, equal north and east at the box's central latitude.
+
+    Returns
+    -------
+    lat, lon : ndarray
+        Node latitudes and longitudes, degrees, ascending (the last row and column may overshoot the box by less
+        than one spacing).
+    lat0 : float
+        Central latitude of the box, rad.
+    my, mx : float
+        Metres per radian of latitude (R_M) and of longitude (R_N cos lat0) at lat0.
+    """
     lat0 = 0.5 * (area.lat_min_deg + area.lat_max_deg) * DEG
     r_m, r_n = radii(lat0)
     my, mx = float(r_m), float(r_n * math.cos(lat0))

@@ -41,7 +41,27 @@ def blunder_map(values: np.ndarray, fraction: float, mgal: float, rng: np.random
 
 def outlier_readings(dg_mgal: np.ndarray, fraction: float, mgal: float, rng: np.random.Generator
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Processed readings (M,) mGal with a random `fraction` off by +-mgal. Returns (corrupted copy, mask)."""
+    """Processed gravimeter readings with a random fraction of them off by +-`mgal` (random sign).
+
+    Parameters
+    ----------
+    dg_mgal : ndarray, shape (M,)
+        Processed readings, mGal.
+    fraction : float
+        Probability of a reading being an outlier, 0..1.
+    mgal : float
+        Size of an outlier, mGal.
+    rng : numpy.random.Generator
+        The run's `gravimeter_faults` stream (two draws per reading, in time order, so a prefix of the readings gets
+        the same outliers).
+
+    Returns
+    -------
+    corrupted : ndarray, shape (M,)
+        A corrupted copy, mGal.
+    mask : ndarray of bool, shape (M,)
+        True at the outliers.
+    """
     u = rng.random(dg_mgal.shape + (2,))  # two draws per reading, in time order: a prefix of the readings is the same
     hit = u[..., 0] < fraction
     sign = np.where(u[..., 1] < 0.5, -1.0, 1.0)

@@ -237,7 +237,28 @@ def _edifice(h: np.ndarray, yc: np.ndarray, xc: np.ndarray, y0: float, x0: float
 
 def seafloor_topography(area: AreaSpec, spacing_m: float, shape, y_pad: np.ndarray, x_pad: np.ndarray,
                         seed: int) -> np.ndarray:
-    """Sea-floor height above the mean depth (m, positive up) on the padded planar grid (y_pad, x_pad in m)."""
+    """Sea-floor height above the mean depth on the padded planar grid of a geological area.
+
+    Fractal roughness plus the area's seamounts and ridge (its `[field]` table).
+
+    Parameters
+    ----------
+    area : AreaSpec
+        A geological area.
+    spacing_m : float
+        Grid spacing, m.
+    shape : tuple of int
+        Shape (ny, nx) of the padded grid.
+    y_pad, x_pad : ndarray
+        Planar north and east coordinates of the padded grid's rows and columns, m.
+    seed : int
+        Seed of the roughness and of the seamounts' placement.
+
+    Returns
+    -------
+    ndarray, shape `shape`
+        Height, m, positive up.
+    """
     f = area.field
     lat0 = 0.5 * (area.lat_min_deg + area.lat_max_deg) * DEG
     r_m, r_n = radii(lat0)
@@ -366,7 +387,22 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
 
 def benchmark_synthesis(area: str | AreaSpec = "philippine_sea_rough", spacing_m: float | None = 250.0,
                         repeats: int = 1) -> float:
-    """Wall-clock seconds (best of `repeats`) to synthesize the truth of `area` (a preset name or an AreaSpec)."""
+    """Wall-clock time to synthesize the truth field of an area.
+
+    Parameters
+    ----------
+    area : str or AreaSpec, optional
+        Preset name or area.
+    spacing_m : float or None, optional
+        Truth spacing, m (None: the area's own).
+    repeats : int, optional
+        Number of syntheses; the best is reported.
+
+    Returns
+    -------
+    float
+        Best wall-clock time, s.
+    """
     spec = load_area(area) if isinstance(area, str) else area
     best = math.inf
     for _ in range(repeats):
@@ -377,5 +413,18 @@ def benchmark_synthesis(area: str | AreaSpec = "philippine_sea_rough", spacing_m
 
 
 def with_field(area: AreaSpec, **overrides) -> AreaSpec:
-    """A copy of `area` with some [field] parameters replaced (already-valid values; for tests and studies)."""
+    """A copy of an area with some `[field]` parameters replaced (for tests and studies).
+
+    Parameters
+    ----------
+    area : AreaSpec
+        The area.
+    **overrides
+        `[field]` keys and their new values, already valid (not checked again).
+
+    Returns
+    -------
+    AreaSpec
+        The modified copy.
+    """
     return replace(area, field={**area.field, **overrides})

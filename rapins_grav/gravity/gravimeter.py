@@ -147,7 +147,20 @@ class GravimeterMeasurements:
 # ----------------------------------------------------------------------------------------------------------- filter
 
 def section_time_constant_s(config: GravimeterConfig) -> float:
-    """Time constant of each first-order section, s: tau * sqrt(2**(1/N) - 1) (cascade -3 dB at 1/(2 pi tau))."""
+    """Time constant of each first-order section of the processing filter, tau sqrt(2^(1/N) - 1), so that the cascade
+    of N sections is 3 dB down at 1 / (2 pi tau).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+
+    Returns
+    -------
+    float
+        Section time constant, s.
+    """
     n = int(config.filter_order)
     return config.filter_time_constant_s * math.sqrt(2.0 ** (1.0 / n) - 1.0)
 
@@ -157,7 +170,22 @@ def _pole(config: GravimeterConfig, dt_s: float) -> float:
 
 
 def filter_sos(config: GravimeterConfig, dt_s: float) -> np.ndarray:
-    """The discrete filter as second-order sections (scipy.signal.sosfilt layout), one first-order lag per row."""
+    """The discrete processing filter as second-order sections (the layout of `scipy.signal.sosfilt`), one first-order
+    lag per row.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+    dt_s : float
+        Sampling step of the raw readings, s.
+
+    Returns
+    -------
+    ndarray, shape (N, 6)
+        The sections; unit gain at DC.
+    """
     a = _pole(config, dt_s)
     sos = np.zeros((int(config.filter_order), 6))
     sos[:, 0] = 1.0 - a
@@ -167,13 +195,42 @@ def filter_sos(config: GravimeterConfig, dt_s: float) -> np.ndarray:
 
 
 def filter_group_delay_s(config: GravimeterConfig, dt_s: float) -> float:
-    """Exact DC group delay of the discrete cascade, s: N a / (1 - a) dt."""
+    """Exact DC group delay of the discrete cascade, N a / (1 - a) dt (a: the section's pole).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+    dt_s : float
+        Sampling step, s.
+
+    Returns
+    -------
+    float
+        Group delay, s.
+    """
     a = _pole(config, dt_s)
     return int(config.filter_order) * a / (1.0 - a) * dt_s
 
 
 def noise_gain(config: GravimeterConfig, dt_s: float) -> float:
-    """sum_k h[k]^2 of the discrete cascade = (1 - a)^(2N) 2F1(N, N; 1; a^2): output / input white-noise variance."""
+    """Output over input variance of white noise through the discrete cascade: sum_k h[k]^2 = (1 - a)^(2N)
+    2F1(N, N; 1; a^2).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+    dt_s : float
+        Sampling step, s.
+
+    Returns
+    -------
+    float
+        Variance gain, dimensionless.
+    """
     from scipy import special
 
     n = int(config.filter_order)
@@ -182,7 +239,21 @@ def noise_gain(config: GravimeterConfig, dt_s: float) -> float:
 
 
 def raw_noise_sigma_mgal(config: GravimeterConfig, dt_s: float) -> float:
-    """1-sigma white noise of the raw reading at step dt_s, mGal, such that the processed output has noise_mgal."""
+    """White noise of the raw reading that gives the processed output its `noise_mgal`.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+    dt_s : float
+        Sampling step of the raw readings, s.
+
+    Returns
+    -------
+    float
+        1-sigma of the raw reading's white noise, mGal.
+    """
     return config.noise_mgal / math.sqrt(noise_gain(config, dt_s))
 
 
@@ -200,7 +271,23 @@ def startup_transient_s(config: GravimeterConfig) -> float:
 
 
 def filter_amplitude_response(config: GravimeterConfig, freq_hz, dt_s: float) -> np.ndarray:
-    """|H(f)| of the discrete cascade at frequencies freq_hz (Hz) for step dt_s."""
+    """Amplitude response |H(f)| of the discrete cascade.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+    freq_hz : array_like
+        Frequencies, Hz.
+    dt_s : float
+        Sampling step, s.
+
+    Returns
+    -------
+    ndarray
+        |H(f)|, dimensionless (1 at DC), shaped like `freq_hz`.
+    """
     w = 2.0 * math.pi * np.asarray(freq_hz, dtype=float) * dt_s
     a = _pole(config, dt_s)
     h1 = (1.0 - a) / np.abs(1.0 - a * np.exp(-1j * w))
@@ -208,7 +295,23 @@ def filter_amplitude_response(config: GravimeterConfig, freq_hz, dt_s: float) ->
 
 
 def processed_noise_autocorrelation(config: GravimeterConfig, lag_s, dt_s: float) -> np.ndarray:
-    """Autocorrelation of the processed noise at lags lag_s (s, rounded to whole steps): sum h[k]h[k+L] / sum h^2."""
+    """Autocorrelation of the processed (filtered) white noise: sum h[k] h[k+L] / sum h[k]^2.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+    lag_s : array_like
+        Lags, s, rounded to whole steps.
+    dt_s : float
+        Sampling step, s.
+
+    Returns
+    -------
+    ndarray
+        Correlation coefficient at each lag, dimensionless (1 at lag 0), shaped like `lag_s`.
+    """
     from scipy import signal, special
 
     lags = np.rint(np.abs(np.asarray(lag_s, dtype=float)) / dt_s).astype(np.int64)

@@ -97,7 +97,7 @@ def _sampler_gradients(values: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> 
 def _edge_band(cov, ny, nx, dy, dx) -> np.ndarray:
     """True within one 1/e length of the correlated error from the grid's edge (at least 2 nodes, at most a quarter
     of the grid): there the whitening filter sees the mirror image of the map (the padding), whose symmetry hides
-    the smoothed field's normal gradient and inflates the information (x2.3 at the edge, measured)."""
+    the smoothed field's normal gradient and inflates the information (docs/planning.md)."""
     length = 0.0
     if cov is not None:
         c0 = float(np.asarray(cov(np.array([0.0])))[0])

@@ -192,7 +192,26 @@ class MapSampler:
 
     @classmethod
     def from_dataarray(cls, da: xr.DataArray, *, name: str = "map") -> "MapSampler":
-        """Sampler of `da` (dims "lat", "lon", ascending, regular, degrees). InputError if it is not such a grid."""
+        """Sampler of a regular latitude/longitude grid.
+
+        Parameters
+        ----------
+        da : xarray.DataArray
+            Node values with dims "lat" and "lon" (degrees, ascending, regularly spaced); its `units` attribute is kept
+            (normally mGal).
+        name : str, optional
+            Name used in error messages (the file).
+
+        Returns
+        -------
+        MapSampler
+            The sampler (a grid spanning 360 degrees of longitude is periodic).
+
+        Raises
+        ------
+        InputError
+            When `da` is not such a grid.
+        """
         if set(da.dims) != {"lat", "lon"}:
             raise InputError(f"grid has dims {tuple(da.dims)}, expected ('lat', 'lon')", file=name)
         da = da.transpose("lat", "lon")
@@ -225,7 +244,13 @@ class MapSampler:
                    units=str(da.attrs.get("units", "mGal")), grid=_pad(values, periodic))
 
     def to_dataarray(self) -> xr.DataArray:
-        """The grid's node values as a (lat, lon) DataArray in degrees (without the ghost nodes)."""
+        """The grid's node values, without the ghost nodes.
+
+        Returns
+        -------
+        xarray.DataArray
+            Values with dims ("lat", "lon") in degrees, in the sampler's units.
+        """
         lat = self.lat0_deg + self.dlat_deg * np.arange(self.nlat)
         lon = self.lon0_deg + self.dlon_deg * np.arange(self.nlon)
         return xr.DataArray(self.grid[2:-2, 2:-2].copy(), dims=("lat", "lon"), coords={"lat": lat, "lon": lon},
@@ -234,10 +259,14 @@ class MapSampler:
     # --- extent -------------------------------------------------------------------------------------------------
     @property
     def lat_max_deg(self) -> float:
+        """Latitude of the northernmost node row, degrees.
+        """
         return self.lat0_deg + (self.nlat - 1) * self.dlat_deg
 
     @property
     def lon_max_deg(self) -> float:
+        """Longitude of the easternmost node column, degrees (for a periodic grid, the first column plus 360).
+        """
         return self.lon0_deg + (self.nlon - (0 if self.periodic else 1)) * self.dlon_deg
 
     def _indices(self, lat_rad, lon_rad):
@@ -314,7 +343,18 @@ class MapSampler:
                            times_s=times_s)
 
     def covers(self, lat_rad, lon_rad) -> np.ndarray:
-        """True where (lat, lon) [rad] is inside the grid and its bicubic stencil has no NaN node."""
+        """Where the interpolant is defined.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad (broadcast together).
+
+        Returns
+        -------
+        ndarray of bool
+            True where the point is inside the grid and its bicubic stencil has no NaN node.
+        """
         shape, _, _, u, v = self._indices(lat_rad, lon_rad)
         return self._eval(u, v)[3].reshape(shape)
 
@@ -329,6 +369,23 @@ class SumSampler:
     name: str = "sum"
 
     def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
+        """Value and gradient of the sum of the parts, as `MapSampler.sample`.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad (broadcast together).
+        outside : {"raise", "flag"}, optional
+            "raise": a point a part does not cover raises InputError (the first such part's); "flag": NaN there and a
+            `valid` output.
+        times_s : array_like, optional
+            Times of the points, s, named in the error message.
+
+        Returns
+        -------
+        MapSample or FlaggedMapSample
+            Value (mGal) and gradient (mGal per m north and east), summed over the parts.
+        """
         outs = [p.sample(lat_rad, lon_rad, outside=outside, times_s=times_s) for p in self.parts]
         total = tuple(sum(o[i] for o in outs) for i in range(3))
         if outside == "flag":
@@ -339,6 +396,18 @@ class SumSampler:
         return MapSample(*total)
 
     def covers(self, lat_rad, lon_rad) -> np.ndarray:
+        """Where every part is defined.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad.
+
+        Returns
+        -------
+        ndarray of bool
+            True where every part covers the point.
+        """
         ok = self.parts[0].covers(lat_rad, lon_rad)
         for p in self.parts[1:]:
             ok = ok & p.covers(lat_rad, lon_rad)

@@ -45,7 +45,18 @@ _CHECK_POINTS = 20_000
 
 
 def lowpass_sigma_arcmin(resolution_arcmin: float) -> float:
-    """Standard deviation (arcmin) of the Gaussian anti-alias kernel for a map of node spacing `resolution_arcmin`."""
+    """Standard deviation of the Gaussian anti-alias kernel of a map product (half-power wavelength twice the spacing).
+
+    Parameters
+    ----------
+    resolution_arcmin : float
+        Node spacing of the product, arcmin.
+
+    Returns
+    -------
+    float
+        Kernel standard deviation, arcmin.
+    """
     return SIGMA_PER_SPACING * float(resolution_arcmin)
 
 
@@ -73,7 +84,20 @@ def lowpass(truth_dg: xr.DataArray, resolution_arcmin: float) -> xr.DataArray:
 
 
 def lowpass_margin_deg(truth: xr.Dataset, resolution_arcmin: float) -> tuple[float, float]:
-    """(lat, lon) margin in degrees that a product keeps from the truth border: kernel radius + bicubic stencil."""
+    """Margin a map product keeps from the truth's border: the low-pass kernel's radius plus the bicubic stencil.
+
+    Parameters
+    ----------
+    truth : xarray.Dataset
+        The truth field (coordinates "lat", "lon" in degrees).
+    resolution_arcmin : float
+        Node spacing of the product, arcmin.
+
+    Returns
+    -------
+    lat_margin, lon_margin : float
+        Margins, degrees.
+    """
     return _margin_deg(np.asarray(truth["lat"].values, float), np.asarray(truth["lon"].values, float),
                        resolution_arcmin)
 
@@ -101,7 +125,24 @@ def product_axes(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -
 
 def correlated_error(lat_deg: np.ndarray, lon_deg: np.ndarray, sigma_mgal: float, corr_km: float,
                      rng: np.random.Generator) -> np.ndarray:
-    """Gaussian random field on the (lat, lon) node grid, sigma `sigma_mgal`, covariance sigma² exp(-(r/L)²)."""
+    """A Gaussian random field on a (lat, lon) node grid with covariance sigma^2 exp(-(r / L)^2): the map error.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : ndarray
+        Node latitudes and longitudes, degrees, regular and ascending.
+    sigma_mgal : float
+        1-sigma of the field, mGal.
+    corr_km : float
+        Correlation length L (1/e distance), km.
+    rng : numpy.random.Generator
+        The run's map-error stream.
+
+    Returns
+    -------
+    ndarray, shape (lat_deg.size, lon_deg.size)
+        The field, mGal.
+    """
     from scipy import ndimage
 
     ny, nx = lat_deg.size, lon_deg.size
@@ -219,12 +260,26 @@ def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: flo
 
 
 def write_map(ds: xr.Dataset, path) -> None:
-    """Write a map product (or a truth Dataset) to NetCDF atomically (temp file in the same folder, os.replace)."""
+    """Write a map product (or a truth Dataset) to NetCDF atomically (a temporary file in the same folder, renamed).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The map or truth.
+    path : str or pathlib.Path
+        Output file.
+    """
     write_maps([(ds, path)])
 
 
 def write_maps(pairs) -> None:
-    """Write several (Dataset, path) like write_map, all or none (`atomic.atomic_write_all`)."""
+    """Write several Datasets like `write_map`, all or none (`atomic.atomic_write_all`).
+
+    Parameters
+    ----------
+    pairs : iterable of (xarray.Dataset, path)
+        Each Dataset and its output file.
+    """
     from rapins_grav.atomic import atomic_write_all
 
     def writer(d):
@@ -279,7 +334,21 @@ def resolution_error_curve(truth: xr.Dataset, resolutions_arcmin, lat, lon, *, m
 
 def plot_resolution_error(resolutions_arcmin, rms_mgal, path, *, title: str | None = None,
                           truth_std_mgal: float | None = None) -> None:
-    """Figure (PNG, atomic) of the along-track map error RMS against map resolution (log-log)."""
+    """Figure (PNG, written atomically) of the along-track RMS of map - truth against map resolution, log-log.
+
+    Parameters
+    ----------
+    resolutions_arcmin : sequence of float
+        Map spacings, arcmin.
+    rms_mgal : sequence of float
+        RMS of map - truth along the track at each spacing, mGal.
+    path : str or pathlib.Path
+        Output PNG.
+    title : str, optional
+        Figure title.
+    truth_std_mgal : float, optional
+        The truth's standard deviation along the track, mGal (drawn as a reference line).
+    """
     import matplotlib
 
     matplotlib.use("Agg")

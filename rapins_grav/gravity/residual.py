@@ -92,7 +92,25 @@ class ResidualSpec:
 
 @dataclass(frozen=True)
 class ResidualStats:
-    """What the fusion and the summary are told about a residual (of the resolved band)."""
+    """What the fusion and the summary are told about a synthesized residual (its resolved band).
+
+    Attributes
+    ----------
+    kind : str
+        "tscherning_rapp" or "markov2".
+    sigma_mgal : float
+        Standard deviation of the resolved band, mGal.
+    half_value_km : float
+        Distance at which its covariance falls to half the variance, km.
+    spacing_m : float
+        Finest synthesis spacing, m.
+    resolved_fraction : float
+        Fraction of the spectrum's variance the synthesis resolves (before any rescaling).
+    nodes : int
+        Nodes of the periodic synthesis grid.
+    seconds : float
+        Wall-clock time of the synthesis, s.
+    """
 
     kind: str
     sigma_mgal: float
@@ -114,7 +132,20 @@ def _tr_total(spec: ResidualSpec) -> float:
 
 
 def resolved_variance_fraction(spec: ResidualSpec, spacing_m: float) -> float:
-    """Fraction of the spectrum's variance at wavenumbers below the Nyquist one of `spacing_m` (radial)."""
+    """Fraction of the spectrum's variance at radial wavenumbers below the Nyquist wavenumber of a grid spacing.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+    spacing_m : float
+        Grid spacing, m.
+
+    Returns
+    -------
+    float
+        Resolved fraction, 0..1.
+    """
     k_ny = math.pi / spacing_m
     if spec.kind == "markov2":
         a = spec.half_value_km * KM / HALF_VALUE_X_MARKOV2
@@ -126,7 +157,18 @@ def resolved_variance_fraction(spec: ResidualSpec, spacing_m: float) -> float:
 
 
 def choose_spacing_m(spec: ResidualSpec) -> float:
-    """The coarsest of 1000, 750, 500, 350, 250 m that resolves RESOLVED_FRACTION of the variance (else 250 m)."""
+    """The coarsest of 1000, 750, 500, 350 and 250 m that resolves RESOLVED_FRACTION of the variance (else 250 m).
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+
+    Returns
+    -------
+    float
+        Synthesis spacing, m.
+    """
     for s in (1000.0, 750.0, 500.0, 350.0, 250.0):
         if resolved_variance_fraction(spec, s) >= RESOLVED_FRACTION:
             return s
@@ -134,14 +176,39 @@ def choose_spacing_m(spec: ResidualSpec) -> float:
 
 
 def longest_wavelength_m(spec: ResidualSpec) -> float:
-    """The longest wavelength with power, m (markov2: 3 half-value distances, where its correlation is 4 %)."""
+    """The longest wavelength with power: markov2, 3 half-value distances (where its correlation is 4 %);
+    Tscherning-Rapp, that of the first degree beyond the map's.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+
+    Returns
+    -------
+    float
+        Wavelength, m.
+    """
     if spec.kind == "markov2":
         return 3.0 * spec.half_value_km * KM
     return 2.0 * math.pi * TR_RADIUS_M / (spec.max_degree + 1)
 
 
 def psd(spec: ResidualSpec, k: np.ndarray) -> np.ndarray:
-    """2-D power spectral density (mGal^2 m^2) at wavenumber k (rad/m), before normalization."""
+    """2-D power spectral density of the residual before normalization.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+    k : ndarray
+        Radial wavenumber, rad/m.
+
+    Returns
+    -------
+    ndarray
+        PSD, mGal^2 m^2, shaped like `k` (0 at the degrees the map holds).
+    """
     k = np.asarray(k, dtype=float)
     if spec.kind == "markov2":
         a = spec.half_value_km * KM / HALF_VALUE_X_MARKOV2
@@ -171,7 +238,20 @@ def covariance(spec: ResidualSpec, r_m: np.ndarray, spacing_m: float) -> np.ndar
 
 
 def half_value_distance_km(spec: ResidualSpec, spacing_m: float) -> float:
-    """Distance at which the resolved band's covariance falls to half its variance, km."""
+    """Distance at which the resolved band's covariance falls to half its variance.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+    spacing_m : float
+        Finest synthesis spacing, m (it bounds the resolved band).
+
+    Returns
+    -------
+    float
+        Half-value distance, km.
+    """
     if spec.kind == "markov2":
         return float(spec.half_value_km)
     r = np.concatenate([[0.0], np.geomspace(spacing_m / 20.0, 4.0 * longest_wavelength_m(spec), 400)])

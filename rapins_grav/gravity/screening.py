@@ -32,16 +32,31 @@ SCALE_WINDOW = 9          # robust-scale window, nodes
 MAX_ROUNDS = 20
 MAD_TO_SIGMA = 1.4826
 MIN_LENGTH_NODES = 3.0    # the screen needs a map that oversamples its field: a length scale L (field_length_nodes)
-                          # of at least 1.5 x the prediction window's half-width. Measured L: 7.5-9 nodes at 1',
-                          # 3.6-4.4 at 2', 1.7-2.0 at 5' (3 areas, clean and with 1-5 % blunders); at 5' the screen
-                          # flattened seamount peaks by up to 34 mGal
+                          # of at least 1.5 x the prediction window's half-width (docs/robustness.md: on the
+                          # three areas L is above 3 at 1' and 2' and about 2 at 5', where the screen flattened
+                          # real seamount peaks)
 SCALE_FLOOR_MGAL = 0.05   # z x 0.05 = 0.2 mGal at z = 4: a fifth of a marine gravimeter's 1 mGal noise; smaller
                           # departures do not matter to the fusion (and grids are stored to 0.01-0.1 mGal)
 
 
 @dataclass(frozen=True)
 class Screening:
-    """Result of `screen_map` on a (ny, nx) grid of values (mGal)."""
+    """Result of `screen_map` on a (ny, nx) grid of values.
+
+    Attributes
+    ----------
+    repaired : ndarray, shape (ny, nx)
+        The map with its flagged nodes replaced by their prediction, mGal.
+    flagged : ndarray of bool, shape (ny, nx)
+        The blunder nodes.
+    z : ndarray, shape (ny, nx)
+        Leave-one-out residual over the local robust scale at the last round (at the flagged nodes: when flagged),
+        dimensionless.
+    fill_sigma_mgal : ndarray, shape (ny, nx)
+        Prediction sigma at the flagged nodes, 0 elsewhere, mGal.
+    rounds : int
+        Rounds of flagging done.
+    """
 
     repaired: np.ndarray       # the map with flagged nodes replaced by their prediction, mGal
     flagged: np.ndarray        # bool (ny, nx)
@@ -52,7 +67,7 @@ class Screening:
 
 def field_length_nodes(values: np.ndarray) -> float:
     """The map's length scale in nodes, L = MAD(values) / MAD(node-to-node differences) (finite nodes only):
-    std / gradient-std made robust, so blunders (up to 5 % of the nodes measured) barely move it."""
+    std / gradient-std made robust, so blunders (a few percent of the nodes) barely move it."""
     v = np.asarray(values, dtype=float)
     mad = lambda a: float(np.median(np.abs(a - np.median(a)))) if a.size else 0.0   # noqa: E731
     dy, dx = np.diff(v, axis=0), np.diff(v, axis=1)
@@ -94,7 +109,24 @@ def loo_prediction(values: np.ndarray, use: np.ndarray, r: int = WINDOW, degree:
 
 
 def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW, degree: int = 2) -> Screening:
-    """Flag and repair the blunder nodes of a regular grid (see the module docstring). NaN nodes are holes."""
+    """Flag and repair the blunder nodes of a regular grid: nodes their neighbours do not predict (module docstring).
+
+    Parameters
+    ----------
+    values : ndarray, shape (ny, nx)
+        Node values, mGal; NaN nodes are holes (neither flagged nor used as neighbours).
+    z_threshold : float, optional
+        A node whose leave-one-out residual exceeds this many local robust sigmas (and is a local peak) is flagged.
+    r : int, optional
+        Half-width of the prediction window, nodes.
+    degree : int, optional
+        Degree of the local polynomial that predicts a node from its window.
+
+    Returns
+    -------
+    Screening
+        The repaired map, the flags, the z-scores, the fill sigmas and the rounds.
+    """
     values = np.asarray(values, dtype=float)
     valid = np.isfinite(values)
     flagged = np.zeros(values.shape, dtype=bool)
@@ -171,7 +203,7 @@ def _local_mad(a: np.ndarray, size: int = SCALE_WINDOW, rows_per_chunk: int = 64
 
 
 READ_SCALE_WINDOW = 15         # readings each side of the robust scale (+-7.5 min at 30 s)
-READ_SCALE_FLOOR_MGAL = 0.02   # the processed series' prediction residual is ~0.15 mGal (measured, 3 areas)
+READ_SCALE_FLOOR_MGAL = 0.02   # well below the processed series' prediction residual (~0.15 mGal on the 3 areas)
 # two-point predictions of reading i, exact for a straight line: (offset, weight) pairs. An outlier at i + k
 # corrupts only the predictions that use it (at most 3 of 7), so their median is not pulled by one neighbour
 PREDICTORS = (((-1, 0.5), (1, 0.5)), ((-2, 0.5), (2, 0.5)), ((-3, 0.5), (3, 0.5)), ((-1, 2.0), (-2, -1.0)),

@@ -9,11 +9,8 @@ error T - W * map is a stationary field of spectrum P_e W (P_T, P_e: the field's
 P_e comes from the map's stated error model (sigma, correlation length); P_T is estimated from the map itself,
 P_T = max(P_map - P_e, 0) with P_map the map's radially averaged, smoothed periodogram, so the filter needs nothing
 the navigator would not have. Computed on a planar metric grid at the region's central latitude (the map subset
-around the track, mirror-padded against edge effects).
-
-Measured (docs/fusion.md): abyssal plain, 1' map with a 2 mGal error correlated over 10 km, 8 h survey, 20 runs:
-95 %-ellipse coverage 0.85 -> 0.99 and median RMS 1448 -> 912 m (INS alone 1454 m); the rough area is unchanged
-(its field is 25 mGal, W ~ 1 down to ~2 km).
+around the track, mirror-padded against edge effects). What the filter does to the navigation is in
+docs/consistency.md.
 """
 
 from __future__ import annotations

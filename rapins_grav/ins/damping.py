@@ -12,7 +12,25 @@ from rapins_grav.units import HOUR
 
 @dataclass(frozen=True)
 class DampingGains:
-    """Velocity-damping and azimuth-loop gains. k1 in 1/s, k2 dimensionless, azimuth_rate_gain in 1/s."""
+    """Velocity-damping and azimuth-loop gains of the navigator (docs/physics.md, velocity damping).
+
+    Attributes
+    ----------
+    enabled : bool
+        Velocity damping by the relative log on.
+    k1 : float
+        Gain of the velocity difference in the velocity equations, 1/s.
+    k2 : float
+        Gain of the velocity difference in the platform commands, dimensionless (k2 = (T_s / T_n)^2 - 1).
+    azimuth_loop : bool
+        Gyrocompass-type azimuth correction on.
+    azimuth_time_constant_s : float
+        Time constant T_K of the azimuth loop, s.
+    natural_period_s : float
+        Damped natural period T_n, s.
+    damping_ratio : float
+        Damping ratio zeta, dimensionless.
+    """
 
     enabled: bool
     k1: float

@@ -31,7 +31,20 @@ UNDERWATER_GRADIENT = FREE_AIR_GRADIENT - 4.0 * math.pi * G_NEWTON * WATER_DENSI
 
 
 def radii(lat):
-    """Meridian radius R_M (R_phi in the paper) and prime-vertical radius R_N (R_lambda), m. `lat` in rad."""
+    """Meridian and prime-vertical radii of curvature of the WGS84 ellipsoid.
+
+    Parameters
+    ----------
+    lat : float or ndarray
+        Geodetic latitude, rad.
+
+    Returns
+    -------
+    r_m : float or ndarray
+        Meridian radius R_M (R_phi in the seed paper), m.
+    r_n : float or ndarray
+        Prime-vertical radius R_N (R_lambda in the seed paper), m.
+    """
     s2 = np.sin(lat) ** 2
     w = np.sqrt(1.0 - E2_WGS84 * s2)
     r_n = A_WGS84 / w
@@ -40,7 +53,18 @@ def radii(lat):
 
 
 def mean_radius(lat):
-    """Gaussian mean radius sqrt(R_M R_N), m: the R of the single-channel Schuler formulas."""
+    """Gaussian mean radius sqrt(R_M R_N): the R of the single-channel Schuler formulas.
+
+    Parameters
+    ----------
+    lat : float or ndarray
+        Geodetic latitude, rad.
+
+    Returns
+    -------
+    float or ndarray
+        Mean radius of curvature, m.
+    """
     r_m, r_n = radii(lat)
     return np.sqrt(r_m * r_n)
 
@@ -96,7 +120,24 @@ def gravity_vector_enu(lat, h, dg=0.0, xi=0.0, eta=0.0):
 
 
 def transport_and_earth_rate(lat, vel_e, vel_n, h=0.0):
-    """Angular rate of the LGV frame w.r.t. inertial space in LGV axes (omega_E, omega_N, omega_U), rad/s (eq. 1)."""
+    """Angular rate of the LGV (ENU) frame with respect to inertial space, in LGV axes (seed paper eq. 1).
+
+    Earth rate plus the transport rate of a vehicle moving over the ellipsoid.
+
+    Parameters
+    ----------
+    lat : float or ndarray
+        Geodetic latitude, rad.
+    vel_e, vel_n : float or ndarray
+        East and north velocity over the ground, m/s.
+    h : float or ndarray, optional
+        Height above the ellipsoid, m (negative below it).
+
+    Returns
+    -------
+    w_e, w_n, w_u : float or ndarray
+        Components omega_E, omega_N, omega_U of the frame's rate, rad/s.
+    """
     r_m, r_n = radii(lat)
     w_e = -vel_n / (r_m + h)
     w_n = OMEGA_EARTH * np.cos(lat) + vel_e / (r_n + h)
@@ -105,13 +146,37 @@ def transport_and_earth_rate(lat, vel_e, vel_n, h=0.0):
 
 
 def schuler_period(lat, h=0.0):
-    """Schuler period 2 pi sqrt(R/g) of this model, s (R: Gaussian mean radius + h, g: normal gravity)."""
+    """Schuler period 2 pi sqrt(R / g) of this Earth model.
+
+    Parameters
+    ----------
+    lat : float
+        Geodetic latitude, rad.
+    h : float, optional
+        Height above the ellipsoid, m, added to the Gaussian mean radius R.
+
+    Returns
+    -------
+    float
+        Period, s (g: normal gravity on the ellipsoid at `lat`).
+    """
     r = mean_radius(lat) + h
     return 2.0 * math.pi * math.sqrt(r / float(normal_gravity_ellipsoid(lat)))
 
 
 def foucault_period(lat):
-    """Foucault period 2 pi / (Omega sin(lat)), s."""
+    """Foucault period 2 pi / (Omega sin(lat)): the beat of the two Schuler lines of an undamped INS.
+
+    Parameters
+    ----------
+    lat : float
+        Geodetic latitude, rad (not 0: the period is infinite at the equator).
+
+    Returns
+    -------
+    float
+        Period, s.
+    """
     return 2.0 * math.pi / (OMEGA_EARTH * abs(math.sin(lat)))
 
 

@@ -60,7 +60,33 @@ N_STATES = len(STATE_NAMES)
 
 @dataclass(frozen=True)
 class ErrorModelParams:
-    """Static parameters of the error model (SI)."""
+    """Static parameters of the linear error model, SI.
+
+    Attributes
+    ----------
+    k1 : float
+        Velocity-damping gain, 1/s (0 when undamped).
+    k2 : float
+        Command-damping gain, dimensionless.
+    azimuth_gain : float
+        1 / T_K of the azimuth loop, 1/s (0: no loop).
+    gyro_markov_tau_s, gyro_markov_sigma : ndarray, shape (3,)
+        Correlation times (s) and 1-sigma (rad/s) of the gyros' Markov drifts, axes x, y, z.
+    gyro_arw : ndarray, shape (3,)
+        Angle random walk, rad/sqrt(s).
+    gyro_rw : ndarray, shape (3,)
+        Random walk of the drift (Wiener part), rad/s/sqrt(s).
+    accel_rw : float
+        Random walk of the accelerometer bias, m/s^2/sqrt(s).
+    accel_vrw : float
+        Accelerometer white-noise density (velocity random walk), m/s^2/sqrt(Hz).
+    current_tau_s, current_sigma : float
+        Correlation time (s) and 1-sigma (m/s) of the sea current, the relative log's error.
+    log_noise_psd : float
+        White log-noise density, (m/s)^2 s.
+    gravimeter_rw : float
+        Random walk of the gravimeter bias, m/s^2/sqrt(s).
+    """
 
     k1: float                     # velocity damping gain, 1/s (0 when undamped)
     k2: float                     # command damping gain, dimensionless
@@ -102,7 +128,25 @@ def params_from_config(cfg: dict, gains, mean_speed_m_s: float, gravimeter_rw_mg
 
 @dataclass(frozen=True)
 class Track:
-    """The track along which F is evaluated (arrays of m samples; SI, rad)."""
+    """The track along which the error model's F(t) is evaluated (m samples).
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (m,)
+        Sample times, s.
+    lat : ndarray, shape (m,)
+        Geodetic latitude, rad.
+    h : ndarray, shape (m,)
+        Height above the ellipsoid, m.
+    vel_e, vel_n : ndarray, shape (m,)
+        East and north velocity, m/s.
+    azimuth : ndarray, shape (m,)
+        Platform azimuth K, rad.
+    f_e, f_n, f_u : ndarray, shape (m,)
+        Specific force in ENU, m/s^2.
+    rate_z : ndarray, shape (m,)
+        Rate-gyro reading (the platform's inertial rate about z), rad/s.
+    """
 
     time_s: np.ndarray
     lat: np.ndarray
@@ -117,14 +161,46 @@ class Track:
 
 
 def track_from_navigator(nav, index=None) -> Track:
-    """The INS-computed track (what the estimator may use) at navigator samples `index` (default all)."""
+    """The INS-computed track (what an estimator may use) at the navigator's samples `index`.
+
+    Parameters
+    ----------
+    nav : ins.rapins.NavigatorOutput
+        The navigator's output.
+    index : array of int or slice, optional
+        Samples to take (default all).
+
+    Returns
+    -------
+    Track
+        Computed latitude, height, velocity, azimuth, the accelerometers' specific force and the rate-gyro reading at
+        those samples.
+    """
     ix = slice(None) if index is None else index
     return Track(nav.time_s[ix], nav.lat[ix], nav.h[ix], nav.vel_e[ix], nav.vel_n[ix], nav.azimuth[ix],
                  nav.f_meas_enu[ix, 0], nav.f_meas_enu[ix, 1], nav.f_meas_enu[ix, 2], nav.rate_gyro[ix])
 
 
 def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.ndarray]:
-    """F (m, n, n) and Qc (m, n, n) in engineering units along track `tr`."""
+    """The continuous-time error model along a track: dx/dt = F x + w, E[w w^T] = Qc delta(t).
+
+    Seed paper eqs. (9)-(11) with the sensor-error states and the damping terms, in the engineering units of
+    `STATE_NAMES` (m, m/s, arcsec, arcmin, deg/h, ppm, ug, mGal).
+
+    Parameters
+    ----------
+    p : ErrorModelParams
+        The model's static parameters.
+    tr : Track
+        The track to evaluate F and Qc along (m samples).
+
+    Returns
+    -------
+    F : ndarray, shape (m, n, n)
+        System matrix at each sample, 1/s in the state's units (n = N_STATES).
+    Qc : ndarray, shape (m, n, n)
+        White-noise spectral density at each sample, state units squared per s.
+    """
     m = tr.time_s.size
     n = N_STATES
     F = np.zeros((m, n, n))
@@ -330,7 +406,26 @@ def _interval_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarra
 
 def propagate(phi: np.ndarray, q: np.ndarray, x0: np.ndarray, p0: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Mean (K, n) and covariance (K, n, n) through the epoch transitions (no measurements)."""
+    """Mean and covariance of the error state through the epoch transitions, with no measurements.
+
+    Parameters
+    ----------
+    phi : ndarray, shape (K-1, n, n)
+        Transition matrices Phi_k from epoch k to k+1.
+    q : ndarray, shape (K-1, n, n)
+        Process-noise covariances Q_k, state units squared.
+    x0 : ndarray, shape (n,)
+        Initial mean, state units.
+    p0 : ndarray, shape (n, n), optional
+        Initial covariance; without it only the mean is propagated.
+
+    Returns
+    -------
+    x : ndarray, shape (K, n)
+        Mean at every epoch.
+    P : ndarray, shape (K, n, n) or None
+        Covariance at every epoch (None without `p0`).
+    """
     k = phi.shape[0] + 1
     x = np.empty((k, x0.size))
     x[0] = x0

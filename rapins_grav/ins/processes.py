@@ -20,12 +20,44 @@ from scipy.signal import lfilter
 
 
 def random_constant(sigma: float, rng: np.random.Generator) -> float:
-    """One draw of a random constant with 1-sigma `sigma` (0 gives 0)."""
+    """One draw of a random constant (a bias fixed for the whole mission).
+
+    Parameters
+    ----------
+    sigma : float
+        1-sigma of the constant, in the unit of the result; 0 (or less) gives exactly 0 and draws nothing.
+    rng : numpy.random.Generator
+        The process's own stream.
+
+    Returns
+    -------
+    float
+        The constant, in the unit of `sigma`.
+    """
     return float(sigma * rng.standard_normal()) if sigma > 0.0 else 0.0
 
 
 def wiener(rate: float, dt_s: float, n: int, rng: np.random.Generator, x0: float = 0.0) -> np.ndarray:
-    """Wiener process with diffusion `rate` (units/sqrt(s)), starting at x0."""
+    """Wiener process (random walk) with exact discretization: x_{k+1} = x_k + rate sqrt(dt) w_k.
+
+    Parameters
+    ----------
+    rate : float
+        Diffusion, in units of the result per sqrt(s); 0 (or less) gives the constant x0.
+    dt_s : float
+        Sampling step, s.
+    n : int
+        Number of samples.
+    rng : numpy.random.Generator
+        The process's own stream.
+    x0 : float, optional
+        Value of the first sample.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        The samples, x[0] = x0.
+    """
     if rate <= 0.0:
         return np.full(n, x0)
     steps = rate * np.sqrt(dt_s) * rng.standard_normal(n)
@@ -49,12 +81,44 @@ def gauss_markov(sigma: float, tau_s: float, dt_s: float, n: int, rng: np.random
 
 
 def white(sigma: float, n: int, rng: np.random.Generator) -> np.ndarray:
-    """White Gaussian noise with 1-sigma `sigma` at the sampling step."""
+    """White Gaussian noise, sigma at the sampling step.
+
+    Parameters
+    ----------
+    sigma : float
+        1-sigma of each sample, in the unit of the result; 0 (or less) gives zeros.
+    n : int
+        Number of samples.
+    rng : numpy.random.Generator
+        The process's own stream.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        The samples.
+    """
     return sigma * rng.standard_normal(n) if sigma > 0.0 else np.zeros(n)
 
 
 def sinusoid(amplitude: float, period_s: float, time_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """A sinusoid of random phase (e.g. the 12.42 h M2 tidal current)."""
+    """A sinusoid of random phase, e.g. the 12.42 h M2 tidal current.
+
+    Parameters
+    ----------
+    amplitude : float
+        Amplitude, in the unit of the result; 0 (or less) gives zeros.
+    period_s : float
+        Period, s.
+    time_s : ndarray
+        Sample times, s.
+    rng : numpy.random.Generator
+        The process's own stream (one uniform draw: the phase).
+
+    Returns
+    -------
+    ndarray
+        amplitude sin(2 pi t / period + phase), shaped like `time_s`.
+    """
     if amplitude <= 0.0:
         return np.zeros_like(time_s)
     phase = rng.uniform(0.0, 2.0 * np.pi)

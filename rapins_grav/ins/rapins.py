@@ -255,7 +255,31 @@ def warm() -> None:
 
 @dataclass(frozen=True)
 class NavigatorOutput:
-    """RAPINS output at every navigator step (n). Angles rad, velocities m/s, heights m."""
+    """RAPINS output at every navigator step (n samples), computed quantities unless named true.
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (n,)
+        Time since the start, s.
+    lat, lon : ndarray, shape (n,)
+        Computed geodetic latitude and longitude, rad.
+    h : ndarray, shape (n,)
+        Computed height above the ellipsoid, m (negative below).
+    vel_e, vel_n, vel_u : ndarray, shape (n,)
+        Computed velocity over the ground, ENU, m/s.
+    azimuth : ndarray, shape (n,)
+        K_C, the computed platform azimuth, rad.
+    c_pn : ndarray, shape (n, 3, 3)
+        True platform attitude, platform -> true ENU.
+    f_meas_enu : ndarray, shape (n, 3)
+        Specific force as the accelerometers read it, rotated into the computed ENU frame, m/s^2.
+    rate_gyro : ndarray, shape (n,)
+        Rate-gyro reading, rad/s.
+    f_z_platform : ndarray, shape (n,)
+        True specific force along the actual platform z axis (the gravimeter's input), m/s^2.
+    tilt_enu : ndarray, shape (n, 3)
+        phi_E, phi_N, phi_U: attitude error of the computed frame (seed paper eq. 8), rad.
+    """
 
     time_s: np.ndarray
     lat: np.ndarray
@@ -273,7 +297,22 @@ class NavigatorOutput:
 
 
 def true_specific_force(traj, g_e, g_n, g_u):
-    """True specific force in true ENU (paper eq. 2's a_h), m/s^2, and the true ENU-frame rate w_in, rad/s."""
+    """True specific force in the true ENU frame (the a_h of the seed paper's eq. 2) and the frame's inertial rate.
+
+    Parameters
+    ----------
+    traj : ins.trajectory.Trajectory
+        The truth motion (positions rad and m, velocities m/s, accelerations m/s^2).
+    g_e, g_n, g_u : ndarray, shape (n,)
+        Gravity vector in true ENU at the true positions, m/s^2.
+
+    Returns
+    -------
+    f : ndarray, shape (n, 3)
+        Specific force, ENU, m/s^2.
+    w_in : ndarray, shape (n, 3)
+        Rate of the true ENU frame with respect to inertial space, ENU axes, rad/s.
+    """
     lat, h = traj.lat_rad, traj.h_m
     r_m, r_n = earth.radii(lat)
     lam_dot = traj.vel_e / ((r_n + h) * np.cos(lat))
@@ -287,7 +326,18 @@ def true_specific_force(traj, g_e, g_n, g_u):
 
 
 def platform_axes(k):
-    """C_p^n of a level platform with azimuth k (rad): columns x (starboard), y (forward), z (up) in ENU."""
+    """Attitude matrix C_p^n of a level platform at azimuth `k`.
+
+    Parameters
+    ----------
+    k : float
+        Platform azimuth (of its y axis, clockwise from north), rad.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        Columns: the platform's x (starboard), y (forward) and z (up) axes in ENU.
+    """
     c, s = math.cos(k), math.sin(k)
     return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -401,7 +451,21 @@ def _tilt_and_vertical_force(cpn, kc, f_n):
 
 
 def navigation_errors(traj, nav: NavigatorOutput) -> dict:
-    """Errors (computed - true) along the ground and of the platform attitude, SI (m, m/s, rad)."""
+    """Errors (computed - true) of a navigator run along the ground and of the platform attitude.
+
+    Parameters
+    ----------
+    traj : ins.trajectory.Trajectory
+        The truth the navigator ran along.
+    nav : NavigatorOutput
+        The navigator's output at the same samples.
+
+    Returns
+    -------
+    dict of str to ndarray, each shape (n,)
+        ``err_north``, ``err_east``, ``err_h`` (m), ``err_vel_e``, ``err_vel_n`` (m/s), ``err_pitch`` (about the
+        platform's x axis), ``err_roll`` (about its y axis) and ``err_azimuth`` (rad).
+    """
     r_m, r_n = earth.radii(traj.lat_rad)
     err_north = (nav.lat - traj.lat_rad) * (r_m + traj.h_m)
     err_east = (nav.lon - traj.lon_rad) * (r_n + traj.h_m) * np.cos(traj.lat_rad)

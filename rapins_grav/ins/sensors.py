@@ -55,7 +55,31 @@ def stream(seed: int, name: str, *component: int) -> np.random.Generator:
 
 @dataclass(frozen=True)
 class SensorErrors:
-    """One realization of every sensor error along the mission (n navigator steps)."""
+    """One realization of every sensor error along the mission, sampled at the n navigator steps.
+
+    Attributes
+    ----------
+    gyro_drift : ndarray, shape (n, 3)
+        Additive drift of gyros x, y, z (constant + Markov + Wiener + white), rad/s.
+    gyro_bias : ndarray, shape (3,)
+        The constant part of `gyro_drift` (deterministic + random constant), rad/s.
+    gyro_scale : ndarray, shape (3,)
+        Gyro scale-factor errors, dimensionless.
+    accel_bias : ndarray, shape (n, 3)
+        Additive accelerometer errors, m/s^2.
+    accel_bias_const : ndarray, shape (3,)
+        Their constant part, m/s^2.
+    accel_scale : ndarray, shape (3,)
+        Accelerometer scale-factor errors, dimensionless.
+    current_e, current_n : ndarray, shape (n,)
+        True sea current east and north (the relative log's error), m/s.
+    log_scale : float
+        Log scale-factor error, dimensionless.
+    log_noise : ndarray, shape (n, 2)
+        White noise on the log's x and y readings, m/s.
+    depth_meas : ndarray, shape (n,)
+        Depth-gauge reading, m, positive down.
+    """
 
     gyro_drift: np.ndarray        # (n, 3) rad/s, additive drift of gyros x, y, z (bias + Markov + Wiener + white)
     gyro_bias: np.ndarray         # (3,) rad/s, the constant part of gyro_drift (deterministic + random constant)

@@ -117,7 +117,18 @@ class MotionPlan:
 
 
 def meridian_arc(lat):
-    """WGS84 meridian arc length from the equator to geodetic latitude `lat` (rad), m (series in n to n^4)."""
+    """WGS84 meridian arc length from the equator (series in the third flattening n up to n^4).
+
+    Parameters
+    ----------
+    lat : float or ndarray
+        Geodetic latitude, rad.
+
+    Returns
+    -------
+    float or ndarray
+        Arc length along the meridian, m (negative south of the equator).
+    """
     n = _N3
     lat = np.asarray(lat, dtype=float)
     return (A_WGS84 / (1.0 + n)) * (
@@ -525,7 +536,27 @@ def _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s):
 
 
 def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -> Trajectory:
-    """Sample a plan at increasing times starting at 0 (steps of a few seconds or less, for the longitude rule)."""
+    """Sample a motion plan at increasing times starting at 0.
+
+    Parameters
+    ----------
+    plan : MotionPlan
+        The segment plan (from `plan_route`).
+    time_s : ndarray
+        Increasing sample times from 0, s; steps of a few seconds or less (the longitude integration assumes it).
+    source : str, optional
+        File named in an error message.
+
+    Returns
+    -------
+    Trajectory
+        Positions, velocities, accelerations, heading and heading rate at the sample times.
+
+    Raises
+    ------
+    InputError
+        When the route comes within 1 degree of a pole (naming the time and the latitude).
+    """
     t = np.asarray(time_s, dtype=float)
     t_mid = 0.5 * (t[1:] + t[:-1])
 
