@@ -395,7 +395,7 @@ def load_area(name_or_path: str) -> AreaSpec:
     Returns
     -------
     AreaSpec
-        The validated area.
+        The area, validated by `area_from_dict`.
 
     Raises
     ------

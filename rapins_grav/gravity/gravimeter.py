@@ -176,8 +176,7 @@ def filter_sos(config: GravimeterConfig, dt_s: float) -> np.ndarray:
     Parameters
     ----------
     config : GravimeterConfig
-        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
-        `filter_time_constant_s`.
+        The gravimeter whose filter is discretized (`filter_order`, `filter_time_constant_s`).
     dt_s : float
         Sampling step of the raw readings, s.
 
@@ -200,10 +199,9 @@ def filter_group_delay_s(config: GravimeterConfig, dt_s: float) -> float:
     Parameters
     ----------
     config : GravimeterConfig
-        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
-        `filter_time_constant_s`.
+        The gravimeter (its filter's order and time constant).
     dt_s : float
-        Sampling step, s.
+        Step of the discrete cascade, s.
 
     Returns
     -------
@@ -221,10 +219,9 @@ def noise_gain(config: GravimeterConfig, dt_s: float) -> float:
     Parameters
     ----------
     config : GravimeterConfig
-        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
-        `filter_time_constant_s`.
+        The gravimeter whose processing filter the noise passes.
     dt_s : float
-        Sampling step, s.
+        Sampling step, s (the section's pole is exp(-dt_s / tau_s)).
 
     Returns
     -------
@@ -244,8 +241,7 @@ def raw_noise_sigma_mgal(config: GravimeterConfig, dt_s: float) -> float:
     Parameters
     ----------
     config : GravimeterConfig
-        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
-        `filter_time_constant_s`.
+        The gravimeter; `noise_mgal` is the processed output's noise.
     dt_s : float
         Sampling step of the raw readings, s.
 
@@ -276,12 +272,11 @@ def filter_amplitude_response(config: GravimeterConfig, freq_hz, dt_s: float) ->
     Parameters
     ----------
     config : GravimeterConfig
-        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
-        `filter_time_constant_s`.
+        The gravimeter whose processing filter is evaluated.
     freq_hz : array_like
         Frequencies, Hz.
     dt_s : float
-        Sampling step, s.
+        Sampling step, s (frequencies up to 1 / (2 dt_s) mean something).
 
     Returns
     -------
@@ -300,12 +295,11 @@ def processed_noise_autocorrelation(config: GravimeterConfig, lag_s, dt_s: float
     Parameters
     ----------
     config : GravimeterConfig
-        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
-        `filter_time_constant_s`.
+        The gravimeter whose processed noise is correlated by its filter.
     lag_s : array_like
         Lags, s, rounded to whole steps.
     dt_s : float
-        Sampling step, s.
+        Sampling step, s; the lags are whole multiples of it.
 
     Returns
     -------

@@ -162,7 +162,7 @@ def choose_spacing_m(spec: ResidualSpec) -> float:
     Parameters
     ----------
     spec : ResidualSpec
-        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+        The residual spectrum whose synthesis spacing is chosen.
 
     Returns
     -------
@@ -182,7 +182,7 @@ def longest_wavelength_m(spec: ResidualSpec) -> float:
     Parameters
     ----------
     spec : ResidualSpec
-        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+        The residual spectrum (markov2: its half-value distance; Tscherning-Rapp: the map's degree).
 
     Returns
     -------
@@ -200,7 +200,7 @@ def psd(spec: ResidualSpec, k: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     spec : ResidualSpec
-        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+        The residual spectrum to evaluate.
     k : ndarray
         Radial wavenumber, rad/m.
 
@@ -243,7 +243,7 @@ def half_value_distance_km(spec: ResidualSpec, spacing_m: float) -> float:
     Parameters
     ----------
     spec : ResidualSpec
-        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+        The residual spectrum (markov2: its own half-value distance is returned).
     spacing_m : float
         Finest synthesis spacing, m (it bounds the resolved band).
 

@@ -58,7 +58,7 @@ def mean_radius(lat):
     Parameters
     ----------
     lat : float or ndarray
-        Geodetic latitude, rad.
+        Geodetic latitude of the point, rad.
 
     Returns
     -------
@@ -127,7 +127,7 @@ def transport_and_earth_rate(lat, vel_e, vel_n, h=0.0):
     Parameters
     ----------
     lat : float or ndarray
-        Geodetic latitude, rad.
+        Geodetic latitude (the frame's origin), rad.
     vel_e, vel_n : float or ndarray
         East and north velocity over the ground, m/s.
     h : float or ndarray, optional

@@ -122,7 +122,7 @@ def meridian_arc(lat):
     Parameters
     ----------
     lat : float or ndarray
-        Geodetic latitude, rad.
+        Geodetic latitude of the arc's end, rad.
 
     Returns
     -------
