@@ -363,13 +363,28 @@ def apply_processing_filter(time_s, x, config: GravimeterConfig) -> tuple[np.nda
 # ------------------------------------------------------------------------------------------------------ sensor, chain
 
 def read_gravimeter(time_s, f_z, config: GravimeterConfig, rng: np.random.Generator) -> np.ndarray:
-    """Raw gravimeter reading at the navigator steps, m/s^2.
+    """Raw gravimeter reading at the navigator steps.
 
-    r = (1 + sf) f_z + bias + drift_rate * t + random walk + white noise, where f_z (m/s^2, positive up) is the true
-    specific force along the platform z axis, t is time since mission start (s), the random walk starts at 0 at the
-    first step, and the white noise has sigma raw_noise_sigma_mgal(config, dt) so that the processed output has
-    config.noise_mgal. The random walk and the white noise draw from two children of `rng` (`Generator.spawn`), one
-    sample per step each, so the first k steps of the reading do not depend on the number of steps.
+    r = (1 + sf) f_z + bias + drift_rate t + random walk + white noise, with t the time since the mission's start, the
+    random walk starting at 0 at the first step and the white noise of sigma `raw_noise_sigma_mgal(config, dt)` so
+    that the processed output has `config.noise_mgal`. The random walk and the white noise draw from two children of
+    `rng` (`Generator.spawn`), one sample per step each, so the first k steps do not depend on the number of steps.
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (N,)
+        Navigator step times, s, uniform.
+    f_z : ndarray, shape (N,)
+        True specific force along the platform z axis, m/s^2, positive up.
+    config : GravimeterConfig
+        The gravimeter (bias, drift, random walk, scale factor, noise).
+    rng : numpy.random.Generator
+        The run's gravimeter stream.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The reading, m/s^2.
     """
     t, dt = _uniform_step(time_s)
     f = np.asarray(f_z, dtype=float)
@@ -390,9 +405,31 @@ def process_gravimeter(time_s, reading, lat_ins_rad, h_ins_m, vel_e_ins, vel_n_i
                        vert_acc_ins=None) -> GravimeterMeasurements:
     """Process the raw reading as at sea, with the INS state only (never the truth).
 
-    time_s (N,) s; reading (N,) m/s^2; lat_ins_rad (N,) rad; h_ins_m (N,) m (negative below the ellipsoid);
-    vel_e_ins, vel_n_ins (N,) m/s, ENU; vert_acc_ins (N,) m/s^2 (dV_U/dt of the INS/depth gauge) or None.
-    Anomaly at the raw rate: x = reading + E(lat, V, h) - gamma(lat, h) - a_U; then apply_processing_filter.
+    The anomaly at the raw rate is x = reading + E(lat, V, h) - gamma(lat, h) - a_U (Eotvos, normal gravity, vertical
+    acceleration), then low-passed, delay-compensated and decimated (`apply_processing_filter`).
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (N,)
+        Navigator step times, s.
+    reading : ndarray, shape (N,)
+        Raw reading, m/s^2 (from `read_gravimeter`).
+    lat_ins_rad : ndarray, shape (N,)
+        INS latitude, rad.
+    h_ins_m : ndarray, shape (N,)
+        INS height, m (negative below the ellipsoid).
+    vel_e_ins, vel_n_ins : ndarray, shape (N,)
+        INS east and north velocity, m/s.
+    config : GravimeterConfig
+        The gravimeter and its processing (filter, decimation interval).
+    vert_acc_ins : ndarray, shape (N,), optional
+        Vertical acceleration dV_U/dt of the INS and depth gauge, m/s^2; None leaves the true a_U in the measurement.
+
+    Returns
+    -------
+    GravimeterMeasurements
+        Processed anomaly (mGal) at the decimated, delay-compensated times, its modelled noise and the filter's delay,
+        start-up transient and noise correlation.
     """
     t, dt = _uniform_step(time_s)
     cols = {"reading": reading, "lat_ins_rad": lat_ins_rad, "h_ins_m": h_ins_m, "vel_e_ins": vel_e_ins,

@@ -297,14 +297,26 @@ class MapSampler:
         return f, fu, fv, ok
 
     def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
-        """Value and gradient of the interpolant at geodetic (lat, lon) in RADIANS (arrays broadcast together;
-        `sample_deg` takes degrees). A latitude beyond +-pi/2 is refused with a message naming the unit expected.
+        """Value and gradient of the interpolant at geodetic positions given in RADIANS (`sample_deg` takes degrees).
 
-        Returns a MapSample (value, d_dnorth_per_m, d_deast_per_m): value in the grid's units (mGal), gradients in
-        those units per METRE north and east on the WGS84 ellipsoid (d/dnorth = d/dlat / R_M, d/deast = d/dlon /
-        (R_N cos lat)); `.d_dnorth_per_km`, `.d_deast_per_km` per km. outside="raise": a point outside the grid or
-        whose stencil touches a NaN node -> InputError naming the first such position (and its time if `times_s`
-        is given). outside="flag": NaN there, and a 4th output `valid` (a FlaggedMapSample).
+        A latitude beyond +-pi/2 (degrees passed for radians) is refused with a message naming the unit expected.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad (broadcast together).
+        outside : {"raise", "flag"}, optional
+            "raise": a point outside the grid, or whose stencil touches a NaN node, raises InputError naming the first
+            such position (and its time with `times_s`); "flag": NaN there, and a fourth output `valid`.
+        times_s : array_like, optional
+            Times of the points, s, for the error message.
+
+        Returns
+        -------
+        MapSample or FlaggedMapSample
+            value in the grid's units (mGal); d_dnorth_per_m, d_deast_per_m: its gradient in those units per metre north
+            and east on the WGS84 ellipsoid (d/dlat / R_M, d/dlon / (R_N cos lat)); `.d_dnorth_per_km`,
+            `.d_deast_per_km` per km; with outside="flag" also `valid` (bool).
         """
         if outside not in ("raise", "flag"):
             raise ValueError(f"outside must be 'raise' or 'flag', not {outside!r}")
@@ -331,8 +343,22 @@ class MapSampler:
         return MapSample(f.reshape(shape), dn.reshape(shape), de.reshape(shape))
 
     def sample_deg(self, lat_deg, lon_deg, *, outside: str = "raise", times_s=None):
-        """`sample` at geodetic (lat, lon) in DEGREES; the same outputs (a MapSample: value in the grid's units,
-        gradients per metre north and east, `.d_dnorth_per_km` / `.d_deast_per_km` per km)."""
+        """`sample` at geodetic positions given in DEGREES.
+
+        Parameters
+        ----------
+        lat_deg, lon_deg : array_like
+            Geodetic latitude and longitude, degrees (broadcast together).
+        outside : {"raise", "flag"}, optional
+            As in `sample`.
+        times_s : array_like, optional
+            Times of the points, s, for the error message.
+
+        Returns
+        -------
+        MapSample or FlaggedMapSample
+            The same outputs as `sample`: value (mGal), gradient per metre north and east (`*_per_km` per km).
+        """
         lat_deg = np.asarray(lat_deg, dtype=float)
         with np.errstate(invalid="ignore"):
             implausible = np.abs(lat_deg) > 90.0 * (1 + 1e-12)

@@ -357,13 +357,32 @@ EPOCH_CHUNK = 1024   # epochs discretized at once: bounds the temporaries (Van L
 
 def epoch_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, substeps: int = 6,
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Phi_k, Q_k from epoch k to k+1, with epochs at track samples `epoch_index` (increasing).
+    """Transition matrices Phi_k and process-noise covariances Q_k from epoch k to k+1 along a track.
 
     Each interval is split into `substeps` pieces with F frozen at each piece's start (the track is sampled there),
-    discretized exactly and composed: Phi = Phi_s ... Phi_1, Q accumulated as Q <- Phi_i Q Phi_i^T + Q_i.
-    The intervals are processed `chunk` (default EPOCH_CHUNK) at a time, so the memory beyond the (K-1, n, n)
-    results stays bounded for any mission length (a 720 h mission at 60 s epochs needed a 2.2 GiB array at once);
-    every interval is computed independently, so the numbers do not depend on the chunking.
+    discretized exactly (Van Loan) and composed: Phi = Phi_s ... Phi_1, Q accumulated as Q <- Phi_i Q Phi_i^T + Q_i.
+    The intervals are processed `chunk` at a time, so the memory beyond the results stays bounded for any mission
+    length; every interval is computed independently, so the numbers do not depend on the chunking.
+
+    Parameters
+    ----------
+    p : ErrorModelParams
+        The model's static parameters.
+    tr : Track
+        The track (the INS-computed one in a run) at its own samples.
+    epoch_index : ndarray of int, shape (K,)
+        Track samples of the epochs, increasing.
+    substeps : int, optional
+        Pieces per interval with F frozen.
+    chunk : int, optional
+        Intervals per batch (default EPOCH_CHUNK).
+
+    Returns
+    -------
+    phi : ndarray, shape (K-1, n, n)
+        Transition matrices, in the engineering units of `STATE_NAMES`.
+    q : ndarray, shape (K-1, n, n)
+        Process-noise covariances, state units squared (symmetrized).
     """
     epoch_index = np.asarray(epoch_index)
     k = epoch_index.size - 1
