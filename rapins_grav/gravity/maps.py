@@ -45,12 +45,12 @@ _CHECK_POINTS = 20_000
 
 
 def lowpass_sigma_arcmin(resolution_arcmin: float) -> float:
-    """Standard deviation of the Gaussian anti-alias kernel of a map product (half-power wavelength twice the spacing).
+    """Standard deviation of the Gaussian anti-alias kernel of a map product.
 
     Parameters
     ----------
     resolution_arcmin : float
-        Node spacing of the product, arcmin.
+        Node spacing of the product, arcmin; the kernel's half-power wavelength is twice the spacing.
 
     Returns
     -------

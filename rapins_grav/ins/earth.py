@@ -57,7 +57,7 @@ def mean_radius(lat):
 
     Parameters
     ----------
-    lat : float or ndarray
+    lat : array_like
         Geodetic latitude of the point, rad.
 
     Returns
@@ -70,10 +70,20 @@ def mean_radius(lat):
 
 
 def normal_gravity_ellipsoid(lat):
-    """Somigliana normal gravity on the WGS84 ellipsoid, m/s^2. `lat` geodetic, rad.
+    """Somigliana normal gravity on the WGS84 ellipsoid.
 
-    Closed form, numerically identical to boule.WGS84.normal_gravity at h = 0 (tests compare the two);
-    kept in closed form because the navigator calls it in its per-step loop.
+    Closed form, numerically identical to boule.WGS84.normal_gravity at h = 0 (the tests compare the two); kept in
+    closed form because the navigator calls it in its per-step loop.
+
+    Parameters
+    ----------
+    lat : float or ndarray
+        Geodetic latitude on the ellipsoid, rad.
+
+    Returns
+    -------
+    float or ndarray
+        Normal gravity gamma_0 (the shape of `lat`), m/s^2.
     """
     s2 = np.sin(lat) ** 2
     return GAMMA_EQUATOR * (1.0 + _K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2_WGS84 * s2)
@@ -181,11 +191,25 @@ def foucault_period(lat):
 
 
 def eotvos(lat, vel_e, vel_n, h=0.0):
-    """Eotvos correction, m/s^2: what must be *added* to a moving gravimeter's reading to get gravity at rest.
+    """Eotvos correction: what must be *added* to a moving gravimeter's reading to get gravity at rest.
 
-    E = 2 Omega V_E cos(lat) + (V_E^2 / R_N + V_N^2 / R_M): the Coriolis and centripetal parts of the vertical
-    specific force of a vehicle moving on the ellipsoid (Harlan 1968; Glicken's 7.503 V cos(lat) sin(alpha)
-    + 0.004154 V^2 mGal, V in knots, is its spherical form).
+    E = 2 Omega V_E cos(lat) + V_E^2 / R_N + V_N^2 / R_M: the Coriolis and centripetal parts of the vertical specific
+    force of a vehicle moving on the ellipsoid (Harlan 1968; Glicken's 7.503 V cos(lat) sin(alpha) + 0.004154 V^2
+    mGal, V in knots, is its spherical form).
+
+    Parameters
+    ----------
+    lat : float or ndarray
+        Geodetic latitude, rad.
+    vel_e, vel_n : float or ndarray
+        East and north velocity over the ground, m/s.
+    h : float or ndarray, optional
+        Height above the ellipsoid, m.
+
+    Returns
+    -------
+    float or ndarray
+        The correction, m/s^2.
     """
     r_m, r_n = radii(lat)
     return 2.0 * OMEGA_EARTH * vel_e * np.cos(lat) + vel_e**2 / (r_n + h) + vel_n**2 / (r_m + h)

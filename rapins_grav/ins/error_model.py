@@ -336,9 +336,23 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
 
 
 def van_loan(F: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact discretization (Van Loan 1978) of x' = F x + w, E[w w^T] = Q delta, over dt (batched over axis 0).
+    """Exact discretization (Van Loan 1978) of x' = F x + w, E[w w^T] = Q delta(t), batched over axis 0.
 
-    Returns Phi = exp(F dt) and Qd = int_0^dt exp(F s) Q exp(F s)^T ds, both (m, n, n).
+    Parameters
+    ----------
+    F : ndarray, shape (m, n, n)
+        System matrices, 1/s in the state's units.
+    Q : ndarray, shape (m, n, n)
+        White-noise spectral densities, state units squared per s.
+    dt : float or ndarray, shape (m,)
+        Step of each discretization, s.
+
+    Returns
+    -------
+    phi : ndarray, shape (m, n, n)
+        exp(F dt).
+    qd : ndarray, shape (m, n, n)
+        int_0^dt exp(F s) Q exp(F s)^T ds, state units squared (symmetrized).
     """
     m, n, _ = F.shape
     dt = np.broadcast_to(np.asarray(dt, dtype=float), (m,))[:, None, None]

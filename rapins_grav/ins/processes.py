@@ -67,9 +67,30 @@ def wiener(rate: float, dt_s: float, n: int, rng: np.random.Generator, x0: float
 
 def gauss_markov(sigma: float, tau_s: float, dt_s: float, n: int, rng: np.random.Generator,
                  x0: float | None = None) -> np.ndarray:
-    """Stationary first-order Gauss-Markov process (sigma, correlation time tau_s), exact discretization.
+    """Stationary first-order Gauss-Markov process with exact discretization.
 
-    x0 defaults to a draw from the stationary distribution N(0, sigma^2), so the process is stationary from t = 0.
+    x_{k+1} = a x_k + sigma sqrt(1 - a^2) w_k with a = exp(-dt / tau); prefix-consistent (the first draw is the initial
+    state).
+
+    Parameters
+    ----------
+    sigma : float
+        Stationary 1-sigma, in the unit of the result; 0 (or less) gives zeros.
+    tau_s : float
+        Correlation time, s.
+    dt_s : float
+        Step between samples, s.
+    n : int
+        Sample count.
+    rng : numpy.random.Generator
+        The process's own random stream.
+    x0 : float, optional
+        Initial value; by default a draw from the stationary N(0, sigma^2), so the process is stationary from t = 0.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        The samples.
     """
     if sigma <= 0.0:
         return np.zeros(n)

@@ -237,8 +237,8 @@ def warm() -> None:
     """Compile the navigator's kernels (or load them from numba's on-disk cache) with the argument types of a run.
 
     `navigate` calls `_exp_so3` (from Python) and `_navigate` with float64 C arrays, Python floats and a bool; this
-    calls them the same way on a few steps, so the first run after installation does not pay the compilation
-    (about 4 s on the 2-core machine). The Makefile's install step runs it; it is idempotent and fast once cached.
+    calls them the same way on a few steps, so that the first run after installation does not pay the compilation
+    (seconds). The Makefile's install step runs it; it is idempotent and fast once cached.
     """
     n = 4
     rot = np.empty((3, 3))

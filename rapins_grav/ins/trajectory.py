@@ -146,10 +146,26 @@ def _arc_h(lat, h):
 
 
 def latitude_from_arc(g_target, h, lat_guess):
-    """Invert G(lat) = g_target (Newton), rad. Converges to < 1e-15 rad in 3-4 iterations from a guess within 1 rad.
+    """Invert the meridian arc at constant height, G(lat) = g_target, by Newton's method.
 
-    A fixed number of iterations for every element (no test over the whole array), so that each element's result
-    depends on its own inputs only: a track's first samples come out bit for bit the same whatever its length."""
+    A fixed number of iterations for every element (no convergence test over the whole array), so that each element
+    depends on its own inputs only: a track's first samples come out bit for bit the same whatever its length. From a
+    guess within 1 rad it converges to below 1e-15 rad.
+
+    Parameters
+    ----------
+    g_target : float or ndarray
+        Arc length from the equator at height h, m.
+    h : float or ndarray
+        Height above the ellipsoid, m.
+    lat_guess : float or ndarray
+        Starting latitude, rad.
+
+    Returns
+    -------
+    float or ndarray
+        Geodetic latitude, rad.
+    """
     lat = np.array(lat_guess, dtype=float, copy=True)
     g_target = np.asarray(g_target, dtype=float)
     for _ in range(6):
@@ -167,8 +183,22 @@ def _iso_lat_diff(lat1, lat2, h):
 
 
 def rhumb_course_distance(lat1, lon1, lat2, lon2, h=0.0):
-    """Rhumb line (constant true heading) from point 1 to point 2 at height h: (course rad clockwise from north,
-    distance m along the surface at height h). The shorter way in longitude."""
+    """Rhumb line (constant true heading) from point 1 to point 2 at height h, the shorter way in longitude.
+
+    Parameters
+    ----------
+    lat1, lon1, lat2, lon2 : float
+        Geodetic latitudes and longitudes of the two points, rad.
+    h : float, optional
+        Height above the ellipsoid, m.
+
+    Returns
+    -------
+    course : float
+        True heading, rad, clockwise from north.
+    distance : float
+        Length along the surface at height h, m.
+    """
     dlon = (lon2 - lon1 + math.pi) % (2.0 * math.pi) - math.pi
     dg = float(_arc_h(lat2, h) - _arc_h(lat1, h))
     if abs(lat2 - lat1) < 1e-12:
