@@ -32,8 +32,26 @@ class FaultConfig:
 
 def blunder_map(values: np.ndarray, fraction: float, mgal: float, rng: np.random.Generator
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """`values` (any shape, mGal) with a random `fraction` of its finite nodes off by +-mgal. Returns (corrupted
-    copy, bool mask of the blunder nodes)."""
+    """Map values with a random fraction of the finite nodes off by +-`mgal` (random sign).
+
+    Parameters
+    ----------
+    values : ndarray
+        Map values, mGal, any shape.
+    fraction : float
+        Probability of a finite node being a blunder, 0..1.
+    mgal : float
+        Size of a blunder, mGal.
+    rng : numpy.random.Generator
+        The run's `map_faults` stream.
+
+    Returns
+    -------
+    corrupted : ndarray
+        A corrupted copy, mGal.
+    mask : ndarray of bool
+        True at the blunder nodes.
+    """
     hit = (rng.random(values.shape) < fraction) & np.isfinite(values)
     sign = np.where(rng.random(values.shape) < 0.5, -1.0, 1.0)
     return values + np.where(hit, sign * mgal, 0.0), hit

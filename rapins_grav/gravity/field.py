@@ -110,13 +110,27 @@ def _deflections_from_hat(dg_hat: np.ndarray, shape, spacing_m: float):
 
 def deflections_from_anomaly(dg_mgal: np.ndarray, spacing_m: float, lat_deg: float | np.ndarray,
                              pad_fraction: float = 0.5):
-    """Deflections (xi, eta) in arcsec from a gridded gravity anomaly (mGal) at constant height, planar FFT.
+    """Deflections of the vertical from a gridded gravity anomaly at constant height, by planar FFT.
 
-    dg_mgal: 2-D array (rows: north, ascending; columns: east, ascending), regular `spacing_m` in both directions.
-    lat_deg: latitude for normal gravity gamma (scalar, or one value per row). The grid is mirror-padded by
-    `pad_fraction` of its size on every side and the padding is cosine-tapered to zero, so the periodic FFT sees
-    no jump at the edges; values within a few spacings of the edge are still less reliable than the interior.
-    Geodetic signs: xi = -(1/gamma) dT/dy, eta = -(1/gamma) dT/dx, T_hat = dg_hat / k.
+    The grid is mirror-padded by `pad_fraction` of its size on every side and the padding cosine-tapered to zero, so
+    the periodic FFT sees no jump at the edges; values within a few spacings of the edge are still less reliable than
+    the interior. Geodetic signs: xi = -(1/gamma) dT/dy, eta = -(1/gamma) dT/dx, T_hat = dg_hat / k.
+
+    Parameters
+    ----------
+    dg_mgal : ndarray, shape (ny, nx)
+        Anomaly, mGal; rows north and columns east, both ascending.
+    spacing_m : float
+        Grid spacing, m, equal in both directions.
+    lat_deg : float or ndarray, shape (ny,)
+        Latitude for the normal gravity gamma, degrees (one value, or one per row).
+    pad_fraction : float, optional
+        Mirror padding on every side, as a fraction of the grid's size.
+
+    Returns
+    -------
+    xi, eta : ndarray, shape (ny, nx)
+        North-south and east-west deflections, arcsec.
     """
     dg = np.asarray(dg_mgal, dtype=float) * MGAL
     ny, nx = dg.shape
@@ -136,10 +150,28 @@ def deflections_from_anomaly(dg_mgal: np.ndarray, spacing_m: float, lat_deg: flo
 
 def parker_gravity_hat(h_m: np.ndarray, spacing_m: float, depth_m: float, density_contrast: float,
                        terms: int) -> np.ndarray:
-    """rfft2 of the sea-surface anomaly (m/s^2) of topography h (m, positive up, relative to the mean depth).
+    """2-D real FFT of the sea-surface anomaly of a topography, by Parker's (1973) series.
 
-    Parker (1973): F[dg] = 2 pi G drho e^{-k z0} sum_{n=1}^{terms} k^{n-1}/n! F[h^n], the observation plane z0 =
-    depth_m above the mean interface; the grid is treated as periodic (zero-pad or taper h beforehand).
+    F[dg] = 2 pi G drho e^(-k z0) sum_{n=1}^{terms} k^(n-1) / n! F[h^n], with the observation plane z0 = `depth_m` above
+    the mean interface; the grid is treated as periodic (zero-pad or taper h beforehand).
+
+    Parameters
+    ----------
+    h_m : ndarray, shape (ny, nx)
+        Topography relative to the mean depth, m, positive up.
+    spacing_m : float
+        Grid spacing, m.
+    depth_m : float
+        Mean depth of the interface below the observation plane, m.
+    density_contrast : float
+        Density contrast across the interface, kg/m^3.
+    terms : int
+        Terms of the series.
+
+    Returns
+    -------
+    ndarray, complex
+        `numpy.fft.rfft2` layout of the anomaly, m/s^2.
     """
     shape = h_m.shape
     k, _, _ = _wavenumbers(shape, spacing_m)
@@ -198,9 +230,19 @@ def _spectral_dg(field: dict, spacing_m: float, shape, lon_pad: np.ndarray, mx: 
 
 
 def resolve_seamounts(area: AreaSpec, seed: int | None = None) -> list[dict]:
-    """The seamounts of a geological area: the listed ones plus the chain drawn from the seed.
+    """The seamounts of a geological area: the listed ones plus the chain drawn from the seed, deterministic.
 
-    Each: lat_deg, lon_deg, height_m, radius_km, shape. Deterministic from (area, seed).
+    Parameters
+    ----------
+    area : AreaSpec
+        A geological area.
+    seed : int, optional
+        Seed of the chain (default the area's).
+
+    Returns
+    -------
+    list of dict
+        Each: lat_deg, lon_deg (degrees), height_m (m), radius_km (km), shape.
     """
     f = area.field
     out = [dict(s) for s in f.get("seamounts", [])]

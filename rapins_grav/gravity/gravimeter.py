@@ -333,11 +333,26 @@ def _uniform_step(time_s) -> tuple[np.ndarray, float]:
 
 
 def apply_processing_filter(time_s, x, config: GravimeterConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Apply the processing filter, delay compensation, start-up drop and decimation to a signal x at the steps.
+    """The processing filter, delay compensation, start-up drop and decimation applied to a signal at the steps.
 
-    Linear in x (apart from the start-up initialization, which is also linear): the fusion can use it to bring any
-    per-step error (e.g. predicted_error_mgal) to the measurement times. Returns (t_meas (M,), x_meas (M,)) with
-    x in its own units.
+    Linear in x (the start-up initialization too), so the fusion can use it to bring any per-step error (e.g.
+    `predicted_error_mgal`) to the measurement times.
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (N,)
+        Step times, s.
+    x : ndarray, shape (N,)
+        The signal, in any unit.
+    config : GravimeterConfig
+        The gravimeter's processing (filter, decimation interval).
+
+    Returns
+    -------
+    t_meas : ndarray, shape (M,)
+        Measurement times (delay compensated), s.
+    x_meas : ndarray, shape (M,)
+        The filtered, decimated signal, in the unit of `x`.
     """
     from scipy import signal
 
@@ -457,14 +472,29 @@ def process_gravimeter(time_s, reading, lat_ins_rad, h_ins_m, vel_e_ins, vel_n_i
 
 def predicted_error_mgal(lat_true, lat_ins, h_true, h_ins, vel_e_true, vel_n_true, vel_e_ins, vel_n_ins, *,
                          vert_acc_true=None, vert_acc_ins=None) -> np.ndarray:
-    """Deterministic error dg_meas - dg_true caused by the INS errors, mGal, at the navigator steps (unfiltered).
+    """Deterministic error dg_meas - dg_true caused by the INS errors at the navigator steps (unfiltered).
 
-    = [E(ins) - E(true)] - [gamma(ins) - gamma(true)] + [a_U(true) - a_U(ins)], exact differences (no linearization):
-      Eotvos error ~ 2 Omega cos(lat) dV_E (14.58 mGal per m/s, 7.50 mGal per knot at the equator),
-      normal-gravity error ~ -0.81 sin(2 lat) mGal per km of (north) latitude error, and +0.222 mGal per m of depth
-      error below the ellipsoid (-0.309 mGal/m of height error above it).
-    vert_acc_*: m/s^2; a_U(true) stays in the measurement if the processing was not given vert_acc_ins (pass None).
-    Apply apply_processing_filter to bring it to the measurement times.
+    [E(ins) - E(true)] - [gamma(ins) - gamma(true)] + [a_U(true) - a_U(ins)], exact differences (no linearization):
+    Eotvos error about 2 Omega cos(lat) dV_E (14.58 mGal per m/s, 7.50 mGal per knot at the equator), normal-gravity
+    error about -0.81 sin(2 lat) mGal per km of north error, and +0.222 mGal per m of depth error below the ellipsoid
+    (-0.309 mGal/m of height error above it). Apply `apply_processing_filter` to bring it to the measurement times.
+
+    Parameters
+    ----------
+    lat_true, lat_ins : ndarray
+        True and INS latitude, rad.
+    h_true, h_ins : ndarray
+        True and INS height, m.
+    vel_e_true, vel_n_true, vel_e_ins, vel_n_ins : ndarray
+        True and INS east and north velocity, m/s.
+    vert_acc_true, vert_acc_ins : ndarray, optional
+        True and INS vertical acceleration, m/s^2; a_U(true) stays in the measurement when the processing was not
+        given `vert_acc_ins` (pass None).
+
+    Returns
+    -------
+    ndarray
+        The error, mGal.
     """
     lat_t, lat_i = np.asarray(lat_true, float), np.asarray(lat_ins, float)
     h_t, h_i = np.asarray(h_true, float), np.asarray(h_ins, float)
@@ -481,12 +511,26 @@ def predicted_error_mgal(lat_true, lat_ins, h_true, h_ins, vel_e_true, vel_n_tru
 
 
 def tilt_effect_mgal(tilt_rad, horiz_accel_m_s2, f_up_m_s2=9.81) -> np.ndarray:
-    """Tilt effect on the reading, mGal: f_z - f_U for a platform tilted by tilt_rad toward the horizontal
-    acceleration horiz_accel_m_s2 (the navigator's f_z = f_U cos(theta) + a_h sin(theta)).
+    """Tilt effect on the reading, f_z - f_U, for a platform tilted by theta toward the horizontal acceleration.
 
-    Exact: a_h sin(theta) - f_U (1 - cos(theta)) ~ a_h theta - g theta^2 / 2. The first term dominates
-    (10 arcsec at 0.1 m/s^2: 0.485 mGal); the second is 0.0012 mGal at 10 arcsec and always lowers the reading, so the
-    magnitude of the error budget is |a_h theta| + g theta^2 / 2 at worst (a_h and theta of opposite signs).
+    The navigator's f_z = f_U cos(theta) + a_h sin(theta), so the effect is exactly a_h sin(theta) - f_U (1 -
+    cos(theta)), about a_h theta - g theta^2 / 2. The first term dominates (10 arcsec at 0.1 m/s^2: 0.485 mGal); the
+    second is 0.0012 mGal at 10 arcsec and always lowers the reading, so the error budget's magnitude is at worst
+    |a_h theta| + g theta^2 / 2 (a_h and theta of opposite signs).
+
+    Parameters
+    ----------
+    tilt_rad : array_like
+        Tilt theta, rad.
+    horiz_accel_m_s2 : array_like
+        Horizontal acceleration a_h along the tilt, m/s^2.
+    f_up_m_s2 : float, optional
+        Vertical specific force f_U, m/s^2.
+
+    Returns
+    -------
+    ndarray
+        The effect, mGal.
     """
     th = np.asarray(tilt_rad, dtype=float)
     return (np.asarray(horiz_accel_m_s2, float) * np.sin(th) - f_up_m_s2 * 2.0 * np.sin(0.5 * th) ** 2) / MGAL

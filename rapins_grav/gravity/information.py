@@ -45,8 +45,22 @@ PER_KM = 1e3
 
 
 def along_track_spectrum(cov, k_rad_m: np.ndarray) -> np.ndarray:
-    """S(k) = 2 int_0^inf C(r) cos(k r) dr, mGal^2 m, of a stationary process with covariance cov(r_m) (mGal^2)
-    along a line, at wavenumbers k (rad/m); trapezoid rule on a grid fine against 1/max(k) and C's length."""
+    """One-sided spectrum S(k) = 2 int_0^inf C(r) cos(k r) dr of a stationary process along a line.
+
+    Trapezoid rule on a grid fine against 1 / max(k) and the covariance's length.
+
+    Parameters
+    ----------
+    cov : callable
+        Covariance `cov(r_m)`, mGal^2, at distances r in m.
+    k_rad_m : ndarray
+        Wavenumbers, rad/m.
+
+    Returns
+    -------
+    ndarray
+        S(k), mGal^2 m, shaped like `k_rad_m` (clipped at 0).
+    """
     k = np.abs(np.asarray(k_rad_m, dtype=float))
     c0 = float(np.asarray(cov(np.array([0.0])))[0])
     if c0 <= 0.0:
@@ -128,13 +142,30 @@ def _masked_mean(a: np.ndarray, band: np.ndarray, size) -> np.ndarray:
 
 def information_map(nav_map: xr.DataArray, *, white_density_mgal2_m: float, along_track_cov=None,
                     window_km: float = DEFAULT_WINDOW_KM, headings_deg=HEADINGS_DEG) -> xr.Dataset:
-    """Fisher information per km of track of the horizontal position, by heading, on the grid of `nav_map` (the
-    map the fusion reads, mGal on (lat, lon) degrees); see the module docstring.
+    """Fisher information per km of track of the horizontal position, by heading, on the grid of a navigation map.
 
-    white_density_mgal2_m : N0, the white noise along the track, mGal^2 m;  along_track_cov : C(r_m) of the
-    correlated map error along the track, mGal^2 (None: none). Returns a Dataset with info_nn/ne/ee (heading-
-    averaged), info_heading_nn/ne/ee (heading, lat, lon), info_trace, info_min/max eigenvalues, best/worst
-    crossing heading (degrees) and their traces; information in m^-2 per km of track."""
+    The formula is in the module docstring.
+
+    Parameters
+    ----------
+    nav_map : xarray.DataArray
+        The map the fusion reads, mGal, on ("lat", "lon") degrees.
+    white_density_mgal2_m : float
+        N0, the density of the white noise along the track, mGal^2 m.
+    along_track_cov : callable, optional
+        Covariance C(r_m) of the correlated map error along the track, mGal^2 (None: no correlated error).
+    window_km : float, optional
+        Side of the moving window, km.
+    headings_deg : sequence of float, optional
+        Track headings, degrees from north.
+
+    Returns
+    -------
+    xarray.Dataset
+        info_nn / info_ne / info_ee (heading-averaged) and info_heading_nn / ne / ee on (heading, lat, lon),
+        info_trace, the smallest and largest eigenvalues, the best and worst crossing headings (degrees) and their
+        traces; information in m^-2 per km of track.
+    """
     if not (math.isfinite(white_density_mgal2_m) and white_density_mgal2_m > 0):
         raise InputError(f"the white noise density must be a positive number of mGal^2 m, got "
                          f"{white_density_mgal2_m!r}", key="white_density_mgal2_m")
@@ -203,8 +234,22 @@ def information_map(nav_map: xr.DataArray, *, white_density_mgal2_m: float, alon
 
 
 def suitability_statistics(dg: xr.DataArray, *, window_km: float = DEFAULT_WINDOW_KM) -> xr.Dataset:
-    """The classical suitability statistics of a (lat, lon) anomaly grid (mGal) in a square moving window:
-    std_mgal, roughness_mgal, mean_abs_gradient_mgal_per_km, correlation_length_km (half-value distance)."""
+    """The classical suitability statistics of an anomaly grid in a square moving window.
+
+    Parameters
+    ----------
+    dg : xarray.DataArray
+        Anomaly, mGal, on ("lat", "lon") degrees.
+    window_km : float, optional
+        Side of the window, km.
+
+    Returns
+    -------
+    xarray.Dataset
+        std_mgal, roughness_mgal (RMS of node-to-node differences), mean_abs_gradient_mgal_per_km and
+        correlation_length_km (the half-value distance of the local autocorrelation; NaN where it does not fall to 1/2
+        within the window), on the grid.
+    """
     da = dg.transpose("lat", "lon")
     lat = np.asarray(da["lat"].values, float)
     lon = np.asarray(da["lon"].values, float)
@@ -269,8 +314,24 @@ def suitability_statistics(dg: xr.DataArray, *, window_km: float = DEFAULT_WINDO
 
 
 def information_along(info: xr.Dataset, lat_rad, lon_rad, heading_rad) -> np.ndarray:
-    """The information per metre of track (m^-3), (M, 2, 2) north/east, at points (lat, lon in rad) for tracks of
-    the given headings (rad): bilinear in position, linear in heading between the stored headings (period 180)."""
+    """The information per metre of track at points along a route.
+
+    Bilinear in position, linear in heading between the stored headings (period 180 degrees).
+
+    Parameters
+    ----------
+    info : xarray.Dataset
+        An information map (`information_map`).
+    lat_rad, lon_rad : array_like, shape (M,)
+        Positions, rad.
+    heading_rad : array_like, shape (M,)
+        Track headings, rad from north.
+
+    Returns
+    -------
+    ndarray, shape (M, 2, 2)
+        Information matrix (north, east) per metre of track, m^-3.
+    """
     lat = np.degrees(np.asarray(lat_rad, dtype=float)).ravel()
     lon = np.degrees(np.asarray(lon_rad, dtype=float)).ravel()
     hd = np.mod(np.degrees(np.broadcast_to(np.asarray(heading_rad, dtype=float), np.shape(lat_rad))).ravel(), 180.0)

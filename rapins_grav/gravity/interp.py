@@ -451,8 +451,23 @@ def warm() -> None:
 
 
 def benchmark_interp(n: int = 1_000_000, *, repeats: int = 3, seed: int = 0) -> float:
-    """Best wall time [s] of `MapSampler.sample` for n random points (value + both gradients) on a 1' grid of
-    10 x 10 deg (601 x 601 nodes); compilation is done before timing."""
+    """Best wall time of `MapSampler.sample` (value and both gradients) for random points on a 1' grid of 10 x 10 degrees
+    (601 x 601 nodes); compilation is done before timing.
+
+    Parameters
+    ----------
+    n : int, optional
+        Number of points.
+    repeats : int, optional
+        Timed calls; the best is reported.
+    seed : int, optional
+        Seed of the points.
+
+    Returns
+    -------
+    float
+        Wall time, s.
+    """
     rng = np.random.default_rng(seed)
     lat = np.linspace(10.0, 20.0, 601)
     lon = np.linspace(125.0, 135.0, 601)

@@ -71,8 +71,22 @@ def _regular_axis(c: np.ndarray, name: str, where: str) -> float:
 
 
 def lowpass(truth_dg: xr.DataArray, resolution_arcmin: float) -> xr.DataArray:
-    """The truth anomaly convolved with the map's Gaussian anti-alias kernel (same grid; edges are not trustworthy
-    within `lowpass_margin_deg` of the border)."""
+    """The truth anomaly convolved with a map product's Gaussian anti-alias kernel, on the truth's grid.
+
+    Values within `lowpass_margin_deg` of the border are not trustworthy.
+
+    Parameters
+    ----------
+    truth_dg : xarray.DataArray
+        Truth anomaly, mGal, on ("lat", "lon") degrees.
+    resolution_arcmin : float
+        Node spacing of the product, arcmin.
+
+    Returns
+    -------
+    xarray.DataArray
+        The low-passed anomaly, mGal, on the same grid.
+    """
     from scipy import ndimage
 
     dlat = _regular_axis(np.asarray(truth_dg["lat"].values, float), "lat", "truth")
@@ -113,9 +127,21 @@ def _margin_deg(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) ->
 
 
 def product_axes(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -> tuple[np.ndarray, np.ndarray]:
-    """The (lat, lon) node axes (degrees) of a product of `resolution_arcmin` made from a truth grid on the regular
-    axes `tlat`, `tlon`: integer multiples of the spacing inside the truth area minus the filter margin. Needs only
-    the truth's axes (the coverage check before a run uses it without synthesizing the truth)."""
+    """Node axes of a product made from a truth grid: integer multiples of the spacing inside the truth area minus the
+    filter margin. Needs only the truth's axes (the coverage check before a run uses it without synthesizing the truth).
+
+    Parameters
+    ----------
+    tlat, tlon : ndarray
+        The truth's regular, ascending latitude and longitude axes, degrees.
+    resolution_arcmin : float
+        Node spacing of the product, arcmin.
+
+    Returns
+    -------
+    lat, lon : ndarray
+        The product's node axes, degrees.
+    """
     m_lat, m_lon = _margin_deg(tlat, tlon, resolution_arcmin)
     step = float(resolution_arcmin) / 60.0
     k_lat = np.arange(math.ceil((tlat[0] + m_lat) / step - 1e-9), math.floor((tlat[-1] - m_lat) / step + 1e-9) + 1)
@@ -348,10 +374,29 @@ def read_map(path, *, variable: str | None = None, units: str | None = None) -> 
 
 def resolution_error_curve(truth: xr.Dataset, resolutions_arcmin, lat, lon, *, map_error_mgal: float = 0.0,
                            map_error_corr_km: float = 10.0, seed: int = 0) -> np.ndarray:
-    """RMS [mGal] of (map - truth) along a track, for each map resolution.
+    """RMS of map - truth along a track for each map resolution.
 
-    lat, lon : track positions in DEGREES (arrays), inside every product's coverage.
     The map is read by its bicubic interpolant, the truth by the bicubic interpolant of the truth grid.
+
+    Parameters
+    ----------
+    truth : xarray.Dataset
+        The truth field (`dg` in mGal on "lat", "lon" degrees).
+    resolutions_arcmin : sequence of float
+        Map spacings, arcmin.
+    lat, lon : ndarray
+        Track positions, DEGREES, inside every product's coverage.
+    map_error_mgal : float, optional
+        1-sigma of the map error added to each product, mGal.
+    map_error_corr_km : float, optional
+        Its correlation length, km.
+    seed : int, optional
+        Seed of the map error.
+
+    Returns
+    -------
+    ndarray, shape (len(resolutions_arcmin),)
+        RMS along the track, mGal.
     """
     from rapins_grav.gravity.interp import MapSampler
 

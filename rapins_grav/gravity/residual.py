@@ -326,12 +326,31 @@ def _band_field(spec, k_lo, k_hi, h, lam, box_y, box_x, target, rng, deflections
 
 def synthesize_residual(spec: ResidualSpec, lat_rad, lon_rad, *, seed, deflections: bool = True,
                         margin_km: float = CORRIDOR_MARGIN_KM) -> tuple[xr.Dataset, ResidualStats]:
-    """The residual over the corridor of the track (lat_rad, lon_rad: arrays in radians).
+    """The residual field over the corridor of a track.
 
-    Returns (Dataset with dg [mGal] and, if `deflections`, xi, eta [arcsec] on regular ascending "lat", "lon" in
-    degrees covering the track's bounding box plus `margin_km`, at the finest band's spacing; ResidualStats).
-    Coarser bands are read onto that grid by bicubic interpolation (>= BAND_SAMPLES nodes per wavelength).
-    `seed`: anything numpy.random.default_rng accepts.
+    Coarser bands are read onto the finest band's grid by bicubic interpolation (at least BAND_SAMPLES nodes per
+    wavelength).
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual's spectrum.
+    lat_rad, lon_rad : array_like
+        The track, rad.
+    seed : int or numpy.random.SeedSequence
+        Anything `numpy.random.default_rng` accepts.
+    deflections : bool, optional
+        Also the deflections of the vertical.
+    margin_km : float, optional
+        Margin around the track's bounding box, km.
+
+    Returns
+    -------
+    field : xarray.Dataset
+        dg (mGal) and, with `deflections`, xi and eta (arcsec), on regular ascending "lat", "lon" (degrees) covering
+        the box plus the margin, at the finest band's spacing.
+    stats : ResidualStats
+        What the fusion and the summary are told about it.
     """
     from rapins_grav.gravity.interp import MapSampler
 

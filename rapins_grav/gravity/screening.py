@@ -83,9 +83,28 @@ def _monomials(r: int, degree: int):
 
 def loo_prediction(values: np.ndarray, use: np.ndarray, r: int = WINDOW, degree: int = 2
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Leave-one-out prediction of every node from the `use` nodes of its (2r+1)^2 window, by a weighted
-    least-squares quadratic in index coordinates (normalized convolution). Returns (prediction, ok) where ok is
-    False where fewer than 10 neighbours are usable or the fit is singular."""
+    """Leave-one-out prediction of every node from the usable nodes of its window.
+
+    A weighted least-squares polynomial in index coordinates (normalized convolution).
+
+    Parameters
+    ----------
+    values : ndarray, shape (ny, nx)
+        Node values, mGal.
+    use : ndarray of bool, shape (ny, nx)
+        Nodes that may serve as neighbours.
+    r : int, optional
+        Half-width of the (2r + 1)^2 window, nodes.
+    degree : int, optional
+        Degree of the local polynomial.
+
+    Returns
+    -------
+    prediction : ndarray, shape (ny, nx)
+        Predicted value of each node, mGal.
+    ok : ndarray of bool, shape (ny, nx)
+        False where fewer than 10 neighbours are usable or the fit is singular.
+    """
     phi = _monomials(r, degree)
     centre = np.zeros_like(phi[0])
     centre[r, r] = 1.0
@@ -220,17 +239,31 @@ def _median_prediction_residual(v: np.ndarray, flagged: np.ndarray) -> np.ndarra
 
 
 def screen_readings(values: np.ndarray, *, z_threshold: float = 5.0, max_rounds: int = 5) -> np.ndarray:
-    """Isolated bad readings in a processed gravimeter series (M,) mGal, equally spaced in time: bool (M,) flags.
+    """Isolated bad readings in a processed gravimeter series, equally spaced in time.
 
     The processed output is low-passed (the gravimeter's filter spans several samples), so neither the field along
-    the track nor the sensor noise makes a reading differ from what its neighbours predict by more than a few
-    tenths of a mGal. Each reading is predicted by the median of seven two-point predictions from its neighbours
-    within +-3 readings (PREDICTORS: robust to a bad neighbour, unlike a least-squares fit, which spreads one bad
-    reading into the residuals of all its neighbours); the residual is scaled by 1.4826 x the median |residual| over
+    the track nor the sensor noise makes a reading differ from what its neighbours predict by more than a few tenths
+    of a mGal. Each reading is predicted by the median of seven two-point predictions from its neighbours within +-3
+    readings (PREDICTORS: robust to a bad neighbour, unlike a least-squares fit, which spreads one bad reading into the
+    residuals of all its neighbours); the residual is scaled by 1.4826 x the median |residual| over
     +-READ_SCALE_WINDOW readings (floored at READ_SCALE_FLOOR_MGAL) and readings above `z_threshold` are flagged and
-    dropped from the predictions; the test repeats, and at the end each flagged reading is tested again against
-    its unflagged neighbours only and readmitted if it passes. Non-finite readings are flagged. A spike of the raw
-    sensor is spread by the filter over minutes and is not what this finds (the fusion's robust kernel handles it).
+    dropped from the predictions; the test repeats, and at the end each flagged reading is tested again against its
+    unflagged neighbours only and readmitted if it passes. A spike of the raw sensor is spread by the filter over
+    minutes and is not what this finds (the fusion's robust kernel handles it).
+
+    Parameters
+    ----------
+    values : ndarray, shape (M,)
+        Processed readings, mGal.
+    z_threshold : float, optional
+        Flag above this many robust sigmas.
+    max_rounds : int, optional
+        Rounds of flagging at most.
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+        True at the bad readings (and at the non-finite ones).
     """
     v = np.asarray(values, dtype=float)
     flagged = ~np.isfinite(v)

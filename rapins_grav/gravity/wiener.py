@@ -32,9 +32,28 @@ def _metric_steps(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[float, floa
 
 
 def wiener_map(dg: xr.DataArray, error_cov, *, n_bins: int = 16):
-    """Wiener-filter a (lat, lon) anomaly grid (mGal, degrees) against an error of covariance `error_cov(r_m)`
-    (mGal^2, isotropic). Returns (filtered DataArray on the same grid, r_m (R,), c_mgal2 (R,): the covariance of the
-    filtered map's error against distance, dict of diagnostics)."""
+    """Wiener-filter an anomaly grid against its own error (the module docstring gives the filter).
+
+    Parameters
+    ----------
+    dg : xarray.DataArray
+        The map, mGal, on ("lat", "lon") degrees.
+    error_cov : callable
+        Isotropic covariance of the map's error, `error_cov(r_m)` in mGal^2 at distances r in m.
+    n_bins : int, optional
+        Radial bins of the periodogram from which the field's spectrum is estimated.
+
+    Returns
+    -------
+    filtered : xarray.DataArray
+        The filtered map, mGal, on the same grid.
+    r_m : ndarray, shape (R,)
+        Distances, m.
+    c_mgal2 : ndarray, shape (R,)
+        Covariance of the filtered map's error at those distances, mGal^2.
+    diagnostics : dict
+        The error's sigma before and after the filter and the RMS change of the map, mGal.
+    """
     v = np.asarray(dg.transpose("lat", "lon").values, dtype=float)
     lat = np.asarray(dg["lat"].values, float)
     lon = np.asarray(dg["lon"].values, float)
