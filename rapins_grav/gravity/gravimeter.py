@@ -254,10 +254,20 @@ def raw_noise_sigma_mgal(config: GravimeterConfig, dt_s: float) -> float:
 
 
 def startup_transient_s(config: GravimeterConfig) -> float:
-    """Time for the cascade's step response to come within STEP_SETTLE_FRACTION of its final value, s.
+    """Time for the processing cascade's step response to come within STEP_SETTLE_FRACTION of its final value.
 
     Step residual of N lags: exp(-x) sum_{k<N} x^k / k!, x = t / tau_s (the regularized upper gamma Q(N, x)); the
     continuous form is used (the discrete one differs by O(dt / tau_s)).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its filter's order N and section time constant tau_s set the transient.
+
+    Returns
+    -------
+    float
+        Transient, s, dropped from the start of the processed series.
     """
     from scipy import special
 

@@ -61,8 +61,18 @@ _FFT_WORKERS = 2
 
 
 def tscherning_rapp_degree_variances(n) -> np.ndarray:
-    """Anomaly degree variances c_n (mGal^2) of Tscherning & Rapp (1974) model 4 at the surface (R = 6371 km);
-    c_2 = 7.5, c_0 = c_1 = 0."""
+    """Anomaly degree variances of Tscherning & Rapp (1974) model 4 at the surface (R = 6371 km).
+
+    Parameters
+    ----------
+    n : array_like of int
+        Degrees.
+
+    Returns
+    -------
+    ndarray
+        c_n, mGal^2 (c_2 = 7.5, c_0 = c_1 = 0).
+    """
     n = np.asarray(n, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         c = TR_A_MGAL2 * (n - 1.0) / ((n - 2.0) * (n + TR_B)) * TR_S ** (n + 2.0)
@@ -220,8 +230,22 @@ def psd(spec: ResidualSpec, k: np.ndarray) -> np.ndarray:
 
 
 def covariance(spec: ResidualSpec, r_m: np.ndarray, spacing_m: float) -> np.ndarray:
-    """Covariance (mGal^2) at distances r (m) of the resolved band (planar: sum c_n J0((n + 1/2) r / R)), before a
-    sigma rescaling."""
+    """Covariance of the resolved band at distances r, before a sigma rescaling (planar: sum c_n J0((n + 1/2) r / R)).
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual's spectrum.
+    r_m : array_like
+        Distances, m.
+    spacing_m : float
+        Finest synthesis spacing, m (it ends the resolved band).
+
+    Returns
+    -------
+    ndarray
+        Covariance, mGal^2, shaped like `r_m`.
+    """
     from scipy.special import j0
 
     r = np.asarray(r_m, dtype=float)
@@ -266,10 +290,22 @@ def half_value_distance_km(spec: ResidualSpec, spacing_m: float) -> float:
 
 
 def bands(spec: ResidualSpec, spacing_m: float) -> list[tuple[float, float, float, float]]:
-    """The synthesis bands: (k_lo, k_hi rad/m, grid spacing m, longest wavelength m). Degree variances are split
-    into bands a factor BAND_RATIO apart in degree, each on the coarsest grid that samples its shortest wavelength
-    BAND_SAMPLES times (never finer than `spacing_m`) over a domain of PAD_WAVELENGTHS of its longest one; markov2
-    is one band."""
+    """The synthesis bands. Degree variances are split into bands a factor BAND_RATIO apart in degree, each on the
+    coarsest grid that samples its shortest wavelength BAND_SAMPLES times (never finer than `spacing_m`) over a domain
+    of PAD_WAVELENGTHS of its longest one; a markov2 residual is one band.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual's spectrum.
+    spacing_m : float
+        Finest spacing, m.
+
+    Returns
+    -------
+    list of tuple
+        Per band (k_lo, k_hi) in rad/m, its grid spacing in m and its longest wavelength in m.
+    """
     k_ny = math.pi / spacing_m
     if spec.kind == "markov2":
         return [(0.0, k_ny, spacing_m, longest_wavelength_m(spec))]

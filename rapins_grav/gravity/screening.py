@@ -66,8 +66,21 @@ class Screening:
 
 
 def field_length_nodes(values: np.ndarray) -> float:
-    """The map's length scale in nodes, L = MAD(values) / MAD(node-to-node differences) (finite nodes only):
-    std / gradient-std made robust, so blunders (a few percent of the nodes) barely move it."""
+    """The map's length scale in nodes, L = MAD(values) / MAD(node-to-node differences), over the finite nodes.
+
+    Standard deviation over gradient standard deviation, made robust, so blunders (a few percent of the nodes) barely
+    move it. The screen needs L of at least MIN_LENGTH_NODES.
+
+    Parameters
+    ----------
+    values : ndarray, shape (ny, nx)
+        Node values, mGal (NaN: holes).
+
+    Returns
+    -------
+    float
+        L, nodes (infinite for a constant map).
+    """
     v = np.asarray(values, dtype=float)
     mad = lambda a: float(np.median(np.abs(a - np.median(a)))) if a.size else 0.0   # noqa: E731
     dy, dx = np.diff(v, axis=0), np.diff(v, axis=1)

@@ -90,11 +90,23 @@ def normal_gravity_ellipsoid(lat):
 
 
 def normal_gravity(lat, h):
-    """Normal gravity magnitude at geodetic latitude `lat` (rad) and height `h` (m), m/s^2.
+    """Normal gravity magnitude at a geodetic latitude and height, above or below the ellipsoid.
 
-    Above the ellipsoid (h >= 0) this is boule's exact closed-form normal gravity. Below it (a submarine) boule
-    warns and its formula is not meant for the inside of the masses, so we handle depth explicitly: gravity at
-    depth d = -h inside sea water is gamma_0 + UNDERWATER_GRADIENT * d (see the constant's comment).
+    Above the ellipsoid (h >= 0) this is boule's exact closed-form normal gravity. Below it (a submarine) boule warns
+    and its formula is not meant for the inside of the masses, so depth is handled explicitly: gravity at depth
+    d = -h inside sea water is gamma_0 + UNDERWATER_GRADIENT d (see the constant's comment).
+
+    Parameters
+    ----------
+    lat : array_like
+        Geodetic latitude, rad.
+    h : array_like
+        Height above the ellipsoid, m (negative below); broadcast with `lat`.
+
+    Returns
+    -------
+    float or ndarray
+        Normal gravity, m/s^2 (a float for scalar inputs).
     """
     import boule  # deferred: boule pulls in pandas-free but slow imports
 
@@ -116,13 +128,29 @@ def normal_gravity(lat, h):
 
 
 def gravity_vector_enu(lat, h, dg=0.0, xi=0.0, eta=0.0):
-    """Gravity vector (g_E, g_N, g_U) in the LGV frame, m/s^2, with the anomaly and the deflections of the vertical.
+    """Gravity vector in the LGV (ENU) frame with the anomaly and the deflections of the vertical.
 
-    dg  : gravity anomaly (treated as the disturbance in the vertical: the planar approximation), m/s^2
-    xi  : north-south deflection of the vertical, rad, positive when the plumb line points north of the normal
-    eta : east-west deflection, rad, positive when it points east of the normal
-    Geodetic sign convention (Torge, Jekeli): g_N = -gamma*xi, g_E = -gamma*eta, g_U = -(gamma + dg). The paper's
-    eq. (10) writes -g0*eta and -g0*xi in the velocity errors, i.e. the opposite sign of xi, eta; we follow geodesy.
+    Geodetic sign convention (Torge, Jekeli): g_N = -gamma xi, g_E = -gamma eta, g_U = -(gamma + dg). The paper's
+    eq. (10) writes -g0 eta and -g0 xi in the velocity errors, i.e. the opposite sign of xi, eta; the package follows
+    geodesy.
+
+    Parameters
+    ----------
+    lat : array_like
+        Geodetic latitude, rad.
+    h : array_like
+        Height above the ellipsoid, m (negative below: the underwater gradient applies).
+    dg : array_like, optional
+        Gravity anomaly, m/s^2, taken as the vertical disturbance (the planar approximation).
+    xi : array_like, optional
+        North-south deflection of the vertical, rad, positive when the plumb line points north of the normal.
+    eta : array_like, optional
+        East-west deflection, rad, positive when it points east of the normal.
+
+    Returns
+    -------
+    g_e, g_n, g_u : ndarray
+        Components of the gravity vector, m/s^2 (g_u negative: down).
     """
     gamma = normal_gravity_ellipsoid(lat) + np.where(np.asarray(h) < 0.0, UNDERWATER_GRADIENT * -np.asarray(h),
                                                       -FREE_AIR_GRADIENT * np.asarray(h))
