@@ -76,9 +76,22 @@ HALF_VALUE_X_MARKOV2 = 1.6783469900166608   # root of (1 + x) exp(-x) = 1/2
 
 @dataclass(frozen=True)
 class AreaSpec:
-    """A validated area preset. Angles in degrees (as in the file), spacing in metres.
+    """A validated area preset (`maps/*.toml`).
 
-    `field` is the validated [field] table with every default filled in (plain dicts, lists, floats, ints, str).
+    Attributes
+    ----------
+    name : str
+        The area's name.
+    source : str
+        The file it was read from.
+    lat_min_deg, lat_max_deg, lon_min_deg, lon_max_deg : float
+        The box, degrees (as in the file).
+    truth_spacing_m : float
+        Spacing of the truth grid, m.
+    seed : int
+        Seed of the synthetic field.
+    field : dict
+        The validated `[field]` table with every default filled in (plain dicts, lists, floats, ints, str).
     """
 
     name: str

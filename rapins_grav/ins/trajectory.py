@@ -68,13 +68,29 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)  # Gauss-Legendre nodes on [-
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Truth motion sampled at a uniform step. Angles rad, lengths m, time s since start.
+    """Truth motion sampled at a uniform step.
 
-    vel_* are the ENU components of the velocity over ground (at depth), m/s; acc_* are the time derivatives of
-    those components, m/s^2 (not the inertial acceleration). heading_rad is the true heading of the hull, clockwise
-    from north, unwrapped; heading_rate its derivative, rad/s; speed the speed over ground, m/s.
-    h_m is constant (-depth), vel_u = acc_u = 0. A sample that falls exactly on a switching instant (start or end of
-    a turn or speed change) carries the rates of the segment starting there.
+    A sample that falls exactly on a switching instant (start or end of a turn or speed change) carries the rates of
+    the segment starting there.
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (n,)
+        Time since the start, s.
+    lat_rad, lon_rad : ndarray, shape (n,)
+        Geodetic latitude and longitude, rad.
+    h_m : ndarray, shape (n,)
+        Height above the ellipsoid, m: constant, minus the depth.
+    vel_e, vel_n, vel_u : ndarray, shape (n,)
+        ENU components of the velocity over the ground (at depth), m/s; vel_u = 0.
+    acc_e, acc_n, acc_u : ndarray, shape (n,)
+        Time derivatives of those components, m/s^2 (not the inertial acceleration); acc_u = 0.
+    heading_rad : ndarray, shape (n,)
+        True heading of the hull, rad clockwise from north, unwrapped.
+    heading_rate : ndarray, shape (n,)
+        Its derivative, rad/s.
+    speed : ndarray, shape (n,)
+        Speed over the ground, m/s.
     """
 
     time_s: np.ndarray
@@ -94,10 +110,31 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class MotionPlan:
-    """Piecewise heading/speed schedule. Segment k starts at t0[k] (s) with heading psi0[k] (rad), heading rate
-    rate[k] (rad/s), speed v0[k] (m/s) and along-track acceleration acc[k] (m/s^2); s0[k] is the complex ground
-    displacement north + i*east (m) from the start to t0[k]. The last segment extends to t_end (s).
-    period_s: the repeat period of a racetrack lap (None otherwise)."""
+    """Piecewise heading and speed schedule of a route (segment k from t0[k]; the last one to t_end).
+
+    Attributes
+    ----------
+    lat0, lon0 : float
+        Start, rad.
+    h : float
+        Height above the ellipsoid, m (minus the depth).
+    t0 : ndarray, shape (K,)
+        Segment start times, s.
+    psi0 : ndarray, shape (K,)
+        Heading at each segment's start, rad.
+    rate : ndarray, shape (K,)
+        Heading rate, rad/s.
+    v0 : ndarray, shape (K,)
+        Speed at each segment's start, m/s.
+    acc : ndarray, shape (K,)
+        Along-track acceleration, m/s^2.
+    s0 : ndarray of complex, shape (K,)
+        Ground displacement north + i east from the start to t0[k], m.
+    t_end : float
+        End of the last segment, s.
+    period_s : float or None
+        Repeat period of a racetrack lap, s (None otherwise).
+    """
 
     lat0: float
     lon0: float
