@@ -463,7 +463,17 @@ def truth_grid(area: AreaSpec, spacing_m: float):
 
 
 def truth_axes(area: AreaSpec) -> tuple[np.ndarray, np.ndarray]:
-    """The (lat, lon) axes in degrees of `gravity.field.synthesize_truth(area)` (at the area's own spacing), without
-    the field."""
+    """The axes of `gravity.field.synthesize_truth(area)` at the area's own spacing, without the field.
+
+    Parameters
+    ----------
+    area : AreaSpec
+        The area.
+
+    Returns
+    -------
+    lat, lon : ndarray
+        Node latitudes and longitudes, degrees, ascending.
+    """
     lat, lon = truth_grid(area, float(area.truth_spacing_m))[:2]
     return lat, lon

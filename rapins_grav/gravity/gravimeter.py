@@ -127,13 +127,21 @@ def gravimeter_config_from_dict(d: dict, source: str) -> GravimeterConfig:
 class GravimeterMeasurements:
     """Processed gravimeter output.
 
-    time_s            (M,) measurement times (delay compensated), s since mission start, every measurement_interval_s
-    dg_mgal           (M,) processed gravity anomaly, mGal (contains bias, drift, scale factor and the INS-induced
-                      Eotvos / normal-gravity errors: see predicted_error_mgal)
-    sigma_mgal        modelled 1-sigma white noise of dg_mgal (= config.noise_mgal), mGal
-    filter_delay_s    group delay D removed from the time stamps, s
-    startup_dropped_s length of the start-up transient dropped (filter time, from the first step), s
-    noise_correlation_at_interval  autocorrelation of the processed noise between successive measurements
+    Attributes
+    ----------
+    time_s : ndarray, shape (M,)
+        Measurement times (delay compensated), s since the mission's start, every `measurement_interval_s`.
+    dg_mgal : ndarray, shape (M,)
+        Processed gravity anomaly, mGal; it contains the bias, drift and scale factor and the INS-induced Eotvos and
+        normal-gravity errors (`predicted_error_mgal`).
+    sigma_mgal : float
+        Modelled 1-sigma white noise of `dg_mgal` (= config.noise_mgal), mGal.
+    filter_delay_s : float
+        Group delay removed from the time stamps, s.
+    startup_dropped_s : float
+        Length of the start-up transient dropped (filter time from the first step), s.
+    noise_correlation_at_interval : float
+        Autocorrelation of the processed noise between successive measurements, dimensionless.
     """
 
     time_s: np.ndarray

@@ -140,9 +140,16 @@ def _pad(values: np.ndarray, periodic: bool) -> np.ndarray:
 
 
 class MapSample(NamedTuple):
-    """What `MapSampler.sample` returns (a tuple: `value, dn, de = sampler.sample(...)` as before): the value in the
-    grid's units (mGal) and its gradient in those units per METRE north and east; `*_per_km` give it per km (the
-    unit of `map sample`'s CSV and of tables, docs/conventions.md)."""
+    """What `MapSampler.sample` returns; a tuple, so `value, dn, de = sampler.sample(...)` unpacks it.
+
+    Attributes
+    ----------
+    value : ndarray
+        The interpolated value, in the grid's units (mGal).
+    d_dnorth_per_m, d_deast_per_m : ndarray
+        Its gradient, grid units per METRE north and east; the properties `d_dnorth_per_km`, `d_deast_per_km` give
+        it per km (the unit of `map sample`'s CSV and of tables, docs/conventions.md).
+    """
 
     value: np.ndarray
     d_dnorth_per_m: np.ndarray
@@ -150,8 +157,17 @@ class MapSample(NamedTuple):
 
 
 class FlaggedMapSample(NamedTuple):
-    """`MapSample` and `valid` (False where the point is outside the grid or touches a NaN node), the return of
-    `sample(..., outside="flag")`."""
+    """`MapSample` plus validity: the return of `sample(..., outside="flag")`.
+
+    Attributes
+    ----------
+    value : ndarray
+        The interpolated value, grid units (mGal); NaN where not valid.
+    d_dnorth_per_m, d_deast_per_m : ndarray
+        Its gradient per metre north and east (NaN where not valid).
+    valid : ndarray of bool
+        False where the point is outside the grid or its stencil touches a NaN node.
+    """
 
     value: np.ndarray
     d_dnorth_per_m: np.ndarray
@@ -170,13 +186,27 @@ for _cls in (MapSample, FlaggedMapSample):   # the gradient per km, one definiti
 
 @dataclass(frozen=True, eq=False)
 class MapSampler:
-    """Bicubic (Catmull-Rom) sampler of a regular lat/lon grid; build once with `from_dataarray`, then
-    `sample(lat_rad, lon_rad)` (radians) or `sample_deg(lat_deg, lon_deg)` (degrees).
+    """Bicubic (Catmull-Rom) sampler of a regular latitude/longitude grid.
 
-    lat0_deg, lon0_deg : first node (south-west), degrees;  dlat_deg, dlon_deg : node spacing, degrees
-    nlat, nlon         : node counts;  periodic : the grid spans 360 deg of longitude
-    grid               : node values padded by 2 ghost nodes on each side (internal)
-    units              : units of the values (normally "mGal");  name : used in error messages
+    Build it once with `from_dataarray`, then call `sample(lat_rad, lon_rad)` (radians) or `sample_deg(lat_deg,
+    lon_deg)` (degrees).
+
+    Attributes
+    ----------
+    name : str
+        Name used in error messages (the file).
+    lat0_deg, lon0_deg : float
+        First (south-west) node, degrees.
+    dlat_deg, dlon_deg : float
+        Node spacing, degrees.
+    nlat, nlon : int
+        Node counts.
+    periodic : bool
+        The grid spans 360 degrees of longitude.
+    units : str
+        Units of the values (normally "mGal").
+    grid : ndarray
+        Node values padded by 2 ghost nodes on each side (internal).
     """
 
     name: str
@@ -388,8 +418,17 @@ class MapSampler:
 
 @dataclass(frozen=True, eq=False)
 class SumSampler:
-    """The sum of samplers on different grids (e.g. a real grid plus a residual over the track's corridor): value
-    and gradients add; a point must be covered by every part (the first part that misses it raises)."""
+    """The sum of samplers on different grids (e.g. a real grid plus a residual over the track's corridor).
+
+    Values and gradients add; a point must be covered by every part (the first part that misses it raises).
+
+    Attributes
+    ----------
+    parts : tuple
+        The samplers (each with `sample` and `covers` as `MapSampler`'s).
+    name : str
+        Name used in error messages.
+    """
 
     parts: tuple
     name: str = "sum"

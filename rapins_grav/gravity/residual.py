@@ -81,8 +81,24 @@ def tscherning_rapp_degree_variances(n) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ResidualSpec:
-    """A residual spectrum: kind, sigma (mGal; tscherning_rapp: None = the model's), half-value distance (km,
-    markov2), map degree N (tscherning_rapp)."""
+    """A residual spectrum: what the truth adds beneath a real grid.
+
+    Attributes
+    ----------
+    kind : str
+        "tscherning_rapp" (degree variances beyond the map's degree) or "markov2" (second-order Gauss-Markov).
+    sigma_mgal : float or None
+        Standard deviation, mGal (tscherning_rapp: None keeps the model's own).
+    half_value_km : float or None
+        Half-value distance of the covariance, km (markov2).
+    max_degree : int or None
+        The map's maximum degree (tscherning_rapp).
+
+    Raises
+    ------
+    InputError
+        An unknown kind or a missing parameter, naming the scenario key.
+    """
 
     kind: str
     sigma_mgal: float | None = None

@@ -483,12 +483,25 @@ def navigation_errors(traj, nav: NavigatorOutput) -> dict:
 
 
 def ideal_output(traj, *, dg=None) -> NavigatorOutput:
-    """What an error-free RAPINS would output along the truth `traj`: the true position, velocity and heading
-    (K_C = K), the true specific force in ENU (normal gravity, plus the anomaly `dg` in m/s^2 if given) and the
-    rate-gyro reading of a level platform (the true ENU up-rate minus the heading rate), rad/s.
+    """What an error-free RAPINS would output along the truth.
 
-    The linear error model only needs a track to be linearized along (ins.error_model.Track); a prediction
-    without simulated sensors (mission.predict) takes this one, the truth, where a run takes the INS track."""
+    The true position, velocity and heading (K_C = K), the true specific force in ENU (normal gravity, plus the anomaly
+    `dg` if given) and the rate-gyro reading of a level platform (the true ENU up-rate minus the heading rate). The
+    linear error model only needs a track to be linearized along (`ins.error_model.Track`); a prediction without
+    simulated sensors (`mission.predict`) takes this one, the truth, where a run takes the INS track.
+
+    Parameters
+    ----------
+    traj : ins.trajectory.Trajectory
+        The truth motion.
+    dg : ndarray, shape (n,), optional
+        Gravity anomaly at the true positions, m/s^2.
+
+    Returns
+    -------
+    NavigatorOutput
+        The ideal output at the trajectory's samples (zero tilt).
+    """
     n = traj.time_s.size
     zero = np.zeros(n)
     g_e, g_n, g_u = earth.gravity_vector_enu(traj.lat_rad, traj.h_m, zero if dg is None else dg, zero, zero)
