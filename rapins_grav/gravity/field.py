@@ -348,28 +348,13 @@ def _margin_points(field: dict, spacing_m: float) -> int:
 
 def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: int | None = None,
                      progress: bool = False) -> xr.Dataset:
-    """The true field of an area on its regular lat/lon grid at the sea surface.
+    """The true field of `area` on its regular lat/lon grid at the sea surface.
 
-    Deterministic from `seed`; the crop mean of dg is removed (a constant has no deflection). The deflections carry
-    the geodetic signs of the module docstring.
-
-    Parameters
-    ----------
-    area : AreaSpec
-        The area (box, field kind and parameters, seed).
-    spacing_m : float, optional
-        Grid spacing, m (default `area.truth_spacing_m`).
-    seed : int, optional
-        Field seed (default the area's).
-    progress : bool, optional
-        Report the synthesis's progress on stderr.
-
-    Returns
-    -------
-    xarray.Dataset
-        Coordinates "lat", "lon" (degrees, ascending) and variables on ("lat", "lon"): dg (gravity anomaly, mGal), xi
-        (north-south deflection, arcsec), eta (east-west deflection, arcsec). Global attributes record the area, the
-        field kind, the seed, the spacing and the field parameters (`field_json` holds the whole table).
+    Returns an xarray Dataset with 1-D ascending coords "lat", "lon" (degrees) and variables (dims ("lat", "lon")):
+    dg (gravity anomaly, mGal), xi (north-south deflection, arcsec), eta (east-west deflection, arcsec), with the
+    geodetic signs of the module docstring. Deterministic from `seed` (default: the area's seed). Global attributes
+    record the area, field kind, seed, spacing and the field parameters (`field_json` holds the whole table).
+    `spacing_m` defaults to area.truth_spacing_m. The crop mean of dg is removed (a constant has no deflection).
     """
     t_start = time.perf_counter()
 

@@ -142,29 +142,18 @@ def _masked_mean(a: np.ndarray, band: np.ndarray, size) -> np.ndarray:
 
 def information_map(nav_map: xr.DataArray, *, white_density_mgal2_m: float, along_track_cov=None,
                     window_km: float = DEFAULT_WINDOW_KM, headings_deg=HEADINGS_DEG) -> xr.Dataset:
-    """Fisher information per km of track of the horizontal position, by heading, on the grid of a navigation map.
-
-    The formula is in the module docstring.
+    """Fisher information per km of track of the horizontal position, by heading, on a map's grid (module docstring).
 
     Parameters
     ----------
-    nav_map : xarray.DataArray
-        The map the fusion reads, mGal, on ("lat", "lon") degrees.
-    white_density_mgal2_m : float
-        N0, the density of the white noise along the track, mGal^2 m.
-    along_track_cov : callable, optional
-        Covariance C(r_m) of the correlated map error along the track, mGal^2 (None: no correlated error).
-    window_km : float, optional
-        Side of the moving window, km.
-    headings_deg : sequence of float, optional
-        Track headings, degrees from north.
+    nav_map, white_density_mgal2_m, along_track_cov, window_km, headings_deg
+        The map the fusion reads (mGal on "lat", "lon" degrees); N0 of the white noise along the track (mGal^2 m);
+        C(r_m) of the correlated map error, mGal^2 (None: none); the square window's side (km); headings (degrees).
 
     Returns
     -------
     xarray.Dataset
-        info_nn / info_ne / info_ee (heading-averaged) and info_heading_nn / ne / ee on (heading, lat, lon),
-        info_trace, the smallest and largest eigenvalues, the best and worst crossing headings (degrees) and their
-        traces; information in m^-2 per km of track.
+        info_nn/ne/ee (heading-averaged), info_heading_nn/ne/ee, trace, eigenvalues, best/worst headings; m^-2 per km.
     """
     if not (math.isfinite(white_density_mgal2_m) and white_density_mgal2_m > 0):
         raise InputError(f"the white noise density must be a positive number of mGal^2 m, got "

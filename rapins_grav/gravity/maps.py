@@ -206,29 +206,13 @@ def _provenance(truth: xr.Dataset) -> dict:
 
 def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: float = 0.0,
              map_error_corr_km: float = 10.0, seed: int = 0) -> xr.Dataset:
-    """Map product made from a truth field: low-passed to the node spacing, sampled there, plus a correlated map error.
+    """Map product of node spacing `resolution_arcmin` (0.1'..10') made from `truth` (var `dg` [mGal] on regular,
+    ascending "lat"/"lon" degrees), with a correlated map error (sigma `map_error_mgal`, correlation length
+    `map_error_corr_km`, from `default_rng(seed)`). See the module docstring for the filter and the error model.
 
-    The filter and the error model are in the module docstring.
-
-    Parameters
-    ----------
-    truth : xarray.Dataset
-        Variable `dg` (mGal) on regular, ascending "lat" / "lon" (degrees).
-    resolution_arcmin : float
-        Node spacing of the product, arcmin (0.1 to 10).
-    map_error_mgal : float, optional
-        1-sigma of the map error, mGal.
-    map_error_corr_km : float, optional
-        Correlation length of the map error (1/e), km.
-    seed : int, optional
-        Seed of the map error (`numpy.random.default_rng(seed)`).
-
-    Returns
-    -------
-    xarray.Dataset
-        Variable `dg` (mGal) on ("lat", "lon") degrees, nodes at integer multiples of the spacing, covering the truth
-        area minus the filter margin; attributes resolution_arcmin, map_error_mgal, map_error_corr_km, map_seed,
-        interp_error_mgal, omission_error_mgal (mGal), provenance_* and a one-line `provenance`.
+    Returns an xr.Dataset: var `dg` [mGal] on ("lat", "lon") degrees, nodes at integer multiples of the spacing,
+    covering the truth area minus the filter margin; attrs resolution_arcmin, map_error_mgal, map_error_corr_km,
+    map_seed, interp_error_mgal, omission_error_mgal, provenance_* and a one-line `provenance`.
     """
     import xarray as xr
     from rapins_grav.gravity.interp import MapSampler

@@ -378,10 +378,7 @@ def _band_field(spec, k_lo, k_hi, h, lam, box_y, box_x, target, rng, deflections
 
 def synthesize_residual(spec: ResidualSpec, lat_rad, lon_rad, *, seed, deflections: bool = True,
                         margin_km: float = CORRIDOR_MARGIN_KM) -> tuple[xr.Dataset, ResidualStats]:
-    """The residual field over the corridor of a track.
-
-    Coarser bands are read onto the finest band's grid by bicubic interpolation (at least BAND_SAMPLES nodes per
-    wavelength).
+    """The residual field over the corridor of a track (coarser bands read onto the finest band's grid, bicubic).
 
     Parameters
     ----------
@@ -389,18 +386,13 @@ def synthesize_residual(spec: ResidualSpec, lat_rad, lon_rad, *, seed, deflectio
         The residual's spectrum.
     lat_rad, lon_rad : array_like
         The track, rad.
-    seed : int or numpy.random.SeedSequence
-        Anything `numpy.random.default_rng` accepts.
-    deflections : bool, optional
-        Also the deflections of the vertical.
-    margin_km : float, optional
-        Margin around the track's bounding box, km.
+    seed, deflections, margin_km
+        Anything `numpy.random.default_rng` accepts; also the deflections; margin around the track's box, km.
 
     Returns
     -------
     field : xarray.Dataset
-        dg (mGal) and, with `deflections`, xi and eta (arcsec), on regular ascending "lat", "lon" (degrees) covering
-        the box plus the margin, at the finest band's spacing.
+        dg (mGal) and, with `deflections`, xi and eta (arcsec) on ascending "lat", "lon" (degrees), box plus margin.
     stats : ResidualStats
         What the fusion and the summary are told about it.
     """

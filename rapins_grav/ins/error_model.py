@@ -182,25 +182,7 @@ def track_from_navigator(nav, index=None) -> Track:
 
 
 def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.ndarray]:
-    """The continuous-time error model along a track: dx/dt = F x + w, E[w w^T] = Qc delta(t).
-
-    Seed paper eqs. (9)-(11) with the sensor-error states and the damping terms, in the engineering units of
-    `STATE_NAMES` (m, m/s, arcsec, arcmin, deg/h, ppm, ug, mGal).
-
-    Parameters
-    ----------
-    p : ErrorModelParams
-        The model's static parameters.
-    tr : Track
-        The track to evaluate F and Qc along (m samples).
-
-    Returns
-    -------
-    F : ndarray, shape (m, n, n)
-        System matrix at each sample, 1/s in the state's units (n = N_STATES).
-    Qc : ndarray, shape (m, n, n)
-        White-noise spectral density at each sample, state units squared per s.
-    """
+    """F (m, n, n) and Qc (m, n, n) in engineering units along track `tr`."""
     m = tr.time_s.size
     n = N_STATES
     F = np.zeros((m, n, n))
