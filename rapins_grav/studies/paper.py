@@ -1,4 +1,4 @@
-"""Our numbers beside the seed paper's (§3, Figs. 2-5) for the README table.
+"""Our numbers beside the seed paper's (§3, Figs. 2-5; docs/paper.md).
 
 `paper_comparison(seeds)` runs scenarios/paper_undamped.toml and paper_damped.toml for every seed and returns the
 statistics over seeds; `python -m rapins_grav.studies.paper` prints them as a Markdown table.

@@ -1,4 +1,4 @@
-"""How map resolution alone limits what a map can tell: RMS of (map - truth) along a survey track (README figure).
+"""How map resolution alone limits what a map can tell: RMS of (map - truth) along a survey track (docs/gravity.md).
 
 For each area preset, the truth field is synthesized once (the run pipeline's cache), error-free map products are
 made at node spacings 0.25'..5' (`gravity.maps.make_map`: Gaussian anti-alias low-pass with half-power wavelength

@@ -1,4 +1,4 @@
-"""Markdown table of a resolution sweep (the README's table): `python -m rapins_grav.studies.sweep_report
+"""Markdown table of a resolution sweep (docs/sweeps.md): `python -m rapins_grav.studies.sweep_report
 out/resolution_sweep/sweep.nc`. Medians over runs of the horizontal RMS error per estimator, the batch smoother's
 PCRB, the median ratio RMS/PCRB and the median NEES (2 dof)."""
 
