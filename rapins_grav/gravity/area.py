@@ -76,9 +76,22 @@ HALF_VALUE_X_MARKOV2 = 1.6783469900166608   # root of (1 + x) exp(-x) = 1/2
 
 @dataclass(frozen=True)
 class AreaSpec:
-    """A validated area preset. Angles in degrees (as in the file), spacing in metres.
+    """A validated area preset (`maps/*.toml`).
 
-    `field` is the validated [field] table with every default filled in (plain dicts, lists, floats, ints, str).
+    Attributes
+    ----------
+    name : str
+        The area's name.
+    source : str
+        The file it was read from.
+    lat_min_deg, lat_max_deg, lon_min_deg, lon_max_deg : float
+        The box, degrees (as in the file).
+    truth_spacing_m : float
+        Spacing of the truth grid, m.
+    seed : int
+        Seed of the synthetic field.
+    field : dict
+        The validated `[field]` table with every default filled in (plain dicts, lists, floats, ints, str).
     """
 
     name: str
@@ -306,7 +319,27 @@ def _validate_geological(t: _Table) -> dict:
 
 
 def area_from_dict(data: dict, source: str = "<dict>", default_name: str = "area") -> AreaSpec:
-    """Validate a parsed area table (as from TOML) and return the AreaSpec; errors name `source` and the key."""
+    """Validate a parsed area table (as read from a `maps/*.toml` file) into an AreaSpec.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML table (region in degrees, truth spacing in m, seed, the `[field]` table).
+    source : str, optional
+        File named in an error message.
+    default_name : str, optional
+        The area's name when the table gives none.
+
+    Returns
+    -------
+    AreaSpec
+        The validated area.
+
+    Raises
+    ------
+    InputError
+        One sentence naming `source` and the bad key.
+    """
     t = _Table(data, source, "")
     name = t.str("name", default_name)
     t.str("description", "")
@@ -345,7 +378,19 @@ def area_from_dict(data: dict, source: str = "<dict>", default_name: str = "area
 
 
 def resolve_area_path(name_or_path: str) -> Path:
-    """A preset name ("abyssal_plain") -> <repo>/maps/abyssal_plain.toml; anything with a suffix or a slash -> path."""
+    """The file of an area: a preset name ("abyssal_plain") is `maps/abyssal_plain.toml` of the repository; anything
+    with a suffix or a folder is taken as a path.
+
+    Parameters
+    ----------
+    name_or_path : str
+        Preset name or path.
+
+    Returns
+    -------
+    pathlib.Path
+        The area file (not checked to exist).
+    """
     p = Path(name_or_path)
     if p.suffix or len(p.parts) > 1:
         return p
@@ -353,7 +398,23 @@ def resolve_area_path(name_or_path: str) -> Path:
 
 
 def load_area(name_or_path: str) -> AreaSpec:
-    """Load and validate an area preset by name (from maps/) or from a TOML path. Bad input -> InputError."""
+    """Load and validate an area preset by name (from maps/) or from a TOML path.
+
+    Parameters
+    ----------
+    name_or_path : str
+        Preset name or path (see `resolve_area_path`).
+
+    Returns
+    -------
+    AreaSpec
+        The area, validated by `area_from_dict`.
+
+    Raises
+    ------
+    InputError
+        A missing, unreadable or invalid file, or a bad key (one sentence naming the file and the key).
+    """
     path = resolve_area_path(str(name_or_path))
     if not path.is_file():
         presets = sorted(q.stem for q in MAPS_DIR.glob("*.toml")) if MAPS_DIR.is_dir() else []
@@ -370,7 +431,25 @@ def load_area(name_or_path: str) -> AreaSpec:
 
 
 def truth_grid(area: AreaSpec, spacing_m: float):
-    """Crop grid: lat, lon (deg, ascending), lat0 (rad), and the metres-per-radian factors (R_M, R_N cos lat0)."""
+    """The planar truth grid of an area at a given spacing, covering its box.
+
+    Parameters
+    ----------
+    area : AreaSpec
+        The area (its box in degrees).
+    spacing_m : float
+        Node spacing, m, equal north and east at the box's central latitude.
+
+    Returns
+    -------
+    lat, lon : ndarray
+        Node latitudes and longitudes, degrees, ascending (the last row and column may overshoot the box by less
+        than one spacing).
+    lat0 : float
+        Central latitude of the box, rad.
+    my, mx : float
+        Metres per radian of latitude (R_M) and of longitude (R_N cos lat0) at lat0.
+    """
     lat0 = 0.5 * (area.lat_min_deg + area.lat_max_deg) * DEG
     r_m, r_n = radii(lat0)
     my, mx = float(r_m), float(r_n * math.cos(lat0))
@@ -384,7 +463,17 @@ def truth_grid(area: AreaSpec, spacing_m: float):
 
 
 def truth_axes(area: AreaSpec) -> tuple[np.ndarray, np.ndarray]:
-    """The (lat, lon) axes in degrees of `gravity.field.synthesize_truth(area)` (at the area's own spacing), without
-    the field."""
+    """The axes of `gravity.field.synthesize_truth(area)` at the area's own spacing, without the field.
+
+    Parameters
+    ----------
+    area : AreaSpec
+        The area.
+
+    Returns
+    -------
+    lat, lon : ndarray
+        Node latitudes and longitudes, degrees, ascending.
+    """
     lat, lon = truth_grid(area, float(area.truth_spacing_m))[:2]
     return lat, lon

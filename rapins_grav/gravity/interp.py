@@ -140,9 +140,16 @@ def _pad(values: np.ndarray, periodic: bool) -> np.ndarray:
 
 
 class MapSample(NamedTuple):
-    """What `MapSampler.sample` returns (a tuple: `value, dn, de = sampler.sample(...)` as before): the value in the
-    grid's units (mGal) and its gradient in those units per METRE north and east; `*_per_km` give it per km (the
-    unit of `map sample`'s CSV and of tables, docs/conventions.md)."""
+    """What `MapSampler.sample` returns; a tuple, so `value, dn, de = sampler.sample(...)` unpacks it.
+
+    Attributes
+    ----------
+    value : ndarray
+        The interpolated value, in the grid's units (mGal).
+    d_dnorth_per_m, d_deast_per_m : ndarray
+        Its gradient, grid units per METRE north and east; the properties `d_dnorth_per_km`, `d_deast_per_km` give
+        it per km (the unit of `map sample`'s CSV and of tables, docs/conventions.md).
+    """
 
     value: np.ndarray
     d_dnorth_per_m: np.ndarray
@@ -150,8 +157,17 @@ class MapSample(NamedTuple):
 
 
 class FlaggedMapSample(NamedTuple):
-    """`MapSample` and `valid` (False where the point is outside the grid or touches a NaN node), the return of
-    `sample(..., outside="flag")`."""
+    """`MapSample` plus validity: the return of `sample(..., outside="flag")`.
+
+    Attributes
+    ----------
+    value : ndarray
+        The interpolated value, grid units (mGal); NaN where not valid.
+    d_dnorth_per_m, d_deast_per_m : ndarray
+        Its gradient per metre north and east (NaN where not valid).
+    valid : ndarray of bool
+        False where the point is outside the grid or its stencil touches a NaN node.
+    """
 
     value: np.ndarray
     d_dnorth_per_m: np.ndarray
@@ -170,13 +186,27 @@ for _cls in (MapSample, FlaggedMapSample):   # the gradient per km, one definiti
 
 @dataclass(frozen=True, eq=False)
 class MapSampler:
-    """Bicubic (Catmull-Rom) sampler of a regular lat/lon grid; build once with `from_dataarray`, then
-    `sample(lat_rad, lon_rad)` (radians) or `sample_deg(lat_deg, lon_deg)` (degrees).
+    """Bicubic (Catmull-Rom) sampler of a regular latitude/longitude grid.
 
-    lat0_deg, lon0_deg : first node (south-west), degrees;  dlat_deg, dlon_deg : node spacing, degrees
-    nlat, nlon         : node counts;  periodic : the grid spans 360 deg of longitude
-    grid               : node values padded by 2 ghost nodes on each side (internal)
-    units              : units of the values (normally "mGal");  name : used in error messages
+    Build it once with `from_dataarray`, then call `sample(lat_rad, lon_rad)` (radians) or `sample_deg(lat_deg,
+    lon_deg)` (degrees).
+
+    Attributes
+    ----------
+    name : str
+        Name used in error messages (the file).
+    lat0_deg, lon0_deg : float
+        First (south-west) node, degrees.
+    dlat_deg, dlon_deg : float
+        Node spacing, degrees.
+    nlat, nlon : int
+        Node counts.
+    periodic : bool
+        The grid spans 360 degrees of longitude.
+    units : str
+        Units of the values (normally "mGal").
+    grid : ndarray
+        Node values padded by 2 ghost nodes on each side (internal).
     """
 
     name: str
@@ -192,7 +222,26 @@ class MapSampler:
 
     @classmethod
     def from_dataarray(cls, da: xr.DataArray, *, name: str = "map") -> "MapSampler":
-        """Sampler of `da` (dims "lat", "lon", ascending, regular, degrees). InputError if it is not such a grid."""
+        """Sampler of a regular latitude/longitude grid.
+
+        Parameters
+        ----------
+        da : xarray.DataArray
+            Node values with dims "lat" and "lon" (degrees, ascending, regularly spaced); its `units` attribute is kept
+            (normally mGal).
+        name : str, optional
+            Name used in error messages (the file).
+
+        Returns
+        -------
+        MapSampler
+            The sampler (a grid spanning 360 degrees of longitude is periodic).
+
+        Raises
+        ------
+        InputError
+            When `da` is not such a grid.
+        """
         if set(da.dims) != {"lat", "lon"}:
             raise InputError(f"grid has dims {tuple(da.dims)}, expected ('lat', 'lon')", file=name)
         da = da.transpose("lat", "lon")
@@ -225,7 +274,13 @@ class MapSampler:
                    units=str(da.attrs.get("units", "mGal")), grid=_pad(values, periodic))
 
     def to_dataarray(self) -> xr.DataArray:
-        """The grid's node values as a (lat, lon) DataArray in degrees (without the ghost nodes)."""
+        """The grid's node values, without the ghost nodes.
+
+        Returns
+        -------
+        xarray.DataArray
+            Values with dims ("lat", "lon") in degrees, in the sampler's units.
+        """
         lat = self.lat0_deg + self.dlat_deg * np.arange(self.nlat)
         lon = self.lon0_deg + self.dlon_deg * np.arange(self.nlon)
         return xr.DataArray(self.grid[2:-2, 2:-2].copy(), dims=("lat", "lon"), coords={"lat": lat, "lon": lon},
@@ -234,10 +289,14 @@ class MapSampler:
     # --- extent -------------------------------------------------------------------------------------------------
     @property
     def lat_max_deg(self) -> float:
+        """Latitude of the northernmost node row, degrees.
+        """
         return self.lat0_deg + (self.nlat - 1) * self.dlat_deg
 
     @property
     def lon_max_deg(self) -> float:
+        """Longitude of the easternmost node column, degrees (for a periodic grid, the first column plus 360).
+        """
         return self.lon0_deg + (self.nlon - (0 if self.periodic else 1)) * self.dlon_deg
 
     def _indices(self, lat_rad, lon_rad):
@@ -268,14 +327,26 @@ class MapSampler:
         return f, fu, fv, ok
 
     def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
-        """Value and gradient of the interpolant at geodetic (lat, lon) in RADIANS (arrays broadcast together;
-        `sample_deg` takes degrees). A latitude beyond +-pi/2 is refused with a message naming the unit expected.
+        """Value and gradient of the interpolant at geodetic positions given in RADIANS (`sample_deg` takes degrees).
 
-        Returns a MapSample (value, d_dnorth_per_m, d_deast_per_m): value in the grid's units (mGal), gradients in
-        those units per METRE north and east on the WGS84 ellipsoid (d/dnorth = d/dlat / R_M, d/deast = d/dlon /
-        (R_N cos lat)); `.d_dnorth_per_km`, `.d_deast_per_km` per km. outside="raise": a point outside the grid or
-        whose stencil touches a NaN node -> InputError naming the first such position (and its time if `times_s`
-        is given). outside="flag": NaN there, and a 4th output `valid` (a FlaggedMapSample).
+        A latitude beyond +-pi/2 (degrees passed for radians) is refused with a message naming the unit expected.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad (broadcast together).
+        outside : {"raise", "flag"}, optional
+            "raise": a point outside the grid, or whose stencil touches a NaN node, raises InputError naming the first
+            such position (and its time with `times_s`); "flag": NaN there, and a fourth output `valid`.
+        times_s : array_like, optional
+            Times of the points, s, for the error message.
+
+        Returns
+        -------
+        MapSample or FlaggedMapSample
+            value in the grid's units (mGal); d_dnorth_per_m, d_deast_per_m: its gradient in those units per metre north
+            and east on the WGS84 ellipsoid (d/dlat / R_M, d/dlon / (R_N cos lat)); `.d_dnorth_per_km`,
+            `.d_deast_per_km` per km; with outside="flag" also `valid` (bool).
         """
         if outside not in ("raise", "flag"):
             raise ValueError(f"outside must be 'raise' or 'flag', not {outside!r}")
@@ -302,8 +373,22 @@ class MapSampler:
         return MapSample(f.reshape(shape), dn.reshape(shape), de.reshape(shape))
 
     def sample_deg(self, lat_deg, lon_deg, *, outside: str = "raise", times_s=None):
-        """`sample` at geodetic (lat, lon) in DEGREES; the same outputs (a MapSample: value in the grid's units,
-        gradients per metre north and east, `.d_dnorth_per_km` / `.d_deast_per_km` per km)."""
+        """`sample` at geodetic positions given in DEGREES.
+
+        Parameters
+        ----------
+        lat_deg, lon_deg : array_like
+            Geodetic latitude and longitude, degrees (broadcast together).
+        outside : {"raise", "flag"}, optional
+            As in `sample`.
+        times_s : array_like, optional
+            Times of the points, s, for the error message.
+
+        Returns
+        -------
+        MapSample or FlaggedMapSample
+            The same outputs as `sample`: value (mGal), gradient per metre north and east (`*_per_km` per km).
+        """
         lat_deg = np.asarray(lat_deg, dtype=float)
         with np.errstate(invalid="ignore"):
             implausible = np.abs(lat_deg) > 90.0 * (1 + 1e-12)
@@ -314,7 +399,18 @@ class MapSampler:
                            times_s=times_s)
 
     def covers(self, lat_rad, lon_rad) -> np.ndarray:
-        """True where (lat, lon) [rad] is inside the grid and its bicubic stencil has no NaN node."""
+        """Where the interpolant is defined.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad (broadcast together).
+
+        Returns
+        -------
+        ndarray of bool
+            True where the point is inside the grid and its bicubic stencil has no NaN node.
+        """
         shape, _, _, u, v = self._indices(lat_rad, lon_rad)
         return self._eval(u, v)[3].reshape(shape)
 
@@ -322,13 +418,39 @@ class MapSampler:
 
 @dataclass(frozen=True, eq=False)
 class SumSampler:
-    """The sum of samplers on different grids (e.g. a real grid plus a residual over the track's corridor): value
-    and gradients add; a point must be covered by every part (the first part that misses it raises)."""
+    """The sum of samplers on different grids (e.g. a real grid plus a residual over the track's corridor).
+
+    Values and gradients add; a point must be covered by every part (the first part that misses it raises).
+
+    Attributes
+    ----------
+    parts : tuple
+        The samplers (each with `sample` and `covers` as `MapSampler`'s).
+    name : str
+        Name used in error messages.
+    """
 
     parts: tuple
     name: str = "sum"
 
     def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
+        """Value and gradient of the sum of the parts, as `MapSampler.sample`.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad (broadcast together).
+        outside : {"raise", "flag"}, optional
+            "raise": a point a part does not cover raises InputError (the first such part's); "flag": NaN there and a
+            `valid` output.
+        times_s : array_like, optional
+            Times of the points, s, named in the error message.
+
+        Returns
+        -------
+        MapSample or FlaggedMapSample
+            Value (mGal) and gradient (mGal per m north and east), summed over the parts.
+        """
         outs = [p.sample(lat_rad, lon_rad, outside=outside, times_s=times_s) for p in self.parts]
         total = tuple(sum(o[i] for o in outs) for i in range(3))
         if outside == "flag":
@@ -339,6 +461,18 @@ class SumSampler:
         return MapSample(*total)
 
     def covers(self, lat_rad, lon_rad) -> np.ndarray:
+        """Where every part is defined.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like
+            Geodetic latitude and longitude, rad.
+
+        Returns
+        -------
+        ndarray of bool
+            True where every part covers the point.
+        """
         ok = self.parts[0].covers(lat_rad, lon_rad)
         for p in self.parts[1:]:
             ok = ok & p.covers(lat_rad, lon_rad)
@@ -356,8 +490,23 @@ def warm() -> None:
 
 
 def benchmark_interp(n: int = 1_000_000, *, repeats: int = 3, seed: int = 0) -> float:
-    """Best wall time [s] of `MapSampler.sample` for n random points (value + both gradients) on a 1' grid of
-    10 x 10 deg (601 x 601 nodes); compilation is done before timing."""
+    """Best wall time of `MapSampler.sample` (value and both gradients) for random points on a 1' grid of 10 x 10 degrees
+    (601 x 601 nodes); compilation is done before timing.
+
+    Parameters
+    ----------
+    n : int, optional
+        Number of points.
+    repeats : int, optional
+        Timed calls; the best is reported.
+    seed : int, optional
+        Seed of the points.
+
+    Returns
+    -------
+    float
+        Wall time, s.
+    """
     rng = np.random.default_rng(seed)
     lat = np.linspace(10.0, 20.0, 601)
     lon = np.linspace(125.0, 135.0, 601)
