@@ -15,7 +15,6 @@ G0_STANDARD = 9.80665            # m/s^2 per g (standard gravity, used only for 
 MICRO_G = 1e-6 * G0_STANDARD     # m/s^2 per ug
 MGAL = 1e-5                      # m/s^2 per mGal
 PPM = 1e-6                       # dimensionless per ppm
-PERCENT = 1e-2                   # dimensionless per %
 NMI = 1852.0                     # m per international nautical mile
 KNOT = NMI / HOUR                # m/s per knot
 KM = 1000.0                      # m per km

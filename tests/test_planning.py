@@ -329,7 +329,8 @@ def test_route_file_round_trip(planning, tmp_path, transit_cfg):
       "r.toml"], "LAT,LON"),
     (["map", "information", "MAP", "--speed-m-s", "0", "--out", "i.nc"], "speed above 0"),
     (["predict", str(ROOT / "scenarios" / "paper_damped.toml")], "needs a \\[gravity\\] table"),
-    (["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--seed", "-1"], "seed >= 0"),
+    (["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--seed", "-1"], "0 <= seed < 2\\*\\*63"),
+    (["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--seed", str(2**63)], "0 <= seed < 2\\*\\*63"),
 ])
 def test_bad_input_one_sentence_exit_2(argv, match, area, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)

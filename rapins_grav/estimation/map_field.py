@@ -363,39 +363,3 @@ def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int 
     c_cc = cov(np.hypot(*(corners[:, None, :] - corners[None, :, :]).transpose(2, 0, 1)))
     var = float(cov(0.0)) - 2 * np.sum(w * c_pc, axis=1) + np.einsum("mi,ij,mj->m", w, c_cc, w)
     return float(np.mean(var))
-
-
-def restrict(field: MapErrorField, keep_ids) -> MapErrorField:
-    """The field on a subset of its nodes (in their creation order), each node's Vecchia conditional recomputed on
-    the parents that remain (a valid sparse prior of the same target on fewer nodes)."""
-    from rapins_grav.estimation.forward import conditional
-
-    keep = np.unique(np.asarray(keep_ids, dtype=np.int64))
-    keep = keep[np.argsort(field.first_index[keep], kind="stable")]
-    new_id = -np.ones(field.n_nodes, dtype=np.int64)
-    new_id[keep] = np.arange(keep.size)
-    m = field.parents.shape[1]
-    parents = -np.ones((keep.size, m), dtype=np.int64)
-    coef = np.zeros((keep.size, m))
-    sd = field.cond_sd_mgal[keep].copy()
-    for a, i in enumerate(keep):
-        ok = field.parents[i] >= 0
-        par = field.parents[i][ok]
-        if par.size and np.all(new_id[par] >= 0):
-            parents[a, :par.size], coef[a, :par.size] = new_id[par], field.coef[i][ok]
-            continue
-        par = par[new_id[par] >= 0]
-        if par.size:
-            b, sd[a] = conditional(field, int(i), par)
-            parents[a, :par.size], coef[a, :par.size] = new_id[par], b
-        else:
-            sd[a] = field.prior_cov.sigma_mgal
-    ij = field.node_ij[keep]
-    i_min, j_min = ij.min(axis=0)
-    grid = -np.ones((ij[:, 0].max() - i_min + 1, ij[:, 1].max() - j_min + 1), dtype=np.int64)
-    grid[ij[:, 0] - i_min, ij[:, 1] - j_min] = np.arange(keep.size)
-    from dataclasses import replace
-
-    return replace(field, node_ij=ij, node_lat_rad=field.node_lat_rad[keep], node_lon_rad=field.node_lon_rad[keep],
-                   node_ne_m=field.node_ne_m[keep], parents=parents, coef=coef, cond_sd_mgal=sd,
-                   first_index=field.first_index[keep], index_grid=grid, i_min=int(i_min), j_min=int(j_min))

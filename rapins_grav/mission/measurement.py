@@ -32,9 +32,8 @@ I_VE, I_VN = error_model.IDX["dVE"], error_model.IDX["dVN"]
 I_BGRAV = error_model.IDX["bgrav"]
 I_EMAP = N_STATES - 1
 GAUSS_TO_MARKOV = math.sqrt(math.pi) / 2.0     # integral-matched GM length of a Gaussian correlation exp(-(r/L)^2)
-WIENER_MAX_NODES = 4_000_000                    # larger maps are Wiener-filtered on a region around the track
-WIENER_MIN_MARGIN_KM = 120.0                    # of at least this margin (the spectrum needs room)
-WIENER_LOCAL = True
+WIENER_MIN_MARGIN_KM = 120.0                    # the track's region for the Wiener filter and the screening: at
+                                                # least this margin (the spectrum needs room)
 SCREEN_SPREAD_CELLS = 1                         # a replaced node's variance, read bilinearly, reaches one cell more
                                                 # (the track is read at the INS position, a cell or so off)
 
@@ -149,12 +148,11 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
         # the track's region: the Wiener filter's spectrum needs room around the corridor (a 170 km subset's
         # periodogram was too noisy: the filtered map's error 1.68 mGal where 1.07 was claimed, against 1.27 / 1.27
         # from the whole 330 km map, measured on the abyssal plain over 8 seeds)
-        if mp.size > WIENER_MAX_NODES or WIENER_LOCAL:
-            margin = max(fc.map_corridor_max_km + 3.0 * own[1], WIENER_MIN_MARGIN_KM) / 111.0
-            mp = mp.sel(lat=slice(float(np.degrees(lat_ins.min())) - margin,
-                                  float(np.degrees(lat_ins.max())) + margin),
-                        lon=slice(float(np.degrees(lon_ins.min())) - margin,
-                                  float(np.degrees(lon_ins.max())) + margin))
+        margin = max(fc.map_corridor_max_km + 3.0 * own[1], WIENER_MIN_MARGIN_KM) / 111.0
+        mp = mp.sel(lat=slice(float(np.degrees(lat_ins.min())) - margin,
+                              float(np.degrees(lat_ins.max())) + margin),
+                    lon=slice(float(np.degrees(lon_ins.min())) - margin,
+                              float(np.degrees(lon_ins.max())) + margin))
     if fc.map_screening:
         mp, extra_var, screen = _screened_map(mp, fc, lat_ins, lon_ins)
         diag.update(screen)

@@ -23,7 +23,7 @@ import xarray as xr
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.pcrb import pcrb_filter, pcrb_filter_spatial, pcrb_smoother, pcrb_smoother_spatial
-from rapins_grav.mission.config import cruise_speed_m_s
+from rapins_grav.mission.config import check_seed, cruise_speed_m_s
 from rapins_grav.units import HOUR
 
 BOUND_NAMES = {"fused": ("smoothing", "_fused"), "online": ("filtering", "_online")}
@@ -84,9 +84,7 @@ def _predict(cfg, seed, env, traj) -> Prediction:
         if table not in cfg:
             raise InputError(f"a prediction needs a [{table}] table (the bound is that of the fusion's gravity "
                              f"measurements)", file=src, key=table)
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-        raise InputError(f"expected a run seed >= 0, got {seed!r}", key="--seed")
-    seed = cfg["simulation"]["seed"] if seed is None else int(seed)
+    seed = cfg["simulation"]["seed"] if seed is None else check_seed(seed, key="--seed")
     timing = {}
     t0 = time.perf_counter()
     dt = float(cfg["simulation"]["step_s"])
