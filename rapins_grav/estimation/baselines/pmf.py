@@ -112,18 +112,119 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         return_grid: bool = False):
     """Point-mass filter over the horizontal error (see the module docstring).
 
-    grid_points: N (odd, >= 11) points per axis; n_sigma: grid half-width in posterior standard deviations;
-    grid_step_m: finest allowed spacing, m; max_step_m: coarsest allowed spacing, m (None: unbounded). A
-    multimodal posterior with narrow modes needs it: its spread sets a coarse spacing that cannot resolve the
-    modes (then raise grid_points so that the grid still spans the modes). process_noise: "conditional" | "marginal" | "block"; velocity_sigma_m_s
-    overrides it (a random walk).
-    bias: "marginal" | "none"; bias_sigma_mgal, bias_rw_mgal2_s: its prior sigma and random-walk rate (mGal,
-    mGal^2/s); bias_rate: the default rate, "process" (c_o Q_k c_o^T per epoch) | "marginal" (open-loop growth).
-    Returns a FusionSolution (``iterations`` = number of grid adaptations), or (solution, PMFGrid) with
-    ``return_grid``.
+    Parameters
+    ----------
+    problem : FusionProblem
+        The linearized fusion problem (its gravity measurements, mGal, and error-state model).
+    grid_points : int
+        N, the number of grid points per axis (odd, >= 11).
+    n_sigma : float
+        The grid's half-width in posterior standard deviations.
+    grid_step_m : float
+        The finest allowed grid spacing, m.
+    max_step_m : float or None
+        The coarsest allowed grid spacing, m (None: unbounded). A multimodal posterior with narrow modes needs it:
+        its spread sets a coarse spacing that cannot resolve the modes (then raise grid_points so that the grid
+        still spans the modes).
+    process_noise : {"conditional", "marginal", "block"}
+        The prediction model; ``velocity_sigma_m_s`` (m/s) overrides it with a velocity random walk.
+    bias : {"marginal", "none"}
+        Whether an additive measurement bias is marginalized per grid point.
+    bias_sigma_mgal, bias_rw_mgal2_s : float or None
+        The bias's prior sigma (mGal) and random-walk rate (mGal^2/s); None: from the error model.
+    bias_rate : {"process", "marginal"}
+        The default rate: "process" (c_o Q_k c_o^T per epoch) or "marginal" (open-loop growth).
+    return_grid : bool
+        Also return the final grid.
+
+    Returns
+    -------
+    FusionSolution or (FusionSolution, PMFGrid)
+        The filtered solution (``iterations`` = number of grid adaptations), with the final PMFGrid if
+        ``return_grid``.
     """
     t_start = time.perf_counter()
     p = problem
+    n_sigma, grid_step_m, step_max, velocity_sigma_m_s = _checked_options(
+        p, grid_points, n_sigma, grid_step_m, max_step_m, process_noise, velocity_sigma_m_s, bias,
+        bias_sigma_mgal, bias_rw_mgal2_s, bias_rate)
+    N = int(grid_points)
+    h = (N - 1) // 2
+    ih = [p.i_north, p.i_east]
+    x_ref = reference(p)
+    lin_o = other_linear(p, x_ref)
+    ref_h = x_ref[:, ih]
+    P_ol = open_loop_cov(p)
+    Qh = _horizontal_process_noise(p, P_ol[:, ih][:, :, ih], ih, velocity_sigma_m_s, process_noise)
+    # "conditional": Kalman filter over all states (horizontal block from the grid), see the module docstring
+    cond = process_noise == "conditional" and velocity_sigma_m_s is None
+    io = np.setdiff1d(np.arange(p.n_states), ih)
+    x_g = p.prior_mean.astype(float).copy()
+    P_g = p.prior_cov.astype(float).copy()
+    use_bias = bias == "marginal"
+    b_var0, q_b = _bias_model(p, P_ol, ih, bias_sigma_mgal, bias_rw_mgal2_s, bias_rate) if use_bias else (0.0, 0.0)
+    kidx, c, A, w, mb, pb = _initial_grid(p, ih, N, h, n_sigma, grid_step_m, step_max, b_var0)
+
+    run = _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, ih, io, ref_h, Qh, lin_o, cond, use_bias, q_b,
+                         n_sigma, h, grid_step_m, step_max)
+    mean_out, cov_out, n_regrid, n_out, first_out, c, A, w, mb, pb = run
+    notes = []
+    if n_out:
+        notes.append(f"{n_out} gravity measurement(s) sampled outside the map for part of the grid (first at epoch "
+                     f"{first_out}, t = {p.epoch_time_s[first_out]:.0f} s)")
+    sol = horizontal_solution(p, x_ref, mean_out, cov_out, n_regrid, True, "; ".join(notes),
+                              time.perf_counter() - t_start)
+    if return_grid:
+        return sol, PMFGrid(points_m=c + kidx @ A.T, mass=w, bias_mean_mgal=mb, bias_var_mgal2=pb)
+    return sol
+
+
+def _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, ih, io, ref_h, Qh, lin_o, cond, use_bias, q_b, n_sigma, h,
+                   grid_step_m, step_max):
+    """The filter's recursion over the epochs from the initial grid (c, A, w, mb, pb) and all-state filter (x_g,
+    P_g): the horizontal mean (K, 2) m and covariance (K, 2, 2) m^2, the number of grid adaptations, of measurements
+    partly outside the map and the first epoch of one (or None), and the final grid (c, A, w, mb, pb)."""
+    K = p.n_epochs
+    mean_out = np.empty((K, 2))
+    cov_out = np.empty((K, 2, 2))
+    bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))
+    n_regrid = 0
+    n_out = 0
+    first_out = None
+    for k in range(K):
+        if k:
+            if cond:
+                c, A, Q_step, x_g, P_g = _conditional_prediction(p, k, c, A, x_g, P_g, ih, io)
+            else:
+                c = c + (ref_h[k] - ref_h[k - 1])
+                Q_step = Qh[k - 1]
+            dtk = float(p.epoch_time_s[k] - p.epoch_time_s[k - 1])
+            w, mb, pb = _diffuse(w, mb, pb, A, Q_step, use_bias, q_b * dtk)
+        lo, hi = bounds[k], bounds[k + 1]
+        if hi > lo:
+            w, mb, pb, k_out = _measurement_update(p, lo, hi, c + kidx @ A.T, lin_o, w, mb, pb, use_bias)
+            if k_out:
+                n_out += k_out
+                if first_out is None:
+                    first_out = k
+        pts = c + kidx @ A.T
+        m, P = _moments(w, pts)
+        mean_out[k] = m
+        cov_out[k] = P
+        if cond:
+            _condition_others(x_g, P_g, m, P, ih, io)
+        A_new = _grid_matrix(P, n_sigma, h, grid_step_m, step_max)
+        if _needs_regrid(w, c, A, m, A_new, h, step_max):
+            w, mb, pb = _resample(w, mb, pb, c, A, m, A_new, kidx, h, use_bias)
+            c, A = m.copy(), A_new
+            n_regrid += 1
+    return mean_out, cov_out, n_regrid, n_out, first_out, c, A, w, mb, pb
+
+
+def _checked_options(p, grid_points, n_sigma, grid_step_m, max_step_m, process_noise, velocity_sigma_m_s, bias,
+                     bias_sigma_mgal, bias_rw_mgal2_s, bias_rate):
+    """The filter's options checked (InputError naming the option otherwise): (n_sigma, grid_step_m, the coarsest
+    spacing in m (inf when unbounded), velocity_sigma_m_s)."""
     if not (isinstance(grid_points, (int, np.integer)) and grid_points >= 11 and grid_points % 2 == 1):
         raise InputError(f"grid_points must be an odd integer >= 11, got {grid_points!r}.", key="grid_points")
     n_sigma = positive("n_sigma", n_sigma)
@@ -144,55 +245,48 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         if val is not None and not (np.isfinite(val) and val >= 0):
             raise InputError(f"{name} must be >= 0, got {val}.", key=name)
     need_measurements(p, "the point-mass filter")
+    return n_sigma, grid_step_m, step_max, velocity_sigma_m_s
 
-    K = p.n_epochs
-    N = int(grid_points)
-    h = (N - 1) // 2
-    ih = [p.i_north, p.i_east]
-    x_ref = reference(p)
-    lin_o = other_linear(p, x_ref)
-    ref_h = x_ref[:, ih]
-    P_ol = open_loop_cov(p)
-    P_h = P_ol[:, ih][:, :, ih]
-    # process noise of the horizontal error, (K-1, 2, 2)
+
+def _horizontal_process_noise(p, P_h, ih, velocity_sigma_m_s, process_noise):
+    """The process noise of the horizontal error for the non-conditional predictions, (K-1, 2, 2) m^2: a velocity
+    random walk, the position block of Q_k ("block") or the growth of the open-loop covariance P_h ("marginal")."""
     if velocity_sigma_m_s is not None:
         dt = np.diff(p.epoch_time_s)
-        Qh = (velocity_sigma_m_s * dt)[:, None, None] ** 2 * np.eye(2)
-    elif process_noise == "block":
-        Qh = p.process_cov[:, ih][:, :, ih]
-    else:
-        Qh = _psd(P_h[1:] - P_h[:-1])
-    # "conditional": Kalman filter over all states (horizontal block from the grid), see the module docstring
-    cond = process_noise == "conditional" and velocity_sigma_m_s is None
-    io = np.setdiff1d(np.arange(p.n_states), ih)
-    x_g = p.prior_mean.astype(float).copy()
-    P_g = p.prior_cov.astype(float).copy()
-    # bias prior and random walk
-    use_bias = bias == "marginal"
-    if use_bias:
-        c_o = p.meas_linear.copy()
-        c_o[:, ih] = 0.0
-        v_lin = np.einsum("mi,mij,mj->m", c_o, P_ol[p.meas_epoch], c_o)
-        b_var0 = float(v_lin[0]) if bias_sigma_mgal is None else float(bias_sigma_mgal) ** 2
-        if bias_rw_mgal2_s is not None:
-            q_b = float(bias_rw_mgal2_s)
-        elif bias_rate == "process" and K > 1:
-            # one-epoch growth of the bias: c_o Q_k c_o^T per epoch, averaged over the measurements (a stationary
-            # Gauss-Markov map error of variance s^2 and correlation time tau gives its short-term rate 2 s^2/tau)
-            kq = np.minimum(p.meas_epoch, K - 2)
-            q_b = float(np.mean(np.einsum("mi,mij,mj->m", c_o, p.process_cov[kq], c_o)
-                                / np.diff(p.epoch_time_s)[kq]))
-        else:
-            span = float(p.meas_time_s[-1] - p.meas_time_s[0])
-            q_b = max(0.0, float(v_lin[-1] - v_lin[0]) / span) if span > 0 else 0.0
-    else:
-        b_var0, q_b = 0.0, 0.0
+        return (velocity_sigma_m_s * dt)[:, None, None] ** 2 * np.eye(2)
+    if process_noise == "block":
+        return p.process_cov[:, ih][:, :, ih]
+    return _psd(P_h[1:] - P_h[:-1])
 
+
+def _bias_model(p, P_ol, ih, bias_sigma_mgal, bias_rw_mgal2_s, bias_rate):
+    """The marginalized bias's prior variance (mGal^2) and random-walk rate (mGal^2/s), from the options or from the
+    open-loop covariance P_ol of the linear terms of the states other than the horizontal error."""
+    K = p.n_epochs
+    c_o = p.meas_linear.copy()
+    c_o[:, ih] = 0.0
+    v_lin = np.einsum("mi,mij,mj->m", c_o, P_ol[p.meas_epoch], c_o)
+    b_var0 = float(v_lin[0]) if bias_sigma_mgal is None else float(bias_sigma_mgal) ** 2
+    if bias_rw_mgal2_s is not None:
+        q_b = float(bias_rw_mgal2_s)
+    elif bias_rate == "process" and K > 1:
+        # one-epoch growth of the bias: c_o Q_k c_o^T per epoch, averaged over the measurements (a stationary
+        # Gauss-Markov map error of variance s^2 and correlation time tau gives its short-term rate 2 s^2/tau)
+        kq = np.minimum(p.meas_epoch, K - 2)
+        q_b = float(np.mean(np.einsum("mi,mij,mj->m", c_o, p.process_cov[kq], c_o)
+                            / np.diff(p.epoch_time_s)[kq]))
+    else:
+        span = float(p.meas_time_s[-1] - p.meas_time_s[0])
+        q_b = max(0.0, float(v_lin[-1] - v_lin[0]) / span) if span > 0 else 0.0
+    return b_var0, q_b
+
+
+def _initial_grid(p, ih, N, h, n_sigma, grid_step_m, step_max, b_var0):
+    """The grid from the prior: index offsets (N, N, 2), centre (2,) m, spacing matrix A (2, 2) m, the prior's mass
+    (N, N) and the per-point bias mean (mGal) and variance (mGal^2)."""
     kk = np.arange(N) - h
     ki, kj = np.meshgrid(kk, kk, indexing="ij")
     kidx = np.stack([ki, kj], axis=-1).astype(float)           # (N, N, 2) index offsets
-
-    # initial grid from the prior
     c = p.prior_mean[ih].astype(float).copy()
     A = _grid_matrix(p.prior_cov[ih][:, ih], n_sigma, h, grid_step_m, step_max)
     pts = c + kidx @ A.T
@@ -205,104 +299,92 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
     logw = -0.5 * np.einsum("abi,ij,abj->ab", dev, np.linalg.inv(P0), dev)
     w = np.exp(logw - logw.max())
     w /= w.sum()
-    mb = np.zeros((N, N))
-    pb = np.full((N, N), b_var0)
+    return kidx, c, A, w, np.zeros((N, N)), np.full((N, N), b_var0)
 
-    mean_out = np.empty((K, 2))
-    cov_out = np.empty((K, 2, 2))
-    bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))
-    n_regrid = 0
-    n_out = 0
-    first_out = None
-    for k in range(K):
-        if k:
-            dtk = float(p.epoch_time_s[k] - p.epoch_time_s[k - 1])
-            if cond:
-                Phi, Qk = p.transition[k - 1], p.process_cov[k - 1]
-                B, P_oc = _regression(P_g, ih, io)
-                Phi_eo = Phi[np.ix_(ih, io)]
-                M = Phi[np.ix_(ih, ih)] + Phi_eo @ B
-                s = Phi_eo @ (x_g[io] - B @ x_g[ih])
-                Q_step = _psd(Phi_eo @ P_oc @ Phi_eo.T + Qk[np.ix_(ih, ih)])
-                c, A = M @ c + s, M @ A                 # the grid moves with the conditional mean (exact)
-                x_g = Phi @ x_g
-                P_g = Phi @ P_g @ Phi.T + Qk
-                P_g = 0.5 * (P_g + P_g.T)
-            else:
-                c = c + (ref_h[k] - ref_h[k - 1])
-                Q_step = Qh[k - 1]
-            Qi = np.linalg.solve(A, np.linalg.solve(A, Q_step).T)      # A^-1 Q A^-T
-            if use_bias:
-                w, mb, pb = _convolve_moments(w, mb, pb, Qi)
-                pb = pb + q_b * dtk
-            else:
-                w = _convolve(w, Qi)
-                w = np.clip(w, 0.0, None)
-                w /= w.sum()
-        lo, hi = bounds[k], bounds[k + 1]
-        if hi > lo:
-            pts = c + kidx @ A.T
-            sel = np.arange(lo, hi)
-            d, inside = residuals(p, sel, pts[..., 0][..., None], pts[..., 1][..., None], lin_o)   # (N, N, m)
-            if not np.all(inside):
-                n_out += int(np.sum(~np.all(inside, axis=(0, 1))))
-                if first_out is None:
-                    first_out = k
-            for jj in range(hi - lo):
-                sig2 = float(p.meas_sigma_mgal[lo + jj]) ** 2
-                dj = d[..., jj]
-                ins = inside[..., jj]
-                if use_bias:
-                    nu = dj - mb
-                    s = pb + sig2
-                    ll = -0.5 * nu * nu / s - 0.5 * np.log(s)
-                    gain = pb / s
-                    mb = np.where(ins, mb + gain * nu, mb)
-                    pb = np.where(ins, pb - gain * pb, pb)
-                else:
-                    ll = -0.5 * dj * dj / sig2
-                if not np.any(ins):
-                    continue
-                ll = np.where(ins, ll, np.min(ll[ins]))
-                w = w * np.exp(ll - np.max(ll[w > 0]) if np.any(w > 0) else ll - ll.max())
-                tot = w.sum()
-                if not (np.isfinite(tot) and tot > 0):
-                    w = np.exp(ll - ll.max())
-                    tot = w.sum()
-                w /= tot
-        pts = c + kidx @ A.T
-        m, P = _moments(w, pts)
-        mean_out[k] = m
-        cov_out[k] = P
-        if cond:
-            # Kalman update of the other states for the grid's posterior of e (x_o | e unchanged by the data)
-            B, P_oc = _regression(P_g, ih, io)
-            x_g[io] = x_g[io] + B @ (m - x_g[ih])
-            x_g[ih] = m
-            P_g[np.ix_(ih, ih)] = P
-            P_g[np.ix_(io, ih)] = B @ P
-            P_g[np.ix_(ih, io)] = (B @ P).T
-            P_g[np.ix_(io, io)] = P_oc + B @ P @ B.T
-        # grid adaptation
-        A_new = _grid_matrix(P, n_sigma, h, grid_step_m, step_max)
-        mu_idx = np.linalg.solve(A, m - c)
-        rel = np.linalg.solve(A, A_new)
-        sv = np.linalg.svd(rel, compute_uv=False)
-        edge = w[0].sum() + w[-1].sum() + w[:, 0].sum() + w[:, -1].sum()
-        can_grow = np.max(np.linalg.norm(A, axis=0)) < step_max * (1 - 1e-9)
-        if np.max(np.abs(mu_idx)) > h / 4 or sv.max() > 2.0 or sv.min() < 0.5 or (edge > 1e-4 and can_grow):
-            w, mb, pb = _resample(w, mb, pb, c, A, m, A_new, kidx, h, use_bias)
-            c, A = m.copy(), A_new
-            n_regrid += 1
-    notes = []
-    if n_out:
-        notes.append(f"{n_out} gravity measurement(s) sampled outside the map for part of the grid (first at epoch "
-                     f"{first_out}, t = {p.epoch_time_s[first_out]:.0f} s)")
-    sol = horizontal_solution(p, x_ref, mean_out, cov_out, n_regrid, True, "; ".join(notes),
-                              time.perf_counter() - t_start)
-    if return_grid:
-        return sol, PMFGrid(points_m=c + kidx @ A.T, mass=w, bias_mean_mgal=mb, bias_var_mgal2=pb)
-    return sol
+
+def _conditional_prediction(p, k, c, A, x_g, P_g, ih, io):
+    """The "conditional" prediction k-1 -> k: the grid (c, A) moved by the conditional mean's affine map, the
+    one-epoch conditional covariance (2, 2) m^2, and the all-state Kalman filter (x_g, P_g) predicted."""
+    Phi, Qk = p.transition[k - 1], p.process_cov[k - 1]
+    B, P_oc = _regression(P_g, ih, io)
+    Phi_eo = Phi[np.ix_(ih, io)]
+    M = Phi[np.ix_(ih, ih)] + Phi_eo @ B
+    s = Phi_eo @ (x_g[io] - B @ x_g[ih])
+    Q_step = _psd(Phi_eo @ P_oc @ Phi_eo.T + Qk[np.ix_(ih, ih)])
+    c, A = M @ c + s, M @ A                 # the grid moves with the conditional mean (exact)
+    x_g = Phi @ x_g
+    P_g = Phi @ P_g @ Phi.T + Qk
+    P_g = 0.5 * (P_g + P_g.T)
+    return c, A, Q_step, x_g, P_g
+
+
+def _diffuse(w, mb, pb, A, Q_step, use_bias, bias_growth_mgal2):
+    """The mass w convolved with the step's covariance Q_step (m^2) on the grid of spacing A (with the bias moments
+    mixed, and the bias variance grown by bias_growth_mgal2, when the bias is marginalized)."""
+    Qi = np.linalg.solve(A, np.linalg.solve(A, Q_step).T)      # A^-1 Q A^-T
+    if use_bias:
+        w, mb, pb = _convolve_moments(w, mb, pb, Qi)
+        pb = pb + bias_growth_mgal2
+    else:
+        w = _convolve(w, Qi)
+        w = np.clip(w, 0.0, None)
+        w /= w.sum()
+    return w, mb, pb
+
+
+def _measurement_update(p, lo, hi, pts, lin_o, w, mb, pb, use_bias):
+    """Bayes' rule for the measurements lo..hi-1 of one epoch at the grid points pts (N, N, 2) m: the mass and the
+    bias moments updated, and the number of measurements sampled outside the map for part of the grid."""
+    sel = np.arange(lo, hi)
+    d, inside = residuals(p, sel, pts[..., 0][..., None], pts[..., 1][..., None], lin_o)   # (N, N, m)
+    n_out = int(np.sum(~np.all(inside, axis=(0, 1)))) if not np.all(inside) else 0
+    for jj in range(hi - lo):
+        sig2 = float(p.meas_sigma_mgal[lo + jj]) ** 2
+        dj = d[..., jj]
+        ins = inside[..., jj]
+        if use_bias:
+            nu = dj - mb
+            s = pb + sig2
+            ll = -0.5 * nu * nu / s - 0.5 * np.log(s)
+            gain = pb / s
+            mb = np.where(ins, mb + gain * nu, mb)
+            pb = np.where(ins, pb - gain * pb, pb)
+        else:
+            ll = -0.5 * dj * dj / sig2
+        if not np.any(ins):
+            continue
+        ll = np.where(ins, ll, np.min(ll[ins]))
+        w = w * np.exp(ll - np.max(ll[w > 0]) if np.any(w > 0) else ll - ll.max())
+        tot = w.sum()
+        if not (np.isfinite(tot) and tot > 0):
+            w = np.exp(ll - ll.max())
+            tot = w.sum()
+        w /= tot
+    return w, mb, pb, n_out
+
+
+def _condition_others(x_g, P_g, m, P, ih, io):
+    """Kalman update (in place) of the other states of (x_g, P_g) for the grid's posterior (m, P) of the horizontal
+    error (x_o | e unchanged by the data)."""
+    B, P_oc = _regression(P_g, ih, io)
+    x_g[io] = x_g[io] + B @ (m - x_g[ih])
+    x_g[ih] = m
+    P_g[np.ix_(ih, ih)] = P
+    P_g[np.ix_(io, ih)] = B @ P
+    P_g[np.ix_(ih, io)] = (B @ P).T
+    P_g[np.ix_(io, io)] = P_oc + B @ P @ B.T
+
+
+def _needs_regrid(w, c, A, m, A_new, h, step_max) -> bool:
+    """Whether the grid (c, A) is re-centred on the mean m and re-spaced to A_new: the mean moved more than h/4
+    cells, the spread is off the target by more than a factor of two, or mass reaches an edge the grid may still
+    grow past."""
+    mu_idx = np.linalg.solve(A, m - c)
+    rel = np.linalg.solve(A, A_new)
+    sv = np.linalg.svd(rel, compute_uv=False)
+    edge = w[0].sum() + w[-1].sum() + w[:, 0].sum() + w[:, -1].sum()
+    can_grow = np.max(np.linalg.norm(A, axis=0)) < step_max * (1 - 1e-9)
+    return bool(np.max(np.abs(mu_idx)) > h / 4 or sv.max() > 2.0 or sv.min() < 0.5 or (edge > 1e-4 and can_grow))
 
 
 def _regression(P: np.ndarray, ih, io):
