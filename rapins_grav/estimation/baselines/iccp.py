@@ -45,6 +45,7 @@ most of the window.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -73,17 +74,84 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
          initial_offset=None) -> FusionSolution:
     """ICCP alignment of sliding windows of gravity measurements to the map's contours (module docstring).
 
-    window_s, step_s: window length and spacing of window starts, s (step default window_s / 2).
-    rotation: rigid transform (rotation + translation) instead of translation only.
-    estimate_bias: remove the mean misfit from the contour values each iteration.
-    max_iterations, tol_m: outer ICCP loop and its convergence threshold, m. newton_steps, max_step_m: the
-    closest-contour-point search. min_gradient_mgal_km: points with a weaker gradient keep their position.
-    initial_offset: (north_m, east_m) start of every window's horizontal error instead of the reference.
-    Returns a FusionSolution (horizontal states only; other states mean 0, var NaN); ``iterations`` = the largest
-    number of ICCP iterations of any window; ``converged`` False if some window did not converge.
+    Parameters
+    ----------
+    problem : FusionProblem
+        The linearized fusion problem (its gravity measurements, mGal, and error-state model).
+    window_s, step_s : float
+        The window length and the spacing of window starts, s (``step_s`` default ``window_s / 2``).
+    rotation : bool
+        A rigid transform (rotation and translation) instead of a translation only.
+    estimate_bias : bool
+        Remove the mean misfit from the contour values at each iteration.
+    weighting : {"gradient", "none"}
+        Weight of a point in the alignment: its squared gradient over its variance, or one.
+    max_iterations : int
+        The largest number of outer ICCP iterations.
+    tol_m : float
+        The convergence threshold of the outer loop, m.
+    newton_steps : int
+        Newton steps of the closest-contour-point search.
+    max_step_m : float
+        The largest Newton step, m.
+    min_gradient_mgal_km : float
+        Points with a weaker map gradient (mGal/km) keep their position.
+    initial_offset : array_like of 2 floats or None
+        (north_m, east_m): the start of every window's horizontal error instead of the reference.
+
+    Returns
+    -------
+    FusionSolution
+        Horizontal states only (other states mean 0, var NaN); ``iterations`` = the largest number of ICCP
+        iterations of any window; ``converged`` False if some window did not converge.
     """
     t_start = time.perf_counter()
     p = problem
+    window_s, step_s, tol_m, max_step_m, initial_offset = _checked_options(
+        p, window_s, step_s, tol_m, max_step_m, max_iterations, newton_steps, min_gradient_mgal_km, weighting,
+        initial_offset)
+    g_min = max(min_gradient_mgal_km * 1e-3, 1e-9)
+
+    x_ref = reference(p)
+    lin_o = other_linear(p, x_ref)
+    ref_h = x_ref[:, [p.i_north, p.i_east]]
+    ih = [p.i_north, p.i_east]
+    P_ol = open_loop_cov(p)[:, ih][:, :, ih]
+    wins = windows(p, window_s, step_s)
+    if not wins:
+        raise InputError(f"no window of {window_s} s holds 3 or more gravity measurements.", key="window_s")
+    idx, valid, centres, nv, q, rad = _window_arrays(p, wins)
+    W = len(wins)
+    if initial_offset is None:
+        e0 = np.sum(ref_h[p.meas_epoch[idx]] * valid[..., None], axis=1) / nv[:, None]
+    else:
+        e0 = np.broadcast_to(initial_offset, (W, 2)).copy()
+    sig = p.meas_sigma_mgal[idx]
+    ev = _Evaluator(p, idx, q, valid, lin_o, p.meas_linear[idx][..., ih])
+    R, t, n_iter, converged = _iterate(ev, q, e0, sig, rad, rotation, estimate_bias, weighting, max_iterations, tol_m,
+                                       newton_steps, max_step_m, g_min)
+    covs, out = _window_covariances(p, ev, R, t, q, sig, idx, valid, nv, P_ol, estimate_bias)
+    keep = ~out
+    if not keep.any():
+        raise InputError("ICCP: every window left the map.", key="map_sample")
+    n_fail = int(np.sum(~converged & keep))
+    n_out = int(np.sum(out))
+    notes = []
+    if n_fail:
+        notes.append(f"{n_fail} of {int(keep.sum())} window(s) did not converge within {max_iterations} iterations "
+                     f"(first centred at t = {centres[np.argmax(~converged & keep)]:.0f} s)")
+    if n_out:
+        notes.append(f"{n_out} window(s) left the map and were skipped")
+    err_h = interp_windows(p, centres[keep], -t[keep])
+    pos_cov = interp_windows(p, centres[keep], covs[keep])
+    return horizontal_solution(p, x_ref, err_h, pos_cov, int(n_iter.max()), n_fail == 0 and n_out == 0,
+                               "; ".join(notes), time.perf_counter() - t_start)
+
+
+def _checked_options(p, window_s, step_s, tol_m, max_step_m, max_iterations, newton_steps, min_gradient_mgal_km,
+                     weighting, initial_offset):
+    """The alignment's options checked (InputError naming the option otherwise): (window_s, step_s, tol_m,
+    max_step_m, the initial offset as a (2,) array in m or None)."""
     window_s = positive("window_s", window_s)
     step_s = positive("step_s", step_s if step_s is not None else 0.5 * window_s)
     tol_m = positive("tol_m", tol_m)
@@ -102,17 +170,13 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
         if initial_offset.shape != (2,) or not np.all(np.isfinite(initial_offset)):
             raise InputError("initial_offset must be two finite numbers (north_m, east_m).", key="initial_offset")
     need_measurements(p, "ICCP")
-    g_min = max(min_gradient_mgal_km * 1e-3, 1e-9)
+    return window_s, step_s, tol_m, max_step_m, initial_offset
 
-    x_ref = reference(p)
-    lin_o = other_linear(p, x_ref)
-    ref_h = x_ref[:, [p.i_north, p.i_east]]
-    ih = [p.i_north, p.i_east]
-    P_ol = open_loop_cov(p)[:, ih][:, :, ih]
-    wins = windows(p, window_s, step_s)
-    if not wins:
-        raise InputError(f"no window of {window_s} s holds 3 or more gravity measurements.", key="window_s")
-    # All windows are aligned at once: (W, m) arrays padded with a repeated index and a zero mask.
+
+def _window_arrays(p, wins):
+    """All windows at once: (W, m) measurement indices padded with a repeated index, their mask, the window centres
+    (W,) s, the counts (W,), the INS points' local metric coordinates about their centroid (W, m, 2) m and their rms
+    radius (W,) m."""
     W = len(wins)
     m_max = max(sel.size for sel, _ in wins)
     idx = np.empty((W, m_max), dtype=np.int64)
@@ -131,30 +195,47 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
     q = np.stack([(lat_i - lat0[:, None]) * r_m[:, None],
                   (lon_i - lon0[:, None]) * (r_n * np.cos(lat0))[:, None]], axis=-1)
     q = np.where(valid[..., None], q, 0.0)
-    if initial_offset is None:
-        e0 = np.sum(ref_h[p.meas_epoch[idx]] * valid[..., None], axis=1) / nv[:, None]
-    else:
-        e0 = np.broadcast_to(initial_offset, (W, 2)).copy()
+    rad = np.sqrt(np.sum(np.sum(q * q, axis=-1) * valid, axis=1) / nv)
+    return idx, valid, centres, nv, q, rad
+
+
+@dataclass(frozen=True)
+class _Evaluator:
+    """The windows' residuals at candidate true points: problem, indices and mask (W, m), INS points (W, m, 2) m, the
+    other states' linear terms and the linear horizontal terms c_h (W, m, 2) mGal/m."""
+
+    p: FusionProblem
+    idx: np.ndarray
+    q: np.ndarray
+    valid: np.ndarray
+    lin_o: np.ndarray
+    c_h: np.ndarray
+
+    def __call__(self, y):
+        """Residuals (W, m) mGal, effective gradients (map gradient minus c_h, (W, m, 2) mGal/m) and the inside
+        mask at the true points y (W, m, 2) m."""
+        e = self.q - y
+        d, gn, ge, inside = residuals(self.p, self.idx, e[..., 0], e[..., 1], self.lin_o, with_gradient=True)
+        inside = inside & self.valid
+        geff = np.stack([np.where(inside, gn, 0.0), np.where(inside, ge, 0.0)], axis=-1) - self.c_h
+        return np.where(inside, d, 0.0), geff, inside
+
+
+def _iterate(ev, q, e0, sig, rad, rotation, estimate_bias, weighting, max_iterations, tol_m, newton_steps,
+             max_step_m, g_min):
+    """The outer ICCP loop over all windows from the horizontal errors e0 (W, 2) m: closest contour points, the
+    joint bias step, the alignment and the convergence test. Returns R (W, 2, 2), t (W, 2) m (error at the
+    centroid = -t), the iterations (W,) and the converged mask (W,)."""
+    W = q.shape[0]
     R = np.broadcast_to(np.eye(2), (W, 2, 2)).copy()
     t = -e0                                   # y = R q + t, error at the centroid = -t
-    sig = p.meas_sigma_mgal[idx]
-    c_h = p.meas_linear[idx][..., ih]         # (W, m, 2)
-    rad = np.sqrt(np.sum(np.sum(q * q, axis=-1) * valid, axis=1) / nv)
     active = np.ones(W, dtype=bool)           # still iterating
     converged = np.zeros(W, dtype=bool)
     n_iter = np.zeros(W, dtype=np.int64)
     prev_change = np.full(W, np.inf)
-
-    def evaluate(y):
-        e = q - y
-        d, gn, ge, inside = residuals(p, idx, e[..., 0], e[..., 1], lin_o, with_gradient=True)
-        inside = inside & valid
-        geff = np.stack([np.where(inside, gn, 0.0), np.where(inside, ge, 0.0)], axis=-1) - c_h
-        return np.where(inside, d, 0.0), geff, inside
-
     for it in range(1, max_iterations + 1):
         y = np.einsum("wij,wmj->wmi", R, q) + t[:, None, :]
-        d, geff, inside = evaluate(y)
+        d, geff, inside = ev(y)
         g2 = np.sum(geff * geff, axis=-1)
         ok = inside & (g2 > g_min**2)
         g2c = np.maximum(g2, g_min**2)
@@ -165,36 +246,11 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
             bias = np.sum(wb * d, axis=1) / np.maximum(np.sum(wb, axis=1), 1e-300)
         elif not estimate_bias:
             bias = np.zeros(W)
-        # Newton steps toward the contour h = z - bias: moving the true point by dy changes h by geff . dy
-        # (geff = map gradient minus the linear horizontal terms c_N, c_E, ~1e-3 mGal/m normal-gravity error).
-        x = y
-        for s in range(newton_steps):
-            if s:
-                d, geff, inside_s = evaluate(x)
-                g2 = np.sum(geff * geff, axis=-1)
-                ok = ok & inside_s & (g2 > g_min**2)
-            mis = np.where(ok, d - bias[:, None], 0.0)
-            step = mis[..., None] * geff / np.maximum(g2, g_min**2)[..., None]
-            norm = np.linalg.norm(step, axis=-1)
-            step = step * np.minimum(1.0, max_step_m / np.maximum(norm, 1e-300))[..., None]
-            x = x + np.where(ok[..., None], step, 0.0)
+        x, ok, geff, g2 = _contour_points(ev, y, d, geff, g2, ok, bias, newton_steps, max_step_m, g_min)
         w_use = np.where(ok, w_pt, 0.0)
         enough = np.sum(ok, axis=1) >= 3
         if estimate_bias:
-            # The contour points move with the bias, dx_j/db = -u_j, u_j = geff_j / |geff_j|^2 (one Newton step):
-            # solve for the translation AND the bias change jointly (3 unknowns, linear least squares), which
-            # converges where alternating bias/alignment updates stall or diverge (they trade off when the
-            # window's gradients are alike).
-            u = np.where(ok[..., None], geff / np.maximum(g2, g_min**2)[..., None], 0.0)
-            y_rot = np.einsum("wij,wmj->wmi", R, q)
-            a = np.concatenate([np.broadcast_to(np.eye(2), u.shape[:2] + (2, 2)), u[..., None]], axis=-1)  # (W,m,2,3)
-            rhs = x - y_rot                                   # want y_rot + t + db u = x
-            nmat = np.einsum("wm,wmki,wmkj->wij", w_use, a, a) + 1e-12 * np.eye(3)
-            nrhs = np.einsum("wm,wmki,wmk->wi", w_use, a, rhs)
-            sol = np.linalg.solve(nmat, nrhs[..., None])[..., 0]
-            db = np.where(enough, sol[:, 2], 0.0)
-            bias = bias + np.where(active, db, 0.0)
-            x = x - db[:, None, None] * u
+            x, bias = _joint_bias_step(x, R, q, geff, g2, ok, w_use, enough, active, bias, g_min)
         R_new, t_new = _align(q, x, rotation, w_use, enough)
         change = np.linalg.norm(t_new - t, axis=1) + rad * np.linalg.norm(R_new - R, axis=(1, 2)) / np.sqrt(2.0)
         upd = active & enough
@@ -209,8 +265,52 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
         prev_change = change
         if not active.any():
             break
+    return R, t, n_iter, converged
+
+
+def _contour_points(ev, y, d, geff, g2, ok, bias, newton_steps, max_step_m, g_min):
+    """Newton steps from the points y (W, m, 2) m toward the contour h = z - bias: moving the true point by dy
+    changes h by geff . dy (geff = map gradient minus the linear horizontal terms c_N, c_E, ~1e-3 mGal/m
+    normal-gravity error). Returns the contour points (W, m, 2) m, the mask of points used, and the last gradients
+    (W, m, 2) mGal/m and their squared norms."""
+    x = y
+    for s in range(newton_steps):
+        if s:
+            d, geff, inside_s = ev(x)
+            g2 = np.sum(geff * geff, axis=-1)
+            ok = ok & inside_s & (g2 > g_min**2)
+        mis = np.where(ok, d - bias[:, None], 0.0)
+        step = mis[..., None] * geff / np.maximum(g2, g_min**2)[..., None]
+        norm = np.linalg.norm(step, axis=-1)
+        step = step * np.minimum(1.0, max_step_m / np.maximum(norm, 1e-300))[..., None]
+        x = x + np.where(ok[..., None], step, 0.0)
+    return x, ok, geff, g2
+
+
+def _joint_bias_step(x, R, q, geff, g2, ok, w_use, enough, active, bias, g_min):
+    """The translation and the bias change solved jointly (3 unknowns, linear least squares): the contour points
+    move with the bias, dx_j/db = -u_j, u_j = geff_j / |geff_j|^2 (one Newton step). This converges where
+    alternating bias/alignment updates stall or diverge (they trade off when the window's gradients are alike).
+    Returns the contour points moved by the bias change (W, m, 2) m and the bias (W,) mGal."""
+    u = np.where(ok[..., None], geff / np.maximum(g2, g_min**2)[..., None], 0.0)
+    y_rot = np.einsum("wij,wmj->wmi", R, q)
+    a = np.concatenate([np.broadcast_to(np.eye(2), u.shape[:2] + (2, 2)), u[..., None]], axis=-1)  # (W,m,2,3)
+    rhs = x - y_rot                                   # want y_rot + t + db u = x
+    nmat = np.einsum("wm,wmki,wmkj->wij", w_use, a, a) + 1e-12 * np.eye(3)
+    nrhs = np.einsum("wm,wmki,wmk->wi", w_use, a, rhs)
+    sol = np.linalg.solve(nmat, nrhs[..., None])[..., 0]
+    db = np.where(enough, sol[:, 2], 0.0)
+    bias = bias + np.where(active, db, 0.0)
+    return x - db[:, None, None] * u, bias
+
+
+def _window_covariances(p, ev, R, t, q, sig, idx, valid, nv, P_ol, estimate_bias):
+    """Each window's horizontal covariance (W, 2, 2) m^2 from the gradients' information at the aligned points
+    (demeaned when the bias is estimated), capped by the open-loop covariance P_ol at the window's epoch, and the
+    mask (W,) of windows entirely off the map."""
+    W = q.shape[0]
     y = np.einsum("wij,wmj->wmi", R, q) + t[:, None, :]
-    _, geff, inside = evaluate(y)
+    _, geff, inside = ev(y)
     out = ~np.any(inside, axis=1)
     w = np.where(inside, 1.0 / sig**2, 0.0)
     g = geff
@@ -220,21 +320,7 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
     kc = np.clip(np.round(np.sum(p.meas_epoch[idx] * valid, axis=1) / nv).astype(int), 0, p.n_epochs - 1)
     covs = np.array([cap_cov_from_information(info[w_], float(np.linalg.eigvalsh(P_ol[kc[w_]])[-1]))
                      for w_ in range(W)])
-    keep = ~out
-    if not keep.any():
-        raise InputError("ICCP: every window left the map.", key="map_sample")
-    n_fail = int(np.sum(~converged & keep))
-    n_out = int(np.sum(out))
-    notes = []
-    if n_fail:
-        notes.append(f"{n_fail} of {int(keep.sum())} window(s) did not converge within {max_iterations} iterations "
-                     f"(first centred at t = {centres[np.argmax(~converged & keep)]:.0f} s)")
-    if n_out:
-        notes.append(f"{n_out} window(s) left the map and were skipped")
-    err_h = interp_windows(p, centres[keep], -t[keep])
-    pos_cov = interp_windows(p, centres[keep], covs[keep])
-    return horizontal_solution(p, x_ref, err_h, pos_cov, int(n_iter.max()), n_fail == 0 and n_out == 0,
-                               "; ".join(notes), time.perf_counter() - t_start)
+    return covs, out
 
 
 def _align(q: np.ndarray, x: np.ndarray, rotation: bool, w: np.ndarray, ok: np.ndarray):
