@@ -75,16 +75,84 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
            max_points_per_call: int = 4_000_000) -> FusionSolution:
     """TERCOM correlation of sliding windows of gravity measurements against the map (see the module docstring).
 
-    window_s, step_s: window length and spacing of window starts, s (step default window_s / 2).
-    search_radius_m, grid_step_m: half-width and spacing of the square offset grid, m.
-    metric: "msd" or "mad"; remove_bias: de-mean (MSD) / remove the median (MAD) of the residuals in each window.
-    cov_method: "spread" or "curvature"; model_sigma_mgal: extra residual sigma (map error etc.) in quadrature.
-    track: centre each window's grid on the previous window's best offset (module docstring, "Tracking").
-    Returns a FusionSolution (horizontal states only; other states mean 0, var NaN); ``iterations`` = number of
-    windows, ``converged`` False when some window's best offset lies on the grid's edge or has no valid offset.
+    Parameters
+    ----------
+    problem : FusionProblem
+        The linearized fusion problem (its gravity measurements, mGal, and error-state model).
+    window_s, step_s : float
+        The window length and the spacing of window starts, s (``step_s`` default ``window_s / 2``).
+    search_radius_m, grid_step_m : float
+        The half-width and the spacing of the square grid of offsets, m.
+    metric : {"msd", "mad"}
+        The mean squared or the mean absolute difference.
+    remove_bias : bool
+        De-mean (MSD) or remove the median (MAD) of the residuals in each window.
+    cov_method : {"spread", "curvature"}
+        The covariance from the likelihood's spread over the grid or from its curvature at the best offset.
+    model_sigma_mgal : float
+        An extra residual sigma (map error etc.), mGal, added in quadrature.
+    track : bool
+        Centre each window's grid on the previous window's best offset (module docstring, "Tracking").
+    max_points_per_call : int
+        The largest number of map samples per call of the map sampler.
+
+    Returns
+    -------
+    FusionSolution
+        Horizontal states only (other states mean 0, var NaN); ``iterations`` = number of windows, ``converged``
+        False when some window's best offset lies on the grid's edge or has no valid offset.
     """
     t_start = time.perf_counter()
     p = problem
+    window_s, step_s, search_radius_m, grid_step_m, half = _checked_options(
+        p, window_s, step_s, search_radius_m, grid_step_m, metric, cov_method, model_sigma_mgal)
+    x_ref = reference(p)
+    lin_o = other_linear(p, x_ref)
+    ref_h = x_ref[:, [p.i_north, p.i_east]]
+    u = np.arange(-half, half + 1) * grid_step_m
+    on, oe = np.meshgrid(u, u, indexing="ij")
+    off = np.stack([on.ravel(), oe.ravel()], axis=1)           # (G, 2)
+    wins = windows(p, window_s, step_s)
+    if not wins:
+        raise InputError(f"no window of {window_s} s holds 3 or more gravity measurements.", key="window_s")
+    best_off, covs, centres = [], [], []
+    notes = []
+    n_edge = 0
+    n_empty = 0
+    centre = np.zeros(2)                                       # grid centre, relative to the reference
+    for sel, tc in wins:
+        w_sig = np.sqrt(p.meas_sigma_mgal[sel] ** 2 + model_sigma_mgal**2)
+        metric_val, loglik = _window_surface(p, sel, off, centre, ref_h, lin_o, w_sig, metric, remove_bias,
+                                             max_points_per_call)
+        if not np.any(np.isfinite(metric_val)):
+            n_empty += 1
+            continue
+        b = int(np.nanargmin(metric_val))
+        ib, jb = divmod(b, u.size)
+        if ib in (0, u.size - 1) or jb in (0, u.size - 1):
+            n_edge += 1
+        covs.append(_window_cov(loglik, off, ib, jb, u.size, grid_step_m, cov_method))
+        best_off.append(off[b] + centre)
+        if track:
+            centre = off[b] + centre
+        centres.append(tc)
+    if not best_off:
+        raise InputError("TERCOM: in every window every offset of the grid leaves the map.", key="map_sample")
+    if n_edge:
+        notes.append(f"{n_edge} of {len(best_off)} window(s) had their best offset on the edge of the "
+                     f"+-{search_radius_m:.0f} m search grid (the true offset may lie outside it)")
+    if n_empty:
+        notes.append(f"{n_empty} window(s) left the map for every offset and were skipped")
+    offs = interp_windows(p, np.array(centres), np.array(best_off))
+    pos_cov = interp_windows(p, np.array(centres), np.array(covs))
+    err_h = ref_h + offs
+    return horizontal_solution(p, x_ref, err_h, pos_cov, len(best_off), n_edge == 0 and n_empty == 0,
+                               "; ".join(notes), time.perf_counter() - t_start)
+
+
+def _checked_options(p, window_s, step_s, search_radius_m, grid_step_m, metric, cov_method, model_sigma_mgal):
+    """The correlation's options checked (InputError naming the option otherwise): (window_s, step_s,
+    search_radius_m, grid_step_m, the grid's half-width in steps)."""
     window_s = positive("window_s", window_s)
     step_s = positive("step_s", step_s if step_s is not None else 0.5 * window_s)
     search_radius_m = positive("search_radius_m", search_radius_m)
@@ -103,83 +171,55 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
         raise InputError(f"a grid of {(2 * half + 1) ** 2} offsets is too fine; increase grid_step_m.",
                          key="grid_step_m")
     need_measurements(p, "TERCOM")
+    return window_s, step_s, search_radius_m, grid_step_m, half
 
-    x_ref = reference(p)
-    lin_o = other_linear(p, x_ref)
-    ref_h = x_ref[:, [p.i_north, p.i_east]]
-    u = np.arange(-half, half + 1) * grid_step_m
-    on, oe = np.meshgrid(u, u, indexing="ij")
-    off = np.stack([on.ravel(), oe.ravel()], axis=1)           # (G, 2)
+
+def _window_surface(p, sel, off, centre, ref_h, lin_o, w_sig, metric, remove_bias, max_points_per_call):
+    """The metric (G,) (mGal^2 for "msd", mGal for "mad"; NaN where a sample leaves the map) and the log-likelihood
+    (G,) (-inf there) of the window's measurements `sel` (residual sigmas w_sig, mGal) at the offsets `off` (G, 2) m
+    from the grid centre `centre` (2,) m relative to the reference horizontal error ref_h."""
     G = off.shape[0]
-    wins = windows(p, window_s, step_s)
-    if not wins:
-        raise InputError(f"no window of {window_s} s holds 3 or more gravity measurements.", key="window_s")
-    best_off, covs, centres = [], [], []
-    notes = []
-    n_edge = 0
-    n_empty = 0
-    centre = np.zeros(2)                                       # grid centre, relative to the reference
-    for sel, tc in wins:
-        w_sig = np.sqrt(p.meas_sigma_mgal[sel] ** 2 + model_sigma_mgal**2)
-        ke = p.meas_epoch[sel]
-        metric_val = np.full(G, np.nan)
-        loglik = np.full(G, -np.inf)
-        rows = max(1, int(max_points_per_call // sel.size))
-        for g0 in range(0, G, rows):
-            o = off[g0:g0 + rows] + centre
-            en = ref_h[ke, 0][None, :] + o[:, 0:1]
-            ee = ref_h[ke, 1][None, :] + o[:, 1:2]
-            d, inside = residuals(p, sel, en, ee, lin_o)
-            ok = np.all(inside, axis=1)
-            d = np.where(inside, d, 0.0)
-            if metric == "msd":
-                if remove_bias:
-                    wt = 1.0 / w_sig**2
-                    d = d - (np.sum(wt * d, axis=1) / np.sum(wt))[:, None]
-                m_val = np.mean(d * d, axis=1)
-                ll = -0.5 * np.sum((d / w_sig) ** 2, axis=1)
-            else:
-                if remove_bias:
-                    d = d - np.median(d, axis=1)[:, None]
-                m_val = np.mean(np.abs(d), axis=1)
-                ll = -np.sqrt(2.0) * np.sum(np.abs(d) / w_sig, axis=1)
-            metric_val[g0:g0 + rows] = np.where(ok, m_val, np.nan)
-            loglik[g0:g0 + rows] = np.where(ok, ll, -np.inf)
-        if not np.any(np.isfinite(metric_val)):
-            n_empty += 1
-            continue
-        b = int(np.nanargmin(metric_val))
-        ib, jb = divmod(b, u.size)
-        if ib in (0, u.size - 1) or jb in (0, u.size - 1):
-            n_edge += 1
-        lw = loglik - np.max(loglik)
-        wgt = np.exp(lw)
-        wgt /= wgt.sum()
-        mu = wgt @ off
-        dev = off - mu                                         # (the spread does not depend on the centre)
-        c_spread = np.einsum("g,gi,gj->ij", wgt, dev, dev) + np.eye(2) * grid_step_m**2 / 12.0
-        if cov_method == "curvature":
-            cov = _curvature_cov(lw.reshape(u.size, u.size), ib, jb, grid_step_m,
-                                 float(np.linalg.eigvalsh(c_spread)[-1]))
+    ke = p.meas_epoch[sel]
+    metric_val = np.full(G, np.nan)
+    loglik = np.full(G, -np.inf)
+    rows = max(1, int(max_points_per_call // sel.size))
+    for g0 in range(0, G, rows):
+        o = off[g0:g0 + rows] + centre
+        en = ref_h[ke, 0][None, :] + o[:, 0:1]
+        ee = ref_h[ke, 1][None, :] + o[:, 1:2]
+        d, inside = residuals(p, sel, en, ee, lin_o)
+        ok = np.all(inside, axis=1)
+        d = np.where(inside, d, 0.0)
+        if metric == "msd":
+            if remove_bias:
+                wt = 1.0 / w_sig**2
+                d = d - (np.sum(wt * d, axis=1) / np.sum(wt))[:, None]
+            m_val = np.mean(d * d, axis=1)
+            ll = -0.5 * np.sum((d / w_sig) ** 2, axis=1)
         else:
-            cov = c_spread
-        best_off.append(off[b] + centre)
-        if track:
-            centre = off[b] + centre
-        covs.append(cov)
-        centres.append(tc)
-    if not best_off:
-        raise InputError("TERCOM: in every window every offset of the grid leaves the map.", key="map_sample")
-    if n_edge:
-        notes.append(f"{n_edge} of {len(best_off)} window(s) had their best offset on the edge of the "
-                     f"+-{search_radius_m:.0f} m search grid (the true offset may lie outside it)")
-    if n_empty:
-        notes.append(f"{n_empty} window(s) left the map for every offset and were skipped")
-    offs = interp_windows(p, np.array(centres), np.array(best_off))
-    pos_cov = interp_windows(p, np.array(centres), np.array(covs))
-    err_h = ref_h + offs
-    return horizontal_solution(p, x_ref, err_h, pos_cov, len(best_off), n_edge == 0 and n_empty == 0,
-                               "; ".join(notes), time.perf_counter() - t_start)
+            if remove_bias:
+                d = d - np.median(d, axis=1)[:, None]
+            m_val = np.mean(np.abs(d), axis=1)
+            ll = -np.sqrt(2.0) * np.sum(np.abs(d) / w_sig, axis=1)
+        metric_val[g0:g0 + rows] = np.where(ok, m_val, np.nan)
+        loglik[g0:g0 + rows] = np.where(ok, ll, -np.inf)
+    return metric_val, loglik
+
+
+def _window_cov(loglik, off, ib, jb, n_side, grid_step_m, cov_method):
+    """The window's horizontal covariance (2, 2) m^2 from its log-likelihood surface (G,) over the offsets (G, 2) m:
+    the likelihood-weighted spread plus the grid's quantization variance, or ("curvature") the curvature at the best
+    offset (ib, jb) capped by the spread's largest variance."""
+    lw = loglik - np.max(loglik)
+    wgt = np.exp(lw)
+    wgt /= wgt.sum()
+    mu = wgt @ off
+    dev = off - mu                                         # (the spread does not depend on the centre)
+    c_spread = np.einsum("g,gi,gj->ij", wgt, dev, dev) + np.eye(2) * grid_step_m**2 / 12.0
+    if cov_method == "curvature":
+        return _curvature_cov(lw.reshape(n_side, n_side), ib, jb, grid_step_m,
+                              float(np.linalg.eigvalsh(c_spread)[-1]))
+    return c_spread
 
 
 def _curvature_cov(ll: np.ndarray, ib: int, jb: int, h: float, max_var: float) -> np.ndarray:
