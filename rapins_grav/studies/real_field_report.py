@@ -111,15 +111,25 @@ def _detrended_difference(fft, model, sel):
 
 
 def checks(out=sys.stdout) -> dict:
+    """Run the checks of the real-field models against published values and independent implementations, printing
+    each section to `out`; returns the measured differences by name (units as printed)."""
     from rapins_grav.gravity import models as M
-    from rapins_grav.gravity import residual as R
-    from rapins_grav.gravity.environment import deflections_of_grid
 
     p = lambda *a: print(*a, file=out)  # noqa: E731
     res = {}
     c360 = M.coefficients("egm96", 360, progress=True)
     c120 = c360.truncated(120)
     c08 = M.coefficients("egm2008", 120)
+    _check_coefficients(p, res, c360, c08)
+    _check_synthesis(p, res, c120, c08)
+    _check_deflections_and_residuals(p, res)
+    _check_sea_surface(p, res, c360)
+    return res
+
+
+def _check_coefficients(p, res, c360, c08) -> None:
+    """The coefficient files against their published values and NGA's EGM96 test points (geoid, mm)."""
+    from rapins_grav.gravity import models as M
 
     p("== published coefficients (EGM96: Lemoine et al. 1998; EGM2008: Pavlis et al. 2012)")
     for (n, m), (cv, sv) in EGM96_PUBLISHED.items():
@@ -134,6 +144,12 @@ def checks(out=sys.stdout) -> dict:
     for (name, *_), v in zip(NGA_EGM96_POINTS, d):
         p(f"  {name:28s} {1e3 * v:+8.0f} mm")
     res["nga_mm"] = (1e3 * d).tolist()
+
+
+def _check_synthesis(p, res, c120, c08) -> None:
+    """The synthesis against gravitas' and brahe's own accelerations, an independent radial integral of the geoid,
+    and the two independent paths (EGM96 by gravitas, EGM2008 by brahe) against each other."""
+    from rapins_grav.gravity import models as M
 
     p("== synthesis vs gravitas' own accelerations, degree 120, 40 points in the region, h = 0")
     rng = np.random.default_rng(3)
@@ -184,6 +200,14 @@ def checks(out=sys.stdout) -> dict:
     except ImportError:
         p("  brahe is not installed (pip install 'rapins-grav[models]')")
 
+
+def _check_deflections_and_residuals(p, res) -> None:
+    """The model's deflections against the FFT deflections of its grid, the Tscherning-Rapp omission, and the
+    residual realizations' sigma and correlation against their targets."""
+    from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import residual as R
+    from rapins_grav.gravity.environment import deflections_of_grid
+
     p("== the model's deflections vs the FFT deflections of the grid (deflections_of_grid), EGM96 to 360 at 2',")
     p("   1.5 deg inside the region, after removing the regional mean and tilt")
     ds = M.model_grid(M.GridRequest("egm96", REGION, 2.0, "anomaly", 360))
@@ -222,6 +246,11 @@ def checks(out=sys.stdout) -> dict:
           f"({st.half_value_km:.1f} km) {np.mean(corr):.3f}; finest spacing {st.spacing_m:.0f} m resolves "
           f"{100 * st.resolved_fraction:.3f} % of the variance")
 
+
+def _check_sea_surface(p, res, c360) -> None:
+    """The anomaly at the sea surface (the geoid) against the one on the ellipsoid (mGal)."""
+    from rapins_grav.gravity import models as M
+
     p("== the anomaly at the sea surface (the geoid) vs on the ellipsoid, EGM96 to 360, the region at 2'")
     lat2 = np.arange(REGION[0], REGION[1] + 1e-9, 2 / 60)
     lon2 = np.arange(REGION[2], REGION[3] + 1e-9, 2 / 60)
@@ -231,7 +260,6 @@ def checks(out=sys.stdout) -> dict:
     p(f"  geoid {f0['geoid'].min():.0f}..{f0['geoid'].max():.0f} m above the ellipsoid; vertical gradient "
       f"{1e3 * _rms(grad):.2f} mGal/km rms ({1e3 * np.max(np.abs(grad)):.1f} max); sea surface - ellipsoid "
       f"{_rms(dd):.3f} mGal rms, {np.max(np.abs(dd)):.3f} max")
-    return res
 
 
 # ------------------------------------------------------------------------------------------------------ runs
