@@ -41,6 +41,9 @@ stream, the interpolation and omission error budget). The residual is then part 
 omits), so the fusion is not told about it as an independent error; its statistics go to the summary's source block.
 The corridor is widened by `product_margin_km` so that the product, which keeps the filter's margin from the
 truth's border, still covers the track plus the navigator's drift (PRODUCT_DRIFT_KM).
+
+This module holds the configuration, the synthetic areas' environment and what both kinds share; the real grid's
+and model's environment is `gravity.real_environment`.
 """
 
 from __future__ import annotations
@@ -428,217 +431,6 @@ def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
                               sig, desc, None, {"kind": "area", "area": name})
 
 
-def _grid_extras(path: str) -> dict:
-    """The xi, eta variables of a model grid file (arcsec, on its lat/lon), if it has them."""
-    import xarray as xr
-
-    if str(path).lower().endswith(".gdf"):
-        return {}
-    try:
-        with xr.open_dataset(path, decode_times=False) as ds:
-            if "xi" in ds and "eta" in ds and set(ds["xi"].dims) == {"lat", "lon"}:
-                return {k: ds[k].load().transpose("lat", "lon").astype(float) for k in ("xi", "eta")}
-    except Exception:  # noqa: BLE001 - read_map has already read this file; no extras then
-        pass
-    return {}
-
-
-def _check_covers(sampler: MapSampler, track, source: str, key: str, what: str) -> None:
-    """InputError naming `key` when the true track leaves the grid (before anything is synthesized)."""
-    lat, lon, t = track
-    ok = sampler.covers(lat, lon)
-    if not np.all(ok):
-        k = int(np.argmin(ok))
-        la, lo = float(np.degrees(lat[k])), float(np.degrees(lon[k]))
-        inside = (sampler.lat0_deg <= la <= sampler.lat_max_deg
-                  and np.mod(lo - sampler.lon0_deg, 360.0) <= sampler.lon_max_deg - sampler.lon0_deg)
-        why = "has missing (NaN) values under the route" if inside else "does not cover the route"
-        raise InputError(
-            f"{what} (lat {sampler.lat0_deg:.4f}..{sampler.lat_max_deg:.4f}, lon {sampler.lon0_deg:.4f}.."
-            f"{sampler.lon_max_deg:.4f} deg) {why}: at t = {t[k]:.0f} s the track is at lat {la:.4f}, "
-            f"lon {lo:.4f} deg", file=source, key=key)
-
-
-def _crop_to_track(dg: xr.DataArray, track) -> xr.DataArray:
-    if dg.size <= MAP_CROP_NODES or track is None:
-        return dg
-    lat, lon = np.degrees(track[0]), np.degrees(track[1])
-    lon0 = float(dg["lon"].values[0])
-    lon = lon0 + np.mod(lon - lon0, 360.0)
-    return dg.sel(lat=slice(lat.min() - MAP_CROP_MARGIN_DEG, lat.max() + MAP_CROP_MARGIN_DEG),
-                  lon=slice(lon.min() - MAP_CROP_MARGIN_DEG, lon.max() + MAP_CROP_MARGIN_DEG))
-
-
-def _real_environment(gc: GravityConfig, map_seed: int, source: str, track, residual_seed) -> GravityEnvironment:
-    import xarray as xr
-    from rapins_grav.gravity.interp import MapSampler, SumSampler
-    from rapins_grav.gravity.maps import correlated_error, lowpass, read_map
-    from rapins_grav.gravity import residual as res_mod
-
-    if gc.model is not None:
-        from rapins_grav.gravity.models import MODELS, model_grid_path
-
-        req = gc.model
-        path = str(model_grid_path(req, progress=True))
-        key = "gravity.model_region_deg"
-        label = f"{MODELS[req.model].title} to degree {req.max_degree}"
-        what = f"the {label} region"
-    else:
-        path, key, label = gc.map_file, "gravity.map_file", f"real grid {gc.map_file}"
-        what = f"the map file {gc.map_file}"
-    try:
-        grid = read_map(path)
-    except InputError as exc:
-        raise InputError(f"{exc}", file=source, key=key) from None
-    dg = grid["dg"]
-    extras = _grid_extras(path) if gc.deflections else {}
-    base = MapSampler.from_dataarray(dg, name=f"{path} (truth: grid)")
-    if track is not None:
-        _check_covers(base, track, source, key, what)
-        dg = _crop_to_track(dg, track)
-        extras = {k: _crop_to_track(v, track) for k, v in extras.items()}
-        base = MapSampler.from_dataarray(dg, name=f"{path} (truth: grid)")
-
-    # the truth: the grid plus its residual over the track's corridor
-    stats = None
-    parts_dg, parts_xi, parts_eta = [base], [], []
-    if gc.deflections:
-        if extras:
-            parts_xi.append(MapSampler.from_dataarray(extras["xi"], name=f"{path} (model deflections)"))
-            parts_eta.append(MapSampler.from_dataarray(extras["eta"], name=f"{path} (model deflections)"))
-        else:
-            defl = deflections_of_grid(dg)
-            if defl is not None:
-                parts_xi.append(MapSampler.from_dataarray(defl[0], name=f"{path} (truth deflections)"))
-                parts_eta.append(MapSampler.from_dataarray(defl[1], name=f"{path} (truth deflections)"))
-    product = gc.map_product == "from_truth"
-    if product and track is None:
-        raise InputError("a map product of a real field is made over the track's corridor: build_environment "
-                         "needs the track", file=source, key="gravity.map_product")
-    if product:
-        pb = product_box_deg(np.degrees(track[0]), np.degrees(track[1]), gc.map_resolution_arcmin)
-        edge = np.linspace(0.0, 1.0, 64)
-        blat = np.concatenate([pb[0] + (pb[1] - pb[0]) * edge, np.full(64, pb[1]),
-                               pb[1] - (pb[1] - pb[0]) * edge, np.full(64, pb[0])])
-        blon = np.concatenate([np.full(64, pb[2]), pb[2] + (pb[3] - pb[2]) * edge, np.full(64, pb[3]),
-                               pb[3] - (pb[3] - pb[2]) * edge])
-        _check_covers(base, (np.radians(blat), np.radians(blon), np.zeros(blat.size)), source, key,
-                      f"{what} (the border of the {gc.map_resolution_arcmin:g}' product's truth, "
-                      f"{product_margin_km(gc.map_resolution_arcmin):.0f} km around the route)")
-    if gc.residual_model != "none":
-        if track is None:
-            raise InputError("a residual is synthesized over the track's corridor: build_environment needs the "
-                             "track", file=source, key="gravity.residual_model")
-        if gc.residual_model == "markov2":
-            spec = res_mod.ResidualSpec("markov2", gc.residual_sigma_mgal, gc.residual_corr_km)
-        else:
-            n = grid.attrs.get("max_degree", grid.attrs.get("max_used_degree"))
-            try:
-                n = int(str(n).split()[0])
-            except (TypeError, ValueError):
-                raise InputError("a tscherning_rapp residual needs the grid's maximum degree (attribute max_degree "
-                                 "or max_used_degree), which this grid does not give; use residual_model = "
-                                 "\"markov2\"", file=source, key="gravity.residual_model") from None
-            spec = res_mod.ResidualSpec("tscherning_rapp", gc.residual_sigma_mgal or None, None, n)
-        margin = product_margin_km(gc.map_resolution_arcmin) if product else res_mod.CORRIDOR_MARGIN_KM
-        rds, stats = res_mod.synthesize_residual(spec, track[0], track[1], seed=residual_seed,
-                                                 deflections=gc.deflections and bool(parts_xi), margin_km=margin)
-        parts_dg.append(MapSampler.from_dataarray(rds["dg"], name=f"{path} (truth: residual over the corridor)"))
-        if gc.deflections and parts_xi:
-            parts_xi.append(MapSampler.from_dataarray(rds["xi"], name=f"{path} (residual deflections)"))
-            parts_eta.append(MapSampler.from_dataarray(rds["eta"], name=f"{path} (residual deflections)"))
-    name = f"{path} (truth: grid + residual)" if len(parts_dg) > 1 else f"{path} (truth: grid)"
-    tdg = SumSampler(tuple(parts_dg), name) if len(parts_dg) > 1 else base
-    txi = teta = None
-    if parts_xi:
-        txi = SumSampler(tuple(parts_xi), f"{path} (truth deflections)") if len(parts_xi) > 1 else parts_xi[0]
-        teta = SumSampler(tuple(parts_eta), f"{path} (truth deflections)") if len(parts_eta) > 1 else parts_eta[0]
-
-    src = {"kind": "model" if gc.model is not None else "map_file", "path": path, "residual_model": gc.residual_model,
-           "map_product": gc.map_product}
-    if gc.model is not None:
-        src.update(model=gc.model.model, max_degree=gc.model.max_degree, quantity=gc.model.quantity,
-                   region_deg=list(gc.model.region_deg), spacing_arcmin=gc.model.spacing_arcmin)
-    if product:
-        return _product_environment(gc, map_seed, path, label, track, tdg, txi, teta, stats, src)
-
-    # the map: the grid (low-passed if asked) plus a correlated map error, as a synthetic map product
-    mdg = dg.transpose("lat", "lon")
-    omission = 0.0
-    if gc.map_lowpass_arcmin > 0:
-        sm = lowpass(mdg, gc.map_lowpass_arcmin)
-        omission = float(np.sqrt(np.nanmean((sm.values - mdg.values) ** 2)))
-        mdg = sm
-    lat, lon = mdg["lat"].values, mdg["lon"].values
-    err = correlated_error(lat, lon, gc.map_error_mgal, gc.map_error_corr_km, np.random.default_rng(map_seed))
-    spacing = 60.0 * float(lat[1] - lat[0])
-    attrs = dict(grid.attrs)
-    attrs.update(resolution_arcmin=spacing, map_error_mgal=gc.map_error_mgal, map_error_corr_km=gc.map_error_corr_km,
-                 map_seed=int(map_seed), interp_error_mgal=float(grid.attrs.get("interp_error_mgal", 0.0)),
-                 omission_error_mgal=omission, map_lowpass_arcmin=gc.map_lowpass_arcmin)
-    mp = xr.Dataset({"dg": (("lat", "lon"), mdg.values + err, {"units": "mGal", "long_name": "map anomaly"})},
-                    coords={"lat": ("lat", lat, {"units": "degrees_north"}),
-                            "lon": ("lon", lon, {"units": "degrees_east"})}, attrs=attrs)
-    ms = MapSampler.from_dataarray(mp["dg"], name=f"{path} (map)")
-    res_sig = stats.sigma_mgal if stats is not None else 0.0
-    sig = math.sqrt(gc.map_error_mgal ** 2 + attrs["interp_error_mgal"] ** 2 + omission ** 2 + res_sig ** 2)
-    desc = f"{label}, map error {gc.map_error_mgal:g} mGal"
-    if stats is not None:
-        desc += f", {stats.kind} residual {stats.sigma_mgal:.2f} mGal (half-value {stats.half_value_km:.1f} km)"
-    return GravityEnvironment(tdg, txi, teta, mp, ms, sig, desc, stats, src)
-
-
-def product_truth(truth_dg, lat_deg, lon_deg, resolution_arcmin: float) -> xr.Dataset:
-    """The truth a real field's map product is made from: `truth_dg` (a sampler of grid + residual) read by its
-    bicubic interpolant on a regular lat/lon grid over the box of the track (degrees) plus `product_margin_km`, at
-    a spacing of at most PRODUCT_TRUTH_MAX_SPACING_M and a quarter of the product's (the product's kernel then
-    spans >= 2 nodes per sigma)."""
-    import xarray as xr
-
-    from rapins_grav.ins.earth import radii
-
-    b = product_box_deg(lat_deg, lon_deg, resolution_arcmin)
-    lat0 = math.radians(0.5 * (b[0] + b[1]))
-    r_m, r_n = radii(lat0)
-    h_m = min(PRODUCT_TRUTH_MAX_SPACING_M, 0.25 * 1852.0 * float(resolution_arcmin))
-    h_lat = math.degrees(h_m / float(r_m))
-    h_lon = math.degrees(h_m / (float(r_n) * math.cos(lat0)))
-    # strictly inside the box, which the truth's parts cover (checked against the grid, made for the residual)
-    lat = b[0] + h_lat * (0.5 + np.arange(int((b[1] - b[0]) / h_lat)))
-    lon = b[2] + h_lon * (0.5 + np.arange(int((b[3] - b[2]) / h_lon)))
-    LA, LO = np.meshgrid(np.radians(lat), np.radians(lon), indexing="ij")
-    vals = np.empty(LA.shape)
-    for i0 in range(0, lat.size, 256):            # rows in blocks: bounded temporaries on large corridors
-        vals[i0:i0 + 256] = truth_dg.sample(LA[i0:i0 + 256], LO[i0:i0 + 256])[0]
-    return xr.Dataset({"dg": (("lat", "lon"), vals, {"units": "mGal"})}, coords={"lat": lat, "lon": lon},
-                      attrs={"area": "real field", "field_kind": getattr(truth_dg, "name", "truth")})
-
-
-def _product_environment(gc, map_seed, path, label, track, tdg, txi, teta, stats, src) -> GravityEnvironment:
-    """A real field's map product made from its truth by `make_map` (the synthetic areas' product model)."""
-    from rapins_grav.gravity.interp import MapSampler
-    from rapins_grav.gravity.maps import make_map
-
-    truth = product_truth(tdg, np.degrees(track[0]), np.degrees(track[1]), gc.map_resolution_arcmin)
-    mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
-                  map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
-    mp.attrs["provenance_area"] = f"{label} + {gc.residual_model} residual"
-    ms = MapSampler.from_dataarray(mp["dg"], name=f"{path} ({gc.map_resolution_arcmin:g}' product of the truth)")
-    sig = math.sqrt(gc.map_error_mgal ** 2 + float(mp.attrs["interp_error_mgal"]) ** 2
-                    + float(mp.attrs["omission_error_mgal"]) ** 2)
-    desc = f"{label}"
-    if stats is not None:
-        desc += f" + {stats.kind} residual {stats.sigma_mgal:.2f} mGal (half-value {stats.half_value_km:.1f} km)"
-        # the residual is in the map now (less the product's omission): the fusion must not count it again
-        src["residual"] = {"kind": stats.kind, "sigma_mgal": stats.sigma_mgal, "half_value_km": stats.half_value_km,
-                           "spacing_m": stats.spacing_m, "resolved_fraction": stats.resolved_fraction,
-                           "synthesis_nodes": stats.nodes, "synthesis_s": round(stats.seconds, 4)}
-    desc += f", map {gc.map_resolution_arcmin:g}' made from the truth with {gc.map_error_mgal:g} mGal error"
-    src.update(map_resolution_arcmin=gc.map_resolution_arcmin, truth_nodes=int(truth["dg"].size),
-               product_margin_km=product_margin_km(gc.map_resolution_arcmin))
-    return GravityEnvironment(tdg, txi, teta, mp, ms, sig, desc, None, src)
-
-
 def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=None, residual_seed=None
                       ) -> GravityEnvironment:
     """Truth and map of a run. The map error realization comes from `map_seed`; a real grid's residual from
@@ -646,4 +438,6 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
     must cover (InputError naming gravity.map_file or gravity.model_region_deg otherwise)."""
     if gc.area is not None:
         return _area_environment(gc, map_seed)
-    return _real_environment(gc, map_seed, source, track, residual_seed)
+    from rapins_grav.gravity.real_environment import real_environment
+
+    return real_environment(gc, map_seed, source, track, residual_seed)
