@@ -197,24 +197,61 @@ def _continuous_lon(lon: np.ndarray) -> np.ndarray:
 def read_grid(path, *, variable: str | None = None, units: str | None = None) -> xr.DataArray:
     """Read a 2-D gravity anomaly grid from a NetCDF file.
 
-    Returns a DataArray with dims ("lat", "lon"), coordinates in degrees (ascending; longitudes one continuous run
-    covering the data), values in mGal (float64, NaN where the file had `_FillValue`/missing data; packed
-    `scale_factor`/`add_offset` values are unpacked). Attributes: units="mGal", source_file, source_variable,
-    registration ("gridline" or "pixel", GMT's node_offset), plus the file's global and variable attributes.
+    Parameters
+    ----------
+    path : str or path-like
+        The NetCDF file (CF, COARDS, GMT's or GMT's legacy 1-D layout).
+    variable : str, optional
+        The name of the data variable; needed only when the file holds more than one 2-D (lat, lon) variable.
+    units : str, optional
+        The units to assume when the variable has no `units` attribute (e.g. "mGal"); never overrides the file.
 
-    variable : name of the data variable; needed only when the file holds more than one 2-D (lat, lon) variable.
-    units    : units to assume when the variable has no `units` attribute (e.g. "mGal"); never overrides the file.
+    Returns
+    -------
+    xarray.DataArray
+        Dims ("lat", "lon"), coordinates in degrees (ascending; longitudes one continuous run covering the data),
+        values in mGal (float64, NaN where the file had `_FillValue`/missing data; packed `scale_factor`/`add_offset`
+        values are unpacked). Attributes: units="mGal", source_file, source_variable, registration ("gridline" or
+        "pixel", GMT's node_offset), plus the file's global and variable attributes.
 
-    Raises InputError (one sentence naming the file) for a missing file, a file that is not NetCDF, no recognizable
-    latitude/longitude, an ambiguous or missing variable, units that are not gravity units, infinite values or no
-    finite value at all (NaN nodes are gaps: a run refuses a route that crosses one).
+    Raises
+    ------
+    InputError
+        One sentence naming the file, for a missing file, a file that is not NetCDF, no recognizable
+        latitude/longitude, an ambiguous or missing variable, units that are not gravity units, infinite values or
+        no finite value at all (NaN nodes are gaps: a run refuses a route that crosses one).
     """
     file = str(path)
     ds = _open(path)
     if {"x_range", "y_range", "dimension", "z"} <= set(ds.variables) and ds["z"].ndim == 1:
         ds = _legacy_to_2d(ds, file)
+    lat_dim, lon_dim = _lat_lon_dims(ds, file)
+    name = _grid_variable(ds, lat_dim, lon_dim, variable, file)
+    var = ds[name]
+    u = var.attrs.get("units", None)
+    if (u is None or str(u).strip() == "") and units is not None:
+        u = units
+    factor = mgal_factor(u, file=file, variable=name)
 
-    # Which dimensions are latitude and longitude?
+    var = var.transpose(lat_dim, lon_dim)
+    data = np.asarray(var.values, dtype=float) * factor
+    lat, lon = _checked_axes(ds, lat_dim, lon_dim, name, file)
+    n_inf = int(np.isinf(data).sum())
+    if n_inf:
+        raise InputError(f"grid '{name}' has {n_inf} infinite value{'s' if n_inf > 1 else ''}; missing nodes must be "
+                         f"NaN or the _FillValue", file=file)
+    if not np.isfinite(data).any():
+        raise InputError(f"grid '{name}' has no values (every node is NaN or the _FillValue)", file=file)
+    lat, lon, data = _ascending(lat, lon, data, file)
+    return xr.DataArray(data, dims=("lat", "lon"),
+                        coords={"lat": ("lat", lat, {"units": "degrees_north", "standard_name": "latitude"}),
+                                "lon": ("lon", lon, {"units": "degrees_east", "standard_name": "longitude"})},
+                        name=name if name != "z" else "dg", attrs=_grid_attrs(ds, var, file, name))
+
+
+def _lat_lon_dims(ds: xr.Dataset, file: str) -> tuple[str, str]:
+    """The names of the latitude and longitude dimensions of `ds` (InputError for projected or unrecognizable
+    coordinates)."""
     dims = list(ds.dims)
     for d in dims:
         if d.lower() in _LAT_NAMES + _LON_NAMES and _coord_units_projected(ds, d):
@@ -225,31 +262,30 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
     if not lat_dims or not lon_dims:
         raise InputError(f"no recognizable latitude/longitude dimensions (found dims {dims}); expected lat/lon, "
                          f"latitude/longitude or GMT's y/x in degrees", file=file)
-    lat_dim, lon_dim = lat_dims[0], lon_dims[0]
+    return lat_dims[0], lon_dims[0]
 
+
+def _grid_variable(ds: xr.Dataset, lat_dim: str, lon_dim: str, variable: str | None, file: str) -> str:
+    """The name of the grid's data variable: `variable`, or the only 2-D (lat, lon) variable (InputError when it is
+    missing, not 2-D, or ambiguous)."""
     candidates = [n for n, v in ds.data_vars.items() if set(v.dims) == {lat_dim, lon_dim} and v.ndim == 2]
     if variable is not None:
         if variable not in ds.data_vars:
             raise InputError(f"has no variable '{variable}' (2-D variables: {candidates})", file=file)
         if variable not in candidates:
             raise InputError(f"variable '{variable}' is not a 2-D ({lat_dim}, {lon_dim}) grid", file=file)
-        name = variable
-    elif len(candidates) == 1:
-        name = candidates[0]
-    elif not candidates:
+        return variable
+    if len(candidates) == 1:
+        return candidates[0]
+    if not candidates:
         raise InputError(f"has no 2-D variable on ({lat_dim}, {lon_dim})", file=file)
-    else:
-        raise InputError(f"has {len(candidates)} candidate grid variables {candidates}; choose one with variable=",
-                         file=file)
+    raise InputError(f"has {len(candidates)} candidate grid variables {candidates}; choose one with variable=",
+                     file=file)
 
-    var = ds[name]
-    u = var.attrs.get("units", None)
-    if (u is None or str(u).strip() == "") and units is not None:
-        u = units
-    factor = mgal_factor(u, file=file, variable=name)
 
-    var = var.transpose(lat_dim, lon_dim)
-    data = np.asarray(var.values, dtype=float) * factor
+def _checked_axes(ds: xr.Dataset, lat_dim: str, lon_dim: str, name: str, file: str):
+    """The latitude and longitude coordinate values, degrees (InputError when missing, fewer than 2, non-finite or
+    a latitude beyond +-90)."""
     if lat_dim in ds.coords or lat_dim in ds.variables:
         lat = np.asarray(ds[lat_dim].values, dtype=float)
     else:
@@ -264,13 +300,12 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
         raise InputError("latitude or longitude coordinate has non-finite values", file=file)
     if np.any(np.abs(lat) > 90.0 + 1e-9):
         raise InputError(f"latitude coordinate '{lat_dim}' is outside -90..90 degrees; expected degrees", file=file)
-    n_inf = int(np.isinf(data).sum())
-    if n_inf:
-        raise InputError(f"grid '{name}' has {n_inf} infinite value{'s' if n_inf > 1 else ''}; missing nodes must be "
-                         f"NaN or the _FillValue", file=file)
-    if not np.isfinite(data).any():
-        raise InputError(f"grid '{name}' has no values (every node is NaN or the _FillValue)", file=file)
+    return lat, lon
 
+
+def _ascending(lat, lon, data, file: str):
+    """The grid sorted to ascending latitude and longitude (degrees; longitudes one continuous run, starting in
+    -180..180 where possible); InputError for repeated coordinates."""
     lon = _continuous_lon(lon)
     ilat = np.argsort(lat, kind="stable")
     ilon = np.argsort(lon, kind="stable")
@@ -282,7 +317,12 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
         lon = lon - 360.0 * np.floor(lon[0] / 360.0)
     elif lon[0] < -180.0:
         lon = lon + 360.0 * np.ceil((-180.0 - lon[0]) / 360.0)
+    return lat, lon, data
 
+
+def _grid_attrs(ds: xr.Dataset, var: xr.DataArray, file: str, name: str) -> dict:
+    """The grid's attributes: the file's global and the variable's own (less its packing and range), units="mGal",
+    source_file, source_variable and registration ("gridline" or "pixel", GMT's node_offset)."""
     off = var.attrs.get("node_offset", ds.attrs.get("node_offset", 0))
     try:
         registration = "pixel" if int(np.asarray(off).ravel()[0]) == 1 else "gridline"
@@ -293,10 +333,7 @@ def read_grid(path, *, variable: str | None = None, units: str | None = None) ->
                   if k not in ("units", "scale_factor", "add_offset", "_FillValue", "missing_value",
                                "actual_range", "valid_range", "node_offset")})
     attrs.update(units="mGal", source_file=file, source_variable=name, registration=registration)
-    return xr.DataArray(data, dims=("lat", "lon"),
-                        coords={"lat": ("lat", lat, {"units": "degrees_north", "standard_name": "latitude"}),
-                                "lon": ("lon", lon, {"units": "degrees_east", "standard_name": "longitude"})},
-                        name=name if name != "z" else "dg", attrs=attrs)
+    return attrs
 
 
 def atomic_write_netcdf(ds: xr.Dataset, path, *, encoding=None) -> None:
@@ -307,16 +344,32 @@ def atomic_write_netcdf(ds: xr.Dataset, path, *, encoding=None) -> None:
 def write_gmt_grid(da: xr.DataArray, path, *, registration: str = "gridline", y_decreasing: bool = False,
                    packed: bool = False, lon360: bool = False, dims: tuple[str, str] = ("y", "x"),
                    legacy: bool = False, units: str = "mGal", variable: str = "z") -> None:
-    """Write `da` (dims lat, lon ascending, degrees, values at the node positions) in one of the file conventions
-    that `read_grid` reads; a test helper, and a way to hand a map to GMT.
+    """Write a grid in one of the file conventions that `read_grid` reads (a test helper, and a way to hand a map
+    to GMT).
 
-    registration : "gridline" (node_offset = 0) or "pixel" (node_offset = 1: the values are cell centres; the
-                   coordinates stay the value positions, the `actual_range` and old-format ranges are cell edges)
-    y_decreasing : store rows north to south
-    packed       : int16 with scale_factor/add_offset and _FillValue -32768 (NaN -> fill), 0.01 mGal-ish steps
-    lon360       : longitudes in 0..360 instead of -180..180
-    dims         : ("y", "x") as GMT writes, or ("lat", "lon") with CF units degrees_north/degrees_east
-    legacy       : GMT's old 1-D format (x_range, y_range, z_range, spacing, dimension, z); ignores dims/y_decreasing
+    Parameters
+    ----------
+    da : xarray.DataArray
+        The grid: dims (lat, lon) ascending, degrees, values (in `units`) at the node positions.
+    path : str or path-like
+        The NetCDF file to write (atomically).
+    registration : {"gridline", "pixel"}
+        node_offset = 0, or 1: the values are cell centres (the coordinates stay the value positions, the
+        `actual_range` and old-format ranges are cell edges).
+    y_decreasing : bool
+        Store rows north to south.
+    packed : bool
+        int16 with scale_factor/add_offset and _FillValue -32768 (NaN -> fill), steps of about 0.01 mGal.
+    lon360 : bool
+        Longitudes in 0..360 instead of -180..180.
+    dims : tuple of str
+        ("y", "x") as GMT writes, or ("lat", "lon") with CF units degrees_north/degrees_east.
+    legacy : bool
+        GMT's old 1-D format (x_range, y_range, z_range, spacing, dimension, z); ignores dims and y_decreasing.
+    units : str
+        The values' units attribute.
+    variable : str
+        The data variable's name.
     """
     if registration not in ("gridline", "pixel"):
         raise ValueError(f"registration must be 'gridline' or 'pixel', not {registration!r}")
@@ -331,32 +384,7 @@ def write_gmt_grid(da: xr.DataArray, path, *, registration: str = "gridline", y_
     path = Path(path)
 
     if legacy:
-        import netCDF4
-
-        def write_legacy(tmp):
-            with netCDF4.Dataset(tmp, "w", format="NETCDF3_CLASSIC") as nc:
-                nc.createDimension("side", 2)
-                nc.createDimension("xysize", z.size)
-                x_range = nc.createVariable("x_range", "f8", ("side",))
-                y_range = nc.createVariable("y_range", "f8", ("side",))
-                z_range = nc.createVariable("z_range", "f8", ("side",))
-                spacing = nc.createVariable("spacing", "f8", ("side",))
-                dimension = nc.createVariable("dimension", "i4", ("side",))
-                zv = nc.createVariable("z", "f4", ("xysize",), fill_value=np.float32(np.nan))
-                x_range[:] = [lon[0] - half * dlon, lon[0] + (lon.size - 1 + half) * dlon]
-                y_range[:] = [lat[0] - half * dlat, lat[-1] + half * dlat]
-                z_range[:] = [np.nanmin(z), np.nanmax(z)]
-                spacing[:] = [dlon, dlat]
-                dimension[:] = [lon.size, lat.size]
-                zv.units = units
-                zv.scale_factor = 1.0
-                zv.add_offset = 0.0
-                zv.node_offset = node_offset
-                zv[:] = z[::-1, :].ravel().astype(np.float32)
-                nc.title = "rapins-grav test grid"
-                nc.source = "rapins_grav.gravity.grids.write_gmt_grid(legacy=True)"
-
-        atomic_write(path, write_legacy)
+        _write_legacy_grid(path, lat, lon, z, dlat, dlon, half, node_offset, units)
         return
 
     ydim, xdim = dims
@@ -385,6 +413,39 @@ def write_gmt_grid(da: xr.DataArray, path, *, registration: str = "gridline", y_
     else:
         enc[variable] = {"dtype": "float32", "_FillValue": np.float32(np.nan)}
     atomic_write_netcdf(ds, path, encoding=enc)
+
+
+def _write_legacy_grid(path: Path, lat, lon, z, dlat: float, dlon: float, half: float, node_offset: int,
+                       units: str) -> None:
+    """Write GMT's old 1-D grid format (x_range, y_range, z_range, spacing, dimension, z, rows north to south) of
+    the nodes lat (ascending), lon (degrees) and values z; `half` is 0.5 for pixel registration (ranges at cell
+    edges), else 0."""
+    import netCDF4
+
+    def write_legacy(tmp):
+        with netCDF4.Dataset(tmp, "w", format="NETCDF3_CLASSIC") as nc:
+            nc.createDimension("side", 2)
+            nc.createDimension("xysize", z.size)
+            x_range = nc.createVariable("x_range", "f8", ("side",))
+            y_range = nc.createVariable("y_range", "f8", ("side",))
+            z_range = nc.createVariable("z_range", "f8", ("side",))
+            spacing = nc.createVariable("spacing", "f8", ("side",))
+            dimension = nc.createVariable("dimension", "i4", ("side",))
+            zv = nc.createVariable("z", "f4", ("xysize",), fill_value=np.float32(np.nan))
+            x_range[:] = [lon[0] - half * dlon, lon[0] + (lon.size - 1 + half) * dlon]
+            y_range[:] = [lat[0] - half * dlat, lat[-1] + half * dlat]
+            z_range[:] = [np.nanmin(z), np.nanmax(z)]
+            spacing[:] = [dlon, dlat]
+            dimension[:] = [lon.size, lat.size]
+            zv.units = units
+            zv.scale_factor = 1.0
+            zv.add_offset = 0.0
+            zv.node_offset = node_offset
+            zv[:] = z[::-1, :].ravel().astype(np.float32)
+            nc.title = "rapins-grav test grid"
+            nc.source = "rapins_grav.gravity.grids.write_gmt_grid(legacy=True)"
+
+    atomic_write(path, write_legacy)
 
 
 def write_icgem_gdf(da: xr.DataArray, path, *, functional: str = "gravity_anomaly_cl", modelname: str = "test",
