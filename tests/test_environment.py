@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rapins_grav.gravity.area import load_area
-from rapins_grav.gravity.environment import deflections_of_grid
+from rapins_grav.gravity.real_environment import deflections_of_grid
 from rapins_grav.gravity.field import synthesize_truth
 
 

@@ -253,7 +253,7 @@ def test_real_grid_without_residual_is_the_truth(real_grid):
     # the file is the grid that was written (float32 storage: < 1e-3 mGal)
     ref = MapSampler.from_dataarray(da).sample(np.radians(ds["lat_true"].values), np.radians(ds["lon_true"].values))[0]
     assert np.max(np.abs(ds["dg_true"].values - ref)) < 1e-3
-    # a real grid's deflections come from the grid itself (environment.deflections_of_grid): a few arcsec here
+    # a real grid's deflections come from the grid itself (real_environment.deflections_of_grid): a few arcsec here
     xi_rms = float(np.sqrt(np.mean(ds["xi_true"].values ** 2)))
     assert 0.5 < xi_rms < 20.0
     check_noise_residual(res, budget(res))

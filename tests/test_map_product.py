@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rapins_grav.gravity.environment import build_environment, gravity_config, product_margin_km
+from rapins_grav.gravity.environment import build_environment, gravity_config
+from rapins_grav.gravity.environment_base import product_margin_km
 from rapins_grav.gravity.maps import lowpass_sigma_arcmin
 from rapins_grav.mission.config import load_scenario
 
@@ -127,7 +128,7 @@ def test_product_covers_the_drift_and_fits_the_shipped_transit(grid):
     """The product reaches PRODUCT_DRIFT_KM beyond the true track on every side (the navigator reads it at its own
     drifting position), at 2' and at 5'; and the shipped transit, 49 km inside its model region, takes a 5' product
     (the pre-run checks pass)."""
-    from rapins_grav.gravity.environment import PRODUCT_DRIFT_KM
+    from rapins_grav.gravity.environment_base import PRODUCT_DRIFT_KM
     from rapins_grav.mission.run import check_scenario
 
     for res in (RES, 5.0):

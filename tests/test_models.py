@@ -174,7 +174,7 @@ def test_model_deflections_against_the_grids_fft_deflections(egm96_120):
     """The model's own deflections vs `deflections_of_grid` (planar FFT of the anomaly grid), inside the region:
     they agree to a few % once the regional mean and tilt are removed, which a regional grid's FFT cannot see
     (wavelengths longer than the grid; measured at degree 360: 0.14-0.16" of 3.7-4.1", and a 1.6-2.2" mean)."""
-    from rapins_grav.gravity.environment import deflections_of_grid
+    from rapins_grav.gravity.real_environment import deflections_of_grid
 
     ds = M.model_grid(M.GridRequest("egm96", REGION, 5.0, "anomaly", 120))
     xi, eta = deflections_of_grid(ds["dg"])

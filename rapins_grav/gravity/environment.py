@@ -42,8 +42,8 @@ omits), so the fusion is not told about it as an independent error; its statisti
 The corridor is widened by `product_margin_km` so that the product, which keeps the filter's margin from the
 truth's border, still covers the track plus the navigator's drift (PRODUCT_DRIFT_KM).
 
-This module holds the configuration, the synthetic areas' environment and what both kinds share; the real grid's
-and model's environment is `gravity.real_environment`.
+This module holds the configuration and the synthetic areas' environment; the real grid's and model's environment
+is `gravity.real_environment`, what both share (GravityEnvironment, the product corridor) `gravity.environment_base`.
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ import numpy as np
 
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.area import MAPS_DIR, load_area, resolve_area_path
+from rapins_grav.gravity.environment_base import GravityEnvironment, product_box_deg, product_margin_km
 from rapins_grav.gravity.gravimeter import GravimeterConfig, gravimeter_config_from_dict
 from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
@@ -67,28 +68,6 @@ MAP_PRODUCTS = ("grid", "from_truth")
 KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
         "residual_corr_km", "deflections", "gravimeter", *MODEL_KEYS, *REAL_KEYS}
 RESIDUAL_MODELS = ("none", "markov2", "tscherning_rapp")
-MAP_CROP_NODES = 4_000_000      # real grids larger than this are cut to the track's region (+ MAP_CROP_MARGIN_DEG)
-MAP_CROP_MARGIN_DEG = 3.0
-PRODUCT_TRUTH_MAX_SPACING_M = 1000.0   # the truth grid a real field's product is made from: at most 1 km and a
-                                       # quarter of the product's spacing (the residual's own grids are 250 m-1 km)
-PRODUCT_SHARED_ARCMIN = 5.0            # products up to this spacing share one corridor (the same residual draw)
-PRODUCT_DRIFT_KM = 25.0                # how far the navigator's track may stray beyond the true track's box and
-                                       # still read the product: twice the largest INS-alone error of the 24 h
-                                       # real-field missions (12.4 km, docs/integrity.md), and small enough that
-                                       # the shipped transit (49 km inside its model region) takes products to 5'
-
-
-def product_margin_km(resolution_arcmin: float) -> float:
-    """The corridor margin (km beyond the track's bounding box) of the truth a real field's map product of
-    `resolution_arcmin` is made from: PRODUCT_DRIFT_KM for the navigator's drift, plus the product's filter margin
-    (4 sigma of the anti-alias kernel and the 2-node bicubic stencil of the truth grid), plus one product spacing
-    (the nodes sit at multiples of it), plus 1 km for rounding. Products up to PRODUCT_SHARED_ARCMIN use that
-    spacing's margin, so that they see the same residual realization at a given seed."""
-    from rapins_grav.gravity.maps import FILTER_TRUNCATE, SIGMA_PER_SPACING
-
-    d_km = 1.852 * max(float(resolution_arcmin), PRODUCT_SHARED_ARCMIN)
-    return PRODUCT_DRIFT_KM + d_km * (1.0 + FILTER_TRUNCATE * SIGMA_PER_SPACING) + \
-        2.0 * PRODUCT_TRUTH_MAX_SPACING_M / 1e3 + 1.0
 
 
 def exclusive_sources(gravity: dict, set_keys) -> dict:
@@ -245,21 +224,6 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
                          req, res_model, num("map_lowpass_arcmin", 0.0), product)
 
 
-@dataclass(frozen=True)
-class GravityEnvironment:
-    """Truth samplers (dg mGal, xi/eta arcsec) and the navigator's map (Dataset and sampler)."""
-
-    truth_dg: object                 # MapSampler, or SumSampler (a real grid + its residual)
-    truth_xi: object | None
-    truth_eta: object | None
-    map: xr.Dataset
-    map_sampler: MapSampler
-    map_sigma_mgal: float       # total 1-sigma of map - truth at a point: map error, interpolation, omission
-    description: str
-    residual: object = None      # gravity.residual.ResidualStats of a real grid's residual, or None
-    source: dict = None          # what the field is made of (summary.json)
-
-
 def map_axes(gc: GravityConfig) -> tuple[np.ndarray, np.ndarray] | None:
     """The (lat, lon) node axes in degrees of the map an area's run makes (from the area's box and spacing, without
     synthesizing the truth); None for a map file."""
@@ -333,21 +297,6 @@ def check_track_on_map(gc: GravityConfig, lat_rad, lon_rad, times_s, source: str
                      file=source, key=key)
 
 
-def product_box_deg(lat_deg, lon_deg, resolution_arcmin: float) -> tuple[float, float, float, float]:
-    """(lat0, lat1, lon0, lon1) degrees of the truth a real field's product is made from: the bounding box of the
-    track (degrees; longitudes unwrapped) plus `product_margin_km`, as gravity.residual widens its corridor."""
-    from rapins_grav.ins.earth import radii
-
-    lat = np.asarray(lat_deg, float).ravel()
-    lon = np.unwrap(np.asarray(lon_deg, float).ravel(), period=360.0)
-    lat0 = math.radians(0.5 * (lat.min() + lat.max()))
-    r_m, r_n = radii(lat0)
-    m_km = product_margin_km(resolution_arcmin)
-    dlat = math.degrees(m_km * 1e3 / float(r_m))
-    dlon = math.degrees(m_km * 1e3 / (float(r_n) * math.cos(lat0)))
-    return lat.min() - dlat, lat.max() + dlat, lon.min() - dlon, lon.max() + dlon
-
-
 def _check_product_box(gc: GravityConfig, lat_d, lon_d, box, key: str, what: str, source: str) -> None:
     b = product_box_deg(lat_d, lon_d, gc.map_resolution_arcmin)
     lon0 = box[2] + np.mod(b[2] - box[2] + 180.0, 360.0) - 180.0
@@ -358,42 +307,6 @@ def _check_product_box(gc: GravityConfig, lat_d, lon_d, box, key: str, what: str
                      f"{b[0]:.3f}..{b[1]:.3f}, lon {b[2]:.3f}..{b[3]:.3f} deg; it covers lat {box[0]:.4f}.."
                      f"{box[1]:.4f}, lon {box[2]:.4f}..{box[3]:.4f} deg): move the route or use a larger map",
                      file=source, key=key)
-
-
-MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no deflections: the padded FFT would need GBs
-
-
-def deflections_of_grid(dg: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray] | None:
-    """Deflections xi, eta (arcsec) of a lat/lon anomaly grid (mGal) by the same planar FFT as the synthetic fields.
-
-    The grid is resampled (cubic, along longitude) to equal spacing in metres at its central latitude, NaN holes are
-    filled with the mean (zero after de-meaning), and `field.deflections_from_anomaly` is applied. Returns None for
-    grids above MAX_DEFLECTION_NODES (a warning says so).
-    """
-    import xarray as xr
-    import sys
-
-    from rapins_grav.ins.earth import radii
-    from rapins_grav.gravity.field import deflections_from_anomaly
-
-    lat = dg["lat"].values
-    lon = dg["lon"].values
-    lat0 = math.radians(0.5 * (lat[0] + lat[-1]))
-    r_m, r_n = radii(lat0)
-    dy = r_m * math.radians(lat[1] - lat[0])
-    dlon = math.degrees(dy / (r_n * math.cos(lat0)))
-    nlon = int(math.floor((lon[-1] - lon[0]) / dlon)) + 1
-    if nlon * lat.size > MAX_DEFLECTION_NODES:
-        print(f"warning: the grid is too large ({nlon * lat.size:.3g} nodes) for FFT deflections; the INS is not "
-              "forced by deflections of the vertical", file=sys.stderr)
-        return None
-    iso = dg.interp(lon=lon[0] + dlon * np.arange(nlon), method="cubic")
-    vals = iso.values
-    vals = np.where(np.isfinite(vals), vals, np.nanmean(vals))
-    xi, eta = deflections_from_anomaly(vals, dy, lat)
-    coords = {"lat": iso["lat"], "lon": iso["lon"]}
-    mk = lambda v, name: xr.DataArray(v, coords=coords, dims=("lat", "lon"), name=name, attrs={"units": "arcsec"})
-    return mk(xi, "xi"), mk(eta, "eta")
 
 
 @functools.lru_cache(maxsize=4)

@@ -3,6 +3,9 @@
 The truth is the grid (cropped to the track's region when large) plus its residual (what the grid omits,
 `gravity.residual`) synthesized over the track's corridor; the navigator's map is the grid plus a correlated map
 error (low-passed if asked), or a map product made from that truth by `gravity.maps.make_map`.
+
+The functions take the run's `gravity.environment.GravityConfig` as `gc` (not imported here: `gravity.environment`
+imports this module).
 """
 
 from __future__ import annotations
@@ -13,13 +16,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.environment import (
+from rapins_grav.gravity.environment_base import (
     MAP_CROP_MARGIN_DEG,
     MAP_CROP_NODES,
     PRODUCT_TRUTH_MAX_SPACING_M,
-    GravityConfig,
     GravityEnvironment,
-    deflections_of_grid,
     product_box_deg,
     product_margin_km,
 )
@@ -28,6 +29,42 @@ if TYPE_CHECKING:
     import xarray as xr
 
     from rapins_grav.gravity.interp import MapSampler
+
+
+MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no deflections: the padded FFT would need GBs
+
+
+def deflections_of_grid(dg: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray] | None:
+    """Deflections xi, eta (arcsec) of a lat/lon anomaly grid (mGal) by the same planar FFT as the synthetic fields.
+
+    The grid is resampled (cubic, along longitude) to equal spacing in metres at its central latitude, NaN holes are
+    filled with the mean (zero after de-meaning), and `field.deflections_from_anomaly` is applied. Returns None for
+    grids above MAX_DEFLECTION_NODES (a warning says so).
+    """
+    import xarray as xr
+    import sys
+
+    from rapins_grav.ins.earth import radii
+    from rapins_grav.gravity.field import deflections_from_anomaly
+
+    lat = dg["lat"].values
+    lon = dg["lon"].values
+    lat0 = math.radians(0.5 * (lat[0] + lat[-1]))
+    r_m, r_n = radii(lat0)
+    dy = r_m * math.radians(lat[1] - lat[0])
+    dlon = math.degrees(dy / (r_n * math.cos(lat0)))
+    nlon = int(math.floor((lon[-1] - lon[0]) / dlon)) + 1
+    if nlon * lat.size > MAX_DEFLECTION_NODES:
+        print(f"warning: the grid is too large ({nlon * lat.size:.3g} nodes) for FFT deflections; the INS is not "
+              "forced by deflections of the vertical", file=sys.stderr)
+        return None
+    iso = dg.interp(lon=lon[0] + dlon * np.arange(nlon), method="cubic")
+    vals = iso.values
+    vals = np.where(np.isfinite(vals), vals, np.nanmean(vals))
+    xi, eta = deflections_from_anomaly(vals, dy, lat)
+    coords = {"lat": iso["lat"], "lon": iso["lon"]}
+    mk = lambda v, name: xr.DataArray(v, coords=coords, dims=("lat", "lon"), name=name, attrs={"units": "arcsec"})
+    return mk(xi, "xi"), mk(eta, "eta")
 
 
 def _grid_extras(path: str) -> dict:
@@ -72,7 +109,7 @@ def _crop_to_track(dg: xr.DataArray, track) -> xr.DataArray:
                   lon=slice(lon.min() - MAP_CROP_MARGIN_DEG, lon.max() + MAP_CROP_MARGIN_DEG))
 
 
-def real_environment(gc: GravityConfig, map_seed: int, source: str, track, residual_seed) -> GravityEnvironment:
+def real_environment(gc, map_seed: int, source: str, track, residual_seed) -> GravityEnvironment:
     """The environment of a real grid or a spherical-harmonic model: the truth is the grid (cropped to the track)
     plus its residual over the track's corridor, the map a map product of that truth or the grid plus a correlated
     map error."""
@@ -107,7 +144,7 @@ def real_environment(gc: GravityConfig, map_seed: int, source: str, track, resid
     return _grid_map_environment(gc, map_seed, path, label, grid, dg, tdg, txi, teta, stats, src)
 
 
-def _truth_grid(gc: GravityConfig, source: str, track):
+def _truth_grid(gc, source: str, track):
     """The real grid (a map file, or a model's grid computed once and cached): its path, the configuration key and
     labels naming it, the grid Dataset, its anomaly (cropped to the track when given), the model's deflection
     grids (when asked) and the anomaly's sampler."""
@@ -140,7 +177,7 @@ def _truth_grid(gc: GravityConfig, source: str, track):
     return path, key, label, what, grid, dg, extras, base
 
 
-def _grid_deflection_parts(gc: GravityConfig, dg, extras: dict, path: str):
+def _grid_deflection_parts(gc, dg, extras: dict, path: str):
     """The truth's deflection samplers (xi, eta lists, arcsec): the model's own deflection grids, or the FFT
     deflections of the anomaly grid; empty lists without deflections."""
     from rapins_grav.gravity.interp import MapSampler
@@ -158,7 +195,7 @@ def _grid_deflection_parts(gc: GravityConfig, dg, extras: dict, path: str):
     return parts_xi, parts_eta
 
 
-def _check_product_border(gc: GravityConfig, base, track, source: str, key: str, what: str) -> None:
+def _check_product_border(gc, base, track, source: str, key: str, what: str) -> None:
     """InputError unless the grid covers the border of the map product's truth box around the track."""
     pb = product_box_deg(np.degrees(track[0]), np.degrees(track[1]), gc.map_resolution_arcmin)
     edge = np.linspace(0.0, 1.0, 64)
@@ -171,7 +208,7 @@ def _check_product_border(gc: GravityConfig, base, track, source: str, key: str,
                   f"{product_margin_km(gc.map_resolution_arcmin):.0f} km around the route)")
 
 
-def _add_residual(gc: GravityConfig, grid, track, source: str, residual_seed, product: bool, path: str, parts_dg,
+def _add_residual(gc, grid, track, source: str, residual_seed, product: bool, path: str, parts_dg,
                   parts_xi, parts_eta):
     """Synthesize the grid's residual (what it omits) over the track's corridor and append its samplers (mGal,
     arcsec) to the truth's parts; returns its statistics."""
@@ -202,7 +239,7 @@ def _add_residual(gc: GravityConfig, grid, track, source: str, residual_seed, pr
     return stats
 
 
-def _grid_map_environment(gc: GravityConfig, map_seed: int, path: str, label: str, grid, dg, tdg, txi, teta,
+def _grid_map_environment(gc, map_seed: int, path: str, label: str, grid, dg, tdg, txi, teta,
                           stats, src: dict) -> GravityEnvironment:
     """The environment whose map is the grid (low-passed if asked) plus a correlated map error, as a synthetic map
     product; its sigma (mGal) sums the map, interpolation, omission and residual errors in quadrature."""

@@ -206,7 +206,7 @@ def _check_deflections_and_residuals(p, res) -> None:
     residual realizations' sigma and correlation against their targets."""
     from rapins_grav.gravity import models as M
     from rapins_grav.gravity import residual as R
-    from rapins_grav.gravity.environment import deflections_of_grid
+    from rapins_grav.gravity.real_environment import deflections_of_grid
 
     p("== the model's deflections vs the FFT deflections of the grid (deflections_of_grid), EGM96 to 360 at 2',")
     p("   1.5 deg inside the region, after removing the regional mean and tilt")

@@ -115,91 +115,118 @@ def run_pool(fn: Callable, tasks: list, workers: int, *, lost_record: Callable, 
     lost_record(task, reason). on_progress(task index, fraction) receives the workers' progress reports;
     engine_failure(task, exc) makes the result of a task that cannot be sent to a worker (e.g. not picklable).
     Closing the generator (or an exception in the consumer) stops every worker."""
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    pending = collections.deque(range(len(tasks)))
-    attempts = [0] * len(tasks)
-    pool: list[_Worker] = []
-    parent = os.getpid()
+    pool = _Pool(fn, tasks, workers, lost_record, retries)
+    try:
+        while pool.pending or any(w.tid is not None for w in pool.workers):
+            pool.fill()
+            yield from pool.dispatch(engine_failure)
+            yield from pool.collect(on_progress)
+    finally:
+        pool.stop()
 
-    def spawn() -> _Worker:
-        mine, theirs = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=_worker_main, args=(theirs, parent, fn), daemon=True,
-                           name="rapins-sweep-worker")
+
+class _Pool:
+    """The workers of one `run_pool` call, the queue of task indices still to run and each task's attempts."""
+
+    def __init__(self, fn: Callable, tasks: list, n_workers: int, lost_record: Callable, retries: int):
+        self.ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        self.fn, self.tasks, self.n_workers = fn, tasks, n_workers
+        self.lost_record, self.retries = lost_record, retries
+        self.pending = collections.deque(range(len(tasks)))
+        self.attempts = [0] * len(tasks)
+        self.workers: list[_Worker] = []
+        self.parent = os.getpid()
+
+    def spawn(self) -> _Worker:
+        """Start one worker process on its own pipe."""
+        mine, theirs = self.ctx.Pipe(duplex=True)
+        proc = self.ctx.Process(target=_worker_main, args=(theirs, self.parent, self.fn), daemon=True,
+                                name="rapins-sweep-worker")
         proc.start()
         theirs.close()  # only the worker holds its end: its death is end-of-file here
         w = _Worker(proc, mine)
-        pool.append(w)
+        self.workers.append(w)
         return w
 
-    def bury(w: _Worker) -> tuple | None:
+    def fill(self) -> None:
+        """Start workers up to the number that the busy and pending tasks need (at most `n_workers`)."""
+        busy = sum(w.tid is not None for w in self.workers)
+        while len(self.workers) < min(self.n_workers, busy + len(self.pending)):
+            self.spawn()
+
+    def bury(self, w: _Worker) -> tuple | None:
         """Remove a dead worker; returns (task, lost record, attempts) if its task has no attempt left, else requeues it."""
-        pool.remove(w)
+        self.workers.remove(w)
         w.proc.join(timeout=5.0)
         w.conn.close()
         tid, w.tid = w.tid, None
         if tid is None:
             return None
-        if attempts[tid] <= retries:
-            pending.appendleft(tid)
+        if self.attempts[tid] <= self.retries:
+            self.pending.appendleft(tid)
             return None
-        return (tasks[tid], lost_record(tasks[tid], f"{_death(w.proc)} on each of {attempts[tid]} attempts"),
-                attempts[tid])
+        return (self.tasks[tid], self.lost_record(self.tasks[tid], f"{_death(w.proc)} on each of "
+                                                                   f"{self.attempts[tid]} attempts"),
+                self.attempts[tid])
 
-    try:
-        while pending or any(w.tid is not None for w in pool):
-            busy = sum(w.tid is not None for w in pool)
-            while len(pool) < min(workers, busy + len(pending)):
-                spawn()
-            for w in pool:
-                if w.tid is None and pending:
-                    tid = pending.popleft()
-                    try:
-                        w.conn.send((tid, tasks[tid]))
-                    except (BrokenPipeError, ConnectionResetError, EOFError):
-                        pending.appendleft(tid)  # the worker died idle: not this task's attempt
-                        continue
-                    except Exception as exc:  # noqa: BLE001 - e.g. a task that cannot be pickled
-                        if engine_failure is None:
-                            raise
-                        yield tasks[tid], engine_failure(tasks[tid], exc), 0
-                        continue
-                    w.tid = tid
-                    attempts[tid] += 1
-            by_fd = {}
-            for w in pool:
-                by_fd[w.conn] = w
-                by_fd[w.proc.sentinel] = w
-            ready = wait(list(by_fd), timeout=1.0)
-            handled = set()
-            for obj in ready:
-                w = by_fd[obj]
-                if id(w) in handled or w not in pool:
-                    continue
-                dead = obj is w.proc.sentinel
+    def dispatch(self, engine_failure: Callable | None) -> Iterator[tuple[object, object, int]]:
+        """Send a pending task to every idle worker; yields the engine failure of a task that cannot be sent."""
+        for w in self.workers:
+            if w.tid is None and self.pending:
+                tid = self.pending.popleft()
                 try:
-                    while w.conn.poll():  # drain: a result may have been sent just before the worker exited
-                        kind, tid, payload = w.conn.recv()
-                        if kind == "progress":
-                            if on_progress is not None and tid == w.tid:
-                                on_progress(tid, payload)
-                        else:
-                            w.tid = None
-                            yield tasks[tid], payload, attempts[tid]
-                except (EOFError, OSError):
-                    dead = True
-                if dead or not w.proc.is_alive():
-                    handled.add(id(w))
-                    lost = bury(w)
-                    if lost is not None:
-                        yield lost
-    finally:
-        for w in pool:
+                    w.conn.send((tid, self.tasks[tid]))
+                except (BrokenPipeError, ConnectionResetError, EOFError):
+                    self.pending.appendleft(tid)  # the worker died idle: not this task's attempt
+                    continue
+                except Exception as exc:  # noqa: BLE001 - e.g. a task that cannot be pickled
+                    if engine_failure is None:
+                        raise
+                    yield self.tasks[tid], engine_failure(self.tasks[tid], exc), 0
+                    continue
+                w.tid = tid
+                self.attempts[tid] += 1
+
+    def collect(self, on_progress: Callable | None) -> Iterator[tuple[object, object, int]]:
+        """Wait up to 1 s for the workers; yields the results that arrived and the records of tasks lost with a dead
+        worker (which is buried), passing progress reports to `on_progress`."""
+        by_fd = {}
+        for w in self.workers:
+            by_fd[w.conn] = w
+            by_fd[w.proc.sentinel] = w
+        ready = wait(list(by_fd), timeout=1.0)
+        handled = set()
+        for obj in ready:
+            w = by_fd[obj]
+            if id(w) in handled or w not in self.workers:
+                continue
+            dead = obj is w.proc.sentinel
+            try:
+                while w.conn.poll():  # drain: a result may have been sent just before the worker exited
+                    kind, tid, payload = w.conn.recv()
+                    if kind == "progress":
+                        if on_progress is not None and tid == w.tid:
+                            on_progress(tid, payload)
+                    else:
+                        w.tid = None
+                        yield self.tasks[tid], payload, self.attempts[tid]
+            except (EOFError, OSError):
+                dead = True
+            if dead or not w.proc.is_alive():
+                handled.add(id(w))
+                lost = self.bury(w)
+                if lost is not None:
+                    yield lost
+
+    def stop(self) -> None:
+        """Stop every worker: a stop message, then SIGKILL for those still running a task or alive after 2 s."""
+        for w in self.workers:
             try:
                 w.conn.send(None)
             except (OSError, ValueError):
                 pass
         deadline = time.monotonic() + 2.0
-        for w in pool:
+        for w in self.workers:
             if w.tid is not None:  # interrupted in the middle of a run: no need to wait for it
                 w.proc.kill()
             w.proc.join(timeout=max(0.0, deadline - time.monotonic()))
