@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -62,10 +61,9 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
     from rapins_grav.gravity.environment import build_environment, gravity_config
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.outputs import write_json
-    from rapins_grav.mission.planning import plan_on_map, predict_path, with_route, write_route
-    from rapins_grav.mission.predict import predict_scenario, prediction_summary
+    from rapins_grav.mission.planning import plan_on_map, with_route, write_route
+    from rapins_grav.mission.predict import predict_scenario
     from rapins_grav.mission.run import map_seed
-    from rapins_grav.studies.sweep import run_seed
 
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -86,6 +84,27 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
     cfgs = {"direct": cfg, "planned": planned}
     preds = {k: predict_scenario(c, env=env) for k, c in cfgs.items()}
     paths = {"planned": plan.path, "direct": plan.direct}
+    n_now, t_mc, recs = _monte_carlo(out, cfgs, runs, workers, progress)
+
+    summary = {"scenario": cfg["name"], "runs": runs, "root_seed": ROOT_SEED, "max_detour": max_detour,
+               "plan": {"waypoints_deg": plan.waypoints_deg.tolist(), "length_km": plan.length_m / 1e3,
+                        "direct_length_km": plan.direct.length_m / 1e3, "detour": plan.detour,
+                        "duration_h": plan.duration_s / 3600.0, "grid_km": plan.grid_km,
+                        "labels_expanded": plan.labels, "planning_time_s": t_plan},
+               "timing_s": {"planning": t_plan, "monte_carlo": t_mc, "runs_now": n_now}}
+    for name in cfgs:
+        summary[name] = _route_summary(cfgs[name], recs[name], preds[name], paths[name])
+    summary["checks"] = _checks(summary, cfgs, plan, max_detour)
+    write_json(summary, out / "summary.json")
+    _figure(info, plan, preds, recs, paths, out / "planned_transit.png")
+    return summary
+
+
+def _monte_carlo(out: Path, cfgs: dict, runs: int, workers: int, progress: bool) -> tuple[int, float, dict]:
+    """The Monte Carlo runs of each route (common seeds; a run whose record DIR/runs/<route>_rNNNN.json holds its
+    seed is kept): the number of runs done now, their wall time (s), and every run's record by route."""
+    from rapins_grav.mission.outputs import write_json
+    from rapins_grav.studies.sweep import run_seed
 
     tasks = []
     for r in range(runs):
@@ -110,32 +129,35 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
     t_mc = time.perf_counter() - t0
     recs = {name: [json.loads((out / "runs" / f"{name}_r{r:04d}.json").read_text()) for r in range(runs)]
             for name in cfgs}
+    return len(tasks), t_mc, recs
 
-    summary = {"scenario": cfg["name"], "runs": runs, "root_seed": ROOT_SEED, "max_detour": max_detour,
-               "plan": {"waypoints_deg": plan.waypoints_deg.tolist(), "length_km": plan.length_m / 1e3,
-                        "direct_length_km": plan.direct.length_m / 1e3, "detour": plan.detour,
-                        "duration_h": plan.duration_s / 3600.0, "grid_km": plan.grid_km,
-                        "labels_expanded": plan.labels, "planning_time_s": t_plan},
-               "timing_s": {"planning": t_plan, "monte_carlo": t_mc, "runs_now": len(tasks)}}
-    for name in cfgs:
-        rs = recs[name]
-        ps = prediction_summary(preds[name])
-        summary[name] = {
-            "duration_h": cfgs[name]["duration_h"],
-            "planner_sigma_m": {"final": paths[name].final_sigma_m, "max": paths[name].max_sigma_m,
-                                "rms": paths[name].rms_sigma_m},
-            "pcrb_filtering_m": ps["online"]["pcrb_m"], "pcrb_smoothing_m": ps["fused"]["pcrb_m"],
-            "batch_final_m": {"median": _median([x["batch"]["final"] for x in rs]),
-                              "rms": _rms([x["batch"]["final"] for x in rs])},
-            "batch_rms_m": {"median": _median([x["batch"]["rms"] for x in rs])},
-            "online_final_m": {"median": _median([x["online"]["final"] for x in rs]),
-                               "rms": _rms([x["online"]["final"] for x in rs])},
-            "online_rms_m": {"median": _median([x["online"]["rms"] for x in rs])},
-            "ins_final_m": {"median": _median([x["ins_final_m"] for x in rs])},
-            "batch_nees_mean_median": _median([x["batch_nees_mean"] for x in rs]),
-        }
+
+def _route_summary(cfg: dict, rs: list[dict], pred, path) -> dict:
+    """One route's summary: its duration (h), the planner's sigma (m), the predicted bounds (m) and the medians
+    and rms of the runs' final and rms errors (m) and NEES."""
+    from rapins_grav.mission.predict import prediction_summary
+
+    ps = prediction_summary(pred)
+    return {
+        "duration_h": cfg["duration_h"],
+        "planner_sigma_m": {"final": path.final_sigma_m, "max": path.max_sigma_m, "rms": path.rms_sigma_m},
+        "pcrb_filtering_m": ps["online"]["pcrb_m"], "pcrb_smoothing_m": ps["fused"]["pcrb_m"],
+        "batch_final_m": {"median": _median([x["batch"]["final"] for x in rs]),
+                          "rms": _rms([x["batch"]["final"] for x in rs])},
+        "batch_rms_m": {"median": _median([x["batch"]["rms"] for x in rs])},
+        "online_final_m": {"median": _median([x["online"]["final"] for x in rs]),
+                           "rms": _rms([x["online"]["final"] for x in rs])},
+        "online_rms_m": {"median": _median([x["online"]["rms"] for x in rs])},
+        "ins_final_m": {"median": _median([x["ins_final_m"] for x in rs])},
+        "batch_nees_mean_median": _median([x["batch_nees_mean"] for x in rs]),
+    }
+
+
+def _checks(summary: dict, cfgs: dict, plan, max_detour: float) -> dict:
+    """The study's checks: the planned route's final error against the direct one's, its detour, and the planner's
+    sigma and the PCRB against the Monte Carlo rms (ratios with their limits)."""
     d, p = summary["direct"], summary["planned"]
-    summary["checks"] = {
+    return {
         "final_error_ratio_planned_to_direct": p["batch_final_m"]["median"] / d["batch_final_m"]["median"],
         "final_error_ratio_at_most": 0.5,
         "detour": plan.detour, "detour_at_most": max_detour,
@@ -147,9 +169,6 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
                                          / summary[k]["batch_final_m"]["rms"] for k in cfgs},
         "agreement_factor_at_most": 1.3,
     }
-    write_json(summary, out / "summary.json")
-    _figure(info, plan, preds, recs, paths, out / "planned_transit.png")
-    return summary
 
 
 def _figure(info, plan, preds, recs, paths, path):

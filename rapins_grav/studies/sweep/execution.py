@@ -189,77 +189,16 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
     until the sweep has finished. Test hooks: `_fail` maps (point, run) to an error message (that run raises inside
     the worker); `_kill` maps (point, run) to "once" or "always" (its worker process SIGKILLs itself: on the first
     attempt only, or on every attempt)."""
-    from rapins_grav.atomic import begin_folder, mark_complete, remove_stale_parts
-    from rapins_grav.mission.progress import Progress
-    from rapins_grav.studies.sweep.records import RUN_DIR
+    from rapins_grav.atomic import mark_complete
 
     out = Path(out_dir)
     cfgs = validate_sweep(spec)
     client = connect_dask(scheduler) if scheduler else None
     try:
-        definition = _definition(spec)
-        manifest = out / "sweep.json"
-        if manifest.is_file():
-            try:
-                old = json.loads(manifest.read_text())
-            except ValueError:
-                old = None
-            if old is not None and old.get("definition") != definition:
-                diff = [k for k in definition if (old.get("definition") or {}).get(k) != definition[k]]
-                raise InputError(f"the folder holds the runs of a different sweep (differs in: {', '.join(diff)}); "
-                                 "use another --out or delete it", file=str(out), key="--out")
-        begin_folder(out)                   # our folder: an interrupted sweep's leftovers go, and the old marker
-        remove_stale_parts(out / RUN_DIR)
-        write_json({"definition": definition, "runs": spec.runs, "sweep_file": spec.path}, manifest)
-
-        done = read_records(out)
-        points = spec.points()
-        tasks, n_before = [], 0
-        for p, point in enumerate(points):
-            for r in range(spec.runs):
-                seed = run_seed(spec.seed, p, r, common=spec.common_seeds)
-                rec = done.get((p, r))
-                if rec is not None and rec.get("seed") == seed and (rec.get("status") == "ok" or not retry_failed):
-                    n_before += 1
-                    continue
-                task = {"point": p, "run": r, "seed": seed, "cfg": cfgs[p],
-                        "values": {k: v for k, v in zip(spec.keys, point)}}
-                if _fail and (p, r) in _fail:
-                    task["fail"] = _fail[(p, r)]
-                if _kill and (p, r) in _kill:
-                    task["kill"] = (_kill[(p, r)], str(out / f".kill-p{p:04d}-r{r:04d}"))
-                tasks.append(task)
-
+        _claim_folder(spec, out)
+        tasks, n_before = _pending_tasks(spec, out, cfgs, retry_failed, _fail, _kill)
         n_workers = max(1, min(workers or os.cpu_count() or 1, max(len(tasks), 1)))
-        bar = Progress(len(tasks), enabled=progress and bool(tasks), desc=f"{spec.name}")
-        inflight: dict[int, float] = {}
-        n_ran = n_fail_now = 0
-
-        def on_progress(tid: int, frac: float) -> None:  # a worker's run advanced: show finished + in flight
-            inflight[tid] = frac
-            bar.set(n_ran + sum(inflight.values()), f"{n_ran}/{len(tasks)} runs, {n_fail_now} failed")
-
-        t0 = time.perf_counter()
-        if client is not None:
-            results = _dask_results(tasks, client)
-        else:
-            # in-flight fractions only on a terminal bar: a plain line per finished run shows finished runs / all
-            results = _local_results(tasks, n_workers, on_progress=on_progress if bar.enabled and bar.tty else None)
-        index = {(t["point"], t["run"]): i for i, t in enumerate(tasks)}
-        try:
-            for task, rec in results:
-                write_json(rec, record_path(out, task["point"], task["run"]))
-                n_ran += 1
-                n_fail_now += rec["status"] != "ok"
-                inflight.pop(index[(task["point"], task["run"])], None)
-                bar.step(f"run p{task['point']:04d} r{task['run']:04d} {rec['status']} ({n_ran}/{len(tasks)} runs, "
-                         f"{n_fail_now} failed)", at=n_ran + (sum(inflight.values()) if bar.tty else 0.0))
-        finally:
-            bar.close()
-            close = getattr(results, "close", None)
-            if close:
-                close()
-        elapsed = time.perf_counter() - t0
+        n_ran, elapsed = _execute(spec, out, tasks, client, n_workers, progress)
     finally:
         if client is not None:
             client.close()
@@ -271,3 +210,85 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
     mark_complete(out, files, sweep=spec.name, runs_total=int(status.size), runs_failed=n_failed,
                   runs_missing=int((status == "missing").sum()))
     return SweepOutcome(out, spec.n_points * spec.runs, n_before, n_ran, n_failed, elapsed, tuple(files))
+
+
+def _claim_folder(spec: SweepSpec, out: Path) -> None:
+    """Make `out` this sweep's folder: InputError naming --out when it holds a different sweep's runs; otherwise an
+    interrupted sweep's leftovers and the old marker go and the manifest sweep.json is (re)written."""
+    from rapins_grav.atomic import begin_folder, remove_stale_parts
+    from rapins_grav.studies.sweep.records import RUN_DIR
+
+    definition = _definition(spec)
+    manifest = out / "sweep.json"
+    if manifest.is_file():
+        try:
+            old = json.loads(manifest.read_text())
+        except ValueError:
+            old = None
+        if old is not None and old.get("definition") != definition:
+            diff = [k for k in definition if (old.get("definition") or {}).get(k) != definition[k]]
+            raise InputError(f"the folder holds the runs of a different sweep (differs in: {', '.join(diff)}); "
+                             "use another --out or delete it", file=str(out), key="--out")
+    begin_folder(out)                   # our folder: an interrupted sweep's leftovers go, and the old marker
+    remove_stale_parts(out / RUN_DIR)
+    write_json({"definition": definition, "runs": spec.runs, "sweep_file": spec.path}, manifest)
+
+
+def _pending_tasks(spec: SweepSpec, out: Path, cfgs, retry_failed: bool, _fail, _kill) -> tuple[list[dict], int]:
+    """The runs still to do (one task dict per run: point, run, seed, scenario, values and the test hooks) and the
+    number already recorded with their seed (ok, or failed unless `retry_failed`)."""
+    done = read_records(out)
+    points = spec.points()
+    tasks, n_before = [], 0
+    for p, point in enumerate(points):
+        for r in range(spec.runs):
+            seed = run_seed(spec.seed, p, r, common=spec.common_seeds)
+            rec = done.get((p, r))
+            if rec is not None and rec.get("seed") == seed and (rec.get("status") == "ok" or not retry_failed):
+                n_before += 1
+                continue
+            task = {"point": p, "run": r, "seed": seed, "cfg": cfgs[p],
+                    "values": {k: v for k, v in zip(spec.keys, point)}}
+            if _fail and (p, r) in _fail:
+                task["fail"] = _fail[(p, r)]
+            if _kill and (p, r) in _kill:
+                task["kill"] = (_kill[(p, r)], str(out / f".kill-p{p:04d}-r{r:04d}"))
+            tasks.append(task)
+    return tasks, n_before
+
+
+def _execute(spec: SweepSpec, out: Path, tasks: list[dict], client, n_workers: int, progress: bool
+             ) -> tuple[int, float]:
+    """Run the tasks (on the Dask `client`, or on `n_workers` local processes), writing each run's record as it
+    arrives and showing the progress; returns the number of runs done and the wall time, s."""
+    from rapins_grav.mission.progress import Progress
+
+    bar = Progress(len(tasks), enabled=progress and bool(tasks), desc=f"{spec.name}")
+    inflight: dict[int, float] = {}
+    n_ran = n_fail_now = 0
+
+    def on_progress(tid: int, frac: float) -> None:  # a worker's run advanced: show finished + in flight
+        inflight[tid] = frac
+        bar.set(n_ran + sum(inflight.values()), f"{n_ran}/{len(tasks)} runs, {n_fail_now} failed")
+
+    t0 = time.perf_counter()
+    if client is not None:
+        results = _dask_results(tasks, client)
+    else:
+        # in-flight fractions only on a terminal bar: a plain line per finished run shows finished runs / all
+        results = _local_results(tasks, n_workers, on_progress=on_progress if bar.enabled and bar.tty else None)
+    index = {(t["point"], t["run"]): i for i, t in enumerate(tasks)}
+    try:
+        for task, rec in results:
+            write_json(rec, record_path(out, task["point"], task["run"]))
+            n_ran += 1
+            n_fail_now += rec["status"] != "ok"
+            inflight.pop(index[(task["point"], task["run"])], None)
+            bar.step(f"run p{task['point']:04d} r{task['run']:04d} {rec['status']} ({n_ran}/{len(tasks)} runs, "
+                     f"{n_fail_now} failed)", at=n_ran + (sum(inflight.values()) if bar.tty else 0.0))
+    finally:
+        bar.close()
+        close = getattr(results, "close", None)
+        if close:
+            close()
+    return n_ran, time.perf_counter() - t0
