@@ -25,9 +25,10 @@ RES = 2.0                                              # arcmin: the product's s
 def grid(tmp_path_factory):
     """EGM96 to degree 120 over 3 x 3 deg around 30 N, 135 E (2' nodes) as a GMT NetCDF grid."""
     from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_grids as MG
     from rapins_grav.gravity.grids import write_gmt_grid
 
-    ds = M.model_grid(M.GridRequest("egm96", (28.5, 31.5, 133.5, 136.5), 2.0, "anomaly", 120))
+    ds = MG.model_grid(M.GridRequest("egm96", (28.5, 31.5, 133.5, 136.5), 2.0, "anomaly", 120))
     p = tmp_path_factory.mktemp("product") / "grid.nc"
     write_gmt_grid(ds["dg"], p)
     return p

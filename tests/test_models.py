@@ -14,6 +14,9 @@ import xarray as xr
 
 from rapins_grav.errors import InputError
 from rapins_grav.gravity import models as M
+from rapins_grav.gravity.progress import EtaProgress
+from rapins_grav.gravity import model_grids as MG
+from rapins_grav.gravity import model_synthesis as MS
 from rapins_grav.ins import earth
 from rapins_grav.studies.real_field_report import gravitas_point_values, radial_integral_geoid
 
@@ -83,8 +86,8 @@ def test_synthesis_reports_progress_and_is_unchanged(egm96_120):
     reporting changes no number."""
     calls = []
     lat, lon = np.linspace(20.0, 21.0, 7), np.linspace(130.0, 131.0, 5)
-    with_bar = M.synthesize(egm96_120, lat, lon, chunk_rows=3, progress=calls.append)
-    plain = M.synthesize(egm96_120, lat, lon, chunk_rows=3)
+    with_bar = MS.synthesize(egm96_120, lat, lon, chunk_rows=3, progress=calls.append)
+    plain = MS.synthesize(egm96_120, lat, lon, chunk_rows=3)
     assert calls[-1] == 1.0 and all(b >= a for a, b in zip(calls, calls[1:])) and len(calls) > 20
     assert all(np.array_equal(with_bar[k], plain[k]) for k in plain)
 
@@ -97,7 +100,7 @@ def test_recovery_progress_lines_carry_an_estimate():
 
     out = io.StringIO()
     bar = M.RecoveryProgress("egm96", 361, stream=out, tty=False)
-    assert isinstance(bar, M.EtaProgress)
+    assert isinstance(bar, EtaProgress)
     for done in range(1, 362, 7):
         bar.update(done)
     bar.update(361)
@@ -112,15 +115,15 @@ def test_synthesis_matches_gravitas_accelerations(egm96_120):
     rng = np.random.default_rng(3)
     lat, lon = rng.uniform(REGION[0], REGION[1], 40), rng.uniform(REGION[2], REGION[3], 40)
     dg, xi, eta = gravitas_point_values(lat, lon, 0.0, 120)
-    p = M.synthesize_points(egm96_120, lat, lon, 0.0)
+    p = MS.synthesize_points(egm96_120, lat, lon, 0.0)
     assert np.std(p["disturbance"]) > 10.0                       # a real signal (~20 mGal)
     # |g| - gamma vs -dT/dh: they differ at second order (gamma xi^2 / 2, 4e-3 mGal here)
     assert np.max(np.abs(p["disturbance"] - dg)) < 0.01
     assert np.max(np.abs(p["xi"] - xi)) < 1e-3 and np.max(np.abs(p["eta"] - eta)) < 1e-3
     # grid and scattered points are one synthesis; 1 km up the field changes by its vertical gradient only
-    g = M.synthesize(egm96_120, lat[:3], lon[:3])
+    g = MS.synthesize(egm96_120, lat[:3], lon[:3])
     assert np.allclose(np.diag(g["anomaly"]), p["anomaly"][:3], atol=1e-9)
-    up = M.synthesize_points(egm96_120, lat, lon, 1000.0)
+    up = MS.synthesize_points(egm96_120, lat, lon, 1000.0)
     dg_up = gravitas_point_values(lat, lon, 1000.0, 120)[0]
     assert np.max(np.abs(up["disturbance"] - dg_up)) < 0.01
     assert 0.0 < np.max(np.abs(up["disturbance"] - p["disturbance"])) < 1.0
@@ -132,7 +135,7 @@ def test_geoid_matches_an_independent_radial_integral(egm96_120):
     exact. No coefficients, no recursion, no latitude derivative: an independent check of the synthesized geoid."""
     rng = np.random.default_rng(1)
     lat, lon = rng.uniform(-60, 60, 8), rng.uniform(0, 360, 8)
-    p = M.synthesize_points(egm96_120, lat, lon, 0.0)
+    p = MS.synthesize_points(egm96_120, lat, lon, 0.0)
     n_int = radial_integral_geoid(lat, lon, 120)
     assert np.std(p["geoid"]) > 5.0
     assert np.max(np.abs(n_int - p["geoid"])) < 1e-4              # metres (measured: 4e-8)
@@ -144,7 +147,7 @@ def test_egm96_and_egm2008_agree_at_degree_120(egm96_120, egm2008_120):
     anomaly difference, 0.15 m geoid, 0.15" deflections, against a 20 mGal signal)."""
     lat = np.arange(REGION[0], REGION[1] + 1e-9, 5 / 60)
     lon = np.arange(REGION[2], REGION[3] + 1e-9, 5 / 60)
-    a, b = M.synthesize(egm96_120, lat, lon), M.synthesize(egm2008_120, lat, lon)
+    a, b = MS.synthesize(egm96_120, lat, lon), MS.synthesize(egm2008_120, lat, lon)
     rms = {k: float(np.sqrt(np.mean((a[k] - b[k]) ** 2))) for k in ("anomaly", "geoid", "xi", "eta")}
     assert 0.5 < rms["anomaly"] < 1.5 and np.std(b["anomaly"]) > 15.0
     assert rms["geoid"] < 0.3 and rms["xi"] < 0.3 and rms["eta"] < 0.3
@@ -166,7 +169,7 @@ def test_egm2008_synthesis_matches_brahes_own_kernel(egm2008_120):
         acc = np.asarray(g.compute_spherical_harmonics(x, 120, 120)) + earth.OMEGA_EARTH ** 2 * np.array(
             [x[0], x[1], 0.0])
         dg.append((np.linalg.norm(acc) - earth.normal_gravity(phi, 0.0)) / 1e-5)
-    p = M.synthesize_points(egm2008_120, lat, lon, 0.0)
+    p = MS.synthesize_points(egm2008_120, lat, lon, 0.0)
     assert np.max(np.abs(p["disturbance"] - np.array(dg))) < 0.01
 
 
@@ -176,7 +179,7 @@ def test_model_deflections_against_the_grids_fft_deflections(egm96_120):
     (wavelengths longer than the grid; measured at degree 360: 0.14-0.16" of 3.7-4.1", and a 1.6-2.2" mean)."""
     from rapins_grav.gravity.real_environment import deflections_of_grid
 
-    ds = M.model_grid(M.GridRequest("egm96", REGION, 5.0, "anomaly", 120))
+    ds = MG.model_grid(M.GridRequest("egm96", REGION, 5.0, "anomaly", 120))
     xi, eta = deflections_of_grid(ds["dg"])
     sel = dict(lat=slice(REGION[0] + 1.5, REGION[1] - 1.5), lon=slice(REGION[2] + 1.5, REGION[3] - 1.5))
     for fft, name in ((xi, "xi"), (eta, "eta")):
@@ -194,7 +197,7 @@ def test_model_deflections_against_the_grids_fft_deflections(egm96_120):
 
 
 def test_model_grid_attributes_and_interpolation(egm96_120):
-    ds = M.model_grid(M.GridRequest("egm96", (24.0, 26.0, 130.0, 132.5), 10.0, "disturbance", 120))
+    ds = MG.model_grid(M.GridRequest("egm96", (24.0, 26.0, 130.0, 132.5), 10.0, "disturbance", 120))
     assert ds.sizes == {"lat": 13, "lon": 16} and set(ds.data_vars) == {"dg", "xi", "eta", "geoid"}
     a = ds.attrs
     assert a["Conventions"] == "CF-1.8" and a["model"] == "egm96" and a["max_degree"] == 120
@@ -202,10 +205,10 @@ def test_model_grid_attributes_and_interpolation(egm96_120):
     assert "EGM96" in a["title"] and "gravitas" in a["source"] and a["tide_system"] == "tide-free"
     assert ds["dg"].attrs["units"] == "mGal" and ds["xi"].attrs["units"] == "arcsec"
     assert ds["geoid"].attrs["standard_name"] == "geoid_height_above_reference_ellipsoid"
-    p = M.synthesize_points(egm96_120, [25.0], [131.0], 0.0)
+    p = MS.synthesize_points(egm96_120, [25.0], [131.0], 0.0)
     assert float(ds["dg"].sel(lat=25.0, lon=131.0)) == pytest.approx(p["disturbance"][0], abs=1e-9)
     assert 0.0 < a["interp_error_mgal"] < 0.05       # degree 120 at 10' (measured at 360 and 2': 1.4e-4)
-    anomaly = M.model_grid(M.GridRequest("egm96", (24.0, 26.0, 130.0, 132.5), 10.0, "anomaly", 120))["dg"]
+    anomaly = MG.model_grid(M.GridRequest("egm96", (24.0, 26.0, 130.0, 132.5), 10.0, "anomaly", 120))["dg"]
     # Dg - dg = (dgamma/dh / gamma) T ~ -0.3086 mGal/m x N
     n = ds["geoid"] - M.MODELS["egm96"].zero_degree_geoid_m
     assert np.allclose(anomaly - ds["dg"], -0.3086 * n, rtol=0.01, atol=0.01)
@@ -228,9 +231,9 @@ def test_cache_reuse_truncation_corruption_and_fallback(tmp_path, monkeypatch):
     assert np.array_equal(M.coefficients("egm96", 30).C, c30.C)              # a broken file is remade
     # a grid is cached under its parameters, and found again
     req = M.GridRequest("egm96", (24.0, 25.0, 130.0, 131.0), 15.0, "anomaly", 30).resolved()
-    p1 = M.model_grid_path(req)
-    assert p1.parent == tmp_path / "cache" / "grids" and M.model_grid_path(req) == p1
-    assert M.model_grid_path(M.GridRequest("egm96", (24.0, 25.0, 130.0, 131.0), 15.0, "anomaly", 20).resolved()) != p1
+    p1 = MG.model_grid_path(req)
+    assert p1.parent == tmp_path / "cache" / "grids" and MG.model_grid_path(req) == p1
+    assert MG.model_grid_path(M.GridRequest("egm96", (24.0, 25.0, 130.0, 131.0), 15.0, "anomaly", 20).resolved()) != p1
     with xr.open_dataset(p1) as ds:
         assert ds.attrs["max_degree"] == 30 and ds.sizes == {"lat": 5, "lon": 5}
     # an unusable cache folder falls back to one in the temporary directory
@@ -263,7 +266,7 @@ def test_nga_egm96_test_points():
     pts = np.array([(38.6281550, 269.7791550, -31.628), (-14.6212170, 305.0211140, -2.969),
                     (46.8743190, 102.4487290, -43.575), (-23.6174460, 133.8747120, 15.871),
                     (38.6254730, 359.9995000, 50.066), (-0.4667440, 0.0023000, 17.329)])
-    d = M.synthesize_points(c, pts[:, 0], pts[:, 1], 0.0)["geoid"] - pts[:, 2]
+    d = MS.synthesize_points(c, pts[:, 0], pts[:, 1], 0.0)["geoid"] - pts[:, 2]
     assert np.all(np.abs(d[[0, 4, 5]]) < 0.01)          # St. Louis, the Spanish coast, the Gulf of Guinea
     assert abs(d[1]) < 0.05                              # central Brazil
     assert abs(d[2]) < 0.5 and abs(d[3]) < 0.1           # Mongolia, central Australia (land: CORRCOEF)

@@ -30,9 +30,10 @@ QUICK_REAL = ["duration_h=1", "gravity.model_max_degree=120", 'fusion.estimators
 def grids(tmp_path_factory):
     """EGM96 to 120 around the demo's route as a GMT NetCDF grid and as an ICGEM .gdf."""
     from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_grids as MG
     from rapins_grav.gravity.grids import write_gmt_grid, write_icgem_gdf
 
-    ds = M.model_grid(M.GridRequest("egm96", (29.5, 30.5, 134.6, 135.5), 2.0, "anomaly", 120))
+    ds = MG.model_grid(M.GridRequest("egm96", (29.5, 30.5, 134.6, 135.5), 2.0, "anomaly", 120))
     d = tmp_path_factory.mktemp("real")
     write_gmt_grid(ds["dg"], d / "grid.nc")
     write_icgem_gdf(ds["dg"], d / "grid.gdf", max_degree=120, modelname="EGM96")

@@ -166,6 +166,7 @@ def cmd_make_model(args) -> int:
     import time
 
     from rapins_grav.gravity import models
+    from rapins_grav.gravity import model_grids
 
     if args.spec is not None:
         raise InputError("give either SPEC (an area) or --model, not both", key="--model")
@@ -185,8 +186,8 @@ def cmd_make_model(args) -> int:
     check_output_file(args.out, "--out")
     out = Path(args.out)
     t0 = time.perf_counter()
-    ds = models.model_grid(req, workers=args.workers, progress=True)
-    models.write_model_grid(ds, out)
+    ds = model_grids.model_grid(req, workers=args.workers, progress=True)
+    model_grids.write_model_grid(ds, out)
     v = ds["dg"].values
     print(f"wrote {out}: {ds.sizes['lat']} x {ds.sizes['lon']} nodes at {req.spacing_arcmin:g}', "
           f"{ds.attrs['model_title']} to degree {req.max_degree}, {req.quantity} on the ellipsoid"

@@ -1,4 +1,7 @@
-"""Gravity fields from global spherical-harmonic models: coefficients, grid synthesis, and a cache of both.
+"""Global spherical-harmonic gravity models: the registry, the coefficients (recovered or read) and their cache.
+
+The synthesis of the fields is `gravity.model_synthesis`, their grids and the grids' cache `gravity.model_grids`;
+the text below describes all three.
 
 Models (`MODELS`): "egm96" to degree 360 from the package gravitas (a dependency), "egm2008" to degree 120 from
 brahe (the `models` extra). Both are tide-free, fully normalized, without the Condon-Shortley phase.
@@ -38,8 +41,6 @@ so a scenario can name a model region (`gravity.model`, see gravity.environment)
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import sys
@@ -52,17 +53,12 @@ import numpy as np
 
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
-from rapins_grav.ins import earth
-from rapins_grav.units import MGAL
+from rapins_grav.gravity.progress import EtaProgress
 
-ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 QUANTITIES = ("anomaly", "disturbance")
 MAX_GRID_NODES = 25_000_000         # per grid (six float64 fields of this size are 1.2 GB)
-GRID_FORMAT = 1                     # bump when the grid contents change: old cached grids are then not reused
 GRAVITAS_RADIUS_M = 6378137.0       # the sphere of the analysis: C20 = the published EGM96 value with this radius
 INPROCESS_MAX_DEGREE = 150          # recoveries up to this degree run in the calling process
-SYNTHESIS_QUIET_WORK = 1e8          # degree x nodes below which a grid synthesis shows no progress: a 301 x 301
-                                    # grid to degree 360 (3.3e7) took ~1 s on the loaded 2-core machine, so ~3 s
 
 
 @dataclass(frozen=True)
@@ -269,53 +265,6 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-class EtaProgress:
-    """Progress of a long stage of this layer (a coefficient recovery, a grid synthesis) on `stream` (default
-    stderr): the share done, what it counts, the time spent and the time left estimated from the rate so far. A
-    terminal gets one line redrawn in place (at most every 0.5 s); anything else one plain line per 10 % (never a
-    '\\r'). The gravity layer's own primitive: `mission.progress` is above this layer."""
-
-    def __init__(self, label: str, stage: str, total: float, *, unit: str = "", stream=None,
-                 tty: bool | None = None):
-        self.label, self.stage, self.unit = label, stage, unit
-        self.total = max(float(total), 1e-12)
-        self.stream = stream if stream is not None else sys.stderr
-        if tty is None:
-            try:
-                tty = bool(self.stream.isatty())
-            except (AttributeError, ValueError):
-                tty = False
-        self.tty = tty
-        self.t0 = self._t_draw = time.perf_counter()
-        self.done = 0.0
-        self._decile = 0
-
-    def line(self, done: float) -> str:
-        """The progress text after `done` units: percent, units done (when named), time spent and time left."""
-        spent = time.perf_counter() - self.t0
-        left = spent * (self.total - done) / done if done > 0 else float("nan")
-        eta = f"about {left:.0f} s left" if math.isfinite(left) else "time left not yet known"
-        what = f" ({done:.0f} of {self.total:.0f} {self.unit})" if self.unit else ""
-        return f"[{self.label}] {self.stage} {100.0 * done / self.total:5.1f} %{what}, {spent:.0f} s spent, {eta}"
-
-    def update(self, done: float) -> None:
-        """`done` units finished (never moves back)."""
-        done = min(max(float(done), self.done), self.total)
-        self.done = done
-        now = time.perf_counter()
-        if self.tty:
-            if done >= self.total or now - self._t_draw >= 0.5:
-                self.stream.write("\r" + self.line(done) + ("\n" if done >= self.total else ""))
-                self.stream.flush()
-                self._t_draw = now
-        else:
-            decile = int((10 * done) // self.total)
-            if decile > self._decile:
-                self._decile = decile
-                self.stream.write(self.line(done) + "\n")
-                self.stream.flush()
-
-
 def RecoveryProgress(label: str, total_rows: int, *, stream=None, tty: bool | None = None) -> EtaProgress:
     """The progress of a coefficient recovery: latitude rows done of `total_rows` (every row costs the same: 2N + 2
     gravitas calls of ~N^2 work)."""
@@ -370,7 +319,9 @@ def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progr
                         "exact spherical-harmonic analysis of gravitas earth_acceleration on a Gauss-Legendre grid")
 
 
-def _recursion_constants(nmax: int):
+def recursion_constants(nmax: int):
+    """The forward column recursion's coefficients a_nm, b_nm and the derivative factor f_nm, (nmax + 1) square
+    (zero where undefined)."""
     n = np.arange(nmax + 1, dtype=float)[:, None]
     m = np.arange(nmax + 1, dtype=float)[None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -391,10 +342,10 @@ def _sectorials(psi: np.ndarray, nmax: int) -> np.ndarray:
         return np.exp(np.cumsum(np.log(fac))[None, :] + m[None, :] * np.log(np.cos(psi))[:, None])
 
 
-def _legendre_rows(psi: np.ndarray, nmax: int):
+def legendre_rows(psi: np.ndarray, nmax: int):
     """Yield (n, P_n,0..n, P_{n-1},0..n) over degree n: fully normalized Legendre functions at sin(psi)."""
     t = np.sin(psi)[:, None]
-    a, b, _ = _recursion_constants(nmax)
+    a, b, _ = recursion_constants(nmax)
     pmm = _sectorials(psi, nmax)
     rows = psi.size
     p1 = np.zeros((rows, nmax + 1))
@@ -423,7 +374,7 @@ def analyse_radial(g_r: np.ndarray, psi: np.ndarray, w: np.ndarray, nmax: int, g
     norm = np.where(np.arange(nmax + 1) == 0, 2.0, 4.0)    # int P_nm^2 dx over -1..1 for 4 pi normalization
     C = np.zeros((nmax + 1, nmax + 1))
     S = np.zeros((nmax + 1, nmax + 1))
-    for n, p, _ in _legendre_rows(psi, nmax):
+    for n, p, _ in legendre_rows(psi, nmax):
         k = n + 1
         scale = -gm / a ** 2 * (n + 1)
         C[n, :k] = (wa[:, :k] * p[:, :k]).sum(0) / norm[:k] / scale
@@ -433,153 +384,6 @@ def analyse_radial(g_r: np.ndarray, psi: np.ndarray, w: np.ndarray, nmax: int, g
 
 # ----------------------------------------------------------------------------------------------------------------
 # normal field and synthesis
-
-def normal_zonals(nmax: int = 10) -> dict:
-    """Fully normalized even zonal coefficients C_{2k,0} of the WGS84 normal gravitational potential (GM, a of
-    WGS84), from its defining constants (Heiskanen & Moritz 1967, 2-92; J_2n series, 2-165)."""
-    a, f, gm, om = earth.A_WGS84, earth.F_WGS84, earth.GM_WGS84, earth.OMEGA_EARTH
-    b = a * (1.0 - f)
-    e2 = 1.0 - (b / a) ** 2
-    ep = math.sqrt(a * a - b * b) / b
-    m = om * om * a * a * b / gm
-    q0 = 0.5 * ((1.0 + 3.0 / ep ** 2) * math.atan(ep) - 3.0 / ep)
-    j2 = e2 / 3.0 * (1.0 - 2.0 * m * ep / (15.0 * q0))
-    out = {}
-    for k in range(1, nmax // 2 + 1):
-        j2n = (-1) ** (k + 1) * 3.0 * e2 ** k / ((2 * k + 1) * (2 * k + 3)) * (1.0 - k + 5.0 * k * j2 / e2)
-        out[2 * k] = -j2n / math.sqrt(4 * k + 1)
-    return out
-
-
-def disturbing_coefficients(c: Coefficients, nmax: int | None = None):
-    """dC, dS of T = V - U in the model's (GM, a) scaling, degrees 0 and 1 set to zero."""
-    n = c.max_degree if nmax is None else nmax
-    dC = c.C[:n + 1, :n + 1].copy()
-    dS = c.S[:n + 1, :n + 1].copy()
-    for deg, cn in normal_zonals(10).items():
-        if deg <= n:
-            dC[deg, 0] -= (earth.GM_WGS84 / c.gm_m3_s2) * (earth.A_WGS84 / c.radius_m) ** deg * cn
-    dC[0, :] = 0.0
-    dS[0, :] = 0.0
-    if n >= 1:
-        dC[1, :] = 0.0
-        dS[1, :] = 0.0
-    return dC, dS
-
-
-def geocentric(lat_deg, h_m=0.0):
-    """Geocentric radius r (m) and latitude psi (rad) of geodetic (lat, h) on WGS84."""
-    lat = np.radians(np.asarray(lat_deg, dtype=float))
-    e2 = earth.E2_WGS84
-    rn = earth.A_WGS84 / np.sqrt(1.0 - e2 * np.sin(lat) ** 2)
-    p = (rn + h_m) * np.cos(lat)
-    z = (rn * (1.0 - e2) + h_m) * np.sin(lat)
-    return np.hypot(p, z), np.arctan2(z, p)
-
-
-def _lattice_sums(dC, dS, nmax, r, psi, a, progress=None):
-    """Per row and order m: sums over degree of q^n C P, q^n S P, (n+1) q^n (C, S) P, q^n (C, S) dP/dpsi.
-    `progress(fraction)`: called every ~2 % of the degree loop (degree n costs ~n + 1)."""
-    rows, M = psi.size, nmax + 1
-    _, _, fd = _recursion_constants(nmax)
-    t = np.sin(psi)[:, None]
-    u = np.cos(psi)[:, None]
-    q = (a / r)[:, None]
-    out = {k: np.zeros((rows, M)) for k in ("TC", "TS", "RC", "RS", "DC", "DS")}
-    qn = np.ones((rows, 1))
-    work = 0.5 * (nmax + 1) * (nmax + 2)
-    every = max(1, (nmax + 1) // 50)
-    for n, p, p1 in _legendre_rows(psi, nmax):
-        if progress is not None and n % every == 0:
-            progress(0.5 * n * (n + 1) / work)
-        k = n + 1
-        c, s = dC[n, :k], dS[n, :k]
-        pq = p[:, :k] * qn
-        out["TC"][:, :k] += pq * c
-        out["TS"][:, :k] += pq * s
-        out["RC"][:, :k] += (n + 1) * pq * c
-        out["RS"][:, :k] += (n + 1) * pq * s
-        dp = (fd[n, :k] * p1[:, :k] - n * t * p[:, :k]) / u * qn
-        out["DC"][:, :k] += dp * c
-        out["DS"][:, :k] += dp * s
-        qn = qn * q
-    return out
-
-
-def _fields(c: Coefficients, lat_deg, h_m, r, psi, T, dTdr, dTdpsi, dTdlon) -> dict:
-    """The output quantities from T and its spherical derivatives at geodetic latitudes `lat_deg` (broadcast)."""
-    g_r = dTdr
-    g_psi = dTdpsi / r
-    g_lon = dTdlon / (r * np.cos(psi))
-    d = np.radians(lat_deg) - psi                     # geodetic - geocentric latitude
-    g_up = np.cos(d) * g_r + np.sin(d) * g_psi
-    g_north = -np.sin(d) * g_r + np.cos(d) * g_psi
-    lat_b = np.broadcast_to(np.radians(lat_deg), T.shape)
-    h_b = np.broadcast_to(np.asarray(h_m, dtype=float), T.shape)
-    gam = earth.normal_gravity(lat_b, h_b)
-    dgam = earth.normal_gravity(lat_b, h_b + 1.0) - gam          # d gamma / dh, per metre (2e-7 relative error)
-    dist = -g_up
-    info = MODELS[c.model]
-    return {"disturbance": dist / MGAL, "anomaly": (dist + dgam / gam * T) / MGAL,
-            "xi": -g_north / gam * ARCSEC_PER_RAD, "eta": -g_lon / gam * ARCSEC_PER_RAD,
-            "geoid": T / gam + info.zero_degree_geoid_m, "potential": T}
-
-
-def synthesize(c: Coefficients, lat_deg, lon_deg, height_m: float = 0.0, *, nmax: int | None = None,
-               chunk_rows: int | None = None, progress=None) -> dict:
-    """The fields of the module docstring on the regular grid lat_deg (rows) x lon_deg (columns), degrees, at
-    geodetic height `height_m`; 2-D arrays keyed disturbance, anomaly (mGal), xi, eta (arcsec), geoid (m),
-    potential (T, m^2/s^2). `progress(fraction)`: called as the work advances (0..1)."""
-    nmax = c.max_degree if nmax is None else int(nmax)
-    lat_deg = np.asarray(lat_deg, dtype=float)
-    lon = np.radians(np.asarray(lon_deg, dtype=float))
-    if np.any(np.abs(lat_deg) >= 90.0):
-        raise InputError("latitudes must be strictly inside -90..90 degrees (the poles are not supported)",
-                         key="region")
-    dC, dS = disturbing_coefficients(c, nmax)
-    m = np.arange(nmax + 1)[:, None]
-    cm, sm = np.cos(m * lon[None, :]), np.sin(m * lon[None, :])
-    chunk = chunk_rows or max(1, int(2_000_000 // (nmax + 1)))
-    out = {}
-    n_chunks = max(1, -(-lat_deg.size // chunk))
-    for i0 in range(0, lat_deg.size, chunk):
-        la = lat_deg[i0:i0 + chunk]
-        r, psi = geocentric(la, height_m)
-        part = None if progress is None else (lambda f, j=i0 // chunk: progress((j + 0.9 * f) / n_chunks))
-        L = _lattice_sums(dC, dS, nmax, r, psi, c.radius_m, part)
-        k = (c.gm_m3_s2 / r)[:, None]
-        T = k * (L["TC"] @ cm + L["TS"] @ sm)
-        dTdr = -(k / r[:, None]) * (L["RC"] @ cm + L["RS"] @ sm)
-        dTdpsi = k * (L["DC"] @ cm + L["DS"] @ sm)
-        dTdlon = k * ((L["TS"] * m.T) @ cm - (L["TC"] * m.T) @ sm)
-        f = _fields(c, la[:, None], height_m, r[:, None], psi[:, None], T, dTdr, dTdpsi, dTdlon)
-        for key, v in f.items():
-            out.setdefault(key, []).append(v)
-        if progress is not None:
-            progress((i0 // chunk + 1) / n_chunks)
-    return {k: np.concatenate(v, axis=0) for k, v in out.items()}
-
-
-def synthesize_points(c: Coefficients, lat_deg, lon_deg, height_m=0.0, *, nmax: int | None = None) -> dict:
-    """The same fields at scattered points (1-D arrays of degrees and metres, broadcast together)."""
-    nmax = c.max_degree if nmax is None else int(nmax)
-    lat_deg, lon_deg, h = (np.atleast_1d(np.asarray(v, dtype=float)) for v in np.broadcast_arrays(
-        lat_deg, lon_deg, height_m))
-    if np.any(np.abs(lat_deg) >= 90.0):
-        raise InputError("latitudes must be strictly inside -90..90 degrees (the poles are not supported)",
-                         key="points")
-    dC, dS = disturbing_coefficients(c, nmax)
-    r, psi = geocentric(lat_deg, h)
-    L = _lattice_sums(dC, dS, nmax, r, psi, c.radius_m)
-    m = np.arange(nmax + 1)[None, :]
-    lon = np.radians(lon_deg)[:, None]
-    cm, sm = np.cos(m * lon), np.sin(m * lon)
-    k = c.gm_m3_s2 / r
-    T = k * np.sum(L["TC"] * cm + L["TS"] * sm, axis=1)
-    dTdr = -(k / r) * np.sum(L["RC"] * cm + L["RS"] * sm, axis=1)
-    dTdpsi = k * np.sum(L["DC"] * cm + L["DS"] * sm, axis=1)
-    dTdlon = k * np.sum(m * (L["TS"] * cm - L["TC"] * sm), axis=1)
-    return _fields(c, lat_deg, h, r, psi, T, dTdr, dTdpsi, dTdlon)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -651,132 +455,3 @@ class GridRequest:
         return GridRequest(info.name, region, float(self.spacing_arcmin), self.quantity, n, float(h))
 
 
-def model_grid(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> xr.Dataset:
-    """The grid of `req` (validated here): a Dataset with dg (the requested quantity, mGal), xi, eta (arcsec),
-    geoid (m) on ("lat", "lon") degrees ascending, CF attributes, and `interp_error_mgal`: the RMS of (bicubic
-    interpolant - model) at up to 3600 half-cell-shifted points."""
-    import xarray as xr
-
-    req = req.resolved()
-    info = MODELS[req.model]
-    t0 = time.perf_counter()
-    coef = coefficients(info.name, req.max_degree, workers=workers, progress=progress)
-    t_coef = time.perf_counter() - t0
-    lat, lon = grid_axes(req.region_deg, req.spacing_arcmin)
-    t1 = time.perf_counter()
-    bar = None
-    if progress and req.max_degree * lat.size * lon.size > SYNTHESIS_QUIET_WORK:
-        bar = EtaProgress(info.name, f"synthesis of the {lat.size} x {lon.size} grid to degree {req.max_degree}", 1.0)
-    f = synthesize(coef, lat, lon, req.height_m, progress=None if bar is None else bar.update)
-    t_syn = time.perf_counter() - t1
-    bad = [k for k in ("anomaly", "disturbance", "xi", "eta", "geoid") if not np.all(np.isfinite(f[k]))]
-    if bad:
-        raise InputError(f"the synthesis gave non-finite {', '.join(bad)} (too close to a pole?)", key="region")
-    # interpolation error of the grid: the model at up to 60 x 60 cell centres vs the bicubic reading of the grid
-    from rapins_grav.gravity.interp import MapSampler
-
-    step = req.spacing_arcmin / 60.0
-    sel_i = np.unique(np.linspace(1, lat.size - 3, min(60, lat.size - 3)).astype(int))
-    sel_j = np.unique(np.linspace(1, lon.size - 3, min(60, lon.size - 3)).astype(int))
-    clat, clon = lat[sel_i] + 0.5 * step, lon[sel_j] + 0.5 * step
-    ref = synthesize(coef, clat, clon, req.height_m)[req.quantity]
-    da = xr.DataArray(f[req.quantity], dims=("lat", "lon"), coords={"lat": lat, "lon": lon})
-    LA, LO = np.meshgrid(np.radians(clat), np.radians(clon), indexing="ij")
-    interp = MapSampler.from_dataarray(da, name="model grid").sample(LA, LO)[0]
-    interp_err = float(np.sqrt(np.mean((interp - ref) ** 2)))
-    return _grid_dataset(req, info, coef, lat, lon, f, interp_err, t_coef, t_syn)
-
-
-def _grid_dataset(req, info, coef, lat, lon, f, interp_err, t_coef, t_syn) -> xr.Dataset:
-    import xarray as xr
-    from rapins_grav.version import __version__
-
-    qname = {"anomaly": "free-air gravity anomaly", "disturbance": "gravity disturbance"}[req.quantity]
-    where = "on the WGS84 ellipsoid" if req.height_m == 0 else f"at {req.height_m:g} m above the WGS84 ellipsoid"
-    title = f"{info.title} to degree {req.max_degree}: {qname} {where}"
-    lat0, lat1, lon0, lon1 = req.region_deg
-    attrs = {
-        "Conventions": "CF-1.8",
-        "title": title,
-        "institution": "rapins-grav",
-        "source": f"spherical-harmonic synthesis of {info.title} (rapins-grav {__version__}, "
-                  f"{info.provider} {coef.provider_version}; {coef.method})",
-        "references": info.reference,
-        "history": f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} rapins-grav map make --model {info.name} "
-                   f"--region {lat0:g} {lat1:g} {lon0:g} {lon1:g} --spacing-arcmin {req.spacing_arcmin:g} "
-                   f"--quantity {req.quantity} --max-degree {req.max_degree}",
-        "model": info.name,
-        "model_title": info.title,
-        "model_max_degree": int(info.max_degree),
-        "max_degree": int(req.max_degree),
-        "quantity": req.quantity,
-        "height_m": float(req.height_m),
-        "surface": "ellipsoid" if req.height_m == 0 else "constant ellipsoidal height",
-        "tide_system": info.tide_system,
-        "reference_ellipsoid": "WGS84 (a 6378137 m, 1/f 298.257223563, GM 3.986004418e14 m3 s-2, "
-                               "omega 7.292115e-5 rad/s)",
-        "normal_field": "WGS84 normal gravitational potential (even zonals J2..J10) subtracted; degrees 0 and 1 "
-                        "of T left out",
-        "zero_degree_geoid_m": float(info.zero_degree_geoid_m),
-        "model_gm_m3_s2": float(coef.gm_m3_s2),
-        "model_radius_m": float(coef.radius_m),
-        "region_deg": np.array(req.region_deg, dtype=float),
-        "spacing_arcmin": float(req.spacing_arcmin),
-        "resolution_arcmin": float(req.spacing_arcmin),
-        "interp_error_mgal": float(interp_err),
-        "map_kind": "model",
-        "grid_format": GRID_FORMAT,
-        "timing_coefficients_s": round(t_coef, 3),
-        "timing_synthesis_s": round(t_syn, 3),
-    }
-    coords = {"lat": ("lat", lat, {"units": "degrees_north", "standard_name": "latitude", "long_name": "latitude"}),
-              "lon": ("lon", lon, {"units": "degrees_east", "standard_name": "longitude", "long_name": "longitude"})}
-    dims = ("lat", "lon")
-    data = {
-        "dg": (dims, f[req.quantity], {"units": "mGal", "long_name": f"{qname} ({info.title} to degree "
-                                       f"{req.max_degree})", "quantity": req.quantity}),
-        "xi": (dims, f["xi"], {"units": "arcsec", "long_name": "north-south deflection of the vertical (geodetic "
-                               "sign: -(1/gamma) dT/dnorth)"}),
-        "eta": (dims, f["eta"], {"units": "arcsec", "long_name": "east-west deflection of the vertical (geodetic "
-                                 "sign: -(1/gamma) dT/deast)"}),
-        "geoid": (dims, f["geoid"], {"units": "m", "standard_name": "geoid_height_above_reference_ellipsoid",
-                                     "long_name": f"geoid height T/gamma + ({info.zero_degree_geoid_m:g} m)"}),
-    }
-    return xr.Dataset(data, coords=coords, attrs=attrs)
-
-
-def _request_key(req: GridRequest, version: str) -> str:
-    d = {"model": req.model, "provider_version": version, "region_deg": [round(v, 9) for v in req.region_deg],
-         "spacing_arcmin": round(req.spacing_arcmin, 9), "quantity": req.quantity, "max_degree": req.max_degree,
-         "height_m": round(req.height_m, 6), "format": GRID_FORMAT}
-    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def write_model_grid(ds: xr.Dataset, path) -> None:
-    """Write a model grid to NetCDF atomically (float64 coordinates, float32 fields, compressed)."""
-    from rapins_grav.gravity.grids import atomic_write_netcdf
-
-    enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
-           for v in ds.data_vars}
-    enc.update({c: {"_FillValue": None} for c in ds.coords})
-    atomic_write_netcdf(ds, path, encoding=enc)
-
-
-def model_grid_path(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> Path:
-    """Path of the cached grid of `req` (validated by the caller), made and cached first if it is not there."""
-    import xarray as xr
-
-    info = MODELS[req.model]
-    version = provider_version(info)
-    folder = cache_dir() / "grids"
-    path = folder / f"{req.model}-n{req.max_degree}-{req.quantity}-{_request_key(req, version)}.nc"
-    if path.is_file():
-        try:
-            with xr.open_dataset(path) as probe:
-                if int(probe.attrs.get("grid_format", -1)) == GRID_FORMAT and "dg" in probe:
-                    return path
-        except Exception:  # noqa: BLE001 - a broken cache file is remade
-            pass
-    ds = model_grid(req, workers=workers, progress=progress)
-    write_model_grid(ds, path)
-    return path

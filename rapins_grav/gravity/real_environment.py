@@ -152,7 +152,8 @@ def _truth_grid(gc, source: str, track):
     from rapins_grav.gravity.maps import read_map
 
     if gc.model is not None:
-        from rapins_grav.gravity.models import MODELS, model_grid_path
+        from rapins_grav.gravity.model_grids import model_grid_path
+        from rapins_grav.gravity.models import MODELS
 
         req = gc.model
         path = str(model_grid_path(req, progress=True))

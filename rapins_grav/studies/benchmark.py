@@ -183,6 +183,7 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
     """`map make --model egm96` of a 10 x 10 deg grid at 2' (degree 360): seconds with the cached coefficients and,
     with `cold`, from nothing (the coefficient recovery in a fresh temporary cache, `workers` processes)."""
     from rapins_grav.gravity import models
+    from rapins_grav.gravity import model_grids
 
     req = models.GridRequest("egm96", region, spacing_arcmin, "anomaly", max_degree)
     out = {}
@@ -192,7 +193,7 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
             os.environ["RAPINS_GRAV_CACHE_DIR"] = tmp
             try:
                 t0, c0 = time.perf_counter(), os.times()
-                models.model_grid(req, workers=workers)
+                model_grids.model_grid(req, workers=workers)
                 out["cold_s"] = time.perf_counter() - t0
                 c1 = os.times()   # the worker processes' CPU (reaped when the pool closes) and this process's
                 out["cold_cpu_s"] = (c1.children_user + c1.children_system + c1.user + c1.system
@@ -205,7 +206,7 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
                     os.environ["RAPINS_GRAV_CACHE_DIR"] = old
     models.coefficients("egm96", max_degree, workers=workers, progress=True)      # warm the cache if needed
     t0 = time.perf_counter()
-    ds = models.model_grid(req)
+    ds = model_grids.model_grid(req)
     out["warm_s"] = time.perf_counter() - t0
     out["nodes"] = int(ds.sizes["lat"] * ds.sizes["lon"])
     out["synthesis_s"] = float(ds.attrs["timing_synthesis_s"])

@@ -50,7 +50,7 @@ def gravitas_point_values(lat, lon, h, nmax):
     accelerations at geodetic height h: no coefficients involved."""
     import gravitas
 
-    from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_synthesis as MS
     from rapins_grav.ins import earth
 
     phi, lam = np.radians(lat), np.radians(lon)
@@ -65,8 +65,8 @@ def gravitas_point_values(lat, lon, h, nmax):
     north = np.column_stack([-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)])
     up = np.column_stack([np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)])
     g_up = np.einsum("ij,ij->i", g, up)
-    xi = np.einsum("ij,ij->i", g, north) / g_up * M.ARCSEC_PER_RAD
-    eta = np.einsum("ij,ij->i", g, east) / g_up * M.ARCSEC_PER_RAD
+    xi = np.einsum("ij,ij->i", g, north) / g_up * MS.ARCSEC_PER_RAD
+    eta = np.einsum("ij,ij->i", g, east) / g_up * MS.ARCSEC_PER_RAD
     return (np.linalg.norm(g, axis=1) - gam) / 1e-5, xi, eta
 
 
@@ -76,12 +76,13 @@ def radial_integral_geoid(lat, lon, nmax):
     import gravitas
 
     from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_synthesis as MS
     from rapins_grav.ins import earth
 
-    r0, psi = M.geocentric(lat, 0.0)
+    r0, psi = MS.geocentric(lat, 0.0)
     x, w = np.polynomial.legendre.leggauss(64)
     s, w = 0.5 * (x + 1), 0.5 * w
-    zon = M.normal_zonals(10)
+    zon = MS.normal_zonals(10)
     t = np.empty(lat.size)
     for i in range(lat.size):
         u = np.array([math.cos(psi[i]) * math.cos(math.radians(lon[i])),
@@ -129,7 +130,7 @@ def checks(out=sys.stdout) -> dict:
 
 def _check_coefficients(p, res, c360, c08) -> None:
     """The coefficient files against their published values and NGA's EGM96 test points (geoid, mm)."""
-    from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_synthesis as MS
 
     p("== published coefficients (EGM96: Lemoine et al. 1998; EGM2008: Pavlis et al. 2012)")
     for (n, m), (cv, sv) in EGM96_PUBLISHED.items():
@@ -140,7 +141,7 @@ def _check_coefficients(p, res, c360, c08) -> None:
 
     p("== NGA's EGM96 test points (README of NGA's EGM96 package, OUTINTPT.DAT), degree 360: ours - NGA")
     la, lo = np.array([q[1] for q in NGA_EGM96_POINTS]), np.array([q[2] for q in NGA_EGM96_POINTS])
-    d = M.synthesize_points(c360, la, lo, 0.0)["geoid"] - np.array([q[3] for q in NGA_EGM96_POINTS])
+    d = MS.synthesize_points(c360, la, lo, 0.0)["geoid"] - np.array([q[3] for q in NGA_EGM96_POINTS])
     for (name, *_), v in zip(NGA_EGM96_POINTS, d):
         p(f"  {name:28s} {1e3 * v:+8.0f} mm")
     res["nga_mm"] = (1e3 * d).tolist()
@@ -149,13 +150,13 @@ def _check_coefficients(p, res, c360, c08) -> None:
 def _check_synthesis(p, res, c120, c08) -> None:
     """The synthesis against gravitas' and brahe's own accelerations, an independent radial integral of the geoid,
     and the two independent paths (EGM96 by gravitas, EGM2008 by brahe) against each other."""
-    from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_synthesis as MS
 
     p("== synthesis vs gravitas' own accelerations, degree 120, 40 points in the region, h = 0")
     rng = np.random.default_rng(3)
     plat, plon = rng.uniform(REGION[0], REGION[1], 40), rng.uniform(REGION[2], REGION[3], 40)
     dg, xi, eta = gravitas_point_values(plat, plon, 0.0, 120)
-    s = M.synthesize_points(c120, plat, plon, 0.0)
+    s = MS.synthesize_points(c120, plat, plon, 0.0)
     res["gravitas_points"] = (float(np.max(np.abs(s["disturbance"] - dg))), float(np.max(np.abs(s["xi"] - xi))),
                               float(np.max(np.abs(s["eta"] - eta))))
     p("  max |difference|: disturbance {:.1e} mGal, xi {:.1e}\", eta {:.1e}\"".format(*res["gravitas_points"]))
@@ -164,13 +165,13 @@ def _check_synthesis(p, res, c120, c08) -> None:
     rng = np.random.default_rng(1)
     glat, glon = rng.uniform(-60, 60, 8), rng.uniform(0, 360, 8)
     res["radial_integral_m"] = float(np.max(np.abs(radial_integral_geoid(glat, glon, 120)
-                                                   - M.synthesize_points(c120, glat, glon, 0.0)["geoid"])))
+                                                   - MS.synthesize_points(c120, glat, glon, 0.0)["geoid"])))
     p(f"  max |difference| {res['radial_integral_m']:.1e} m")
 
     p("== two independent paths: EGM96 (gravitas) vs EGM2008 (brahe), both to 120, the region at 5'")
     lat = np.arange(REGION[0], REGION[1] + 1e-9, 5 / 60)
     lon = np.arange(REGION[2], REGION[3] + 1e-9, 5 / 60)
-    a, b = M.synthesize(c120, lat, lon), M.synthesize(c08, lat, lon)
+    a, b = MS.synthesize(c120, lat, lon), MS.synthesize(c08, lat, lon)
     for k, u in (("anomaly", "mGal"), ("disturbance", "mGal"), ("geoid", "m"), ("xi", "arcsec"), ("eta", "arcsec")):
         dd = a[k] - b[k]
         res[f"paths_{k}"] = _rms(dd)
@@ -194,7 +195,7 @@ def _check_synthesis(p, res, c120, c08) -> None:
             acc = np.asarray(g.compute_spherical_harmonics(x, 120, 120)) + earth.OMEGA_EARTH ** 2 * np.array(
                 [x[0], x[1], 0.0])
             dgb.append((np.linalg.norm(acc) - earth.normal_gravity(phi, 0.0)) / 1e-5)
-        res["brahe_kernel_mgal"] = float(np.max(np.abs(M.synthesize_points(c08, blat, blon, 0.0)["disturbance"]
+        res["brahe_kernel_mgal"] = float(np.max(np.abs(MS.synthesize_points(c08, blat, blon, 0.0)["disturbance"]
                                                        - np.array(dgb))))
         p(f"  max |difference| of the disturbance {res['brahe_kernel_mgal']:.1e} mGal")
     except ImportError:
@@ -205,12 +206,13 @@ def _check_deflections_and_residuals(p, res) -> None:
     """The model's deflections against the FFT deflections of its grid, the Tscherning-Rapp omission, and the
     residual realizations' sigma and correlation against their targets."""
     from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_grids as MG
     from rapins_grav.gravity import residual as R
     from rapins_grav.gravity.real_environment import deflections_of_grid
 
     p("== the model's deflections vs the FFT deflections of the grid (deflections_of_grid), EGM96 to 360 at 2',")
     p("   1.5 deg inside the region, after removing the regional mean and tilt")
-    ds = M.model_grid(M.GridRequest("egm96", REGION, 2.0, "anomaly", 360))
+    ds = MG.model_grid(M.GridRequest("egm96", REGION, 2.0, "anomaly", 360))
     fx, fe = deflections_of_grid(ds["dg"])
     sel = dict(lat=slice(REGION[0] + 1.5, REGION[1] - 1.5), lon=slice(REGION[2] + 1.5, REGION[3] - 1.5))
     for fft, name in ((fx, "xi"), (fe, "eta")):
@@ -249,12 +251,12 @@ def _check_deflections_and_residuals(p, res) -> None:
 
 def _check_sea_surface(p, res, c360) -> None:
     """The anomaly at the sea surface (the geoid) against the one on the ellipsoid (mGal)."""
-    from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_synthesis as MS
 
     p("== the anomaly at the sea surface (the geoid) vs on the ellipsoid, EGM96 to 360, the region at 2'")
     lat2 = np.arange(REGION[0], REGION[1] + 1e-9, 2 / 60)
     lon2 = np.arange(REGION[2], REGION[3] + 1e-9, 2 / 60)
-    f0, f1 = M.synthesize(c360, lat2, lon2, 0.0), M.synthesize(c360, lat2, lon2, 50.0)
+    f0, f1 = MS.synthesize(c360, lat2, lon2, 0.0), MS.synthesize(c360, lat2, lon2, 50.0)
     grad = (f1["anomaly"] - f0["anomaly"]) / 50.0                     # mGal / m
     dd = grad * f0["geoid"]
     p(f"  geoid {f0['geoid'].min():.0f}..{f0['geoid'].max():.0f} m above the ellipsoid; vertical gradient "
