@@ -28,7 +28,7 @@ def test_every_option_has_help():
 
 
 def test_map_show_colour_limits_and_extend():
-    from rapins_grav.cli.map import _colour_limits
+    from rapins_grav.cli.map_show import _colour_limits
 
     v = np.r_[np.linspace(-50, 50, 999), -106.0]     # one trench value far beyond the rest
     lim, extend, vmin, vmax = _colour_limits(v, 99.5)
@@ -38,7 +38,7 @@ def test_map_show_colour_limits_and_extend():
 
 
 def test_map_show_labels_the_variable_and_titles_the_area(tmp_path, monkeypatch):
-    from rapins_grav.cli import map as cli_map
+    from rapins_grav.cli import map_show as cli_map
 
     lat, lon = np.linspace(29, 30, 21), np.linspace(134, 135, 21)
     ds = xr.Dataset({"dg": (("lat", "lon"), np.random.default_rng(0).normal(0, 20, (21, 21)),

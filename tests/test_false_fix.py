@@ -5,7 +5,7 @@ import pytest
 
 from rapins_grav.estimation.problem import FusionProblem, true_position
 from rapins_grav.ins.earth import radii
-from rapins_grav.studies import false_fix as ff
+from rapins_grav.studies import fix_diagnostics as fd
 
 LAT0, LON0 = np.radians(30.0), np.radians(135.0)
 R_M, R_N = (float(r) for r in radii(np.array(LAT0)))
@@ -55,18 +55,18 @@ def test_grid_posterior_recovers_a_known_offset():
     offset = (1800.0, -2600.0)
     p = problem(ms, tn, te, offset)
     u = np.arange(-6000.0, 6001.0, 100.0)
-    post = ff.offset_posterior(p, np.arange(p.n_meas), np.zeros((p.n_meas, 2)), u, u)
+    post = fd.offset_posterior(p, np.arange(p.n_meas), np.zeros((p.n_meas, 2)), u, u)
     # the spread from the map's information (0.5 mGal over gradients ~1e-3 mGal/m, de-meaned): tens of metres;
     # the mean is within 3 of its own sigmas of the truth, and exactly on it without noise
     sd = np.sqrt(np.diag(post.cov_m2))
     assert np.all(sd < 200.0)
     assert np.all(np.abs(post.mean_m - offset) < 3 * sd + 50.0)     # + half a grid step
     assert post.modes[0][2] > 0.95
-    exact = ff.offset_posterior(problem(ms, tn, te, offset, sigma=0.01), np.arange(p.n_meas),
+    exact = fd.offset_posterior(problem(ms, tn, te, offset, sigma=0.01), np.arange(p.n_meas),
                                 np.zeros((p.n_meas, 2)), u, u)
     assert exact.mean_m == pytest.approx(offset, abs=1.0)
     # a wrong reference moves the posterior by exactly that reference
-    post2 = ff.offset_posterior(p, np.arange(p.n_meas), np.tile([1000.0, 0.0], (p.n_meas, 1)), u, u)
+    post2 = fd.offset_posterior(p, np.arange(p.n_meas), np.tile([1000.0, 0.0], (p.n_meas, 1)), u, u)
     assert post2.mean_m == pytest.approx(post.mean_m - [1000.0, 0.0], abs=1e-6)
 
 
@@ -81,7 +81,7 @@ def test_grid_posterior_is_bimodal_on_a_map_with_two_equally_good_offsets():
     p = problem(ms, tn, te, (0.0, 0.5 * lam), seed=1)
     un = np.arange(-3000.0, 3001.0, 100.0)
     ue = np.arange(-0.75 * lam, 0.75 * lam + 1.0, 100.0)       # holds the two modes +-lam/2 and no third
-    post = ff.offset_posterior(p, np.arange(p.n_meas), np.zeros((p.n_meas, 2)), un, ue)
+    post = fd.offset_posterior(p, np.arange(p.n_meas), np.zeros((p.n_meas, 2)), un, ue)
     assert len(post.modes) == 2
     (n1, e1, m1), (n2, e2, m2) = post.modes
     assert sorted([e1, e2]) == pytest.approx([-0.5 * lam, 0.5 * lam], abs=150.0)
@@ -90,7 +90,7 @@ def test_grid_posterior_is_bimodal_on_a_map_with_two_equally_good_offsets():
     # the Gaussian summary of a bimodal posterior is wide: its spread covers both modes
     assert np.sqrt(post.cov_m2[1, 1]) > 0.4 * lam
     # a prior centred on one of them (the INS) takes the ambiguity away
-    post_p = ff.offset_posterior(p, np.arange(p.n_meas), np.zeros((p.n_meas, 2)), un, ue,
+    post_p = fd.offset_posterior(p, np.arange(p.n_meas), np.zeros((p.n_meas, 2)), un, ue,
                                  prior_mean_m=[0.0, 0.5 * lam], prior_cov_m2=np.eye(2) * 2000.0 ** 2)
     assert post_p.modes[0][1] == pytest.approx(0.5 * lam, abs=150.0) and post_p.modes[0][2] > 0.9
 
@@ -107,7 +107,7 @@ def test_profile_cost_is_the_random_walk_cost_of_the_track():
         meas_epoch=np.zeros(0, int), meas_time_s=np.zeros(0), meas_value_mgal=np.zeros(0),
         meas_lat_ins_rad=np.zeros(0), meas_lon_ins_rad=np.zeros(0), meas_linear=np.zeros((0, 2)),
         meas_sigma_mgal=np.zeros(0), i_north=0, i_east=1, map_sample=ms)
-    c = ff.profile_cost(p, track, pin_sigma_m=1e-3)
+    c = fd.profile_cost(p, track, pin_sigma_m=1e-3)
     expect = 0.5 * (np.sum(track[0] ** 2) / p0 + np.sum(np.diff(track, axis=0) ** 2) / q)
     assert c["cost_dynamics"] == pytest.approx(expect, rel=1e-4)
     assert c["cost_gravity"] == 0.0
@@ -119,12 +119,12 @@ def test_map_hessian_and_curvature_term_of_a_quadratic_map():
     ms = map_from(f, lambda n, e: a * n + b * e, lambda n, e: b * n)
     n = np.array([0.0, 5e3, -3e3])
     lat, lon = true_position(LAT0 + n / R_M, np.full(3, LON0), np.zeros(3), np.zeros(3))
-    H = ff.map_hessian(ms, lat, lon)
+    H = fd.map_hessian(ms, lat, lon)
     assert H[:, 0, 0] == pytest.approx(a, rel=1e-3)
     assert H[:, 0, 1] == pytest.approx(b, rel=1e-3) and H[:, 1, 0] == pytest.approx(b, rel=1e-3)
     assert np.abs(H[:, 1, 1]).max() < 1e-3 * a
     s = 1000.0
-    mean, sd = ff.curvature_term(H, np.tile(np.eye(2) * s ** 2, (3, 1, 1)))
+    mean, sd = fd.curvature_term(H, np.tile(np.eye(2) * s ** 2, (3, 1, 1)))
     assert mean == pytest.approx(0.5 * a * s ** 2, rel=1e-3)
     # Monte Carlo of 0.5 e^T H e for e ~ N(0, s^2 I)
     e = np.random.default_rng(4).normal(0, s, (200_000, 2))
@@ -139,9 +139,9 @@ def test_ins_consistency_of_draws_from_the_model():
     cov = np.stack([np.array([[s ** 2, 0.3 * s ** 2], [0.3 * s ** 2, 0.8 * s ** 2]]) for s in sig])
     L = np.linalg.cholesky(cov)
     draws = np.einsum("kij,rkj->rki", L, rng.standard_normal((R, K, 2)))
-    r = ff.ins_consistency(draws, cov)
+    r = fd.ins_consistency(draws, cov)
     assert r["nees_mean"] == pytest.approx(2.0, abs=0.15)    # sd of the mean of R chi2(2) values: 2/sqrt(R) = 0.03
     assert r["var_ratio"] == pytest.approx(1.0, abs=0.1)
     # a model covariance half the truth's shows as NEES 4
-    r2 = ff.ins_consistency(draws, 0.5 * cov)
+    r2 = fd.ins_consistency(draws, 0.5 * cov)
     assert r2["nees_mean"] == pytest.approx(4.0, abs=0.3)

@@ -68,7 +68,7 @@ def transit_cfg(area):
 @pytest.fixture(scope="module")
 def planning(area, transit_cfg):
     from rapins_grav.gravity.maps import read_map
-    from rapins_grav.mission.planning import plan_on_map
+    from rapins_grav.mission.route_planning import plan_on_map
 
     mp = read_map(area / "map.nc")
     plan, info, model = plan_on_map(mp, START, GOAL, 5.0, cfg=transit_cfg, max_detour=1.3, grid_km=2.0)
@@ -285,7 +285,7 @@ def test_plan_goes_through_the_rough_ground(planning):
 def test_plan_least_time_under_a_sigma_bound(planning):
     """A bound between the planned route's peak and the direct route's: a feasible route, no faster than the
     direct one, whose sigma stays under the bound; a bound below anything achievable names the best achievable."""
-    from rapins_grav.mission.planning import plan_route
+    from rapins_grav.mission.route_planning import plan_route
 
     _, plan, _, model = planning
     bound = 0.5 * (max(plan.path.max_sigma_m, 0.6 * plan.direct.max_sigma_m) + plan.direct.max_sigma_m)
@@ -301,7 +301,7 @@ def test_route_file_round_trip(planning, tmp_path, transit_cfg):
     """ROUTE.toml's [route] is a scenario's route: the trajectory passes over the waypoints and ends at the goal
     after [plan].duration_h."""
     from rapins_grav.ins.trajectory import build_trajectory
-    from rapins_grav.mission.planning import with_route, write_route
+    from rapins_grav.mission.route_planning import with_route, write_route
     from rapins_grav.units import HOUR
 
     _, plan, _, _ = planning
@@ -402,7 +402,7 @@ def test_plan_then_predict_route_agree(area, tmp_path, capsys, map_error_mgal):
 def test_plan_search_reports_progress(planning):
     """The search reports its estimated share done as it goes (never backwards), and 1 at the end (issue 16: every
     stage that can take more than a few seconds shows progress)."""
-    from rapins_grav.mission.planning import plan_route
+    from rapins_grav.mission.route_planning import plan_route
 
     _, plan, _, model = planning
     calls = []

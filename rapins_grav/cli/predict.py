@@ -18,7 +18,7 @@ def cmd_predict(args) -> int:
     cfg = load_scenario(args.scenario, args.set)    # before the heavy imports: a bad scenario is refused at once
     if args.route:
         check_readable(args.route, "route TOML file (from `rapins-grav plan`)")
-    from rapins_grav.mission.planning import with_route
+    from rapins_grav.mission.route_planning import with_route
     from rapins_grav.mission.predict import predict_scenario, prediction_summary, write_prediction
 
     if args.route:
@@ -58,9 +58,9 @@ def cmd_plan(args) -> int:
     check_output_file(out, "--out")
     check_readable(args.map, "map NetCDF")
     cfg = load_scenario(args.scenario) if args.scenario else None   # the cheap checks first, then the heavy imports
-    from rapins_grav.gravity.models import EtaProgress
+    from rapins_grav.gravity.progress import EtaProgress
     from rapins_grav.mission.information import check_speed, read_map_file
-    from rapins_grav.mission.planning import default_scenario_path, plan_on_map, route_gravity, write_route
+    from rapins_grav.mission.route_planning import default_scenario_path, plan_on_map, route_gravity, write_route
 
     speed = check_speed(args.speed_m_s)
     mp = read_map_file(args.map)

@@ -61,7 +61,7 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
     from rapins_grav.gravity.environment import build_environment, gravity_config
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.outputs import write_json
-    from rapins_grav.mission.planning import plan_on_map, with_route, write_route
+    from rapins_grav.mission.route_planning import plan_on_map, with_route, write_route
     from rapins_grav.mission.predict import predict_scenario
     from rapins_grav.mission.run import map_seed
 

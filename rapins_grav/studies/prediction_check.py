@@ -39,7 +39,8 @@ def _along(ds, var, lat_deg, lon_deg) -> float:
 def check_point(cfg: dict, seeds: list[int]) -> dict:
     """Predictors of one sweep point: the PCRB over the runs' seeds, and the map statistics along the route."""
     from rapins_grav.mission.information import information_dataset
-    from rapins_grav.mission.planning import ON_MAP_MARGIN_M, _on_map, planning_model, predict_path
+    from rapins_grav.mission.planning import planning_model, predict_path
+    from rapins_grav.mission.route_planning import ON_MAP_MARGIN_M, _on_map
     from rapins_grav.mission.information import map_noise
     from rapins_grav.mission.predict import predict_scenario
 

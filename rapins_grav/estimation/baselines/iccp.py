@@ -136,16 +136,23 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
         raise InputError("ICCP: every window left the map.", key="map_sample")
     n_fail = int(np.sum(~converged & keep))
     n_out = int(np.sum(out))
-    notes = []
-    if n_fail:
-        notes.append(f"{n_fail} of {int(keep.sum())} window(s) did not converge within {max_iterations} iterations "
-                     f"(first centred at t = {centres[np.argmax(~converged & keep)]:.0f} s)")
-    if n_out:
-        notes.append(f"{n_out} window(s) left the map and were skipped")
     err_h = interp_windows(p, centres[keep], -t[keep])
     pos_cov = interp_windows(p, centres[keep], covs[keep])
     return horizontal_solution(p, x_ref, err_h, pos_cov, int(n_iter.max()), n_fail == 0 and n_out == 0,
-                               "; ".join(notes), time.perf_counter() - t_start)
+                               _message(n_fail, int(keep.sum()), max_iterations, centres[np.argmax(~converged & keep)],
+                                        n_out), time.perf_counter() - t_start)
+
+
+def _message(n_fail: int, n_kept: int, max_iterations: int, t_first_fail_s: float, n_out: int) -> str:
+    """The solution's message: the windows that did not converge (and the centre time of the first, s) and those
+    that left the map; "" when there are none."""
+    notes = []
+    if n_fail:
+        notes.append(f"{n_fail} of {n_kept} window(s) did not converge within {max_iterations} iterations "
+                     f"(first centred at t = {t_first_fail_s:.0f} s)")
+    if n_out:
+        notes.append(f"{n_out} window(s) left the map and were skipped")
+    return "; ".join(notes)
 
 
 def _checked_options(p, window_s, step_s, tol_m, max_step_m, max_iterations, newton_steps, min_gradient_mgal_km,

@@ -78,9 +78,11 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
     Parameters
     ----------
     problem : FusionProblem
-        The linearized fusion problem (its gravity measurements, mGal, and error-state model).
-    window_s, step_s : float
-        The window length and the spacing of window starts, s (``step_s`` default ``window_s / 2``).
+        The problem whose gravity measurements (mGal) are correlated, with its error-state model.
+    window_s : float
+        The length of a window, s.
+    step_s : float or None
+        The spacing of window starts, s (None: half a window).
     search_radius_m, grid_step_m : float
         The half-width and the spacing of the square grid of offsets, m.
     metric : {"msd", "mad"}
