@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from rapins_grav.atomic import atomic_write
 from rapins_grav.cli import main as cli
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.environment import gravity_config
@@ -26,12 +27,46 @@ QUICK_REAL = ["duration_h=1", "gravity.model_max_degree=120", 'fusion.estimators
               "output.figures=false"]
 
 
+def write_icgem_gdf(da: xr.DataArray, path, *, functional: str = "gravity_anomaly_cl", modelname: str = "test",
+                    max_degree: int | None = None, units: str = "mgal", gap: float = 9999999.0) -> None:
+    """Write `da` (dims lat, lon ascending, degrees) as an ICGEM .gdf grid, rows from north to south, NaN as the
+    gap value, in the calculation service's layout (long_lat_value): the files `gravity.grids.read_grid` reads."""
+    lat = np.asarray(da["lat"].values, dtype=float)
+    lon = np.asarray(da["lon"].values, dtype=float)
+    z = np.asarray(da.transpose("lat", "lon").values, dtype=float)
+    step = float(lat[1] - lat[0])
+    head = [("generating_institute", "rapins-grav"), ("product_type", "gravity_field"), ("body", "earth"),
+            ("modelname", modelname), ("max_used_degree", str(max_degree if max_degree is not None else 0)),
+            ("tide_system", "tide_free"), ("functional", functional), ("unit", units), ("refsysname", "WGS84"),
+            ("long_lat_unit", "degree"), ("latlimit_north", f"{lat[-1]:.10f}"),
+            ("latlimit_south", f"{lat[0]:.10f}"), ("longlimit_west", f"{lon[0]:.10f}"),
+            ("longlimit_east", f"{lon[-1]:.10f}"), ("gridstep", f"{step:.10f}"),
+            ("latitude_parallels", str(lat.size)), ("longitude_parallels", str(lon.size)),
+            ("number_of_gridpoints", str(lat.size * lon.size)), ("gapvalue", f"{gap:.4f}"),
+            ("grid_format", "long_lat_value")]
+
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            for k, v in head:
+                fh.write(f"{k:>20s}     {v}\n")
+            fh.write("\n")
+            fh.write(f"{'longitude':>19s} {'latitude':>11s} {functional:>20s}\n")
+            fh.write(f"{'[deg.]':>19s} {'[deg.]':>11s} {'[' + units + ']':>20s}\n")
+            fh.write("end_of_head " + "=" * 44 + "\n")
+            for i in range(lat.size - 1, -1, -1):
+                for j in range(lon.size):
+                    v = z[i, j]
+                    fh.write(f"{lon[j]:19.6f} {lat[i]:11.6f} {gap if not np.isfinite(v) else v:20.6f}\n")
+
+    atomic_write(path, write)
+
+
 @pytest.fixture(scope="module")
 def grids(tmp_path_factory):
     """EGM96 to 120 around the demo's route as a GMT NetCDF grid and as an ICGEM .gdf."""
     from rapins_grav.gravity import models as M
     from rapins_grav.gravity import model_grids as MG
-    from rapins_grav.gravity.grids import write_gmt_grid, write_icgem_gdf
+    from rapins_grav.gravity.grids import write_gmt_grid
 
     ds = MG.model_grid(M.GridRequest("egm96", (29.5, 30.5, 134.6, 135.5), 2.0, "anomaly", 120))
     d = tmp_path_factory.mktemp("real")
@@ -157,7 +192,6 @@ def test_low_passed_real_map_knows_its_omission(grids):
 
 
 def test_icgem_gdf_reads_like_the_netcdf(grids, tmp_path):
-    from rapins_grav.gravity.grids import write_icgem_gdf
     from rapins_grav.gravity.maps import read_map
 
     d, ds = grids

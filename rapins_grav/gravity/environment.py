@@ -225,8 +225,18 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
 
 
 def map_axes(gc: GravityConfig) -> tuple[np.ndarray, np.ndarray] | None:
-    """The (lat, lon) node axes in degrees of the map an area's run makes (from the area's box and spacing, without
-    synthesizing the truth); None for a map file."""
+    """The node axes of the map an area's run makes, from the area's box and spacing (no truth synthesized).
+
+    Parameters
+    ----------
+    gc : GravityConfig
+        The run's gravity configuration.
+
+    Returns
+    -------
+    (lat_deg, lon_deg) : tuple of numpy.ndarray, or None
+        The map's node latitudes and longitudes, degrees; None for a map file or a model.
+    """
     if gc.area is None:
         return None
     from rapins_grav.gravity.area import truth_axes
@@ -245,10 +255,27 @@ def _file_sampler(path: str, mtime_ns: int) -> MapSampler:
 
 
 def check_track_on_map(gc: GravityConfig, lat_rad, lon_rad, times_s, source: str) -> None:
-    """InputError naming `gravity.area`, `gravity.map_file` or `gravity.model_region_deg` when the track (lat, lon
-    in radians at `times_s`) leaves the navigator's map or, for a map file, reaches a cell without data. The map is
-    never extrapolated; checked from the planned route before the simulation (a model region from its node axes,
-    without making the grid)."""
+    """Check, before the simulation, that a planned track stays on the navigator's map.
+
+    The map is never extrapolated; a model region is checked from its node axes, without making the grid.
+
+    Parameters
+    ----------
+    gc : GravityConfig
+        The run's gravity configuration.
+    lat_rad, lon_rad : array_like
+        The track, rad.
+    times_s : array_like
+        Its times, s (named in the error).
+    source : str
+        The scenario file an error names.
+
+    Raises
+    ------
+    InputError
+        Naming gravity.area, gravity.map_file or gravity.model_region_deg when the track leaves the map or, for a map
+        file, reaches a cell without data.
+    """
     lat_d = np.degrees(np.asarray(lat_rad, float))
     lon_d = np.degrees(np.asarray(lon_rad, float))
     if gc.area is not None:
@@ -346,9 +373,31 @@ def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
 
 def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=None, residual_seed=None
                       ) -> GravityEnvironment:
-    """Truth and map of a run. The map error realization comes from `map_seed`; a real grid's residual from
-    `residual_seed` over the corridor of `track` = (lat rad, lon rad, time s) of the true route, which a real grid
-    must cover (InputError naming gravity.map_file or gravity.model_region_deg otherwise)."""
+    """The truth and the map of a run.
+
+    Parameters
+    ----------
+    gc : GravityConfig
+        The run's gravity configuration.
+    map_seed : int
+        The seed of the map error's realization.
+    source : str
+        The scenario file an error names.
+    track : tuple of 3 arrays, optional
+        (lat rad, lon rad, time s) of the true route: a real grid's residual is made over its corridor, and a real grid
+        must cover it.
+    residual_seed : int, optional
+        The seed of a real grid's residual.
+
+    Returns
+    -------
+    GravityEnvironment
+
+    Raises
+    ------
+    InputError
+        Naming gravity.map_file or gravity.model_region_deg when a real grid does not cover the route.
+    """
     if gc.area is not None:
         return _area_environment(gc, map_seed)
     from rapins_grav.gravity.real_environment import real_environment

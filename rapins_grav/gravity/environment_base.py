@@ -27,7 +27,27 @@ PRODUCT_DRIFT_KM = 25.0                # how far the navigator's track may stray
 
 @dataclass(frozen=True)
 class GravityEnvironment:
-    """Truth samplers (dg mGal, xi/eta arcsec) and the navigator's map (Dataset and sampler)."""
+    """The truth the vehicle moves through and the map the navigator carries.
+
+    Attributes
+    ----------
+    truth_dg : MapSampler or SumSampler
+        The true anomaly, mGal (a real grid plus its residual: a SumSampler).
+    truth_xi, truth_eta : sampler or None
+        The true deflections of the vertical, arcsec (None: the INS is not forced by deflections).
+    map : xarray.Dataset
+        The navigator's map (dg, mGal) and its attributes.
+    map_sampler : MapSampler
+        The map's bicubic sampler.
+    map_sigma_mgal : float
+        The total 1-sigma of map - truth at a point (map error, interpolation, omission), mGal.
+    description : str
+        What the field and the map are, in words.
+    residual : gravity.residual.ResidualStats or None
+        The statistics of a real grid's residual.
+    source : dict
+        What the field is made of (summary.json).
+    """
 
     truth_dg: object                 # MapSampler, or SumSampler (a real grid + its residual)
     truth_xi: object | None
@@ -41,11 +61,23 @@ class GravityEnvironment:
 
 
 def product_margin_km(resolution_arcmin: float) -> float:
-    """The corridor margin (km beyond the track's bounding box) of the truth a real field's map product of
-    `resolution_arcmin` is made from: PRODUCT_DRIFT_KM for the navigator's drift, plus the product's filter margin
-    (4 sigma of the anti-alias kernel and the 2-node bicubic stencil of the truth grid), plus one product spacing
-    (the nodes sit at multiples of it), plus 1 km for rounding. Products up to PRODUCT_SHARED_ARCMIN use that
-    spacing's margin, so that they see the same residual realization at a given seed."""
+    """The corridor margin of the truth a real field's map product is made from.
+
+    PRODUCT_DRIFT_KM for the navigator's drift, plus the product's filter margin (4 sigma of the anti-alias kernel and
+    the 2-node bicubic stencil of the truth grid), plus one product spacing (the nodes sit at multiples of it), plus
+    1 km for rounding. Products up to PRODUCT_SHARED_ARCMIN use that spacing's margin, so that they see the same
+    residual realization at a given seed.
+
+    Parameters
+    ----------
+    resolution_arcmin : float
+        The product's node spacing, arcmin.
+
+    Returns
+    -------
+    float
+        The margin beyond the track's bounding box, km.
+    """
     from rapins_grav.gravity.maps import FILTER_TRUNCATE, SIGMA_PER_SPACING
 
     d_km = 1.852 * max(float(resolution_arcmin), PRODUCT_SHARED_ARCMIN)
@@ -54,8 +86,22 @@ def product_margin_km(resolution_arcmin: float) -> float:
 
 
 def product_box_deg(lat_deg, lon_deg, resolution_arcmin: float) -> tuple[float, float, float, float]:
-    """(lat0, lat1, lon0, lon1) degrees of the truth a real field's product is made from: the bounding box of the
-    track (degrees; longitudes unwrapped) plus `product_margin_km`, as gravity.residual widens its corridor."""
+    """The box of the truth a real field's product is made from.
+
+    The bounding box of the track plus `product_margin_km`, as gravity.residual widens its corridor.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : array_like
+        The track, degrees (longitudes are unwrapped).
+    resolution_arcmin : float
+        The product's node spacing, arcmin.
+
+    Returns
+    -------
+    tuple of 4 floats
+        (lat0, lat1, lon0, lon1), degrees.
+    """
     from rapins_grav.ins.earth import radii
 
     lat = np.asarray(lat_deg, float).ravel()

@@ -43,7 +43,24 @@ _LON_UNITS = ("degrees_east", "degree_east", "degree_e", "degrees_e", "degreee",
 
 
 def mgal_factor(units: str | None, *, file: str, variable: str) -> float:
-    """Factor that converts a value in `units` to mGal; InputError naming the file and variable otherwise."""
+    """The factor that converts a value in `units` to mGal.
+
+    Parameters
+    ----------
+    units : str or None
+        The variable's units attribute (mGal, m/s^2, um/s^2, gu and their spellings).
+    file, variable : str
+        The file and variable an error names.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        For missing or non-gravity units.
+    """
     if units is None or str(units).strip() == "":
         raise InputError(
             f"variable '{variable}' has no units attribute; a gravity grid must say mGal, m/s^2 or um/s^2 "
@@ -337,7 +354,17 @@ def _grid_attrs(ds: xr.Dataset, var: xr.DataArray, file: str, name: str) -> dict
 
 
 def atomic_write_netcdf(ds: xr.Dataset, path, *, encoding=None) -> None:
-    """Write `ds` to NetCDF at `path` atomically (rapins_grav.atomic.atomic_write)."""
+    """Write a Dataset to NetCDF atomically (`rapins_grav.atomic.atomic_write`).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        What to write.
+    path : str or path-like
+        The file.
+    encoding : dict, optional
+        xarray's per-variable encoding.
+    """
     atomic_write(path, lambda tmp: ds.to_netcdf(tmp, encoding=encoding, engine="netcdf4"))
 
 
@@ -446,37 +473,3 @@ def _write_legacy_grid(path: Path, lat, lon, z, dlat: float, dlon: float, half: 
             nc.source = "rapins_grav.gravity.grids.write_gmt_grid(legacy=True)"
 
     atomic_write(path, write_legacy)
-
-
-def write_icgem_gdf(da: xr.DataArray, path, *, functional: str = "gravity_anomaly_cl", modelname: str = "test",
-                    max_degree: int | None = None, units: str = "mgal", gap: float = 9999999.0) -> None:
-    """Write `da` (dims lat, lon ascending, degrees) as an ICGEM .gdf grid, rows from north to south, NaN as the
-    gap value; a test helper in the calculation service's layout (long_lat_value)."""
-    lat = np.asarray(da["lat"].values, dtype=float)
-    lon = np.asarray(da["lon"].values, dtype=float)
-    z = np.asarray(da.transpose("lat", "lon").values, dtype=float)
-    step = float(lat[1] - lat[0])
-    head = [("generating_institute", "rapins-grav"), ("product_type", "gravity_field"), ("body", "earth"),
-            ("modelname", modelname), ("max_used_degree", str(max_degree if max_degree is not None else 0)),
-            ("tide_system", "tide_free"), ("functional", functional), ("unit", units), ("refsysname", "WGS84"),
-            ("long_lat_unit", "degree"), ("latlimit_north", f"{lat[-1]:.10f}"),
-            ("latlimit_south", f"{lat[0]:.10f}"), ("longlimit_west", f"{lon[0]:.10f}"),
-            ("longlimit_east", f"{lon[-1]:.10f}"), ("gridstep", f"{step:.10f}"),
-            ("latitude_parallels", str(lat.size)), ("longitude_parallels", str(lon.size)),
-            ("number_of_gridpoints", str(lat.size * lon.size)), ("gapvalue", f"{gap:.4f}"),
-            ("grid_format", "long_lat_value")]
-
-    def write(tmp):
-        with open(tmp, "w") as fh:
-            for k, v in head:
-                fh.write(f"{k:>20s}     {v}\n")
-            fh.write("\n")
-            fh.write(f"{'longitude':>19s} {'latitude':>11s} {functional:>20s}\n")
-            fh.write(f"{'[deg.]':>19s} {'[deg.]':>11s} {'[' + units + ']':>20s}\n")
-            fh.write("end_of_head " + "=" * 44 + "\n")
-            for i in range(lat.size - 1, -1, -1):
-                for j in range(lon.size):
-                    v = z[i, j]
-                    fh.write(f"{lon[j]:19.6f} {lat[i]:11.6f} {gap if not np.isfinite(v) else v:20.6f}\n")
-
-    atomic_write(path, write)

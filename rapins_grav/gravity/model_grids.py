@@ -28,9 +28,24 @@ GRID_FORMAT = 1                     # bump when the grid contents change: old ca
 SYNTHESIS_QUIET_WORK = 1e8          # degree x nodes below which a grid synthesis shows no progress: a 301 x 301
                                     # grid to degree 360 (3.3e7) took ~1 s on the loaded 2-core machine, so ~3 s
 def model_grid(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> xr.Dataset:
-    """The grid of `req` (validated here): a Dataset with dg (the requested quantity, mGal), xi, eta (arcsec),
-    geoid (m) on ("lat", "lon") degrees ascending, CF attributes, and `interp_error_mgal`: the RMS of (bicubic
-    interpolant - model) at up to 3600 half-cell-shifted points."""
+    """The grid of a model request.
+
+    Parameters
+    ----------
+    req : gravity.models.GridRequest
+        The request (validated here).
+    workers : int or None
+        Processes for a coefficient recovery (None: `gravity.models.default_workers()`).
+    progress : bool
+        The recovery's and a long synthesis' progress on stderr.
+
+    Returns
+    -------
+    xarray.Dataset
+        dg (the requested quantity, mGal), xi, eta (arcsec), geoid (m) on ("lat", "lon") degrees ascending, CF
+        attributes, and `interp_error_mgal`: the RMS of (bicubic interpolant - model) at up to 3600
+        half-cell-shifted points.
+    """
     import xarray as xr
 
     req = req.resolved()
@@ -129,7 +144,15 @@ def _request_key(req: GridRequest, version: str) -> str:
 
 
 def write_model_grid(ds: xr.Dataset, path) -> None:
-    """Write a model grid to NetCDF atomically (float64 coordinates, float32 fields, compressed)."""
+    """Write a model grid to NetCDF atomically (float64 coordinates, float32 fields, compressed).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The grid (`model_grid`).
+    path : str or path-like
+        The file.
+    """
     from rapins_grav.gravity.grids import atomic_write_netcdf
 
     enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
@@ -139,7 +162,22 @@ def write_model_grid(ds: xr.Dataset, path) -> None:
 
 
 def model_grid_path(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> Path:
-    """Path of the cached grid of `req` (validated by the caller), made and cached first if it is not there."""
+    """The cached grid of a model request, made and cached first if it is not there.
+
+    Parameters
+    ----------
+    req : gravity.models.GridRequest
+        The request (validated by the caller).
+    workers : int or None
+        Processes for a coefficient recovery.
+    progress : bool
+        The recovery's and the synthesis' progress on stderr.
+
+    Returns
+    -------
+    pathlib.Path
+        The grid's NetCDF file in `gravity.models.cache_dir()`/grids.
+    """
     import xarray as xr
 
     info = MODELS[req.model]

@@ -21,8 +21,20 @@ ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 
 
 def normal_zonals(nmax: int = 10) -> dict:
-    """Fully normalized even zonal coefficients C_{2k,0} of the WGS84 normal gravitational potential (GM, a of
-    WGS84), from its defining constants (Heiskanen & Moritz 1967, 2-92; J_2n series, 2-165)."""
+    """The even zonal coefficients of the WGS84 normal gravitational potential, fully normalized.
+
+    From the defining constants of WGS84 (Heiskanen & Moritz 1967, 2-92; the J_2n series, 2-165), in WGS84's GM and a.
+
+    Parameters
+    ----------
+    nmax : int
+        The largest degree.
+
+    Returns
+    -------
+    dict
+        Degree 2k -> C_{2k,0} for 2 <= 2k <= nmax.
+    """
     a, f, gm, om = earth.A_WGS84, earth.F_WGS84, earth.GM_WGS84, earth.OMEGA_EARTH
     b = a * (1.0 - f)
     e2 = 1.0 - (b / a) ** 2
@@ -38,7 +50,20 @@ def normal_zonals(nmax: int = 10) -> dict:
 
 
 def disturbing_coefficients(c: Coefficients, nmax: int | None = None):
-    """dC, dS of T = V - U in the model's (GM, a) scaling, degrees 0 and 1 set to zero."""
+    """The coefficients of the disturbing potential T = V - U in the model's (GM, a) scaling.
+
+    Parameters
+    ----------
+    c : gravity.models.Coefficients
+        The model's coefficients.
+    nmax : int or None
+        The truncation degree (None: c.max_degree).
+
+    Returns
+    -------
+    dC, dS : numpy.ndarray
+        (nmax + 1, nmax + 1), degrees 0 and 1 set to zero.
+    """
     n = c.max_degree if nmax is None else nmax
     dC = c.C[:n + 1, :n + 1].copy()
     dS = c.S[:n + 1, :n + 1].copy()
@@ -54,7 +79,22 @@ def disturbing_coefficients(c: Coefficients, nmax: int | None = None):
 
 
 def geocentric(lat_deg, h_m=0.0):
-    """Geocentric radius r (m) and latitude psi (rad) of geodetic (lat, h) on WGS84."""
+    """The geocentric radius and latitude of geodetic positions on WGS84.
+
+    Parameters
+    ----------
+    lat_deg : array_like
+        Geodetic latitude, degrees.
+    h_m : array_like
+        Geodetic height, m.
+
+    Returns
+    -------
+    r_m : numpy.ndarray
+        Geocentric radius, m.
+    psi_rad : numpy.ndarray
+        Geocentric latitude, rad.
+    """
     lat = np.radians(np.asarray(lat_deg, dtype=float))
     e2 = earth.E2_WGS84
     rn = earth.A_WGS84 / np.sqrt(1.0 - e2 * np.sin(lat) ** 2)
@@ -113,9 +153,33 @@ def _fields(c: Coefficients, lat_deg, h_m, r, psi, T, dTdr, dTdpsi, dTdlon) -> d
 
 def synthesize(c: Coefficients, lat_deg, lon_deg, height_m: float = 0.0, *, nmax: int | None = None,
                chunk_rows: int | None = None, progress=None) -> dict:
-    """The fields of the module docstring on the regular grid lat_deg (rows) x lon_deg (columns), degrees, at
-    geodetic height `height_m`; 2-D arrays keyed disturbance, anomaly (mGal), xi, eta (arcsec), geoid (m),
-    potential (T, m^2/s^2). `progress(fraction)`: called as the work advances (0..1)."""
+    """The model's fields (`gravity.models`' module docstring) on a regular grid.
+
+    Parameters
+    ----------
+    c : gravity.models.Coefficients
+        The model's coefficients.
+    lat_deg, lon_deg : array_like
+        The grid's latitudes (rows) and longitudes (columns), degrees (strictly inside -90..90).
+    height_m : float
+        The geodetic height, m.
+    nmax : int or None
+        The truncation degree (None: c.max_degree).
+    chunk_rows : int or None
+        Latitude rows per chunk (None: about 2e6 / (nmax + 1)).
+    progress : callable or None
+        progress(fraction), called as the work advances (0..1).
+
+    Returns
+    -------
+    dict
+        2-D arrays keyed disturbance, anomaly (mGal), xi, eta (arcsec), geoid (m), potential (T, m^2/s^2).
+
+    Raises
+    ------
+    InputError
+        For a latitude at or beyond a pole.
+    """
     nmax = c.max_degree if nmax is None else int(nmax)
     lat_deg = np.asarray(lat_deg, dtype=float)
     lon = np.radians(np.asarray(lon_deg, dtype=float))
@@ -147,7 +211,22 @@ def synthesize(c: Coefficients, lat_deg, lon_deg, height_m: float = 0.0, *, nmax
 
 
 def synthesize_points(c: Coefficients, lat_deg, lon_deg, height_m=0.0, *, nmax: int | None = None) -> dict:
-    """The same fields at scattered points (1-D arrays of degrees and metres, broadcast together)."""
+    """The model's fields at scattered points.
+
+    Parameters
+    ----------
+    c : gravity.models.Coefficients
+        The model's coefficients.
+    lat_deg, lon_deg, height_m : array_like
+        Latitudes and longitudes (degrees) and geodetic heights (m), broadcast together.
+    nmax : int or None
+        The truncation degree (None: c.max_degree).
+
+    Returns
+    -------
+    dict
+        1-D arrays keyed as `synthesize`'s.
+    """
     nmax = c.max_degree if nmax is None else int(nmax)
     lat_deg, lon_deg, h = (np.atleast_1d(np.asarray(v, dtype=float)) for v in np.broadcast_arrays(
         lat_deg, lon_deg, height_m))

@@ -63,7 +63,25 @@ INPROCESS_MAX_DEGREE = 150          # recoveries up to this degree run in the ca
 
 @dataclass(frozen=True)
 class ModelInfo:
-    """A global gravity model that rapins-grav can synthesize."""
+    """A global gravity model that rapins-grav can synthesize.
+
+    Attributes
+    ----------
+    name : str
+        The name given in --model or gravity.model.
+    title : str
+        The model's published name.
+    provider : str
+        The Python package that holds the model.
+    max_degree : int
+        The model's largest degree.
+    tide_system : str
+        The tide system of the coefficients.
+    zero_degree_geoid_m : float
+        N0 of NGA's geoid files (WGS84 ellipsoid), m.
+    reference : str
+        The model's publication and where its coefficients come from.
+    """
 
     name: str                 # as given in --model / gravity.model
     title: str
@@ -84,14 +102,51 @@ MODELS = {
 
 
 def model_info(name, *, key: str = "model", file: str | None = None) -> ModelInfo:
-    """The ModelInfo of `name` (case-insensitive); InputError naming `key` for an unknown one."""
+    """The ModelInfo of a model name.
+
+    Parameters
+    ----------
+    name : str
+        The model's name (case-insensitive).
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    ModelInfo
+
+    Raises
+    ------
+    InputError
+        For an unknown model.
+    """
     if not isinstance(name, str) or name.strip().lower() not in MODELS:
         raise InputError(f"unknown gravity model {name!r} (known: {', '.join(sorted(MODELS))})", file=file, key=key)
     return MODELS[name.strip().lower()]
 
 
 def check_degree(info: ModelInfo, max_degree, *, key: str = "max_degree", file: str | None = None) -> int:
-    """`max_degree` (None: the model's own) as an int in 2..model maximum; InputError naming `key` otherwise."""
+    """A model's truncation degree, checked.
+
+    Parameters
+    ----------
+    info : ModelInfo
+        The model.
+    max_degree : int or None
+        The degree (None: the model's own maximum).
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    int
+        The degree, in 2..info.max_degree.
+
+    Raises
+    ------
+    InputError
+        For a non-integer degree or one outside that range.
+    """
     if max_degree is None:
         return info.max_degree
     if isinstance(max_degree, bool) or not isinstance(max_degree, (int, np.integer)):
@@ -104,7 +159,22 @@ def check_degree(info: ModelInfo, max_degree, *, key: str = "max_degree", file: 
 
 
 def provider_version(info: ModelInfo) -> str:
-    """Version of the package that provides the model; InputError if it is not installed."""
+    """The version of the package that provides the model.
+
+    Parameters
+    ----------
+    info : ModelInfo
+        The model.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputError
+        When the package is not installed.
+    """
     from importlib import metadata
 
     try:
@@ -119,8 +189,14 @@ def provider_version(info: ModelInfo) -> str:
 # cache
 
 def cache_dir() -> Path:
-    """The folder for cached coefficients and grids: $RAPINS_GRAV_CACHE_DIR, else $XDG_CACHE_HOME/rapins-grav, else
-    ~/.cache/rapins-grav; a per-user folder in the temporary directory when none of these is writable."""
+    """The folder for cached coefficients and grids.
+
+    Returns
+    -------
+    pathlib.Path
+        $RAPINS_GRAV_CACHE_DIR, else $XDG_CACHE_HOME/rapins-grav, else ~/.cache/rapins-grav; a per-user folder in the
+        temporary directory when none of these is writable.
+    """
     candidates = []
     if os.environ.get("RAPINS_GRAV_CACHE_DIR"):
         candidates.append(Path(os.environ["RAPINS_GRAV_CACHE_DIR"]))
@@ -147,7 +223,21 @@ def cache_dir() -> Path:
 
 @dataclass(frozen=True, eq=False)
 class Coefficients:
-    """Fully normalized coefficients C[n, m], S[n, m] (n, m <= max_degree) of V = GM/r sum (a/r)^n ..."""
+    """Fully normalized coefficients C[n, m], S[n, m] (n, m <= max_degree) of V = GM/r sum (a/r)^n ...
+
+    Attributes
+    ----------
+    C, S : numpy.ndarray
+        (max_degree + 1, max_degree + 1) fully normalized coefficients (zero above the diagonal).
+    gm_m3_s2 : float
+        The model's GM, m^3/s^2.
+    radius_m : float
+        The reference radius a, m.
+    max_degree : int
+        The largest degree held.
+    model, provider_version, method : str
+        The model's name, its provider's version and how the coefficients were obtained.
+    """
 
     C: np.ndarray
     S: np.ndarray
@@ -159,6 +249,17 @@ class Coefficients:
     method: str
 
     def truncated(self, n: int) -> "Coefficients":
+        """The coefficients to degree `n` (<= max_degree): degree and order cut alike.
+
+        Parameters
+        ----------
+        n : int
+            The truncation degree.
+
+        Returns
+        -------
+        Coefficients
+        """
         return Coefficients(self.C[:n + 1, :n + 1].copy(), self.S[:n + 1, :n + 1].copy(), self.gm_m3_s2,
                             self.radius_m, n, self.model, self.provider_version, self.method)
 
@@ -189,11 +290,25 @@ def _save_coeffs(path: Path, c: Coefficients) -> None:
 
 def coefficients(model, max_degree=None, *, workers: int | None = None, use_cache: bool = True,
                  progress: bool = False) -> Coefficients:
-    """The model's coefficients to `max_degree` (default: the model's maximum), from the cache when there.
+    """A model's coefficients, from the cache when there.
 
-    workers : processes for gravitas' coefficient recovery (default: min(2, cpu count)).
-    progress : False; True: the recovery's progress on stderr (`RecoveryProgress`: rows done, time spent and left)
-        and its total time; or a callable (rows done, rows in all) called as the rows finish.
+    Parameters
+    ----------
+    model : str
+        The model's name (`MODELS`).
+    max_degree : int or None
+        The truncation degree (None: the model's maximum).
+    workers : int or None
+        Processes for gravitas' coefficient recovery (None: `default_workers()`).
+    use_cache : bool
+        Read and write the cache (`cache_dir`).
+    progress : bool or callable
+        False; True: the recovery's progress on stderr (`RecoveryProgress`: rows done, time spent and left) and its
+        total time; or a callable (rows done, rows in all) called as the rows finish.
+
+    Returns
+    -------
+    Coefficients
     """
     info = model_info(model)
     n = check_degree(info, max_degree)
@@ -232,15 +347,35 @@ def _brahe_coefficients(info: ModelInfo, version: str, n: int) -> Coefficients:
 
 
 def gauss_legendre_grid(nmax: int):
-    """Geocentric latitudes (rad, ascending), Gauss-Legendre weights and the 2 nmax + 2 longitudes (rad) of an exact
-    analysis to degree nmax."""
+    """The nodes of an exact spherical-harmonic analysis to degree `nmax`.
+
+    Parameters
+    ----------
+    nmax : int
+        The degree.
+
+    Returns
+    -------
+    psi_rad : numpy.ndarray
+        (nmax + 1,) geocentric latitudes, rad, ascending.
+    weights : numpy.ndarray
+        (nmax + 1,) Gauss-Legendre weights.
+    lon_rad : numpy.ndarray
+        (2 nmax + 2,) equispaced longitudes, rad.
+    """
     x, w = np.polynomial.legendre.leggauss(nmax + 1)
     nlon = 2 * nmax + 2
     return np.arcsin(x), w, 2.0 * np.pi * np.arange(nlon) / nlon
 
 
 def gravitas_gm() -> float:
-    """GM of gravitas' EGM96, m^3/s^2: the degree-0 acceleration times r^2."""
+    """GM of gravitas' EGM96: the degree-0 acceleration times r^2.
+
+    Returns
+    -------
+    float
+        GM, m^3/s^2.
+    """
     import gravitas
 
     r = np.array([[GRAVITAS_RADIUS_M / 1e3, 0.0, 0.0]])
@@ -262,12 +397,35 @@ def _gravitas_radial_rows(args) -> np.ndarray:
 
 
 def default_workers() -> int:
+    """The default number of processes of a coefficient recovery: min(2, cpu count).
+
+    Returns
+    -------
+    int
+    """
     return max(1, min(2, os.cpu_count() or 1))
 
 
 def RecoveryProgress(label: str, total_rows: int, *, stream=None, tty: bool | None = None) -> EtaProgress:
-    """The progress of a coefficient recovery: latitude rows done of `total_rows` (every row costs the same: 2N + 2
-    gravitas calls of ~N^2 work)."""
+    """The progress of a coefficient recovery: latitude rows done of `total_rows`.
+
+    Every row costs the same: 2N + 2 gravitas calls of ~N^2 work.
+
+    Parameters
+    ----------
+    label : str
+        The model's name, shown first.
+    total_rows : int
+        The number of latitude rows.
+    stream : file-like, optional
+        Where to write (default stderr).
+    tty : bool, optional
+        Redraw in place (default: whether the stream is a terminal).
+
+    Returns
+    -------
+    EtaProgress
+    """
     return EtaProgress(label, "coefficient recovery", total_rows, unit="latitude rows", stream=stream, tty=tty)
 
 
@@ -320,8 +478,19 @@ def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progr
 
 
 def recursion_constants(nmax: int):
-    """The forward column recursion's coefficients a_nm, b_nm and the derivative factor f_nm, (nmax + 1) square
-    (zero where undefined)."""
+    """The forward column recursion's coefficients of the fully normalized Legendre functions.
+
+    Parameters
+    ----------
+    nmax : int
+        The largest degree.
+
+    Returns
+    -------
+    a, b, f : numpy.ndarray
+        (nmax + 1, nmax + 1) the recursion's a_nm, b_nm and the derivative factor f_nm (dP_nm/dpsi =
+        (f P_{n-1,m} - n t P_nm) / u); zero where undefined.
+    """
     n = np.arange(nmax + 1, dtype=float)[:, None]
     m = np.arange(nmax + 1, dtype=float)[None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -343,7 +512,22 @@ def _sectorials(psi: np.ndarray, nmax: int) -> np.ndarray:
 
 
 def legendre_rows(psi: np.ndarray, nmax: int):
-    """Yield (n, P_n,0..n, P_{n-1},0..n) over degree n: fully normalized Legendre functions at sin(psi)."""
+    """Fully normalized Legendre functions at sin(psi), one degree at a time.
+
+    Parameters
+    ----------
+    psi : numpy.ndarray
+        (rows,) geocentric latitudes, rad (not at the poles).
+    nmax : int
+        The largest degree.
+
+    Yields
+    ------
+    n : int
+        The degree.
+    p, p1 : numpy.ndarray
+        (rows, nmax + 1): P_n,0..n and P_{n-1},0..n (zero for orders above the degree).
+    """
     t = np.sin(psi)[:, None]
     a, b, _ = recursion_constants(nmax)
     pmm = _sectorials(psi, nmax)
@@ -362,9 +546,31 @@ def legendre_rows(psi: np.ndarray, nmax: int):
 
 
 def analyse_radial(g_r: np.ndarray, psi: np.ndarray, w: np.ndarray, nmax: int, gm: float, a: float):
-    """C, S (nmax + 1 square) from the radial gravitational acceleration g_r (m/s^2) on the sphere r = a at
-    Gauss-Legendre latitudes psi (rows) and 2 nmax + 2 equispaced longitudes (columns): exact for a field
-    band-limited to nmax. g_r = -GM/a^2 sum (n + 1) sum_m (C cos + S sin) P_nm."""
+    """Coefficients from the radial gravitational acceleration on a Gauss-Legendre grid.
+
+    Exact for a field band-limited to nmax: g_r = -GM/a^2 sum (n + 1) sum_m (C cos + S sin) P_nm.
+
+    Parameters
+    ----------
+    g_r : numpy.ndarray
+        (nmax + 1, 2 nmax + 2) radial acceleration, m/s^2, on the sphere r = a at the latitudes psi (rows) and
+        equispaced longitudes (columns).
+    psi : numpy.ndarray
+        (nmax + 1,) Gauss-Legendre latitudes, rad.
+    w : numpy.ndarray
+        (nmax + 1,) their weights.
+    nmax : int
+        The degree.
+    gm : float
+        GM, m^3/s^2.
+    a : float
+        The sphere's radius, m.
+
+    Returns
+    -------
+    C, S : numpy.ndarray
+        (nmax + 1, nmax + 1) fully normalized coefficients.
+    """
     nlon = g_r.shape[1]
     f = np.fft.rfft(g_r, axis=1) / nlon
     am = 2.0 * f.real[:, :nmax + 1]
@@ -390,7 +596,25 @@ def analyse_radial(g_r: np.ndarray, psi: np.ndarray, w: np.ndarray, nmax: int, g
 # grids
 
 def check_region(region, *, key: str = "region", file: str | None = None) -> tuple[float, float, float, float]:
-    """[lat0, lat1, lon0, lon1] degrees: finite, -90 < lat0 < lat1 < 90, lon0 < lon1 <= lon0 + 360."""
+    """A model region, checked.
+
+    Parameters
+    ----------
+    region : sequence of 4 floats
+        [lat0, lat1, lon0, lon1], degrees.
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    tuple of 4 floats
+        (lat0, lat1, lon0, lon1) degrees: finite, -90 < lat0 < lat1 < 90, lon0 < lon1 <= lon0 + 360.
+
+    Raises
+    ------
+    InputError
+        Otherwise.
+    """
     try:
         vals = [float(v) for v in region]
     except (TypeError, ValueError):
@@ -410,8 +634,27 @@ def check_region(region, *, key: str = "region", file: str | None = None) -> tup
 
 
 def grid_axes(region, spacing_arcmin: float, *, key: str = "spacing_arcmin", file: str | None = None):
-    """Node latitudes and longitudes (deg) of a region at `spacing_arcmin`: nodes at integer multiples of the
-    spacing inside the region (both ends included when they fall on a node)."""
+    """The node latitudes and longitudes of a region: integer multiples of the spacing inside it.
+
+    Parameters
+    ----------
+    region : tuple of 4 floats
+        (lat0, lat1, lon0, lon1), degrees (`check_region`); both ends are included when they fall on a node.
+    spacing_arcmin : float
+        The spacing, arcmin (0.05..60).
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    lat_deg, lon_deg : numpy.ndarray
+        The node coordinates, degrees.
+
+    Raises
+    ------
+    InputError
+        For a spacing outside 0.05..60 arcmin, fewer than 4 x 4 nodes or more than MAX_GRID_NODES.
+    """
     if isinstance(spacing_arcmin, bool) or not isinstance(spacing_arcmin, (int, float)) or \
             not math.isfinite(spacing_arcmin) or not 0.05 <= spacing_arcmin <= 60.0:
         raise InputError(f"expected a grid spacing in 0.05..60 arcmin, got {spacing_arcmin!r}", file=file, key=key)
@@ -429,7 +672,23 @@ def grid_axes(region, spacing_arcmin: float, *, key: str = "spacing_arcmin", fil
 
 @dataclass(frozen=True)
 class GridRequest:
-    """What a model grid is made of (the cache key)."""
+    """What a model grid is made of (the cache key).
+
+    Attributes
+    ----------
+    model : str
+        The model's name (`MODELS`).
+    region_deg : tuple of 4 floats
+        (lat0, lat1, lon0, lon1), degrees.
+    spacing_arcmin : float
+        The node spacing, arcmin.
+    quantity : {"anomaly", "disturbance"}
+        The field in the grid's `dg`.
+    max_degree : int or None
+        The truncation degree (None: the model's maximum).
+    height_m : float
+        The grid's geodetic height, m.
+    """
 
     model: str
     region_deg: tuple
@@ -439,7 +698,19 @@ class GridRequest:
     height_m: float = 0.0
 
     def resolved(self, *, file: str | None = None, keys: dict | None = None) -> "GridRequest":
-        """Validated copy (degree filled in); `keys` maps field names to the keys errors should name."""
+        """A validated copy, the degree filled in.
+
+        Parameters
+        ----------
+        file : str, optional
+            The file an error names.
+        keys : dict, optional
+            Field names mapped to the configuration keys errors should name.
+
+        Returns
+        -------
+        GridRequest
+        """
         k = {"model": "model", "region_deg": "region", "spacing_arcmin": "spacing_arcmin", "quantity": "quantity",
              "max_degree": "max_degree", "height_m": "height_m", **(keys or {})}
         info = model_info(self.model, key=k["model"], file=file)

@@ -11,10 +11,26 @@ import time
 
 
 class EtaProgress:
-    """Progress of a long stage of this layer (a coefficient recovery, a grid synthesis) on `stream` (default
-    stderr): the share done, what it counts, the time spent and the time left estimated from the rate so far. A
-    terminal gets one line redrawn in place (at most every 0.5 s); anything else one plain line per 10 % (never a
-    '\\r'). The gravity layer's own primitive: `mission.progress` is above this layer."""
+    """Progress of a long stage of this layer (a coefficient recovery, a grid synthesis).
+
+    The share done, what it counts, the time spent and the time left estimated from the rate so far. A terminal gets
+    one line redrawn in place (at most every 0.5 s); anything else one plain line per 10 % (never a '\\r').
+
+    Parameters
+    ----------
+    label : str
+        Shown first, in brackets (e.g. the model's name).
+    stage : str
+        What is being done.
+    total : float
+        The units of work in all.
+    unit : str
+        What a unit is (shown with the count when given).
+    stream : file-like, optional
+        Where to write (default stderr).
+    tty : bool, optional
+        Redraw in place (default: whether the stream is a terminal).
+    """
 
     def __init__(self, label: str, stage: str, total: float, *, unit: str = "", stream=None,
                  tty: bool | None = None):
@@ -32,7 +48,18 @@ class EtaProgress:
         self._decile = 0
 
     def line(self, done: float) -> str:
-        """The progress text after `done` units: percent, units done (when named), time spent and time left."""
+        """The progress text after `done` units.
+
+        Parameters
+        ----------
+        done : float
+            Units finished.
+
+        Returns
+        -------
+        str
+            Percent, units done (when named), time spent (s) and time left (s).
+        """
         spent = time.perf_counter() - self.t0
         left = spent * (self.total - done) / done if done > 0 else float("nan")
         eta = f"about {left:.0f} s left" if math.isfinite(left) else "time left not yet known"
@@ -40,7 +67,13 @@ class EtaProgress:
         return f"[{self.label}] {self.stage} {100.0 * done / self.total:5.1f} %{what}, {spent:.0f} s spent, {eta}"
 
     def update(self, done: float) -> None:
-        """`done` units finished (never moves back)."""
+        """Report `done` units finished (the count never moves back).
+
+        Parameters
+        ----------
+        done : float
+            Units finished.
+        """
         done = min(max(float(done), self.done), self.total)
         self.done = done
         now = time.perf_counter()

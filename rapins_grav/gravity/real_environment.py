@@ -35,11 +35,21 @@ MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no defle
 
 
 def deflections_of_grid(dg: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray] | None:
-    """Deflections xi, eta (arcsec) of a lat/lon anomaly grid (mGal) by the same planar FFT as the synthetic fields.
+    """The deflections of the vertical of a lat/lon anomaly grid, by the synthetic fields' planar FFT.
 
     The grid is resampled (cubic, along longitude) to equal spacing in metres at its central latitude, NaN holes are
-    filled with the mean (zero after de-meaning), and `field.deflections_from_anomaly` is applied. Returns None for
-    grids above MAX_DEFLECTION_NODES (a warning says so).
+    filled with the mean (zero after de-meaning), and `field.deflections_from_anomaly` is applied.
+
+    Parameters
+    ----------
+    dg : xarray.DataArray
+        The anomaly, mGal, on ("lat", "lon") degrees ascending.
+
+    Returns
+    -------
+    (xi, eta) : tuple of xarray.DataArray, or None
+        The deflections, arcsec, on the resampled grid; None for grids above MAX_DEFLECTION_NODES (a warning on
+        stderr says so).
     """
     import xarray as xr
     import sys
@@ -110,9 +120,33 @@ def _crop_to_track(dg: xr.DataArray, track) -> xr.DataArray:
 
 
 def real_environment(gc, map_seed: int, source: str, track, residual_seed) -> GravityEnvironment:
-    """The environment of a real grid or a spherical-harmonic model: the truth is the grid (cropped to the track)
-    plus its residual over the track's corridor, the map a map product of that truth or the grid plus a correlated
-    map error."""
+    """The environment of a real grid or a spherical-harmonic model.
+
+    The truth is the grid (cropped to the track) plus its residual over the track's corridor; the map a map product of
+    that truth or the grid plus a correlated map error.
+
+    Parameters
+    ----------
+    gc : gravity.environment.GravityConfig
+        The run's gravity configuration (a map file or a model region).
+    map_seed : int
+        The seed of the map error's realization.
+    source : str
+        The scenario file an error names.
+    track : tuple of 3 arrays or None
+        (lat rad, lon rad, time s) of the true route; the grid must cover it (needed for a residual or a product).
+    residual_seed : int or None
+        The seed of the residual's realization.
+
+    Returns
+    -------
+    GravityEnvironment
+
+    Raises
+    ------
+    InputError
+        When the grid does not cover the route (or the product's box), or a residual cannot be made.
+    """
     from rapins_grav.gravity.interp import SumSampler
 
     path, key, label, what, grid, dg, extras, base = _truth_grid(gc, source, track)
@@ -274,10 +308,26 @@ def _grid_map_environment(gc, map_seed: int, path: str, label: str, grid, dg, td
 
 
 def product_truth(truth_dg, lat_deg, lon_deg, resolution_arcmin: float) -> xr.Dataset:
-    """The truth a real field's map product is made from: `truth_dg` (a sampler of grid + residual) read by its
-    bicubic interpolant on a regular lat/lon grid over the box of the track (degrees) plus `product_margin_km`, at
-    a spacing of at most PRODUCT_TRUTH_MAX_SPACING_M and a quarter of the product's (the product's kernel then
-    spans >= 2 nodes per sigma)."""
+    """The truth a real field's map product is made from, on a regular grid.
+
+    `truth_dg` read by its bicubic interpolant over the box of the track plus `product_margin_km`, at a spacing of at
+    most PRODUCT_TRUTH_MAX_SPACING_M and a quarter of the product's (the product's kernel then spans >= 2 nodes per
+    sigma).
+
+    Parameters
+    ----------
+    truth_dg : sampler
+        The true anomaly (grid + residual), mGal.
+    lat_deg, lon_deg : array_like
+        The true track, degrees.
+    resolution_arcmin : float
+        The product's node spacing, arcmin.
+
+    Returns
+    -------
+    xarray.Dataset
+        dg (mGal) on ("lat", "lon") degrees.
+    """
     import xarray as xr
 
     from rapins_grav.ins.earth import radii

@@ -23,7 +23,26 @@ from rapins_grav.estimation.problem import FusionProblem, FusionSolution, propag
 
 
 def positive(name: str, value, *, allow_none: bool = False) -> float | None:
-    """A finite number > 0 (or None when allowed), else InputError naming the key."""
+    """An option that must be a finite number > 0.
+
+    Parameters
+    ----------
+    name : str
+        The option's name (the key an error names).
+    value : float or None
+        Its value.
+    allow_none : bool
+        Whether None is accepted (and returned).
+
+    Returns
+    -------
+    float or None
+
+    Raises
+    ------
+    InputError
+        Otherwise.
+    """
     if value is None and allow_none:
         return None
     try:
@@ -36,18 +55,56 @@ def positive(name: str, value, *, allow_none: bool = False) -> float | None:
 
 
 def need_measurements(p: FusionProblem, who: str) -> None:
+    """Refuse a problem without gravity measurements.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem.
+    who : str
+        The estimator, named in the error.
+
+    Raises
+    ------
+    InputError
+        When the problem has no measurement.
+    """
     if p.n_meas < 1:
         raise InputError(f"{who} needs gravity measurements; the problem has none.", key="meas_value_mgal")
 
 
 def reference(p: FusionProblem) -> np.ndarray:
-    """Noise-free propagation of the prior mean, (K, n): the INS error the baselines assume for the states they do
-    not estimate, and the reference horizontal error (a known deterministic drift) their offsets are relative to."""
+    """The noise-free propagation of the prior mean.
+
+    The INS error the baselines assume for the states they do not estimate, and the reference horizontal error (a known
+    deterministic drift) their offsets are relative to.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem.
+
+    Returns
+    -------
+    numpy.ndarray
+        (K, n) error states, in the problem's units (m for the horizontal position).
+    """
     return propagate_mean(p, p.prior_mean)
 
 
 def open_loop_cov(p: FusionProblem) -> np.ndarray:
-    """Covariance of the error state with no measurements, P_{k+1} = Phi P Phi^T + Q, (K, n, n)."""
+    """The covariance of the error state with no measurements, P_{k+1} = Phi P Phi^T + Q.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem.
+
+    Returns
+    -------
+    numpy.ndarray
+        (K, n, n), in the problem's units (m^2 for the horizontal position).
+    """
     out = np.empty((p.n_epochs, p.n_states, p.n_states))
     out[0] = p.prior_cov
     for k in range(p.n_epochs - 1):
@@ -57,7 +114,20 @@ def open_loop_cov(p: FusionProblem) -> np.ndarray:
 
 
 def other_linear(p: FusionProblem, x_ref: np.ndarray) -> np.ndarray:
-    """c_j[other] . x_ref[other](k_j), mGal, (M,): the linear part of the non-horizontal states at the reference."""
+    """The linear part of the non-horizontal states at the reference, c_j[other] . x_ref[other](k_j).
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem.
+    x_ref : numpy.ndarray
+        (K, n) the reference error states (`reference`).
+
+    Returns
+    -------
+    numpy.ndarray
+        (M,) mGal, one value per measurement.
+    """
     c = p.meas_linear.copy()
     c[:, [p.i_north, p.i_east]] = 0.0
     return np.einsum("mi,mi->m", c, x_ref[p.meas_epoch])
@@ -65,9 +135,27 @@ def other_linear(p: FusionProblem, x_ref: np.ndarray) -> np.ndarray:
 
 def residuals(p: FusionProblem, sel: np.ndarray, err_n: np.ndarray, err_e: np.ndarray, lin_other: np.ndarray,
               *, with_gradient: bool = False):
-    """d_j = z_j - h_j(e) for measurements ``sel`` and hypothesised horizontal errors (err_n, err_e) in m, arrays
-    broadcastable to (..., len(sel)). Returns (d, inside) or (d, d_dnorth, d_deast, inside) with the map gradient
-    (mGal/m per metre north/east at the sample point). NaN where the sample point is outside the map."""
+    """The residuals d_j = z_j - h_j(e) of measurements for hypothesised horizontal errors.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem.
+    sel : numpy.ndarray
+        The measurement indices.
+    err_n, err_e : numpy.ndarray
+        The horizontal errors (north, east), m, broadcastable to (..., len(sel)).
+    lin_other : numpy.ndarray
+        (M,) the other states' linear part, mGal (`other_linear`).
+    with_gradient : bool
+        Also return the map gradient.
+
+    Returns
+    -------
+    (d, inside) or (d, d_dnorth, d_deast, inside)
+        The residuals, mGal (NaN where the sample point is outside the map), with the map gradient (mGal/m per metre
+        north/east at the sample point), and the mask of points on the map.
+    """
     lat_i = p.meas_lat_ins_rad[sel]
     lon_i = p.meas_lon_ins_rad[sel]
     err_n, err_e = np.broadcast_arrays(np.asarray(err_n, float), np.asarray(err_e, float))
@@ -81,9 +169,24 @@ def residuals(p: FusionProblem, sel: np.ndarray, err_n: np.ndarray, err_e: np.nd
 
 
 def windows(p: FusionProblem, window_s: float, step_s: float, min_meas: int = 3):
-    """Sliding windows over the measurement times: [t0, t0 + window_s) with t0 = t_first + i * step_s, the last
-    window ending at the last measurement. Returns a list of (index array, centre time s); windows with fewer than
-    ``min_meas`` measurements are skipped."""
+    """Sliding windows over the measurement times.
+
+    [t0, t0 + window_s) with t0 = t_first + i * step_s, the last window ending at the last measurement.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem.
+    window_s, step_s : float
+        The window length and the spacing of window starts, s.
+    min_meas : int
+        Windows with fewer measurements are skipped.
+
+    Returns
+    -------
+    list of (numpy.ndarray, float)
+        Each window's measurement indices and its centre time, s.
+    """
     t = p.meas_time_s
     t_first, t_last = float(t[0]), float(t[-1])
     span = t_last - t_first
@@ -107,8 +210,24 @@ def windows(p: FusionProblem, window_s: float, step_s: float, min_meas: int = 3)
 
 
 def interp_windows(p: FusionProblem, t_centre: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Per-epoch values from per-window values at the window centre times: linear interpolation between centres,
-    held constant before the first and after the last. values (W, ...) -> (K, ...)."""
+    """Per-epoch values from per-window values at the window centre times.
+
+    Linear interpolation between centres, held constant before the first and after the last.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem (its epoch times).
+    t_centre : numpy.ndarray
+        (W,) the window centres, s.
+    values : numpy.ndarray
+        (W, ...) per-window values.
+
+    Returns
+    -------
+    numpy.ndarray
+        (K, ...) per-epoch values.
+    """
     t_centre = np.asarray(t_centre, float)
     values = np.asarray(values, float)
     flat = values.reshape(values.shape[0], -1)
@@ -120,8 +239,33 @@ def interp_windows(p: FusionProblem, t_centre: np.ndarray, values: np.ndarray) -
 
 def horizontal_solution(p: FusionProblem, x_ref: np.ndarray, err_h: np.ndarray, pos_cov: np.ndarray,
                         iterations: int, converged: bool, message: str, timing_s: float) -> FusionSolution:
-    """FusionSolution for a horizontal-only estimator: mean[:, iN/iE] = err_h, other states 0; var of the other
-    states NaN (not estimated). err_h (K, 2) m, pos_cov (K, 2, 2) m^2."""
+    """The FusionSolution of a horizontal-only estimator.
+
+    mean[:, i_north/i_east] = err_h, the other states 0 with variance NaN (not estimated).
+
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem.
+    x_ref : numpy.ndarray
+        (K, n) the reference error states.
+    err_h : numpy.ndarray
+        (K, 2) the estimated horizontal error (north, east), m.
+    pos_cov : numpy.ndarray
+        (K, 2, 2) its covariance, m^2.
+    iterations : int
+        The estimator's effort (its own count).
+    converged : bool
+        Whether it converged everywhere.
+    message : str
+        "" or what went wrong.
+    timing_s : float
+        The wall time, s.
+
+    Returns
+    -------
+    FusionSolution
+    """
     K, n = p.n_epochs, p.n_states
     mean = np.zeros((K, n))
     mean[:, p.i_north] = err_h[:, 0]
@@ -135,8 +279,22 @@ def horizontal_solution(p: FusionProblem, x_ref: np.ndarray, err_h: np.ndarray, 
 
 
 def cap_cov_from_information(info: np.ndarray, max_var: float) -> np.ndarray:
-    """Covariance (2, 2) from a 2x2 information matrix, each principal variance capped at ``max_var`` (so a flat
-    map, zero information, reports the cap rather than infinity)."""
+    """A horizontal covariance from a 2x2 information matrix, each principal variance capped.
+
+    A flat map (zero information) reports the cap rather than infinity.
+
+    Parameters
+    ----------
+    info : numpy.ndarray
+        (2, 2) information, 1/m^2.
+    max_var : float
+        The cap, m^2.
+
+    Returns
+    -------
+    numpy.ndarray
+        (2, 2) covariance, m^2.
+    """
     lam, vec = np.linalg.eigh(0.5 * (info + info.T))
     var = 1.0 / np.maximum(lam, 1.0 / max_var)
     return (vec * var) @ vec.T

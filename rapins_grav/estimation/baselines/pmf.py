@@ -96,8 +96,17 @@ BIAS_RATES = ("process", "marginal")
 
 @dataclass(frozen=True)
 class PMFGrid:
-    """The final grid: points (N, N, 2) horizontal error (north, east) in m, mass (N, N) summing to 1, and the
-    per-point conditional bias mean/variance (mGal, mGal^2; zeros when bias='none')."""
+    """The point-mass filter's final grid.
+
+    Attributes
+    ----------
+    points_m : numpy.ndarray
+        (N, N, 2) the grid points' horizontal error (north, east), m.
+    mass : numpy.ndarray
+        (N, N) the probability mass, summing to 1.
+    bias_mean_mgal, bias_var_mgal2 : numpy.ndarray
+        (N, N) the per-point conditional bias mean (mGal) and variance (mGal^2); zeros when bias="none".
+    """
 
     points_m: np.ndarray
     mass: np.ndarray
