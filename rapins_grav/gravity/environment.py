@@ -392,6 +392,7 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
     Returns
     -------
     GravityEnvironment
+        The run's truth samplers and map (`gravity.real_environment` makes a real grid's or model's).
 
     Raises
     ------

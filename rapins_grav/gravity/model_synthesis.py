@@ -28,7 +28,7 @@ def normal_zonals(nmax: int = 10) -> dict:
     Parameters
     ----------
     nmax : int
-        The largest degree.
+        The largest degree returned (the even degrees 2..nmax).
 
     Returns
     -------

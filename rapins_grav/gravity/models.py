@@ -483,7 +483,7 @@ def recursion_constants(nmax: int):
     Parameters
     ----------
     nmax : int
-        The largest degree.
+        The largest degree of the functions.
 
     Returns
     -------

@@ -82,7 +82,7 @@ def reference(p: FusionProblem) -> np.ndarray:
     Parameters
     ----------
     p : FusionProblem
-        The problem.
+        The problem (its prior mean and transitions).
 
     Returns
     -------
@@ -98,7 +98,7 @@ def open_loop_cov(p: FusionProblem) -> np.ndarray:
     Parameters
     ----------
     p : FusionProblem
-        The problem.
+        The problem (its prior covariance, transitions and process noise).
 
     Returns
     -------

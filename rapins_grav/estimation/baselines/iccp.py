@@ -146,13 +146,10 @@ def iccp(problem: FusionProblem, *, window_s: float = 1800.0, step_s: float | No
 def _message(n_fail: int, n_kept: int, max_iterations: int, t_first_fail_s: float, n_out: int) -> str:
     """The solution's message: the windows that did not converge (and the centre time of the first, s) and those
     that left the map; "" when there are none."""
-    notes = []
-    if n_fail:
-        notes.append(f"{n_fail} of {n_kept} window(s) did not converge within {max_iterations} iterations "
-                     f"(first centred at t = {t_first_fail_s:.0f} s)")
-    if n_out:
-        notes.append(f"{n_out} window(s) left the map and were skipped")
-    return "; ".join(notes)
+    unconverged = (f"{n_fail} of {n_kept} window(s) did not converge within {max_iterations} iterations "
+                   f"(first centred at t = {t_first_fail_s:.0f} s)") if n_fail else ""
+    off_map = f"{n_out} window(s) left the map and were skipped" if n_out else ""
+    return "; ".join(note for note in (unconverged, off_map) if note)
 
 
 def _checked_options(p, window_s, step_s, tol_m, max_step_m, max_iterations, newton_steps, min_gradient_mgal_km,
