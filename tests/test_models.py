@@ -16,6 +16,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.gravity import models as M
 from rapins_grav.gravity.progress import EtaProgress
 from rapins_grav.gravity import model_grids as MG
+from rapins_grav.gravity import model_recovery as MR
 from rapins_grav.gravity import model_synthesis as MS
 from rapins_grav.ins import earth
 from rapins_grav.studies.real_field_report import gravitas_point_values, radial_integral_geoid
@@ -60,9 +61,9 @@ def test_recovery_truncates_exactly(egm96_120):
 
 def test_recovery_in_worker_processes_is_the_same(monkeypatch):
     """The process pool (used above degree 150) gives the in-process result, bit for bit."""
-    monkeypatch.setattr(M, "INPROCESS_MAX_DEGREE", 0)
+    monkeypatch.setattr(MR, "INPROCESS_MAX_DEGREE", 0)
     pooled = M.coefficients("egm96", 20, workers=2, use_cache=False)
-    monkeypatch.setattr(M, "INPROCESS_MAX_DEGREE", 150)
+    monkeypatch.setattr(MR, "INPROCESS_MAX_DEGREE", 150)
     alone = M.coefficients("egm96", 20, workers=2, use_cache=False)
     assert np.array_equal(pooled.C, alone.C) and np.array_equal(pooled.S, alone.S)
 
@@ -72,7 +73,7 @@ def test_recovery_in_worker_processes_is_the_same(monkeypatch):
 def test_recovery_reports_progress(monkeypatch, inprocess_max):
     """The recovery reports the rows it has done as they finish, in process and from the pool: never backwards,
     ending at all rows, in more than a few steps (a degree-360 recovery takes minutes: issue 16)."""
-    monkeypatch.setattr(M, "INPROCESS_MAX_DEGREE", inprocess_max)
+    monkeypatch.setattr(MR, "INPROCESS_MAX_DEGREE", inprocess_max)
     calls = []
     M.coefficients("egm96", 20, workers=2, use_cache=False, progress=lambda done, total: calls.append((done, total)))
     done = [d for d, _ in calls]
@@ -99,7 +100,7 @@ def test_recovery_progress_lines_carry_an_estimate():
     import re
 
     out = io.StringIO()
-    bar = M.RecoveryProgress("egm96", 361, stream=out, tty=False)
+    bar = MR.RecoveryProgress("egm96", 361, stream=out, tty=False)
     assert isinstance(bar, EtaProgress)
     for done in range(1, 362, 7):
         bar.update(done)

@@ -35,7 +35,7 @@ def model_grid(req: GridRequest, *, workers: int | None = None, progress: bool =
     req : gravity.models.GridRequest
         The request (validated here).
     workers : int or None
-        Processes for a coefficient recovery (None: `gravity.models.default_workers()`).
+        Processes for a coefficient recovery (None: `gravity.model_recovery.default_workers()`).
     progress : bool
         The recovery's and a long synthesis' progress on stderr.
 

@@ -12,7 +12,8 @@ import math
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.models import MODELS, Coefficients, legendre_rows, recursion_constants
+from rapins_grav.gravity.legendre import legendre_rows, recursion_constants
+from rapins_grav.gravity.models import MODELS, Coefficients
 from rapins_grav.ins import earth
 from rapins_grav.units import MGAL
 

@@ -53,12 +53,10 @@ import numpy as np
 
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.progress import EtaProgress
+from rapins_grav.gravity.model_recovery import GRAVITAS_RADIUS_M, recover_gravitas
 
 QUANTITIES = ("anomaly", "disturbance")
 MAX_GRID_NODES = 25_000_000         # per grid (six float64 fields of this size are 1.2 GB)
-GRAVITAS_RADIUS_M = 6378137.0       # the sphere of the analysis: C20 = the published EGM96 value with this radius
-INPROCESS_MAX_DEGREE = 150          # recoveries up to this degree run in the calling process
 
 
 @dataclass(frozen=True)
@@ -334,6 +332,14 @@ def coefficients(model, max_degree=None, *, workers: int | None = None, use_cach
     return c.truncated(n) if c.max_degree > n else c
 
 
+def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progress) -> Coefficients:
+    """EGM96's coefficients recovered from gravitas (`gravity.model_recovery.recover_gravitas`; `progress`: False,
+    True or a callable (rows done, rows in all))."""
+    C, S, gm = recover_gravitas(info.name, n, workers, progress)
+    return Coefficients(C, S, gm, GRAVITAS_RADIUS_M, n, info.name, version,
+                        "exact spherical-harmonic analysis of gravitas earth_acceleration on a Gauss-Legendre grid")
+
+
 def _brahe_coefficients(info: ModelInfo, version: str, n: int) -> Coefficients:
     import brahe
 
@@ -344,248 +350,6 @@ def _brahe_coefficients(info: ModelInfo, version: str, n: int) -> Coefficients:
         for j in range(i + 1):          # m <= n: brahe returns a wrong number for m > n instead of an error
             C[i, j], S[i, j] = g.get(i, j)
     return Coefficients(C, S, float(g.gm), float(g.radius), n, info.name, version, "brahe GravityModel.get")
-
-
-def gauss_legendre_grid(nmax: int):
-    """The nodes of an exact spherical-harmonic analysis to degree `nmax`.
-
-    Parameters
-    ----------
-    nmax : int
-        The degree.
-
-    Returns
-    -------
-    psi_rad : numpy.ndarray
-        (nmax + 1,) geocentric latitudes, rad, ascending.
-    weights : numpy.ndarray
-        (nmax + 1,) Gauss-Legendre weights.
-    lon_rad : numpy.ndarray
-        (2 nmax + 2,) equispaced longitudes, rad.
-    """
-    x, w = np.polynomial.legendre.leggauss(nmax + 1)
-    nlon = 2 * nmax + 2
-    return np.arcsin(x), w, 2.0 * np.pi * np.arange(nlon) / nlon
-
-
-def gravitas_gm() -> float:
-    """GM of gravitas' EGM96: the degree-0 acceleration times r^2.
-
-    Returns
-    -------
-    float
-        GM, m^3/s^2.
-    """
-    import gravitas
-
-    r = np.array([[GRAVITAS_RADIUS_M / 1e3, 0.0, 0.0]])
-    return float(-gravitas.earth_acceleration(r, 0)[0, 0] * (GRAVITAS_RADIUS_M / 1e3) ** 2 * 1e9)
-
-
-def _gravitas_radial_rows(args) -> np.ndarray:
-    """Radial gravitational acceleration (m/s^2) on the sphere r = GRAVITAS_RADIUS_M at latitudes `psi` (rows) and
-    longitudes `lon`, from gravitas (one (n, 3) call per row: a 1-D input silently returns garbage)."""
-    import gravitas
-
-    psi, lon, nmax = args
-    out = np.empty((psi.size, lon.size))
-    for i, p in enumerate(psi):
-        er = np.column_stack([np.cos(p) * np.cos(lon), np.cos(p) * np.sin(lon), np.full(lon.size, np.sin(p))])
-        acc = gravitas.earth_acceleration(np.ascontiguousarray(er * (GRAVITAS_RADIUS_M / 1e3)), int(nmax)) * 1e3
-        out[i] = np.einsum("ij,ij->i", acc, er)
-    return out
-
-
-def default_workers() -> int:
-    """The default number of processes of a coefficient recovery: min(2, cpu count).
-
-    Returns
-    -------
-    int
-    """
-    return max(1, min(2, os.cpu_count() or 1))
-
-
-def RecoveryProgress(label: str, total_rows: int, *, stream=None, tty: bool | None = None) -> EtaProgress:
-    """The progress of a coefficient recovery: latitude rows done of `total_rows`.
-
-    Every row costs the same: 2N + 2 gravitas calls of ~N^2 work.
-
-    Parameters
-    ----------
-    label : str
-        The model's name, shown first.
-    total_rows : int
-        The number of latitude rows.
-    stream : file-like, optional
-        Where to write (default stderr).
-    tty : bool, optional
-        Redraw in place (default: whether the stream is a terminal).
-
-    Returns
-    -------
-    EtaProgress
-    """
-    return EtaProgress(label, "coefficient recovery", total_rows, unit="latitude rows", stream=stream, tty=tty)
-
-
-def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progress) -> Coefficients:
-    """`progress`: False, True (a RecoveryProgress on stderr) or a callable (rows done, rows in all)."""
-    psi, w, lon = gauss_legendre_grid(n)
-    workers = default_workers() if workers is None else max(1, int(workers))
-    if n <= INPROCESS_MAX_DEGREE:
-        workers = 1                # ~3 s at 120: not worth starting processes
-    report = None
-    if callable(progress):
-        report = progress
-    elif progress:
-        print(f"[{info.name}] recovering the coefficients to degree {n} from gravitas ({psi.size * lon.size} "
-              f"evaluations, {workers} process{'es' if workers > 1 else ''}; cached afterwards)", file=sys.stderr,
-              flush=True)
-        bar = RecoveryProgress(info.name, psi.size)
-        report = lambda done, total: bar.update(done)   # noqa: E731
-    g_r = np.empty((psi.size, lon.size))
-    done = 0
-    if workers == 1:
-        step = max(1, psi.size // 100)
-        for a in range(0, psi.size, step):
-            g_r[a:a + step] = _gravitas_radial_rows((psi[a:a + step], lon, n))
-            done += psi[a:a + step].size
-            if report is not None:
-                report(done, psi.size)
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        # interleaved rows: near-equal work per chunk, 20 chunks per worker for the progress (a chunk of ~9 rows
-        # at degree 360). "fork" where there is one: "spawn" would re-run an unguarded __main__ script in every
-        # worker
-        n_chunks = min(psi.size, 20 * workers)
-        chunks = [np.arange(k, psi.size, n_chunks) for k in range(n_chunks)]
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            futures = {pool.submit(_gravitas_radial_rows, (psi[idx], lon, n)): idx for idx in chunks}
-            for fut in as_completed(futures):
-                idx = futures[fut]
-                g_r[idx] = fut.result()
-                done += idx.size
-                if report is not None:
-                    report(done, psi.size)
-    gm = gravitas_gm()
-    C, S = analyse_radial(g_r, psi, w, n, gm, GRAVITAS_RADIUS_M)
-    return Coefficients(C, S, gm, GRAVITAS_RADIUS_M, n, info.name, version,
-                        "exact spherical-harmonic analysis of gravitas earth_acceleration on a Gauss-Legendre grid")
-
-
-def recursion_constants(nmax: int):
-    """The forward column recursion's coefficients of the fully normalized Legendre functions.
-
-    Parameters
-    ----------
-    nmax : int
-        The largest degree of the functions.
-
-    Returns
-    -------
-    a, b, f : numpy.ndarray
-        (nmax + 1, nmax + 1) the recursion's a_nm, b_nm and the derivative factor f_nm (dP_nm/dpsi =
-        (f P_{n-1,m} - n t P_nm) / u); zero where undefined.
-    """
-    n = np.arange(nmax + 1, dtype=float)[:, None]
-    m = np.arange(nmax + 1, dtype=float)[None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.sqrt((2 * n - 1) * (2 * n + 1) / ((n - m) * (n + m)))
-        b = np.sqrt((2 * n + 1) * (n + m - 1) * (n - m - 1) / ((n - m) * (n + m) * (2 * n - 3)))
-        f = np.sqrt((n * n - m * m) * (2 * n + 1) / (2 * n - 1))       # dP_nm/dpsi = (f P_{n-1,m} - n t P_nm) / u
-    return np.nan_to_num(a), np.nan_to_num(b), np.nan_to_num(f)
-
-
-def _sectorials(psi: np.ndarray, nmax: int) -> np.ndarray:
-    """P_mm(sin psi) for all m, (rows, nmax + 1), in log space (no overflow; underflow to 0 near the poles)."""
-    m = np.arange(nmax + 1)
-    fac = np.ones(nmax + 1)
-    if nmax >= 1:
-        fac[1] = math.sqrt(3.0)
-    fac[2:] = np.sqrt((2 * m[2:] + 1) / (2 * m[2:]))
-    with np.errstate(divide="ignore"):
-        return np.exp(np.cumsum(np.log(fac))[None, :] + m[None, :] * np.log(np.cos(psi))[:, None])
-
-
-def legendre_rows(psi: np.ndarray, nmax: int):
-    """Fully normalized Legendre functions at sin(psi), one degree at a time.
-
-    Parameters
-    ----------
-    psi : numpy.ndarray
-        (rows,) geocentric latitudes, rad (not at the poles).
-    nmax : int
-        The largest degree.
-
-    Yields
-    ------
-    n : int
-        The degree.
-    p, p1 : numpy.ndarray
-        (rows, nmax + 1): P_n,0..n and P_{n-1},0..n (zero for orders above the degree).
-    """
-    t = np.sin(psi)[:, None]
-    a, b, _ = recursion_constants(nmax)
-    pmm = _sectorials(psi, nmax)
-    rows = psi.size
-    p1 = np.zeros((rows, nmax + 1))
-    p2 = np.zeros((rows, nmax + 1))
-    for n in range(nmax + 1):
-        p = np.zeros((rows, nmax + 1))
-        p[:, n] = pmm[:, n]
-        if n >= 1:
-            p[:, n - 1] = math.sqrt(2 * n + 1) * t[:, 0] * p1[:, n - 1]
-        if n >= 2:
-            p[:, :n - 1] = a[n, :n - 1] * t * p1[:, :n - 1] - b[n, :n - 1] * p2[:, :n - 1]
-        yield n, p, p1
-        p2, p1 = p1, p
-
-
-def analyse_radial(g_r: np.ndarray, psi: np.ndarray, w: np.ndarray, nmax: int, gm: float, a: float):
-    """Coefficients from the radial gravitational acceleration on a Gauss-Legendre grid.
-
-    Exact for a field band-limited to nmax: g_r = -GM/a^2 sum (n + 1) sum_m (C cos + S sin) P_nm.
-
-    Parameters
-    ----------
-    g_r : numpy.ndarray
-        (nmax + 1, 2 nmax + 2) radial acceleration, m/s^2, on the sphere r = a at the latitudes psi (rows) and
-        equispaced longitudes (columns).
-    psi : numpy.ndarray
-        (nmax + 1,) Gauss-Legendre latitudes, rad.
-    w : numpy.ndarray
-        (nmax + 1,) their weights.
-    nmax : int
-        The degree.
-    gm : float
-        GM, m^3/s^2.
-    a : float
-        The sphere's radius, m.
-
-    Returns
-    -------
-    C, S : numpy.ndarray
-        (nmax + 1, nmax + 1) fully normalized coefficients.
-    """
-    nlon = g_r.shape[1]
-    f = np.fft.rfft(g_r, axis=1) / nlon
-    am = 2.0 * f.real[:, :nmax + 1]
-    bm = -2.0 * f.imag[:, :nmax + 1]
-    am[:, 0] /= 2.0
-    wa, wb = w[:, None] * am, w[:, None] * bm
-    norm = np.where(np.arange(nmax + 1) == 0, 2.0, 4.0)    # int P_nm^2 dx over -1..1 for 4 pi normalization
-    C = np.zeros((nmax + 1, nmax + 1))
-    S = np.zeros((nmax + 1, nmax + 1))
-    for n, p, _ in legendre_rows(psi, nmax):
-        k = n + 1
-        scale = -gm / a ** 2 * (n + 1)
-        C[n, :k] = (wa[:, :k] * p[:, :k]).sum(0) / norm[:k] / scale
-        S[n, :k] = (wb[:, :k] * p[:, :k]).sum(0) / norm[:k] / scale
-    return C, S
 
 
 # ----------------------------------------------------------------------------------------------------------------

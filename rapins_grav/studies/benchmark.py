@@ -183,7 +183,7 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
     """`map make --model egm96` of a 10 x 10 deg grid at 2' (degree 360): seconds with the cached coefficients and,
     with `cold`, from nothing (the coefficient recovery in a fresh temporary cache, `workers` processes)."""
     from rapins_grav.gravity import models
-    from rapins_grav.gravity import model_grids
+    from rapins_grav.gravity import model_grids, model_recovery
 
     req = models.GridRequest("egm96", region, spacing_arcmin, "anomaly", max_degree)
     out = {}
@@ -198,7 +198,7 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
                 c1 = os.times()   # the worker processes' CPU (reaped when the pool closes) and this process's
                 out["cold_cpu_s"] = (c1.children_user + c1.children_system + c1.user + c1.system
                                      - c0.children_user - c0.children_system - c0.user - c0.system)
-                out["cold_workers"] = workers or models.default_workers()
+                out["cold_workers"] = workers or model_recovery.default_workers()
             finally:
                 if old is None:
                     os.environ.pop("RAPINS_GRAV_CACHE_DIR", None)

@@ -75,6 +75,7 @@ def radial_integral_geoid(lat, lon, nmax):
     exact for a degree <= 120 model; normal field from numpy's Legendre polynomials)."""
     import gravitas
 
+    from rapins_grav.gravity import model_recovery as MR
     from rapins_grav.gravity import models as M
     from rapins_grav.gravity import model_synthesis as MS
     from rapins_grav.ins import earth
@@ -93,7 +94,7 @@ def radial_integral_geoid(lat, lon, nmax):
         du_dr = -earth.GM_WGS84 / r ** 2 * (1 + sum(
             (k + 1) * q ** k * zon[k] * math.sqrt(2 * k + 1)
             * np.polynomial.legendre.legval(math.sin(psi[i]), np.eye(k + 1)[k]) for k in zon))
-        t[i] = np.sum(w * -(g_r - du_dr) * r0[i] / s ** 2) - (M.gravitas_gm() - earth.GM_WGS84) / r0[i]
+        t[i] = np.sum(w * -(g_r - du_dr) * r0[i] / s ** 2) - (MR.gravitas_gm() - earth.GM_WGS84) / r0[i]
     return t / earth.normal_gravity(np.radians(lat), 0.0) + M.MODELS["egm96"].zero_degree_geoid_m
 
 

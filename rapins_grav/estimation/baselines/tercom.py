@@ -79,10 +79,8 @@ def tercom(problem: FusionProblem, *, window_s: float = 1800.0, search_radius_m:
     ----------
     problem : FusionProblem
         The problem whose gravity measurements (mGal) are correlated, with its error-state model.
-    window_s : float
-        The length of a window, s.
-    step_s : float or None
-        The spacing of window starts, s (None: half a window).
+    window_s, step_s : float
+        A window's length and the spacing of window starts, s (step_s None: half a window).
     search_radius_m, grid_step_m : float
         The half-width and the spacing of the square grid of offsets, m.
     metric : {"msd", "mad"}
