@@ -67,7 +67,7 @@ def add_map_commands(subparsers) -> argparse.ArgumentParser:
     sh = msub.add_parser("show", help="plot the anomaly (and a track) to an image (PNG, JPEG, PDF or SVG)")
     sh.add_argument("map", metavar="MAP.nc", help=_MAP_HELP)
     sh.add_argument("--track", default=None, help="result.nc with lat_true/lon_true (lat_ins/lon_ins, "
-                    "lat_fused/lon_fused if present)")
+                    "lat_batch/lon_batch if present)")
     sh.add_argument("--out", required=True, help="output image; its suffix gives the format: .png, .jpg/.jpeg "
                     "(needs Pillow), .pdf or .svg")
     _grid_arguments(sh, positional=False)
@@ -108,23 +108,3 @@ def _grid_arguments(parser, positional: bool = True) -> None:
                         "(default: dg, or the only 2-D variable)")
     parser.add_argument("--grid-units", default=None, help="units to assume if the variable has no units attribute "
                         "(mGal, m/s^2, um/s^2 or gu); never overrides the file")
-
-
-# --- make ---------------------------------------------------------------------------------------------------------
-
-
-# --- info ---------------------------------------------------------------------------------------------------------
-
-
-# --- show ---------------------------------------------------------------------------------------------------------
-
-
-# --out suffix -> matplotlib format; JPEG needs Pillow (matplotlib writes it through Pillow)
-
-
-# --- information ----------------------------------------------------------------------------------------------
-
-
-# --- sample -------------------------------------------------------------------------------------------------------
-
-

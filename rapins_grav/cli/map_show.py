@@ -72,6 +72,7 @@ def _title(ds, path: str) -> str:
     return Path(path).name + ("\n" + ", ".join(what) if what else "")
 
 
+# --out suffix -> matplotlib format; JPEG needs Pillow (matplotlib writes it through Pillow)
 _SHOW_FORMATS = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg", ".pdf": "pdf", ".svg": "svg"}
 def _show_format(out: str) -> str:
     """The image format of `map show --out` from its suffix; InputError for any other suffix, or a JPEG without
@@ -137,7 +138,7 @@ def _read_tracks(track: str, lat, lon, map_attrs) -> list:
     tracks = []
     for tag, label, style in (("true", LABELS["truth"], dict(color=PALETTE["truth"], lw=1.6)),
                               ("ins", LABELS["ins"], dict(color=PALETTE["ins"], lw=1.0, ls="--")),
-                              ("fused", LABELS["fused"], dict(color=PALETTE["fused"], lw=1.2))):
+                              ("batch", LABELS["batch"], dict(color=PALETTE["batch"], lw=1.2))):
         if f"lat_{tag}" in r and f"lon_{tag}" in r:
             try:
                 la, lo = _track_deg(r, f"lat_{tag}"), _track_deg(r, f"lon_{tag}")

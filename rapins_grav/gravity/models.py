@@ -353,11 +353,7 @@ def _brahe_coefficients(info: ModelInfo, version: str, n: int) -> Coefficients:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# normal field and synthesis
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# grids
+# grid requests
 
 def check_region(region, *, key: str = "region", file: str | None = None) -> tuple[float, float, float, float]:
     """A model region, checked.
