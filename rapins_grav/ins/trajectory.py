@@ -68,13 +68,29 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)  # Gauss-Legendre nodes on [-
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Truth motion sampled at a uniform step. Angles rad, lengths m, time s since start.
+    """Truth motion sampled at a uniform step.
 
-    vel_* are the ENU components of the velocity over ground (at depth), m/s; acc_* are the time derivatives of
-    those components, m/s^2 (not the inertial acceleration). heading_rad is the true heading of the hull, clockwise
-    from north, unwrapped; heading_rate its derivative, rad/s; speed the speed over ground, m/s.
-    h_m is constant (-depth), vel_u = acc_u = 0. A sample that falls exactly on a switching instant (start or end of
-    a turn or speed change) carries the rates of the segment starting there.
+    A sample that falls exactly on a switching instant (start or end of a turn or speed change) carries the rates of
+    the segment starting there.
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (n,)
+        Time since the start, s.
+    lat_rad, lon_rad : ndarray, shape (n,)
+        Geodetic latitude and longitude, rad.
+    h_m : ndarray, shape (n,)
+        Height above the ellipsoid, m: constant, minus the depth.
+    vel_e, vel_n, vel_u : ndarray, shape (n,)
+        ENU components of the velocity over the ground (at depth), m/s; vel_u = 0.
+    acc_e, acc_n, acc_u : ndarray, shape (n,)
+        Time derivatives of those components, m/s^2 (not the inertial acceleration); acc_u = 0.
+    heading_rad : ndarray, shape (n,)
+        True heading of the hull, rad clockwise from north, unwrapped.
+    heading_rate : ndarray, shape (n,)
+        Its derivative, rad/s.
+    speed : ndarray, shape (n,)
+        Speed over the ground, m/s.
     """
 
     time_s: np.ndarray
@@ -94,10 +110,31 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class MotionPlan:
-    """Piecewise heading/speed schedule. Segment k starts at t0[k] (s) with heading psi0[k] (rad), heading rate
-    rate[k] (rad/s), speed v0[k] (m/s) and along-track acceleration acc[k] (m/s^2); s0[k] is the complex ground
-    displacement north + i*east (m) from the start to t0[k]. The last segment extends to t_end (s).
-    period_s: the repeat period of a racetrack lap (None otherwise)."""
+    """Piecewise heading and speed schedule of a route (segment k from t0[k]; the last one to t_end).
+
+    Attributes
+    ----------
+    lat0, lon0 : float
+        Start, rad.
+    h : float
+        Height above the ellipsoid, m (minus the depth).
+    t0 : ndarray, shape (K,)
+        Segment start times, s.
+    psi0 : ndarray, shape (K,)
+        Heading at each segment's start, rad.
+    rate : ndarray, shape (K,)
+        Heading rate, rad/s.
+    v0 : ndarray, shape (K,)
+        Speed at each segment's start, m/s.
+    acc : ndarray, shape (K,)
+        Along-track acceleration, m/s^2.
+    s0 : ndarray of complex, shape (K,)
+        Ground displacement north + i east from the start to t0[k], m.
+    t_end : float
+        End of the last segment, s.
+    period_s : float or None
+        Repeat period of a racetrack lap, s (None otherwise).
+    """
 
     lat0: float
     lon0: float
@@ -117,7 +154,18 @@ class MotionPlan:
 
 
 def meridian_arc(lat):
-    """WGS84 meridian arc length from the equator to geodetic latitude `lat` (rad), m (series in n to n^4)."""
+    """WGS84 meridian arc length from the equator (series in the third flattening n up to n^4).
+
+    Parameters
+    ----------
+    lat : float or ndarray
+        Geodetic latitude of the arc's end, rad.
+
+    Returns
+    -------
+    float or ndarray
+        Arc length along the meridian, m (negative south of the equator).
+    """
     n = _N3
     lat = np.asarray(lat, dtype=float)
     return (A_WGS84 / (1.0 + n)) * (
@@ -135,10 +183,26 @@ def _arc_h(lat, h):
 
 
 def latitude_from_arc(g_target, h, lat_guess):
-    """Invert G(lat) = g_target (Newton), rad. Converges to < 1e-15 rad in 3-4 iterations from a guess within 1 rad.
+    """Invert the meridian arc at constant height, G(lat) = g_target, by Newton's method.
 
-    A fixed number of iterations for every element (no test over the whole array), so that each element's result
-    depends on its own inputs only: a track's first samples come out bit for bit the same whatever its length."""
+    A fixed number of iterations for every element (no convergence test over the whole array), so that each element
+    depends on its own inputs only: a track's first samples come out bit for bit the same whatever its length. From a
+    guess within 1 rad it converges to below 1e-15 rad.
+
+    Parameters
+    ----------
+    g_target : float or ndarray
+        Arc length from the equator at height h, m.
+    h : float or ndarray
+        Height above the ellipsoid, m.
+    lat_guess : float or ndarray
+        Starting latitude, rad.
+
+    Returns
+    -------
+    float or ndarray
+        Geodetic latitude, rad.
+    """
     lat = np.array(lat_guess, dtype=float, copy=True)
     g_target = np.asarray(g_target, dtype=float)
     for _ in range(6):
@@ -156,8 +220,22 @@ def _iso_lat_diff(lat1, lat2, h):
 
 
 def rhumb_course_distance(lat1, lon1, lat2, lon2, h=0.0):
-    """Rhumb line (constant true heading) from point 1 to point 2 at height h: (course rad clockwise from north,
-    distance m along the surface at height h). The shorter way in longitude."""
+    """Rhumb line (constant true heading) from point 1 to point 2 at height h, the shorter way in longitude.
+
+    Parameters
+    ----------
+    lat1, lon1, lat2, lon2 : float
+        Geodetic latitudes and longitudes of the two points, rad.
+    h : float, optional
+        Height above the ellipsoid, m.
+
+    Returns
+    -------
+    course : float
+        True heading, rad, clockwise from north.
+    distance : float
+        Length along the surface at height h, m.
+    """
     dlon = (lon2 - lon1 + math.pi) % (2.0 * math.pi) - math.pi
     dg = float(_arc_h(lat2, h) - _arc_h(lat1, h))
     if abs(lat2 - lat1) < 1e-12:
@@ -525,7 +603,27 @@ def _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s):
 
 
 def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -> Trajectory:
-    """Sample a plan at increasing times starting at 0 (steps of a few seconds or less, for the longitude rule)."""
+    """Sample a motion plan at increasing times starting at 0.
+
+    Parameters
+    ----------
+    plan : MotionPlan
+        The segment plan (from `plan_route`).
+    time_s : ndarray
+        Increasing sample times from 0, s; steps of a few seconds or less (the longitude integration assumes it).
+    source : str, optional
+        File named in an error message.
+
+    Returns
+    -------
+    Trajectory
+        Positions, velocities, accelerations, heading and heading rate at the sample times.
+
+    Raises
+    ------
+    InputError
+        When the route comes within 1 degree of a pole (naming the time and the latitude).
+    """
     t = np.asarray(time_s, dtype=float)
     t_mid = 0.5 * (t[1:] + t[:-1])
 
