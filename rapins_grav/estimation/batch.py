@@ -84,9 +84,11 @@ def _gravity_factors(nz: Normalized, y, yn, rows: _Rows, graph: gtsam.GaussianFa
     model_of(p).batch_factors(nz, graph, aw, bw, rows.ids, anw)
 
 
-def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str):
+def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str, record: list | None = None):
     """optimize() or eliminateMultifrontal() of the linear system, in the map-error model's ordering and
-    factorization (`estimation.map_error`)."""
+    factorization (`estimation.map_error`); (graph, what) appended to `record` when given."""
+    if record is not None:
+        record.append((graph, what))
     call = graph.optimize if what == "optimize" else graph.eliminateMultifrontal
     return model_of(nz.p).eliminate(nz, graph, call)
 
@@ -139,7 +141,8 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
                  initial_offset=None, basin_kwargs: dict | None = None,
                  progress: Callable | None = None, cost_rtol: float | None = None,
-                 monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
+                 monitor: MonitorConfig | None = None, start=None, passes: int = 2,
+                 record: list | None = None) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     With map-error nodes or a gradient variance (``meas_grad_var``) the problem is solved in `passes` passes, each
@@ -171,6 +174,9 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         The state to start from (state units).
     passes : int
         Passes with map-error nodes or a gradient variance.
+    record : list, optional
+        Appended with each linear system handed to GTSAM, ``(GaussianFactorGraph, "optimize" or "eliminate")``, for
+        timing the same solves bare (`studies.benchmark`).
 
     Returns
     -------
@@ -184,7 +190,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     else:
         x_init, note = _initial_trajectory(p, init, initial_offset, basin_kwargs)
         y, yn = x_init / nz.s, np.zeros(nz.n_nodes)
-    opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress)
+    opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress, record=record)
     messages = [note] if note else []
     iterations = 0
     two_stage = nz.n_nodes > 0 or p.meas_grad_var > 0
@@ -202,7 +208,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                                                                         converged, msg)
     iterations += it
     messages += [m for m in msg if m]
-    cov_y, node_var, err = _marginals(nzq, y, yn, rows)
+    cov_y, node_var, err = _marginals(nzq, y, yn, rows, record)
     if err:
         messages.append(f"GTSAM failed computing the marginals: {err}")
     out_note = _outside_note(q, rows.inside)
@@ -254,7 +260,7 @@ def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> F
     return replace(p, **kw) if kw else p
 
 
-def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress):
+def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress, record=None):
     """Robust Gauss-Newton from (y, yn): returns (y, yn, rows at them, iterations, converged, messages)."""
     base = nz.base_graph()
     rows = _gravity_eval(nz, y, yn)
@@ -265,7 +271,7 @@ def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, prog
             g = gtsam.GaussianFactorGraph()
             g.push_back(base)
             _gravity_factors(nz, y, yn, rows, g)
-            y_gn, yn_gn = _unpack(nz, _eliminate(nz, g, "optimize"))
+            y_gn, yn_gn = _unpack(nz, _eliminate(nz, g, "optimize", record))
             step, step_n = y_gn - y, yn_gn - yn
             alpha = 1.0
             for _ in range(7):
@@ -297,7 +303,7 @@ def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, prog
     return y, yn, rows, it, converged, messages
 
 
-def _marginals(nz: Normalized, y, yn, rows: _Rows):
+def _marginals(nz: Normalized, y, yn, rows: _Rows, record: list | None = None):
     """Marginal covariances (normalized) of the epochs (K, n, n) and node variances (N,) of the final (IRLS-
     weighted) linear system, from GTSAM's Bayes tree (`graph.tree_marginals`); NaN and the error message if the
     elimination fails."""
@@ -306,7 +312,7 @@ def _marginals(nz: Normalized, y, yn, rows: _Rows):
     g.push_back(nz.base_graph())
     _gravity_factors(nz, y, yn, rows, g)
     try:
-        bt = _eliminate(nz, g, "eliminate")
+        bt = _eliminate(nz, g, "eliminate", record)
         m = tree_marginals(bt, list(range(K)) + [int(k) for k in nz.node_keys], lambda k: n if k < K else 1)
     except RuntimeError as exc:
         return np.full((K, n, n), np.nan), np.full(nz.n_nodes, np.nan), str(exc).strip().splitlines()[0]

@@ -2,10 +2,11 @@
 
 Not a test: numbers, not pass/fail. A shared or loaded machine slows everything down by a common factor, so every
 row carries a reference timed in the same call (the navigator against the same loop in plain Python, the batched
-error-model discretization against one matrix exponential per epoch, the online smoother against the batch
-smoother per epoch and against a bare GTSAM IncrementalFixedLagSmoother loop -- the engine's floor --, the sweep
-against one mission in this process): the ratios can be compared across commits and machines, the absolute
-figures only on the same quiet machine. The load average is printed with the table.
+error-model discretization against one matrix exponential per epoch, the online and the batch smoother against
+the engine on the same graphs -- every update or linear solve they handed to GTSAM, replayed bare, the online one
+reading the newest key's marginal each epoch as an online solution must --, the sweep against one mission in this
+process): the ratios can be compared across commits and machines, the absolute figures only on the same quiet
+machine. The load average is printed with the table.
 
 `rapins-grav bench --memory [--scenario S] [--set k=v ...] [--limit-gb G]` runs one mission in a fresh subprocess
 and reports its peak resident memory (resource.getrusage of that process: ru_maxrss), e.g. for a 30-day transit.
@@ -129,9 +130,12 @@ def bench_map_lookups(n: int = 1_000_000) -> dict:
     return {"points": n, "seconds": t, "per_s": n / t, "ref_per_s": m / t_ref}
 
 
-def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0, n: int = 25) -> dict:
-    """The engine's floor: a bare gtsam.IncrementalFixedLagSmoother loop with one n-state process factor and one
-    scalar measurement factor per update (linear factors, as the online smoother hands them over)."""
+def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0, n: int = 25,
+                      marginal: bool = True) -> dict:
+    """The engine's floor on a synthetic chain: a bare gtsam.IncrementalFixedLagSmoother loop with one n-state
+    process factor and one scalar measurement factor per update (linear factors, as the online smoother hands them
+    over), reading the newest key's estimate and (`marginal`) its marginal covariance each epoch, as an online
+    solution must."""
     import gtsam
 
     rng = np.random.default_rng(1)
@@ -157,17 +161,99 @@ def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0,
         theta.insert(k, np.zeros(n))
         smoother.update(graph, theta, {k: float(k * epoch_s)})
         smoother.calculateEstimateVector(k)
+        if marginal:
+            smoother.marginalCovariance(k)
     t = time.perf_counter() - t0
-    return {"epochs": epochs, "seconds": t, "ms_per_epoch": 1e3 * t / epochs}
+    return {"epochs": epochs, "seconds": t, "ms_per_epoch": 1e3 * t / epochs, "states": n, "marginal": marginal}
+
+
+def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
+    """The online smoother on `problem` (`estimation.fixed_lag.smooth_fixed_lag` with `kwargs`, best of
+    `repeats`) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
+    timestamps and removals) replayed in a bare IncrementalFixedLagSmoother loop that reads the newest key's
+    estimate and marginal covariance each epoch, as an online solution must (and, for reference, without the
+    marginal)."""
+    from rapins_grav.estimation.fixed_lag import _smoother, smooth_fixed_lag
+
+    kw = {k: v for k, v in kwargs.items() if k not in ("progress", "record")}
+    rec: list = []
+    smooth_fixed_lag(problem, **kw, record=rec)
+    t = _best(lambda: smooth_fixed_lag(problem, **kw), repeats)
+
+    def replay(marginal: bool):
+        sm = _smoother(float(kw["lag_s"]), kw.get("factorization", "QR"))
+        for graph, theta, stamps, remove, k in rec:
+            sm.update(graph, theta, stamps, remove)
+            if k is not None:
+                sm.calculateEstimateVector(k)
+                if marginal:
+                    sm.marginalCovariance(k)
+
+    t_bare = _best(lambda: replay(True), repeats)
+    t_bare_nm = _best(lambda: replay(False), 1)
+    K = problem.n_epochs
+    return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
+            "bare_no_marginal_ms_per_epoch": 1e3 * t_bare_nm / K, "updates": len(rec), "ratio": t / t_bare}
+
+
+def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
+    """The batch smoother on `problem` (`estimation.batch.smooth_batch` with `kwargs`, best of `repeats`) against
+    the engine on the same graphs: every linear system it handed to GTSAM solved again bare (the same ordering and
+    factorization: the Gauss-Newton steps' optimize and the marginals' elimination)."""
+    from rapins_grav.estimation.batch import smooth_batch
+    from rapins_grav.estimation.graph import Normalized
+    from rapins_grav.estimation.map_error import model_of
+
+    kw = {k: v for k, v in kwargs.items() if k not in ("progress", "record")}
+    rec: list = []
+    smooth_batch(problem, **kw, record=rec)
+    t = _best(lambda: smooth_batch(problem, **kw), repeats)
+    nz, model = Normalized(problem), model_of(problem)
+
+    def bare():
+        for g, what in rec:
+            model.eliminate(nz, g, g.optimize if what == "optimize" else g.eliminateMultifrontal)
+
+    t_bare = _best(bare, repeats)
+    K = problem.n_epochs
+    return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
+            "solves": len(rec), "ratio": t / t_bare}
+
+
+class _Captured:
+    """The problem and keyword arguments each factor-graph smoother was called with during a mission (the bench
+    wraps the smoothers' module functions, which the estimator registry looks up at call time)."""
+
+    def __enter__(self):
+        from rapins_grav.estimation import batch, fixed_lag
+
+        self.calls, self._saved = {}, []
+        for mod, name in ((batch, "smooth_batch"), (fixed_lag, "smooth_fixed_lag")):
+            fn = getattr(mod, name)
+            self._saved.append((mod, name, fn))
+            setattr(mod, name, self._wrap(name, fn))
+        return self
+
+    def _wrap(self, name, fn):
+        def wrapped(problem, **kwargs):
+            self.calls[name] = (problem, kwargs)
+            return fn(problem, **kwargs)
+        return wrapped
+
+    def __exit__(self, *exc):
+        for mod, name, fn in self._saved:
+            setattr(mod, name, fn)
+        return False
 
 
 def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None = None) -> dict:
     """`rapins-grav run` end to end in this process (simulation, every estimator, outputs, figures), with the
-    stage timing of its summary.json."""
+    stage timing of its summary.json and the problems its smoothers solved (``calls``: {function name: (problem,
+    keyword arguments)}, for `bench_batch` and `bench_fixed_lag`)."""
     from rapins_grav.mission.outputs import run_to_folder
 
     overrides = [f"duration_h={hours}"] if hours else []
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, _Captured() as cap:
         t0 = time.perf_counter()
         res, _ = run_to_folder(SCENARIOS / scenario, tmp, overrides=overrides)
         t = time.perf_counter() - t0
@@ -175,7 +261,7 @@ def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None =
     ts = s["timing_s"]
     epochs = res.dataset.sizes.get("epoch_time", 0)
     return {"scenario": s["scenario"], "hours": s["duration_h"], "seconds": t, "timing": ts, "epochs": int(epochs),
-            "batch_iterations": (s.get("batch") or {}).get("iterations")}
+            "batch_iterations": (s.get("batch") or {}).get("iterations"), "calls": cap.calls}
 
 
 def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 2.0, *, cold: bool = False,
@@ -457,20 +543,24 @@ def main(args=None) -> int:
               f"{mp['per_s'] / mp['ref_per_s']:.1f} x"))
         ms = bench_mission(hours=8.0 if quick else None)
         ts, K, T = ms["timing"], max(ms["epochs"], 1), ms["hours"] * 3600.0
-        floor = bench_gtsam_floor(K)
-        if "fusion_batch" in ts:
-            it = ms["batch_iterations"]
+        if "smooth_batch" in ms["calls"]:
+            bt = bench_batch(*ms["calls"]["smooth_batch"])
             show((f"batch smoother ({K} epochs, {ms['hours']:g} h)",
-                  f"{1e3 * ts['fusion_batch'] / K:.2f} ms/epoch, {_xrt(T / ts['fusion_batch'])}",
-                  (f"{it} Gauss-Newton iterations: {1e3 * ts['fusion_batch'] / K / it:.3f} ms/epoch/iteration; "
-                   if it else "") + f"engine floor {floor['ms_per_epoch']:.2f} ms/epoch"))
-        if "fusion_online" in ts:
-            on = 1e3 * ts["fusion_online"] / K
-            show((f"online (fixed-lag) smoother ({K} epochs)", f"{on:.2f} ms/epoch, {_xrt(T / ts['fusion_online'])}",
-                  f"batch {1e3 * ts.get('fusion_batch', math.nan) / K:.2f} ms/epoch -> online/batch "
-                  f"{ts['fusion_online'] / ts.get('fusion_batch', math.nan):.2f}"))
-            show(("  engine floor: bare GTSAM IncrementalFixedLagSmoother", f"{floor['ms_per_epoch']:.2f} ms/epoch "
-                  "(25-state process + 1 scalar factor)", f"online / floor {on / floor['ms_per_epoch']:.2f}"))
+                  f"{bt['ms_per_epoch']:.2f} ms/epoch, {_xrt(T / bt['seconds'])}",
+                  f"the same {bt['solves']} linear solves bare in GTSAM: {bt['bare_ms_per_epoch']:.2f} ms/epoch "
+                  f"-> batch / bare {bt['ratio']:.2f}"))
+        if "smooth_fixed_lag" in ms["calls"]:
+            fl = bench_fixed_lag(*ms["calls"]["smooth_fixed_lag"])
+            show((f"online (fixed-lag) smoother ({K} epochs)",
+                  f"{fl['ms_per_epoch']:.2f} ms/epoch, {_xrt(T / fl['seconds'])}",
+                  f"its {fl['updates']} updates replayed bare, newest key's marginal each epoch: "
+                  f"{fl['bare_ms_per_epoch']:.2f} ms/epoch ({fl['bare_no_marginal_ms_per_epoch']:.2f} without) "
+                  f"-> online / bare {fl['ratio']:.2f}"))
+            n = ms["calls"]["smooth_fixed_lag"][0].n_states
+            floor = bench_gtsam_floor(K, n=n)
+            show((f"  synthetic chain: bare IncrementalFixedLagSmoother", f"{floor['ms_per_epoch']:.2f} ms/epoch "
+                  f"({n}-state process + 1 scalar factor, marginal read)",
+                  f"online / chain {fl['ms_per_epoch'] / floor['ms_per_epoch']:.2f}"))
         show((f"mission end to end: {ms['scenario']} {ms['hours']:g} h", f"{ms['seconds']:.2f} s, "
               f"{_xrt(T / ms['seconds'])}, {ms['seconds'] / ms['hours']:.2f} s per mission hour",
               "stages: " + mission_stages(ts, ms["seconds"])))
