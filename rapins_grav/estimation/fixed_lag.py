@@ -399,7 +399,7 @@ class _Window:
 
     def forget_before(self, p: FusionProblem, stamp, t_oldest: float):
         """Drop the rows whose epoch has been marginalized (they are part of the marginal factor now)."""
-        if self.k:
+        if self.k and stamp(p.epoch_time_s[min(self.k)]) < t_oldest:    # (stamp is monotonic: any row to drop)
             self._keep([stamp(p.epoch_time_s[k]) >= t_oldest for k in self.k])
 
     def relinearize(self, smoother, nz: Normalized, nodes, tol: float, grad_tol: float, recent: int,
@@ -416,12 +416,14 @@ class _Window:
         y_now = np.array([smoother.calculateEstimateVector(int(k)) for k in uk])[inv]
         js = np.array(self.j)[cand]
         sig = np.array(self.sig)[cand]
-        nodes.read(smoother, np.array(self.ids)[cand].ravel())
+        ids = np.array([self.ids[c] for c in cand])
+        nodes.read(smoother, ids.ravel())
         rows = _Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
-        a_old = np.array(self.a)[cand]
-        h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - np.array(self.y)[cand]) * sig
-        dn = nodes.value[np.array(self.ids)[cand]] - np.array(self.nv)[cand]
-        h_lin = h_lin + np.sum(np.array(self.an)[cand] * dn, axis=1) * sig
+        a_old = np.array([self.a[c] for c in cand])
+        y_old = np.array([self.y[c] for c in cand])
+        h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - y_old) * sig
+        dn = nodes.value[ids] - np.array([self.nv[c] for c in cand])
+        h_lin = h_lin + np.sum(np.array([self.an[c] for c in cand]) * dn, axis=1) * sig
         err = np.abs(rows.h - h_lin) / sig
         ij = [p.i_north, p.i_east]
         gerr = np.hypot(*(rows.a[:, ij] - a_old[:, ij]).T) / np.maximum(np.hypot(*a_old[:, ij].T), 1e-12)
@@ -453,12 +455,14 @@ class _Zeros:
 
     def __init__(self):
         self.values = gtsam.Values()
+        self.keys = set()              # the keys in `values` (a set: no call into GTSAM per key and factor)
 
     def __call__(self, dims: dict) -> gtsam.Values:
         v = self.values
         for key, d in dims.items():
-            if not v.exists(int(key)):
+            if key not in self.keys:
                 v.insert(int(key), np.zeros(d))
+                self.keys.add(key)
         return v
 
 
