@@ -45,7 +45,7 @@ most of the window.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -237,36 +237,41 @@ def _iterate(ev, q, e0, sig, rad, rotation, estimate_bias, weighting, max_iterat
     converged = np.zeros(W, dtype=bool)
     n_iter = np.zeros(W, dtype=np.int64)
     prev_change = np.full(W, np.inf)
+    bias = np.zeros(W)
     for it in range(1, max_iterations + 1):
-        y = np.einsum("wij,wmj->wmi", R, q) + t[:, None, :]
-        d, geff, inside = ev(y)
+        # only the windows still iterating (each window's iteration is independent of the others')
+        a = np.flatnonzero(active)
+        ev_a = ev if a.size == W else replace(ev, idx=ev.idx[a], q=ev.q[a], valid=ev.valid[a], c_h=ev.c_h[a])
+        R_a, q_a, sig_a = R[a], q[a], sig[a]
+        y = np.einsum("wij,wmj->wmi", R_a, q_a) + t[a][:, None, :]
+        d, geff, inside = ev_a(y)
         g2 = np.sum(geff * geff, axis=-1)
         ok = inside & (g2 > g_min**2)
         g2c = np.maximum(g2, g_min**2)
-        w_pt = np.where(ok, g2c / sig**2 if weighting == "gradient" else 1.0, 0.0)
+        w_pt = np.where(ok, g2c / sig_a**2 if weighting == "gradient" else 1.0, 0.0)
         if estimate_bias and it == 1:
             # start: the bias minimising the alignment's own objective sum w_j ((d_j - b) / |g_j|)^2
             wb = w_pt / g2c
             bias = np.sum(wb * d, axis=1) / np.maximum(np.sum(wb, axis=1), 1e-300)
-        elif not estimate_bias:
-            bias = np.zeros(W)
-        x, ok, geff, g2 = _contour_points(ev, y, d, geff, g2, ok, bias, newton_steps, max_step_m, g_min)
+        x, ok, geff, g2 = _contour_points(ev_a, y, d, geff, g2, ok, bias[a], newton_steps, max_step_m, g_min)
         w_use = np.where(ok, w_pt, 0.0)
         enough = np.sum(ok, axis=1) >= 3
         if estimate_bias:
-            x, bias = _joint_bias_step(x, R, q, geff, g2, ok, w_use, enough, active, bias, g_min)
-        R_new, t_new = _align(q, x, rotation, w_use, enough)
-        change = np.linalg.norm(t_new - t, axis=1) + rad * np.linalg.norm(R_new - R, axis=(1, 2)) / np.sqrt(2.0)
-        upd = active & enough
-        R[upd], t[upd] = R_new[upd], t_new[upd]
-        n_iter[active] = it
+            x, bias[a] = _joint_bias_step(x, R_a, q_a, geff, g2, ok, w_use, enough, np.ones(a.size, dtype=bool),
+                                          bias[a], g_min)
+        R_new, t_new = _align(q_a, x, rotation, w_use, enough)
+        change = (np.linalg.norm(t_new - t[a], axis=1)
+                  + rad[a] * np.linalg.norm(R_new - R_a, axis=(1, 2)) / np.sqrt(2.0))
+        upd = a[enough]
+        R[upd], t[upd] = R_new[enough], t_new[enough]
+        n_iter[a] = it
         # Linear convergence: the distance still to go is about change * r / (1 - r), r = change / previous.
-        r = np.clip(change / np.maximum(prev_change, 1e-300), 0.0, 0.999)
+        r = np.clip(change / np.maximum(prev_change[a], 1e-300), 0.0, 0.999)
         togo = change * np.maximum(1.0, r / (1.0 - r))
-        done = active & ((togo < tol_m) | ~enough)
-        converged |= done & enough
-        active &= ~done
-        prev_change = change
+        done = (togo < tol_m) | ~enough
+        converged[a[done & enough]] = True
+        active[a[done]] = False
+        prev_change[a] = change
         if not active.any():
             break
     return R, t, n_iter, converged
