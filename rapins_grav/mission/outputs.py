@@ -60,41 +60,91 @@ def write_netcdf(ds, path: Path) -> None:
 
 def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress=None, t_start: float | None = None,
                   t_command: float | None = None) -> list[Path]:
-    """Write result.nc, the PNG figures (if `figures`), summary.json and, last, the completion marker
-    (complete.json) of a RunResult into out_dir. Stale temporaries of an interrupted earlier run into the folder and
-    its old marker are removed first, so a folder without the marker is an interrupted one. progress: a `Progress`
-    with an "outputs" stage.
+    """Write result.nc, summary.json, the PNG figures (if `figures`) and, last, the completion marker (complete.json)
+    of a RunResult into out_dir. Stale temporaries of an interrupted earlier run into the folder and its old marker
+    are removed first, so a folder without the marker is an interrupted one. The results (result.nc, summary.json)
+    are written before the figures are drawn: the bar of `progress` (a `Progress` with an "outputs" stage) says
+    they are ready while the figures are drawn, and summary.json is written again after them with their time.
 
-    The summary's timing_s (s) gets `outputs` (result.nc and the figures, with their imports); with t_start (a time.perf_counter()
-    value: the run's start) `run_and_outputs`, the time since then; with t_command too (the command's start, e.g.
-    the process's) `startup` = t_start - t_command and `command` = the time since t_command. These are taken just
-    before summary.json is written, so the file's own writing (and complete.json's) is the only part of the
-    command they leave out (milliseconds)."""
-    t_out = time.perf_counter()   # before the figures' imports (matplotlib): they are part of the outputs
-    from rapins_grav.mission.figures import run_figures
-
+    The summary's timing_s (s) gets `result_nc`, `figures` (with their imports, matplotlib) and `outputs` (the two
+    and summary.json); with t_start (a time.perf_counter() value: the run's start) `run_and_outputs`, the time since
+    then; with t_command too (the command's start, e.g. the process's) `startup` = t_start - t_command and
+    `command` = the time since t_command; and `breakdown` (`timing_breakdown`). These are taken just before the last
+    summary.json is written, so the file's own writing (and complete.json's) is the only part of the command they
+    leave out (milliseconds)."""
+    t_out = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     begin_folder(out)
     written = [out / "result.nc", out / "summary.json"]
     write_netcdf(result.dataset, written[0])
-    if progress is not None:
-        progress.within("outputs", 0.2)
-    if figures:
-        written += run_figures(result.dataset, result.summary, out)
-    now = time.perf_counter()
     ts = result.summary.setdefault("timing_s", {})
-    ts["outputs"] = round(now - t_out, 3)
-    if t_start is not None:
-        ts["run_and_outputs"] = round(now - t_start, 3)
-        if t_command is not None:
-            ts["startup"] = round(t_start - t_command, 3)
-            ts["command"] = round(now - t_command, 3)
-    write_json(result.summary, written[1])
+    ts["result_nc"] = round(time.perf_counter() - t_out, 3)
+
+    def stamp():
+        now = time.perf_counter()
+        ts["outputs"] = round(now - t_out, 3)
+        if t_start is not None:
+            ts["run_and_outputs"] = round(now - t_start, 3)
+            if t_command is not None:
+                ts["startup"] = round(t_start - t_command, 3)
+                ts["command"] = round(now - t_command, 3)
+        ts["breakdown"] = timing_breakdown(ts)
+        write_json(result.summary, written[1])
+
+    if figures:
+        ts["figures"] = None                      # (being drawn: the first summary.json says so)
+        stamp()
+        if progress is not None:
+            progress.within("outputs", 0.3)
+            progress.set(progress.done, "results ready (result.nc, summary.json); drawing the figures")
+        t_fig = time.perf_counter()
+        from rapins_grav.mission.figures import run_figures
+
+        written += run_figures(result.dataset, result.summary, out)
+        ts["figures"] = round(time.perf_counter() - t_fig, 3)
+    stamp()
     mark_complete(out, written, scenario=result.summary.get("scenario"), seed=result.summary.get("seed"))
     if progress is not None:
         progress.step("outputs")
     return written
+
+
+# timing_s keys of a run's stages by the part of the breakdown they belong to (the rest of the run: "run_other")
+_BREAKDOWN = {"simulation": ("trajectory", "sensors", "navigator", "gravimeter"), "map": ("gravity_field",),
+              "problem": ("fusion_problem",), "batch": ("fusion_batch",), "online": ("fusion_online",),
+              "checks_and_evaluation": ("fusion_integrity", "fusion_eval")}
+
+
+def timing_breakdown(ts: dict) -> dict:
+    """The parts of a command's time (s) from a summary's timing_s `ts`: imports, load_and_check (the rest of the
+    start-up), simulation, map (the truth field and the map product), problem, batch, online, baselines (every
+    other estimator), checks_and_evaluation, run_other (the rest of the run), result_nc, figures, and other (the
+    rest of the command, e.g. summary.json): they add up to `command` (to `run_and_outputs` without it, the run's
+    parts alone without either). A part not measured is left out."""
+    out = {}
+    if "startup" in ts:
+        out["imports"] = ts.get("imports", 0.0)
+        out["load_and_check"] = ts["startup"] - out["imports"]
+    run_parts = 0.0
+    for part, keys in _BREAKDOWN.items():
+        vals = [ts[k] for k in keys if ts.get(k) is not None]
+        if vals:
+            out[part] = sum(vals)
+            run_parts += out[part]
+    base = [v for k, v in ts.items() if k.startswith("estimator_") and v is not None]
+    if base:
+        out["baselines"] = sum(base)
+        run_parts += out["baselines"]
+    if "total_run" in ts:
+        out["run_other"] = ts["total_run"] - run_parts
+    for k in ("result_nc", "figures"):
+        if ts.get(k) is not None:
+            out[k] = ts[k]
+    total = ts.get("command", ts.get("run_and_outputs"))
+    if total is not None:
+        out["other"] = total - sum(out.values())
+    return {k: round(v, 3) for k, v in out.items()}
 
 
 def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=None, progress: bool = False,

@@ -482,7 +482,8 @@ def memory_main(args) -> int:
 # ---- the table
 
 W0, W1 = 54, 50     # widths of the first two columns of the table (a longer cell still stands apart)
-_TOTALS = ("total_run", "run_and_outputs", "outputs", "startup", "command", "imports")   # timing_s keys that are not stages
+_TOTALS = ("total_run", "run_and_outputs", "outputs", "startup", "command", "imports", "result_nc", "figures",
+           "breakdown")   # timing_s keys that are not stages
 
 
 def table_row(cells) -> str:
