@@ -13,6 +13,7 @@ Unknowns are normalized (`estimation.graph.Normalized`); results are converted b
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, replace
 from typing import Callable
@@ -198,7 +199,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     n_pass = max(1, passes) if two_stage else 1
     for i in range(n_pass):
         q = _pass_problem(p, nz, y, pos_cov)
-        nzq = Normalized(q)
+        nzq = _normalized(q, nz)
         y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
         iterations += it
         if two_stage and (i < n_pass - 1 or monitor is not None):
@@ -242,10 +243,30 @@ def _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts, converged, msg):
         step = alert_step(m, q.meas_time_s)
         lam *= step
         q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
-        nzq = Normalized(q)
+        nzq = _normalized(q, nzq)
         y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
         iterations += it
     return q, nzq, y, yn, rows, iterations, converged, msg, mon, lam
+
+
+def _normalized(q: FusionProblem, like: Normalized) -> Normalized:
+    """Normalized(q), sharing `like`'s whitened prior and process factors (and its linear base graph, once built)
+    when q differs from like.p only in the measurements' noise or node reference, as a pass's or a monitor round's
+    problem does: the same numbers without whitening every epoch's process noise again."""
+    a, b = q, like.p
+    if all(getattr(a, f) is getattr(b, f) for f in ("transition", "process_cov", "prior_cov", "prior_mean",
+                                                      "meas_epoch", "epoch_time_s", "map_field")):
+        nz = copy.copy(like)
+        nz.p = q
+        return nz
+    return Normalized(q)
+
+
+def _base_graph(nz: Normalized) -> gtsam.GaussianFactorGraph:
+    """`nz.base_graph()`, built once per Normalized (its prior, process and node-prior factors are linear)."""
+    if getattr(nz, "_base", None) is None:
+        nz._base = nz.base_graph()
+    return nz._base
 
 
 def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> FusionProblem:
@@ -262,7 +283,7 @@ def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> F
 
 def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress, record=None):
     """Robust Gauss-Newton from (y, yn): returns (y, yn, rows at them, iterations, converged, messages)."""
-    base = nz.base_graph()
+    base = _base_graph(nz)
     rows = _gravity_eval(nz, y, yn)
     cost = _cost(nz, y, yn, rows)
     converged, it, messages = False, 0, []
@@ -309,7 +330,7 @@ def _marginals(nz: Normalized, y, yn, rows: _Rows, record: list | None = None):
     elimination fails."""
     K, n = nz.p.n_epochs, nz.p.n_states
     g = gtsam.GaussianFactorGraph()
-    g.push_back(nz.base_graph())
+    g.push_back(_base_graph(nz))
     _gravity_factors(nz, y, yn, rows, g)
     try:
         bt = _eliminate(nz, g, "eliminate", record)
