@@ -248,7 +248,8 @@ class SpatialMapError:
             keys = [[int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in ids[j]] for j in range(p.n_meas)]
             rf = (ids.copy(), RowFactors(keys, nz.zero_values()))
             nz._row_factors = rf
-        blocks = [[aw[j][None, :]] + [np.array([[v]]) for v in anw[j]] for j in range(p.n_meas)]
+        aw3, anw4 = aw[:, None, :], anw[:, :, None, None]           # (views: no small array built per block)
+        blocks = [[aw3[j]] + list(anw4[j]) for j in range(p.n_meas)]
         graph.push_back(rf[1].linearize(blocks, bw))
 
     def row_factor(self, nz, k, aw, anw, bw, ids, node_keys, zeros):
@@ -257,7 +258,7 @@ class SpatialMapError:
 
         n = nz.p.n_states
         keys = [k] + [int(node_keys[i]) for i in ids]
-        blocks = [aw[None, :]] + [np.array([[v]]) for v in anw]
+        blocks = [aw[None, :]] + list(anw[:, None, None])
         dims = {kk: (n if kk == k else 1) for kk in keys}
         return linear_factors([(keys, blocks, bw)], zeros(dims)).at(0), dims
 
