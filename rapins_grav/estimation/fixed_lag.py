@@ -25,11 +25,13 @@ oldest epochs are marginalized together once per block instead of one per update
 shares cliques with nodes makes GTSAM re-eliminate those cliques (measured 2.5-14 ms per update one epoch at a
 time, 0.4-0.8 ms in 30 min blocks).
 
-The returned mean at epoch k is the *filtered* estimate (when k was the newest key). Its covariance comes from a
-covariance-form filter fed the same rows (`estimation.forward`, which also gives the consistency monitor its
-innovations): exact for those rows and keeping every node (no carried-marginal approximation), where GTSAM's marginal
-of the newest key costs 0.45 ms per epoch with map nodes. Rows the smoother later relinearizes keep their first
-linearization in the filter.
+The returned mean at epoch k is the *filtered* estimate (when k was the newest key). Its covariance is owned by a
+covariance-form filter fed the same rows (`estimation.forward`), not by GTSAM's marginal of the newest key: the filter
+runs anyway (it gives the consistency monitor its innovations and their variances, and a leaving node the sigma it
+carries), it is exact for those rows and keeps every node (no carried-marginal approximation), and reading the
+smoother's marginal as well would compute the same quantity twice. Rows the smoother later relinearizes keep their
+first linearization in the filter. `studies.benchmark` replays this smoother's updates in a bare GTSAM loop that
+reads the newest key's marginal each epoch: the engine's floor for the same graph.
 """
 
 from __future__ import annotations
