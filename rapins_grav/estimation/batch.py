@@ -85,11 +85,9 @@ def _gravity_factors(nz: Normalized, y, yn, rows: _Rows, graph: gtsam.GaussianFa
     model_of(p).batch_factors(nz, graph, aw, bw, rows.ids, anw)
 
 
-def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str, record: list | None = None):
+def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str):
     """optimize() or eliminateMultifrontal() of the linear system, in the map-error model's ordering and
-    factorization (`estimation.map_error`); (graph, what) appended to `record` when given."""
-    if record is not None:
-        record.append((graph, what))
+    factorization (`estimation.map_error`)."""
     call = graph.optimize if what == "optimize" else graph.eliminateMultifrontal
     return model_of(nz.p).eliminate(nz, graph, call)
 
@@ -142,8 +140,7 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
                  initial_offset=None, basin_kwargs: dict | None = None,
                  progress: Callable | None = None, cost_rtol: float | None = None,
-                 monitor: MonitorConfig | None = None, start=None, passes: int = 2,
-                 record: list | None = None) -> FusionSolution:
+                 monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     With map-error nodes or a gradient variance (``meas_grad_var``) the problem is solved in `passes` passes, each
@@ -175,9 +172,6 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         The state to start from (state units).
     passes : int
         Passes with map-error nodes or a gradient variance.
-    record : list, optional
-        Appended with each linear system handed to GTSAM, ``(GaussianFactorGraph, "optimize" or "eliminate")``, for
-        timing the same solves bare (`studies.benchmark`).
 
     Returns
     -------
@@ -191,7 +185,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     else:
         x_init, note = _initial_trajectory(p, init, initial_offset, basin_kwargs)
         y, yn = x_init / nz.s, np.zeros(nz.n_nodes)
-    opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress, record=record)
+    opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress)
     messages = [note] if note else []
     iterations = 0
     two_stage = nz.n_nodes > 0 or p.meas_grad_var > 0
@@ -209,7 +203,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                                                                         converged, msg)
     iterations += it
     messages += [m for m in msg if m]
-    cov_y, node_var, err = _marginals(nzq, y, yn, rows, record)
+    cov_y, node_var, err = _marginals(nzq, y, yn, rows)
     if err:
         messages.append(f"GTSAM failed computing the marginals: {err}")
     out_note = _outside_note(q, rows.inside)
@@ -281,7 +275,7 @@ def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> F
     return replace(p, **kw) if kw else p
 
 
-def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress, record=None):
+def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress):
     """Robust Gauss-Newton from (y, yn): returns (y, yn, rows at them, iterations, converged, messages)."""
     base = _base_graph(nz)
     rows = _gravity_eval(nz, y, yn)
@@ -292,7 +286,7 @@ def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, prog
             g = gtsam.GaussianFactorGraph()
             g.push_back(base)
             _gravity_factors(nz, y, yn, rows, g)
-            y_gn, yn_gn = _unpack(nz, _eliminate(nz, g, "optimize", record))
+            y_gn, yn_gn = _unpack(nz, _eliminate(nz, g, "optimize"))
             step, step_n = y_gn - y, yn_gn - yn
             alpha = 1.0
             for _ in range(7):
@@ -324,7 +318,7 @@ def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, prog
     return y, yn, rows, it, converged, messages
 
 
-def _marginals(nz: Normalized, y, yn, rows: _Rows, record: list | None = None):
+def _marginals(nz: Normalized, y, yn, rows: _Rows):
     """Marginal covariances (normalized) of the epochs (K, n, n) and node variances (N,) of the final (IRLS-
     weighted) linear system, from GTSAM's Bayes tree (`graph.tree_marginals`); NaN and the error message if the
     elimination fails."""
@@ -333,7 +327,7 @@ def _marginals(nz: Normalized, y, yn, rows: _Rows, record: list | None = None):
     g.push_back(_base_graph(nz))
     _gravity_factors(nz, y, yn, rows, g)
     try:
-        bt = _eliminate(nz, g, "eliminate", record)
+        bt = _eliminate(nz, g, "eliminate")
         m = tree_marginals(bt, list(range(K)) + [int(k) for k in nz.node_keys], lambda k: n if k < K else 1)
     except RuntimeError as exc:
         return np.full((K, n, n), np.nan), np.full(nz.n_nodes, np.nan), str(exc).strip().splitlines()[0]

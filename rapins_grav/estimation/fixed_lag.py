@@ -203,8 +203,7 @@ class _Subset:
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
                      relinearize_tol: float = 0.05, relinearize_grad_tol: float = 0.02, relinearize_every: int = 4,
                      relinearize_window: int = 12, block_s: float | None = None,
-                     factorization: str = "QR", monitor: MonitorConfig | None = None,
-                     record: list | None = None) -> FusionSolution:
+                     factorization: str = "QR", monitor: MonitorConfig | None = None) -> FusionSolution:
     """Online solution of `problem` with `gtsam.IncrementalFixedLagSmoother` (see the module docstring).
 
     Parameters
@@ -225,9 +224,6 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     monitor : MonitorConfig, optional
         The consistency monitor (`estimation.monitor`; None: none), fed by a covariance-form filter of the same rows
         (`estimation.forward`); its adaptation scales the variances of the measurements that follow an alert.
-    record : list, optional
-        Appended with each update handed to GTSAM, ``(graph, theta, stamps, factors_to_remove, epoch or None)``
-        (None: a relinearization), for replaying the same graph in a bare smoother loop (`studies.benchmark`).
 
     Returns
     -------
@@ -300,14 +296,12 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                     graph.add(f)
                 nodes.touch(rows.ids[rows.inside].ravel(), stamps, t_now)
             smoother.update(graph, theta, stamps)
-            if record is not None:
-                record.append((graph, theta, stamps, [], k))
             if rows is not None:
                 window.add(smoother, rows, np.full(js.size, k))
             if relinearize_every and k % relinearize_every == 0:
                 window.forget_before(p, stamp, t_now - lag_s)
                 window.relinearize(smoother, nz, nodes, relinearize_tol, relinearize_grad_tol, relinearize_window,
-                                  zeros, record)
+                                  zeros)
             y_prev = np.asarray(smoother.calculateEstimateVector(k))
             y_out[k] = y_prev
             cov_out[k] = cov_prev = ff.P_x.copy()
@@ -405,7 +399,7 @@ class _Window:
             self._keep([stamp(p.epoch_time_s[k]) >= t_oldest for k in self.k])
 
     def relinearize(self, smoother, nz: Normalized, nodes, tol: float, grad_tol: float, recent: int,
-                    zeros: _Zeros, record: list | None = None) -> bool:
+                    zeros: _Zeros) -> bool:
         """Replace the rows of the last `recent` epochs whose linearization at the current estimate is off by more
         than tol sigma in value or by more than grad_tol (relative) in the position gradient."""
         if not self.k:
@@ -438,11 +432,7 @@ class _Window:
         graph = gtsam.NonlinearFactorGraph()
         for f in sub.factors(nz, ks[idx], nodes, zeros):
             graph.add(f)
-        remove = [self.slot[cand[i]] for i in idx]
-        theta = gtsam.Values()
-        smoother.update(graph, theta, {}, remove)
-        if record is not None:
-            record.append((graph, theta, {}, remove, None))
+        smoother.update(graph, gtsam.Values(), {}, [self.slot[cand[i]] for i in idx])
         drop = np.zeros(len(self.k), dtype=bool)
         drop[cand[idx]] = True
         self._keep(~drop)

@@ -167,22 +167,44 @@ def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0,
     return {"epochs": epochs, "seconds": t, "ms_per_epoch": 1e3 * t / epochs, "states": n, "marginal": marginal}
 
 
+class _RecordingSmoother:
+    """A GTSAM smoother that records every update handed to it, ``(graph, theta, stamps, factors to remove)``."""
+
+    def __init__(self, smoother, record: list):
+        self._smoother, self._record = smoother, record
+
+    def update(self, graph, theta, stamps, remove=()):
+        self._record.append((graph, theta, dict(stamps), list(remove)))
+        return self._smoother.update(graph, theta, stamps, list(remove))
+
+    def __getattr__(self, name):
+        return getattr(self._smoother, name)
+
+
 def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
     """The online smoother on `problem` (`estimation.fixed_lag.smooth_fixed_lag` with `kwargs`, best of
     `repeats`) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
-    timestamps and removals) replayed in a bare IncrementalFixedLagSmoother loop that reads the newest key's
-    estimate and marginal covariance each epoch, as an online solution must (and, for reference, without the
-    marginal)."""
-    from rapins_grav.estimation.fixed_lag import _smoother, smooth_fixed_lag
+    timestamps and removals, recorded in one more run) replayed in a bare IncrementalFixedLagSmoother loop that
+    reads the newest epoch's estimate and marginal covariance after each epoch's update, as an online solution must
+    (and, for reference, without the marginal)."""
+    from rapins_grav.estimation import fixed_lag
 
-    kw = {k: v for k, v in kwargs.items() if k not in ("progress", "record")}
+    kw = {k: v for k, v in kwargs.items() if k != "progress"}
+    t = _best(lambda: fixed_lag.smooth_fixed_lag(problem, **kw), repeats)
     rec: list = []
-    smooth_fixed_lag(problem, **kw, record=rec)
-    t = _best(lambda: smooth_fixed_lag(problem, **kw), repeats)
+    make = fixed_lag._smoother
+    fixed_lag._smoother = lambda *a: _RecordingSmoother(make(*a), rec)
+    try:
+        fixed_lag.smooth_fixed_lag(problem, **kw)
+    finally:
+        fixed_lag._smoother = make
+    K = problem.n_epochs
+    epoch = [min((key for key in stamps if key < K and theta.exists(key)), default=None)
+             for _, theta, stamps, _ in rec]
 
     def replay(marginal: bool):
-        sm = _smoother(float(kw["lag_s"]), kw.get("factorization", "QR"))
-        for graph, theta, stamps, remove, k in rec:
+        sm = make(float(kw["lag_s"]), kw.get("factorization", "QR"))
+        for (graph, theta, stamps, remove), k in zip(rec, epoch):
             sm.update(graph, theta, stamps, remove)
             if k is not None:
                 sm.calculateEstimateVector(k)
@@ -190,24 +212,34 @@ def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
                     sm.marginalCovariance(k)
 
     t_bare = _best(lambda: replay(True), repeats)
-    t_bare_nm = _best(lambda: replay(False), 1)
-    K = problem.n_epochs
+    t_bare_nm = _best(lambda: replay(False), repeats)
     return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
             "bare_no_marginal_ms_per_epoch": 1e3 * t_bare_nm / K, "updates": len(rec), "ratio": t / t_bare}
 
 
 def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
     """The batch smoother on `problem` (`estimation.batch.smooth_batch` with `kwargs`, best of `repeats`) against
-    the engine on the same graphs: every linear system it handed to GTSAM solved again bare (the same ordering and
-    factorization: the Gauss-Newton steps' optimize and the marginals' elimination)."""
-    from rapins_grav.estimation.batch import smooth_batch
+    the engine on the same graphs: every linear system it handed to GTSAM (recorded in one more run) solved again
+    bare, in the same ordering and factorization (the Gauss-Newton steps' optimize and the marginals'
+    elimination)."""
+    from rapins_grav.estimation import batch
     from rapins_grav.estimation.graph import Normalized
     from rapins_grav.estimation.map_error import model_of
 
-    kw = {k: v for k, v in kwargs.items() if k not in ("progress", "record")}
+    kw = {k: v for k, v in kwargs.items() if k != "progress"}
+    t = _best(lambda: batch.smooth_batch(problem, **kw), repeats)
     rec: list = []
-    smooth_batch(problem, **kw, record=rec)
-    t = _best(lambda: smooth_batch(problem, **kw), repeats)
+    eliminate = batch._eliminate
+
+    def recording(nz, graph, what):
+        rec.append((graph, what))
+        return eliminate(nz, graph, what)
+
+    batch._eliminate = recording
+    try:
+        batch.smooth_batch(problem, **kw)
+    finally:
+        batch._eliminate = eliminate
     nz, model = Normalized(problem), model_of(problem)
 
     def bare():
