@@ -126,17 +126,18 @@ class _NodeState:
         smoother, the sigma from the forward filter, which keeps every node)."""
         for i in np.flatnonzero((self.key >= 0) & (self.stamp < t_now - lag_s)):
             key = int(self.key[i])
-            self.value[i] = float(smoother.calculateEstimateVector(key)[0])
+            self.value[i] = float(smoother.estimate(key)[0])
             c = ff.col[i]
             var = ff.node_var(c) / self.nz.s_node ** 2 if c >= 0 else smoother.marginalCovariance(key)[0, 0]
             self.sd[i] = float(np.sqrt(var))
             self.key[i] = -1
 
-    def read(self, smoother, ids):
+    def read(self, smoother: _Engine, ids):
         """Refresh the estimates of the live nodes among `ids` (only those a row is about to use)."""
-        for i in np.unique(ids):
-            if self.key[i] >= 0:
-                self.value[i] = float(smoother.calculateEstimateVector(int(self.key[i]))[0])
+        ids = np.unique(ids)
+        ids = ids[self.key[ids] >= 0]
+        if ids.size:
+            self.value[ids] = smoother.estimates(self.key[ids].tolist())
 
 
 class _Rows:
@@ -239,7 +240,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     K, n = p.n_epochs, p.n_states
     model = model_of(p)
     block = model.block_s(lag_s) if block_s is None else float(block_s)
-    smoother = _smoother(lag_s, factorization)
+    smoother = _Engine(_smoother(lag_s, factorization))
     unit = gtsam.noiseModel.Unit.Create(n)
     zero_n = np.zeros(n)
     stamp = (lambda t: math.floor(t / block) * block) if block > 0 else (lambda t: float(t))
@@ -302,7 +303,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 window.forget_before(p, stamp, t_now - lag_s)
                 window.relinearize(smoother, nz, nodes, relinearize_tol, relinearize_grad_tol, relinearize_window,
                                   zeros)
-            y_prev = np.asarray(smoother.calculateEstimateVector(k))
+            y_prev = smoother.estimate(k)
             y_out[k] = y_prev
             cov_out[k] = cov_prev = ff.P_x.copy()
             upd_t[k] = time.perf_counter() - t0
@@ -338,6 +339,41 @@ def _smoother(lag_s: float, factorization: str) -> gtsam.IncrementalFixedLagSmoo
     gn.setWildfireThreshold(0.0)
     params.setOptimizationParams(gn)
     return gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
+
+
+class _Engine:
+    """The IncrementalFixedLagSmoother, its estimates read as the linearization point given with each key (ours:
+    ISAM2 never relinearizes) plus ISAM2's delta, copied once after each update, instead of one call into GTSAM per
+    key: x + delta, the same addition as GTSAM's calculateEstimate of a vector. Everything else is the smoother's."""
+
+    def __init__(self, smoother):
+        self.smoother = smoother
+        self.lin = {}                                 # key -> the linearization point given with it
+        self._delta = None
+
+    def update(self, graph, theta, stamps, remove=None):
+        for key in theta.keys():
+            self.lin[key] = theta.atVector(key)
+        self._delta = None
+        if remove is None:
+            return self.smoother.update(graph, theta, stamps)
+        return self.smoother.update(graph, theta, stamps, remove)
+
+    def _d(self):
+        if self._delta is None:
+            self._delta = self.smoother.getDelta()
+        return self._delta
+
+    def estimate(self, key: int) -> np.ndarray:
+        """The current estimate of `key` (a new array)."""
+        return self.lin[key] + self._d().at(key)
+
+    def estimates(self, keys: list) -> np.ndarray:
+        """The current estimates of the scalar `keys` (the map-error nodes), (len(keys),)."""
+        return np.array([self.lin[k][0] for k in keys]) + self._d().vector(keys)
+
+    def __getattr__(self, name):
+        return getattr(self.smoother, name)
 
 
 def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int) -> float:
@@ -409,7 +445,7 @@ class _Window:
         cand = np.flatnonzero(ks_all >= ks_all.max() - recent)
         ks = ks_all[cand]
         uk, inv = np.unique(ks, return_inverse=True)
-        y_now = np.array([smoother.calculateEstimateVector(int(k)) for k in uk])[inv]
+        y_now = np.array([smoother.estimate(int(k)) for k in uk])[inv]
         js = np.array(self.j)[cand]
         sig = np.array(self.sig)[cand]
         ids = np.array([self.ids[c] for c in cand])
