@@ -427,29 +427,29 @@ def _moments(w: np.ndarray, pts: np.ndarray):
 
 
 def _convolve(f: np.ndarray, Qi: np.ndarray) -> np.ndarray:
-    """Convolution of a grid function with N(0, Qi) (Qi in index units) by the exact Gaussian Fourier multiplier on a
-    zero-padded grid; the part that leaves the grid is cut off."""
+    """Convolution of a grid function (N, N), or of a stack of them (..., N, N) each alike, with N(0, Qi) (Qi in
+    index units) by the exact Gaussian Fourier multiplier on a zero-padded grid; the part that leaves the grid is
+    cut off."""
     lam_max = float(np.linalg.eigvalsh(Qi)[-1])
     if lam_max < 1e-8:
         return f
-    N = f.shape[0]
+    N = f.shape[-1]
     pad = int(min(N, np.ceil(5.0 * np.sqrt(lam_max)) + 2))
     L = N + 2 * pad
-    g = np.zeros((L, L))
-    g[pad:pad + N, pad:pad + N] = f
+    g = np.zeros(f.shape[:-2] + (L, L))
+    g[..., pad:pad + N, pad:pad + N] = f
     F = np.fft.rfft2(g)
     w0 = 2 * np.pi * np.fft.fftfreq(L)[:, None]
     w1 = 2 * np.pi * np.fft.rfftfreq(L)[None, :]
     mult = np.exp(-0.5 * (Qi[0, 0] * w0 * w0 + 2 * Qi[0, 1] * w0 * w1 + Qi[1, 1] * w1 * w1))
     out = np.fft.irfft2(F * mult, s=(L, L))
-    return out[pad:pad + N, pad:pad + N]
+    return out[..., pad:pad + N, pad:pad + N]
 
 
 def _convolve_moments(w, mb, pb, Qi):
     """Convolve the mass and the mass-weighted bias moments; recover the conditional moments (moment matching)."""
-    w_c = np.clip(_convolve(w, Qi), 0.0, None)
-    m1 = _convolve(w * mb, Qi)
-    m2 = _convolve(w * (pb + mb * mb), Qi)
+    w_c, m1, m2 = _convolve(np.stack([w, w * mb, w * (pb + mb * mb)]), Qi)     # one transform of the three
+    w_c = np.clip(w_c, 0.0, None)
     tot = w_c.sum()
     w_c /= tot
     m1 /= tot
