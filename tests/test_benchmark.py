@@ -13,7 +13,7 @@ def test_navigator_and_error_model_rates_with_their_references():
     nav = bm.bench_navigator(0.5, repeats=1, ref_steps=30)
     assert nav["steps"] == 1801 and nav["steps_per_s"] > 0 and nav["ref_steps_per_s"] > 0
     assert nav["steps_per_s"] > nav["ref_steps_per_s"]          # numba beats the plain Python loop
-    em = bm.bench_error_model(nav["cfg"], nav["nav"], nav["gains"], ref_epochs=5)
+    em = bm.bench_error_model(nav["scenario"], nav["nav"], nav["gains"], ref_epochs=5)
     assert em["epochs"] == 30 and em["epochs_per_s"] > 0 and em["ref_epochs_per_s"] > 0
 
 

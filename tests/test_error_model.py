@@ -15,9 +15,16 @@ from scipy import stats
 from rapins_grav.ins import error_model as em
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
+from rapins_grav.mission.scenario import parse_scenario
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H
 
 EPOCH = 120
+
+
+def _params(cfg, gains, speed_m_s):
+    """The error model of the resolved configuration `cfg` with `gains`, at the speed `speed_m_s`."""
+    sc = parse_scenario(cfg)
+    return em.params_from_config(sc.sensors, gains, speed_m_s, step_s=sc.step_s)
 
 
 @pytest.fixture(autouse=True)
@@ -52,11 +59,12 @@ def _linear_vs_nonlinear(name, overrides=(), seed=None):
     cfg = load_scenario(f"scenarios/{name}.toml", CONST + list(overrides))
     rec = run_scenario(cfg, seed=seed, keep_internals=True).internals
     nav, traj, sens, gains, err = (rec[k] for k in ("nav", "traj", "sensors", "gains", "err"))
-    p = em.params_from_config(cfg, gains, float(np.mean(traj.speed)))
+    p = _params(cfg, gains, float(np.mean(traj.speed)))
     idx = np.arange(0, traj.time_s.size, EPOCH)
     phi, q = em.epoch_transitions(p, em.track_from_navigator(nav), idx, substeps=2)
-    x0 = em.initial_state(cfg, sens)
-    x0[em.IDX["phiE"]], x0[em.IDX["phiN"]] = em.initial_tilt_state(cfg, float(traj.heading_rad[0]))
+    ie = parse_scenario(cfg).initial_errors
+    x0 = em.initial_state(ie, sens)
+    x0[em.IDX["phiE"]], x0[em.IDX["phiN"]] = em.initial_tilt_state(ie, float(traj.heading_rad[0]))
     x, _ = em.propagate(phi, q, x0)
     return {"N": (x[:, em.IDX["dN"]], err["err_north"][idx]), "E": (x[:, em.IDX["dE"]], err["err_east"][idx]),
             "phiE": (x[:, em.IDX["phiE"]], nav.tilt_enu[idx, 0] / ARCSEC),
@@ -93,7 +101,7 @@ def test_van_loan_two_half_steps_equal_one_step():
     Qd(dt) = Phi(dt/2) Qd(dt/2) Phi(dt/2)^T + Qd(dt/2) (the semigroup property of the exact discretization)."""
     cfg = load_scenario("scenarios/paper_damped.toml", ["duration_h=1"])
     rec = run_scenario(cfg, keep_internals=True).internals
-    p = em.params_from_config(cfg, rec["gains"], 20.0)
+    p = _params(cfg, rec["gains"], 20.0)
     tr = em.track_from_navigator(rec["nav"], np.array([1800]))
     F, Q = em.continuous_model(p, tr)
     dt = 120.0
@@ -184,7 +192,7 @@ def test_covariance_matches_monte_carlo():
         samples.append(np.column_stack([err["err_north"][idx], err["err_east"][idx], nav.tilt_enu[idx, 0] / ARCSEC,
                                         nav.tilt_enu[idx, 1] / ARCSEC, nav.tilt_enu[idx, 2] / ARCMIN]))
     samples = np.array(samples)
-    p = em.params_from_config(cfg, rec["gains"], float(np.mean(rec["traj"].speed)))
+    p = _params(cfg, rec["gains"], float(np.mean(rec["traj"].speed)))
     phi, q = em.epoch_transitions(p, em.track_from_navigator(nav), idx, substeps=2)
     p0 = np.zeros((em.N_STATES, em.N_STATES))
     for j, name in enumerate(("mgx", "mgy", "mgz")):         # the Markov states start stationary (as simulated)
@@ -207,7 +215,7 @@ def test_epoch_transitions_do_not_depend_on_the_chunking():
     computed on its own, so any chunk size gives the same bits."""
     cfg = load_scenario("scenarios/paper_damped.toml", ["duration_h=1"])
     rec = run_scenario(cfg, keep_internals=True).internals
-    p = em.params_from_config(cfg, rec["gains"], float(np.mean(rec["traj"].speed)))
+    p = _params(cfg, rec["gains"], float(np.mean(rec["traj"].speed)))
     tr = em.track_from_navigator(rec["nav"])
     idx = np.arange(0, tr.time_s.size, 60)
     ref = em.epoch_transitions(p, tr, idx, substeps=3, chunk=10**9)

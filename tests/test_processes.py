@@ -9,6 +9,7 @@ import pytest
 
 from rapins_grav.ins import processes as proc
 from rapins_grav.mission.config import SCHEMA, _resolve
+from rapins_grav.mission.scenario import sensor_spec
 from rapins_grav.ins.sensors import STREAMS, realize_sensor_errors, stream
 
 SIGMA = 0.3
@@ -112,9 +113,9 @@ def test_sensor_errors_reproducible_and_seed_dependent():
     cfg["_source"] = "<test>"
     t = np.arange(0.0, 3600.0, 1.0)
     depth = np.full(t.size, 100.0)
-    s1 = realize_sensor_errors(cfg, t, depth, 10.0, seed=3)
-    s1b = realize_sensor_errors(cfg, t, depth, 10.0, seed=3)
-    s2 = realize_sensor_errors(cfg, t, depth, 10.0, seed=4)
+    s1 = realize_sensor_errors(sensor_spec(cfg, "<test>"), t, depth, 10.0, seed=3)
+    s1b = realize_sensor_errors(sensor_spec(cfg, "<test>"), t, depth, 10.0, seed=3)
+    s2 = realize_sensor_errors(sensor_spec(cfg, "<test>"), t, depth, 10.0, seed=4)
     for field in ("gyro_drift", "accel_bias", "current_e", "current_n", "log_noise", "depth_meas"):
         np.testing.assert_array_equal(getattr(s1, field), getattr(s1b, field))
         assert not np.array_equal(getattr(s1, field), getattr(s2, field))
@@ -122,6 +123,6 @@ def test_sensor_errors_reproducible_and_seed_dependent():
     raw2 = dict(raw, gyro={"level": {"markov_sigma_deg_per_h": 0.5}})
     cfg2 = _resolve(raw2, SCHEMA, "", "<test>")
     cfg2["_source"] = "<test>"
-    s3 = realize_sensor_errors(cfg2, t, depth, 10.0, seed=3)
+    s3 = realize_sensor_errors(sensor_spec(cfg2, "<test>"), t, depth, 10.0, seed=3)
     np.testing.assert_array_equal(s1.current_e, s3.current_e)
     np.testing.assert_array_equal(s1.accel_bias, s3.accel_bias)

@@ -14,6 +14,7 @@ from rapins_grav.cli.main import main
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.progress import Progress
 from rapins_grav.mission.run import ONLINE_STAGE, run_scenario, run_stages
+from rapins_grav.mission.scenario import parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SURVEY = ROOT / "scenarios" / "survey_lawnmower.toml"
@@ -76,7 +77,7 @@ def test_progress_follows_the_work_and_the_smoother_epochs():
     (the stage weights are measured costs), and the fixed-lag stage moves epoch by epoch."""
     cfg = load_scenario(SURVEY, ["duration_h=3"])
     seen = []
-    bar = Progress(stages=run_stages(cfg), sink=lambda f: seen.append((time.perf_counter(), f)))
+    bar = Progress(stages=run_stages(parse_scenario(cfg)), sink=lambda f: seen.append((time.perf_counter(), f)))
     t0 = time.perf_counter()
     res = run_scenario(cfg, progress=bar)
     total = time.perf_counter() - t0
@@ -85,7 +86,7 @@ def test_progress_follows_the_work_and_the_smoother_epochs():
     f_seen = np.array([f for _, f in seen])
     assert np.all(np.diff(f_seen) >= 0) and f_seen[-1] == 1.0
     # inside the fixed-lag stage: one update per epoch (180 epochs of 60 s)
-    stages = dict(run_stages(cfg))
+    stages = dict(run_stages(parse_scenario(cfg)))
     names = list(stages)
     lo = sum(stages[n] for n in names[:names.index(ONLINE_STAGE)]) / sum(stages.values())
     hi = lo + stages[ONLINE_STAGE] / sum(stages.values())

@@ -17,6 +17,7 @@ import pytest
 from rapins_grav.gravity.faults import outlier_readings
 from rapins_grav.gravity.gravimeter import GravimeterConfig, read_gravimeter
 from rapins_grav.ins import processes as proc
+from rapins_grav.mission.scenario import sensor_spec
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
 from rapins_grav.mission.config import SCHEMA, _resolve
 
@@ -52,8 +53,8 @@ def test_sensor_errors_of_a_short_mission_are_the_start_of_a_long_one():
     cfg["_source"] = "<test>"
     t = np.arange(0.0, 7200.0, 1.0)
     depth = np.full(t.size, 100.0)
-    short = realize_sensor_errors(cfg, t[:600], depth[:600], 5.0, seed=11)
-    long_ = realize_sensor_errors(cfg, t, depth, 5.0, seed=11)
+    short = realize_sensor_errors(sensor_spec(cfg, "<test>"), t[:600], depth[:600], 5.0, seed=11)
+    long_ = realize_sensor_errors(sensor_spec(cfg, "<test>"), t, depth, 5.0, seed=11)
     for name in ("gyro_drift", "accel_bias", "current_e", "current_n", "log_noise", "depth_meas"):
         np.testing.assert_array_equal(getattr(short, name), getattr(long_, name)[:600], err_msg=name)
     for name in ("gyro_bias", "gyro_scale", "accel_bias_const", "accel_scale", "log_scale"):

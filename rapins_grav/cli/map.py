@@ -505,7 +505,9 @@ def cmd_information(args) -> int:
 
     from rapins_grav.mission.config import load_scenario
 
-    cfg = load_scenario(args.scenario) if args.scenario else None
+    from rapins_grav.mission.scenario import parse_scenario
+
+    scenario = parse_scenario(load_scenario(args.scenario)) if args.scenario else None
     out = Path(args.out)
     if out.suffix.lower() == ".png":
         raise InputError("expected a NetCDF name for --out (the figure goes next to it with --png)", key="--out")
@@ -519,7 +521,7 @@ def cmd_information(args) -> int:
     items = []
     for path in args.maps:
         ds = read_map_file(path)
-        items.append((Path(path).stem, information_dataset(ds, speed_m_s=args.speed_m_s, cfg=cfg,
+        items.append((Path(path).stem, information_dataset(ds, speed_m_s=args.speed_m_s, scenario=scenario,
                                                            window_km=args.window_km, map_name=path)))
     enc = lambda d: {v: {"zlib": True, "complevel": 1, "dtype": "float32"} for v in d.data_vars}
     if len(items) == 1:

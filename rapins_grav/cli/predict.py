@@ -20,16 +20,18 @@ def cmd_predict(args) -> int:
         check_readable(args.route, "route TOML file (from `rapins-grav plan`)")
     from rapins_grav.mission.planning import with_route
     from rapins_grav.mission.predict import predict_scenario, prediction_summary, write_prediction
+    from rapins_grav.mission.scenario import parse_scenario
 
     if args.route:
         keys = [s.split("=", 1)[0].strip() for s in args.set]
         cfg = with_route(cfg, args.route, keep_duration="duration_h" in keys, keep_keys=keys)
-    out = check_output_dir(args.out or f"out/{cfg['name']}_predict", "--out")    # before the bound, not after it
-    pred = predict_scenario(cfg, seed=args.seed)
-    write_prediction(pred, out, figures=not args.no_figures and cfg["output"]["figures"])
+    sc = parse_scenario(cfg)
+    out = check_output_dir(args.out or f"out/{sc.name}_predict", "--out")    # before the bound, not after it
+    pred = predict_scenario(sc, seed=args.seed)
+    write_prediction(pred, out, figures=not args.no_figures and sc.output.figures)
     s = prediction_summary(pred)
     f, o = s["fused"]["pcrb_m"], s["online"]["pcrb_m"]
-    print(f"  scenario                     {cfg['name']} (seed {pred.seed}, {cfg['duration_h']:g} h)")
+    print(f"  scenario                     {sc.name} (seed {pred.seed}, {sc.duration_h:g} h)")
     print(f"  smoothing PCRB rms/max/final {f['rms']:.0f} / {f['max']:.0f} / {f['final']:.0f} m")
     print(f"  filtering PCRB rms/max/final {o['rms']:.0f} / {o['max']:.0f} / {o['final']:.0f} m")
     print(f"  bound time                   {pred.timing_s['problem'] + pred.timing_s['bounds']:.2f} s (map "
@@ -57,7 +59,10 @@ def cmd_plan(args) -> int:
         raise InputError(f"expected a .toml file name for the route, got {args.out!r}", key="--out")
     check_output_file(out, "--out")
     check_readable(args.map, "map NetCDF")
-    cfg = load_scenario(args.scenario) if args.scenario else None   # the cheap checks first, then the heavy imports
+    from rapins_grav.mission.scenario import parse_scenario
+
+    # the cheap checks first, then the heavy imports
+    sc = parse_scenario(load_scenario(args.scenario)) if args.scenario else None
     from rapins_grav.gravity.models import EtaProgress
     from rapins_grav.mission.information import check_speed, read_map_file
     from rapins_grav.mission.planning import default_scenario_path, plan_on_map, route_gravity, write_route
@@ -66,7 +71,7 @@ def cmd_plan(args) -> int:
     mp = read_map_file(args.map)
     t0 = time.perf_counter()
     bar = EtaProgress("plan", "route search (share estimated from the search front)", 1.0)
-    plan, info, model = plan_on_map(mp, start, goal, speed, cfg=cfg, max_sigma_m=args.max_sigma_m,
+    plan, info, model = plan_on_map(mp, start, goal, speed, cfg=sc, max_sigma_m=args.max_sigma_m,
                                     max_detour=args.max_detour, grid_km=args.grid_km, map_name=args.map,
                                     progress=bar.update)
     dt = time.perf_counter() - t0
@@ -77,8 +82,8 @@ def cmd_plan(args) -> int:
               + f"\nuse [route] as a scenario's route (duration_h = [plan].duration_h; [gravity]: the map and map error"
               f"\nthe plan assumed); check the prediction with the full bound (the same sensors, map and map error):"
               f"\n  rapins-grav predict {args.scenario or default_scenario_path()} --route {out.name}")
-    depth = float(cfg["route"].get("depth_m", 100.0)) if cfg is not None else 100.0
-    write_route(plan, out, depth_m=depth, header=header, gravity=route_gravity(args.map, mp, cfg))
+    depth = sc.route.depth_m if sc is not None else 100.0
+    write_route(plan, out, depth_m=depth, header=header, gravity=route_gravity(args.map, mp, sc))
     print(f"  mode                      {plan.mode}")
     print(f"  waypoints                 {len(plan.waypoints_deg)}; length {plan.length_m / 1e3:.1f} km "
           f"(direct {plan.direct.length_m / 1e3:.1f} km, detour {plan.detour:.2f} x), {plan.duration_s / 3600:.2f} h")

@@ -11,6 +11,31 @@ from rapins_grav.units import HOUR
 
 
 @dataclass(frozen=True)
+class DampingSpec:
+    """The velocity-damping and azimuth-loop settings of the navigator.
+
+    Attributes
+    ----------
+    enabled : bool
+        Velocity damping on (the Schuler loop damped to `natural_period_min`).
+    natural_period_min : float
+        Damped natural period T_n, min (at most the Schuler period).
+    damping_ratio : float
+        Damping ratio zeta of the damped loop.
+    azimuth_loop : bool
+        Gyrocompass-type azimuth correction from the log.
+    azimuth_time_constant_h : float
+        Time constant of the azimuth loop, h.
+    """
+
+    enabled: bool = False
+    natural_period_min: float = 5.0
+    damping_ratio: float = 0.707
+    azimuth_loop: bool = False
+    azimuth_time_constant_h: float = 2.0
+
+
+@dataclass(frozen=True)
 class DampingGains:
     """Velocity-damping and azimuth-loop gains. k1 in 1/s, k2 dimensionless, azimuth_rate_gain in 1/s."""
 
@@ -23,18 +48,28 @@ class DampingGains:
     damping_ratio: float
 
 
-def damping_gains(cfg_damping: dict, lat_rad: float, source: str = "<scenario>") -> DampingGains:
-    """Gains from the damped natural period T_n and damping ratio zeta: k2 = (T_s/T_n)^2 - 1, k1 = 2 zeta w_n."""
+def check_damping(spec: DampingSpec, lat_rad: float, source: str = "<scenario>") -> None:
+    """InputError naming `damping.natural_period_min` when damping is on and the damped period exceeds the
+    Schuler period at latitude `lat_rad` (rad): k2 would be negative."""
     from rapins_grav.errors import InputError
 
     t_s = earth.schuler_period(lat_rad)
-    t_n = cfg_damping["natural_period_min"] * 60.0
-    if cfg_damping["enabled"] and t_n > t_s * (1 + 1e-9):
+    t_n = spec.natural_period_min * 60.0
+    if spec.enabled and t_n > t_s * (1 + 1e-9):
         raise InputError(f"the damped natural period must not exceed the Schuler period {t_s / 60:.1f} min "
                          f"(k2 would be negative), got {t_n / 60:g} min", file=source,
                          key="damping.natural_period_min")
+
+
+def damping_gains(spec: DampingSpec, lat_rad: float, source: str = "<scenario>") -> DampingGains:
+    """The gains of damping `spec` at latitude `lat_rad` (rad), from the damped natural period T_n and the damping
+    ratio zeta: k2 = (T_s/T_n)^2 - 1, k1 = 2 zeta w_n (T_s the Schuler period there). InputError naming `source`
+    when the period is too long (`check_damping`)."""
+    check_damping(spec, lat_rad, source)
+    t_s = earth.schuler_period(lat_rad)
+    t_n = spec.natural_period_min * 60.0
     w_n = 2.0 * math.pi / t_n
     k2 = max((t_s / t_n) ** 2 - 1.0, 0.0)
-    k1 = 2.0 * cfg_damping["damping_ratio"] * w_n
-    return DampingGains(bool(cfg_damping["enabled"]), k1, k2, bool(cfg_damping["azimuth_loop"]),
-                        cfg_damping["azimuth_time_constant_h"] * HOUR, t_n, cfg_damping["damping_ratio"])
+    k1 = 2.0 * spec.damping_ratio * w_n
+    return DampingGains(bool(spec.enabled), k1, k2, bool(spec.azimuth_loop),
+                        spec.azimuth_time_constant_h * HOUR, t_n, spec.damping_ratio)

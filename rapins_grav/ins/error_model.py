@@ -43,6 +43,7 @@ import numpy as np
 import scipy.linalg
 
 from rapins_grav.ins import earth
+from rapins_grav.ins.specs import InitialErrors, SensorSpec
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H, HOUR, KM, MGAL, MICRO_G, PPM
 
 STATE_NAMES = ("dN", "dE", "dVE", "dVN", "phiE", "phiN", "phiU",
@@ -77,25 +78,39 @@ class ErrorModelParams:
     gravimeter_rw: float = 0.0        # m/s^2/sqrt(s)
 
 
-def params_from_config(cfg: dict, gains, mean_speed_m_s: float, gravimeter_rw_mgal_per_sqrt_h: float = 0.0
-                       ) -> ErrorModelParams:
-    """The error model of scenario `cfg` (resolved) with damping `gains` (rapins.DampingGains)."""
-    lv, rg, ac, lg = cfg["gyro"]["level"], cfg["gyro"]["rate"], cfg["accelerometer"], cfg["log"]
-    arw = lambda g: g["arw_deg_per_sqrt_h"] * math.radians(1.0) / math.sqrt(HOUR)
-    rw = lambda g: g["random_walk_deg_per_h_per_sqrt_h"] * DEG_PER_H / math.sqrt(HOUR)
+def params_from_config(sensors: SensorSpec, gains, mean_speed_m_s: float, gravimeter_rw_mgal_per_sqrt_h: float = 0.0,
+                       *, step_s: float) -> ErrorModelParams:
+    """The error model of the sensors `sensors` with damping `gains` (ins.damping.DampingGains).
+
+    Parameters
+    ----------
+    sensors : ins.specs.SensorSpec
+        The sensors' error specifications.
+    gains : ins.damping.DampingGains
+        The navigator's damping and azimuth-loop gains.
+    mean_speed_m_s : float
+        The speed V of the current's correlation time L / V, m/s (the route's cruise speed).
+    gravimeter_rw_mgal_per_sqrt_h : float
+        The gravimeter's (effective) random walk, mGal/sqrt(h).
+    step_s : float
+        The navigator step, s: the log's white noise per step becomes a density (m/s)^2 s.
+    """
+    lv, rg, ac, lg = sensors.gyro_level, sensors.gyro_rate, sensors.accelerometer, sensors.log
+    arw = lambda g: g.arw_deg_per_sqrt_h * math.radians(1.0) / math.sqrt(HOUR)
+    rw = lambda g: g.random_walk_deg_per_h_per_sqrt_h * DEG_PER_H / math.sqrt(HOUR)
     return ErrorModelParams(
         k1=gains.k1 if gains.enabled else 0.0,
         k2=gains.k2 if gains.enabled else 0.0,
         azimuth_gain=(1.0 / gains.azimuth_time_constant_s) if (gains.enabled and gains.azimuth_loop) else 0.0,
-        gyro_markov_tau_s=np.array([lv["markov_tau_h"]] * 2 + [rg["markov_tau_h"]]) * HOUR,
-        gyro_markov_sigma=np.array([lv["markov_sigma_deg_per_h"]] * 2 + [rg["markov_sigma_deg_per_h"]]) * DEG_PER_H,
+        gyro_markov_tau_s=np.array([lv.markov_tau_h] * 2 + [rg.markov_tau_h]) * HOUR,
+        gyro_markov_sigma=np.array([lv.markov_sigma_deg_per_h] * 2 + [rg.markov_sigma_deg_per_h]) * DEG_PER_H,
         gyro_arw=np.array([arw(lv)] * 2 + [arw(rg)]),
         gyro_rw=np.array([rw(lv)] * 2 + [rw(rg)]),
-        accel_rw=ac["random_walk_ug_per_sqrt_h"] * MICRO_G / math.sqrt(HOUR),
-        accel_vrw=ac["vrw_ug_per_sqrt_hz"] * MICRO_G,
-        current_tau_s=lg["current_corr_length_km"] * KM / max(mean_speed_m_s, 0.1),
-        current_sigma=lg["current_sigma_m_s"],
-        log_noise_psd=lg["noise_m_s"] ** 2 * cfg["simulation"]["step_s"],
+        accel_rw=ac.random_walk_ug_per_sqrt_h * MICRO_G / math.sqrt(HOUR),
+        accel_vrw=ac.vrw_ug_per_sqrt_hz * MICRO_G,
+        current_tau_s=lg.current_corr_length_km * KM / max(mean_speed_m_s, 0.1),
+        current_sigma=lg.current_sigma_m_s,
+        log_noise_psd=lg.noise_m_s ** 2 * step_s,
         gravimeter_rw=gravimeter_rw_mgal_per_sqrt_h * MGAL / math.sqrt(HOUR),
     )
 
@@ -345,15 +360,15 @@ def propagate(phi: np.ndarray, q: np.ndarray, x0: np.ndarray, p0: np.ndarray | N
     return x, P
 
 
-def initial_state(cfg: dict, sensors=None) -> np.ndarray:
-    """The true initial error state of a run (engineering units): initial errors and, if given, the realized
-    constant sensor errors (what the nonlinear navigator was driven with). Markov states start at their realized
-    first value."""
+def initial_state(initial_errors: InitialErrors, sensors=None) -> np.ndarray:
+    """The true initial error state of a run (engineering units): the navigator's `initial_errors` and, if given,
+    the realized constant sensor errors `sensors` (ins.sensors.SensorErrors, what the nonlinear navigator was driven
+    with). Markov states start at their realized first value."""
     x = np.zeros(N_STATES)
-    ie = cfg["initial_errors"]
-    x[IDX["dN"]], x[IDX["dE"]] = ie["north_m"], ie["east_m"]
-    x[IDX["dVE"]], x[IDX["dVN"]] = ie["vel_e_m_s"], ie["vel_n_m_s"]
-    x[IDX["phiU"]] = ie["azimuth_deg"] * 60.0
+    ie = initial_errors
+    x[IDX["dN"]], x[IDX["dE"]] = ie.north_m, ie.east_m
+    x[IDX["dVE"]], x[IDX["dVN"]] = ie.vel_e_m_s, ie.vel_n_m_s
+    x[IDX["phiU"]] = ie.azimuth_deg * 60.0
     if sensors is not None:
         x[IDX["bgx"]:IDX["bgz"] + 1] = sensors.gyro_bias / DEG_PER_H
         x[IDX["mgx"]:IDX["mgz"] + 1] = (sensors.gyro_drift[0] - sensors.gyro_bias) / DEG_PER_H
@@ -365,39 +380,39 @@ def initial_state(cfg: dict, sensors=None) -> np.ndarray:
     return x
 
 
-def initial_tilt_state(cfg: dict, heading0_rad: float) -> tuple[float, float]:
-    """phiE, phiN (arcsec) of the initial pitch/roll errors at initial heading K (platform x, y -> ENU)."""
+def initial_tilt_state(initial_errors: InitialErrors, heading0_rad: float) -> tuple[float, float]:
+    """phiE, phiN (arcsec) of the initial pitch/roll errors at initial heading K (rad; platform x, y -> ENU)."""
     c, s = math.cos(heading0_rad), math.sin(heading0_rad)
-    px, py = cfg["initial_errors"]["pitch_arcsec"], cfg["initial_errors"]["roll_arcsec"]
+    px, py = initial_errors.pitch_arcsec, initial_errors.roll_arcsec
     return c * px + s * py, -s * px + c * py
 
 
-def initial_covariance(cfg: dict, gravimeter_bias_sigma_mgal: float = 1.0) -> np.ndarray:
+def initial_covariance(initial_errors: InitialErrors, sensors: SensorSpec, gravimeter_bias_sigma_mgal: float = 1.0
+                       ) -> np.ndarray:
     """Prior covariance P0 (engineering units) of what the navigator does not know at the start.
 
     Deterministic sensor errors of a scenario (its `bias_*` values) are unknown to the estimator: their magnitude is
     used as the 1-sigma of the prior (a calibrated sensor's spec value), combined with any random-constant sigma.
     """
-    ie, lv, rg, ac, lg = (cfg["initial_errors"], cfg["gyro"]["level"], cfg["gyro"]["rate"], cfg["accelerometer"],
-                          cfg["log"])
+    ie, lv, rg, ac, lg = (initial_errors, sensors.gyro_level, sensors.gyro_rate, sensors.accelerometer, sensors.log)
     def mag(v):
-        return max(abs(x) for x in v) if isinstance(v, list) else abs(v)
+        return max(abs(x) for x in v)
     sd = np.zeros(N_STATES)
-    sd[IDX["dN"]] = max(ie["north_sigma_m"], abs(ie["north_m"]), 1.0)
-    sd[IDX["dE"]] = max(ie["east_sigma_m"], abs(ie["east_m"]), 1.0)
-    sd[IDX["dVE"]] = max(abs(ie["vel_e_m_s"]), 0.05)
-    sd[IDX["dVN"]] = max(abs(ie["vel_n_m_s"]), 0.05)
-    sd[IDX["phiE"]] = max(abs(ie["pitch_arcsec"]), abs(ie["roll_arcsec"]), 5.0)
+    sd[IDX["dN"]] = max(ie.north_sigma_m, abs(ie.north_m), 1.0)
+    sd[IDX["dE"]] = max(ie.east_sigma_m, abs(ie.east_m), 1.0)
+    sd[IDX["dVE"]] = max(abs(ie.vel_e_m_s), 0.05)
+    sd[IDX["dVN"]] = max(abs(ie.vel_n_m_s), 0.05)
+    sd[IDX["phiE"]] = max(abs(ie.pitch_arcsec), abs(ie.roll_arcsec), 5.0)
     sd[IDX["phiN"]] = sd[IDX["phiE"]]
-    sd[IDX["phiU"]] = max(abs(ie["azimuth_deg"]) * 60.0, 1.0)
+    sd[IDX["phiU"]] = max(abs(ie.azimuth_deg) * 60.0, 1.0)
     for i, g in enumerate((lv, lv, rg)):
-        sd[IDX["bgx"] + i] = math.hypot(mag(g["bias_deg_per_h"]), g["bias_sigma_deg_per_h"]) or 1e-4
-        sd[IDX["mgx"] + i] = g["markov_sigma_deg_per_h"] or 1e-6
-        sd[IDX["sgx"] + i] = math.hypot(mag(g["scale_factor_ppm"]), g["scale_factor_sigma_ppm"]) or 1.0
-    sd[IDX["bax"]] = sd[IDX["bay"]] = math.hypot(mag(ac["bias_ug"]), ac["bias_sigma_ug"]) or 1.0
-    sd[IDX["sax"]] = sd[IDX["say"]] = math.hypot(mag(ac["scale_factor_ppm"]), ac["scale_factor_sigma_ppm"]) or 1.0
-    cur = math.hypot(lg["current_sigma_m_s"], math.hypot(lg["current_mean_e_m_s"], lg["current_mean_n_m_s"]))
+        sd[IDX["bgx"] + i] = math.hypot(mag(g.bias_deg_per_h), g.bias_sigma_deg_per_h) or 1e-4
+        sd[IDX["mgx"] + i] = g.markov_sigma_deg_per_h or 1e-6
+        sd[IDX["sgx"] + i] = math.hypot(mag(g.scale_factor_ppm), g.scale_factor_sigma_ppm) or 1.0
+    sd[IDX["bax"]] = sd[IDX["bay"]] = math.hypot(mag(ac.bias_ug), ac.bias_sigma_ug) or 1.0
+    sd[IDX["sax"]] = sd[IDX["say"]] = math.hypot(mag(ac.scale_factor_ppm), ac.scale_factor_sigma_ppm) or 1.0
+    cur = math.hypot(lg.current_sigma_m_s, math.hypot(lg.current_mean_e_m_s, lg.current_mean_n_m_s))
     sd[IDX["cE"]] = sd[IDX["cN"]] = cur or 1e-3
-    sd[IDX["slog"]] = math.hypot(lg["scale_factor_ppm"], lg["scale_factor_sigma_ppm"]) or 1.0
+    sd[IDX["slog"]] = math.hypot(lg.scale_factor_ppm, lg.scale_factor_sigma_ppm) or 1.0
     sd[IDX["bgrav"]] = gravimeter_bias_sigma_mgal
     return np.diag(sd ** 2)

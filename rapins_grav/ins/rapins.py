@@ -46,6 +46,7 @@ from numba import njit
 
 from rapins_grav.ins import earth
 from rapins_grav.ins.damping import DampingGains, damping_gains  # noqa: F401 (re-exported)
+from rapins_grav.ins.specs import InitialErrors
 from rapins_grav.units import ARCSEC, DEG, HOUR
 
 
@@ -292,12 +293,13 @@ def platform_axes(k):
     return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def navigate(traj, sensors, init_errors: dict, gains: DampingGains, *, depth_loop_period_s: float = 300.0,
+def navigate(traj, sensors, init_errors: InitialErrors, gains: DampingGains, *, depth_loop_period_s: float = 300.0,
              dg=None, xi=None, eta=None) -> NavigatorOutput:
     """Run the RAPINS along the truth trajectory `traj` with the sensor errors `sensors`.
 
     dg, xi, eta: gravity anomaly (m/s^2) and deflections of the vertical (rad) at the true positions, or None.
-    init_errors: the resolved [initial_errors] table (pitch/roll arcsec, azimuth deg, north/east m, vel m/s).
+    init_errors: the navigator's initial errors (ins.specs.InitialErrors: pitch/roll arcsec, azimuth deg, north/east
+    m, vel m/s).
     """
     n = traj.time_s.size
     dt = float(traj.time_s[1] - traj.time_s[0])
@@ -312,7 +314,7 @@ def navigate(traj, sensors, init_errors: dict, gains: DampingGains, *, depth_loo
 
     k0 = float(traj.heading_rad[0])
     c, s = math.cos(k0), math.sin(k0)
-    px, py = init_errors["pitch_arcsec"] * ARCSEC, init_errors["roll_arcsec"] * ARCSEC
+    px, py = init_errors.pitch_arcsec * ARCSEC, init_errors.roll_arcsec * ARCSEC
     phi_e, phi_n = c * px + s * py, -s * px + c * py     # platform -> ENU
     rot = np.empty((3, 3))
     _exp_so3(phi_e, phi_n, 0.0, rot)
@@ -320,13 +322,13 @@ def navigate(traj, sensors, init_errors: dict, gains: DampingGains, *, depth_loo
     r_m, r_n = earth.radii(traj.lat_rad[0])
     h0 = traj.h_m[0]
     state0 = np.array([
-        traj.lat_rad[0] + init_errors["north_m"] / (r_m + h0),
-        traj.lon_rad[0] + init_errors["east_m"] / ((r_n + h0) * math.cos(traj.lat_rad[0])),
+        traj.lat_rad[0] + init_errors.north_m / (r_m + h0),
+        traj.lon_rad[0] + init_errors.east_m / ((r_n + h0) * math.cos(traj.lat_rad[0])),
         h0,
-        traj.vel_e[0] + init_errors["vel_e_m_s"],
-        traj.vel_n[0] + init_errors["vel_n_m_s"],
+        traj.vel_e[0] + init_errors.vel_e_m_s,
+        traj.vel_n[0] + init_errors.vel_n_m_s,
         traj.vel_u[0],
-        k0 + init_errors["azimuth_deg"] * DEG,
+        k0 + init_errors.azimuth_deg * DEG,
     ])
     w_v = 2.0 * math.pi / depth_loop_period_s
     # third-order vertical loop, poles at -w_v (triple): the integrator drives the steady vertical velocity error to

@@ -9,27 +9,16 @@ axes x, y, so the sea current is its error.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
-
 import numpy as np
 
 from rapins_grav.ins import processes as proc
-from rapins_grav.errors import InputError
+from rapins_grav.ins.specs import GyroSpec, SensorSpec
 from rapins_grav.units import DEG_PER_H, HOUR, KM, MICRO_G, PPM
 
 # Fixed stream numbers: adding a stream never changes the others (SeedSequence spawn keys).
 STREAMS = {"gyro": 0, "accel": 1, "log": 2, "depth": 3, "gravimeter": 4, "map": 5, "fusion": 6, "initial": 7,
            "map_faults": 8, "gravimeter_faults": 9, "residual": 10}
 
-
-
-def axes(value: Any, n: int, key: str, source: str) -> list[float]:
-    """A per-axis setting as a list of n floats (a scalar applies to every axis)."""
-    if isinstance(value, list):
-        if len(value) != n:
-            raise InputError(f"expected {n} values, got {len(value)}", file=source, key=key)
-        return [float(v) for v in value]
-    return [float(value)] * n
 
 
 def stream(seed: int, name: str, *component: int) -> np.random.Generator:
@@ -70,74 +59,83 @@ class SensorErrors:
     depth_meas: np.ndarray        # (n,) m, depth-gauge reading (positive down)
 
 
-def _gyro_axis(cfg: dict, bias: float, scale: float, dt: float, n: int, seed: int, axis: int
+def _gyro_axis(spec: GyroSpec, bias: float, scale: float, dt: float, n: int, seed: int, axis: int
                ) -> tuple[np.ndarray, float, float]:
     # one sub-stream per process of the axis: (axis, 0) constants, (axis, 1) Markov, (axis, 2) Wiener, (axis, 3) ARW
     rng = stream(seed, "gyro", axis, 0)
-    const = bias * DEG_PER_H + proc.random_constant(cfg["bias_sigma_deg_per_h"] * DEG_PER_H, rng)
-    sf = scale * PPM + proc.random_constant(cfg["scale_factor_sigma_ppm"] * PPM, rng)
+    const = bias * DEG_PER_H + proc.random_constant(spec.bias_sigma_deg_per_h * DEG_PER_H, rng)
+    sf = scale * PPM + proc.random_constant(spec.scale_factor_sigma_ppm * PPM, rng)
     drift = np.full(n, const)
-    drift += proc.gauss_markov(cfg["markov_sigma_deg_per_h"] * DEG_PER_H, cfg["markov_tau_h"] * HOUR, dt, n,
+    drift += proc.gauss_markov(spec.markov_sigma_deg_per_h * DEG_PER_H, spec.markov_tau_h * HOUR, dt, n,
                                stream(seed, "gyro", axis, 1))
-    drift += proc.wiener(cfg["random_walk_deg_per_h_per_sqrt_h"] * DEG_PER_H / np.sqrt(HOUR), dt, n,
+    drift += proc.wiener(spec.random_walk_deg_per_h_per_sqrt_h * DEG_PER_H / np.sqrt(HOUR), dt, n,
                          stream(seed, "gyro", axis, 2))
     # angle random walk N (rad/sqrt(s)) is white rate noise of 1-sigma N / sqrt(dt) at step dt
-    drift += proc.white(cfg["arw_deg_per_sqrt_h"] * np.radians(1.0) / np.sqrt(HOUR) / np.sqrt(dt), n,
+    drift += proc.white(spec.arw_deg_per_sqrt_h * np.radians(1.0) / np.sqrt(HOUR) / np.sqrt(dt), n,
                         stream(seed, "gyro", axis, 3))
     return drift, const, sf
 
 
-def realize_sensor_errors(cfg: dict, time_s: np.ndarray, depth_true_m: np.ndarray, cruise_speed_m_s: float,
+def realize_sensor_errors(spec: SensorSpec, time_s: np.ndarray, depth_true_m: np.ndarray, cruise_speed_m_s: float,
                           seed: int) -> SensorErrors:
-    """Draw every sensor error of scenario `cfg` for run `seed` on the navigator time grid.
+    """Draw every sensor error of `spec` for run `seed` on the navigator time grid.
 
-    `cruise_speed_m_s` (the route's `speed_m_s`) sets the correlation time of the current met by the vehicle,
-    L / V: a property of the route, not of the mission's length. Every process draws from its own sub-stream
-    (`stream`), so the errors of the first T hours are the same whatever the mission's duration."""
-    src = cfg["_source"]
+    Parameters
+    ----------
+    spec : SensorSpec
+        The sensors' error specifications (ins.specs).
+    time_s : numpy.ndarray
+        (n,) uniform navigator times, s.
+    depth_true_m : numpy.ndarray
+        (n,) true depth, m (positive down): the depth gauge reads it.
+    cruise_speed_m_s : float
+        The route's cruise speed V, m/s: the correlation time of the current met by the vehicle is L / V, a
+        property of the route, not of the mission's length.
+    seed : int
+        The run's seed. Every process draws from its own sub-stream (`stream`), so the errors of the first T hours
+        are the same whatever the mission's duration.
+
+    Returns
+    -------
+    SensorErrors
+    """
     n = time_s.size
     dt = float(time_s[1] - time_s[0])
     drift = np.empty((n, 3))
     bias = np.empty(3)
     scale = np.empty(3)
-    lv = cfg["gyro"]["level"]
-    lv_bias = axes(lv["bias_deg_per_h"], 2, "gyro.level.bias_deg_per_h", src)
-    lv_sf = axes(lv["scale_factor_ppm"], 2, "gyro.level.scale_factor_ppm", src)
+    lv = spec.gyro_level
     for i in range(2):
-        drift[:, i], bias[i], scale[i] = _gyro_axis(lv, lv_bias[i], lv_sf[i], dt, n, seed, i)
-    rg = cfg["gyro"]["rate"]
-    drift[:, 2], bias[2], scale[2] = _gyro_axis(
-        rg, axes(rg["bias_deg_per_h"], 1, "gyro.rate.bias_deg_per_h", src)[0],
-        axes(rg["scale_factor_ppm"], 1, "gyro.rate.scale_factor_ppm", src)[0], dt, n, seed, 2)
+        drift[:, i], bias[i], scale[i] = _gyro_axis(lv, lv.bias_deg_per_h[i], lv.scale_factor_ppm[i], dt, n, seed, i)
+    rg = spec.gyro_rate
+    drift[:, 2], bias[2], scale[2] = _gyro_axis(rg, rg.bias_deg_per_h[0], rg.scale_factor_ppm[0], dt, n, seed, 2)
 
-    ac = cfg["accelerometer"]
-    a_bias = axes(ac["bias_ug"], 3, "accelerometer.bias_ug", src)
-    a_sf = axes(ac["scale_factor_ppm"], 3, "accelerometer.scale_factor_ppm", src)
+    ac = spec.accelerometer
     accel = np.empty((n, 3))
     a_const = np.empty(3)
     a_scale = np.empty(3)
     for i in range(3):  # sub-streams (axis, 0) constants, (axis, 1) random walk, (axis, 2) velocity random walk
         rng = stream(seed, "accel", i, 0)
-        a_const[i] = a_bias[i] * MICRO_G + proc.random_constant(ac["bias_sigma_ug"] * MICRO_G, rng)
-        a_scale[i] = a_sf[i] * PPM + proc.random_constant(ac["scale_factor_sigma_ppm"] * PPM, rng)
+        a_const[i] = ac.bias_ug[i] * MICRO_G + proc.random_constant(ac.bias_sigma_ug * MICRO_G, rng)
+        a_scale[i] = ac.scale_factor_ppm[i] * PPM + proc.random_constant(ac.scale_factor_sigma_ppm * PPM, rng)
         accel[:, i] = a_const[i]
-        accel[:, i] += proc.wiener(ac["random_walk_ug_per_sqrt_h"] * MICRO_G / np.sqrt(HOUR), dt, n,
+        accel[:, i] += proc.wiener(ac.random_walk_ug_per_sqrt_h * MICRO_G / np.sqrt(HOUR), dt, n,
                                    stream(seed, "accel", i, 1))
-        accel[:, i] += proc.white(ac["vrw_ug_per_sqrt_hz"] * MICRO_G / np.sqrt(dt), n, stream(seed, "accel", i, 2))
+        accel[:, i] += proc.white(ac.vrw_ug_per_sqrt_hz * MICRO_G / np.sqrt(dt), n, stream(seed, "accel", i, 2))
 
-    lg = cfg["log"]
+    lg = spec.log
     # Correlation time of the current met by the vehicle: tau = L / V (docs/physics.md: L ~ 100 km eddies, hours).
-    tau_c = lg["current_corr_length_km"] * KM / max(cruise_speed_m_s, 0.1)
+    tau_c = lg.current_corr_length_km * KM / max(cruise_speed_m_s, 0.1)
     cur = []
-    for i, mean in enumerate((lg["current_mean_e_m_s"], lg["current_mean_n_m_s"])):  # sub-streams (axis, process)
-        c = mean + proc.gauss_markov(lg["current_sigma_m_s"], tau_c, dt, n, stream(seed, "log", i, 0))
-        c += proc.sinusoid(lg["tidal_amplitude_m_s"], 12.42 * HOUR, time_s, stream(seed, "log", i, 1))
+    for i, mean in enumerate((lg.current_mean_e_m_s, lg.current_mean_n_m_s)):  # sub-streams (axis, process)
+        c = mean + proc.gauss_markov(lg.current_sigma_m_s, tau_c, dt, n, stream(seed, "log", i, 0))
+        c += proc.sinusoid(lg.tidal_amplitude_m_s, 12.42 * HOUR, time_s, stream(seed, "log", i, 1))
         cur.append(c)
-    log_sf = lg["scale_factor_ppm"] * PPM + proc.random_constant(lg["scale_factor_sigma_ppm"] * PPM,
-                                                                 stream(seed, "log", 2, 0))
-    log_noise = np.column_stack([proc.white(lg["noise_m_s"], n, stream(seed, "log", i, 2)) for i in range(2)])
+    log_sf = lg.scale_factor_ppm * PPM + proc.random_constant(lg.scale_factor_sigma_ppm * PPM,
+                                                              stream(seed, "log", 2, 0))
+    log_noise = np.column_stack([proc.white(lg.noise_m_s, n, stream(seed, "log", i, 2)) for i in range(2)])
 
-    dg = cfg["depth_gauge"]
-    depth_meas = depth_true_m + dg["bias_m"] + proc.white(dg["noise_m"], n, stream(seed, "depth", 0))
+    dg = spec.depth_gauge
+    depth_meas = depth_true_m + dg.bias_m + proc.white(dg.noise_m, n, stream(seed, "depth", 0))
     return SensorErrors(drift, bias, scale, accel, a_const, a_scale, cur[0], cur[1], float(log_sf), log_noise,
                         depth_meas)

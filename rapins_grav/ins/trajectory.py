@@ -53,7 +53,7 @@ import numpy as np
 from rapins_grav.ins.earth import A_WGS84, F_WGS84, radii
 from rapins_grav.errors import InputError
 
-__all__ = ["Trajectory", "MotionPlan", "build_trajectory", "plan_route", "sample_plan", "meridian_arc",
+__all__ = ["Trajectory", "MotionPlan", "build_trajectory", "plan_route", "sample_plan", "sample_times", "meridian_arc",
            "latitude_from_arc", "rhumb_course_distance"]
 
 _N3 = F_WGS84 / (2.0 - F_WGS84)  # third flattening n
@@ -582,11 +582,18 @@ def build_trajectory(route: dict, *, dt_s: float, duration_s: float, source: str
     Samples are at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s). A 48 h track at dt_s = 1 s takes ~0.1 s.
     A route that comes within 1 degree of a pole raises InputError naming the time and the latitude.
     """
+    times = sample_times(dt_s, duration_s, source)
+    plan = plan_route(route, duration_s=float(duration_s), source=source)
+    return sample_plan(plan, times, source)
+
+
+def sample_times(dt_s: float, duration_s: float, source: str = "<route>") -> np.ndarray:
+    """The navigator's sample times k * dt_s, k = 0 .. floor(duration_s / dt_s), s; InputError naming `source`
+    for a step or a duration that is not a positive number, or too many samples (> MAX_SAMPLES)."""
     for key, val in (("dt_s", dt_s), ("duration_s", duration_s)):
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
             raise InputError(f"expected a positive number, got {val!r}.", file=source, key=key)
     n = int(math.floor(duration_s / dt_s + 1e-9)) + 1
     if n > MAX_SAMPLES:
         raise InputError(f"{n} samples are too many; use a larger step.", file=source, key="dt_s")
-    plan = plan_route(route, duration_s=float(duration_s), source=source)
-    return sample_plan(plan, np.arange(n) * float(dt_s), source)
+    return np.arange(n) * float(dt_s)

@@ -1,8 +1,10 @@
 """Scenario files: TOML with unit-suffixed keys, defaults, validation and `--set` overrides.
 
 A scenario is a TOML table. Sections that this module knows are checked against SCHEMA (unknown key, wrong type,
-out-of-range value -> InputError naming the file and the dotted key). Sections owned by other modules
-(`route`, `gravity`, `fusion`) are passed through and validated by their consumers with the same file name.
+out-of-range value -> InputError naming the file and the dotted key). The sections whose parsers live with their
+models (`route`: ins.trajectory, `gravity`: gravity.environment, `fusion`: mission.fusion_config) are passed through
+here and validated by `mission.scenario.parse_scenario` with the same file name, which also makes the typed objects
+every stage reads. The result of `load_scenario` stays a plain dict so that `--set` and sweeps work on dotted keys.
 """
 
 from __future__ import annotations
@@ -113,7 +115,7 @@ SCHEMA: dict[str, Any] = {
         "gravimeter_outlier_fraction": Field(float, 0.0, **NONNEG, doc="fraction of processed readings off"),
         "gravimeter_outlier_mgal": Field(float, 20.0, **NONNEG, doc="outlier size (random sign), mGal"),
     },
-    # owned by other modules: validated by their consumers
+    # parsed with their models (mission.scenario.parse_scenario)
     "route": None,
     "gravity": None,
     "fusion": None,
@@ -270,13 +272,6 @@ def reject_nonfinite(table: dict, source: str) -> None:
         raise InputError(f"expected {what}, got {_toml(value)}", file=source, key=key)
 
 
-def cruise_speed_m_s(cfg: dict) -> float:
-    """The route's cruise speed `route.speed_m_s`, m/s: the V of the current's correlation time L / V, in the
-    simulator and in the estimators alike. A property of the route, not of the mission's length or of the truth
-    track, so that a shorter mission is the start of a longer one and the estimators read no truth."""
-    return float(cfg["route"]["speed_m_s"])
-
-
 def check_seed(value: Any, key: str = "--seed", source: str | None = None) -> int:
     """A run seed: an integer with 0 <= seed < 2**63; InputError naming `key` otherwise."""
     try:
@@ -284,7 +279,7 @@ def check_seed(value: Any, key: str = "--seed", source: str | None = None) -> in
     except TypeError:
         seed = None
     if seed is None or not 0 <= seed < SEED_LIMIT:
-        raise InputError(f"expected an integer seed with 0 <= seed < 2**63, got {value!r}", file=source, key=key)
+        raise InputError(f"expected an integer seed >= 0 and < 2**63, got {value!r}", file=source, key=key)
     return seed
 
 
@@ -300,8 +295,8 @@ def read_toml(path: str | Path) -> dict:
 def load_scenario(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read, override and validate a scenario. Returns the resolved configuration (plain dict, defaults filled).
 
-    Every number, also in the sections validated by their consumers, must be finite. The resolved dict carries
-    '_source' (the file name) for later error messages by the consumers.
+    Every number, also in the sections validated by `mission.scenario.parse_scenario`, must be finite. The resolved
+    dict carries '_source' (the file name), which parse_scenario moves into `Scenario.source`.
     """
     source = str(path)
     raw = read_toml(path)

@@ -22,10 +22,10 @@ from rapins_grav.estimation.ambiguity import basin_search
 from rapins_grav.estimation.problem import FusionProblem, FusionSolution
 from rapins_grav.estimation.batch import smooth_batch
 from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
-from rapins_grav.mission.config import cruise_speed_m_s
 from rapins_grav.mission.evaluate import evaluate_fusion
-from rapins_grav.mission.fusion_config import ESTIMATORS, SOLVERS, FusionConfig, fusion_config
+from rapins_grav.mission.fusion_config import ESTIMATORS, SOLVERS, FusionConfig
 from rapins_grav.mission.measurement import I_E, I_N, ProblemParts, build_problem
+from rapins_grav.mission.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -102,24 +102,20 @@ def run_baseline(name: str, parts: ProblemParts):
     raise InputError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})", key="fusion.estimators")
 
 
-def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
-    """Fuse the run: build the problem, run the estimators of `[fusion].estimators`, evaluate against the truth.
+def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
+    """Fuse the run of scenario `sc`: build the problem from what the navigator knows (`nav`, `meas`, the map of
+    `env`, the route's cruise speed), run the estimators of `[fusion].estimators`, evaluate them against the truth
+    `traj` (the only use of the truth here, after the estimators).
 
     Dataset (dimension `epoch_time`, s) and summary blocks: see `mission.evaluate.evaluate_fusion`; timing keys
     fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s). `faults`: the injected faults
     (run.Simulation.faults), for the evaluation of the blunder screen.
     """
-    from rapins_grav.gravity.environment import gravity_config
-
-    src = cfg["_source"]
-    gc = gravity_config(cfg["gravity"], src)
-    fc = fusion_config(cfg["fusion"], src, step_s=float(cfg["simulation"]["step_s"]),
-                       gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    fc = sc.fusion
     step = (lambda label: progress.step(label)) if progress is not None else (lambda label: None)
     timing = {}
     t0 = time.perf_counter()
-    parts = build_problem(cfg, fc, nav=nav, env=env, meas=meas, gc=gc, mean_speed_m_s=cruise_speed_m_s(cfg),
-                          gains=gains)
+    parts = build_problem(sc, nav=nav, env=env, meas=meas, gains=gains)
     timing["fusion_problem"] = time.perf_counter() - t0
     sols, amb, unchecked = _solve(parts, fc, timing, step, progress)
     t0 = time.perf_counter()

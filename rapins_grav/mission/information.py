@@ -23,6 +23,7 @@ from rapins_grav.gravity.information import DEFAULT_WINDOW_KM, information_map, 
 from rapins_grav.gravity.interp import MapSampler
 from rapins_grav.mission.fusion_config import FusionConfig, fusion_config
 from rapins_grav.mission.measurement import NoiseModel, noise_model
+from rapins_grav.mission.scenario import Scenario
 
 
 def check_speed(speed_m_s, key: str = "--speed-m-s") -> float:
@@ -34,31 +35,31 @@ def check_speed(speed_m_s, key: str = "--speed-m-s") -> float:
     return float(speed_m_s)
 
 
-def sensor_configs(cfg: dict | None, map_ds: xr.Dataset, map_name: str = "map"):
-    """(GravityConfig, FusionConfig, navigator step s) of scenario `cfg` (resolved), or the defaults."""
-    from rapins_grav.gravity.environment import GravityConfig, gravity_config
+def sensor_configs(scenario: Scenario | None, map_ds: xr.Dataset, map_name: str = "map"):
+    """(GravityConfig, FusionConfig, navigator step s) of `scenario` (its fusion defaults without a [fusion]
+    table), or the defaults (a map product named `map_name` at the resolution of `map_ds`)."""
+    from rapins_grav.gravity.environment import GravityConfig
 
-    if cfg is None:
+    if scenario is None:
         res = float(map_ds.attrs.get("resolution_arcmin", 1.0))
         gc = GravityConfig(None, map_name, res, 0.0, 10.0, 0.0, 3.0, True, GravimeterConfig())
         return gc, FusionConfig(), 1.0
-    src = cfg["_source"]
-    if "gravity" not in cfg:
+    src = scenario.source
+    if scenario.gravity is None:
         raise InputError("the scenario has no [gravity] table (the gravimeter and the map error)", file=src,
                          key="gravity")
-    gc = gravity_config(cfg["gravity"], src)
-    step = float(cfg["simulation"]["step_s"])
-    fc = fusion_config(cfg.get("fusion", {}), src, step_s=step,
-                       gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    gc, fc, step = scenario.gravity, scenario.fusion, scenario.step_s
+    if fc is None:   # the fusion's defaults, checked against this scenario's step and gravimeter
+        fc = fusion_config({}, src, step_s=step, gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
     return gc, fc, step
 
 
-def map_noise(map_ds: xr.Dataset, *, speed_m_s: float, cfg: dict | None = None, lat_rad=None, lon_rad=None,
+def map_noise(map_ds: xr.Dataset, *, speed_m_s: float, scenario: Scenario | None = None, lat_rad=None, lon_rad=None,
               map_name: str = "map") -> NoiseModel:
     """The NoiseModel a run at `speed_m_s` would carry on `map_ds` (a Dataset with `dg`, mGal), its Wiener filter
     over the region of the points (lat_rad, lon_rad) (default: the whole map)."""
     speed = check_speed(speed_m_s)
-    gc, fc, step = sensor_configs(cfg, map_ds, map_name)
+    gc, fc, step = sensor_configs(scenario, map_ds, map_name)
     if "map_error_mgal" in map_ds.attrs:
         own = (float(map_ds.attrs["map_error_mgal"]), float(map_ds.attrs.get("map_error_corr_km", 10.0)))
     else:
@@ -71,14 +72,14 @@ def map_noise(map_ds: xr.Dataset, *, speed_m_s: float, cfg: dict | None = None, 
     return noise_model(gc, fc, env, speed, np.ravel(lat_rad), np.ravel(lon_rad), step_s=step, own_error=own)
 
 
-def information_dataset(map_ds: xr.Dataset, *, speed_m_s: float, cfg: dict | None = None,
+def information_dataset(map_ds: xr.Dataset, *, speed_m_s: float, scenario: Scenario | None = None,
                         window_km: float = DEFAULT_WINDOW_KM, map_name: str = "map") -> xr.Dataset:
     """Information map and suitability statistics of `map_ds` (see the module docstring): the variables of
     `gravity.information.information_map` (on the navigation map) and `suitability_statistics` (on the map as
     given), plus dg (the map) and dg_navigation (what the fusion reads); the noise budget in the attributes."""
     if not (isinstance(window_km, (int, float)) and math.isfinite(window_km) and window_km > 0):
         raise InputError(f"expected a window above 0 km, got {window_km!r}", key="--window-km")
-    nm = map_noise(map_ds, speed_m_s=speed_m_s, cfg=cfg, map_name=map_name)
+    nm = map_noise(map_ds, speed_m_s=speed_m_s, scenario=scenario, map_name=map_name)
     nav = nm.map_sampler.to_dataarray()
     cov = nm.along_track_covariance if nm.map_error_cov is not None else None
     info = information_map(nav, white_density_mgal2_m=nm.white_density_mgal2_m, along_track_cov=cov,

@@ -126,7 +126,7 @@ def prediction_figure(pred, path: Path) -> Path:
     margin = 0.3
     mp = env.map.sel(lat=slice(lat.min() - margin, lat.max() + margin), lon=slice(lon.min() - margin,
                                                                                    lon.max() + margin))
-    info = information_dataset(mp, speed_m_s=float(np.mean(pred.internals["traj"].speed)), cfg=pred.cfg)
+    info = information_dataset(mp, speed_m_s=float(np.mean(pred.internals["traj"].speed)), scenario=pred.scenario)
     fig, (a0, a1) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1.3, 1]})
     t = pred.epoch_time_s / 3600.0
     a0.plot(t, pred.sigma_filtering_m, color=PALETTE["online"], label="filtering PCRB (online)")
@@ -136,7 +136,7 @@ def prediction_figure(pred, path: Path) -> Path:
     a0.set_ylim(bottom=0)
     a0.grid(alpha=0.3)
     a0.legend(fontsize=8)
-    a0.set_title(f"{pred.cfg['name']}: predicted accuracy", fontsize=10)
+    a0.set_title(f"{pred.scenario.name}: predicted accuracy", fontsize=10)
     lo, hi = _range([info], "info_trace", "log")
     im = _image(a1, info, "info_trace", "log", lo, hi)
     fig.colorbar(im, ax=a1, shrink=0.85, label="information [m$^{-2}$ km$^{-1}$]")

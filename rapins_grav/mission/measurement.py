@@ -237,33 +237,38 @@ def _open_loop_position_sigma(phi, q, p0) -> np.ndarray:
     return out
 
 
-def error_model_params(cfg: dict, gc, gains, mean_speed_m_s: float, duration_h: float):
-    """(ins.error_model.ErrorModelParams, the gravimeter's effective random walk mGal/sqrt(h)) of a mission of
-    `duration_h`: its drift rate enters as the random walk that reaches the same spread at the end."""
+def error_model_params(sc, gains, mean_speed_m_s: float, duration_h: float):
+    """(ins.error_model.ErrorModelParams, the gravimeter's effective random walk mGal/sqrt(h)) of scenario `sc`
+    (mission.scenario.Scenario) for a mission of `duration_h`: its drift rate enters as the random walk that reaches
+    the same spread at the end."""
+    gc = sc.gravity
     g = gc.gravimeter
     rw_eff = math.sqrt(g.random_walk_mgal_per_sqrt_h ** 2 + (g.drift_mgal_per_day / 24.0) ** 2
                        * max(duration_h, 1e-9))
-    return error_model.params_from_config(cfg, gains, mean_speed_m_s, rw_eff), rw_eff
+    return error_model.params_from_config(sc.sensors, gains, mean_speed_m_s, rw_eff, step_s=sc.step_s), rw_eff
 
 
-def prior_covariance(cfg: dict, fc: FusionConfig, gc) -> tuple[np.ndarray, float]:
-    """(P0 of the 24 error states in engineering units, the gravimeter bias prior sigma in mGal) of the fusion."""
+def prior_covariance(sc, fc: FusionConfig) -> tuple[np.ndarray, float]:
+    """(P0 of the 24 error states in engineering units, the gravimeter bias prior sigma in mGal) of the fusion `fc`
+    of scenario `sc` (mission.scenario.Scenario)."""
+    gc = sc.gravity
     g = gc.gravimeter
     bsig = fc.gravimeter_bias_sigma_mgal
     if bsig is None:
         bsig = max(1.0, math.hypot(g.bias_mgal, 0.98 * g.scale_factor_ppm))
-    p0_24 = error_model.initial_covariance(cfg, bsig)
+    p0_24 = error_model.initial_covariance(sc.initial_errors, sc.sensors, bsig)
     if fc.initial_position_sigma_m is not None:
         p0_24[I_N, I_N] = p0_24[I_E, I_E] = fc.initial_position_sigma_m ** 2
     return p0_24, bsig
 
 
-def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed_m_s: float, gains
-                  ) -> ProblemParts:
-    """The FusionProblem along the INS track (no truth is read here), with the map error as the configured model
-    (`fusion.map_error_model`: "spatial" nodes or a "temporal" Gauss-Markov state), and its temporal twin."""
-    src = cfg["_source"]
-    dt = float(cfg["simulation"]["step_s"])
+def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
+    """The FusionProblem of scenario `sc` (mission.scenario.Scenario: its [fusion] and [gravity] settings, the
+    route's cruise speed) along the INS track `nav` (no truth is read here), with the map error as the configured
+    model (`fusion.map_error_model`: "spatial" nodes or a "temporal" Gauss-Markov state), and its temporal twin."""
+    fc, gc, mean_speed_m_s = sc.fusion, sc.gravity, sc.route.speed_m_s
+    src = sc.source
+    dt = sc.step_s
     epoch_index = np.arange(0, nav.time_s.size, int(round(fc.epoch_s / dt)))
     t_ep = nav.time_s[epoch_index]
     K = epoch_index.size
@@ -272,11 +277,11 @@ def build_problem(cfg: dict, fc: FusionConfig, *, nav, env, meas, gc, mean_speed
                          key="fusion.epoch_s")
     g = gc.gravimeter
     T_h = float(nav.time_s[-1] - nav.time_s[0]) / HOUR
-    params, rw_eff = error_model_params(cfg, gc, gains, mean_speed_m_s, T_h)
+    params, rw_eff = error_model_params(sc, gains, mean_speed_m_s, T_h)
     phi24, q24 = error_model.epoch_transitions(params, error_model.track_from_navigator(nav), epoch_index,
                                                substeps=fc.substeps)
     q24 = 0.5 * (q24 + np.swapaxes(q24, 1, 2))
-    p0_24, bsig = prior_covariance(cfg, fc, gc)
+    p0_24, bsig = prior_covariance(sc, fc)
     prior_pos_sigma = float(np.sqrt(0.5 * (p0_24[I_N, I_N] + p0_24[I_E, I_E])))
 
     # thinned measurements attached to the nearest epoch

@@ -110,18 +110,18 @@ def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=
 
     cfg = load_scenario(scenario, overrides or [])
     out = check_output_dir(out_dir or f"out/{cfg['name']}", "--out")  # before the run, not after it
-    check_scenario(cfg)   # before the simulator's heavy imports: a bad scenario is refused at once
+    sc = check_scenario(cfg)   # parsed once, before the simulator's heavy imports: a bad scenario is refused at once
     t_imports = time.perf_counter()
     from rapins_grav.mission.progress import Progress
     from rapins_grav.mission.run import run_scenario, run_stages
 
     t0 = time.perf_counter()   # the run starts: start-up (interpreter, imports, load and check) is t0 - t_command
     imports_s = t0 - t_imports
-    bar = Progress(stages=run_stages(cfg, outputs=True), enabled=progress)
-    result = run_scenario(cfg, seed=seed, progress=bar)
+    bar = Progress(stages=run_stages(sc, outputs=True), enabled=progress)
+    result = run_scenario(sc, seed=seed, progress=bar)
     result.summary.setdefault("timing_s", {})["imports"] = round(imports_s, 3)
     try:
-        write_outputs(result, out, figures=cfg["output"]["figures"], progress=bar, t_start=t0, t_command=t_command)
+        write_outputs(result, out, figures=sc.output.figures, progress=bar, t_start=t0, t_command=t_command)
     except BaseException:
         bar.clear()
         raise

@@ -121,26 +121,23 @@ def _piece(model: PlanningModel, heading, length_m):
     return phi, q, c, dt / model.noise.measurement_interval_s
 
 
-def planning_model(cfg: dict, info: xr.Dataset, noise: NoiseModel, *, lat_mid_rad: float, duration_h: float,
+def planning_model(scenario, info: xr.Dataset, noise: NoiseModel, *, lat_mid_rad: float, duration_h: float,
                    on_map) -> PlanningModel:
-    """The planner's model of scenario `cfg` (sensors, damping, gravimeter, fusion prior) on an information map
-    `info` made with `noise` (same speed), for a mission of about `duration_h`."""
-    from rapins_grav.gravity.environment import gravity_config
-    from rapins_grav.mission.fusion_config import fusion_config
+    """The planner's model of `scenario` (mission.scenario.Scenario: sensors, damping at `lat_mid_rad`, gravimeter,
+    fusion prior) on an information map `info` made with `noise` (same speed), for a mission of about
+    `duration_h`."""
+    from rapins_grav.mission.information import sensor_configs
 
-    src = cfg["_source"]
-    gc = gravity_config(cfg["gravity"], src)
-    fc = fusion_config(cfg.get("fusion", {}), src, step_s=float(cfg["simulation"]["step_s"]),
-                       gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
-    gains = damping_gains(cfg["damping"], lat_mid_rad, src)
-    params, _ = error_model_params(cfg, gc, gains, noise.speed_m_s, duration_h)
-    p0_24, _ = prior_covariance(cfg, fc, gc)
+    _, fc, _ = sensor_configs(scenario, info)
+    gains = damping_gains(scenario.damping, lat_mid_rad, scenario.source)
+    params, _ = error_model_params(scenario, gains, noise.speed_m_s, duration_h)
+    p0_24, _ = prior_covariance(scenario, fc)
     sig_emap, tau_emap, order = map_error_process(noise)
     p0 = np.zeros((N24 + order, N24 + order))
     p0[:N24, :N24], p0[I_EMAP, I_EMAP] = p0_24, sig_emap ** 2
     if order == 2:
         p0[I_EMAP + 1, I_EMAP + 1] = (sig_emap / tau_emap) ** 2      # the stationary rate: sig^2 beta^2
-    depth = float(cfg["route"].get("depth_m", 100.0)) if isinstance(cfg.get("route"), dict) else 100.0
+    depth = scenario.route.depth_m
     return PlanningModel(params, p0, info, noise, noise.speed_m_s, float(lat_mid_rad), -depth, sig_emap, tau_emap,
                          order, on_map)
 
@@ -589,16 +586,17 @@ def _on_map(sampler, margin_m):
     return covers
 
 
-def plan_on_map(map_ds: xr.Dataset, start_deg, goal_deg, speed_m_s: float, *, cfg: dict | None = None,
+def plan_on_map(map_ds: xr.Dataset, start_deg, goal_deg, speed_m_s: float, *, cfg=None,
                 max_sigma_m=None, max_detour=None, grid_km=None, window_km: float = 20.0, map_name: str = "map",
                 progress=None):
-    """Plan on a map product with the sensors of scenario `cfg` (default: `default_scenario_path()`). Returns
-    (Plan, information Dataset, PlanningModel). `progress`: as `plan_route`."""
+    """Plan on a map product with the sensors of scenario `cfg` (a Scenario or a resolved configuration; default:
+    `default_scenario_path()`). Returns (Plan, information Dataset, PlanningModel). `progress`: as `plan_route`."""
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.information import check_speed, information_dataset
+    from rapins_grav.mission.scenario import parse_scenario
 
     speed = check_speed(speed_m_s)
-    cfg = cfg if cfg is not None else load_scenario(default_scenario_path())
+    sc = parse_scenario(cfg if cfg is not None else load_scenario(default_scenario_path()))
     lat = map_ds["lat"].values
     lon = map_ds["lon"].values
     for what, p in (("start", start_deg), ("goal", goal_deg)):
@@ -613,30 +611,29 @@ def plan_on_map(map_ds: xr.Dataset, start_deg, goal_deg, speed_m_s: float, *, cf
     sub = map_ds.sel(lat=slice(min(start_deg[0], goal_deg[0]) - pad, max(start_deg[0], goal_deg[0]) + pad),
                      lon=slice(min(start_deg[1], goal_deg[1]) - pad / math.cos(math.radians(start_deg[0])),
                                max(start_deg[1], goal_deg[1]) + pad / math.cos(math.radians(start_deg[0]))))
-    info = information_dataset(sub, speed_m_s=speed, cfg=cfg, window_km=window_km, map_name=map_name)
+    info = information_dataset(sub, speed_m_s=speed, scenario=sc, window_km=window_km, map_name=map_name)
     from rapins_grav.mission.information import map_noise
 
-    noise = map_noise(sub, speed_m_s=speed, cfg=cfg, map_name=map_name)
+    noise = map_noise(sub, speed_m_s=speed, scenario=sc, map_name=map_name)
     lat_mid = math.radians(0.5 * (start_deg[0] + goal_deg[0]))
-    model = planning_model(cfg, info, noise, lat_mid_rad=lat_mid, duration_h=detour * d_km * 1e3 / speed / 3600.0,
+    model = planning_model(sc, info, noise, lat_mid_rad=lat_mid, duration_h=detour * d_km * 1e3 / speed / 3600.0,
                            on_map=_on_map(noise.map_sampler, ON_MAP_MARGIN_M))
     plan = plan_route(model, start_deg, goal_deg, max_sigma_m=max_sigma_m, max_detour=max_detour, grid_km=grid_km,
                       progress=progress)
     return plan, info, model
 
 
-def route_gravity(map_path, map_ds: xr.Dataset, cfg: dict | None = None) -> dict:
+def route_gravity(map_path, map_ds: xr.Dataset, scenario=None) -> dict:
     """The [gravity] keys a prediction of a route planned on the map file `map_path` needs to use that map with the
     planner's map error: map_file (absolute path), map_error_mgal and map_error_corr_km (the map's own error from
-    its attributes as `map make` writes them, else the scenario's gravity keys, else none: as
-    `information.map_noise` reads them)."""
+    its attributes as `map make` writes them, else those of `scenario`'s [gravity] table (a mission.scenario.
+    Scenario), else none: as `information.map_noise` reads them)."""
     from pathlib import Path
 
     if "map_error_mgal" in map_ds.attrs:
         err = (float(map_ds.attrs["map_error_mgal"]), float(map_ds.attrs.get("map_error_corr_km", 10.0)))
-    elif cfg is not None and isinstance(cfg.get("gravity"), dict):
-        g = cfg["gravity"]
-        err = (float(g.get("map_error_mgal", 0.0)), float(g.get("map_error_corr_km", 10.0)))
+    elif scenario is not None and scenario.gravity is not None:
+        err = (scenario.gravity.map_error_mgal, scenario.gravity.map_error_corr_km)
     else:
         err = (0.0, 10.0)
     return {"map_file": str(Path(map_path).resolve()), "map_error_mgal": err[0], "map_error_corr_km": err[1]}

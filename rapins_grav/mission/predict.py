@@ -23,8 +23,8 @@ import xarray as xr
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.pcrb import pcrb_filter, pcrb_filter_spatial, pcrb_smoother, pcrb_smoother_spatial
-from rapins_grav.mission.config import cruise_speed_m_s
-from rapins_grav.units import HOUR
+from rapins_grav.mission.config import check_seed
+from rapins_grav.mission.scenario import Scenario, parse_scenario
 
 BOUND_NAMES = {"fused": ("smoothing", "_fused"), "online": ("filtering", "_online")}
 """summary block -> (bound, result.nc suffix), as a run's summary and result.nc name them."""
@@ -34,7 +34,7 @@ BOUND_NAMES = {"fused": ("smoothing", "_fused"), "online": ("filtering", "_onlin
 class Prediction:
     """The predicted bounds of one scenario: (K,) epochs, (K, 2, 2) north/east covariance bounds in m^2."""
 
-    cfg: dict
+    scenario: Scenario
     seed: int
     epoch_time_s: np.ndarray
     lat_rad: np.ndarray           # true position at the epochs
@@ -61,40 +61,36 @@ def bound_stats(sigma_m: np.ndarray) -> dict:
     return {"rms": float(np.sqrt(np.mean(s ** 2))), "max": float(s.max()), "final": float(s[-1])}
 
 
-def predict_scenario(cfg: dict, *, seed: int | None = None, env=None, traj=None) -> Prediction:
-    """The predicted PCRB of scenario `cfg` (resolved by `load_scenario`) for run `seed` (default simulation.seed):
-    its map is that of run `seed` unless `env` (a GravityEnvironment) is given; `traj` overrides the route."""
+def predict_scenario(cfg: dict | Scenario, *, seed: int | None = None, env=None, traj=None) -> Prediction:
+    """The predicted PCRB of scenario `cfg` (a Scenario, or a configuration resolved by `load_scenario`, parsed here
+    once) for run `seed` (default simulation.seed): its map is that of run `seed` unless `env` (a
+    GravityEnvironment) is given; `traj` (an ins.trajectory.Trajectory) overrides the route's planned track."""
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _predict(cfg, seed, env, traj)
+        return _predict(parse_scenario(cfg), seed, env, traj)
 
 
-def _predict(cfg, seed, env, traj) -> Prediction:
-    from rapins_grav.gravity.environment import build_environment, gravity_config
+def _predict(sc: Scenario, seed, env, traj) -> Prediction:
+    from rapins_grav.gravity.environment import build_environment
     from rapins_grav.gravity.gravimeter import GravimeterMeasurements, apply_processing_filter
     from rapins_grav.ins.rapins import damping_gains, ideal_output
-    from rapins_grav.ins.trajectory import build_trajectory
-    from rapins_grav.mission.fusion_config import fusion_config
+    from rapins_grav.ins.trajectory import sample_plan, sample_times
     from rapins_grav.mission.measurement import I_E, I_N, build_problem, true_jacobian
     from rapins_grav.mission.run import map_seed
 
-    src = cfg["_source"]
-    for table in ("gravity", "fusion"):
-        if table not in cfg:
+    src = sc.source
+    for table, value in (("gravity", sc.gravity), ("fusion", sc.fusion)):
+        if value is None:
             raise InputError(f"a prediction needs a [{table}] table (the bound is that of the fusion's gravity "
                              f"measurements)", file=src, key=table)
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-        raise InputError(f"expected a run seed >= 0, got {seed!r}", key="--seed")
-    seed = cfg["simulation"]["seed"] if seed is None else int(seed)
+    seed = sc.simulation.seed if seed is None else check_seed(seed, "--seed")
     timing = {}
     t0 = time.perf_counter()
-    dt = float(cfg["simulation"]["step_s"])
-    if traj is None:
-        traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
-    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
-    gc = gravity_config(cfg["gravity"], src)
-    fc = fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
+    if traj is None:   # the planned track: a prediction is made before the mission, along the route's plan
+        traj = sample_plan(sc.route.plan, sample_times(sc.step_s, sc.duration_s, src), src)
+    gains = damping_gains(sc.damping, float(traj.lat_rad[0]), src)
+    gc = sc.gravity
     timing["trajectory"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if env is None:
@@ -111,8 +107,7 @@ def _predict(cfg, seed, env, traj) -> Prediction:
     except InputError as exc:
         raise InputError(f"the gravity map does not cover the route: {exc}", file=src, key="route") from None
     meas = GravimeterMeasurements(tm, z, float(gc.gravimeter.noise_mgal), 0.0)
-    parts = build_problem(cfg, fc, nav=nav, env=env, meas=meas, gc=gc, mean_speed_m_s=cruise_speed_m_s(cfg),
-                          gains=gains)
+    parts = build_problem(sc, nav=nav, env=env, meas=meas, gains=gains)
     timing["problem"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     H, ids, hn = true_jacobian(parts, traj, env)
@@ -125,14 +120,14 @@ def _predict(cfg, seed, env, traj) -> Prediction:
     timing["bounds"] = time.perf_counter() - t0
     timing["total"] = sum(timing.values())
     ix = parts.epoch_index
-    return Prediction(cfg, seed, p.epoch_time_s.copy(), traj.lat_rad[ix], traj.lon_rad[ix], traj.heading_rad[ix],
+    return Prediction(sc, seed, p.epoch_time_s.copy(), traj.lat_rad[ix], traj.lon_rad[ix], traj.heading_rad[ix],
                       filt, smooth, parts.noise, timing, {"traj": traj, "env": env, "parts": parts, "gc": gc})
 
 
 def prediction_summary(pred: Prediction) -> dict:
     """summary.json of a prediction: the bounds in a run's key names (`fused`: smoothing, `online`: filtering;
     `pcrb_m_rms` and `pcrb_m` {rms, max, final}), the noise budget and the timing (s)."""
-    out = {"scenario": pred.cfg["name"], "seed": pred.seed, "duration_h": pred.cfg["duration_h"],
+    out = {"scenario": pred.scenario.name, "seed": pred.seed, "duration_h": pred.scenario.duration_h,
            "kind": "prediction (PCRB along the true route, no sensors simulated)"}
     for block, (what, _) in BOUND_NAMES.items():
         sig = pred.sigma_smoothing_m if what == "smoothing" else pred.sigma_filtering_m
@@ -160,7 +155,8 @@ def prediction_dataset(pred: Prediction) -> xr.Dataset:
         put("pcrb_east" + suf, np.sqrt(b[:, 1, 1]), "m", f"posterior Cramer-Rao bound, east ({what})")
         put("pcrb_cov_ne" + suf, b[:, 0, 1], "m2", f"north-east covariance bound ({what})")
         put("pcrb_horizontal" + suf, np.sqrt(b[:, 0, 0] + b[:, 1, 1]), "m", f"horizontal bound sqrt(trace) ({what})")
-    ds.attrs.update({"title": f"rapins-grav prediction of scenario {pred.cfg['name']}", "scenario": pred.cfg["name"],
+    ds.attrs.update({"title": f"rapins-grav prediction of scenario {pred.scenario.name}",
+                     "scenario": pred.scenario.name,
                      "seed": pred.seed, "Conventions": "CF-1.8"})
     return ds
 

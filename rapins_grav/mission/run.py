@@ -7,7 +7,6 @@ the summary dict of summary.json). Nothing here reads or writes files except thr
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -20,10 +19,11 @@ from rapins_grav.gravity.faults import FaultConfig, blunder_map, outlier_reading
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
-from rapins_grav.ins.trajectory import build_trajectory
+from rapins_grav.ins.trajectory import sample_plan, sample_times
 from rapins_grav.mission import evaluate
 from rapins_grav.mission.check import MAX_CHECK_POINTS, check_scenario  # noqa: F401 (re-exported)
-from rapins_grav.mission.config import check_seed, cruise_speed_m_s
+from rapins_grav.mission.config import check_seed
+from rapins_grav.mission.scenario import Scenario
 from rapins_grav.mission.progress import Progress
 from rapins_grav.units import ARCMIN, ARCSEC, HOUR, MGAL
 from rapins_grav.version import __version__
@@ -41,7 +41,7 @@ class Simulation:
     """What the simulator made for one run: truth, environment, sensors, the navigator's output, the gravimeter."""
 
     traj: object                 # ins.trajectory.Trajectory (truth)
-    gains: object                # ins.rapins.DampingGains
+    gains: object                # ins.damping.DampingGains (at the start of the track, computed once per run)
     sensors: object              # ins.sensors.SensorErrors
     nav: object                  # the navigator's output (ins.rapins.navigate)
     err: dict                    # navigation errors against the truth (ins.rapins.navigation_errors)
@@ -54,32 +54,27 @@ class Simulation:
     faults: dict = field(default_factory=dict)  # injected faults: "map_blunders" (map-shaped mask), "outliers" (M,)
 
 
-def _clean_config(cfg: dict) -> dict:
-    return {k: v for k, v in cfg.items() if not k.startswith("_")}
-
-
-def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool | Progress = False,
+def run_scenario(cfg: dict | Scenario, *, seed: int | None = None, progress: bool | Progress = False,
                  keep_internals: bool = False) -> RunResult:
-    """Simulate scenario `cfg` (resolved by config.load_scenario) for run `seed` (default: simulation.seed).
+    """Simulate scenario `cfg` for run `seed` (default: simulation.seed). `cfg`: a configuration resolved by
+    config.load_scenario, checked here once (`check.check_scenario`: parsed, and the map's coverage of the route),
+    or the Scenario that check_scenario returned.
 
     BLAS runs on one thread: the hot linear algebra is many small matrices (batched 48x48 expm in the error model,
     GTSAM's own elimination), where threaded OpenBLAS is up to 15x slower on this 2-core machine, and sweeps run one
     process per core anyway. progress: True for a bar on stderr over the run's stages (weighted by their cost,
-    see `run_stages`), or a caller's `Progress` made from `run_stages(cfg, ...)` (then not finished here).
+    see `run_stages`), or a caller's `Progress` made from `run_stages(scenario, ...)` (then not finished here).
     """
     from threadpoolctl import threadpool_limits
 
-    seed = cfg["simulation"]["seed"] if seed is None else check_seed(seed, "seed")
-    has_gravity = "gravity" in cfg
-    has_fusion = "fusion" in cfg
-    if has_fusion and not has_gravity:
-        raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)",
-                         file=cfg["_source"], key="fusion")
+    seed = None if seed is None else check_seed(seed, "seed")
+    sc = cfg if isinstance(cfg, Scenario) else check_scenario(cfg)
+    seed = sc.simulation.seed if seed is None else seed
     own = not isinstance(progress, Progress)   # a caller's bar (e.g. with an outputs stage) is finished by it
-    bar = Progress(stages=run_stages(cfg), enabled=bool(progress)) if own else progress
+    bar = Progress(stages=run_stages(sc), enabled=bool(progress)) if own else progress
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            res = _run(cfg, seed, bar, keep_internals)
+            res = _run(sc, seed, bar, keep_internals)
     except BaseException:
         bar.clear()  # the error message must start on a clean line
         raise
@@ -112,58 +107,49 @@ STAGE_COST = {
 ONLINE_STAGE, BATCH_STAGE = "fusion: fixed-lag smoother", "fusion: batch smoother"
 
 
-def run_stages(cfg: dict, *, outputs: bool = False) -> list[tuple[str, float]]:
-    """The stages of a run of `cfg` in order, each with its estimated cost (s on the reference machine);
-    `outputs`: include writing result.nc, summary.json and the figures. Never raises: the configuration is
-    validated elsewhere, a value it cannot read here gives a default weight."""
-    from rapins_grav.mission.fusion_config import BASELINES, SOLVERS
-
-    def num(get, default):
-        try:
-            v = float(get())
-            return v if math.isfinite(v) and v > 0 else default
-        except (KeyError, TypeError, ValueError):
-            return default
+def run_stages(sc: Scenario, *, outputs: bool = False) -> list[tuple[str, float]]:
+    """The stages of a run of scenario `sc` in order, each with its estimated cost (s on the reference machine);
+    `outputs`: include writing result.nc, summary.json and the figures."""
+    from rapins_grav.mission.fusion_config import BASELINES
 
     def cost(name, units=0.0, on=True):
         fixed, per = STAGE_COST[name]
         return (fixed + per * units) * bool(on)
 
-    hours = num(lambda: cfg["duration_h"], 24.0)
-    steps = hours * HOUR / num(lambda: cfg["simulation"]["step_s"], 1.0)
-    gravity = "gravity" in cfg
+    hours = sc.duration_h
+    steps = hours * HOUR / sc.step_s
+    gravity = sc.gravity is not None
     stages = [("trajectory", cost("trajectory", steps))]
     if gravity:
         stages.append(("gravity field and map", cost("gravity field and map")))
     stages += [("sensors", cost("sensors", steps)), ("RAPINS navigator", cost("RAPINS navigator", steps))]
     if gravity:
         stages.append(("gravimeter", cost("gravimeter", steps)))
-    fusion = cfg.get("fusion")
-    if isinstance(fusion, dict):
-        est = fusion.get("estimators", fusion.get("solvers", SOLVERS))
-        est = set(est) if isinstance(est, (list, tuple)) else set(SOLVERS)
-        epochs = hours * HOUR / num(lambda: fusion["epoch_s"], 60.0)
+    fusion = sc.fusion
+    if fusion is not None:
+        est = set(fusion.estimators)
+        epochs = hours * HOUR / fusion.epoch_s
         stages.append((BATCH_STAGE, cost(BATCH_STAGE, epochs, "batch" in est)))
         stages.append((ONLINE_STAGE, cost(ONLINE_STAGE, epochs, "online" in est)))
         stages += [(f"estimator {b}", cost(f"estimator {b}", epochs)) for b in BASELINES if b in est]
         stages.append(("fusion: evaluation", cost("fusion: evaluation", epochs)))
     if outputs:
-        figures = bool((cfg.get("output") or {}).get("figures", True))
+        figures = sc.output.figures
         stages.append(("outputs", cost("outputs", steps) + cost("figures", on=figures)
                        + cost("gravity figures", on=figures and gravity)))
     return stages
 
 
-def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
+def _run(sc: Scenario, seed: int, bar, keep_internals: bool) -> RunResult:
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
-    sim = simulate(cfg, seed, bar, timing)
-    ds = ins_dataset(cfg, sim)
-    summary = ins_summary(cfg, seed, sim)
+    sim = simulate(sc, seed, bar, timing)
+    ds = ins_dataset(sc, sim)
+    summary = ins_summary(sc, seed, sim)
     internals = {"traj": sim.traj, "nav": sim.nav, "sensors": sim.sensors, "gains": sim.gains, "err": sim.err}
     if sim.meas is not None:
         t0 = time.perf_counter()
-        ds, summary["gravity"] = gravity_outputs(cfg, ds, sim)
+        ds, summary["gravity"] = gravity_outputs(sc, ds, sim)
         timing["gravimeter"] += time.perf_counter() - t0
         bar.step("gravimeter")
         internals.update(env=sim.env, meas=sim.meas, gc=sim.gc)
@@ -173,10 +159,10 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         # length, 0.4 GB on a 30-day mission) are in the outputs already: free them before the fusion
         del sim
         internals = {}
-    if "fusion" in cfg:
+    if sc.fusion is not None:
         from rapins_grav.mission.fusion import run_fusion
 
-        fused = run_fusion(cfg, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar, faults=faults)
+        fused = run_fusion(sc, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar, faults=faults)
         ds = ds.merge(fused.dataset)
         summary.update(fused.summary)
         timing.update(fused.timing)
@@ -184,27 +170,15 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
     timing["total_run"] = time.perf_counter() - t_all
     summary["timing_s"] = {k: round(v, 4) for k, v in timing.items()}
     ds.attrs.update({
-        "title": f"rapins-grav run of scenario {cfg['name']}",
-        "scenario": cfg["name"],
+        "title": f"rapins-grav run of scenario {sc.name}",
+        "scenario": sc.name,
         "seed": seed,
         "package_version": __version__,
         "Conventions": "CF-1.8",
         "error_convention": "error = computed - true",
-        "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
+        "configuration_toml": tomli_w.dumps(sc.table),
     })
     return RunResult(ds, summary, internals if keep_internals else {})
-
-
-def _validate(cfg: dict, traj):
-    """The damping gains and the gravity configuration (or None) of a scenario that passed `check_scenario`."""
-    src = cfg["_source"]
-    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
-    gc = None
-    if "gravity" in cfg:
-        from rapins_grav.gravity.environment import gravity_config
-
-        gc = gravity_config(cfg["gravity"], src)
-    return gains, gc
 
 
 def map_seed(seed: int) -> int:
@@ -212,17 +186,16 @@ def map_seed(seed: int) -> int:
     return int(stream(seed, "map").integers(2**31))
 
 
-def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
-    """The simulated world of run `seed`: truth trajectory, gravity environment, sensor errors, the RAPINS
-    navigator and the gravimeter (each stochastic part from its own seeded stream). `timing` gets one entry per
-    stage, s."""
-    src = cfg["_source"]
+def simulate(sc: Scenario, seed: int, bar, timing: dict) -> Simulation:
+    """The simulated world of run `seed` of scenario `sc`: truth trajectory, gravity environment, sensor errors,
+    the RAPINS navigator and the gravimeter (each stochastic part from its own seeded stream). `timing` gets one
+    entry per stage, s."""
+    src = sc.source
     t0 = time.perf_counter()
-    dt = cfg["simulation"]["step_s"]
-    check_scenario(cfg)
-    traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
+    traj = sample_plan(sc.route.plan, sample_times(sc.step_s, sc.duration_s, src), src)
     timing["trajectory"] = time.perf_counter() - t0
-    gains, gc = _validate(cfg, traj)
+    gains = damping_gains(sc.damping, float(traj.lat_rad[0]), src)
+    gc = sc.gravity
     bar.step("trajectory")
 
     env = dg = xi = eta = None
@@ -239,16 +212,16 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         timing["gravity_field"] = time.perf_counter() - t0
         bar.step("gravity field and map")
     faults = {}
-    fcfg = FaultConfig(**cfg["faults"])
+    fcfg = sc.faults
     if env is not None and fcfg.map_blunder_fraction > 0:
         env, faults["map_blunders"] = _blunder_environment(env, fcfg, stream(seed, "map_faults"))
 
     t0 = time.perf_counter()
-    sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, cruise_speed_m_s(cfg), seed)
+    sensors = realize_sensor_errors(sc.sensors, traj.time_s, -traj.h_m, sc.route.speed_m_s, seed)
     timing["sensors"] = time.perf_counter() - t0
     bar.step("sensors")
     t0 = time.perf_counter()
-    nav = navigate(traj, sensors, cfg["initial_errors"], gains, depth_loop_period_s=cfg["depth_gauge"]["loop_period_s"],
+    nav = navigate(traj, sensors, sc.initial_errors, gains, depth_loop_period_s=sc.sensors.depth_gauge.loop_period_s,
                    dg=dg, xi=xi, eta=eta)
     err = navigation_errors(traj, nav)
     timing["navigator"] = time.perf_counter() - t0
@@ -300,15 +273,15 @@ def _sample_along(sampler, traj) -> np.ndarray:
     return out
 
 
-def _output_index(cfg: dict, n: int) -> np.ndarray:
-    step = int(round(cfg["simulation"]["output_interval_s"] / cfg["simulation"]["step_s"]))
+def _output_index(sc: Scenario, n: int) -> np.ndarray:
+    step = int(round(sc.simulation.output_interval_s / sc.step_s))
     return np.arange(0, n, step)
 
 
-def ins_dataset(cfg: dict, sim: Simulation) -> xr.Dataset:
+def ins_dataset(sc: Scenario, sim: Simulation) -> xr.Dataset:
     """The `time` part of result.nc: truth, RAPINS state and errors, the sea current (see README "Conventions")."""
     traj, nav, err, sensors = sim.traj, sim.nav, sim.err, sim.sensors
-    ix = _output_index(cfg, traj.time_s.size)
+    ix = _output_index(sc, traj.time_s.size)
     deg = np.degrees
     ds = xr.Dataset(coords={"time": ("time", traj.time_s[ix], {"units": "s", "long_name": "time since mission start"})})
 
@@ -351,15 +324,15 @@ def _max_from(time_s, values, scale, t0_s):
     return float(np.max(np.abs(np.asarray(values)[keep])) / scale) if keep.any() else None
 
 
-def ins_summary(cfg: dict, seed: int, sim: Simulation) -> dict:
+def ins_summary(sc: Scenario, seed: int, sim: Simulation) -> dict:
     """The `scenario`, `seed`, `duration_h`, `ins` and `damping` blocks of summary.json."""
     traj, err, gains = sim.traj, sim.err, sim.gains
     evaluate.require_finite("INS navigation error", traj.time_s, err["err_north"], err["err_east"], err["err_pitch"],
                             err["err_roll"], err["err_azimuth"])
     return {
-        "scenario": cfg["name"],
+        "scenario": sc.name,
         "seed": seed,
-        "duration_h": cfg["duration_h"],
+        "duration_h": sc.duration_h,
         "ins": {
             "position_error_m": evaluate.position_stats(err["err_north"], err["err_east"]),
             "drift_rate_nmi_per_h": evaluate.drift_rate_nmi_per_h(traj.time_s, err["err_north"], err["err_east"]),
@@ -380,12 +353,12 @@ def ins_summary(cfg: dict, seed: int, sim: Simulation) -> dict:
     }
 
 
-def gravity_outputs(cfg: dict, ds: xr.Dataset, sim: Simulation) -> tuple[xr.Dataset, dict]:
+def gravity_outputs(sc: Scenario, ds: xr.Dataset, sim: Simulation) -> tuple[xr.Dataset, dict]:
     """Gravity along the output grid and per measurement (`meas_time`), and the summary's `gravity` block."""
     traj, nav, env, meas = sim.traj, sim.nav, sim.env, sim.meas
     t_out = ds["time"].values
-    ix = _output_index(cfg, traj.time_s.size)
-    dt = cfg["simulation"]["step_s"]
+    ix = _output_index(sc, traj.time_s.size)
+    dt = sc.step_s
     lat_t = np.interp(meas.time_s, traj.time_s, traj.lat_rad)
     lon_t = np.interp(meas.time_s, traj.time_s, traj.lon_rad)
     lat_i = np.interp(meas.time_s, traj.time_s, nav.lat)

@@ -57,41 +57,43 @@ def bench_navigator(hours: float = 24.0, repeats: int = 3, ref_steps: int = 300)
     from rapins_grav.ins import rapins
     from rapins_grav.ins.rapins import damping_gains, navigate
     from rapins_grav.ins.sensors import realize_sensor_errors
-    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.ins.trajectory import sample_plan, sample_times
     from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.scenario import parse_scenario
 
     def setup(h):
-        cfg = load_scenario(SCENARIOS / "paper_damped.toml", [f"duration_h={h}"])
-        traj = build_trajectory(cfg["route"], dt_s=cfg["simulation"]["step_s"], duration_s=h * 3600.0)
-        sens = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, 20.0, 1)
-        return cfg, traj, sens, damping_gains(cfg["damping"], float(traj.lat_rad[0]))
+        sc = parse_scenario(load_scenario(SCENARIOS / "paper_damped.toml", [f"duration_h={h}"]))
+        traj = sample_plan(sc.route.plan, sample_times(sc.step_s, h * 3600.0))
+        sens = realize_sensor_errors(sc.sensors, traj.time_s, -traj.h_m, 20.0, 1)
+        return sc, traj, sens, damping_gains(sc.damping, float(traj.lat_rad[0]))
 
-    cfg, traj, sens, gains = setup(hours)
-    nav = navigate(traj, sens, cfg["initial_errors"], gains)  # JIT warm-up (cached on disk after the first call)
-    t = _best(lambda: navigate(traj, sens, cfg["initial_errors"], gains), repeats)
+    sc, traj, sens, gains = setup(hours)
+    nav = navigate(traj, sens, sc.initial_errors, gains)  # JIT warm-up (cached on disk after the first call)
+    t = _best(lambda: navigate(traj, sens, sc.initial_errors, gains), repeats)
     steps = int(traj.time_s.size)
-    rcfg, rtraj, rsens, rgains = setup(ref_steps * cfg["simulation"]["step_s"] / 3600.0)
+    rsc, rtraj, rsens, rgains = setup(ref_steps * sc.step_s / 3600.0)
     kernel = rapins._navigate
     rapins._navigate = kernel.py_func
     try:
-        t_ref = _best(lambda: navigate(rtraj, rsens, rcfg["initial_errors"], rgains), 2)  # 1st: helpers compile
+        t_ref = _best(lambda: navigate(rtraj, rsens, rsc.initial_errors, rgains), 2)  # 1st: helpers compile
     finally:
         rapins._navigate = kernel
     return {"hours": hours, "steps": steps, "seconds": t, "steps_per_s": steps / t, "x_real_time": hours * 3600 / t,
             "ref_steps": int(rtraj.time_s.size), "ref_steps_per_s": rtraj.time_s.size / t_ref,
-            "cfg": cfg, "nav": nav, "gains": gains}
+            "scenario": sc, "nav": nav, "gains": gains}
 
 
-def bench_error_model(cfg, nav, gains, *, epoch_s: float = 60.0, ref_epochs: int = 60) -> dict:
+def bench_error_model(sc, nav, gains, *, epoch_s: float = 60.0, ref_epochs: int = 60) -> dict:
     """The error model's discretization (Van Loan, batched matrix exponentials) of every fusion epoch along the
-    navigator's track, against one exponential per epoch in a Python loop over `ref_epochs` epochs."""
+    navigator's track of scenario `sc` (mission.scenario.Scenario), against one exponential per epoch in a Python
+    loop over `ref_epochs` epochs."""
     import scipy.linalg
 
     from rapins_grav.ins import error_model as em
 
-    params = em.params_from_config(cfg, gains, 20.0, 0.0)
+    params = em.params_from_config(sc.sensors, gains, 20.0, 0.0, step_s=sc.step_s)
     track = em.track_from_navigator(nav)
-    step = int(round(epoch_s / cfg["simulation"]["step_s"]))
+    step = int(round(epoch_s / sc.step_s))
     idx = np.arange(0, nav.time_s.size, step)
     t = _best(lambda: em.epoch_transitions(params, track, idx, substeps=1), 2)
     epochs = idx.size - 1
@@ -218,14 +220,13 @@ def bench_residual(scenario: str = "real_egm96_philippine_sea.toml", repeats: in
     import tracemalloc
 
     from rapins_grav.gravity import residual as res_mod
-    from rapins_grav.gravity.environment import gravity_config
-    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.ins.trajectory import sample_plan, sample_times
     from rapins_grav.mission.config import load_scenario
-    from rapins_grav.units import HOUR
+    from rapins_grav.mission.scenario import parse_scenario
 
-    cfg = load_scenario(REPO / "scenarios" / scenario)
-    gc = gravity_config(cfg["gravity"], cfg["_source"])
-    traj = build_trajectory(cfg["route"], dt_s=cfg["simulation"]["step_s"], duration_s=cfg["duration_h"] * HOUR)
+    sc = parse_scenario(load_scenario(REPO / "scenarios" / scenario))
+    gc = sc.gravity
+    traj = sample_plan(sc.route.plan, sample_times(sc.step_s, sc.duration_s, sc.source), sc.source)
     n = gc.model.max_degree if gc.model is not None else None
     spec = res_mod.ResidualSpec("tscherning_rapp", gc.residual_sigma_mgal or None, None, n) \
         if gc.residual_model == "tscherning_rapp" else \
@@ -238,7 +239,7 @@ def bench_residual(scenario: str = "real_egm96_philippine_sea.toml", repeats: in
         best = min(best, time.perf_counter() - t0)
         peak = max(peak, tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
-    return {"hours": cfg["duration_h"], "seconds": best, "peak_mb": peak / 1e6, "nodes": stats.nodes,
+    return {"hours": sc.duration_h, "seconds": best, "peak_mb": peak / 1e6, "nodes": stats.nodes,
             "sigma_mgal": stats.sigma_mgal, "half_value_km": stats.half_value_km}
 
 
@@ -304,18 +305,19 @@ import json, resource, sys, time
 def peak():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 from rapins_grav.mission.config import load_scenario
+from rapins_grav.mission.check import check_scenario
 from rapins_grav.mission.run import run_scenario
 from rapins_grav.mission.outputs import write_outputs
 args = json.loads(sys.argv[1])
-cfg = load_scenario(args["scenario"], args["overrides"])
+sc = check_scenario(load_scenario(args["scenario"], args["overrides"]))
 base = peak()
 t0 = time.perf_counter()
-res = run_scenario(cfg)
+res = run_scenario(sc)
 t_run = time.perf_counter() - t0
 if args["outputs"]:
-    write_outputs(res, args["outputs"], figures=cfg["output"]["figures"])
+    write_outputs(res, args["outputs"], figures=sc.output.figures)
 print(json.dumps({"peak_bytes": peak(), "after_imports_bytes": base, "run_s": t_run,
-                  "total_s": time.perf_counter() - t0, "duration_h": cfg["duration_h"]}))
+                  "total_s": time.perf_counter() - t0, "duration_h": sc.duration_h}))
 """
 
 
@@ -444,7 +446,7 @@ def main(args=None) -> int:
               f"{_si(nav['steps_per_s'], 'steps/s')}, {_xrt(nav['x_real_time'])}",
               f"plain Python loop ({nav['ref_steps']} steps): {_si(nav['ref_steps_per_s'], 'steps/s')} -> numba "
               f"{nav['steps_per_s'] / nav['ref_steps_per_s']:.0f} x"))
-        em = bench_error_model(nav["cfg"], nav["nav"], nav["gains"])
+        em = bench_error_model(nav["scenario"], nav["nav"], nav["gains"])
         show((f"error-model discretization, {em['epochs']} epochs of 60 s",
               f"{_si(em['epochs_per_s'], 'epochs/s')}, {_xrt(em['x_real_time'])}",
               f"one {2 * em['states']}x{2 * em['states']} expm per epoch: {_si(em['ref_epochs_per_s'], 'epochs/s')} "

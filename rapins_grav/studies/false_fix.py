@@ -42,7 +42,7 @@ from pathlib import Path
 
 from rapins_grav.estimation.integrity import gravity_cost_along, ins_position_covariance
 from rapins_grav.estimation.problem import FusionProblem, sample_map_safe, true_position
-from rapins_grav.mission.config import cruise_speed_m_s, load_scenario
+from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
 
 SCENARIO = str(Path(__file__).resolve().parents[2] / "scenarios" / "survey_lawnmower.toml")
@@ -291,18 +291,13 @@ class Case:
 
 def load_case(seed: int, overrides=(), scenario: str = SCENARIO) -> Case:
     """Run the case for `seed` and rebuild its fusion problem (the same function the run used)."""
-    from rapins_grav.gravity.environment import gravity_config
-    from rapins_grav.mission.fusion_config import fusion_config
+    from rapins_grav.mission.check import check_scenario
     from rapins_grav.mission.measurement import build_problem
 
-    cfg = load_scenario(scenario, list(CASE_OVERRIDES) + list(overrides))
-    r = run_scenario(cfg, seed=seed, keep_internals=True)
+    sc = check_scenario(load_scenario(scenario, list(CASE_OVERRIDES) + list(overrides)))
+    r = run_scenario(sc, seed=seed, keep_internals=True)
     it = r.internals
-    gc = gravity_config(cfg["gravity"], cfg["_source"])
-    fc = fusion_config(cfg["fusion"], cfg["_source"], step_s=float(cfg["simulation"]["step_s"]),
-                       gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
-    parts = build_problem(cfg, fc, nav=it["nav"], env=it["env"], meas=it["meas"], gc=gc,
-                          mean_speed_m_s=cruise_speed_m_s(cfg), gains=it["gains"])
+    parts = build_problem(sc, nav=it["nav"], env=it["env"], meas=it["meas"], gains=it["gains"])
     ds = r.dataset
     tru = np.column_stack([ds["err_north_ins_epoch"].values, ds["err_east_ins_epoch"].values])
 

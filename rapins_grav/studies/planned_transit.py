@@ -36,7 +36,7 @@ def _run_one(task: dict) -> dict:
     from rapins_grav.mission.run import run_scenario
 
     t0 = time.perf_counter()
-    res = run_scenario(task["cfg"], seed=task["seed"], progress=False)
+    res = run_scenario(task["scenario"], seed=task["seed"], progress=False)
     s, ds = res.summary, res.dataset
     e = np.hypot(ds["err_north_fused"].values, ds["err_east_fused"].values)
     return {"route": task["route"], "run": task["run"], "seed": task["seed"],
@@ -59,7 +59,8 @@ def _rms(xs):
 def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", max_detour: float = 1.3,
               grid_km: float | None = None, scenario=SCENARIO, progress: bool = True) -> dict:
     """The study (see the module docstring); returns the summary dict (also written to DIR/summary.json)."""
-    from rapins_grav.gravity.environment import build_environment, gravity_config
+    from rapins_grav.gravity.environment import build_environment
+    from rapins_grav.mission.check import check_scenario
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.outputs import write_json
     from rapins_grav.mission.planning import plan_on_map, predict_path, with_route, write_route
@@ -69,21 +70,20 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
 
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    cfg = load_scenario(scenario)
-    src = cfg["_source"]
-    wps = cfg["route"]["waypoints"]
+    cfg = load_scenario(scenario)   # the raw table: the planned route is written into a copy of it
+    sc = check_scenario(cfg)
+    wps = sc.route.table["waypoints"]
     start, goal = tuple(wps[0]), tuple(wps[-1])
-    speed = float(cfg["route"]["speed_m_s"])
-    env = build_environment(gravity_config(cfg["gravity"], src), map_seed(cfg["simulation"]["seed"]), src)
+    seed0 = sc.simulation.seed
+    env = build_environment(sc.gravity, map_seed(seed0), sc.source)
     t0 = time.perf_counter()
-    plan, info, model = plan_on_map(env.map, start, goal, speed, cfg=cfg, max_detour=max_detour, grid_km=grid_km,
-                                    map_name=f"{cfg['gravity']['area']} map of seed {cfg['simulation']['seed']}")
+    plan, info, model = plan_on_map(env.map, start, goal, sc.route.speed_m_s, cfg=sc, max_detour=max_detour,
+                                    grid_km=grid_km, map_name=f"{Path(sc.gravity.area).stem} map of seed {seed0}")
     t_plan = time.perf_counter() - t0
     route_file = out / "planned_route.toml"
     write_route(plan, route_file, header=f"planned by python -m rapins_grav.studies.planned_transit (max detour "
-                                         f"{max_detour:g}) on the map of run seed {cfg['simulation']['seed']}")
-    planned = with_route(cfg, route_file)
-    cfgs = {"direct": cfg, "planned": planned}
+                                         f"{max_detour:g}) on the map of run seed {seed0}")
+    cfgs = {"direct": sc, "planned": check_scenario(with_route(cfg, route_file))}
     preds = {k: predict_scenario(c, env=env) for k, c in cfgs.items()}
     paths = {"planned": plan.path, "direct": plan.direct}
 
@@ -94,7 +94,7 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
             rec = out / "runs" / f"{name}_r{r:04d}.json"
             if rec.is_file() and json.loads(rec.read_text()).get("seed") == seed:
                 continue
-            tasks.append({"route": name, "run": r, "seed": seed, "cfg": c, "file": str(rec)})
+            tasks.append({"route": name, "run": r, "seed": seed, "scenario": c, "file": str(rec)})
     t0 = time.perf_counter()
     done = 0
     if tasks:
@@ -111,7 +111,7 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
     recs = {name: [json.loads((out / "runs" / f"{name}_r{r:04d}.json").read_text()) for r in range(runs)]
             for name in cfgs}
 
-    summary = {"scenario": cfg["name"], "runs": runs, "root_seed": ROOT_SEED, "max_detour": max_detour,
+    summary = {"scenario": sc.name, "runs": runs, "root_seed": ROOT_SEED, "max_detour": max_detour,
                "plan": {"waypoints_deg": plan.waypoints_deg.tolist(), "length_km": plan.length_m / 1e3,
                         "direct_length_km": plan.direct.length_m / 1e3, "detour": plan.detour,
                         "duration_h": plan.duration_s / 3600.0, "grid_km": plan.grid_km,
@@ -121,7 +121,7 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
         rs = recs[name]
         ps = prediction_summary(preds[name])
         summary[name] = {
-            "duration_h": cfgs[name]["duration_h"],
+            "duration_h": cfgs[name].duration_h,
             "planner_sigma_m": {"final": paths[name].final_sigma_m, "max": paths[name].max_sigma_m,
                                 "rms": paths[name].rms_sigma_m},
             "pcrb_filtering_m": ps["online"]["pcrb_m"], "pcrb_smoothing_m": ps["fused"]["pcrb_m"],

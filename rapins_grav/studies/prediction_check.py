@@ -37,16 +37,19 @@ def _along(ds, var, lat_deg, lon_deg) -> float:
 
 
 def check_point(cfg: dict, seeds: list[int]) -> dict:
-    """Predictors of one sweep point: the PCRB over the runs' seeds, and the map statistics along the route."""
+    """Predictors of one sweep point (its resolved configuration `cfg`): the PCRB over the runs' seeds, and the map
+    statistics along the route."""
     from rapins_grav.mission.information import information_dataset
     from rapins_grav.mission.planning import ON_MAP_MARGIN_M, _on_map, planning_model, predict_path
     from rapins_grav.mission.information import map_noise
     from rapins_grav.mission.predict import predict_scenario
+    from rapins_grav.mission.scenario import parse_scenario
 
+    sc = parse_scenario(cfg)
     pcrb = []
     first = None
     for k, seed in enumerate(seeds):
-        pred = predict_scenario(cfg, seed=seed)
+        pred = predict_scenario(sc, seed=seed)
         pcrb.append(float(np.sqrt(np.mean(pred.sigma_smoothing_m ** 2))))
         if k == 0:
             first = pred
@@ -55,11 +58,11 @@ def check_point(cfg: dict, seeds: list[int]) -> dict:
     pad = 1.2
     sub = env.map.sel(lat=slice(lat.min() - pad, lat.max() + pad), lon=slice(lon.min() - pad, lon.max() + pad))
     speed = float(np.mean(traj.speed))
-    info = information_dataset(sub, speed_m_s=speed, cfg=cfg)
-    noise = map_noise(sub, speed_m_s=speed, cfg=cfg)
-    model = planning_model(cfg, info, noise, lat_mid_rad=float(np.mean(traj.lat_rad)),
-                           duration_h=cfg["duration_h"], on_map=_on_map(noise.map_sampler, ON_MAP_MARGIN_M))
-    step = max(1, int(1500.0 / speed / float(cfg["simulation"]["step_s"])))
+    info = information_dataset(sub, speed_m_s=speed, scenario=sc)
+    noise = map_noise(sub, speed_m_s=speed, scenario=sc)
+    model = planning_model(sc, info, noise, lat_mid_rad=float(np.mean(traj.lat_rad)),
+                           duration_h=sc.duration_h, on_map=_on_map(noise.map_sampler, ON_MAP_MARGIN_M))
+    step = max(1, int(1500.0 / speed / sc.step_s))
     ix = np.r_[np.arange(0, lat.size, step), lat.size - 1]
     path = predict_path(model, lat[ix], lon[ix], piece_m=1600.0)
     la, lo = lat[::60], lon[::60]

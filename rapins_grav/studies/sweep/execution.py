@@ -32,6 +32,7 @@ def run_one(task: dict, progress=None) -> dict:
     that receives the fraction of the run done (weighted by stage cost), or None."""
     from rapins_grav.mission.progress import Progress
     from rapins_grav.mission.run import run_scenario, run_stages
+    from rapins_grav.mission.scenario import parse_scenario
 
     t0 = time.perf_counter()
     rec = {"point": task["point"], "run": task["run"], "seed": task["seed"], "values": task["values"],
@@ -43,8 +44,9 @@ def run_one(task: dict, progress=None) -> dict:
                 raise RuntimeError(str(task["fail"]))
             if task.get("kill"):  # test hook: the worker process dies (SIGKILL) in this run
                 _kill_hook(task["kill"])
-            bar = Progress(stages=run_stages(task["cfg"]), sink=progress) if progress is not None else False
-            res = run_scenario(task["cfg"], seed=task["seed"], progress=bar)
+            sc = parse_scenario(task["cfg"])   # checked with its map coverage by validate_sweep
+            bar = Progress(stages=run_stages(sc), sink=progress) if progress is not None else False
+            res = run_scenario(sc, seed=task["seed"], progress=bar)
             est, extra = summary_figures(res.summary, res.dataset)
         rec.update(status="ok", error="", estimators=est, extra=extra)
     except Exception as exc:  # noqa: BLE001 - a failed run is recorded and the sweep goes on
