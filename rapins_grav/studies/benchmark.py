@@ -62,7 +62,9 @@ def bench_navigator(hours: float = 24.0, repeats: int = 3, ref_steps: int = 300)
     from rapins_grav.mission.scenario import parse_scenario
 
     def setup(h):
-        sc = parse_scenario(load_scenario(SCENARIOS / "paper_damped.toml", [f"duration_h={h}"]))
+        # the reference is a few steps long: a 1 s output interval (its 1 s step) keeps it a valid scenario
+        sc = parse_scenario(load_scenario(SCENARIOS / "paper_damped.toml",
+                                          [f"duration_h={h}", "simulation.output_interval_s=1"]))
         traj = sample_plan(sc.route.plan, sample_times(sc.step_s, h * 3600.0))
         sens = realize_sensor_errors(sc.sensors, traj.time_s, -traj.h_m, 20.0, 1)
         return sc, traj, sens, damping_gains(sc.damping, float(traj.lat_rad[0]))
