@@ -84,9 +84,11 @@ def test_ideal_output_is_the_error_free_navigator():
     from rapins_grav.ins import earth, error_model
     from rapins_grav.ins.rapins import ideal_output
     from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.mission.route_table import route_spec
 
-    traj = build_trajectory({"kind": "legs", "start_lat_deg": 30.0, "start_lon_deg": 140.0, "speed_m_s": 5.0,
-                             "legs": [{"heading_deg": 0.0, "duration_h": 1.0}]}, dt_s=1.0, duration_s=600.0)
+    traj = build_trajectory(route_spec({"kind": "legs", "start_lat_deg": 30.0, "start_lon_deg": 140.0,
+                                        "speed_m_s": 5.0, "legs": [{"heading_deg": 0.0, "duration_h": 1.0}]}),
+                            dt_s=1.0, duration_s=600.0)
     nav = ideal_output(traj)
     lat = traj.lat_rad
     np.testing.assert_allclose(nav.rate_gyro, earth.OMEGA_EARTH * np.sin(lat), rtol=1e-9, atol=1e-12)
@@ -302,13 +304,14 @@ def test_route_file_round_trip(planning, tmp_path, transit_cfg):
     after [plan].duration_h."""
     from rapins_grav.ins.trajectory import build_trajectory
     from rapins_grav.mission.planning import with_route, write_route
+    from rapins_grav.mission.route_table import route_spec
     from rapins_grav.units import HOUR
 
     _, plan, _, _ = planning
     write_route(plan, tmp_path / "r.toml", header="test")
     cfg = with_route(transit_cfg, tmp_path / "r.toml")
     assert cfg["duration_h"] == pytest.approx(plan.duration_s / HOUR)
-    tr = build_trajectory(cfg["route"], dt_s=1.0, duration_s=cfg["duration_h"] * HOUR)
+    tr = build_trajectory(route_spec(cfg["route"]), dt_s=1.0, duration_s=cfg["duration_h"] * HOUR)
     end = np.degrees([tr.lat_rad[-1], tr.lon_rad[-1]])
     d = math.hypot((end[0] - GOAL[0]) * 111e3, (end[1] - GOAL[1]) * 96e3)
     assert d < 2000.0, d

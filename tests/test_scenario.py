@@ -74,9 +74,8 @@ def test_no_stage_below_the_parse_reads_the_scenario_dict():
     parse = ("rapins_grav/mission/config.py", "rapins_grav/mission/scenario.py")
     assert [r for r in res["whole"] if not r.startswith(parse)] == []
     assert all(r.startswith(parse) for r in res["step_s"] + res["_source"]), (res["step_s"], res["_source"])
-    # the section parsers left below mission/: the [gravity] table's, and the route's (ins/trajectory.py)
-    below = [r for r in res["sub"] if r.startswith(("rapins_grav/ins/", "rapins_grav/estimation/"))]
-    assert all(r.startswith("rapins_grav/ins/trajectory.py") for r in below), below
+    # no TOML table reaches ins/ or estimation/ (the [route] table is read by mission/route_table.py)
+    assert [r for r in res["sub"] if r.startswith(("rapins_grav/ins/", "rapins_grav/estimation/"))] == []
     assert [r.split(":")[0] for r in res["calls"]["gravity_config"]] == ["rapins_grav/mission/scenario.py"]
 
 

@@ -10,12 +10,18 @@ from scipy.integrate import cumulative_trapezoid, quad, solve_ivp
 from rapins_grav.ins.earth import A_WGS84, E2_WGS84, radii
 from rapins_grav.errors import InputError
 from rapins_grav.ins.trajectory import build_trajectory, meridian_arc, plan_route
+from rapins_grav.mission.route_table import route_spec
 
 HOUR = 3600.0
 PAPER = dict(kind="legs", start_lat_deg=30.0, start_lon_deg=135.0, speed_m_s=20.0,
              legs=[dict(heading_deg=0.0, duration_h=48.0)])
 LAWN = dict(kind="lawnmower", start_lat_deg=30.0, start_lon_deg=135.0, depth_m=200.0, speed_m_s=5.0,
             line_length_km=10.0, line_spacing_km=1.5, line_count=6, heading_deg=30.0, turn_side="left")
+
+
+def _traj(route, **kw):
+    """The trajectory of a [route] table (read by mission.route_table, as a scenario's is)."""
+    return build_trajectory(route_spec(route, kw.get("source", "<route>")), **kw)
 
 
 def ecef(lat, lon, h):
@@ -54,7 +60,7 @@ def test_meridian_arc_is_the_integral_of_r_m():
 
 
 def test_paper_leg_against_independent_ode_48h():
-    tr = build_trajectory(PAPER, dt_s=1.0, duration_s=48 * HOUR)
+    tr = _traj(PAPER, dt_s=1.0, duration_s=48 * HOUR)
     assert tr.time_s.size == 172_801
     sol = solve_ivp(lambda t, y: [20.0 / (radii(y[0])[0] - 100.0)], [0.0, 48 * HOUR], [math.radians(30.0)],
                     method="DOP853", rtol=1e-13, atol=1e-16, t_eval=tr.time_s[::3600])
@@ -69,8 +75,8 @@ def test_paper_leg_against_independent_ode_48h():
 @pytest.mark.parametrize("route", [PAPER, LAWN], ids=["paper", "lawnmower"])
 def test_position_consistent_with_velocity_24h(route):
     """Integrate the velocity independently (trapezoid on a 2x finer sampling) and compare positions."""
-    fine = build_trajectory(route, dt_s=0.5, duration_s=24 * HOUR)
-    tr = build_trajectory(route, dt_s=1.0, duration_s=24 * HOUR)
+    fine = _traj(route, dt_s=0.5, duration_s=24 * HOUR)
+    tr = _traj(route, dt_s=1.0, duration_s=24 * HOUR)
     r_m, r_n = radii(fine.lat_rad)
     lat = fine.lat_rad[0] + cumulative_trapezoid(fine.vel_n / (r_m + fine.h_m), fine.time_s, initial=0.0)
     lon = fine.lon_rad[0] + cumulative_trapezoid(fine.vel_e / ((r_n + fine.h_m) * np.cos(fine.lat_rad)),
@@ -97,7 +103,7 @@ SPEEDY = dict(kind="legs", start_lat_deg=-40.0, start_lon_deg=179.0, speed_m_s=6
 
 @pytest.mark.parametrize("route", [LAWN, SPEEDY], ids=["lawnmower", "legs"])
 def test_acceleration_is_derivative_of_velocity(route):
-    tr = build_trajectory(route, dt_s=1.0, duration_s=6 * HOUR)
+    tr = _traj(route, dt_s=1.0, duration_s=6 * HOUR)
     m = _switch_mask(tr)
     assert m.mean() > 0.95
     for v, a in ((tr.vel_e, tr.acc_e), (tr.vel_n, tr.acc_n), (tr.speed, None)):
@@ -113,7 +119,7 @@ def test_acceleration_is_derivative_of_velocity(route):
 
 
 def test_turn_rate_and_acceleration_bounds():
-    tr = build_trajectory(SPEEDY, dt_s=1.0, duration_s=3 * HOUR)
+    tr = _traj(SPEEDY, dt_s=1.0, duration_s=3 * HOUR)
     rate = math.radians(0.8)
     assert np.max(np.abs(tr.heading_rate)) <= rate * (1 + 1e-12)
     assert np.max(np.abs(np.diff(tr.heading_rad))) <= rate * (1 + 1e-9)
@@ -139,7 +145,7 @@ def test_turn_rate_and_acceleration_bounds():
 @pytest.mark.parametrize("spacing_km", [1.5, 0.4, 2 * 5.0 / math.radians(0.5) / 1e3], ids=["cross", "omega", "half"])
 def test_lawnmower_geometry(spacing_km):
     route = dict(LAWN, line_spacing_km=spacing_km)
-    tr = build_trajectory(route, dt_s=1.0, duration_s=20 * HOUR)
+    tr = _traj(route, dt_s=1.0, duration_s=20 * HOUR)
     lat0, lon0 = tr.lat_rad[0], tr.lon_rad[0]
     e, n = enu(tr, lat0, lon0)
     head = math.radians(30.0)
@@ -174,9 +180,9 @@ def test_lawnmower_geometry(spacing_km):
 def test_racetrack_closes_and_repeats():
     route = dict(kind="racetrack", start_lat_deg=50.0, start_lon_deg=-20.0, speed_m_s=8.0, line_length_km=30.0,
                  width_km=3.0, heading_deg=0.0, turn_rate_deg_s=0.3)
-    plan = plan_route(route, duration_s=10 * HOUR)
+    plan = plan_route(route_spec(route), duration_s=10 * HOUR)
     k = round(plan.period_s)
-    tr = build_trajectory(route, dt_s=plan.period_s / k, duration_s=3.2 * plan.period_s)
+    tr = _traj(route, dt_s=plan.period_s / k, duration_s=3.2 * plan.period_s)
     # after one and two laps: back at the start with the same heading (+2 pi), same velocity
     for lap in (1, 2, 3):
         d = ground_diff(tr.lat_rad[0], tr.lon_rad[0], tr.lat_rad[lap * k], tr.lon_rad[lap * k], tr.h_m[0])
@@ -203,7 +209,7 @@ def test_racetrack_closes_and_repeats():
 def test_waypoints_flown_over():
     wps = [[30.0, 135.0], [30.2, 135.1], [30.1, 135.4], [29.9, 135.2], [29.95, 134.9]]
     route = dict(kind="waypoints", speed_m_s=8.0, waypoints=wps, depth_m=50.0)
-    tr = build_trajectory(route, dt_s=1.0, duration_s=6 * HOUR)
+    tr = _traj(route, dt_s=1.0, duration_s=6 * HOUR)
     e, n = enu(tr, tr.lat_rad[0], tr.lon_rad[0])
     for lat, lon in wps[1:]:
         class P:  # one point as a trajectory for enu()
@@ -221,10 +227,10 @@ def test_waypoints_flown_over():
 
 
 def test_timing_48h_at_1s():
-    build_trajectory(PAPER, dt_s=1.0, duration_s=60.0)
+    _traj(PAPER, dt_s=1.0, duration_s=60.0)
     t0 = time.perf_counter()
-    build_trajectory(PAPER, dt_s=1.0, duration_s=48 * HOUR)
-    build_trajectory(dict(LAWN, line_spacing_km=0.4), dt_s=1.0, duration_s=48 * HOUR)
+    _traj(PAPER, dt_s=1.0, duration_s=48 * HOUR)
+    _traj(dict(LAWN, line_spacing_km=0.4), dt_s=1.0, duration_s=48 * HOUR)
     assert (time.perf_counter() - t0) / 2 < 1.0
 
 
@@ -264,7 +270,7 @@ BAD = [
 @pytest.mark.parametrize("route,key", BAD, ids=[k for _, k in BAD])
 def test_bad_input_names_the_key(route, key):
     with pytest.raises(InputError) as info:
-        build_trajectory(route, dt_s=1.0, duration_s=48 * HOUR, source="scen.toml")
+        _traj(route, dt_s=1.0, duration_s=48 * HOUR, source="scen.toml")
     assert info.value.key == key and info.value.file == "scen.toml"
     assert "scen.toml" in str(info.value)
 
@@ -272,5 +278,5 @@ def test_bad_input_names_the_key(route, key):
 @pytest.mark.parametrize("dt,dur,key", [(0.0, 10.0, "dt_s"), (1.0, -1.0, "duration_s"), (math.nan, 1.0, "dt_s")])
 def test_bad_sampling(dt, dur, key):
     with pytest.raises(InputError) as info:
-        build_trajectory(PAPER, dt_s=dt, duration_s=dur)
+        _traj(PAPER, dt_s=dt, duration_s=dur)
     assert info.value.key == key

@@ -16,7 +16,8 @@ Position (frames and units: geodetic latitude/longitude in rad, ellipsoidal heig
   inside one step against the variation of V_E, below 1e-7 m per step (tests check it against an independent
   integration).
 
-Route kinds (the `[route]` table of a scenario, see `build_trajectory`):
+Route kinds (`RouteSpec`; mission.route_table reads them from the `[route]` table of a scenario, whose keys are named
+here):
 - "legs": straight legs at given true headings joined by coordinated turns (shortest way, right for exactly 180
   degrees, unless a leg sets `turn_side`). The vehicle starts at the first leg's speed; a leg without `speed_m_s`
   goes at the route's `speed_m_s`. A leg's `length_km` or `duration_h` counts from the end of the turn into it to
@@ -53,12 +54,13 @@ import numpy as np
 from rapins_grav.ins.earth import A_WGS84, F_WGS84, radii
 from rapins_grav.errors import InputError
 
-__all__ = ["Trajectory", "MotionPlan", "build_trajectory", "plan_route", "sample_plan", "sample_times", "meridian_arc",
-           "latitude_from_arc", "rhumb_course_distance"]
+__all__ = ["Trajectory", "MotionPlan", "Leg", "RouteSpec", "build_trajectory", "plan_route", "sample_plan",
+           "sample_times", "meridian_arc", "latitude_from_arc", "rhumb_course_distance"]
 
 _N3 = F_WGS84 / (2.0 - F_WGS84)  # third flattening n
 MAX_SAMPLES = 50_000_000  # navigator steps of one trajectory
 _LAT_LIMIT = math.radians(89.0)  # the route must stay equatorward of this (longitude is singular at the poles)
+LAT_LIMIT_RAD = _LAT_LIMIT
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)  # Gauss-Legendre nodes on [-1, 1] for per-segment quadrature
 
 
@@ -110,6 +112,80 @@ class MotionPlan:
     s0: np.ndarray
     t_end: float
     period_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One straight leg of a "legs" route.
+
+    Attributes
+    ----------
+    heading_rad : float
+        True heading, rad clockwise from north.
+    speed_m_s : float
+        Speed on the leg, m/s.
+    turn_side : float
+        The turn into the leg: +1 right, -1 left, 0 the shorter way (right for exactly 180 degrees).
+    amount : float
+        Its length, m (unit "length"), or its duration, s (unit "duration"), from the end of the turn into it.
+    unit : str
+        "length" or "duration".
+    """
+
+    heading_rad: float
+    speed_m_s: float
+    turn_side: float
+    amount: float
+    unit: str
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    """A validated route (see the module docstring for the kinds); built by mission.route_table.
+
+    Attributes
+    ----------
+    kind : str
+        "legs", "waypoints", "lawnmower" or "racetrack".
+    lat0_rad, lon0_rad : float
+        The start, rad (the first waypoint for "waypoints").
+    depth_m : float
+        Constant depth, m (h = -depth).
+    speed_m_s : float
+        Cruise speed, m/s.
+    turn_rate_rad_s : float
+        Heading rate in coordinated turns, rad/s.
+    max_accel_m_s2 : float
+        Along-track acceleration in speed changes, m/s^2.
+    legs : tuple of Leg
+        "legs" only.
+    waypoints_rad : tuple of (lat, lon) pairs
+        "waypoints" only, rad.
+    line_length_m, line_spacing_m, width_m : float
+        Line length, spacing ("lawnmower") and width ("racetrack"), m.
+    line_count : int
+        "lawnmower": the number of lines.
+    heading_rad : float
+        The first line's heading ("lawnmower", "racetrack"), rad.
+    turn_side : float
+        The first 180-degree turn's side ("lawnmower", "racetrack"): +1 right, -1 left.
+    """
+
+    kind: str
+    lat0_rad: float
+    lon0_rad: float
+    depth_m: float
+    speed_m_s: float
+    turn_rate_rad_s: float
+    max_accel_m_s2: float
+    legs: tuple = ()
+    waypoints_rad: tuple = ()
+    line_length_m: float = 0.0
+    line_spacing_m: float = 0.0
+    line_count: int = 0
+    width_m: float = 0.0
+    heading_rad: float = 0.0
+    turn_side: float = 1.0
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -249,51 +325,6 @@ def _propagate(lat0, lon0, h, segs):
     return lat, lon
 
 
-# ----------------------------------------------------------------------------------------------------------------
-# validation
-
-
-def _num(route, key, source, *, default=None, lo=None, hi=None, lo_open=False, prefix="route"):
-    full = f"{prefix}.{key}"
-    if key not in route:
-        if default is None:
-            raise InputError("is required but missing.", file=source, key=full)
-        return float(default)
-    val = route[key]
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-        raise InputError(f"expected a finite number, got {val!r}.", file=source, key=full)
-    val = float(val)
-    if lo is not None and (val <= lo if lo_open else val < lo):
-        raise InputError(f"expected a value {'>' if lo_open else '>='} {lo:g}, got {val:g}.", file=source, key=full)
-    if hi is not None and val > hi:
-        raise InputError(f"expected a value <= {hi:g}, got {val:g}.", file=source, key=full)
-    return val
-
-
-def _side(route, key, source, default="right", prefix="route"):
-    val = route.get(key, default)
-    if val not in ("right", "left"):
-        raise InputError(f"expected \"right\" or \"left\", got {val!r}.", file=source, key=f"{prefix}.{key}")
-    return 1.0 if val == "right" else -1.0
-
-
-def _check_keys(table, allowed, source, prefix):
-    for key in table:
-        if key not in allowed:
-            raise InputError(f"unknown key; expected one of {', '.join(sorted(allowed))}.", file=source,
-                             key=f"{prefix}.{key}")
-
-
-_COMMON = {"kind", "start_lat_deg", "start_lon_deg", "depth_m", "speed_m_s", "turn_rate_deg_s", "max_accel_m_s2"}
-_KIND_KEYS = {
-    "legs": {"legs"},
-    "waypoints": {"waypoints"},
-    "lawnmower": {"line_length_km", "line_spacing_km", "line_count", "heading_deg", "turn_side"},
-    "racetrack": {"line_length_km", "width_km", "heading_deg", "turn_side"},
-}
-_LEG_KEYS = {"heading_deg", "length_km", "duration_h", "speed_m_s", "turn_side"}
-
-
 def _wrap_pi(a):
     """Angle to (-pi, pi]."""
     a = math.remainder(a, 2.0 * math.pi)
@@ -304,42 +335,33 @@ def _wrap_pi(a):
 # planning
 
 
-def plan_route(route: dict, *, duration_s: float, source: str = "<route>") -> MotionPlan:
-    """Validate the `[route]` table and build the segment plan covering [0, duration_s]. See the module docstring."""
-    if not isinstance(route, dict):
-        raise InputError(f"expected a table, got {type(route).__name__}.", file=source, key="route")
-    kind = route.get("kind")
-    if kind not in _KIND_KEYS:
-        raise InputError(f"expected one of {', '.join(repr(k) for k in _KIND_KEYS)}, got {kind!r}.", file=source,
-                         key="route.kind")
-    _check_keys(route, _COMMON | _KIND_KEYS[kind], source, "route")
-    depth = _num(route, "depth_m", source, default=100.0, lo=0.0, hi=11000.0)
-    h = -depth
-    speed = _num(route, "speed_m_s", source, lo=0.0, lo_open=True, hi=100.0)
-    rate = math.radians(_num(route, "turn_rate_deg_s", source, default=0.5, lo=0.0, lo_open=True, hi=20.0))
-    amax = _num(route, "max_accel_m_s2", source, default=0.05, lo=0.0, lo_open=True, hi=10.0)
-    lat_lim = math.degrees(_LAT_LIMIT)
+def plan_route(route: RouteSpec, *, duration_s: float, source: str = "<route>") -> MotionPlan:
+    """The segment plan of `route` covering [0, duration_s] (s). See the module docstring for the constructions.
 
-    if kind == "waypoints":
-        wps = _waypoints(route, source, lat_lim)
-        for key, val in (("start_lat_deg", wps[0][0]), ("start_lon_deg", wps[0][1])):
-            if key in route:
-                given = math.radians(_num(route, key, source))
-                if abs(_wrap_pi(given - val)) > 1e-9:
-                    raise InputError("must equal the first waypoint (or be left out).", file=source,
-                                     key=f"route.{key}")
-        lat0, lon0 = wps[0]
-    else:
-        lat0 = math.radians(_num(route, "start_lat_deg", source, lo=-lat_lim, hi=lat_lim))
-        lon0 = math.radians(_num(route, "start_lon_deg", source, lo=-360.0, hi=360.0))
+    Parameters
+    ----------
+    route : RouteSpec
+        The validated route (mission.route_table builds it from a scenario's [route] table).
+    duration_s : float
+        The time the plan must cover, s.
+    source : str
+        The file named by an InputError when the route cannot be flown (a speed change longer than its leg,
+        waypoints too close to turn between, a racetrack that does not close).
 
+    Returns
+    -------
+    MotionPlan
+    """
+    h = -route.depth_m
+    speed, rate, amax = route.speed_m_s, route.turn_rate_rad_s, route.max_accel_m_s2
+    lat0, lon0 = route.lat0_rad, route.lon0_rad
     period = None
-    if kind == "legs":
-        b = _plan_legs(route, source, lat0, lon0, h, speed, rate, amax, duration_s)
-    elif kind == "waypoints":
-        b = _plan_waypoints(wps, source, h, speed, rate, duration_s)
-    elif kind == "lawnmower":
-        b = _plan_lawnmower(route, source, lat0, lon0, h, speed, rate, duration_s)
+    if route.kind == "legs":
+        b = _plan_legs(route.legs, source, lat0, lon0, h, rate, amax, duration_s)
+    elif route.kind == "waypoints":
+        b = _plan_waypoints(list(route.waypoints_rad), source, h, speed, rate, duration_s)
+    elif route.kind == "lawnmower":
+        b = _plan_lawnmower(route, lat0, lon0, h, speed, rate, duration_s)
     else:
         b, period = _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s)
 
@@ -351,44 +373,9 @@ def plan_route(route: dict, *, duration_s: float, source: str = "<route>") -> Mo
                       t_end=float(t0[-1] + dur[-1]), period_s=period)
 
 
-def _waypoints(route, source, lat_lim):
-    wps = route.get("waypoints")
-    if not isinstance(wps, list) or len(wps) < 2:
-        raise InputError("expected a list of at least two [lat_deg, lon_deg] pairs.", file=source,
-                         key="route.waypoints")
-    out = []
-    for i, p in enumerate(wps):
-        key = f"route.waypoints[{i}]"
-        if (not isinstance(p, (list, tuple)) or len(p) != 2
-                or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in p)):
-            raise InputError(f"expected a pair [lat_deg, lon_deg] of numbers, got {p!r}.", file=source, key=key)
-        if abs(p[0]) > lat_lim:
-            raise InputError(f"latitude {p[0]:g} deg is beyond +-{lat_lim:g} deg.", file=source, key=key)
-        out.append((math.radians(p[0]), math.radians(p[1])))
-    return out
-
-
-def _plan_legs(route, source, lat0, lon0, h, speed, rate, amax, duration_s):
-    legs = route.get("legs")
-    if not isinstance(legs, list) or not legs:
-        raise InputError("expected a non-empty list of leg tables.", file=source, key="route.legs")
-    parsed = []
-    for i, leg in enumerate(legs):
-        pre = f"route.legs[{i}]"
-        if not isinstance(leg, dict):
-            raise InputError(f"expected a table, got {leg!r}.", file=source, key=pre)
-        _check_keys(leg, _LEG_KEYS, source, pre)
-        head = math.radians(_num(leg, "heading_deg", source, prefix=pre))
-        v = _num(leg, "speed_m_s", source, default=speed, lo=0.0, lo_open=True, hi=100.0, prefix=pre)
-        side = _side(leg, "turn_side", source, prefix=pre) if "turn_side" in leg else 0.0
-        if ("length_km" in leg) == ("duration_h" in leg):
-            raise InputError("give exactly one of length_km and duration_h.", file=source, key=f"{pre}.length_km")
-        if "length_km" in leg:
-            amount, unit = _num(leg, "length_km", source, lo=0.0, lo_open=True, prefix=pre) * 1e3, "length_km"
-        else:
-            amount, unit = _num(leg, "duration_h", source, lo=0.0, lo_open=True, prefix=pre) * 3600.0, "duration_h"
-        parsed.append((head, v, side, amount, unit, pre))
-
+def _plan_legs(legs, source, lat0, lon0, h, rate, amax, duration_s):
+    parsed = [(leg.heading_rad, leg.speed_m_s, leg.turn_side, leg.amount, leg.unit, f"route.legs[{i}]")
+              for i, leg in enumerate(legs)]
     first = parsed[0]
     b = _Builder(lat0, lon0, h, first[0] % (2.0 * math.pi), first[1])
     for i, (head, v, side, amount, unit, pre) in enumerate(parsed):
@@ -401,7 +388,7 @@ def _plan_legs(route, source, lat0, lon0, h, speed, rate, amax, duration_s):
             b.turn(turn, rate)
         t_dv = abs(v - b.v) / amax
         dist_dv = 0.5 * (v + b.v) * t_dv
-        if unit == "length_km":
+        if unit == "length":
             if dist_dv > amount:
                 raise InputError(f"the speed change to {v:g} m/s needs {dist_dv:.0f} m, longer than the leg.",
                                  file=source, key=f"{pre}.length_km")
@@ -453,14 +440,10 @@ def _plan_waypoints(wps, source, h, speed, rate, duration_s):
     return b
 
 
-def _plan_lawnmower(route, source, lat0, lon0, h, speed, rate, duration_s):
-    length = _num(route, "line_length_km", source, lo=0.0, lo_open=True) * 1e3
-    spacing = _num(route, "line_spacing_km", source, lo=0.0, lo_open=True) * 1e3
-    count = route.get("line_count")
-    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-        raise InputError(f"expected an integer >= 1, got {count!r}.", file=source, key="route.line_count")
-    head = math.radians(_num(route, "heading_deg", source)) % (2.0 * math.pi)
-    sigma = _side(route, "turn_side", source)
+def _plan_lawnmower(route, lat0, lon0, h, speed, rate, duration_s):
+    length, spacing, count = route.line_length_m, route.line_spacing_m, route.line_count
+    head = route.heading_rad % (2.0 * math.pi)
+    sigma = route.turn_side
     b = _Builder(lat0, lon0, h, head, speed)
     line, step, along = 0, 1, 1.0  # index of the current line, +-1 sweep direction, +-1 direction along the lines
     while True:
@@ -481,10 +464,9 @@ def _plan_lawnmower(route, source, lat0, lon0, h, speed, rate, duration_s):
 
 
 def _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s):
-    length = _num(route, "line_length_km", source, lo=0.0, lo_open=True) * 1e3
-    width = _num(route, "width_km", source, lo=0.0, lo_open=True) * 1e3
-    head = math.radians(_num(route, "heading_deg", source)) % (2.0 * math.pi)
-    sigma = _side(route, "turn_side", source)
+    length, width = route.line_length_m, route.width_m
+    head = route.heading_rad % (2.0 * math.pi)
+    sigma = route.turn_side
 
     def lap(x):
         b = _Builder(lat0, lon0, h, head, speed)
@@ -566,18 +548,11 @@ def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -
     )
 
 
-def build_trajectory(route: dict, *, dt_s: float, duration_s: float, source: str = "<route>") -> Trajectory:
-    """Truth trajectory for the `[route]` table `route`, sampled every `dt_s` seconds over [0, duration_s].
-
-    Route keys (all validated; bad ones raise InputError naming `source` and `route.<key>`):
-    common: kind ("legs" | "waypoints" | "lawnmower" | "racetrack"), start_lat_deg, start_lon_deg (not for
-    waypoints: the start is the first waypoint), depth_m (default 100; h = -depth), speed_m_s, turn_rate_deg_s
-    (default 0.5), max_accel_m_s2 (default 0.05).
-    legs: legs = [{heading_deg, length_km | duration_h, speed_m_s?, turn_side?}, ...]; continues on the last heading.
-    waypoints: waypoints = [[lat_deg, lon_deg], ...], rhumb-line legs flown over each waypoint; continues on the last
-    heading. lawnmower: line_length_km, line_spacing_km, line_count, heading_deg, turn_side (default "right"); sweeps
-    back and forth over the area. racetrack: line_length_km, width_km, heading_deg, turn_side (default "right");
-    repeats the (exactly closed) lap. See the module docstring for the turn constructions and the numerics.
+def build_trajectory(route: RouteSpec, *, dt_s: float, duration_s: float, source: str = "<route>") -> Trajectory:
+    """Truth trajectory of `route` (a RouteSpec: mission.route_table.route_spec reads a scenario's [route] table),
+    sampled every `dt_s` seconds over [0, duration_s]. "legs" and "waypoints" continue on the last heading,
+    "lawnmower" sweeps back and forth over the area, "racetrack" repeats the (exactly closed) lap. See the module
+    docstring for the turn constructions and the numerics.
 
     Samples are at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s). A 48 h track at dt_s = 1 s takes ~0.1 s.
     A route that comes within 1 degree of a pole raises InputError naming the time and the latitude.

@@ -3,8 +3,8 @@
 `mission.config.load_scenario` reads the TOML, applies the `--set` overrides (dotted keys) and checks every key of
 the sections config.SCHEMA knows (type, range, default); the result is a plain dict, so that sweeps and overrides
 keep working on the dotted keys. `parse_scenario` turns it into a `Scenario`: the settings of every stage as the
-typed object of the layer that uses it (`ins.specs`, `ins.damping.DampingSpec`, the route's `ins.trajectory.
-MotionPlan`, `gravity.environment.GravityConfig`, `gravity.faults.FaultConfig`, `mission.fusion_config.
+typed object of the layer that uses it (`ins.specs`, `ins.damping.DampingSpec`, `ins.trajectory.RouteSpec` and
+its MotionPlan, `gravity.environment.GravityConfig`, `gravity.faults.FaultConfig`, `mission.fusion_config.
 FusionConfig`), after the checks that join keys of several sections (a loop no faster than a navigator step, the
 output interval a multiple of the step, the damped period against the Schuler period at the start, the fusion epoch
 against the step and the gravimeter). Every error is one InputError naming the file and the dotted key. The stages
@@ -28,7 +28,8 @@ from rapins_grav.gravity.faults import FaultConfig
 from rapins_grav.ins.damping import DampingSpec, check_damping
 from rapins_grav.ins.specs import (AccelerometerSpec, DepthGaugeSpec, GyroSpec, InitialErrors, LogSpec,
                                    SensorSpec)
-from rapins_grav.ins.trajectory import MAX_SAMPLES, MotionPlan, plan_route, sample_plan
+from rapins_grav.ins.trajectory import MAX_SAMPLES, MotionPlan, RouteSpec, plan_route, sample_plan
+from rapins_grav.mission.route_table import route_spec
 from rapins_grav.units import HOUR, MGAL_LIMIT
 
 MAX_CHECK_POINTS = 50_000  # positions of the planned route that the coverage check samples (<= 13 s apart for 72 h)
@@ -45,26 +46,33 @@ class SimulationSpec:
 
 
 @dataclass(frozen=True)
-class RouteSpec:
-    """The `[route]` table: its motion plan over the mission, and what the other stages read of it.
+class PlannedRoute:
+    """The `[route]` table: the validated route and its motion plan over the mission.
 
     Attributes
     ----------
+    spec : ins.trajectory.RouteSpec
+        The route (mission.route_table).
     plan : ins.trajectory.MotionPlan
-        The validated segment plan covering [0, duration]; the truth trajectory is it sampled at the step.
-    speed_m_s : float
-        The route's cruise speed, m/s: the V of the current's correlation time L / V, in the simulator and in the
-        estimators alike (a property of the route, not of the truth track or of the mission's length).
-    depth_m : float
-        The route's depth, m.
+        Its segment plan covering [0, duration]; the truth trajectory is it sampled at the step.
     table : dict
         The table as written (the planner's route writers, the run's `configuration_toml`).
     """
 
+    spec: RouteSpec
     plan: MotionPlan
-    speed_m_s: float
-    depth_m: float
     table: dict = field(repr=False, compare=False)
+
+    @property
+    def speed_m_s(self) -> float:
+        """The route's cruise speed, m/s: the V of the current's correlation time L / V, in the simulator and in the
+        estimators alike (a property of the route, not of the truth track or of the mission's length)."""
+        return self.spec.speed_m_s
+
+    @property
+    def depth_m(self) -> float:
+        """The route's depth, m."""
+        return self.spec.depth_m
 
 
 @dataclass(frozen=True)
@@ -87,7 +95,7 @@ class Scenario:
     description: str
     duration_h: float
     simulation: SimulationSpec
-    route: RouteSpec
+    route: PlannedRoute
     initial_errors: InitialErrors
     sensors: SensorSpec
     damping: DampingSpec
@@ -220,7 +228,8 @@ def parse_scenario(cfg: dict | Scenario) -> Scenario:
     duration_s = cfg["duration_h"] * HOUR
     sensors = sensor_spec(cfg, src)
     faults = _faults(cfg["faults"], src)
-    plan = plan_route(cfg["route"], duration_s=duration_s, source=src)
+    spec = route_spec(cfg["route"], src)
+    plan = plan_route(spec, duration_s=duration_s, source=src)
     damping = DampingSpec(**cfg["damping"])
     check_damping(damping, float(plan.lat0), src)
     if "fusion" in cfg and "gravity" not in cfg:
@@ -233,8 +242,7 @@ def parse_scenario(cfg: dict | Scenario) -> Scenario:
 
         fc = fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s,
                            duration_s=duration_s)
-    route = RouteSpec(plan=plan, speed_m_s=float(cfg["route"]["speed_m_s"]),
-                      depth_m=float(cfg["route"].get("depth_m", 100.0)), table=cfg["route"])
+    route = PlannedRoute(spec=spec, plan=plan, table=cfg["route"])
     return Scenario(source=src, name=cfg["name"], description=cfg["description"], duration_h=cfg["duration_h"],
                     simulation=SimulationSpec(**cfg["simulation"]), route=route,
                     initial_errors=InitialErrors(**cfg["initial_errors"]), sensors=sensors, damping=damping,

@@ -36,9 +36,11 @@ def survey_track_deg(route: dict | None = None, duration_h: float = SURVEY_DURAT
                      sample_s: float = SURVEY_SAMPLE_S) -> tuple[np.ndarray, np.ndarray]:
     """(lat, lon) in degrees of the survey track, sampled every `sample_s` seconds for `duration_h` hours."""
     from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.mission.route_table import route_spec
 
-    tr = build_trajectory(dict(route or SURVEY_ROUTE), dt_s=sample_s, duration_s=duration_h * 3600.0,
-                          source="resolution survey route")
+    where = "resolution survey route"
+    tr = build_trajectory(route_spec(dict(route or SURVEY_ROUTE), where), dt_s=sample_s,
+                          duration_s=duration_h * 3600.0, source=where)
     return np.degrees(tr.lat_rad), np.degrees(tr.lon_rad)
 
 
