@@ -42,6 +42,16 @@ def test_every_schema_key_is_a_typed_field(section, cls):
     assert obj.table == {k: v for k, v in load_scenario(SURVEY).items() if not k.startswith("_")}
 
 
+def test_every_fusion_key_is_checked_once_with_the_config_default():
+    """FUSION_SCHEMA checks every [fusion] key but the estimator choices and basin_search (fusion_config's own), with
+    FusionConfig's defaults."""
+    from rapins_grav.mission.fusion_config import FUSION_SCHEMA, FusionConfig
+
+    fields = {f.name: f.default for f in dataclasses.fields(FusionConfig)}
+    assert set(FUSION_SCHEMA) == set(fields) - {"estimators", "solvers", "basin_search"}
+    assert {k: spec.default for k, spec in FUSION_SCHEMA.items()} == {k: fields[k] for k in FUSION_SCHEMA}
+
+
 def test_scenario_carries_the_file_and_the_typed_sections():
     cfg = load_scenario(SURVEY, ["gyro.level.bias_deg_per_h=[0.01, -0.02]", "accelerometer.bias_ug=30"])
     sc = parse_scenario(cfg)

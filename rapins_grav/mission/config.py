@@ -126,7 +126,10 @@ def _num_text(x: float | int) -> str:
     return f"{x:g}" if isinstance(x, float) else str(x)
 
 
-def _check(value: Any, spec: Field, key: str, source: str) -> Any:
+def check_value(value: Any, spec: Field, key: str, source: str) -> Any:
+    """`value` of the dotted key `key` checked against `spec` (type, finite, bounds, choices) and converted (an
+    integer to a float where a number is expected); one InputError naming `source` and `key` otherwise. The one
+    checker of single keys: SCHEMA's sections and `fusion_config.FUSION_SCHEMA`."""
     kind = spec.kind
     if kind == AXES:
         if isinstance(value, list):
@@ -182,7 +185,8 @@ def _resolve(table: dict, schema: dict, prefix: str, source: str) -> dict:
         if isinstance(spec, dict):
             out[key] = _resolve(table.get(key, {}), spec, prefix + key + ".", source)
         else:
-            out[key] = _check(table[key], spec, prefix + key, source) if key in table else copy.deepcopy(spec.default)
+            out[key] = check_value(table[key], spec, prefix + key, source) if key in table \
+                else copy.deepcopy(spec.default)
     return out
 
 

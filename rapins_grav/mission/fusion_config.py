@@ -62,6 +62,7 @@ from dataclasses import dataclass
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.problem import ROBUST_KERNELS
+from rapins_grav.mission.config import Field, check_value
 from rapins_grav.mission.palette import CONFIG_ALIASES
 from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
@@ -125,20 +126,42 @@ class FusionConfig:
                              self.monitor_adapt) if self.monitor else None
 
 
-_POSITIVE = ("epoch_s", "lag_s", "robust_k", "measurement_interval_s", "basin_auto_fraction", "basin_window_s",
-             "initial_position_sigma_m", "gravimeter_bias_sigma_mgal", "map_node_spacing_km", "map_node_min_length_km",
-             "map_corridor_max_km", "monitor_block_s", "map_screening_z",
-             "reading_screening_z", "integrity_window_s", "integrity_verify_window_s")
 MAP_ERROR_MODELS = ("spatial", "temporal")
-# upper (and a few lower) bounds of the positive keys, far beyond any sensible setting: an absurd finite value is an
-# input error, not an overflow or a memory blow-up in the estimators (time keys: at most the mission, see
-# mission.check.check_scenario)
-_RANGES = {"robust_k": (1e-3, 1e3), "initial_position_sigma_m": (1e-3, EARTH_KM * 1e3),
-           "gravimeter_bias_sigma_mgal": (1e-6, MGAL_LIMIT), "map_node_spacing_km": (0.1, 1000.0),
-           "map_node_min_length_km": (0.0, EARTH_KM), "map_corridor_max_km": (0.0, EARTH_KM),
-           "basin_window_s": (1.0, 1e8), "monitor_block_s": (1.0, 1e8),   # 1e8 s: three years
-           "map_screening_z": (0.1, 1e6), "reading_screening_z": (0.1, 1e6),
-           "integrity_window_s": (600.0, 1e8), "integrity_verify_window_s": (600.0, 1e8)}
+
+
+def _pos(default, hi=math.inf, lo=0.0):
+    """A positive number (> 0, and >= lo when lo > 0) up to `hi`: the bounds, far beyond any sensible setting, make
+    an absurd finite value an input error, not an overflow or a memory blow-up in the estimators (time keys: at
+    most the mission, see `fusion_config`)."""
+    bound = dict(minimum=lo, exclusive_min=False) if lo > 0 else dict(minimum=0.0, exclusive_min=True)
+    return Field(float, default, maximum=None if hi == math.inf else hi, **bound)
+
+
+# The keys checked one by one, in the style of config.SCHEMA (by mission.config.check_value); `estimators` /
+# `solvers` and `basin_search` (a choice among names, or true | false | "auto") and the keys' joint conditions are
+# checked in `fusion_config`. The defaults are FusionConfig's (tests/test_scenario.py checks they agree).
+FUSION_SCHEMA = {
+    "epoch_s": _pos(60.0), "lag_s": _pos(3600.0),
+    "robust": Field(str, "huber", choices=ROBUST_KERNELS), "robust_k": _pos(1.345, 1e3, 1e-3),
+    "measurement_interval_s": _pos(60.0),
+    "basin_auto_fraction": _pos(0.25), "basin_window_s": _pos(7200.0, 1e8, 1.0),   # 1e8 s: three years
+    "initial_position_sigma_m": _pos(None, EARTH_KM * 1e3, 1e-3),
+    "gravimeter_bias_sigma_mgal": _pos(None, MGAL_LIMIT, 1e-6),
+    "substeps": Field(int, 1, minimum=1, maximum=60),
+    "map_error_model": Field(str, "spatial", choices=MAP_ERROR_MODELS),
+    "map_filter": Field(str, "wiener", choices=("wiener", "none")),
+    "map_node_spacing_km": _pos(None, 1000.0, 0.1), "map_node_parents": Field(int, 12, minimum=1, maximum=40),
+    "map_node_stencil": Field(str, "cubic", choices=("cubic", "linear")),
+    "map_node_min_length_km": _pos(5.0, EARTH_KM), "map_corridor_max_km": _pos(20.0, EARTH_KM),
+    "map_screening": Field(bool, True), "map_screening_z": _pos(4.0, 1e6, 0.1),
+    "reading_screening": Field(bool, True), "reading_screening_z": _pos(5.0, 1e6, 0.1),
+    "monitor": Field(bool, True), "monitor_block_s": _pos(600.0, 1e8, 1.0),
+    "monitor_window_blocks": Field(int, 6, minimum=1, maximum=1000),
+    "monitor_false_alarm": Field(float, 0.01, minimum=1e-6, maximum=0.5), "monitor_adapt": Field(bool, True),
+    "integrity_risk": Field(float, 1e-3, minimum=1e-12, maximum=0.5), "integrity": Field(bool, True),
+    "integrity_window_s": _pos(7200.0, 1e8, 600.0), "integrity_alpha": Field(float, 1e-3, minimum=1e-9, maximum=0.5),
+    "integrity_verify_window_s": _pos(28800.0, 1e8, 600.0),
+}
 
 
 def _distinct_choices(value, allowed: tuple, source: str, key: str) -> list:
@@ -162,24 +185,8 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
         if key not in known:
             raise InputError(f"unknown key (known here: {', '.join(sorted(known))})", file=source,
                              key=f"fusion.{key}")
-    out = {}
-    for key in _POSITIVE:
-        if key not in table:
-            continue
-        v = table[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"expected a number, got {v!r}", file=source, key=f"fusion.{key}")
-        if v <= 0:
-            raise InputError(f"expected a positive number, got {v!r}", file=source, key=f"fusion.{key}")
-        lo, hi = _RANGES.get(key, (0.0, math.inf))
-        if not lo <= v <= hi:
-            raise InputError(f"expected a number from {lo:g} to {hi:g}, got {v!r}", file=source, key=f"fusion.{key}")
-        out[key] = float(v)
-    if "robust" in table:
-        if table["robust"] not in ROBUST_KERNELS:
-            raise InputError(f"expected one of {', '.join(ROBUST_KERNELS)}, got {table['robust']!r}", file=source,
-                             key="fusion.robust")
-        out["robust"] = table["robust"]
+    out = {key: check_value(table[key], spec, f"fusion.{key}", source) for key, spec in FUSION_SCHEMA.items()
+           if key in table}
     # `solvers` (the factor graph's two) is the older name of `estimators` (any of ESTIMATORS)
     for key, allowed in (("solvers", SOLVERS), ("estimators", ESTIMATORS)):
         if key in table:
@@ -194,50 +201,6 @@ def fusion_config(table: dict, source: str, *, step_s: float, gravimeter_interva
         if not (isinstance(b, bool) or b == "auto"):
             raise InputError(f"expected true, false or \"auto\", got {b!r}", file=source, key="fusion.basin_search")
         out["basin_search"] = b
-    if "map_error_model" in table:
-        if table["map_error_model"] not in MAP_ERROR_MODELS:
-            raise InputError(f"expected one of {', '.join(MAP_ERROR_MODELS)}, got {table['map_error_model']!r}",
-                             file=source, key="fusion.map_error_model")
-        out["map_error_model"] = table["map_error_model"]
-    for key in ("monitor", "monitor_adapt", "map_screening", "reading_screening", "integrity"):
-        if key in table:
-            if not isinstance(table[key], bool):
-                raise InputError(f"expected true or false, got {table[key]!r}", file=source, key=f"fusion.{key}")
-            out[key] = table[key]
-    for key, lo, hi in (("monitor_false_alarm", 1e-6, 0.5), ("integrity_risk", 1e-12, 0.5),
-                        ("integrity_alpha", 1e-9, 0.5)):
-        if key in table:
-            v = table[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
-                raise InputError(f"expected a probability from {lo:g} to {hi:g}, got {v!r}", file=source,
-                                 key=f"fusion.{key}")
-            out[key] = float(v)
-    if "monitor_window_blocks" in table:
-        v = table["monitor_window_blocks"]
-        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
-            raise InputError(f"expected an integer from 1 to 1000, got {v!r}", file=source,
-                             key="fusion.monitor_window_blocks")
-        out["monitor_window_blocks"] = v
-    if "map_filter" in table:
-        if table["map_filter"] not in ("wiener", "none"):
-            raise InputError(f"expected \"wiener\" or \"none\", got {table['map_filter']!r}", file=source,
-                             key="fusion.map_filter")
-        out["map_filter"] = table["map_filter"]
-    if "map_node_stencil" in table:
-        if table["map_node_stencil"] not in ("cubic", "linear"):
-            raise InputError(f"expected \"cubic\" or \"linear\", got {table['map_node_stencil']!r}", file=source,
-                             key="fusion.map_node_stencil")
-        out["map_node_stencil"] = table["map_node_stencil"]
-    if "map_node_parents" in table:
-        v = table["map_node_parents"]
-        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 40:
-            raise InputError(f"expected an integer from 1 to 40, got {v!r}", file=source, key="fusion.map_node_parents")
-        out["map_node_parents"] = v
-    if "substeps" in table:
-        v = table["substeps"]
-        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 60:
-            raise InputError(f"expected an integer from 1 to 60, got {v!r}", file=source, key="fusion.substeps")
-        out["substeps"] = v
     fc = FusionConfig(**out)
 
     def multiple(a, b):
