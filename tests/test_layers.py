@@ -15,6 +15,7 @@ PKG = Path(__file__).resolve().parents[1] / "rapins_grav"
 RANK = {"units": 0, "errors": 0, "atomic": 0, "version": 0, "ins": 1, "gravity": 2, "estimation": 3, "mission": 4,
         "studies": 5, "cli": 6, "__init__": 7, "__main__": 7}
 RANK["files"] = 0  # file checks and the numba cache fallback: a leaf
+RANK["fields"] = 0  # the one checker of configuration values: a leaf
 
 
 def _module(path: Path) -> str:

@@ -52,6 +52,14 @@ def test_every_fusion_key_is_checked_once_with_the_config_default():
     assert {k: spec.default for k, spec in FUSION_SCHEMA.items()} == {k: fields[k] for k in FUSION_SCHEMA}
 
 
+def test_every_gravimeter_key_is_checked_with_the_config_default():
+    from rapins_grav.gravity.gravimeter import GRAVIMETER_SCHEMA, GravimeterConfig
+
+    fields = {f.name: f.default for f in dataclasses.fields(GravimeterConfig)}
+    assert {k: spec.default for k, spec in GRAVIMETER_SCHEMA.items()} == fields
+    GravimeterConfig().validate("<defaults>")
+
+
 def test_scenario_carries_the_file_and_the_typed_sections():
     cfg = load_scenario(SURVEY, ["gyro.level.bias_deg_per_h=[0.01, -0.02]", "accelerometer.bias_ug=30"])
     sc = parse_scenario(cfg)

@@ -47,6 +47,7 @@ import numpy as np
 
 from rapins_grav.ins.earth import eotvos, normal_gravity
 from rapins_grav.errors import InputError
+from rapins_grav.fields import POS, SIGNED, Field, check_value
 from rapins_grav.units import HOUR, MGAL, MGAL_LIMIT, PPM
 
 _KEY = "gravity.gravimeter."
@@ -80,33 +81,25 @@ class GravimeterConfig:
     measurement_interval_s: float = 30.0
 
     def validate(self, source: str) -> None:
-        """Raise InputError(file=source, key='gravity.gravimeter.<field>') on the first bad value."""
-
-        def bad(name: str, expected: str) -> InputError:
-            return InputError(f"{name} = {getattr(self, name)!r} is invalid; expected {expected}.",
-                              file=source, key=_KEY + name)
-
+        """Raise InputError(file=source, key='gravity.gravimeter.<field>') on the first bad value
+        (`GRAVIMETER_SCHEMA`)."""
         for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "filter_order":
-                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_FILTER_ORDER:
-                    raise bad(f.name, f"an integer from 1 to {MAX_FILTER_ORDER}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-                raise bad(f.name, "a finite number")
-        for name in ("noise_mgal", "random_walk_mgal_per_sqrt_h"):
-            if getattr(self, name) < 0.0:
-                raise bad(name, "a number >= 0")
-        for name in ("filter_time_constant_s", "measurement_interval_s"):
-            if getattr(self, name) <= 0.0:
-                raise bad(name, "a number > 0 (seconds)")
-        if self.scale_factor_ppm <= -1e6:
-            raise bad("scale_factor_ppm", "a number > -1e6 ppm")
-        for name in ("noise_mgal", "random_walk_mgal_per_sqrt_h", "bias_mgal", "drift_mgal_per_day"):
-            if abs(getattr(self, name)) > MGAL_LIMIT:
-                raise bad(name, f"a size of at most {MGAL_LIMIT:g} (in its mGal unit)")
-        if self.scale_factor_ppm > 1e6:
-            raise bad("scale_factor_ppm", "at most 1e6 ppm")
+            check_value(getattr(self, f.name), GRAVIMETER_SCHEMA[f.name], _KEY + f.name, source)
+
+
+# Each gravimeter key's type and bounds (rapins_grav.fields): sizes far beyond any instrument are an input error, not
+# an overflow (mGal values up to MGAL_LIMIT, the scale factor above -1e6 ppm, i.e. a positive gain, up to 1e6 ppm);
+# the defaults are GravimeterConfig's (tests/test_scenario.py checks they agree).
+GRAVIMETER_SCHEMA = {
+    "noise_mgal": Field(float, 0.5, minimum=0.0, maximum=MGAL_LIMIT),
+    "drift_mgal_per_day": Field(float, 0.0, **SIGNED(MGAL_LIMIT)),
+    "random_walk_mgal_per_sqrt_h": Field(float, 0.0, minimum=0.0, maximum=MGAL_LIMIT),
+    "bias_mgal": Field(float, 0.0, **SIGNED(MGAL_LIMIT)),
+    "scale_factor_ppm": Field(float, 0.0, minimum=-1e6, exclusive_min=True, maximum=1e6),
+    "filter_time_constant_s": Field(float, 120.0, **POS),
+    "filter_order": Field(int, 2, minimum=1, maximum=MAX_FILTER_ORDER),
+    "measurement_interval_s": Field(float, 30.0, **POS),
+}
 
 
 def gravimeter_config_from_dict(d: dict, source: str) -> GravimeterConfig:
@@ -118,9 +111,7 @@ def gravimeter_config_from_dict(d: dict, source: str) -> GravimeterConfig:
         if k not in names:
             raise InputError(f"unknown key; expected one of {', '.join(sorted(names))}.", file=source,
                              key=_KEY + str(k))
-    cfg = GravimeterConfig(**d)
-    cfg.validate(source)
-    return cfg
+    return GravimeterConfig(**{k: check_value(v, GRAVIMETER_SCHEMA[k], _KEY + k, source) for k, v in d.items()})
 
 
 @dataclass(frozen=True)

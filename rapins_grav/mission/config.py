@@ -13,38 +13,14 @@ import copy
 import math
 import operator
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rapins_grav.errors import InputError
+from rapins_grav.fields import AXES, NONNEG, POS, SIGNED, Field, check_value, toml_text  # noqa: F401 (re-exported)
 from rapins_grav.files import read_text
 
 SEED_LIMIT = 2**63  # seeds are 0 <= seed < 2**63 (stored as int64 in result.nc)
-
-
-@dataclass(frozen=True)
-class Field:
-    """One configuration key: its type, default, lower bound and allowed values."""
-
-    kind: type | tuple            # float, int, bool, str, or (float, list) for "scalar or per-axis list"
-    default: Any
-    minimum: float | None = None  # inclusive lower bound
-    exclusive_min: bool = False   # the bound is exclusive (> minimum)
-    maximum: float | None = None  # inclusive upper bound
-    choices: tuple | None = None
-    doc: str = ""
-
-
-NONNEG = dict(minimum=0.0)
-POS = dict(minimum=0.0, exclusive_min=True)
-AXES = (float, list)
-
-
-def SIGNED(limit: float) -> dict:
-    """-limit <= value <= limit: a bound for signed values far beyond any physical case, so that an absurd finite
-    value is an input error rather than an overflow deep in the simulation."""
-    return dict(minimum=-limit, maximum=limit)
 
 
 EARTH_M = 2.0e7          # half the Earth's circumference: no position error can be larger
@@ -122,50 +98,6 @@ SCHEMA: dict[str, Any] = {
 }
 
 
-def _num_text(x: float | int) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
-
-
-def check_value(value: Any, spec: Field, key: str, source: str) -> Any:
-    """`value` of the dotted key `key` checked against `spec` (type, finite, bounds, choices) and converted (an
-    integer to a float where a number is expected); one InputError naming `source` and `key` otherwise. The one
-    checker of single keys: SCHEMA's sections and `fusion_config.FUSION_SCHEMA`."""
-    kind = spec.kind
-    if kind == AXES:
-        if isinstance(value, list):
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                raise InputError("expected a number or a list of numbers", file=source, key=key)
-            if not all(math.isfinite(v) for v in value):
-                raise InputError(f"expected finite numbers, got {_toml(value)}", file=source, key=key)
-            return [float(v) for v in value]
-        kind = float
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"expected a number, got {value!r}", file=source, key=key)
-        if not math.isfinite(value):
-            raise InputError(f"expected a finite number, got {_toml(value)}", file=source, key=key)
-        value = float(value)
-    elif kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(f"expected an integer, got {value!r}", file=source, key=key)
-    elif kind is bool:
-        if not isinstance(value, bool):
-            raise InputError(f"expected true or false, got {value!r}", file=source, key=key)
-    elif kind is str:
-        if not isinstance(value, str):
-            raise InputError(f"expected a string, got {value!r}", file=source, key=key)
-    if spec.minimum is not None and isinstance(value, (int, float)):
-        if value < spec.minimum or (spec.exclusive_min and value <= spec.minimum):
-            rel = ">" if spec.exclusive_min else ">="
-            raise InputError(f"expected a value {rel} {_num_text(spec.minimum)}, got {value!r}", file=source,
-                             key=key)
-    if spec.maximum is not None and isinstance(value, (int, float)) and value > spec.maximum:
-        raise InputError(f"expected a value <= {_num_text(spec.maximum)}, got {value!r}", file=source, key=key)
-    if spec.choices is not None and value not in spec.choices:
-        raise InputError(f"expected one of {', '.join(map(str, spec.choices))}, got {value!r}", file=source, key=key)
-    return value
-
-
 def _resolve(table: dict, schema: dict, prefix: str, source: str) -> dict:
     """Validate `table` against `schema`, filling defaults; returns a new dict."""
     if not isinstance(table, dict):
@@ -241,15 +173,6 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     return raw
 
 
-def _toml(value: Any) -> str:
-    """A float as the user writes it in TOML (nan, inf, -inf); anything else as repr."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return repr(value)
-
-
 def _first_nonfinite(value: Any, key: str) -> tuple[str, Any] | None:
     """(key, value) of the first NaN or infinity in a value (tables and arrays of tables included), else None."""
     if isinstance(value, dict):
@@ -273,7 +196,7 @@ def reject_nonfinite(table: dict, source: str) -> None:
     if hit:
         key, value = hit
         what = "finite numbers" if isinstance(value, list) else "a finite number"
-        raise InputError(f"expected {what}, got {_toml(value)}", file=source, key=key)
+        raise InputError(f"expected {what}, got {toml_text(value)}", file=source, key=key)
 
 
 def check_seed(value: Any, key: str = "--seed", source: str | None = None) -> int:

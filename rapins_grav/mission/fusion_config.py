@@ -62,7 +62,7 @@ from dataclasses import dataclass
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.problem import ROBUST_KERNELS
-from rapins_grav.mission.config import Field, check_value
+from rapins_grav.fields import Field, check_value
 from rapins_grav.mission.palette import CONFIG_ALIASES
 from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
@@ -137,7 +137,7 @@ def _pos(default, hi=math.inf, lo=0.0):
     return Field(float, default, maximum=None if hi == math.inf else hi, **bound)
 
 
-# The keys checked one by one, in the style of config.SCHEMA (by mission.config.check_value); `estimators` /
+# The keys checked one by one, in the style of config.SCHEMA (by rapins_grav.fields.check_value); `estimators` /
 # `solvers` and `basin_search` (a choice among names, or true | false | "auto") and the keys' joint conditions are
 # checked in `fusion_config`. The defaults are FusionConfig's (tests/test_scenario.py checks they agree).
 FUSION_SCHEMA = {

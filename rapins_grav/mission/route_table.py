@@ -14,7 +14,8 @@ Keys (units in the names; every bad one raises InputError naming the file and `r
     line_length_km, line_spacing_km, line_count, heading_deg, turn_side = "right"   lawnmower
     line_length_km, width_km, heading_deg, turn_side = "right"                      racetrack
 
-The constructions are described in `ins.trajectory`. This module needs the standard library only.
+The constructions are described in `ins.trajectory`. Values are checked by rapins_grav.fields.check_value, as every
+section's are. This module needs the standard library only.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from __future__ import annotations
 import math
 
 from rapins_grav.errors import InputError
+from rapins_grav.fields import Field, check_value
 from rapins_grav.ins.trajectory import LAT_LIMIT_RAD, Leg, RouteSpec
 
 _COMMON = {"kind", "start_lat_deg", "start_lon_deg", "depth_m", "speed_m_s", "turn_rate_deg_s", "max_accel_m_s2"}
@@ -35,26 +37,20 @@ _LEG_KEYS = {"heading_deg", "length_km", "duration_h", "speed_m_s", "turn_side"}
 
 
 def _num(route, key, source, *, default=None, lo=None, hi=None, lo_open=False, prefix="route"):
+    """The number at `key` (checked by rapins_grav.fields.check_value), `default` when it is missing; a missing key
+    without a default is an InputError."""
     full = f"{prefix}.{key}"
     if key not in route:
         if default is None:
             raise InputError("is required but missing.", file=source, key=full)
         return float(default)
-    val = route[key]
-    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
-        raise InputError(f"expected a finite number, got {val!r}.", file=source, key=full)
-    val = float(val)
-    if lo is not None and (val <= lo if lo_open else val < lo):
-        raise InputError(f"expected a value {'>' if lo_open else '>='} {lo:g}, got {val:g}.", file=source, key=full)
-    if hi is not None and val > hi:
-        raise InputError(f"expected a value <= {hi:g}, got {val:g}.", file=source, key=full)
-    return val
+    return check_value(route[key], Field(float, default, minimum=lo, exclusive_min=lo_open, maximum=hi), full, source)
 
 
 def _side(route, key, source, default="right", prefix="route"):
-    val = route.get(key, default)
-    if val not in ("right", "left"):
-        raise InputError(f"expected \"right\" or \"left\", got {val!r}.", file=source, key=f"{prefix}.{key}")
+    """+1 for "right", -1 for "left"."""
+    val = check_value(route.get(key, default), Field(str, default, choices=("right", "left")), f"{prefix}.{key}",
+                      source)
     return 1.0 if val == "right" else -1.0
 
 
@@ -137,9 +133,9 @@ def route_spec(route: dict, source: str = "<route>") -> RouteSpec:
     length = _num(route, "line_length_km", source, lo=0.0, lo_open=True) * 1e3
     if kind == "lawnmower":
         spacing = _num(route, "line_spacing_km", source, lo=0.0, lo_open=True) * 1e3
-        count = route.get("line_count")
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise InputError(f"expected an integer >= 1, got {count!r}.", file=source, key="route.line_count")
+        if "line_count" not in route:
+            raise InputError("is required but missing.", file=source, key="route.line_count")
+        count = check_value(route["line_count"], Field(int, 1, minimum=1), "route.line_count", source)
         head = math.radians(_num(route, "heading_deg", source))
         return RouteSpec(lat0_rad=lat0, lon0_rad=lon0, line_length_m=length, line_spacing_m=spacing,
                          line_count=count, heading_rad=head, turn_side=_side(route, "turn_side", source), **common)
