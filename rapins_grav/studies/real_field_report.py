@@ -24,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.mission import estimators as registry
+
 ROOT = Path(__file__).resolve().parents[2]
 REGION = (20.0, 30.0, 128.0, 136.0)      # the map of scenarios/real_egm96_philippine_sea.toml
-ESTIMATORS = ["batch", "online", "tercom", "iccp", "pmf", "ekf"]
+ESTIMATORS = list(registry.names())    # every registered estimator (mission.estimators) on the synthetic survey
 
 # EGM96 coefficient file (Lemoine et al. 1998), fully normalized: (n, m): (C, S)
 EGM96_PUBLISHED = {(2, 0): (-4.84165371736e-4, 0.0), (2, 1): (-1.86987635955e-10, 1.19528012031e-9),
@@ -285,15 +287,15 @@ def markdown(summaries: dict, seeds) -> str:
     S = [summaries[k] for k, _ in cols]
     from rapins_grav.mission.palette import label
 
-    rows = [(label(n), lambda s, n=n: _erms(s, n)) for n in ("ins", "fused", "online", "tercom", "iccp", "pmf", "ekf")]
+    rows = [(label(n), lambda s, n=n: _erms(s, n)) for n in ("ins", *registry.outputs())]
     rows += [
-            ("PCRB rms, batch / filtering", lambda s: f"{s['fused']['pcrb_m_rms']:.0f} / {s['online']['pcrb_m_rms']:.0f}"),
-            ("NEES mean, batch / online", lambda s: f"{s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f}"),
-            ("95 % coverage, batch / online", lambda s: f"{s['fused']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f}"),
+            ("PCRB rms, batch / filtering", lambda s: f"{s['batch']['pcrb_m_rms']:.0f} / {s['online']['pcrb_m_rms']:.0f}"),
+            ("NEES mean, batch / online", lambda s: f"{s['batch']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f}"),
+            ("95 % coverage, batch / online", lambda s: f"{s['batch']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f}"),
             ("monitor: failed windows (batch)",
-             lambda s: f"{s['fused']['monitor']['failed_windows']} of {s['fused']['monitor']['windows']}"),
+             lambda s: f"{s['batch']['monitor']['failed_windows']} of {s['batch']['monitor']['windows']}"),
             ("HPL median (risk 1e-3), misleading epochs",
-             lambda s: f"{s['fused']['hpl_m']['median'] / 1e3:.2f} km, {s['fused']['hpl_m']['misleading_epochs']}"),
+             lambda s: f"{s['batch']['hpl_m']['median'] / 1e3:.2f} km, {s['batch']['hpl_m']['misleading_epochs']}"),
             ("map - truth along the track, rms (mGal)", lambda s: f"{s['gravity']['map_minus_true_rms_mgal']:.1f}"),
             ("truth std along the track (mGal)", lambda s: f"{s['gravity']['truth_std_mgal']:.1f}"),
             ("residual synthesis (s, nodes)", lambda s: (f"{s['gravity']['residual']['synthesis_s']:.2f}, "
@@ -303,10 +305,11 @@ def markdown(summaries: dict, seeds) -> str:
            "| estimator | " + " | ".join(t for _, t in cols) + " |", "|---|" + "---:|" * len(cols)]
     for label, f in rows:
         out.append(f"| {label} | " + " | ".join(f(s) for s in S) + " |")
+    keys = ("ins", *registry.outputs())     # the INS alone first, the batch smoother second (the gain below)
     out += ["", "The scenario over the seeds (rms, m):", "",
-            "| seed | INS | batch | online | PMF | EKF | TERCOM | ICCP | NEES batch / online | 95 % coverage batch / "
-            "online | monitor failed windows | HPL median, misleading epochs |", "|---:|" + "---:|" * 11]
-    keys = ("ins", "fused", "online", "pmf", "ekf", "tercom", "iccp")
+            "| seed | INS | " + " | ".join(e.short_label for e in registry.registered())
+            + " | NEES batch / online | 95 % coverage batch / online | monitor failed windows | HPL median, "
+            "misleading epochs |", "|---:|" + "---:|" * (len(keys) + 4)]
     per = []
     for sd in seeds:
         s = summaries.get(f"real_s{int(sd)}")
@@ -315,10 +318,10 @@ def markdown(summaries: dict, seeds) -> str:
         v = [s[k]["position_error_m"]["rms"] for k in keys]
         per.append(v)
         out.append(f"| {int(sd)} | " + " | ".join(f"{x:.0f}" for x in v)
-                   + f" | {s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f} | "
-                   f"{s['fused']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f} | "
-                   f"{s['fused']['monitor']['failed_windows']} / {s['fused']['monitor']['windows']} | "
-                   f"{s['fused']['hpl_m']['median'] / 1e3:.1f} km, {s['fused']['hpl_m']['misleading_epochs']} |")
+                   + f" | {s['batch']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f} | "
+                   f"{s['batch']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f} | "
+                   f"{s['batch']['monitor']['failed_windows']} / {s['batch']['monitor']['windows']} | "
+                   f"{s['batch']['hpl_m']['median'] / 1e3:.1f} km, {s['batch']['hpl_m']['misleading_epochs']} |")
     if per:
         m = np.mean(np.array(per), axis=0)
         out.append("| mean | " + " | ".join(f"{x:.0f}" for x in m) + " | | | | |")
@@ -328,7 +331,7 @@ def markdown(summaries: dict, seeds) -> str:
     if f"survey_s{s0}" in summaries:
         s = summaries[f"survey_s{s0}"]
         out.append(f"synthetic survey, seed {s0}: batch gain "
-                   f"{100 * (1 - s['fused']['position_error_m']['rms'] / s['ins']['position_error_m']['rms']):.0f} %")
+                   f"{100 * (1 - s['batch']['position_error_m']['rms'] / s['ins']['position_error_m']['rms']):.0f} %")
     return "\n".join(out)
 
 
