@@ -41,6 +41,9 @@ stream, the interpolation and omission error budget). The residual is then part 
 omits), so the fusion is not told about it as an independent error; its statistics go to the summary's source block.
 The corridor is widened by `product_margin_km` so that the product, which keeps the filter's margin from the
 truth's border, still covers the track plus the navigator's drift (PRODUCT_DRIFT_KM).
+
+This module holds the configuration and the synthetic areas' environment; the real grid's and model's environment
+is `gravity.real_environment`, what both share (GravityEnvironment, the product corridor) `gravity.environment_base`.
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ import numpy as np
 
 from rapins_grav.errors import InputError
 from rapins_grav.gravity.area import MAPS_DIR, load_area, resolve_area_path
+from rapins_grav.gravity.environment_base import GravityEnvironment, product_box_deg, product_margin_km
 from rapins_grav.gravity.gravimeter import GravimeterConfig, gravimeter_config_from_dict
 from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
@@ -64,28 +68,6 @@ MAP_PRODUCTS = ("grid", "from_truth")
 KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
         "residual_corr_km", "deflections", "gravimeter", *MODEL_KEYS, *REAL_KEYS}
 RESIDUAL_MODELS = ("none", "markov2", "tscherning_rapp")
-MAP_CROP_NODES = 4_000_000      # real grids larger than this are cut to the track's region (+ MAP_CROP_MARGIN_DEG)
-MAP_CROP_MARGIN_DEG = 3.0
-PRODUCT_TRUTH_MAX_SPACING_M = 1000.0   # the truth grid a real field's product is made from: at most 1 km and a
-                                       # quarter of the product's spacing (the residual's own grids are 250 m-1 km)
-PRODUCT_SHARED_ARCMIN = 5.0            # products up to this spacing share one corridor (the same residual draw)
-PRODUCT_DRIFT_KM = 25.0                # how far the navigator's track may stray beyond the true track's box and
-                                       # still read the product: twice the largest INS-alone error of the 24 h
-                                       # real-field missions (12.4 km, docs/integrity.md), and small enough that
-                                       # the shipped transit (49 km inside its model region) takes products to 5'
-
-
-def product_margin_km(resolution_arcmin: float) -> float:
-    """The corridor margin (km beyond the track's bounding box) of the truth a real field's map product of
-    `resolution_arcmin` is made from: PRODUCT_DRIFT_KM for the navigator's drift, plus the product's filter margin
-    (4 sigma of the anti-alias kernel and the 2-node bicubic stencil of the truth grid), plus one product spacing
-    (the nodes sit at multiples of it), plus 1 km for rounding. Products up to PRODUCT_SHARED_ARCMIN use that
-    spacing's margin, so that they see the same residual realization at a given seed."""
-    from rapins_grav.gravity.maps import FILTER_TRUNCATE, SIGMA_PER_SPACING
-
-    d_km = 1.852 * max(float(resolution_arcmin), PRODUCT_SHARED_ARCMIN)
-    return PRODUCT_DRIFT_KM + d_km * (1.0 + FILTER_TRUNCATE * SIGMA_PER_SPACING) + \
-        2.0 * PRODUCT_TRUTH_MAX_SPACING_M / 1e3 + 1.0
 
 
 def exclusive_sources(gravity: dict, set_keys) -> dict:
@@ -242,24 +224,19 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
                          req, res_model, num("map_lowpass_arcmin", 0.0), product)
 
 
-@dataclass(frozen=True)
-class GravityEnvironment:
-    """Truth samplers (dg mGal, xi/eta arcsec) and the navigator's map (Dataset and sampler)."""
-
-    truth_dg: object                 # MapSampler, or SumSampler (a real grid + its residual)
-    truth_xi: object | None
-    truth_eta: object | None
-    map: xr.Dataset
-    map_sampler: MapSampler
-    map_sigma_mgal: float       # total 1-sigma of map - truth at a point: map error, interpolation, omission
-    description: str
-    residual: object = None      # gravity.residual.ResidualStats of a real grid's residual, or None
-    source: dict = None          # what the field is made of (summary.json)
-
-
 def map_axes(gc: GravityConfig) -> tuple[np.ndarray, np.ndarray] | None:
-    """The (lat, lon) node axes in degrees of the map an area's run makes (from the area's box and spacing, without
-    synthesizing the truth); None for a map file."""
+    """The node axes of the map an area's run makes, from the area's box and spacing (no truth synthesized).
+
+    Parameters
+    ----------
+    gc : GravityConfig
+        The run's gravity configuration.
+
+    Returns
+    -------
+    (lat_deg, lon_deg) : tuple of numpy.ndarray, or None
+        The map's node latitudes and longitudes, degrees; None for a map file or a model.
+    """
     if gc.area is None:
         return None
     from rapins_grav.gravity.area import truth_axes
@@ -278,10 +255,27 @@ def _file_sampler(path: str, mtime_ns: int) -> MapSampler:
 
 
 def check_track_on_map(gc: GravityConfig, lat_rad, lon_rad, times_s, source: str) -> None:
-    """InputError naming `gravity.area`, `gravity.map_file` or `gravity.model_region_deg` when the track (lat, lon
-    in radians at `times_s`) leaves the navigator's map or, for a map file, reaches a cell without data. The map is
-    never extrapolated; checked from the planned route before the simulation (a model region from its node axes,
-    without making the grid)."""
+    """Check, before the simulation, that a planned track stays on the navigator's map.
+
+    The map is never extrapolated; a model region is checked from its node axes, without making the grid.
+
+    Parameters
+    ----------
+    gc : GravityConfig
+        The run's gravity configuration.
+    lat_rad, lon_rad : array_like
+        The track, rad.
+    times_s : array_like
+        Its times, s (named in the error).
+    source : str
+        The scenario file an error names.
+
+    Raises
+    ------
+    InputError
+        Naming gravity.area, gravity.map_file or gravity.model_region_deg when the track leaves the map or, for a map
+        file, reaches a cell without data.
+    """
     lat_d = np.degrees(np.asarray(lat_rad, float))
     lon_d = np.degrees(np.asarray(lon_rad, float))
     if gc.area is not None:
@@ -330,21 +324,6 @@ def check_track_on_map(gc: GravityConfig, lat_rad, lon_rad, times_s, source: str
                      file=source, key=key)
 
 
-def product_box_deg(lat_deg, lon_deg, resolution_arcmin: float) -> tuple[float, float, float, float]:
-    """(lat0, lat1, lon0, lon1) degrees of the truth a real field's product is made from: the bounding box of the
-    track (degrees; longitudes unwrapped) plus `product_margin_km`, as gravity.residual widens its corridor."""
-    from rapins_grav.ins.earth import radii
-
-    lat = np.asarray(lat_deg, float).ravel()
-    lon = np.unwrap(np.asarray(lon_deg, float).ravel(), period=360.0)
-    lat0 = math.radians(0.5 * (lat.min() + lat.max()))
-    r_m, r_n = radii(lat0)
-    m_km = product_margin_km(resolution_arcmin)
-    dlat = math.degrees(m_km * 1e3 / float(r_m))
-    dlon = math.degrees(m_km * 1e3 / (float(r_n) * math.cos(lat0)))
-    return lat.min() - dlat, lat.max() + dlat, lon.min() - dlon, lon.max() + dlon
-
-
 def _check_product_box(gc: GravityConfig, lat_d, lon_d, box, key: str, what: str, source: str) -> None:
     b = product_box_deg(lat_d, lon_d, gc.map_resolution_arcmin)
     lon0 = box[2] + np.mod(b[2] - box[2] + 180.0, 360.0) - 180.0
@@ -355,42 +334,6 @@ def _check_product_box(gc: GravityConfig, lat_d, lon_d, box, key: str, what: str
                      f"{b[0]:.3f}..{b[1]:.3f}, lon {b[2]:.3f}..{b[3]:.3f} deg; it covers lat {box[0]:.4f}.."
                      f"{box[1]:.4f}, lon {box[2]:.4f}..{box[3]:.4f} deg): move the route or use a larger map",
                      file=source, key=key)
-
-
-MAX_DEFLECTION_NODES = 25_000_000   # larger grids (e.g. global 1') get no deflections: the padded FFT would need GBs
-
-
-def deflections_of_grid(dg: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray] | None:
-    """Deflections xi, eta (arcsec) of a lat/lon anomaly grid (mGal) by the same planar FFT as the synthetic fields.
-
-    The grid is resampled (cubic, along longitude) to equal spacing in metres at its central latitude, NaN holes are
-    filled with the mean (zero after de-meaning), and `field.deflections_from_anomaly` is applied. Returns None for
-    grids above MAX_DEFLECTION_NODES (a warning says so).
-    """
-    import xarray as xr
-    import sys
-
-    from rapins_grav.ins.earth import radii
-    from rapins_grav.gravity.field import deflections_from_anomaly
-
-    lat = dg["lat"].values
-    lon = dg["lon"].values
-    lat0 = math.radians(0.5 * (lat[0] + lat[-1]))
-    r_m, r_n = radii(lat0)
-    dy = r_m * math.radians(lat[1] - lat[0])
-    dlon = math.degrees(dy / (r_n * math.cos(lat0)))
-    nlon = int(math.floor((lon[-1] - lon[0]) / dlon)) + 1
-    if nlon * lat.size > MAX_DEFLECTION_NODES:
-        print(f"warning: the grid is too large ({nlon * lat.size:.3g} nodes) for FFT deflections; the INS is not "
-              "forced by deflections of the vertical", file=sys.stderr)
-        return None
-    iso = dg.interp(lon=lon[0] + dlon * np.arange(nlon), method="cubic")
-    vals = iso.values
-    vals = np.where(np.isfinite(vals), vals, np.nanmean(vals))
-    xi, eta = deflections_from_anomaly(vals, dy, lat)
-    coords = {"lat": iso["lat"], "lon": iso["lon"]}
-    mk = lambda v, name: xr.DataArray(v, coords=coords, dims=("lat", "lon"), name=name, attrs={"units": "arcsec"})
-    return mk(xi, "xi"), mk(eta, "eta")
 
 
 @functools.lru_cache(maxsize=4)
@@ -428,222 +371,36 @@ def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
                               sig, desc, None, {"kind": "area", "area": name})
 
 
-def _grid_extras(path: str) -> dict:
-    """The xi, eta variables of a model grid file (arcsec, on its lat/lon), if it has them."""
-    import xarray as xr
-
-    if str(path).lower().endswith(".gdf"):
-        return {}
-    try:
-        with xr.open_dataset(path, decode_times=False) as ds:
-            if "xi" in ds and "eta" in ds and set(ds["xi"].dims) == {"lat", "lon"}:
-                return {k: ds[k].load().transpose("lat", "lon").astype(float) for k in ("xi", "eta")}
-    except Exception:  # noqa: BLE001 - read_map has already read this file; no extras then
-        pass
-    return {}
-
-
-def _check_covers(sampler: MapSampler, track, source: str, key: str, what: str) -> None:
-    """InputError naming `key` when the true track leaves the grid (before anything is synthesized)."""
-    lat, lon, t = track
-    ok = sampler.covers(lat, lon)
-    if not np.all(ok):
-        k = int(np.argmin(ok))
-        la, lo = float(np.degrees(lat[k])), float(np.degrees(lon[k]))
-        inside = (sampler.lat0_deg <= la <= sampler.lat_max_deg
-                  and np.mod(lo - sampler.lon0_deg, 360.0) <= sampler.lon_max_deg - sampler.lon0_deg)
-        why = "has missing (NaN) values under the route" if inside else "does not cover the route"
-        raise InputError(
-            f"{what} (lat {sampler.lat0_deg:.4f}..{sampler.lat_max_deg:.4f}, lon {sampler.lon0_deg:.4f}.."
-            f"{sampler.lon_max_deg:.4f} deg) {why}: at t = {t[k]:.0f} s the track is at lat {la:.4f}, "
-            f"lon {lo:.4f} deg", file=source, key=key)
-
-
-def _crop_to_track(dg: xr.DataArray, track) -> xr.DataArray:
-    if dg.size <= MAP_CROP_NODES or track is None:
-        return dg
-    lat, lon = np.degrees(track[0]), np.degrees(track[1])
-    lon0 = float(dg["lon"].values[0])
-    lon = lon0 + np.mod(lon - lon0, 360.0)
-    return dg.sel(lat=slice(lat.min() - MAP_CROP_MARGIN_DEG, lat.max() + MAP_CROP_MARGIN_DEG),
-                  lon=slice(lon.min() - MAP_CROP_MARGIN_DEG, lon.max() + MAP_CROP_MARGIN_DEG))
-
-
-def _real_environment(gc: GravityConfig, map_seed: int, source: str, track, residual_seed) -> GravityEnvironment:
-    import xarray as xr
-    from rapins_grav.gravity.interp import MapSampler, SumSampler
-    from rapins_grav.gravity.maps import correlated_error, lowpass, read_map
-    from rapins_grav.gravity import residual as res_mod
-
-    if gc.model is not None:
-        from rapins_grav.gravity.models import MODELS, model_grid_path
-
-        req = gc.model
-        path = str(model_grid_path(req, progress=True))
-        key = "gravity.model_region_deg"
-        label = f"{MODELS[req.model].title} to degree {req.max_degree}"
-        what = f"the {label} region"
-    else:
-        path, key, label = gc.map_file, "gravity.map_file", f"real grid {gc.map_file}"
-        what = f"the map file {gc.map_file}"
-    try:
-        grid = read_map(path)
-    except InputError as exc:
-        raise InputError(f"{exc}", file=source, key=key) from None
-    dg = grid["dg"]
-    extras = _grid_extras(path) if gc.deflections else {}
-    base = MapSampler.from_dataarray(dg, name=f"{path} (truth: grid)")
-    if track is not None:
-        _check_covers(base, track, source, key, what)
-        dg = _crop_to_track(dg, track)
-        extras = {k: _crop_to_track(v, track) for k, v in extras.items()}
-        base = MapSampler.from_dataarray(dg, name=f"{path} (truth: grid)")
-
-    # the truth: the grid plus its residual over the track's corridor
-    stats = None
-    parts_dg, parts_xi, parts_eta = [base], [], []
-    if gc.deflections:
-        if extras:
-            parts_xi.append(MapSampler.from_dataarray(extras["xi"], name=f"{path} (model deflections)"))
-            parts_eta.append(MapSampler.from_dataarray(extras["eta"], name=f"{path} (model deflections)"))
-        else:
-            defl = deflections_of_grid(dg)
-            if defl is not None:
-                parts_xi.append(MapSampler.from_dataarray(defl[0], name=f"{path} (truth deflections)"))
-                parts_eta.append(MapSampler.from_dataarray(defl[1], name=f"{path} (truth deflections)"))
-    product = gc.map_product == "from_truth"
-    if product and track is None:
-        raise InputError("a map product of a real field is made over the track's corridor: build_environment "
-                         "needs the track", file=source, key="gravity.map_product")
-    if product:
-        pb = product_box_deg(np.degrees(track[0]), np.degrees(track[1]), gc.map_resolution_arcmin)
-        edge = np.linspace(0.0, 1.0, 64)
-        blat = np.concatenate([pb[0] + (pb[1] - pb[0]) * edge, np.full(64, pb[1]),
-                               pb[1] - (pb[1] - pb[0]) * edge, np.full(64, pb[0])])
-        blon = np.concatenate([np.full(64, pb[2]), pb[2] + (pb[3] - pb[2]) * edge, np.full(64, pb[3]),
-                               pb[3] - (pb[3] - pb[2]) * edge])
-        _check_covers(base, (np.radians(blat), np.radians(blon), np.zeros(blat.size)), source, key,
-                      f"{what} (the border of the {gc.map_resolution_arcmin:g}' product's truth, "
-                      f"{product_margin_km(gc.map_resolution_arcmin):.0f} km around the route)")
-    if gc.residual_model != "none":
-        if track is None:
-            raise InputError("a residual is synthesized over the track's corridor: build_environment needs the "
-                             "track", file=source, key="gravity.residual_model")
-        if gc.residual_model == "markov2":
-            spec = res_mod.ResidualSpec("markov2", gc.residual_sigma_mgal, gc.residual_corr_km)
-        else:
-            n = grid.attrs.get("max_degree", grid.attrs.get("max_used_degree"))
-            try:
-                n = int(str(n).split()[0])
-            except (TypeError, ValueError):
-                raise InputError("a tscherning_rapp residual needs the grid's maximum degree (attribute max_degree "
-                                 "or max_used_degree), which this grid does not give; use residual_model = "
-                                 "\"markov2\"", file=source, key="gravity.residual_model") from None
-            spec = res_mod.ResidualSpec("tscherning_rapp", gc.residual_sigma_mgal or None, None, n)
-        margin = product_margin_km(gc.map_resolution_arcmin) if product else res_mod.CORRIDOR_MARGIN_KM
-        rds, stats = res_mod.synthesize_residual(spec, track[0], track[1], seed=residual_seed,
-                                                 deflections=gc.deflections and bool(parts_xi), margin_km=margin)
-        parts_dg.append(MapSampler.from_dataarray(rds["dg"], name=f"{path} (truth: residual over the corridor)"))
-        if gc.deflections and parts_xi:
-            parts_xi.append(MapSampler.from_dataarray(rds["xi"], name=f"{path} (residual deflections)"))
-            parts_eta.append(MapSampler.from_dataarray(rds["eta"], name=f"{path} (residual deflections)"))
-    name = f"{path} (truth: grid + residual)" if len(parts_dg) > 1 else f"{path} (truth: grid)"
-    tdg = SumSampler(tuple(parts_dg), name) if len(parts_dg) > 1 else base
-    txi = teta = None
-    if parts_xi:
-        txi = SumSampler(tuple(parts_xi), f"{path} (truth deflections)") if len(parts_xi) > 1 else parts_xi[0]
-        teta = SumSampler(tuple(parts_eta), f"{path} (truth deflections)") if len(parts_eta) > 1 else parts_eta[0]
-
-    src = {"kind": "model" if gc.model is not None else "map_file", "path": path, "residual_model": gc.residual_model,
-           "map_product": gc.map_product}
-    if gc.model is not None:
-        src.update(model=gc.model.model, max_degree=gc.model.max_degree, quantity=gc.model.quantity,
-                   region_deg=list(gc.model.region_deg), spacing_arcmin=gc.model.spacing_arcmin)
-    if product:
-        return _product_environment(gc, map_seed, path, label, track, tdg, txi, teta, stats, src)
-
-    # the map: the grid (low-passed if asked) plus a correlated map error, as a synthetic map product
-    mdg = dg.transpose("lat", "lon")
-    omission = 0.0
-    if gc.map_lowpass_arcmin > 0:
-        sm = lowpass(mdg, gc.map_lowpass_arcmin)
-        omission = float(np.sqrt(np.nanmean((sm.values - mdg.values) ** 2)))
-        mdg = sm
-    lat, lon = mdg["lat"].values, mdg["lon"].values
-    err = correlated_error(lat, lon, gc.map_error_mgal, gc.map_error_corr_km, np.random.default_rng(map_seed))
-    spacing = 60.0 * float(lat[1] - lat[0])
-    attrs = dict(grid.attrs)
-    attrs.update(resolution_arcmin=spacing, map_error_mgal=gc.map_error_mgal, map_error_corr_km=gc.map_error_corr_km,
-                 map_seed=int(map_seed), interp_error_mgal=float(grid.attrs.get("interp_error_mgal", 0.0)),
-                 omission_error_mgal=omission, map_lowpass_arcmin=gc.map_lowpass_arcmin)
-    mp = xr.Dataset({"dg": (("lat", "lon"), mdg.values + err, {"units": "mGal", "long_name": "map anomaly"})},
-                    coords={"lat": ("lat", lat, {"units": "degrees_north"}),
-                            "lon": ("lon", lon, {"units": "degrees_east"})}, attrs=attrs)
-    ms = MapSampler.from_dataarray(mp["dg"], name=f"{path} (map)")
-    res_sig = stats.sigma_mgal if stats is not None else 0.0
-    sig = math.sqrt(gc.map_error_mgal ** 2 + attrs["interp_error_mgal"] ** 2 + omission ** 2 + res_sig ** 2)
-    desc = f"{label}, map error {gc.map_error_mgal:g} mGal"
-    if stats is not None:
-        desc += f", {stats.kind} residual {stats.sigma_mgal:.2f} mGal (half-value {stats.half_value_km:.1f} km)"
-    return GravityEnvironment(tdg, txi, teta, mp, ms, sig, desc, stats, src)
-
-
-def product_truth(truth_dg, lat_deg, lon_deg, resolution_arcmin: float) -> xr.Dataset:
-    """The truth a real field's map product is made from: `truth_dg` (a sampler of grid + residual) read by its
-    bicubic interpolant on a regular lat/lon grid over the box of the track (degrees) plus `product_margin_km`, at
-    a spacing of at most PRODUCT_TRUTH_MAX_SPACING_M and a quarter of the product's (the product's kernel then
-    spans >= 2 nodes per sigma)."""
-    import xarray as xr
-
-    from rapins_grav.ins.earth import radii
-
-    b = product_box_deg(lat_deg, lon_deg, resolution_arcmin)
-    lat0 = math.radians(0.5 * (b[0] + b[1]))
-    r_m, r_n = radii(lat0)
-    h_m = min(PRODUCT_TRUTH_MAX_SPACING_M, 0.25 * 1852.0 * float(resolution_arcmin))
-    h_lat = math.degrees(h_m / float(r_m))
-    h_lon = math.degrees(h_m / (float(r_n) * math.cos(lat0)))
-    # strictly inside the box, which the truth's parts cover (checked against the grid, made for the residual)
-    lat = b[0] + h_lat * (0.5 + np.arange(int((b[1] - b[0]) / h_lat)))
-    lon = b[2] + h_lon * (0.5 + np.arange(int((b[3] - b[2]) / h_lon)))
-    LA, LO = np.meshgrid(np.radians(lat), np.radians(lon), indexing="ij")
-    vals = np.empty(LA.shape)
-    for i0 in range(0, lat.size, 256):            # rows in blocks: bounded temporaries on large corridors
-        vals[i0:i0 + 256] = truth_dg.sample(LA[i0:i0 + 256], LO[i0:i0 + 256])[0]
-    return xr.Dataset({"dg": (("lat", "lon"), vals, {"units": "mGal"})}, coords={"lat": lat, "lon": lon},
-                      attrs={"area": "real field", "field_kind": getattr(truth_dg, "name", "truth")})
-
-
-def _product_environment(gc, map_seed, path, label, track, tdg, txi, teta, stats, src) -> GravityEnvironment:
-    """A real field's map product made from its truth by `make_map` (the synthetic areas' product model)."""
-    from rapins_grav.gravity.interp import MapSampler
-    from rapins_grav.gravity.maps import make_map
-
-    truth = product_truth(tdg, np.degrees(track[0]), np.degrees(track[1]), gc.map_resolution_arcmin)
-    mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
-                  map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
-    mp.attrs["provenance_area"] = f"{label} + {gc.residual_model} residual"
-    ms = MapSampler.from_dataarray(mp["dg"], name=f"{path} ({gc.map_resolution_arcmin:g}' product of the truth)")
-    sig = math.sqrt(gc.map_error_mgal ** 2 + float(mp.attrs["interp_error_mgal"]) ** 2
-                    + float(mp.attrs["omission_error_mgal"]) ** 2)
-    desc = f"{label}"
-    if stats is not None:
-        desc += f" + {stats.kind} residual {stats.sigma_mgal:.2f} mGal (half-value {stats.half_value_km:.1f} km)"
-        # the residual is in the map now (less the product's omission): the fusion must not count it again
-        src["residual"] = {"kind": stats.kind, "sigma_mgal": stats.sigma_mgal, "half_value_km": stats.half_value_km,
-                           "spacing_m": stats.spacing_m, "resolved_fraction": stats.resolved_fraction,
-                           "synthesis_nodes": stats.nodes, "synthesis_s": round(stats.seconds, 4)}
-    desc += f", map {gc.map_resolution_arcmin:g}' made from the truth with {gc.map_error_mgal:g} mGal error"
-    src.update(map_resolution_arcmin=gc.map_resolution_arcmin, truth_nodes=int(truth["dg"].size),
-               product_margin_km=product_margin_km(gc.map_resolution_arcmin))
-    return GravityEnvironment(tdg, txi, teta, mp, ms, sig, desc, None, src)
-
-
 def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=None, residual_seed=None
                       ) -> GravityEnvironment:
-    """Truth and map of a run. The map error realization comes from `map_seed`; a real grid's residual from
-    `residual_seed` over the corridor of `track` = (lat rad, lon rad, time s) of the true route, which a real grid
-    must cover (InputError naming gravity.map_file or gravity.model_region_deg otherwise)."""
+    """The truth and the map of a run.
+
+    Parameters
+    ----------
+    gc : GravityConfig
+        The run's gravity configuration.
+    map_seed : int
+        The seed of the map error's realization.
+    source : str
+        The scenario file an error names.
+    track : tuple of 3 arrays, optional
+        (lat rad, lon rad, time s) of the true route: a real grid's residual is made over its corridor, and a real grid
+        must cover it.
+    residual_seed : int, optional
+        The seed of a real grid's residual.
+
+    Returns
+    -------
+    GravityEnvironment
+        The run's truth samplers and map (`gravity.real_environment` makes a real grid's or model's).
+
+    Raises
+    ------
+    InputError
+        Naming gravity.map_file or gravity.model_region_deg when a real grid does not cover the route.
+    """
     if gc.area is not None:
         return _area_environment(gc, map_seed)
-    return _real_environment(gc, map_seed, source, track, residual_seed)
+    from rapins_grav.gravity.real_environment import real_environment
+
+    return real_environment(gc, map_seed, source, track, residual_seed)

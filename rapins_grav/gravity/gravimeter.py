@@ -118,13 +118,21 @@ def gravimeter_config_from_dict(d: dict, source: str) -> GravimeterConfig:
 class GravimeterMeasurements:
     """Processed gravimeter output.
 
-    time_s            (M,) measurement times (delay compensated), s since mission start, every measurement_interval_s
-    dg_mgal           (M,) processed gravity anomaly, mGal (contains bias, drift, scale factor and the INS-induced
-                      Eotvos / normal-gravity errors: see predicted_error_mgal)
-    sigma_mgal        modelled 1-sigma white noise of dg_mgal (= config.noise_mgal), mGal
-    filter_delay_s    group delay D removed from the time stamps, s
-    startup_dropped_s length of the start-up transient dropped (filter time, from the first step), s
-    noise_correlation_at_interval  autocorrelation of the processed noise between successive measurements
+    Attributes
+    ----------
+    time_s : ndarray, shape (M,)
+        Measurement times (delay compensated), s since the mission's start, every `measurement_interval_s`.
+    dg_mgal : ndarray, shape (M,)
+        Processed gravity anomaly, mGal; it contains the bias, drift and scale factor and the INS-induced Eotvos and
+        normal-gravity errors (`predicted_error_mgal`).
+    sigma_mgal : float
+        Modelled 1-sigma white noise of `dg_mgal` (= config.noise_mgal), mGal.
+    filter_delay_s : float
+        Group delay removed from the time stamps, s.
+    startup_dropped_s : float
+        Length of the start-up transient dropped (filter time from the first step), s.
+    noise_correlation_at_interval : float
+        Autocorrelation of the processed noise between successive measurements, dimensionless.
     """
 
     time_s: np.ndarray
@@ -138,7 +146,20 @@ class GravimeterMeasurements:
 # ----------------------------------------------------------------------------------------------------------- filter
 
 def section_time_constant_s(config: GravimeterConfig) -> float:
-    """Time constant of each first-order section, s: tau * sqrt(2**(1/N) - 1) (cascade -3 dB at 1/(2 pi tau))."""
+    """Time constant of each first-order section of the processing filter, tau sqrt(2^(1/N) - 1), so that the cascade
+    of N sections is 3 dB down at 1 / (2 pi tau).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its processing filter is `filter_order` first-order lags of cascade time constant
+        `filter_time_constant_s`.
+
+    Returns
+    -------
+    float
+        Section time constant, s.
+    """
     n = int(config.filter_order)
     return config.filter_time_constant_s * math.sqrt(2.0 ** (1.0 / n) - 1.0)
 
@@ -148,7 +169,21 @@ def _pole(config: GravimeterConfig, dt_s: float) -> float:
 
 
 def filter_sos(config: GravimeterConfig, dt_s: float) -> np.ndarray:
-    """The discrete filter as second-order sections (scipy.signal.sosfilt layout), one first-order lag per row."""
+    """The discrete processing filter as second-order sections (the layout of `scipy.signal.sosfilt`), one first-order
+    lag per row.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter whose filter is discretized (`filter_order`, `filter_time_constant_s`).
+    dt_s : float
+        Sampling step of the raw readings, s.
+
+    Returns
+    -------
+    ndarray, shape (N, 6)
+        The sections; unit gain at DC.
+    """
     a = _pole(config, dt_s)
     sos = np.zeros((int(config.filter_order), 6))
     sos[:, 0] = 1.0 - a
@@ -158,13 +193,40 @@ def filter_sos(config: GravimeterConfig, dt_s: float) -> np.ndarray:
 
 
 def filter_group_delay_s(config: GravimeterConfig, dt_s: float) -> float:
-    """Exact DC group delay of the discrete cascade, s: N a / (1 - a) dt."""
+    """Exact DC group delay of the discrete cascade, N a / (1 - a) dt (a: the section's pole).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter (its filter's order and time constant).
+    dt_s : float
+        Step of the discrete cascade, s.
+
+    Returns
+    -------
+    float
+        Group delay, s.
+    """
     a = _pole(config, dt_s)
     return int(config.filter_order) * a / (1.0 - a) * dt_s
 
 
 def noise_gain(config: GravimeterConfig, dt_s: float) -> float:
-    """sum_k h[k]^2 of the discrete cascade = (1 - a)^(2N) 2F1(N, N; 1; a^2): output / input white-noise variance."""
+    """Output over input variance of white noise through the discrete cascade: sum_k h[k]^2 = (1 - a)^(2N)
+    2F1(N, N; 1; a^2).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter whose processing filter the noise passes.
+    dt_s : float
+        Sampling step, s (the section's pole is exp(-dt_s / tau_s)).
+
+    Returns
+    -------
+    float
+        Variance gain, dimensionless.
+    """
     from scipy import special
 
     n = int(config.filter_order)
@@ -173,15 +235,38 @@ def noise_gain(config: GravimeterConfig, dt_s: float) -> float:
 
 
 def raw_noise_sigma_mgal(config: GravimeterConfig, dt_s: float) -> float:
-    """1-sigma white noise of the raw reading at step dt_s, mGal, such that the processed output has noise_mgal."""
+    """White noise of the raw reading that gives the processed output its `noise_mgal`.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; `noise_mgal` is the processed output's noise.
+    dt_s : float
+        Sampling step of the raw readings, s.
+
+    Returns
+    -------
+    float
+        1-sigma of the raw reading's white noise, mGal.
+    """
     return config.noise_mgal / math.sqrt(noise_gain(config, dt_s))
 
 
 def startup_transient_s(config: GravimeterConfig) -> float:
-    """Time for the cascade's step response to come within STEP_SETTLE_FRACTION of its final value, s.
+    """Time for the processing cascade's step response to come within STEP_SETTLE_FRACTION of its final value.
 
     Step residual of N lags: exp(-x) sum_{k<N} x^k / k!, x = t / tau_s (the regularized upper gamma Q(N, x)); the
     continuous form is used (the discrete one differs by O(dt / tau_s)).
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter; its filter's order N and section time constant tau_s set the transient.
+
+    Returns
+    -------
+    float
+        Transient, s, dropped from the start of the processed series.
     """
     from scipy import special
 
@@ -191,7 +276,22 @@ def startup_transient_s(config: GravimeterConfig) -> float:
 
 
 def filter_amplitude_response(config: GravimeterConfig, freq_hz, dt_s: float) -> np.ndarray:
-    """|H(f)| of the discrete cascade at frequencies freq_hz (Hz) for step dt_s."""
+    """Amplitude response |H(f)| of the discrete cascade.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter whose processing filter is evaluated.
+    freq_hz : array_like
+        Frequencies, Hz.
+    dt_s : float
+        Sampling step, s (frequencies up to 1 / (2 dt_s) mean something).
+
+    Returns
+    -------
+    ndarray
+        |H(f)|, dimensionless (1 at DC), shaped like `freq_hz`.
+    """
     w = 2.0 * math.pi * np.asarray(freq_hz, dtype=float) * dt_s
     a = _pole(config, dt_s)
     h1 = (1.0 - a) / np.abs(1.0 - a * np.exp(-1j * w))
@@ -199,7 +299,22 @@ def filter_amplitude_response(config: GravimeterConfig, freq_hz, dt_s: float) ->
 
 
 def processed_noise_autocorrelation(config: GravimeterConfig, lag_s, dt_s: float) -> np.ndarray:
-    """Autocorrelation of the processed noise at lags lag_s (s, rounded to whole steps): sum h[k]h[k+L] / sum h^2."""
+    """Autocorrelation of the processed (filtered) white noise: sum h[k] h[k+L] / sum h[k]^2.
+
+    Parameters
+    ----------
+    config : GravimeterConfig
+        The gravimeter whose processed noise is correlated by its filter.
+    lag_s : array_like
+        Lags, s, rounded to whole steps.
+    dt_s : float
+        Sampling step, s; the lags are whole multiples of it.
+
+    Returns
+    -------
+    ndarray
+        Correlation coefficient at each lag, dimensionless (1 at lag 0), shaped like `lag_s`.
+    """
     from scipy import signal, special
 
     lags = np.rint(np.abs(np.asarray(lag_s, dtype=float)) / dt_s).astype(np.int64)
@@ -227,11 +342,26 @@ def _uniform_step(time_s) -> tuple[np.ndarray, float]:
 
 
 def apply_processing_filter(time_s, x, config: GravimeterConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Apply the processing filter, delay compensation, start-up drop and decimation to a signal x at the steps.
+    """The processing filter, delay compensation, start-up drop and decimation applied to a signal at the steps.
 
-    Linear in x (apart from the start-up initialization, which is also linear): the fusion can use it to bring any
-    per-step error (e.g. predicted_error_mgal) to the measurement times. Returns (t_meas (M,), x_meas (M,)) with
-    x in its own units.
+    Linear in x (the start-up initialization too), so the fusion can use it to bring any per-step error (e.g.
+    `predicted_error_mgal`) to the measurement times.
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (N,)
+        Step times, s.
+    x : ndarray, shape (N,)
+        The signal, in any unit.
+    config : GravimeterConfig
+        The gravimeter's processing (filter, decimation interval).
+
+    Returns
+    -------
+    t_meas : ndarray, shape (M,)
+        Measurement times (delay compensated), s.
+    x_meas : ndarray, shape (M,)
+        The filtered, decimated signal, in the unit of `x`.
     """
     from scipy import signal
 
@@ -257,13 +387,28 @@ def apply_processing_filter(time_s, x, config: GravimeterConfig) -> tuple[np.nda
 # ------------------------------------------------------------------------------------------------------ sensor, chain
 
 def read_gravimeter(time_s, f_z, config: GravimeterConfig, rng: np.random.Generator) -> np.ndarray:
-    """Raw gravimeter reading at the navigator steps, m/s^2.
+    """Raw gravimeter reading at the navigator steps.
 
-    r = (1 + sf) f_z + bias + drift_rate * t + random walk + white noise, where f_z (m/s^2, positive up) is the true
-    specific force along the platform z axis, t is time since mission start (s), the random walk starts at 0 at the
-    first step, and the white noise has sigma raw_noise_sigma_mgal(config, dt) so that the processed output has
-    config.noise_mgal. The random walk and the white noise draw from two children of `rng` (`Generator.spawn`), one
-    sample per step each, so the first k steps of the reading do not depend on the number of steps.
+    r = (1 + sf) f_z + bias + drift_rate t + random walk + white noise, with t the time since the mission's start, the
+    random walk starting at 0 at the first step and the white noise of sigma `raw_noise_sigma_mgal(config, dt)` so
+    that the processed output has `config.noise_mgal`. The random walk and the white noise draw from two children of
+    `rng` (`Generator.spawn`), one sample per step each, so the first k steps do not depend on the number of steps.
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (N,)
+        Navigator step times, s, uniform.
+    f_z : ndarray, shape (N,)
+        True specific force along the platform z axis, m/s^2, positive up.
+    config : GravimeterConfig
+        The gravimeter (bias, drift, random walk, scale factor, noise).
+    rng : numpy.random.Generator
+        The run's gravimeter stream.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The reading, m/s^2.
     """
     t, dt = _uniform_step(time_s)
     f = np.asarray(f_z, dtype=float)
@@ -284,9 +429,31 @@ def process_gravimeter(time_s, reading, lat_ins_rad, h_ins_m, vel_e_ins, vel_n_i
                        vert_acc_ins=None) -> GravimeterMeasurements:
     """Process the raw reading as at sea, with the INS state only (never the truth).
 
-    time_s (N,) s; reading (N,) m/s^2; lat_ins_rad (N,) rad; h_ins_m (N,) m (negative below the ellipsoid);
-    vel_e_ins, vel_n_ins (N,) m/s, ENU; vert_acc_ins (N,) m/s^2 (dV_U/dt of the INS/depth gauge) or None.
-    Anomaly at the raw rate: x = reading + E(lat, V, h) - gamma(lat, h) - a_U; then apply_processing_filter.
+    The anomaly at the raw rate is x = reading + E(lat, V, h) - gamma(lat, h) - a_U (Eotvos, normal gravity, vertical
+    acceleration), then low-passed, delay-compensated and decimated (`apply_processing_filter`).
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (N,)
+        Navigator step times, s.
+    reading : ndarray, shape (N,)
+        Raw reading, m/s^2 (from `read_gravimeter`).
+    lat_ins_rad : ndarray, shape (N,)
+        INS latitude, rad.
+    h_ins_m : ndarray, shape (N,)
+        INS height, m (negative below the ellipsoid).
+    vel_e_ins, vel_n_ins : ndarray, shape (N,)
+        INS east and north velocity, m/s.
+    config : GravimeterConfig
+        The gravimeter and its processing (filter, decimation interval).
+    vert_acc_ins : ndarray, shape (N,), optional
+        Vertical acceleration dV_U/dt of the INS and depth gauge, m/s^2; None leaves the true a_U in the measurement.
+
+    Returns
+    -------
+    GravimeterMeasurements
+        Processed anomaly (mGal) at the decimated, delay-compensated times, its modelled noise and the filter's delay,
+        start-up transient and noise correlation.
     """
     t, dt = _uniform_step(time_s)
     cols = {"reading": reading, "lat_ins_rad": lat_ins_rad, "h_ins_m": h_ins_m, "vel_e_ins": vel_e_ins,
@@ -314,14 +481,29 @@ def process_gravimeter(time_s, reading, lat_ins_rad, h_ins_m, vel_e_ins, vel_n_i
 
 def predicted_error_mgal(lat_true, lat_ins, h_true, h_ins, vel_e_true, vel_n_true, vel_e_ins, vel_n_ins, *,
                          vert_acc_true=None, vert_acc_ins=None) -> np.ndarray:
-    """Deterministic error dg_meas - dg_true caused by the INS errors, mGal, at the navigator steps (unfiltered).
+    """Deterministic error dg_meas - dg_true caused by the INS errors at the navigator steps (unfiltered).
 
-    = [E(ins) - E(true)] - [gamma(ins) - gamma(true)] + [a_U(true) - a_U(ins)], exact differences (no linearization):
-      Eotvos error ~ 2 Omega cos(lat) dV_E (14.58 mGal per m/s, 7.50 mGal per knot at the equator),
-      normal-gravity error ~ -0.81 sin(2 lat) mGal per km of (north) latitude error, and +0.222 mGal per m of depth
-      error below the ellipsoid (-0.309 mGal/m of height error above it).
-    vert_acc_*: m/s^2; a_U(true) stays in the measurement if the processing was not given vert_acc_ins (pass None).
-    Apply apply_processing_filter to bring it to the measurement times.
+    [E(ins) - E(true)] - [gamma(ins) - gamma(true)] + [a_U(true) - a_U(ins)], exact differences (no linearization):
+    Eotvos error about 2 Omega cos(lat) dV_E (14.58 mGal per m/s, 7.50 mGal per knot at the equator), normal-gravity
+    error about -0.81 sin(2 lat) mGal per km of north error, and +0.222 mGal per m of depth error below the ellipsoid
+    (-0.309 mGal/m of height error above it). Apply `apply_processing_filter` to bring it to the measurement times.
+
+    Parameters
+    ----------
+    lat_true, lat_ins : ndarray
+        True and INS latitude, rad.
+    h_true, h_ins : ndarray
+        True and INS height, m.
+    vel_e_true, vel_n_true, vel_e_ins, vel_n_ins : ndarray
+        True and INS east and north velocity, m/s.
+    vert_acc_true, vert_acc_ins : ndarray, optional
+        True and INS vertical acceleration, m/s^2; a_U(true) stays in the measurement when the processing was not
+        given `vert_acc_ins` (pass None).
+
+    Returns
+    -------
+    ndarray
+        The error, mGal.
     """
     lat_t, lat_i = np.asarray(lat_true, float), np.asarray(lat_ins, float)
     h_t, h_i = np.asarray(h_true, float), np.asarray(h_ins, float)
@@ -338,12 +520,26 @@ def predicted_error_mgal(lat_true, lat_ins, h_true, h_ins, vel_e_true, vel_n_tru
 
 
 def tilt_effect_mgal(tilt_rad, horiz_accel_m_s2, f_up_m_s2=9.81) -> np.ndarray:
-    """Tilt effect on the reading, mGal: f_z - f_U for a platform tilted by tilt_rad toward the horizontal
-    acceleration horiz_accel_m_s2 (the navigator's f_z = f_U cos(theta) + a_h sin(theta)).
+    """Tilt effect on the reading, f_z - f_U, for a platform tilted by theta toward the horizontal acceleration.
 
-    Exact: a_h sin(theta) - f_U (1 - cos(theta)) ~ a_h theta - g theta^2 / 2. The first term dominates
-    (10 arcsec at 0.1 m/s^2: 0.485 mGal); the second is 0.0012 mGal at 10 arcsec and always lowers the reading, so the
-    magnitude of the error budget is |a_h theta| + g theta^2 / 2 at worst (a_h and theta of opposite signs).
+    The navigator's f_z = f_U cos(theta) + a_h sin(theta), so the effect is exactly a_h sin(theta) - f_U (1 -
+    cos(theta)), about a_h theta - g theta^2 / 2. The first term dominates (10 arcsec at 0.1 m/s^2: 0.485 mGal); the
+    second is 0.0012 mGal at 10 arcsec and always lowers the reading, so the error budget's magnitude is at worst
+    |a_h theta| + g theta^2 / 2 (a_h and theta of opposite signs).
+
+    Parameters
+    ----------
+    tilt_rad : array_like
+        Tilt theta, rad.
+    horiz_accel_m_s2 : array_like
+        Horizontal acceleration a_h along the tilt, m/s^2.
+    f_up_m_s2 : float, optional
+        Vertical specific force f_U, m/s^2.
+
+    Returns
+    -------
+    ndarray
+        The effect, mGal.
     """
     th = np.asarray(tilt_rad, dtype=float)
     return (np.asarray(horiz_accel_m_s2, float) * np.sin(th) - f_up_m_s2 * 2.0 * np.sin(0.5 * th) ** 2) / MGAL
