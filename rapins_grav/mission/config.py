@@ -206,7 +206,7 @@ def check_seed(value: Any, key: str = "--seed", source: str | None = None) -> in
     except TypeError:
         seed = None
     if seed is None or not 0 <= seed < SEED_LIMIT:
-        raise InputError(f"expected an integer seed >= 0 and < 2**63, got {value!r}", file=source, key=key)
+        raise InputError(f"expected an integer seed with 0 <= seed < 2**63, got {value!r}", file=source, key=key)
     return seed
 
 
