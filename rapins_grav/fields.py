@@ -2,8 +2,8 @@
 
 The scenario's sections are checked with it: those of mission.config.SCHEMA, the [fusion] table
 (mission.fusion_config.FUSION_SCHEMA), the [gravity.gravimeter] table (gravity.gravimeter.GRAVIMETER_SCHEMA) and the
-[route] table (mission.route_table); an error is one InputError naming the file and the dotted key. A leaf module (standard library only), so that every
-layer uses the same checker.
+[route] table (mission.route_table); an error is one InputError naming the file and the dotted key. A leaf module
+(standard library only), so that every layer uses the same checker.
 """
 
 from __future__ import annotations

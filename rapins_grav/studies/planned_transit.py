@@ -133,8 +133,8 @@ def _monte_carlo(out: Path, cfgs: dict, runs: int, workers: int, progress: bool)
 
 
 def _route_summary(sc, rs: list[dict], pred, path) -> dict:
-    """One route's summary (its mission.scenario.Scenario `sc`): its duration (h), the planner's sigma (m), the predicted bounds (m) and the medians
-    and rms of the runs' final and rms errors (m) and NEES."""
+    """One route's summary (its mission.scenario.Scenario `sc`): its duration (h), the planner's sigma (m), the
+    predicted bounds (m) and the medians and rms of the runs' final and rms errors (m) and NEES."""
     from rapins_grav.mission.predict import prediction_summary
 
     ps = prediction_summary(pred)
