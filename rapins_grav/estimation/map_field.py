@@ -98,6 +98,7 @@ class CovarianceModel:
 
     @property
     def sigma_mgal(self) -> float:
+        """The map error's standard deviation sqrt(C(0)), mGal."""
         return float(math.sqrt(self(0.0)))
 
     @property
@@ -141,7 +142,8 @@ def sparse_surrogate(cov: CovarianceModel) -> CovarianceModel:
 
 
 def gaussian_covariance(sigma_mgal: float, corr_m: float) -> CovarianceModel:
-    """The map products' error model: sigma^2 exp(-(r / L)^2)."""
+    """The map products' error model: C(r) = sigma^2 exp(-(r / L)^2), with sigma `sigma_mgal` (mGal) and L `corr_m`
+    (m)."""
     return CovarianceModel((("gaussian", sigma_mgal, corr_m),))
 
 
@@ -180,6 +182,7 @@ class MapErrorField:
 
     @property
     def n_nodes(self) -> int:
+        """The number of nodes."""
         return int(self.node_ij.shape[0])
 
     def interpolate(self, lat_rad, lon_rad):

@@ -10,12 +10,13 @@ import numpy as np
 import xarray as xr
 
 from rapins_grav.errors import InputError, RunFailed
-from rapins_grav.estimation.pcrb import (nees, pcrb_filter, pcrb_filter_spatial, pcrb_smoother,
-                                         pcrb_smoother_spatial)
+from rapins_grav.estimation.map_error import model_of
+from rapins_grav.estimation.pcrb import nees
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import navigation_errors
 from rapins_grav.mission import estimators as registry
-from rapins_grav.mission.measurement import I_E, I_N, true_jacobian
+from rapins_grav.ins.state_layout import INS
+from rapins_grav.mission.measurement import true_jacobian
 from rapins_grav.units import HOUR, NMI
 
 
@@ -193,12 +194,11 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
         return bounds
     try:
         H, ids, hn = true_jacobian(parts, traj, env)
-        smooth = pcrb_smoother if ids is None else (lambda q, h: pcrb_smoother_spatial(q, h, ids, hn))
-        filt_fn = pcrb_filter if ids is None else (lambda q, h: pcrb_filter_spatial(q, h, ids, hn))
+        model, ij = model_of(p), INS.horizontal
         by_kind = {}
-        for kind, fn in (("smoothing", smooth), ("filtering", filt_fn)):
+        for kind, fn in (("smoothing", model.bound_smoother), ("filtering", model.bound_filter)):
             if kind in kinds.values():
-                by_kind[kind] = fn(p, H)[:, [I_N, I_E]][:, :, [I_N, I_E]]
+                by_kind[kind] = fn(p, H, ids, hn)[:, ij][:, :, ij]
         bounds = {name: by_kind[k] for name, k in kinds.items() if k != "none"}
     except InputError as exc:   # the true track left the map: no bound
         print(f"warning: no PCRB: {exc}", file=sys.stderr)
@@ -302,8 +302,8 @@ def _corrected(mean, traj, nav, ix):
     lat_i, lon_i = nav.lat[ix], nav.lon[ix]
     r_mt, r_nt = earth.radii(lat_t)
     r_mi, r_ni = earth.radii(lat_i)
-    lat_f = lat_i - mean[:, I_N] / (r_mi + h_t)
-    lon_f = lon_i - mean[:, I_E] / ((r_ni + h_t) * np.cos(lat_i))
+    lat_f = lat_i - mean[:, INS.north] / (r_mi + h_t)
+    lon_f = lon_i - mean[:, INS.east] / ((r_ni + h_t) * np.cos(lat_i))
     return lat_f, lon_f, (lat_f - lat_t) * (r_mt + h_t), (lon_f - lon_t) * (r_nt + h_t) * np.cos(lat_t)
 
 
