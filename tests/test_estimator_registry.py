@@ -65,8 +65,9 @@ def test_null_estimator_in_result_summary_and_figures(null, tmp_path, monkeypatc
     monkeypatch.setattr(figures, "save_figure", spy)
     sets = ["duration_h=2", "fusion.estimators=['batch', 'null']"]
     from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.scenario import parse_scenario
 
-    assert dict(run_stages(load_scenario(SURVEY, sets)))[null.stage] > 0       # its stage on the progress bar
+    assert dict(run_stages(parse_scenario(load_scenario(SURVEY, sets))))[null.stage] > 0   # its stage on the bar
     res, out = run_to_folder(SURVEY, tmp_path / "run", overrides=sets, seed=3)
 
     ds = xr.open_dataset(out / "result.nc")

@@ -126,20 +126,17 @@ def _piece(model: PlanningModel, heading, length_m):
     return phi, q, c, dt / model.noise.measurement_interval_s
 
 
-def planning_model(cfg: dict, info: xr.Dataset, noise: NoiseModel, *, lat_mid_rad: float, duration_h: float,
+def planning_model(scenario, info: xr.Dataset, noise: NoiseModel, *, lat_mid_rad: float, duration_h: float,
                    on_map) -> PlanningModel:
-    """The planner's model of scenario `cfg` (sensors, damping, gravimeter, fusion prior) on an information map
-    `info` made with `noise` (same speed), for a mission of about `duration_h`."""
-    from rapins_grav.gravity.environment import gravity_config
-    from rapins_grav.mission.fusion_config import fusion_config
+    """The planner's model of `scenario` (mission.scenario.Scenario: sensors, damping at `lat_mid_rad`, gravimeter,
+    fusion prior) on an information map `info` made with `noise` (same speed), for a mission of about
+    `duration_h`."""
+    from rapins_grav.mission.information import sensor_configs
 
-    src = cfg["_source"]
-    gc = gravity_config(cfg["gravity"], src)
-    fc = fusion_config(cfg.get("fusion", {}), src, step_s=float(cfg["simulation"]["step_s"]),
-                       gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
-    gains = damping_gains(cfg["damping"], lat_mid_rad, src)
-    params, _ = error_model_params(cfg, gc, gains, noise.speed_m_s, duration_h)
-    p0_ins, _ = prior_covariance(cfg, fc, gc)
+    _, fc, _ = sensor_configs(scenario, info)
+    gains = damping_gains(scenario.damping, lat_mid_rad, scenario.source)
+    params, _ = error_model_params(scenario, gains, noise.speed_m_s, duration_h)
+    p0_ins, _ = prior_covariance(scenario, fc)
     sig_emap, tau_emap, order = map_error_process(noise)
     lay = INS.with_map_error(("emap", "emap_rate")[:order], ("mGal", "mGal/s")[:order])
     ins, e = lay.ins_states, lay.emap
@@ -148,7 +145,7 @@ def planning_model(cfg: dict, info: xr.Dataset, noise: NoiseModel, *, lat_mid_ra
     if order == 2:
         r = lay.index("emap_rate")
         p0[r, r] = (sig_emap / tau_emap) ** 2      # the stationary rate: sig^2 beta^2
-    depth = float(cfg["route"].get("depth_m", 100.0)) if isinstance(cfg.get("route"), dict) else 100.0
+    depth = scenario.route.depth_m
     return PlanningModel(params, p0, info, noise, noise.speed_m_s, float(lat_mid_rad), -depth, sig_emap, tau_emap,
                          order, on_map)
 

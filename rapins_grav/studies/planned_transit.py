@@ -35,7 +35,7 @@ def _run_one(task: dict) -> dict:
     from rapins_grav.mission.run import run_scenario
 
     t0 = time.perf_counter()
-    res = run_scenario(task["cfg"], seed=task["seed"], progress=False)
+    res = run_scenario(task["scenario"], seed=task["seed"], progress=False)
     s, ds = res.summary, res.dataset
     e = np.hypot(ds["err_north_batch"].values, ds["err_east_batch"].values)
     return {"route": task["route"], "run": task["run"], "seed": task["seed"],
@@ -58,7 +58,8 @@ def _rms(xs):
 def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", max_detour: float = 1.3,
               grid_km: float | None = None, scenario=SCENARIO, progress: bool = True) -> dict:
     """The study (see the module docstring); returns the summary dict (also written to DIR/summary.json)."""
-    from rapins_grav.gravity.environment import build_environment, gravity_config
+    from rapins_grav.gravity.environment import build_environment
+    from rapins_grav.mission.check import check_scenario
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.outputs import write_json
     from rapins_grav.mission.route_planning import plan_on_map, with_route, write_route
@@ -67,26 +68,25 @@ def run_study(*, runs: int = 20, workers: int = 2, out="out/planned_transit", ma
 
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    cfg = load_scenario(scenario)
-    src = cfg["_source"]
-    wps = cfg["route"]["waypoints"]
+    cfg = load_scenario(scenario)   # the raw table: the planned route is written into a copy of it
+    sc = check_scenario(cfg)
+    wps = sc.route.table["waypoints"]
     start, goal = tuple(wps[0]), tuple(wps[-1])
-    speed = float(cfg["route"]["speed_m_s"])
-    env = build_environment(gravity_config(cfg["gravity"], src), map_seed(cfg["simulation"]["seed"]), src)
+    seed0 = sc.simulation.seed
+    env = build_environment(sc.gravity, map_seed(seed0), sc.source)
     t0 = time.perf_counter()
-    plan, info, model = plan_on_map(env.map, start, goal, speed, cfg=cfg, max_detour=max_detour, grid_km=grid_km,
-                                    map_name=f"{cfg['gravity']['area']} map of seed {cfg['simulation']['seed']}")
+    plan, info, model = plan_on_map(env.map, start, goal, sc.route.speed_m_s, cfg=sc, max_detour=max_detour,
+                                    grid_km=grid_km, map_name=f"{Path(sc.gravity.area).stem} map of seed {seed0}")
     t_plan = time.perf_counter() - t0
     route_file = out / "planned_route.toml"
     write_route(plan, route_file, header=f"planned by python -m rapins_grav.studies.planned_transit (max detour "
-                                         f"{max_detour:g}) on the map of run seed {cfg['simulation']['seed']}")
-    planned = with_route(cfg, route_file)
-    cfgs = {"direct": cfg, "planned": planned}
+                                         f"{max_detour:g}) on the map of run seed {seed0}")
+    cfgs = {"direct": sc, "planned": check_scenario(with_route(cfg, route_file))}
     preds = {k: predict_scenario(c, env=env) for k, c in cfgs.items()}
     paths = {"planned": plan.path, "direct": plan.direct}
     n_now, t_mc, recs = _monte_carlo(out, cfgs, runs, workers, progress)
 
-    summary = {"scenario": cfg["name"], "runs": runs, "root_seed": ROOT_SEED, "max_detour": max_detour,
+    summary = {"scenario": sc.name, "runs": runs, "root_seed": ROOT_SEED, "max_detour": max_detour,
                "plan": {"waypoints_deg": plan.waypoints_deg.tolist(), "length_km": plan.length_m / 1e3,
                         "direct_length_km": plan.direct.length_m / 1e3, "detour": plan.detour,
                         "duration_h": plan.duration_s / 3600.0, "grid_km": plan.grid_km,
@@ -113,7 +113,7 @@ def _monte_carlo(out: Path, cfgs: dict, runs: int, workers: int, progress: bool)
             rec = out / "runs" / f"{name}_r{r:04d}.json"
             if rec.is_file() and json.loads(rec.read_text()).get("seed") == seed:
                 continue
-            tasks.append({"route": name, "run": r, "seed": seed, "cfg": c, "file": str(rec)})
+            tasks.append({"route": name, "run": r, "seed": seed, "scenario": c, "file": str(rec)})
     t0 = time.perf_counter()
     done = 0
     if tasks:
@@ -132,14 +132,14 @@ def _monte_carlo(out: Path, cfgs: dict, runs: int, workers: int, progress: bool)
     return len(tasks), t_mc, recs
 
 
-def _route_summary(cfg: dict, rs: list[dict], pred, path) -> dict:
-    """One route's summary: its duration (h), the planner's sigma (m), the predicted bounds (m) and the medians
-    and rms of the runs' final and rms errors (m) and NEES."""
+def _route_summary(sc, rs: list[dict], pred, path) -> dict:
+    """One route's summary (its mission.scenario.Scenario `sc`): its duration (h), the planner's sigma (m), the
+    predicted bounds (m) and the medians and rms of the runs' final and rms errors (m) and NEES."""
     from rapins_grav.mission.predict import prediction_summary
 
     ps = prediction_summary(pred)
     return {
-        "duration_h": cfg["duration_h"],
+        "duration_h": sc.duration_h,
         "planner_sigma_m": {"final": path.final_sigma_m, "max": path.max_sigma_m, "rms": path.rms_sigma_m},
         "pcrb_filtering_m": ps["online"]["pcrb_m"], "pcrb_smoothing_m": ps["batch"]["pcrb_m"],
         "batch_final_m": {"median": _median([x["batch"]["final"] for x in rs]),
