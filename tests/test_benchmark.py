@@ -38,3 +38,26 @@ def test_memory_of_a_failing_mission_is_reported(monkeypatch, capsys):
     assert r["status"] == "failed" and r["exit_code"] == 1 and r["error"] == "the mission failed here"
     assert main(["bench", "--memory"]) == 1
     assert "the mission failed (the mission failed here; exit status 1)" in capsys.readouterr().out
+
+
+def test_the_engine_floor_replays_the_online_smoothers_graph():
+    """The bench's floor for the fixed-lag smoother is the same graph: its recorded updates replayed in a bare
+    smoother give the online solution's estimate of the last epoch; the batch's recorded solves are timed bare."""
+    import numpy as np
+
+    from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
+    from rapins_grav.estimation.problem import state_scale
+    from test_fusion_core import make_case
+
+    prob = make_case(np.random.default_rng(3), K=60)[0]
+    kw = {"lag_s": 1200.0}
+    rec = bm.record_fixed_lag(prob, kw)
+    assert sum(k is not None for *_, k in rec) == prob.n_epochs and len(rec) > prob.n_epochs  # + relinearizations
+    sm = bm.replay_fixed_lag(rec, kw)
+    last = np.asarray(sm.calculateEstimateVector(prob.n_epochs - 1)) * state_scale(prob)
+    sol = smooth_fixed_lag(prob, **kw)
+    assert np.allclose(last, sol.mean[-1], rtol=1e-12, atol=1e-9 * np.abs(sol.mean).max())
+    r = bm.bench_fixed_lag(prob, kw, repeats=1)
+    assert r["updates"] == len(rec) and r["ratio"] > 0
+    b = bm.bench_batch(prob, {}, repeats=1)
+    assert b["solves"] >= 2 and b["bare_ms_per_epoch"] > 0

@@ -185,38 +185,52 @@ class _RecordingSmoother:
         return getattr(self._smoother, name)
 
 
-def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
-    """The online smoother on `problem` (`estimation.fixed_lag.smooth_fixed_lag` with `kwargs`, best of
-    `repeats`) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
-    timestamps and removals, recorded in one more run) replayed in a bare IncrementalFixedLagSmoother loop that
-    reads the newest epoch's estimate and marginal covariance after each epoch's update, as an online solution must
-    (and, for reference, without the marginal)."""
+def record_fixed_lag(problem, kwargs: dict) -> list:
+    """Every update `estimation.fixed_lag.smooth_fixed_lag(problem, **kwargs)` hands to GTSAM, ``(graph, theta,
+    stamps, factors to remove, the epoch key it adds or None)``, from one run with a recording smoother."""
     from rapins_grav.estimation import fixed_lag
 
-    kw = {k: v for k, v in kwargs.items() if k != "progress"}
-    t = _best(lambda: fixed_lag.smooth_fixed_lag(problem, **kw), repeats)
     rec: list = []
     make = fixed_lag._smoother
     fixed_lag._smoother = lambda *a: _RecordingSmoother(make(*a), rec)
     try:
-        fixed_lag.smooth_fixed_lag(problem, **kw)
+        fixed_lag.smooth_fixed_lag(problem, **kwargs)
     finally:
         fixed_lag._smoother = make
     K = problem.n_epochs
-    epoch = [min((key for key in stamps if key < K and theta.exists(key)), default=None)
-             for _, theta, stamps, _ in rec]
+    return [(g, theta, stamps, remove, min((key for key in stamps if key < K and theta.exists(key)), default=None))
+            for g, theta, stamps, remove in rec]
 
-    def replay(marginal: bool):
-        sm = make(float(kw["lag_s"]), kw.get("factorization", "QR"))
-        for (graph, theta, stamps, remove), k in zip(rec, epoch):
-            sm.update(graph, theta, stamps, remove)
-            if k is not None:
-                sm.calculateEstimateVector(k)
-                if marginal:
-                    sm.marginalCovariance(k)
 
-    t_bare = _best(lambda: replay(True), repeats)
-    t_bare_nm = _best(lambda: replay(False), repeats)
+def replay_fixed_lag(rec: list, kwargs: dict, marginal: bool = True):
+    """The updates `rec` (`record_fixed_lag`) in a bare IncrementalFixedLagSmoother with the online smoother's
+    parameters, reading the newest epoch's estimate and (`marginal`) its marginal covariance after each epoch's
+    update, as an online solution must. Returns the smoother."""
+    from rapins_grav.estimation.fixed_lag import _smoother
+
+    sm = _smoother(float(kwargs["lag_s"]), kwargs.get("factorization", "QR"))
+    for graph, theta, stamps, remove, k in rec:
+        sm.update(graph, theta, stamps, remove)
+        if k is not None:
+            sm.calculateEstimateVector(k)
+            if marginal:
+                sm.marginalCovariance(k)
+    return sm
+
+
+def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
+    """The online smoother on `problem` (`estimation.fixed_lag.smooth_fixed_lag` with `kwargs`, best of
+    `repeats`) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
+    timestamps and removals, `record_fixed_lag`) replayed bare (`replay_fixed_lag`), with and, for reference,
+    without the newest epoch's marginal."""
+    from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
+
+    kw = {k: v for k, v in kwargs.items() if k != "progress"}
+    t = _best(lambda: smooth_fixed_lag(problem, **kw), repeats)
+    rec = record_fixed_lag(problem, kw)
+    t_bare = _best(lambda: replay_fixed_lag(rec, kw, True), repeats)
+    t_bare_nm = _best(lambda: replay_fixed_lag(rec, kw, False), repeats)
+    K = problem.n_epochs
     return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
             "bare_no_marginal_ms_per_epoch": 1e3 * t_bare_nm / K, "updates": len(rec), "ratio": t / t_bare}
 
