@@ -204,17 +204,19 @@ def record_fixed_lag(problem, kwargs: dict) -> list:
 
 def replay_fixed_lag(rec: list, kwargs: dict, marginal: bool = True):
     """The updates `rec` (`record_fixed_lag`) in a bare IncrementalFixedLagSmoother with the online smoother's
-    parameters, reading the newest epoch's estimate and (`marginal`) its marginal covariance after each epoch's
-    update, as an online solution must. Returns the smoother."""
+    parameters, reading the newest epoch's estimate and (`marginal`) its marginal covariance once each epoch's
+    updates (its own and a relinearization's) are in, as an online solution must. Returns the smoother."""
     from rapins_grav.estimation.fixed_lag import _smoother
 
     sm = _smoother(float(kwargs["lag_s"]), kwargs.get("factorization", "QR"))
-    for graph, theta, stamps, remove, k in rec:
+    newest = None
+    for i, (graph, theta, stamps, remove, k) in enumerate(rec):
         sm.update(graph, theta, stamps, remove)
-        if k is not None:
-            sm.calculateEstimateVector(k)
+        newest = newest if k is None else k
+        if newest is not None and (i + 1 == len(rec) or rec[i + 1][4] is not None):
+            sm.calculateEstimateVector(newest)
             if marginal:
-                sm.marginalCovariance(k)
+                sm.marginalCovariance(newest)
     return sm
 
 
