@@ -144,14 +144,15 @@ class _Rows:
     """Gravity rows evaluated at given states, vectorized: the predicted value h, the whitened residual r, the
     normalized rows a (epoch state) and an (stencil nodes `ids`), validity, and the IRLS-weighted rows in absolute
     form (aw, anw, bw: sqrt(w) (A u - r)) that both the smoother and the monitor's filter take. `lam` multiplies
-    the measurement variances (the monitor's adaptation)."""
+    the measurement variances (the monitor's adaptation); `sub`: the rows' `_Subset` at y_rows if the caller has
+    it."""
 
     def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState, lam=1.0,
-                 extra_var=0.0):
+                 extra_var=0.0, sub: _Subset | None = None):
         p = nz.p
         self.js = js
         x = y_rows * nz.s
-        sub = _Subset(p, js, x)
+        sub = _Subset(p, js, x) if sub is None else sub
         lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
         self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
         h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.value * nz.s_node)
@@ -278,14 +279,14 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             rows = None
             if js.size:
                 y_rows = np.repeat(y_pred[None, :], js.size, axis=0)
-                ref = _Subset(p, js, y_rows * nz.s).node_ref
-                stencil = model.node_rows_at(ref[:, 0], ref[:, 1])[0].ravel()
+                sub = _Subset(p, js, y_rows * nz.s)
+                stencil = model.node_rows_at(sub.node_ref[:, 0], sub.node_ref[:, 1])[0].ravel()
                 nodes.read(smoother, stencil)
                 nodes.ensure(stencil, graph, theta, stamps, t_now)
                 lam = mon.scale if mon is not None else 1.0
                 lam_out[k] = lam
                 extra = _gradient_term(p, nz, cov_prev, k)
-                rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra)
+                rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra, sub=sub)
                 _filter_rows(ff, mon, rows, p, nz)
                 if not np.all(rows.inside):
                     skipped += int(np.sum(~rows.inside))
