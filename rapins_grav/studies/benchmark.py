@@ -4,9 +4,9 @@ Not a test: numbers, not pass/fail. A shared or loaded machine slows everything 
 row carries a reference timed in the same call (the navigator against the same loop in plain Python, the batched
 error-model discretization against one matrix exponential per epoch, the online and the batch smoother against
 the engine on the same graphs -- every update or linear solve they handed to GTSAM, replayed bare, the online one
-reading the newest key's marginal each epoch as an online solution must --, the sweep against one mission in this
-process): the ratios can be compared across commits and machines, the absolute figures only on the same quiet
-machine. The load average is printed with the table.
+reading the newest key's marginal each epoch as an online solution must, both in CPU time --, the sweep against one
+mission in this process): the ratios can be compared across commits and machines, the absolute figures only on the
+same quiet machine. The load average is printed with the table.
 
 `rapins-grav bench --memory [--scenario S] [--set k=v ...] [--limit-gb G]` runs one mission in a fresh subprocess
 and reports its peak resident memory (resource.getrusage of that process: ru_maxrss), e.g. for a 30-day transit.
@@ -29,12 +29,14 @@ REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "scenarios"
 
 
-def _best(fn, repeats: int) -> float:
+def _best(fn, repeats: int, clock=time.perf_counter) -> float:
+    """The shortest of `repeats` calls of fn, s of `clock` (wall clock; time.process_time: this process's CPU time,
+    which other processes on a shared machine do not inflate as much)."""
     best = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
 
 
@@ -139,7 +141,7 @@ def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0,
     """The engine's floor on a synthetic chain: a bare gtsam.IncrementalFixedLagSmoother loop with one n-state
     process factor and one scalar measurement factor per update (linear factors, as the online smoother hands them
     over), reading the newest key's estimate and (`marginal`) its marginal covariance each epoch, as an online
-    solution must."""
+    solution must (CPU time)."""
     import gtsam
 
     rng = np.random.default_rng(1)
@@ -152,7 +154,7 @@ def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0,
     params.setFactorization("QR")
     smoother = gtsam.IncrementalFixedLagSmoother(lag_s, params)
     zeros = gtsam.Values()
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in range(epochs):
         graph, theta = gtsam.NonlinearFactorGraph(), gtsam.Values()
         zeros.insert(k, np.zeros(n))
@@ -167,7 +169,7 @@ def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0,
         smoother.calculateEstimateVector(k)
         if marginal:
             smoother.marginalCovariance(k)
-    t = time.perf_counter() - t0
+    t = time.process_time() - t0
     return {"epochs": epochs, "seconds": t, "ms_per_epoch": 1e3 * t / epochs, "states": n, "marginal": marginal}
 
 
@@ -222,32 +224,33 @@ def replay_fixed_lag(rec: list, kwargs: dict, marginal: bool = True):
 
 def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
     """The online smoother on `problem` (`estimation.fixed_lag.smooth_fixed_lag` with `kwargs`, best of
-    `repeats`) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
+    `repeats`, CPU time) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
     timestamps and removals, `record_fixed_lag`) replayed bare (`replay_fixed_lag`), with and, for reference,
     without the newest epoch's marginal."""
     from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
 
     kw = {k: v for k, v in kwargs.items() if k != "progress"}
-    t = _best(lambda: smooth_fixed_lag(problem, **kw), repeats)
+    cpu = time.process_time
+    t = _best(lambda: smooth_fixed_lag(problem, **kw), repeats, cpu)
     rec = record_fixed_lag(problem, kw)
-    t_bare = _best(lambda: replay_fixed_lag(rec, kw, True), repeats)
-    t_bare_nm = _best(lambda: replay_fixed_lag(rec, kw, False), repeats)
+    t_bare = _best(lambda: replay_fixed_lag(rec, kw, True), repeats, cpu)
+    t_bare_nm = _best(lambda: replay_fixed_lag(rec, kw, False), repeats, cpu)
     K = problem.n_epochs
     return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
             "bare_no_marginal_ms_per_epoch": 1e3 * t_bare_nm / K, "updates": len(rec), "ratio": t / t_bare}
 
 
 def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
-    """The batch smoother on `problem` (`estimation.batch.smooth_batch` with `kwargs`, best of `repeats`) against
-    the engine on the same graphs: every linear system it handed to GTSAM (recorded in one more run) solved again
-    bare, in the same ordering and factorization (the Gauss-Newton steps' optimize and the marginals'
+    """The batch smoother on `problem` (`estimation.batch.smooth_batch` with `kwargs`, best of `repeats`, CPU
+    time) against the engine on the same graphs: every linear system it handed to GTSAM (recorded in one more run)
+    solved again bare, in the same ordering and factorization (the Gauss-Newton steps' optimize and the marginals'
     elimination)."""
     from rapins_grav.estimation import batch
     from rapins_grav.estimation.graph import Normalized
     from rapins_grav.estimation.map_error import model_of
 
     kw = {k: v for k, v in kwargs.items() if k != "progress"}
-    t = _best(lambda: batch.smooth_batch(problem, **kw), repeats)
+    t = _best(lambda: batch.smooth_batch(problem, **kw), repeats, time.process_time)
     rec: list = []
     eliminate = batch._eliminate
 
@@ -266,7 +269,7 @@ def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
         for g, what in rec:
             model.eliminate(nz, g, g.optimize if what == "optimize" else g.eliminateMultifrontal)
 
-    t_bare = _best(bare, repeats)
+    t_bare = _best(bare, repeats, time.process_time)
     K = problem.n_epochs
     return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
             "solves": len(rec), "ratio": t / t_bare}
@@ -598,13 +601,13 @@ def main(args=None) -> int:
         ts, K, T = ms["timing"], max(ms["epochs"], 1), ms["hours"] * 3600.0
         if "smooth_batch" in ms["calls"]:
             bt = bench_batch(*ms["calls"]["smooth_batch"])
-            show((f"batch smoother ({K} epochs, {ms['hours']:g} h)",
+            show((f"batch smoother ({K} epochs, {ms['hours']:g} h), CPU time",
                   f"{bt['ms_per_epoch']:.2f} ms/epoch, {_xrt(T / bt['seconds'])}",
                   f"the same {bt['solves']} linear solves bare in GTSAM: {bt['bare_ms_per_epoch']:.2f} ms/epoch "
                   f"-> batch / bare {bt['ratio']:.2f}"))
         if "smooth_fixed_lag" in ms["calls"]:
             fl = bench_fixed_lag(*ms["calls"]["smooth_fixed_lag"])
-            show((f"online (fixed-lag) smoother ({K} epochs)",
+            show((f"online (fixed-lag) smoother ({K} epochs), CPU time",
                   f"{fl['ms_per_epoch']:.2f} ms/epoch, {_xrt(T / fl['seconds'])}",
                   f"its {fl['updates']} updates replayed bare, newest key's marginal each epoch: "
                   f"{fl['bare_ms_per_epoch']:.2f} ms/epoch ({fl['bare_no_marginal_ms_per_epoch']:.2f} without) "
