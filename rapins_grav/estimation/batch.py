@@ -24,6 +24,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.graph import Normalized, RowFactors, tree_marginals
 from rapins_grav.estimation.forward import ForwardFilter, retirement
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
+from rapins_grav.estimation.node_posterior import joint_from_graph
 
 MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
 from rapins_grav.estimation.problem import (
@@ -165,7 +166,8 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
                  initial_offset=None, basin_kwargs: dict | None = None,
                  progress: Callable | None = None, cost_rtol: float | None = None,
-                 monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
+                 monitor: MonitorConfig | None = None, start=None, passes: int = 2,
+                 node_posterior: bool = False) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     init: "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
@@ -183,7 +185,8 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     gradient term's variance from the previous pass's (filtered) position covariance. monitor: the consistency
     monitor's settings (`estimation.monitor`; None: none), run on the final pass's linearization; alerts scale the
     variances of the measurements in their spans and the problem is solved once more. start: (x (K, n), nodes
-    (N,) mGal) to start from.
+    (N,) mGal) to start from. node_posterior: also return the nodes' joint posterior (`estimation.node_posterior`,
+    ``FusionSolution.node_posterior``).
     """
     t_start = time.perf_counter()
     p = problem
@@ -234,6 +237,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                     time.perf_counter() - t_start)
     if nzq.n_nodes:
         sol = _with_nodes(sol, yn * nzq.s_node, np.sqrt(node_var) * nzq.s_node)
+        sol = _with_posterior(sol, nzq, y, yn, rows) if node_posterior else sol
     if mon is not None:
         sol = _with_monitor(sol, mon, np.interp(q.epoch_time_s, q.meas_time_s, lam) if q.n_meas else
                             np.ones(q.n_epochs))
@@ -297,14 +301,20 @@ def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, prog
     return y, yn, rows, it, converged, messages
 
 
+def _final_graph(nz: Normalized, y, yn, rows: _Rows) -> gtsam.GaussianFactorGraph:
+    """The linear system at the final linearization (IRLS weights included)."""
+    g = gtsam.GaussianFactorGraph()
+    g.push_back(nz.base_graph())
+    _gravity_factors(nz, y, yn, rows, g)
+    return g
+
+
 def _marginals(nz: Normalized, y, yn, rows: _Rows):
     """Marginal covariances (normalized) of the epochs (K, n, n) and node variances (N,) of the final (IRLS-
     weighted) linear system, from GTSAM's Bayes tree (`graph.tree_marginals`); NaN and the error message if the
     elimination fails."""
     K, n = nz.p.n_epochs, nz.p.n_states
-    g = gtsam.GaussianFactorGraph()
-    g.push_back(nz.base_graph())
-    _gravity_factors(nz, y, yn, rows, g)
+    g = _final_graph(nz, y, yn, rows)
     try:
         bt = _eliminate(nz, g, "eliminate")
         m = tree_marginals(bt, list(range(K)) + [int(k) for k in nz.node_keys], lambda k: n if k < K else 1)
@@ -349,6 +359,13 @@ def _forward(nz: Normalized, y, yn, rows: _Rows):
 
 def _with_nodes(sol: FusionSolution, node_mean, node_sd) -> FusionSolution:
     return replace(sol, node_mean_mgal=np.asarray(node_mean, float), node_sd_mgal=np.asarray(node_sd, float))
+
+
+def _with_posterior(sol: FusionSolution, nz: Normalized, y, yn, rows: _Rows) -> FusionSolution:
+    """The solution with its nodes' joint posterior from the final linear system (`estimation.node_posterior`)."""
+    post = joint_from_graph(_final_graph(nz, y, yn, rows), nz.node_keys, nz.s_node, sol.node_mean_mgal,
+                            sol.node_sd_mgal)
+    return replace(sol, node_posterior=post)
 
 
 def _with_monitor(sol: FusionSolution, mon: Monitor, lam_epoch: np.ndarray) -> FusionSolution:

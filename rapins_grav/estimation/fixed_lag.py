@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Callable
 
 import gtsam
@@ -45,6 +46,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
+from rapins_grav.estimation.node_posterior import NodePosterior, extend_by_prior
 from rapins_grav.estimation.problem import (
     FusionProblem,
     FusionSolution,
@@ -211,7 +213,8 @@ class _Subset:
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
                      relinearize_tol: float = 0.05, relinearize_grad_tol: float = 0.02, relinearize_every: int = 4,
                      relinearize_window: int = 12, block_s: float | None = None,
-                     factorization: str = "QR", monitor: MonitorConfig | None = None) -> FusionSolution:
+                     factorization: str = "QR", monitor: MonitorConfig | None = None,
+                     node_posterior: bool = False) -> FusionSolution:
     """Online solution of `problem` with `gtsam.IncrementalFixedLagSmoother` (see the module docstring).
 
     lag_s: smoother lag, s (keys older than newest - lag are marginalized). A row of the last `relinearize_window`
@@ -225,7 +228,8 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     monitor: the consistency monitor's settings (`estimation.monitor`; None: no monitor). Its innovations come from
     a covariance-form filter fed the same rows (`estimation.forward`); its adaptation scales the variances of the
     measurements that follow an alert. ``update_time_s`` holds each epoch's wall time; ``progress(k, K)`` is
-    called after each epoch.
+    called after each epoch. node_posterior: also return the nodes' posterior (`estimation.node_posterior`,
+    ``FusionSolution.node_posterior``).
     """
     if not (np.isfinite(lag_s) and lag_s > 0):
         raise InputError(f"lag_s must be a positive number of seconds, got {lag_s}.", key="lag_s")
@@ -334,10 +338,27 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     sol = _solution(p, nz.s, y_out, cov_out, K, converged, "; ".join(messages), time.perf_counter() - t_start, upd_t)
     if spatial:
         sol = _with_nodes(sol, nodes.value * nz.s_node, nodes.sd * nz.s_node)
+        if node_posterior and converged:
+            sol = replace(sol, node_posterior=_node_posterior(smoother, nodes, ff, nz))
     if mon is not None:
         mon.finish()
         sol = _with_monitor(sol, mon, lam_out)
     return sol
+
+
+def _node_posterior(smoother, nodes: _NodeState, ff: ForwardFilter, nz: Normalized) -> NodePosterior:
+    """The nodes' posterior at the end: each node's mean when it left the window (or the smoother's estimate now
+    for those still in it), the forward filter's final joint covariance of the nodes the rows touched, and the
+    prior's conditional on them for the others (`estimation.node_posterior`)."""
+    value = nodes.value.copy()
+    for i in np.flatnonzero(nodes.key >= 0):
+        value[i] = float(smoother.calculateEstimateVector(int(nodes.key[i]))[0])
+    joined = np.flatnonzero(ff.col >= 0)
+    cols = ff.col[joined]
+    cov = ff.P[np.ix_(cols, cols)]
+    return extend_by_prior(nodes.f, joined, value[joined] * nz.s_node, cov,
+                           "online smoother: node means when they left the window or at the end; covariance of "
+                           "the forward filter fed the same rows, after the last row")
 
 
 def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: _Rows, p: FusionProblem, nz: Normalized):

@@ -129,6 +129,7 @@ class FusionSolution:
     update_time_s: np.ndarray | None = None   # fixed-lag only: (K,) wall time of each smoother update, s
     node_mean_mgal: np.ndarray | None = None  # spatial model: (N,) estimated map error at the nodes, mGal
     node_sd_mgal: np.ndarray | None = None    # (N,) its marginal sigma, mGal
+    node_posterior: object | None = None      # estimation.node_posterior.NodePosterior when asked for, or None
     monitor: dict | None = None               # the consistency monitor's summary (estimation.monitor)
     monitor_flag: np.ndarray | None = None    # (K,) 1 inside an alert's time span
     monitor_scale: np.ndarray | None = None   # (K,) measurement-variance factor lambda applied at each epoch

@@ -106,6 +106,7 @@ SCHEMA: dict[str, Any] = {
     },
     "output": {
         "figures": Field(bool, True),
+        "map_posterior": Field(bool, False, doc="write map_posterior.nc (the map corrected by the fused run)"),
     },
     "faults": {   # fault injection (gravity.faults): the truth stays clean, the map or the readings are corrupted
         "map_blunder_fraction": Field(float, 0.0, **NONNEG, doc="fraction of the map's nodes off by a blunder"),

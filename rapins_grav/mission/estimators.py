@@ -43,12 +43,14 @@ class EstimatorInput:
     """What a runner gets: the run's problem (`parts`, a mission.measurement.ProblemParts: `parts.problem`, its
     temporal twin `parts.temporal`, the noise budget `parts.noise`), the validated `[fusion]` table (`fc`, a
     mission.fusion_config.FusionConfig), the basin search's start (None when it did not run) and
-    `progress(fraction)` inside the estimator's progress stage (None without a bar)."""
+    `progress(fraction)` inside the estimator's progress stage (None without a bar); `node_posterior`: the factor
+    graph's solvers also return the map-error nodes' posterior (output.map_posterior)."""
 
     parts: object
     fc: object
     start: BasinStart | None = None
     progress: Callable[[float], None] | None = None
+    node_posterior: bool = False
 
 
 @dataclass(frozen=True)
@@ -214,7 +216,7 @@ def _batch(inp: EstimatorInput) -> FusionSolution:
             inp.progress(calls[0] / (calls[0] + 8.0))
     offset = None if inp.start is None else (inp.start.offset_north_m, inp.start.offset_east_m)
     return smooth_batch(inp.parts.problem, initial_offset=offset, max_iterations=40, cost_rtol=1e-9,
-                        monitor=inp.fc.monitor_config(), progress=cb)
+                        monitor=inp.fc.monitor_config(), progress=cb, node_posterior=inp.node_posterior)
 
 
 def _online(inp: EstimatorInput) -> FusionSolution:
@@ -234,7 +236,8 @@ def _online(inp: EstimatorInput) -> FusionSolution:
         p0[i_n, i_n] = p0[i_e, i_e] = st.posterior_sigma_m ** 2
         p = replace(p, prior_mean=x0, prior_cov=p0)
     cb = None if inp.progress is None else (lambda k, n: inp.progress((k + 1) / max(n, 1)))
-    return smooth_fixed_lag(p, lag_s=inp.fc.lag_s, monitor=inp.fc.monitor_config(), progress=cb)
+    return smooth_fixed_lag(p, lag_s=inp.fc.lag_s, monitor=inp.fc.monitor_config(), progress=cb,
+                            node_posterior=inp.node_posterior)
 
 
 # The classical baselines on the temporal twin of the problem (the map error as a state in time), with the defaults

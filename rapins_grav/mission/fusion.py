@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import xarray as xr
@@ -30,11 +30,13 @@ from rapins_grav.mission.measurement import ProblemParts, build_problem
 
 @dataclass(frozen=True)
 class FusedRun:
-    """What the run merges: the epoch-wise Dataset, the summary blocks and the timing (s)."""
+    """What the run merges: the epoch-wise Dataset, the summary blocks and the timing (s); `products`: further
+    files of the run by name (map_posterior.nc with output.map_posterior)."""
 
     dataset: xr.Dataset
     summary: dict
     timing: dict
+    products: dict = field(default_factory=dict)
 
 
 def _basin(parts: ProblemParts, fc: FusionConfig):
@@ -94,13 +96,24 @@ def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None, faults=
     parts = build_problem(cfg, fc, nav=nav, env=env, meas=meas, gc=gc, mean_speed_m_s=cruise_speed_m_s(cfg),
                           gains=gains)
     timing["fusion_problem"] = time.perf_counter() - t0
-    sols, amb, unchecked = _solve(parts, fc, timing, step, progress)
+    want_posterior = bool((cfg.get("output") or {}).get("map_posterior", False))
+    sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior)
     t0 = time.perf_counter()
     dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
                                    faults=faults, unchecked=unchecked)
     timing["fusion_eval"] = time.perf_counter() - t0
     step("fusion: evaluation")
-    return FusedRun(dsv, summary, timing)
+    products = {}
+    if want_posterior:
+        from rapins_grav.mission.map_posterior import FILE_NAME, map_posterior_dataset
+
+        t0 = time.perf_counter()
+        outputs = {e.name: e.output for e in registry.registered()}
+        ds_post = map_posterior_dataset(parts, env, {**sols, **unchecked}, outputs)
+        if ds_post is not None:
+            products[FILE_NAME] = ds_post
+        timing["map_posterior"] = time.perf_counter() - t0
+    return FusedRun(dsv, summary, timing, products)
 
 
 def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, causal: bool, cache: dict
@@ -120,12 +133,12 @@ def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, caus
                            cache=cache)
 
 
-def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None
+def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None, node_posterior: bool = False
            ) -> tuple[dict, dict | None, dict]:
     """Run the estimators; a failing one is recorded with its message, the others go on. Returns (solutions by
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
-    / per-iteration callbacks."""
+    / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior."""
     # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
     t0 = time.perf_counter()
     basin, offset, post_sigma = (None, None, None)
@@ -146,10 +159,10 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     graph = [e for e in order if e.graph]
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
     for entry in graph:
-        _run_entry(entry, EstimatorInput(parts, fc, start), sols, timing, step, progress, None if sols else t0)
+        _run_entry(entry, EstimatorInput(parts, fc, start, node_posterior=node_posterior), sols, timing, step, progress, None if sols else t0)
     _check_all(parts, fc, sols, unchecked, timing)
     for entry in order[len(graph):]:
-        _run_entry(entry, EstimatorInput(parts, fc, start), sols, timing, step, progress, None if sols else t0)
+        _run_entry(entry, EstimatorInput(parts, fc, start, node_posterior=node_posterior), sols, timing, step, progress, None if sols else t0)
     return sols, amb, unchecked
 
 

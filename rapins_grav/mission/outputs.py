@@ -60,7 +60,8 @@ def write_netcdf(ds, path: Path) -> None:
 
 def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress=None, t_start: float | None = None,
                   t_command: float | None = None) -> list[Path]:
-    """Write result.nc, the PNG figures (if `figures`), summary.json and, last, the completion marker
+    """Write result.nc, the run's further products (map_posterior.nc), the PNG figures (if `figures`), summary.json
+    and, last, the completion marker
     (complete.json) of a RunResult into out_dir. Stale temporaries of an interrupted earlier run into the folder and
     its old marker are removed first, so a folder without the marker is an interrupted one. progress: a `Progress`
     with an "outputs" stage.
@@ -78,6 +79,9 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
     begin_folder(out)
     written = [out / "result.nc", out / "summary.json"]
     write_netcdf(result.dataset, written[0])
+    for name, ds in getattr(result, "products", {}).items():   # map_posterior.nc (output.map_posterior)
+        written.append(out / name)
+        write_netcdf(ds, written[-1])
     if progress is not None:
         progress.within("outputs", 0.2)
     if figures:

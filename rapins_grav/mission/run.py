@@ -35,6 +35,7 @@ class RunResult:
     dataset: xr.Dataset
     summary: dict
     internals: dict = field(default_factory=dict, repr=False)  # traj, nav, sensors, env, meas (for tests/figures)
+    products: dict = field(default_factory=dict, repr=False)   # further files by name (xr.Dataset), e.g. map_posterior.nc
 
 
 @dataclass(frozen=True)
@@ -167,6 +168,7 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         # length, 0.4 GB on a 30-day mission) are in the outputs already: free them before the fusion
         del sim
         internals = {}
+    products = {}
     if "fusion" in cfg:
         from rapins_grav.mission.fusion import run_fusion
 
@@ -175,6 +177,7 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         summary.update(fused.summary)
         timing.update(fused.timing)
         internals["fusion"] = fused
+        products = fused.products
     timing["total_run"] = time.perf_counter() - t_all
     summary["timing_s"] = {k: round(v, 4) for k, v in timing.items()}
     ds.attrs.update({
@@ -186,7 +189,7 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         "error_convention": "error = computed - true",
         "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
     })
-    return RunResult(ds, summary, internals if keep_internals else {})
+    return RunResult(ds, summary, internals if keep_internals else {}, products)
 
 
 def _validate(cfg: dict, traj):
