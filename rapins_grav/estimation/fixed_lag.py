@@ -339,26 +339,24 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     if spatial:
         sol = _with_nodes(sol, nodes.value * nz.s_node, nodes.sd * nz.s_node)
         if node_posterior and converged:
-            sol = replace(sol, node_posterior=_node_posterior(smoother, nodes, ff, nz))
+            sol = replace(sol, node_posterior=_node_posterior(ff, p.map_field))
     if mon is not None:
         mon.finish()
         sol = _with_monitor(sol, mon, lam_out)
     return sol
 
 
-def _node_posterior(smoother, nodes: _NodeState, ff: ForwardFilter, nz: Normalized) -> NodePosterior:
-    """The nodes' posterior at the end: each node's mean when it left the window (or the smoother's estimate now
-    for those still in it), the forward filter's final joint covariance of the nodes the rows touched, and the
-    prior's conditional on them for the others (`estimation.node_posterior`)."""
-    value = nodes.value.copy()
-    for i in np.flatnonzero(nodes.key >= 0):
-        value[i] = float(smoother.calculateEstimateVector(int(nodes.key[i]))[0])
+def _node_posterior(ff: ForwardFilter, field) -> NodePosterior:
+    """The nodes' posterior at the end: the forward filter fed the same rows holds every node a row touched, and
+    the nodes are static states, so its mean and joint covariance after the last row are their posterior given
+    every row (at the rows' first linearization); the nodes no row touched are the prior's conditional on them
+    (`estimation.node_posterior`). The smoother's own node means are not used: a node that left the window keeps
+    its mean from then, while the filter's covariance has the later rows' information on it too."""
     joined = np.flatnonzero(ff.col >= 0)
     cols = ff.col[joined]
-    cov = ff.P[np.ix_(cols, cols)]
-    return extend_by_prior(nodes.f, joined, value[joined] * nz.s_node, cov,
-                           "online smoother: node means when they left the window or at the end; covariance of "
-                           "the forward filter fed the same rows, after the last row")
+    return extend_by_prior(field, joined, ff.x[cols].copy(), ff.P[np.ix_(cols, cols)],
+                           "online smoother: mean and joint covariance of the nodes in the forward filter fed the "
+                           "same rows, after the last row")
 
 
 def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: _Rows, p: FusionProblem, nz: Normalized):
