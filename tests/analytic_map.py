@@ -86,3 +86,14 @@ def cv_model(dt, q_v=2e-6, q_b=1e-5):
         q[j, j] = q_v * dt
     q[4, 4] = q_b * dt
     return phi, q
+
+
+def cv_errors(rng, phi, q, sd, K):
+    """(K, n) error states of the model (phi, q): x_0 ~ N(0, diag(sd^2)), then x_{k+1} = phi x_k + N(0, q)."""
+    x = np.empty((K, phi.shape[0]))
+    x[0] = rng.normal(0, sd)
+    lam, vec = np.linalg.eigh(q)
+    L = vec * np.sqrt(np.clip(lam, 0, None))
+    for k in range(K - 1):
+        x[k + 1] = phi @ x[k] + L @ rng.standard_normal(phi.shape[0])
+    return x

@@ -18,7 +18,7 @@ from rapins_grav.estimation.problem import FusionProblem
 from rapins_grav.ins.earth import radii
 from rapins_grav.mission.map_posterior import INFORMED_SIGMA_RATIO, grid_posterior
 
-from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_model  # noqa: E402
+from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_errors, cv_model  # noqa: E402
 
 SIGMA_E, CORR_E = 2.0, 10e3          # the map error's prior: 2 mGal, 1/e length 10 km (Gaussian)
 
@@ -65,12 +65,7 @@ def _survey(seed: int):
     phi1, q1 = cv_model(dt, q_v=1e-6, q_b=1e-7)
     sd = np.array([100.0, 100.0, 0.02, 0.02, 0.2])   # a bias tied to 0.2 mGal (with 1 mGal the bias and the
                                                       # offset's mean over the box are one unknown: 0.7 mGal shared)
-    x = np.empty((K, 5))
-    x[0] = rng.normal(0, sd)
-    lam, vec = np.linalg.eigh(q1)
-    L = vec * np.sqrt(np.clip(lam, 0, None))
-    for k in range(K - 1):
-        x[k + 1] = phi1 @ x[k] + L @ rng.standard_normal(5)
+    x = cv_errors(rng, phi1, q1, sd, K)
     r_m, r_n = radii(lat_t)
     lat_i, lon_i = lat_t + x[:, 0] / r_m, lon_t + x[:, 1] / (r_n * np.cos(lat_t))
     truth = AnalyticMap("waves")
