@@ -135,7 +135,7 @@ def test_posterior_recovers_a_known_offset_where_the_track_passed_and_keeps_the_
 
 def test_a_run_with_output_map_posterior_writes_the_file_with_units(tmp_path):
     """`output.map_posterior = true` on a 2 h survey: map_posterior.nc beside result.nc, listed as complete, with
-    mGal units, the prior map outside the corridor (correction 0, sigma = prior sigma), a posterior sigma never above
+    mGal units and every variable in docs/data_contract.md, the prior map outside the corridor (correction 0, sigma = prior sigma), a posterior sigma never above
     the prior's inside it, and the batch and the online solutions both present; without the key no file."""
     import json
 
@@ -147,8 +147,12 @@ def test_a_run_with_output_map_posterior_writes_the_file_with_units(tmp_path):
     base = ["duration_h=2", "output.figures=false"]
     _, out = run_to_folder(scen, tmp_path / "on", overrides=base + ["output.map_posterior=true"])
     assert "map_posterior.nc" in json.loads((out / "complete.json").read_text())["files"]
+    from test_data_contract import documented
+
+    listed = documented("map_posterior.nc")
     with xr.open_dataset(out / "map_posterior.nc") as ds:
         assert ds.attrs["Conventions"].startswith("CF")
+        assert set(ds.variables) <= listed, set(ds.variables) - listed
         for sfx in ("batch", "online"):
             for v in (f"corrected_anomaly_{sfx}", f"sigma_{sfx}", f"correction_{sfx}", "prior_anomaly", "prior_sigma"):
                 assert ds[v].attrs["units"] == "mGal"
