@@ -12,6 +12,7 @@ giving the RMS of (prior map - truth) and of (corrected map - truth) over each s
 the truth by the posterior's 95 % interval (|corrected - truth| <= 1.96 sigma) and by the prior's.
 
     python -m rapins_grav.studies.map_learning --seeds 1-4 [--set duration_h=8] [--out out/map_learning]
+        [--figure docs/figures/map_learning.png]
 
 prints a Markdown table and writes map_learning.json (per seed and pooled over the seeds) into --out.
 """
@@ -72,8 +73,21 @@ def near_track(lat_deg, lon_deg, track_lat_rad, track_lon_rad, radius_m: float) 
     return (d <= radius_m).reshape(la.shape)
 
 
-def run_seed(seed: int, overrides=(), scenario: str = SCENARIO) -> dict:
-    """One run: {estimator output name: {"informed": MapScore, "track": MapScore}}, plus its fused RMS."""
+@dataclass(frozen=True)
+class SeedRun:
+    """One run's posterior map (map_posterior.nc as a Dataset), the truth at its grid points (mGal), the grid
+    points within TRACK_RADIUS_M of the true track, the true track (rad) and the run's summary."""
+
+    ds: object
+    truth_mgal: np.ndarray
+    track: np.ndarray
+    track_lat_rad: np.ndarray
+    track_lon_rad: np.ndarray
+    summary: dict
+
+
+def simulate_seed(seed: int, overrides=(), scenario: str = SCENARIO) -> SeedRun:
+    """Run the scenario for `seed` with output.map_posterior and read the truth at the posterior map's grid."""
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.map_posterior import FILE_NAME
     from rapins_grav.mission.run import run_scenario
@@ -81,11 +95,16 @@ def run_seed(seed: int, overrides=(), scenario: str = SCENARIO) -> dict:
     cfg = load_scenario(scenario, ["output.figures=false", "output.map_posterior=true", *overrides])
     res = run_scenario(cfg, seed=seed, keep_internals=True)
     ds = res.products[FILE_NAME]
-    env = res.internals["env"]
     traj = res.internals["traj"]
     la, lo = np.meshgrid(np.radians(ds["lat"].values), np.radians(ds["lon"].values), indexing="ij")
-    truth = env.truth_dg.sample(la.ravel(), lo.ravel())[0].reshape(la.shape)
+    truth = res.internals["env"].truth_dg.sample(la.ravel(), lo.ravel())[0].reshape(la.shape)
     track = near_track(ds["lat"].values, ds["lon"].values, traj.lat_rad, traj.lon_rad, TRACK_RADIUS_M)
+    return SeedRun(ds, truth, track, traj.lat_rad, traj.lon_rad, res.summary)
+
+
+def scores(run: SeedRun) -> dict:
+    """{estimator output name: {"informed": MapScore, "track": MapScore, "fused_rms_m": float}} of one run."""
+    ds = run.ds
     prior, prior_sigma = ds["prior_anomaly"].values, ds["prior_sigma"].values
     ok = np.isfinite(prior) & np.isfinite(prior_sigma)
     out = {}
@@ -95,10 +114,47 @@ def run_seed(seed: int, overrides=(), scenario: str = SCENARIO) -> dict:
         sfx = name.removeprefix("corrected_anomaly_")
         corr, sig = ds[name].values, ds[f"sigma_{sfx}"].values
         informed = (ds[f"informed_{sfx}"].values == 1) & ok
-        out[sfx] = {"informed": score(prior, corr, sig, prior_sigma, truth, informed),
-                    "track": score(prior, corr, sig, prior_sigma, truth, track & ok),
-                    "fused_rms_m": res.summary.get(sfx, {}).get("position_error_m", {}).get("rms")}
+        out[sfx] = {"informed": score(prior, corr, sig, prior_sigma, run.truth_mgal, informed),
+                    "track": score(prior, corr, sig, prior_sigma, run.truth_mgal, run.track & ok),
+                    "fused_rms_m": run.summary.get(sfx, {}).get("position_error_m", {}).get("rms")}
     return out
+
+
+def figure(run: SeedRun, path, estimator: str = "batch", margin_deg: float = 0.15):
+    """The map error before (prior map - truth) and after (corrected map - truth) and the posterior sigma, over the
+    survey's box, with the true track; PNG at `path`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rapins_grav.mission.figures import save_figure
+
+    ds = run.ds
+    lat_t, lon_t = np.degrees(run.track_lat_rad), np.degrees(run.track_lon_rad)
+    box = dict(lat=slice(lat_t.min() - margin_deg, lat_t.max() + margin_deg),
+               lon=slice(lon_t.min() - margin_deg, lon_t.max() + margin_deg))
+    sub = ds.sel(**box)
+    ti = np.searchsorted(ds["lat"].values, sub["lat"].values)
+    tj = np.searchsorted(ds["lon"].values, sub["lon"].values)
+    truth = run.truth_mgal[np.ix_(ti, tj)]
+    panels = [(sub["prior_anomaly"].values - truth, "prior map - truth", "RdBu_r", 6.0),
+              (sub[f"corrected_anomaly_{estimator}"].values - truth, f"posterior map ({estimator}) - truth",
+               "RdBu_r", 6.0),
+              (sub[f"sigma_{estimator}"].values, f"posterior sigma ({estimator})", "viridis", None)]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4), sharey=True)
+    ext = [float(sub["lon"].min()), float(sub["lon"].max()), float(sub["lat"].min()), float(sub["lat"].max())]
+    for ax, (v, title, cmap, lim) in zip(axes, panels):
+        kw = dict(vmin=-lim, vmax=lim) if lim else dict(vmin=0.0, vmax=float(np.nanmax(v)))
+        im = ax.imshow(v, origin="lower", extent=ext, cmap=cmap, aspect="auto", **kw)
+        ax.plot(lon_t, lat_t, color="k", lw=0.6)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("longitude, deg")
+        fig.colorbar(im, ax=ax, label="mGal", shrink=0.85)
+    axes[0].set_ylabel("latitude, deg")
+    fig.suptitle(f"{run.summary.get('scenario')}, seed {run.summary.get('seed')}: the map error before and after")
+    fig.tight_layout()
+    return save_figure(fig, Path(path))
 
 
 def pooled(scores: list[MapScore]) -> MapScore:
@@ -129,12 +185,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="1-4", help="'1-4' or '1,3,7'")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default="out/map_learning")
+    ap.add_argument("--figure", default=None, help="PNG of the first seed's map error before and after")
     a = ap.parse_args(argv)
     from rapins_grav.mission.outputs import write_json
 
     per_seed = {}
     for seed in _seeds(a.seeds):
-        per_seed[seed] = run_seed(seed, a.overrides)
+        run = simulate_seed(seed, a.overrides)
+        per_seed[seed] = scores(run)
+        if a.figure and len(per_seed) == 1:
+            figure(run, a.figure)
         print(f"seed {seed} done", file=sys.stderr)
     print("| estimator, points, seed | points | prior RMS mGal | posterior RMS mGal | ratio | 95 % coverage | "
           "prior's coverage | posterior sigma RMS mGal |")
