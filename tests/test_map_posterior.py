@@ -168,3 +168,23 @@ def test_a_run_with_output_map_posterior_writes_the_file_with_units(tmp_path):
             assert ds[f"informed_{sfx}"].values.sum() > 0
     _, out2 = run_to_folder(scen, tmp_path / "off", overrides=base)
     assert not (out2 / "map_posterior.nc").exists()
+
+
+@pytest.mark.parametrize("sets, words", [(['fusion.map_error_model="temporal"'], "spatial"),
+                                         (["output.map_posterior=true"], "[fusion]")])
+def test_a_posterior_map_without_map_error_nodes_is_refused_before_the_run(sets, words, tmp_path):
+    """output.map_posterior with the temporal map-error model, or without a [fusion] table: one InputError naming
+    output.map_posterior, before any simulation."""
+    from rapins_grav.errors import InputError
+    from rapins_grav.mission.check import check_scenario
+    from rapins_grav.mission.config import load_scenario
+
+    scen = "scenarios/survey_lawnmower.toml"
+    if words == "[fusion]":
+        text = open(scen).read().split("\n[fusion]")[0]
+        scen = tmp_path / "no_fusion.toml"
+        scen.write_text(text)
+    cfg = load_scenario(str(scen), ["output.map_posterior=true", *sets])
+    with pytest.raises(InputError, match="output.map_posterior") as exc:
+        check_scenario(cfg)
+    assert words in str(exc.value)

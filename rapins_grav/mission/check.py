@@ -62,6 +62,8 @@ def check_scenario(cfg: dict) -> None:
     if "fusion" in cfg and "gravity" not in cfg:
         raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
                          key="fusion")
+    if "fusion" not in cfg:
+        _check_map_posterior(cfg, None)
     if "gravity" not in cfg:
         return
     from rapins_grav.gravity.environment import check_track_on_map, gravity_config
@@ -88,9 +90,24 @@ def check_scenario(cfg: dict) -> None:
     if "fusion" in cfg:
         from rapins_grav.mission.fusion_config import fusion_config
 
-        fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s,
-                      duration_s=duration_s)
+        fc = fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s,
+                           duration_s=duration_s)
+        _check_map_posterior(cfg, fc)
     n_end = int(math.floor(duration_s / dt + 1e-9))  # the last navigator step
     times = np.linspace(0.0, n_end * dt, min(n_end, MAX_CHECK_POINTS) + 1)
     track = sample_plan(plan, times, src)
     check_track_on_map(gc, track.lat_rad, track.lon_rad, times, src)
+
+
+def _check_map_posterior(cfg: dict, fc) -> None:
+    """output.map_posterior needs map-error nodes: a [fusion] table (`fc`, its FusionConfig) with the spatial
+    map-error model."""
+    if not cfg["output"].get("map_posterior"):
+        return
+    src = cfg["_source"]
+    if fc is None:
+        raise InputError("the posterior map needs a [fusion] table (its map-error nodes)", file=src,
+                         key="output.map_posterior")
+    if fc.map_error_model != "spatial":
+        raise InputError("the posterior map needs fusion.map_error_model = \"spatial\" (map-error nodes), got "
+                         f"{fc.map_error_model!r}", file=src, key="output.map_posterior")

@@ -91,29 +91,34 @@ def run_fusion(cfg: dict, *, traj, nav, gains, env, meas, progress=None, faults=
     fc = fusion_config(cfg["fusion"], src, step_s=float(cfg["simulation"]["step_s"]),
                        gravimeter_interval_s=gc.gravimeter.measurement_interval_s)
     step = (lambda label: progress.step(label)) if progress is not None else (lambda label: None)
+    want_posterior = bool((cfg.get("output") or {}).get("map_posterior", False))
     timing = {}
     t0 = time.perf_counter()
     parts = build_problem(cfg, fc, nav=nav, env=env, meas=meas, gc=gc, mean_speed_m_s=cruise_speed_m_s(cfg),
                           gains=gains)
     timing["fusion_problem"] = time.perf_counter() - t0
-    want_posterior = bool((cfg.get("output") or {}).get("map_posterior", False))
+    if want_posterior and parts.problem.map_field is None:
+        raise InputError("the posterior map needs map-error nodes, and this map has no correlated error to model "
+                         "(gravity.map_error_mgal = 0)", file=src, key="output.map_posterior")
     sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior)
     t0 = time.perf_counter()
     dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
                                    faults=faults, unchecked=unchecked)
     timing["fusion_eval"] = time.perf_counter() - t0
     step("fusion: evaluation")
-    products = {}
-    if want_posterior:
-        from rapins_grav.mission.map_posterior import FILE_NAME, map_posterior_dataset
-
-        t0 = time.perf_counter()
-        outputs = {e.name: e.output for e in registry.registered()}
-        ds_post = map_posterior_dataset(parts, env, {**sols, **unchecked}, outputs)
-        if ds_post is not None:
-            products[FILE_NAME] = ds_post
-        timing["map_posterior"] = time.perf_counter() - t0
+    products = _map_posterior(parts, env, {**sols, **unchecked}, timing) if want_posterior else {}
     return FusedRun(dsv, summary, timing, products)
+
+
+def _map_posterior(parts: ProblemParts, env, solutions: dict, timing: dict) -> dict:
+    """{"map_posterior.nc": Dataset} from the solvers' node posteriors (before the false-fix check: the solvers'
+    own), its time (s) into timing["map_posterior"]."""
+    from rapins_grav.mission.map_posterior import FILE_NAME, map_posterior_dataset
+
+    t0 = time.perf_counter()
+    ds = map_posterior_dataset(parts, env, solutions, {e.name: e.output for e in registry.registered()})
+    timing["map_posterior"] = time.perf_counter() - t0
+    return {} if ds is None else {FILE_NAME: ds}
 
 
 def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, causal: bool, cache: dict
