@@ -45,7 +45,18 @@ _CHECK_POINTS = 20_000
 
 
 def lowpass_sigma_arcmin(resolution_arcmin: float) -> float:
-    """Standard deviation (arcmin) of the Gaussian anti-alias kernel for a map of node spacing `resolution_arcmin`."""
+    """Standard deviation of the Gaussian anti-alias kernel of a map product.
+
+    Parameters
+    ----------
+    resolution_arcmin : float
+        Node spacing of the product, arcmin; the kernel's half-power wavelength is twice the spacing.
+
+    Returns
+    -------
+    float
+        Kernel standard deviation, arcmin.
+    """
     return SIGMA_PER_SPACING * float(resolution_arcmin)
 
 
@@ -60,8 +71,22 @@ def _regular_axis(c: np.ndarray, name: str, where: str) -> float:
 
 
 def lowpass(truth_dg: xr.DataArray, resolution_arcmin: float) -> xr.DataArray:
-    """The truth anomaly convolved with the map's Gaussian anti-alias kernel (same grid; edges are not trustworthy
-    within `lowpass_margin_deg` of the border)."""
+    """The truth anomaly convolved with a map product's Gaussian anti-alias kernel, on the truth's grid.
+
+    Values within `lowpass_margin_deg` of the border are not trustworthy.
+
+    Parameters
+    ----------
+    truth_dg : xarray.DataArray
+        Truth anomaly, mGal, on ("lat", "lon") degrees.
+    resolution_arcmin : float
+        Node spacing of the product, arcmin.
+
+    Returns
+    -------
+    xarray.DataArray
+        The low-passed anomaly, mGal, on the same grid.
+    """
     from scipy import ndimage
 
     dlat = _regular_axis(np.asarray(truth_dg["lat"].values, float), "lat", "truth")
@@ -73,7 +98,20 @@ def lowpass(truth_dg: xr.DataArray, resolution_arcmin: float) -> xr.DataArray:
 
 
 def lowpass_margin_deg(truth: xr.Dataset, resolution_arcmin: float) -> tuple[float, float]:
-    """(lat, lon) margin in degrees that a product keeps from the truth border: kernel radius + bicubic stencil."""
+    """Margin a map product keeps from the truth's border: the low-pass kernel's radius plus the bicubic stencil.
+
+    Parameters
+    ----------
+    truth : xarray.Dataset
+        The truth field (coordinates "lat", "lon" in degrees).
+    resolution_arcmin : float
+        Node spacing of the product, arcmin.
+
+    Returns
+    -------
+    lat_margin, lon_margin : float
+        Margins, degrees.
+    """
     return _margin_deg(np.asarray(truth["lat"].values, float), np.asarray(truth["lon"].values, float),
                        resolution_arcmin)
 
@@ -89,9 +127,21 @@ def _margin_deg(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) ->
 
 
 def product_axes(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -> tuple[np.ndarray, np.ndarray]:
-    """The (lat, lon) node axes (degrees) of a product of `resolution_arcmin` made from a truth grid on the regular
-    axes `tlat`, `tlon`: integer multiples of the spacing inside the truth area minus the filter margin. Needs only
-    the truth's axes (the coverage check before a run uses it without synthesizing the truth)."""
+    """Node axes of a product made from a truth grid: integer multiples of the spacing inside the truth area minus the
+    filter margin. Needs only the truth's axes (the coverage check before a run uses it without synthesizing the truth).
+
+    Parameters
+    ----------
+    tlat, tlon : ndarray
+        The truth's regular, ascending latitude and longitude axes, degrees.
+    resolution_arcmin : float
+        Node spacing of the product, arcmin.
+
+    Returns
+    -------
+    lat, lon : ndarray
+        The product's node axes, degrees.
+    """
     m_lat, m_lon = _margin_deg(tlat, tlon, resolution_arcmin)
     step = float(resolution_arcmin) / 60.0
     k_lat = np.arange(math.ceil((tlat[0] + m_lat) / step - 1e-9), math.floor((tlat[-1] - m_lat) / step + 1e-9) + 1)
@@ -101,7 +151,24 @@ def product_axes(tlat: np.ndarray, tlon: np.ndarray, resolution_arcmin: float) -
 
 def correlated_error(lat_deg: np.ndarray, lon_deg: np.ndarray, sigma_mgal: float, corr_km: float,
                      rng: np.random.Generator) -> np.ndarray:
-    """Gaussian random field on the (lat, lon) node grid, sigma `sigma_mgal`, covariance sigma² exp(-(r/L)²)."""
+    """A Gaussian random field on a (lat, lon) node grid with covariance sigma^2 exp(-(r / L)^2): the map error.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : ndarray
+        Node latitudes and longitudes, degrees, regular and ascending.
+    sigma_mgal : float
+        1-sigma of the field, mGal.
+    corr_km : float
+        Correlation length L (1/e distance), km.
+    rng : numpy.random.Generator
+        The run's map-error stream.
+
+    Returns
+    -------
+    ndarray, shape (lat_deg.size, lon_deg.size)
+        The field, mGal.
+    """
     from scipy import ndimage
 
     ny, nx = lat_deg.size, lon_deg.size
@@ -219,12 +286,26 @@ def make_map(truth: xr.Dataset, *, resolution_arcmin: float, map_error_mgal: flo
 
 
 def write_map(ds: xr.Dataset, path) -> None:
-    """Write a map product (or a truth Dataset) to NetCDF atomically (temp file in the same folder, os.replace)."""
+    """Write a map product (or a truth Dataset) to NetCDF atomically (a temporary file in the same folder, renamed).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The map or truth.
+    path : str or pathlib.Path
+        Output file.
+    """
     write_maps([(ds, path)])
 
 
 def write_maps(pairs) -> None:
-    """Write several (Dataset, path) like write_map, all or none (`atomic.atomic_write_all`)."""
+    """Write several Datasets like `write_map`, all or none (`atomic.atomic_write_all`).
+
+    Parameters
+    ----------
+    pairs : iterable of (xarray.Dataset, path)
+        Each Dataset and its output file.
+    """
     from rapins_grav.atomic import atomic_write_all
 
     def writer(d):
@@ -237,8 +318,27 @@ def write_maps(pairs) -> None:
 
 
 def read_map(path, *, variable: str | None = None, units: str | None = None) -> xr.Dataset:
-    """Read a map product, or any gravity grid `grids.read_grid` understands, as a Dataset with var `dg` [mGal] on
-    ("lat", "lon") degrees ascending, plus the file's attributes. A file with a `dg` variable uses it by default."""
+    """Read a map product, or any gravity grid `grids.read_grid` understands.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+    variable : str, optional
+        Variable to read (default `dg` when the file has one, else the grid reader's choice).
+    units : str, optional
+        Units of the values when the file does not state them (converted to mGal).
+
+    Returns
+    -------
+    xarray.Dataset
+        Variable `dg` (mGal) on ("lat", "lon") degrees, ascending, with the file's attributes.
+
+    Raises
+    ------
+    InputError
+        An unreadable file or a grid that is not a regular lat/lon grid (one sentence naming the file).
+    """
     import xarray as xr
     from rapins_grav.gravity.grids import read_grid
 
@@ -258,10 +358,29 @@ def read_map(path, *, variable: str | None = None, units: str | None = None) -> 
 
 def resolution_error_curve(truth: xr.Dataset, resolutions_arcmin, lat, lon, *, map_error_mgal: float = 0.0,
                            map_error_corr_km: float = 10.0, seed: int = 0) -> np.ndarray:
-    """RMS [mGal] of (map - truth) along a track, for each map resolution.
+    """RMS of map - truth along a track for each map resolution.
 
-    lat, lon : track positions in DEGREES (arrays), inside every product's coverage.
     The map is read by its bicubic interpolant, the truth by the bicubic interpolant of the truth grid.
+
+    Parameters
+    ----------
+    truth : xarray.Dataset
+        The truth field (`dg` in mGal on "lat", "lon" degrees).
+    resolutions_arcmin : sequence of float
+        Map spacings, arcmin.
+    lat, lon : ndarray
+        Track positions, DEGREES, inside every product's coverage.
+    map_error_mgal : float, optional
+        1-sigma of the map error added to each product, mGal.
+    map_error_corr_km : float, optional
+        Its correlation length, km.
+    seed : int, optional
+        Seed of the map error.
+
+    Returns
+    -------
+    ndarray, shape (len(resolutions_arcmin),)
+        RMS along the track, mGal.
     """
     from rapins_grav.gravity.interp import MapSampler
 
@@ -279,7 +398,21 @@ def resolution_error_curve(truth: xr.Dataset, resolutions_arcmin, lat, lon, *, m
 
 def plot_resolution_error(resolutions_arcmin, rms_mgal, path, *, title: str | None = None,
                           truth_std_mgal: float | None = None) -> None:
-    """Figure (PNG, atomic) of the along-track map error RMS against map resolution (log-log)."""
+    """Figure (PNG, written atomically) of the along-track RMS of map - truth against map resolution, log-log.
+
+    Parameters
+    ----------
+    resolutions_arcmin : sequence of float
+        Map spacings, arcmin.
+    rms_mgal : sequence of float
+        RMS of map - truth along the track at each spacing, mGal.
+    path : str or pathlib.Path
+        Output PNG.
+    title : str, optional
+        Figure title.
+    truth_std_mgal : float, optional
+        The truth's standard deviation along the track, mGal (drawn as a reference line).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
