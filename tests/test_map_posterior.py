@@ -188,3 +188,19 @@ def test_a_posterior_map_without_map_error_nodes_is_refused_before_the_run(sets,
     with pytest.raises(InputError, match="output.map_posterior") as exc:
         check_scenario(cfg)
     assert words in str(exc.value)
+
+
+def test_node_posteriors_agree_with_their_solvers_and_the_prior_extension_is_exact():
+    """The batch's joint covariance has the Bayes tree's per-node marginals on its diagonal (rtol 1e-6); extending
+    the prior's own block over a subset of the nodes gives back the prior's implied covariance of all of them."""
+    from rapins_grav.estimation.node_posterior import extend_by_prior
+
+    p, field, _, _ = _survey(4)
+    sol = smooth_batch(p, max_iterations=30, node_posterior=True)
+    np.testing.assert_allclose(sol.node_posterior.sd_mgal, sol.node_sd_mgal, rtol=1e-6)
+    np.testing.assert_allclose(sol.node_posterior.mean_mgal, sol.node_mean_mgal)
+    c = mf.implied_covariance(field)
+    joined = np.arange(0, field.n_nodes, 3)
+    ext = extend_by_prior(field, joined, np.zeros(joined.size), c[np.ix_(joined, joined)], "prior")
+    np.testing.assert_allclose(ext.cov_mgal2, c, atol=1e-8 * c.max())
+    assert np.all(ext.mean_mgal == 0.0)
