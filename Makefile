@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-slow bench bench-memory readme-numbers check-readme clean \
         report report-tables report-runs report-integrity report-consistency report-robustness \
-        report-false-fix report-real-field report-planning report-resolution-sweep
+        report-false-fix report-real-field report-planning report-resolution-sweep report-map-learning
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -48,7 +48,7 @@ REP := out/report
 FIG := docs/figures
 
 report: report-tables report-runs report-integrity report-consistency report-robustness report-false-fix \
-        report-real-field report-planning report-resolution-sweep
+        report-real-field report-planning report-resolution-sweep report-map-learning
 
 report-tables: $(STAMP)
 	mkdir -p $(REP)
@@ -142,6 +142,10 @@ report-resolution-sweep: $(STAMP)
 	mkdir -p $(REP)
 	$(RG) sweep scenarios/resolution_sweep.toml --workers 2 --quiet --out $(REP)/resolution_sweep
 	$(PY) -m rapins_grav.studies.sweep_report $(REP)/resolution_sweep/sweep.nc > $(REP)/resolution_sweep.md
+
+report-map-learning: $(STAMP)
+	mkdir -p $(REP)
+	$(PY) -m rapins_grav.studies.map_learning --seeds 1-4 --out $(REP)/map_learning --figure $(FIG)/map_learning.png > $(REP)/map_learning.md
 
 clean:
 	rm -rf out .pytest_cache
