@@ -97,8 +97,9 @@ def _grid():
 def test_posterior_recovers_a_known_offset_where_the_track_passed_and_keeps_the_prior_elsewhere(solver):
     """Over the informed grid points the recovered offset is within 2 sigma of the true one at >= 90 % of them and
     its RMS error is below 0.8 x the offset's RMS there (the informed set reaches out to where the sigma is 0.9 x
-    the prior's: 0.58-0.69 x measured on seeds 3-5); within 2 km of the track below 0.55 x (0.35-0.46 x); outside the nodes' corridor the correction is exactly 0
-    and the sigma the prior's; far from the track (> 20 km) nothing is informed; some points are informed at all."""
+    the prior's: 0.58-0.69 x measured on seeds 3-5); within 2 km of the track below 0.55 x (0.35-0.46 x); outside
+    the nodes' corridor the correction is exactly 0 and the sigma the prior's; far from the track (> 20 km) nothing
+    is informed; some points are informed at all."""
     p, field, cov, track_ne = _survey(3)
     if solver == "batch":
         sol = smooth_batch(p, max_iterations=30, node_posterior=True)
@@ -135,8 +136,9 @@ def test_posterior_recovers_a_known_offset_where_the_track_passed_and_keeps_the_
 
 def test_a_run_with_output_map_posterior_writes_the_file_with_units(tmp_path):
     """`output.map_posterior = true` on a 2 h survey: map_posterior.nc beside result.nc, listed as complete, with
-    mGal units and every variable in docs/data_contract.md, the prior map outside the corridor (correction 0, sigma = prior sigma), a posterior sigma never above
-    the prior's inside it, and the batch and the online solutions both present; without the key no file."""
+    mGal units and every variable in docs/data_contract.md, the prior map outside the corridor (correction 0,
+    sigma = prior sigma), a posterior sigma never above the prior's inside it, and the batch and the online
+    solutions both present; without the key no file."""
     import json
 
     import xarray as xr

@@ -162,12 +162,13 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     sols, unchecked = {}, {}
     order = registry.run_order(fc.estimators)
     graph = [e for e in order if e.graph]
+    inp = EstimatorInput(parts, fc, start, node_posterior=node_posterior)
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
     for entry in graph:
-        _run_entry(entry, EstimatorInput(parts, fc, start, node_posterior=node_posterior), sols, timing, step, progress, None if sols else t0)
+        _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
     _check_all(parts, fc, sols, unchecked, timing)
     for entry in order[len(graph):]:
-        _run_entry(entry, EstimatorInput(parts, fc, start, node_posterior=node_posterior), sols, timing, step, progress, None if sols else t0)
+        _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
     return sols, amb, unchecked
 
 

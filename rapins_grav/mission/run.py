@@ -35,7 +35,7 @@ class RunResult:
     dataset: xr.Dataset
     summary: dict
     internals: dict = field(default_factory=dict, repr=False)  # traj, nav, sensors, env, meas (for tests/figures)
-    products: dict = field(default_factory=dict, repr=False)   # further files by name (xr.Dataset), e.g. map_posterior.nc
+    products: dict = field(default_factory=dict, repr=False)   # further files by name (xr.Dataset): map_posterior.nc
 
 
 @dataclass(frozen=True)
