@@ -1,8 +1,10 @@
 """Scenario files: TOML with unit-suffixed keys, defaults, validation and `--set` overrides.
 
 A scenario is a TOML table. Sections that this module knows are checked against SCHEMA (unknown key, wrong type,
-out-of-range value -> InputError naming the file and the dotted key). Sections owned by other modules
-(`route`, `gravity`, `fusion`) are passed through and validated by their consumers with the same file name.
+out-of-range value -> InputError naming the file and the dotted key). The sections whose parsers live with their
+models (`route`: ins.trajectory, `gravity`: gravity.environment, `fusion`: mission.fusion_config) are passed through
+here and validated by `mission.scenario.parse_scenario` with the same file name, which also makes the typed objects
+every stage reads. The result of `load_scenario` stays a plain dict so that `--set` and sweeps work on dotted keys.
 """
 
 from __future__ import annotations
@@ -11,38 +13,14 @@ import copy
 import math
 import operator
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rapins_grav.errors import InputError
+from rapins_grav.fields import AXES, NONNEG, POS, SIGNED, Field, check_value, toml_text  # noqa: F401 (re-exported)
 from rapins_grav.files import read_text
 
 SEED_LIMIT = 2**63  # seeds are 0 <= seed < 2**63 (stored as int64 in result.nc)
-
-
-@dataclass(frozen=True)
-class Field:
-    """One configuration key: its type, default, lower bound and allowed values."""
-
-    kind: type | tuple            # float, int, bool, str, or (float, list) for "scalar or per-axis list"
-    default: Any
-    minimum: float | None = None  # inclusive lower bound
-    exclusive_min: bool = False   # the bound is exclusive (> minimum)
-    maximum: float | None = None  # inclusive upper bound
-    choices: tuple | None = None
-    doc: str = ""
-
-
-NONNEG = dict(minimum=0.0)
-POS = dict(minimum=0.0, exclusive_min=True)
-AXES = (float, list)
-
-
-def SIGNED(limit: float) -> dict:
-    """-limit <= value <= limit: a bound for signed values far beyond any physical case, so that an absurd finite
-    value is an input error rather than an overflow deep in the simulation."""
-    return dict(minimum=-limit, maximum=limit)
 
 
 EARTH_M = 2.0e7          # half the Earth's circumference: no position error can be larger
@@ -114,52 +92,11 @@ SCHEMA: dict[str, Any] = {
         "gravimeter_outlier_fraction": Field(float, 0.0, **NONNEG, doc="fraction of processed readings off"),
         "gravimeter_outlier_mgal": Field(float, 20.0, **NONNEG, doc="outlier size (random sign), mGal"),
     },
-    # owned by other modules: validated by their consumers
+    # parsed with their models (mission.scenario.parse_scenario)
     "route": None,
     "gravity": None,
     "fusion": None,
 }
-
-
-def _num_text(x: float | int) -> str:
-    return f"{x:g}" if isinstance(x, float) else str(x)
-
-
-def _check(value: Any, spec: Field, key: str, source: str) -> Any:
-    kind = spec.kind
-    if kind == AXES:
-        if isinstance(value, list):
-            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                raise InputError("expected a number or a list of numbers", file=source, key=key)
-            if not all(math.isfinite(v) for v in value):
-                raise InputError(f"expected finite numbers, got {_toml(value)}", file=source, key=key)
-            return [float(v) for v in value]
-        kind = float
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"expected a number, got {value!r}", file=source, key=key)
-        if not math.isfinite(value):
-            raise InputError(f"expected a finite number, got {_toml(value)}", file=source, key=key)
-        value = float(value)
-    elif kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(f"expected an integer, got {value!r}", file=source, key=key)
-    elif kind is bool:
-        if not isinstance(value, bool):
-            raise InputError(f"expected true or false, got {value!r}", file=source, key=key)
-    elif kind is str:
-        if not isinstance(value, str):
-            raise InputError(f"expected a string, got {value!r}", file=source, key=key)
-    if spec.minimum is not None and isinstance(value, (int, float)):
-        if value < spec.minimum or (spec.exclusive_min and value <= spec.minimum):
-            rel = ">" if spec.exclusive_min else ">="
-            raise InputError(f"expected a value {rel} {_num_text(spec.minimum)}, got {value!r}", file=source,
-                             key=key)
-    if spec.maximum is not None and isinstance(value, (int, float)) and value > spec.maximum:
-        raise InputError(f"expected a value <= {_num_text(spec.maximum)}, got {value!r}", file=source, key=key)
-    if spec.choices is not None and value not in spec.choices:
-        raise InputError(f"expected one of {', '.join(map(str, spec.choices))}, got {value!r}", file=source, key=key)
-    return value
 
 
 def _resolve(table: dict, schema: dict, prefix: str, source: str) -> dict:
@@ -181,7 +118,8 @@ def _resolve(table: dict, schema: dict, prefix: str, source: str) -> dict:
         if isinstance(spec, dict):
             out[key] = _resolve(table.get(key, {}), spec, prefix + key + ".", source)
         else:
-            out[key] = _check(table[key], spec, prefix + key, source) if key in table else copy.deepcopy(spec.default)
+            out[key] = check_value(table[key], spec, prefix + key, source) if key in table \
+                else copy.deepcopy(spec.default)
     return out
 
 
@@ -236,15 +174,6 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     return raw
 
 
-def _toml(value: Any) -> str:
-    """A float as the user writes it in TOML (nan, inf, -inf); anything else as repr."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return repr(value)
-
-
 def _first_nonfinite(value: Any, key: str) -> tuple[str, Any] | None:
     """(key, value) of the first NaN or infinity in a value (tables and arrays of tables included), else None."""
     if isinstance(value, dict):
@@ -268,14 +197,7 @@ def reject_nonfinite(table: dict, source: str) -> None:
     if hit:
         key, value = hit
         what = "finite numbers" if isinstance(value, list) else "a finite number"
-        raise InputError(f"expected {what}, got {_toml(value)}", file=source, key=key)
-
-
-def cruise_speed_m_s(cfg: dict) -> float:
-    """The route's cruise speed `route.speed_m_s`, m/s: the V of the current's correlation time L / V, in the
-    simulator and in the estimators alike. A property of the route, not of the mission's length or of the truth
-    track, so that a shorter mission is the start of a longer one and the estimators read no truth."""
-    return float(cfg["route"]["speed_m_s"])
+        raise InputError(f"expected {what}, got {toml_text(value)}", file=source, key=key)
 
 
 def check_seed(value: Any, key: str = "--seed", source: str | None = None) -> int:
@@ -301,8 +223,8 @@ def read_toml(path: str | Path) -> dict:
 def load_scenario(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read, override and validate a scenario. Returns the resolved configuration (plain dict, defaults filled).
 
-    Every number, also in the sections validated by their consumers, must be finite. The resolved dict carries
-    '_source' (the file name) for later error messages by the consumers.
+    Every number, also in the sections validated by `mission.scenario.parse_scenario`, must be finite. The resolved
+    dict carries '_source' (the file name), which parse_scenario moves into `Scenario.source`.
     """
     source = str(path)
     raw = read_toml(path)
