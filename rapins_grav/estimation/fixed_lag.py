@@ -335,7 +335,8 @@ def _node_posterior(ff: ForwardFilter, field) -> NodePosterior:
     the nodes are static states, so its mean and joint covariance after the last row are their posterior given
     every row (at the rows' first linearization); the nodes no row touched are the prior's conditional on them
     (`estimation.node_posterior`). The smoother's own node means are not used: a node that left the window keeps
-    its mean from then, while the filter's covariance has the later rows' information on it too."""
+    its mean from then, while the filter's covariance has the later rows' information on it too. (This solver's
+    filter retires no node; a retired one would be taken as untouched.)"""
     joined = np.flatnonzero(ff.col >= 0)
     cols = ff.col[joined]
     return extend_by_prior(field, joined, ff.x[cols].copy(), ff.P[np.ix_(cols, cols)],
