@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import xarray as xr
@@ -30,11 +30,13 @@ from rapins_grav.mission.scenario import Scenario
 
 @dataclass(frozen=True)
 class FusedRun:
-    """What the run merges: the epoch-wise Dataset, the summary blocks and the timing (s)."""
+    """What the run merges: the epoch-wise Dataset, the summary blocks and the timing (s); `products`: further
+    files of the run by name (map_posterior.nc with output.map_posterior)."""
 
     dataset: xr.Dataset
     summary: dict
     timing: dict
+    products: dict = field(default_factory=dict)
 
 
 def _basin(parts: ProblemParts, fc: FusionConfig):
@@ -86,17 +88,33 @@ def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faul
     """
     fc = sc.fusion
     step = (lambda label: progress.step(label)) if progress is not None else (lambda label: None)
+    want_posterior = sc.output.map_posterior
     timing = {}
     t0 = time.perf_counter()
     parts = build_problem(sc, nav=nav, env=env, meas=meas, gains=gains)
     timing["fusion_problem"] = time.perf_counter() - t0
-    sols, amb, unchecked = _solve(parts, fc, timing, step, progress)
+    if want_posterior and parts.problem.map_field is None:
+        raise InputError("the posterior map needs map-error nodes, and this map has no correlated error to model "
+                         "(gravity.map_error_mgal = 0)", file=sc.source, key="output.map_posterior")
+    sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior)
     t0 = time.perf_counter()
     dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
                                    faults=faults, unchecked=unchecked)
     timing["fusion_eval"] = time.perf_counter() - t0
     step("fusion: evaluation")
-    return FusedRun(dsv, summary, timing)
+    products = _map_posterior(parts, env, {**sols, **unchecked}, timing) if want_posterior else {}
+    return FusedRun(dsv, summary, timing, products)
+
+
+def _map_posterior(parts: ProblemParts, env, solutions: dict, timing: dict) -> dict:
+    """{"map_posterior.nc": Dataset} from the solvers' node posteriors (before the false-fix check: the solvers'
+    own), its time (s) into timing["map_posterior"]."""
+    from rapins_grav.mission.map_posterior import FILE_NAME, map_posterior_dataset
+
+    t0 = time.perf_counter()
+    ds = map_posterior_dataset(parts, env, solutions, {e.name: e.output for e in registry.registered()})
+    timing["map_posterior"] = time.perf_counter() - t0
+    return {} if ds is None else {FILE_NAME: ds}
 
 
 def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, causal: bool, cache: dict
@@ -116,12 +134,12 @@ def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, caus
                            cache=cache)
 
 
-def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None
+def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None, node_posterior: bool = False
            ) -> tuple[dict, dict | None, dict]:
     """Run the estimators; a failing one is recorded with its message, the others go on. Returns (solutions by
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
-    / per-iteration callbacks."""
+    / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior."""
     # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
     t0 = time.perf_counter()
     basin, offset, post_sigma = (None, None, None)
@@ -140,12 +158,13 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     sols, unchecked = {}, {}
     order = registry.run_order(fc.estimators)
     graph = [e for e in order if e.graph]
+    inp = EstimatorInput(parts, fc, start, node_posterior=node_posterior)
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
     for entry in graph:
-        _run_entry(entry, EstimatorInput(parts, fc, start), sols, timing, step, progress, None if sols else t0)
+        _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
     _check_all(parts, fc, sols, unchecked, timing)
     for entry in order[len(graph):]:
-        _run_entry(entry, EstimatorInput(parts, fc, start), sols, timing, step, progress, None if sols else t0)
+        _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
     return sols, amb, unchecked
 
 

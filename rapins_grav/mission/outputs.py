@@ -60,24 +60,28 @@ def write_netcdf(ds, path: Path) -> None:
 
 def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress=None, t_start: float | None = None,
                   t_command: float | None = None) -> list[Path]:
-    """Write result.nc, summary.json, the PNG figures (if `figures`) and, last, the completion marker (complete.json)
-    of a RunResult into out_dir. Stale temporaries of an interrupted earlier run into the folder and its old marker
-    are removed first, so a folder without the marker is an interrupted one. The results (result.nc, summary.json)
-    are written before the figures are drawn: the bar of `progress` (a `Progress` with an "outputs" stage) says
-    they are ready while the figures are drawn, and summary.json is written again after them with their time.
+    """Write result.nc, the run's further products (map_posterior.nc), summary.json, the PNG figures (if `figures`)
+    and, last, the completion marker (complete.json) of a RunResult into out_dir. Stale temporaries of an
+    interrupted earlier run into the folder and its old marker are removed first, so a folder without the marker is
+    an interrupted one. The results (result.nc, the products, summary.json) are written before the figures are
+    drawn: the bar of `progress` (a `Progress` with an "outputs" stage) says they are ready while the figures are
+    drawn, and summary.json is written again after them with their time.
 
-    The summary's timing_s (s) gets `result_nc`, `figures` (with their imports, matplotlib) and `outputs` (the two
-    and summary.json); with t_start (a time.perf_counter() value: the run's start) `run_and_outputs`, the time since
-    then; with t_command too (the command's start, e.g. the process's) `startup` = t_start - t_command and
-    `command` = the time since t_command; and `breakdown` (`timing_breakdown`). These are taken just before the last
-    summary.json is written, so the file's own writing (and complete.json's) is the only part of the command they
-    leave out (milliseconds)."""
+    The summary's timing_s (s) gets `result_nc` (result.nc and the products), `figures` (with their imports,
+    matplotlib) and `outputs` (the two and summary.json); with t_start (a time.perf_counter() value: the run's
+    start) `run_and_outputs`, the time since then; with t_command too (the command's start, e.g. the process's)
+    `startup` = t_start - t_command and `command` = the time since t_command; and `breakdown` (`timing_breakdown`).
+    These are taken just before the last summary.json is written, so the file's own writing (and complete.json's)
+    is the only part of the command they leave out (milliseconds)."""
     t_out = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     begin_folder(out)
     written = [out / "result.nc", out / "summary.json"]
     write_netcdf(result.dataset, written[0])
+    for name, ds in getattr(result, "products", {}).items():   # map_posterior.nc (output.map_posterior)
+        written.append(out / name)
+        write_netcdf(ds, written[-1])
     ts = result.summary.setdefault("timing_s", {})
     ts["result_nc"] = round(time.perf_counter() - t_out, 3)
 
