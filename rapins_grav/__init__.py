@@ -3,6 +3,7 @@
 The public API, one concept per module (see README "Using it as a library"):
 
     load_scenario, run_scenario, write_outputs          scenario -> run -> result.nc / summary.json / figures
+    parse_scenario, Scenario                            the checked, typed scenario (a run's input)
     build_trajectory, Trajectory                        truth motion on the WGS84 ellipsoid
     realize_sensor_errors, SensorErrors                 gyro, accelerometer, log, depth-gauge errors
     navigate, damping_gains, navigation_errors          the nonlinear RAPINS navigator (seed paper eqs. 1-6)
@@ -32,6 +33,7 @@ from rapins_grav.version import __version__  # noqa: E402
 # rapins_grav submodule is imported through this package.
 _WHERE = {
     "load_scenario": "rapins_grav.mission.config", "InputError": "rapins_grav.errors",
+    "parse_scenario": "rapins_grav.mission.scenario", "Scenario": "rapins_grav.mission.scenario",
     "write_outputs": "rapins_grav.mission.outputs", "RunResult": "rapins_grav.mission.run",
     "run_scenario": "rapins_grav.mission.run", "load_sweep": "rapins_grav.studies.sweep",
     "run_sweep": "rapins_grav.studies.sweep", "basin_search": "rapins_grav.estimation.ambiguity",
@@ -53,7 +55,8 @@ _MODULES = {"earth": "rapins_grav.ins.earth", "error_model": "rapins_grav.ins.er
             "units": "rapins_grav.units"}
 
 __all__ = [
-    "__version__", "earth", "error_model", "units", "load_scenario", "InputError", "write_outputs", "RunResult",
+    "__version__", "earth", "error_model", "units", "load_scenario", "parse_scenario", "Scenario", "InputError",
+    "write_outputs", "RunResult",
     "run_scenario", "load_sweep", "run_sweep", "basin_search", "nees", "pcrb_filter", "pcrb_smoother",
     "FusionProblem", "FusionSolution", "smooth_batch", "smooth_fixed_lag", "load_area", "synthesize_truth",
     "GravimeterConfig", "process_gravimeter", "read_gravimeter", "read_grid", "MapSampler", "make_map", "read_map",
