@@ -2,7 +2,7 @@
 
 A scenario is a TOML table. Sections that this module knows are checked against SCHEMA (unknown key, wrong type,
 out-of-range value -> InputError naming the file and the dotted key). The sections whose parsers live with their
-models (`route`: ins.trajectory, `gravity`: gravity.environment, `fusion`: mission.fusion_config) are passed through
+models (`route`: ins.motion_plan, `gravity`: gravity.environment, `fusion`: mission.fusion_config) are passed through
 here and validated by `mission.scenario.parse_scenario` with the same file name, which also makes the typed objects
 every stage reads. The result of `load_scenario` stays a plain dict so that `--set` and sweeps work on dotted keys.
 """
