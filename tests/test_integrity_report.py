@@ -97,14 +97,14 @@ def test_study_sweep_files_are_valid():
     the model region) at every point, with the grids docs/integrity.md describes."""
     spec = sw.load_sweep(ROOT / "scenarios" / "integrity_sweep.toml")
     assert spec.shape == (4, 2) and spec.runs == 100 and spec.common_seeds
-    cfgs = sw.validate_sweep(spec)
+    cfgs = [sc.table for sc in sw.validate_sweep(spec)]
     assert {c["gravity"]["area"] for c in cfgs} == {"abyssal_plain", "near_flat", "seamount_chain",
                                                     "philippine_sea_rough"}
     assert all(c["duration_h"] == 8.0 and c["fusion"]["estimators"] == ["batch", "online"] for c in cfgs)
 
     spec = sw.load_sweep(ROOT / "scenarios" / "real_field_sweep.toml")
     assert spec.keys == ("route", "gravity") and spec.shape == (2, 3) and spec.runs == 20
-    cfgs = sw.validate_sweep(spec)
+    cfgs = [sc.table for sc in sw.validate_sweep(spec)]
     assert [c["route"]["kind"] for c in cfgs] == ["waypoints"] * 3 + ["lawnmower"] * 3
     assert [c["gravity"]["residual_model"] for c in cfgs[:3]] == ["tscherning_rapp", "markov2", "none"]
     assert all(c["gravity"]["model"] == "egm96" and c["gravity"].get("map_product", "grid") == "grid" for c in cfgs)
@@ -112,6 +112,6 @@ def test_study_sweep_files_are_valid():
     spec = sw.load_sweep(ROOT / "scenarios" / "real_resolution_sweep.toml")
     assert spec.shape == (1, 4) and spec.runs == 20 and spec.seed == sw.load_sweep(
         ROOT / "scenarios" / "real_field_sweep.toml").seed
-    cfgs = sw.validate_sweep(spec)
+    cfgs = [sc.table for sc in sw.validate_sweep(spec)]
     assert [c["gravity"].get("map_resolution_arcmin") for c in cfgs] == [None, 1.0, 2.0, 5.0]
     assert all(c["gravity"]["residual_model"] == "tscherning_rapp" for c in cfgs)

@@ -82,6 +82,61 @@ def test_sweep_numbers_match_direct_runs_and_do_not_depend_on_workers(tmp_path):
     assert np.all(np.isnan(ins["pcrb_rms_m"]))  # no PCRB for the free INS
 
 
+def test_each_grid_point_is_parsed_once_for_all_its_runs(tmp_path, monkeypatch):
+    """validate_sweep parses and checks a point's scenario once; its runs receive that Scenario (no re-parse)."""
+    from rapins_grav.mission import check, scenario
+
+    parsed = []
+
+    def counting(cfg):
+        if not isinstance(cfg, scenario.Scenario):
+            parsed.append(cfg["damping"]["natural_period_min"])
+        return real_parse(cfg)
+
+    real_parse = scenario.parse_scenario
+    monkeypatch.setattr(scenario, "parse_scenario", counting)    # a late import gets it
+    monkeypatch.setattr(check, "parse_scenario", counting)       # check_scenario's binding
+    got = []
+    real_run = sw.run_one
+    monkeypatch.setattr(sw.execution, "run_one", lambda task: (got.append(task["scenario"]), real_run(task))[1])
+    oc = sw.run_sweep(sw.load_sweep(write_sweep(tmp_path, runs=3)), tmp_path / "out", workers=1, progress=False)
+    assert oc.n_ran == 6 and oc.n_failed == 0
+    assert parsed == PERIODS                                      # one parse per grid point, none per run
+    assert all(isinstance(sc, scenario.Scenario) for sc in got)
+    assert [sc.damping.natural_period_min for sc in got] == [5.0] * 3 + [10.0] * 3
+    assert got[0] is got[2] and got[3] is got[5]                  # the point's one Scenario, shared by its runs
+
+
+def test_a_scenario_with_gravity_and_fusion_pickles_to_the_same_values():
+    """What a worker process or a Dask worker receives (the task's Scenario) is the parsed scenario, bit for bit."""
+    import dataclasses
+    import pickle
+
+    from rapins_grav.mission.scenario import parse_scenario
+
+    def same(a, b):
+        if dataclasses.is_dataclass(a):
+            return type(a) is type(b) and all(same(getattr(a, f.name), getattr(b, f.name))
+                                              for f in dataclasses.fields(a))
+        if isinstance(a, np.ndarray):
+            return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+        if isinstance(a, dict):
+            return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        if isinstance(a, (list, tuple)):
+            return type(a) is type(b) and len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        return a == b or (a != a and b != b)
+
+    sc = parse_scenario(load_scenario(ROOT / "scenarios" / "survey_lawnmower.toml"))
+    assert sc.gravity is not None and sc.fusion is not None
+    data = pickle.dumps(sc)
+    assert len(data) < 100_000                                    # a few kB per task
+    back = pickle.loads(data)
+    assert same(sc, back)
+    moved = dataclasses.replace(sc, route=dataclasses.replace(sc.route, plan=dataclasses.replace(
+        sc.route.plan, lat0=sc.route.plan.lat0 + 1e-9)))
+    assert not same(sc, moved)                                    # the comparison sees a changed number
+
+
 def test_common_seeds_apply_the_swept_key(tmp_path):
     spec = sw.load_sweep(write_sweep(tmp_path, extra="common_seeds = true", runs=2))
     sw.run_sweep(spec, tmp_path / "out", workers=1, progress=False)
@@ -222,7 +277,7 @@ def test_resolution_sweep_file_is_valid():
     spec = sw.load_sweep(ROOT / "scenarios" / "resolution_sweep.toml")
     assert spec.keys == ("gravity.map_resolution_arcmin", "gravity.area") and spec.runs >= 20
     assert spec.shape == (5, 3) and spec.values[0] == (0.25, 0.5, 1.0, 2.0, 5.0) and spec.common_seeds
-    cfgs = sw.validate_sweep(spec)
+    cfgs = [sc.table for sc in sw.validate_sweep(spec)]
     assert len(cfgs) == 15 and all(c["duration_h"] == 8.0 for c in cfgs)
     assert [c["gravity"]["area"] for c in cfgs[:3]] == ["abyssal_plain", "seamount_chain", "philippine_sea_rough"]
 

@@ -28,11 +28,11 @@ RUN_RETRIES = 1               # a run whose worker process dies is run again thi
 def run_one(task: dict, progress=None) -> dict:
     """Run one Monte Carlo run; never raises for a failing run: the record has status 'failed' and the error.
 
-    `task`: point (index), run, seed, values ({key: value}) and cfg (the resolved scenario). progress: a callable
-    that receives the fraction of the run done (weighted by stage cost), or None."""
+    `task`: point (index), run, seed, values ({key: value}) and scenario (the grid point's Scenario, checked by
+    `validate_sweep`: the run neither parses nor checks it again). progress: a callable that receives the fraction
+    of the run done (weighted by stage cost), or None."""
     from rapins_grav.mission.progress import Progress
     from rapins_grav.mission.run import run_scenario, run_stages
-    from rapins_grav.mission.scenario import parse_scenario
 
     t0 = time.perf_counter()
     rec = {"point": task["point"], "run": task["run"], "seed": task["seed"], "values": task["values"],
@@ -44,7 +44,7 @@ def run_one(task: dict, progress=None) -> dict:
                 raise RuntimeError(str(task["fail"]))
             if task.get("kill"):  # test hook: the worker process dies (SIGKILL) in this run
                 _kill_hook(task["kill"])
-            sc = parse_scenario(task["cfg"])   # checked with its map coverage by validate_sweep
+            sc = task["scenario"]
             bar = Progress(stages=run_stages(sc), sink=progress) if progress is not None else False
             res = run_scenario(sc, seed=task["seed"], progress=bar)
             est, extra = summary_figures(res.summary, res.dataset)
@@ -194,11 +194,11 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
     from rapins_grav.atomic import mark_complete
 
     out = Path(out_dir)
-    cfgs = validate_sweep(spec)
+    scenarios = validate_sweep(spec)
     client = connect_dask(scheduler) if scheduler else None
     try:
         _claim_folder(spec, out)
-        tasks, n_before = _pending_tasks(spec, out, cfgs, retry_failed, _fail, _kill)
+        tasks, n_before = _pending_tasks(spec, out, scenarios, retry_failed, _fail, _kill)
         n_workers = max(1, min(workers or os.cpu_count() or 1, max(len(tasks), 1)))
         n_ran, elapsed = _execute(spec, out, tasks, client, n_workers, progress)
     finally:
@@ -236,9 +236,11 @@ def _claim_folder(spec: SweepSpec, out: Path) -> None:
     write_json({"definition": definition, "runs": spec.runs, "sweep_file": spec.path}, manifest)
 
 
-def _pending_tasks(spec: SweepSpec, out: Path, cfgs, retry_failed: bool, _fail, _kill) -> tuple[list[dict], int]:
-    """The runs still to do (one task dict per run: point, run, seed, scenario, values and the test hooks) and the
-    number already recorded with their seed (ok, or failed unless `retry_failed`)."""
+def _pending_tasks(spec: SweepSpec, out: Path, scenarios, retry_failed: bool, _fail, _kill
+                   ) -> tuple[list[dict], int]:
+    """The runs still to do (one task dict per run: point, run, seed, the point's checked Scenario from
+    `validate_sweep`, values and the test hooks) and the number already recorded with their seed (ok, or failed
+    unless `retry_failed`)."""
     done = read_records(out)
     points = spec.points()
     tasks, n_before = [], 0
@@ -249,7 +251,7 @@ def _pending_tasks(spec: SweepSpec, out: Path, cfgs, retry_failed: bool, _fail, 
             if rec is not None and rec.get("seed") == seed and (rec.get("status") == "ok" or not retry_failed):
                 n_before += 1
                 continue
-            task = {"point": p, "run": r, "seed": seed, "cfg": cfgs[p],
+            task = {"point": p, "run": r, "seed": seed, "scenario": scenarios[p],
                     "values": {k: v for k, v in zip(spec.keys, point)}}
             if _fail and (p, r) in _fail:
                 task["fail"] = _fail[(p, r)]

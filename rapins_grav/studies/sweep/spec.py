@@ -163,24 +163,37 @@ def _strip_where(err: InputError) -> str:
     return text
 
 
-def _validate_consumers(cfg: dict) -> None:
-    """Every check of a grid point's scenario that needs no simulation (`mission.check.check_scenario`)."""
+def _validate_consumers(cfg: dict):
+    """Every check of a grid point's scenario that needs no simulation (`mission.check.check_scenario`); returns
+    its Scenario."""
     from rapins_grav.mission.check import check_scenario
 
-    check_scenario(cfg)
+    return check_scenario(cfg)
 
 
-def validate_sweep(spec: SweepSpec) -> list[dict]:
-    """Resolve and validate the scenario of every grid point; returns the resolved configs in point order.
+def validate_sweep(spec: SweepSpec) -> list:
+    """Resolve, parse and check the scenario of every grid point, once for all its runs.
 
-    A bad grid or [set] value is reported against the sweep file and its grid key."""
+    A bad grid or [set] value is reported against the sweep file and its grid key.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep (`load_sweep`).
+
+    Returns
+    -------
+    list of mission.scenario.Scenario
+        The checked scenarios in point order (`mission.check.check_scenario`: parsed, the map's coverage of the
+        route); each one's `table` is the grid point's resolved configuration. The runs receive them as they are
+        (a Scenario pickles to a few kB), so no worker parses or checks a scenario again.
+    """
     from rapins_grav.mission.config import load_scenario
 
-    cfgs = []
+    scenarios = []
     for point in spec.points():
         try:
-            cfg = load_scenario(spec.base, point_overrides(spec, point))
-            _validate_consumers(cfg)
+            sc = _validate_consumers(load_scenario(spec.base, point_overrides(spec, point)))
         except InputError as err:
             key = err.key or ""
             hit = [k for k in spec.keys if key == k or key.startswith(k + ".") or k.startswith(key + ".")]
@@ -194,8 +207,8 @@ def validate_sweep(spec: SweepSpec) -> list[dict]:
                 raise InputError(f"{err} (at grid point {at})", file=spec.path, key=None) from None
             raise InputError(f"{_strip_where(err)} (at grid point {at}, base {spec.base})", file=spec.path,
                              key=where) from None
-        cfgs.append(cfg)
-    return cfgs
+        scenarios.append(sc)
+    return scenarios
 
 
 def _definition(spec: SweepSpec) -> dict:
