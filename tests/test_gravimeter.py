@@ -14,13 +14,14 @@ from rapins_grav.gravity.gravimeter import (
     filter_amplitude_response,
     filter_group_delay_s,
     gravimeter_config_from_dict,
+    predicted_error_mgal,
     process_gravimeter,
     processed_noise_autocorrelation,
     raw_noise_sigma_mgal,
     read_gravimeter,
     section_time_constant_s,
+    tilt_effect_mgal,
 )
-from rapins_grav.gravity.gravimeter_errors import predicted_error_mgal, tilt_effect_mgal
 from rapins_grav.units import ARCSEC, DEG, KM, KNOT, MGAL
 
 DT = 1.0
