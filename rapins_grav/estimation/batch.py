@@ -26,6 +26,7 @@ from rapins_grav.estimation.forward import ForwardFilter, retirement
 from rapins_grav.estimation.map_error import model_of
 from rapins_grav.estimation.measurement_model import gradient_term_variance
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
+from rapins_grav.estimation.node_posterior import joint_from_graph
 
 MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
 from rapins_grav.estimation.problem import (
@@ -137,9 +138,9 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 
 
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
-                 initial_offset=None, basin_kwargs: dict | None = None,
-                 progress: Callable | None = None, cost_rtol: float | None = None,
-                 monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
+                 initial_offset=None, basin_kwargs: dict | None = None, progress: Callable | None = None,
+                 cost_rtol: float | None = None, monitor: MonitorConfig | None = None, start=None,
+                 passes: int = 2, node_posterior: bool = False) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     With map-error nodes or a gradient variance (``meas_grad_var``) the problem is solved in `passes` passes, each
@@ -171,6 +172,8 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         The state to start from (state units).
     passes : int
         Passes with map-error nodes or a gradient variance.
+    node_posterior : bool
+        Also return the nodes' joint posterior (`estimation.node_posterior`, ``FusionSolution.node_posterior``).
 
     Returns
     -------
@@ -203,15 +206,13 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     iterations += it
     messages += [m for m in msg if m]
     cov_y, node_var, err = _marginals(nzq, y, yn, rows)
-    if err:
-        messages.append(f"GTSAM failed computing the marginals: {err}")
-    out_note = _outside_note(q, rows.inside)
-    if out_note:
-        messages.append(out_note)
+    messages += [f"GTSAM failed computing the marginals: {err}"] if err else []
+    messages += [m for m in [_outside_note(q, rows.inside)] if m]
     sol = _solution(q, nzq.s, y, cov_y, iterations, converged and not err, "; ".join(messages),
                     time.perf_counter() - t_start)
     if nzq.n_nodes:
         sol = _with_nodes(sol, yn * nzq.s_node, np.sqrt(node_var) * nzq.s_node)
+        sol = _with_posterior(sol, nzq, y, yn, rows) if node_posterior else sol
     if mon is not None:
         sol = _with_monitor(sol, mon, np.interp(q.epoch_time_s, q.meas_time_s, lam) if q.n_meas else
                             np.ones(q.n_epochs))
@@ -297,14 +298,20 @@ def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, prog
     return y, yn, rows, it, converged, messages
 
 
+def _final_graph(nz: Normalized, y, yn, rows: _Rows) -> gtsam.GaussianFactorGraph:
+    """The linear system at the final linearization (IRLS weights included)."""
+    g = gtsam.GaussianFactorGraph()
+    g.push_back(nz.base_graph())
+    _gravity_factors(nz, y, yn, rows, g)
+    return g
+
+
 def _marginals(nz: Normalized, y, yn, rows: _Rows):
     """Marginal covariances (normalized) of the epochs (K, n, n) and node variances (N,) of the final (IRLS-
     weighted) linear system, from GTSAM's Bayes tree (`graph.tree_marginals`); NaN and the error message if the
     elimination fails."""
     K, n = nz.p.n_epochs, nz.p.n_states
-    g = gtsam.GaussianFactorGraph()
-    g.push_back(nz.base_graph())
-    _gravity_factors(nz, y, yn, rows, g)
+    g = _final_graph(nz, y, yn, rows)
     try:
         bt = _eliminate(nz, g, "eliminate")
         m = tree_marginals(bt, list(range(K)) + [int(k) for k in nz.node_keys], lambda k: n if k < K else 1)
@@ -345,6 +352,13 @@ def _forward(nz: Normalized, y, yn, rows: _Rows):
 
 def _with_nodes(sol: FusionSolution, node_mean, node_sd) -> FusionSolution:
     return replace(sol, node_mean_mgal=np.asarray(node_mean, float), node_sd_mgal=np.asarray(node_sd, float))
+
+
+def _with_posterior(sol: FusionSolution, nz: Normalized, y, yn, rows: _Rows) -> FusionSolution:
+    """The solution with its nodes' joint posterior from the final linear system (`estimation.node_posterior`)."""
+    post = joint_from_graph(_final_graph(nz, y, yn, rows), nz.node_keys, nz.s_node, sol.node_mean_mgal,
+                            sol.node_sd_mgal)
+    return replace(sol, node_posterior=post)
 
 
 def _with_monitor(sol: FusionSolution, mon: Monitor, lam_epoch: np.ndarray) -> FusionSolution:

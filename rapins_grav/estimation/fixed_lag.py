@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Callable
 
 import gtsam
@@ -45,6 +46,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
+from rapins_grav.estimation.node_posterior import NodePosterior, extend_by_prior
 from rapins_grav.estimation.map_error import model_of
 from rapins_grav.estimation.measurement_model import gradient_term_variance
 from rapins_grav.estimation.problem import (
@@ -201,7 +203,8 @@ class _Subset:
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
                      relinearize_tol: float = 0.05, relinearize_grad_tol: float = 0.02, relinearize_every: int = 4,
                      relinearize_window: int = 12, block_s: float | None = None,
-                     factorization: str = "QR", monitor: MonitorConfig | None = None) -> FusionSolution:
+                     factorization: str = "QR", monitor: MonitorConfig | None = None,
+                     node_posterior: bool = False) -> FusionSolution:
     """Online solution of `problem` with `gtsam.IncrementalFixedLagSmoother` (see the module docstring).
 
     Parameters
@@ -222,6 +225,8 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     monitor : MonitorConfig, optional
         The consistency monitor (`estimation.monitor`; None: none), fed by a covariance-form filter of the same rows
         (`estimation.forward`); its adaptation scales the variances of the measurements that follow an alert.
+    node_posterior : bool
+        Also return the nodes' posterior (`estimation.node_posterior`, ``FusionSolution.node_posterior``).
 
     Returns
     -------
@@ -317,10 +322,26 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     sol = _solution(p, nz.s, y_out, cov_out, K, converged, "; ".join(messages), time.perf_counter() - t_start, upd_t)
     if model.n_nodes:
         sol = _with_nodes(sol, nodes.value * nz.s_node, nodes.sd * nz.s_node)
+        if node_posterior and converged:
+            sol = replace(sol, node_posterior=_node_posterior(ff, p.map_field))
     if mon is not None:
         mon.finish()
         sol = _with_monitor(sol, mon, lam_out)
     return sol
+
+
+def _node_posterior(ff: ForwardFilter, field) -> NodePosterior:
+    """The nodes' posterior at the end: the forward filter fed the same rows holds every node a row touched, and
+    the nodes are static states, so its mean and joint covariance after the last row are their posterior given
+    every row (at the rows' first linearization); the nodes no row touched are the prior's conditional on them
+    (`estimation.node_posterior`). The smoother's own node means are not used: a node that left the window keeps
+    its mean from then, while the filter's covariance has the later rows' information on it too. (This solver's
+    filter retires no node; a retired one would be taken as untouched.)"""
+    joined = np.flatnonzero(ff.col >= 0)
+    cols = ff.col[joined]
+    return extend_by_prior(field, joined, ff.x[cols].copy(), ff.P[np.ix_(cols, cols)],
+                           "online smoother: mean and joint covariance of the nodes in the forward filter fed the "
+                           "same rows, after the last row")
 
 
 def _smoother(lag_s: float, factorization: str) -> gtsam.IncrementalFixedLagSmoother:
