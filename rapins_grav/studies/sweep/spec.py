@@ -12,11 +12,14 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rapins_grav.errors import InputError
+
+if TYPE_CHECKING:   # the mission's modules load when a sweep is validated, not at import
+    from rapins_grav.mission.scenario import Scenario
 
 SWEEP_KEYS = {"name", "description", "base", "runs", "seed", "common_seeds", "grid", "set"}
 
@@ -163,7 +166,7 @@ def _strip_where(err: InputError) -> str:
     return text
 
 
-def _validate_consumers(cfg: dict):
+def _validate_consumers(cfg: dict) -> Scenario:
     """Every check of a grid point's scenario that needs no simulation (`mission.check.check_scenario`); returns
     its Scenario."""
     from rapins_grav.mission.check import check_scenario
@@ -171,7 +174,7 @@ def _validate_consumers(cfg: dict):
     return check_scenario(cfg)
 
 
-def validate_sweep(spec: SweepSpec) -> list:
+def validate_sweep(spec: SweepSpec) -> list[Scenario]:
     """Resolve, parse and check the scenario of every grid point, once for all its runs.
 
     A bad grid or [set] value is reported against the sweep file and its grid key.
