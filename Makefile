@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	@# compile the numba kernels and the bytecode now, so that the first run is as fast as the next ones
 	$(PY) -m compileall -q rapins_grav
-	$(PY) -c "import rapins_grav.ins.rapins as r, rapins_grav.gravity.interp as i; r.warm(); i.warm()"
+	$(PY) -c "import rapins_grav.ins.navigator_kernel as r, rapins_grav.gravity.interp as i; r.warm(); i.warm()"
 	touch $(STAMP)
 
 demo: $(STAMP)

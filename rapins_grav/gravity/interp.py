@@ -10,8 +10,9 @@ O(h^3). At the grid edges one ghost node is added on each side by Keys' boundary
 Longitudes: the grid keeps the continuous range that `grids.read_grid` returns; a query longitude in any
 convention is mapped to lon0 + ((lon - lon0) mod 360). A grid spanning the full 360 degrees is treated as periodic.
 
-The kernel is compiled with numba (cached on disk, single-threaded, releases the GIL); 1e6 points with value and
-both gradients take about 0.1 s on the 2-core machine, numpy pre- and post-processing included.
+The kernel and the ghost nodes are in `gravity.bicubic` (numba, cached on disk, single-threaded, releases the GIL);
+this module maps geodetic positions to node indices and the index-unit derivatives to gradients per metre;
+`benchmark_interp` times it.
 """
 
 from __future__ import annotations
@@ -20,124 +21,12 @@ import time
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-import numba
 import numpy as np
 import xarray as xr
 
-from rapins_grav.ins.earth import radii
 from rapins_grav.errors import InputError
-
-_TOL = 1e-9  # fraction of a cell by which a query may fall outside the edge and still count as on it
-
-
-@numba.njit(cache=True, fastmath=False, nogil=True)
-def _weights(t):
-    """Catmull-Rom weights for nodes i-1, i, i+1, i+2 at fraction t in [0, 1], and their t-derivatives."""
-    t2 = t * t
-    t3 = t2 * t
-    w0 = 0.5 * (-t3 + 2.0 * t2 - t)
-    w1 = 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0)
-    w2 = 0.5 * (-3.0 * t3 + 4.0 * t2 + t)
-    w3 = 0.5 * (t3 - t2)
-    d0 = 0.5 * (-3.0 * t2 + 4.0 * t - 1.0)
-    d1 = 0.5 * (9.0 * t2 - 10.0 * t)
-    d2 = 0.5 * (-9.0 * t2 + 8.0 * t + 1.0)
-    d3 = 0.5 * (3.0 * t2 - 2.0 * t)
-    return w0, w1, w2, w3, d0, d1, d2, d3
-
-
-@numba.njit(cache=True, nogil=True)
-def _bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
-    """Evaluate at fractional node indices (u along rows = lat, v along columns = lon).
-
-    grid: padded by 2 nodes on each side (node (i, j) of the original grid is grid[i + 2, j + 2]).
-    nu, nv: node counts of the original grid. Writes value, d/du, d/dv (per index unit) and a validity flag.
-    """
-    n = u.shape[0]
-    for k in range(n):
-        uk = u[k]
-        vk = v[k]
-        ok = True
-        if not (uk >= -_TOL and uk <= nu - 1 + _TOL):
-            ok = False
-        if periodic:
-            if not (vk >= -_TOL and vk < nv + _TOL):
-                ok = False
-        elif not (vk >= -_TOL and vk <= nv - 1 + _TOL):
-            ok = False
-        if not ok:
-            out_f[k] = np.nan
-            out_fu[k] = np.nan
-            out_fv[k] = np.nan
-            out_ok[k] = False
-            continue
-        i = int(np.floor(uk))
-        if i > nu - 2:
-            i = nu - 2
-        if i < 0:
-            i = 0
-        j = int(np.floor(vk))
-        jmax = nv - 1 if periodic else nv - 2
-        if j > jmax:
-            j = jmax
-        if j < 0:
-            j = 0
-        tu = uk - i
-        tv = vk - j
-        a0, a1, a2, a3, da0, da1, da2, da3 = _weights(tu)
-        b0, b1, b2, b3, db0, db1, db2, db3 = _weights(tv)
-        f = 0.0
-        fu = 0.0
-        fv = 0.0
-        for r in range(4):
-            if r == 0:
-                wa = a0
-                dwa = da0
-            elif r == 1:
-                wa = a1
-                dwa = da1
-            elif r == 2:
-                wa = a2
-                dwa = da2
-            else:
-                wa = a3
-                dwa = da3
-            row = i + 1 + r  # padded row of node i - 1 + r
-            g0 = grid[row, j + 1]
-            g1 = grid[row, j + 2]
-            g2 = grid[row, j + 3]
-            g3 = grid[row, j + 4]
-            s = b0 * g0 + b1 * g1 + b2 * g2 + b3 * g3
-            ds = db0 * g0 + db1 * g1 + db2 * g2 + db3 * g3
-            f += wa * s
-            fu += dwa * s
-            fv += wa * ds
-        out_f[k] = f
-        out_fu[k] = fu
-        out_fv[k] = fv
-        out_ok[k] = not np.isnan(f)
-
-
-def _pad(values: np.ndarray, periodic: bool) -> np.ndarray:
-    """Add 2 ghost nodes on each side: Keys' quadratic extrapolation, or wrap-around in a periodic longitude."""
-    z = np.asarray(values, dtype=np.float64)
-    ny, nx = z.shape
-    out = np.empty((ny + 4, nx + 4))
-    out[2:-2, 2:-2] = z
-    if periodic:
-        out[2:-2, :2] = z[:, -2:]
-        out[2:-2, -2:] = z[:, :2]
-    else:
-        out[2:-2, 1] = 3 * z[:, 0] - 3 * z[:, 1] + z[:, 2]
-        out[2:-2, 0] = 3 * out[2:-2, 1] - 3 * z[:, 0] + z[:, 1]
-        out[2:-2, -2] = 3 * z[:, -1] - 3 * z[:, -2] + z[:, -3]
-        out[2:-2, -1] = 3 * out[2:-2, -2] - 3 * z[:, -1] + z[:, -2]
-    out[1, :] = 3 * out[2, :] - 3 * out[3, :] + out[4, :]
-    out[0, :] = 3 * out[1, :] - 3 * out[2, :] + out[3, :]
-    out[-2, :] = 3 * out[-3, :] - 3 * out[-4, :] + out[-5, :]
-    out[-1, :] = 3 * out[-2, :] - 3 * out[-3, :] + out[-4, :]
-    return np.ascontiguousarray(out)
-
+from rapins_grav.gravity.bicubic import EDGE_TOL, bicubic, pad
+from rapins_grav.ins.earth import radii
 
 class MapSample(NamedTuple):
     """What `MapSampler.sample` returns; a tuple, so `value, dn, de = sampler.sample(...)` unpacks it.
@@ -271,7 +160,7 @@ class MapSampler:
             periodic = True
         return cls(name=name, lat0_deg=float(lat[0]), dlat_deg=float(dlat), nlat=int(lat.size),
                    lon0_deg=float(lon[0]), dlon_deg=float(dlon), nlon=int(lon.size), periodic=periodic,
-                   units=str(da.attrs.get("units", "mGal")), grid=_pad(values, periodic))
+                   units=str(da.attrs.get("units", "mGal")), grid=pad(values, periodic))
 
     def to_dataarray(self) -> xr.DataArray:
         """The grid's node values, without the ghost nodes.
@@ -312,7 +201,7 @@ class MapSampler:
         lat_deg, lon_deg = np.broadcast_arrays(lat_deg, lon_deg)
         shape = lat_deg.shape
         u = ((lat_deg - self.lat0_deg) / self.dlat_deg).ravel()
-        tol = _TOL * self.dlon_deg
+        tol = EDGE_TOL * self.dlon_deg
         lon_m = np.mod(lon_deg - self.lon0_deg + tol, 360.0) - tol
         v = (lon_m / self.dlon_deg).ravel()
         return shape, lat_deg, lon_deg, np.ascontiguousarray(u), np.ascontiguousarray(v)
@@ -323,7 +212,7 @@ class MapSampler:
         fu = np.empty(n)
         fv = np.empty(n)
         ok = np.empty(n, dtype=np.bool_)
-        _bicubic(self.grid, u, v, self.nlat, self.nlon, self.periodic, f, fu, fv, ok)
+        bicubic(self.grid, u, v, self.nlat, self.nlon, self.periodic, f, fu, fv, ok)
         return f, fu, fv, ok
 
     def sample(self, lat_rad, lon_rad, *, outside: str = "raise", times_s=None):
@@ -358,8 +247,8 @@ class MapSampler:
             if times_s is not None:
                 t = np.broadcast_to(np.asarray(times_s, dtype=float), shape).ravel()[k]
                 where = f"t = {t:.3f} s, " + where
-            inside = (-_TOL <= u[k] <= self.nlat - 1 + _TOL) and (
-                -_TOL <= v[k] <= self.nlon - (0 if self.periodic else 1) + _TOL)
+            inside = (-EDGE_TOL <= u[k] <= self.nlat - 1 + EDGE_TOL) and (
+                -EDGE_TOL <= v[k] <= self.nlon - (0 if self.periodic else 1) + EDGE_TOL)
             why = "touches a NaN (no data) cell of" if inside else "is outside"
             raise InputError(
                 f"position {where} {why} the map (lat {self.lat0_deg:.4f}..{self.lat_max_deg:.4f}, "

@@ -54,7 +54,7 @@ def _xrt(x: float) -> str:
 def bench_navigator(hours: float = 24.0, repeats: int = 3, ref_steps: int = 300) -> dict:
     """The RAPINS navigator (numba kernel) on the paper's damped scenario, and the same per-step loop as plain
     Python (the kernel's py_func) over `ref_steps` steps."""
-    from rapins_grav.ins import rapins
+    from rapins_grav.ins import navigator_kernel
     from rapins_grav.ins.rapins import damping_gains, navigate
     from rapins_grav.ins.sensors import realize_sensor_errors
     from rapins_grav.ins.trajectory import build_trajectory
@@ -71,12 +71,12 @@ def bench_navigator(hours: float = 24.0, repeats: int = 3, ref_steps: int = 300)
     t = _best(lambda: navigate(traj, sens, cfg["initial_errors"], gains), repeats)
     steps = int(traj.time_s.size)
     rcfg, rtraj, rsens, rgains = setup(ref_steps * cfg["simulation"]["step_s"] / 3600.0)
-    kernel = rapins._navigate
-    rapins._navigate = kernel.py_func
+    kernel = navigator_kernel.navigate_steps
+    navigator_kernel.navigate_steps = kernel.py_func
     try:
         t_ref = _best(lambda: navigate(rtraj, rsens, rcfg["initial_errors"], rgains), 2)  # 1st: helpers compile
     finally:
-        rapins._navigate = kernel
+        navigator_kernel.navigate_steps = kernel
     return {"hours": hours, "steps": steps, "seconds": t, "steps_per_s": steps / t, "x_real_time": hours * 3600 / t,
             "ref_steps": int(rtraj.time_s.size), "ref_steps_per_s": rtraj.time_s.size / t_ref,
             "cfg": cfg, "nav": nav, "gains": gains}

@@ -1,0 +1,144 @@
+"""The numba kernel of `gravity.interp.MapSampler`: bicubic convolution (Keys 1981, a = -1/2, tensor-product
+Catmull-Rom) at fractional node indices, with its derivatives, and the ghost nodes it reads beyond the grid's edges.
+
+The scheme and its properties are in `gravity.interp`'s docstring. `bicubic` is compiled with numba (cached on
+disk, single-threaded, releases the GIL); `pad` prepares the grid it reads.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+EDGE_TOL = 1e-9  # fraction of a cell by which a query may fall outside the edge and still count as on it
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _weights(t):
+    """Catmull-Rom weights for nodes i-1, i, i+1, i+2 at fraction t in [0, 1], and their t-derivatives."""
+    t2 = t * t
+    t3 = t2 * t
+    w0 = 0.5 * (-t3 + 2.0 * t2 - t)
+    w1 = 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0)
+    w2 = 0.5 * (-3.0 * t3 + 4.0 * t2 + t)
+    w3 = 0.5 * (t3 - t2)
+    d0 = 0.5 * (-3.0 * t2 + 4.0 * t - 1.0)
+    d1 = 0.5 * (9.0 * t2 - 10.0 * t)
+    d2 = 0.5 * (-9.0 * t2 + 8.0 * t + 1.0)
+    d3 = 0.5 * (3.0 * t2 - 2.0 * t)
+    return w0, w1, w2, w3, d0, d1, d2, d3
+
+
+@numba.njit(cache=True, nogil=True)
+def bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
+    """Evaluate the interpolant at fractional node indices, into the output arrays.
+
+    Parameters
+    ----------
+    grid : ndarray, shape (nu + 4, nv + 4)
+        Node values (grid units, mGal) padded by `pad`: node (i, j) of the original grid is grid[i + 2, j + 2].
+    u, v : ndarray, shape (n,)
+        Fractional node indices along the rows (latitude) and the columns (longitude).
+    nu, nv, periodic : int, int, bool
+        Node counts of the original grid; its columns wrap around (360 degrees of longitude).
+    out_f, out_fu, out_fv, out_ok : ndarray, shape (n,)
+        Written: the value (grid units), d/du, d/dv (grid units per index step; NaN outside) and the validity.
+    """
+    n = u.shape[0]
+    for k in range(n):
+        uk = u[k]
+        vk = v[k]
+        ok = True
+        if not (uk >= -EDGE_TOL and uk <= nu - 1 + EDGE_TOL):
+            ok = False
+        if periodic:
+            if not (vk >= -EDGE_TOL and vk < nv + EDGE_TOL):
+                ok = False
+        elif not (vk >= -EDGE_TOL and vk <= nv - 1 + EDGE_TOL):
+            ok = False
+        if not ok:
+            out_f[k] = np.nan
+            out_fu[k] = np.nan
+            out_fv[k] = np.nan
+            out_ok[k] = False
+            continue
+        i = int(np.floor(uk))
+        if i > nu - 2:
+            i = nu - 2
+        if i < 0:
+            i = 0
+        j = int(np.floor(vk))
+        jmax = nv - 1 if periodic else nv - 2
+        if j > jmax:
+            j = jmax
+        if j < 0:
+            j = 0
+        tu = uk - i
+        tv = vk - j
+        a0, a1, a2, a3, da0, da1, da2, da3 = _weights(tu)
+        b0, b1, b2, b3, db0, db1, db2, db3 = _weights(tv)
+        f = 0.0
+        fu = 0.0
+        fv = 0.0
+        for r in range(4):
+            if r == 0:
+                wa = a0
+                dwa = da0
+            elif r == 1:
+                wa = a1
+                dwa = da1
+            elif r == 2:
+                wa = a2
+                dwa = da2
+            else:
+                wa = a3
+                dwa = da3
+            row = i + 1 + r  # padded row of node i - 1 + r
+            g0 = grid[row, j + 1]
+            g1 = grid[row, j + 2]
+            g2 = grid[row, j + 3]
+            g3 = grid[row, j + 4]
+            s = b0 * g0 + b1 * g1 + b2 * g2 + b3 * g3
+            ds = db0 * g0 + db1 * g1 + db2 * g2 + db3 * g3
+            f += wa * s
+            fu += dwa * s
+            fv += wa * ds
+        out_f[k] = f
+        out_fu[k] = fu
+        out_fv[k] = fv
+        out_ok[k] = not np.isnan(f)
+
+
+def pad(values: np.ndarray, periodic: bool) -> np.ndarray:
+    """The node values with 2 ghost nodes on each side, as `bicubic` reads them.
+
+    Parameters
+    ----------
+    values : ndarray, shape (ny, nx)
+        Node values (grid units, mGal), rows along latitude.
+    periodic : bool
+        The columns wrap around: the ghost columns are the other edge's columns, not extrapolated.
+
+    Returns
+    -------
+    ndarray, shape (ny + 4, nx + 4)
+        C-contiguous float64 copy; ghost nodes by Keys' quadratic extrapolation f[-1] = 3 f[0] - 3 f[1] + f[2]
+        (applied twice), or wrap-around in a periodic longitude.
+    """
+    z = np.asarray(values, dtype=np.float64)
+    ny, nx = z.shape
+    out = np.empty((ny + 4, nx + 4))
+    out[2:-2, 2:-2] = z
+    if periodic:
+        out[2:-2, :2] = z[:, -2:]
+        out[2:-2, -2:] = z[:, :2]
+    else:
+        out[2:-2, 1] = 3 * z[:, 0] - 3 * z[:, 1] + z[:, 2]
+        out[2:-2, 0] = 3 * out[2:-2, 1] - 3 * z[:, 0] + z[:, 1]
+        out[2:-2, -2] = 3 * z[:, -1] - 3 * z[:, -2] + z[:, -3]
+        out[2:-2, -1] = 3 * out[2:-2, -2] - 3 * z[:, -1] + z[:, -2]
+    out[1, :] = 3 * out[2, :] - 3 * out[3, :] + out[4, :]
+    out[0, :] = 3 * out[1, :] - 3 * out[2, :] + out[3, :]
+    out[-2, :] = 3 * out[-3, :] - 3 * out[-4, :] + out[-5, :]
+    out[-1, :] = 3 * out[-2, :] - 3 * out[-3, :] + out[-4, :]
+    return np.ascontiguousarray(out)
