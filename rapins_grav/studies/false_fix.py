@@ -29,6 +29,7 @@ from pathlib import Path
 
 from rapins_grav.estimation.problem import FusionProblem, sample_map_safe, true_position
 from rapins_grav.mission.config import cruise_speed_m_s, load_scenario
+from rapins_grav.mission.estimators import graph_outputs
 from rapins_grav.mission.run import run_scenario
 from rapins_grav.studies.fix_diagnostics import (OffsetPosterior, curvature_term, filtered_position_sigma,
                                                  ins_consistency, map_hessian, offset_posterior,
@@ -310,13 +311,13 @@ def _seeds(text: str) -> list[int]:
 
 
 def scan(seeds, overrides=()) -> list[dict]:
-    """Summary rows of the case over seeds (batch, online, INS)."""
+    """Summary rows of the case over seeds (the INS and each factor-graph solver: batch, online)."""
     cfg = load_scenario(SCENARIO, list(CASE_OVERRIDES) + list(overrides))
     rows = []
     for seed in seeds:
         s = run_scenario(cfg, seed=seed).summary
         row = {"seed": seed, "ins_rms": s["ins"]["position_error_m"]["rms"]}
-        for k in ("batch", "online"):
+        for k in graph_outputs():
             b = s[k]
             row[k] = dict(rms=b["position_error_m"]["rms"], nees=b["nees_mean"], cov=b["coverage_95"],
                           mis=b["hpl_m"]["misleading_fraction"], pcrb=b["pcrb_m_rms"], it=b["iterations"],

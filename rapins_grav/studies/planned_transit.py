@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.mission.estimators import graph_outputs
+
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "planned_transit.toml"
 ROOT_SEED = 20240613
@@ -38,11 +40,12 @@ def _run_one(task: dict) -> dict:
     res = run_scenario(task["cfg"], seed=task["seed"], progress=False)
     s, ds = res.summary, res.dataset
     e = np.hypot(ds["err_north_batch"].values, ds["err_east_batch"].values)
+    solvers = graph_outputs()   # batch, online: their errors, bounds and NEES under their output names
     return {"route": task["route"], "run": task["run"], "seed": task["seed"],
             "ins_final_m": s["ins"]["position_error_m"]["final"],
-            "batch": s["batch"]["position_error_m"], "online": s["online"]["position_error_m"],
-            "batch_pcrb_rms_m": s["batch"]["pcrb_m_rms"], "online_pcrb_rms_m": s["online"]["pcrb_m_rms"],
-            "batch_nees_mean": s["batch"]["nees_mean"], "online_nees_mean": s["online"]["nees_mean"],
+            **{k: s[k]["position_error_m"] for k in solvers},
+            **{f"{k}_pcrb_rms_m": s[k]["pcrb_m_rms"] for k in solvers},
+            **{f"{k}_nees_mean": s[k]["nees_mean"] for k in solvers},
             "epoch_time_s": ds["epoch_time"].values.tolist(), "batch_error_m": e.tolist(),
             "run_time_s": time.perf_counter() - t0}
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from rapins_grav.atomic import atomic_write
+from rapins_grav.mission.estimators import graph_outputs
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "survey_lawnmower.toml"
 
@@ -46,16 +47,16 @@ CASES = {
 
 
 def _one(job):
-    """(case, seed, scenario, overrides) -> (case, seed, batch RMS m, online RMS m or None, INS RMS m)."""
+    """(case, seed, scenario, overrides) -> (case, seed, (RMS m of each factor-graph solver, in `graph_outputs()`
+    order: batch, online; None for one that did not run), INS RMS m)."""
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.run import run_scenario
 
     case, seed, scenario, overrides = job
     r = run_scenario(load_scenario(scenario, ["output.figures=false", *overrides]), seed=seed)
     s = r.summary
-    online = s.get("online")
-    return (case, seed, s["batch"]["position_error_m"]["rms"],
-            online["position_error_m"]["rms"] if online else None, s["ins"]["position_error_m"]["rms"])
+    solvers = tuple(s[k]["position_error_m"]["rms"] if s.get(k) else None for k in graph_outputs())
+    return case, seed, solvers, s["ins"]["position_error_m"]["rms"]
 
 
 def run_study(seeds, duration_h=8.0, workers=1, scenario=SCENARIO, cases=CASES, log=print, overrides=()):
@@ -66,17 +67,18 @@ def run_study(seeds, duration_h=8.0, workers=1, scenario=SCENARIO, cases=CASES, 
     rms = {c: {} for c in cases}
     with ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext() as pool:
         results = pool.map(_one, jobs) if pool is not None else map(_one, jobs)
-        for i, (c, s, b, o, ins) in enumerate(results, 1):
-            rms[c][s] = (b, o, ins)
-            log(f"[{i}/{len(jobs)}] {c}, seed {s}: batch {b:.0f} m" + (f", online {o:.0f} m" if o else ""))
+        for i, (c, s, solvers, ins) in enumerate(results, 1):
+            rms[c][s] = (*solvers, ins)
+            log(f"[{i}/{len(jobs)}] {c}, seed {s}: "
+                + ", ".join(f"{k} {v:.0f} m" for k, v in zip(graph_outputs(), solvers) if v))
     out = {"scenario": Path(scenario).name, "duration_h": duration_h, "seeds": list(seeds), "set": list(overrides),
            "cases": {}}
     clean = rms["clean"]
     for c in cases:
-        row = {"batch_rms_m": [rms[c][s][0] for s in seeds], "online_rms_m": [rms[c][s][1] for s in seeds],
-               "ins_rms_m": [rms[c][s][2] for s in seeds]}
+        row = {f"{est}_rms_m": [rms[c][s][k] for s in seeds] for k, est in enumerate(graph_outputs())}
+        row["ins_rms_m"] = [rms[c][s][-1] for s in seeds]
         if c != "clean":
-            for est, k in (("batch", 0), ("online", 1)):
+            for k, est in enumerate(graph_outputs()):
                 r = [rms[c][s][k] / clean[s][k] for s in seeds if rms[c][s][k] is not None]
                 row[f"{est}_ratio"] = r
                 row[f"{est}_ratio_median"] = float(np.median(r)) if r else None
