@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,12 +16,10 @@ from rapins_grav.gravity.area import HALF_VALUE_X_MARKOV2, MAPS_DIR, area_from_d
 from rapins_grav.gravity.field import (
     _shaped_noise,
     _wavenumbers,
-    benchmark_synthesis,
     deflections_from_anomaly,
     parker_gravity_hat,
     resolve_seamounts,
     synthesize_truth,
-    with_field,
 )
 from rapins_grav.units import ARCSEC, DEG, MGAL
 
@@ -202,7 +202,8 @@ def test_seamount_deflection_signs():
 
 def test_seamount_chain_flank_gradients():
     """Every seamount of the seamount_chain preset has a maximum surface flank gradient of 3-7 mGal/km."""
-    a = with_field(load_area("seamount_chain"), roughness_rms_m=0.0)
+    a = load_area("seamount_chain")
+    a = replace(a, field={**a.field, "roughness_rms_m": 0.0})
     ds = synthesize_truth(a, spacing_m=500.0)
     sp_km = ds.attrs["spacing_m"] / 1000.0
     gy, gx = np.gradient(ds.dg.values, sp_km)
@@ -246,9 +247,15 @@ def test_presets_load_and_cover_the_scenarios(name):
         assert km_ns >= 300.0 and (a.lon_max_deg - a.lon_min_deg) * 96.4 >= 300.0
 
 
+def _synthesis_time_s(area: str, spacing_m: float) -> float:
+    t0 = time.perf_counter()
+    synthesize_truth(load_area(area), spacing_m=spacing_m)
+    return time.perf_counter() - t0
+
+
 def test_timing_spectral_and_geological():
-    t_spec = benchmark_synthesis("philippine_sea_rough", 250.0)
-    t_geo = benchmark_synthesis("seamount_chain", 250.0)
+    t_spec = _synthesis_time_s("philippine_sea_rough", 250.0)
+    t_geo = _synthesis_time_s("seamount_chain", 250.0)
     print(f"\nsynthesis 300 km x 300 km at 250 m: spectral {t_spec:.2f} s, geological {t_geo:.2f} s")
     assert t_spec < 15.0
     assert t_geo < 60.0

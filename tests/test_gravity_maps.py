@@ -13,7 +13,7 @@ from rapins_grav.errors import InputError
 from rapins_grav.cli.map import add_map_commands
 from rapins_grav.gravity.grids import write_gmt_grid
 from rapins_grav.gravity.interp import MapSampler
-from rapins_grav.gravity.maps import (lowpass, lowpass_margin_deg, make_map, plot_resolution_error, read_map,
+from rapins_grav.gravity.maps import (lowpass, lowpass_margin_deg, make_map, read_map,
                                       resolution_error_curve, write_map)
 
 
@@ -39,7 +39,7 @@ def truth():
     return rough_truth()
 
 
-def test_resolution_error_grows_monotonically(truth, tmp_path):
+def test_resolution_error_grows_monotonically(truth):
     res = [0.25, 0.5, 1.0, 2.0, 5.0]
     t = np.linspace(0, 1, 3000)     # a diagonal track with a bend, inside every product's coverage
     lat = 20.2 + 0.6 * t
@@ -49,9 +49,6 @@ def test_resolution_error_grows_monotonically(truth, tmp_path):
     assert np.all(np.diff(rms) > 0)
     assert rms[-1] > 4 * rms[0]
     assert rms[-1] < float(truth.dg.std())     # a 5' map still explains most of a 10 km-correlated field
-    png = tmp_path / "res.png"
-    plot_resolution_error(res, rms, png, truth_std_mgal=float(truth.dg.std()))
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 
 def test_lowpass_has_half_power_at_twice_the_spacing():

@@ -22,14 +22,13 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
 
 import numpy as np
 import scipy.fft as sfft
 import xarray as xr
 
 from rapins_grav.ins.earth import G_NEWTON, normal_gravity_ellipsoid, radii
-from rapins_grav.gravity.area import HALF_VALUE_X_MARKOV2, MAX_TRUTH_POINTS, AreaSpec, load_area
+from rapins_grav.gravity.area import HALF_VALUE_X_MARKOV2, MAX_TRUTH_POINTS, AreaSpec
 from rapins_grav.gravity.area import truth_axes, truth_grid as _grid  # noqa: F401 (truth_axes re-exported)
 from rapins_grav.units import ARCSEC, DEG, KM, MGAL
 
@@ -425,48 +424,3 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
         attrs=attrs)
     log("done")
     return ds
-
-
-def benchmark_synthesis(area: str | AreaSpec = "philippine_sea_rough", spacing_m: float | None = 250.0,
-                        repeats: int = 1) -> float:
-    """Wall-clock time to synthesize the truth field of an area.
-
-    Parameters
-    ----------
-    area : str or AreaSpec, optional
-        Preset name or area.
-    spacing_m : float or None, optional
-        Truth spacing, m (None: the area's own).
-    repeats : int, optional
-        Number of syntheses; the best is reported.
-
-    Returns
-    -------
-    float
-        Best wall-clock time, s.
-    """
-    spec = load_area(area) if isinstance(area, str) else area
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        synthesize_truth(spec, spacing_m=spacing_m)
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def with_field(area: AreaSpec, **overrides) -> AreaSpec:
-    """A copy of an area with some `[field]` parameters replaced (for tests and studies).
-
-    Parameters
-    ----------
-    area : AreaSpec
-        The area.
-    **overrides
-        `[field]` keys and their new values, already valid (not checked again).
-
-    Returns
-    -------
-    AreaSpec
-        The modified copy.
-    """
-    return replace(area, field={**area.field, **overrides})

@@ -29,12 +29,10 @@ Error budget attributes (mGal), estimated at up to 20 000 random truth nodes ins
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
 from rapins_grav.ins.earth import radii
-from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
 
 MIN_RESOLUTION_ARCMIN = 0.1
@@ -394,58 +392,3 @@ def resolution_error_curve(truth: xr.Dataset, resolutions_arcmin, lat, lon, *, m
         v = MapSampler.from_dataarray(m["dg"], name=f"{r:g}' map").sample(lat_r, lon_r)[0]
         out.append(float(np.sqrt(np.mean((v - true_v) ** 2))))
     return np.asarray(out)
-
-
-def plot_resolution_error(resolutions_arcmin, rms_mgal, path, *, title: str | None = None,
-                          truth_std_mgal: float | None = None) -> None:
-    """Figure (PNG, written atomically) of the along-track RMS of map - truth against map resolution, log-log.
-
-    Parameters
-    ----------
-    resolutions_arcmin : sequence of float
-        Map spacings, arcmin.
-    rms_mgal : sequence of float
-        RMS of map - truth along the track at each spacing, mGal.
-    path : str or pathlib.Path
-        Output PNG.
-    title : str, optional
-        Figure title.
-    truth_std_mgal : float, optional
-        The truth's standard deviation along the track, mGal (drawn as a reference line).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    res = np.asarray(resolutions_arcmin, float)
-    rms = np.asarray(rms_mgal, float)
-    fig, ax = plt.subplots(figsize=(6.0, 4.0), dpi=120)
-    ax.loglog(res, rms, "o-", color="C0", label="RMS(map − truth) along track")
-    if truth_std_mgal is not None:
-        ax.axhline(truth_std_mgal, color="0.5", ls="--", lw=1, label=f"truth σ = {truth_std_mgal:.1f} mGal")
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
-
-    plain = FuncFormatter(lambda x, _: f"{x:g}")
-    ax.set_xticks(res)
-    ax.xaxis.set_major_formatter(plain)
-    ax.xaxis.set_minor_formatter(NullFormatter())
-    ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
-    ax.yaxis.set_major_formatter(plain)
-    ax.yaxis.set_minor_formatter(NullFormatter())
-    ax.set_xlabel("map node spacing [arcmin]")
-    ax.set_ylabel("RMS error [mGal]")
-    ax.grid(True, which="both", alpha=0.3)
-    sec = ax.secondary_xaxis("top", functions=(lambda a: a * 1.852, lambda k: k / 1.852))
-    sec.set_xticks(res * 1.852)
-    sec.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.3g}"))
-    sec.xaxis.set_minor_formatter(NullFormatter())
-    sec.set_xlabel("node spacing [km] (1' of latitude = 1.852 km)")
-    ax.set_title(title or "Map resolution error")
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    try:
-        atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
-    finally:
-        plt.close(fig)

@@ -48,7 +48,7 @@ import numpy as np
 
 from rapins_grav.ins import earth, navigator_kernel
 from rapins_grav.ins.damping import DampingGains, damping_gains  # noqa: F401 (re-exported)
-from rapins_grav.units import ARCSEC, DEG, HOUR
+from rapins_grav.units import ARCSEC, DEG
 
 
 @dataclass(frozen=True)
