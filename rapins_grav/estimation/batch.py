@@ -21,8 +21,10 @@ import gtsam
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.graph import Normalized, RowFactors, tree_marginals
+from rapins_grav.estimation.graph import Normalized, tree_marginals
 from rapins_grav.estimation.forward import ForwardFilter, retirement
+from rapins_grav.estimation.map_error import model_of
+from rapins_grav.estimation.measurement_model import gradient_term_variance
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, run_monitor
 
 MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
@@ -30,8 +32,6 @@ from rapins_grav.estimation.problem import (
     FusionProblem,
     true_position,
     FusionSolution,
-    predict_measurements,
-    predict_spatial,
     propagate_mean,
     robust_loss,
     robust_weight,
@@ -41,25 +41,22 @@ from rapins_grav.estimation.problem import (
 @dataclass(frozen=True)
 class _Rows:
     """Gravity rows linearized at (y, yn): whitened residuals r = (h - z)/sigma, normalized Jacobian rows on the
-    epoch states `a` and (spatial model) on the stencil nodes `an` at `ids`, and the inside mask."""
+    epoch states `a` and on the stencil nodes `an` at `ids` (M, S; S = 0 without map-error nodes), and the inside
+    mask."""
 
     r: np.ndarray
     a: np.ndarray
     inside: np.ndarray
-    ids: np.ndarray | None = None
-    an: np.ndarray | None = None
+    ids: np.ndarray
+    an: np.ndarray
 
 
 def _gravity_eval(nz: Normalized, y: np.ndarray, yn: np.ndarray) -> _Rows:
     """One map call for all measurements at the normalized unknowns (y, yn)."""
     p = nz.p
     x_meas = y[p.meas_epoch] * nz.s
-    if p.map_field is None:
-        h, jac, inside = predict_measurements(p, x_meas)
-        ids = an = None
-    else:
-        h, jac, ids, jn, inside = predict_spatial(p, x_meas, yn * nz.s_node)
-        an = jn * nz.s_node / p.meas_sigma_mgal[:, None]
+    h, jac, ids, jn, inside = model_of(p).evaluate(p, x_meas, yn * nz.s_node)
+    an = jn * nz.s_node / p.meas_sigma_mgal[:, None]
     r = (h - p.meas_value_mgal) / p.meas_sigma_mgal
     a = jac * nz.s[None, :] / p.meas_sigma_mgal[:, None]
     return _Rows(r, a, inside, ids, an)
@@ -73,48 +70,25 @@ def _cost(nz: Normalized, y: np.ndarray, yn: np.ndarray, rows: _Rows) -> float:
 
 def _gravity_factors(nz: Normalized, y, yn, rows: _Rows, graph: gtsam.GaussianFactorGraph):
     """Add the gravity rows linearized at (y, yn), IRLS-weighted, in absolute form:
-    sqrt(w) (r + A (u' - u)) -> A' = sqrt(w) A, b' = sqrt(w) (A u - r). Temporal model: one JacobianFactor per
-    epoch; spatial model: one factor per measurement on its epoch and its 4 stencil nodes."""
+    sqrt(w) (r + A (u' - u)) -> A' = sqrt(w) A, b' = sqrt(w) (A u - r), as the map-error model's factors
+    (`estimation.map_error`: temporal, one JacobianFactor per epoch; spatial, one factor per measurement on its epoch
+    and its stencil nodes)."""
     p = nz.p
     inside = rows.inside
     r = np.where(inside, rows.r, 0.0)
     sw = np.sqrt(robust_weight(r, p.robust, p.robust_k)) * inside
     aw = rows.a * sw[:, None]
     bw = sw * (np.einsum("mi,mi->m", rows.a, y[p.meas_epoch]) - r)
-    if rows.ids is None:
-        b = nz.bounds
-        for k in np.flatnonzero(np.diff(b)):
-            lo, hi = b[k], b[k + 1]
-            graph.add(gtsam.JacobianFactor(int(k), aw[lo:hi], bw[lo:hi], gtsam.noiseModel.Unit.Create(int(hi - lo))))
-        return
     anw = rows.an * sw[:, None]
     bw = bw + sw * np.sum(rows.an * yn[rows.ids], axis=1)
-    rf = getattr(nz, "_row_factors", None)
-    if rf is None or not np.array_equal(rf[0], rows.ids):      # the stencils fix the keys: build once per pass
-        keys = [[int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in rows.ids[j]] for j in range(p.n_meas)]
-        rf = (rows.ids.copy(), RowFactors(keys, nz.zero_values()))
-        nz._row_factors = rf
-    blocks = [[aw[j][None, :]] + [np.array([[v]]) for v in anw[j]] for j in range(p.n_meas)]
-    graph.push_back(rf[1].linearize(blocks, bw))
-
-
-def _ordering(nz: Normalized, graph: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
-    """The epoch chain's natural order for the temporal model (its fill-in is minimal); COLAMD with map nodes."""
-    return nz.ordering if nz.n_nodes == 0 else gtsam.Ordering.ColamdGaussianFactorGraph(graph)
+    model_of(p).batch_factors(nz, graph, aw, bw, rows.ids, anw)
 
 
 def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str):
-    """optimize() or eliminateMultifrontal() of the linear system. With map nodes GTSAM's default (Cholesky where it
-    can) is 3x faster than QR and succeeds (measured on the survey); the temporal model's chain needs QR (its
-    Cholesky pivots fail), and QR is the fallback whenever Cholesky reports an indeterminate system."""
-    order = _ordering(nz, graph)
+    """optimize() or eliminateMultifrontal() of the linear system, in the map-error model's ordering and
+    factorization (`estimation.map_error`)."""
     call = graph.optimize if what == "optimize" else graph.eliminateMultifrontal
-    if nz.n_nodes:
-        try:
-            return call(order)
-        except RuntimeError:
-            pass
-    return call(order, gtsam.EliminateQR)
+    return model_of(nz.p).eliminate(nz, graph, call)
 
 
 def _unpack(nz: Normalized, vv: gtsam.VectorValues) -> tuple[np.ndarray, np.ndarray]:
@@ -168,22 +142,39 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
                  monitor: MonitorConfig | None = None, start=None, passes: int = 2) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
-    init: "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
-    ``basin_kwargs``; defaults: prior and search sigma from prior_cov, 1800 s window, step = sigma/20) and starts
-    from its best offset. ``initial_offset=(north_m, east_m)`` adds a given offset at epoch 0 instead.
-    Convergence: the largest step of any normalized state (state / prior sigma) is below ``tol``. A step that
-    raises the robust cost is halved (up to 6 times). ``progress(iteration, cost)`` is called after each iteration.
-    ``cost_rtol``: also converged when an iteration lowers the cost by less than this fraction (IRLS with Huber
-    weights converges linearly: on the 72 h transit the cost is flat to 1e-9 after 15 iterations while the largest
-    normalized step, in units of a 10 m prior sigma, still exceeds 1e-4 until iteration 30).
-    A solver that fails returns its current estimate with ``converged=False`` and a message.
+    With map-error nodes or a gradient variance (``meas_grad_var``) the problem is solved in `passes` passes, each
+    reading the nodes at the previous pass's estimate of the true track and adding the gradient term's variance from
+    its filtered position covariance. A step that raises the robust cost is halved (up to 6 times); a solver that
+    fails returns its current estimate with ``converged=False`` and a message.
 
-    With map-error nodes or a map-error gradient variance (``meas_grad_var``) the problem is solved in `passes`
-    passes: each reads the nodes at the previous pass's estimate of the true track (``node_ref``) and adds the
-    gradient term's variance from the previous pass's (filtered) position covariance. monitor: the consistency
-    monitor's settings (`estimation.monitor`; None: none), run on the final pass's linearization; alerts scale the
-    variances of the measurements in their spans and the problem is solved once more. start: (x (K, n), nodes
-    (N,) mGal) to start from.
+    Parameters
+    ----------
+    problem : FusionProblem
+    max_iterations, tol : int, float
+        Gauss-Newton iterations per solve at most; converged when the largest step of any normalized state (state /
+        prior sigma) is below `tol`.
+    init : str
+        "prior" starts from the propagated prior mean; "basin" first runs ``ambiguity.basin_search`` (with
+        ``basin_kwargs``; defaults: prior and search sigma from prior_cov, 1800 s window, step = sigma / 20) and
+        starts from its best offset.
+    initial_offset : (north_m, east_m), optional
+        A given horizontal offset at epoch 0 instead, m.
+    basin_kwargs : dict, optional
+    progress : callable, optional
+        ``progress(iteration, cost)`` after each iteration.
+    cost_rtol : float, optional
+        Also converged when an iteration lowers the cost by less than this fraction (IRLS with Huber weights
+        converges linearly: the cost flattens long before the largest normalized step drops below ``tol``).
+    monitor : MonitorConfig, optional
+        The consistency monitor's settings (`estimation.monitor`, `_monitor_rounds`; None: none).
+    start : (x (K, n), nodes (N,) mGal), optional
+        The state to start from (state units).
+    passes : int
+        Passes with map-error nodes or a gradient variance.
+
+    Returns
+    -------
+    FusionSolution : mean and marginal covariances (GTSAM's Bayes tree); with nodes their means and sigmas, mGal.
     """
     t_start = time.perf_counter()
     p = problem
@@ -207,22 +198,9 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         if two_stage and (i < n_pass - 1 or monitor is not None):
             fwd = _forward(nzq, y, yn, rows)
             pos_cov = fwd[2]
-    mon = None
-    lam = np.ones(q.n_meas)
-    for _ in range(MONITOR_ROUNDS if monitor is not None else 0):
-        nu, s, _ = fwd if fwd is not None else _forward(nzq, y, yn, rows)
-        fwd = None
-        ok = np.isfinite(nu)
-        m = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
-        mon = mon or m                                   # the alerts reported are the first test's
-        if not (m.alerts and monitor.adapt):
-            break
-        step = alert_step(m, q.meas_time_s)
-        lam *= step
-        q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
-        nzq = Normalized(q)
-        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
-        iterations += it
+    q, nzq, y, yn, rows, it, converged, msg, mon, lam = _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts,
+                                                                        converged, msg)
+    iterations += it
     messages += [m for m in msg if m]
     cov_y, node_var, err = _marginals(nzq, y, yn, rows)
     if err:
@@ -240,18 +218,40 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     return sol
 
 
+def _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts, converged, msg):
+    """The consistency monitor's test-adapt-solve rounds (at most MONITOR_ROUNDS; none without `monitor`) after the
+    last pass: test the innovations of the forward filter over the linearization (`fwd` if given), scale the
+    variances of the measurements in the alerts' spans and solve again. Returns the final (problem, its Normalized,
+    y, yn, rows, iterations, converged, messages) and (the first test's Monitor or None, the variance factors (M,))."""
+    mon, iterations = None, 0
+    lam = np.ones(q.n_meas)
+    for _ in range(MONITOR_ROUNDS if monitor is not None else 0):
+        nu, s, _ = fwd if fwd is not None else _forward(nzq, y, yn, rows)
+        fwd = None
+        ok = np.isfinite(nu)
+        m = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
+        mon = mon or m                                   # the alerts reported are the first test's
+        if not (m.alerts and monitor.adapt):
+            break
+        step = alert_step(m, q.meas_time_s)
+        lam *= step
+        q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
+        nzq = Normalized(q)
+        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
+        iterations += it
+    return q, nzq, y, yn, rows, iterations, converged, msg, mon, lam
+
+
 def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> FusionProblem:
     """The problem of one pass: nodes read at the estimated true track of `y`, and the measurement variance plus
     the map-error gradient term meas_grad_var x trace(P_pos) (from the previous pass's position covariance)."""
-    if p.map_field is None and p.meas_grad_var == 0:
-        return p
     x_meas = y[p.meas_epoch] * nz.s
     lat, lon = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
-    kw = {"node_ref": np.column_stack([lat, lon])} if p.map_field is not None else {}
+    kw = model_of(p).node_reference(lat, lon)
     if pos_cov is not None and p.meas_grad_var > 0:
         tr = np.einsum("kii->k", pos_cov)[p.meas_epoch]
-        kw["meas_sigma_mgal"] = np.sqrt(p.meas_sigma_mgal ** 2 + p.meas_grad_var * tr)
-    return replace(p, **kw)
+        kw["meas_sigma_mgal"] = np.sqrt(p.meas_sigma_mgal ** 2 + gradient_term_variance(p.meas_grad_var, tr))
+    return replace(p, **kw) if kw else p
 
 
 def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress):
@@ -323,27 +323,23 @@ def _forward(nz: Normalized, y, yn, rows: _Rows):
     r = np.where(rows.inside, rows.r, 0.0)
     sw = np.sqrt(robust_weight(r, p.robust, p.robust_k)) * rows.inside
     z = sw * (np.einsum("mi,mi->m", rows.a, y[p.meas_epoch]) - r)
-    if rows.ids is not None:
-        z = z + sw * np.sum(rows.an * yn[rows.ids], axis=1)
+    z = z + sw * np.sum(rows.an * yn[rows.ids], axis=1)
     nu = np.full(p.n_meas, np.nan)
     s = np.full(p.n_meas, np.nan)
     ij = [p.i_north, p.i_east]
     pos = np.empty((p.n_epochs, 2, 2))
-    retire = retirement(p.map_field, rows.ids, rows.inside, nz.bounds) if rows.ids is not None else None
+    retire = retirement(p.map_field, rows.ids, rows.inside, nz.bounds)
     for k in range(p.n_epochs):
         if k:
             ff.predict()
         for j in range(nz.bounds[k], nz.bounds[k + 1]):
             if not rows.inside[j]:
                 continue
-            ids = None if rows.ids is None else rows.ids[j]
-            if ids is not None:
-                ff.add_nodes(ids)
-            nu[j], s[j] = ff.update(sw[j] * rows.a[j], ids, None if ids is None else sw[j] * rows.an[j] / nz.s_node,
+            ff.add_nodes(rows.ids[j])
+            nu[j], s[j] = ff.update(sw[j] * rows.a[j], rows.ids[j], sw[j] * rows.an[j] / nz.s_node,
                                     resid=float(z[j]))
         pos[k] = ff.P_x[np.ix_(ij, ij)] * np.outer(nz.s[ij], nz.s[ij])
-        if retire is not None:
-            ff.retire(retire[k])
+        ff.retire(retire[k])
     return nu, s, pos
 
 

@@ -45,28 +45,30 @@ from rapins_grav.errors import InputError
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
+from rapins_grav.estimation.map_error import model_of
+from rapins_grav.estimation.measurement_model import gradient_term_variance
 from rapins_grav.estimation.problem import (
     FusionProblem,
     FusionSolution,
-    predict_measurements,
-    predict_spatial,
     robust_weight,
     true_position,
 )
 
 
 class _NodeState:
-    """The map-error nodes in the online smoother: current keys, estimates, carried marginals (normalized units)."""
+    """The map-error nodes in the online smoother: current keys, estimates, carried marginals (normalized units);
+    none without map-error nodes (every method is then a no-op)."""
 
     def __init__(self, nz: Normalized, first_key: int, zeros: _Zeros):
         self.nz = nz
         self.zeros = zeros
         self.f = nz.p.map_field
-        self.key = -np.ones(self.f.n_nodes, dtype=np.int64)   # current GTSAM key, -1: not in the smoother
-        self.entered = np.zeros(self.f.n_nodes, dtype=bool)
-        self.value = np.zeros(self.f.n_nodes)                 # last estimate
-        self.sd = np.ones(self.f.n_nodes)                     # marginal sigma when it left (or the prior's)
-        self.stamp = np.full(self.f.n_nodes, -np.inf)         # last timestamp given to its key
+        n_nodes = nz.p.n_nodes
+        self.key = -np.ones(n_nodes, dtype=np.int64)          # current GTSAM key, -1: not in the smoother
+        self.entered = np.zeros(n_nodes, dtype=bool)
+        self.value = np.zeros(n_nodes)                        # last estimate
+        self.sd = np.ones(n_nodes)                            # marginal sigma when it left (or the prior's)
+        self.stamp = np.full(n_nodes, -np.inf)                # last timestamp given to its key
         self.next_key = first_key
         self.reentries = 0
 
@@ -87,6 +89,8 @@ class _NodeState:
         f, s = self.f, self.nz.s_node
         ids = np.unique(ids)
         ids = ids[self.key[ids] < 0]
+        if not ids.size:
+            return
         for i in ids[np.argsort(f.first_index[ids], kind="stable")]:
             i = int(i)
             if self.entered[i]:
@@ -139,7 +143,7 @@ class _Rows:
     form (aw, anw, bw: sqrt(w) (A u - r)) that both the smoother and the monitor's filter take. `lam` multiplies
     the measurement variances (the monitor's adaptation)."""
 
-    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState | None, lam=1.0,
+    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState, lam=1.0,
                  extra_var=0.0):
         p = nz.p
         self.js = js
@@ -147,14 +151,10 @@ class _Rows:
         sub = _Subset(p, js, x)
         lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
         self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
-        if nodes is None:
-            h, jac, inside = predict_measurements(sub, x)
-            self.ids = self.an = self.node_val = None
-        else:
-            h, jac, ids, jn, inside = predict_spatial(sub, x, nodes.value * nz.s_node)
-            inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
-            self.ids, self.node_val = ids, nodes.value[ids]
-            self.an = jn * nz.s_node / self.sig[:, None]
+        h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.value * nz.s_node)
+        inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
+        self.ids, self.node_val = ids, nodes.value[ids]
+        self.an = jn * nz.s_node / self.sig[:, None]
         self.h = h
         self.r = (h - p.meas_value_mgal[js]) / self.sig
         self.a = jac * nz.s[None, :] / self.sig[:, None]
@@ -164,25 +164,17 @@ class _Rows:
         sw = np.sqrt(robust_weight(rr, p.robust, p.robust_k)) * inside
         self.aw = self.a * sw[:, None]
         self.bw = sw * (np.einsum("mi,mi->m", self.a, y_rows) - rr)
-        self.anw = None
-        if nodes is not None:
-            self.anw = self.an * sw[:, None]
-            self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
+        self.anw = self.an * sw[:, None]
+        self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
 
-    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState | None, zeros: _Zeros) -> list:
-        """The weighted rows as LinearContainerFactors, for the inside rows."""
-        n = nz.p.n_states
+    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState, zeros: _Zeros) -> list:
+        """The weighted rows as LinearContainerFactors, for the inside rows (the map-error model's row factors)."""
+        model = model_of(nz.p)
         out = []
         for m in np.flatnonzero(self.inside):
-            k = int(ks[m])
-            if nodes is None:
-                f = gtsam.JacobianFactor(k, self.aw[m][None, :], self.bw[m:m + 1], gtsam.noiseModel.Unit.Create(1))
-                out.append(_lcf(f, {k: n}, zeros))
-                continue
-            keys = [k] + [int(nodes.key[i]) for i in self.ids[m]]
-            blocks = [self.aw[m][None, :]] + [np.array([[v]]) for v in self.anw[m]]
-            dims = {kk: (n if kk == k else 1) for kk in keys}
-            out.append(_lcf(linear_factors([(keys, blocks, self.bw[m:m + 1])], zeros(dims)).at(0), dims, zeros))
+            f, dims = model.row_factor(nz, int(ks[m]), self.aw[m], self.anw[m], self.bw[m:m + 1], self.ids[m],
+                                       nodes.key, zeros)
+            out.append(_lcf(f, dims, zeros))
         return out
 
     def take(self, idx: np.ndarray) -> "_Rows":
@@ -194,18 +186,16 @@ class _Rows:
 
 
 class _Subset:
-    """Measurements `js` of a problem with the fields `predict_*` read (no validation, no copy of the model); the
-    nodes are read at the linearization point (the true position implied by x)."""
+    """Measurements `js` of a problem with the fields the measurement model reads (no validation, no copy of the
+    model); map-error nodes are read at the linearization point (the true position implied by x)."""
 
     def __init__(self, p: FusionProblem, js: np.ndarray, x: np.ndarray):
         self.meas_lat_ins_rad = p.meas_lat_ins_rad[js]
         self.meas_lon_ins_rad = p.meas_lon_ins_rad[js]
         self.meas_linear = p.meas_linear[js]
         self.map_sample, self.map_field, self.i_north, self.i_east = p.map_sample, p.map_field, p.i_north, p.i_east
-        self.node_ref = None
-        if p.map_field is not None:
-            self.node_ref = p.node_ref[js] if p.node_ref is not None else np.column_stack(
-                true_position(self.meas_lat_ins_rad, self.meas_lon_ins_rad, x[:, p.i_north], x[:, p.i_east]))
+        self.node_ref = p.node_ref[js] if p.node_ref is not None else np.column_stack(
+            true_position(self.meas_lat_ins_rad, self.meas_lon_ins_rad, x[:, p.i_north], x[:, p.i_east]))
 
 
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
@@ -214,18 +204,28 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                      factorization: str = "QR", monitor: MonitorConfig | None = None) -> FusionSolution:
     """Online solution of `problem` with `gtsam.IncrementalFixedLagSmoother` (see the module docstring).
 
-    lag_s: smoother lag, s (keys older than newest - lag are marginalized). A row of the last `relinearize_window`
-    epochs is relinearized when its value at the current estimate differs from its linearization by more than
-    `relinearize_tol` sigma or its position gradient by more than `relinearize_grad_tol` (relative); the check runs
-    every `relinearize_every` epochs (0: never). On the 24 h survey (temporal model) these defaults give 407 m RMS
-    and NEES 1.16 at 0.9 ms per epoch, against 402 m / 1.14 at 6.9 ms for ISAM2's own relinearization and 427 m /
-    1.27 without any (recent rows move most as data arrive; relinearizing the whole window cost 1.6 ms per epoch for
-    406 m). block_s: timestamp quantization, s (default lag_s / 2 with map-error nodes, none without);
-    factorization: ISAM2's, "QR" (Cholesky fails on the nearly singular process noise of constant states).
-    monitor: the consistency monitor's settings (`estimation.monitor`; None: no monitor). Its innovations come from
-    a covariance-form filter fed the same rows (`estimation.forward`); its adaptation scales the variances of the
-    measurements that follow an alert. ``update_time_s`` holds each epoch's wall time; ``progress(k, K)`` is
-    called after each epoch.
+    Parameters
+    ----------
+    problem : FusionProblem
+    lag_s : float
+        Smoother lag, s (keys older than newest - lag are marginalized).
+    progress : callable, optional
+        ``progress(k, K)`` after each epoch.
+    relinearize_tol, relinearize_grad_tol, relinearize_every, relinearize_window : float, float, int, int
+        A row of the last `relinearize_window` epochs is relinearized when its value at the current estimate differs
+        from its linearization by more than `relinearize_tol` sigma or its position gradient by more than
+        `relinearize_grad_tol` (relative), checked every `relinearize_every` epochs (0: never).
+    block_s : float, optional
+        Timestamp quantization, s (default: the map-error model's, `estimation.map_error`).
+    factorization : str
+        ISAM2's, "QR" (Cholesky fails on the nearly singular process noise of constant states).
+    monitor : MonitorConfig, optional
+        The consistency monitor (`estimation.monitor`; None: none), fed by a covariance-form filter of the same rows
+        (`estimation.forward`); its adaptation scales the variances of the measurements that follow an alert.
+
+    Returns
+    -------
+    FusionSolution : the filtered estimate per epoch, ``update_time_s`` (s); with nodes their estimates, mGal.
     """
     if not (np.isfinite(lag_s) and lag_s > 0):
         raise InputError(f"lag_s must be a positive number of seconds, got {lag_s}.", key="lag_s")
@@ -235,19 +235,9 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     p = problem
     nz = Normalized(p)
     K, n = p.n_epochs, p.n_states
-    spatial = p.map_field is not None
-    block = (0.5 * lag_s if spatial else 0.0) if block_s is None else float(block_s)
-    params = gtsam.ISAM2Params()
-    params.enableRelinearization = False
-    params.findUnusedFactorSlots = True
-    params.setFactorization(factorization)
-    # ISAM2 back-substitutes only where the solution moved by more than a "wildfire" threshold (1e-3 by default);
-    # with map-error nodes that left stale deltas and a filtered estimate 1.3 km off the batch's on a linear test
-    # problem (measured). Zero makes every update's estimate exact.
-    gn = gtsam.ISAM2GaussNewtonParams()
-    gn.setWildfireThreshold(0.0)
-    params.setOptimizationParams(gn)
-    smoother = gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
+    model = model_of(p)
+    block = model.block_s(lag_s) if block_s is None else float(block_s)
+    smoother = _smoother(lag_s, factorization)
     unit = gtsam.noiseModel.Unit.Create(n)
     zero_n = np.zeros(n)
     stamp = (lambda t: math.floor(t / block) * block) if block > 0 else (lambda t: float(t))
@@ -257,7 +247,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     messages, skipped = [], 0
     window = _Window()
     zeros = _Zeros()
-    nodes = _NodeState(nz, first_key=K, zeros=zeros) if spatial else None
+    nodes = _NodeState(nz, first_key=K, zeros=zeros)
     mon = Monitor(monitor, t0=float(p.epoch_time_s[0])) if monitor is not None else None
     ff = ForwardFilter(p)
     lam_out = np.ones(K)
@@ -281,23 +271,17 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             if k:
                 ff.predict()
             js = np.arange(nz.bounds[k], nz.bounds[k + 1])
-            if spatial:
-                nodes.leaving(smoother, t_now, lag_s, ff)
+            nodes.leaving(smoother, t_now, lag_s, ff)
             rows = None
             if js.size:
                 y_rows = np.repeat(y_pred[None, :], js.size, axis=0)
-                if spatial:
-                    ref = _Subset(p, js, y_rows * nz.s).node_ref
-                    stencil = p.map_field.interpolate(ref[:, 0], ref[:, 1])[0].ravel()
-                    nodes.read(smoother, stencil)
-                    nodes.ensure(stencil, graph, theta, stamps, t_now)
+                ref = _Subset(p, js, y_rows * nz.s).node_ref
+                stencil = model.node_rows_at(ref[:, 0], ref[:, 1])[0].ravel()
+                nodes.read(smoother, stencil)
+                nodes.ensure(stencil, graph, theta, stamps, t_now)
                 lam = mon.scale if mon is not None else 1.0
                 lam_out[k] = lam
-                extra = 0.0
-                if p.meas_grad_var > 0 and cov_prev is not None:    # the map-error gradient x position error
-                    pc = nz.phi[k - 1] @ cov_prev @ nz.phi[k - 1].T + nz.q[k - 1]
-                    extra = p.meas_grad_var * float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2
-                                                    + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
+                extra = _gradient_term(p, nz, cov_prev, k)
                 rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra)
                 _filter_rows(ff, mon, rows, p, nz)
                 if not np.all(rows.inside):
@@ -308,8 +292,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                                         "map at prediction and not used")
                 for f in rows.factors(nz, np.full(js.size, k), nodes, zeros):
                     graph.add(f)
-                if spatial:
-                    nodes.touch(rows.ids[rows.inside].ravel(), stamps, t_now)
+                nodes.touch(rows.ids[rows.inside].ravel(), stamps, t_now)
             smoother.update(graph, theta, stamps)
             if rows is not None:
                 window.add(smoother, rows, np.full(js.size, k))
@@ -332,7 +315,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     from rapins_grav.estimation.batch import _solution, _with_monitor, _with_nodes
 
     sol = _solution(p, nz.s, y_out, cov_out, K, converged, "; ".join(messages), time.perf_counter() - t_start, upd_t)
-    if spatial:
+    if model.n_nodes:
         sol = _with_nodes(sol, nodes.value * nz.s_node, nodes.sd * nz.s_node)
     if mon is not None:
         mon.finish()
@@ -340,14 +323,36 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     return sol
 
 
+def _smoother(lag_s: float, factorization: str) -> gtsam.IncrementalFixedLagSmoother:
+    """The fixed-lag smoother with our own relinearization (ISAM2's off) and exact back-substitution."""
+    params = gtsam.ISAM2Params()
+    params.enableRelinearization = False
+    params.findUnusedFactorSlots = True
+    params.setFactorization(factorization)
+    # ISAM2 back-substitutes only where the solution moved by more than a "wildfire" threshold (1e-3 by default);
+    # with map-error nodes that left stale deltas and a filtered estimate 1.3 km off the batch's on a linear test
+    # problem (measured). Zero makes every update's estimate exact.
+    gn = gtsam.ISAM2GaussNewtonParams()
+    gn.setWildfireThreshold(0.0)
+    params.setOptimizationParams(gn)
+    return gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
+
+
+def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int) -> float:
+    """The map-error gradient x position error variance (mGal^2) of epoch k's rows, from the predicted position
+    covariance (the previous epoch's filtered one, normalized, `cov_prev`; 0 at the first epoch or without it)."""
+    if not (p.meas_grad_var > 0 and cov_prev is not None):
+        return 0.0
+    pc = nz.phi[k - 1] @ cov_prev @ nz.phi[k - 1].T + nz.q[k - 1]
+    tr_pos = float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2 + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
+    return gradient_term_variance(p.meas_grad_var, tr_pos)
+
+
 def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: _Rows, p: FusionProblem, nz: Normalized):
     """Feed the epoch's weighted rows to the forward filter (its innovations before the update go to the monitor)."""
     for m in np.flatnonzero(rows.inside):
-        ids = None if rows.ids is None else rows.ids[m]
-        if ids is not None:
-            ff.add_nodes(ids)
-        nu, s = ff.update(rows.aw[m], ids, None if ids is None else rows.anw[m] / nz.s_node,
-                          resid=float(rows.bw[m]))
+        ff.add_nodes(rows.ids[m])
+        nu, s = ff.update(rows.aw[m], rows.ids[m], rows.anw[m] / nz.s_node, resid=float(rows.bw[m]))
         if mon is not None:
             mon.add(float(p.meas_time_s[rows.js[m]]), nu, s)
 
@@ -376,10 +381,9 @@ class _Window:
             self.a.append(rows.a[m])
             self.y.append(rows.y[m])
             self.sig.append(rows.sig[m])
-            if rows.ids is not None:
-                self.an.append(rows.an[m])
-                self.nv.append(rows.node_val[m])
-                self.ids.append(rows.ids[m])
+            self.an.append(rows.an[m])
+            self.nv.append(rows.node_val[m])
+            self.ids.append(rows.ids[m])
 
     def _keep(self, mask):
         for name in self.FIELDS:
@@ -406,14 +410,12 @@ class _Window:
         y_now = np.array([smoother.calculateEstimateVector(int(k)) for k in uk])[inv]
         js = np.array(self.j)[cand]
         sig = np.array(self.sig)[cand]
-        if nodes is not None:
-            nodes.read(smoother, np.array(self.ids)[cand].ravel())
+        nodes.read(smoother, np.array(self.ids)[cand].ravel())
         rows = _Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
         a_old = np.array(self.a)[cand]
         h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - np.array(self.y)[cand]) * sig
-        if nodes is not None:
-            dn = nodes.value[np.array(self.ids)[cand]] - np.array(self.nv)[cand]
-            h_lin = h_lin + np.sum(np.array(self.an)[cand] * dn, axis=1) * sig
+        dn = nodes.value[np.array(self.ids)[cand]] - np.array(self.nv)[cand]
+        h_lin = h_lin + np.sum(np.array(self.an)[cand] * dn, axis=1) * sig
         err = np.abs(rows.h - h_lin) / sig
         ij = [p.i_north, p.i_east]
         gerr = np.hypot(*(rows.a[:, ij] - a_old[:, ij]).T) / np.maximum(np.hypot(*a_old[:, ij].T), 1e-12)

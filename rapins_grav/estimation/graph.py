@@ -35,7 +35,7 @@ class Normalized:
         self.y0 = p.prior_mean / s
         self.bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))        # measurements of epoch k: b[k]:b[k+1]
         self.n_nodes = p.n_nodes
-        self.s_node = float(p.map_field.cov.sigma_mgal) if p.map_field is not None else 1.0
+        self.s_node = p.node_scale_mgal
         self.node_keys = K + np.arange(self.n_nodes)
         self.ordering = gtsam.Ordering()
         for k in range(K + self.n_nodes):
@@ -71,6 +71,7 @@ class Normalized:
         return rows
 
     def node_prior_graph(self) -> gtsam.GaussianFactorGraph:
+        """The nodes' Vecchia prior factors (`node_prior_rows`) as a linear graph."""
         return linear_factors(self.node_prior_rows(), self.zero_values())
 
     def node_prior_cost(self, yn: np.ndarray) -> float:
@@ -208,6 +209,8 @@ class RowFactors:
         return error
 
     def linearize(self, blocks: list, b: np.ndarray) -> gtsam.GaussianFactorGraph:
+        """The rows with new numbers: blocks[j] the Jacobian blocks of row j on its keys, b (M,) its right-hand
+        side (normalized units)."""
         self.blocks = blocks
         self.b = b
         return self.graph.linearize(self.zero)

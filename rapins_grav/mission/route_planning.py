@@ -15,9 +15,9 @@ import xarray as xr
 
 from rapins_grav.errors import InputError
 from rapins_grav.ins import earth
-from rapins_grav.mission.measurement import I_E, I_N
+from rapins_grav.ins.state_layout import INS
 from rapins_grav.mission.planning import (APPROXIMATION, DEFAULT_MAX_DETOUR, LABELS_PER_NODE, MOVES, SAMPLES_PER_HALF,
-                                          VEL, PathPrediction, PlanningModel, _local, _rows, _sigma, _step,
+                                          VEL_CURRENT, PathPrediction, PlanningModel, _local, _rows, _sigma, _step,
                                           planning_model, predict_path)
 
 
@@ -145,7 +145,7 @@ def _search(model, g: _Grid, tables, mode: str, max_sigma_m, max_length_m, progr
         if len(lab) > 8:
             return lab[8]
         P = lab[6]
-        pos, vel = P[I_N, I_N] + P[I_E, I_E], float(sum(P[i, i] for i in VEL))
+        pos, vel = P[INS.north, INS.north] + P[INS.east, INS.east], float(sum(P[i, i] for i in VEL_CURRENT))
         lab.append((lab[1] if mode == "time" else lab[2] if mode == "final" else lab[4], pos, vel))
         return lab[8]
 
