@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rapins_grav.estimation.integrity import gravity_cost_along, ins_position_covariance
+from rapins_grav.estimation.departure import gravity_cost_along, ins_position_covariance
 from rapins_grav.estimation.problem import FusionProblem, sample_map_safe, true_position
 
 
@@ -136,7 +136,7 @@ def _modes(lp: np.ndarray, prob: np.ndarray, gn, ge, min_mass: float) -> list:
 def profile_cost(p: FusionProblem, err_epoch_m: np.ndarray, *, pin_sigma_m: float = 1.0) -> dict:
     """Minimum over all other states of the fusion cost (0.5 x sum of squared normalized residuals: prior, dynamics,
     gravity, least squares) with the horizontal error pinned to ``err_epoch_m`` (K, 2), m
-    (`estimation.integrity.gravity_cost_along`, whose pinned filter it sums). Returns dict(cost, cost_dynamics (the
+    (`estimation.departure.gravity_cost_along`, whose pinned filter it sums). Returns dict(cost, cost_dynamics (the
     position pins' share: the prior and dynamics cost of the track), cost_gravity (the rest), chi2_gravity_per_meas,
     n_meas, outside (measurements off the map, left out)). Use a temporal problem (no map-error nodes)."""
     if p.map_field is not None:
