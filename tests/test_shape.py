@@ -82,8 +82,6 @@ def check_long_functions(long: dict[str, int], listed: set[str]) -> None:
     assert not stale, f"docs/design.md lists functions that are not over 80 lines (any more): {stale}"
 
 
-@pytest.mark.xfail(strict=False, reason="7 functions over 80 lines until h/config and h/layout split theirs "
-                                        "(fusion_config, gravity_config, build_problem, ...)")
 def test_at_most_six_functions_over_80_lines_and_no_stale_reason():
     check_long_functions(long_functions(), design_table((PKG.parent / "docs" / "design.md").read_text()))
 

@@ -105,24 +105,67 @@ class GravityConfig:
 
 
 def gravity_config(table: dict, source: str) -> GravityConfig:
-    """Validate the scenario's [gravity] table."""
+    """Validate the scenario's [gravity] table, key by key (the first error found is raised).
+
+    Parameters
+    ----------
+    table : dict
+        The [gravity] table as written.
+    source : str
+        The scenario file, for the messages and for area paths relative to it.
+
+    Returns
+    -------
+    GravityConfig
+        The checked table with its defaults; paths made absolute.
+    """
     for key in table:
         if key not in KEYS:
             raise InputError(f"unknown key (known here: {', '.join(sorted(KEYS))})", file=source, key=f"gravity.{key}")
 
     def num(key, default, positive=False):
-        v = table.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(f"expected a number, got {v!r}", file=source, key=f"gravity.{key}")
-        if v < 0 or (positive and v == 0):
-            raise InputError(f"expected a {'positive' if positive else 'non-negative'} number, got {v!r}",
-                             file=source, key=f"gravity.{key}")
-        limit = MGAL_LIMIT if key.endswith("_mgal") else EARTH_KM if key.endswith("_km") else \
-            60.0 * 180.0 if key.endswith("_arcmin") else math.inf      # arcmin: half the Earth's circumference
-        if v > limit:
-            raise InputError(f"expected at most {limit:g}, got {v!r}", file=source, key=f"gravity.{key}")
-        return float(v)
+        return _number(table, source, key, default, positive)
 
+    area, map_file, model, product = _field_sources(table, source)
+    if map_file is not None:
+        map_file = _map_file_path(map_file, source)
+    req = None if model is None else _model_request(model, table, source)
+    if area is not None:
+        area = _area_path(area, source)
+    defl = table.get("deflections", True)
+    if not isinstance(defl, bool):
+        raise InputError(f"expected true or false, got {defl!r}", file=source, key="gravity.deflections")
+    gm = table.get("gravimeter", {})
+    if not isinstance(gm, dict):
+        raise InputError("expected a table", file=source, key="gravity.gravimeter")
+    res_sigma = num("residual_sigma_mgal", 0.0)
+    res_model = _residual_model(table, area, model, res_sigma, source)
+    return GravityConfig(area, map_file, num("map_resolution_arcmin", 1.0, True), num("map_error_mgal", 0.0),
+                         num("map_error_corr_km", 10.0, True), res_sigma,
+                         num("residual_corr_km", 3.0, True), defl, gravimeter_config_from_dict(gm, source),
+                         req, res_model, num("map_lowpass_arcmin", 0.0), product)
+
+
+def _number(table: dict, source: str, key: str, default, positive: bool = False) -> float:
+    """The number `table[key]` (or `default`), checked finite, non-negative (positive if asked) and within the
+    unit's bound (mGal, km, arcmin), as a float."""
+    v = table.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise InputError(f"expected a number, got {v!r}", file=source, key=f"gravity.{key}")
+    if v < 0 or (positive and v == 0):
+        raise InputError(f"expected a {'positive' if positive else 'non-negative'} number, got {v!r}",
+                         file=source, key=f"gravity.{key}")
+    limit = MGAL_LIMIT if key.endswith("_mgal") else EARTH_KM if key.endswith("_km") else \
+        60.0 * 180.0 if key.endswith("_arcmin") else math.inf      # arcmin: half the Earth's circumference
+    if v > limit:
+        raise InputError(f"expected at most {limit:g}, got {v!r}", file=source, key=f"gravity.{key}")
+    return float(v)
+
+
+def _field_sources(table: dict, source: str) -> tuple:
+    """The truth's source (exactly one of `area`, `map_file`, `model`) and the map product, checked against each
+    other and against the keys that apply to one kind only; returns (area, map_file, model, product) as
+    written."""
     area = table.get("area")
     map_file = table.get("map_file")
     model = table.get("model")
@@ -169,44 +212,50 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
             k = "residual_model" if table.get("residual_model", "none") != "none" else "map_lowpass_arcmin"
             raise InputError("applies to real grids (map_file, model) only, not to a synthetic area",
                              file=source, key=f"gravity.{k}")
-    if map_file is not None:
-        p = Path(map_file).expanduser()
-        if not p.is_absolute():
-            p = Path.cwd() / p      # relative to the working directory, like any command-line path
-        if not p.is_file():
-            where = "" if Path(map_file).is_absolute() else f" (relative paths are taken from the working " \
-                                                             f"directory {Path.cwd()})"
-            raise InputError(f"map file {map_file} not found{where}; expected a NetCDF or ICGEM .gdf gravity grid",
-                             file=source, key="gravity.map_file")
-        map_file = str(p)
-    req = None
-    if model is not None:
-        from rapins_grav.gravity.models import GridRequest
+    return area, map_file, model, product
 
-        if "model_region_deg" not in table:
-            raise InputError("a model region needs gravity.model_region_deg = [lat0, lat1, lon0, lon1]",
-                             file=source, key="gravity.model_region_deg")
-        req = GridRequest(model, table["model_region_deg"], table.get("model_spacing_arcmin", 2.0),
-                          table.get("model_quantity", "anomaly"), table.get("model_max_degree")).resolved(
-            file=source, keys={"model": "gravity.model", "region_deg": "gravity.model_region_deg",
-                               "spacing_arcmin": "gravity.model_spacing_arcmin",
-                               "quantity": "gravity.model_quantity", "max_degree": "gravity.model_max_degree"})
-    if area is not None:
-        path = resolve_area_path(area)
-        if path != MAPS_DIR / f"{area}.toml" and not path.is_absolute():
-            path = Path(source).parent / path  # an area TOML path is relative to the scenario file
-        if not path.is_file():
-            presets = sorted(q.stem for q in MAPS_DIR.glob("*.toml")) if MAPS_DIR.is_dir() else []
-            raise InputError(f"no area preset or file {path} (presets: {', '.join(presets) or 'none'})",
-                             file=source, key="gravity.area")
-        area = str(path)
-    defl = table.get("deflections", True)
-    if not isinstance(defl, bool):
-        raise InputError(f"expected true or false, got {defl!r}", file=source, key="gravity.deflections")
-    gm = table.get("gravimeter", {})
-    if not isinstance(gm, dict):
-        raise InputError("expected a table", file=source, key="gravity.gravimeter")
-    res_sigma = num("residual_sigma_mgal", 0.0)
+
+def _map_file_path(map_file: str, source: str) -> str:
+    """The absolute path of `gravity.map_file` (relative to the working directory); the file must exist."""
+    p = Path(map_file).expanduser()
+    if not p.is_absolute():
+        p = Path.cwd() / p      # relative to the working directory, like any command-line path
+    if not p.is_file():
+        where = "" if Path(map_file).is_absolute() else f" (relative paths are taken from the working " \
+                                                         f"directory {Path.cwd()})"
+        raise InputError(f"map file {map_file} not found{where}; expected a NetCDF or ICGEM .gdf gravity grid",
+                         file=source, key="gravity.map_file")
+    return str(p)
+
+
+def _model_request(model: str, table: dict, source: str):
+    """The global model's grid request (gravity.models.GridRequest) of `gravity.model` and its `model_*` keys."""
+    from rapins_grav.gravity.models import GridRequest
+
+    if "model_region_deg" not in table:
+        raise InputError("a model region needs gravity.model_region_deg = [lat0, lat1, lon0, lon1]",
+                         file=source, key="gravity.model_region_deg")
+    return GridRequest(model, table["model_region_deg"], table.get("model_spacing_arcmin", 2.0),
+                       table.get("model_quantity", "anomaly"), table.get("model_max_degree")).resolved(
+        file=source, keys={"model": "gravity.model", "region_deg": "gravity.model_region_deg",
+                           "spacing_arcmin": "gravity.model_spacing_arcmin",
+                           "quantity": "gravity.model_quantity", "max_degree": "gravity.model_max_degree"})
+
+
+def _area_path(area: str, source: str) -> str:
+    """The area TOML of `gravity.area`: a preset name or a path relative to the scenario file; it must exist."""
+    path = resolve_area_path(area)
+    if path != MAPS_DIR / f"{area}.toml" and not path.is_absolute():
+        path = Path(source).parent / path  # an area TOML path is relative to the scenario file
+    if not path.is_file():
+        presets = sorted(q.stem for q in MAPS_DIR.glob("*.toml")) if MAPS_DIR.is_dir() else []
+        raise InputError(f"no area preset or file {path} (presets: {', '.join(presets) or 'none'})",
+                         file=source, key="gravity.area")
+    return str(path)
+
+
+def _residual_model(table: dict, area, model, res_sigma: float, source: str) -> str:
+    """`gravity.residual_model` (default by the kind of field and `residual_sigma_mgal`), checked against it."""
     default_res = "tscherning_rapp" if model is not None else ("markov2" if res_sigma > 0 else "none")
     res_model = table.get("residual_model", default_res if area is None else "none")
     if res_model not in RESIDUAL_MODELS:
@@ -218,10 +267,7 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     if area is not None and res_sigma > 0:
         raise InputError("applies to real grids (map_file, model) only, not to a synthetic area", file=source,
                          key="gravity.residual_sigma_mgal")
-    return GravityConfig(area, map_file, num("map_resolution_arcmin", 1.0, True), num("map_error_mgal", 0.0),
-                         num("map_error_corr_km", 10.0, True), res_sigma,
-                         num("residual_corr_km", 3.0, True), defl, gravimeter_config_from_dict(gm, source),
-                         req, res_model, num("map_lowpass_arcmin", 0.0), product)
+    return res_model
 
 
 def map_axes(gc: GravityConfig) -> tuple[np.ndarray, np.ndarray] | None:
