@@ -175,8 +175,6 @@ def source_reads(pkg: Path) -> list[str]:
     return found
 
 
-@pytest.mark.xfail(strict=False, reason="the scenario dict's _source is read below the parse until h/config's "
-                                        "typed scenario objects land")
 def test_no_source_subscript_below_the_scenario_parse():
     found = source_reads(PKG)
     assert not found, 'cfg["_source"] read below mission/scenario.py (take the typed objects): ' + "; ".join(found)
