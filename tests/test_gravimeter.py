@@ -8,20 +8,11 @@ import pytest
 
 from rapins_grav.ins.earth import UNDERWATER_GRADIENT, eotvos, normal_gravity, radii
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.gravimeter import (
-    GravimeterConfig,
-    apply_processing_filter,
-    filter_amplitude_response,
-    filter_group_delay_s,
-    gravimeter_config_from_dict,
-    predicted_error_mgal,
-    process_gravimeter,
-    processed_noise_autocorrelation,
-    raw_noise_sigma_mgal,
-    read_gravimeter,
-    section_time_constant_s,
-    tilt_effect_mgal,
-)
+from rapins_grav.gravity.gravimeter import (GravimeterConfig, gravimeter_config_from_dict, predicted_error_mgal,
+                                            process_gravimeter, read_gravimeter, tilt_effect_mgal)
+from rapins_grav.gravity.gravimeter_filter import (apply_processing_filter, filter_amplitude_response,
+                                                   filter_group_delay_s, processed_noise_autocorrelation,
+                                                   raw_noise_sigma_mgal, section_time_constant_s)
 from rapins_grav.units import ARCSEC, DEG, KM, KNOT, MGAL
 
 DT = 1.0
@@ -114,7 +105,7 @@ def test_filter_corner_amplitude_and_noise_formula():
         assert float(filter_amplitude_response(cfg, f_c, DT)) == pytest.approx(1 / math.sqrt(2), abs=2e-5)
         # the raw-noise formula (hypergeometric sum of h^2) equals the impulse-response sum
         from scipy import signal
-        from rapins_grav.gravity.gravimeter import filter_sos, noise_gain
+        from rapins_grav.gravity.gravimeter_filter import filter_sos, noise_gain
         imp = np.zeros(30000)
         imp[0] = 1.0
         h = signal.sosfilt(filter_sos(cfg, DT), imp)

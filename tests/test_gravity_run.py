@@ -27,8 +27,8 @@ from rapins_grav.cli import main as cli
 from rapins_grav.ins import earth
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
-from rapins_grav.gravity.gravimeter import (apply_processing_filter, processed_noise_autocorrelation,
-                                            tilt_effect_mgal)
+from rapins_grav.gravity.gravimeter import tilt_effect_mgal
+from rapins_grav.gravity.gravimeter_filter import apply_processing_filter, processed_noise_autocorrelation
 from rapins_grav.ins.rapins import true_specific_force
 from rapins_grav.units import ARCSEC, MGAL
 

@@ -222,7 +222,7 @@ def integral_correlation_time_s(gcfg, dt_s: float) -> float:
     dt_s : float
         The processing step, s.
     """
-    from rapins_grav.gravity.gravimeter import processed_noise_autocorrelation, section_time_constant_s
+    from rapins_grav.gravity.gravimeter_filter import processed_noise_autocorrelation, section_time_constant_s
 
     n = int(np.ceil(20 * section_time_constant_s(gcfg) * gcfg.filter_order / dt_s)) + 1
     rho = processed_noise_autocorrelation(gcfg, np.arange(n) * dt_s, dt_s)

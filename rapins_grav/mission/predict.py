@@ -76,7 +76,8 @@ def predict_scenario(cfg: dict | Scenario, *, seed: int | None = None, env=None,
 
 def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     from rapins_grav.gravity.environment import build_environment
-    from rapins_grav.gravity.gravimeter import GravimeterMeasurements, apply_processing_filter
+    from rapins_grav.gravity.gravimeter import GravimeterMeasurements
+    from rapins_grav.gravity.gravimeter_filter import apply_processing_filter
     from rapins_grav.ins.rapins import damping_gains, ideal_output
     from rapins_grav.ins.trajectory import sample_plan, sample_times
     from rapins_grav.estimation.map_error import model_of
