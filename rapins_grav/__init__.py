@@ -46,7 +46,7 @@ _WHERE = {
     "damping_gains": "rapins_grav.ins.damping", "navigate": "rapins_grav.ins.rapins",
     "navigation_errors": "rapins_grav.ins.rapins", "SensorErrors": "rapins_grav.ins.sensors",
     "realize_sensor_errors": "rapins_grav.ins.sensors", "Trajectory": "rapins_grav.ins.trajectory",
-    "build_trajectory": "rapins_grav.ins.trajectory", "check_integrity": "rapins_grav.estimation.integrity",
+    "build_trajectory": "rapins_grav.ins.route_plan", "check_integrity": "rapins_grav.estimation.integrity",
     "IntegrityConfig": "rapins_grav.estimation.integrity",
 }
 _MODULES = {"earth": "rapins_grav.ins.earth", "error_model": "rapins_grav.ins.error_model",

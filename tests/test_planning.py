@@ -83,7 +83,7 @@ def test_ideal_output_is_the_error_free_navigator():
     the one built on an error-free navigator run."""
     from rapins_grav.ins import earth, error_model
     from rapins_grav.ins.rapins import ideal_output
-    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.ins.route_plan import build_trajectory
     from rapins_grav.mission.route_table import route_spec
 
     traj = build_trajectory(route_spec({"kind": "legs", "start_lat_deg": 30.0, "start_lon_deg": 140.0,
@@ -302,7 +302,7 @@ def test_plan_least_time_under_a_sigma_bound(planning):
 def test_route_file_round_trip(planning, tmp_path, transit_cfg):
     """ROUTE.toml's [route] is a scenario's route: the trajectory passes over the waypoints and ends at the goal
     after [plan].duration_h."""
-    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.ins.route_plan import build_trajectory
     from rapins_grav.mission.route_planning import with_route, write_route
     from rapins_grav.mission.route_table import route_spec
     from rapins_grav.units import HOUR

@@ -48,8 +48,6 @@ def check_module_lengths(pkg: Path = PKG, allowed: dict[str, str] = LONG_MODULES
     assert not stale, f"allowed long modules that are no longer long (drop them from LONG_MODULES): {stale}"
 
 
-@pytest.mark.xfail(strict=False, reason="ins/trajectory.py and gravity/gravimeter.py (h/config's, mid-change) are "
-                                        "over 500 lines until h/config lands and they are split")
 def test_no_module_over_500_lines():
     assert all(why.strip() for why in LONG_MODULES.values()), "every allowed long module needs its reason"
     check_module_lengths()

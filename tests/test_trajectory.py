@@ -9,7 +9,8 @@ from scipy.integrate import cumulative_trapezoid, quad, solve_ivp
 
 from rapins_grav.ins.earth import A_WGS84, E2_WGS84, radii
 from rapins_grav.errors import InputError
-from rapins_grav.ins.trajectory import build_trajectory, meridian_arc, plan_route
+from rapins_grav.ins.geodesy import meridian_arc
+from rapins_grav.ins.route_plan import build_trajectory, plan_route
 from rapins_grav.mission.route_table import route_spec
 
 HOUR = 3600.0

@@ -1,4 +1,4 @@
-"""The `[route]` table of a scenario read into an `ins.trajectory.RouteSpec` (`route_spec`).
+"""The `[route]` table of a scenario read into an `ins.route_plan.RouteSpec` (`route_spec`).
 
 Keys (units in the names; every bad one raises InputError naming the file and `route.<key>`):
 
@@ -24,7 +24,8 @@ import math
 
 from rapins_grav.errors import InputError
 from rapins_grav.fields import Field, check_value
-from rapins_grav.ins.trajectory import LAT_LIMIT_RAD, Leg, RouteSpec
+from rapins_grav.ins.route_plan import Leg, RouteSpec
+from rapins_grav.ins.trajectory import LAT_LIMIT_RAD
 
 _COMMON = {"kind", "start_lat_deg", "start_lon_deg", "depth_m", "speed_m_s", "turn_rate_deg_s", "max_accel_m_s2"}
 _KIND_KEYS = {

@@ -3,7 +3,7 @@
 `mission.config.load_scenario` reads the TOML, applies the `--set` overrides (dotted keys) and checks every key of
 the sections config.SCHEMA knows (type, range, default); the result is a plain dict, so that sweeps and overrides
 keep working on the dotted keys. `parse_scenario` turns it into a `Scenario`: the settings of every stage as the
-typed object of the layer that uses it (`ins.specs`, `ins.damping.DampingSpec`, `ins.trajectory.RouteSpec` and
+typed object of the layer that uses it (`ins.specs`, `ins.damping.DampingSpec`, `ins.route_plan.RouteSpec` and
 its MotionPlan, `gravity.environment.GravityConfig`, `gravity.faults.FaultConfig`, `mission.fusion_config.
 FusionConfig`), after the checks that join keys of several sections (a loop no faster than a navigator step, the
 output interval a multiple of the step, the damped period against the Schuler period at the start, the fusion epoch
@@ -28,7 +28,8 @@ from rapins_grav.gravity.faults import FaultConfig
 from rapins_grav.ins.damping import DampingSpec, check_damping
 from rapins_grav.ins.specs import (AccelerometerSpec, DepthGaugeSpec, GyroSpec, InitialErrors, LogSpec,
                                    SensorSpec)
-from rapins_grav.ins.trajectory import MAX_SAMPLES, MotionPlan, RouteSpec, plan_route, sample_plan
+from rapins_grav.ins.route_plan import RouteSpec, plan_route
+from rapins_grav.ins.trajectory import MAX_SAMPLES, MotionPlan, sample_plan
 from rapins_grav.mission.route_table import route_spec
 from rapins_grav.units import HOUR, MGAL_LIMIT
 
@@ -51,7 +52,7 @@ class PlannedRoute:
 
     Attributes
     ----------
-    spec : ins.trajectory.RouteSpec
+    spec : ins.route_plan.RouteSpec
         The route (mission.route_table).
     plan : ins.trajectory.MotionPlan
         Its segment plan covering [0, duration]; the truth trajectory is it sampled at the step.

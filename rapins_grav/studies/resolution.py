@@ -35,7 +35,7 @@ SURVEY_SAMPLE_S = 60.0
 def survey_track_deg(route: dict | None = None, duration_h: float = SURVEY_DURATION_H,
                      sample_s: float = SURVEY_SAMPLE_S) -> tuple[np.ndarray, np.ndarray]:
     """(lat, lon) in degrees of the survey track, sampled every `sample_s` seconds for `duration_h` hours."""
-    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.ins.route_plan import build_trajectory
     from rapins_grav.mission.route_table import route_spec
 
     where = "resolution survey route"
