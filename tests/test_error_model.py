@@ -13,6 +13,7 @@ import pytest
 from scipy import stats
 
 from rapins_grav.ins import error_model as em
+from rapins_grav.ins import linear_system
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
 from rapins_grav.mission.scenario import parse_scenario
@@ -65,7 +66,7 @@ def _linear_vs_nonlinear(name, overrides=(), seed=None):
     ie = parse_scenario(cfg).initial_errors
     x0 = em.initial_state(ie, sens)
     x0[em.LAYOUT.index("phiE")], x0[em.LAYOUT.index("phiN")] = em.initial_tilt_state(ie, float(traj.heading_rad[0]))
-    x, _ = em.propagate(phi, q, x0)
+    x, _ = linear_system.propagate(phi, q, x0)
     return {"N": (x[:, em.LAYOUT.index("dN")], err["err_north"][idx]), "E": (x[:, em.LAYOUT.index("dE")], err["err_east"][idx]),
             "phiE": (x[:, em.LAYOUT.index("phiE")], nav.tilt_enu[idx, 0] / ARCSEC),
             "phiN": (x[:, em.LAYOUT.index("phiN")], nav.tilt_enu[idx, 1] / ARCSEC),
@@ -91,7 +92,7 @@ def test_van_loan_scalar_gauss_markov_closed_form():
     dts = np.array([0.1, 1.0, 60.0, 300.0, 3000.0])
     F = np.full((dts.size, 1, 1), -1.0 / tau)
     Q = np.full((dts.size, 1, 1), 2.0 * sigma**2 / tau)
-    phi, qd = em.van_loan(F, Q, dts)
+    phi, qd = linear_system.van_loan(F, Q, dts)
     np.testing.assert_allclose(phi[:, 0, 0], np.exp(-dts / tau), rtol=1e-12)
     np.testing.assert_allclose(qd[:, 0, 0], sigma**2 * (1.0 - np.exp(-2.0 * dts / tau)), rtol=1e-9)
 
@@ -105,8 +106,8 @@ def test_van_loan_two_half_steps_equal_one_step():
     tr = em.track_from_navigator(rec["nav"], np.array([1800]))
     F, Q = em.continuous_model(p, tr)
     dt = 120.0
-    phi1, q1 = em.van_loan(F, Q, dt)
-    ph, qh = em.van_loan(F, Q, dt / 2)
+    phi1, q1 = linear_system.van_loan(F, Q, dt)
+    ph, qh = linear_system.van_loan(F, Q, dt / 2)
     phi2 = ph[0] @ ph[0]
     q2 = ph[0] @ qh[0] @ ph[0].T + qh[0]
     np.testing.assert_allclose(phi2, phi1[0], rtol=1e-9, atol=1e-12 * np.abs(phi1).max())
@@ -198,7 +199,7 @@ def test_covariance_matches_monte_carlo():
     for j, name in enumerate(("mgx", "mgy", "mgz")):         # the Markov states start stationary (as simulated)
         p0[em.LAYOUT.index(name), em.LAYOUT.index(name)] = (p.gyro_markov_sigma[j] / DEG_PER_H) ** 2
     p0[em.LAYOUT.index("cE"), em.LAYOUT.index("cE")] = p0[em.LAYOUT.index("cN"), em.LAYOUT.index("cN")] = p.current_sigma**2
-    _, P = em.propagate(phi, q, np.zeros(em.N_STATES), p0)
+    _, P = linear_system.propagate(phi, q, np.zeros(em.N_STATES), p0)
     cols = [em.LAYOUT.index(k) for k in ("dN", "dE", "phiE", "phiN", "phiU")]
     lo, hi = stats.chi2.ppf([0.0005, 0.9995], n_seeds) / n_seeds
     for hours in (6, 12, 24):

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rapins_grav.ins import earth
-from rapins_grav.ins.linear_system import propagate, van_loan  # noqa: F401 (propagate re-exported)
+from rapins_grav.ins.linear_system import van_loan
 from rapins_grav.ins.specs import InitialErrors, SensorSpec
 from rapins_grav.ins.state_layout import INS as LAYOUT
 from rapins_grav.units import ARCMIN, ARCSEC, DEG_PER_H, HOUR, KM, MGAL, MICRO_G, PPM

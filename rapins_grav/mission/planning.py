@@ -35,7 +35,7 @@ from types import SimpleNamespace
 import numpy as np
 import xarray as xr
 
-from rapins_grav.ins import earth, error_model
+from rapins_grav.ins import earth, error_model, linear_system
 from rapins_grav.ins.rapins import damping_gains, ideal_output
 from rapins_grav.estimation.map_error import temporal_state
 from rapins_grav.estimation.measurement_model import NoiseModel, map_gradient_rows, measurement_linear
@@ -107,7 +107,7 @@ def _piece(model: PlanningModel, heading, length_m):
     tr = error_model.track_from_navigator(ideal_output(_straight(model.lat_mid_rad, heading, v, model.h_m)))
     F, Qc = error_model.continuous_model(model.params, tr)
     dt = length_m / v
-    phi_ins, q_ins = error_model.van_loan(F, Qc, dt)
+    phi_ins, q_ins = linear_system.van_loan(F, Qc, dt)
     lay = model.layout
     n, ins, e, me = lay.size, lay.ins_states, lay.emap, lay.map_error
     phi, q = np.zeros((n, n)), np.zeros((n, n))
@@ -120,7 +120,7 @@ def _piece(model: PlanningModel, heading, length_m):
         b = 1.0 / tau
         Fm = np.array([[[0.0, 1.0], [-b * b, -2.0 * b]]])
         Qm = np.array([[[0.0, 0.0], [0.0, 4.0 * b ** 3 * sig ** 2]]])
-        pm, qm = error_model.van_loan(Fm, Qm, dt)
+        pm, qm = linear_system.van_loan(Fm, Qm, dt)
         phi[me, me], q[me, me] = pm[0], 0.5 * (qm[0] + qm[0].T)
     c = measurement_linear(tr.lat, tr.h, tr.vel_e, tr.vel_n, lay)[0]     # the run's rows; -1 on the map error itself
     return phi, q, c, dt / model.noise.measurement_interval_s
