@@ -78,9 +78,11 @@ class PlannedRoute:
 
 @dataclass(frozen=True)
 class OutputSpec:
-    """The `[output]` table: `figures`, write the run's figures."""
+    """The `[output]` table: `figures`, write the run's figures; `map_posterior`, write map_posterior.nc (the map
+    corrected by the fused run's map-error nodes, mission.map_posterior)."""
 
     figures: bool = True
+    map_posterior: bool = False
 
 
 @dataclass(frozen=True)
@@ -243,12 +245,26 @@ def parse_scenario(cfg: dict | Scenario) -> Scenario:
 
         fc = fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s,
                            duration_s=duration_s)
+    _check_map_posterior(bool(cfg["output"].get("map_posterior")), fc, src)
     route = PlannedRoute(spec=spec, plan=plan, table=cfg["route"])
     return Scenario(source=src, name=cfg["name"], description=cfg["description"], duration_h=cfg["duration_h"],
                     simulation=SimulationSpec(**cfg["simulation"]), route=route,
                     initial_errors=InitialErrors(**cfg["initial_errors"]), sensors=sensors, damping=damping,
                     faults=faults, output=OutputSpec(**cfg["output"]), gravity=gc, fusion=fc,
                     table={k: v for k, v in cfg.items() if not k.startswith("_")})
+
+
+def _check_map_posterior(wanted: bool, fc, src: str) -> None:
+    """output.map_posterior needs map-error nodes: a [fusion] table (`fc`, its FusionConfig, or None) with the
+    spatial map-error model."""
+    if not wanted:
+        return
+    if fc is None:
+        raise InputError("the posterior map needs a [fusion] table (its map-error nodes)", file=src,
+                         key="output.map_posterior")
+    if fc.map_error_model != "spatial":
+        raise InputError("the posterior map needs fusion.map_error_model = \"spatial\" (map-error nodes), got "
+                         f"{fc.map_error_model!r}", file=src, key="output.map_posterior")
 
 
 def check_coverage(sc: Scenario) -> None:
