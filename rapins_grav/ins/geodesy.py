@@ -1,11 +1,10 @@
-"""Lengths on the WGS84 ellipsoid at a constant height: the meridian arc and its inverse, rhumb lines.
+"""The WGS84 meridian arc and rhumb lines, for placing a vehicle on the ellipsoid.
 
-Units: geodetic latitude and longitude in rad, height h above the ellipsoid in m, lengths in m along the surface at
-height h. The meridian arc M(lat) is the Bessel/Helmert series in the third flattening n (error < 1e-7 m), the exact
-integral of `earth.radii`'s R_M; at height h the arc is G(lat) = M(lat) + h lat (`arc_at_height`), inverted by
-Newton's method (`latitude_from_arc`). Rhumb lines (constant true heading) use the isometric latitude at height h,
-integrated by Gauss-Legendre quadrature (`GAUSS_X`, `GAUSS_W`, also the per-segment quadrature of
-`ins.motion_plan`).
+M(lat) is the meridian arc (Bessel/Helmert series in the third flattening n, the exact integral of
+`earth.radii`'s R_M); at constant height h the arc is G(lat) = M(lat) + h lat (`arc_at_height`), inverted by
+Newton's method (`latitude_from_arc`). A rhumb line keeps a constant true heading; `rhumb_course_distance`
+gives its course and length between two points (Gauss-Legendre quadrature, nodes `GL_X`, weights `GL_W`).
+`ins.trajectory` and `ins.route_plan` use them.
 """
 
 from __future__ import annotations
@@ -16,10 +15,10 @@ import numpy as np
 
 from rapins_grav.ins.earth import A_WGS84, F_WGS84, radii
 
-__all__ = ["meridian_arc", "arc_at_height", "latitude_from_arc", "rhumb_course_distance", "GAUSS_X", "GAUSS_W"]
+__all__ = ["meridian_arc", "arc_at_height", "latitude_from_arc", "rhumb_course_distance"]
 
 _N3 = F_WGS84 / (2.0 - F_WGS84)  # third flattening n
-GAUSS_X, GAUSS_W = np.polynomial.legendre.leggauss(24)  # Gauss-Legendre nodes on [-1, 1] and their weights
+GL_X, GL_W = np.polynomial.legendre.leggauss(24)  # Gauss-Legendre nodes on [-1, 1] for per-segment quadrature
 
 
 def meridian_arc(lat):
@@ -47,20 +46,7 @@ def meridian_arc(lat):
 
 
 def arc_at_height(lat, h):
-    """The meridian arc at constant height, G(lat) = M(lat) + h lat: the integral of (R_M + h) d lat from the equator.
-
-    Parameters
-    ----------
-    lat : float or ndarray
-        Geodetic latitude of the arc's end, rad.
-    h : float or ndarray
-        Height above the ellipsoid, m.
-
-    Returns
-    -------
-    float or ndarray
-        Arc length at height h, m (negative south of the equator).
-    """
+    """G(lat) = meridian arc at constant height h: integral of (R_M + h) d lat, m."""
     return meridian_arc(lat) + h * np.asarray(lat, dtype=float)
 
 
@@ -96,9 +82,9 @@ def latitude_from_arc(g_target, h, lat_guess):
 def _iso_lat_diff(lat1, lat2, h):
     """Integral of (R_M + h) / ((R_N + h) cos lat) d lat from lat1 to lat2 (isometric latitude at height h)."""
     half = 0.5 * (lat2 - lat1)
-    x = 0.5 * (lat1 + lat2) + half * GAUSS_X
+    x = 0.5 * (lat1 + lat2) + half * GL_X
     r_m, r_n = radii(x)
-    return half * float(np.sum(GAUSS_W * (r_m + h) / ((r_n + h) * np.cos(x))))
+    return half * float(np.sum(GL_W * (r_m + h) / ((r_n + h) * np.cos(x))))
 
 
 def rhumb_course_distance(lat1, lon1, lat2, lon2, h=0.0):
@@ -127,4 +113,3 @@ def rhumb_course_distance(lat1, lon1, lat2, lon2, h=0.0):
         dq = _iso_lat_diff(lat1, lat2, h)
         east = dlon * dg / dq  # = tan(course) * dg, stable as the course approaches east/west
     return math.atan2(east, dg), math.hypot(dg, east)
-

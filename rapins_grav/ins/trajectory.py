@@ -1,14 +1,24 @@
-"""Truth trajectories of a marine vehicle on the WGS84 ellipsoid: a motion plan (`ins.motion_plan`) sampled at a
-uniform step.
+"""Truth trajectories of a marine vehicle (a submarine at constant depth) on the WGS84 ellipsoid.
+
+The motion is planned as a list of *segments*, each with a constant heading rate r (0 on straight legs, the bounded
+turn rate in coordinated turns) and a constant along-track acceleration a (0 except during speed changes, where
+|a| = max_accel). Inside a segment heading and speed are therefore exact polynomials of time,
+    psi(t) = psi0 + r tau,   V(t) = V0 + a tau,   tau = t - t0,
+and the horizontal velocity over ground is (north + i east) = V e^{i psi}. Its time integral, the ground
+displacement S(t) = S_N + i S_E (metres along the surface at depth), is known in closed form (see `seg_integral`).
 
 Position (frames and units: geodetic latitude/longitude in rad, ellipsoidal height h in m, h = -depth):
 - latitude exactly: d lat/dt = V_N / (R_M + h) with h constant integrates to G(lat) = G(lat0) + S_N(t), where
-  G(lat) = M(lat) + h lat and M is the WGS84 meridian arc (`ins.geodesy`), S(t) the plan's ground displacement.
-  G is inverted by Newton's method at every sample;
+  G(lat) = M(lat) + h lat and M is the WGS84 meridian arc (Bessel/Helmert series in n, error < 1e-7 m, the exact
+  integral of `earth.radii`'s R_M). G is inverted by Newton's method at every sample;
 - longitude by the midpoint rule in the exact east displacement: lon_{k+1} = lon_k + dS_E,k / ((R_N + h) cos lat),
   the metric factor taken at the exact mid-step latitude. The only error is the variation of the metric factor
   inside one step against the variation of V_E, below 1e-7 m per step (tests check it against an independent
   integration).
+
+The route kinds (legs, waypoints, lawnmower, racetrack) and how each is planned into segments are in
+`ins.route_plan`, which makes the `MotionPlan` this module samples (`sample_plan`); the meridian arc and the
+rhumb lines are in `ins.geodesy`.
 """
 
 from __future__ import annotations
@@ -18,16 +28,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rapins_grav.errors import InputError
 from rapins_grav.ins.earth import radii
+from rapins_grav.errors import InputError
 from rapins_grav.ins.geodesy import arc_at_height, latitude_from_arc
-from rapins_grav.ins.motion_plan import MotionPlan, RouteSpec, plan_route, segment_displacement
 
-__all__ = ["Trajectory", "build_trajectory", "sample_plan", "sample_times", "MAX_SAMPLES", "LAT_LIMIT_RAD"]
+__all__ = ["Trajectory", "MotionPlan", "sample_plan", "sample_times", "seg_integral"]
 
 MAX_SAMPLES = 50_000_000  # navigator steps of one trajectory
 _LAT_LIMIT = math.radians(89.0)  # the route must stay equatorward of this (longitude is singular at the poles)
 LAT_LIMIT_RAD = _LAT_LIMIT
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# data
 
 
 @dataclass(frozen=True)
@@ -72,6 +85,75 @@ class Trajectory:
     speed: np.ndarray
 
 
+@dataclass(frozen=True)
+class MotionPlan:
+    """Piecewise heading and speed schedule of a route (segment k from t0[k]; the last one to t_end).
+
+    Attributes
+    ----------
+    lat0, lon0 : float
+        Start, rad.
+    h : float
+        Height above the ellipsoid, m (minus the depth).
+    t0 : ndarray, shape (K,)
+        Segment start times, s.
+    psi0 : ndarray, shape (K,)
+        Heading at each segment's start, rad.
+    rate : ndarray, shape (K,)
+        Heading rate, rad/s.
+    v0 : ndarray, shape (K,)
+        Speed at each segment's start, m/s.
+    acc : ndarray, shape (K,)
+        Along-track acceleration, m/s^2.
+    s0 : ndarray of complex, shape (K,)
+        Ground displacement north + i east from the start to t0[k], m.
+    t_end : float
+        End of the last segment, s.
+    period_s : float or None
+        Repeat period of a racetrack lap, s (None otherwise).
+    """
+
+    lat0: float
+    lon0: float
+    h: float
+    t0: np.ndarray
+    psi0: np.ndarray
+    rate: np.ndarray
+    v0: np.ndarray
+    acc: np.ndarray
+    s0: np.ndarray
+    t_end: float
+    period_s: float | None = None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# geodesy helpers
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# segment kinematics
+
+
+def seg_integral(psi0, rate, v0, acc, tau):
+    """Ground displacement north + i*east over tau seconds of a segment, m (closed form)."""
+    e0 = np.exp(1j * psi0)
+    turning = rate != 0.0
+    r = np.where(turning, rate, 1.0)
+    e1 = np.exp(1j * (psi0 + r * tau))
+    v1 = v0 + acc * tau
+    # integral of (v0 + a s) e^{i(psi0 + r s)} ds = (v1 e1 - v0 e0)/(i r) + a (e1 - e0)/r^2
+    turn = (v1 * e1 - v0 * e0) / (1j * r) + acc * (e1 - e0) / r**2
+    straight = (v0 * tau + 0.5 * acc * tau**2) * e0
+    return np.where(turning, turn, straight)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# planning
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# sampling
+
 
 def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -> Trajectory:
     """Sample a motion plan at increasing times starting at 0.
@@ -102,7 +184,7 @@ def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -
         idx = np.clip(np.searchsorted(plan.t0, tt, side="right") - 1, 0, plan.t0.size - 1)
         tau = tt - plan.t0[idx]
         psi0, r, v0, a = plan.psi0[idx], plan.rate[idx], plan.v0[idx], plan.acc[idx]
-        s = plan.s0[idx] + segment_displacement(psi0, r, v0, a, tau)
+        s = plan.s0[idx] + seg_integral(psi0, r, v0, a, tau)
         return s, psi0 + r * tau, v0 + a * tau, r, a
 
     h = plan.h
@@ -135,20 +217,6 @@ def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -
     )
 
 
-def build_trajectory(route: RouteSpec, *, dt_s: float, duration_s: float, source: str = "<route>") -> Trajectory:
-    """Truth trajectory of `route` (a RouteSpec: mission.route_table.route_spec reads a scenario's [route] table),
-    sampled every `dt_s` seconds over [0, duration_s]. "legs" and "waypoints" continue on the last heading,
-    "lawnmower" sweeps back and forth over the area, "racetrack" repeats the (exactly closed) lap. See the module
-    docstring for the turn constructions and the numerics.
-
-    Samples are at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s). A 48 h track at dt_s = 1 s takes ~0.1 s.
-    A route that comes within 1 degree of a pole raises InputError naming the time and the latitude.
-    """
-    times = sample_times(dt_s, duration_s, source)
-    plan = plan_route(route, duration_s=float(duration_s), source=source)
-    return sample_plan(plan, times, source)
-
-
 def sample_times(dt_s: float, duration_s: float, source: str = "<route>") -> np.ndarray:
     """The navigator's sample times k * dt_s, k = 0 .. floor(duration_s / dt_s), s; InputError naming `source`
     for a step or a duration that is not a positive number, or too many samples (> MAX_SAMPLES)."""
@@ -159,4 +227,3 @@ def sample_times(dt_s: float, duration_s: float, source: str = "<route>") -> np.
     if n > MAX_SAMPLES:
         raise InputError(f"{n} samples are too many; use a larger step.", file=source, key="dt_s")
     return np.arange(n) * float(dt_s)
-

@@ -1,13 +1,6 @@
-"""Motion plans of a marine vehicle (a submarine at constant depth): the routes as segments of constant heading rate
-and acceleration.
-
-The motion is planned as a list of *segments*, each with a constant heading rate r (0 on straight legs, the bounded
-turn rate in coordinated turns) and a constant along-track acceleration a (0 except during speed changes, where
-|a| = max_accel). Inside a segment heading and speed are therefore exact polynomials of time,
-    psi(t) = psi0 + r tau,   V(t) = V0 + a tau,   tau = t - t0,
-and the horizontal velocity over ground is (north + i east) = V e^{i psi}. Its time integral, the ground
-displacement S(t) = S_N + i S_E (metres along the surface at depth), is known in closed form
-(`segment_displacement`); `ins.trajectory` samples the plan into positions.
+"""Route planning: a `RouteSpec` (its legs, waypoints, lawnmower or racetrack) turned into the `MotionPlan` of
+segments of constant heading rate and acceleration that `ins.trajectory.sample_plan` samples (`plan_route`),
+and `build_trajectory`, the two in one call.
 
 Route kinds (`RouteSpec`; mission.route_table reads them from the `[route]` table of a scenario, whose keys are named
 here):
@@ -44,57 +37,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rapins_grav.errors import InputError
 from rapins_grav.ins.earth import radii
-from rapins_grav.ins.geodesy import GAUSS_W, GAUSS_X, arc_at_height, latitude_from_arc, rhumb_course_distance
+from rapins_grav.errors import InputError
+from rapins_grav.ins.geodesy import GL_W, GL_X, arc_at_height, latitude_from_arc, rhumb_course_distance
+from rapins_grav.ins.trajectory import MotionPlan, Trajectory, sample_plan, sample_times, seg_integral
 
-__all__ = ["MotionPlan", "Leg", "RouteSpec", "plan_route", "segment_displacement"]
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# data
-
-
-@dataclass(frozen=True)
-class MotionPlan:
-    """Piecewise heading and speed schedule of a route (segment k from t0[k]; the last one to t_end).
-
-    Attributes
-    ----------
-    lat0, lon0 : float
-        Start, rad.
-    h : float
-        Height above the ellipsoid, m (minus the depth).
-    t0 : ndarray, shape (K,)
-        Segment start times, s.
-    psi0 : ndarray, shape (K,)
-        Heading at each segment's start, rad.
-    rate : ndarray, shape (K,)
-        Heading rate, rad/s.
-    v0 : ndarray, shape (K,)
-        Speed at each segment's start, m/s.
-    acc : ndarray, shape (K,)
-        Along-track acceleration, m/s^2.
-    s0 : ndarray of complex, shape (K,)
-        Ground displacement north + i east from the start to t0[k], m.
-    t_end : float
-        End of the last segment, s.
-    period_s : float or None
-        Repeat period of a racetrack lap, s (None otherwise).
-    """
-
-    lat0: float
-    lon0: float
-    h: float
-    t0: np.ndarray
-    psi0: np.ndarray
-    rate: np.ndarray
-    v0: np.ndarray
-    acc: np.ndarray
-    s0: np.ndarray
-    t_end: float
-    period_s: float | None = None
-
+__all__ = ["Leg", "RouteSpec", "plan_route", "build_trajectory"]
 
 
 @dataclass(frozen=True)
@@ -120,7 +68,6 @@ class Leg:
     turn_side: float
     amount: float
     unit: str
-
 
 
 @dataclass(frozen=True)
@@ -172,42 +119,6 @@ class RouteSpec:
     turn_side: float = 1.0
 
 
-# ----------------------------------------------------------------------------------------------------------------
-# segment kinematics
-
-
-def segment_displacement(psi0, rate, v0, acc, tau):
-    """Ground displacement north + i east over the first tau seconds of a segment, in closed form.
-
-    Parameters
-    ----------
-    psi0 : float or ndarray
-        Heading at the segment's start, rad clockwise from north.
-    rate : float or ndarray
-        Heading rate, rad/s (0 on a straight segment).
-    v0 : float or ndarray
-        Speed at the segment's start, m/s.
-    acc : float or ndarray
-        Along-track acceleration, m/s^2.
-    tau : float or ndarray
-        Time since the segment's start, s.
-
-    Returns
-    -------
-    complex or ndarray of complex
-        Displacement north + i east along the surface at depth, m.
-    """
-    e0 = np.exp(1j * psi0)
-    turning = rate != 0.0
-    r = np.where(turning, rate, 1.0)
-    e1 = np.exp(1j * (psi0 + r * tau))
-    v1 = v0 + acc * tau
-    # integral of (v0 + a s) e^{i(psi0 + r s)} ds = (v1 e1 - v0 e0)/(i r) + a (e1 - e0)/r^2
-    turn = (v1 * e1 - v0 * e0) / (1j * r) + acc * (e1 - e0) / r**2
-    straight = (v0 * tau + 0.5 * acc * tau**2) * e0
-    return np.where(turning, turn, straight)
-
-
 class _Builder:
     """Accumulates segments; tracks the exact state (time, heading, speed, position) at the end of the plan."""
 
@@ -257,16 +168,16 @@ def _propagate(lat0, lon0, h, segs):
     """Exact end position of a list of segments (duration, psi0, rate, v0, acc) starting at (lat0, lon0)."""
     lat, lon = lat0, lon0
     for dur, psi0, rate, v0, acc in segs:
-        s_end = complex(segment_displacement(psi0, rate, v0, acc, dur))
+        s_end = complex(seg_integral(psi0, rate, v0, acc, dur))
         g0 = float(arc_at_height(lat, h))
         r_m, _ = radii(lat)
-        tau = 0.5 * dur * (1.0 + GAUSS_X)
-        s_nodes = segment_displacement(psi0, rate, v0, acc, tau)
+        tau = 0.5 * dur * (1.0 + GL_X)
+        s_nodes = seg_integral(psi0, rate, v0, acc, tau)
         lat_nodes = latitude_from_arc(g0 + s_nodes.real, h, lat + s_nodes.real / (r_m + h))
         _, r_n = radii(lat_nodes)
         ve = (v0 + acc * tau) * np.sin(psi0 + rate * tau)
         with np.errstate(divide="ignore", invalid="ignore"):
-            lon += 0.5 * dur * float(np.sum(GAUSS_W * ve / ((r_n + h) * np.cos(lat_nodes))))
+            lon += 0.5 * dur * float(np.sum(GL_W * ve / ((r_n + h) * np.cos(lat_nodes))))
         lat = float(latitude_from_arc(g0 + s_end.real, h, lat + s_end.real / (r_m + h)))
     return lat, lon
 
@@ -275,11 +186,6 @@ def _wrap_pi(a):
     """Angle to (-pi, pi]."""
     a = math.remainder(a, 2.0 * math.pi)
     return math.pi if a == -math.pi else a
-
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# planning
 
 
 def plan_route(route: RouteSpec, *, duration_s: float, source: str = "<route>") -> MotionPlan:
@@ -315,7 +221,7 @@ def plan_route(route: RouteSpec, *, duration_s: float, source: str = "<route>") 
     seg = np.array(b.segs, dtype=float).reshape(-1, 5)
     dur, psi0, rr, v0, acc = seg.T
     t0 = np.concatenate([[0.0], np.cumsum(dur)[:-1]])
-    s0 = np.concatenate([[0.0], np.cumsum(segment_displacement(psi0, rr, v0, acc, dur))[:-1]])
+    s0 = np.concatenate([[0.0], np.cumsum(seg_integral(psi0, rr, v0, acc, dur))[:-1]])
     return MotionPlan(lat0=lat0, lon0=lon0, h=h, t0=t0, psi0=psi0, rate=rr, v0=v0, acc=acc, s0=s0,
                       t_end=float(t0[-1] + dur[-1]), period_s=period)
 
@@ -448,3 +354,16 @@ def _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s):
     b.t = period * reps
     return b, period
 
+
+def build_trajectory(route: RouteSpec, *, dt_s: float, duration_s: float, source: str = "<route>") -> Trajectory:
+    """Truth trajectory of `route` (a RouteSpec: mission.route_table.route_spec reads a scenario's [route] table),
+    sampled every `dt_s` seconds over [0, duration_s]. "legs" and "waypoints" continue on the last heading,
+    "lawnmower" sweeps back and forth over the area, "racetrack" repeats the (exactly closed) lap. See the module
+    docstring for the turn constructions and the numerics.
+
+    Samples are at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s). A 48 h track at dt_s = 1 s takes ~0.1 s.
+    A route that comes within 1 degree of a pole raises InputError naming the time and the latitude.
+    """
+    times = sample_times(dt_s, duration_s, source)
+    plan = plan_route(route, duration_s=float(duration_s), source=source)
+    return sample_plan(plan, times, source)
