@@ -51,9 +51,11 @@ def test_the_engine_floor_replays_the_online_smoothers_graph():
 
     prob = make_case(np.random.default_rng(3), K=60)[0]
     kw = {"lag_s": 1200.0}
-    rec = bm.record_fixed_lag(prob, kw)
+    from rapins_grav.studies import bench_solvers as bs
+
+    rec = bs.record_fixed_lag(prob, kw)
     assert sum(k is not None for *_, k in rec) == prob.n_epochs and len(rec) > prob.n_epochs  # + relinearizations
-    sm = bm.replay_fixed_lag(rec, kw)
+    sm = bs.replay_fixed_lag(rec, kw)
     last = np.asarray(sm.calculateEstimateVector(prob.n_epochs - 1)) * state_scale(prob)
     sol = smooth_fixed_lag(prob, **kw)
     assert np.allclose(last, sol.mean[-1], rtol=1e-12, atol=1e-9 * np.abs(sol.mean).max())

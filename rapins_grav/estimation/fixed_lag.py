@@ -45,6 +45,7 @@ import gtsam
 import numpy as np
 
 from rapins_grav.errors import InputError
+from rapins_grav.estimation.fixed_lag_engine import Engine, Zeros, container, new_smoother
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
@@ -63,7 +64,7 @@ class _NodeState:
     """The map-error nodes in the online smoother: current keys, estimates, carried marginals (normalized units);
     none without map-error nodes (every method is then a no-op)."""
 
-    def __init__(self, nz: Normalized, first_key: int, zeros: _Zeros):
+    def __init__(self, nz: Normalized, first_key: int, zeros: Zeros):
         self.nz = nz
         self.zeros = zeros
         self.f = nz.p.map_field
@@ -100,7 +101,7 @@ class _NodeState:
             if self.entered[i]:
                 key = self._new_key(i, theta, stamps, t_now)
                 self.reentries += 1
-                graph.add(_lcf(gtsam.JacobianFactor(key, np.array([[1.0 / self.sd[i]]]),
+                graph.add(container(gtsam.JacobianFactor(key, np.array([[1.0 / self.sd[i]]]),
                                                     np.array([self.value[i] / self.sd[i]]),
                                                     gtsam.noiseModel.Unit.Create(1)), {key: 1}, self.zeros))
                 continue
@@ -115,7 +116,8 @@ class _NodeState:
             w = s / sd
             blocks = [np.array([[w]])] + [np.array([[-c * w]]) for c in coef]
             dims = {kk: 1 for kk in keys}
-            graph.add(_lcf(linear_factors([(keys, blocks, np.zeros(1))], self.zeros(dims)).at(0), dims, self.zeros))
+            factor = linear_factors([(keys, blocks, np.zeros(1))], self.zeros(dims)).at(0)
+            graph.add(container(factor, dims, self.zeros))
 
     def touch(self, ids: np.ndarray, stamps: dict, t_now: float):
         for i in np.unique(ids):
@@ -134,7 +136,7 @@ class _NodeState:
             self.sd[i] = float(np.sqrt(var))
             self.key[i] = -1
 
-    def read(self, smoother: _Engine, ids):
+    def read(self, smoother: Engine, ids):
         """Refresh the estimates of the live nodes among `ids` (only those a row is about to use)."""
         ids = np.unique(ids)
         ids = ids[self.key[ids] >= 0]
@@ -173,14 +175,14 @@ class _Rows:
         self.anw = self.an * sw[:, None]
         self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
 
-    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState, zeros: _Zeros) -> list:
+    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState, zeros: Zeros) -> list:
         """The weighted rows as LinearContainerFactors, for the inside rows (the map-error model's row factors)."""
         model = model_of(nz.p)
         out = []
         for m in np.flatnonzero(self.inside):
             f, dims = model.row_factor(nz, int(ks[m]), self.aw[m], self.anw[m], self.bw[m:m + 1], self.ids[m],
                                        nodes.key, zeros)
-            out.append(_lcf(f, dims, zeros))
+            out.append(container(f, dims, zeros))
         return out
 
     def take(self, idx: np.ndarray) -> "_Rows":
@@ -246,7 +248,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     K, n = p.n_epochs, p.n_states
     model = model_of(p)
     block = model.block_s(lag_s) if block_s is None else float(block_s)
-    smoother = _Engine(_smoother(lag_s, factorization))
+    smoother = Engine(new_smoother(lag_s, factorization))
     unit = gtsam.noiseModel.Unit.Create(n)
     zero_n = np.zeros(n)
     stamp = (lambda t: math.floor(t / block) * block) if block > 0 else (lambda t: float(t))
@@ -255,7 +257,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     upd_t = np.full(K, np.nan)
     messages, skipped = [], 0
     window = _Window()
-    zeros = _Zeros()
+    zeros = Zeros()
     nodes = _NodeState(nz, first_key=K, zeros=zeros)
     mon = Monitor(monitor, t0=float(p.epoch_time_s[0])) if monitor is not None else None
     ff = ForwardFilter(p)
@@ -271,10 +273,10 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             stamps = {k: t_now}
             if k == 0:
                 y_pred = nz.y0.copy()
-                graph.add(_lcf(gtsam.JacobianFactor(0, nz.wp, nz.wp @ nz.y0, unit), {0: n}, zeros))
+                graph.add(container(gtsam.JacobianFactor(0, nz.wp, nz.wp @ nz.y0, unit), {0: n}, zeros))
             else:
                 y_pred = nz.phi[k - 1] @ y_prev
-                graph.add(_lcf(gtsam.JacobianFactor(k - 1, -nz.wq[k - 1] @ nz.phi[k - 1], k, nz.wq[k - 1], zero_n,
+                graph.add(container(gtsam.JacobianFactor(k - 1, -nz.wq[k - 1] @ nz.phi[k - 1], k, nz.wq[k - 1], zero_n,
                                                     unit), {k - 1: n, k: n}, zeros))
             theta.insert(k, y_pred)
             if k:
@@ -348,56 +350,6 @@ def _node_posterior(ff: ForwardFilter, field) -> NodePosterior:
                            "same rows, after the last row")
 
 
-def _smoother(lag_s: float, factorization: str) -> gtsam.IncrementalFixedLagSmoother:
-    """The fixed-lag smoother with our own relinearization (ISAM2's off) and exact back-substitution."""
-    params = gtsam.ISAM2Params()
-    params.enableRelinearization = False
-    params.findUnusedFactorSlots = True
-    params.setFactorization(factorization)
-    # ISAM2 back-substitutes only where the solution moved by more than a "wildfire" threshold (1e-3 by default);
-    # with map-error nodes that left stale deltas and a filtered estimate 1.3 km off the batch's on a linear test
-    # problem (measured). Zero makes every update's estimate exact.
-    gn = gtsam.ISAM2GaussNewtonParams()
-    gn.setWildfireThreshold(0.0)
-    params.setOptimizationParams(gn)
-    return gtsam.IncrementalFixedLagSmoother(float(lag_s), params)
-
-
-class _Engine:
-    """The IncrementalFixedLagSmoother, its estimates read as the linearization point given with each key (ours:
-    ISAM2 never relinearizes) plus ISAM2's delta, copied once after each update, instead of one call into GTSAM per
-    key: x + delta, the same addition as GTSAM's calculateEstimate of a vector. Everything else is the smoother's."""
-
-    def __init__(self, smoother):
-        self.smoother = smoother
-        self.lin = {}                                 # key -> the linearization point given with it
-        self._delta = None
-
-    def update(self, graph, theta, stamps, remove=None):
-        for key in theta.keys():
-            self.lin[key] = theta.atVector(key)
-        self._delta = None
-        if remove is None:
-            return self.smoother.update(graph, theta, stamps)
-        return self.smoother.update(graph, theta, stamps, remove)
-
-    def _d(self):
-        if self._delta is None:
-            self._delta = self.smoother.getDelta()
-        return self._delta
-
-    def estimate(self, key: int) -> np.ndarray:
-        """The current estimate of `key` (a new array)."""
-        return self.lin[key] + self._d().at(key)
-
-    def estimates(self, keys: list) -> np.ndarray:
-        """The current estimates of the scalar `keys` (the map-error nodes), (len(keys),)."""
-        return np.array([self.lin[k][0] for k in keys]) + self._d().vector(keys)
-
-    def __getattr__(self, name):
-        return getattr(self.smoother, name)
-
-
 def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int) -> float:
     """The map-error gradient x position error variance (mGal^2) of epoch k's rows, from the predicted position
     covariance (the previous epoch's filtered one, normalized, `cov_prev`; 0 at the first epoch or without it)."""
@@ -457,7 +409,7 @@ class _Window:
             self._keep([stamp(p.epoch_time_s[k]) >= t_oldest for k in self.k])
 
     def relinearize(self, smoother, nz: Normalized, nodes, tol: float, grad_tol: float, recent: int,
-                    zeros: _Zeros) -> bool:
+                    zeros: Zeros) -> bool:
         """Replace the rows of the last `recent` epochs whose linearization at the current estimate is off by more
         than tol sigma in value or by more than grad_tol (relative) in the position gradient."""
         if not self.k:
@@ -496,26 +448,3 @@ class _Window:
         self._keep(~drop)
         self.add(smoother, sub, ks[idx])
         return True
-
-
-class _Zeros:
-    """One Values holding zeros for every key used so far in a run: the linearization point of the absolute-form
-    factors (LinearContainerFactor and CustomFactor copy only their own keys from it), so no Values is built per
-    factor. One per smoother run."""
-
-    def __init__(self):
-        self.values = gtsam.Values()
-        self.keys = set()              # the keys in `values` (a set: no call into GTSAM per key and factor)
-
-    def __call__(self, dims: dict) -> gtsam.Values:
-        v = self.values
-        for key, d in dims.items():
-            if key not in self.keys:
-                v.insert(int(key), np.zeros(d))
-                self.keys.add(key)
-        return v
-
-
-def _lcf(factor, dims: dict, zeros: _Zeros) -> gtsam.LinearContainerFactor:
-    """A linear factor in absolute form as a nonlinear one: linearization point zero for its keys."""
-    return gtsam.LinearContainerFactor(factor, zeros(dims))

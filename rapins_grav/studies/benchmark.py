@@ -25,19 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.studies.bench_solvers import Captured, bench_batch, bench_fixed_lag, bench_gtsam_floor, best_of
+
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "scenarios"
-
-
-def _best(fn, repeats: int, clock=time.perf_counter) -> float:
-    """The shortest of `repeats` calls of fn, s of `clock` (wall clock; time.process_time: this process's CPU time,
-    which other processes on a shared machine do not inflate as much)."""
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = clock()
-        fn()
-        best = min(best, clock() - t0)
-    return best
 
 
 def _si(x: float, unit: str = "") -> str:
@@ -74,13 +65,13 @@ def bench_navigator(hours: float = 24.0, repeats: int = 3, ref_steps: int = 300)
 
     sc, traj, sens, gains = setup(hours)
     nav = navigate(traj, sens, sc.initial_errors, gains)  # JIT warm-up (cached on disk after the first call)
-    t = _best(lambda: navigate(traj, sens, sc.initial_errors, gains), repeats)
+    t = best_of(lambda: navigate(traj, sens, sc.initial_errors, gains), repeats)
     steps = int(traj.time_s.size)
     rsc, rtraj, rsens, rgains = setup(ref_steps * sc.step_s / 3600.0)
     kernel = navigator_kernel.navigate_steps
     navigator_kernel.navigate_steps = kernel.py_func
     try:
-        t_ref = _best(lambda: navigate(rtraj, rsens, rsc.initial_errors, rgains), 2)  # 1st: helpers compile
+        t_ref = best_of(lambda: navigate(rtraj, rsens, rsc.initial_errors, rgains), 2)  # 1st: helpers compile
     finally:
         navigator_kernel.navigate_steps = kernel
     return {"hours": hours, "steps": steps, "seconds": t, "steps_per_s": steps / t, "x_real_time": hours * 3600 / t,
@@ -100,7 +91,7 @@ def bench_error_model(sc, nav, gains, *, epoch_s: float = 60.0, ref_epochs: int 
     track = em.track_from_navigator(nav)
     step = int(round(epoch_s / sc.step_s))
     idx = np.arange(0, nav.time_s.size, step)
-    t = _best(lambda: em.epoch_transitions(params, track, idx, substeps=1), 2)
+    t = best_of(lambda: em.epoch_transitions(params, track, idx, substeps=1), 2)
     epochs = idx.size - 1
     # reference: the same exact discretization, one epoch at a time (scipy expm of one 2n x 2n matrix each)
     sub = em.Track(*(getattr(track, f)[idx[:ref_epochs]] for f in em.Track.__dataclass_fields__))
@@ -113,7 +104,7 @@ def bench_error_model(sc, nav, gains, *, epoch_s: float = 60.0, ref_epochs: int 
             M[:n, :n], M[:n, n:], M[n:, n:] = -F[i] * epoch_s, Q[i] * epoch_s, F[i].T * epoch_s
             scipy.linalg.expm(M)
 
-    t_ref = _best(one_by_one, 1)
+    t_ref = best_of(one_by_one, 1)
     return {"epochs": epochs, "seconds": t, "epochs_per_s": epochs / t,
             "x_real_time": (nav.time_s[idx[-1]] - nav.time_s[0]) / t, "ref_epochs_per_s": ref_epochs / t_ref,
             "states": n}
@@ -132,173 +123,8 @@ def bench_map_lookups(n: int = 1_000_000) -> dict:
     spl = scipy.interpolate.RectBivariateSpline(lat, lon, rng.normal(0.0, 30.0, (601, 601)), kx=3, ky=3)
     m = max(n // 10, 1000)
     qa, qo = rng.uniform(10.0, 20.0, m), rng.uniform(125.0, 135.0, m)
-    t_ref = _best(lambda: (spl.ev(qa, qo), spl.ev(qa, qo, dx=1), spl.ev(qa, qo, dy=1)), 2)
+    t_ref = best_of(lambda: (spl.ev(qa, qo), spl.ev(qa, qo, dx=1), spl.ev(qa, qo, dy=1)), 2)
     return {"points": n, "seconds": t, "per_s": n / t, "ref_per_s": m / t_ref}
-
-
-def bench_gtsam_floor(epochs: int, lag_s: float = 3600.0, epoch_s: float = 60.0, n: int = 25,
-                      marginal: bool = True) -> dict:
-    """The engine's floor on a synthetic chain: a bare gtsam.IncrementalFixedLagSmoother loop with one n-state
-    process factor and one scalar measurement factor per update (linear factors, as the online smoother hands them
-    over), reading the newest key's estimate and (`marginal`) its marginal covariance each epoch, as an online
-    solution must (CPU time)."""
-    import gtsam
-
-    rng = np.random.default_rng(1)
-    phi = np.eye(n) + 1e-3 * rng.standard_normal((n, n))
-    h = rng.standard_normal((1, n))
-    unit_n, unit_1 = gtsam.noiseModel.Unit.Create(n), gtsam.noiseModel.Unit.Create(1)
-    params = gtsam.ISAM2Params()
-    params.enableRelinearization = False
-    params.findUnusedFactorSlots = True
-    params.setFactorization("QR")
-    smoother = gtsam.IncrementalFixedLagSmoother(lag_s, params)
-    zeros = gtsam.Values()
-    t0 = time.process_time()
-    for k in range(epochs):
-        graph, theta = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        zeros.insert(k, np.zeros(n))
-        if k == 0:
-            jf = gtsam.JacobianFactor(0, np.eye(n), np.zeros(n), unit_n)
-        else:
-            jf = gtsam.JacobianFactor(k - 1, -phi, k, np.eye(n), np.zeros(n), unit_n)
-        graph.add(gtsam.LinearContainerFactor(jf, zeros))
-        graph.add(gtsam.LinearContainerFactor(gtsam.JacobianFactor(k, h, np.array([0.1]), unit_1), zeros))
-        theta.insert(k, np.zeros(n))
-        smoother.update(graph, theta, {k: float(k * epoch_s)})
-        smoother.calculateEstimateVector(k)
-        if marginal:
-            smoother.marginalCovariance(k)
-    t = time.process_time() - t0
-    return {"epochs": epochs, "seconds": t, "ms_per_epoch": 1e3 * t / epochs, "states": n, "marginal": marginal}
-
-
-class _RecordingSmoother:
-    """A GTSAM smoother that records every update handed to it, ``(graph, theta, stamps, factors to remove)``."""
-
-    def __init__(self, smoother, record: list):
-        self._smoother, self._record = smoother, record
-
-    def update(self, graph, theta, stamps, remove=()):
-        self._record.append((graph, theta, dict(stamps), list(remove)))
-        return self._smoother.update(graph, theta, stamps, list(remove))
-
-    def __getattr__(self, name):
-        return getattr(self._smoother, name)
-
-
-def record_fixed_lag(problem, kwargs: dict) -> list:
-    """Every update `estimation.fixed_lag.smooth_fixed_lag(problem, **kwargs)` hands to GTSAM, ``(graph, theta,
-    stamps, factors to remove, the epoch key it adds or None)``, from one run with a recording smoother."""
-    from rapins_grav.estimation import fixed_lag
-
-    rec: list = []
-    make = fixed_lag._smoother
-    fixed_lag._smoother = lambda *a: _RecordingSmoother(make(*a), rec)
-    try:
-        fixed_lag.smooth_fixed_lag(problem, **kwargs)
-    finally:
-        fixed_lag._smoother = make
-    K = problem.n_epochs
-    return [(g, theta, stamps, remove, min((key for key in stamps if key < K and theta.exists(key)), default=None))
-            for g, theta, stamps, remove in rec]
-
-
-def replay_fixed_lag(rec: list, kwargs: dict, marginal: bool = True):
-    """The updates `rec` (`record_fixed_lag`) in a bare IncrementalFixedLagSmoother with the online smoother's
-    parameters, reading the newest epoch's estimate and (`marginal`) its marginal covariance once each epoch's
-    updates (its own and a relinearization's) are in, as an online solution must. Returns the smoother."""
-    from rapins_grav.estimation.fixed_lag import _smoother
-
-    sm = _smoother(float(kwargs["lag_s"]), kwargs.get("factorization", "QR"))
-    newest = None
-    for i, (graph, theta, stamps, remove, k) in enumerate(rec):
-        sm.update(graph, theta, stamps, remove)
-        newest = newest if k is None else k
-        if newest is not None and (i + 1 == len(rec) or rec[i + 1][4] is not None):
-            sm.calculateEstimateVector(newest)
-            if marginal:
-                sm.marginalCovariance(newest)
-    return sm
-
-
-def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
-    """The online smoother on `problem` (`estimation.fixed_lag.smooth_fixed_lag` with `kwargs`, best of
-    `repeats`, CPU time) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
-    timestamps and removals, `record_fixed_lag`) replayed bare (`replay_fixed_lag`), with and, for reference,
-    without the newest epoch's marginal."""
-    from rapins_grav.estimation.fixed_lag import smooth_fixed_lag
-
-    kw = {k: v for k, v in kwargs.items() if k != "progress"}
-    cpu = time.process_time
-    t = _best(lambda: smooth_fixed_lag(problem, **kw), repeats, cpu)
-    rec = record_fixed_lag(problem, kw)
-    t_bare = _best(lambda: replay_fixed_lag(rec, kw, True), repeats, cpu)
-    t_bare_nm = _best(lambda: replay_fixed_lag(rec, kw, False), repeats, cpu)
-    K = problem.n_epochs
-    return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
-            "bare_no_marginal_ms_per_epoch": 1e3 * t_bare_nm / K, "updates": len(rec), "ratio": t / t_bare}
-
-
-def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
-    """The batch smoother on `problem` (`estimation.batch.smooth_batch` with `kwargs`, best of `repeats`, CPU
-    time) against the engine on the same graphs: every linear system it handed to GTSAM (recorded in one more run)
-    solved again bare, in the same ordering and factorization (the Gauss-Newton steps' optimize and the marginals'
-    elimination)."""
-    from rapins_grav.estimation import batch
-    from rapins_grav.estimation.graph import Normalized
-    from rapins_grav.estimation.map_error import model_of
-
-    kw = {k: v for k, v in kwargs.items() if k != "progress"}
-    t = _best(lambda: batch.smooth_batch(problem, **kw), repeats, time.process_time)
-    rec: list = []
-    eliminate = batch._eliminate
-
-    def recording(nz, graph, what):
-        rec.append((graph, what))
-        return eliminate(nz, graph, what)
-
-    batch._eliminate = recording
-    try:
-        batch.smooth_batch(problem, **kw)
-    finally:
-        batch._eliminate = eliminate
-    nz, model = Normalized(problem), model_of(problem)
-
-    def bare():
-        for g, what in rec:
-            model.eliminate(nz, g, g.optimize if what == "optimize" else g.eliminateMultifrontal)
-
-    t_bare = _best(bare, repeats, time.process_time)
-    K = problem.n_epochs
-    return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
-            "solves": len(rec), "ratio": t / t_bare}
-
-
-class _Captured:
-    """The problem and keyword arguments each factor-graph smoother was called with during a mission (the bench
-    wraps the smoothers' module functions, which the estimator registry looks up at call time)."""
-
-    def __enter__(self):
-        from rapins_grav.estimation import batch, fixed_lag
-
-        self.calls, self._saved = {}, []
-        for mod, name in ((batch, "smooth_batch"), (fixed_lag, "smooth_fixed_lag")):
-            fn = getattr(mod, name)
-            self._saved.append((mod, name, fn))
-            setattr(mod, name, self._wrap(name, fn))
-        return self
-
-    def _wrap(self, name, fn):
-        def wrapped(problem, **kwargs):
-            self.calls[name] = (problem, kwargs)
-            return fn(problem, **kwargs)
-        return wrapped
-
-    def __exit__(self, *exc):
-        for mod, name, fn in self._saved:
-            setattr(mod, name, fn)
-        return False
 
 
 def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None = None) -> dict:
@@ -308,7 +134,7 @@ def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None =
     from rapins_grav.mission.outputs import run_to_folder
 
     overrides = [f"duration_h={hours}"] if hours else []
-    with tempfile.TemporaryDirectory() as tmp, _Captured() as cap:
+    with tempfile.TemporaryDirectory() as tmp, Captured() as cap:
         t0 = time.perf_counter()
         res, _ = run_to_folder(SCENARIOS / scenario, tmp, overrides=overrides)
         t = time.perf_counter() - t0
