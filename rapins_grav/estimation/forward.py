@@ -191,7 +191,8 @@ class ForwardFilter:
 
 
 def conditional(f, i: int, par: np.ndarray):
-    """Vecchia conditional of node i given the subset `par` of earlier nodes under the field's prior covariance.
+    """Vecchia conditional of node i given the subset `par` of earlier nodes under the field's prior covariance
+    (scaled per node for a nonstationary prior, `map_field.with_node_scale`).
 
     Parameters
     ----------
@@ -205,12 +206,14 @@ def conditional(f, i: int, par: np.ndarray):
     -------
     (coefficients (len(par),), conditional sigma mGal)
     """
+    from rapins_grav.estimation.map_field import scaled_conditional
+
     ne, cov = f.node_ne_m, f.prior_cov
     c0 = float(cov(0.0))
     d_pp = np.hypot(*(ne[par][:, None, :] - ne[par][None, :, :]).transpose(2, 0, 1))
     c_pk = cov(np.hypot(*(ne[par] - ne[i]).T))
     b = np.linalg.solve(cov(d_pp) + 1e-10 * c0 * np.eye(par.size), c_pk)
-    return b, math.sqrt(max(c0 - float(c_pk @ b), 1e-12 * c0))
+    return scaled_conditional(f, i, par, b, math.sqrt(max(c0 - float(c_pk @ b), 1e-12 * c0)))
 
 
 def retirement(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray) -> list:

@@ -34,7 +34,7 @@ Units: rad for lat/lon, m for distances, mGal for the field.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -179,6 +179,7 @@ class MapErrorField:
     i_min: int
     j_min: int
     stencil: str = "cubic"          # "cubic": Catmull-Rom over 4 x 4 nodes; "linear": bilinear over 2 x 2
+    scale: np.ndarray | None = None  # (N,) node sigma / prior_cov's sigma of a nonstationary prior (`with_node_scale`)
 
     @property
     def n_nodes(self) -> int:
@@ -329,6 +330,28 @@ def vecchia(ne_m: np.ndarray, cov: CovarianceModel, n_parents: int):
         else:
             sd[k] = math.sqrt(c0)
     return parents, coef, sd
+
+
+def with_node_scale(field: MapErrorField, scale) -> MapErrorField:
+    """The field with the nonstationary prior n_k = r_k u_k, u the stock (stationary) node field and r_k = `scale`
+    (N,) its per-node sigma ratio s(p_k) / sigma (dimensionless, > 0): Vecchia coefficients b_ki r_k / r_i and
+    conditional sigmas r_k sqrt(d_k). Implied covariance C'(k, l) = r_k r_l C(k, l). With every r_k = 1 the factors are
+    the stock ones to the bit."""
+    r = np.asarray(scale, dtype=float).ravel()
+    if r.shape != (field.n_nodes,) or not np.all(np.isfinite(r) & (r > 0)):
+        raise InputError(f"a node scale needs {field.n_nodes} positive finite values", key="map_field")
+    ok = field.parents >= 0
+    coef = np.where(ok, field.coef * r[:, None] / r[np.where(ok, field.parents, 0)], 0.0)
+    return replace(field, coef=coef, cond_sd_mgal=field.cond_sd_mgal * r, scale=r)
+
+
+def scaled_conditional(field: MapErrorField, i: int, par: np.ndarray, coef: np.ndarray, sd: float):
+    """A conditional (coefficients on `par`, sigma mGal) of node i computed under the stationary prior, in the field's
+    nonstationary prior (`with_node_scale`): b r_i / r_par, sd r_i; unchanged without a scale."""
+    if field.scale is None:
+        return coef, sd
+    r = field.scale
+    return coef * r[i] / r[par], sd * float(r[i])
 
 
 def prior_precision(field: MapErrorField) -> np.ndarray:

@@ -86,7 +86,7 @@ def extend_by_prior(field, joined: np.ndarray, mean_j: np.ndarray, cov_j: np.nda
     mean = np.zeros(n)
     mean[joined] = mean_j
     if n > MAX_JOINT_NODES:
-        var = np.full(n, field.prior_cov.sigma_mgal ** 2)
+        var = np.full(n, field.prior_cov.sigma_mgal ** 2) * (1.0 if field.scale is None else field.scale ** 2)
         var[joined] = np.diag(cov_j)
         return NodePosterior(mean, np.diag(var), False, source + "; nodes no row touched: their prior sigma")
     cov = np.zeros((n, n))

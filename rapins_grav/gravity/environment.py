@@ -24,6 +24,9 @@ A scenario's `[gravity]` table (keys below, units in the names) names exactly on
                                     #   "from_truth": a product made from the truth (grid + residual) as a
                                     #   synthetic area's is, at map_resolution_arcmin with map_error_mgal
     deflections = true              # force the INS with the deflections of the vertical of the same field
+    map_posterior_file = "m1/map_posterior.nc"   # areas: a previous run's posterior map as the navigator's map (the
+                                    #   truth stays the area's; relative to the scenario; gravity.posterior_map)
+    map_posterior_solver = "batch"  #   or "online": whose posterior to read
     [gravity.gravimeter]            # see gravity.gravimeter.GravimeterConfig
 
 Synthetic area: the truth is deterministic from the area (its own seed); the map is the truth low-passed to the
@@ -66,7 +69,8 @@ SOURCE_KEYS = {"area": ("area", "map_resolution_arcmin"), "map_file": ("map_file
 REAL_KEYS = ("residual_model", "map_lowpass_arcmin", "map_product")
 MAP_PRODUCTS = ("grid", "from_truth")
 KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
-        "residual_corr_km", "deflections", "gravimeter", *MODEL_KEYS, *REAL_KEYS}
+        "residual_corr_km", "deflections", "gravimeter", "map_posterior_file", "map_posterior_solver", *MODEL_KEYS,
+        *REAL_KEYS}
 RESIDUAL_MODELS = ("none", "markov2", "tscherning_rapp")
 
 
@@ -98,6 +102,8 @@ class GravityConfig:
     residual_model: str = "none"
     map_lowpass_arcmin: float = 0.0
     map_product: str = "grid"            # real grids: "grid" (the grid is the map) or "from_truth"; areas ignore it
+    map_posterior_file: str | None = None   # areas: a previous run's map_posterior.nc as the map (gravity.posterior_map)
+    map_posterior_solver: str = "batch"
 
     @property
     def real(self) -> bool:
@@ -218,10 +224,30 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     if area is not None and res_sigma > 0:
         raise InputError("applies to real grids (map_file, model) only, not to a synthetic area", file=source,
                          key="gravity.residual_sigma_mgal")
+    post = _posterior_keys(table, area, source)
     return GravityConfig(area, map_file, num("map_resolution_arcmin", 1.0, True), num("map_error_mgal", 0.0),
                          num("map_error_corr_km", 10.0, True), res_sigma,
                          num("residual_corr_km", 3.0, True), defl, gravimeter_config_from_dict(gm, source),
-                         req, res_model, num("map_lowpass_arcmin", 0.0), product)
+                         req, res_model, num("map_lowpass_arcmin", 0.0), product, *post)
+
+
+def _posterior_keys(table: dict, area, source: str) -> tuple:
+    """(map_posterior_file absolute path or None, solver) of the [gravity] table (synthetic areas only)."""
+    if "map_posterior_file" not in table:
+        if "map_posterior_solver" in table:
+            raise InputError("applies with gravity.map_posterior_file only", file=source,
+                             key="gravity.map_posterior_solver")
+        return None, "batch"
+    if area is None:
+        raise InputError("a posterior map keeps a synthetic area's truth: set gravity.area (not a real grid)",
+                         file=source, key="gravity.map_posterior_file")
+    err = table.get("map_error_mgal", 0.0)
+    if isinstance(err, bool) or not isinstance(err, (int, float)) or not err > 0:
+        raise InputError("a posterior map needs the stock map error it refines: gravity.map_error_mgal > 0",
+                         file=source, key="gravity.map_error_mgal")
+    from rapins_grav.gravity.posterior_map import resolve_posterior_file
+
+    return resolve_posterior_file(table["map_posterior_file"], table.get("map_posterior_solver", "batch"), source)
 
 
 def map_axes(gc: GravityConfig) -> tuple[np.ndarray, np.ndarray] | None:
@@ -351,7 +377,7 @@ def _map_noiseless(area_path: str, resolution_arcmin: float) -> xr.Dataset:
     return make_map(_truth(area_path), resolution_arcmin=resolution_arcmin, map_error_mgal=0.0, seed=0)
 
 
-def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
+def _area_environment(gc: GravityConfig, map_seed: int, source: str = "") -> GravityEnvironment:
     from rapins_grav.gravity.interp import MapSampler
     from rapins_grav.gravity.maps import make_map
 
@@ -360,6 +386,12 @@ def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
                   map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
     name = Path(gc.area).stem
     desc = f"area {name}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
+    if gc.map_posterior_file is not None:   # the navigator's map is a previous run's posterior; the truth stays
+        from rapins_grav.gravity.posterior_map import apply_posterior
+
+        mp = apply_posterior(mp, gc.map_posterior_file, gc.map_posterior_solver, name, gc.map_error_mgal,
+                             source or gc.area)
+        desc += f", corrected by the {gc.map_posterior_solver} posterior {Path(gc.map_posterior_file).name}"
     # sampler names are the `file` of out-of-area errors: name the area file
     tdg = MapSampler.from_dataarray(truth["dg"], name=f"{gc.area} (truth field)")
     txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
@@ -400,7 +432,7 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
         Naming gravity.map_file or gravity.model_region_deg when a real grid does not cover the route.
     """
     if gc.area is not None:
-        return _area_environment(gc, map_seed)
+        return _area_environment(gc, map_seed, source)
     from rapins_grav.gravity.real_environment import real_environment
 
     return real_environment(gc, map_seed, source, track, residual_seed)

@@ -10,7 +10,10 @@ the Catmull-Rom weights of the nodes' stencil (`MapErrorField.interpolate`), and
 where v_interp is the variance of the map error the node field cannot represent between the nodes
 (`map_field.interpolation_error_variance`, the run's noise budget) and v_white the map's errors the nodes do not
 model (the omission error of the product and the correlated components too short for the nodes, which the fusion
-treats as white noise). The prior sigma is sqrt(sigma_e^2 + v_white), sigma_e the correlated map error's sigma.
+treats as white noise). The prior sigma is sqrt(sigma_e^2 + v_white), sigma_e the correlated map error's sigma
+(sqrt(r(p)^2 sigma_e^2 + v_white) on a previous run's posterior map, r the map's per-point scale,
+`gravity.posterior_map`; the file's `prior_scale` holds r, 1 on a stock map). The file names the area whose truth
+it was made on (`provenance_area`), so that a later run can take it as its map.
 
 Grid: the navigation map's own grid points (its lat/lon axes). Inside the nodes' corridor (every stencil node
 present) the correction and its variance are as above; outside it the file holds the prior map (correction 0) and
@@ -28,6 +31,7 @@ import numpy as np
 import xarray as xr
 
 from rapins_grav.estimation.problem import sample_map_safe
+from rapins_grav.gravity.posterior_map import point_sigma_scale
 
 INFORMED_SIGMA_RATIO = 0.9
 FILE_NAME = "map_posterior.nc"
@@ -45,7 +49,7 @@ class GridPosterior:
     informed: np.ndarray
 
 
-def grid_posterior(field, post, lat_deg: np.ndarray, lon_deg: np.ndarray, prior_sigma_mgal: float,
+def grid_posterior(field, post, lat_deg: np.ndarray, lon_deg: np.ndarray, prior_sigma_mgal,
                    interp_var_mgal2: float, white_var_mgal2: float) -> GridPosterior:
     """The correction and its sigma at the grid points (lat_deg (ny,) x lon_deg (nx,)) from the node posterior
     `post` of `field`; outside the corridor correction 0 and sigma `prior_sigma_mgal`.
@@ -56,15 +60,16 @@ def grid_posterior(field, post, lat_deg: np.ndarray, lon_deg: np.ndarray, prior_
     post : estimation.node_posterior.NodePosterior
     lat_deg, lon_deg : ndarray
         Grid axes, degrees.
-    prior_sigma_mgal : float
-        Prior sigma of the map error at a grid point, mGal.
+    prior_sigma_mgal : float or ndarray (ny, nx)
+        Prior sigma of the map error at the grid points, mGal.
     interp_var_mgal2, white_var_mgal2 : float
         Variance of the node field's interpolation error and of the map's unmodelled (white) errors, mGal^2.
     """
     la, lo = np.meshgrid(np.radians(lat_deg), np.radians(lon_deg), indexing="ij")
     ids, w, _, _, inside = field.interpolate(la.ravel(), lo.ravel())
     corr = np.zeros(la.size)
-    var = np.full(la.size, prior_sigma_mgal ** 2)
+    var = np.broadcast_to(np.asarray(prior_sigma_mgal, dtype=float) ** 2, la.shape).ravel().copy()
+    prior_var = var.copy()
     cov = post.cov_mgal2
     idx = np.flatnonzero(inside)
     for a in range(0, idx.size, _CHUNK):
@@ -79,7 +84,7 @@ def grid_posterior(field, post, lat_deg: np.ndarray, lon_deg: np.ndarray, prior_
         var[sel] += interp_var_mgal2 + white_var_mgal2
     sigma = np.sqrt(np.clip(var, 0.0, None))
     shape = la.shape
-    informed = inside & (sigma < INFORMED_SIGMA_RATIO * prior_sigma_mgal)
+    informed = inside & (sigma < INFORMED_SIGMA_RATIO * np.sqrt(prior_var))
     return GridPosterior(corr.reshape(shape), sigma.reshape(shape), inside.reshape(shape), informed.reshape(shape))
 
 
@@ -100,13 +105,17 @@ def map_posterior_dataset(parts, env, solutions: dict, outputs: dict) -> xr.Data
     white = float(env.map.attrs.get("omission_error_mgal", 0.0)) ** 2 + float(
         n.get("short_correlated_sigma_mgal", 0.0)) ** 2
     interp = float(n.get("node_interpolation_sigma_mgal", 0.0)) ** 2
-    prior_sigma = math.sqrt(parts.map_error_cov.sigma_mgal ** 2 + white)
+    scale = point_sigma_scale(env.map)     # 1 on a stock map; a posterior map's own prior (gravity.posterior_map)
+    prior_sigma = np.sqrt((scale * parts.map_error_cov.sigma_mgal) ** 2 + white) if np.ndim(scale) else \
+        math.sqrt(parts.map_error_cov.sigma_mgal ** 2 + white)
     dims = ("lat", "lon")
     ds = xr.Dataset(coords={"lat": ("lat", lat, {"units": "degrees_north", "standard_name": "latitude"}),
                             "lon": ("lon", lon, {"units": "degrees_east", "standard_name": "longitude"})})
     ds["prior_anomaly"] = (dims, prior, {"units": "mGal", "long_name": "prior map the fusion read (free-air anomaly)"})
     ds["prior_sigma"] = (dims, np.where(on_map.reshape(la.shape), prior_sigma, np.nan),
                          {"units": "mGal", "long_name": "prior sigma of the map error"})
+    ds["prior_scale"] = (dims, np.broadcast_to(np.asarray(scale, dtype=float), la.shape).copy(),
+                         {"long_name": "prior sigma of the correlated map error / map_error_sigma_mgal"})
     notes = []
     for name, sol in solutions.items():
         post = getattr(sol, "node_posterior", None)
@@ -139,6 +148,9 @@ def map_posterior_dataset(parts, env, solutions: dict, outputs: dict) -> xr.Data
         "node_spacing_m": float(f.spacing_m),
         "node_interpolation_sigma_mgal": math.sqrt(interp),
         "white_map_sigma_mgal": math.sqrt(white),
+        "map_error_sigma_mgal": float(parts.map_error_cov.sigma_mgal),
+        "map_filter": str(n.get("map_filter", "none")),
+        **({"provenance_area": env.source["area"]} if (env.source or {}).get("kind") == "area" else {}),
         "error_convention": "correction = map - truth (estimated); corrected = map - correction",
     })
     return ds

@@ -47,7 +47,9 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
     sampler, diag = env.map_sampler.sample, {"map_filter": "none"}
     extra_var = np.zeros(np.size(lat_ins))
     mp = env.map["dg"].transpose("lat", "lon")
-    if (fc.map_filter == "wiener" and own[0] > 0) or fc.map_screening:
+    # a posterior map (gravity.map_posterior_file): no Wiener filter, it assumes a stationary map error
+    wiener = fc.map_filter == "wiener" and "map_posterior_file" not in env.map.attrs
+    if (wiener and own[0] > 0) or fc.map_screening:
         # the track's region: the Wiener filter's spectrum needs room around the corridor (a 170 km subset's
         # periodogram was too noisy: the filtered map's error 1.68 mGal where 1.07 was claimed, against 1.27 / 1.27
         # from the whole 330 km map, measured on the abyssal plain over 8 seeds)
@@ -65,7 +67,7 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
     table = ()
     if own[0] > 0:
         err = CovarianceModel((("gaussian", own[0], own[1] * 1e3),))
-        if fc.map_filter == "wiener":
+        if wiener:
             filt, r_tab, c_tab, wdiag = wiener_map(mp, err)
             diag.update(wdiag, map_filter="wiener")
             sampler = MapSampler.from_dataarray(filt, name=env.map_sampler.name + ", Wiener-filtered").sample

@@ -17,10 +17,11 @@ import numpy as np
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.map_error import (SPATIAL_LAYOUT, TEMPORAL_LAYOUT, TemporalMapError, model_of,
                                                temporal_state)
-from rapins_grav.estimation.map_field import build_field
+from rapins_grav.estimation.map_field import build_field, with_node_scale
 from rapins_grav.estimation.measurement_model import (NoiseModel, map_error_gradient_variance, map_gradient_rows,
                                                       measurement_linear, node_interpolation, noise_budget)
 from rapins_grav.estimation.problem import FusionProblem
+from rapins_grav.gravity.posterior_map import node_scale
 from rapins_grav.gravity.screening import screen_readings
 from rapins_grav.ins import error_model
 from rapins_grav.ins.state_layout import INS
@@ -164,7 +165,7 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
         sig_ol = _open_loop_position_sigma(phi24, q24, p0_24)
         c_ins = c[:, :SPATIAL_LAYOUT.size]   # (a view of the temporal rows, as the solvers have always been given)
         problem = _spatial_problem(common, phi24, q24, p0_24, c_ins, cov, budget, mean_speed_m_s, fc,
-                                   np.interp(tm, t_ep, sig_ol), extra)
+                                   np.interp(tm, t_ep, sig_ol), extra, env.map)
     else:
         problem = temporal = temporal()
     noise = dict(budget, gravimeter_bias_prior_mgal=float(bsig), gravimeter_rw_mgal_per_sqrt_h=rw_eff,
@@ -231,16 +232,19 @@ def _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, 
                          state_names=model.layout.names, **common)
 
 
-def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var
+def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var, env_map=None
                      ) -> FusionProblem:
     """The map error as a field of nodes over the INS track's corridor (radius 3 x the INS-alone position sigma,
     capped at fusion.map_corridor_max_km), read by Catmull-Rom interpolation; its interpolation error joins the
-    white budget."""
+    white budget. On a posterior map (`gravity.posterior_map`) the nodes' prior is scaled per node to its sigma."""
     h, interp, infl = node_interpolation(cov, fc.map_node_spacing_km, fc.map_node_stencil, fc.measurement_interval_s,
                                          speed)
     radius = np.minimum(3.0 * sigma_ol_m, fc.map_corridor_max_km * 1e3)
     field = build_field(common["meas_lat_ins_rad"], common["meas_lon_ins_rad"], radius, cov, h,
                         n_parents=fc.map_node_parents, stencil=fc.map_node_stencil)
+    scale = node_scale(env_map, field.node_lat_rad, field.node_lon_rad) if env_map is not None else None
+    if scale is not None:
+        field = with_node_scale(field, scale)
     sigma = max(math.sqrt(budget["white_variance_mgal2"] + interp * infl), 1e-3)
     budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
         math.sqrt(infl)

@@ -1,0 +1,223 @@
+"""Missions that learn: a chain of missions over the rough survey area, each on the previous one's posterior map
+(map_posterior.nc as `gravity.map_posterior_file`, docs/map_learning.md).
+
+Per seed s (philippine_sea_rough, 1' map with a 2 mGal / 10 km map error, fusion.map_filter = "none" throughout: a
+posterior map is never Wiener-filtered, so the stock map is not either):
+
+  1. mission 1, the lawnmower survey (scenarios/survey_lawnmower.toml, shortened to `M1_HOURS`), run seed s, writes
+     posterior 1;
+  2. mission 2, a racetrack across the survey lines (scenarios/racetrack_revisit.toml turned east, `M2_ROUTE`), run
+     seed s + 100, on posterior 1 and on the stock map;
+  3. mission 3, a diagonal transit across both (`M3_ROUTE`), run seed s + 200, on mission 2's posterior and on the
+     stock map.
+
+"Stock map" is mission 1's own prior map (the same map-error realization) with the stock stationary prior: the
+posterior file reduced to its prior (`prior_only`: corrected = prior, informed nowhere), which the fusion reads as
+exactly the stock model (tests/test_map_chain.py). The later missions have their own run seeds, so their sensor
+errors and gravimeter bias are independent of mission 1's. Per mission and seed: the RMS of (map - truth) along
+the mission's true route for the stock map and for each earlier posterior, the fused RMS position error and the
+NEES median of both factor-graph solvers.
+
+    python -m rapins_grav.studies.map_chain --seeds 1-10 [--out out/map_chain] [--figure docs/figures/map_chain.png]
+
+prints a Markdown table and writes map_chain.json into --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+SURVEY = str(ROOT / "scenarios" / "survey_lawnmower.toml")
+RACETRACK = str(ROOT / "scenarios" / "racetrack_revisit.toml")
+M1_HOURS = 10.0
+COMMON = ["output.figures=false", "output.map_posterior=true", 'fusion.map_filter="none"']
+M2_ROUTE = ["duration_h=8", "route.start_lat_deg=29.92", "route.start_lon_deg=134.62", "route.heading_deg=90.0",
+            "route.line_length_km=30.0"]
+M3_ROUTE = ["duration_h=6"]
+M3_LEGS = {"kind": "legs", "start_lat_deg": 29.72, "start_lon_deg": 134.60, "depth_m": 100.0, "speed_m_s": 5.0,
+           "legs": [{"heading_deg": 45.0, "length_km": 110.0}]}       # SW to NE across the survey and the racetrack
+SEED_STEP = 100
+SOLVERS = ("batch", "online")
+
+
+def prior_only(ds):
+    """The posterior file `ds` reduced to its prior: every solver's corrected anomaly = the prior map, sigma = the
+    prior sigma, correction 0, informed nowhere (a run on it has the stock map and the stock prior)."""
+    out = ds.copy(deep=True)
+    for sfx in SOLVERS:
+        if f"corrected_anomaly_{sfx}" not in out:
+            continue
+        out[f"corrected_anomaly_{sfx}"] = out["prior_anomaly"].copy()
+        out[f"sigma_{sfx}"] = out["prior_sigma"].copy()
+        out[f"correction_{sfx}"] = out[f"correction_{sfx}"] * 0.0
+        out[f"informed_{sfx}"] = out[f"informed_{sfx}"] * 0
+    return out
+
+
+def run_mission(scenario: str, seed: int, overrides, map_file: str | None = None, route: dict | None = None):
+    """One run with output.map_posterior (and `map_file` as gravity.map_posterior_file, `route` as its [route]
+    table): the RunResult."""
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.run import run_scenario
+
+    extra = [f'gravity.map_posterior_file="{map_file}"'] if map_file else []
+    cfg = load_scenario(scenario, [*COMMON, *overrides, *extra])
+    if route is not None:
+        cfg["route"] = dict(route)
+    return run_scenario(cfg, seed=seed, keep_internals=True)
+
+
+def map_rms_along(res, maps: dict, step: int = 60) -> dict:
+    """RMS of (map - truth) along run `res`'s true route (every `step`-th sample), mGal, for each map {name:
+    DataArray}."""
+    from rapins_grav.gravity.interp import MapSampler
+
+    traj = res.internals["traj"]
+    lat, lon = traj.lat_rad[::step], traj.lon_rad[::step]
+    truth = res.internals["env"].truth_dg.sample(lat, lon)[0]
+    out = {}
+    for name, da in maps.items():
+        v = MapSampler.from_dataarray(da.transpose("lat", "lon"), name=name).sample(lat, lon)[0]
+        out[name] = math.sqrt(float(np.mean((v - truth) ** 2)))
+    return out
+
+
+def fused(res) -> dict:
+    """{solver: {"rms_m", "nees_median"}} of a run's summary."""
+    return {s: {"rms_m": res.summary[s]["position_error_m"]["rms"], "nees_median": res.summary[s]["nees_median"]}
+            for s in SOLVERS if s in res.summary}
+
+
+def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -> dict:
+    """The chain of one seed (module docstring); posterior files into `out`/seed<s>/. The later missions read the
+    `solver`'s posterior."""
+    from rapins_grav.mission.map_posterior import FILE_NAME
+
+    d = out / f"seed{seed}"
+    d.mkdir(parents=True, exist_ok=True)
+    r1 = run_mission(SURVEY, seed, [f"duration_h={M1_HOURS:g}"])
+    p1, stock = d / f"m1_{FILE_NAME}", d / f"stock_{FILE_NAME}"
+    ds1 = r1.products[FILE_NAME]
+    ds1.to_netcdf(p1)
+    prior_only(ds1).to_netcdf(stock)
+    rec = {"seed": seed, "m1": fused(r1)}
+    r2p = run_mission(RACETRACK, seed + SEED_STEP, M2_ROUTE, str(p1))
+    r2s = run_mission(RACETRACK, seed + SEED_STEP, M2_ROUTE, str(stock))
+    maps = {"stock": ds1["prior_anomaly"], "m1": ds1[f"corrected_anomaly_{solver}"]}
+    rec["m2"] = {"map_rms_mgal": map_rms_along(r2p, maps), "posterior": fused(r2p), "stock": fused(r2s)}
+    if missions >= 3:
+        p2 = d / f"m2_{FILE_NAME}"
+        ds2 = r2p.products[FILE_NAME]
+        ds2.to_netcdf(p2)
+        r3p = run_mission(RACETRACK, seed + 2 * SEED_STEP, M3_ROUTE, str(p2), M3_LEGS)
+        r3s = run_mission(RACETRACK, seed + 2 * SEED_STEP, M3_ROUTE, str(stock), M3_LEGS)
+        maps["m2"] = ds2[f"corrected_anomaly_{solver}"]
+        rec["m3"] = {"map_rms_mgal": map_rms_along(r3p, maps), "posterior": fused(r3p), "stock": fused(r3s)}
+    return rec
+
+
+def table(recs: list) -> str:
+    """Markdown: medians over the seeds per mission (map RMS along its route, fused RMS and NEES median)."""
+    lines = ["| mission | solver | map RMS stock | after m1 | after m2 | fused RMS stock (m) | on posterior (m) | "
+             "ratio | NEES median stock | on posterior |", "|---|---|---|---|---|---|---|---|---|---|"]
+    med = lambda xs: float(np.median(xs)) if xs else float("nan")   # noqa: E731
+    for m in ("m2", "m3"):
+        rs = [r[m] for r in recs if m in r]
+        if not rs:
+            continue
+        mp = {k: med([r["map_rms_mgal"].get(k, np.nan) for r in rs]) for k in ("stock", "m1", "m2")}
+        for s in SOLVERS:
+            st, po = [r["stock"][s]["rms_m"] for r in rs], [r["posterior"][s]["rms_m"] for r in rs]
+            ratio = med([b / a for a, b in zip(st, po)])
+            lines.append(f"| {m[1]} | {s} | {mp['stock']:.2f} | {mp['m1']:.2f} | "
+                         f"{'-' if math.isnan(mp['m2']) else format(mp['m2'], '.2f')} | {med(st):.0f} | "
+                         f"{med(po):.0f} | {med(po) / med(st):.2f} (per seed {ratio:.2f}) | "
+                         f"{med([r['stock'][s]['nees_median'] for r in rs]):.2f} | "
+                         f"{med([r['posterior'][s]['nees_median'] for r in rs]):.2f} |")
+    return "\n".join(lines)
+
+
+def figure(recs: list, out: Path, path, solver: str = "batch"):
+    """Left: the map error (map - truth) of seed 1's stock map and of its posteriors over the survey box; right:
+    the fused RMS against mission number (median over the seeds, stock and posterior maps). PNG at `path`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import xarray as xr
+
+    from rapins_grav.gravity.environment import _truth, gravity_config
+    from rapins_grav.mission.config import load_scenario
+
+    seed = recs[0]["seed"]
+    gc = gravity_config(load_scenario(SURVEY, [])["gravity"], SURVEY)
+    truth = _truth(gc.area)["dg"]
+    files = [("stock map", "stock_map_posterior.nc", "prior_anomaly"),
+             ("after mission 1", "m1_map_posterior.nc", f"corrected_anomaly_{solver}"),
+             ("after mission 2", "m2_map_posterior.nc", f"corrected_anomaly_{solver}")]
+    files = [f for f in files if (out / f"seed{seed}" / f[1]).is_file()]
+    fig, axes = plt.subplots(1, len(files) + 1, figsize=(4.2 * (len(files) + 1), 4.0))
+    box = dict(lat=slice(29.6, 30.5), lon=slice(134.5, 135.5))
+    for ax, (title, name, var) in zip(axes, files):
+        with xr.open_dataset(out / f"seed{seed}" / name) as ds:
+            m = ds[var].sel(**box)
+            t = truth.interp(lat=m["lat"], lon=m["lon"])
+            im = ax.pcolormesh(m["lon"], m["lat"], (m - t).values, cmap="RdBu_r", vmin=-5, vmax=5, shading="auto")
+        ax.set_title(f"{title} (seed {seed})")
+        ax.set_xlabel("lon (deg)")
+    axes[0].set_ylabel("lat (deg)")
+    fig.colorbar(im, ax=axes[len(files) - 1], label="map - truth (mGal)")
+    ax = axes[-1]
+    for kind, style in (("stock", "o--"), ("posterior", "s-")):
+        xs, ys = [1], [float(np.median([r["m1"][solver]["rms_m"] for r in recs]))]
+        for k, m in ((2, "m2"), (3, "m3")):
+            rs = [r[m] for r in recs if m in r]
+            if rs:
+                xs.append(k)
+                ys.append(float(np.median([r[kind][solver]["rms_m"] for r in rs])))
+        ax.plot(xs, ys, style, label=f"{kind} map")
+    ax.set_xticks([1, 2, 3])
+    ax.set_xlabel("mission")
+    ax.set_ylabel(f"fused RMS position error, {solver} (m, median)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    from rapins_grav.errors import InputError
+    from rapins_grav.studies.map_learning import _seeds as parse_seeds
+
+    ap = argparse.ArgumentParser(prog="python -m rapins_grav.studies.map_chain", description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", default="1-10")
+    ap.add_argument("--missions", type=int, default=3, choices=(2, 3))
+    ap.add_argument("--out", default="out/map_chain")
+    ap.add_argument("--figure", default=None)
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    try:
+        seeds = parse_seeds(a.seeds)
+        recs = []
+        for s in seeds:
+            recs.append(chain_seed(s, out, a.missions))
+            print(f"seed {s}: {json.dumps(recs[-1])}", file=sys.stderr, flush=True)
+            (out / "map_chain.json").write_text(json.dumps(recs, indent=1))
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(table(recs))
+    if a.figure:
+        figure(recs, out, a.figure)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
