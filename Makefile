@@ -6,7 +6,8 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-slow bench bench-memory readme-numbers check-readme clean \
         report report-tables report-runs report-integrity report-consistency report-robustness \
-        report-false-fix report-real-field report-planning report-resolution-sweep report-map-learning
+        report-false-fix report-real-field report-planning report-resolution-sweep report-map-learning \
+        report-map-chain
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -48,7 +49,8 @@ REP := out/report
 FIG := docs/figures
 
 report: report-tables report-runs report-integrity report-consistency report-robustness report-false-fix \
-        report-real-field report-planning report-resolution-sweep report-map-learning
+        report-real-field report-planning report-resolution-sweep report-map-learning \
+        report-map-chain
 
 report-tables: $(STAMP)
 	mkdir -p $(REP)
@@ -146,6 +148,10 @@ report-resolution-sweep: $(STAMP)
 report-map-learning: $(STAMP)
 	mkdir -p $(REP)
 	$(PY) -m rapins_grav.studies.map_learning --seeds 1-4 --out $(REP)/map_learning --figure $(FIG)/map_learning.png > $(REP)/map_learning.md
+
+report-map-chain: $(STAMP)
+	mkdir -p $(REP)
+	$(PY) -m rapins_grav.studies.map_chain --seeds 1-10 --out $(REP)/map_chain --figure $(FIG)/map_chain.png > $(REP)/map_chain.md
 
 clean:
 	rm -rf out .pytest_cache

@@ -4,8 +4,8 @@
 "online") which estimator's posterior to read. The truth stays the area's synthetic truth: the file names the area
 it was made on (its `provenance_area` attribute) and must be on the grid of the area's map product at the scenario's
 resolution. The navigator's map becomes ``corrected_anomaly_<solver>`` (on the map's border rows, which the file
-leaves empty outside the bicubic stencil, far from any track, this run's own product); the map error's prior becomes nonstationary,
-sigma s(p) per grid point (its correlated part):
+leaves empty outside the bicubic stencil, far from any track, this run's own product); the map error's prior
+becomes nonstationary, sigma s(p) per grid point (its correlated part):
 
     s(p)^2 = sigma_<solver>(p)^2 - v_white          where the file's posterior informed the point,
     s(p)   = prior_scale(p) x sigma_file             elsewhere (the prior the file was made with),

@@ -36,6 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 SURVEY = str(ROOT / "scenarios" / "survey_lawnmower.toml")
 RACETRACK = str(ROOT / "scenarios" / "racetrack_revisit.toml")
+AREA = "philippine_sea_rough"             # the scenarios' area (the figure's truth)
 M1_HOURS = 10.0
 COMMON = ["output.figures=false", "output.map_posterior=true", 'fusion.map_filter="none"']
 M2_ROUTE = ["duration_h=8", "route.start_lat_deg=29.92", "route.start_lon_deg=134.62", "route.heading_deg=90.0",
@@ -45,6 +46,7 @@ M3_LEGS = {"kind": "legs", "start_lat_deg": 29.72, "start_lon_deg": 134.60, "dep
            "legs": [{"heading_deg": 45.0, "length_km": 110.0}]}       # SW to NE across the survey and the racetrack
 SEED_STEP = 100
 SOLVERS = ("batch", "online")
+Z95 = 1.959963984540054
 
 
 def prior_only(ds):
@@ -74,19 +76,21 @@ def run_mission(scenario: str, seed: int, overrides, map_file: str | None = None
     return run_scenario(cfg, seed=seed, keep_internals=True)
 
 
-def map_rms_along(res, maps: dict, step: int = 60) -> dict:
-    """RMS of (map - truth) along run `res`'s true route (every `step`-th sample), mGal, for each map {name:
-    DataArray}."""
+def map_rms_along(res, maps: dict, step: int = 60) -> tuple[dict, dict]:
+    """Along run `res`'s true route (every `step`-th sample): the RMS of (map - truth), mGal, and the fraction of
+    points with |map - truth| <= 1.96 sigma, for each map {name: (map DataArray, sigma DataArray)}."""
     from rapins_grav.gravity.interp import MapSampler
 
     traj = res.internals["traj"]
     lat, lon = traj.lat_rad[::step], traj.lon_rad[::step]
     truth = res.internals["env"].truth_dg.sample(lat, lon)[0]
-    out = {}
-    for name, da in maps.items():
-        v = MapSampler.from_dataarray(da.transpose("lat", "lon"), name=name).sample(lat, lon)[0]
-        out[name] = math.sqrt(float(np.mean((v - truth) ** 2)))
-    return out
+    rms, cover = {}, {}
+    for name, (da, sd) in maps.items():
+        err = MapSampler.from_dataarray(da.transpose("lat", "lon"), name=name).sample(lat, lon)[0] - truth
+        sig = MapSampler.from_dataarray(sd.transpose("lat", "lon"), name=name).sample(lat, lon)[0]
+        rms[name] = math.sqrt(float(np.mean(err ** 2)))
+        cover[name] = float(np.mean(np.abs(err) <= Z95 * sig))
+    return rms, cover
 
 
 def fused(res) -> dict:
@@ -100,7 +104,7 @@ def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -
     `solver`'s posterior."""
     from rapins_grav.mission.map_posterior import FILE_NAME
 
-    d = out / f"seed{seed}"
+    d = out.resolve() / f"seed{seed}"
     d.mkdir(parents=True, exist_ok=True)
     r1 = run_mission(SURVEY, seed, [f"duration_h={M1_HOURS:g}"])
     p1, stock = d / f"m1_{FILE_NAME}", d / f"stock_{FILE_NAME}"
@@ -110,34 +114,41 @@ def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -
     rec = {"seed": seed, "m1": fused(r1)}
     r2p = run_mission(RACETRACK, seed + SEED_STEP, M2_ROUTE, str(p1))
     r2s = run_mission(RACETRACK, seed + SEED_STEP, M2_ROUTE, str(stock))
-    maps = {"stock": ds1["prior_anomaly"], "m1": ds1[f"corrected_anomaly_{solver}"]}
-    rec["m2"] = {"map_rms_mgal": map_rms_along(r2p, maps), "posterior": fused(r2p), "stock": fused(r2s)}
+    maps = {"stock": (ds1["prior_anomaly"], ds1["prior_sigma"]),
+            "m1": (ds1[f"corrected_anomaly_{solver}"], ds1[f"sigma_{solver}"])}
+    rms, cover = map_rms_along(r2p, maps)
+    rec["m2"] = {"map_rms_mgal": rms, "map_coverage95": cover, "posterior": fused(r2p), "stock": fused(r2s)}
     if missions >= 3:
         p2 = d / f"m2_{FILE_NAME}"
         ds2 = r2p.products[FILE_NAME]
         ds2.to_netcdf(p2)
         r3p = run_mission(RACETRACK, seed + 2 * SEED_STEP, M3_ROUTE, str(p2), M3_LEGS)
         r3s = run_mission(RACETRACK, seed + 2 * SEED_STEP, M3_ROUTE, str(stock), M3_LEGS)
-        maps["m2"] = ds2[f"corrected_anomaly_{solver}"]
-        rec["m3"] = {"map_rms_mgal": map_rms_along(r3p, maps), "posterior": fused(r3p), "stock": fused(r3s)}
+        maps["m2"] = (ds2[f"corrected_anomaly_{solver}"], ds2[f"sigma_{solver}"])
+        rms, cover = map_rms_along(r3p, maps)
+        rec["m3"] = {"map_rms_mgal": rms, "map_coverage95": cover, "posterior": fused(r3p), "stock": fused(r3s)}
     return rec
 
 
 def table(recs: list) -> str:
-    """Markdown: medians over the seeds per mission (map RMS along its route, fused RMS and NEES median)."""
-    lines = ["| mission | solver | map RMS stock | after m1 | after m2 | fused RMS stock (m) | on posterior (m) | "
-             "ratio | NEES median stock | on posterior |", "|---|---|---|---|---|---|---|---|---|---|"]
+    """Markdown: medians over the seeds per mission (map RMS along its route, fused RMS and NEES median; the 95 %
+    coverage of the last posterior's sigma along the route, mean over the seeds)."""
+    lines = ["| mission | solver | map RMS stock | after m1 | after m2 | 95 % coverage (last posterior) | "
+             "fused RMS stock (m) | on posterior (m) | ratio | NEES median stock | on posterior |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     med = lambda xs: float(np.median(xs)) if xs else float("nan")   # noqa: E731
     for m in ("m2", "m3"):
         rs = [r[m] for r in recs if m in r]
         if not rs:
             continue
         mp = {k: med([r["map_rms_mgal"].get(k, np.nan) for r in rs]) for k in ("stock", "m1", "m2")}
+        last = "m1" if m == "m2" else "m2"
+        cov95 = float(np.mean([r["map_coverage95"][last] for r in rs]))
         for s in SOLVERS:
             st, po = [r["stock"][s]["rms_m"] for r in rs], [r["posterior"][s]["rms_m"] for r in rs]
             ratio = med([b / a for a, b in zip(st, po)])
             lines.append(f"| {m[1]} | {s} | {mp['stock']:.2f} | {mp['m1']:.2f} | "
-                         f"{'-' if math.isnan(mp['m2']) else format(mp['m2'], '.2f')} | {med(st):.0f} | "
+                         f"{'-' if math.isnan(mp['m2']) else format(mp['m2'], '.2f')} | {cov95:.3f} | {med(st):.0f} | "
                          f"{med(po):.0f} | {med(po) / med(st):.2f} (per seed {ratio:.2f}) | "
                          f"{med([r['stock'][s]['nees_median'] for r in rs]):.2f} | "
                          f"{med([r['posterior'][s]['nees_median'] for r in rs]):.2f} |")
@@ -153,12 +164,11 @@ def figure(recs: list, out: Path, path, solver: str = "batch"):
     import matplotlib.pyplot as plt
     import xarray as xr
 
-    from rapins_grav.gravity.environment import _truth, gravity_config
-    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.gravity.area import resolve_area_path
+    from rapins_grav.gravity.environment import _truth
 
     seed = recs[0]["seed"]
-    gc = gravity_config(load_scenario(SURVEY, [])["gravity"], SURVEY)
-    truth = _truth(gc.area)["dg"]
+    truth = _truth(str(resolve_area_path(AREA)))["dg"]
     files = [("stock map", "stock_map_posterior.nc", "prior_anomaly"),
              ("after mission 1", "m1_map_posterior.nc", f"corrected_anomaly_{solver}"),
              ("after mission 2", "m2_map_posterior.nc", f"corrected_anomaly_{solver}")]
