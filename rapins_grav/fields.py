@@ -1,9 +1,10 @@
 """One checker of configuration values: a key's type, finiteness, bounds and choices (`Field`, `check_value`).
 
 The scenario's sections are checked with it: those of mission.config.SCHEMA, the [fusion] table
-(mission.fusion_config.FUSION_SCHEMA), the [gravity.gravimeter] table (gravity.gravimeter.GRAVIMETER_SCHEMA) and the
-[route] table (mission.route_table); an error is one InputError naming the file and the dotted key. A leaf module
-(standard library only), so that every layer uses the same checker.
+(mission.fusion_config.FUSION_SCHEMA), the [gravity] table (gravity.environment.GRAVITY_SCHEMA), the
+[gravity.gravimeter] table (gravity.gravimeter.GRAVIMETER_SCHEMA) and the [route] table (mission.route_table); an
+error is one InputError naming the file and the dotted key. A leaf module (standard library only), so that every
+layer uses the same checker.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ class Field:
     maximum: float | None = None  # inclusive upper bound
     choices: tuple | None = None
     doc: str = ""
+    range_text: str = ""          # how a value out of the bounds is refused: "expected <range_text>, got <value>"
 
 
 NONNEG = dict(minimum=0.0)
@@ -71,6 +73,10 @@ def check_value(value: Any, spec: Field, key: str, source: str) -> Any:
     elif kind is str:
         if not isinstance(value, str):
             raise InputError(f"expected a string, got {value!r}", file=source, key=key)
+    if spec.range_text and isinstance(value, (int, float)):
+        below = spec.minimum is not None and (value < spec.minimum or (spec.exclusive_min and value <= spec.minimum))
+        if below or (spec.maximum is not None and value > spec.maximum):
+            raise InputError(f"expected {spec.range_text}, got {value!r}", file=source, key=key)
     if spec.minimum is not None and isinstance(value, (int, float)):
         if value < spec.minimum or (spec.exclusive_min and value <= spec.minimum):
             rel = ">" if spec.exclusive_min else ">="

@@ -60,6 +60,25 @@ def test_every_gravimeter_key_is_checked_with_the_config_default():
     GravimeterConfig().validate("<defaults>")
 
 
+def test_every_gravity_key_is_checked_once_with_its_default():
+    """GRAVITY_SCHEMA checks every [gravity] key of GravityConfig (the gravimeter table has its own schema; the model
+    region's keys are GridRequest's), and a minimal table gets the schema's defaults; a default of None (map_product,
+    residual_model) is chosen by the kind of field."""
+    from rapins_grav.gravity.environment import GRAVITY_SCHEMA, KEYS, MODEL_KEYS, GravityConfig, gravity_config
+
+    fields = {f.name: f.default for f in dataclasses.fields(GravityConfig)}
+    assert set(GRAVITY_SCHEMA) == set(fields) - {"gravimeter"}
+    assert KEYS == set(GRAVITY_SCHEMA) | set(MODEL_KEYS[1:]) | {"gravimeter"}
+    gc = gravity_config({"area": "abyssal_plain"}, str(SURVEY))
+    for key, spec in GRAVITY_SCHEMA.items():
+        if spec.default is not None:
+            assert getattr(gc, key) == spec.default, key
+    assert (gc.map_product, gc.residual_model) == ("from_truth", "none")
+    with pytest.raises(InputError, match=r"map resolution in 0\.1\.\.10 arcmin") as e:
+        gravity_config({"area": "abyssal_plain", "map_resolution_arcmin": 0.05}, str(SURVEY))
+    assert e.value.key == "gravity.map_resolution_arcmin"
+
+
 def test_scenario_carries_the_file_and_the_typed_sections():
     cfg = load_scenario(SURVEY, ["gyro.level.bias_deg_per_h=[0.01, -0.02]", "accelerometer.bias_ug=30"])
     sc = parse_scenario(cfg)

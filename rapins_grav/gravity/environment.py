@@ -56,18 +56,40 @@ from pathlib import Path
 import numpy as np
 
 from rapins_grav.errors import InputError
+from rapins_grav.fields import NONNEG, POS, Field, check_value
 from rapins_grav.gravity.area import MAPS_DIR, load_area, resolve_area_path
 from rapins_grav.gravity.environment_base import GravityEnvironment, product_box_deg, product_margin_km
 from rapins_grav.gravity.gravimeter import GravimeterConfig, gravimeter_config_from_dict
+from rapins_grav.gravity.maps import MAX_RESOLUTION_ARCMIN, MIN_RESOLUTION_ARCMIN
 from rapins_grav.units import EARTH_KM, MGAL_LIMIT
 
 MODEL_KEYS = ("model", "model_region_deg", "model_spacing_arcmin", "model_max_degree", "model_quantity")
 SOURCE_KEYS = {"area": ("area", "map_resolution_arcmin"), "map_file": ("map_file",), "model": MODEL_KEYS}
 REAL_KEYS = ("residual_model", "map_lowpass_arcmin", "map_product")
 MAP_PRODUCTS = ("grid", "from_truth")
-KEYS = {"area", "map_resolution_arcmin", "map_error_mgal", "map_error_corr_km", "map_file", "residual_sigma_mgal",
-        "residual_corr_km", "deflections", "gravimeter", *MODEL_KEYS, *REAL_KEYS}
 RESIDUAL_MODELS = ("none", "markov2", "tscherning_rapp")
+ARCMIN_LIMIT = 60.0 * 180.0       # half the Earth's circumference, arcmin
+
+# Each [gravity] key's type, bounds and choices (rapins_grav.fields), checked once by check_value, and the default
+# gravity_config fills in (None for map_product and residual_model: chosen by the kind of field). Sizes far beyond
+# any case are an input error, not an overflow. The keys' joint conditions (exactly one source, keys that apply to
+# one kind of field only) are gravity_config's; the model's name and its region's keys (MODEL_KEYS[1:]) are checked
+# by gravity.models.GridRequest.resolved, the [gravity.gravimeter] table by gravity.gravimeter.GRAVIMETER_SCHEMA.
+GRAVITY_SCHEMA = {
+    "area": Field(str, None), "map_file": Field(str, None), "model": Field(str, None),
+    "map_resolution_arcmin": Field(float, 1.0, minimum=MIN_RESOLUTION_ARCMIN, maximum=MAX_RESOLUTION_ARCMIN,
+                                   range_text=f"a map resolution in {MIN_RESOLUTION_ARCMIN:g}.."
+                                              f"{MAX_RESOLUTION_ARCMIN:g} arcmin"),
+    "map_error_mgal": Field(float, 0.0, **NONNEG, maximum=MGAL_LIMIT),
+    "map_error_corr_km": Field(float, 10.0, **POS, maximum=EARTH_KM),
+    "residual_sigma_mgal": Field(float, 0.0, **NONNEG, maximum=MGAL_LIMIT),
+    "residual_corr_km": Field(float, 3.0, **POS, maximum=EARTH_KM),
+    "deflections": Field(bool, True),
+    "residual_model": Field(str, None, choices=RESIDUAL_MODELS),
+    "map_lowpass_arcmin": Field(float, 0.0, **NONNEG, maximum=ARCMIN_LIMIT),
+    "map_product": Field(str, None, choices=MAP_PRODUCTS),
+}
+KEYS = {*GRAVITY_SCHEMA, *MODEL_KEYS[1:], "gravimeter"}
 
 
 def exclusive_sources(gravity: dict, set_keys) -> dict:
@@ -105,7 +127,8 @@ class GravityConfig:
 
 
 def gravity_config(table: dict, source: str) -> GravityConfig:
-    """Validate the scenario's [gravity] table, key by key (the first error found is raised).
+    """Validate the scenario's [gravity] table: each key by GRAVITY_SCHEMA, then the keys against each other (the
+    first error found is raised).
 
     Parameters
     ----------
@@ -122,70 +145,36 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     for key in table:
         if key not in KEYS:
             raise InputError(f"unknown key (known here: {', '.join(sorted(KEYS))})", file=source, key=f"gravity.{key}")
-
-    def num(key, default, positive=False):
-        return _number(table, source, key, default, positive)
-
-    area, map_file, model, product = _field_sources(table, source)
-    if map_file is not None:
-        map_file = _map_file_path(map_file, source)
-    req = None if model is None else _model_request(model, table, source)
-    if area is not None:
-        area = _area_path(area, source)
-    defl = table.get("deflections", True)
-    if not isinstance(defl, bool):
-        raise InputError(f"expected true or false, got {defl!r}", file=source, key="gravity.deflections")
-    gm = table.get("gravimeter", {})
-    if not isinstance(gm, dict):
-        raise InputError("expected a table", file=source, key="gravity.gravimeter")
-    res_sigma = num("residual_sigma_mgal", 0.0)
-    res_model = _residual_model(table, area, model, res_sigma, source)
-    return GravityConfig(area, map_file, num("map_resolution_arcmin", 1.0, True), num("map_error_mgal", 0.0),
-                         num("map_error_corr_km", 10.0, True), res_sigma,
-                         num("residual_corr_km", 3.0, True), defl, gravimeter_config_from_dict(gm, source),
-                         req, res_model, num("map_lowpass_arcmin", 0.0), product)
+    v = {key: check_value(table[key], spec, f"gravity.{key}", source) if key in table else spec.default
+         for key, spec in GRAVITY_SCHEMA.items()}
+    product = _field_sources(table, v, source)
+    map_file = None if v["map_file"] is None else _map_file_path(v["map_file"], source)
+    req = None if v["model"] is None else _model_request(v["model"], table, source)
+    area = None if v["area"] is None else _area_path(v["area"], source)
+    return GravityConfig(area, map_file, v["map_resolution_arcmin"], v["map_error_mgal"], v["map_error_corr_km"],
+                         v["residual_sigma_mgal"], v["residual_corr_km"], v["deflections"],
+                         gravimeter_config_from_dict(table.get("gravimeter", {}), source), req,
+                         _residual_model(v, source), v["map_lowpass_arcmin"], product)
 
 
-def _number(table: dict, source: str, key: str, default, positive: bool = False) -> float:
-    """The number `table[key]` (or `default`), checked finite, non-negative (positive if asked) and within the
-    unit's bound (mGal, km, arcmin), as a float."""
-    v = table.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InputError(f"expected a number, got {v!r}", file=source, key=f"gravity.{key}")
-    if v < 0 or (positive and v == 0):
-        raise InputError(f"expected a {'positive' if positive else 'non-negative'} number, got {v!r}",
-                         file=source, key=f"gravity.{key}")
-    limit = MGAL_LIMIT if key.endswith("_mgal") else EARTH_KM if key.endswith("_km") else \
-        60.0 * 180.0 if key.endswith("_arcmin") else math.inf      # arcmin: half the Earth's circumference
-    if v > limit:
-        raise InputError(f"expected at most {limit:g}, got {v!r}", file=source, key=f"gravity.{key}")
-    return float(v)
-
-
-def _field_sources(table: dict, source: str) -> tuple:
+def _field_sources(table: dict, v: dict, source: str) -> str:
     """The truth's source (exactly one of `area`, `map_file`, `model`) and the map product, checked against each
-    other and against the keys that apply to one kind only; returns (area, map_file, model, product) as
-    written."""
-    area = table.get("area")
-    map_file = table.get("map_file")
-    model = table.get("model")
-    given = [k for k, v in (("area", area), ("map_file", map_file), ("model", model)) if v is not None]
+    other and against the keys that apply to one kind of field only; `v` holds the table's values checked by
+    GRAVITY_SCHEMA, its defaults filled in. Returns the map product (its default by the kind of field)."""
+    area = v["area"]
+    given = [k for k in ("area", "map_file", "model") if v[k] is not None]
     if len(given) != 1:
         raise InputError("give exactly one of 'area' (synthetic truth), 'map_file' (a real grid) or 'model' (a "
                          f"global model region){'; got ' + ', '.join(given) if given else ''}", file=source,
                          key="gravity.area" if not given else f"gravity.{given[-1]}")
-    for key, v in (("area", area), ("map_file", map_file), ("model", model)):
-        if v is not None and not isinstance(v, str):
-            raise InputError(f"expected a string, got {v!r}", file=source, key=f"gravity.{key}")
-    if model is None:
+    if v["model"] is None:
         for k in MODEL_KEYS[1:]:
             if k in table:
                 raise InputError("applies to a model region only: set gravity.model too", file=source,
                                  key=f"gravity.{k}")
-    product = table.get("map_product", "from_truth" if area is not None else "grid")
-    if product not in MAP_PRODUCTS:
-        raise InputError(f"expected one of {', '.join(MAP_PRODUCTS)}, got {product!r}", file=source,
-                         key="gravity.map_product")
+    product = v["map_product"]
+    if product is None:
+        product = "from_truth" if area is not None else "grid"
     if area is not None and product != "from_truth":
         raise InputError("a synthetic area's map is always a product made from its truth: \"grid\" applies to real "
                          "grids (map_file, model) only", file=source, key="gravity.map_product")
@@ -193,26 +182,15 @@ def _field_sources(table: dict, source: str) -> tuple:
         raise InputError("applies to synthetic areas only, or to a real field's map product (gravity.map_product = "
                          "\"from_truth\"): a real grid as the map keeps its own spacing (smooth it with "
                          "gravity.map_lowpass_arcmin)", file=source, key="gravity.map_resolution_arcmin")
-    if product == "from_truth" and area is None:
-        lp = table.get("map_lowpass_arcmin", 0.0)
-        if not isinstance(lp, bool) and isinstance(lp, (int, float)) and lp != 0:
-            raise InputError("applies to gravity.map_product = \"grid\" only: a product made from the truth is "
-                             "low-passed to gravity.map_resolution_arcmin", file=source, key="gravity.map_lowpass_arcmin")
-        from rapins_grav.gravity.maps import MAX_RESOLUTION_ARCMIN, MIN_RESOLUTION_ARCMIN
-
-        res = table.get("map_resolution_arcmin", 1.0)
-        if isinstance(res, bool) or not isinstance(res, (int, float)) or \
-                not MIN_RESOLUTION_ARCMIN <= res <= MAX_RESOLUTION_ARCMIN:
-            raise InputError(f"expected a map resolution in {MIN_RESOLUTION_ARCMIN:g}..{MAX_RESOLUTION_ARCMIN:g} "
-                             f"arcmin, got {res!r}", file=source, key="gravity.map_resolution_arcmin")
-    if area is not None:   # at their neutral values (0, "none") these keys are allowed on an area: they do nothing
-        lp = table.get("map_lowpass_arcmin", 0.0)
-        if table.get("residual_model", "none") != "none" or (not isinstance(lp, bool) and isinstance(lp, (int, float))
-                                                             and math.isfinite(lp) and lp > 0):
-            k = "residual_model" if table.get("residual_model", "none") != "none" else "map_lowpass_arcmin"
-            raise InputError("applies to real grids (map_file, model) only, not to a synthetic area",
-                             file=source, key=f"gravity.{k}")
-    return area, map_file, model, product
+    if product == "from_truth" and area is None and v["map_lowpass_arcmin"] != 0:
+        raise InputError("applies to gravity.map_product = \"grid\" only: a product made from the truth is "
+                         "low-passed to gravity.map_resolution_arcmin", file=source, key="gravity.map_lowpass_arcmin")
+    residual_set = v["residual_model"] not in (None, "none")
+    if area is not None and (residual_set or v["map_lowpass_arcmin"] > 0):
+        # at their neutral values (0, "none") these keys are allowed on an area: they do nothing
+        raise InputError("applies to real grids (map_file, model) only, not to a synthetic area", file=source,
+                         key="gravity.residual_model" if residual_set else "gravity.map_lowpass_arcmin")
+    return product
 
 
 def _map_file_path(map_file: str, source: str) -> str:
@@ -254,17 +232,18 @@ def _area_path(area: str, source: str) -> str:
     return str(path)
 
 
-def _residual_model(table: dict, area, model, res_sigma: float, source: str) -> str:
-    """`gravity.residual_model` (default by the kind of field and `residual_sigma_mgal`), checked against it."""
-    default_res = "tscherning_rapp" if model is not None else ("markov2" if res_sigma > 0 else "none")
-    res_model = table.get("residual_model", default_res if area is None else "none")
-    if res_model not in RESIDUAL_MODELS:
-        raise InputError(f"expected one of {', '.join(RESIDUAL_MODELS)}, got {res_model!r}", file=source,
-                         key="gravity.residual_model")
+def _residual_model(v: dict, source: str) -> str:
+    """`gravity.residual_model` (default by the kind of field and `residual_sigma_mgal`), checked against them; `v`
+    as in `_field_sources`."""
+    res_sigma = v["residual_sigma_mgal"]
+    res_model = v["residual_model"]
+    if res_model is None:
+        res_model = "none" if v["area"] is not None else "tscherning_rapp" if v["model"] is not None else \
+            "markov2" if res_sigma > 0 else "none"
     if res_model == "markov2" and res_sigma <= 0:
         raise InputError("a markov2 residual needs gravity.residual_sigma_mgal > 0", file=source,
                          key="gravity.residual_sigma_mgal")
-    if area is not None and res_sigma > 0:
+    if v["area"] is not None and res_sigma > 0:
         raise InputError("applies to real grids (map_file, model) only, not to a synthetic area", file=source,
                          key="gravity.residual_sigma_mgal")
     return res_model

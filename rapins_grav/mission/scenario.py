@@ -191,13 +191,8 @@ def _gravity(cfg: dict, source: str, dt: float, duration_s: float):
     """The GravityConfig of the [gravity] table (its area read, its map file readable), its gravimeter times
     within the mission."""
     from rapins_grav.gravity.environment import gravity_config
-    from rapins_grav.gravity.maps import MAX_RESOLUTION_ARCMIN, MIN_RESOLUTION_ARCMIN
 
     gc = gravity_config(cfg["gravity"], source)
-    res = gc.map_resolution_arcmin
-    if gc.area is not None and not MIN_RESOLUTION_ARCMIN <= res <= MAX_RESOLUTION_ARCMIN:
-        raise InputError(f"expected a map resolution in {MIN_RESOLUTION_ARCMIN:g}..{MAX_RESOLUTION_ARCMIN:g} "
-                         f"arcmin, got {res:g}", file=source, key="gravity.map_resolution_arcmin")
     for name in ("measurement_interval_s", "filter_time_constant_s"):
         v = getattr(gc.gravimeter, name)
         if not dt <= v <= duration_s:
@@ -219,8 +214,9 @@ def parse_scenario(cfg: dict | Scenario) -> Scenario:
 
     Checks, in this order, with one InputError naming the file and the key: the number of navigator steps, the
     output interval, loops no faster than a step, the sensors' per-axis lists, the [faults] fractions (0..1) and
-    sizes, the route, the damped period against the Schuler period at the start, the [gravity] table (map
-    resolution, gravimeter times, the area or the map file), the [fusion] table. The map's coverage of the route is
+    sizes, the route, the damped period against the Schuler period at the start, the [gravity] table (its keys
+    by gravity.environment.GRAVITY_SCHEMA and gravity_config, the gravimeter times, the area or the map file), the
+    [fusion] table. The map's coverage of the route is
     `check_coverage`.
     """
     if isinstance(cfg, Scenario):
