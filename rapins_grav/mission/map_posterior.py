@@ -68,8 +68,8 @@ def grid_posterior(field, post, lat_deg: np.ndarray, lon_deg: np.ndarray, prior_
     la, lo = np.meshgrid(np.radians(lat_deg), np.radians(lon_deg), indexing="ij")
     ids, w, _, _, inside = field.interpolate(la.ravel(), lo.ravel())
     corr = np.zeros(la.size)
-    var = np.broadcast_to(np.asarray(prior_sigma_mgal, dtype=float) ** 2, la.shape).ravel().copy()
-    prior_var = var.copy()
+    prior_sd = np.broadcast_to(np.asarray(prior_sigma_mgal, dtype=float), la.shape).ravel()
+    var = prior_sd ** 2
     cov = post.cov_mgal2
     idx = np.flatnonzero(inside)
     for a in range(0, idx.size, _CHUNK):
@@ -84,7 +84,7 @@ def grid_posterior(field, post, lat_deg: np.ndarray, lon_deg: np.ndarray, prior_
         var[sel] += interp_var_mgal2 + white_var_mgal2
     sigma = np.sqrt(np.clip(var, 0.0, None))
     shape = la.shape
-    informed = inside & (sigma < INFORMED_SIGMA_RATIO * np.sqrt(prior_var))
+    informed = inside & (sigma < INFORMED_SIGMA_RATIO * prior_sd)
     return GridPosterior(corr.reshape(shape), sigma.reshape(shape), inside.reshape(shape), informed.reshape(shape))
 
 
