@@ -91,7 +91,7 @@ GRAVITY_SCHEMA = {
     "residual_model": Field(str, None, choices=RESIDUAL_MODELS),
     "map_lowpass_arcmin": Field(float, 0.0, **NONNEG, maximum=ARCMIN_LIMIT),
     "map_product": Field(str, None, choices=MAP_PRODUCTS),
-    "map_posterior_file": Field(str, None), "map_posterior_solver": Field(str, "batch", choices=("batch", "online")),
+    "map_posterior_file": Field(str, None), "map_posterior_solver": Field(str, "batch"),
 }
 KEYS = {*GRAVITY_SCHEMA, *MODEL_KEYS[1:], "gravimeter"}
 

@@ -25,7 +25,6 @@ import numpy as np
 
 from rapins_grav.errors import InputError
 
-SOLVERS = ("batch", "online")
 SCALE_DEFICIT = "error_scale_deficit"      # the variable the map carries: 1 - (s(p) / sigma_e)^2
 MIN_SCALE = 0.05                           # s(p) / sigma_e is kept above this (a node prior of zero is singular)
 _KEY = "gravity.map_posterior_file"
@@ -36,9 +35,9 @@ def resolve_posterior_file(value, solver, source: str) -> tuple[str, str]:
     directory."""
     if not isinstance(value, str) or not value:
         raise InputError(f"expected a path to a map_posterior.nc, got {value!r}", file=source, key=_KEY)
-    if solver not in SOLVERS:
-        raise InputError(f"expected one of {', '.join(SOLVERS)}, got {solver!r}", file=source,
-                         key="gravity.map_posterior_solver")
+    if not (isinstance(solver, str) and solver.isidentifier()):   # a solver's output name; the file must carry it
+        raise InputError(f"expected a factor-graph solver's output name (batch or online), got {solver!r}",
+                         file=source, key="gravity.map_posterior_solver")
     p = Path(value).expanduser()
     if not p.is_absolute():
         p = Path(source).resolve().parent / p

@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.mission.estimators import graph_outputs
+
 ROOT = Path(__file__).resolve().parents[2]
 SURVEY = str(ROOT / "scenarios" / "survey_lawnmower.toml")
 RACETRACK = str(ROOT / "scenarios" / "racetrack_revisit.toml")
@@ -45,7 +47,7 @@ M3_ROUTE = ["duration_h=6"]
 M3_LEGS = {"kind": "legs", "start_lat_deg": 29.72, "start_lon_deg": 134.60, "depth_m": 100.0, "speed_m_s": 5.0,
            "legs": [{"heading_deg": 45.0, "length_km": 110.0}]}       # SW to NE across the survey and the racetrack
 SEED_STEP = 100
-SOLVERS = ("batch", "online")
+SOLVERS = graph_outputs()                  # the factor-graph solvers, whose runs write a node posterior
 Z95 = 1.959963984540054
 
 
