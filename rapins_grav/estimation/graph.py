@@ -75,7 +75,18 @@ class Normalized:
         return linear_factors(self.node_prior_rows(), self.zero_values())
 
     def node_prior_cost(self, yn: np.ndarray) -> float:
-        """0.5 * squared whitened residuals of the node prior."""
+        """Cost of the nodes' Vecchia prior, 0.5 sum r_k^2 with r_k = (y_k - sum_i b_i y_P(i)) sigma / sqrt(d_k).
+
+        Parameters
+        ----------
+        yn : np.ndarray (N,)
+            Normalized node values n / sigma_map (dimensionless).
+
+        Returns
+        -------
+        float
+            The cost (dimensionless).
+        """
         f = self.p.map_field
         par = np.where(f.parents >= 0, f.parents, 0)
         mean = np.sum(np.where(f.parents >= 0, f.coef * yn[par], 0.0), axis=1)
@@ -95,7 +106,18 @@ class Normalized:
         return self._zero
 
     def linear_cost(self, y: np.ndarray) -> float:
-        """0.5 * squared whitened residuals of prior and process factors."""
+        """Cost of the prior and process factors, 0.5 |W_p (y_0 - y0)|^2 + 0.5 sum_k |W_q,k (y_k+1 - Phi_k y_k)|^2.
+
+        Parameters
+        ----------
+        y : np.ndarray (K, n)
+            Normalized epoch states x_k / s (dimensionless).
+
+        Returns
+        -------
+        float
+            The cost (dimensionless).
+        """
         r0 = self.wp @ (y[0] - self.y0)
         c = 0.5 * float(r0 @ r0)
         if len(y) > 1:

@@ -66,31 +66,166 @@ class MapErrorModel(Protocol):
     node_scale: float
 
     def evaluate(self, p, x_meas: np.ndarray, nodes_mgal: np.ndarray) -> tuple:
-        """(h (M,) mGal, H_x (M, n), node_ids (M, S), H_n (M, S), inside (M,)) at states x_meas (M, n)."""
+        """The measurement function and its Jacobians at given states (`estimation.measurement_model`).
+
+        Parameters
+        ----------
+        p : FusionProblem
+            The problem (its INS track at the measurements and, with nodes, their reference positions).
+        x_meas : np.ndarray (M, n)
+            Error states at the measurements, state (engineering) units.
+        nodes_mgal : np.ndarray (N,)
+            Map-error node values, mGal (N = 0 without nodes).
+
+        Returns
+        -------
+        h : np.ndarray (M,)
+            Predicted gravity anomaly, mGal.
+        H_x : np.ndarray (M, n)
+            dh/dx, mGal per state unit.
+        node_ids : np.ndarray (M, S) of int
+            The nodes each measurement reads (S = 0 without nodes).
+        H_n : np.ndarray (M, S)
+            dh/d(node), mGal per mGal.
+        inside : np.ndarray (M,) of bool
+            Whether the measurement lies on the map (and on the nodes).
+        """
 
     def node_reference(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> dict:
-        """The FusionProblem fields that read the nodes at (lat_rad, lon_rad) (M,), rad."""
+        """The FusionProblem fields that fix where the nodes are read.
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : np.ndarray (M,)
+            The measurements' reference positions, rad.
+
+        Returns
+        -------
+        dict
+            Field name -> value, for `dataclasses.replace` of the problem (empty without nodes).
+        """
 
     def node_rows_at(self, lat_rad: np.ndarray, lon_rad: np.ndarray) -> tuple:
-        """(node_ids (M, S), H_n (M, S), inside (M,)): the rows on the nodes read at (lat_rad, lon_rad), rad."""
+        """The measurement rows on the nodes read at given positions (the bounds' true track).
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : np.ndarray (M,)
+            Positions, rad.
+
+        Returns
+        -------
+        node_ids : np.ndarray (M, S) of int
+        H_n : np.ndarray (M, S)
+            dh/d(node), mGal per mGal.
+        inside : np.ndarray (M,) of bool
+            Whether each position lies on the nodes.
+        """
 
     def block_s(self, lag_s: float) -> float:
-        """The fixed-lag smoother's timestamp block for lag `lag_s`, s."""
+        """The fixed-lag smoother's timestamp block.
+
+        Parameters
+        ----------
+        lag_s : float
+            The smoother's lag, s.
+
+        Returns
+        -------
+        float
+            The block, s: epochs in one block leave the window together (0: each on its own).
+        """
 
     def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None:
-        """Add the batch smoother's weighted gravity rows to `graph` (normalized units)."""
+        """Add the batch smoother's IRLS-weighted, linearized gravity rows to `graph` (normalized units).
+
+        Parameters
+        ----------
+        nz : estimation.graph.Normalized
+            The problem in normalized unknowns (keys, per-epoch measurement slices).
+        graph : gtsam.GaussianFactorGraph
+            The linear graph to add to.
+        aw : np.ndarray (M, n)
+            Weighted rows on the measurements' epoch states.
+        bw : np.ndarray (M,)
+            Weighted right-hand sides (absolute form A y = b).
+        ids, anw : np.ndarray (M, S)
+            The nodes each row reads and the weighted rows on them.
+        """
 
     def row_factor(self, nz, k: int, aw, anw, bw, ids, node_keys, zeros) -> tuple:
-        """(GaussianFactor, {key: dim}): one weighted row on epoch k and nodes `ids` (normalized units)."""
+        """One weighted gravity row as a linear factor, for the fixed-lag smoother (normalized units).
+
+        Parameters
+        ----------
+        nz : estimation.graph.Normalized
+        k : int
+            The row's epoch key.
+        aw : np.ndarray (n,)
+            The row on the epoch state.
+        anw : np.ndarray (S,)
+            The row on its nodes.
+        bw : np.ndarray (1,)
+            The right-hand side.
+        ids : np.ndarray (S,) of int
+            The nodes it reads.
+        node_keys : np.ndarray (N,) of int
+            The nodes' GTSAM keys.
+        zeros : callable
+            {key: dim} -> a gtsam.Values of zeros, the linearization point.
+
+        Returns
+        -------
+        factor : gtsam.GaussianFactor
+        dims : dict
+            {key: dimension} of the factor's keys.
+        """
 
     def eliminate(self, nz, graph, call):
-        """`call(ordering[, eliminate function])` on the batch smoother's linear system in the model's ordering."""
+        """Solve or factorize the batch smoother's linear system in the model's ordering and factorization.
+
+        Parameters
+        ----------
+        nz : estimation.graph.Normalized
+        graph : gtsam.GaussianFactorGraph
+        call : callable
+            ``graph.optimize`` or ``graph.eliminateMultifrontal``, called as ``call(ordering[, eliminate])``.
+
+        Returns
+        -------
+        What `call` returns (a VectorValues or a GaussianBayesTree).
+        """
 
     def bound_filter(self, p, H, ids, H_n) -> np.ndarray:
-        """Filtering PCRB (K, n, n), state units squared, for true-track rows."""
+        """Filtering PCRB for rows at the true track (`estimation.pcrb`).
+
+        Parameters
+        ----------
+        p : FusionProblem
+        H : np.ndarray (M, n)
+            Rows on the epoch states, mGal per state unit.
+        ids, H_n : np.ndarray (M, S)
+            Their nodes and rows on them, mGal per mGal (`node_rows_at`).
+
+        Returns
+        -------
+        np.ndarray (K, n, n)
+            The bound on the epoch states, state units squared.
+        """
 
     def bound_smoother(self, p, H, ids, H_n) -> np.ndarray:
-        """Smoothing PCRB (K, n, n), state units squared, for true-track rows."""
+        """Smoothing PCRB for rows at the true track (all measurements of the mission).
+
+        Parameters
+        ----------
+        p, H, ids, H_n
+            As in `bound_filter`.
+
+        Returns
+        -------
+        np.ndarray (K, n, n)
+            The bound on the epoch states, state units squared.
+        """
 
 
 @dataclass(frozen=True)
@@ -143,26 +278,31 @@ class TemporalMapError:
         return phi, q, p0
 
     def evaluate(self, p, x_meas, nodes_mgal):
-        """(h (M,), H_x (M, n), node_ids (M, 0), H_n (M, 0), inside (M,)): `predict_measurements`."""
+        """`MapErrorModel.evaluate` by `predict_measurements`: node_ids (M, 0) and H_n (M, 0) are
+        empty."""
         h, jac, inside = predict_measurements(p, x_meas)
         m = h.shape[0]
         return h, jac, np.zeros((m, 0), dtype=np.int64), np.zeros((m, 0)), inside
 
     def node_reference(self, lat_rad, lon_rad) -> dict:
-        """No nodes to read: no field to set."""
+        """`MapErrorModel.node_reference`: no nodes to read, so no field to set
+        (an empty dict)."""
         return {}
 
     def node_rows_at(self, lat_rad, lon_rad):
-        """(node_ids (M, 0), H_n (M, 0), inside (M,) all True): no node rows."""
+        """`MapErrorModel.node_rows_at`: no node rows, node_ids (M, 0), H_n (M, 0), and inside (M,)
+        all True."""
         m = np.size(lat_rad)
         return np.zeros((m, 0), dtype=np.int64), np.zeros((m, 0)), np.ones(m, dtype=bool)
 
     def block_s(self, lag_s: float) -> float:
-        """The fixed-lag smoother's timestamp block, s: none (every epoch marginalized on its own)."""
+        """`MapErrorModel.block_s`: 0 s, no block (every epoch is marginalized on its own, whatever
+        `lag_s`)."""
         return 0.0
 
     def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None:
-        """The batch smoother's weighted gravity rows (aw (M, n), bw (M,)) as one JacobianFactor per epoch."""
+        """`MapErrorModel.batch_factors`: the weighted gravity rows aw (M, n), bw (M,) as one
+        JacobianFactor per epoch (`ids`, `anw` are empty)."""
         import gtsam
 
         b = nz.bounds
@@ -171,26 +311,29 @@ class TemporalMapError:
             graph.add(gtsam.JacobianFactor(int(k), aw[lo:hi], bw[lo:hi], gtsam.noiseModel.Unit.Create(int(hi - lo))))
 
     def row_factor(self, nz, k, aw, anw, bw, ids, node_keys, zeros):
-        """One weighted row aw . y_k = bw as a JacobianFactor on epoch k, with its {key: dim}."""
+        """`MapErrorModel.row_factor`: the row aw . y_k = bw as a JacobianFactor on epoch k alone,
+        with {k: n}."""
         import gtsam
 
         return gtsam.JacobianFactor(k, aw[None, :], bw, gtsam.noiseModel.Unit.Create(1)), {k: nz.p.n_states}
 
     def eliminate(self, nz, graph, call):
-        """`call` (the graph's optimize or eliminateMultifrontal) in the epoch chain's natural order (its fill-in is
-        minimal) with QR (the chain's Cholesky pivots fail)."""
+        """`MapErrorModel.eliminate`: `call` in the epoch chain's natural order (its fill-in is minimal)
+        with QR (the chain's Cholesky pivots fail)."""
         import gtsam
 
         return call(nz.ordering, gtsam.EliminateQR)
 
     def bound_filter(self, p, H, ids, H_n):
-        """Filtering PCRB (K, n, n) for true-track rows H (`pcrb.pcrb_filter`)."""
+        """`MapErrorModel.bound_filter` by `pcrb.pcrb_filter`: (K, n, n), state units squared (`ids`,
+        `H_n` are empty)."""
         from rapins_grav.estimation.pcrb import pcrb_filter
 
         return pcrb_filter(p, H)
 
     def bound_smoother(self, p, H, ids, H_n):
-        """Smoothing PCRB (K, n, n) for true-track rows H (`pcrb.pcrb_smoother`)."""
+        """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother`: (K, n, n), state units squared
+        (`ids`, `H_n` are empty)."""
         from rapins_grav.estimation.pcrb import pcrb_smoother
 
         return pcrb_smoother(p, H)
@@ -220,26 +363,29 @@ class SpatialMapError:
         return float(self.field.cov.sigma_mgal)
 
     def evaluate(self, p, x_meas, nodes_mgal):
-        """(h (M,), H_x (M, n), node_ids (M, S), H_n (M, S), inside (M,)): `predict_spatial`."""
+        """`MapErrorModel.evaluate` by `predict_spatial`: the nodes are read by interpolation weights at
+        the problem's ``node_ref``."""
         return predict_spatial(p, x_meas, nodes_mgal)
 
     def node_reference(self, lat_rad, lon_rad) -> dict:
-        """The nodes are read at (lat_rad, lon_rad) (M,), rad: ``node_ref``."""
+        """`MapErrorModel.node_reference`: the nodes are read at (lat_rad, lon_rad) (M,), rad, the
+        ``node_ref`` field (M, 2)."""
         return {"node_ref": np.column_stack([lat_rad, lon_rad])}
 
     def node_rows_at(self, lat_rad, lon_rad):
-        """The rows on the nodes read at (lat_rad, lon_rad) (M,), rad: (node_ids (M, S), H_n (M, S) the negated
-        interpolation weights, inside (M,) on the nodes)."""
+        """`MapErrorModel.node_rows_at`: H_n (M, S) is minus the interpolation weights (the map error
+        e = map - truth enters h with sign -1)."""
         ids, w, _, _, inside = self.field.interpolate(lat_rad, lon_rad)
         return ids, -w, inside
 
     def block_s(self, lag_s: float) -> float:
-        """The fixed-lag smoother's timestamp block, s: half the lag (see `estimation.fixed_lag`)."""
+        """`MapErrorModel.block_s`: half the lag, s: the window's oldest epochs are marginalized
+        together once per block (see `estimation.fixed_lag`)."""
         return 0.5 * lag_s
 
     def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None:
-        """The batch smoother's weighted rows as one factor per measurement on its epoch and its stencil nodes (the
-        CustomFactors are built once per set of stencils, `graph.RowFactors`)."""
+        """`MapErrorModel.batch_factors`: one factor per measurement on its epoch and its stencil nodes
+        (the CustomFactors are built once per set of stencils, `graph.RowFactors`)."""
         from rapins_grav.estimation.graph import RowFactors
 
         p = nz.p
@@ -252,7 +398,8 @@ class SpatialMapError:
         graph.push_back(rf[1].linearize(blocks, bw))
 
     def row_factor(self, nz, k, aw, anw, bw, ids, node_keys, zeros):
-        """One weighted row on epoch k and the nodes `ids` (GTSAM keys `node_keys`), with its {key: dim}."""
+        """`MapErrorModel.row_factor`: one row on epoch k (dimension n) and the nodes `ids` (dimension
+        1 each)."""
         from rapins_grav.estimation.graph import linear_factors
 
         n = nz.p.n_states
@@ -262,8 +409,8 @@ class SpatialMapError:
         return linear_factors([(keys, blocks, bw)], zeros(dims)).at(0), dims
 
     def eliminate(self, nz, graph, call):
-        """`call` (the graph's optimize or eliminateMultifrontal) in COLAMD order with GTSAM's default factorization
-        (Cholesky where it can: faster than QR with map nodes), QR where Cholesky reports an indeterminate system."""
+        """`MapErrorModel.eliminate`: `call` in COLAMD order with GTSAM's default factorization (Cholesky
+        where it can: faster than QR with map nodes), QR where Cholesky reports an indeterminate system."""
         import gtsam
 
         order = gtsam.Ordering.ColamdGaussianFactorGraph(graph)
@@ -273,13 +420,15 @@ class SpatialMapError:
             return call(order, gtsam.EliminateQR)
 
     def bound_filter(self, p, H, ids, H_n):
-        """Filtering PCRB (K, n, n) over the epoch states and the nodes met so far (`pcrb.pcrb_filter_spatial`)."""
+        """`MapErrorModel.bound_filter` by `pcrb.pcrb_filter_spatial`: over the epoch states and the
+        nodes met so far."""
         from rapins_grav.estimation.pcrb import pcrb_filter_spatial
 
         return pcrb_filter_spatial(p, H, ids, H_n)
 
     def bound_smoother(self, p, H, ids, H_n):
-        """Smoothing PCRB (K, n, n) of the epoch states and the nodes (`pcrb.pcrb_smoother_spatial`)."""
+        """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother_spatial`: of the epoch states and the
+        nodes."""
         from rapins_grav.estimation.pcrb import pcrb_smoother_spatial
 
         return pcrb_smoother_spatial(p, H, ids, H_n)

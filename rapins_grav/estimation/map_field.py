@@ -332,7 +332,18 @@ def vecchia(ne_m: np.ndarray, cov: CovarianceModel, n_parents: int):
 
 
 def prior_precision(field: MapErrorField) -> np.ndarray:
-    """Dense precision matrix (N, N) implied by the Vecchia factors, 1/mGal^2 (for checks; O(N^2) memory)."""
+    """Dense precision matrix implied by the Vecchia factors (for checks; O(N^2) memory).
+
+    Parameters
+    ----------
+    field : MapErrorField
+        The node field with its parents, coefficients and conditional sigmas (mGal).
+
+    Returns
+    -------
+    np.ndarray (N, N)
+        A^T D^-1 A with A = I - (the parents' coefficients) and D the conditional variances, 1/mGal^2.
+    """
     n = field.n_nodes
     a = np.eye(n)
     rows = np.repeat(np.arange(n), field.parents.shape[1])
@@ -344,7 +355,18 @@ def prior_precision(field: MapErrorField) -> np.ndarray:
 
 
 def implied_covariance(field: MapErrorField) -> np.ndarray:
-    """Dense covariance (N, N) of the nodes under their sparse prior, mGal^2 (to compare with the target)."""
+    """Dense covariance of the nodes under their sparse prior (to compare with the target covariance).
+
+    Parameters
+    ----------
+    field : MapErrorField
+        The node field.
+
+    Returns
+    -------
+    np.ndarray (N, N)
+        The inverse of `prior_precision`, mGal^2.
+    """
     return np.linalg.inv(prior_precision(field))
 
 

@@ -70,7 +70,22 @@ class Monitor:
     alerts: list = field(default_factory=list)      # [start s, end s, max lambda]
 
     def add(self, t_s: float, nu: float, s: float) -> float:
-        """One innovation (whitened) at time t_s; returns lambda for the measurements that follow."""
+        """Add one innovation; a block that ends closes and may end a window (and change lambda).
+
+        Parameters
+        ----------
+        t_s : float
+            Time of the measurement, s (non-decreasing over calls).
+        nu : float
+            Its whitened innovation nu_j (dimensionless); a non-finite value is skipped.
+        s : float
+            Its whitened innovation variance S_j (dimensionless, > 0).
+
+        Returns
+        -------
+        float
+            lambda, the factor on the variances of the measurements that follow.
+        """
         b = int(math.floor((t_s - self.t0) / self.cfg.block_s))
         if b != self._block:
             self._close_block()
@@ -115,7 +130,18 @@ class Monitor:
         self._block = -1
 
     def epoch_flags(self, epoch_time_s: np.ndarray) -> np.ndarray:
-        """1 at the epochs inside an alert's time span, else 0."""
+        """Per-epoch alert flags.
+
+        Parameters
+        ----------
+        epoch_time_s : np.ndarray (K,)
+            Epoch times, s.
+
+        Returns
+        -------
+        np.ndarray (K,) of int8
+            1 at the epochs inside an alert's time span [start, end), else 0.
+        """
         flag = np.zeros(epoch_time_s.size, dtype=np.int8)
         for a, b, _ in self.alerts:
             flag[(epoch_time_s >= a) & (epoch_time_s < b)] = 1

@@ -327,7 +327,18 @@ def robust_weight(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
 
 
 def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
-    """rho(r) of the robust kernel (0.5 r^2 for least squares); arguments as `robust_weight`, dimensionless."""
+    """The robust kernel's loss rho(r) (0.5 r^2 for least squares).
+
+    Parameters
+    ----------
+    r_white, kernel, k
+        As in `robust_weight`.
+
+    Returns
+    -------
+    np.ndarray
+        rho at each residual, dimensionless, the shape of `r_white`.
+    """
     a = np.abs(r_white)
     if kernel == "none":
         return 0.5 * a**2
@@ -339,7 +350,20 @@ def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
 
 
 def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:
-    """Noise-free propagation x_{k+1} = Phi_k x_k of an initial error state x0 (n,), state units: (K, n)."""
+    """Noise-free propagation x_{k+1} = Phi_k x_k of an initial error state.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        Its `transition` (K-1, n, n) is used.
+    x0 : np.ndarray (n,)
+        The error state at the first epoch, state (engineering) units.
+
+    Returns
+    -------
+    np.ndarray (K, n)
+        The error state at every epoch, state units.
+    """
     out = np.empty((p.n_epochs, p.n_states))
     out[0] = x0
     for k in range(p.n_epochs - 1):

@@ -121,19 +121,25 @@ class _Table:
         self.used: set[str] = set()
 
     def key(self, k: str) -> str:
+        """The dotted name of key `k` in this table, as error messages give it."""
         return f"{self.prefix}.{k}" if self.prefix else k
 
     def err(self, k: str, msg: str) -> InputError:
+        """An InputError naming the file and key `k`, with the one sentence `msg`."""
         return InputError(msg, file=self.source, key=self.key(k))
 
     def has(self, k: str) -> bool:
+        """Whether key `k` is present (does not mark it as read)."""
         return k in self.data
 
     def raw(self, k: str, default=None):
+        """The unchecked value of key `k` (or `default` when absent), marked as read."""
         self.used.add(k)
         return self.data.get(k, default)
 
     def float(self, k: str, default=None, *, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
+        """The finite number at key `k` in the key's own unit, or `default` when absent (None: required); refused
+        below `lo` / above `hi` (`lo_open` / `hi_open` exclude the bound itself)."""
         self.used.add(k)
         if k not in self.data:
             if default is None:
@@ -152,6 +158,8 @@ class _Table:
         return v
 
     def int(self, k: str, default=None, *, lo=None, hi=None) -> int:
+        """The integer at key `k` (a bool is refused), or `default` when absent (None: required); refused outside
+        [`lo`, `hi`]."""
         self.used.add(k)
         if k not in self.data:
             if default is None:
@@ -167,6 +175,8 @@ class _Table:
         return v
 
     def str(self, k: str, default=None, *, choices=None) -> str:
+        """The string at key `k`, or `default` when absent (None: required); refused if not one of `choices`
+        (when given)."""
         self.used.add(k)
         if k not in self.data:
             if default is None:
@@ -180,10 +190,12 @@ class _Table:
         return v
 
     def table(self, k: str) -> "_Table":
+        """The sub-table at key `k` as a `_Table` whose keys are named `<this key>.<k>.<key>`."""
         self.used.add(k)
         return _Table(self.data[k], self.source, self.key(k))
 
     def tables(self, k: str) -> list["_Table"]:
+        """The non-empty array of tables at key `k`, each a `_Table` named `<k>[i]`."""
         self.used.add(k)
         v = self.data[k]
         if not isinstance(v, list) or not v:

@@ -27,6 +27,7 @@ class FaultConfig:
 
     @property
     def any(self) -> bool:
+        """Whether any fault is injected (a fraction above zero)."""
         return self.map_blunder_fraction > 0 or self.gravimeter_outlier_fraction > 0
 
 

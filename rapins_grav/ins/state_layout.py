@@ -61,15 +61,48 @@ class StateLayout:
         return len(self.names)
 
     def index(self, name: str) -> int:
-        """Position of state `name` in the state vector."""
+        """Position of one state in the state vector.
+
+        Parameters
+        ----------
+        name : str
+            A state name of the layout (e.g. ``"dN"``); KeyError if the layout has none by that name.
+
+        Returns
+        -------
+        int
+            Its index, 0-based.
+        """
         return self._index[name]
 
     def block(self, name: str) -> slice:
-        """Slice of block `name` in the state vector (an empty slice at the end for a block the layout lacks)."""
+        """Slice of one block in the state vector.
+
+        Parameters
+        ----------
+        name : str
+            A block name (``"position"``, ``"velocity"``, ..., ``"map_error"``).
+
+        Returns
+        -------
+        slice
+            Its states; an empty slice at the end of the vector for a block the layout lacks.
+        """
         return self._slices.get(name, slice(self.size, self.size))
 
     def with_map_error(self, names: tuple, units: tuple) -> "StateLayout":
-        """This layout with a map-error block (states `names` in `units`) appended."""
+        """This layout with a map-error block appended.
+
+        Parameters
+        ----------
+        names, units : tuple of str
+            The map-error states' names and engineering units (e.g. ``("emap",)``, ``("mGal",)``).
+
+        Returns
+        -------
+        StateLayout
+            A new layout; this one is unchanged.
+        """
         return StateLayout(self.blocks + (("map_error", tuple(names), tuple(units)),))
 
     # the blocks
