@@ -8,7 +8,7 @@ Q_k, the nodes' Vecchia prior, and one robust scalar gravity factor per measurem
 GTSAM's Python constructors of `JacobianFactor` take at most three keys, while a gravity row of the spatial model
 touches its epoch and four nodes and a Vecchia factor up to 13 nodes. `linear_factors` builds such factors by
 linearizing `CustomFactor`s whose callbacks only return precomputed rows, at a zero `Values` (so the factor is in
-absolute form A y - b): one C++ pass, ~15 us per factor, no Python work per variable.
+absolute form A y - b): one C++ pass, no Python work per variable (docs/gtsam.md gives its cost).
 """
 
 from __future__ import annotations
@@ -56,8 +56,19 @@ class Normalized:
         return g
 
     def node_prior_rows(self, ids=None):
-        """The Vecchia factors of nodes `ids` (default all) as (keys, blocks, b) rows in normalized node units:
-        (y_k - sum_i b_i y_P(i)) sigma / sqrt(d_k) ~ N(0, 1)."""
+        """The nodes' Vecchia prior as whitened rows (y_k - sum_i b_i y_P(i)) sigma / sqrt(d_k) ~ N(0, 1).
+
+        Parameters
+        ----------
+        ids : iterable of int, optional
+            The nodes (default: all).
+
+        Returns
+        -------
+        list of (keys, blocks, b)
+            One row per node for `linear_factors`: its GTSAM key and its parents', (1, 1) blocks, b = 0
+            (normalized node units n / sigma_map).
+        """
         f = self.p.map_field
         ids = range(self.n_nodes) if ids is None else ids
         rows = []
@@ -128,9 +139,22 @@ class Normalized:
 
 
 def linear_factors(rows, zero: gtsam.Values) -> gtsam.GaussianFactorGraph:
-    """JacobianFactors A y = b over any number of keys from rows [(keys, blocks, b)] (unit noise; blocks (m, dim)).
+    """JacobianFactors A y = b over any number of keys, with unit noise.
 
-    Built by linearizing CustomFactors at zero, whose error there is -b (see the module docstring)."""
+    Built by linearizing CustomFactors at zero, whose error there is -b (see the module docstring).
+
+    Parameters
+    ----------
+    rows : iterable of (keys, blocks, b)
+        Per factor: its GTSAM keys, one block (m, dim of the key) per key, and b (m,).
+    zero : gtsam.Values
+        Zeros for every key used (the linearization point).
+
+    Returns
+    -------
+    gtsam.GaussianFactorGraph
+        One factor per row, in order.
+    """
     g = gtsam.NonlinearFactorGraph()
     for keys, blocks, b in rows:
         g.add(_row_factor(list(keys), blocks, np.asarray(b, dtype=float)))
@@ -150,11 +174,25 @@ def _row_factor(keys, blocks, b):
 
 
 def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
-    """Marginal covariances {key: (d, d)} of `keys` (and of every variable of the cliques on their way to the root)
-    from a Bayes tree, by one top-down pass: a clique's conditional R x_F + S x_S = d gives
-    Cov(F) = R^-1 R^-T + G Cov(S) G^T and Cov(F, S) = G Cov(S) with G = -R^-1 S, and a clique's separator lies in
-    its parent's variables. 3x faster than GTSAM's per-key marginalCovariance on the survey's tree (0.27 s against
-    0.86 s for 1441 epochs and 490 map-error nodes, the same numbers to 3e-7). dim_of(key) -> the key's dimension."""
+    """Marginal covariances of keys from a Bayes tree, by one top-down pass (docs/gtsam.md compares it with GTSAM's
+    per-key marginalCovariance).
+
+    Notes: a clique's conditional R x_F + S x_S = d gives Cov(F) = R^-1 R^-T + G Cov(S) G^T and
+    Cov(F, S) = G Cov(S) with G = -R^-1 S; a clique's separator lies in its parent's variables.
+
+    Parameters
+    ----------
+    bt : gtsam.GaussianBayesTree
+    keys : iterable of int
+    dim_of : callable
+        key -> the key's dimension.
+
+    Returns
+    -------
+    dict
+        {key: (d, d) covariance} for `keys` and every variable of the cliques on their way to the root, in the
+        unknowns' (normalized) units squared.
+    """
     from scipy.linalg import solve_triangular
 
     cliques = {}
@@ -210,7 +248,15 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
 class RowFactors:
     """Scalar rows a_j . u = b_j on fixed keys (an epoch and its stencil nodes), relinearized by new numbers only:
     the CustomFactors are built once and their callbacks read `self.blocks` and `self.b`, so each Gauss-Newton
-    iteration is one C++ `linearize` (~15 us a row) without building Python objects."""
+    iteration is one C++ `linearize` without building Python objects.
+
+    Parameters
+    ----------
+    keys : list of list of int
+        Each row's GTSAM keys.
+    zero : gtsam.Values
+        Zeros for every key (the linearization point).
+    """
 
     def __init__(self, keys: list, zero: gtsam.Values):
         self.keys = keys
@@ -231,8 +277,20 @@ class RowFactors:
         return error
 
     def linearize(self, blocks: list, b: np.ndarray) -> gtsam.GaussianFactorGraph:
-        """The rows with new numbers: blocks[j] the Jacobian blocks of row j on its keys, b (M,) its right-hand
-        side (normalized units)."""
+        """The rows with new numbers, as linear factors in absolute form.
+
+        Parameters
+        ----------
+        blocks : list
+            blocks[j]: the (1, dim) Jacobian blocks of row j on its keys (normalized units).
+        b : np.ndarray (M,)
+            The right-hand sides.
+
+        Returns
+        -------
+        gtsam.GaussianFactorGraph
+            One JacobianFactor per row.
+        """
         self.blocks = blocks
         self.b = b
         return self.graph.linearize(self.zero)

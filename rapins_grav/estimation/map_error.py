@@ -435,6 +435,15 @@ class SpatialMapError:
 
 
 def model_of(p) -> MapErrorModel:
-    """The map-error model of FusionProblem `p`: spatial with a ``map_field``, else temporal (the only place that
-    asks)."""
+    """The map-error model of a problem (the only place that asks which one it holds).
+
+    Parameters
+    ----------
+    p : FusionProblem
+
+    Returns
+    -------
+    MapErrorModel
+        `SpatialMapError` of its ``map_field`` if it has one, else `TemporalMapError`.
+    """
     return TemporalMapError() if p.map_field is None else SpatialMapError(p.map_field)

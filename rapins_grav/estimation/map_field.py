@@ -132,7 +132,18 @@ X_EFOLD_MARKOV2 = 2.1461932206205825       # root of (1 + x) exp(-x) = 1/e
 
 def sparse_surrogate(cov: CovarianceModel) -> CovarianceModel:
     """The prior actually factorized: each Gaussian component (and a tabulated part) replaced by a second-order
-    Markov one with the same sigma and 1/e distance (its half-value distance is L * 1.678 / 2.146)."""
+    Markov one with the same sigma and 1/e distance (its half-value distance is L * 1.678 / 2.146).
+
+    Parameters
+    ----------
+    cov : CovarianceModel
+        The target covariance (mGal, m).
+
+    Returns
+    -------
+    CovarianceModel
+        The surrogate (markov2 and matern52 components kept as they are).
+    """
     comps = [(("markov2", s, ln * HALF_VALUE_X_MARKOV2 / X_EFOLD_MARKOV2) if k == "gaussian" else (k, s, ln))
              for k, s, ln in cov.components]
     if cov.table:
@@ -142,8 +153,19 @@ def sparse_surrogate(cov: CovarianceModel) -> CovarianceModel:
 
 
 def gaussian_covariance(sigma_mgal: float, corr_m: float) -> CovarianceModel:
-    """The map products' error model: C(r) = sigma^2 exp(-(r / L)^2), with sigma `sigma_mgal` (mGal) and L `corr_m`
-    (m)."""
+    """The map products' error model, C(r) = sigma^2 exp(-(r / L)^2).
+
+    Parameters
+    ----------
+    sigma_mgal : float
+        sigma, mGal.
+    corr_m : float
+        L, the 1/e distance, m.
+
+    Returns
+    -------
+    CovarianceModel
+    """
     return CovarianceModel((("gaussian", sigma_mgal, corr_m),))
 
 
@@ -151,13 +173,28 @@ def gaussian_covariance(sigma_mgal: float, corr_m: float) -> CovarianceModel:
 class MapErrorField:
     """Map-error nodes and their sparse prior. Node k is the k-th created (the INS track's first-reach order).
 
-    lat0_rad, lon0_rad : grid origin (node (0, 0)); dlat_rad, dlon_rad : spacing; spacing_m : h at lat0
-    node_ij            : (N, 2) int grid indices of the nodes;  node_lat_rad, node_lon_rad : (N,)
-    node_ne_m          : (N, 2) local north/east coordinates, m (for distances)
-    parents            : (N, m) int, earlier nodes each node is conditioned on (-1: none)
-    coef               : (N, m) conditional-mean coefficients b_k;  cond_sd_mgal : (N,) sqrt(d_k)
-    first_index        : (N,) index of the first track point whose corridor reached the node
-    index_grid         : dense (i, j) -> node id lookup over the nodes' bounding box (-1: no node), with i_min, j_min
+    Attributes
+    ----------
+    cov, prior_cov : CovarianceModel
+        The target (the map's error model) and the one the Vecchia factors are exact for (`sparse_surrogate`).
+    lat0_rad, lon0_rad : float
+        Grid origin (node (0, 0)), rad.
+    dlat_rad, dlon_rad : float
+        Grid spacing, rad; `spacing_m` is the spacing h at lat0, m.
+    node_ij : np.ndarray (N, 2) of int
+        Grid indices of the nodes; `node_lat_rad`, `node_lon_rad` (N,) their positions, rad.
+    node_ne_m : np.ndarray (N, 2)
+        Local north/east coordinates, m (for distances).
+    parents : np.ndarray (N, m) of int
+        Earlier nodes each node is conditioned on (-1: none).
+    coef : np.ndarray (N, m)
+        Conditional-mean coefficients b_k; `cond_sd_mgal` (N,) the conditional sigmas sqrt(d_k), mGal.
+    first_index : np.ndarray (N,) of int
+        Index of the first track point whose corridor reached the node.
+    index_grid : np.ndarray of int
+        Dense (i - i_min, j - j_min) -> node id lookup over the nodes' bounding box (-1: no node).
+    stencil : str
+        "cubic": Catmull-Rom over 4 x 4 nodes; "linear": bilinear over 2 x 2.
     """
 
     cov: CovarianceModel            # the target (the map's error model)
@@ -186,9 +223,22 @@ class MapErrorField:
         return int(self.node_ij.shape[0])
 
     def interpolate(self, lat_rad, lon_rad):
-        """The stencil at points: (ids (M, S), w (M, S), dw_dnorth (M, S) 1/m, dw_deast (M, S) 1/m, inside (M,)),
-        S = 16 (Catmull-Rom) or 4 (bilinear). Outside the nodes (a stencil node missing) ids are 0, weights 0 and
-        inside False."""
+        """The interpolation stencil at points; S = 16 (Catmull-Rom) or 4 (bilinear).
+
+        Parameters
+        ----------
+        lat_rad, lon_rad : array_like (M,)
+            Positions, rad.
+
+        Returns
+        -------
+        ids, w : np.ndarray (M, S)
+            Stencil nodes and weights (dimensionless); outside the nodes (a stencil node missing) 0 and 0.
+        dw_dnorth, dw_deast : np.ndarray (M, S)
+            The weights' gradients, 1/m.
+        inside : np.ndarray (M,) of bool
+            False outside the nodes.
+        """
         lat = np.asarray(lat_rad, dtype=float).ravel()
         lon = np.asarray(lon_rad, dtype=float).ravel()
         u = (lat - self.lat0_rad) / self.dlat_rad
@@ -248,7 +298,24 @@ def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, sp
     """Nodes within `radius_m` (+ 3 spacings, so the 4 x 4 stencil of every point inside the corridor is complete) of
     the track points (in time order), created in the order the track first reaches them, with the Vecchia prior.
 
-    track_lat_rad, track_lon_rad : (M,) INS positions, rad;  radius_m : scalar or (M,) corridor radius, m
+    Parameters
+    ----------
+    track_lat_rad, track_lon_rad : array_like (M,)
+        INS positions, rad (finite, non-empty).
+    radius_m : float or array_like (M,)
+        Corridor radius, m.
+    cov : CovarianceModel
+        The map error's covariance (its `sparse_surrogate` is factorized).
+    spacing_m : float
+        Node spacing, m.
+    n_parents : int
+        Vecchia parents per node.
+    stencil : str
+        "cubic" or "linear" (see `MapErrorField`).
+
+    Returns
+    -------
+    MapErrorField
     """
     lat = np.asarray(track_lat_rad, dtype=float).ravel()
     lon = np.asarray(track_lon_rad, dtype=float).ravel()
@@ -296,9 +363,26 @@ def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, sp
 
 
 def vecchia(ne_m: np.ndarray, cov: CovarianceModel, n_parents: int):
-    """Vecchia factors of nodes at local coordinates `ne_m` (N, 2) in their given order: for node k the (at most
-    n_parents) nearest earlier nodes P(k), b_k = C_PP^-1 C_Pk and d_k = C_kk - C_kP b_k.
-    Returns parents (N, m) int (-1 padded), coef (N, m), sqrt(d) (N,)."""
+    """Vecchia factors of nodes in their given order: for node k the (at most n_parents) nearest earlier nodes P(k),
+    b_k = C_PP^-1 C_Pk and d_k = C_kk - C_kP b_k.
+
+    Parameters
+    ----------
+    ne_m : np.ndarray (N, 2)
+        Local north/east coordinates, m.
+    cov : CovarianceModel
+    n_parents : int
+        m, the most parents per node.
+
+    Returns
+    -------
+    parents : np.ndarray (N, m) of int
+        -1 padded.
+    coef : np.ndarray (N, m)
+        b_k (dimensionless).
+    sd : np.ndarray (N,)
+        sqrt(d_k), mGal.
+    """
     n = ne_m.shape[0]
     m = max(0, int(n_parents))
     parents = -np.ones((n, m), dtype=np.int64)
@@ -372,9 +456,24 @@ def implied_covariance(field: MapErrorField) -> np.ndarray:
 
 def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int = 20, stencil: str = "cubic"
                                  ) -> float:
-    """Mean over a cell of the variance of (field - its interpolant from the stencil's node values), mGal^2, for a
-    field of covariance `cov` on a square grid of spacing `spacing_m` (the prior error of reading the node field
-    between the nodes)."""
+    """Mean over a cell of the variance of (field - its interpolant from the stencil's node values): the prior
+    error of reading the node field between the nodes.
+
+    Parameters
+    ----------
+    cov : CovarianceModel
+    spacing_m : float
+        Spacing of the square node grid, m.
+    n : int
+        Evaluation points per cell side.
+    stencil : str
+        "cubic" or "linear".
+
+    Returns
+    -------
+    float
+        The mean variance, mGal^2.
+    """
     kernel, off = STENCILS[stencil]
     t = (np.arange(n) + 0.5) / n
     fu, fv = np.meshgrid(t, t, indexing="ij")
