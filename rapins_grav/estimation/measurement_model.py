@@ -203,8 +203,20 @@ def map_gradient_rows(rows: np.ndarray, d_dnorth, d_deast, layout: StateLayout) 
 
 
 def gradient_term_variance(meas_grad_var: float, position_trace_m2):
-    """The variance the map error's gradient times the position error adds to a measurement, mGal^2: ``meas_grad_var``
-    (mGal^2/m^2, `map_error_gradient_variance`) x trace of the horizontal position covariance (m^2)."""
+    """The variance the map error's gradient times the position error adds to a measurement.
+
+    Parameters
+    ----------
+    meas_grad_var : float
+        The map error's gradient variance, mGal^2/m^2 (`map_error_gradient_variance`).
+    position_trace_m2 : float or np.ndarray
+        Trace of the horizontal position covariance, m^2.
+
+    Returns
+    -------
+    float or np.ndarray
+        Their product, mGal^2.
+    """
     return meas_grad_var * position_trace_m2
 
 
@@ -356,8 +368,19 @@ class NoiseModel:
         return self.white_sigma_mgal ** 2 * self.speed_m_s * self.measurement_interval_s
 
     def along_track_covariance(self, r_m):
-        """Covariance of the correlated map error at along-track lag r (m), mGal^2, as the run's model has it: the
-        nodes' sparse prior (spatial) or the Gauss-Markov state exp(-|r| / (V tau)) (temporal); 0 without one."""
+        """Covariance of the correlated map error along the track, as the run's model has it: the nodes' sparse
+        prior (spatial) or the Gauss-Markov state exp(-|r| / (V tau)) (temporal); 0 without one.
+
+        Parameters
+        ----------
+        r_m : array_like
+            Along-track lag, m.
+
+        Returns
+        -------
+        np.ndarray
+            The covariance, mGal^2, the shape of `r_m`.
+        """
         r = np.abs(np.asarray(r_m, dtype=float))
         if self.map_error_cov is None:
             return np.zeros_like(r)

@@ -234,7 +234,19 @@ def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
 
     One vectorized call when every point is inside. If the sampler raises InputError, the batch is split in
     halves recursively (O(B log M) calls for B outside points). Non-finite returned values count as outside too.
-    Returns (value, d_dnorth, d_deast, inside) with NaN where not inside.
+
+    Parameters
+    ----------
+    map_sample : callable
+        (lat, lon) -> (value mGal, d_dnorth, d_deast mGal/m), e.g. `MapSampler.sample`.
+    lat, lon : np.ndarray
+        Points, in the unit `map_sample` takes (rad for `MapSampler.sample`).
+
+    Returns
+    -------
+    value, d_dnorth, d_deast : np.ndarray
+        The samples (mGal, mGal/m), the shape of `lat`, NaN where not inside.
+    inside : np.ndarray of bool
     """
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
@@ -298,6 +310,16 @@ def jacobian_scales(lat_ins, lat_pt):
     dh/dx_north = -d_dnorth * R_M(lat_pt)/R_M(lat_ins) and dh/dx_east = -d_deast * R_N(lat_pt) cos(lat_pt) /
     (R_N(lat_ins) cos(lat_ins)). Both ratios are 1 to within ~1e-3 for offsets of ~10 km; keeping them makes the
     model exactly linear when the map is linear in (lat, lon).
+
+    Parameters
+    ----------
+    lat_ins, lat_pt : np.ndarray
+        Latitude of the INS position and of the sample point, rad.
+
+    Returns
+    -------
+    north, east : np.ndarray
+        R_M(lat_pt) / R_M(lat_ins) and R_N(lat_pt) cos(lat_pt) / (R_N(lat_ins) cos(lat_ins)), dimensionless.
     """
     rm_i, rn_i = radii(lat_ins)
     rm_p, rn_p = radii(lat_pt)
@@ -373,7 +395,17 @@ def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:
 
 def state_scale(p: FusionProblem) -> np.ndarray:
     """Per-state scale s (prior standard deviation, floored) used to normalize the unknowns inside the solvers, so
-    that states in rad, m, m/s and mGal have comparable magnitudes in the sparse factorization."""
+    that states in rad, m, m/s and mGal have comparable magnitudes in the sparse factorization.
+
+    Parameters
+    ----------
+    p : FusionProblem
+
+    Returns
+    -------
+    np.ndarray (n,)
+        s, state units: sqrt of the prior variances, floored at 1e-9 of the largest (1 if all are zero).
+    """
     d = np.sqrt(np.clip(np.diag(p.prior_cov), 0.0, None))
     pos = d[d > 0]
     floor = 1e-9 * (pos.max() if pos.size else 1.0)

@@ -67,8 +67,21 @@ class DampingGains:
 
 
 def check_damping(spec: DampingSpec, lat_rad: float, source: str = "<scenario>") -> None:
-    """InputError naming `damping.natural_period_min` when damping is on and the damped period exceeds the
-    Schuler period at latitude `lat_rad` (rad): k2 would be negative."""
+    """Refuse a damped natural period longer than the Schuler period (k2 would be negative).
+
+    Parameters
+    ----------
+    spec : DampingSpec
+    lat_rad : float
+        Latitude at which the Schuler period is taken, rad.
+    source : str
+        The scenario file, for the message.
+
+    Raises
+    ------
+    InputError
+        Naming `source` and `damping.natural_period_min`, when damping is on and the period is too long.
+    """
     from rapins_grav.errors import InputError
 
     t_s = earth.schuler_period(lat_rad)
@@ -80,9 +93,22 @@ def check_damping(spec: DampingSpec, lat_rad: float, source: str = "<scenario>")
 
 
 def damping_gains(spec: DampingSpec, lat_rad: float, source: str = "<scenario>") -> DampingGains:
-    """The gains of damping `spec` at latitude `lat_rad` (rad), from the damped natural period T_n and the damping
-    ratio zeta: k2 = (T_s/T_n)^2 - 1, k1 = 2 zeta w_n (T_s the Schuler period there). InputError naming `source`
-    when the period is too long (`check_damping`)."""
+    """The navigator's damping gains from the damped natural period T_n and the damping ratio zeta.
+
+    Notes: k2 = (T_s / T_n)^2 - 1, k1 = 2 zeta w_n with w_n = 2 pi / T_n and T_s the Schuler period at `lat_rad`.
+
+    Parameters
+    ----------
+    spec : DampingSpec
+    lat_rad : float
+        Latitude, rad.
+    source : str
+        The scenario file, for the message of `check_damping` (InputError when the period is too long).
+
+    Returns
+    -------
+    DampingGains
+    """
     check_damping(spec, lat_rad, source)
     t_s = earth.schuler_period(lat_rad)
     t_n = spec.natural_period_min * 60.0
