@@ -6,7 +6,7 @@ neighbouring lines see correlated errors. Here e is represented by scalar node v
 lat/lon grid of spacing h (metres at the reference latitude), read at a point by Catmull-Rom interpolation over
 the 4 x 4 nodes around p's cell: e(p) ~= sum_i w_i(p) n_i. The interpolant is C1, so the correction's gradient
 (which enters the measurement's position Jacobian) is continuous; with bilinear weights its jumps at cell edges
-made Gauss-Newton cycle between two points 7 m apart (measured).
+can make Gauss-Newton cycle between two points (docs/consistency.md).
 
 Prior. The nodes are a zero-mean Gaussian vector whose covariance has the target's sigma and correlation length
 (`CovarianceModel`). Its sparse form is Vecchia's (1988) factorization in the nodes' creation order:
@@ -17,8 +17,8 @@ graph stays sparse; the implied covariance ((I - B)^T D^-1 (I - B))^-1 is checke
 fixed-lag smoother can add them causally with the same factors.
 
 A Gaussian covariance exp(-(r/L)^2) itself has no usable sparse form: it is so smooth that the node covariance at
-L/3 spacing has a condition number of ~2e14, and its Vecchia factors with 12 parents miss the node variance by up to
-17 % (measured). The prior therefore replaces each Gaussian component by a second-order Markov (Matern-3/2)
+L/3 spacing has a condition number of ~2e14, and its Vecchia factors with 12 parents miss the node variance
+(docs/consistency.md). The prior therefore replaces each Gaussian component by a second-order Markov (Matern-3/2)
 component of the same sigma and the same 1/e distance (`sparse_surrogate`): rougher at short range (correlation
 0.84 instead of 0.90 one node apart), heavier-tailed beyond 2 L; with 12 parents its implied node sigma is within
 2 % and its 1/e distance within 3 % of the target's.

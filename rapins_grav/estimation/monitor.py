@@ -12,9 +12,9 @@ Adaptation (documented rule). After each window that fails, and after each windo
 lambda on every measurement variance becomes max(1, lambda x (T / (W g))^0.5): T / W is the measured ratio of the
 innovations' power to the model's (already scaled by lambda), g its geometric mean under the model (0.84 for 6
 blocks) and the square root halves the step's scatter, so lambda settles where the ratio is 1 and returns to 1 once
-the innovations no longer need it; after a change, the next one waits for a full window of blocks measured
-with the new lambda (windows straddling the change overshot to 8x the true ratio; resetting lambda to 1 at the first
-passing window made it cycle between 1 and the ratio; both measured). The online solution applies lambda causally to the following measurements; the batch
+the innovations no longer need it; after a change, the next one waits for a full window of blocks taken
+with the new lambda (why, and the alternatives that failed: docs/consistency.md). The online solution applies lambda
+causally to the following measurements; the batch
 solution applies each alert's factor to the measurements of its time span, is solved again, and repeats the test
 on the new solution (at most 3 times). Both report the alerts (time span, ratio) and per-epoch flags.
 """

@@ -30,7 +30,7 @@ latitude rows x orders, then cos/sin sums in longitude. At geodetic height h (de
     geoid        N   = T / gamma + N0  (Bruns; N0 NGA's zero-degree term, -0.53 m EGM96, -0.41 m EGM2008)  m
 
 The grids are on the ellipsoid, not at the sea surface: the sea surface is the geoid, +-100 m from it, and a
-degree-360 field changes by its vertical gradient times N there (docs/real_field.md gives the measured size).
+degree-360 field changes by its vertical gradient times N there (docs/real_field.md gives its size).
 Poles (|lat| = 90) are not supported (the recursion divides by cos(latitude)).
 
 Grids (`model_grid`, `model_grid_path`): a CF-1.8 Dataset on a regular lat/lon grid with `dg` (the requested

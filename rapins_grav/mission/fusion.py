@@ -3,7 +3,7 @@
 `run_fusion` is called by `mission.run.run_scenario` when a scenario has a `[fusion]` table (see
 `mission.fusion_config`). It builds a `FusionProblem` from what the navigator knows (`mission.measurement`), runs
 the batch smoother (post-mission) and the fixed-lag smoother (online) and the baselines asked for, and evaluates
-them against the truth (`mission.evaluate`). The model, the noise budget and the measured diagnoses are in
+them against the truth (`mission.evaluate`). The model, the noise budget and the diagnoses are in
 docs/fusion.md.
 """
 

@@ -33,17 +33,17 @@ Keys (units in the names; every key optional), with the reasons for the defaults
     map_screening = true           blunder screening of the map (gravity.screening): nodes their neighbours do not
                                    predict are replaced and their prediction variance carried as noise
     map_screening_z = 4.0          screening threshold, leave-one-out residual / local robust scale (Gaussian
-                                   two-sided 6e-5; measured 3-32 false flags per 31,000 clean 1' nodes)
+                                   two-sided 6e-5; false flags on clean maps: docs/robustness.md)
     reading_screening = true       screening of the processed gravimeter readings (gravity.screening): readings
                                    their neighbours do not predict are left out of the fusion
-    reading_screening_z = 5.0      its threshold, residual / local robust scale (measured: no flag on 9 clean 8 h
-                                   series of 3 areas, every injected 2-20 mGal outlier found)
+    reading_screening_z = 5.0      its threshold, residual / local robust scale (its false flags and misses:
+                                   docs/robustness.md)
     monitor = true                 the consistency monitor (windowed normalized-innovation test, estimation.monitor)
     monitor_block_s = 600.0        innovations are summed over blocks of this length, s (>= 2 x the gravimeter
                                    noise correlation time, ~5 min)
     monitor_window_blocks = 6      blocks per test window (1 h)
     monitor_false_alarm = 0.01     design false-alarm probability per window
-    monitor_adapt = true           on an alert, scale the measurement variances by the measured ratio
+    monitor_adapt = true           on an alert, scale the measurement variances by the window's noise ratio
     integrity_risk = 1e-3          per-epoch probability that the horizontal error exceeds the protection level
     integrity = true               the false-fix check (estimation.integrity): a grid posterior of a horizontal offset
                                    of the solution per window; a departure falls back to it, an ambiguity inflates the

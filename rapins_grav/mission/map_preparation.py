@@ -48,9 +48,8 @@ def navigation_map(gc, env, fc, lat_ins, lon_ins, *, own_error=None):
     extra_var = np.zeros(np.size(lat_ins))
     mp = env.map["dg"].transpose("lat", "lon")
     if (fc.map_filter == "wiener" and own[0] > 0) or fc.map_screening:
-        # the track's region: the Wiener filter's spectrum needs room around the corridor (a 170 km subset's
-        # periodogram was too noisy: the filtered map's error 1.68 mGal where 1.07 was claimed, against 1.27 / 1.27
-        # from the whole 330 km map, measured on the abyssal plain over 8 seeds)
+        # the track's region: the Wiener filter's spectrum needs room around the corridor (a small subset's
+        # periodogram is too noisy for the filter; docs/consistency.md, Wiener-filtered navigation map)
         margin = max(fc.map_corridor_max_km + 3.0 * own[1], WIENER_MIN_MARGIN_KM) / 111.0
         mp = mp.sel(lat=slice(float(np.degrees(lat_ins.min())) - margin,
                               float(np.degrees(lat_ins.max())) + margin),

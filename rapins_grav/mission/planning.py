@@ -156,7 +156,7 @@ def map_error_process(noise: NoiseModel) -> tuple[float, float, int]:
     critically damped second-order Gauss-Markov process C(t) = sigma^2 (1 + t / tau) exp(-t / tau) with the
     nodes' along-track covariance's sigma and integral (S(0) = 4 sigma^2 tau V, `along_track_spectrum` at k = 0):
     smooth like the nodes' Gaussian correlation, where the first-order state's exponential has more short-wavelength
-    power and hides more of the map's gradient signal (docs/planning.md gives the measured difference)."""
+    power and hides more of the map's gradient signal (docs/planning.md gives the difference)."""
     sig1, tau1 = temporal_state(noise.map_error_cov, noise.speed_m_s)
     if noise.map_error_cov is None or noise.map_error_model != "spatial":
         return sig1, tau1, 1

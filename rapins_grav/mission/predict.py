@@ -9,7 +9,7 @@ specific force and rate-gyro reading), the gravimeter's measurement times come f
 `measurement.build_problem` (noise budget, Wiener-filtered map, map-error nodes), `true_jacobian` and the
 `estimation.pcrb` recursions. The map is the one the run with the same seed would carry (its error realization
 from the seed's map stream). The difference to a run's bound is the INS-versus-true linearization point of the
-error model and of the node corridor (0.1 % on the 24 h survey, measured).
+error model and of the node corridor (docs/planning.md gives its size).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Progress on stderr that advances by work: the stages of a run weighted by their measured cost, or the items of
+"""Progress on stderr that advances by work: the stages of a run weighted by their typical cost, or the items of
 a sweep, with progress inside a stage (the smoothers' epochs, a sweep's in-flight runs).
 
 Three outputs, chosen when the bar is made:
@@ -10,8 +10,8 @@ Three outputs, chosen when the bar is made:
 
 A `Progress` made with `stages=[(label, cost), ...]` puts each stage at its share of the summed cost:
 `step(label)` finishes that stage (and every stage before it), `within(label, fraction)` moves inside it.
-Without stages it counts items: `step(label)` adds one. The bar never moves back. The cost of an update is a few
-microseconds (measured in tests/test_progress.py), far below 1 % of a run.
+Without stages it counts items: `step(label)` adds one. The bar never moves back. An update is cheap against a run
+(tests/test_progress.py bounds its cost).
 """
 
 from __future__ import annotations

@@ -62,7 +62,7 @@ def run_scenario(cfg: dict | Scenario, *, seed: int | None = None, progress: boo
     or the Scenario that check_scenario returned.
 
     BLAS runs on one thread: the hot linear algebra is many small matrices (batched 48x48 expm in the error model,
-    GTSAM's own elimination), where threaded OpenBLAS is up to 15x slower on this 2-core machine, and sweeps run one
+    GTSAM's own elimination), where threaded OpenBLAS is slower (docs/gtsam.md), and sweeps run one
     process per core anyway. progress: True for a bar on stderr over the run's stages (weighted by their cost,
     see `run_stages`), or a caller's `Progress` made from `run_stages(scenario, ...)` (then not finished here).
     """
