@@ -10,8 +10,8 @@ Three outputs, chosen when the bar is made:
 
 A `Progress` made with `stages=[(label, cost), ...]` puts each stage at its share of the summed cost:
 `step(label)` finishes that stage (and every stage before it), `within(label, fraction)` moves inside it.
-Without stages it counts items: `step(label)` adds one. The bar never moves back. An update is cheap against a run
-(tests/test_progress.py bounds its cost).
+Without stages it counts items: `step(label)` adds one. The bar never moves back. An update costs far below 1 %
+of a run (tests/test_progress.py bounds it).
 """
 
 from __future__ import annotations
