@@ -38,10 +38,27 @@ DEFAULT_MERIT_THRESHOLD = 0.9
 
 @dataclass(frozen=True)
 class BasinResult:
-    """Best offset of the epoch-0 horizontal error relative to the prior mean, m (start Gauss-Newton from
-    prior_mean + offset); ``cost_surface`` is the de-meaned mean squared difference, mGal^2, on the grid
-    (rows: grid_north_m, columns: grid_east_m); ``log_posterior`` on the same grid (max 0, -inf where the window
-    left the map)."""
+    """The basin search's answer: start Gauss-Newton from prior_mean + offset.
+
+    Attributes
+    ----------
+    offset_north_m, offset_east_m : float
+        Best offset of the epoch-0 horizontal error relative to the prior mean, m.
+    figure_of_merit : float
+        Posterior mass within the capture radius of the best grid point (0..1).
+    ambiguous : bool
+        figure_of_merit < merit_threshold.
+    cost_surface : np.ndarray (n_north, n_east)
+        De-meaned mean squared difference on the grid, mGal^2 (rows: grid_north_m, columns: grid_east_m).
+    grid_north_m, grid_east_m : np.ndarray
+        The grid's offsets, m.
+    log_posterior : np.ndarray (n_north, n_east)
+        On the same grid, max 0, -inf where the window left the map.
+    n_measurements : int
+        Measurements in the window.
+    merit_threshold : float
+        The threshold applied.
+    """
 
     offset_north_m: float
     offset_east_m: float

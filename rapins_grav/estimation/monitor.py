@@ -41,7 +41,19 @@ def _geometric_mean_chi2(w: int) -> float:
 
 @dataclass(frozen=True)
 class MonitorConfig:
-    """The consistency monitor's settings (the fields' comments give their units)."""
+    """The consistency monitor's settings.
+
+    Attributes
+    ----------
+    block_s : float
+        Length of a block of innovations summed, s (>= 2 x the gravimeter noise correlation time).
+    window_blocks : int
+        W, blocks per test window.
+    false_alarm : float
+        Probability of a failed window under the model (0..1).
+    adapt : bool
+        Scale the measurement variances after failed windows (the adaptation rule of the module docstring).
+    """
 
     block_s: float = 600.0        # block of innovations summed (>= 2 x the gravimeter noise correlation time)
     window_blocks: int = 6        # W: blocks per window (1 h with 10 min blocks)
@@ -56,7 +68,22 @@ class MonitorConfig:
 
 @dataclass
 class Monitor:
-    """Causal state of the test: feed (time, nu, S) in time order with `add`; `scale` is the current lambda."""
+    """Causal state of the test: feed (time, nu, S) in time order with `add`, then `finish`.
+
+    Attributes
+    ----------
+    cfg : MonitorConfig
+    t0 : float
+        Start of the first block, s.
+    scale : float
+        lambda, the current factor on the measurement variances (>= 1).
+    blocks : list of (start s, u, v)
+        Closed blocks: sums of whitened innovations and of their variances.
+    windows : list of (end s, T, failed)
+        Tested windows: the statistic T and whether it exceeded `cfg.threshold`.
+    alerts : list of [start s, end s, ratio]
+        Merged spans of failed windows, with the largest max(1, T / W) among them.
+    """
 
     cfg: MonitorConfig = field(default_factory=MonitorConfig)
     t0: float = 0.0

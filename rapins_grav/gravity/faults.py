@@ -18,7 +18,19 @@ import numpy as np
 
 @dataclass(frozen=True)
 class FaultConfig:
-    """The `[faults]` table (fractions 0-1, mGal)."""
+    """The `[faults]` table.
+
+    Attributes
+    ----------
+    map_blunder_fraction : float
+        Fraction of the map's finite nodes off by a blunder (0..1).
+    map_blunder_mgal : float
+        Size of a blunder, mGal (random sign).
+    gravimeter_outlier_fraction : float
+        Fraction of the processed readings off by an outlier (0..1).
+    gravimeter_outlier_mgal : float
+        Size of an outlier, mGal (random sign).
+    """
 
     map_blunder_fraction: float = 0.0
     map_blunder_mgal: float = 20.0

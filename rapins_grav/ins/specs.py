@@ -124,7 +124,17 @@ class DepthGaugeSpec:
 
 @dataclass(frozen=True)
 class SensorSpec:
-    """Every sensor's error specification: level gyros, rate gyro, accelerometers, log and depth gauge."""
+    """Every sensor's error specification.
+
+    Attributes
+    ----------
+    gyro_level, gyro_rate : GyroSpec
+        The two level gyros and the rate (azimuth) gyro.
+    accelerometer : AccelerometerSpec
+    log : LogSpec
+        The relative log (and the sea current it sees).
+    depth_gauge : DepthGaugeSpec
+    """
 
     gyro_level: GyroSpec
     gyro_rate: GyroSpec
