@@ -93,7 +93,12 @@ def pcrb_filter(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
 
 def pcrb_smoother(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
     """Smoothing PCRB: the diagonal blocks of the inverse of the full block-tridiagonal information matrix (all
-    measurements of the mission), by the Rauch-Tung-Striebel backward recursion; arguments as `pcrb_filter`.
+    measurements of the mission), by the Rauch-Tung-Striebel backward recursion.
+
+    Parameters
+    ----------
+    problem, H
+        As in `pcrb_filter`.
 
     Returns
     -------
@@ -180,7 +185,12 @@ def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.nd
 def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
                         ) -> np.ndarray:
     """Filtering PCRB of the spatial model: the covariance-form recursion over the epoch states and the nodes met
-    so far (`estimation.forward`); arguments as `pcrb_smoother_spatial`.
+    so far (`estimation.forward`).
+
+    Parameters
+    ----------
+    problem, H, node_ids, H_n
+        As in `pcrb_smoother_spatial`.
 
     Returns
     -------
