@@ -121,19 +121,23 @@ class _Table:
         self.used: set[str] = set()
 
     def key(self, k: str) -> str:
-        """The dotted name of key `k` in this table, as error messages give it."""
+        """The dotted name of key `k` in this table (``prefix.k``, or `k` at the top level), as error
+        messages give it."""
         return f"{self.prefix}.{k}" if self.prefix else k
 
     def err(self, k: str, msg: str) -> InputError:
-        """An InputError naming the file and key `k`, with the one sentence `msg`."""
+        """An InputError naming the file and the dotted key of `k`, with the one sentence `msg` (returned,
+        for the caller to raise)."""
         return InputError(msg, file=self.source, key=self.key(k))
 
     def has(self, k: str) -> bool:
-        """Whether key `k` is present (does not mark it as read)."""
+        """Whether key `k` is present; unlike the getters it does not mark the key as read (`finish` still
+        reports it if nothing reads it)."""
         return k in self.data
 
     def raw(self, k: str, default=None):
-        """The unchecked value of key `k` (or `default` when absent), marked as read."""
+        """The value of key `k` as TOML gave it, of any type and unchecked (or `default` when absent),
+        marked as read."""
         self.used.add(k)
         return self.data.get(k, default)
 
@@ -190,12 +194,14 @@ class _Table:
         return v
 
     def table(self, k: str) -> "_Table":
-        """The sub-table at key `k` as a `_Table` whose keys are named `<this key>.<k>.<key>`."""
+        """The sub-table at key `k` (which must exist) as a `_Table` whose keys are named
+        `<this key>.<k>.<key>`; InputError if it is not a table."""
         self.used.add(k)
         return _Table(self.data[k], self.source, self.key(k))
 
     def tables(self, k: str) -> list["_Table"]:
-        """The non-empty array of tables at key `k`, each a `_Table` named `<k>[i]`."""
+        """The non-empty array of tables at key `k` (which must exist), each a `_Table` whose keys are
+        named `<k>[i].<key>`; InputError otherwise."""
         self.used.add(k)
         v = self.data[k]
         if not isinstance(v, list) or not v:
