@@ -9,7 +9,7 @@ and the blocks are independent, so over a window of W blocks T = sum u_b^2 / v_b
 (an alert) when T exceeds the chi-square quantile 1 - `false_alarm`.
 
 Adaptation (documented rule). After each window that fails, and after each window while lambda > 1, the factor
-lambda on every measurement variance becomes max(1, lambda x (T / (W g))^0.5): T / W is the measured ratio of the
+lambda on every measurement variance becomes max(1, lambda x (T / (W g))^0.5): T / W is the observed ratio of the
 innovations' power to the model's (already scaled by lambda), g its geometric mean under the model (0.84 for 6
 blocks) and the square root halves the step's scatter, so lambda settles where the ratio is 1 and returns to 1 once
 the innovations no longer need it; after a change, the next one waits for a full window of blocks taken
@@ -28,7 +28,7 @@ import numpy as np
 from scipy.stats import chi2
 
 
-ADAPT_GAIN = 0.5      # lambda moves by the square root of the measured ratio per window: halves its scatter
+ADAPT_GAIN = 0.5      # lambda moves by the square root of the observed ratio per window: halves its scatter
 
 
 def _geometric_mean_chi2(w: int) -> float:
@@ -149,7 +149,7 @@ class Monitor:
             new = max(1.0, self.scale * (T / (W * _geometric_mean_chi2(W))) ** ADAPT_GAIN)
             if new != self.scale:
                 self.scale = new
-                self._fresh = 0      # the next change waits for a window of blocks measured with this lambda
+                self._fresh = 0      # the next change waits for a window of blocks taken with this lambda
 
     def finish(self):
         """Close the last block and window (end of the data)."""
