@@ -52,9 +52,24 @@ class NodePosterior:
 
 def joint_from_graph(graph, node_keys, scale_mgal: float, mean_mgal: np.ndarray, sd_mgal: np.ndarray
                      ) -> NodePosterior:
-    """The batch smoother's node posterior from its final linear system `graph` (a gtsam.GaussianFactorGraph in
-    normalized unknowns, node k in units of `scale_mgal`): the joint marginal covariance of `node_keys` by
-    ``gtsam.Marginals``; beyond MAX_JOINT_NODES nodes, or if GTSAM fails, the per-node marginals `sd_mgal`."""
+    """The batch smoother's node posterior from its final linear system: the joint marginal covariance of the
+    node keys by ``gtsam.Marginals``; beyond MAX_JOINT_NODES nodes, or if GTSAM fails, the per-node marginals.
+
+    Parameters
+    ----------
+    graph : gtsam.GaussianFactorGraph
+        The final linear system in normalized unknowns.
+    node_keys : array_like of int
+        The nodes' GTSAM keys, in node order.
+    scale_mgal : float
+        The nodes' normalization, mGal (a normalized node times it is mGal).
+    mean_mgal, sd_mgal : np.ndarray (N,)
+        The smoothed node means and per-node marginal sigmas, mGal.
+
+    Returns
+    -------
+    NodePosterior
+    """
     import gtsam
 
     keys = [int(k) for k in node_keys]
@@ -74,10 +89,30 @@ def joint_from_graph(graph, node_keys, scale_mgal: float, mean_mgal: np.ndarray,
 
 def extend_by_prior(field, joined: np.ndarray, mean_j: np.ndarray, cov_j: np.ndarray, source: str
                     ) -> NodePosterior:
-    """The posterior of every node of `field` from that of the nodes `joined` (ids), the others conditioned on them
-    through the field's sparse prior: with C the prior's implied covariance, B = C_uj C_jj^-1,
-    mean_u = B mean_j, cov_uu = C_uu - B C_ju + B cov_jj B^T, cov_uj = B cov_jj (exact when no row touches the
-    others). Beyond MAX_JOINT_NODES nodes the others keep their prior sigma and no correlation (``joint=False``)."""
+    """The posterior of every node of a field from that of some nodes, the others conditioned on them through the
+    field's sparse prior. Beyond MAX_JOINT_NODES nodes the others keep their prior sigma and no correlation
+    (``joint=False``).
+
+    Notes: with C the prior's implied covariance, B = C_uj C_jj^-1, mean_u = B mean_j,
+    cov_uu = C_uu - B C_ju + B cov_jj B^T, cov_uj = B cov_jj (exact when no row touches the others).
+
+    Parameters
+    ----------
+    field : estimation.map_field.MapErrorField
+    joined : np.ndarray (J,) of int
+        The nodes whose posterior is known.
+    mean_j : np.ndarray (J,)
+        Their posterior mean, mGal.
+    cov_j : np.ndarray (J, J)
+        Their posterior covariance, mGal^2.
+    source : str
+        How it was computed (`NodePosterior.source`).
+
+    Returns
+    -------
+    NodePosterior
+        Over all N nodes of the field, in node order.
+    """
     from rapins_grav.estimation.map_field import implied_covariance
 
     n = field.n_nodes
