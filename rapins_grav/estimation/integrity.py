@@ -143,7 +143,22 @@ class _Window:
         self.lon = p.meas_lon_ins_rad[j]
 
     def residuals(self, s: np.ndarray):
-        """(G, Mw) residuals and (G,) inside flags for offsets s (G, 2), and the map derivatives."""
+        """Residuals of the window's measurements for trial horizontal offsets.
+
+        Parameters
+        ----------
+        s : np.ndarray (G, 2)
+            Offsets (north, east) of the error state, m.
+
+        Returns
+        -------
+        r : np.ndarray (G, Mw)
+            Measured minus predicted gravity anomaly, mGal.
+        ok : np.ndarray (G,) of bool
+            Whether every point of the window lies on the map.
+        (dn, de, lat_pt) : tuple of np.ndarray (G, Mw)
+            The map's derivatives there (mGal/m) and the sample points' latitude (rad).
+        """
         en = self.x[None, :, self.p.i_north] + s[:, 0:1]
         ee = self.x[None, :, self.p.i_east] + s[:, 1:2]
         lat_pt, lon_pt = true_position(self.lat[None, :], self.lon[None, :], en, ee)
@@ -154,6 +169,8 @@ class _Window:
         return self.z[None, :] - h, np.all(inside, axis=1), (dn, de, lat_pt)
 
     def chi2(self, s: np.ndarray):
+        """chi^2 of the window for trial offsets s (G, 2), m, whitened by the window's covariance: (G,), inf where
+        the window leaves the map."""
         r, ok, _ = self.residuals(s)
         w = self.Linv @ np.where(np.isfinite(r), r, 0.0).T                 # (Mw, G)
         c2 = np.sum(w * w, axis=0)
@@ -161,8 +178,28 @@ class _Window:
 
     def gauss_newton(self, s0: np.ndarray, prior_info: np.ndarray, prior_mean: np.ndarray, iterations: int = 12,
                      step_max: float = np.inf):
-        """Refine one mode of lp(s) = -chi^2/2 - (s - m)^T Pinv (s - m)/2 from s0: (s, lp, covariance). Steps are
-        limited to step_max (m), so that a start stays in its own basin."""
+        """Refine one mode of lp(s) = -chi^2/2 - (s - m)^T Pinv (s - m)/2 by Gauss-Newton.
+
+        Parameters
+        ----------
+        s0 : np.ndarray (2,)
+            The start (north, east offset), m.
+        prior_info, prior_mean : np.ndarray (2, 2), (2,)
+            Pinv, 1/m^2, and m, m, of the offset's prior.
+        iterations : int
+            Most Gauss-Newton steps (it stops earlier when a step is below 0.5 m).
+        step_max : float
+            Longest step, m, so that a start stays in its own basin.
+
+        Returns
+        -------
+        s : np.ndarray (2,)
+            The mode, m.
+        lp : float
+            lp(s) there (-inf when the window left the map or the system is singular).
+        cov : np.ndarray (2, 2) or None
+            The inverse Gauss-Newton Hessian, m^2.
+        """
         s = np.array(s0, dtype=float)
         for _ in range(iterations):
             r, ok, (dn, de, lat_pt) = self.residuals(s[None, :])

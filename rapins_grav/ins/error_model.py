@@ -400,9 +400,20 @@ def _interval_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarra
 
 
 def initial_state(initial_errors: InitialErrors, sensors=None) -> np.ndarray:
-    """The true initial error state of a run (engineering units): the navigator's `initial_errors` and, if given,
-    the realized constant sensor errors `sensors` (ins.sensors.SensorErrors, what the nonlinear navigator was driven
-    with). Markov states start at their realized first value."""
+    """The true initial error state of a run. Markov states start at their realized first value.
+
+    Parameters
+    ----------
+    initial_errors : InitialErrors
+        The navigator's initial errors (computed - true).
+    sensors : ins.sensors.SensorErrors, optional
+        The realized constant sensor errors the nonlinear navigator was driven with (None: zero sensor states).
+
+    Returns
+    -------
+    np.ndarray (N_STATES,)
+        x0 in engineering units (`STATE_UNITS`); the tilts are not set here (`initial_tilt_state`).
+    """
     x = np.zeros(N_STATES)
     ie = initial_errors
     x[LAYOUT.north], x[LAYOUT.east] = ie.north_m, ie.east_m
@@ -420,7 +431,20 @@ def initial_state(initial_errors: InitialErrors, sensors=None) -> np.ndarray:
 
 
 def initial_tilt_state(initial_errors: InitialErrors, heading0_rad: float) -> tuple[float, float]:
-    """phiE, phiN (arcsec) of the initial pitch/roll errors at initial heading K (rad; platform x, y -> ENU)."""
+    """The initial tilt errors in the navigation frame.
+
+    Parameters
+    ----------
+    initial_errors : InitialErrors
+        Its pitch and roll errors, arcsec (about platform x and y).
+    heading0_rad : float
+        Initial heading K, rad.
+
+    Returns
+    -------
+    phiE, phiN : float
+        The tilts rotated from platform x, y into east, north, arcsec.
+    """
     c, s = math.cos(heading0_rad), math.sin(heading0_rad)
     px, py = initial_errors.pitch_arcsec, initial_errors.roll_arcsec
     return c * px + s * py, -s * px + c * py
@@ -432,6 +456,18 @@ def initial_covariance(initial_errors: InitialErrors, sensors: SensorSpec, gravi
 
     Deterministic sensor errors of a scenario (its `bias_*` values) are unknown to the estimator: their magnitude is
     used as the 1-sigma of the prior (a calibrated sensor's spec value), combined with any random-constant sigma.
+
+    Parameters
+    ----------
+    initial_errors : InitialErrors
+    sensors : SensorSpec
+    gravimeter_bias_sigma_mgal : float
+        Prior sigma of the gravimeter bias state, mGal.
+
+    Returns
+    -------
+    np.ndarray (N_STATES, N_STATES)
+        Diagonal, engineering units squared.
     """
     ie, lv, rg, ac, lg = (initial_errors, sensors.gyro_level, sensors.gyro_rate, sensors.accelerometer, sensors.log)
     def mag(v):

@@ -31,7 +31,15 @@ def earth_constants() -> np.ndarray:
 
 @njit(cache=True)
 def exp_so3(vx, vy, vz, out):
-    """Rotation matrix of the rotation vector (vx, vy, vz), Rodrigues' formula, into out (3x3)."""
+    """Rotation matrix of a rotation vector by Rodrigues' formula (a series near zero), written in place.
+
+    Parameters
+    ----------
+    vx, vy, vz : float
+        The rotation vector, rad.
+    out : np.ndarray (3, 3)
+        Receives the matrix.
+    """
     th2 = vx * vx + vy * vy + vz * vz
     if th2 < 1e-24:
         a = 1.0 - th2 / 6.0

@@ -143,11 +143,25 @@ def platform_axes(k):
 
 def navigate(traj, sensors, init_errors: InitialErrors, gains: DampingGains, *, depth_loop_period_s: float = 300.0,
              dg=None, xi=None, eta=None) -> NavigatorOutput:
-    """Run the RAPINS along the truth trajectory `traj` with the sensor errors `sensors`.
+    """Run the RAPINS along the truth trajectory with the given sensor errors.
 
-    dg, xi, eta: gravity anomaly (m/s^2) and deflections of the vertical (rad) at the true positions, or None.
-    init_errors: the navigator's initial errors (ins.specs.InitialErrors: pitch/roll arcsec, azimuth deg, north/east
-    m, vel m/s).
+    Parameters
+    ----------
+    traj : ins.trajectory.Trajectory
+        The truth, sampled at the navigator's step.
+    sensors : ins.sensors.SensorErrors
+        One realization of every sensor error, at the n navigator steps.
+    init_errors : InitialErrors
+        The navigator's initial errors (pitch/roll arcsec, azimuth deg, north/east m, velocity m/s).
+    gains : DampingGains
+    depth_loop_period_s : float
+        Period of the vertical channel's third-order depth loop (triple pole at -2 pi / period), s.
+    dg, xi, eta : np.ndarray (n,), optional
+        Gravity anomaly (m/s^2) and deflections of the vertical (rad) at the true positions (None: zero).
+
+    Returns
+    -------
+    NavigatorOutput
     """
     n = traj.time_s.size
     dt = float(traj.time_s[1] - traj.time_s[0])
