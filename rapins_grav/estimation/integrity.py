@@ -101,9 +101,15 @@ class IntegrityConfig:
 class IntegrityResult:
     """The checked solution and the check's findings.
 
-    solution : the solution with the fallback's mean and the inflated covariances applied (pos_cov, var of the
-        position states); alert : (K,) int8 per epoch, NO_ALERT / DEPARTURE / AMBIGUOUS; windows : per-window
-        arrays (start_s, end_s, kind, log_ratio, modes, shift_north_m, shift_east_m)."""
+    Attributes
+    ----------
+    solution : FusionSolution
+        With the fallback's mean and the inflated covariances applied (pos_cov, var of the position states).
+    alert : np.ndarray (K,) of int8
+        Per epoch: NO_ALERT, DEPARTURE or AMBIGUOUS.
+    windows : dict
+        Per-window arrays: start_s, end_s (s), kind, log_ratio, modes, shift_north_m, shift_east_m (m).
+    """
 
     solution: FusionSolution
     alert: np.ndarray
@@ -411,12 +417,29 @@ def check_integrity(p: FusionProblem, p_temporal: FusionProblem, sol: FusionSolu
                     nuisance_states=(), nuisance_sigma_mgal: float = 0.0, cfg: IntegrityConfig = IntegrityConfig(),
                     verify_window_s: float = 8 * 3600.0, cache: dict | None = None) -> FusionSolution:
     """Both checks of the module on one solution: the multiple-hypothesis grid check (`check_solution`), then the
-    solution separation against the INS (`verify_departure`) on its result. Returns the solution with its mean and
-    covariance as the checks left them, ``integrity`` (summary) and ``integrity_flag`` (K,) per epoch: 0 none,
-    1 departure, 2 ambiguous, 3 unverified (the first ones win over the last); the summary's ``alert`` is the run's.
+    solution separation against the INS (`verify_departure`) on its result.
 
-    ``cache``: a dict shared by the solutions of one problem (it keeps the INS-alone covariance and the INS track's
-    gravity cost). ``verify_window_s``: span of the likelihood ratio (`verify_departure`), s."""
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem the solution solved.
+    p_temporal : FusionProblem
+        The same problem with the map error as a state in time (what `verify_departure` needs).
+    sol : FusionSolution
+    map_cov, nuisance_states, nuisance_sigma_mgal, cfg
+        As in `check_solution`.
+    verify_window_s : float
+        Span of the likelihood ratio (`verify_departure`), s.
+    cache : dict, optional
+        Shared by the solutions of one problem: it keeps the INS-alone covariance and the INS track's gravity cost.
+
+    Returns
+    -------
+    FusionSolution
+        With its mean and covariance as the checks left them, ``integrity`` (the summary; its ``alert`` is the
+        run's) and ``integrity_flag`` (K,) per epoch: 0 none, 1 departure, 2 ambiguous, 3 unverified (the first
+        ones win over the last).
+    """
     cache = {} if cache is None else cache
     if "ins_cov" not in cache:
         cache["ins_cov"] = ins_position_covariance(p)
