@@ -71,9 +71,22 @@ RESIDUAL_MODELS = ("none", "markov2", "tscherning_rapp")
 
 
 def exclusive_sources(gravity: dict, set_keys) -> dict:
-    """`gravity` without the keys of the other field sources when an override set one source's key (e.g.
-    --set gravity.map_file=... on a scenario that names an area: the file replaces the area). `set_keys`: the
-    gravity keys the override set. Keys of two sources set together are left for gravity_config to refuse."""
+    """The [gravity] table without the keys of the other field sources when an override set one source's key (e.g.
+    --set gravity.map_file=... on a scenario that names an area: the file replaces the area). Keys of two sources
+    set together are left for gravity_config to refuse.
+
+    Parameters
+    ----------
+    gravity : dict
+        The [gravity] table.
+    set_keys : collection of str
+        The gravity keys the override set.
+
+    Returns
+    -------
+    dict
+        A new table (or `gravity` itself when no single source was set).
+    """
     chosen = [src for src, keys in SOURCE_KEYS.items() if keys[0] in set_keys]
     if len(chosen) != 1:
         return gravity
@@ -85,6 +98,30 @@ def exclusive_sources(gravity: dict, set_keys) -> dict:
 
 @dataclass(frozen=True)
 class GravityConfig:
+    """The checked [gravity] table (the module docstring lists its keys).
+
+    Attributes
+    ----------
+    area, map_file : str or None
+        The field's source: an area preset (its name or path) or a real grid's absolute path; `model` is the
+        third, a global model's region (`gravity.models.GridRequest`). Exactly one is set.
+    map_resolution_arcmin : float
+        Node spacing of the map product, arcmin.
+    map_error_mgal, map_error_corr_km : float
+        The correlated map error: 1 sigma, mGal, and its 1/e length, km.
+    residual_sigma_mgal, residual_corr_km : float
+        Real grids: the residual's sigma, mGal, and half-value distance, km (`residual_model`).
+    deflections : bool
+        Force the INS with the deflections of the vertical.
+    gravimeter : GravimeterConfig
+    residual_model : str
+        "none", "markov2" or "tscherning_rapp".
+    map_lowpass_arcmin : float
+        Real grids: Gaussian low-pass of the map, arcmin (0: none).
+    map_product : str
+        Real grids: "grid" (the grid is the map) or "from_truth"; areas ignore it.
+    """
+
     area: str | None
     map_file: str | None
     map_resolution_arcmin: float
@@ -101,6 +138,7 @@ class GravityConfig:
 
     @property
     def real(self) -> bool:
+        """Whether the field is a real grid or a global model (no synthetic area)."""
         return self.area is None
 
 

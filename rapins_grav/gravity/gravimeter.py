@@ -60,8 +60,18 @@ class GravimeterConfig:
     measurement_interval_s: float = 30.0
 
     def validate(self, source: str) -> None:
-        """Raise InputError(file=source, key='gravity.gravimeter.<field>') on the first bad value
-        (`GRAVIMETER_SCHEMA`)."""
+        """Check every field against `GRAVIMETER_SCHEMA`.
+
+        Parameters
+        ----------
+        source : str
+            The scenario file, for the message.
+
+        Raises
+        ------
+        InputError
+            On the first bad value, naming `source` and ``gravity.gravimeter.<field>``.
+        """
         for f in fields(self):
             check_value(getattr(self, f.name), GRAVIMETER_SCHEMA[f.name], _KEY + f.name, source)
 
@@ -82,7 +92,24 @@ GRAVIMETER_SCHEMA = {
 
 
 def gravimeter_config_from_dict(d: dict, source: str) -> GravimeterConfig:
-    """Build and validate a GravimeterConfig from a `[gravity.gravimeter]` table (keys = field names)."""
+    """Build and validate a GravimeterConfig from a `[gravity.gravimeter]` table.
+
+    Parameters
+    ----------
+    d : dict
+        The table; its keys are GravimeterConfig's field names (units in the names), absent ones take the defaults.
+    source : str
+        The scenario file, for the messages.
+
+    Returns
+    -------
+    GravimeterConfig
+
+    Raises
+    ------
+    InputError
+        For a non-table, an unknown key or a value outside `GRAVIMETER_SCHEMA`, naming the file and the key.
+    """
     if not isinstance(d, dict):
         raise InputError("expected a table of gravimeter settings.", file=source, key=_KEY.rstrip("."))
     names = {f.name for f in fields(GravimeterConfig)}

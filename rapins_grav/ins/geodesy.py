@@ -46,7 +46,20 @@ def meridian_arc(lat):
 
 
 def arc_at_height(lat, h):
-    """G(lat) = meridian arc at constant height h: integral of (R_M + h) d lat, m."""
+    """G(lat), the meridian arc at constant height: the integral of (R_M + h) d lat from the equator.
+
+    Parameters
+    ----------
+    lat : array_like
+        Geodetic latitude, rad.
+    h : float
+        Height above the ellipsoid, m.
+
+    Returns
+    -------
+    np.ndarray
+        G, m, the shape of `lat`.
+    """
     return meridian_arc(lat) + h * np.asarray(lat, dtype=float)
 
 

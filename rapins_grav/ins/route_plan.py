@@ -129,6 +129,8 @@ class _Builder:
         self.lat, self.lon = lat0, lon0
 
     def add(self, duration, rate=0.0, acc=0.0, track=False):
+        """Append a segment of `duration` s at turn rate `rate` rad/s (positive clockwise) and acceleration `acc`
+        m/s^2 from the current state (none if duration <= 0); `track`: also propagate the end position."""
         if duration <= 0.0:
             return
         seg = (float(duration), self.psi, float(rate), self.v, float(acc))
@@ -140,12 +142,14 @@ class _Builder:
         self.v += acc * duration
 
     def turn(self, angle, rate, track=False):
-        """Coordinated turn by `angle` rad (positive = right/clockwise) at |rate| rad/s."""
+        """Coordinated turn by `angle` rad (positive = right/clockwise) at |rate| rad/s; `track` as in `add`
+        (nothing for a zero angle)."""
         if angle != 0.0:
             self.add(abs(angle) / rate, rate=math.copysign(rate, angle), track=track)
 
     def reversal(self, offset, rate, side_if_zero=1.0, track=False):
-        """180-degree reversal ending on a parallel line `offset` m to the right (negative: left), see module doc."""
+        """180-degree reversal at turn rate `rate` rad/s ending on a parallel line `offset` m to the right (negative:
+        left; `side_if_zero` +1 right, -1 left for offset 0); `track` as in `add`. Constructions: module docstring."""
         rho = self.v / rate
         d_full = 2.0 * rho
         side = math.copysign(1.0, offset) if offset != 0.0 else side_if_zero
@@ -161,6 +165,7 @@ class _Builder:
             self.turn(-side * beta, rate, track)
 
     def position(self):
+        """(lat, lon), rad, of the end of the segments added with `track` (the start if none)."""
         return self.lat, self.lon
 
 
@@ -356,13 +361,28 @@ def _plan_racetrack(route, source, lat0, lon0, h, speed, rate, duration_s):
 
 
 def build_trajectory(route: RouteSpec, *, dt_s: float, duration_s: float, source: str = "<route>") -> Trajectory:
-    """Truth trajectory of `route` (a RouteSpec: mission.route_table.route_spec reads a scenario's [route] table),
-    sampled every `dt_s` seconds over [0, duration_s]. "legs" and "waypoints" continue on the last heading,
-    "lawnmower" sweeps back and forth over the area, "racetrack" repeats the (exactly closed) lap. See the module
-    docstring for the turn constructions and the numerics.
+    """Truth trajectory of a route. "legs" and "waypoints" continue on the last heading, "lawnmower" sweeps back and
+    forth over the area, "racetrack" repeats the (exactly closed) lap. See the module docstring for the turn
+    constructions and the numerics.
 
-    Samples are at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s). A 48 h track at dt_s = 1 s takes ~0.1 s.
-    A route that comes within 1 degree of a pole raises InputError naming the time and the latitude.
+    Parameters
+    ----------
+    route : RouteSpec
+        The route (mission.route_table.route_spec reads a scenario's [route] table).
+    dt_s, duration_s : float
+        Sample step and duration, s: samples at time_s = k * dt_s, k = 0 .. floor(duration_s / dt_s).
+    source : str
+        The scenario file, for the messages.
+
+    Returns
+    -------
+    Trajectory
+
+    Raises
+    ------
+    InputError
+        For a bad step or duration (`sample_times`), or a route within 1 degree of a pole (naming the time and the
+        latitude).
     """
     times = sample_times(dt_s, duration_s, source)
     plan = plan_route(route, duration_s=float(duration_s), source=source)

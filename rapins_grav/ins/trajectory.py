@@ -135,7 +135,24 @@ class MotionPlan:
 
 
 def seg_integral(psi0, rate, v0, acc, tau):
-    """Ground displacement north + i*east over tau seconds of a segment, m (closed form)."""
+    """Ground displacement over the first tau seconds of a segment, in closed form.
+
+    Parameters
+    ----------
+    psi0 : float
+        Heading at the segment's start, rad (clockwise from north).
+    rate : float
+        Turn rate, rad/s (0: straight).
+    v0, acc : float
+        Speed at the start, m/s, and acceleration, m/s^2.
+    tau : float or np.ndarray
+        Time into the segment, s.
+
+    Returns
+    -------
+    complex or np.ndarray of complex
+        north + i east, m.
+    """
     e0 = np.exp(1j * psi0)
     turning = rate != 0.0
     r = np.where(turning, rate, 1.0)
@@ -218,8 +235,25 @@ def sample_plan(plan: MotionPlan, time_s: np.ndarray, source: str = "<route>") -
 
 
 def sample_times(dt_s: float, duration_s: float, source: str = "<route>") -> np.ndarray:
-    """The navigator's sample times k * dt_s, k = 0 .. floor(duration_s / dt_s), s; InputError naming `source`
-    for a step or a duration that is not a positive number, or too many samples (> MAX_SAMPLES)."""
+    """The navigator's sample times k * dt_s, k = 0 .. floor(duration_s / dt_s).
+
+    Parameters
+    ----------
+    dt_s, duration_s : float
+        Step and duration, s (positive).
+    source : str
+        The scenario file, for the message.
+
+    Returns
+    -------
+    np.ndarray
+        The times, s.
+
+    Raises
+    ------
+    InputError
+        Naming `source`, for a step or a duration that is not a positive number, or more than MAX_SAMPLES samples.
+    """
     for key, val in (("dt_s", dt_s), ("duration_s", duration_s)):
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0:
             raise InputError(f"expected a positive number, got {val!r}.", file=source, key=key)
