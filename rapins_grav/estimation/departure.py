@@ -28,8 +28,18 @@ from rapins_grav.estimation.problem import FusionProblem, FusionSolution, sample
 
 
 def ins_position_covariance(p: FusionProblem) -> np.ndarray:
-    """(K, 2, 2) covariance of the horizontal error (north, east) of the INS alone, m^2: the problem's prior
-    propagated through its transitions and process noise, with no measurement."""
+    """Covariance of the horizontal error of the INS alone: the problem's prior propagated through its transitions
+    and process noise, with no measurement (P_k+1 = Phi_k P_k Phi_k^T + Q_k).
+
+    Parameters
+    ----------
+    p : FusionProblem
+
+    Returns
+    -------
+    np.ndarray (K, 2, 2)
+        The (north, east) block at each epoch, m^2.
+    """
     P = p.prior_cov.copy()
     out = np.empty((p.n_epochs, 2, 2))
     ij = np.array([p.i_north, p.i_east])
