@@ -190,12 +190,12 @@ def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     Parameters
     ----------
     problem, H, node_ids, H_n
-        As in `pcrb_smoother_spatial`.
+        The problem with map-error nodes and its rows at the true track, as in `pcrb_smoother_spatial`.
 
     Returns
     -------
     np.ndarray (K, n, n)
-        State units squared.
+        The bound at each epoch given the measurements up to it, state units squared.
     """
     from rapins_grav.estimation.forward import filtered_covariance
 
