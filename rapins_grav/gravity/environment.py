@@ -24,6 +24,9 @@ A scenario's `[gravity]` table (keys below, units in the names) names exactly on
                                     #   "from_truth": a product made from the truth (grid + residual) as a
                                     #   synthetic area's is, at map_resolution_arcmin with map_error_mgal
     deflections = true              # force the INS with the deflections of the vertical of the same field
+    map_posterior_file = "m1/map_posterior.nc"   # areas: a previous run's posterior map as the navigator's map (the
+                                    #   truth stays the area's; relative to the scenario; gravity.posterior_map)
+    map_posterior_solver = "batch"  #   or "online": whose posterior to read
     [gravity.gravimeter]            # see gravity.gravimeter.GravimeterConfig
 
 Synthetic area: the truth is deterministic from the area (its own seed); the map is the truth low-passed to the
@@ -88,6 +91,7 @@ GRAVITY_SCHEMA = {
     "residual_model": Field(str, None, choices=RESIDUAL_MODELS),
     "map_lowpass_arcmin": Field(float, 0.0, **NONNEG, maximum=ARCMIN_LIMIT),
     "map_product": Field(str, None, choices=MAP_PRODUCTS),
+    "map_posterior_file": Field(str, None), "map_posterior_solver": Field(str, "batch", choices=("batch", "online")),
 }
 KEYS = {*GRAVITY_SCHEMA, *MODEL_KEYS[1:], "gravimeter"}
 
@@ -157,6 +161,8 @@ class GravityConfig:
     residual_model: str = "none"
     map_lowpass_arcmin: float = 0.0
     map_product: str = "grid"            # real grids: "grid" (the grid is the map) or "from_truth"; areas ignore it
+    map_posterior_file: str | None = None   # areas: a previous run's map_posterior.nc as the map (gravity.posterior_map)
+    map_posterior_solver: str = "batch"
 
     @property
     def real(self) -> bool:
@@ -192,7 +198,27 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     return GravityConfig(area, map_file, v["map_resolution_arcmin"], v["map_error_mgal"], v["map_error_corr_km"],
                          v["residual_sigma_mgal"], v["residual_corr_km"], v["deflections"],
                          gravimeter_config_from_dict(table.get("gravimeter", {}), source), req,
-                         _residual_model(v, source), v["map_lowpass_arcmin"], product)
+                         _residual_model(v, source), v["map_lowpass_arcmin"], product,
+                         *_posterior_keys(table, v, source))
+
+
+def _posterior_keys(table: dict, v: dict, source: str) -> tuple:
+    """(map_posterior_file absolute path or None, solver) of the [gravity] table (synthetic areas only); `v` as in
+    `_field_sources`."""
+    if v["map_posterior_file"] is None:
+        if "map_posterior_solver" in table:
+            raise InputError("applies with gravity.map_posterior_file only", file=source,
+                             key="gravity.map_posterior_solver")
+        return None, "batch"
+    if v["area"] is None:
+        raise InputError("a posterior map keeps a synthetic area's truth: set gravity.area (not a real grid)",
+                         file=source, key="gravity.map_posterior_file")
+    if not v["map_error_mgal"] > 0:
+        raise InputError("a posterior map needs the stock map error it refines: gravity.map_error_mgal > 0",
+                         file=source, key="gravity.map_error_mgal")
+    from rapins_grav.gravity.posterior_map import resolve_posterior_file
+
+    return resolve_posterior_file(v["map_posterior_file"], v["map_posterior_solver"], source)
 
 
 def _field_sources(table: dict, v: dict, source: str) -> str:
@@ -414,7 +440,7 @@ def _map_noiseless(area_path: str, resolution_arcmin: float) -> xr.Dataset:
     return make_map(_truth(area_path), resolution_arcmin=resolution_arcmin, map_error_mgal=0.0, seed=0)
 
 
-def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
+def _area_environment(gc: GravityConfig, map_seed: int, source: str = "") -> GravityEnvironment:
     from rapins_grav.gravity.interp import MapSampler
     from rapins_grav.gravity.maps import make_map
 
@@ -423,6 +449,12 @@ def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
                   map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
     name = Path(gc.area).stem
     desc = f"area {name}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
+    if gc.map_posterior_file is not None:   # the navigator's map is a previous run's posterior; the truth stays
+        from rapins_grav.gravity.posterior_map import apply_posterior
+
+        mp = apply_posterior(mp, gc.map_posterior_file, gc.map_posterior_solver, name, gc.map_error_mgal,
+                             source or gc.area)
+        desc += f", corrected by the {gc.map_posterior_solver} posterior {Path(gc.map_posterior_file).name}"
     # sampler names are the `file` of out-of-area errors: name the area file
     tdg = MapSampler.from_dataarray(truth["dg"], name=f"{gc.area} (truth field)")
     txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
@@ -463,7 +495,7 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
         Naming gravity.map_file or gravity.model_region_deg when a real grid does not cover the route.
     """
     if gc.area is not None:
-        return _area_environment(gc, map_seed)
+        return _area_environment(gc, map_seed, source)
     from rapins_grav.gravity.real_environment import real_environment
 
     return real_environment(gc, map_seed, source, track, residual_seed)
