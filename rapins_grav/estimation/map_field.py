@@ -137,12 +137,7 @@ def sparse_surrogate(cov: CovarianceModel) -> CovarianceModel:
     Parameters
     ----------
     cov : CovarianceModel
-        The target covariance (mGal, m).
-
-    Returns
-    -------
-    CovarianceModel
-        The surrogate (markov2 and matern52 components kept as they are).
+        The target covariance; its markov2 and matern52 components are kept as they are.
     """
     comps = [(("markov2", s, ln * HALF_VALUE_X_MARKOV2 / X_EFOLD_MARKOV2) if k == "gaussian" else (k, s, ln))
              for k, s, ln in cov.components]
@@ -157,14 +152,8 @@ def gaussian_covariance(sigma_mgal: float, corr_m: float) -> CovarianceModel:
 
     Parameters
     ----------
-    sigma_mgal : float
-        sigma, mGal.
-    corr_m : float
-        L, the 1/e distance, m.
-
-    Returns
-    -------
-    CovarianceModel
+    sigma_mgal, corr_m : float
+        sigma, mGal, and L, the 1/e distance, m.
     """
     return CovarianceModel((("gaussian", sigma_mgal, corr_m),))
 
@@ -309,10 +298,8 @@ def build_field(track_lat_rad, track_lon_rad, radius_m, cov: CovarianceModel, sp
         The map error's covariance (its `sparse_surrogate` is factorized).
     spacing_m : float
         Node spacing, m.
-    n_parents : int
-        Vecchia parents per node.
-    stencil : str
-        "cubic" or "linear" (see `MapErrorField`).
+    n_parents, stencil : int, str
+        Vecchia parents per node; "cubic" or "linear" (see `MapErrorField`).
 
     Returns
     -------
@@ -377,12 +364,8 @@ def vecchia(ne_m: np.ndarray, cov: CovarianceModel, n_parents: int):
 
     Returns
     -------
-    parents : np.ndarray (N, m) of int
-        -1 padded.
-    coef : np.ndarray (N, m)
-        b_k (dimensionless).
-    sd : np.ndarray (N,)
-        sqrt(d_k), mGal.
+    parents, coef, sd : np.ndarray (N, m) of int, (N, m), (N,)
+        The parents' ids (-1 padded), b_k (dimensionless) and sqrt(d_k) (mGal).
     """
     n = ne_m.shape[0]
     m = max(0, int(n_parents))
@@ -462,17 +445,12 @@ def prior_precision(field: MapErrorField) -> np.ndarray:
 
 
 def implied_covariance(field: MapErrorField) -> np.ndarray:
-    """Dense covariance of the nodes under their sparse prior (to compare with the target covariance).
+    """Dense covariance (N, N) of the nodes under their sparse prior, mGal^2: the inverse of `prior_precision` (to
+    compare with the target covariance).
 
     Parameters
     ----------
     field : MapErrorField
-        The node field.
-
-    Returns
-    -------
-    np.ndarray (N, N)
-        The inverse of `prior_precision`, mGal^2.
     """
     return np.linalg.inv(prior_precision(field))
 
@@ -487,10 +465,8 @@ def interpolation_error_variance(cov: CovarianceModel, spacing_m: float, n: int 
     cov : CovarianceModel
     spacing_m : float
         Spacing of the square node grid, m.
-    n : int
-        Evaluation points per cell side.
-    stencil : str
-        "cubic" or "linear".
+    n, stencil : int, str
+        Evaluation points per cell side; "cubic" or "linear".
 
     Returns
     -------
