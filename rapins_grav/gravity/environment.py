@@ -103,15 +103,9 @@ def exclusive_sources(gravity: dict, set_keys) -> dict:
 
     Parameters
     ----------
-    gravity : dict
-        The [gravity] table.
-    set_keys : collection of str
-        The gravity keys the override set.
-
-    Returns
-    -------
-    dict
-        A new table (or `gravity` itself when no single source was set).
+    gravity, set_keys : dict, collection of str
+        The [gravity] table and the gravity keys the override set (`gravity` is returned itself, unchanged, when
+        not exactly one source was set).
     """
     chosen = [src for src, keys in SOURCE_KEYS.items() if keys[0] in set_keys]
     if len(chosen) != 1:
@@ -141,11 +135,9 @@ class GravityConfig:
         Force the INS with the deflections of the vertical.
     gravimeter : GravimeterConfig
     residual_model : str
-        "none", "markov2" or "tscherning_rapp".
-    map_lowpass_arcmin : float
-        Real grids: Gaussian low-pass of the map, arcmin (0: none).
-    map_product : str
-        Real grids: "grid" (the grid is the map) or "from_truth"; areas ignore it.
+        Real grids: "none", "markov2" or "tscherning_rapp".
+    map_lowpass_arcmin, map_product : float, str
+        Real grids: Gaussian low-pass of the map, arcmin (0: none); "grid" (the grid is the map) or "from_truth".
     """
 
     area: str | None
