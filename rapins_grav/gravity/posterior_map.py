@@ -32,8 +32,20 @@ _KEY = "gravity.map_posterior_file"
 
 
 def resolve_posterior_file(value, solver, source: str) -> tuple[str, str]:
-    """(absolute path, solver) of the scenario's posterior map keys; a relative path is taken from the scenario's
-    directory."""
+    """Check the scenario's posterior-map keys; a relative path is taken from the scenario's directory.
+
+    Parameters
+    ----------
+    value, solver
+        `gravity.map_posterior_file` (a path) and `gravity.map_posterior_solver` (one of SOLVERS).
+    source : str
+        The scenario file.
+
+    Returns
+    -------
+    path, solver : str
+        The file's absolute path (it exists) and the solver.
+    """
     if not isinstance(value, str) or not value:
         raise InputError(f"expected a path to a map_posterior.nc, got {value!r}", file=source, key=_KEY)
     if solver not in SOLVERS:
@@ -49,8 +61,27 @@ def resolve_posterior_file(value, solver, source: str) -> tuple[str, str]:
 
 
 def apply_posterior(mp, path: str, solver: str, area_name: str, sigma_e_mgal: float, source: str):
-    """The map product `mp` (Dataset with dg on lat/lon) with its dg replaced by the file's corrected anomaly and
-    the nonstationary error scale added as SCALE_DEFICIT (see the module docstring)."""
+    """The map product with its dg replaced by the file's corrected anomaly and the nonstationary error scale added
+    as SCALE_DEFICIT (see the module docstring).
+
+    Parameters
+    ----------
+    mp : xarray.Dataset
+        The area's map product, dg (mGal) on lat/lon (degrees).
+    path, solver : str
+        The posterior file (`resolve_posterior_file`) and the solver whose posterior is read.
+    area_name : str
+        The scenario's area, which must be the file's `provenance_area`.
+    sigma_e_mgal : float
+        The scenario's correlated map-error sigma, mGal.
+    source : str
+        The scenario file, for the messages.
+
+    Returns
+    -------
+    xarray.Dataset
+        A copy of `mp`; InputError if the file is not a posterior of that solver, area and grid.
+    """
     import xarray as xr
 
     try:
@@ -113,7 +144,18 @@ def node_scale(mp, lat_rad, lon_rad) -> np.ndarray | None:
 
 
 def point_sigma_scale(mp) -> np.ndarray | float:
-    """r(p) on the map's own grid (ny, nx) (1.0 on a stock map)."""
+    """The error-scale ratio r(p) = s(p) / sigma_e on the map's own grid.
+
+    Parameters
+    ----------
+    mp : xarray.Dataset
+        The navigation map (with SCALE_DEFICIT when it is a posterior map).
+
+    Returns
+    -------
+    np.ndarray (ny, nx) or float
+        r, dimensionless, at least MIN_SCALE; 1.0 on a stock map.
+    """
     if SCALE_DEFICIT not in getattr(mp, "data_vars", {}):
         return 1.0
     return np.sqrt(np.clip(1.0 - mp[SCALE_DEFICIT].transpose("lat", "lon").values, MIN_SCALE ** 2, None))
