@@ -36,7 +36,7 @@ def resolve_posterior_file(value, solver, source: str) -> tuple[str, str]:
     Parameters
     ----------
     value, solver
-        `gravity.map_posterior_file` (a path) and `gravity.map_posterior_solver` (one of SOLVERS).
+        `gravity.map_posterior_file` (a path) and `gravity.map_posterior_solver` (a solver's output name).
     source : str
         The scenario file.
 
