@@ -120,3 +120,26 @@ def test_bad_posterior_files_are_refused(mission1, tmp_path):
     with pytest.raises(InputError, match="gravity.area.*made on area"):
         apply_posterior(mp, str(d / "m1.nc"), "batch", "abyssal_plain", 2.0, "s.toml")
     assert node_scale(mp, np.zeros(1), np.zeros(1)) is None
+
+
+def test_online_nees_on_a_posterior_map_is_its_covariance_before_the_causal_check(mission1, tmp_path):
+    """Mission 2 (3 h) on mission 1's posterior, seeds 3-5: the online solver's own covariance is consistent, NEES
+    median over the seeds within [0.4, 2.8] (chi-square 2 dof median 1.39: at most 3.5x conservative, the issue's
+    upper bound); the reported solution's NEES is lower only where the causal false-fix check leaves the departure
+    from the INS unverified and inflates the covariance (measured 0.11-0.22 here, fully unverified), which the
+    study reports beside it (`map_chain.fused`)."""
+    d, _, _ = mission1
+    own, checked = [], []
+    for seed in (3, 4, 5):
+        m1 = d / "m1.nc"
+        if seed != 3:
+            m1 = tmp_path / f"m1_{seed}.nc"
+            mc.run_mission(mc.SURVEY, seed, ["duration_h=1.5"]).products[FILE_NAME].to_netcdf(m1)
+        r2 = mc.run_mission(mc.RACETRACK, seed + mc.SEED_STEP, ["duration_h=3", *mc.M2_ROUTE[1:]], str(m1))
+        f = mc.fused(r2)["online"]
+        assert f["unverified_fraction"] > 0.5
+        assert f["nees_median"] < f["nees_median_unchecked"]
+        own.append(f["nees_median_unchecked"])
+        checked.append(f["nees_median"])
+    assert 0.4 <= np.median(own) <= 2.8, own
+    assert np.median(checked) < 0.4, checked      # the check's inflation, not the solver's covariance

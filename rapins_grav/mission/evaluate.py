@@ -311,8 +311,8 @@ def _unchecked_figures(raw, traj, nav, ix, bound, fc) -> dict:
     """RMS, NEES, coverage and misleading fraction of a solution before the false-fix check."""
     _, _, e_n, e_e = _corrected(raw.mean, traj, nav, ix)
     rb, _ = _block(raw.epoch_time_s, e_n, e_e, raw.pos_cov, bound, raw, None, fc.integrity_risk)
-    return {"rms_m": rb["position_error_m"]["rms"], "nees_mean": rb["nees_mean"], "coverage_95": rb["coverage_95"],
-            "misleading_fraction": rb["hpl_m"]["misleading_fraction"]}
+    return {"rms_m": rb["position_error_m"]["rms"], "nees_mean": rb["nees_mean"], "nees_median": rb["nees_median"],
+            "coverage_95": rb["coverage_95"], "misleading_fraction": rb["hpl_m"]["misleading_fraction"]}
 
 
 def _screening(parts, env, faults: dict) -> tuple[xr.Dataset, dict]:

@@ -94,9 +94,22 @@ def map_rms_along(res, maps: dict, step: int = 60) -> tuple[dict, dict]:
 
 
 def fused(res) -> dict:
-    """{solver: {"rms_m", "nees_median"}} of a run's summary."""
-    return {s: {"rms_m": res.summary[s]["position_error_m"]["rms"], "nees_median": res.summary[s]["nees_median"]}
-            for s in SOLVERS if s in res.summary}
+    """{solver: {"rms_m", "nees_median", "nees_median_unchecked", "unverified_fraction"}} of a run's summary.
+
+    "nees_median" is the reported solution's, after the false-fix check; "nees_median_unchecked" the solver's own
+    covariance, before it. The online solver's check is causal: until its departure from the INS is verified
+    (`unverified_fraction` of the epochs) its covariance is inflated, which is a property of the check, not of the
+    solver's covariance or of the map it ran on."""
+    out = {}
+    for s in SOLVERS:
+        if s not in res.summary:
+            continue
+        b = res.summary[s]
+        ig = b.get("integrity") or {}
+        out[s] = {"rms_m": b["position_error_m"]["rms"], "nees_median": b["nees_median"],
+                  "nees_median_unchecked": (ig.get("unchecked") or {}).get("nees_median", b["nees_median"]),
+                  "unverified_fraction": ig.get("unverified_epoch_fraction", 0.0)}
+    return out
 
 
 def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -> dict:
@@ -131,11 +144,13 @@ def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -
 
 
 def table(recs: list) -> str:
-    """Markdown: medians over the seeds per mission (map RMS along its route, fused RMS and NEES median; the 95 %
-    coverage of the last posterior's sigma along the route, mean over the seeds)."""
+    """Markdown: medians over the seeds per mission (map RMS along its route, fused RMS, NEES median after and
+    before the false-fix check and the fraction of epochs it left unverified; the 95 % coverage of the last
+    posterior's sigma along the route, mean over the seeds)."""
     lines = ["| mission | solver | map RMS stock | after m1 | after m2 | 95 % coverage (last posterior) | "
-             "fused RMS stock (m) | on posterior (m) | ratio | NEES median stock | on posterior |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "fused RMS stock (m) | on posterior (m) | ratio | NEES median stock | on posterior | "
+             "before the check: stock / posterior | unverified epochs: stock / posterior |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     med = lambda xs: float(np.median(xs)) if xs else float("nan")   # noqa: E731
     for m in ("m2", "m3"):
         rs = [r[m] for r in recs if m in r]
@@ -151,7 +166,11 @@ def table(recs: list) -> str:
                          f"{'-' if math.isnan(mp['m2']) else format(mp['m2'], '.2f')} | {cov95:.3f} | {med(st):.0f} | "
                          f"{med(po):.0f} | {med(po) / med(st):.2f} (per seed {ratio:.2f}) | "
                          f"{med([r['stock'][s]['nees_median'] for r in rs]):.2f} | "
-                         f"{med([r['posterior'][s]['nees_median'] for r in rs]):.2f} |")
+                         f"{med([r['posterior'][s]['nees_median'] for r in rs]):.2f} | "
+                         f"{med([r['stock'][s]['nees_median_unchecked'] for r in rs]):.2f} / "
+                         f"{med([r['posterior'][s]['nees_median_unchecked'] for r in rs]):.2f} | "
+                         f"{med([r['stock'][s]['unverified_fraction'] for r in rs]):.2f} / "
+                         f"{med([r['posterior'][s]['unverified_fraction'] for r in rs]):.2f} |")
     return "\n".join(lines)
 
 
