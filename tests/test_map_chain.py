@@ -126,8 +126,7 @@ def test_online_nees_on_a_posterior_map_is_its_covariance_before_the_causal_chec
     """Mission 2 (3 h) on mission 1's posterior, seeds 3-5: the online solver's own covariance is consistent, NEES
     median over the seeds within [0.4, 2.8] (chi-square 2 dof median 1.39: at most 3.5x conservative, the issue's
     upper bound); the reported solution's NEES is lower only where the causal false-fix check leaves the departure
-    from the INS unverified and inflates the covariance, which the
-    study reports beside it (`map_chain.fused`)."""
+    from the INS unverified and inflates the covariance, which the study reports beside it (`map_chain.fused`)."""
     d, _, _ = mission1
     own, checked = [], []
     for seed in (3, 4, 5):
