@@ -101,9 +101,15 @@ class IntegrityConfig:
 class IntegrityResult:
     """The checked solution and the check's findings.
 
-    solution : the solution with the fallback's mean and the inflated covariances applied (pos_cov, var of the
-        position states); alert : (K,) int8 per epoch, NO_ALERT / DEPARTURE / AMBIGUOUS; windows : per-window
-        arrays (start_s, end_s, kind, log_ratio, modes, shift_north_m, shift_east_m)."""
+    Attributes
+    ----------
+    solution : FusionSolution
+        With the fallback's mean and the inflated covariances applied (pos_cov, var of the position states).
+    alert : np.ndarray (K,) of int8
+        Per epoch: NO_ALERT, DEPARTURE or AMBIGUOUS.
+    windows : dict
+        Per-window arrays: start_s, end_s (s), kind, log_ratio, modes, shift_north_m, shift_east_m (m).
+    """
 
     solution: FusionSolution
     alert: np.ndarray
@@ -143,7 +149,22 @@ class _Window:
         self.lon = p.meas_lon_ins_rad[j]
 
     def residuals(self, s: np.ndarray):
-        """(G, Mw) residuals and (G,) inside flags for offsets s (G, 2), and the map derivatives."""
+        """Residuals of the window's measurements for trial horizontal offsets.
+
+        Parameters
+        ----------
+        s : np.ndarray (G, 2)
+            Offsets (north, east) of the error state, m.
+
+        Returns
+        -------
+        r : np.ndarray (G, Mw)
+            Measured minus predicted gravity anomaly, mGal.
+        ok : np.ndarray (G,) of bool
+            Whether every point of the window lies on the map.
+        (dn, de, lat_pt) : tuple of np.ndarray (G, Mw)
+            The map's derivatives there (mGal/m) and the sample points' latitude (rad).
+        """
         en = self.x[None, :, self.p.i_north] + s[:, 0:1]
         ee = self.x[None, :, self.p.i_east] + s[:, 1:2]
         lat_pt, lon_pt = true_position(self.lat[None, :], self.lon[None, :], en, ee)
@@ -154,6 +175,8 @@ class _Window:
         return self.z[None, :] - h, np.all(inside, axis=1), (dn, de, lat_pt)
 
     def chi2(self, s: np.ndarray):
+        """chi^2 of the window for trial offsets s (G, 2), m, whitened by the window's covariance: (G,), inf where
+        the window leaves the map."""
         r, ok, _ = self.residuals(s)
         w = self.Linv @ np.where(np.isfinite(r), r, 0.0).T                 # (Mw, G)
         c2 = np.sum(w * w, axis=0)
@@ -161,8 +184,28 @@ class _Window:
 
     def gauss_newton(self, s0: np.ndarray, prior_info: np.ndarray, prior_mean: np.ndarray, iterations: int = 12,
                      step_max: float = np.inf):
-        """Refine one mode of lp(s) = -chi^2/2 - (s - m)^T Pinv (s - m)/2 from s0: (s, lp, covariance). Steps are
-        limited to step_max (m), so that a start stays in its own basin."""
+        """Refine one mode of lp(s) = -chi^2/2 - (s - m)^T Pinv (s - m)/2 by Gauss-Newton.
+
+        Parameters
+        ----------
+        s0 : np.ndarray (2,)
+            The start (north, east offset), m.
+        prior_info, prior_mean : np.ndarray (2, 2), (2,)
+            Pinv, 1/m^2, and m, m, of the offset's prior.
+        iterations : int
+            Most Gauss-Newton steps (it stops earlier when a step is below 0.5 m).
+        step_max : float
+            Longest step, m, so that a start stays in its own basin.
+
+        Returns
+        -------
+        s : np.ndarray (2,)
+            The mode, m.
+        lp : float
+            lp(s) there (-inf when the window left the map or the system is singular).
+        cov : np.ndarray (2, 2) or None
+            The inverse Gauss-Newton Hessian, m^2.
+        """
         s = np.array(s0, dtype=float)
         for _ in range(iterations):
             r, ok, (dn, de, lat_pt) = self.residuals(s[None, :])
@@ -374,12 +417,29 @@ def check_integrity(p: FusionProblem, p_temporal: FusionProblem, sol: FusionSolu
                     nuisance_states=(), nuisance_sigma_mgal: float = 0.0, cfg: IntegrityConfig = IntegrityConfig(),
                     verify_window_s: float = 8 * 3600.0, cache: dict | None = None) -> FusionSolution:
     """Both checks of the module on one solution: the multiple-hypothesis grid check (`check_solution`), then the
-    solution separation against the INS (`verify_departure`) on its result. Returns the solution with its mean and
-    covariance as the checks left them, ``integrity`` (summary) and ``integrity_flag`` (K,) per epoch: 0 none,
-    1 departure, 2 ambiguous, 3 unverified (the first ones win over the last); the summary's ``alert`` is the run's.
+    solution separation against the INS (`verify_departure`) on its result.
 
-    ``cache``: a dict shared by the solutions of one problem (it keeps the INS-alone covariance and the INS track's
-    gravity cost). ``verify_window_s``: span of the likelihood ratio (`verify_departure`), s."""
+    Parameters
+    ----------
+    p : FusionProblem
+        The problem the solution solved.
+    p_temporal : FusionProblem
+        The same problem with the map error as a state in time (what `verify_departure` needs).
+    sol : FusionSolution
+    map_cov, nuisance_states, nuisance_sigma_mgal, cfg
+        As in `check_solution`.
+    verify_window_s : float
+        Span of the likelihood ratio (`verify_departure`), s.
+    cache : dict, optional
+        Shared by the solutions of one problem: it keeps the INS-alone covariance and the INS track's gravity cost.
+
+    Returns
+    -------
+    FusionSolution
+        With its mean and covariance as the checks left them, ``integrity`` (the summary; its ``alert`` is the
+        run's) and ``integrity_flag`` (K,) per epoch: 0 none, 1 departure, 2 ambiguous, 3 unverified (the first
+        ones win over the last).
+    """
     cache = {} if cache is None else cache
     if "ins_cov" not in cache:
         cache["ins_cov"] = ins_position_covariance(p)

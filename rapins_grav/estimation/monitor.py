@@ -9,12 +9,12 @@ and the blocks are independent, so over a window of W blocks T = sum u_b^2 / v_b
 (an alert) when T exceeds the chi-square quantile 1 - `false_alarm`.
 
 Adaptation (documented rule). After each window that fails, and after each window while lambda > 1, the factor
-lambda on every measurement variance becomes max(1, lambda x (T / (W g))^0.5): T / W is the measured ratio of the
+lambda on every measurement variance becomes max(1, lambda x (T / (W g))^0.5): T / W is the observed ratio of the
 innovations' power to the model's (already scaled by lambda), g its geometric mean under the model (0.84 for 6
 blocks) and the square root halves the step's scatter, so lambda settles where the ratio is 1 and returns to 1 once
-the innovations no longer need it; after a change, the next one waits for a full window of blocks measured
-with the new lambda (windows straddling the change overshot to 8x the true ratio; resetting lambda to 1 at the first
-passing window made it cycle between 1 and the ratio; both measured). The online solution applies lambda causally to the following measurements; the batch
+the innovations no longer need it; after a change, the next one waits for a full window of blocks taken
+with the new lambda (why, and the alternatives that failed: docs/consistency.md). The online solution applies lambda
+causally to the following measurements; the batch
 solution applies each alert's factor to the measurements of its time span, is solved again, and repeats the test
 on the new solution (at most 3 times). Both report the alerts (time span, ratio) and per-epoch flags.
 """
@@ -28,7 +28,7 @@ import numpy as np
 from scipy.stats import chi2
 
 
-ADAPT_GAIN = 0.5      # lambda moves by the square root of the measured ratio per window: halves its scatter
+ADAPT_GAIN = 0.5      # lambda moves by the square root of the observed ratio per window: halves its scatter
 
 
 def _geometric_mean_chi2(w: int) -> float:
@@ -41,7 +41,19 @@ def _geometric_mean_chi2(w: int) -> float:
 
 @dataclass(frozen=True)
 class MonitorConfig:
-    """The consistency monitor's settings (the fields' comments give their units)."""
+    """The consistency monitor's settings.
+
+    Attributes
+    ----------
+    block_s : float
+        Length of a block of innovations summed, s (>= 2 x the gravimeter noise correlation time).
+    window_blocks : int
+        W, blocks per test window.
+    false_alarm : float
+        Probability of a failed window under the model (0..1).
+    adapt : bool
+        Scale the measurement variances after failed windows (the adaptation rule of the module docstring).
+    """
 
     block_s: float = 600.0        # block of innovations summed (>= 2 x the gravimeter noise correlation time)
     window_blocks: int = 6        # W: blocks per window (1 h with 10 min blocks)
@@ -56,7 +68,22 @@ class MonitorConfig:
 
 @dataclass
 class Monitor:
-    """Causal state of the test: feed (time, nu, S) in time order with `add`; `scale` is the current lambda."""
+    """Causal state of the test: feed (time, nu, S) in time order with `add`, then `finish`.
+
+    Attributes
+    ----------
+    cfg : MonitorConfig
+    t0 : float
+        Start of the first block, s.
+    scale : float
+        lambda, the current factor on the measurement variances (>= 1).
+    blocks : list of (start s, u, v)
+        Closed blocks: sums of whitened innovations and of their variances.
+    windows : list of (end s, T, failed)
+        Tested windows: the statistic T and whether it exceeded `cfg.threshold`.
+    alerts : list of [start s, end s, ratio]
+        Merged spans of failed windows, with the largest max(1, T / W) among them.
+    """
 
     cfg: MonitorConfig = field(default_factory=MonitorConfig)
     t0: float = 0.0
@@ -70,7 +97,22 @@ class Monitor:
     alerts: list = field(default_factory=list)      # [start s, end s, max lambda]
 
     def add(self, t_s: float, nu: float, s: float) -> float:
-        """One innovation (whitened) at time t_s; returns lambda for the measurements that follow."""
+        """Add one innovation; a block that ends closes and may end a window (and change lambda).
+
+        Parameters
+        ----------
+        t_s : float
+            Time of the measurement, s (non-decreasing over calls).
+        nu : float
+            Its whitened innovation nu_j (dimensionless); a non-finite value is skipped.
+        s : float
+            Its whitened innovation variance S_j (dimensionless, > 0).
+
+        Returns
+        -------
+        float
+            lambda, the factor on the variances of the measurements that follow.
+        """
         b = int(math.floor((t_s - self.t0) / self.cfg.block_s))
         if b != self._block:
             self._close_block()
@@ -107,7 +149,7 @@ class Monitor:
             new = max(1.0, self.scale * (T / (W * _geometric_mean_chi2(W))) ** ADAPT_GAIN)
             if new != self.scale:
                 self.scale = new
-                self._fresh = 0      # the next change waits for a window of blocks measured with this lambda
+                self._fresh = 0      # the next change waits for a window of blocks taken with this lambda
 
     def finish(self):
         """Close the last block and window (end of the data)."""
@@ -115,7 +157,18 @@ class Monitor:
         self._block = -1
 
     def epoch_flags(self, epoch_time_s: np.ndarray) -> np.ndarray:
-        """1 at the epochs inside an alert's time span, else 0."""
+        """Per-epoch alert flags.
+
+        Parameters
+        ----------
+        epoch_time_s : np.ndarray (K,)
+            Epoch times, s.
+
+        Returns
+        -------
+        np.ndarray (K,) of int8
+            1 at the epochs inside an alert's time span [start, end), else 0.
+        """
         flag = np.zeros(epoch_time_s.size, dtype=np.int8)
         for a, b, _ in self.alerts:
             flag[(epoch_time_s >= a) & (epoch_time_s < b)] = 1

@@ -235,7 +235,19 @@ def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
 
     One vectorized call when every point is inside. If the sampler raises InputError, the batch is split in
     halves recursively (O(B log M) calls for B outside points). Non-finite returned values count as outside too.
-    Returns (value, d_dnorth, d_deast, inside) with NaN where not inside.
+
+    Parameters
+    ----------
+    map_sample : callable
+        (lat, lon) -> (value mGal, d_dnorth, d_deast mGal/m), e.g. `MapSampler.sample`.
+    lat, lon : np.ndarray
+        Points, in the unit `map_sample` takes (rad for `MapSampler.sample`).
+
+    Returns
+    -------
+    value, d_dnorth, d_deast : np.ndarray
+        The samples (mGal, mGal/m), the shape of `lat`, NaN where not inside.
+    inside : np.ndarray of bool
     """
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
@@ -299,6 +311,16 @@ def jacobian_scales(lat_ins, lat_pt):
     dh/dx_north = -d_dnorth * R_M(lat_pt)/R_M(lat_ins) and dh/dx_east = -d_deast * R_N(lat_pt) cos(lat_pt) /
     (R_N(lat_ins) cos(lat_ins)). Both ratios are 1 to within ~1e-3 for offsets of ~10 km; keeping them makes the
     model exactly linear when the map is linear in (lat, lon).
+
+    Parameters
+    ----------
+    lat_ins, lat_pt : np.ndarray
+        Latitude of the INS position and of the sample point, rad.
+
+    Returns
+    -------
+    north, east : np.ndarray
+        R_M(lat_pt) / R_M(lat_ins) and R_N(lat_pt) cos(lat_pt) / (R_N(lat_ins) cos(lat_ins)), dimensionless.
     """
     rm_i, rn_i = radii(lat_ins)
     rm_p, rn_p = radii(lat_pt)
@@ -328,7 +350,18 @@ def robust_weight(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
 
 
 def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
-    """rho(r) of the robust kernel (0.5 r^2 for least squares); arguments as `robust_weight`, dimensionless."""
+    """The robust kernel's loss rho(r) (0.5 r^2 for least squares).
+
+    Parameters
+    ----------
+    r_white, kernel, k
+        As in `robust_weight`.
+
+    Returns
+    -------
+    np.ndarray
+        rho at each residual, dimensionless, the shape of `r_white`.
+    """
     a = np.abs(r_white)
     if kernel == "none":
         return 0.5 * a**2
@@ -340,7 +373,20 @@ def robust_loss(r_white: np.ndarray, kernel: str, k: float) -> np.ndarray:
 
 
 def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:
-    """Noise-free propagation x_{k+1} = Phi_k x_k of an initial error state x0 (n,), state units: (K, n)."""
+    """Noise-free propagation x_{k+1} = Phi_k x_k of an initial error state.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        Its `transition` (K-1, n, n) is used.
+    x0 : np.ndarray (n,)
+        The error state at the first epoch, state (engineering) units.
+
+    Returns
+    -------
+    np.ndarray (K, n)
+        The error state at every epoch, state units.
+    """
     out = np.empty((p.n_epochs, p.n_states))
     out[0] = x0
     for k in range(p.n_epochs - 1):
@@ -350,7 +396,17 @@ def propagate_mean(p: FusionProblem, x0: np.ndarray) -> np.ndarray:
 
 def state_scale(p: FusionProblem) -> np.ndarray:
     """Per-state scale s (prior standard deviation, floored) used to normalize the unknowns inside the solvers, so
-    that states in rad, m, m/s and mGal have comparable magnitudes in the sparse factorization."""
+    that states in rad, m, m/s and mGal have comparable magnitudes in the sparse factorization.
+
+    Parameters
+    ----------
+    p : FusionProblem
+
+    Returns
+    -------
+    np.ndarray (n,)
+        s, state units: sqrt of the prior variances, floored at 1e-9 of the largest (1 if all are zero).
+    """
     d = np.sqrt(np.clip(np.diag(p.prior_cov), 0.0, None))
     pos = d[d > 0]
     floor = 1e-9 * (pos.max() if pos.size else 1.0)

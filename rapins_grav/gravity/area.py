@@ -121,19 +121,29 @@ class _Table:
         self.used: set[str] = set()
 
     def key(self, k: str) -> str:
+        """The dotted name of key `k` in this table (``prefix.k``, or `k` at the top level), as error
+        messages give it."""
         return f"{self.prefix}.{k}" if self.prefix else k
 
     def err(self, k: str, msg: str) -> InputError:
+        """An InputError naming the file and the dotted key of `k`, with the one sentence `msg` (returned,
+        for the caller to raise)."""
         return InputError(msg, file=self.source, key=self.key(k))
 
     def has(self, k: str) -> bool:
+        """Whether key `k` is present; unlike the getters it does not mark the key as read (`finish` still
+        reports it if nothing reads it)."""
         return k in self.data
 
     def raw(self, k: str, default=None):
+        """The value of key `k` as TOML gave it, of any type and unchecked (or `default` when absent),
+        marked as read."""
         self.used.add(k)
         return self.data.get(k, default)
 
     def float(self, k: str, default=None, *, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
+        """The finite number at key `k` in the key's own unit, or `default` when absent (None: required); refused
+        below `lo` / above `hi` (`lo_open` / `hi_open` exclude the bound itself)."""
         self.used.add(k)
         if k not in self.data:
             if default is None:
@@ -152,6 +162,8 @@ class _Table:
         return v
 
     def int(self, k: str, default=None, *, lo=None, hi=None) -> int:
+        """The integer at key `k` (a bool is refused), or `default` when absent (None: required); refused outside
+        [`lo`, `hi`]."""
         self.used.add(k)
         if k not in self.data:
             if default is None:
@@ -167,6 +179,8 @@ class _Table:
         return v
 
     def str(self, k: str, default=None, *, choices=None) -> str:
+        """The string at key `k`, or `default` when absent (None: required); refused if not one of `choices`
+        (when given)."""
         self.used.add(k)
         if k not in self.data:
             if default is None:
@@ -180,10 +194,14 @@ class _Table:
         return v
 
     def table(self, k: str) -> "_Table":
+        """The sub-table at key `k` (which must exist) as a `_Table` whose keys are named
+        `<this key>.<k>.<key>`; InputError if it is not a table."""
         self.used.add(k)
         return _Table(self.data[k], self.source, self.key(k))
 
     def tables(self, k: str) -> list["_Table"]:
+        """The non-empty array of tables at key `k` (which must exist), each a `_Table` whose keys are
+        named `<k>[i].<key>`; InputError otherwise."""
         self.used.add(k)
         v = self.data[k]
         if not isinstance(v, list) or not v:
