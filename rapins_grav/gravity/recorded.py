@@ -131,6 +131,11 @@ class RecordedTrack:
     def n_gaps(self) -> int:
         return int(self.gap_start_s.size)
 
+    def anomaly_at(self, t_s) -> np.ndarray:
+        """The free-air anomaly at the times `t_s` (s since the epoch), mGal: linear between records (also across a
+        gap, where the truth is unknown: callers flag or drop what comes from there, see `in_gap`)."""
+        return np.interp(np.asarray(t_s, dtype=float), self.time_s, self.faa_mgal)
+
     def in_gap(self, t_s) -> np.ndarray:
         """True where the times `t_s` (s since the epoch) fall strictly inside a gap."""
         t = np.asarray(t_s, dtype=float)

@@ -118,13 +118,15 @@ def _check(time_s, lat_rad, lon_rad, dt_s, source):
 
 
 def motion_from_fixes(time_s, lat_rad, lon_rad, *, dt_s: float, depth_m: float = 0.0,
-                      cutoff_period_s: float | None = None, gaps_s=(), source: str = "<fixes>") -> RecordedMotion:
+                      cutoff_period_s: float | None = None, gaps_s=(), end_s: float | None = None,
+                      source: str = "<fixes>") -> RecordedMotion:
     """Truth trajectory through recorded fixes (module docstring), sampled every `dt_s` from the first fix.
 
     time_s: fix times, s (increasing); lat_rad, lon_rad: geodetic fix positions, rad; depth_m: the constant vehicle
     depth, m (h = -depth); cutoff_period_s: the filter's cut-off period, s (None: `default_cutoff_period_s`);
     gaps_s: (start, end) times of the record's gaps, s, relative to the first fix (the samples strictly inside are
-    flagged). The trajectory ends at the last sample at or before the last fix."""
+    flagged); end_s: the last time to sample, s (default and at most: the last fix). Fixes after end_s still shape
+    the spline, so that a mission cut short of the record's end keeps its end free of the end conditions."""
     from scipy.interpolate import make_smoothing_spline
 
     t, lat, lon = _check(time_s, lat_rad, lon_rad, dt_s, source)
@@ -132,7 +134,8 @@ def motion_from_fixes(time_s, lat_rad, lon_rad, *, dt_s: float, depth_m: float =
     if not (math.isfinite(tc) and tc > 0):
         raise InputError(f"expected a positive cut-off period, got {cutoff_period_s!r}.", file=source,
                          key="cutoff_period_s")
-    n = int(math.floor(t[-1] / dt_s + 1e-9)) + 1
+    t_end = float(t[-1]) if end_s is None else min(float(end_s), float(t[-1]))
+    n = int(math.floor(t_end / dt_s + 1e-9)) + 1
     if n > MAX_SAMPLES:
         raise InputError(f"{n} samples are too many; use a larger step.", file=source, key="dt_s")
     h = -float(depth_m)
