@@ -202,10 +202,12 @@ def summary_block(track, motion, duration_s: float, dropped: int) -> dict:
             "measurements_dropped_in_gaps": dropped}
 
 
-def track_of_run(ds, *, epoch_utc: str = "2000-01-01T00:00:00Z", survey_id: str = "SIM", source: str = "<run>"):
+def track_of_run(ds, *, epoch_utc: str = "2000-01-01T00:00:00Z", survey_id: str = "SIM", source: str = "<run>",
+                 leave_out_s: tuple[float, float] | None = None):
     """A run's truth track and truth gravity (result.nc: time, lat_true, lon_true, dg_true, vel_*_true) as a
     RecordedTrack for `write_mgd77t`. The epoch is stated (a simulated run has no date); EOTVOS is the correction of
-    the true velocity (ins.earth.eotvos), GRA_OBS the anomaly plus WGS84 normal gravity on the ellipsoid."""
+    the true velocity (ins.earth.eotvos), GRA_OBS the anomaly plus WGS84 normal gravity on the ellipsoid.
+    leave_out_s: (start, end) s: the records strictly between are left out (a data gap)."""
     from rapins_grav.gravity.recorded import track_from_arrays
     from rapins_grav.ins.earth import eotvos
     from rapins_grav.units import MGAL
@@ -215,7 +217,9 @@ def track_of_run(ds, *, epoch_utc: str = "2000-01-01T00:00:00Z", survey_id: str 
     if missing:
         raise InputError(f"has no {', '.join(missing)}; exporting a run needs its truth track and a [gravity] "
                          f"table (dg_true).", file=source)
-    lat = ds["lat_true"].values
-    eot = eotvos(lat * DEG, ds["vel_e_true"].values, ds["vel_n_true"].values) / MGAL
-    return track_from_arrays(ds["time"].values, lat, ds["lon_true"].values, ds["dg_true"].values, source=source,
+    t = ds["time"].values
+    keep = np.ones(t.size, dtype=bool) if leave_out_s is None else ~((t > leave_out_s[0]) & (t < leave_out_s[1]))
+    lat = ds["lat_true"].values[keep]
+    eot = eotvos(lat * DEG, ds["vel_e_true"].values[keep], ds["vel_n_true"].values[keep]) / MGAL
+    return track_from_arrays(t[keep], lat, ds["lon_true"].values[keep], ds["dg_true"].values[keep], source=source,
                              survey_id=survey_id, epoch_utc=epoch_utc, eotvos_mgal=eot)
