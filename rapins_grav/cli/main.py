@@ -1,4 +1,4 @@
-"""Command line: `rapins-grav run | map | predict | plan | sweep | bench`. Bad input or environment: one line on
+"""Command line: `rapins-grav run | map | predict | plan | sweep | bench | export-mgd77`. Bad input or environment: one line on
 stderr and exit status 2; a run without a valid result (a diverged estimate): one line and exit status 1."""
 
 from __future__ import annotations
@@ -136,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rapins_grav.cli.predict import add_predict_commands
 
     add_predict_commands(sub)
+    from rapins_grav.cli.export import add_export_command
+
+    add_export_command(sub)
     try:
         from rapins_grav.cli.sweep import add_sweep_command
         add_sweep_command(sub)

@@ -13,6 +13,7 @@ import numpy as np
 from rapins_grav.errors import InputError
 from rapins_grav.ins.damping import damping_gains
 from rapins_grav.ins.trajectory import MAX_SAMPLES, plan_route, sample_plan
+from rapins_grav.mission import recorded_route as rec
 from rapins_grav.units import HOUR, MGAL_LIMIT
 
 MAX_CHECK_POINTS = 50_000  # positions of the planned route that the coverage check samples (<= 13 s apart for 72 h)
@@ -57,8 +58,8 @@ def check_scenario(cfg: dict) -> None:
         if cfg["faults"][key] > MGAL_LIMIT:
             raise InputError(f"expected at most {MGAL_LIMIT:g} mGal, got {cfg['faults'][key]!r}", file=src,
                              key=f"faults.{key}")
-    plan = plan_route(cfg["route"], duration_s=duration_s, source=src)
-    damping_gains(cfg["damping"], float(plan.lat0), src)
+    lat0, plan, recorded = _route(cfg, duration_s, src)
+    damping_gains(cfg["damping"], lat0, src)
     if "fusion" in cfg and "gravity" not in cfg:
         raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
                          key="fusion")
@@ -90,7 +91,20 @@ def check_scenario(cfg: dict) -> None:
 
         fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s,
                       duration_s=duration_s)
+    if recorded is not None:   # its records on the map, by line
+        return rec.check_on_map(gc, recorded, duration_s, src)
     n_end = int(math.floor(duration_s / dt + 1e-9))  # the last navigator step
     times = np.linspace(0.0, n_end * dt, min(n_end, MAX_CHECK_POINTS) + 1)
     track = sample_plan(plan, times, src)
     check_track_on_map(gc, track.lat_rad, track.lon_rad, times, src)
+
+
+def _route(cfg: dict, duration_s: float, src: str):
+    """(start latitude rad, the motion plan or None, the recorded track or None) of the scenario's route; a
+    recorded track's file is read and checked here."""
+    if rec.is_recorded(cfg["route"]):
+        track = rec.load_track(rec.recorded_route(cfg["route"], src))
+        rec.check_duration(track, duration_s, src)
+        return math.radians(float(track.lat_deg[0])), None, track
+    plan = plan_route(cfg["route"], duration_s=duration_s, source=src)
+    return float(plan.lat0), plan, None

@@ -21,7 +21,7 @@ from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
 from rapins_grav.ins.trajectory import build_trajectory
-from rapins_grav.mission import evaluate
+from rapins_grav.mission import evaluate, recorded_route
 from rapins_grav.mission.check import MAX_CHECK_POINTS, check_scenario  # noqa: F401 (re-exported)
 from rapins_grav.mission.config import check_seed, cruise_speed_m_s
 from rapins_grav.mission.progress import Progress
@@ -52,6 +52,7 @@ class Simulation:
     eta: np.ndarray | None = None
     meas: object = None          # gravity.gravimeter processed measurements
     faults: dict = field(default_factory=dict)  # injected faults: "map_blunders" (map-shaped mask), "outliers" (M,)
+    recorded: dict | None = None  # a recorded-track mission's summary block (mission.recorded_route)
 
 
 def _clean_config(cfg: dict) -> dict:
@@ -160,6 +161,8 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
     sim = simulate(cfg, seed, bar, timing)
     ds = ins_dataset(cfg, sim)
     summary = ins_summary(cfg, seed, sim)
+    if sim.recorded is not None:
+        summary["recorded_track"] = sim.recorded
     internals = {"traj": sim.traj, "nav": sim.nav, "sensors": sim.sensors, "gains": sim.gains, "err": sim.err}
     if sim.meas is not None:
         t0 = time.perf_counter()
@@ -220,7 +223,14 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
     t0 = time.perf_counter()
     dt = cfg["simulation"]["step_s"]
     check_scenario(cfg)
-    traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
+    track = motion = None
+    if recorded_route.is_recorded(cfg["route"]):
+        rr = recorded_route.recorded_route(cfg["route"], src)
+        track = recorded_route.load_track(rr)
+        motion = recorded_route.truth_motion(rr, track, dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
+        traj = motion.trajectory
+    else:
+        traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
     timing["trajectory"] = time.perf_counter() - t0
     gains, gc = _validate(cfg, traj)
     bar.step("trajectory")
@@ -232,6 +242,8 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         t0 = time.perf_counter()
         env = build_environment(gc, map_seed(seed), src, track=(traj.lat_rad, traj.lon_rad, traj.time_s),
                                 residual_seed=int(stream(seed, "residual").integers(2**31)))
+        if track is not None:   # the truth along the track is the record's anomaly, not the field
+            env = recorded_route.with_recorded_truth(env, track)
         dg = _sample_along(env.truth_dg, traj) * MGAL
         if env.truth_xi is not None:
             xi = _sample_along(env.truth_xi, traj) * ARCSEC
@@ -261,6 +273,10 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         t0 = time.perf_counter()
         reading = read_gravimeter(traj.time_s, nav.f_z_platform, gc.gravimeter, stream(seed, "gravimeter"))
         meas = process_gravimeter(traj.time_s, reading, nav.lat, nav.h, nav.vel_e, nav.vel_n, gc.gravimeter)
+        if track is not None:   # no measurement from a gap of the record (its truth is unknown)
+            from rapins_grav.gravity.gravimeter import startup_transient_s
+
+            meas, dropped = recorded_route.drop_gap_measurements(meas, track, startup_transient_s(gc.gravimeter))
         if meas.time_s.size == 0:
             raise InputError("the mission is too short for the gravimeter filter start-up", file=src,
                              key="duration_h")
@@ -269,7 +285,9 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
                                                        fcfg.gravimeter_outlier_mgal, stream(seed, "gravimeter_faults"))
             meas = dataclasses.replace(meas, dg_mgal=dgm)
         timing["gravimeter"] = time.perf_counter() - t0
-    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults)
+    summary = None if track is None else recorded_route.summary_block(track, motion, cfg["duration_h"] * HOUR,
+                                                                      dropped if meas is not None else 0)
+    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults, summary)
 
 
 def _blunder_environment(env, fcfg: FaultConfig, rng):
