@@ -13,6 +13,8 @@ The public API, one concept per module (see README "Using it as a library"):
     FusionProblem, smooth_batch, smooth_fixed_lag,      the GTSAM factor graph, bounds, consistency
     pcrb_filter, pcrb_smoother, nees, basin_search
     check_integrity, IntegrityConfig                    false-fix checks (grid posterior, solution separation)
+    read_recorded_track, RecordedTrack, write_mgd77t,   recorded tracks (MGD77T, CSV, NetCDF) and the truth
+    motion_from_fixes                                   motion through recorded fixes
     run_sweep, load_sweep                               Monte Carlo sweeps (local processes or Dask)
     InputError                                          the one exception for bad input
 """
@@ -48,6 +50,8 @@ _WHERE = {
     "realize_sensor_errors": "rapins_grav.ins.sensors", "Trajectory": "rapins_grav.ins.trajectory",
     "build_trajectory": "rapins_grav.ins.trajectory", "check_integrity": "rapins_grav.estimation.integrity",
     "IntegrityConfig": "rapins_grav.estimation.integrity",
+    "read_recorded_track": "rapins_grav.gravity.track_files", "RecordedTrack": "rapins_grav.gravity.recorded",
+    "write_mgd77t": "rapins_grav.gravity.mgd77t", "motion_from_fixes": "rapins_grav.ins.recorded_motion",
 }
 _MODULES = {"earth": "rapins_grav.ins.earth", "error_model": "rapins_grav.ins.error_model",
             "units": "rapins_grav.units"}
@@ -58,7 +62,8 @@ __all__ = [
     "FusionProblem", "FusionSolution", "smooth_batch", "smooth_fixed_lag", "load_area", "synthesize_truth",
     "GravimeterConfig", "process_gravimeter", "read_gravimeter", "read_grid", "MapSampler", "make_map", "read_map",
     "damping_gains", "navigate", "navigation_errors", "SensorErrors", "realize_sensor_errors", "Trajectory",
-    "build_trajectory", "check_integrity", "IntegrityConfig",
+    "build_trajectory", "check_integrity", "IntegrityConfig", "read_recorded_track", "RecordedTrack", "write_mgd77t",
+    "motion_from_fixes",
 ]
 
 

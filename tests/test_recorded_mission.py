@@ -133,3 +133,16 @@ def test_bad_track_files_exit_2_naming_the_line_and_write_nothing(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0 and f"{p}: " in err and words in err, err
     assert not (out / "result.nc").exists() and not (out / "summary.json").exists()
+
+
+def test_the_recorded_track_block_is_documented(example_run):
+    """Every key of summary.json's recorded_track block is in docs/data_contract.md (the contract test's run has
+    no recorded track)."""
+    import re
+
+    doc = set(re.findall(r"^\| `(recorded_track\.[\w.]+)` \|", (ROOT / "docs" / "data_contract.md").read_text(),
+                         flags=re.M))
+    block = json.loads((example_run / "summary.json").read_text())["recorded_track"]
+    keys = {f"recorded_track.{k}.{j}" if isinstance(v, dict) else f"recorded_track.{k}"
+            for k, v in block.items() for j in (v if isinstance(v, dict) else [None])}
+    assert keys and not keys - doc, sorted(keys - doc)
