@@ -55,7 +55,7 @@ def test_an_exported_survey_runs_back_as_a_recorded_track(tmp_path):
 
 @pytest.mark.slow
 def test_the_round_trip_over_five_seeds(tmp_path):
-    for seed in range(2, 7):
+    for seed in range(1, 6):
         _check_round_trip(*_round_trip(tmp_path, seed))
 
 

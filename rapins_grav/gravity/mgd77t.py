@@ -204,8 +204,9 @@ def write_mgd77t(path, track: RecordedTrack, *, survey_id: str | None = None) ->
 
 
 def benchmark_read(n: int = 1_000_000, folder=None) -> float:
-    """Write an n-record MGD77T file (a straight 1 s track) and time `read_mgd77t` on it; prints and returns the
-    rate in records per second (a measurement, not a test)."""
+    """Write an n-record MGD77T file (a straight 1 s track) and time `read_mgd77t` on it; prints the wall and CPU
+    times and returns the rate in records per CPU second (a measurement, not a test; on a shared machine the wall
+    time includes the waits for a core, the CPU time is what an idle core would take)."""
     import tempfile
 
     t = np.arange(n, dtype=float)
@@ -214,9 +215,10 @@ def benchmark_read(n: int = 1_000_000, folder=None) -> float:
     with tempfile.TemporaryDirectory(dir=folder) as d:
         p = write_mgd77t(Path(d) / "bench.m77t", track)
         size = p.stat().st_size
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         back = read_mgd77t(p)
-        dt = time.perf_counter() - t0
-    rate = back.n_records / dt
-    print(f"read_mgd77t: {back.n_records} records ({size / 1e6:.0f} MB) in {dt:.2f} s = {rate:.3g} records/s")
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    rate = back.n_records / cpu
+    print(f"read_mgd77t: {back.n_records} records ({size / 1e6:.0f} MB) in {wall:.2f} s wall, {cpu:.2f} s CPU = "
+          f"{rate:.3g} records per CPU second")
     return rate

@@ -27,26 +27,32 @@ _NUMERIC[0] = True         # the padding
 class Table:
     """The records of a delimited text: byte offsets into `buf` (uint8) and 1-based line numbers.
 
-    start, stop: first byte and one past the last byte of each record; line: its line number in the file;
-    n_sep: its number of separators (fields - 1); first_sep: index into `seps` of its first separator."""
+    delims: sorted byte offsets of every separator and record end (a newline, or the end of the data); field k of a
+    record runs from just after its k-th delimiter (or its start, for k = 0) to its (k+1)-th. start: the first byte
+    of each record; first: index into `delims` of its first delimiter; n_sep: its separators (fields - 1); line:
+    its line number in the file."""
 
     source: str
     buf: np.ndarray
-    seps: np.ndarray
+    delims: np.ndarray
     start: np.ndarray
-    stop: np.ndarray
-    line: np.ndarray
+    first: np.ndarray
     n_sep: np.ndarray
-    first_sep: np.ndarray
+    line: np.ndarray
 
     @property
     def n_records(self) -> int:
         return int(self.start.size)
 
+    @property
+    def stop(self) -> np.ndarray:
+        """One past the last byte of each record."""
+        return self.delims[self.first + self.n_sep]
+
     def subset(self, keep: np.ndarray) -> "Table":
         """The records where `keep` is true (e.g. without the header)."""
-        return Table(self.source, self.buf, self.seps, self.start[keep], self.stop[keep], self.line[keep],
-                     self.n_sep[keep], self.first_sep[keep])
+        return Table(self.source, self.buf, self.delims, self.start[keep], self.first[keep], self.n_sep[keep],
+                     self.line[keep])
 
 
 def split_table(data: bytes, sep: bytes, source: str, *, comment: bytes | None = None) -> Table:
@@ -54,31 +60,32 @@ def split_table(data: bytes, sep: bytes, source: str, *, comment: bytes | None =
     if b"\r" in data:
         data = data.replace(b"\r\n", b"\n")
     buf = np.frombuffer(data, dtype=np.uint8)
-    nl = np.flatnonzero(buf == 10)
-    start = np.concatenate([[0], nl + 1])
-    stop = np.concatenate([nl, [buf.size]])
-    line = np.arange(1, start.size + 1)
-    seps = np.flatnonzero(buf == ord(sep))
-    first_sep = np.searchsorted(seps, start)
-    n_sep = np.searchsorted(seps, stop) - first_sep
-    keep = stop > start
+    s = ord(sep)
+    if s == 9:   # tab and newline are the bytes 9 and 10: (byte - 9) mod 256 < 2 finds both in one pass
+        pos = np.flatnonzero((buf - np.uint8(9)) < 2)
+    else:
+        pos = np.flatnonzero((buf == s) | (buf == 10))
+    is_nl = buf[pos] == 10
+    if not data.endswith(b"\n"):   # the last record ends at the end of the data
+        pos = np.concatenate([pos, [buf.size]])
+        is_nl = np.concatenate([is_nl, [True]])
+    ends = np.flatnonzero(is_nl)                  # index in pos of each record's end
+    first = np.concatenate([[0], ends[:-1] + 1])
+    n_sep = ends - first
+    start = np.concatenate([[0], pos[ends[:-1]] + 1])
+    line = np.arange(1, ends.size + 1)
+    keep = pos[ends] > start
     if comment is not None:
         keep &= buf[np.minimum(start, max(buf.size - 1, 0))] != ord(comment)
-    return Table(source, buf, seps, start[keep], stop[keep], line[keep], n_sep[keep], first_sep[keep])
+    return Table(source, buf, pos, start[keep], first[keep], n_sep[keep], line[keep])
 
 
 def field_bounds(t: Table, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Byte range [start, stop) of field k (0-based) of every record; an absent field is empty (at the end)."""
-    if k == 0:
-        lo = t.start
-    else:
-        has = t.n_sep >= k
-        idx = np.where(has, t.first_sep + k - 1, 0)
-        lo = np.where(has, t.seps[np.minimum(idx, max(t.seps.size - 1, 0))] + 1 if t.seps.size else t.stop,
-                      t.stop)
-    last = t.n_sep <= k
-    idx = np.where(last, 0, t.first_sep + k)
-    hi = np.where(last, t.stop, t.seps[np.minimum(idx, max(t.seps.size - 1, 0))] if t.seps.size else t.stop)
+    has = t.n_sep >= k
+    end = t.first + t.n_sep
+    hi = t.delims[np.where(has, t.first + k, end)]
+    lo = t.start if k == 0 else np.where(has, t.delims[np.minimum(t.first + k - 1, end)] + 1, hi)
     return lo, hi
 
 
@@ -117,6 +124,8 @@ def _convert(t: Table, lo, hi, a: int, b: int, name: str) -> np.ndarray:
     if length.max() > MAX_NUMBER_CHARS:
         raise _text_error(t, a + int(np.argmax(length > MAX_NUMBER_CHARS)), lo, hi, name)
     width = max(int(length.max()), 3)
+    if not length.any():
+        return np.full(b - a, np.nan)   # an empty column (e.g. an unused quality code)
     m = field_matrix(t, lo[a:b], hi[a:b], width)
     bad = ~_NUMERIC[m].all(axis=1)
     if bad.any():
