@@ -24,7 +24,6 @@ import xarray as xr
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.pcrb import pcrb_filter, pcrb_filter_spatial, pcrb_smoother, pcrb_smoother_spatial
 from rapins_grav.mission.config import cruise_speed_m_s
-from rapins_grav.units import HOUR
 
 BOUND_NAMES = {"fused": ("smoothing", "_fused"), "online": ("filtering", "_online")}
 """summary block -> (bound, result.nc suffix), as a run's summary and result.nc name them."""
@@ -74,7 +73,7 @@ def _predict(cfg, seed, env, traj) -> Prediction:
     from rapins_grav.gravity.environment import build_environment, gravity_config
     from rapins_grav.gravity.gravimeter import GravimeterMeasurements, apply_processing_filter
     from rapins_grav.ins.rapins import damping_gains, ideal_output
-    from rapins_grav.ins.trajectory import build_trajectory
+    from rapins_grav.mission.recorded_route import route_trajectory
     from rapins_grav.mission.fusion_config import fusion_config
     from rapins_grav.mission.measurement import I_E, I_N, build_problem, true_jacobian
     from rapins_grav.mission.run import map_seed
@@ -91,7 +90,7 @@ def _predict(cfg, seed, env, traj) -> Prediction:
     t0 = time.perf_counter()
     dt = float(cfg["simulation"]["step_s"])
     if traj is None:
-        traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
+        traj = route_trajectory(cfg, dt_s=dt, source=src)[0]   # a planned or a recorded route
     gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
     gc = gravity_config(cfg["gravity"], src)
     fc = fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s)

@@ -155,6 +155,20 @@ def truth_motion(rr: RecordedRoute, track, *, dt_s: float, duration_s: float, so
                              source=track.source)
 
 
+def route_trajectory(cfg: dict, *, dt_s: float, source: str):
+    """(truth trajectory, recorded track or None, RecordedMotion or None) of the scenario's route over duration_h:
+    `ins.trajectory.build_trajectory` for a planned route, `truth_motion` through the records for a recorded one."""
+    duration_s = cfg["duration_h"] * HOUR
+    if not is_recorded(cfg["route"]):
+        from rapins_grav.ins.trajectory import build_trajectory
+
+        return build_trajectory(cfg["route"], dt_s=dt_s, duration_s=duration_s, source=source), None, None
+    rr = recorded_route(cfg["route"], source)
+    track = load_track(rr)
+    motion = truth_motion(rr, track, dt_s=dt_s, duration_s=duration_s, source=source)
+    return motion.trajectory, track, motion
+
+
 class RecordSampler:
     """The recorded anomaly in the place of a field sampler: `sample(lat, lon, times_s=t)` returns (dg mGal,) at
     the times t, linear in time between records (the positions are not used: the record is along its own track)."""

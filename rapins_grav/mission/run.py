@@ -20,7 +20,6 @@ from rapins_grav.gravity.faults import FaultConfig, blunder_map, outlier_reading
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
-from rapins_grav.ins.trajectory import build_trajectory
 from rapins_grav.mission import evaluate, recorded_route
 from rapins_grav.mission.check import MAX_CHECK_POINTS, check_scenario  # noqa: F401 (re-exported)
 from rapins_grav.mission.config import check_seed, cruise_speed_m_s
@@ -223,14 +222,7 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
     t0 = time.perf_counter()
     dt = cfg["simulation"]["step_s"]
     check_scenario(cfg)
-    track = motion = None
-    if recorded_route.is_recorded(cfg["route"]):
-        rr = recorded_route.recorded_route(cfg["route"], src)
-        track = recorded_route.load_track(rr)
-        motion = recorded_route.truth_motion(rr, track, dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
-        traj = motion.trajectory
-    else:
-        traj = build_trajectory(cfg["route"], dt_s=dt, duration_s=cfg["duration_h"] * HOUR, source=src)
+    traj, track, motion = recorded_route.route_trajectory(cfg, dt_s=dt, source=src)   # track: a recorded route's
     timing["trajectory"] = time.perf_counter() - t0
     gains, gc = _validate(cfg, traj)
     bar.step("trajectory")
