@@ -146,3 +146,45 @@ def test_the_recorded_track_block_is_documented(example_run):
     keys = {f"recorded_track.{k}.{j}" if isinstance(v, dict) else f"recorded_track.{k}"
             for k, v in block.items() for j in (v if isinstance(v, dict) else [None])}
     assert keys and not keys - doc, sorted(keys - doc)
+
+
+@pytest.mark.parametrize("sets, words", [
+    (["duration_h=5"], "key 'duration_h': expected at most the recorded track's length (4.5 h"),
+    (['route.file="nothere.m77t"'], "nothere.m77t: not found"),
+    (["route.speed=5.0"], "key 'route.speed': unknown key for a recorded route"),
+    (["route.file=TXT"], "has the suffix '.txt'; a recorded track is one of .m77t (MGD77T), .csv (CSV), .nc"),
+])
+def test_bad_recorded_routes_exit_2(tmp_path, capsys, sets, words):
+    txt = tmp_path / "track.txt"
+    txt.write_text("not a track\n")
+    args = ["run", str(EXAMPLE), "--out", str(tmp_path / "out"), "--quiet"]
+    for s in sets:
+        args += ["--set", s.replace("TXT", f'"{txt}"')]
+    code = main(args)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and words in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_recorded_route_needs_its_cruise_speed():
+    from rapins_grav.errors import InputError
+    from rapins_grav.mission.recorded_route import recorded_route
+
+    with pytest.raises(InputError, match="s.toml: key 'route.speed_m_s': is required for a recorded route"):
+        recorded_route({"kind": "recorded", "file": "x.m77t"}, "s.toml")
+
+
+def test_a_csv_track_relative_to_its_scenario_runs(tmp_path):
+    """The same cruise as a CSV file beside a copy of the scenario (the file name relative to the scenario)."""
+    tr = read_mgd77t(EXAMPLE.parent / "data" / "recorded_cruise.m77t")
+    rows = ["# epoch_utc: 2000-01-01T00:00:00Z", "time_s,lat_deg,lon_deg,faa_mgal"]
+    rows += [f"{t:.3f},{a:.8f},{o:.8f},{g:.3f}" for t, a, o, g in zip(tr.time_s, tr.lat_deg, tr.lon_deg, tr.faa_mgal)]
+    (tmp_path / "tracks").mkdir()
+    (tmp_path / "tracks" / "cruise.csv").write_text("\n".join(rows) + "\n")
+    scen = tmp_path / "csv_cruise.toml"
+    scen.write_text(EXAMPLE.read_text().replace('file = "data/recorded_cruise.m77t"', 'file = "tracks/cruise.csv"'))
+    cfg = load_scenario(scen, ["duration_h=3", 'fusion.solvers=["batch"]'])
+    res = run_scenario(cfg, seed=1)
+    r = res.summary["recorded_track"]
+    assert r["format"] == "csv" and r["n_gaps"] == 1 and r["survey_id"] == "cruise"
+    assert res.summary["fused"]["position_error_m"]["rms"] < res.summary["ins"]["position_error_m"]["rms"]

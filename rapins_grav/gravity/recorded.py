@@ -42,12 +42,12 @@ BAD_QUALITY_CODES = (4, 5, 6)
 class Skipped:
     """Records skipped, by reason (see the module docstring)."""
 
-    no_time: int = 0
-    no_position: int = 0
-    navigation_quality: int = 0
-    no_gravity: int = 0
-    gravity_quality: int = 0
-    repeated_time: int = 0
+    no_time: int = 0               # DATE or TIME (time_utc, time) blank
+    no_position: int = 0           # latitude or longitude blank
+    navigation_quality: int = 0    # NAV_QUALCO 4, 5 or 6
+    no_gravity: int = 0            # neither the free-air anomaly nor observed gravity
+    gravity_quality: int = 0       # GRA_QUALCO 4, 5 or 6
+    repeated_time: int = 0         # the time of the previous kept record
 
     @property
     def total(self) -> int:
