@@ -1,5 +1,6 @@
-"""Command line: `rapins-grav run | map | predict | plan | sweep | bench | export-mgd77`. Bad input or environment: one line on
-stderr and exit status 2; a run without a valid result (a diverged estimate): one line and exit status 1."""
+"""Command line: `rapins-grav run | map | predict | plan | sweep | bench | export-mgd77`. Bad input or environment:
+one line on stderr and exit status 2; a run without a valid result (a diverged estimate): one line and exit
+status 1."""
 
 from __future__ import annotations
 

@@ -222,7 +222,7 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
     t0 = time.perf_counter()
     dt = cfg["simulation"]["step_s"]
     check_scenario(cfg)
-    traj, track, motion = recorded_route.route_trajectory(cfg, dt_s=dt, source=src)   # track: a recorded route's
+    traj, track, motion = recorded_route.route_trajectory(cfg, dt_s=dt, source=src)   # track: None if planned
     timing["trajectory"] = time.perf_counter() - t0
     gains, gc = _validate(cfg, traj)
     bar.step("trajectory")
@@ -258,7 +258,7 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
     timing["navigator"] = time.perf_counter() - t0
     bar.step("RAPINS navigator")
 
-    meas = None
+    meas, dropped = None, 0
     if gc is not None:
         from rapins_grav.gravity.gravimeter import process_gravimeter, read_gravimeter
 
@@ -278,7 +278,7 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
             meas = dataclasses.replace(meas, dg_mgal=dgm)
         timing["gravimeter"] = time.perf_counter() - t0
     summary = None if track is None else recorded_route.summary_block(track, motion, cfg["duration_h"] * HOUR,
-                                                                      dropped if meas is not None else 0)
+                                                                      dropped)
     return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults, summary)
 
 
