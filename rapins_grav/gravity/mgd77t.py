@@ -128,7 +128,8 @@ def parse_mgd77t(data: bytes, source: str) -> RawRecords:
         source=source, format="mgd77t", survey_id=field_text(t, 0, 0), ref_utc=ref, line=t.line, time_s=time_s,
         lat_deg=cols["LAT"], lon_deg=cols["LON"], faa_mgal=cols["FREEAIR"], gobs_mgal=cols["GRA_OBS"],
         eotvos_mgal=cols["EOTVOS"], water_depth_m=cols["CORR_DEPTH"],
-        nav_bad=np.isin(cols["NAV_QUALCO"], BAD_QUALITY_CODES), gravity_bad=np.isin(cols["GRA_QUALCO"], BAD_QUALITY_CODES),
+        nav_bad=np.isin(cols["NAV_QUALCO"], BAD_QUALITY_CODES),
+        gravity_bad=np.isin(cols["GRA_QUALCO"], BAD_QUALITY_CODES),
         names=("DATE/TIME", "LAT", "LON", "FREEAIR and GRA_OBS"))
 
 
