@@ -28,7 +28,7 @@ def test_every_option_has_help():
 
 
 def test_map_show_colour_limits_and_extend():
-    from rapins_grav.cli.map import _colour_limits
+    from rapins_grav.cli.map_show import _colour_limits
 
     v = np.r_[np.linspace(-50, 50, 999), -106.0]     # one trench value far beyond the rest
     lim, extend, vmin, vmax = _colour_limits(v, 99.5)
@@ -38,7 +38,7 @@ def test_map_show_colour_limits_and_extend():
 
 
 def test_map_show_labels_the_variable_and_titles_the_area(tmp_path, monkeypatch):
-    from rapins_grav.cli import map as cli_map
+    from rapins_grav.cli import map_show as cli_map
 
     lat, lon = np.linspace(29, 30, 21), np.linspace(134, 135, 21)
     ds = xr.Dataset({"dg": (("lat", "lon"), np.random.default_rng(0).normal(0, 20, (21, 21)),
@@ -88,11 +88,11 @@ def test_end_of_run_table_has_environment_bound_ratio_and_gain(capsys):
                "gravity": {"environment": "area philippine_sea_rough, map 1' with 2 mGal error",
                            "truth_std_mgal": 29.3, "map_minus_true_rms_mgal": 2.3,
                            "meas_minus_true_mgal": {"mean": 1.8, "std": 1.1}},
-               "fused": {"position_error_m": pe(250.0), "pcrb_m_rms": 200.0, "nees_mean": 1.5},
+               "batch": {"position_error_m": pe(250.0), "pcrb_m_rms": 200.0, "nees_mean": 1.5},
                "online": None, "timing_s": {"total_run": 12.0}}
     _print_summary(summary, "out/x")
     out = capsys.readouterr().out
     assert "area philippine_sea_rough, map 1' with 2 mGal error" in out
-    row = next(line for line in out.splitlines() if "[fused]" in line).split()
+    row = next(line for line in out.splitlines() if "[batch]" in line).split()
     assert row[-8:] == ["250", "500", "375", "200", "1.25", "1.50", "8.0", "x"]   # rms max final PCRB ratio NEES gain
     assert "rms/PCRB" in out and "gain" in out

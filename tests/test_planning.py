@@ -68,7 +68,7 @@ def transit_cfg(area):
 @pytest.fixture(scope="module")
 def planning(area, transit_cfg):
     from rapins_grav.gravity.maps import read_map
-    from rapins_grav.mission.planning import plan_on_map
+    from rapins_grav.mission.route_planning import plan_on_map
 
     mp = read_map(area / "map.nc")
     plan, info, model = plan_on_map(mp, START, GOAL, 5.0, cfg=transit_cfg, max_detour=1.3, grid_km=2.0)
@@ -209,10 +209,10 @@ def test_predict_matches_the_runs_own_bound(survey_pair):
 
     _, run, pred = survey_pair
     s = prediction_summary(pred)
-    for block in ("fused", "online"):
+    for block in ("batch", "online"):
         assert s[block]["pcrb_m_rms"] == pytest.approx(run[block]["pcrb_m_rms"], rel=0.02), block
         assert s[block]["pcrb_m"]["rms"] == s[block]["pcrb_m_rms"]
-    assert s["fused"]["pcrb_m"]["final"] == pytest.approx(s["online"]["pcrb_m"]["final"], rel=1e-4)
+    assert s["batch"]["pcrb_m"]["final"] == pytest.approx(s["online"]["pcrb_m"]["final"], rel=1e-4)
 
 
 def test_noise_model_is_build_problems(survey_pair):
@@ -239,11 +239,11 @@ def test_predict_cli_writes_summary_and_bound(tmp_path, capsys):
     assert main(["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--set", "duration_h=1",
                  "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert set(s["fused"]["pcrb_m"]) == {"rms", "max", "final"} and s["online"]["bound"] == "filtering PCRB"
+    assert set(s["batch"]["pcrb_m"]) == {"rms", "max", "final"} and s["online"]["bound"] == "filtering PCRB"
     with xr.open_dataset(out / "bound.nc") as ds:
-        assert ds["pcrb_north_fused"].attrs["units"] == "m"
+        assert ds["pcrb_north_batch"].attrs["units"] == "m"
         assert ds.sizes["epoch_time"] == 61
-        assert np.all(ds["pcrb_horizontal_fused"].values <= ds["pcrb_horizontal_online"].values * (1 + 1e-9))
+        assert np.all(ds["pcrb_horizontal_batch"].values <= ds["pcrb_horizontal_online"].values * (1 + 1e-9))
     assert (out / "prediction.png").is_file()
 
 
@@ -285,7 +285,7 @@ def test_plan_goes_through_the_rough_ground(planning):
 def test_plan_least_time_under_a_sigma_bound(planning):
     """A bound between the planned route's peak and the direct route's: a feasible route, no faster than the
     direct one, whose sigma stays under the bound; a bound below anything achievable names the best achievable."""
-    from rapins_grav.mission.planning import plan_route
+    from rapins_grav.mission.route_planning import plan_route
 
     _, plan, _, model = planning
     bound = 0.5 * (max(plan.path.max_sigma_m, 0.6 * plan.direct.max_sigma_m) + plan.direct.max_sigma_m)
@@ -301,7 +301,7 @@ def test_route_file_round_trip(planning, tmp_path, transit_cfg):
     """ROUTE.toml's [route] is a scenario's route: the trajectory passes over the waypoints and ends at the goal
     after [plan].duration_h."""
     from rapins_grav.ins.trajectory import build_trajectory
-    from rapins_grav.mission.planning import with_route, write_route
+    from rapins_grav.mission.route_planning import with_route, write_route
     from rapins_grav.units import HOUR
 
     _, plan, _, _ = planning
@@ -329,7 +329,8 @@ def test_route_file_round_trip(planning, tmp_path, transit_cfg):
       "r.toml"], "LAT,LON"),
     (["map", "information", "MAP", "--speed-m-s", "0", "--out", "i.nc"], "speed above 0"),
     (["predict", str(ROOT / "scenarios" / "paper_damped.toml")], "needs a \\[gravity\\] table"),
-    (["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--seed", "-1"], "seed >= 0"),
+    (["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--seed", "-1"], "0 <= seed < 2\\*\\*63"),
+    (["predict", str(ROOT / "scenarios" / "survey_lawnmower.toml"), "--seed", str(2**63)], "0 <= seed < 2\\*\\*63"),
 ])
 def test_bad_input_one_sentence_exit_2(argv, match, area, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -401,7 +402,7 @@ def test_plan_then_predict_route_agree(area, tmp_path, capsys, map_error_mgal):
 def test_plan_search_reports_progress(planning):
     """The search reports its estimated share done as it goes (never backwards), and 1 at the end (issue 16: every
     stage that can take more than a few seconds shows progress)."""
-    from rapins_grav.mission.planning import plan_route
+    from rapins_grav.mission.route_planning import plan_route
 
     _, plan, _, model = planning
     calls = []

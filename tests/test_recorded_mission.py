@@ -4,7 +4,7 @@ written).
 
 The round trip: a simulated 2 h survey with turns, exported to MGD77T (1 s records) and run back as a recorded
 track, gives the same truth gravity along the track within half the printed resolution (0.0005 mGal, well
-inside the issue's 0.01 mGal) and the same fused RMS within 5 %. One seed runs in the suite; five are a slow test."""
+inside the issue's 0.01 mGal) and the same batch-smoother RMS within 5 %. One seed runs in the suite; five are a slow test."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def _check_round_trip(sim, back):
     # half the printed 0.001 mGal, plus what the 60 us rounding of TIME moves along the anomaly (< 1e-6 mGal)
     assert np.abs(a["dg_true"].values - b["dg_true"].values).max() <= 0.0005 + 1e-6
     assert np.abs(a["dg_true_m"].values - b["dg_true_m"].values).max() <= 0.0005 + 1e-6
-    fa, fb = sim.summary["fused"]["position_error_m"]["rms"], back.summary["fused"]["position_error_m"]["rms"]
+    fa, fb = sim.summary["batch"]["position_error_m"]["rms"], back.summary["batch"]["position_error_m"]["rms"]
     assert abs(fb - fa) <= 0.05 * fa, (fa, fb)
     assert back.summary["recorded_track"]["n_gaps"] == 0 and back.summary["recorded_track"]["records"] == 7201
     return fa, fb
@@ -72,7 +72,7 @@ def test_the_shipped_cruise_with_a_gap_runs_and_reports_it(example_run):
     assert r["n_gaps"] == 1 and r["gaps_s"] == [[9000.0, 10200.0]] and r["survey_id"] == "CRUISE1"
     assert r["measurements_dropped_in_gaps"] > 40 and 1190 <= r["bridged_s"] <= 1200
     assert r["file"].endswith("recorded_cruise.m77t") and r["skipped"]["no_gravity"] == 0
-    for block in ("fused", "online"):   # the fusion bridges the gap on the INS and beats the INS alone
+    for block in ("batch", "online"):   # the fusion bridges the gap on the INS and beats the INS alone
         assert s[block]["position_error_m"]["rms"] < 0.5 * s["ins"]["position_error_m"]["rms"]
     import xarray as xr
 
@@ -187,4 +187,4 @@ def test_a_csv_track_relative_to_its_scenario_runs(tmp_path):
     res = run_scenario(cfg, seed=1)
     r = res.summary["recorded_track"]
     assert r["format"] == "csv" and r["n_gaps"] == 1 and r["survey_id"] == "cruise"
-    assert res.summary["fused"]["position_error_m"]["rms"] < res.summary["ins"]["position_error_m"]["rms"]
+    assert res.summary["batch"]["position_error_m"]["rms"] < res.summary["ins"]["position_error_m"]["rms"]

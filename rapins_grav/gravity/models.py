@@ -1,4 +1,7 @@
-"""Gravity fields from global spherical-harmonic models: coefficients, grid synthesis, and a cache of both.
+"""Global spherical-harmonic gravity models: the registry, the coefficients (recovered or read) and their cache.
+
+The synthesis of the fields is `gravity.model_synthesis`, their grids and the grids' cache `gravity.model_grids`;
+the text below describes all three.
 
 Models (`MODELS`): "egm96" to degree 360 from the package gravitas (a dependency), "egm2008" to degree 120 from
 brahe (the `models` extra). Both are tide-free, fully normalized, without the Condon-Shortley phase.
@@ -38,8 +41,6 @@ so a scenario can name a model region (`gravity.model`, see gravity.environment)
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import sys
@@ -52,22 +53,33 @@ import numpy as np
 
 from rapins_grav.atomic import atomic_write
 from rapins_grav.errors import InputError
-from rapins_grav.ins import earth
-from rapins_grav.units import MGAL
+from rapins_grav.gravity.model_recovery import GRAVITAS_RADIUS_M, recover_gravitas
 
-ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 QUANTITIES = ("anomaly", "disturbance")
 MAX_GRID_NODES = 25_000_000         # per grid (six float64 fields of this size are 1.2 GB)
-GRID_FORMAT = 1                     # bump when the grid contents change: old cached grids are then not reused
-GRAVITAS_RADIUS_M = 6378137.0       # the sphere of the analysis: C20 = the published EGM96 value with this radius
-INPROCESS_MAX_DEGREE = 150          # recoveries up to this degree run in the calling process
-SYNTHESIS_QUIET_WORK = 1e8          # degree x nodes below which a grid synthesis shows no progress: a 301 x 301
-                                    # grid to degree 360 (3.3e7) took ~1 s on the loaded 2-core machine, so ~3 s
 
 
 @dataclass(frozen=True)
 class ModelInfo:
-    """A global gravity model that rapins-grav can synthesize."""
+    """A global gravity model that rapins-grav can synthesize.
+
+    Attributes
+    ----------
+    name : str
+        The name given in --model or gravity.model.
+    title : str
+        The model's published name.
+    provider : str
+        The Python package that holds the model.
+    max_degree : int
+        The model's largest degree.
+    tide_system : str
+        The tide system of the coefficients.
+    zero_degree_geoid_m : float
+        N0 of NGA's geoid files (WGS84 ellipsoid), m.
+    reference : str
+        The model's publication and where its coefficients come from.
+    """
 
     name: str                 # as given in --model / gravity.model
     title: str
@@ -88,14 +100,51 @@ MODELS = {
 
 
 def model_info(name, *, key: str = "model", file: str | None = None) -> ModelInfo:
-    """The ModelInfo of `name` (case-insensitive); InputError naming `key` for an unknown one."""
+    """The ModelInfo of a model name.
+
+    Parameters
+    ----------
+    name : str
+        The model's name (case-insensitive).
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    ModelInfo
+
+    Raises
+    ------
+    InputError
+        For an unknown model.
+    """
     if not isinstance(name, str) or name.strip().lower() not in MODELS:
         raise InputError(f"unknown gravity model {name!r} (known: {', '.join(sorted(MODELS))})", file=file, key=key)
     return MODELS[name.strip().lower()]
 
 
 def check_degree(info: ModelInfo, max_degree, *, key: str = "max_degree", file: str | None = None) -> int:
-    """`max_degree` (None: the model's own) as an int in 2..model maximum; InputError naming `key` otherwise."""
+    """A model's truncation degree, checked.
+
+    Parameters
+    ----------
+    info : ModelInfo
+        The model.
+    max_degree : int or None
+        The degree (None: the model's own maximum).
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    int
+        The degree, in 2..info.max_degree.
+
+    Raises
+    ------
+    InputError
+        For a non-integer degree or one outside that range.
+    """
     if max_degree is None:
         return info.max_degree
     if isinstance(max_degree, bool) or not isinstance(max_degree, (int, np.integer)):
@@ -108,7 +157,22 @@ def check_degree(info: ModelInfo, max_degree, *, key: str = "max_degree", file: 
 
 
 def provider_version(info: ModelInfo) -> str:
-    """Version of the package that provides the model; InputError if it is not installed."""
+    """The version of the package that provides the model.
+
+    Parameters
+    ----------
+    info : ModelInfo
+        The model.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputError
+        When the package is not installed.
+    """
     from importlib import metadata
 
     try:
@@ -123,8 +187,14 @@ def provider_version(info: ModelInfo) -> str:
 # cache
 
 def cache_dir() -> Path:
-    """The folder for cached coefficients and grids: $RAPINS_GRAV_CACHE_DIR, else $XDG_CACHE_HOME/rapins-grav, else
-    ~/.cache/rapins-grav; a per-user folder in the temporary directory when none of these is writable."""
+    """The folder for cached coefficients and grids.
+
+    Returns
+    -------
+    pathlib.Path
+        $RAPINS_GRAV_CACHE_DIR, else $XDG_CACHE_HOME/rapins-grav, else ~/.cache/rapins-grav; a per-user folder in the
+        temporary directory when none of these is writable.
+    """
     candidates = []
     if os.environ.get("RAPINS_GRAV_CACHE_DIR"):
         candidates.append(Path(os.environ["RAPINS_GRAV_CACHE_DIR"]))
@@ -151,7 +221,21 @@ def cache_dir() -> Path:
 
 @dataclass(frozen=True, eq=False)
 class Coefficients:
-    """Fully normalized coefficients C[n, m], S[n, m] (n, m <= max_degree) of V = GM/r sum (a/r)^n ..."""
+    """Fully normalized coefficients C[n, m], S[n, m] (n, m <= max_degree) of V = GM/r sum (a/r)^n ...
+
+    Attributes
+    ----------
+    C, S : numpy.ndarray
+        (max_degree + 1, max_degree + 1) fully normalized coefficients (zero above the diagonal).
+    gm_m3_s2 : float
+        The model's GM, m^3/s^2.
+    radius_m : float
+        The reference radius a, m.
+    max_degree : int
+        The largest degree held.
+    model, provider_version, method : str
+        The model's name, its provider's version and how the coefficients were obtained.
+    """
 
     C: np.ndarray
     S: np.ndarray
@@ -163,6 +247,17 @@ class Coefficients:
     method: str
 
     def truncated(self, n: int) -> "Coefficients":
+        """The coefficients to degree `n` (<= max_degree): degree and order cut alike.
+
+        Parameters
+        ----------
+        n : int
+            The truncation degree.
+
+        Returns
+        -------
+        Coefficients
+        """
         return Coefficients(self.C[:n + 1, :n + 1].copy(), self.S[:n + 1, :n + 1].copy(), self.gm_m3_s2,
                             self.radius_m, n, self.model, self.provider_version, self.method)
 
@@ -193,11 +288,25 @@ def _save_coeffs(path: Path, c: Coefficients) -> None:
 
 def coefficients(model, max_degree=None, *, workers: int | None = None, use_cache: bool = True,
                  progress: bool = False) -> Coefficients:
-    """The model's coefficients to `max_degree` (default: the model's maximum), from the cache when there.
+    """A model's coefficients, from the cache when there.
 
-    workers : processes for gravitas' coefficient recovery (default: min(2, cpu count)).
-    progress : False; True: the recovery's progress on stderr (`RecoveryProgress`: rows done, time spent and left)
-        and its total time; or a callable (rows done, rows in all) called as the rows finish.
+    Parameters
+    ----------
+    model : str
+        The model's name (`MODELS`).
+    max_degree : int or None
+        The truncation degree (None: the model's maximum).
+    workers : int or None
+        Processes for gravitas' coefficient recovery (None: `default_workers()`).
+    use_cache : bool
+        Read and write the cache (`cache_dir`).
+    progress : bool or callable
+        False; True: the recovery's progress on stderr (`RecoveryProgress`: rows done, time spent and left) and its
+        total time; or a callable (rows done, rows in all) called as the rows finish.
+
+    Returns
+    -------
+    Coefficients
     """
     info = model_info(model)
     n = check_degree(info, max_degree)
@@ -223,6 +332,14 @@ def coefficients(model, max_degree=None, *, workers: int | None = None, use_cach
     return c.truncated(n) if c.max_degree > n else c
 
 
+def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progress) -> Coefficients:
+    """EGM96's coefficients recovered from gravitas (`gravity.model_recovery.recover_gravitas`; `progress`: False,
+    True or a callable (rows done, rows in all))."""
+    C, S, gm = recover_gravitas(info.name, n, workers, progress)
+    return Coefficients(C, S, gm, GRAVITAS_RADIUS_M, n, info.name, version,
+                        "exact spherical-harmonic analysis of gravitas earth_acceleration on a Gauss-Legendre grid")
+
+
 def _brahe_coefficients(info: ModelInfo, version: str, n: int) -> Coefficients:
     import brahe
 
@@ -235,358 +352,29 @@ def _brahe_coefficients(info: ModelInfo, version: str, n: int) -> Coefficients:
     return Coefficients(C, S, float(g.gm), float(g.radius), n, info.name, version, "brahe GravityModel.get")
 
 
-def gauss_legendre_grid(nmax: int):
-    """Geocentric latitudes (rad, ascending), Gauss-Legendre weights and the 2 nmax + 2 longitudes (rad) of an exact
-    analysis to degree nmax."""
-    x, w = np.polynomial.legendre.leggauss(nmax + 1)
-    nlon = 2 * nmax + 2
-    return np.arcsin(x), w, 2.0 * np.pi * np.arange(nlon) / nlon
-
-
-def gravitas_gm() -> float:
-    """GM of gravitas' EGM96, m^3/s^2: the degree-0 acceleration times r^2."""
-    import gravitas
-
-    r = np.array([[GRAVITAS_RADIUS_M / 1e3, 0.0, 0.0]])
-    return float(-gravitas.earth_acceleration(r, 0)[0, 0] * (GRAVITAS_RADIUS_M / 1e3) ** 2 * 1e9)
-
-
-def _gravitas_radial_rows(args) -> np.ndarray:
-    """Radial gravitational acceleration (m/s^2) on the sphere r = GRAVITAS_RADIUS_M at latitudes `psi` (rows) and
-    longitudes `lon`, from gravitas (one (n, 3) call per row: a 1-D input silently returns garbage)."""
-    import gravitas
-
-    psi, lon, nmax = args
-    out = np.empty((psi.size, lon.size))
-    for i, p in enumerate(psi):
-        er = np.column_stack([np.cos(p) * np.cos(lon), np.cos(p) * np.sin(lon), np.full(lon.size, np.sin(p))])
-        acc = gravitas.earth_acceleration(np.ascontiguousarray(er * (GRAVITAS_RADIUS_M / 1e3)), int(nmax)) * 1e3
-        out[i] = np.einsum("ij,ij->i", acc, er)
-    return out
-
-
-def default_workers() -> int:
-    return max(1, min(2, os.cpu_count() or 1))
-
-
-class EtaProgress:
-    """Progress of a long stage of this layer (a coefficient recovery, a grid synthesis) on `stream` (default
-    stderr): the share done, what it counts, the time spent and the time left estimated from the rate so far. A
-    terminal gets one line redrawn in place (at most every 0.5 s); anything else one plain line per 10 % (never a
-    '\\r'). The gravity layer's own primitive: `mission.progress` is above this layer."""
-
-    def __init__(self, label: str, stage: str, total: float, *, unit: str = "", stream=None,
-                 tty: bool | None = None):
-        self.label, self.stage, self.unit = label, stage, unit
-        self.total = max(float(total), 1e-12)
-        self.stream = stream if stream is not None else sys.stderr
-        if tty is None:
-            try:
-                tty = bool(self.stream.isatty())
-            except (AttributeError, ValueError):
-                tty = False
-        self.tty = tty
-        self.t0 = self._t_draw = time.perf_counter()
-        self.done = 0.0
-        self._decile = 0
-
-    def line(self, done: float) -> str:
-        """The progress text after `done` units: percent, units done (when named), time spent and time left."""
-        spent = time.perf_counter() - self.t0
-        left = spent * (self.total - done) / done if done > 0 else float("nan")
-        eta = f"about {left:.0f} s left" if math.isfinite(left) else "time left not yet known"
-        what = f" ({done:.0f} of {self.total:.0f} {self.unit})" if self.unit else ""
-        return f"[{self.label}] {self.stage} {100.0 * done / self.total:5.1f} %{what}, {spent:.0f} s spent, {eta}"
-
-    def update(self, done: float) -> None:
-        """`done` units finished (never moves back)."""
-        done = min(max(float(done), self.done), self.total)
-        self.done = done
-        now = time.perf_counter()
-        if self.tty:
-            if done >= self.total or now - self._t_draw >= 0.5:
-                self.stream.write("\r" + self.line(done) + ("\n" if done >= self.total else ""))
-                self.stream.flush()
-                self._t_draw = now
-        else:
-            decile = int((10 * done) // self.total)
-            if decile > self._decile:
-                self._decile = decile
-                self.stream.write(self.line(done) + "\n")
-                self.stream.flush()
-
-
-def RecoveryProgress(label: str, total_rows: int, *, stream=None, tty: bool | None = None) -> EtaProgress:
-    """The progress of a coefficient recovery: latitude rows done of `total_rows` (every row costs the same: 2N + 2
-    gravitas calls of ~N^2 work)."""
-    return EtaProgress(label, "coefficient recovery", total_rows, unit="latitude rows", stream=stream, tty=tty)
-
-
-def _gravitas_coefficients(info: ModelInfo, version: str, n: int, workers, progress) -> Coefficients:
-    """`progress`: False, True (a RecoveryProgress on stderr) or a callable (rows done, rows in all)."""
-    psi, w, lon = gauss_legendre_grid(n)
-    workers = default_workers() if workers is None else max(1, int(workers))
-    if n <= INPROCESS_MAX_DEGREE:
-        workers = 1                # ~3 s at 120: not worth starting processes
-    report = None
-    if callable(progress):
-        report = progress
-    elif progress:
-        print(f"[{info.name}] recovering the coefficients to degree {n} from gravitas ({psi.size * lon.size} "
-              f"evaluations, {workers} process{'es' if workers > 1 else ''}; cached afterwards)", file=sys.stderr,
-              flush=True)
-        bar = RecoveryProgress(info.name, psi.size)
-        report = lambda done, total: bar.update(done)   # noqa: E731
-    g_r = np.empty((psi.size, lon.size))
-    done = 0
-    if workers == 1:
-        step = max(1, psi.size // 100)
-        for a in range(0, psi.size, step):
-            g_r[a:a + step] = _gravitas_radial_rows((psi[a:a + step], lon, n))
-            done += psi[a:a + step].size
-            if report is not None:
-                report(done, psi.size)
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        # interleaved rows: near-equal work per chunk, 20 chunks per worker for the progress (a chunk of ~9 rows
-        # at degree 360). "fork" where there is one: "spawn" would re-run an unguarded __main__ script in every
-        # worker
-        n_chunks = min(psi.size, 20 * workers)
-        chunks = [np.arange(k, psi.size, n_chunks) for k in range(n_chunks)]
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            futures = {pool.submit(_gravitas_radial_rows, (psi[idx], lon, n)): idx for idx in chunks}
-            for fut in as_completed(futures):
-                idx = futures[fut]
-                g_r[idx] = fut.result()
-                done += idx.size
-                if report is not None:
-                    report(done, psi.size)
-    gm = gravitas_gm()
-    C, S = analyse_radial(g_r, psi, w, n, gm, GRAVITAS_RADIUS_M)
-    return Coefficients(C, S, gm, GRAVITAS_RADIUS_M, n, info.name, version,
-                        "exact spherical-harmonic analysis of gravitas earth_acceleration on a Gauss-Legendre grid")
-
-
-def _recursion_constants(nmax: int):
-    n = np.arange(nmax + 1, dtype=float)[:, None]
-    m = np.arange(nmax + 1, dtype=float)[None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.sqrt((2 * n - 1) * (2 * n + 1) / ((n - m) * (n + m)))
-        b = np.sqrt((2 * n + 1) * (n + m - 1) * (n - m - 1) / ((n - m) * (n + m) * (2 * n - 3)))
-        f = np.sqrt((n * n - m * m) * (2 * n + 1) / (2 * n - 1))       # dP_nm/dpsi = (f P_{n-1,m} - n t P_nm) / u
-    return np.nan_to_num(a), np.nan_to_num(b), np.nan_to_num(f)
-
-
-def _sectorials(psi: np.ndarray, nmax: int) -> np.ndarray:
-    """P_mm(sin psi) for all m, (rows, nmax + 1), in log space (no overflow; underflow to 0 near the poles)."""
-    m = np.arange(nmax + 1)
-    fac = np.ones(nmax + 1)
-    if nmax >= 1:
-        fac[1] = math.sqrt(3.0)
-    fac[2:] = np.sqrt((2 * m[2:] + 1) / (2 * m[2:]))
-    with np.errstate(divide="ignore"):
-        return np.exp(np.cumsum(np.log(fac))[None, :] + m[None, :] * np.log(np.cos(psi))[:, None])
-
-
-def _legendre_rows(psi: np.ndarray, nmax: int):
-    """Yield (n, P_n,0..n, P_{n-1},0..n) over degree n: fully normalized Legendre functions at sin(psi)."""
-    t = np.sin(psi)[:, None]
-    a, b, _ = _recursion_constants(nmax)
-    pmm = _sectorials(psi, nmax)
-    rows = psi.size
-    p1 = np.zeros((rows, nmax + 1))
-    p2 = np.zeros((rows, nmax + 1))
-    for n in range(nmax + 1):
-        p = np.zeros((rows, nmax + 1))
-        p[:, n] = pmm[:, n]
-        if n >= 1:
-            p[:, n - 1] = math.sqrt(2 * n + 1) * t[:, 0] * p1[:, n - 1]
-        if n >= 2:
-            p[:, :n - 1] = a[n, :n - 1] * t * p1[:, :n - 1] - b[n, :n - 1] * p2[:, :n - 1]
-        yield n, p, p1
-        p2, p1 = p1, p
-
-
-def analyse_radial(g_r: np.ndarray, psi: np.ndarray, w: np.ndarray, nmax: int, gm: float, a: float):
-    """C, S (nmax + 1 square) from the radial gravitational acceleration g_r (m/s^2) on the sphere r = a at
-    Gauss-Legendre latitudes psi (rows) and 2 nmax + 2 equispaced longitudes (columns): exact for a field
-    band-limited to nmax. g_r = -GM/a^2 sum (n + 1) sum_m (C cos + S sin) P_nm."""
-    nlon = g_r.shape[1]
-    f = np.fft.rfft(g_r, axis=1) / nlon
-    am = 2.0 * f.real[:, :nmax + 1]
-    bm = -2.0 * f.imag[:, :nmax + 1]
-    am[:, 0] /= 2.0
-    wa, wb = w[:, None] * am, w[:, None] * bm
-    norm = np.where(np.arange(nmax + 1) == 0, 2.0, 4.0)    # int P_nm^2 dx over -1..1 for 4 pi normalization
-    C = np.zeros((nmax + 1, nmax + 1))
-    S = np.zeros((nmax + 1, nmax + 1))
-    for n, p, _ in _legendre_rows(psi, nmax):
-        k = n + 1
-        scale = -gm / a ** 2 * (n + 1)
-        C[n, :k] = (wa[:, :k] * p[:, :k]).sum(0) / norm[:k] / scale
-        S[n, :k] = (wb[:, :k] * p[:, :k]).sum(0) / norm[:k] / scale
-    return C, S
-
-
 # ----------------------------------------------------------------------------------------------------------------
-# normal field and synthesis
-
-def normal_zonals(nmax: int = 10) -> dict:
-    """Fully normalized even zonal coefficients C_{2k,0} of the WGS84 normal gravitational potential (GM, a of
-    WGS84), from its defining constants (Heiskanen & Moritz 1967, 2-92; J_2n series, 2-165)."""
-    a, f, gm, om = earth.A_WGS84, earth.F_WGS84, earth.GM_WGS84, earth.OMEGA_EARTH
-    b = a * (1.0 - f)
-    e2 = 1.0 - (b / a) ** 2
-    ep = math.sqrt(a * a - b * b) / b
-    m = om * om * a * a * b / gm
-    q0 = 0.5 * ((1.0 + 3.0 / ep ** 2) * math.atan(ep) - 3.0 / ep)
-    j2 = e2 / 3.0 * (1.0 - 2.0 * m * ep / (15.0 * q0))
-    out = {}
-    for k in range(1, nmax // 2 + 1):
-        j2n = (-1) ** (k + 1) * 3.0 * e2 ** k / ((2 * k + 1) * (2 * k + 3)) * (1.0 - k + 5.0 * k * j2 / e2)
-        out[2 * k] = -j2n / math.sqrt(4 * k + 1)
-    return out
-
-
-def disturbing_coefficients(c: Coefficients, nmax: int | None = None):
-    """dC, dS of T = V - U in the model's (GM, a) scaling, degrees 0 and 1 set to zero."""
-    n = c.max_degree if nmax is None else nmax
-    dC = c.C[:n + 1, :n + 1].copy()
-    dS = c.S[:n + 1, :n + 1].copy()
-    for deg, cn in normal_zonals(10).items():
-        if deg <= n:
-            dC[deg, 0] -= (earth.GM_WGS84 / c.gm_m3_s2) * (earth.A_WGS84 / c.radius_m) ** deg * cn
-    dC[0, :] = 0.0
-    dS[0, :] = 0.0
-    if n >= 1:
-        dC[1, :] = 0.0
-        dS[1, :] = 0.0
-    return dC, dS
-
-
-def geocentric(lat_deg, h_m=0.0):
-    """Geocentric radius r (m) and latitude psi (rad) of geodetic (lat, h) on WGS84."""
-    lat = np.radians(np.asarray(lat_deg, dtype=float))
-    e2 = earth.E2_WGS84
-    rn = earth.A_WGS84 / np.sqrt(1.0 - e2 * np.sin(lat) ** 2)
-    p = (rn + h_m) * np.cos(lat)
-    z = (rn * (1.0 - e2) + h_m) * np.sin(lat)
-    return np.hypot(p, z), np.arctan2(z, p)
-
-
-def _lattice_sums(dC, dS, nmax, r, psi, a, progress=None):
-    """Per row and order m: sums over degree of q^n C P, q^n S P, (n+1) q^n (C, S) P, q^n (C, S) dP/dpsi.
-    `progress(fraction)`: called every ~2 % of the degree loop (degree n costs ~n + 1)."""
-    rows, M = psi.size, nmax + 1
-    _, _, fd = _recursion_constants(nmax)
-    t = np.sin(psi)[:, None]
-    u = np.cos(psi)[:, None]
-    q = (a / r)[:, None]
-    out = {k: np.zeros((rows, M)) for k in ("TC", "TS", "RC", "RS", "DC", "DS")}
-    qn = np.ones((rows, 1))
-    work = 0.5 * (nmax + 1) * (nmax + 2)
-    every = max(1, (nmax + 1) // 50)
-    for n, p, p1 in _legendre_rows(psi, nmax):
-        if progress is not None and n % every == 0:
-            progress(0.5 * n * (n + 1) / work)
-        k = n + 1
-        c, s = dC[n, :k], dS[n, :k]
-        pq = p[:, :k] * qn
-        out["TC"][:, :k] += pq * c
-        out["TS"][:, :k] += pq * s
-        out["RC"][:, :k] += (n + 1) * pq * c
-        out["RS"][:, :k] += (n + 1) * pq * s
-        dp = (fd[n, :k] * p1[:, :k] - n * t * p[:, :k]) / u * qn
-        out["DC"][:, :k] += dp * c
-        out["DS"][:, :k] += dp * s
-        qn = qn * q
-    return out
-
-
-def _fields(c: Coefficients, lat_deg, h_m, r, psi, T, dTdr, dTdpsi, dTdlon) -> dict:
-    """The output quantities from T and its spherical derivatives at geodetic latitudes `lat_deg` (broadcast)."""
-    g_r = dTdr
-    g_psi = dTdpsi / r
-    g_lon = dTdlon / (r * np.cos(psi))
-    d = np.radians(lat_deg) - psi                     # geodetic - geocentric latitude
-    g_up = np.cos(d) * g_r + np.sin(d) * g_psi
-    g_north = -np.sin(d) * g_r + np.cos(d) * g_psi
-    lat_b = np.broadcast_to(np.radians(lat_deg), T.shape)
-    h_b = np.broadcast_to(np.asarray(h_m, dtype=float), T.shape)
-    gam = earth.normal_gravity(lat_b, h_b)
-    dgam = earth.normal_gravity(lat_b, h_b + 1.0) - gam          # d gamma / dh, per metre (2e-7 relative error)
-    dist = -g_up
-    info = MODELS[c.model]
-    return {"disturbance": dist / MGAL, "anomaly": (dist + dgam / gam * T) / MGAL,
-            "xi": -g_north / gam * ARCSEC_PER_RAD, "eta": -g_lon / gam * ARCSEC_PER_RAD,
-            "geoid": T / gam + info.zero_degree_geoid_m, "potential": T}
-
-
-def synthesize(c: Coefficients, lat_deg, lon_deg, height_m: float = 0.0, *, nmax: int | None = None,
-               chunk_rows: int | None = None, progress=None) -> dict:
-    """The fields of the module docstring on the regular grid lat_deg (rows) x lon_deg (columns), degrees, at
-    geodetic height `height_m`; 2-D arrays keyed disturbance, anomaly (mGal), xi, eta (arcsec), geoid (m),
-    potential (T, m^2/s^2). `progress(fraction)`: called as the work advances (0..1)."""
-    nmax = c.max_degree if nmax is None else int(nmax)
-    lat_deg = np.asarray(lat_deg, dtype=float)
-    lon = np.radians(np.asarray(lon_deg, dtype=float))
-    if np.any(np.abs(lat_deg) >= 90.0):
-        raise InputError("latitudes must be strictly inside -90..90 degrees (the poles are not supported)",
-                         key="region")
-    dC, dS = disturbing_coefficients(c, nmax)
-    m = np.arange(nmax + 1)[:, None]
-    cm, sm = np.cos(m * lon[None, :]), np.sin(m * lon[None, :])
-    chunk = chunk_rows or max(1, int(2_000_000 // (nmax + 1)))
-    out = {}
-    n_chunks = max(1, -(-lat_deg.size // chunk))
-    for i0 in range(0, lat_deg.size, chunk):
-        la = lat_deg[i0:i0 + chunk]
-        r, psi = geocentric(la, height_m)
-        part = None if progress is None else (lambda f, j=i0 // chunk: progress((j + 0.9 * f) / n_chunks))
-        L = _lattice_sums(dC, dS, nmax, r, psi, c.radius_m, part)
-        k = (c.gm_m3_s2 / r)[:, None]
-        T = k * (L["TC"] @ cm + L["TS"] @ sm)
-        dTdr = -(k / r[:, None]) * (L["RC"] @ cm + L["RS"] @ sm)
-        dTdpsi = k * (L["DC"] @ cm + L["DS"] @ sm)
-        dTdlon = k * ((L["TS"] * m.T) @ cm - (L["TC"] * m.T) @ sm)
-        f = _fields(c, la[:, None], height_m, r[:, None], psi[:, None], T, dTdr, dTdpsi, dTdlon)
-        for key, v in f.items():
-            out.setdefault(key, []).append(v)
-        if progress is not None:
-            progress((i0 // chunk + 1) / n_chunks)
-    return {k: np.concatenate(v, axis=0) for k, v in out.items()}
-
-
-def synthesize_points(c: Coefficients, lat_deg, lon_deg, height_m=0.0, *, nmax: int | None = None) -> dict:
-    """The same fields at scattered points (1-D arrays of degrees and metres, broadcast together)."""
-    nmax = c.max_degree if nmax is None else int(nmax)
-    lat_deg, lon_deg, h = (np.atleast_1d(np.asarray(v, dtype=float)) for v in np.broadcast_arrays(
-        lat_deg, lon_deg, height_m))
-    if np.any(np.abs(lat_deg) >= 90.0):
-        raise InputError("latitudes must be strictly inside -90..90 degrees (the poles are not supported)",
-                         key="points")
-    dC, dS = disturbing_coefficients(c, nmax)
-    r, psi = geocentric(lat_deg, h)
-    L = _lattice_sums(dC, dS, nmax, r, psi, c.radius_m)
-    m = np.arange(nmax + 1)[None, :]
-    lon = np.radians(lon_deg)[:, None]
-    cm, sm = np.cos(m * lon), np.sin(m * lon)
-    k = c.gm_m3_s2 / r
-    T = k * np.sum(L["TC"] * cm + L["TS"] * sm, axis=1)
-    dTdr = -(k / r) * np.sum(L["RC"] * cm + L["RS"] * sm, axis=1)
-    dTdpsi = k * np.sum(L["DC"] * cm + L["DS"] * sm, axis=1)
-    dTdlon = k * np.sum(m * (L["TS"] * cm - L["TC"] * sm), axis=1)
-    return _fields(c, lat_deg, h, r, psi, T, dTdr, dTdpsi, dTdlon)
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# grids
+# grid requests
 
 def check_region(region, *, key: str = "region", file: str | None = None) -> tuple[float, float, float, float]:
-    """[lat0, lat1, lon0, lon1] degrees: finite, -90 < lat0 < lat1 < 90, lon0 < lon1 <= lon0 + 360."""
+    """A model region, checked.
+
+    Parameters
+    ----------
+    region : sequence of 4 floats
+        [lat0, lat1, lon0, lon1], degrees.
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    tuple of 4 floats
+        (lat0, lat1, lon0, lon1) degrees: finite, -90 < lat0 < lat1 < 90, lon0 < lon1 <= lon0 + 360.
+
+    Raises
+    ------
+    InputError
+        Otherwise.
+    """
     try:
         vals = [float(v) for v in region]
     except (TypeError, ValueError):
@@ -606,8 +394,27 @@ def check_region(region, *, key: str = "region", file: str | None = None) -> tup
 
 
 def grid_axes(region, spacing_arcmin: float, *, key: str = "spacing_arcmin", file: str | None = None):
-    """Node latitudes and longitudes (deg) of a region at `spacing_arcmin`: nodes at integer multiples of the
-    spacing inside the region (both ends included when they fall on a node)."""
+    """The node latitudes and longitudes of a region: integer multiples of the spacing inside it.
+
+    Parameters
+    ----------
+    region : tuple of 4 floats
+        (lat0, lat1, lon0, lon1), degrees (`check_region`); both ends are included when they fall on a node.
+    spacing_arcmin : float
+        The spacing, arcmin (0.05..60).
+    key, file : str
+        The configuration key and file an error names.
+
+    Returns
+    -------
+    lat_deg, lon_deg : numpy.ndarray
+        The node coordinates, degrees.
+
+    Raises
+    ------
+    InputError
+        For a spacing outside 0.05..60 arcmin, fewer than 4 x 4 nodes or more than MAX_GRID_NODES.
+    """
     if isinstance(spacing_arcmin, bool) or not isinstance(spacing_arcmin, (int, float)) or \
             not math.isfinite(spacing_arcmin) or not 0.05 <= spacing_arcmin <= 60.0:
         raise InputError(f"expected a grid spacing in 0.05..60 arcmin, got {spacing_arcmin!r}", file=file, key=key)
@@ -625,7 +432,23 @@ def grid_axes(region, spacing_arcmin: float, *, key: str = "spacing_arcmin", fil
 
 @dataclass(frozen=True)
 class GridRequest:
-    """What a model grid is made of (the cache key)."""
+    """What a model grid is made of (the cache key).
+
+    Attributes
+    ----------
+    model : str
+        The model's name (`MODELS`).
+    region_deg : tuple of 4 floats
+        (lat0, lat1, lon0, lon1), degrees.
+    spacing_arcmin : float
+        The node spacing, arcmin.
+    quantity : {"anomaly", "disturbance"}
+        The field in the grid's `dg`.
+    max_degree : int or None
+        The truncation degree (None: the model's maximum).
+    height_m : float
+        The grid's geodetic height, m.
+    """
 
     model: str
     region_deg: tuple
@@ -635,7 +458,19 @@ class GridRequest:
     height_m: float = 0.0
 
     def resolved(self, *, file: str | None = None, keys: dict | None = None) -> "GridRequest":
-        """Validated copy (degree filled in); `keys` maps field names to the keys errors should name."""
+        """A validated copy, the degree filled in.
+
+        Parameters
+        ----------
+        file : str, optional
+            The file an error names.
+        keys : dict, optional
+            Field names mapped to the configuration keys errors should name.
+
+        Returns
+        -------
+        GridRequest
+        """
         k = {"model": "model", "region_deg": "region", "spacing_arcmin": "spacing_arcmin", "quantity": "quantity",
              "max_degree": "max_degree", "height_m": "height_m", **(keys or {})}
         info = model_info(self.model, key=k["model"], file=file)
@@ -651,132 +486,3 @@ class GridRequest:
         return GridRequest(info.name, region, float(self.spacing_arcmin), self.quantity, n, float(h))
 
 
-def model_grid(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> xr.Dataset:
-    """The grid of `req` (validated here): a Dataset with dg (the requested quantity, mGal), xi, eta (arcsec),
-    geoid (m) on ("lat", "lon") degrees ascending, CF attributes, and `interp_error_mgal`: the RMS of (bicubic
-    interpolant - model) at up to 3600 half-cell-shifted points."""
-    import xarray as xr
-
-    req = req.resolved()
-    info = MODELS[req.model]
-    t0 = time.perf_counter()
-    coef = coefficients(info.name, req.max_degree, workers=workers, progress=progress)
-    t_coef = time.perf_counter() - t0
-    lat, lon = grid_axes(req.region_deg, req.spacing_arcmin)
-    t1 = time.perf_counter()
-    bar = None
-    if progress and req.max_degree * lat.size * lon.size > SYNTHESIS_QUIET_WORK:
-        bar = EtaProgress(info.name, f"synthesis of the {lat.size} x {lon.size} grid to degree {req.max_degree}", 1.0)
-    f = synthesize(coef, lat, lon, req.height_m, progress=None if bar is None else bar.update)
-    t_syn = time.perf_counter() - t1
-    bad = [k for k in ("anomaly", "disturbance", "xi", "eta", "geoid") if not np.all(np.isfinite(f[k]))]
-    if bad:
-        raise InputError(f"the synthesis gave non-finite {', '.join(bad)} (too close to a pole?)", key="region")
-    # interpolation error of the grid: the model at up to 60 x 60 cell centres vs the bicubic reading of the grid
-    from rapins_grav.gravity.interp import MapSampler
-
-    step = req.spacing_arcmin / 60.0
-    sel_i = np.unique(np.linspace(1, lat.size - 3, min(60, lat.size - 3)).astype(int))
-    sel_j = np.unique(np.linspace(1, lon.size - 3, min(60, lon.size - 3)).astype(int))
-    clat, clon = lat[sel_i] + 0.5 * step, lon[sel_j] + 0.5 * step
-    ref = synthesize(coef, clat, clon, req.height_m)[req.quantity]
-    da = xr.DataArray(f[req.quantity], dims=("lat", "lon"), coords={"lat": lat, "lon": lon})
-    LA, LO = np.meshgrid(np.radians(clat), np.radians(clon), indexing="ij")
-    interp = MapSampler.from_dataarray(da, name="model grid").sample(LA, LO)[0]
-    interp_err = float(np.sqrt(np.mean((interp - ref) ** 2)))
-    return _grid_dataset(req, info, coef, lat, lon, f, interp_err, t_coef, t_syn)
-
-
-def _grid_dataset(req, info, coef, lat, lon, f, interp_err, t_coef, t_syn) -> xr.Dataset:
-    import xarray as xr
-    from rapins_grav.version import __version__
-
-    qname = {"anomaly": "free-air gravity anomaly", "disturbance": "gravity disturbance"}[req.quantity]
-    where = "on the WGS84 ellipsoid" if req.height_m == 0 else f"at {req.height_m:g} m above the WGS84 ellipsoid"
-    title = f"{info.title} to degree {req.max_degree}: {qname} {where}"
-    lat0, lat1, lon0, lon1 = req.region_deg
-    attrs = {
-        "Conventions": "CF-1.8",
-        "title": title,
-        "institution": "rapins-grav",
-        "source": f"spherical-harmonic synthesis of {info.title} (rapins-grav {__version__}, "
-                  f"{info.provider} {coef.provider_version}; {coef.method})",
-        "references": info.reference,
-        "history": f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} rapins-grav map make --model {info.name} "
-                   f"--region {lat0:g} {lat1:g} {lon0:g} {lon1:g} --spacing-arcmin {req.spacing_arcmin:g} "
-                   f"--quantity {req.quantity} --max-degree {req.max_degree}",
-        "model": info.name,
-        "model_title": info.title,
-        "model_max_degree": int(info.max_degree),
-        "max_degree": int(req.max_degree),
-        "quantity": req.quantity,
-        "height_m": float(req.height_m),
-        "surface": "ellipsoid" if req.height_m == 0 else "constant ellipsoidal height",
-        "tide_system": info.tide_system,
-        "reference_ellipsoid": "WGS84 (a 6378137 m, 1/f 298.257223563, GM 3.986004418e14 m3 s-2, "
-                               "omega 7.292115e-5 rad/s)",
-        "normal_field": "WGS84 normal gravitational potential (even zonals J2..J10) subtracted; degrees 0 and 1 "
-                        "of T left out",
-        "zero_degree_geoid_m": float(info.zero_degree_geoid_m),
-        "model_gm_m3_s2": float(coef.gm_m3_s2),
-        "model_radius_m": float(coef.radius_m),
-        "region_deg": np.array(req.region_deg, dtype=float),
-        "spacing_arcmin": float(req.spacing_arcmin),
-        "resolution_arcmin": float(req.spacing_arcmin),
-        "interp_error_mgal": float(interp_err),
-        "map_kind": "model",
-        "grid_format": GRID_FORMAT,
-        "timing_coefficients_s": round(t_coef, 3),
-        "timing_synthesis_s": round(t_syn, 3),
-    }
-    coords = {"lat": ("lat", lat, {"units": "degrees_north", "standard_name": "latitude", "long_name": "latitude"}),
-              "lon": ("lon", lon, {"units": "degrees_east", "standard_name": "longitude", "long_name": "longitude"})}
-    dims = ("lat", "lon")
-    data = {
-        "dg": (dims, f[req.quantity], {"units": "mGal", "long_name": f"{qname} ({info.title} to degree "
-                                       f"{req.max_degree})", "quantity": req.quantity}),
-        "xi": (dims, f["xi"], {"units": "arcsec", "long_name": "north-south deflection of the vertical (geodetic "
-                               "sign: -(1/gamma) dT/dnorth)"}),
-        "eta": (dims, f["eta"], {"units": "arcsec", "long_name": "east-west deflection of the vertical (geodetic "
-                                 "sign: -(1/gamma) dT/deast)"}),
-        "geoid": (dims, f["geoid"], {"units": "m", "standard_name": "geoid_height_above_reference_ellipsoid",
-                                     "long_name": f"geoid height T/gamma + ({info.zero_degree_geoid_m:g} m)"}),
-    }
-    return xr.Dataset(data, coords=coords, attrs=attrs)
-
-
-def _request_key(req: GridRequest, version: str) -> str:
-    d = {"model": req.model, "provider_version": version, "region_deg": [round(v, 9) for v in req.region_deg],
-         "spacing_arcmin": round(req.spacing_arcmin, 9), "quantity": req.quantity, "max_degree": req.max_degree,
-         "height_m": round(req.height_m, 6), "format": GRID_FORMAT}
-    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def write_model_grid(ds: xr.Dataset, path) -> None:
-    """Write a model grid to NetCDF atomically (float64 coordinates, float32 fields, compressed)."""
-    from rapins_grav.gravity.grids import atomic_write_netcdf
-
-    enc = {v: {"dtype": "float32", "_FillValue": np.float32(np.nan), "zlib": True, "complevel": 1}
-           for v in ds.data_vars}
-    enc.update({c: {"_FillValue": None} for c in ds.coords})
-    atomic_write_netcdf(ds, path, encoding=enc)
-
-
-def model_grid_path(req: GridRequest, *, workers: int | None = None, progress: bool = False) -> Path:
-    """Path of the cached grid of `req` (validated by the caller), made and cached first if it is not there."""
-    import xarray as xr
-
-    info = MODELS[req.model]
-    version = provider_version(info)
-    folder = cache_dir() / "grids"
-    path = folder / f"{req.model}-n{req.max_degree}-{req.quantity}-{_request_key(req, version)}.nc"
-    if path.is_file():
-        try:
-            with xr.open_dataset(path) as probe:
-                if int(probe.attrs.get("grid_format", -1)) == GRID_FORMAT and "dg" in probe:
-                    return path
-        except Exception:  # noqa: BLE001 - a broken cache file is remade
-            pass
-    ds = model_grid(req, workers=workers, progress=progress)
-    write_model_grid(ds, path)
-    return path

@@ -61,8 +61,18 @@ _FFT_WORKERS = 2
 
 
 def tscherning_rapp_degree_variances(n) -> np.ndarray:
-    """Anomaly degree variances c_n (mGal^2) of Tscherning & Rapp (1974) model 4 at the surface (R = 6371 km);
-    c_2 = 7.5, c_0 = c_1 = 0."""
+    """Anomaly degree variances of Tscherning & Rapp (1974) model 4 at the surface (R = 6371 km).
+
+    Parameters
+    ----------
+    n : array_like of int
+        Degrees.
+
+    Returns
+    -------
+    ndarray
+        c_n, mGal^2 (c_2 = 7.5, c_0 = c_1 = 0).
+    """
     n = np.asarray(n, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         c = TR_A_MGAL2 * (n - 1.0) / ((n - 2.0) * (n + TR_B)) * TR_S ** (n + 2.0)
@@ -71,8 +81,24 @@ def tscherning_rapp_degree_variances(n) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ResidualSpec:
-    """A residual spectrum: kind, sigma (mGal; tscherning_rapp: None = the model's), half-value distance (km,
-    markov2), map degree N (tscherning_rapp)."""
+    """A residual spectrum: what the truth adds beneath a real grid.
+
+    Attributes
+    ----------
+    kind : str
+        "tscherning_rapp" (degree variances beyond the map's degree) or "markov2" (second-order Gauss-Markov).
+    sigma_mgal : float or None
+        Standard deviation, mGal (tscherning_rapp: None keeps the model's own).
+    half_value_km : float or None
+        Half-value distance of the covariance, km (markov2).
+    max_degree : int or None
+        The map's maximum degree (tscherning_rapp).
+
+    Raises
+    ------
+    InputError
+        An unknown kind or a missing parameter, naming the scenario key.
+    """
 
     kind: str
     sigma_mgal: float | None = None
@@ -92,7 +118,25 @@ class ResidualSpec:
 
 @dataclass(frozen=True)
 class ResidualStats:
-    """What the fusion and the summary are told about a residual (of the resolved band)."""
+    """What the fusion and the summary are told about a synthesized residual (its resolved band).
+
+    Attributes
+    ----------
+    kind : str
+        "tscherning_rapp" or "markov2".
+    sigma_mgal : float
+        Standard deviation of the resolved band, mGal.
+    half_value_km : float
+        Distance at which its covariance falls to half the variance, km.
+    spacing_m : float
+        Finest synthesis spacing, m.
+    resolved_fraction : float
+        Fraction of the spectrum's variance the synthesis resolves (before any rescaling).
+    nodes : int
+        Nodes of the periodic synthesis grid.
+    seconds : float
+        Wall-clock time of the synthesis, s.
+    """
 
     kind: str
     sigma_mgal: float
@@ -114,7 +158,20 @@ def _tr_total(spec: ResidualSpec) -> float:
 
 
 def resolved_variance_fraction(spec: ResidualSpec, spacing_m: float) -> float:
-    """Fraction of the spectrum's variance at wavenumbers below the Nyquist one of `spacing_m` (radial)."""
+    """Fraction of the spectrum's variance at radial wavenumbers below the Nyquist wavenumber of a grid spacing.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2, or Tscherning-Rapp beyond the map's degree).
+    spacing_m : float
+        Grid spacing, m.
+
+    Returns
+    -------
+    float
+        Resolved fraction, 0..1.
+    """
     k_ny = math.pi / spacing_m
     if spec.kind == "markov2":
         a = spec.half_value_km * KM / HALF_VALUE_X_MARKOV2
@@ -126,7 +183,18 @@ def resolved_variance_fraction(spec: ResidualSpec, spacing_m: float) -> float:
 
 
 def choose_spacing_m(spec: ResidualSpec) -> float:
-    """The coarsest of 1000, 750, 500, 350, 250 m that resolves RESOLVED_FRACTION of the variance (else 250 m)."""
+    """The coarsest of 1000, 750, 500, 350 and 250 m that resolves RESOLVED_FRACTION of the variance (else 250 m).
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum whose synthesis spacing is chosen.
+
+    Returns
+    -------
+    float
+        Synthesis spacing, m.
+    """
     for s in (1000.0, 750.0, 500.0, 350.0, 250.0):
         if resolved_variance_fraction(spec, s) >= RESOLVED_FRACTION:
             return s
@@ -134,14 +202,39 @@ def choose_spacing_m(spec: ResidualSpec) -> float:
 
 
 def longest_wavelength_m(spec: ResidualSpec) -> float:
-    """The longest wavelength with power, m (markov2: 3 half-value distances, where its correlation is 4 %)."""
+    """The longest wavelength with power: markov2, 3 half-value distances (where its correlation is 4 %);
+    Tscherning-Rapp, that of the first degree beyond the map's.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2: its half-value distance; Tscherning-Rapp: the map's degree).
+
+    Returns
+    -------
+    float
+        Wavelength, m.
+    """
     if spec.kind == "markov2":
         return 3.0 * spec.half_value_km * KM
     return 2.0 * math.pi * TR_RADIUS_M / (spec.max_degree + 1)
 
 
 def psd(spec: ResidualSpec, k: np.ndarray) -> np.ndarray:
-    """2-D power spectral density (mGal^2 m^2) at wavenumber k (rad/m), before normalization."""
+    """2-D power spectral density of the residual before normalization.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum to evaluate.
+    k : ndarray
+        Radial wavenumber, rad/m.
+
+    Returns
+    -------
+    ndarray
+        PSD, mGal^2 m^2, shaped like `k` (0 at the degrees the map holds).
+    """
     k = np.asarray(k, dtype=float)
     if spec.kind == "markov2":
         a = spec.half_value_km * KM / HALF_VALUE_X_MARKOV2
@@ -153,8 +246,22 @@ def psd(spec: ResidualSpec, k: np.ndarray) -> np.ndarray:
 
 
 def covariance(spec: ResidualSpec, r_m: np.ndarray, spacing_m: float) -> np.ndarray:
-    """Covariance (mGal^2) at distances r (m) of the resolved band (planar: sum c_n J0((n + 1/2) r / R)), before a
-    sigma rescaling."""
+    """Covariance of the resolved band at distances r, before a sigma rescaling (planar: sum c_n J0((n + 1/2) r / R)).
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual's spectrum.
+    r_m : array_like
+        Distances, m.
+    spacing_m : float
+        Finest synthesis spacing, m (it ends the resolved band).
+
+    Returns
+    -------
+    ndarray
+        Covariance, mGal^2, shaped like `r_m`.
+    """
     from scipy.special import j0
 
     r = np.asarray(r_m, dtype=float)
@@ -171,7 +278,20 @@ def covariance(spec: ResidualSpec, r_m: np.ndarray, spacing_m: float) -> np.ndar
 
 
 def half_value_distance_km(spec: ResidualSpec, spacing_m: float) -> float:
-    """Distance at which the resolved band's covariance falls to half its variance, km."""
+    """Distance at which the resolved band's covariance falls to half its variance.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual spectrum (markov2: its own half-value distance is returned).
+    spacing_m : float
+        Finest synthesis spacing, m (it bounds the resolved band).
+
+    Returns
+    -------
+    float
+        Half-value distance, km.
+    """
     if spec.kind == "markov2":
         return float(spec.half_value_km)
     r = np.concatenate([[0.0], np.geomspace(spacing_m / 20.0, 4.0 * longest_wavelength_m(spec), 400)])
@@ -186,10 +306,22 @@ def half_value_distance_km(spec: ResidualSpec, spacing_m: float) -> float:
 
 
 def bands(spec: ResidualSpec, spacing_m: float) -> list[tuple[float, float, float, float]]:
-    """The synthesis bands: (k_lo, k_hi rad/m, grid spacing m, longest wavelength m). Degree variances are split
-    into bands a factor BAND_RATIO apart in degree, each on the coarsest grid that samples its shortest wavelength
-    BAND_SAMPLES times (never finer than `spacing_m`) over a domain of PAD_WAVELENGTHS of its longest one; markov2
-    is one band."""
+    """The synthesis bands. Degree variances are split into bands a factor BAND_RATIO apart in degree, each on the
+    coarsest grid that samples its shortest wavelength BAND_SAMPLES times (never finer than `spacing_m`) over a domain
+    of PAD_WAVELENGTHS of its longest one; a markov2 residual is one band.
+
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual's spectrum.
+    spacing_m : float
+        Finest spacing, m.
+
+    Returns
+    -------
+    list of tuple
+        Per band (k_lo, k_hi) in rad/m, its grid spacing in m and its longest wavelength in m.
+    """
     k_ny = math.pi / spacing_m
     if spec.kind == "markov2":
         return [(0.0, k_ny, spacing_m, longest_wavelength_m(spec))]
@@ -246,12 +378,23 @@ def _band_field(spec, k_lo, k_hi, h, lam, box_y, box_x, target, rng, deflections
 
 def synthesize_residual(spec: ResidualSpec, lat_rad, lon_rad, *, seed, deflections: bool = True,
                         margin_km: float = CORRIDOR_MARGIN_KM) -> tuple[xr.Dataset, ResidualStats]:
-    """The residual over the corridor of the track (lat_rad, lon_rad: arrays in radians).
+    """The residual field over the corridor of a track (coarser bands read onto the finest band's grid, bicubic).
 
-    Returns (Dataset with dg [mGal] and, if `deflections`, xi, eta [arcsec] on regular ascending "lat", "lon" in
-    degrees covering the track's bounding box plus `margin_km`, at the finest band's spacing; ResidualStats).
-    Coarser bands are read onto that grid by bicubic interpolation (>= BAND_SAMPLES nodes per wavelength).
-    `seed`: anything numpy.random.default_rng accepts.
+    Parameters
+    ----------
+    spec : ResidualSpec
+        The residual's spectrum.
+    lat_rad, lon_rad : array_like
+        The track, rad.
+    seed, deflections, margin_km
+        Anything `numpy.random.default_rng` accepts; also the deflections; margin around the track's box, km.
+
+    Returns
+    -------
+    field : xarray.Dataset
+        dg (mGal) and, with `deflections`, xi and eta (arcsec) on ascending "lat", "lon" (degrees), box plus margin.
+    stats : ResidualStats
+        What the fusion and the summary are told about it.
     """
     from rapins_grav.gravity.interp import MapSampler
 

@@ -9,11 +9,8 @@ error T - W * map is a stationary field of spectrum P_e W (P_T, P_e: the field's
 P_e comes from the map's stated error model (sigma, correlation length); P_T is estimated from the map itself,
 P_T = max(P_map - P_e, 0) with P_map the map's radially averaged, smoothed periodogram, so the filter needs nothing
 the navigator would not have. Computed on a planar metric grid at the region's central latitude (the map subset
-around the track, mirror-padded against edge effects).
-
-Measured (docs/fusion.md): abyssal plain, 1' map with a 2 mGal error correlated over 10 km, 8 h survey, 20 runs:
-95 %-ellipse coverage 0.85 -> 0.99 and median RMS 1448 -> 912 m (INS alone 1454 m); the rough area is unchanged
-(its field is 25 mGal, W ~ 1 down to ~2 km).
+around the track, mirror-padded against edge effects). What the filter does to the navigation is in
+docs/consistency.md.
 """
 
 from __future__ import annotations
@@ -35,9 +32,28 @@ def _metric_steps(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[float, floa
 
 
 def wiener_map(dg: xr.DataArray, error_cov, *, n_bins: int = 16):
-    """Wiener-filter a (lat, lon) anomaly grid (mGal, degrees) against an error of covariance `error_cov(r_m)`
-    (mGal^2, isotropic). Returns (filtered DataArray on the same grid, r_m (R,), c_mgal2 (R,): the covariance of the
-    filtered map's error against distance, dict of diagnostics)."""
+    """Wiener-filter an anomaly grid against its own error (the module docstring gives the filter).
+
+    Parameters
+    ----------
+    dg : xarray.DataArray
+        The map, mGal, on ("lat", "lon") degrees.
+    error_cov : callable
+        Isotropic covariance of the map's error, `error_cov(r_m)` in mGal^2 at distances r in m.
+    n_bins : int, optional
+        Radial bins of the periodogram from which the field's spectrum is estimated.
+
+    Returns
+    -------
+    filtered : xarray.DataArray
+        The filtered map, mGal, on the same grid.
+    r_m : ndarray, shape (R,)
+        Distances, m.
+    c_mgal2 : ndarray, shape (R,)
+        Covariance of the filtered map's error at those distances, mGal^2.
+    diagnostics : dict
+        The error's sigma before and after the filter and the RMS change of the map, mGal.
+    """
     v = np.asarray(dg.transpose("lat", "lon").values, dtype=float)
     lat = np.asarray(dg["lat"].values, float)
     lon = np.asarray(dg["lon"].values, float)

@@ -60,7 +60,33 @@ N_STATES = len(STATE_NAMES)
 
 @dataclass(frozen=True)
 class ErrorModelParams:
-    """Static parameters of the error model (SI)."""
+    """Static parameters of the linear error model, SI.
+
+    Attributes
+    ----------
+    k1 : float
+        Velocity-damping gain, 1/s (0 when undamped).
+    k2 : float
+        Command-damping gain, dimensionless.
+    azimuth_gain : float
+        1 / T_K of the azimuth loop, 1/s (0: no loop).
+    gyro_markov_tau_s, gyro_markov_sigma : ndarray, shape (3,)
+        Correlation times (s) and 1-sigma (rad/s) of the gyros' Markov drifts, axes x, y, z.
+    gyro_arw : ndarray, shape (3,)
+        Angle random walk, rad/sqrt(s).
+    gyro_rw : ndarray, shape (3,)
+        Random walk of the drift (Wiener part), rad/s/sqrt(s).
+    accel_rw : float
+        Random walk of the accelerometer bias, m/s^2/sqrt(s).
+    accel_vrw : float
+        Accelerometer white-noise density (velocity random walk), m/s^2/sqrt(Hz).
+    current_tau_s, current_sigma : float
+        Correlation time (s) and 1-sigma (m/s) of the sea current, the relative log's error.
+    log_noise_psd : float
+        White log-noise density, (m/s)^2 s.
+    gravimeter_rw : float
+        Random walk of the gravimeter bias, m/s^2/sqrt(s).
+    """
 
     k1: float                     # velocity damping gain, 1/s (0 when undamped)
     k2: float                     # command damping gain, dimensionless
@@ -102,7 +128,25 @@ def params_from_config(cfg: dict, gains, mean_speed_m_s: float, gravimeter_rw_mg
 
 @dataclass(frozen=True)
 class Track:
-    """The track along which F is evaluated (arrays of m samples; SI, rad)."""
+    """The track along which the error model's F(t) is evaluated (m samples).
+
+    Attributes
+    ----------
+    time_s : ndarray, shape (m,)
+        Sample times, s.
+    lat : ndarray, shape (m,)
+        Geodetic latitude, rad.
+    h : ndarray, shape (m,)
+        Height above the ellipsoid, m.
+    vel_e, vel_n : ndarray, shape (m,)
+        East and north velocity, m/s.
+    azimuth : ndarray, shape (m,)
+        Platform azimuth K, rad.
+    f_e, f_n, f_u : ndarray, shape (m,)
+        Specific force in ENU, m/s^2.
+    rate_z : ndarray, shape (m,)
+        Rate-gyro reading (the platform's inertial rate about z), rad/s.
+    """
 
     time_s: np.ndarray
     lat: np.ndarray
@@ -117,7 +161,21 @@ class Track:
 
 
 def track_from_navigator(nav, index=None) -> Track:
-    """The INS-computed track (what the estimator may use) at navigator samples `index` (default all)."""
+    """The INS-computed track (what an estimator may use) at the navigator's samples `index`.
+
+    Parameters
+    ----------
+    nav : ins.rapins.NavigatorOutput
+        The navigator's output.
+    index : array of int or slice, optional
+        Samples to take (default all).
+
+    Returns
+    -------
+    Track
+        Computed latitude, height, velocity, azimuth, the accelerometers' specific force and the rate-gyro reading at
+        those samples.
+    """
     ix = slice(None) if index is None else index
     return Track(nav.time_s[ix], nav.lat[ix], nav.h[ix], nav.vel_e[ix], nav.vel_n[ix], nav.azimuth[ix],
                  nav.f_meas_enu[ix, 0], nav.f_meas_enu[ix, 1], nav.f_meas_enu[ix, 2], nav.rate_gyro[ix])
@@ -260,9 +318,23 @@ def continuous_model(p: ErrorModelParams, tr: Track) -> tuple[np.ndarray, np.nda
 
 
 def van_loan(F: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact discretization (Van Loan 1978) of x' = F x + w, E[w w^T] = Q delta, over dt (batched over axis 0).
+    """Exact discretization (Van Loan 1978) of x' = F x + w, E[w w^T] = Q delta(t), batched over axis 0.
 
-    Returns Phi = exp(F dt) and Qd = int_0^dt exp(F s) Q exp(F s)^T ds, both (m, n, n).
+    Parameters
+    ----------
+    F : ndarray, shape (m, n, n)
+        System matrices, 1/s in the state's units.
+    Q : ndarray, shape (m, n, n)
+        White-noise spectral densities, state units squared per s.
+    dt : float or ndarray, shape (m,)
+        Step of each discretization, s.
+
+    Returns
+    -------
+    phi : ndarray, shape (m, n, n)
+        exp(F dt).
+    qd : ndarray, shape (m, n, n)
+        int_0^dt exp(F s) Q exp(F s)^T ds, state units squared (symmetrized).
     """
     m, n, _ = F.shape
     dt = np.broadcast_to(np.asarray(dt, dtype=float), (m,))[:, None, None]
@@ -281,13 +353,32 @@ EPOCH_CHUNK = 1024   # epochs discretized at once: bounds the temporaries (Van L
 
 def epoch_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarray, substeps: int = 6,
                       chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Phi_k, Q_k from epoch k to k+1, with epochs at track samples `epoch_index` (increasing).
+    """Transition matrices Phi_k and process-noise covariances Q_k from epoch k to k+1 along a track.
 
     Each interval is split into `substeps` pieces with F frozen at each piece's start (the track is sampled there),
-    discretized exactly and composed: Phi = Phi_s ... Phi_1, Q accumulated as Q <- Phi_i Q Phi_i^T + Q_i.
-    The intervals are processed `chunk` (default EPOCH_CHUNK) at a time, so the memory beyond the (K-1, n, n)
-    results stays bounded for any mission length (a 720 h mission at 60 s epochs needed a 2.2 GiB array at once);
-    every interval is computed independently, so the numbers do not depend on the chunking.
+    discretized exactly (Van Loan) and composed: Phi = Phi_s ... Phi_1, Q accumulated as Q <- Phi_i Q Phi_i^T + Q_i.
+    The intervals are processed `chunk` at a time, so the memory beyond the results stays bounded for any mission
+    length; every interval is computed independently, so the numbers do not depend on the chunking.
+
+    Parameters
+    ----------
+    p : ErrorModelParams
+        The model's static parameters.
+    tr : Track
+        The track (the INS-computed one in a run) at its own samples.
+    epoch_index : ndarray of int, shape (K,)
+        Track samples of the epochs, increasing.
+    substeps : int, optional
+        Pieces per interval with F frozen.
+    chunk : int, optional
+        Intervals per batch (default EPOCH_CHUNK).
+
+    Returns
+    -------
+    phi : ndarray, shape (K-1, n, n)
+        Transition matrices, in the engineering units of `STATE_NAMES`.
+    q : ndarray, shape (K-1, n, n)
+        Process-noise covariances, state units squared (symmetrized).
     """
     epoch_index = np.asarray(epoch_index)
     k = epoch_index.size - 1
@@ -330,7 +421,26 @@ def _interval_transitions(p: ErrorModelParams, tr: Track, epoch_index: np.ndarra
 
 def propagate(phi: np.ndarray, q: np.ndarray, x0: np.ndarray, p0: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Mean (K, n) and covariance (K, n, n) through the epoch transitions (no measurements)."""
+    """Mean and covariance of the error state through the epoch transitions, with no measurements.
+
+    Parameters
+    ----------
+    phi : ndarray, shape (K-1, n, n)
+        Transition matrices Phi_k from epoch k to k+1.
+    q : ndarray, shape (K-1, n, n)
+        Process-noise covariances Q_k, state units squared.
+    x0 : ndarray, shape (n,)
+        Initial mean, state units.
+    p0 : ndarray, shape (n, n), optional
+        Initial covariance; without it only the mean is propagated.
+
+    Returns
+    -------
+    x : ndarray, shape (K, n)
+        Mean at every epoch.
+    P : ndarray, shape (K, n, n) or None
+        Covariance at every epoch (None without `p0`).
+    """
     k = phi.shape[0] + 1
     x = np.empty((k, x0.size))
     x[0] = x0

@@ -175,7 +175,7 @@ def bench_mission(scenario: str = "survey_lawnmower.toml", hours: float | None =
     ts = s["timing_s"]
     epochs = res.dataset.sizes.get("epoch_time", 0)
     return {"scenario": s["scenario"], "hours": s["duration_h"], "seconds": t, "timing": ts, "epochs": int(epochs),
-            "batch_iterations": (s.get("fused") or {}).get("iterations")}
+            "batch_iterations": (s.get("batch") or {}).get("iterations")}
 
 
 def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 2.0, *, cold: bool = False,
@@ -183,6 +183,7 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
     """`map make --model egm96` of a 10 x 10 deg grid at 2' (degree 360): seconds with the cached coefficients and,
     with `cold`, from nothing (the coefficient recovery in a fresh temporary cache, `workers` processes)."""
     from rapins_grav.gravity import models
+    from rapins_grav.gravity import model_grids, model_recovery
 
     req = models.GridRequest("egm96", region, spacing_arcmin, "anomaly", max_degree)
     out = {}
@@ -192,12 +193,12 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
             os.environ["RAPINS_GRAV_CACHE_DIR"] = tmp
             try:
                 t0, c0 = time.perf_counter(), os.times()
-                models.model_grid(req, workers=workers)
+                model_grids.model_grid(req, workers=workers)
                 out["cold_s"] = time.perf_counter() - t0
                 c1 = os.times()   # the worker processes' CPU (reaped when the pool closes) and this process's
                 out["cold_cpu_s"] = (c1.children_user + c1.children_system + c1.user + c1.system
                                      - c0.children_user - c0.children_system - c0.user - c0.system)
-                out["cold_workers"] = workers or models.default_workers()
+                out["cold_workers"] = workers or model_recovery.default_workers()
             finally:
                 if old is None:
                     os.environ.pop("RAPINS_GRAV_CACHE_DIR", None)
@@ -205,7 +206,7 @@ def bench_model_grid(region=(20.0, 30.0, 126.0, 136.0), spacing_arcmin: float = 
                     os.environ["RAPINS_GRAV_CACHE_DIR"] = old
     models.coefficients("egm96", max_degree, workers=workers, progress=True)      # warm the cache if needed
     t0 = time.perf_counter()
-    ds = models.model_grid(req)
+    ds = model_grids.model_grid(req)
     out["warm_s"] = time.perf_counter() - t0
     out["nodes"] = int(ds.sizes["lat"] * ds.sizes["lon"])
     out["synthesis_s"] = float(ds.attrs["timing_synthesis_s"])
@@ -271,9 +272,10 @@ def bench_sweep(n_points: int = 2, runs: int = 2, hours: float = 2.0, workers: i
     local worker processes, against one such mission run in this process first."""
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.run import run_scenario
+    from rapins_grav.mission import estimators as registry
     from rapins_grav.studies.sweep import load_sweep, run_sweep
 
-    estimators = '["batch", "online", "tercom", "iccp", "pmf", "ekf"]'
+    estimators = json.dumps(list(registry.names()))     # every registered estimator (a TOML array)
     res_values = [1.0, 2.0, 0.5, 5.0, 0.25][:n_points]
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench_sweep.toml"

@@ -39,7 +39,8 @@ def _along(ds, var, lat_deg, lon_deg) -> float:
 def check_point(cfg: dict, seeds: list[int]) -> dict:
     """Predictors of one sweep point: the PCRB over the runs' seeds, and the map statistics along the route."""
     from rapins_grav.mission.information import information_dataset
-    from rapins_grav.mission.planning import ON_MAP_MARGIN_M, _on_map, planning_model, predict_path
+    from rapins_grav.mission.planning import planning_model, predict_path
+    from rapins_grav.mission.route_planning import ON_MAP_MARGIN_M, _on_map
     from rapins_grav.mission.information import map_noise
     from rapins_grav.mission.predict import predict_scenario
 
@@ -89,7 +90,7 @@ def run_check(sweep_dir, sweep_file=None, *, progress: bool = True) -> dict:
     rows = []
     for p, point in enumerate(spec.points()):
         sel = {k: v for k, v in zip(spec.keys, point)}
-        runs = ds.sel(sel).sel(estimator="fused")
+        runs = ds.sel(sel).sel(estimator="batch")
         ok = np.isfinite(runs["rms_m"].values)
         seeds = [run_seed(spec.seed, p, r, common=spec.common_seeds) for r in range(ds.sizes["run"])]
         cfg = load_scenario(spec.base, point_overrides(spec, point))

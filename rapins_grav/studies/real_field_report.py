@@ -24,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rapins_grav.mission import estimators as registry
+
 ROOT = Path(__file__).resolve().parents[2]
 REGION = (20.0, 30.0, 128.0, 136.0)      # the map of scenarios/real_egm96_philippine_sea.toml
-ESTIMATORS = ["batch", "online", "tercom", "iccp", "pmf", "ekf"]
+ESTIMATORS = list(registry.names())    # every registered estimator (mission.estimators) on the synthetic survey
 
 # EGM96 coefficient file (Lemoine et al. 1998), fully normalized: (n, m): (C, S)
 EGM96_PUBLISHED = {(2, 0): (-4.84165371736e-4, 0.0), (2, 1): (-1.86987635955e-10, 1.19528012031e-9),
@@ -50,7 +52,7 @@ def gravitas_point_values(lat, lon, h, nmax):
     accelerations at geodetic height h: no coefficients involved."""
     import gravitas
 
-    from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_synthesis as MS
     from rapins_grav.ins import earth
 
     phi, lam = np.radians(lat), np.radians(lon)
@@ -65,8 +67,8 @@ def gravitas_point_values(lat, lon, h, nmax):
     north = np.column_stack([-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)])
     up = np.column_stack([np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)])
     g_up = np.einsum("ij,ij->i", g, up)
-    xi = np.einsum("ij,ij->i", g, north) / g_up * M.ARCSEC_PER_RAD
-    eta = np.einsum("ij,ij->i", g, east) / g_up * M.ARCSEC_PER_RAD
+    xi = np.einsum("ij,ij->i", g, north) / g_up * MS.ARCSEC_PER_RAD
+    eta = np.einsum("ij,ij->i", g, east) / g_up * MS.ARCSEC_PER_RAD
     return (np.linalg.norm(g, axis=1) - gam) / 1e-5, xi, eta
 
 
@@ -75,13 +77,15 @@ def radial_integral_geoid(lat, lon, nmax):
     exact for a degree <= 120 model; normal field from numpy's Legendre polynomials)."""
     import gravitas
 
+    from rapins_grav.gravity import model_recovery as MR
     from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_synthesis as MS
     from rapins_grav.ins import earth
 
-    r0, psi = M.geocentric(lat, 0.0)
+    r0, psi = MS.geocentric(lat, 0.0)
     x, w = np.polynomial.legendre.leggauss(64)
     s, w = 0.5 * (x + 1), 0.5 * w
-    zon = M.normal_zonals(10)
+    zon = MS.normal_zonals(10)
     t = np.empty(lat.size)
     for i in range(lat.size):
         u = np.array([math.cos(psi[i]) * math.cos(math.radians(lon[i])),
@@ -92,7 +96,7 @@ def radial_integral_geoid(lat, lon, nmax):
         du_dr = -earth.GM_WGS84 / r ** 2 * (1 + sum(
             (k + 1) * q ** k * zon[k] * math.sqrt(2 * k + 1)
             * np.polynomial.legendre.legval(math.sin(psi[i]), np.eye(k + 1)[k]) for k in zon))
-        t[i] = np.sum(w * -(g_r - du_dr) * r0[i] / s ** 2) - (M.gravitas_gm() - earth.GM_WGS84) / r0[i]
+        t[i] = np.sum(w * -(g_r - du_dr) * r0[i] / s ** 2) - (MR.gravitas_gm() - earth.GM_WGS84) / r0[i]
     return t / earth.normal_gravity(np.radians(lat), 0.0) + M.MODELS["egm96"].zero_degree_geoid_m
 
 
@@ -111,15 +115,25 @@ def _detrended_difference(fft, model, sel):
 
 
 def checks(out=sys.stdout) -> dict:
+    """Run the checks of the real-field models against published values and independent implementations, printing
+    each section to `out`; returns the measured differences by name (units as printed)."""
     from rapins_grav.gravity import models as M
-    from rapins_grav.gravity import residual as R
-    from rapins_grav.gravity.environment import deflections_of_grid
 
     p = lambda *a: print(*a, file=out)  # noqa: E731
     res = {}
     c360 = M.coefficients("egm96", 360, progress=True)
     c120 = c360.truncated(120)
     c08 = M.coefficients("egm2008", 120)
+    _check_coefficients(p, res, c360, c08)
+    _check_synthesis(p, res, c120, c08)
+    _check_deflections_and_residuals(p, res)
+    _check_sea_surface(p, res, c360)
+    return res
+
+
+def _check_coefficients(p, res, c360, c08) -> None:
+    """The coefficient files against their published values and NGA's EGM96 test points (geoid, mm)."""
+    from rapins_grav.gravity import model_synthesis as MS
 
     p("== published coefficients (EGM96: Lemoine et al. 1998; EGM2008: Pavlis et al. 2012)")
     for (n, m), (cv, sv) in EGM96_PUBLISHED.items():
@@ -130,16 +144,22 @@ def checks(out=sys.stdout) -> dict:
 
     p("== NGA's EGM96 test points (README of NGA's EGM96 package, OUTINTPT.DAT), degree 360: ours - NGA")
     la, lo = np.array([q[1] for q in NGA_EGM96_POINTS]), np.array([q[2] for q in NGA_EGM96_POINTS])
-    d = M.synthesize_points(c360, la, lo, 0.0)["geoid"] - np.array([q[3] for q in NGA_EGM96_POINTS])
+    d = MS.synthesize_points(c360, la, lo, 0.0)["geoid"] - np.array([q[3] for q in NGA_EGM96_POINTS])
     for (name, *_), v in zip(NGA_EGM96_POINTS, d):
         p(f"  {name:28s} {1e3 * v:+8.0f} mm")
     res["nga_mm"] = (1e3 * d).tolist()
+
+
+def _check_synthesis(p, res, c120, c08) -> None:
+    """The synthesis against gravitas' and brahe's own accelerations, an independent radial integral of the geoid,
+    and the two independent paths (EGM96 by gravitas, EGM2008 by brahe) against each other."""
+    from rapins_grav.gravity import model_synthesis as MS
 
     p("== synthesis vs gravitas' own accelerations, degree 120, 40 points in the region, h = 0")
     rng = np.random.default_rng(3)
     plat, plon = rng.uniform(REGION[0], REGION[1], 40), rng.uniform(REGION[2], REGION[3], 40)
     dg, xi, eta = gravitas_point_values(plat, plon, 0.0, 120)
-    s = M.synthesize_points(c120, plat, plon, 0.0)
+    s = MS.synthesize_points(c120, plat, plon, 0.0)
     res["gravitas_points"] = (float(np.max(np.abs(s["disturbance"] - dg))), float(np.max(np.abs(s["xi"] - xi))),
                               float(np.max(np.abs(s["eta"] - eta))))
     p("  max |difference|: disturbance {:.1e} mGal, xi {:.1e}\", eta {:.1e}\"".format(*res["gravitas_points"]))
@@ -148,13 +168,13 @@ def checks(out=sys.stdout) -> dict:
     rng = np.random.default_rng(1)
     glat, glon = rng.uniform(-60, 60, 8), rng.uniform(0, 360, 8)
     res["radial_integral_m"] = float(np.max(np.abs(radial_integral_geoid(glat, glon, 120)
-                                                   - M.synthesize_points(c120, glat, glon, 0.0)["geoid"])))
+                                                   - MS.synthesize_points(c120, glat, glon, 0.0)["geoid"])))
     p(f"  max |difference| {res['radial_integral_m']:.1e} m")
 
     p("== two independent paths: EGM96 (gravitas) vs EGM2008 (brahe), both to 120, the region at 5'")
     lat = np.arange(REGION[0], REGION[1] + 1e-9, 5 / 60)
     lon = np.arange(REGION[2], REGION[3] + 1e-9, 5 / 60)
-    a, b = M.synthesize(c120, lat, lon), M.synthesize(c08, lat, lon)
+    a, b = MS.synthesize(c120, lat, lon), MS.synthesize(c08, lat, lon)
     for k, u in (("anomaly", "mGal"), ("disturbance", "mGal"), ("geoid", "m"), ("xi", "arcsec"), ("eta", "arcsec")):
         dd = a[k] - b[k]
         res[f"paths_{k}"] = _rms(dd)
@@ -178,15 +198,24 @@ def checks(out=sys.stdout) -> dict:
             acc = np.asarray(g.compute_spherical_harmonics(x, 120, 120)) + earth.OMEGA_EARTH ** 2 * np.array(
                 [x[0], x[1], 0.0])
             dgb.append((np.linalg.norm(acc) - earth.normal_gravity(phi, 0.0)) / 1e-5)
-        res["brahe_kernel_mgal"] = float(np.max(np.abs(M.synthesize_points(c08, blat, blon, 0.0)["disturbance"]
+        res["brahe_kernel_mgal"] = float(np.max(np.abs(MS.synthesize_points(c08, blat, blon, 0.0)["disturbance"]
                                                        - np.array(dgb))))
         p(f"  max |difference| of the disturbance {res['brahe_kernel_mgal']:.1e} mGal")
     except ImportError:
         p("  brahe is not installed (pip install 'rapins-grav[models]')")
 
+
+def _check_deflections_and_residuals(p, res) -> None:
+    """The model's deflections against the FFT deflections of its grid, the Tscherning-Rapp omission, and the
+    residual realizations' sigma and correlation against their targets."""
+    from rapins_grav.gravity import models as M
+    from rapins_grav.gravity import model_grids as MG
+    from rapins_grav.gravity import residual as R
+    from rapins_grav.gravity.real_environment import deflections_of_grid
+
     p("== the model's deflections vs the FFT deflections of the grid (deflections_of_grid), EGM96 to 360 at 2',")
     p("   1.5 deg inside the region, after removing the regional mean and tilt")
-    ds = M.model_grid(M.GridRequest("egm96", REGION, 2.0, "anomaly", 360))
+    ds = MG.model_grid(M.GridRequest("egm96", REGION, 2.0, "anomaly", 360))
     fx, fe = deflections_of_grid(ds["dg"])
     sel = dict(lat=slice(REGION[0] + 1.5, REGION[1] - 1.5), lon=slice(REGION[2] + 1.5, REGION[3] - 1.5))
     for fft, name in ((fx, "xi"), (fe, "eta")):
@@ -222,16 +251,20 @@ def checks(out=sys.stdout) -> dict:
           f"({st.half_value_km:.1f} km) {np.mean(corr):.3f}; finest spacing {st.spacing_m:.0f} m resolves "
           f"{100 * st.resolved_fraction:.3f} % of the variance")
 
+
+def _check_sea_surface(p, res, c360) -> None:
+    """The anomaly at the sea surface (the geoid) against the one on the ellipsoid (mGal)."""
+    from rapins_grav.gravity import model_synthesis as MS
+
     p("== the anomaly at the sea surface (the geoid) vs on the ellipsoid, EGM96 to 360, the region at 2'")
     lat2 = np.arange(REGION[0], REGION[1] + 1e-9, 2 / 60)
     lon2 = np.arange(REGION[2], REGION[3] + 1e-9, 2 / 60)
-    f0, f1 = M.synthesize(c360, lat2, lon2, 0.0), M.synthesize(c360, lat2, lon2, 50.0)
+    f0, f1 = MS.synthesize(c360, lat2, lon2, 0.0), MS.synthesize(c360, lat2, lon2, 50.0)
     grad = (f1["anomaly"] - f0["anomaly"]) / 50.0                     # mGal / m
     dd = grad * f0["geoid"]
     p(f"  geoid {f0['geoid'].min():.0f}..{f0['geoid'].max():.0f} m above the ellipsoid; vertical gradient "
       f"{1e3 * _rms(grad):.2f} mGal/km rms ({1e3 * np.max(np.abs(grad)):.1f} max); sea surface - ellipsoid "
       f"{_rms(dd):.3f} mGal rms, {np.max(np.abs(dd)):.3f} max")
-    return res
 
 
 # ------------------------------------------------------------------------------------------------------ runs
@@ -285,15 +318,15 @@ def markdown(summaries: dict, seeds) -> str:
     S = [summaries[k] for k, _ in cols]
     from rapins_grav.mission.palette import label
 
-    rows = [(label(n), lambda s, n=n: _erms(s, n)) for n in ("ins", "fused", "online", "tercom", "iccp", "pmf", "ekf")]
+    rows = [(label(n), lambda s, n=n: _erms(s, n)) for n in ("ins", *registry.outputs())]
     rows += [
-            ("PCRB rms, batch / filtering", lambda s: f"{s['fused']['pcrb_m_rms']:.0f} / {s['online']['pcrb_m_rms']:.0f}"),
-            ("NEES mean, batch / online", lambda s: f"{s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f}"),
-            ("95 % coverage, batch / online", lambda s: f"{s['fused']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f}"),
+            ("PCRB rms, batch / filtering", lambda s: f"{s['batch']['pcrb_m_rms']:.0f} / {s['online']['pcrb_m_rms']:.0f}"),
+            ("NEES mean, batch / online", lambda s: f"{s['batch']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f}"),
+            ("95 % coverage, batch / online", lambda s: f"{s['batch']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f}"),
             ("monitor: failed windows (batch)",
-             lambda s: f"{s['fused']['monitor']['failed_windows']} of {s['fused']['monitor']['windows']}"),
+             lambda s: f"{s['batch']['monitor']['failed_windows']} of {s['batch']['monitor']['windows']}"),
             ("HPL median (risk 1e-3), misleading epochs",
-             lambda s: f"{s['fused']['hpl_m']['median'] / 1e3:.2f} km, {s['fused']['hpl_m']['misleading_epochs']}"),
+             lambda s: f"{s['batch']['hpl_m']['median'] / 1e3:.2f} km, {s['batch']['hpl_m']['misleading_epochs']}"),
             ("map - truth along the track, rms (mGal)", lambda s: f"{s['gravity']['map_minus_true_rms_mgal']:.1f}"),
             ("truth std along the track (mGal)", lambda s: f"{s['gravity']['truth_std_mgal']:.1f}"),
             ("residual synthesis (s, nodes)", lambda s: (f"{s['gravity']['residual']['synthesis_s']:.2f}, "
@@ -303,10 +336,11 @@ def markdown(summaries: dict, seeds) -> str:
            "| estimator | " + " | ".join(t for _, t in cols) + " |", "|---|" + "---:|" * len(cols)]
     for label, f in rows:
         out.append(f"| {label} | " + " | ".join(f(s) for s in S) + " |")
+    keys = ("ins", *registry.outputs())     # the INS alone first, the batch smoother second (the gain below)
     out += ["", "The scenario over the seeds (rms, m):", "",
-            "| seed | INS | batch | online | PMF | EKF | TERCOM | ICCP | NEES batch / online | 95 % coverage batch / "
-            "online | monitor failed windows | HPL median, misleading epochs |", "|---:|" + "---:|" * 11]
-    keys = ("ins", "fused", "online", "pmf", "ekf", "tercom", "iccp")
+            "| seed | INS | " + " | ".join(e.short_label for e in registry.registered())
+            + " | NEES batch / online | 95 % coverage batch / online | monitor failed windows | HPL median, "
+            "misleading epochs |", "|---:|" + "---:|" * (len(keys) + 4)]
     per = []
     for sd in seeds:
         s = summaries.get(f"real_s{int(sd)}")
@@ -315,10 +349,10 @@ def markdown(summaries: dict, seeds) -> str:
         v = [s[k]["position_error_m"]["rms"] for k in keys]
         per.append(v)
         out.append(f"| {int(sd)} | " + " | ".join(f"{x:.0f}" for x in v)
-                   + f" | {s['fused']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f} | "
-                   f"{s['fused']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f} | "
-                   f"{s['fused']['monitor']['failed_windows']} / {s['fused']['monitor']['windows']} | "
-                   f"{s['fused']['hpl_m']['median'] / 1e3:.1f} km, {s['fused']['hpl_m']['misleading_epochs']} |")
+                   + f" | {s['batch']['nees_mean']:.2f} / {s['online']['nees_mean']:.2f} | "
+                   f"{s['batch']['coverage_95']:.2f} / {s['online']['coverage_95']:.2f} | "
+                   f"{s['batch']['monitor']['failed_windows']} / {s['batch']['monitor']['windows']} | "
+                   f"{s['batch']['hpl_m']['median'] / 1e3:.1f} km, {s['batch']['hpl_m']['misleading_epochs']} |")
     if per:
         m = np.mean(np.array(per), axis=0)
         out.append("| mean | " + " | ".join(f"{x:.0f}" for x in m) + " | | | | |")
@@ -328,7 +362,7 @@ def markdown(summaries: dict, seeds) -> str:
     if f"survey_s{s0}" in summaries:
         s = summaries[f"survey_s{s0}"]
         out.append(f"synthetic survey, seed {s0}: batch gain "
-                   f"{100 * (1 - s['fused']['position_error_m']['rms'] / s['ins']['position_error_m']['rms']):.0f} %")
+                   f"{100 * (1 - s['batch']['position_error_m']['rms'] / s['ins']['position_error_m']['rms']):.0f} %")
     return "\n".join(out)
 
 
