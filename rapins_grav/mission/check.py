@@ -103,8 +103,7 @@ def _route(cfg: dict, duration_s: float, src: str):
     """(start latitude rad, the motion plan or None, the recorded track or None) of the scenario's route; a
     recorded track's file is read and checked here."""
     if rec.is_recorded(cfg["route"]):
-        track = rec.load_track(rec.recorded_route(cfg["route"], src))
-        rec.check_duration(track, duration_s, src)
-        return math.radians(float(track.lat_deg[0])), None, track
+        rr = rec.parse_recorded_route(cfg["route"], src, duration_s)
+        return rr.lat0_rad, None, rr.track
     plan = plan_route(cfg["route"], duration_s=duration_s, source=src)
     return float(plan.lat0), plan, None

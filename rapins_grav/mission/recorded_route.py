@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +45,12 @@ KEYS = {"kind", "file", "speed_m_s", "depth_m", "cutoff_period_s", "max_gap_s", 
 
 @dataclass(frozen=True)
 class RecordedRoute:
-    """The validated `[route]` table of a recorded-track mission (module docstring). path: the track file."""
+    """The `[route]` table of a recorded-track mission, validated (module docstring).
+
+    path: the track file; speed_m_s: the nominal cruise speed, m/s; depth_m: the vehicle's depth, m;
+    cutoff_period_s (None: the default), max_gap_s, max_speed_m_s: the filter's and the reader's limits; track: the
+    gravity.recorded.RecordedTrack read from the file (None until `parse_recorded_route` reads it); table: the
+    table as written."""
 
     path: str
     speed_m_s: float
@@ -53,6 +58,13 @@ class RecordedRoute:
     cutoff_period_s: float | None
     max_gap_s: float
     max_speed_m_s: float
+    track: object = field(default=None, repr=False, compare=False)
+    table: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def lat0_rad(self) -> float:
+        """The latitude of the first record, rad (the start of the mission)."""
+        return math.radians(float(self.track.lat_deg[0]))
 
 
 def is_recorded(route) -> bool:
@@ -90,7 +102,17 @@ def recorded_route(route: dict, source: str) -> RecordedRoute:
                          depth_m=_number(route, "depth_m", source, 100.0, -1e-9, 11000.0),
                          cutoff_period_s=_number(route, "cutoff_period_s", source, None, 0.0, 1e5),
                          max_gap_s=_number(route, "max_gap_s", source, DEFAULT_MAX_GAP_S, 0.0, 1e7),
-                         max_speed_m_s=_number(route, "max_speed_m_s", source, DEFAULT_MAX_SPEED_M_S, 0.0, 1e3))
+                         max_speed_m_s=_number(route, "max_speed_m_s", source, DEFAULT_MAX_SPEED_M_S, 0.0, 1e3),
+                         table=route)
+
+
+def parse_recorded_route(route: dict, source: str, duration_s: float) -> RecordedRoute:
+    """The RecordedRoute of a `[route]` table with its track read (bad files: InputError naming the line) and the
+    mission's duration checked against the record's length."""
+    rr = recorded_route(route, source)
+    track = load_track(rr)
+    check_duration(track, duration_s, source)
+    return dataclasses.replace(rr, track=track)
 
 
 @functools.lru_cache(maxsize=4)
@@ -142,11 +164,11 @@ def check_on_map(gc, track, duration_s: float, source: str) -> None:
                          f"({exc.key} of {source}), which is never extrapolated.", file=track.source) from None
 
 
-def truth_motion(rr: RecordedRoute, track, *, dt_s: float, duration_s: float, source: str):
-    """The RecordedMotion (truth trajectory and bridged flags) of the mission."""
+def truth_motion(rr: RecordedRoute, *, dt_s: float, duration_s: float):
+    """The RecordedMotion (truth trajectory and bridged flags) of the mission through the route's records."""
     from rapins_grav.ins.recorded_motion import default_cutoff_period_s, motion_from_fixes
 
-    check_duration(track, duration_s, source)
+    track = rr.track
     tc = rr.cutoff_period_s if rr.cutoff_period_s is not None else default_cutoff_period_s(track.time_s)
     use = _mission_records(track, duration_s, tc)
     gaps = [(a, b) for a, b in zip(track.gap_start_s, track.gap_end_s) if a < duration_s]
@@ -163,10 +185,9 @@ def route_trajectory(cfg: dict, *, dt_s: float, source: str):
         from rapins_grav.ins.trajectory import build_trajectory
 
         return build_trajectory(cfg["route"], dt_s=dt_s, duration_s=duration_s, source=source), None, None
-    rr = recorded_route(cfg["route"], source)
-    track = load_track(rr)
-    motion = truth_motion(rr, track, dt_s=dt_s, duration_s=duration_s, source=source)
-    return motion.trajectory, track, motion
+    rr = parse_recorded_route(cfg["route"], source, duration_s)
+    motion = truth_motion(rr, dt_s=dt_s, duration_s=duration_s)
+    return motion.trajectory, rr.track, motion
 
 
 class RecordSampler:
