@@ -177,17 +177,15 @@ def truth_motion(rr: RecordedRoute, *, dt_s: float, duration_s: float):
                              source=track.source)
 
 
-def route_trajectory(cfg: dict, *, dt_s: float, source: str):
-    """(truth trajectory, recorded track or None, RecordedMotion or None) of the scenario's route over duration_h:
-    `ins.trajectory.build_trajectory` for a planned route, `truth_motion` through the records for a recorded one."""
-    duration_s = cfg["duration_h"] * HOUR
-    if not is_recorded(cfg["route"]):
-        from rapins_grav.ins.trajectory import build_trajectory
+def route_trajectory(sc):
+    """(truth trajectory, RecordedMotion or None) of the Scenario `sc` over its duration: its motion plan sampled
+    at the step for a planned route, `truth_motion` through the records for a recorded one."""
+    if not isinstance(sc.route, RecordedRoute):
+        from rapins_grav.ins.trajectory import sample_plan, sample_times
 
-        return build_trajectory(cfg["route"], dt_s=dt_s, duration_s=duration_s, source=source), None, None
-    rr = parse_recorded_route(cfg["route"], source, duration_s)
-    motion = truth_motion(rr, dt_s=dt_s, duration_s=duration_s)
-    return motion.trajectory, rr.track, motion
+        return sample_plan(sc.route.plan, sample_times(sc.step_s, sc.duration_s, sc.source), sc.source), None
+    motion = truth_motion(sc.route, dt_s=sc.step_s, duration_s=sc.duration_s)
+    return motion.trajectory, motion
 
 
 class RecordSampler:

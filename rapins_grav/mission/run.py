@@ -7,7 +7,6 @@ the summary dict of summary.json). Nothing here reads or writes files except thr
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -23,7 +22,8 @@ from rapins_grav.ins.sensors import realize_sensor_errors, stream
 from rapins_grav.mission import estimators as estimator_registry
 from rapins_grav.mission import evaluate, recorded_route
 from rapins_grav.mission.check import MAX_CHECK_POINTS, check_scenario  # noqa: F401 (re-exported)
-from rapins_grav.mission.config import check_seed, cruise_speed_m_s
+from rapins_grav.mission.config import check_seed
+from rapins_grav.mission.scenario import Scenario
 from rapins_grav.mission.progress import Progress
 from rapins_grav.units import ARCMIN, ARCSEC, HOUR, MGAL
 from rapins_grav.version import __version__
@@ -41,7 +41,7 @@ class Simulation:
     """What the simulator made for one run: truth, environment, sensors, the navigator's output, the gravimeter."""
 
     traj: object                 # ins.trajectory.Trajectory (truth)
-    gains: object                # ins.rapins.DampingGains
+    gains: object                # ins.damping.DampingGains (at the start of the track, computed once per run)
     sensors: object              # ins.sensors.SensorErrors
     nav: object                  # the navigator's output (ins.rapins.navigate)
     err: dict                    # navigation errors against the truth (ins.rapins.navigation_errors)
@@ -55,32 +55,27 @@ class Simulation:
     recorded: dict | None = None  # a recorded-track mission's summary block (mission.recorded_route)
 
 
-def _clean_config(cfg: dict) -> dict:
-    return {k: v for k, v in cfg.items() if not k.startswith("_")}
-
-
-def run_scenario(cfg: dict, *, seed: int | None = None, progress: bool | Progress = False,
+def run_scenario(cfg: dict | Scenario, *, seed: int | None = None, progress: bool | Progress = False,
                  keep_internals: bool = False) -> RunResult:
-    """Simulate scenario `cfg` (resolved by config.load_scenario) for run `seed` (default: simulation.seed).
+    """Simulate scenario `cfg` for run `seed` (default: simulation.seed). `cfg`: a configuration resolved by
+    config.load_scenario, checked here once (`check.check_scenario`: parsed, and the map's coverage of the route),
+    or the Scenario that check_scenario returned.
 
     BLAS runs on one thread: the hot linear algebra is many small matrices (batched 48x48 expm in the error model,
     GTSAM's own elimination), where threaded OpenBLAS is up to 15x slower on this 2-core machine, and sweeps run one
     process per core anyway. progress: True for a bar on stderr over the run's stages (weighted by their cost,
-    see `run_stages`), or a caller's `Progress` made from `run_stages(cfg, ...)` (then not finished here).
+    see `run_stages`), or a caller's `Progress` made from `run_stages(scenario, ...)` (then not finished here).
     """
     from threadpoolctl import threadpool_limits
 
-    seed = cfg["simulation"]["seed"] if seed is None else check_seed(seed, "seed")
-    has_gravity = "gravity" in cfg
-    has_fusion = "fusion" in cfg
-    if has_fusion and not has_gravity:
-        raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)",
-                         file=cfg["_source"], key="fusion")
+    seed = None if seed is None else check_seed(seed, "seed")
+    sc = cfg if isinstance(cfg, Scenario) else check_scenario(cfg)
+    seed = sc.simulation.seed if seed is None else seed
     own = not isinstance(progress, Progress)   # a caller's bar (e.g. with an outputs stage) is finished by it
-    bar = Progress(stages=run_stages(cfg), enabled=bool(progress)) if own else progress
+    bar = Progress(stages=run_stages(sc), enabled=bool(progress)) if own else progress
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            res = _run(cfg, seed, bar, keep_internals)
+            res = _run(sc, seed, bar, keep_internals)
     except BaseException:
         bar.clear()  # the error message must start on a clean line
         raise
@@ -108,58 +103,48 @@ STAGE_COST = {
 ONLINE_STAGE = estimator_registry.bound_owner("filtering").stage   # "fusion: fixed-lag smoother"
 
 
-def run_stages(cfg: dict, *, outputs: bool = False) -> list[tuple[str, float]]:
-    """The stages of a run of `cfg` in order, each with its estimated cost (s on the reference machine);
-    `outputs`: include writing result.nc, summary.json and the figures. Never raises: the configuration is
-    validated elsewhere, a value it cannot read here gives a default weight."""
-    def num(get, default):
-        try:
-            v = float(get())
-            return v if math.isfinite(v) and v > 0 else default
-        except (KeyError, TypeError, ValueError):
-            return default
+def run_stages(sc: Scenario, *, outputs: bool = False) -> list[tuple[str, float]]:
+    """The stages of a run of scenario `sc` in order, each with its estimated cost (s on the reference machine);
+    `outputs`: include writing result.nc, summary.json and the figures."""
 
     def cost(name, units=0.0, on=True):
         fixed, per = STAGE_COST[name]
         return (fixed + per * units) * bool(on)
 
-    hours = num(lambda: cfg["duration_h"], 24.0)
-    steps = hours * HOUR / num(lambda: cfg["simulation"]["step_s"], 1.0)
-    gravity = "gravity" in cfg
+    hours = sc.duration_h
+    steps = hours * HOUR / sc.step_s
+    gravity = sc.gravity is not None
     stages = [("trajectory", cost("trajectory", steps))]
     if gravity:
         stages.append(("gravity field and map", cost("gravity field and map")))
     stages += [("sensors", cost("sensors", steps)), ("RAPINS navigator", cost("RAPINS navigator", steps))]
     if gravity:
         stages.append(("gravimeter", cost("gravimeter", steps)))
-    fusion = cfg.get("fusion")
-    if isinstance(fusion, dict):
-        default = estimator_registry.graph_names()
-        est = fusion.get("estimators", fusion.get("solvers", default))
-        est = est if isinstance(est, (list, tuple)) else default
-        epochs = hours * HOUR / num(lambda: fusion["epoch_s"], 60.0)
+    fusion = sc.fusion
+    if fusion is not None:
+        epochs = hours * HOUR / fusion.epoch_s
         stages += [(e.stage, e.cost[0] + e.cost[1] * epochs)
-                   for e in estimator_registry.run_order([x for x in est if isinstance(x, str)])]
+                   for e in estimator_registry.run_order(list(fusion.estimators))]
         stages.append(("fusion: evaluation", cost("fusion: evaluation", epochs)))
     if outputs:
-        figures = bool((cfg.get("output") or {}).get("figures", True))
+        figures = sc.output.figures
         stages.append(("outputs", cost("outputs", steps) + cost("figures", on=figures)
                        + cost("gravity figures", on=figures and gravity)))
     return stages
 
 
-def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
+def _run(sc: Scenario, seed: int, bar, keep_internals: bool) -> RunResult:
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
-    sim = simulate(cfg, seed, bar, timing)
-    ds = ins_dataset(cfg, sim)
-    summary = ins_summary(cfg, seed, sim)
+    sim = simulate(sc, seed, bar, timing)
+    ds = ins_dataset(sc, sim)
+    summary = ins_summary(sc, seed, sim)
     if sim.recorded is not None:
         summary["recorded_track"] = sim.recorded
     internals = {"traj": sim.traj, "nav": sim.nav, "sensors": sim.sensors, "gains": sim.gains, "err": sim.err}
     if sim.meas is not None:
         t0 = time.perf_counter()
-        ds, summary["gravity"] = gravity_outputs(cfg, ds, sim)
+        ds, summary["gravity"] = gravity_outputs(sc, ds, sim)
         timing["gravimeter"] += time.perf_counter() - t0
         bar.step("gravimeter")
         internals.update(env=sim.env, meas=sim.meas, gc=sim.gc)
@@ -169,10 +154,10 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
         # length, 0.4 GB on a 30-day mission) are in the outputs already: free them before the fusion
         del sim
         internals = {}
-    if "fusion" in cfg:
+    if sc.fusion is not None:
         from rapins_grav.mission.fusion import run_fusion
 
-        fused = run_fusion(cfg, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar, faults=faults)
+        fused = run_fusion(sc, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar, faults=faults)
         ds = ds.merge(fused.dataset)
         summary.update(fused.summary)
         timing.update(fused.timing)
@@ -180,27 +165,15 @@ def _run(cfg: dict, seed: int, bar, keep_internals: bool) -> RunResult:
     timing["total_run"] = time.perf_counter() - t_all
     summary["timing_s"] = {k: round(v, 4) for k, v in timing.items()}
     ds.attrs.update({
-        "title": f"rapins-grav run of scenario {cfg['name']}",
-        "scenario": cfg["name"],
+        "title": f"rapins-grav run of scenario {sc.name}",
+        "scenario": sc.name,
         "seed": seed,
         "package_version": __version__,
         "Conventions": "CF-1.8",
         "error_convention": "error = computed - true",
-        "configuration_toml": tomli_w.dumps(_clean_config(cfg)),
+        "configuration_toml": tomli_w.dumps(sc.table),
     })
     return RunResult(ds, summary, internals if keep_internals else {})
-
-
-def _validate(cfg: dict, traj):
-    """The damping gains and the gravity configuration (or None) of a scenario that passed `check_scenario`."""
-    src = cfg["_source"]
-    gains = damping_gains(cfg["damping"], float(traj.lat_rad[0]), src)
-    gc = None
-    if "gravity" in cfg:
-        from rapins_grav.gravity.environment import gravity_config
-
-        gc = gravity_config(cfg["gravity"], src)
-    return gains, gc
 
 
 def map_seed(seed: int) -> int:
@@ -208,17 +181,17 @@ def map_seed(seed: int) -> int:
     return int(stream(seed, "map").integers(2**31))
 
 
-def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
-    """The simulated world of run `seed`: truth trajectory, gravity environment, sensor errors, the RAPINS
-    navigator and the gravimeter (each stochastic part from its own seeded stream). `timing` gets one entry per
-    stage, s."""
-    src = cfg["_source"]
+def simulate(sc: Scenario, seed: int, bar, timing: dict) -> Simulation:
+    """The simulated world of run `seed` of scenario `sc`: truth trajectory, gravity environment, sensor errors,
+    the RAPINS navigator and the gravimeter (each stochastic part from its own seeded stream). `timing` gets one
+    entry per stage, s."""
+    src = sc.source
     t0 = time.perf_counter()
-    dt = cfg["simulation"]["step_s"]
-    check_scenario(cfg)
-    traj, track, motion = recorded_route.route_trajectory(cfg, dt_s=dt, source=src)   # track: None if planned
+    traj, motion = recorded_route.route_trajectory(sc)   # motion: a recorded route's, else None
+    track = None if motion is None else sc.route.track
     timing["trajectory"] = time.perf_counter() - t0
-    gains, gc = _validate(cfg, traj)
+    gains = damping_gains(sc.damping, float(traj.lat_rad[0]), src)
+    gc = sc.gravity
     bar.step("trajectory")
 
     env = dg = xi = eta = None
@@ -237,16 +210,16 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
         timing["gravity_field"] = time.perf_counter() - t0
         bar.step("gravity field and map")
     faults = {}
-    fcfg = FaultConfig(**cfg["faults"])
+    fcfg = sc.faults
     if env is not None and fcfg.map_blunder_fraction > 0:
         env, faults["map_blunders"] = _blunder_environment(env, fcfg, stream(seed, "map_faults"))
 
     t0 = time.perf_counter()
-    sensors = realize_sensor_errors(cfg, traj.time_s, -traj.h_m, cruise_speed_m_s(cfg), seed)
+    sensors = realize_sensor_errors(sc.sensors, traj.time_s, -traj.h_m, sc.route.speed_m_s, seed)
     timing["sensors"] = time.perf_counter() - t0
     bar.step("sensors")
     t0 = time.perf_counter()
-    nav = navigate(traj, sensors, cfg["initial_errors"], gains, depth_loop_period_s=cfg["depth_gauge"]["loop_period_s"],
+    nav = navigate(traj, sensors, sc.initial_errors, gains, depth_loop_period_s=sc.sensors.depth_gauge.loop_period_s,
                    dg=dg, xi=xi, eta=eta)
     err = navigation_errors(traj, nav)
     timing["navigator"] = time.perf_counter() - t0
@@ -271,7 +244,7 @@ def simulate(cfg: dict, seed: int, bar, timing: dict) -> Simulation:
                                                        fcfg.gravimeter_outlier_mgal, stream(seed, "gravimeter_faults"))
             meas = dataclasses.replace(meas, dg_mgal=dgm)
         timing["gravimeter"] = time.perf_counter() - t0
-    summary = None if track is None else recorded_route.summary_block(track, motion, cfg["duration_h"] * HOUR,
+    summary = None if track is None else recorded_route.summary_block(track, motion, sc.duration_s,
                                                                       dropped)
     return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults, summary)
 
@@ -304,15 +277,15 @@ def _sample_along(sampler, traj) -> np.ndarray:
     return out
 
 
-def _output_index(cfg: dict, n: int) -> np.ndarray:
-    step = int(round(cfg["simulation"]["output_interval_s"] / cfg["simulation"]["step_s"]))
+def _output_index(sc: Scenario, n: int) -> np.ndarray:
+    step = int(round(sc.simulation.output_interval_s / sc.step_s))
     return np.arange(0, n, step)
 
 
-def ins_dataset(cfg: dict, sim: Simulation) -> xr.Dataset:
+def ins_dataset(sc: Scenario, sim: Simulation) -> xr.Dataset:
     """The `time` part of result.nc: truth, RAPINS state and errors, the sea current (see README "Conventions")."""
     traj, nav, err, sensors = sim.traj, sim.nav, sim.err, sim.sensors
-    ix = _output_index(cfg, traj.time_s.size)
+    ix = _output_index(sc, traj.time_s.size)
     deg = np.degrees
     ds = xr.Dataset(coords={"time": ("time", traj.time_s[ix], {"units": "s", "long_name": "time since mission start"})})
 
@@ -355,15 +328,15 @@ def _max_from(time_s, values, scale, t0_s):
     return float(np.max(np.abs(np.asarray(values)[keep])) / scale) if keep.any() else None
 
 
-def ins_summary(cfg: dict, seed: int, sim: Simulation) -> dict:
+def ins_summary(sc: Scenario, seed: int, sim: Simulation) -> dict:
     """The `scenario`, `seed`, `duration_h`, `ins` and `damping` blocks of summary.json."""
     traj, err, gains = sim.traj, sim.err, sim.gains
     evaluate.require_finite("INS navigation error", traj.time_s, err["err_north"], err["err_east"], err["err_pitch"],
                             err["err_roll"], err["err_azimuth"])
     return {
-        "scenario": cfg["name"],
+        "scenario": sc.name,
         "seed": seed,
-        "duration_h": cfg["duration_h"],
+        "duration_h": sc.duration_h,
         "ins": {
             "position_error_m": evaluate.position_stats(err["err_north"], err["err_east"]),
             "drift_rate_nmi_per_h": evaluate.drift_rate_nmi_per_h(traj.time_s, err["err_north"], err["err_east"]),
@@ -384,12 +357,12 @@ def ins_summary(cfg: dict, seed: int, sim: Simulation) -> dict:
     }
 
 
-def gravity_outputs(cfg: dict, ds: xr.Dataset, sim: Simulation) -> tuple[xr.Dataset, dict]:
+def gravity_outputs(sc: Scenario, ds: xr.Dataset, sim: Simulation) -> tuple[xr.Dataset, dict]:
     """Gravity along the output grid and per measurement (`meas_time`), and the summary's `gravity` block."""
     traj, nav, env, meas = sim.traj, sim.nav, sim.env, sim.meas
     t_out = ds["time"].values
-    ix = _output_index(cfg, traj.time_s.size)
-    dt = cfg["simulation"]["step_s"]
+    ix = _output_index(sc, traj.time_s.size)
+    dt = sc.step_s
     lat_t = np.interp(meas.time_s, traj.time_s, traj.lat_rad)
     lon_t = np.interp(meas.time_s, traj.time_s, traj.lon_rad)
     lat_i = np.interp(meas.time_s, traj.time_s, nav.lat)
