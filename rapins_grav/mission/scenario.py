@@ -3,7 +3,7 @@
 `mission.config.load_scenario` reads the TOML, applies the `--set` overrides (dotted keys) and checks every key of
 the sections config.SCHEMA knows (type, range, default); the result is a plain dict, so that sweeps and overrides
 keep working on the dotted keys. `parse_scenario` turns it into a `Scenario`: the settings of every stage as the
-typed object of the layer that uses it (`ins.specs`, `ins.damping.DampingSpec`, `ins.trajectory.RouteSpec` and
+typed object of the layer that uses it (`ins.specs`, `ins.damping.DampingSpec`, `ins.route_plan.RouteSpec` and
 its MotionPlan, `gravity.environment.GravityConfig`, `gravity.faults.FaultConfig`, `mission.fusion_config.
 FusionConfig`), after the checks that join keys of several sections (a loop no faster than a navigator step, the
 output interval a multiple of the step, the damped period against the Schuler period at the start, the fusion epoch
@@ -28,7 +28,8 @@ from rapins_grav.gravity.faults import FaultConfig
 from rapins_grav.ins.damping import DampingSpec, check_damping
 from rapins_grav.ins.specs import (AccelerometerSpec, DepthGaugeSpec, GyroSpec, InitialErrors, LogSpec,
                                    SensorSpec)
-from rapins_grav.ins.trajectory import MAX_SAMPLES, MotionPlan, RouteSpec, plan_route, sample_plan
+from rapins_grav.ins.route_plan import RouteSpec, plan_route
+from rapins_grav.ins.trajectory import MAX_SAMPLES, MotionPlan, sample_plan
 from rapins_grav.mission import recorded_route
 from rapins_grav.mission.route_table import route_spec
 from rapins_grav.units import HOUR, MGAL_LIMIT
@@ -52,7 +53,7 @@ class PlannedRoute:
 
     Attributes
     ----------
-    spec : ins.trajectory.RouteSpec
+    spec : ins.route_plan.RouteSpec
         The route (mission.route_table).
     plan : ins.trajectory.MotionPlan
         Its segment plan covering [0, duration]; the truth trajectory is it sampled at the step.
@@ -191,13 +192,8 @@ def _gravity(cfg: dict, source: str, dt: float, duration_s: float):
     """The GravityConfig of the [gravity] table (its area read, its map file readable), its gravimeter times
     within the mission."""
     from rapins_grav.gravity.environment import gravity_config
-    from rapins_grav.gravity.maps import MAX_RESOLUTION_ARCMIN, MIN_RESOLUTION_ARCMIN
 
     gc = gravity_config(cfg["gravity"], source)
-    res = gc.map_resolution_arcmin
-    if gc.area is not None and not MIN_RESOLUTION_ARCMIN <= res <= MAX_RESOLUTION_ARCMIN:
-        raise InputError(f"expected a map resolution in {MIN_RESOLUTION_ARCMIN:g}..{MAX_RESOLUTION_ARCMIN:g} "
-                         f"arcmin, got {res:g}", file=source, key="gravity.map_resolution_arcmin")
     for name in ("measurement_interval_s", "filter_time_constant_s"):
         v = getattr(gc.gravimeter, name)
         if not dt <= v <= duration_s:
@@ -228,8 +224,9 @@ def parse_scenario(cfg: dict | Scenario) -> Scenario:
 
     Checks, in this order, with one InputError naming the file and the key: the number of navigator steps, the
     output interval, loops no faster than a step, the sensors' per-axis lists, the [faults] fractions (0..1) and
-    sizes, the route, the damped period against the Schuler period at the start, the [gravity] table (map
-    resolution, gravimeter times, the area or the map file), the [fusion] table. The map's coverage of the route is
+    sizes, the route, the damped period against the Schuler period at the start, the [gravity] table (its keys
+    by gravity.environment.GRAVITY_SCHEMA and gravity_config, the gravimeter times, the area or the map file), the
+    [fusion] table. The map's coverage of the route is
     `check_coverage`.
     """
     if isinstance(cfg, Scenario):
