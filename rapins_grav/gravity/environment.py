@@ -24,6 +24,9 @@ A scenario's `[gravity]` table (keys below, units in the names) names exactly on
                                     #   "from_truth": a product made from the truth (grid + residual) as a
                                     #   synthetic area's is, at map_resolution_arcmin with map_error_mgal
     deflections = true              # force the INS with the deflections of the vertical of the same field
+    map_posterior_file = "m1/map_posterior.nc"   # areas: a previous run's posterior map as the navigator's map (the
+                                    #   truth stays the area's; relative to the scenario; gravity.posterior_map)
+    map_posterior_solver = "batch"  #   or "online": whose posterior to read
     [gravity.gravimeter]            # see gravity.gravimeter.GravimeterConfig
 
 Synthetic area: the truth is deterministic from the area (its own seed); the map is the truth low-passed to the
@@ -88,14 +91,22 @@ GRAVITY_SCHEMA = {
     "residual_model": Field(str, None, choices=RESIDUAL_MODELS),
     "map_lowpass_arcmin": Field(float, 0.0, **NONNEG, maximum=ARCMIN_LIMIT),
     "map_product": Field(str, None, choices=MAP_PRODUCTS),
+    "map_posterior_file": Field(str, None), "map_posterior_solver": Field(str, "batch"),
 }
 KEYS = {*GRAVITY_SCHEMA, *MODEL_KEYS[1:], "gravimeter"}
 
 
 def exclusive_sources(gravity: dict, set_keys) -> dict:
-    """`gravity` without the keys of the other field sources when an override set one source's key (e.g.
-    --set gravity.map_file=... on a scenario that names an area: the file replaces the area). `set_keys`: the
-    gravity keys the override set. Keys of two sources set together are left for gravity_config to refuse."""
+    """The [gravity] table without the keys of the other field sources when an override set one source's key (e.g.
+    --set gravity.map_file=... on a scenario that names an area: the file replaces the area). Keys of two sources
+    set together are left for gravity_config to refuse.
+
+    Parameters
+    ----------
+    gravity, set_keys : dict, collection of str
+        The [gravity] table and the gravity keys the override set (`gravity` is returned itself, unchanged, when
+        not exactly one source was set).
+    """
     chosen = [src for src, keys in SOURCE_KEYS.items() if keys[0] in set_keys]
     if len(chosen) != 1:
         return gravity
@@ -107,6 +118,28 @@ def exclusive_sources(gravity: dict, set_keys) -> dict:
 
 @dataclass(frozen=True)
 class GravityConfig:
+    """The checked [gravity] table (the module docstring lists its keys).
+
+    Attributes
+    ----------
+    area, map_file : str or None
+        The field's source: an area preset (its name or path) or a real grid's absolute path; `model` is the
+        third, a global model's region (`gravity.models.GridRequest`). Exactly one is set.
+    map_resolution_arcmin : float
+        Node spacing of the map product, arcmin.
+    map_error_mgal, map_error_corr_km : float
+        The correlated map error: 1 sigma, mGal, and its 1/e length, km.
+    residual_sigma_mgal, residual_corr_km : float
+        Real grids: the residual's sigma, mGal, and half-value distance, km (`residual_model`).
+    deflections : bool
+        Force the INS with the deflections of the vertical.
+    gravimeter : GravimeterConfig
+    residual_model : str
+        Real grids: "none", "markov2" or "tscherning_rapp".
+    map_lowpass_arcmin, map_product : float, str
+        Real grids: Gaussian low-pass of the map, arcmin (0: none); "grid" (the grid is the map) or "from_truth".
+    """
+
     area: str | None
     map_file: str | None
     map_resolution_arcmin: float
@@ -120,9 +153,12 @@ class GravityConfig:
     residual_model: str = "none"
     map_lowpass_arcmin: float = 0.0
     map_product: str = "grid"            # real grids: "grid" (the grid is the map) or "from_truth"; areas ignore it
+    map_posterior_file: str | None = None   # areas: a previous run's map_posterior.nc as the map (gravity.posterior_map)
+    map_posterior_solver: str = "batch"
 
     @property
     def real(self) -> bool:
+        """Whether the field is a real grid or a global model (no synthetic area)."""
         return self.area is None
 
 
@@ -154,7 +190,27 @@ def gravity_config(table: dict, source: str) -> GravityConfig:
     return GravityConfig(area, map_file, v["map_resolution_arcmin"], v["map_error_mgal"], v["map_error_corr_km"],
                          v["residual_sigma_mgal"], v["residual_corr_km"], v["deflections"],
                          gravimeter_config_from_dict(table.get("gravimeter", {}), source), req,
-                         _residual_model(v, source), v["map_lowpass_arcmin"], product)
+                         _residual_model(v, source), v["map_lowpass_arcmin"], product,
+                         *_posterior_keys(table, v, source))
+
+
+def _posterior_keys(table: dict, v: dict, source: str) -> tuple:
+    """(map_posterior_file absolute path or None, solver) of the [gravity] table (synthetic areas only); `v` as in
+    `_field_sources`."""
+    if v["map_posterior_file"] is None:
+        if "map_posterior_solver" in table:
+            raise InputError("applies with gravity.map_posterior_file only", file=source,
+                             key="gravity.map_posterior_solver")
+        return None, "batch"
+    if v["area"] is None:
+        raise InputError("a posterior map keeps a synthetic area's truth: set gravity.area (not a real grid)",
+                         file=source, key="gravity.map_posterior_file")
+    if not v["map_error_mgal"] > 0:
+        raise InputError("a posterior map needs the stock map error it refines: gravity.map_error_mgal > 0",
+                         file=source, key="gravity.map_error_mgal")
+    from rapins_grav.gravity.posterior_map import resolve_posterior_file
+
+    return resolve_posterior_file(v["map_posterior_file"], v["map_posterior_solver"], source)
 
 
 def _field_sources(table: dict, v: dict, source: str) -> str:
@@ -376,7 +432,7 @@ def _map_noiseless(area_path: str, resolution_arcmin: float) -> xr.Dataset:
     return make_map(_truth(area_path), resolution_arcmin=resolution_arcmin, map_error_mgal=0.0, seed=0)
 
 
-def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
+def _area_environment(gc: GravityConfig, map_seed: int, source: str = "") -> GravityEnvironment:
     from rapins_grav.gravity.interp import MapSampler
     from rapins_grav.gravity.maps import make_map
 
@@ -385,6 +441,12 @@ def _area_environment(gc: GravityConfig, map_seed: int) -> GravityEnvironment:
                   map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
     name = Path(gc.area).stem
     desc = f"area {name}, map {gc.map_resolution_arcmin:g}' with {gc.map_error_mgal:g} mGal error"
+    if gc.map_posterior_file is not None:   # the navigator's map is a previous run's posterior; the truth stays
+        from rapins_grav.gravity.posterior_map import apply_posterior
+
+        mp = apply_posterior(mp, gc.map_posterior_file, gc.map_posterior_solver, name, gc.map_error_mgal,
+                             source or gc.area)
+        desc += f", corrected by the {gc.map_posterior_solver} posterior {Path(gc.map_posterior_file).name}"
     # sampler names are the `file` of out-of-area errors: name the area file
     tdg = MapSampler.from_dataarray(truth["dg"], name=f"{gc.area} (truth field)")
     txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
@@ -425,7 +487,7 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
         Naming gravity.map_file or gravity.model_region_deg when a real grid does not cover the route.
     """
     if gc.area is not None:
-        return _area_environment(gc, map_seed)
+        return _area_environment(gc, map_seed, source)
     from rapins_grav.gravity.real_environment import real_environment
 
     return real_environment(gc, map_seed, source, track, residual_seed)
