@@ -19,9 +19,8 @@ from rapins_grav.gravity.faults import FaultConfig, blunder_map, outlier_reading
 from rapins_grav.ins import earth
 from rapins_grav.ins.rapins import damping_gains, navigate, navigation_errors
 from rapins_grav.ins.sensors import realize_sensor_errors, stream
-from rapins_grav.ins.trajectory import sample_plan, sample_times
 from rapins_grav.mission import estimators as estimator_registry
-from rapins_grav.mission import evaluate
+from rapins_grav.mission import evaluate, recorded_route
 from rapins_grav.mission.check import MAX_CHECK_POINTS, check_scenario  # noqa: F401 (re-exported)
 from rapins_grav.mission.config import check_seed
 from rapins_grav.mission.scenario import Scenario
@@ -54,6 +53,7 @@ class Simulation:
     eta: np.ndarray | None = None
     meas: object = None          # gravity.gravimeter processed measurements
     faults: dict = field(default_factory=dict)  # injected faults: "map_blunders" (map-shaped mask), "outliers" (M,)
+    recorded: dict | None = None  # a recorded-track mission's summary block (mission.recorded_route)
 
 
 def run_scenario(cfg: dict | Scenario, *, seed: int | None = None, progress: bool | Progress = False,
@@ -140,6 +140,8 @@ def _run(sc: Scenario, seed: int, bar, keep_internals: bool) -> RunResult:
     sim = simulate(sc, seed, bar, timing)
     ds = ins_dataset(sc, sim)
     summary = ins_summary(sc, seed, sim)
+    if sim.recorded is not None:
+        summary["recorded_track"] = sim.recorded
     internals = {"traj": sim.traj, "nav": sim.nav, "sensors": sim.sensors, "gains": sim.gains, "err": sim.err}
     if sim.meas is not None:
         t0 = time.perf_counter()
@@ -188,7 +190,8 @@ def simulate(sc: Scenario, seed: int, bar, timing: dict) -> Simulation:
     entry per stage, s."""
     src = sc.source
     t0 = time.perf_counter()
-    traj = sample_plan(sc.route.plan, sample_times(sc.step_s, sc.duration_s, src), src)
+    traj, motion = recorded_route.route_trajectory(sc)   # motion: a recorded route's, else None
+    track = None if motion is None else sc.route.track
     timing["trajectory"] = time.perf_counter() - t0
     gains = damping_gains(sc.damping, float(traj.lat_rad[0]), src)
     gc = sc.gravity
@@ -201,6 +204,8 @@ def simulate(sc: Scenario, seed: int, bar, timing: dict) -> Simulation:
         t0 = time.perf_counter()
         env = build_environment(gc, map_seed(seed), src, track=(traj.lat_rad, traj.lon_rad, traj.time_s),
                                 residual_seed=int(stream(seed, "residual").integers(2**31)))
+        if track is not None:   # the truth along the track is the record's anomaly, not the field
+            env = recorded_route.with_recorded_truth(env, track)
         dg = _sample_along(env.truth_dg, traj) * MGAL
         if env.truth_xi is not None:
             xi = _sample_along(env.truth_xi, traj) * ARCSEC
@@ -223,13 +228,17 @@ def simulate(sc: Scenario, seed: int, bar, timing: dict) -> Simulation:
     timing["navigator"] = time.perf_counter() - t0
     bar.step("RAPINS navigator")
 
-    meas = None
+    meas, dropped = None, 0
     if gc is not None:
         from rapins_grav.gravity.gravimeter import process_gravimeter, read_gravimeter
 
         t0 = time.perf_counter()
         reading = read_gravimeter(traj.time_s, nav.f_z_platform, gc.gravimeter, stream(seed, "gravimeter"))
         meas = process_gravimeter(traj.time_s, reading, nav.lat, nav.h, nav.vel_e, nav.vel_n, gc.gravimeter)
+        if track is not None:   # no measurement from a gap of the record (its truth is unknown)
+            from rapins_grav.gravity.gravimeter import startup_transient_s
+
+            meas, dropped = recorded_route.drop_gap_measurements(meas, track, startup_transient_s(gc.gravimeter))
         if meas.time_s.size == 0:
             raise InputError("the mission is too short for the gravimeter filter start-up", file=src,
                              key="duration_h")
@@ -238,7 +247,9 @@ def simulate(sc: Scenario, seed: int, bar, timing: dict) -> Simulation:
                                                        fcfg.gravimeter_outlier_mgal, stream(seed, "gravimeter_faults"))
             meas = dataclasses.replace(meas, dg_mgal=dgm)
         timing["gravimeter"] = time.perf_counter() - t0
-    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults)
+    summary = None if track is None else recorded_route.summary_block(track, motion, sc.duration_s,
+                                                                      dropped)
+    return Simulation(traj, gains, sensors, nav, err, gc, env, dg, xi, eta, meas, faults, summary)
 
 
 def _blunder_environment(env, fcfg: FaultConfig, rng):

@@ -30,6 +30,7 @@ from rapins_grav.ins.specs import (AccelerometerSpec, DepthGaugeSpec, GyroSpec, 
                                    SensorSpec)
 from rapins_grav.ins.route_plan import RouteSpec, plan_route
 from rapins_grav.ins.trajectory import MAX_SAMPLES, MotionPlan, sample_plan
+from rapins_grav.mission import recorded_route
 from rapins_grav.mission.route_table import route_spec
 from rapins_grav.units import HOUR, MGAL_LIMIT
 
@@ -98,7 +99,7 @@ class Scenario:
     description: str
     duration_h: float
     simulation: SimulationSpec
-    route: PlannedRoute
+    route: Any                   # PlannedRoute, or mission.recorded_route.RecordedRoute
     initial_errors: InitialErrors
     sensors: SensorSpec
     damping: DampingSpec
@@ -209,6 +210,15 @@ def _gravity(cfg: dict, source: str, dt: float, duration_s: float):
     return gc
 
 
+def _route(table: dict, source: str, duration_s: float):
+    """The PlannedRoute (spec and motion plan) of a `[route]` table, or the RecordedRoute (its track read and
+    checked) of a `kind = "recorded"` one (mission.recorded_route)."""
+    if recorded_route.is_recorded(table):
+        return recorded_route.parse_recorded_route(table, source, duration_s)
+    spec = route_spec(table, source)
+    return PlannedRoute(spec=spec, plan=plan_route(spec, duration_s=duration_s, source=source), table=table)
+
+
 def parse_scenario(cfg: dict | Scenario) -> Scenario:
     """The Scenario of a configuration resolved by `mission.config.load_scenario` (a Scenario is returned as is).
 
@@ -227,10 +237,9 @@ def parse_scenario(cfg: dict | Scenario) -> Scenario:
     duration_s = cfg["duration_h"] * HOUR
     sensors = sensor_spec(cfg, src)
     faults = _faults(cfg["faults"], src)
-    spec = route_spec(cfg["route"], src)
-    plan = plan_route(spec, duration_s=duration_s, source=src)
+    route = _route(cfg["route"], src, duration_s)
     damping = DampingSpec(**cfg["damping"])
-    check_damping(damping, float(plan.lat0), src)
+    check_damping(damping, route.plan.lat0 if isinstance(route, PlannedRoute) else route.lat0_rad, src)
     if "fusion" in cfg and "gravity" not in cfg:
         raise InputError("a [fusion] table needs a [gravity] table (the map and the gravimeter)", file=src,
                          key="fusion")
@@ -242,7 +251,6 @@ def parse_scenario(cfg: dict | Scenario) -> Scenario:
         fc = fusion_config(cfg["fusion"], src, step_s=dt, gravimeter_interval_s=gc.gravimeter.measurement_interval_s,
                            duration_s=duration_s)
     _check_map_posterior(bool(cfg["output"].get("map_posterior")), fc, src)
-    route = PlannedRoute(spec=spec, plan=plan, table=cfg["route"])
     return Scenario(source=src, name=cfg["name"], description=cfg["description"], duration_h=cfg["duration_h"],
                     simulation=SimulationSpec(**cfg["simulation"]), route=route,
                     initial_errors=InitialErrors(**cfg["initial_errors"]), sensors=sensors, damping=damping,
@@ -270,6 +278,8 @@ def check_coverage(sc: Scenario) -> None:
         return
     from rapins_grav.gravity.environment import check_track_on_map
 
+    if isinstance(sc.route, recorded_route.RecordedRoute):   # the records on the map, by line
+        return recorded_route.check_on_map(sc.gravity, sc.route.track, sc.duration_s, sc.source)
     dt = sc.simulation.step_s
     n_end = int(math.floor(sc.duration_s / dt + 1e-9))  # the last navigator step
     times = np.linspace(0.0, n_end * dt, min(n_end, MAX_CHECK_POINTS) + 1)
