@@ -79,7 +79,7 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     from rapins_grav.gravity.gravimeter import GravimeterMeasurements
     from rapins_grav.gravity.gravimeter_filter import apply_processing_filter
     from rapins_grav.ins.rapins import damping_gains, ideal_output
-    from rapins_grav.ins.trajectory import sample_plan, sample_times
+    from rapins_grav.mission.recorded_route import route_trajectory
     from rapins_grav.estimation.map_error import model_of
     from rapins_grav.ins.state_layout import INS
     from rapins_grav.mission.measurement import build_problem, true_jacobian
@@ -93,8 +93,8 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     seed = sc.simulation.seed if seed is None else check_seed(seed, "--seed")
     timing = {}
     t0 = time.perf_counter()
-    if traj is None:   # the planned track: a prediction is made before the mission, along the route's plan
-        traj = sample_plan(sc.route.plan, sample_times(sc.step_s, sc.duration_s, src), src)
+    if traj is None:   # the planned track (a prediction is made before the mission), or the recorded one
+        traj = route_trajectory(sc)[0]
     gains = damping_gains(sc.damping, float(traj.lat_rad[0]), src)
     gc = sc.gravity
     timing["trajectory"] = time.perf_counter() - t0
