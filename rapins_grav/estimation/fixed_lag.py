@@ -11,10 +11,10 @@ Relinearization is ours. Every `relinearize_every` epochs the gravity rows of th
 are evaluated at the current estimate in one vectorized map call; a row whose value or position gradient there
 differs from its linearization by more than the tolerances is replaced by the row linearized there
 (`factorsToRemove`). A fixed-lag smoother that never
-relinearizes is a Kalman filter (on the 24 h survey: 427 m RMS against 404 m with relinearization); relinearizing
+relinearizes is a Kalman filter (less accurate on the survey: docs/gtsam.md); relinearizing
 only where the map's curvature makes the old row wrong keeps the lag's benefit at a cost paid only there. ISAM2's
 own rule (a normalized state change) relinearizes ~25 variables and re-eliminates the whole window every update
-(1.3-3.6 ms per update against 0.2 ms without, measured).
+(several times the cost of an update without it: docs/gtsam.md).
 
 Map-error nodes (spatial model): a node's timestamp is refreshed each time a measurement touches it, so a node stays
 while the track is near it and is marginalized with the epochs once untouched for the lag. Its marginal (mean,
@@ -22,8 +22,8 @@ sigma) is kept; when the track comes back, the node re-enters as a new variable 
 a revisit after the lag sees what the earlier pass learned (its correlation with the rest of the graph at the time
 it left is not kept: an approximation, docs/fusion.md). Timestamps are quantized to `block_s`, so the window's
 oldest epochs are marginalized together once per block instead of one per update: marginalizing an epoch that
-shares cliques with nodes makes GTSAM re-eliminate those cliques (measured 2.5-14 ms per update one epoch at a
-time, 0.4-0.8 ms in 30 min blocks).
+shares cliques with nodes makes GTSAM re-eliminate those cliques (a per-epoch cost several times a block's:
+docs/gtsam.md).
 
 The returned mean at epoch k is the *filtered* estimate (when k was the newest key). Its covariance is owned by a
 covariance-form filter fed the same rows (`estimation.forward`), not by GTSAM's marginal of the newest key: the filter
@@ -120,6 +120,7 @@ class _NodeState:
             graph.add(container(factor, dims, self.zeros))
 
     def touch(self, ids: np.ndarray, stamps: dict, t_now: float):
+        """Renew the timestamp of the nodes `ids` to `t_now` (s) so that the smoother keeps them in its window."""
         for i in np.unique(ids):
             if self.stamp[i] < t_now:
                 stamps[int(self.key[i])] = t_now
@@ -186,6 +187,7 @@ class _Rows:
         return out
 
     def take(self, idx: np.ndarray) -> "_Rows":
+        """The rows at `idx`, every per-row array indexed alike."""
         sub = _Rows.__new__(_Rows)
         for name in ("js", "sig", "h", "r", "a", "inside", "y", "aw", "bw", "ids", "an", "node_val", "anw"):
             v = getattr(self, name)
@@ -381,6 +383,7 @@ class _Window:
             setattr(self, name, [])
 
     def add(self, smoother, rows: _Rows, ks: np.ndarray):
+        """Record the inside rows of `rows` (epochs `ks`) with their factor slots in the smoother."""
         keep = np.flatnonzero(rows.inside)
         if not keep.size:
             return

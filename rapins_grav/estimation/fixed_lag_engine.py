@@ -34,6 +34,8 @@ class Engine:
         self._delta = None
 
     def update(self, graph, theta, stamps, remove=None):
+        """The smoother's update (new factors, values, key timestamps, factor slots to remove), remembering each new
+        key's linearization point; returns GTSAM's result."""
         for key in theta.keys():
             self.lin[key] = theta.atVector(key)
         self._delta = None

@@ -51,9 +51,11 @@ class Skipped:
 
     @property
     def total(self) -> int:
+        """All skipped records, every reason counted."""
         return sum(getattr(self, f.name) for f in fields(self))
 
     def as_dict(self) -> dict[str, int]:
+        """The counts by reason, as written to summary.json's `recorded_track` block."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
@@ -121,14 +123,17 @@ class RecordedTrack:
 
     @property
     def n_records(self) -> int:
+        """The number of records kept."""
         return int(self.time_s.size)
 
     @property
     def duration_s(self) -> float:
+        """Time from the first to the last kept record, s."""
         return float(self.time_s[-1] - self.time_s[0])
 
     @property
     def n_gaps(self) -> int:
+        """The number of gaps longer than the reader's gap limit."""
         return int(self.gap_start_s.size)
 
     def anomaly_at(self, t_s) -> np.ndarray:

@@ -42,6 +42,7 @@ class Table:
 
     @property
     def n_records(self) -> int:
+        """The number of records (lines with data) in the table."""
         return int(self.start.size)
 
     @property
