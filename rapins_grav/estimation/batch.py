@@ -30,6 +30,7 @@ from rapins_grav.estimation.monitor import Monitor, MonitorConfig, alert_step, r
 from rapins_grav.estimation.node_posterior import joint_from_graph
 
 MONITOR_ROUNDS = 3      # the batch's test-adapt-solve rounds at most (estimation.monitor)
+BATCH_WINDOW_H = 24.0   # the windowed batch's window, h (fusion.batch_window_h; docs/long_missions.md)
 from rapins_grav.estimation.problem import (
     FusionProblem,
     true_position,
@@ -67,7 +68,9 @@ def _gravity_eval(nz: Normalized, y: np.ndarray, yn: np.ndarray) -> _Rows:
 def _cost(nz: Normalized, y: np.ndarray, yn: np.ndarray, rows: _Rows) -> float:
     p = nz.p
     c = nz.linear_cost(y) + float(np.sum(robust_loss(rows.r[rows.inside], p.robust, p.robust_k)))
-    return c + (nz.node_prior_cost(yn) if nz.n_nodes else 0.0)
+    c = c + (nz.node_prior_cost(yn) if nz.n_nodes else 0.0)
+    carried = getattr(nz, "carried_cost", None)        # a window's prior carried from the previous window
+    return c if carried is None else c + carried(y, yn)
 
 
 def _gravity_factors(nz: Normalized, y, yn, rows: _Rows, graph: gtsam.GaussianFactorGraph):
@@ -141,7 +144,7 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
                  initial_offset=None, basin_kwargs: dict | None = None, progress: Callable | None = None,
                  cost_rtol: float | None = None, monitor: MonitorConfig | None = None, start=None,
-                 passes: int = 2, node_posterior: bool = False) -> FusionSolution:
+                 passes: int = 2, node_posterior: bool = False, window_h: float | None = None) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     With map-error nodes or a gradient variance (``meas_grad_var``) the problem is solved in `passes` passes, each
@@ -175,6 +178,11 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         Passes with map-error nodes or a gradient variance.
     node_posterior : bool
         Also return the nodes' joint posterior (`estimation.node_posterior`, ``FusionSolution.node_posterior``).
+    window_h : float, optional
+        The windowed batch's window, h (`estimation.windowed_batch`; None: BATCH_WINDOW_H, the
+        ``fusion.batch_window_h`` default; 0: never windowed): a mission longer than
+        ``windowed_batch.WINDOWED_ABOVE`` windows is solved in overlapping windows of this length, in memory bounded
+        by one window; a shorter one as one system, as always.
 
     Returns
     -------
@@ -182,7 +190,8 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     """
     t_start = time.perf_counter()
     p = problem
-    nz = Normalized(p)
+    eng = _engine(p, BATCH_WINDOW_H if window_h is None else float(window_h))
+    nz = eng.normalized(p)
     if start is not None:
         y, yn, note = start[0] / nz.s, np.asarray(start[1], float) / nz.s_node, ""
     else:
@@ -195,40 +204,40 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     pos_cov, fwd = None, None
     n_pass = max(1, passes) if two_stage else 1
     for i in range(n_pass):
-        q = _pass_problem(p, nz, y, pos_cov)
-        nzq = _normalized(q, nz)
-        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
+        q = _pass_problem(p, nz, y, pos_cov, eng.amend)
+        nzq = eng.renormalized(q, nz)
+        y, yn, rows, it, converged, msg = eng.solve(nzq, y, yn, first=i == 0 and start is None, **opts)
         iterations += it
         if two_stage and (i < n_pass - 1 or monitor is not None):
-            fwd = _forward(nzq, y, yn, rows)
+            fwd = eng.forward(nzq, y, yn, rows)
             pos_cov = fwd[2]
     q, nzq, y, yn, rows, it, converged, msg, mon, lam = _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts,
-                                                                        converged, msg)
+                                                                        converged, msg, eng)
     iterations += it
     messages += [m for m in msg if m]
-    cov_y, node_var, err = _marginals(nzq, y, yn, rows)
+    var_y, pos_y, node_var, err = eng.marginals(nzq, y, yn, rows)
     messages += [f"GTSAM failed computing the marginals: {err}"] if err else []
     messages += [m for m in [_outside_note(q, rows.inside)] if m]
-    sol = _solution(q, nzq.s, y, cov_y, iterations, converged and not err, "; ".join(messages),
-                    time.perf_counter() - t_start)
+    sol = _solution_of(q, nzq.s, y, var_y, pos_y, iterations, converged and not err, "; ".join(messages),
+                       time.perf_counter() - t_start)
     if nzq.n_nodes:
-        sol = _with_nodes(sol, yn * nzq.s_node, np.sqrt(node_var) * nzq.s_node)
-        sol = _with_posterior(sol, nzq, y, yn, rows) if node_posterior else sol
+        sol = eng.with_nodes(sol, nzq, y, yn, rows, node_var, node_posterior)
     if mon is not None:
         sol = _with_monitor(sol, mon, np.interp(q.epoch_time_s, q.meas_time_s, lam) if q.n_meas else
                             np.ones(q.n_epochs))
     return sol
 
 
-def _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts, converged, msg):
+def _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts, converged, msg, eng):
     """The consistency monitor's test-adapt-solve rounds (at most MONITOR_ROUNDS; none without `monitor`) after the
     last pass: test the innovations of the forward filter over the linearization (`fwd` if given), scale the
-    variances of the measurements in the alerts' spans and solve again. Returns the final (problem, its Normalized,
-    y, yn, rows, iterations, converged, messages) and (the first test's Monitor or None, the variance factors (M,))."""
+    variances of the measurements in the alerts' spans and solve again (with the engine `eng`). Returns the final
+    (problem, its Normalized, y, yn, rows, iterations, converged, messages) and (the first test's Monitor or None,
+    the variance factors (M,))."""
     mon, iterations = None, 0
     lam = np.ones(q.n_meas)
     for _ in range(MONITOR_ROUNDS if monitor is not None else 0):
-        nu, s, _ = fwd if fwd is not None else _forward(nzq, y, yn, rows)
+        nu, s, _ = fwd if fwd is not None else eng.forward(nzq, y, yn, rows)
         fwd = None
         ok = np.isfinite(nu)
         m = run_monitor(q.meas_time_s[ok], nu[ok], s[ok], monitor, t0=float(q.epoch_time_s[0]))
@@ -237,11 +246,49 @@ def _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts, converged, msg):
             break
         step = alert_step(m, q.meas_time_s)
         lam *= step
-        q = replace(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
-        nzq = _normalized(q, nzq)
-        y, yn, rows, it, converged, msg = _gauss_newton(nzq, y, yn, **opts)
+        q = eng.amend(q, meas_sigma_mgal=q.meas_sigma_mgal * np.sqrt(step))
+        nzq = eng.renormalized(q, nzq)
+        y, yn, rows, it, converged, msg = eng.solve(nzq, y, yn, **opts)
         iterations += it
     return q, nzq, y, yn, rows, iterations, converged, msg, mon, lam
+
+
+class _WholeEngine:
+    """The whole mission as one GTSAM system: the operations `smooth_batch` asks of its engine (the windowed one is
+    `windowed_batch.WindowedEngine`)."""
+
+    normalized = staticmethod(Normalized)
+    amend = staticmethod(replace)
+
+    @staticmethod
+    def forward(nz, y, yn, rows):
+        return _forward(nz, y, yn, rows)
+
+    @staticmethod
+    def renormalized(q, like):
+        return _normalized(q, like)
+
+    @staticmethod
+    def solve(nz, y, yn, *, first=False, **opts):
+        return _gauss_newton(nz, y, yn, **opts)
+
+    @staticmethod
+    def marginals(nz, y, yn, rows):
+        cov, var, err = _marginals(nz, y, yn, rows)
+        ij = [nz.p.i_north, nz.p.i_east]
+        return np.einsum("kii->ki", cov), cov[:, ij][:, :, ij], var, err
+
+    @staticmethod
+    def with_nodes(sol, nz, y, yn, rows, node_var, posterior: bool) -> FusionSolution:
+        sol = _with_nodes(sol, yn * nz.s_node, np.sqrt(node_var) * nz.s_node)
+        return _with_posterior(sol, nz, y, yn, rows) if posterior else sol
+
+
+def _engine(p: FusionProblem, window_h: float):
+    """The whole-mission engine, or the windowed one for a mission longer than WINDOWED_ABOVE windows."""
+    from rapins_grav.estimation import windowed_batch as wb
+
+    return wb.WindowedEngine(p, window_h) if wb.windowed(p, window_h) else _WholeEngine()
 
 
 def _normalized(q: FusionProblem, like: Normalized) -> Normalized:
@@ -264,16 +311,17 @@ def _base_graph(nz: Normalized) -> gtsam.GaussianFactorGraph:
     return nz._base
 
 
-def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov) -> FusionProblem:
+def _pass_problem(p: FusionProblem, nz: Normalized, y: np.ndarray, pos_cov, amend=replace) -> FusionProblem:
     """The problem of one pass: nodes read at the estimated true track of `y`, and the measurement variance plus
-    the map-error gradient term meas_grad_var x trace(P_pos) (from the previous pass's position covariance)."""
+    the map-error gradient term meas_grad_var x trace(P_pos) (from the previous pass's position covariance);
+    `amend(p, **fields)` makes it (`dataclasses.replace`)."""
     x_meas = y[p.meas_epoch] * nz.s
     lat, lon = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, x_meas[:, p.i_north], x_meas[:, p.i_east])
     kw = model_of(p).node_reference(lat, lon)
     if pos_cov is not None and p.meas_grad_var > 0:
         tr = np.einsum("kii->k", pos_cov)[p.meas_epoch]
         kw["meas_sigma_mgal"] = np.sqrt(p.meas_sigma_mgal ** 2 + gradient_term_variance(p.meas_grad_var, tr))
-    return replace(p, **kw) if kw else p
+    return amend(p, **kw) if kw else p
 
 
 def _gauss_newton(nz: Normalized, y, yn, *, max_iterations, tol, cost_rtol, progress):
@@ -331,23 +379,29 @@ def _marginals(nz: Normalized, y, yn, rows: _Rows):
     """Marginal covariances (normalized) of the epochs (K, n, n) and node variances (N,) of the final (IRLS-
     weighted) linear system, from GTSAM's Bayes tree (`graph.tree_marginals`); NaN and the error message if the
     elimination fails."""
+    return _marginals_of(nz, y, yn, rows, range(nz.p.n_epochs))
+
+
+def _marginals_of(nz: Normalized, y, yn, rows: _Rows, epochs):
+    """`_marginals` of the epochs `epochs` (an increasing range of epoch indices) and all nodes."""
     K, n = nz.p.n_epochs, nz.p.n_states
     g = _final_graph(nz, y, yn, rows)
     try:
         bt = _eliminate(nz, g, "eliminate")
-        m = tree_marginals(bt, list(range(K)) + [int(k) for k in nz.node_keys], lambda k: n if k < K else 1)
+        m = tree_marginals(bt, list(epochs) + [int(k) for k in nz.node_keys], lambda k: n if k < K else 1)
     except RuntimeError as exc:
-        return np.full((K, n, n), np.nan), np.full(nz.n_nodes, np.nan), str(exc).strip().splitlines()[0]
-    cov = np.array([m[k] for k in range(K)])
+        return np.full((len(epochs), n, n), np.nan), np.full(nz.n_nodes, np.nan), str(exc).strip().splitlines()[0]
+    cov = np.array([m[k] for k in epochs])
     var = np.array([m[int(k)][0, 0] for k in nz.node_keys]) if nz.n_nodes else np.zeros(0)
     return cov, var, ""
 
 
-def _forward(nz: Normalized, y, yn, rows: _Rows):
+def _forward(nz: Normalized, y, yn, rows: _Rows, make_filter=ForwardFilter):
     """The forward filter over the linearization (y, yn), IRLS weights included: innovations and their variances
-    (whitened; NaN off the map) and the filtered position covariance (K, 2, 2), m^2."""
+    (whitened; NaN off the map) and the filtered position covariance (K, 2, 2), m^2. `make_filter(p)` builds the
+    filter (`ForwardFilter`)."""
     p = nz.p
-    ff = ForwardFilter(p)
+    ff = make_filter(p)
     r = np.where(rows.inside, rows.r, 0.0)
     sw = np.sqrt(robust_weight(r, p.robust, p.robust_k)) * rows.inside
     z = sw * (np.einsum("mi,mi->m", rows.a, y[p.meas_epoch]) - r)
@@ -388,10 +442,19 @@ def _with_monitor(sol: FusionSolution, mon: Monitor, lam_epoch: np.ndarray) -> F
 
 
 def _solution(p, s, y, cov_y, iterations, converged, message, timing, update_time=None) -> FusionSolution:
-    mean = y * s
-    var = np.einsum("kii->ki", cov_y) * s**2
     ij = [p.i_north, p.i_east]
-    pos_cov = cov_y[:, ij][:, :, ij] * np.outer(s[ij], s[ij])
+    return _solution_of(p, s, y, np.einsum("kii->ki", cov_y), cov_y[:, ij][:, :, ij], iterations, converged,
+                        message, timing, update_time)
+
+
+def _solution_of(p, s, y, var_y, pos_y, iterations, converged, message, timing, update_time=None
+                 ) -> FusionSolution:
+    """The FusionSolution of normalized means y (K, n), marginal variances var_y (K, n) and position blocks pos_y
+    (K, 2, 2)."""
+    mean = y * s
+    var = var_y * s**2
+    ij = [p.i_north, p.i_east]
+    pos_cov = pos_y * np.outer(s[ij], s[ij])
     return FusionSolution(epoch_time_s=p.epoch_time_s.copy(), mean=mean, pos_cov=pos_cov, var=var,
                           iterations=int(iterations), converged=bool(converged), message=message,
                           timing_s=float(timing), update_time_s=update_time)
