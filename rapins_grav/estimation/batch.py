@@ -144,7 +144,8 @@ def _initial_trajectory(p: FusionProblem, init: str, initial_offset, basin_kwarg
 def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float = 1e-4, init: str = "prior",
                  initial_offset=None, basin_kwargs: dict | None = None, progress: Callable | None = None,
                  cost_rtol: float | None = None, monitor: MonitorConfig | None = None, start=None,
-                 passes: int = 2, node_posterior: bool = False, window_h: float | None = None) -> FusionSolution:
+                 passes: int = 2, node_posterior: bool = False, window_h: float | None = None,
+                 windowed_above_h: float | None = None) -> FusionSolution:
     """Post-mission MAP smoother over the whole mission: robust Gauss-Newton (IRLS) with GTSAM sparse elimination.
 
     With map-error nodes or a gradient variance (``meas_grad_var``) the problem is solved in `passes` passes, each
@@ -183,6 +184,9 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         ``fusion.batch_window_h`` default; 0: never windowed): a mission longer than
         ``windowed_batch.WINDOWED_ABOVE`` windows is solved in overlapping windows of this length, in memory bounded
         by one window; a shorter one as one system, as always.
+    windowed_above_h : float, optional
+        Window a mission longer than this instead, h (`windowed_batch.windowed`; for comparisons with the whole
+        batch on a shorter mission).
 
     Returns
     -------
@@ -190,7 +194,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     """
     t_start = time.perf_counter()
     p = problem
-    eng = _engine(p, BATCH_WINDOW_H if window_h is None else float(window_h))
+    eng = _engine(p, BATCH_WINDOW_H if window_h is None else float(window_h), windowed_above_h)
     nz = eng.normalized(p)
     if start is not None:
         y, yn, note = start[0] / nz.s, np.asarray(start[1], float) / nz.s_node, ""
@@ -284,11 +288,11 @@ class _WholeEngine:
         return _with_posterior(sol, nz, y, yn, rows) if posterior else sol
 
 
-def _engine(p: FusionProblem, window_h: float):
-    """The whole-mission engine, or the windowed one for a mission longer than WINDOWED_ABOVE windows."""
+def _engine(p: FusionProblem, window_h: float, above_h: float | None):
+    """The whole-mission engine, or the windowed one for a long mission (`windowed_batch.windowed`)."""
     from rapins_grav.estimation import windowed_batch as wb
 
-    return wb.WindowedEngine(p, window_h) if wb.windowed(p, window_h) else _WholeEngine()
+    return wb.WindowedEngine(p, window_h) if wb.windowed(p, window_h, above_h) else _WholeEngine()
 
 
 def _normalized(q: FusionProblem, like: Normalized) -> Normalized:

@@ -43,7 +43,7 @@ from rapins_grav.estimation.problem import FusionProblem, state_scale
 WINDOWED_ABOVE = 4          # missions longer than this many windows are windowed (shorter ones: the whole batch)
 
 
-def windowed(p: FusionProblem, window_h: float) -> bool:
+def windowed(p: FusionProblem, window_h: float, above_h: float | None = None) -> bool:
     """Whether `batch.smooth_batch` solves `p` in windows of `window_h` (h; 0: never).
 
     Parameters
@@ -51,23 +51,28 @@ def windowed(p: FusionProblem, window_h: float) -> bool:
     p : FusionProblem
     window_h : float
         The window length, h.
+    above_h : float, optional
+        Window missions longer than this, h (default: WINDOWED_ABOVE windows; a smaller value, e.g. 0, forces
+        windows on a shorter mission, for comparisons with the whole batch).
 
     Returns
     -------
     bool
-        True when the mission is longer than WINDOWED_ABOVE windows.
+        True when the mission is longer than `above_h` and than one window.
     """
     span_s = float(p.epoch_time_s[-1] - p.epoch_time_s[0])
-    return window_h > 0 and span_s > WINDOWED_ABOVE * window_h * 3600.0
+    above_s = (WINDOWED_ABOVE * window_h if above_h is None else above_h) * 3600.0
+    return window_h > 0 and span_s > max(above_s, window_h * 3600.0)
 
 
 @dataclass(frozen=True)
-class _Carried:
-    """The filtered prior at a window's first epoch: 0.5 |R [y_0; n_nodes] - d|^2 in normalized units, over the
-    epoch state (first n columns) and the global nodes `nodes` (one column each, in this order)."""
+class _Message:
+    """A Gaussian factor 0.5 |A [y_k; n_nodes] - b|^2 on one epoch state (first n columns) and the global nodes
+    `nodes` (one column each, in this order), normalized units: the filtered prior carried forward to a window's
+    first epoch, or the information of the rest of the mission carried backward to a core's last epoch."""
 
-    R: np.ndarray
-    d: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
     nodes: np.ndarray
 
 
@@ -84,25 +89,37 @@ class _Global:
 
 
 class _Window(Normalized):
-    """One window's system: `Normalized` of the window's sub-problem, with the carried prior in place of the prior
-    on its first epoch and the node-prior factors of its new nodes only (the carried nodes' prior is in the carried
-    factor; their conditional sigma in the window's field is infinite, so their node-prior cost is zero)."""
+    """One window's (or core's) system: `Normalized` of its sub-problem with Gaussian messages from the rest of the
+    mission in place of the prior on its first epoch (unless `first_prior`: the mission's first window), and the
+    node-prior factors of its new nodes only (a carried node's prior is in a message; its conditional sigma in the
+    window's field is infinite, so its own node-prior cost is zero).
 
-    def __init__(self, p: FusionProblem, carried: _Carried | None, loc_carried: np.ndarray, new: np.ndarray):
+    Parameters
+    ----------
+    p : FusionProblem
+        The sub-problem (`_sub`), its field restricted to the window's nodes (`_restricted`).
+    new : np.ndarray of int
+        The window's nodes (local ids) whose node-prior factors it holds.
+    messages : sequence of (_Message, int, np.ndarray)
+        Each message, the local epoch it is on and the local ids of its nodes.
+    first_prior : bool
+        Whether the mission's prior is on the first epoch.
+    """
+
+    def __init__(self, p: FusionProblem, new: np.ndarray, messages=(), first_prior: bool = True):
         super().__init__(p)
-        self.carried = carried
         self.new = new
-        self._cl = loc_carried
-        self._ck = [0] + [int(k) for k in self.node_keys[loc_carried]]
-        if carried is not None:
-            self.wp = np.zeros_like(self.wp)         # the prior of the first epoch is the carried factor
+        self.messages = list(messages)
+        if not first_prior:
+            self.wp = np.zeros_like(self.wp)         # (a zero factor: the first epoch's prior is a message)
 
     def base_graph(self) -> gtsam.GaussianFactorGraph:
         g = super().base_graph()
-        if self.carried is not None:
-            n, R = self.p.n_states, self.carried.R
-            blocks = [R[:, :n]] + [R[:, n + i:n + i + 1] for i in range(self._cl.size)]
-            g.push_back(linear_factors([(self._ck, blocks, self.carried.d)], self.zero_values()))
+        n = self.p.n_states
+        for msg, at, loc in self.messages:
+            keys = [at] + [int(k) for k in self.node_keys[loc]]
+            blocks = [msg.A[:, :n]] + [msg.A[:, n + i:n + i + 1] for i in range(loc.size)]
+            g.push_back(linear_factors([(keys, blocks, msg.b)], self.zero_values()))
         return g
 
     def node_prior_graph(self) -> gtsam.GaussianFactorGraph:
@@ -111,7 +128,7 @@ class _Window(Normalized):
         return linear_factors(self.node_prior_rows(self.new), self.zero_values())
 
     def carried_cost(self, y: np.ndarray, yn: np.ndarray) -> float:
-        """The carried factor's cost, 0.5 |R [y_0; yn_carried] - d|^2 (0 without one; `batch._cost` adds it).
+        """The messages' cost, sum of 0.5 |A [y_at; yn_nodes] - b|^2 (`batch._cost` adds it).
 
         Parameters
         ----------
@@ -125,10 +142,11 @@ class _Window(Normalized):
         float
             The cost (dimensionless).
         """
-        if self.carried is None:
-            return 0.0
-        r = self.carried.R @ np.concatenate([y[0], yn[self._cl]]) - self.carried.d
-        return 0.5 * float(r @ r)
+        c = 0.0
+        for msg, at, loc in self.messages:
+            r = msg.A @ np.concatenate([y[at], yn[loc]]) - msg.b
+            c += 0.5 * float(r @ r)
+        return c
 
 
 def _restricted(f, nodes: np.ndarray, new_mask: np.ndarray):
@@ -220,6 +238,7 @@ class WindowedEngine:
         starts = np.unique(np.append(starts[starts < p.n_epochs], 0))
         self.cores = np.append(starts, p.n_epochs)             # core w: cores[w]:cores[w+1]
         self.window_h = window_h
+        self._parents = None if p.map_field is None else p.map_field.parents
         self._marg = None
 
     # --- what smooth_batch asks of an engine
@@ -262,111 +281,171 @@ class WindowedEngine:
         return sol
 
     def solve(self, nz: _Global, y, yn, *, max_iterations, tol, cost_rtol, progress, first=False):
-        """One sweep of the windows over the mission: returns (y, yn, rows at them, iterations, converged,
-        messages) like `batch._gauss_newton`, and keeps the core epochs' marginals and the nodes' estimates at
-        their retirement for `marginals` and `node_estimates`. `first`: the sweep starts from a propagated
-        trajectory (each window's new half is propagated from the previous window's estimate)."""
-        from rapins_grav.estimation.batch import _gauss_newton, _gravity_eval, _marginals_of
+        """The windows' forward sweep (each window from the filtered prior carried to its start) and the cores'
+        backward sweep (each core with the forward message at its start and the backward message at its end):
+        returns (y, yn, rows at them, iterations, converged, messages) like `batch._gauss_newton`, and keeps the
+        core epochs' marginals and the nodes' estimates for `marginals` and `with_nodes`. `first`: the sweep starts
+        from a propagated trajectory (each window's new half is propagated from the previous window's estimate)."""
+        from rapins_grav.estimation.batch import _gauss_newton, _gravity_eval
 
         q, b = nz.p, nz.bounds
-        K, n, N = q.n_epochs, q.n_states, q.n_nodes
-        ij = [q.i_north, q.i_east]
+        N = q.n_nodes
         opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress)
         y, yn = y.copy(), yn.copy()
-        var, pos = np.full((K, n), np.nan), np.full((K, 2, 2), np.nan)
-        node_mean, node_var = np.zeros(N), np.ones(N)          # nodes no row reads: the prior (normalized)
-        ids_all = inside_all = None
-        self._field = q.map_field
+        self._ids = self._inside = None
         if N:
-            ids_all, _, inside_all = model_of(q).node_rows_at(q.node_ref[:, 0], q.node_ref[:, 1])
-        carried, iterations, converged, messages, errs = None, 0, True, [], []
+            self._ids, _, self._inside = model_of(q).node_rows_at(q.node_ref[:, 0], q.node_ref[:, 1])
         cores = self.cores
         nw = cores.size - 1
+        carried, cores_kept, log = None, [], _Log(nw)
         for w in range(nw):
             a, c, e = int(cores[w]), int(cores[w + 1]), int(cores[min(w + 2, nw)])
-            last = w == nw - 1
             if first and w > 0:                       # the new half from the previous window's estimate
                 for k in range(c, e):
                     y[k] = (q.transition[k - 1] * nz.s[None, :] / nz.s[:, None]) @ y[k - 1]
-            ma, me = int(b[a]), int(b[e])
-            field, nodes, new_l, cl, real = None, np.zeros(0, np.int64), np.zeros(0, np.int64), \
-                np.zeros(0, np.int64), False
-            if N:
-                act = carried.nodes if carried is not None else np.zeros(0, np.int64)
-                nodes = np.union1d(act, np.unique(ids_all[ma:me][inside_all[ma:me]]))
-                real = nodes.size > 0
-                nodes = nodes if real else np.zeros(1, np.int64)   # (no node read: one stand-in, not reported)
-                new_mask = ~np.isin(nodes, act)
-                field, loc = _restricted(q.map_field, nodes, new_mask)
-                new_l, cl = np.flatnonzero(new_mask), loc[act]
-            nzw = _Window(_sub(q, a, e, b, field=field), carried, cl, new_l)
+            act = carried.nodes if carried is not None else np.zeros(0, np.int64)
+            nodes = np.union1d(act, self._touched(int(b[a]), int(b[e]))) if N else act
+            nodes = nodes if nodes.size or not N else np.zeros(1, np.int64)   # (no node read: a stand-in)
+            new_mask = ~np.isin(nodes, act)
+            nzw = self._system(q, a, e, b, None, nodes, new_mask, [carried], w == 0)
             yw, ynw, rows, it, conv, msg = _gauss_newton(nzw, y[a:e], yn[nodes], **opts)
-            iterations += it
-            converged &= conv
-            messages += [f"window {w + 1} of {nw} (epochs {a}-{e - 1}): {m}" for m in msg if m]
-            ce = e if last else c
-            cov, nvar, err = _marginals_of(nzw, yw, ynw, rows, range(ce - a))
-            if err:
-                errs.append(f"window {w + 1} of {nw}: {err}")
-            var[a:ce] = np.einsum("kii->ki", cov)
-            pos[a:ce] = cov[:, ij][:, :, ij]
+            log.add(w, a, e, it, conv, msg)
             y[a:e] = yw
-            if N:
-                yn[nodes] = ynw
-            if last:
-                out = np.arange(nodes.size) if real else np.zeros(0, np.int64)
-            else:
-                e2 = int(cores[min(w + 3, nw)])                 # the next window's rows
-                nxt = ids_all[int(b[c]):int(b[e2])][inside_all[int(b[c]):int(b[e2])]] if N else None
-                carried, out = self._carry(nzw, yw, ynw, rows, c - a, int(b[c]) - ma, nodes, new_l, field, nxt)
-                out = out if real else np.zeros(0, np.int64)
-            if N:
-                node_mean[nodes[out]], node_var[nodes[out]] = ynw[out], nvar[out]
-        self._marg = (var, pos, node_var, "; ".join(errs))
+            yn[nodes] = ynw
+            if w == nw - 1:
+                cores_kept.append((carried, nodes, new_mask))
+                break
+            e2 = int(cores[min(w + 3, nw)])                 # the next window's rows
+            nxt = self._touched(int(b[c]), int(b[e2])) if N else None
+            nxt_carried, in_graph, core_new = self._carry(nzw, yw, ynw, rows, c - a, int(b[c]) - int(b[a]),
+                                                          nodes, new_mask, nxt)
+            cores_kept.append((carried, nodes[in_graph], np.isin(in_graph, core_new)))
+            carried = nxt_carried
+        K, n = q.n_epochs, q.n_states
+        var, pos = np.full((K, n), np.nan), np.full((K, 2, 2), np.nan)
+        node_mean, node_var = np.zeros(N), np.ones(N)          # nodes no row reads: the prior (normalized)
+        back = None
+        for w in range(nw - 1, -1, -1):
+            a, c = int(cores[w]), int(cores[w + 1])
+            e = c if w == nw - 1 else c + 1                     # (the boundary epoch: the next core's first)
+            carried, nodes, new_mask = cores_kept[w]
+            nzc = self._system(q, a, e, b, int(b[c]), nodes, new_mask, [carried, back], w == 0)
+            yc, ync, rows, it, conv, msg = _gauss_newton(nzc, y[a:e], yn[nodes], **opts)
+            log.add(w, a, e, it, conv, msg, "backward")
+            cov, nvar, err = _marginals_of_window(nzc, yc, ync, rows, c - a)
+            log.error(w, err)
+            ij = [q.i_north, q.i_east]
+            var[a:c], pos[a:c] = np.einsum("kii->ki", cov), cov[:, ij][:, :, ij]
+            y[a:e], yn[nodes] = yc, ync
+            node_mean[nodes], node_var[nodes] = ync, nvar          # (the earliest core holding a node writes last)
+            if w:
+                back = self._back(nzc, yc, ync, rows, carried, nodes, new_mask)
+        self._marg = (var, pos, node_var, log.errors())
         self._node_mean, self._node_var = node_mean, node_var
         rows = _gravity_eval(nz, y, yn)
-        return y, yn, rows, iterations, converged, messages
+        return y, yn, rows, log.iterations, log.converged, log.messages
 
-    def _carry(self, nzw: _Window, yw, ynw, rows, C: int, mc: int, nodes, new_l, field, ids_next):
-        """The filtered prior at the window's core end (epoch C of the window) and the window nodes it retires
-        (local ids)."""
+    def _touched(self, m0: int, m1: int) -> np.ndarray:
+        """The nodes the rows m0:m1 read (global ids, increasing)."""
+        return np.unique(self._ids[m0:m1][self._inside[m0:m1]])
+
+    def _system(self, q, a, e, b, m_end, nodes, new_mask, messages, first_prior) -> "_Window":
+        """The `_Window` of epochs a..e-1 (their rows up to m_end), nodes `nodes` (global; `new_mask`: those whose
+        node-prior factors it holds) and the messages (None entries skipped; a forward one on the first epoch, a
+        backward one on the last)."""
+        field, loc = _restricted(q.map_field, nodes, new_mask) if nodes.size else (None, None)
+        at = [0, e - a - 1]
+        msgs = [(m, at[i], loc[m.nodes] if m.nodes.size else np.zeros(0, np.int64))
+                for i, m in enumerate(messages) if m is not None]
+        return _Window(_sub(q, a, e, b, m_end=m_end, field=field), np.flatnonzero(new_mask), msgs, first_prior)
+
+    def _carry(self, nzw: _Window, yw, ynw, rows, C: int, mc: int, nodes, new_mask, need):
+        """The filtered prior at the window's core end (its epoch C: the marginal of the carried prior and the
+        core's factors there), the window's nodes (local ids) in the core's graph, and those of them whose
+        node-prior factors are in the core."""
         from rapins_grav.estimation.batch import _Rows, _final_graph
 
         q = nzw.p
-        n = q.n_states
         core_rows = _Rows(rows.r[:mc], rows.a[:mc], rows.inside[:mc], rows.ids[:mc], rows.an[:mc])
-        keep_l = np.zeros(0, np.int64)
-        in_graph = np.zeros(0, np.int64)
-        if field is not None:
-            f = self._field
-            touched = np.unique(core_rows.ids[core_rows.inside]) if mc else np.zeros(0, np.int64)
-            new_core = _closure(field, np.intersect1d(touched, new_l), new_l)
-            carried_l = np.setdiff1d(np.arange(nodes.size), new_l)
-            in_graph = np.union1d(carried_l, np.union1d(touched, new_core))
-            need = np.unique(ids_next) if ids_next is not None and ids_next.size else np.zeros(0, np.int64)
-            par = f.parents[need]
-            need = np.union1d(need, par[par >= 0])
-            keep_l = in_graph[np.isin(nodes[in_graph], need)]
-        else:
-            new_core = np.zeros(0, np.int64)
-        pc = _sub(q, 0, C + 1, nzw.bounds, m_end=mc, field=field)
-        nzc = _Window(pc, nzw.carried, nzw._cl, new_core)
+        keep_l, in_graph, new_core = (np.zeros(0, np.int64),) * 3
+        new_l = np.flatnonzero(new_mask)
+        if q.map_field is not None and nodes.size:
+            touched = np.unique(core_rows.ids[core_rows.inside])
+            new_core = _closure(q.map_field, np.intersect1d(touched, new_l), new_l)
+            in_graph = np.union1d(np.flatnonzero(~new_mask), np.union1d(touched, new_core))
+            par = self._field_parents(need)
+            keep_l = in_graph[np.isin(nodes[in_graph], np.union1d(need, par))]
+        msgs = [(m, 0, l) for m, _, l in nzw.messages]
+        nzc = _Window(_sub(q, 0, C + 1, nzw.bounds, m_end=mc, field=q.map_field), new_core, msgs,
+                      not nzw.messages)
         g = _final_graph(nzc, yw[:C + 1], ynw, core_rows)
-        keys = [C] + [int(k) for k in nzc.node_keys[keep_l]]
-        try:
-            rem = g.marginal(gtsam.KeyVector(keys))
-        except RuntimeError:
-            rem = g.marginal(gtsam.KeyVector(keys), gtsam.EliminateQR)
-        order = gtsam.Ordering()
-        for k in keys:
-            order.push_back(k)
-        A, rhs = rem.jacobian(order)
-        Rr = np.linalg.qr(np.column_stack([A, rhs]), mode="r")
-        d = n + keep_l.size
-        R = Rr[:d, :d]
-        dd = Rr[:d, d]
-        retired = np.setdiff1d(in_graph, keep_l)
-        return _Carried(R, dd, nodes[keep_l]), retired
+        return _Message(*_marginal(g, C, nzc.node_keys[keep_l], q.n_states), nodes[keep_l]), in_graph, new_core
+
+    def _back(self, nzc: _Window, yc, ync, rows, carried, nodes, new_mask) -> _Message:
+        """The backward message to the previous core: the marginal on this core's first epoch and its carried
+        nodes of this core's factors and the backward message at its end (not the forward one)."""
+        from rapins_grav.estimation.batch import _final_graph
+
+        msgs = [(m, at, l) for m, at, l in nzc.messages if m is not carried]
+        nzb = _Window(nzc.p, nzc.new, msgs, False)
+        g = _final_graph(nzb, yc, ync, rows)
+        have = g.keys()
+        loc = np.flatnonzero(~new_mask)
+        loc = np.array([i for i in loc if have.count(int(nzb.node_keys[i]))], dtype=np.int64)
+        A, bb = _marginal(g, 0, nzb.node_keys[loc], nzb.p.n_states)
+        return _Message(A, bb, nodes[loc])
+
+    def _field_parents(self, ids) -> np.ndarray:
+        """The Vecchia parents (global ids) of the global nodes `ids`."""
+        if ids is None or not ids.size:
+            return np.zeros(0, np.int64)
+        par = self._parents[ids]
+        return np.unique(par[par >= 0])
+
+
+def _marginal(g: gtsam.GaussianFactorGraph, epoch_key: int, node_keys, n: int):
+    """The marginal of the linear system `g` on an epoch key (dimension n) and node keys (dimension 1), as a
+    square-root factor (A, b) with A^T A = its information and A^T b = its information vector (rank-deficient
+    directions, with no information, dropped)."""
+    keys = [int(epoch_key)] + [int(k) for k in node_keys]
+    try:
+        rem = g.marginal(gtsam.KeyVector(keys))
+    except RuntimeError:
+        rem = g.marginal(gtsam.KeyVector(keys), gtsam.EliminateQR)
+    order = gtsam.Ordering()
+    for k in keys:
+        order.push_back(k)
+    lam, eta = rem.hessian(order)
+    w, v = np.linalg.eigh(0.5 * (lam + lam.T))
+    ok = w > 1e-12 * max(float(w[-1]), 1e-300)
+    sw = np.sqrt(w[ok])
+    return (v[:, ok] * sw).T, (v[:, ok].T @ eta) / sw
+
+
+def _marginals_of_window(nz: _Window, y, yn, rows, n_out: int):
+    """`batch._marginals_of` of the first `n_out` epochs of a window."""
+    from rapins_grav.estimation.batch import _marginals_of
+
+    return _marginals_of(nz, y, yn, rows, range(n_out))
+
+
+class _Log:
+    """The sweeps' iterations, convergence and messages."""
+
+    def __init__(self, nw: int):
+        self.nw, self.iterations, self.converged, self.messages, self._err = nw, 0, True, [], []
+
+    def add(self, w, a, e, it, conv, msg, what="forward"):
+        self.iterations += it
+        self.converged &= bool(conv)
+        self.messages += [f"window {w + 1} of {self.nw} ({what}, epochs {a}-{e - 1}): {m}" for m in msg if m]
+
+    def error(self, w, err):
+        if err:
+            self._err.append(f"window {w + 1} of {self.nw}: {err}")
+
+    def errors(self) -> str:
+        return "; ".join(self._err)
 
 
 def _lazy_filter(p: FusionProblem) -> ForwardFilter:

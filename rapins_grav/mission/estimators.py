@@ -216,7 +216,8 @@ def _batch(inp: EstimatorInput) -> FusionSolution:
             inp.progress(calls[0] / (calls[0] + 8.0))
     offset = None if inp.start is None else (inp.start.offset_north_m, inp.start.offset_east_m)
     return smooth_batch(inp.parts.problem, initial_offset=offset, max_iterations=40, cost_rtol=1e-9,
-                        monitor=inp.fc.monitor_config(), progress=cb, node_posterior=inp.node_posterior)
+                        monitor=inp.fc.monitor_config(), progress=cb, node_posterior=inp.node_posterior,
+                        window_h=inp.fc.batch_window_h)
 
 
 def _online(inp: EstimatorInput) -> FusionSolution:

@@ -5,6 +5,10 @@ Keys (units in the names; every key optional), with the reasons for the defaults
     epoch_s = 60.0                 fusion epoch (one error state per epoch), s; a multiple of simulation.step_s and
                                    >= measurement_interval_s
     lag_s = 3600.0                 window of the fixed-lag (online) smoother, s (>= epoch_s)
+    batch_window_h = 24.0          window of the batch smoother on a long mission, h: a mission longer than 4
+                                   windows (96 h) is solved in overlapping windows, in memory bounded by one
+                                   window (the whole batch grows ~160 kB per epoch: 0.7 GB at 72 h); 0: never
+                                   (docs/long_missions.md)
     robust = "huber"               robust kernel of the gravity factors: "huber" | "cauchy" | "none"
     robust_k = 1.345               kernel parameter, whitened-residual units (Huber 1.345: 95 % efficiency)
     measurement_interval_s = 60.0  thinning of the processed gravimeter output, s (a multiple of
@@ -75,6 +79,7 @@ class FusionConfig:
 
     epoch_s: float = 60.0
     lag_s: float = 3600.0
+    batch_window_h: float = 24.0
     robust: str = "huber"
     robust_k: float = 1.345
     measurement_interval_s: float = 60.0
@@ -140,6 +145,7 @@ def _pos(default, hi=math.inf, lo=0.0):
 # checked in `fusion_config`. The defaults are FusionConfig's (tests/test_scenario.py checks they agree).
 FUSION_SCHEMA = {
     "epoch_s": _pos(60.0), "lag_s": _pos(3600.0),
+    "batch_window_h": Field(float, 24.0, minimum=0.0, maximum=1e5),   # 1e5 h: eleven years
     "robust": Field(str, "huber", choices=ROBUST_KERNELS), "robust_k": _pos(1.345, 1e3, 1e-3),
     "measurement_interval_s": _pos(60.0),
     "basin_auto_fraction": _pos(0.25), "basin_window_s": _pos(7200.0, 1e8, 1.0),   # 1e8 s: three years
