@@ -405,21 +405,18 @@ class WindowedEngine:
 
 def _marginal(g: gtsam.GaussianFactorGraph, epoch_key: int, node_keys, n: int):
     """The marginal of the linear system `g` on an epoch key (dimension n) and node keys (dimension 1), as a
-    square-root factor (A, b) with A^T A = its information and A^T b = its information vector (rank-deficient
-    directions, with no information, dropped)."""
+    square-root factor (A, b) with at most as many rows as unknowns: the other keys eliminated by QR (Cholesky's
+    squared condition number cost 1e-5 sigma in the means of a linear-Gaussian test), the rows compressed by QR."""
     keys = [int(epoch_key)] + [int(k) for k in node_keys]
-    try:
-        rem = g.marginal(gtsam.KeyVector(keys))
-    except RuntimeError:
-        rem = g.marginal(gtsam.KeyVector(keys), gtsam.EliminateQR)
+    rem = g.marginal(gtsam.KeyVector(keys), gtsam.EliminateQR)
     order = gtsam.Ordering()
     for k in keys:
         order.push_back(k)
-    lam, eta = rem.hessian(order)
-    w, v = np.linalg.eigh(0.5 * (lam + lam.T))
-    ok = w > 1e-12 * max(float(w[-1]), 1e-300)
-    sw = np.sqrt(w[ok])
-    return (v[:, ok] * sw).T, (v[:, ok].T @ eta) / sw
+    A, b = rem.jacobian(order)
+    d = A.shape[1]
+    r = np.linalg.qr(np.column_stack([A, b]), mode="r")
+    m = min(r.shape[0], d)
+    return r[:m, :d], r[:m, d]
 
 
 def _marginals_of_window(nz: _Window, y, yn, rows, n_out: int):
