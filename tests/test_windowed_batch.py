@@ -14,7 +14,7 @@ from rapins_grav.estimation.batch import smooth_batch
 from rapins_grav.estimation.problem import FusionProblem
 from rapins_grav.ins.earth import radii
 
-from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_model  # noqa: E402
+from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_errors, cv_model  # noqa: E402
 from test_fusion_core import make_case  # noqa: E402
 
 
@@ -24,27 +24,21 @@ def _spatial_problem(seed: int, K: int = 360, revisit: bool = False):
     rng = np.random.default_rng(seed)
     dt, speed = 60.0, 5.0
     phi1, q1 = cv_model(dt, q_v=1e-6, q_b=1e-7)
+    x = cv_errors(rng, phi1, q1, np.array([300.0, 300.0, 0.02, 0.02, 1.0]), K)
     sd = np.array([300.0, 300.0, 0.02, 0.02, 1.0])
-    x = np.empty((K, 5))
-    x[0] = rng.normal(0, sd)
-    lam, vec = np.linalg.eigh(q1)
-    L = vec * np.sqrt(np.clip(lam, 0, None))
-    for k in range(K - 1):
-        x[k + 1] = phi1 @ x[k] + L @ rng.standard_normal(5)
     t = np.arange(K) * dt
     n_t = speed * (np.minimum(t, t[-1] / 2) - np.maximum(t - t[-1] / 2, 0.0)) if revisit else speed * t
     lat_t, lon_t = LAT0 + n_t / R0, np.full(K, LON0)
     r_m, r_n = radii(lat_t)
     lat_i, lon_i = lat_t + x[:, 0] / r_m, lon_t + x[:, 1] / (r_n * np.cos(lat_t))
-    mp = AnalyticMap("waves")
-    sig = 0.5
-    z = mp(lat_t, lon_t)[0] + x[:, 4] + rng.normal(0, sig, K)
+    mp, sig = AnalyticMap("waves"), 0.5
     c = np.zeros((K, 5))
-    c[:, 4] = 1.0
+    c[:, 4] = 1.0                                               # the gravimeter bias
     field = mf.build_field(lat_i, lon_i, 1000.0, mf.gaussian_covariance(2.0, 6e3), 3000.0)
     return FusionProblem(epoch_time_s=t, transition=np.repeat(phi1[None], K - 1, 0),
                          process_cov=np.repeat(q1[None], K - 1, 0), prior_mean=np.zeros(5),
-                         prior_cov=np.diag(sd ** 2), meas_epoch=np.arange(K), meas_time_s=t, meas_value_mgal=z,
+                         prior_cov=np.diag(sd ** 2), meas_epoch=np.arange(K), meas_time_s=t,
+                         meas_value_mgal=mp(lat_t, lon_t)[0] + x[:, 4] + rng.normal(0, sig, K),
                          meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, meas_linear=c,
                          meas_sigma_mgal=np.full(K, sig), i_north=0, i_east=1, map_sample=mp, map_field=field)
 
