@@ -14,6 +14,7 @@ Unknowns are normalized (`estimation.graph.Normalized`); results are converted b
 from __future__ import annotations
 
 import copy
+import sys
 import time
 from dataclasses import dataclass, replace
 from typing import Callable
@@ -179,14 +180,9 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         Passes with map-error nodes or a gradient variance.
     node_posterior : bool
         Also return the nodes' joint posterior (`estimation.node_posterior`, ``FusionSolution.node_posterior``).
-    window_h : float, optional
-        The windowed batch's window, h (`estimation.windowed_batch`; None: BATCH_WINDOW_H, the
-        ``fusion.batch_window_h`` default; 0: never windowed): a mission longer than
-        ``windowed_batch.WINDOWED_ABOVE`` windows is solved in overlapping windows of this length, in memory bounded
-        by one window; a shorter one as one system, as always.
-    windowed_above_h : float, optional
-        Window a mission longer than this instead, h (`windowed_batch.windowed`; for comparisons with the whole
-        batch on a shorter mission).
+    window_h, windowed_above_h : float, optional
+        The window, h (None: BATCH_WINDOW_H; 0: never), and the mission length above which the mission is solved in
+        windows, h (None: ``windowed_batch.WINDOWED_ABOVE`` windows): `estimation.windowed_batch`.
 
     Returns
     -------
@@ -196,11 +192,7 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
     p = problem
     eng = _engine(p, BATCH_WINDOW_H if window_h is None else float(window_h), windowed_above_h)
     nz = eng.normalized(p)
-    if start is not None:
-        y, yn, note = start[0] / nz.s, np.asarray(start[1], float) / nz.s_node, ""
-    else:
-        x_init, note = _initial_trajectory(p, init, initial_offset, basin_kwargs)
-        y, yn = x_init / nz.s, np.zeros(nz.n_nodes)
+    y, yn, note = _start_state(p, nz, start, init, initial_offset, basin_kwargs)
     opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress)
     messages = [note] if note else []
     iterations = 0
@@ -230,6 +222,14 @@ def smooth_batch(problem: FusionProblem, *, max_iterations: int = 20, tol: float
         sol = _with_monitor(sol, mon, np.interp(q.epoch_time_s, q.meas_time_s, lam) if q.n_meas else
                             np.ones(q.n_epochs))
     return sol
+
+
+def _start_state(p, nz, start, init, initial_offset, basin_kwargs):
+    """The normalized (y, yn) to start from and a note: `start` if given, else `_initial_trajectory`."""
+    if start is not None:
+        return start[0] / nz.s, np.asarray(start[1], float) / nz.s_node, ""
+    x_init, note = _initial_trajectory(p, init, initial_offset, basin_kwargs)
+    return x_init / nz.s, np.zeros(nz.n_nodes), note
 
 
 def _monitor_rounds(q, nzq, y, yn, rows, fwd, monitor, opts, converged, msg, eng):
@@ -292,7 +292,8 @@ def _engine(p: FusionProblem, window_h: float, above_h: float | None):
     """The whole-mission engine, or the windowed one for a long mission (`windowed_batch.windowed`)."""
     from rapins_grav.estimation import windowed_batch as wb
 
-    return wb.WindowedEngine(p, window_h) if wb.windowed(p, window_h, above_h) else _WholeEngine()
+    return wb.WindowedEngine(p, window_h, sys.modules[__name__]) if wb.windowed(p, window_h, above_h) \
+        else _WholeEngine()
 
 
 def _normalized(q: FusionProblem, like: Normalized) -> Normalized:

@@ -229,9 +229,13 @@ class WindowedEngine:
         The whole problem.
     window_h : float
         The window length, h (cores of half of it).
+    steps : module
+        `estimation.batch` (passed in, not imported: batch dispatches here), whose Gauss-Newton solve, rows,
+        final graph, marginals and forward filter the windows use.
     """
 
-    def __init__(self, p: FusionProblem, window_h: float):
+    def __init__(self, p: FusionProblem, window_h: float, steps):
+        self.b = steps                      # estimation.batch, whose Gauss-Newton steps the windows share
         t = p.epoch_time_s
         core_s = 0.5 * window_h * 3600.0
         starts = np.searchsorted(t, t[0] + core_s * np.arange(int(np.ceil((t[-1] - t[0]) / core_s)) + 1))
@@ -258,26 +262,23 @@ class WindowedEngine:
         return q
 
     def forward(self, nz, y, yn, rows):
-        from rapins_grav.estimation.batch import _forward
-
-        return _forward(nz, y, yn, rows, make_filter=_lazy_filter)
+        return self.b._forward(nz, y, yn, rows, make_filter=_lazy_filter)
 
     def marginals(self, nz, y, yn, rows):
         var, pos, node_var, err = self._marg
         return var, pos, node_var, err
 
     def with_nodes(self, sol, nz, y, yn, rows, node_var, posterior: bool):
-        """The solution with the nodes' means and sigmas at their retirement (the window they left last) and, if
-        asked, their posterior: the per-node marginals (``joint=False``)."""
-        from rapins_grav.estimation.batch import _with_nodes
+        """The solution with the nodes' means and sigmas (of the earliest core holding each node; a node no row
+        reads: its prior) and, if asked, their posterior: the per-node marginals (``joint=False``)."""
         from rapins_grav.estimation.node_posterior import NodePosterior
 
         mean, sd = self._node_mean * nz.s_node, np.sqrt(self._node_var) * nz.s_node
-        sol = _with_nodes(sol, mean, sd)
+        sol = self.b._with_nodes(sol, mean, sd)
         if posterior:
             sol = replace(sol, node_posterior=NodePosterior(
-                mean, np.diag(sd ** 2), False, "windowed batch smoother: per-node marginals when the node left its "
-                "last window"))
+                mean, np.diag(sd ** 2), False, "windowed batch smoother: per-node marginals of the earliest core "
+                "holding each node"))
         return sol
 
     def solve(self, nz: _Global, y, yn, *, max_iterations, tol, cost_rtol, progress, first=False):
@@ -286,8 +287,7 @@ class WindowedEngine:
         returns (y, yn, rows at them, iterations, converged, messages) like `batch._gauss_newton`, and keeps the
         core epochs' marginals and the nodes' estimates for `marginals` and `with_nodes`. `first`: the sweep starts
         from a propagated trajectory (each window's new half is propagated from the previous window's estimate)."""
-        from rapins_grav.estimation.batch import _gauss_newton, _gravity_eval
-
+        _gauss_newton = self.b._gauss_newton
         q, b = nz.p, nz.bounds
         N = q.n_nodes
         opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress)
@@ -323,7 +323,8 @@ class WindowedEngine:
             carried = nxt_carried
         K, n = q.n_epochs, q.n_states
         var, pos = np.full((K, n), np.nan), np.full((K, 2, 2), np.nan)
-        node_mean, node_var = np.zeros(N), np.ones(N)          # nodes no row reads: the prior (normalized)
+        node_mean = np.zeros(N)                                 # nodes no row reads: the prior (normalized)
+        node_var = np.ones(N) if q.map_field is None or q.map_field.scale is None else q.map_field.scale ** 2
         back = None
         for w in range(nw - 1, -1, -1):
             a, c = int(cores[w]), int(cores[w + 1])
@@ -332,7 +333,7 @@ class WindowedEngine:
             nzc = self._system(q, a, e, b, int(b[c]), nodes, new_mask, [carried, back], w == 0)
             yc, ync, rows, it, conv, msg = _gauss_newton(nzc, y[a:e], yn[nodes], **opts)
             log.add(w, a, e, it, conv, msg, "backward")
-            cov, nvar, err = _marginals_of_window(nzc, yc, ync, rows, c - a)
+            cov, nvar, err = self.b._marginals_of(nzc, yc, ync, rows, range(c - a))
             log.error(w, err)
             ij = [q.i_north, q.i_east]
             var[a:c], pos[a:c] = np.einsum("kii->ki", cov), cov[:, ij][:, :, ij]
@@ -342,7 +343,7 @@ class WindowedEngine:
                 back = self._back(nzc, yc, ync, rows, carried, nodes, new_mask)
         self._marg = (var, pos, node_var, log.errors())
         self._node_mean, self._node_var = node_mean, node_var
-        rows = _gravity_eval(nz, y, yn)
+        rows = self.b._gravity_eval(nz, y, yn)
         return y, yn, rows, log.iterations, log.converged, log.messages
 
     def _touched(self, m0: int, m1: int) -> np.ndarray:
@@ -363,10 +364,8 @@ class WindowedEngine:
         """The filtered prior at the window's core end (its epoch C: the marginal of the carried prior and the
         core's factors there), the window's nodes (local ids) in the core's graph, and those of them whose
         node-prior factors are in the core."""
-        from rapins_grav.estimation.batch import _Rows, _final_graph
-
         q = nzw.p
-        core_rows = _Rows(rows.r[:mc], rows.a[:mc], rows.inside[:mc], rows.ids[:mc], rows.an[:mc])
+        core_rows = self.b._Rows(rows.r[:mc], rows.a[:mc], rows.inside[:mc], rows.ids[:mc], rows.an[:mc])
         keep_l, in_graph, new_core = (np.zeros(0, np.int64),) * 3
         new_l = np.flatnonzero(new_mask)
         if q.map_field is not None and nodes.size:
@@ -378,17 +377,15 @@ class WindowedEngine:
         msgs = [(m, 0, l) for m, _, l in nzw.messages]
         nzc = _Window(_sub(q, 0, C + 1, nzw.bounds, m_end=mc, field=q.map_field), new_core, msgs,
                       not nzw.messages)
-        g = _final_graph(nzc, yw[:C + 1], ynw, core_rows)
+        g = self.b._final_graph(nzc, yw[:C + 1], ynw, core_rows)
         return _Message(*_marginal(g, C, nzc.node_keys[keep_l], q.n_states), nodes[keep_l]), in_graph, new_core
 
     def _back(self, nzc: _Window, yc, ync, rows, carried, nodes, new_mask) -> _Message:
         """The backward message to the previous core: the marginal on this core's first epoch and its carried
         nodes of this core's factors and the backward message at its end (not the forward one)."""
-        from rapins_grav.estimation.batch import _final_graph
-
         msgs = [(m, at, l) for m, at, l in nzc.messages if m is not carried]
         nzb = _Window(nzc.p, nzc.new, msgs, False)
-        g = _final_graph(nzb, yc, ync, rows)
+        g = self.b._final_graph(nzb, yc, ync, rows)
         have = g.keys()
         loc = np.flatnonzero(~new_mask)
         loc = np.array([i for i in loc if have.count(int(nzb.node_keys[i]))], dtype=np.int64)
@@ -417,13 +414,6 @@ def _marginal(g: gtsam.GaussianFactorGraph, epoch_key: int, node_keys, n: int):
     r = np.linalg.qr(np.column_stack([A, b]), mode="r")
     m = min(r.shape[0], d)
     return r[:m, :d], r[:m, d]
-
-
-def _marginals_of_window(nz: _Window, y, yn, rows, n_out: int):
-    """`batch._marginals_of` of the first `n_out` epochs of a window."""
-    from rapins_grav.estimation.batch import _marginals_of
-
-    return _marginals_of(nz, y, yn, rows, range(n_out))
 
 
 class _Log:
