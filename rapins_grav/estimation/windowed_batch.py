@@ -314,11 +314,13 @@ class WindowedEngine:
             yn[nodes] = ynw
             if w == nw - 1:
                 cores_kept.append((carried, nodes, new_mask))
+                _release(nzw)
                 break
             e2 = int(cores[min(w + 3, nw)])                 # the next window's rows
             nxt = self._touched(int(b[c]), int(b[e2])) if N else None
             nxt_carried, in_graph, core_new = self._carry(nzw, yw, ynw, rows, c - a, int(b[c]) - int(b[a]),
                                                           nodes, new_mask, nxt)
+            _release(nzw)
             cores_kept.append((carried, nodes[in_graph], np.isin(in_graph, core_new)))
             carried = nxt_carried
         K, n = q.n_epochs, q.n_states
@@ -341,6 +343,7 @@ class WindowedEngine:
             node_mean[nodes], node_var[nodes] = ync, nvar          # (the earliest core holding a node writes last)
             if w:
                 back = self._back(nzc, yc, ync, rows, carried, nodes, new_mask)
+            _release(nzc)
         self._marg = (var, pos, node_var, log.errors())
         self._node_mean, self._node_var = node_mean, node_var
         rows = self.b._gravity_eval(nz, y, yn)
@@ -378,6 +381,7 @@ class WindowedEngine:
         nzc = _Window(_sub(q, 0, C + 1, nzw.bounds, m_end=mc, field=q.map_field), new_core, msgs,
                       not nzw.messages)
         g = self.b._final_graph(nzc, yw[:C + 1], ynw, core_rows)
+        _release(nzc)
         return _Message(*_marginal(g, C, nzc.node_keys[keep_l], q.n_states), nodes[keep_l]), in_graph, new_core
 
     def _back(self, nzc: _Window, yc, ync, rows, carried, nodes, new_mask) -> _Message:
@@ -386,6 +390,7 @@ class WindowedEngine:
         msgs = [(m, at, l) for m, at, l in nzc.messages if m is not carried]
         nzb = _Window(nzc.p, nzc.new, msgs, False)
         g = self.b._final_graph(nzb, yc, ync, rows)
+        _release(nzb)
         have = g.keys()
         loc = np.flatnonzero(~new_mask)
         loc = np.array([i for i in loc if have.count(int(nzb.node_keys[i]))], dtype=np.int64)
@@ -433,6 +438,16 @@ class _Log:
 
     def errors(self) -> str:
         return "; ".join(self._err)
+
+
+def _release(nz: _Window) -> None:
+    """Free a finished window's cached gravity-row factors (`map_error.SpatialMapError.batch_factors`,
+    `graph.RowFactors`): their callbacks refer back to the object that holds their C++ graph, a cycle through C++
+    that Python's collector cannot see, so each window's rows would stay in memory to the end of the mission."""
+    rf = getattr(nz, "_row_factors", None)
+    if rf is not None:
+        rf[1].graph = None
+        nz._row_factors = None
 
 
 def _lazy_filter(p: FusionProblem) -> ForwardFilter:
