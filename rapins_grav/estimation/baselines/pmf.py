@@ -92,6 +92,7 @@ from rapins_grav.estimation.baselines.common import (
 PROCESS_NOISE = ("conditional", "marginal", "block")
 BIAS_MODES = ("marginal", "none")
 BIAS_RATES = ("process", "marginal")
+FFT_LENGTHS = ("fast", "minimal")
 
 
 @dataclass(frozen=True)
@@ -118,7 +119,7 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         max_step_m: float | None = None,
         process_noise: str = "conditional", velocity_sigma_m_s: float | None = None, bias: str = "marginal",
         bias_sigma_mgal: float | None = None, bias_rw_mgal2_s: float | None = None, bias_rate: str = "process",
-        return_grid: bool = False):
+        fft: str = "fast", return_grid: bool = False):
     """Point-mass filter over the horizontal error (see the module docstring).
 
     Parameters
@@ -143,6 +144,9 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
         The bias's prior sigma (mGal) and random-walk rate (mGal^2/s); None: from the error model.
     bias_rate : {"process", "marginal"}
         The default rate: "process" (c_o Q_k c_o^T per epoch) or "marginal" (open-loop growth).
+    fft : {"fast", "minimal"}
+        The diffusion's transform length (`fft_length`): a 5-smooth length, or the padded grid's own (the earlier
+        one, for comparison).
     return_grid : bool
         Also return the final grid.
 
@@ -157,6 +161,7 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
     n_sigma, grid_step_m, step_max, velocity_sigma_m_s = _checked_options(
         p, grid_points, n_sigma, grid_step_m, max_step_m, process_noise, velocity_sigma_m_s, bias,
         bias_sigma_mgal, bias_rw_mgal2_s, bias_rate)
+    fft_length(int(grid_points), 1, fft)            # checks `fft`
     N = int(grid_points)
     h = (N - 1) // 2
     ih = [p.i_north, p.i_east]
@@ -168,14 +173,15 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
     # "conditional": Kalman filter over all states (horizontal block from the grid), see the module docstring
     cond = process_noise == "conditional" and velocity_sigma_m_s is None
     io = np.setdiff1d(np.arange(p.n_states), ih)
+    blocks = _Blocks(ih, io)
     x_g = p.prior_mean.astype(float).copy()
     P_g = p.prior_cov.astype(float).copy()
     use_bias = bias == "marginal"
     b_var0, q_b = _bias_model(p, P_ol, ih, bias_sigma_mgal, bias_rw_mgal2_s, bias_rate) if use_bias else (0.0, 0.0)
     kidx, c, A, w, mb, pb = _initial_grid(p, ih, N, h, n_sigma, grid_step_m, step_max, b_var0)
 
-    run = _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, ih, io, ref_h, Qh, lin_o, cond, use_bias, q_b,
-                         n_sigma, h, grid_step_m, step_max)
+    run = _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, blocks, ref_h, Qh, lin_o, cond, use_bias, q_b,
+                         n_sigma, h, grid_step_m, step_max, fft)
     mean_out, cov_out, n_regrid, n_out, first_out, c, A, w, mb, pb = run
     notes = []
     if n_out:
@@ -188,10 +194,10 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
     return sol
 
 
-def _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, ih, io, ref_h, Qh, lin_o, cond, use_bias, q_b, n_sigma, h,
-                   grid_step_m, step_max):
+def _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, blocks, ref_h, Qh, lin_o, cond, use_bias, q_b, n_sigma, h,
+                   grid_step_m, step_max, fft):
     """The filter's recursion over the epochs from the initial grid (c, A, w, mb, pb) and all-state filter (x_g,
-    P_g): the horizontal mean (K, 2) m and covariance (K, 2, 2) m^2, the number of grid adaptations, of measurements
+    P_g; its horizontal and other blocks `blocks`): the horizontal mean (K, 2) m and covariance (K, 2, 2) m^2, the number of grid adaptations, of measurements
     partly outside the map and the first epoch of one (or None), and the final grid (c, A, w, mb, pb)."""
     K = p.n_epochs
     mean_out = np.empty((K, 2))
@@ -203,12 +209,12 @@ def _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, ih, io, ref_h, Qh, lin_o,
     for k in range(K):
         if k:
             if cond:
-                c, A, Q_step, x_g, P_g = _conditional_prediction(p, k, c, A, x_g, P_g, ih, io)
+                c, A, Q_step, x_g, P_g = _conditional_prediction(p, k, c, A, x_g, P_g, blocks)
             else:
                 c = c + (ref_h[k] - ref_h[k - 1])
                 Q_step = Qh[k - 1]
             dtk = float(p.epoch_time_s[k] - p.epoch_time_s[k - 1])
-            w, mb, pb = _diffuse(w, mb, pb, A, Q_step, use_bias, q_b * dtk)
+            w, mb, pb = _diffuse(w, mb, pb, A, Q_step, use_bias, q_b * dtk, fft)
         lo, hi = bounds[k], bounds[k + 1]
         if hi > lo:
             w, mb, pb, k_out = _measurement_update(p, lo, hi, c + kidx @ A.T, lin_o, w, mb, pb, use_bias)
@@ -221,7 +227,7 @@ def _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, ih, io, ref_h, Qh, lin_o,
         mean_out[k] = m
         cov_out[k] = P
         if cond:
-            _condition_others(x_g, P_g, m, P, ih, io)
+            _condition_others(x_g, P_g, m, P, blocks)
         A_new = _grid_matrix(P, n_sigma, h, grid_step_m, step_max)
         if _needs_regrid(w, c, A, m, A_new, h, step_max):
             w, mb, pb = _resample(w, mb, pb, c, A, m, A_new, kidx, h, use_bias)
@@ -311,15 +317,16 @@ def _initial_grid(p, ih, N, h, n_sigma, grid_step_m, step_max, b_var0):
     return kidx, c, A, w, np.zeros((N, N)), np.full((N, N), b_var0)
 
 
-def _conditional_prediction(p, k, c, A, x_g, P_g, ih, io):
+def _conditional_prediction(p, k, c, A, x_g, P_g, blocks):
     """The "conditional" prediction k-1 -> k: the grid (c, A) moved by the conditional mean's affine map, the
     one-epoch conditional covariance (2, 2) m^2, and the all-state Kalman filter (x_g, P_g) predicted."""
     Phi, Qk = p.transition[k - 1], p.process_cov[k - 1]
-    B, P_oc = _regression(P_g, ih, io)
-    Phi_eo = Phi[np.ix_(ih, io)]
-    M = Phi[np.ix_(ih, ih)] + Phi_eo @ B
+    ih, io = blocks.ih, blocks.io
+    B, P_oc = _regression(P_g, blocks)
+    Phi_eo = Phi[blocks.eo]
+    M = Phi[blocks.ee] + Phi_eo @ B
     s = Phi_eo @ (x_g[io] - B @ x_g[ih])
-    Q_step = _psd(Phi_eo @ P_oc @ Phi_eo.T + Qk[np.ix_(ih, ih)])
+    Q_step = _psd(Phi_eo @ P_oc @ Phi_eo.T + Qk[blocks.ee])
     c, A = M @ c + s, M @ A                 # the grid moves with the conditional mean (exact)
     x_g = Phi @ x_g
     P_g = Phi @ P_g @ Phi.T + Qk
@@ -327,15 +334,15 @@ def _conditional_prediction(p, k, c, A, x_g, P_g, ih, io):
     return c, A, Q_step, x_g, P_g
 
 
-def _diffuse(w, mb, pb, A, Q_step, use_bias, bias_growth_mgal2):
+def _diffuse(w, mb, pb, A, Q_step, use_bias, bias_growth_mgal2, fft="fast"):
     """The mass w convolved with the step's covariance Q_step (m^2) on the grid of spacing A (with the bias moments
     mixed, and the bias variance grown by bias_growth_mgal2, when the bias is marginalized)."""
     Qi = np.linalg.solve(A, np.linalg.solve(A, Q_step).T)      # A^-1 Q A^-T
     if use_bias:
-        w, mb, pb = _convolve_moments(w, mb, pb, Qi)
+        w, mb, pb = _convolve_moments(w, mb, pb, Qi, fft)
         pb = pb + bias_growth_mgal2
     else:
-        w = _convolve(w, Qi)
+        w = _convolve(w, Qi, fft)
         w = np.clip(w, 0.0, None)
         w /= w.sum()
     return w, mb, pb
@@ -372,16 +379,17 @@ def _measurement_update(p, lo, hi, pts, lin_o, w, mb, pb, use_bias):
     return w, mb, pb, n_out
 
 
-def _condition_others(x_g, P_g, m, P, ih, io):
+def _condition_others(x_g, P_g, m, P, blocks):
     """Kalman update (in place) of the other states of (x_g, P_g) for the grid's posterior (m, P) of the horizontal
     error (x_o | e unchanged by the data)."""
-    B, P_oc = _regression(P_g, ih, io)
+    ih, io = blocks.ih, blocks.io
+    B, P_oc = _regression(P_g, blocks)
     x_g[io] = x_g[io] + B @ (m - x_g[ih])
     x_g[ih] = m
-    P_g[np.ix_(ih, ih)] = P
-    P_g[np.ix_(io, ih)] = B @ P
-    P_g[np.ix_(ih, io)] = (B @ P).T
-    P_g[np.ix_(io, io)] = P_oc + B @ P @ B.T
+    P_g[blocks.ee] = P
+    P_g[blocks.oe] = B @ P
+    P_g[blocks.eo] = (B @ P).T
+    P_g[blocks.oo] = P_oc + B @ P @ B.T
 
 
 def _needs_regrid(w, c, A, m, A_new, h, step_max) -> bool:
@@ -396,13 +404,23 @@ def _needs_regrid(w, c, A, m, A_new, h, step_max) -> bool:
     return bool(np.max(np.abs(mu_idx)) > h / 4 or sv.max() > 2.0 or sv.min() < 0.5 or (edge > 1e-4 and can_grow))
 
 
-def _regression(P: np.ndarray, ih, io):
+class _Blocks:
+    """The state indices of the horizontal error (ih) and of the other states (io), and the open-mesh indices of
+    the four blocks of a matrix over them (ee, eo, oe, oo), made once per filter."""
+
+    def __init__(self, ih, io):
+        self.ih, self.io = ih, io
+        self.ee, self.eo = np.ix_(ih, ih), np.ix_(ih, io)
+        self.oe, self.oo = np.ix_(io, ih), np.ix_(io, io)
+
+
+def _regression(P: np.ndarray, blocks: _Blocks):
     """Linear regression of the other states on the horizontal error in a joint covariance P: B = P_oe P_ee^-1 and
     the conditional covariance P_o|e = P_oo - B P_eo (symmetrized)."""
-    P_ee = P[np.ix_(ih, ih)]
-    P_oe = P[np.ix_(io, ih)]
+    P_ee = P[blocks.ee]
+    P_oe = P[blocks.oe]
     B = np.linalg.solve(P_ee, P_oe.T).T
-    P_oc = P[np.ix_(io, io)] - B @ P_oe.T
+    P_oc = P[blocks.oo] - B @ P_oe.T
     return B, 0.5 * (P_oc + P_oc.T)
 
 
@@ -426,16 +444,60 @@ def _moments(w: np.ndarray, pts: np.ndarray):
     return m, 0.5 * (P + P.T)
 
 
-def _convolve(f: np.ndarray, Qi: np.ndarray) -> np.ndarray:
+def fft_length(N: int, pad: int, fft: str = "fast") -> int:
+    """The transform length of a zero-padded convolution of an N-point axis with `pad` cells of padding each side.
+
+    "fast" takes the smallest ODD length >= N + 2 pad whose prime factors are 3, 5 and 7 (pocketfft's fast radices;
+    the extra cells are zeros after the grid). Odd, because an even length samples the Nyquist frequency, where the
+    Gaussian multiplier with a correlation term exp(-Q_01 w0 w1) is not Hermitian: on a posterior with cell-scale
+    structure an even length's convolution is 3 x further from the linear one than the neighbouring odd lengths'
+    (tests/test_baselines.py::test_pmf_fast_fft_length_is_a_closer_linear_convolution).
+
+    Parameters
+    ----------
+    N, pad : int
+        Grid points per axis and the padding per side, cells.
+    fft : {"fast", "minimal"}
+        "fast": as above (75 for the default 61-point grid); "minimal": N + 2 pad itself (61 + 6 = 67, a prime,
+        whose transform is 4 x slower).
+
+    Returns
+    -------
+    int
+    """
+    if fft not in FFT_LENGTHS:
+        raise InputError(f"fft must be one of {FFT_LENGTHS}, got {fft!r}.", key="fft")
+    L = N + 2 * pad
+    if fft == "minimal":
+        return L
+    L += 1 - L % 2
+    while not _smooth_odd(L):
+        L += 2
+    return L
+
+
+def _smooth_odd(n: int) -> bool:
+    """Whether the odd number n has no prime factor above 7."""
+    for f in (3, 5, 7):
+        while n % f == 0:
+            n //= f
+    return n == 1
+
+
+def _convolve(f: np.ndarray, Qi: np.ndarray, fft: str = "fast") -> np.ndarray:
     """Convolution of a grid function (N, N), or of a stack of them (..., N, N) each alike, with N(0, Qi) (Qi in
     index units) by the exact Gaussian Fourier multiplier on a zero-padded grid; the part that leaves the grid is
-    cut off."""
+    cut off.
+
+    The transform is circular over its length L >= N + 2 pad (`fft_length`), pad = 5 sd + 2 cells: a linear
+    convolution of the grid up to the kernel's tail beyond L - N cells, which wraps around. More padding (a fast
+    length) only moves the wrap further out; the grid, its spacing and the kernel's multiplier are unchanged."""
     lam_max = float(np.linalg.eigvalsh(Qi)[-1])
     if lam_max < 1e-8:
         return f
     N = f.shape[-1]
     pad = int(min(N, np.ceil(5.0 * np.sqrt(lam_max)) + 2))
-    L = N + 2 * pad
+    L = fft_length(N, pad, fft)
     g = np.zeros(f.shape[:-2] + (L, L))
     g[..., pad:pad + N, pad:pad + N] = f
     F = np.fft.rfft2(g)
@@ -446,9 +508,9 @@ def _convolve(f: np.ndarray, Qi: np.ndarray) -> np.ndarray:
     return out[..., pad:pad + N, pad:pad + N]
 
 
-def _convolve_moments(w, mb, pb, Qi):
+def _convolve_moments(w, mb, pb, Qi, fft="fast"):
     """Convolve the mass and the mass-weighted bias moments; recover the conditional moments (moment matching)."""
-    w_c, m1, m2 = _convolve(np.stack([w, w * mb, w * (pb + mb * mb)]), Qi)     # one transform of the three
+    w_c, m1, m2 = _convolve(np.stack([w, w * mb, w * (pb + mb * mb)]), Qi, fft)     # one transform of the three
     w_c = np.clip(w_c, 0.0, None)
     tot = w_c.sum()
     w_c /= tot
