@@ -293,6 +293,68 @@ def test_pmf_gauss_markov_bias_stays_consistent(seed):
     assert nees_old > 8.0                               # the frozen bias: overconfident
 
 
+def _diffusion_case():
+    """A 61 x 61 posterior with cell-scale structure (a measurement-sharpened mass) and a sub-cell, correlated
+    one-epoch covariance in index units (the sweep missions' PMF: sd 0.02-0.18 cells)."""
+    x = np.arange(61) - 30.0
+    w = np.exp(-0.5 * (x[:, None] ** 2 + x[None, :] ** 2) / 7.5**2)
+    w = w * (1 + 0.5 * np.random.default_rng(0).standard_normal(w.shape) ** 2)
+    s0, s1 = 0.05, 0.03
+    return w / w.sum(), np.array([[s0 * s0, 0.9 * s0 * s1], [0.9 * s0 * s1, s1 * s1]])
+
+
+def test_pmf_fast_fft_length_is_a_closer_linear_convolution(monkeypatch):
+    """The diffusion's transform is circular over its length L: the fast odd length (75 for the 61-point grid)
+    is closer to a (nearly) linear convolution, L = 301, than the padded grid's own prime length 67, and the even
+    5-smooth length 72 is further than both (its Nyquist sample of the correlated Gaussian multiplier)."""
+    import rapins_grav.estimation.baselines.pmf as pm
+
+    assert (pm.fft_length(61, 3), pm.fft_length(61, 3, "minimal")) == (75, 67)
+    for n in range(11, 400, 2):
+        L = pm.fft_length(n, 3)
+        assert L >= n + 6 and L % 2 == 1 and pm._smooth_odd(L), (n, L)
+    w, qi = _diffusion_case()
+    default = pm._convolve(w, qi)
+
+    def at(L):
+        monkeypatch.setattr(pm, "fft_length", lambda n, pad, fft="fast": L)
+        return pm._convolve(w, qi)
+
+    wide = at(301)
+    err = {L: np.abs(at(L) - wide).max() / w.max() for L in (67, 72, 75)}
+    np.testing.assert_array_equal(at(75), default)
+    assert err[75] < err[67] < err[72], err
+    assert err[72] > 2.5 * err[75] and err[75] < 1e-4, err
+
+
+def test_pmf_diffusion_keeps_mass_and_grows_variance_by_q():
+    """The exact Gaussian multiplier: on a smooth mass inside the grid the convolution keeps the mass and adds
+    exactly Q to the covariance (index units), a sub-cell Q included."""
+    import rapins_grav.estimation.baselines.pmf as pm
+
+    x = np.arange(61) - 30.0
+    w = np.exp(-0.5 * (x[:, None] ** 2 + x[None, :] ** 2) / 5.0**2)
+    w /= w.sum()
+    _, qi = _diffusion_case()
+    for q in (qi, 40.0 * qi):
+        out = pm._convolve(w, q)
+        pts = np.stack(np.meshgrid(x, x, indexing="ij"), axis=-1)
+        _, cov_in = pm._moments(w, pts)
+        _, cov_out = pm._moments(out / out.sum(), pts)
+        assert abs(out.sum() - 1.0) < 1e-9
+        np.testing.assert_allclose(cov_out - cov_in, q, atol=1e-5 * np.max(np.abs(q)))   # the tail leaving the grid
+
+
+def test_pmf_fft_lengths_give_the_same_filter():
+    """The transform length changes no physics: on a nonlinear map the filter with the fast length follows the
+    one with the prime length within a few hundredths of its standard deviation."""
+    prob, x = rw_case(np.random.default_rng(6), kind="waves", K=90, q_pos=10.0**2, prior_sd=500.0, turn_s=1800.0)
+    fast, minimal = pmf(prob), pmf(prob, fft="minimal")
+    sd = np.sqrt(np.einsum("kii->ki", minimal.pos_cov))
+    assert np.max(np.abs(fast.mean[:, :2] - minimal.mean[:, :2]) / sd) < 0.05
+    np.testing.assert_allclose(np.sqrt(np.einsum("kii->ki", fast.pos_cov)), sd, rtol=0.05)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # EKF
 
@@ -353,6 +415,8 @@ def test_bad_input_raises_input_error():
         pmf(prob, process_noise="walk")
     with pytest.raises(InputError, match="bias_rate"):
         pmf(prob, bias_rate="fast")
+    with pytest.raises(InputError, match="fft"):
+        pmf(prob, fft="slow")
     with pytest.raises(InputError, match="linearization"):
         ekf(prob, linearization="ukf")
     with pytest.raises(InputError, match="gate_sigma"):

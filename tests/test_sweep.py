@@ -338,3 +338,35 @@ def test_tiny_sweep_writes_a_figure_and_its_progress_advances_with_runs(tmp_path
     for pct, k, n in lines:
         assert float(pct) == pytest.approx(100.0 * int(k) / int(n), abs=0.06)
     assert [int(k) for _, k, _ in lines] == list(range(1, 7))
+
+
+def test_sweep_bench_projection_arithmetic():
+    """`python -m rapins_grav.studies.sweep.bench`: the table's before/now columns and the projection
+    wall = start-up + n * CPU per mission / workers, missions per minute = 60 * workers / CPU per mission."""
+    from types import SimpleNamespace
+
+    from rapins_grav.studies.sweep.bench import MissionCost, report, sample_points
+
+    assert sample_points(15, 5) == [0, 3, 6, 9, 12] and sample_points(2, 5) == [0, 1]
+    costs = [MissionCost(0, 0, "a", 6.0, {"batch": 1.0, "pmf": 0.5}, {"pmf": 1.5}),
+             MissionCost(3, 1, "b", 4.0, {"batch": 1.0, "pmf": 0.5}, {"pmf": 0.5})]
+    assert costs[0].mission_before_s == 7.0 and costs[1].mission_before_s == 4.0
+    text = report({"spec": SimpleNamespace(name="s"), "costs": costs, "startup_s": 6.0, "workers": 2,
+                   "n_total": 300})
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:4]] for line in text.splitlines()
+            if line.startswith("| ")}
+    assert rows["pmf (FFT length 67, a prime before)"] == ["1.00", "0.50"]
+    assert rows["**mission**"] == ["**5.50**", "**5.00**"]
+    assert rows["missions per minute"] == [f"{120 / 5.5:.1f}", "24.0"]
+    assert rows["300 missions (the sweep), min"] == [f"{(6 + 300 * 5.5 / 2) / 60:.1f}", f"{(6 + 750) / 60:.1f}"]
+    assert rows["1000 missions, min"][1] == f"{(6 + 2500) / 60:.1f}"
+
+
+def test_sweep_bench_times_missions(tmp_path):
+    """The benchmark runs the sweep's missions as a worker does (here the tiny sweep, no fusion: no estimator)."""
+    from rapins_grav.studies.sweep.bench import bench, report
+
+    res = bench(write_sweep(tmp_path, runs=2), missions=2, workers=1)
+    assert [(c.point, c.run) for c in res["costs"]] == [(0, 0), (1, 1)]
+    assert all(c.mission_s > 0 and c.estimator_s == {} for c in res["costs"])
+    assert "missions per minute" in report(res)
