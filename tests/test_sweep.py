@@ -347,7 +347,7 @@ def test_sweep_bench_projection_arithmetic():
 
     from rapins_grav.studies.sweep.bench import MissionCost, report, sample_points
 
-    assert sample_points(15, 5) == [0, 3, 6, 9, 12] and sample_points(2, 5) == [0, 1]
+    assert sample_points(15, 5) == [0, 4, 8, 12, 1] and sample_points(2, 5) == [0, 1]
     costs = [MissionCost(0, 0, "a", 6.0, {"batch": 1.0, "pmf": 0.5}, {"pmf": 1.5}),
              MissionCost(3, 1, "b", 4.0, {"batch": 1.0, "pmf": 0.5}, {"pmf": 0.5})]
     assert costs[0].mission_before_s == 7.0 and costs[1].mission_before_s == 4.0

@@ -2,11 +2,11 @@
 rapins_grav.studies.sweep.bench [SWEEP] [--missions N] [--workers W]``.
 
 It times, in CPU seconds of this process (`time.process_time`, so that a loaded machine inflates it much less than
-the wall clock), a few missions of the sweep spread over its grid (point i * P / N, run i), each exactly as a sweep
-worker runs it (`execution.run_one`). On the same mission's problem it then times every estimator of the registry
-alone, and the baselines' earlier settings beside them ("before": the PMF's transform on the padded grid's own
-length, `pmf(fft="minimal")`), so both columns come from the same call on the same data. A mission before = the mission now minus
-the baselines now plus the baselines before.
+the wall clock), a few missions of the sweep spread over its grid (`sample_points`, run i of the i-th), each
+exactly as a sweep worker runs it (`execution.run_one`), with every estimator's CPU measured inside the mission.
+On the same mission's problem it then times the baselines' earlier settings against their current ones ("before":
+the PMF's transform on the padded grid's own length, `pmf(fft="minimal")`), so both columns come from the same call
+on the same data: a baseline before = its time in the mission + (earlier - current, timed side by side).
 
 The projection assumes what a sweep is: CPU-bound missions, one worker process per core, each worker paying once
 the start-up of the first missions (imports, compiled kernels, each area's synthesized field), measured here on the
@@ -19,10 +19,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import math
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[3]
@@ -69,36 +70,68 @@ def _task(spec, scenarios, p: int, r: int) -> dict:
             "scenario": scenarios[p], "values": dict(zip(spec.keys, point))}
 
 
+@contextlib.contextmanager
+def _timed_estimators(cpu: dict, inputs: list):
+    """Within the block every registry entry's runner also adds its CPU seconds to cpu[name] and leaves its input
+    in inputs[0] (the registry restored after; its order, hence the run order, unchanged)."""
+    from rapins_grav.mission import estimators as registry
+
+    saved = dict(registry._REGISTRY)
+
+    def timed(entry):
+        def run(inp):
+            inputs[:] = [inp]
+            t0 = time.process_time()
+            try:
+                return entry.runner(inp)
+            finally:
+                cpu[entry.name] = cpu.get(entry.name, 0.0) + time.process_time() - t0
+        return replace(entry, runner=run)
+
+    try:
+        for name, entry in saved.items():
+            registry._REGISTRY[name] = timed(entry)
+        yield
+    finally:
+        registry._REGISTRY.clear()
+        registry._REGISTRY.update(saved)
+
+
 def mission_cost(spec, scenarios, p: int, r: int) -> MissionCost:
-    """The CPU cost of run r of grid point p (see the module docstring)."""
+    """The CPU cost of run r of grid point p: the mission as a sweep worker runs it (`execution.run_one`) with its
+    estimators timed inside it; then each baseline of `BASELINE_BEFORE` with its earlier and its current settings on
+    that mission's problem, whose difference makes the "before" figure (a paired comparison)."""
     from threadpoolctl import threadpool_limits
 
     from rapins_grav.mission import estimators as registry
-    from rapins_grav.mission.measurement import build_problem
-    from rapins_grav.mission.progress import Progress
-    from rapins_grav.mission.run import simulate
     from rapins_grav.studies.sweep.execution import run_one
 
     task = _task(spec, scenarios, p, r)
-    rec, mission_s = _cpu(lambda: run_one(task))
+    now, inputs = {}, []
+    with _timed_estimators(now, inputs):
+        rec, mission_s = _cpu(lambda: run_one(task))
     if rec["status"] != "ok":
         raise RuntimeError(f"mission p{p} r{r} failed: {rec['error']}")
-    sc = task["scenario"]
-    now, before = {}, {}
-    if sc.fusion is not None:      # a mission without fusion has no estimator to time
+    before = {}
+    if inputs:
         with threadpool_limits(limits=1, user_api="blas"), contextlib.redirect_stderr(io.StringIO()):
-            sim = simulate(sc, task["seed"], Progress(enabled=False), {})
-            parts = build_problem(sc, nav=sim.nav, env=sim.env, meas=sim.meas, gains=sim.gains)
-            inp = registry.EstimatorInput(parts, sc.fusion)
-            now = {e.name: _cpu(lambda e=e: e.runner(inp))[1] for e in registry.run_order(sc.fusion.estimators)}
-            before = {k: _cpu(lambda f=f: f(inp))[1] for k, f in _before_runners().items() if k in now}
+            for k, old in _before_runners().items():
+                if k in now:
+                    t_old = _cpu(lambda: old(inputs[0]))[1]
+                    t_new = _cpu(lambda: registry.get(k).runner(inputs[0]))[1]
+                    before[k] = max(0.0, now[k] + t_old - t_new)
     label = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in task["values"].items())
     return MissionCost(p, r, label, mission_s, now, before)
 
 
 def sample_points(n_points: int, n: int) -> list[int]:
-    """n grid points spread evenly over 0..n_points-1 (point i * P / n)."""
-    return sorted({min(n_points - 1, (i * n_points) // n) for i in range(n)})
+    """n distinct grid points spread over 0..n_points-1 with a stride coprime with their number, so that every
+    key of the grid varies from one to the next (a stride of 3 over 5 x 3 points would keep one area)."""
+    n = min(n, n_points)
+    stride = max(1, -(-n_points // n))
+    while math.gcd(stride, n_points) != 1:
+        stride += 1
+    return [(i * stride) % n_points for i in range(n)]
 
 
 def bench(sweep_path=DEFAULT_SWEEP, missions: int = 5, workers: int = 2) -> dict:
