@@ -450,16 +450,16 @@ def fft_length(N: int, pad: int, fft: str = "fast") -> int:
     "fast" takes the smallest ODD length >= N + 2 pad whose prime factors are 3, 5 and 7 (pocketfft's fast radices;
     the extra cells are zeros after the grid). Odd, because an even length samples the Nyquist frequency, where the
     Gaussian multiplier with a correlation term exp(-Q_01 w0 w1) is not Hermitian: on a posterior with cell-scale
-    structure an even length's convolution is 3 x further from the linear one than the neighbouring odd lengths'
-    (tests/test_baselines.py::test_pmf_fast_fft_length_is_a_closer_linear_convolution).
+    structure an even length's convolution is further from the linear one than the neighbouring odd lengths'
+    (tests/test_baselines.py::test_pmf_fast_fft_length_is_a_closer_linear_convolution; docs/sweeps.md, "Cost").
 
     Parameters
     ----------
     N, pad : int
         Grid points per axis and the padding per side, cells.
     fft : {"fast", "minimal"}
-        "fast": as above (75 for the default 61-point grid); "minimal": N + 2 pad itself (61 + 6 = 67, a prime,
-        whose transform is 4 x slower).
+        "fast": as above (75 for the default 61-point grid); "minimal": N + 2 pad itself (61 + 6 = 67 for the sweep's
+        sub-cell diffusion, a prime: a slow transform).
 
     Returns
     -------
