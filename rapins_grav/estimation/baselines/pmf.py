@@ -145,8 +145,8 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
     bias_rate : {"process", "marginal"}
         The default rate: "process" (c_o Q_k c_o^T per epoch) or "marginal" (open-loop growth).
     fft : {"fast", "minimal"}
-        The diffusion's transform length (`fft_length`): a 5-smooth length, or the padded grid's own (the earlier
-        one, for comparison).
+        The diffusion's transform length (`fft_length`): an odd length with prime factors 3, 5, 7, or the padded
+        grid's own (the earlier one, for comparison).
     return_grid : bool
         Also return the final grid.
 
@@ -197,8 +197,9 @@ def pmf(problem: FusionProblem, *, grid_points: int = 61, n_sigma: float = 4.0, 
 def _filter_epochs(p, kidx, c, A, w, mb, pb, x_g, P_g, blocks, ref_h, Qh, lin_o, cond, use_bias, q_b, n_sigma, h,
                    grid_step_m, step_max, fft):
     """The filter's recursion over the epochs from the initial grid (c, A, w, mb, pb) and all-state filter (x_g,
-    P_g; its horizontal and other blocks `blocks`): the horizontal mean (K, 2) m and covariance (K, 2, 2) m^2, the number of grid adaptations, of measurements
-    partly outside the map and the first epoch of one (or None), and the final grid (c, A, w, mb, pb)."""
+    P_g; its horizontal and other blocks `blocks`): the horizontal mean (K, 2) m and covariance (K, 2, 2) m^2, the
+    number of grid adaptations, of measurements partly outside the map and the first epoch of one (or None), and the
+    final grid (c, A, w, mb, pb)."""
     K = p.n_epochs
     mean_out = np.empty((K, 2))
     cov_out = np.empty((K, 2, 2))
