@@ -164,7 +164,8 @@ def report(result: dict) -> str:
     n = len(costs)
     names = list(costs[0].estimator_s)       # the same estimators in every mission of a sweep
     mean = lambda f: sum(f(c) for c in costs) / n
-    lines = [f"sweep {result['spec'].name}: {n} missions timed ({'; '.join(f'p{c.point} r{c.run} {c.label}' for c in costs)}), "
+    sample = "; ".join(f"p{c.point} r{c.run} {c.label}" for c in costs)
+    lines = [f"sweep {result['spec'].name}: {n} missions timed ({sample}), "
              f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", "",
              "| CPU s per mission | before | now |", "|---|---:|---:|"]
     for k in names:
