@@ -401,10 +401,10 @@ def _marginals_of(nz: Normalized, y, yn, rows: _Rows, epochs):
     return cov, var, ""
 
 
-def _forward(nz: Normalized, y, yn, rows: _Rows, make_filter=ForwardFilter):
+def _forward(nz: Normalized, y, yn, rows: _Rows, make_filter=ForwardFilter, schedule=retirement):
     """The forward filter over the linearization (y, yn), IRLS weights included: innovations and their variances
     (whitened; NaN off the map) and the filtered position covariance (K, 2, 2), m^2. `make_filter(p)` builds the
-    filter (`ForwardFilter`)."""
+    filter (`ForwardFilter`), `schedule` its nodes' retirement (`forward.retirement`)."""
     p = nz.p
     ff = make_filter(p)
     r = np.where(rows.inside, rows.r, 0.0)
@@ -415,7 +415,7 @@ def _forward(nz: Normalized, y, yn, rows: _Rows, make_filter=ForwardFilter):
     s = np.full(p.n_meas, np.nan)
     ij = [p.i_north, p.i_east]
     pos = np.empty((p.n_epochs, 2, 2))
-    retire = retirement(p.map_field, rows.ids, rows.inside, nz.bounds)
+    retire = schedule(p.map_field, rows.ids, rows.inside, nz.bounds)
     for k in range(p.n_epochs):
         if k:
             ff.predict()

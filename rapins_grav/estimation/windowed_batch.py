@@ -262,7 +262,9 @@ class WindowedEngine:
         return q
 
     def forward(self, nz, y, yn, rows):
-        return self.b._forward(nz, y, yn, rows, make_filter=_lazy_filter)
+        gap = int(np.searchsorted(nz.p.epoch_time_s, nz.p.epoch_time_s[0] + self.window_h * 3600.0))
+        return self.b._forward(nz, y, yn, rows, make_filter=_lazy_filter,
+                               schedule=lambda f, ids, fed, bounds: _lives(f, ids, fed, bounds, gap))
 
     def marginals(self, nz, y, yn, rows):
         var, pos, node_var, err = self._marg
@@ -450,11 +452,58 @@ def _release(nz: _Window) -> None:
         nz._row_factors = None
 
 
+def _lives(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray, gap: int) -> list:
+    """Per epoch, the nodes the forward filter beside the windowed batch retires after it: a node leaves after a row
+    reads it when no row reads it again within `gap` epochs (one window), as the windowed batch retires it, and
+    joins again from the prior when a later row reads it (`_Filter`): its live block stays a window's nodes.
+
+    Parameters
+    ----------
+    f : MapErrorField or None
+    ids : np.ndarray (M, S) int
+        The rows' stencil nodes.
+    fed : np.ndarray (M,) bool
+        The rows the filter is fed.
+    bounds : np.ndarray (K + 1,)
+        Epoch k holds rows bounds[k]:bounds[k+1].
+    gap : int
+        Epochs without a read after which a node leaves.
+
+    Returns
+    -------
+    list of K int arrays
+    """
+    K = bounds.size - 1
+    if f is None or not np.any(fed):
+        return [np.zeros(0, dtype=np.int64)] * K
+    rows = np.flatnonzero(fed)
+    node = ids[rows].ravel()
+    ep = np.repeat(np.searchsorted(bounds, rows, side="right") - 1, ids.shape[1])
+    order = np.lexsort((ep, node))
+    node, ep = node[order], ep[order]
+    end = np.ones(node.size, dtype=bool)             # the last read of a life: the node's next read is far or none
+    end[:-1] = (node[1:] != node[:-1]) | (ep[1:] - ep[:-1] > gap)
+    node, ep = node[end], ep[end]
+    o = np.argsort(ep, kind="stable")
+    cut = np.searchsorted(ep[o], np.arange(K + 1))
+    return [np.unique(node[o[cut[k]:cut[k + 1]]]) for k in range(K)]
+
+
+class _Filter(ForwardFilter):
+    """A `ForwardFilter` whose retired nodes may join again (from their prior conditional on the live nodes, as a
+    new node): the windowed batch's revisits."""
+
+    def retire(self, ids: np.ndarray):
+        ids = np.asarray(ids)
+        super().retire(ids)
+        self.col[ids[self.col[ids] == -2]] = -1
+
+
 def _lazy_filter(p: FusionProblem) -> ForwardFilter:
-    """A `ForwardFilter` over `p` that scales each epoch's transition and process noise when it reaches it (instead
+    """A `_Filter` over `p` that scales each epoch's transition and process noise when it reaches it (instead
     of two (K-1, n, n) copies): the same arithmetic, element by element."""
     head = _sub(p, 0, 1, np.zeros(2, dtype=np.int64), field=p.map_field)
-    ff = ForwardFilter(head)
+    ff = _Filter(head)
     ff.p = p
     ff.phi = _Scaled(p.transition, ff.s, "phi")
     ff.q = _Scaled(p.process_cov, ff.s, "q")
