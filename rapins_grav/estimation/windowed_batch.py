@@ -453,29 +453,13 @@ def _release(nz: _Window) -> None:
 
 
 def _lives(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray, gap: int) -> list:
-    """Per epoch, the nodes the forward filter beside the windowed batch retires after it: a node leaves after a row
-    reads it when no row reads it again within `gap` epochs (one window), as the windowed batch retires it, and
-    joins again from the prior when a later row reads it (`_Filter`): its live block stays a window's nodes.
-
-    Parameters
-    ----------
-    f : MapErrorField or None
-    ids : np.ndarray (M, S) int
-        The rows' stencil nodes.
-    fed : np.ndarray (M,) bool
-        The rows the filter is fed.
-    bounds : np.ndarray (K + 1,)
-        Epoch k holds rows bounds[k]:bounds[k+1].
-    gap : int
-        Epochs without a read after which a node leaves.
-
-    Returns
-    -------
-    list of K int arrays
-    """
+    """`forward.retirement` for the forward filter beside the windowed batch: per epoch, the nodes to retire after
+    it. A node leaves after a row reads it when no row reads it again within `gap` epochs (one window), as the
+    windowed batch retires it, and joins again from the prior when a later row reads it (`_Filter`): the filter's
+    live block stays a window's nodes. Returns a list of K int arrays (no node without `f` or rows)."""
     K = bounds.size - 1
     if f is None or not np.any(fed):
-        return [np.zeros(0, dtype=np.int64)] * K
+        return [np.zeros(0, dtype=np.int64) for _ in range(K)]
     rows = np.flatnonzero(fed)
     node = ids[rows].ravel()
     ep = np.repeat(np.searchsorted(bounds, rows, side="right") - 1, ids.shape[1])
