@@ -8,7 +8,9 @@ the graph. Here each iteration makes ONE vectorized map call for all M measureme
 rebuilt), applies the robust kernel as IRLS weights on the whitened residuals, and solves with GTSAM's sparse
 elimination. The marginal covariances come from the Bayes tree of the final linear system.
 
-Unknowns are normalized (`estimation.graph.Normalized`); results are converted back.
+Unknowns are normalized (`estimation.graph.Normalized`); results are converted back. A mission longer than
+`windowed_batch.WINDOWED_ABOVE` windows (``window_h``, `fusion.batch_window_h`) is solved by the windowed engine
+instead (`estimation.windowed_batch`, docs/long_missions.md); `_WholeEngine` is the one-system engine.
 """
 
 from __future__ import annotations

@@ -1,32 +1,32 @@
-"""The batch smoother of a long mission in overlapping windows: memory bounded by one window, cost linear in length.
+"""The batch smoother of a long mission in windows: memory bounded by one window, cost linear in length.
 
 `batch.smooth_batch` dispatches here when the mission is longer than WINDOWED_ABOVE windows (docs/long_missions.md
 gives the design, what is exact and what is approximate, and the measured differences from the whole batch).
 
-Windows. The epochs are cut into cores of ``window_h / 2``; window w is its core and the next core (the
-look-ahead), ``window_h`` long (the last window is its core alone). Each window is a robust Gauss-Newton solve of its
-own GTSAM system (`batch._gauss_newton` on a `_Window`): its epochs, its gravity rows, the map-error nodes its rows
-read and the FILTERED prior carried from the previous window. The estimates and marginal covariances of a window's
-core epochs are the output; its look-ahead only informs them.
+Windows. The epochs are cut into cores of ``window_h / 2``; window w is core w and core w+1 (the last window is its
+core alone). Each solve is a robust Gauss-Newton solve of its own GTSAM system (`batch._gauss_newton` on a
+`_Window`): its epochs, its gravity rows, the map-error nodes its rows read and Gaussian messages from the rest of
+the mission (`_Message`).
 
-The carried prior at the start of window w+1 is the marginal, on that epoch's state and on the nodes still needed
-(read by the next window's rows or parents of nodes it creates), of the previous carried prior and the factors of
-window w's core (its process factors up to the boundary epoch, its gravity rows with their final IRLS weights, the
-node-prior factors of the nodes it created), linearized at window w's solution: the information of every row before
-the boundary, and of none after it (a smoothed prior would count the look-ahead's rows twice). It is one dense
-Gaussian factor on those keys (GTSAM's ``marginal`` of the core graph, in square-root form).
+1. Forward sweep: window w from the FILTERED prior carried to its first epoch. The prior carried to window w+1 is
+   the marginal, on core w+1's first epoch and the nodes still needed there (read by window w+1's rows, or parents
+   of nodes they read), of the carried prior and of core w's factors alone, at window w's solution: every row
+   before the boundary and none after it (a smoothed prior would count the look-ahead's rows twice).
+2. Backward sweep: core w, from the last, with the forward message at its first epoch and the backward message at
+   its last (the boundary): the marginal of core w+1's factors and its own backward message on core w+1's first
+   epoch and carried nodes. Its means and marginals are the output. Exact for the linear-Gaussian problem at a fixed
+   linearization.
 
 Map-error nodes. A window holds the nodes its rows read and the carried ones (`_restricted`: a field of those
 nodes, renumbered); a node enters with its Vecchia factor on its parents when all are present, else with the
 conditional on the present ones recomputed from the prior covariance (`forward.conditional`, as the forward filter
 does); a node leaves (is marginalized out of the carried prior) when the next window neither reads it nor conditions
-a new node on it. Its mean and marginal sigma are then those of the window it leaves; a later window that reads it
-again creates it afresh from the prior (a loop closure's information is lost).
+a new node on it; a later window that reads it again creates it afresh from the prior (its loop closure is lost).
 
 The covariance-form filter the batch runs beside it (the monitor's innovations, the pass's gradient-term variance)
-runs over the whole mission as before, reading the transitions one epoch at a time (`_lazy_filter`).
+runs over the whole mission, reading the transitions one epoch at a time (`_lazy_filter`) and retiring nodes as the
+windows do (`_lives`).
 """
-
 from __future__ import annotations
 
 import copy
@@ -409,8 +409,8 @@ class WindowedEngine:
 
 def _marginal(g: gtsam.GaussianFactorGraph, epoch_key: int, node_keys, n: int):
     """The marginal of the linear system `g` on an epoch key (dimension n) and node keys (dimension 1), as a
-    square-root factor (A, b) with at most as many rows as unknowns: the other keys eliminated by QR (Cholesky's
-    squared condition number cost 1e-5 sigma in the means of a linear-Gaussian test), the rows compressed by QR."""
+    square-root factor (A, b) with at most as many rows as unknowns: the other keys eliminated by QR (Cholesky squares
+    the chain's condition number: docs/long_missions.md), the rows compressed by QR."""
     keys = [int(epoch_key)] + [int(k) for k in node_keys]
     rem = g.marginal(gtsam.KeyVector(keys), gtsam.EliminateQR)
     order = gtsam.Ordering()

@@ -7,8 +7,7 @@ Keys (units in the names; every key optional), with the reasons for the defaults
     lag_s = 3600.0                 window of the fixed-lag (online) smoother, s (>= epoch_s)
     batch_window_h = 24.0          window of the batch smoother on a long mission, h: a mission longer than 4
                                    windows (96 h) is solved in overlapping windows, in memory bounded by one
-                                   window (the whole batch grows ~160 kB per epoch: 0.7 GB at 72 h); 0: never
-                                   (docs/long_missions.md)
+                                   window instead of growing with the mission; 0: never (docs/long_missions.md)
     robust = "huber"               robust kernel of the gravity factors: "huber" | "cauchy" | "none"
     robust_k = 1.345               kernel parameter, whitened-residual units (Huber 1.345: 95 % efficiency)
     measurement_interval_s = 60.0  thinning of the processed gravimeter output, s (a multiple of
