@@ -13,6 +13,9 @@ For every grid point of the sweep (e.g. `rapins-grav sweep scenarios/resolution_
 and the achieved accuracy: the median over the runs of the batch smoother's horizontal RMS error. Reported: the
 ratio predicted / achieved per point, and Spearman's rank correlation of every predictor with the achieved
 accuracy over the points (expected sign: + for the bounds and the correlation length, - for the others).
+
+`against_run(scenario)` (`rapins-grav predict --timing`) is the cost check: the prediction and the run it predicts
+(same seed), each in a fresh process one after the other, their CPU times and their bounds side by side.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -137,6 +142,81 @@ def run_check(sweep_dir, sweep_file=None, *, progress: bool = True) -> dict:
     return {"sweep_dir": str(sweep_dir), "points": rows, "rank_correlation": rank,
             "rank_correlation_within_signed": within,
             "worst_agreement_factor": factor, "points_within_1.3": int(sum(1 / 1.3 <= x <= 1.3 for x in ratios))}
+
+
+# ---- the cost of a prediction against the run it predicts
+
+_CHILD = r"""
+import json, os, resource, sys, time
+os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})   # one core: no thread spins on a shared machine
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+args = json.loads(sys.argv[1])
+from rapins_grav.mission.config import load_scenario
+if args["what"] == "predict":
+    from rapins_grav.mission.predict import predict_scenario as call, prediction_summary as summary
+else:
+    from rapins_grav.mission.run import run_scenario as call
+    summary = lambda res: res.summary
+cfg = load_scenario(args["scenario"], args["overrides"])
+c0, t0 = cpu(), time.perf_counter()
+res = call(cfg, seed=args["seed"])
+c1, t1 = cpu(), time.perf_counter()
+s = summary(res)
+print(json.dumps({"call_cpu_s": c1 - c0, "call_wall_s": t1 - t0, "process_cpu_s": c1,
+                  "bounds_m_rms": {b: s[b]["pcrb_m_rms"] for b in args["blocks"]}}))
+"""
+
+
+def _child(what: str, scenario, overrides, seed: int, blocks) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    args = {"what": what, "scenario": str(scenario), "overrides": list(overrides), "seed": seed,
+            "blocks": list(blocks)}
+    proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(args)], capture_output=True, text=True, env=env)
+    line = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+    if proc.returncode != 0 or not line.startswith("{"):
+        err = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+        raise RuntimeError(f"the {what} process failed: {err[-1] if err else proc.returncode}")
+    return json.loads(line)
+
+
+def against_run(scenario, overrides=(), seed: int | None = None) -> dict:
+    """The prediction of `scenario` (a TOML path; `overrides` as --set) and the run it predicts, each in a fresh
+    Python process pinned to one core (threads that wait by spinning, GTSAM's and BLAS's, would bill a loaded
+    machine's waiting as CPU time), one after the other: CPU seconds of the call (`predict_scenario`, `run_scenario`: the stages,
+    with the imports they make themselves) and of the whole process (interpreter and imports included), and the
+    bounds (RMS of the horizontal PCRB, m) per summary block.
+
+    Parameters
+    ----------
+    scenario : str or Path
+    overrides : sequence of str
+        dotted.key=value overrides.
+    seed : int, optional
+        The run's seed (default: the scenario's).
+
+    Returns
+    -------
+    dict
+        "predict", "run": each {call_cpu_s, call_wall_s, process_cpu_s, bounds_m_rms {block: m}};
+        "cpu_ratio" (call), "process_cpu_ratio" and "bound_relative_difference" {block: predicted / run - 1}.
+    """
+    from rapins_grav.mission import estimators
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.scenario import parse_scenario
+
+    sc = parse_scenario(load_scenario(scenario, list(overrides)))
+    seed = sc.simulation.seed if seed is None else int(seed)
+    solvers = sc.fusion.solvers if sc.fusion is not None else ()
+    blocks = [e.output for e in estimators.registered() if e.graph and e.name in solvers]
+    pred = _child("predict", scenario, overrides, seed, blocks)
+    run = _child("run", scenario, overrides, seed, blocks)
+    return {"scenario": str(scenario), "overrides": list(overrides), "seed": seed, "predict": pred, "run": run,
+            "cpu_ratio": pred["call_cpu_s"] / run["call_cpu_s"],
+            "process_cpu_ratio": pred["process_cpu_s"] / run["process_cpu_s"],
+            "bound_relative_difference": {b: pred["bounds_m_rms"][b] / run["bounds_m_rms"][b] - 1 for b in blocks}}
 
 
 def main(argv=None) -> int:
