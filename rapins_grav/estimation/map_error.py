@@ -196,7 +196,7 @@ class MapErrorModel(Protocol):
         What `call` returns (a VectorValues or a GaussianBayesTree).
         """
 
-    def bound_filter(self, p, H, ids, H_n) -> np.ndarray:
+    def bound_filter(self, p, H, ids, H_n, *, states=None) -> np.ndarray:
         """Filtering PCRB for rows at the true track (`estimation.pcrb`).
 
         Parameters
@@ -206,24 +206,26 @@ class MapErrorModel(Protocol):
             Rows on the epoch states, mGal per state unit.
         ids, H_n : np.ndarray (M, S)
             Their nodes and rows on them, mGal per mGal (`node_rows_at`).
+        states : sequence of int, optional
+            Only this block of the states (e.g. `INS.horizontal`); default all n.
 
         Returns
         -------
-        np.ndarray (K, n, n)
-            The bound on the epoch states, state units squared.
+        np.ndarray (K, d, d)
+            The bound on the epoch states, state units squared; d = n, or len(states).
         """
 
-    def bound_smoother(self, p, H, ids, H_n) -> np.ndarray:
+    def bound_smoother(self, p, H, ids, H_n, *, states=None) -> np.ndarray:
         """Smoothing PCRB for rows at the true track (all measurements of the mission).
 
         Parameters
         ----------
-        p, H, ids, H_n
+        p, H, ids, H_n, states
             As in `bound_filter`.
 
         Returns
         -------
-        np.ndarray (K, n, n)
+        np.ndarray (K, d, d)
             The bound on the epoch states, state units squared.
         """
 
@@ -324,19 +326,19 @@ class TemporalMapError:
 
         return call(nz.ordering, gtsam.EliminateQR)
 
-    def bound_filter(self, p, H, ids, H_n):
-        """`MapErrorModel.bound_filter` by `pcrb.pcrb_filter`: (K, n, n), state units squared (`ids`,
+    def bound_filter(self, p, H, ids, H_n, *, states=None):
+        """`MapErrorModel.bound_filter` by `pcrb.pcrb_filter`: (K, d, d), state units squared (`ids`,
         `H_n` are empty)."""
         from rapins_grav.estimation.pcrb import pcrb_filter
 
-        return pcrb_filter(p, H)
+        return pcrb_filter(p, H, states=states)
 
-    def bound_smoother(self, p, H, ids, H_n):
-        """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother`: (K, n, n), state units squared
-        (`ids`, `H_n` are empty)."""
+    def bound_smoother(self, p, H, ids, H_n, *, states=None):
+        """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother` (checkpointed, memory-bounded): (K, d, d),
+        state units squared (`ids`, `H_n` are empty)."""
         from rapins_grav.estimation.pcrb import pcrb_smoother
 
-        return pcrb_smoother(p, H)
+        return pcrb_smoother(p, H, states=states)
 
 
 @dataclass(frozen=True)
@@ -420,19 +422,19 @@ class SpatialMapError:
         except RuntimeError:
             return call(order, gtsam.EliminateQR)
 
-    def bound_filter(self, p, H, ids, H_n):
+    def bound_filter(self, p, H, ids, H_n, *, states=None):
         """`MapErrorModel.bound_filter` by `pcrb.pcrb_filter_spatial`: over the epoch states and the
         nodes met so far."""
         from rapins_grav.estimation.pcrb import pcrb_filter_spatial
 
-        return pcrb_filter_spatial(p, H, ids, H_n)
+        return pcrb_filter_spatial(p, H, ids, H_n, states=states)
 
-    def bound_smoother(self, p, H, ids, H_n):
+    def bound_smoother(self, p, H, ids, H_n, *, states=None):
         """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother_spatial`: of the epoch states and the
         nodes."""
         from rapins_grav.estimation.pcrb import pcrb_smoother_spatial
 
-        return pcrb_smoother_spatial(p, H, ids, H_n)
+        return pcrb_smoother_spatial(p, H, ids, H_n, states=states)
 
 
 def model_of(p) -> MapErrorModel:

@@ -12,6 +12,8 @@ Phi_k^T)^{-1} + I_{k+1}) so that a singular Q_k needs no special care, in the no
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rapins_grav.errors import InputError
@@ -22,6 +24,17 @@ def _spd_inv(a: np.ndarray) -> np.ndarray:
     a = 0.5 * (a + np.swapaxes(a, -1, -2))
     out = np.linalg.inv(a)
     return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def _checked_rows(p: FusionProblem, H) -> np.ndarray:
+    """H (M, n) as a float array, refused (InputError) unless of the problem's shape and finite."""
+    H = np.asarray(H, dtype=float)
+    if H.shape != (p.n_meas, p.n_states):
+        raise InputError(f"H must have shape ({p.n_meas}, {p.n_states}) (one Jacobian row per measurement), "
+                         f"got {H.shape}.", key="H")
+    if not np.all(np.isfinite(H)):
+        raise InputError("H must be finite (is the true track inside the map?).", key="H")
+    return H
 
 
 def measurement_information(problem: FusionProblem, H: np.ndarray, s: np.ndarray | None = None) -> np.ndarray:
@@ -41,13 +54,7 @@ def measurement_information(problem: FusionProblem, H: np.ndarray, s: np.ndarray
         In 1/(state unit)^2 (or of the normalized states).
     """
     p = problem
-    H = np.asarray(H, dtype=float)
-    if H.shape != (p.n_meas, p.n_states):
-        raise InputError(f"H must have shape ({p.n_meas}, {p.n_states}) (one Jacobian row per measurement), "
-                         f"got {H.shape}.", key="H")
-    if not np.all(np.isfinite(H)):
-        raise InputError("H must be finite (is the true track inside the map?).", key="H")
-    hw = H / p.meas_sigma_mgal[:, None]
+    hw = _checked_rows(p, H) / p.meas_sigma_mgal[:, None]
     if s is not None:
         hw = hw * s[None, :]
     info = np.zeros((p.n_epochs, p.n_states, p.n_states))
@@ -55,25 +62,72 @@ def measurement_information(problem: FusionProblem, H: np.ndarray, s: np.ndarray
     return info
 
 
-def _forward(p: FusionProblem, H: np.ndarray):
-    """Filtered and predicted covariances in normalized units, plus the normalized transition."""
-    s = state_scale(p)
-    info = measurement_information(p, H, s)
-    phi = p.transition * s[None, None, :] / s[None, :, None]
-    q = p.process_cov / (s[None, :, None] * s[None, None, :])
-    K, n = p.n_epochs, p.n_states
-    pf = np.empty((K, n, n))
-    pp = np.empty((K, n, n))
-    pp[0] = p.prior_cov / np.outer(s, s)
-    pf[0] = _spd_inv(_spd_inv(pp[0]) + info[0])
-    for k in range(K - 1):
-        pp[k + 1] = phi[k] @ pf[k] @ phi[k].T + q[k]
-        pf[k + 1] = _spd_inv(_spd_inv(pp[k + 1]) + info[k + 1])
-    return s, phi, pf, pp
+class _Chain:
+    """The covariance-form recursion over the epoch states in normalized units, one epoch at a time: nothing of size
+    (K, n, n) is kept (the transition and process noise are normalized per epoch, the information per epoch summed
+    from its rows). The arithmetic is that of the whole-array form (the same products, the rows' information added
+    in row order), so a recomputed epoch is bit-identical to its first computation."""
+
+    def __init__(self, p: FusionProblem, H: np.ndarray):
+        self.p = p
+        self.s = s = state_scale(p)
+        self.hw = (_checked_rows(p, H) / p.meas_sigma_mgal[:, None]) * s[None, :]
+        self.order = np.argsort(p.meas_epoch, kind="stable")
+        self.bounds = np.searchsorted(p.meas_epoch[self.order], np.arange(p.n_epochs + 1))
+        self.n_epochs = p.n_epochs
+
+    def info(self, k: int) -> np.ndarray:
+        """The measurements' information at epoch k, (n, n) normalized."""
+        n = self.p.n_states
+        acc = np.zeros((n, n))
+        for j in self.order[self.bounds[k]:self.bounds[k + 1]]:
+            acc += np.outer(self.hw[j], self.hw[j])
+        return acc
+
+    def phi(self, k: int) -> np.ndarray:
+        """Normalized transition of epoch k -> k + 1."""
+        s = self.s
+        return self.p.transition[k] * s[None, :] / s[:, None]
+
+    def first(self) -> np.ndarray:
+        """The filtered covariance of epoch 0."""
+        s = self.s
+        return _spd_inv(_spd_inv(self.p.prior_cov / np.outer(s, s)) + self.info(0))
+
+    def predict(self, pf: np.ndarray, k: int) -> np.ndarray:
+        """The predicted covariance of epoch k + 1 from the filtered one of epoch k."""
+        s = self.s
+        phi = self.phi(k)
+        return phi @ pf @ phi.T + self.p.process_cov[k] / (s[:, None] * s[None, :])
+
+    def step(self, pf: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(predicted, filtered) covariance of epoch k + 1 from the filtered one of epoch k."""
+        pp = self.predict(pf, k)
+        return pp, _spd_inv(_spd_inv(pp) + self.info(k + 1))
+
+    def unscaled(self, cov: np.ndarray, states) -> np.ndarray:
+        """A normalized covariance in state units squared, the `states` block only (all with None)."""
+        out = cov * np.outer(self.s, self.s)
+        return out if states is None else out[np.ix_(states, states)]
 
 
-def pcrb_filter(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
+def _block_size(states, n: int) -> int:
+    return n if states is None else len(states)
+
+
+def _states(states, n: int):
+    if states is None:
+        return None
+    idx = np.asarray(states, dtype=np.int64).ravel()
+    if idx.size == 0 or idx.min() < 0 or idx.max() >= n:
+        raise InputError(f"states must be indices of the problem's {n} states, got {states!r}.", key="states")
+    return idx
+
+
+def pcrb_filter(problem: FusionProblem, H: np.ndarray, *, states=None) -> np.ndarray:
     """Filtering PCRB: the covariance bound J_k^{-1} at each epoch given the measurements up to it.
+
+    Memory O(K d^2 + M n): one epoch's covariance at a time.
 
     Parameters
     ----------
@@ -81,37 +135,88 @@ def pcrb_filter(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
         Without map-error nodes (with them: `pcrb_filter_spatial`; `estimation.map_error` chooses).
     H : np.ndarray (M, n)
         Jacobian rows at the true track, mGal per state unit.
+    states : sequence of int, optional
+        Return only this block of the states (e.g. `INS.horizontal`); default all n.
 
     Returns
     -------
-    np.ndarray (K, n, n)
-        State units squared (m^2 on the position states).
+    np.ndarray (K, d, d)
+        State units squared (m^2 on the position states); d = n, or len(states).
     """
-    s, _, pf, _ = _forward(problem, H)
-    return pf * np.outer(s, s)[None]
+    ch = _Chain(problem, H)
+    n = problem.n_states
+    sel = _states(states, n)
+    out = np.empty((problem.n_epochs, _block_size(sel, n), _block_size(sel, n)))
+    pf = ch.first()
+    out[0] = ch.unscaled(pf, sel)
+    for k in range(problem.n_epochs - 1):
+        pf = ch.step(pf, k)[1]
+        out[k + 1] = ch.unscaled(pf, sel)
+    return out
 
 
-def pcrb_smoother(problem: FusionProblem, H: np.ndarray) -> np.ndarray:
+def checkpoint_interval(n_epochs: int) -> int:
+    """Epochs per window of the checkpointed smoother: ceil(sqrt(K)), which minimizes checkpoints + one window."""
+    return max(1, math.isqrt(max(n_epochs - 1, 0)) + 1)
+
+
+def pcrb_smoother(problem: FusionProblem, H: np.ndarray, *, states=None, window: int | None = None) -> np.ndarray:
     """Smoothing PCRB: the diagonal blocks of the inverse of the full block-tridiagonal information matrix (all
     measurements of the mission), by the Rauch-Tung-Striebel backward recursion.
+
+    Checkpointed: the forward pass keeps the filtered covariance at the first epoch of every window of `window`
+    epochs only; the backward sweep recomputes each window's forward pass from its checkpoint (bit-identical to the
+    first pass) and runs the RTS recursion through it. Memory O((K / W + W) n^2 + K d^2), about twice the forward
+    pass's arithmetic; exactly the numbers of the unwindowed recursion.
 
     Parameters
     ----------
     problem, H
         As in `pcrb_filter`.
+    states : sequence of int, optional
+        Return only this block of the states; default all n.
+    window : int, optional
+        Epochs per window (default `checkpoint_interval(K)`; K: no recomputation, the full recursion's memory).
 
     Returns
     -------
-    np.ndarray (K, n, n)
-        State units squared.
+    np.ndarray (K, d, d)
+        State units squared; d = n, or len(states).
     """
-    s, phi, pf, pp = _forward(problem, H)
-    ps = pf.copy()
-    for k in range(problem.n_epochs - 2, -1, -1):
-        g = np.linalg.solve(pp[k + 1], phi[k] @ pf[k]).T        # P_f Phi^T P_pred^-1 (P_pred symmetric)
-        ps[k] = pf[k] + g @ (ps[k + 1] - pp[k + 1]) @ g.T
-        ps[k] = 0.5 * (ps[k] + ps[k].T)
-    return ps * np.outer(s, s)[None]
+    ch = _Chain(problem, H)
+    K, n = problem.n_epochs, problem.n_states
+    sel = _states(states, n)
+    w = checkpoint_interval(K) if window is None else int(window)
+    if w < 1:
+        raise InputError(f"window must be at least 1 epoch, got {window!r}.", key="window")
+    checkpoints = {}
+    pf = ch.first()
+    for k in range(K):
+        if k % w == 0:
+            checkpoints[k] = pf
+        if k < K - 1:
+            pf = ch.step(pf, k)[1]
+    out = np.empty((K, _block_size(sel, n), _block_size(sel, n)))
+    ps_next = None
+    for a in range(((K - 1) // w) * w, -1, -w):
+        e = min(a + w, K)
+        pfs, pps = [checkpoints.pop(a)], [None]
+        for k in range(a, e - 1):               # the window's forward pass again, from its checkpoint
+            pp, pf = ch.step(pfs[-1], k)
+            pps.append(pp)
+            pfs.append(pf)
+        pps.append(ch.predict(pfs[-1], e - 1) if e < K else None)    # the link to the next window
+        for k in range(e - 1, a - 1, -1):
+            i = k - a
+            if k == K - 1:
+                ps = pfs[i]
+            else:
+                g = np.linalg.solve(pps[i + 1], ch.phi(k) @ pfs[i]).T    # P_f Phi^T P_pred^-1 (P_pred symmetric)
+                ps = pfs[i] + g @ (ps_next - pps[i + 1]) @ g.T
+                ps = 0.5 * (ps + ps.T)
+            out[k] = ch.unscaled(ps, sel)
+            ps_next = ps
+    return out
 
 
 def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -139,8 +244,8 @@ def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
 # the spatial model: bounds over the epoch states and the map-error nodes
 
 
-def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
-                          ) -> np.ndarray:
+def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+                          states=None) -> np.ndarray:
     """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements): the marginal
     covariances of the linear information system, from GTSAM's Bayes tree.
 
@@ -154,11 +259,13 @@ def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.nd
         The stencil nodes of each row.
     H_n : np.ndarray (M, S)
         The rows on them, mGal per mGal.
+    states : sequence of int, optional
+        Return only this block of the states; default all n.
 
     Returns
     -------
-    np.ndarray (K, n, n)
-        State units squared.
+    np.ndarray (K, d, d)
+        State units squared; d = n, or len(states).
     """
     import gtsam
 
@@ -178,12 +285,16 @@ def pcrb_smoother_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.nd
     except RuntimeError:       # GTSAM's default (Cholesky) found it indeterminate: QR
         bt = g.eliminateMultifrontal(order, gtsam.EliminateQR)
     K, n = p.n_epochs, p.n_states
+    sel = _states(states, n)
     m = tree_marginals(bt, list(range(K)), lambda k: n if k < K else 1)
-    return np.array([m[k] for k in range(K)]) * np.outer(nz.s, nz.s)[None]
+    scale = np.outer(nz.s, nz.s)
+    if sel is None:
+        return np.array([m[k] for k in range(K)]) * scale[None]
+    return np.array([(m[k] * scale)[np.ix_(sel, sel)] for k in range(K)])
 
 
-def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
-                        ) -> np.ndarray:
+def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+                        states=None) -> np.ndarray:
     """Filtering PCRB of the spatial model: the covariance-form recursion over the epoch states and the nodes met
     so far (`estimation.forward`).
 
@@ -191,12 +302,16 @@ def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     ----------
     problem, H, node_ids, H_n
         The problem with map-error nodes and its rows at the true track, as in `pcrb_smoother_spatial`.
+    states : sequence of int, optional
+        Return only this block of the states; default all n.
 
     Returns
     -------
-    np.ndarray (K, n, n)
-        The bound at each epoch given the measurements up to it, state units squared.
+    np.ndarray (K, d, d)
+        The bound at each epoch given the measurements up to it, state units squared; d = n, or len(states).
     """
     from rapins_grav.estimation.forward import filtered_covariance
 
-    return filtered_covariance(problem, H, node_ids, H_n)
+    sel = _states(states, problem.n_states)
+    cov = filtered_covariance(problem, H, node_ids, H_n)
+    return cov if sel is None else cov[:, sel][:, :, sel]

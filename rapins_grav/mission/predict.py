@@ -74,6 +74,25 @@ def predict_scenario(cfg: dict | Scenario, *, seed: int | None = None, env=None,
         return _predict(parse_scenario(cfg), seed, env, traj)
 
 
+class _Stages:
+    """Wall and CPU seconds (this process's, `time.process_time`) of consecutive stages."""
+
+    def __init__(self):
+        self.wall, self.cpu = {}, {}
+        self._t = (time.perf_counter(), time.process_time())
+
+    def done(self, name: str) -> None:
+        now = (time.perf_counter(), time.process_time())
+        self.wall[name], self.cpu[name] = now[0] - self._t[0], now[1] - self._t[1]
+        self._t = now
+
+    def totals(self) -> dict:
+        """{stage: wall s, "total": their sum, "cpu": {stage: CPU s, "total": ...}}."""
+        out = dict(self.wall, total=sum(self.wall.values()))
+        out["cpu"] = dict(self.cpu, total=sum(self.cpu.values()))
+        return out
+
+
 def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     from rapins_grav.gravity.environment import build_environment
     from rapins_grav.gravity.gravimeter import GravimeterMeasurements
@@ -91,18 +110,15 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
             raise InputError(f"a prediction needs a [{table}] table (the bound is that of the fusion's gravity "
                              f"measurements)", file=src, key=table)
     seed = sc.simulation.seed if seed is None else check_seed(seed, "--seed")
-    timing = {}
-    t0 = time.perf_counter()
+    clock = _Stages()
     if traj is None:   # the planned track (a prediction is made before the mission), or the recorded one
         traj = route_trajectory(sc)[0]
     gains = damping_gains(sc.damping, float(traj.lat_rad[0]), src)
     gc = sc.gravity
-    timing["trajectory"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    clock.done("trajectory")
     if env is None:
         env = build_environment(gc, map_seed(seed), src)
-    timing["map"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    clock.done("map")
     nav = ideal_output(traj)
     tm, _ = apply_processing_filter(traj.time_s, np.zeros(traj.time_s.size), gc.gravimeter)
     if tm.size == 0:
@@ -114,14 +130,14 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
         raise InputError(f"the gravity map does not cover the route: {exc}", file=src, key="route") from None
     meas = GravimeterMeasurements(tm, z, float(gc.gravimeter.noise_mgal), 0.0)
     parts = build_problem(sc, nav=nav, env=env, meas=meas, gains=gains)
-    timing["problem"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    clock.done("problem")
     H, ids, hn = true_jacobian(parts, traj, env)
     p = parts.problem
-    sel = np.ix_(np.arange(p.n_epochs), INS.horizontal, INS.horizontal)
-    filt, smooth = model_of(p).bound_filter(p, H, ids, hn)[sel], model_of(p).bound_smoother(p, H, ids, hn)[sel]
-    timing["bounds"] = time.perf_counter() - t0
-    timing["total"] = sum(timing.values())
+    model = model_of(p)
+    filt = model.bound_filter(p, H, ids, hn, states=INS.horizontal)
+    smooth = model.bound_smoother(p, H, ids, hn, states=INS.horizontal)
+    clock.done("bounds")
+    timing = clock.totals()
     ix = parts.epoch_index
     return Prediction(sc, seed, p.epoch_time_s.copy(), traj.lat_rad[ix], traj.lon_rad[ix], traj.heading_rad[ix],
                       filt, smooth, parts.noise, timing, {"traj": traj, "env": env, "parts": parts, "gc": gc})
@@ -129,7 +145,8 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
 
 def prediction_summary(pred: Prediction) -> dict:
     """summary.json of a prediction: the bounds in a run's key names (`batch`: smoothing, `online`: filtering;
-    `pcrb_m_rms` and `pcrb_m` {rms, max, final}), the noise budget and the timing (s)."""
+    `pcrb_m_rms` and `pcrb_m` {rms, max, final}), the noise budget and the timing (wall s per stage, and the
+    process's CPU s per stage under `cpu`)."""
     out = {"scenario": pred.scenario.name, "seed": pred.seed, "duration_h": pred.scenario.duration_h,
            "kind": "prediction (PCRB along the true route, no sensors simulated)"}
     for block, (what, _) in bound_names().items():
@@ -137,7 +154,8 @@ def prediction_summary(pred: Prediction) -> dict:
         st = bound_stats(sig)
         out[block] = {"pcrb_m_rms": st["rms"], "pcrb_m": st, "bound": f"{what} PCRB"}
     out["fusion"] = {"noise": pred.noise, "n_epochs": int(pred.epoch_time_s.size)}
-    out["timing_s"] = {k: round(v, 4) for k, v in pred.timing_s.items()}
+    out["timing_s"] = {k: ({c: round(x, 4) for c, x in v.items()} if isinstance(v, dict) else round(v, 4))
+                       for k, v in pred.timing_s.items()}
     return out
 
 

@@ -153,6 +153,10 @@ def cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 args = json.loads(sys.argv[1])
+import importlib
+for m in args["preload"]:
+    importlib.import_module(m)
+c_imports = cpu()
 from rapins_grav.mission.config import load_scenario
 if args["what"] == "predict":
     from rapins_grav.mission.predict import predict_scenario as call, prediction_summary as summary
@@ -164,16 +168,22 @@ c0, t0 = cpu(), time.perf_counter()
 res = call(cfg, seed=args["seed"])
 c1, t1 = cpu(), time.perf_counter()
 s = summary(res)
-print(json.dumps({"call_cpu_s": c1 - c0, "call_wall_s": t1 - t0, "process_cpu_s": c1,
-                  "bounds_m_rms": {b: s[b]["pcrb_m_rms"] for b in args["blocks"]}}))
+print(json.dumps({"call_cpu_s": c1 - c0, "call_wall_s": t1 - t0, "process_cpu_s": c1, "imports_cpu_s": c_imports,
+                  "stages_s": s.get("timing_s", {}), "bounds_m_rms": {b: s[b]["pcrb_m_rms"] for b in args["blocks"]}}))
 """
 
 
-def _child(what: str, scenario, overrides, seed: int, blocks) -> dict:
+# imported by both processes before their clocks start, so that the call's CPU time is its arithmetic: the
+# heavy third-party modules either command imports on its way, and the two commands' own modules
+PRELOAD = ("numpy", "xarray", "scipy.fft", "scipy.linalg", "scipy.ndimage", "scipy.signal", "scipy.special", "gtsam",
+           "numba", "dask", "rapins_grav.mission.run", "rapins_grav.mission.fusion", "rapins_grav.mission.predict")
+
+
+def _child(what: str, scenario, overrides, seed: int, blocks, preload=PRELOAD) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     args = {"what": what, "scenario": str(scenario), "overrides": list(overrides), "seed": seed,
-            "blocks": list(blocks)}
+            "blocks": list(blocks), "preload": list(preload)}
     proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(args)], capture_output=True, text=True, env=env)
     line = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
     if proc.returncode != 0 or not line.startswith("{"):
@@ -185,9 +195,9 @@ def _child(what: str, scenario, overrides, seed: int, blocks) -> dict:
 def against_run(scenario, overrides=(), seed: int | None = None) -> dict:
     """The prediction of `scenario` (a TOML path; `overrides` as --set) and the run it predicts, each in a fresh
     Python process pinned to one core (threads that wait by spinning, GTSAM's and BLAS's, would bill a loaded
-    machine's waiting as CPU time), one after the other: CPU seconds of the call (`predict_scenario`, `run_scenario`: the stages,
-    with the imports they make themselves) and of the whole process (interpreter and imports included), and the
-    bounds (RMS of the horizontal PCRB, m) per summary block.
+    machine's waiting as CPU time), one after the other: CPU seconds of the call (`predict_scenario`, `run_scenario`;
+    both processes import `PRELOAD` first, so this is the calls' work, not their imports) and of the whole process
+    (interpreter and every import included), and the bounds (RMS of the horizontal PCRB, m) per summary block.
 
     Parameters
     ----------
@@ -200,7 +210,8 @@ def against_run(scenario, overrides=(), seed: int | None = None) -> dict:
     Returns
     -------
     dict
-        "predict", "run": each {call_cpu_s, call_wall_s, process_cpu_s, bounds_m_rms {block: m}};
+        "predict", "run": each {call_cpu_s, call_wall_s, process_cpu_s (the prediction's from a second process
+        without PRELOAD), imports_cpu_s, stages_s (the summary's timing_s), bounds_m_rms {block: m}};
         "cpu_ratio" (call), "process_cpu_ratio" and "bound_relative_difference" {block: predicted / run - 1}.
     """
     from rapins_grav.mission import estimators
@@ -212,6 +223,9 @@ def against_run(scenario, overrides=(), seed: int | None = None) -> dict:
     solvers = sc.fusion.solvers if sc.fusion is not None else ()
     blocks = [e.output for e in estimators.registered() if e.graph and e.name in solvers]
     pred = _child("predict", scenario, overrides, seed, blocks)
+    # the whole command's CPU: a prediction imports less than a run (the run's process imports little more than
+    # it needs itself, PRELOAD being mostly the run's own imports)
+    pred["process_cpu_s"] = _child("predict", scenario, overrides, seed, blocks, preload=())["process_cpu_s"]
     run = _child("run", scenario, overrides, seed, blocks)
     return {"scenario": str(scenario), "overrides": list(overrides), "seed": seed, "predict": pred, "run": run,
             "cpu_ratio": pred["call_cpu_s"] / run["call_cpu_s"],
