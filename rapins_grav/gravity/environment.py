@@ -425,6 +425,15 @@ def _truth(area_path: str) -> xr.Dataset:
     return synthesize_truth(load_area(area_path))
 
 
+@functools.lru_cache(maxsize=4)
+def _truth_anomaly(area_path: str) -> xr.Dataset:
+    """The truth's anomaly alone, cached: `synthesize_truth(deflections=False)`, the same dg as `_truth`'s without the
+    deflections' FFTs."""
+    from rapins_grav.gravity.field import synthesize_truth
+
+    return synthesize_truth(load_area(area_path), deflections=False)
+
+
 @functools.lru_cache(maxsize=8)
 def _map_noiseless(area_path: str, resolution_arcmin: float) -> xr.Dataset:
     from rapins_grav.gravity.maps import make_map
@@ -432,11 +441,12 @@ def _map_noiseless(area_path: str, resolution_arcmin: float) -> xr.Dataset:
     return make_map(_truth(area_path), resolution_arcmin=resolution_arcmin, map_error_mgal=0.0, seed=0)
 
 
-def _area_environment(gc: GravityConfig, map_seed: int, source: str = "") -> GravityEnvironment:
+def _area_environment(gc: GravityConfig, map_seed: int, source: str = "", map_only: bool = False
+                      ) -> GravityEnvironment:
     from rapins_grav.gravity.interp import MapSampler
     from rapins_grav.gravity.maps import make_map
 
-    truth = _truth(gc.area)
+    truth = _truth_anomaly(gc.area) if map_only else _truth(gc.area)
     mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
                   map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
     name = Path(gc.area).stem
@@ -449,17 +459,18 @@ def _area_environment(gc: GravityConfig, map_seed: int, source: str = "") -> Gra
         desc += f", corrected by the {gc.map_posterior_solver} posterior {Path(gc.map_posterior_file).name}"
     # sampler names are the `file` of out-of-area errors: name the area file
     tdg = MapSampler.from_dataarray(truth["dg"], name=f"{gc.area} (truth field)")
-    txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
-    teta = MapSampler.from_dataarray(truth["eta"], name=f"{gc.area} (truth deflections)")
+    txi = teta = None
+    if gc.deflections and not map_only:
+        txi = MapSampler.from_dataarray(truth["xi"], name=f"{gc.area} (truth deflections)")
+        teta = MapSampler.from_dataarray(truth["eta"], name=f"{gc.area} (truth deflections)")
     ms = MapSampler.from_dataarray(mp["dg"], name=f"{gc.area} ({gc.map_resolution_arcmin:g}' map)")
     sig = math.sqrt(gc.map_error_mgal ** 2 + float(mp.attrs.get("interp_error_mgal", 0.0)) ** 2
                     + float(mp.attrs.get("omission_error_mgal", 0.0)) ** 2)
-    return GravityEnvironment(tdg, txi if gc.deflections else None, teta if gc.deflections else None, mp, ms,
-                              sig, desc, None, {"kind": "area", "area": name})
+    return GravityEnvironment(tdg, txi, teta, mp, ms, sig, desc, None, {"kind": "area", "area": name})
 
 
-def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=None, residual_seed=None
-                      ) -> GravityEnvironment:
+def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=None, residual_seed=None,
+                      map_only: bool = False) -> GravityEnvironment:
     """The truth and the map of a run.
 
     Parameters
@@ -475,6 +486,10 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
         must cover it.
     residual_seed : int, optional
         The seed of a real grid's residual.
+    map_only : bool, optional
+        What a bound reads (`mission.predict`): the same map and truth anomaly, no deflections of the vertical (a
+        synthetic area's truth is then synthesized without them: `field.synthesize_truth(deflections=False)`).
+        No effect on a real grid or model.
 
     Returns
     -------
@@ -487,7 +502,7 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
         Naming gravity.map_file or gravity.model_region_deg when a real grid does not cover the route.
     """
     if gc.area is not None:
-        return _area_environment(gc, map_seed, source)
+        return _area_environment(gc, map_seed, source, map_only)
     from rapins_grav.gravity.real_environment import real_environment
 
     return real_environment(gc, map_seed, source, track, residual_seed)

@@ -346,7 +346,7 @@ def _margin_points(field: dict, spacing_m: float) -> int:
 
 
 def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: int | None = None,
-                     progress: bool = False) -> xr.Dataset:
+                     progress: bool = False, deflections: bool = True) -> xr.Dataset:
     """The true field of `area` on its regular lat/lon grid at the sea surface.
 
     Returns an xarray Dataset with 1-D ascending coords "lat", "lon" (degrees) and variables (dims ("lat", "lon")):
@@ -354,6 +354,8 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
     geodetic signs of the module docstring. Deterministic from `seed` (default: the area's seed). Global attributes
     record the area, field kind, seed, spacing and the field parameters (`field_json` holds the whole table).
     `spacing_m` defaults to area.truth_spacing_m. The crop mean of dg is removed (a constant has no deflection).
+    `deflections=False` leaves xi and eta out (and their FFTs: a bound reads the map made from dg only); dg is the
+    same array either way.
     """
     t_start = time.perf_counter()
 
@@ -388,7 +390,7 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
             keep = margin // 2
             dg *= _taper_1d(shape[0], margin, margin + ny, keep)[:, None]
             dg *= _taper_1d(shape[1], margin, margin + nx, keep)[None, :]
-        dg_hat = sfft.rfft2(dg, workers=_WORKERS)
+        dg_hat = sfft.rfft2(dg, workers=_WORKERS) if deflections else None
     else:
         h = seafloor_topography(area, spacing, shape, y_pad, x_pad, seed)
         keep = margin // 2
@@ -399,12 +401,17 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
         dg_hat = parker_gravity_hat(h, spacing, field["mean_depth_m"], drho, field["parker_terms"])
         dg = sfft.irfft2(dg_hat, s=shape, workers=_WORKERS)
         log(f"Parker, {field['parker_terms']} terms")
-    dtdy, dtdx = _deflections_from_hat(dg_hat, shape, spacing)
-    log("deflections")
-    gamma = normal_gravity_ellipsoid(lat * DEG)[:, None]
     dg_c = dg[crop] - dg[crop].mean()
-    xi = -dtdy[crop] / gamma / ARCSEC
-    eta = -dtdx[crop] / gamma / ARCSEC
+    variables = {"dg": (("lat", "lon"), dg_c / MGAL, {"units": "mGal",
+                                                      "long_name": "gravity anomaly at the sea surface"})}
+    if deflections:
+        dtdy, dtdx = _deflections_from_hat(dg_hat, shape, spacing)
+        log("deflections")
+        gamma = normal_gravity_ellipsoid(lat * DEG)[:, None]
+        variables["xi"] = (("lat", "lon"), -dtdy[crop] / gamma / ARCSEC,
+                           {"units": "arcsec", "long_name": "north-south deflection of the vertical"})
+        variables["eta"] = (("lat", "lon"), -dtdx[crop] / gamma / ARCSEC,
+                            {"units": "arcsec", "long_name": "east-west deflection of the vertical"})
 
     attrs = {"area": area.name, "area_source": area.source, "field_kind": field["kind"], "seed": seed,
              "spacing_m": spacing, "lat0_deg": lat0 / DEG,
@@ -416,11 +423,7 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
     for key, val in field.items():
         if isinstance(val, (int, float, str)) and not isinstance(val, bool):
             attrs[f"field_{key}"] = val
-    ds = xr.Dataset(
-        {"dg": (("lat", "lon"), dg_c / MGAL, {"units": "mGal", "long_name": "gravity anomaly at the sea surface"}),
-         "xi": (("lat", "lon"), xi, {"units": "arcsec", "long_name": "north-south deflection of the vertical"}),
-         "eta": (("lat", "lon"), eta, {"units": "arcsec", "long_name": "east-west deflection of the vertical"})},
-        coords={"lat": ("lat", lat, {"units": "degrees_north"}), "lon": ("lon", lon, {"units": "degrees_east"})},
-        attrs=attrs)
+    ds = xr.Dataset(variables, coords={"lat": ("lat", lat, {"units": "degrees_north"}),
+                                       "lon": ("lon", lon, {"units": "degrees_east"})}, attrs=attrs)
     log("done")
     return ds

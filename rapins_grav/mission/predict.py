@@ -117,7 +117,7 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     gc = sc.gravity
     clock.done("trajectory")
     if env is None:
-        env = build_environment(gc, map_seed(seed), src)
+        env = build_environment(gc, map_seed(seed), src, map_only=True)
     clock.done("map")
     nav = ideal_output(traj)
     tm, _ = apply_processing_filter(traj.time_s, np.zeros(traj.time_s.size), gc.gravimeter)
