@@ -18,11 +18,15 @@ def cmd_predict(args) -> int:
     cfg = load_scenario(args.scenario, args.set)    # before the heavy imports: a bad scenario is refused at once
     if args.route:
         check_readable(args.route, "route TOML file (from `rapins-grav plan`)")
-    from rapins_grav.mission.route_planning import with_route
+        if args.timing:
+            raise InputError("times the prediction against the run of the scenario's own route: leave out --route",
+                             key="--timing")
     from rapins_grav.mission.predict import predict_scenario, prediction_summary, write_prediction
     from rapins_grav.mission.scenario import parse_scenario
 
     if args.route:
+        from rapins_grav.mission.route_planning import with_route
+
         keys = [s.split("=", 1)[0].strip() for s in args.set]
         cfg = with_route(cfg, args.route, keep_duration="duration_h" in keys, keep_keys=keys)
     sc = parse_scenario(cfg)
@@ -34,10 +38,34 @@ def cmd_predict(args) -> int:
     print(f"  scenario                     {sc.name} (seed {pred.seed}, {sc.duration_h:g} h)")
     print(f"  smoothing PCRB rms/max/final {f['rms']:.0f} / {f['max']:.0f} / {f['final']:.0f} m")
     print(f"  filtering PCRB rms/max/final {o['rms']:.0f} / {o['max']:.0f} / {o['final']:.0f} m")
+    cpu = pred.timing_s["cpu"]
     print(f"  bound time                   {pred.timing_s['problem'] + pred.timing_s['bounds']:.2f} s (map "
-          f"{pred.timing_s['map']:.2f} s; total with outputs {time.perf_counter() - t0:.2f} s)")
+          f"{pred.timing_s['map']:.2f} s; total with outputs {time.perf_counter() - t0:.2f} s; CPU of the stages "
+          f"{cpu['total']:.2f} s)")
     print(f"  outputs                      {out}")
+    if args.timing:
+        _print_against_run(args, out)
     return 0
+
+
+def _print_against_run(args, out: Path) -> None:
+    """`predict --timing`: the prediction and the run it predicts, each in a fresh one-core process
+    (`studies.prediction_check.against_run`); the figures also go to out/timing.json."""
+    from rapins_grav.mission.outputs import write_json
+    from rapins_grav.studies.prediction_check import against_run
+
+    print("  timing against the run (same seed; each in a fresh process on one core; takes a run's time) ...",
+          flush=True)
+    r = against_run(args.scenario, args.set, seed=args.seed)
+    p, q = r["predict"], r["run"]
+    print(f"  CPU, prediction / run        call {p['call_cpu_s']:.2f} / {q['call_cpu_s']:.2f} s (ratio "
+          f"{r['cpu_ratio']:.3f}); whole process {p['process_cpu_s']:.2f} / {q['process_cpu_s']:.2f} s (ratio "
+          f"{r['process_cpu_ratio']:.3f})")
+    for block, d in r["bound_relative_difference"].items():
+        print(f"  PCRB rms [{block}], pred./run  {p['bounds_m_rms'][block]:.1f} / {q['bounds_m_rms'][block]:.1f} m "
+              f"({100 * d:+.2f} %)")
+    write_json(r, out / "timing.json")
+    print(f"  wrote                        {out / 'timing.json'}")
 
 
 def _point(text: str, key: str) -> tuple[float, float]:
@@ -114,6 +142,8 @@ def add_predict_commands(sub) -> None:
                    help="override a scenario value (TOML syntax), may repeat")
     p.add_argument("--route", help="route TOML (from `plan`) replacing the scenario's [route] and duration")
     p.add_argument("--no-figures", action="store_true", help="no prediction.png")
+    p.add_argument("--timing", action="store_true", help="also run the mission it predicts (same seed) and compare "
+                   "the CPU times and the bounds, each in a fresh one-core process (timing.json; takes a run's time)")
     p.set_defaults(func=cmd_predict)
 
     q = sub.add_parser("plan", help="plan a route through informative ground (least time under a sigma bound, or "
