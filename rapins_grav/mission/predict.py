@@ -67,8 +67,11 @@ def bound_stats(sigma_m: np.ndarray) -> dict:
 def predict_scenario(cfg: dict | Scenario, *, seed: int | None = None, env=None, traj=None) -> Prediction:
     """The predicted PCRB of scenario `cfg` (a Scenario, or a configuration resolved by `load_scenario`, parsed here
     once) for run `seed` (default simulation.seed): its map is that of run `seed` unless `env` (a
-    GravityEnvironment) is given; `traj` (an ins.trajectory.Trajectory) overrides the route's planned track."""
-    from threadpoolctl import threadpool_limits
+    GravityEnvironment) is given; `traj` (an ins.trajectory.Trajectory) overrides the route's planned track.
+    BLAS runs on one thread, as in a run (`mission.run.run_scenario`)."""
+    import scipy.linalg  # noqa: F401 - its OpenBLAS loaded first: threadpool_limits reaches the libraries loaded
+    from threadpoolctl import threadpool_limits    # when it is entered (left at 2 threads, their spinning on a loaded
+                                                   # machine cost 5 x the prediction's CPU time)
 
     with threadpool_limits(limits=1, user_api="blas"):
         return _predict(parse_scenario(cfg), seed, env, traj)
