@@ -198,7 +198,7 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
         by_kind = {}
         for kind, fn in (("smoothing", model.bound_smoother), ("filtering", model.bound_filter)):
             if kind in kinds.values():
-                by_kind[kind] = fn(p, H, ids, hn)[:, ij][:, :, ij]
+                by_kind[kind] = fn(p, H, ids, hn, states=ij)     # the (K, 2, 2) block only
         bounds = {name: by_kind[k] for name, k in kinds.items() if k != "none"}
     except InputError as exc:   # the true track left the map: no bound
         print(f"warning: no PCRB: {exc}", file=sys.stderr)

@@ -156,6 +156,9 @@ args = json.loads(sys.argv[1])
 import importlib
 for m in args["preload"]:
     importlib.import_module(m)
+if args["preload"]:   # numba's first dispatch in a process (its typing context) is start-up too
+    from rapins_grav.gravity.interp import warm
+    warm()
 c_imports = cpu()
 from rapins_grav.mission.config import load_scenario
 if args["what"] == "predict":
@@ -173,8 +176,9 @@ print(json.dumps({"call_cpu_s": c1 - c0, "call_wall_s": t1 - t0, "process_cpu_s"
 """
 
 
-# imported by both processes before their clocks start, so that the call's CPU time is its arithmetic: the
-# heavy third-party modules either command imports on its way, and the two commands' own modules
+# imported by both processes before their clocks start (then the map sampler's numba kernel is loaded from its
+# cache: numba's first dispatch in a process sets up its typing context), so that the call's CPU time is its
+# arithmetic: the heavy third-party modules either command imports on its way, and the two commands' own modules
 PRELOAD = ("numpy", "xarray", "scipy.fft", "scipy.linalg", "scipy.ndimage", "scipy.signal", "scipy.special", "gtsam",
            "numba", "dask", "rapins_grav.mission.run", "rapins_grav.mission.fusion", "rapins_grav.mission.predict")
 
@@ -196,7 +200,8 @@ def against_run(scenario, overrides=(), seed: int | None = None) -> dict:
     """The prediction of `scenario` (a TOML path; `overrides` as --set) and the run it predicts, each in a fresh
     Python process pinned to one core (threads that wait by spinning, GTSAM's and BLAS's, would bill a loaded
     machine's waiting as CPU time), one after the other: CPU seconds of the call (`predict_scenario`, `run_scenario`;
-    both processes import `PRELOAD` first, so this is the calls' work, not their imports) and of the whole process
+    both processes import `PRELOAD` and load the map sampler's kernel first, so this is the calls' work, not their
+    imports or numba's start-up) and of the whole process
     (interpreter and every import included), and the bounds (RMS of the horizontal PCRB, m) per summary block.
 
     Parameters
