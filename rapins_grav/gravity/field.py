@@ -345,6 +345,23 @@ def _margin_points(field: dict, spacing_m: float) -> int:
     return int(math.ceil(m / spacing_m))
 
 
+def _truth_dataset(area: AreaSpec, variables: dict, lat, lon, lat0: float, spacing: float, seed: int) -> xr.Dataset:
+    """The truth's Dataset: `variables` on (lat, lon) degrees, with the attributes `synthesize_truth` documents."""
+    field = area.field
+    attrs = {"area": area.name, "area_source": area.source, "field_kind": field["kind"], "seed": seed,
+             "spacing_m": spacing, "lat0_deg": lat0 / DEG,
+             "projection": "local plane at lat0: x = R_N cos(lat0) (lon - lon_min), y = R_M (lat - lat_min)",
+             "height": "sea surface (0 m)",
+             "deflection_convention": "geodetic: xi = -(1/gamma) dT/dy, eta = -(1/gamma) dT/dx; "
+                                      "g_N = -gamma xi, g_E = -gamma eta",
+             "field_json": json.dumps(field, sort_keys=True)}
+    for key, val in field.items():
+        if isinstance(val, (int, float, str)) and not isinstance(val, bool):
+            attrs[f"field_{key}"] = val
+    return xr.Dataset(variables, coords={"lat": ("lat", lat, {"units": "degrees_north"}),
+                                         "lon": ("lon", lon, {"units": "degrees_east"})}, attrs=attrs)
+
+
 def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: int | None = None,
                      progress: bool = False, deflections: bool = True) -> xr.Dataset:
     """The true field of `area` on its regular lat/lon grid at the sea surface.
@@ -413,17 +430,6 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
         variables["eta"] = (("lat", "lon"), -dtdx[crop] / gamma / ARCSEC,
                             {"units": "arcsec", "long_name": "east-west deflection of the vertical"})
 
-    attrs = {"area": area.name, "area_source": area.source, "field_kind": field["kind"], "seed": seed,
-             "spacing_m": spacing, "lat0_deg": lat0 / DEG,
-             "projection": "local plane at lat0: x = R_N cos(lat0) (lon - lon_min), y = R_M (lat - lat_min)",
-             "height": "sea surface (0 m)",
-             "deflection_convention": "geodetic: xi = -(1/gamma) dT/dy, eta = -(1/gamma) dT/dx; "
-                                      "g_N = -gamma xi, g_E = -gamma eta",
-             "field_json": json.dumps(field, sort_keys=True)}
-    for key, val in field.items():
-        if isinstance(val, (int, float, str)) and not isinstance(val, bool):
-            attrs[f"field_{key}"] = val
-    ds = xr.Dataset(variables, coords={"lat": ("lat", lat, {"units": "degrees_north"}),
-                                       "lon": ("lon", lon, {"units": "degrees_east"})}, attrs=attrs)
+    ds = _truth_dataset(area, variables, lat, lon, lat0, spacing, seed)
     log("done")
     return ds
