@@ -186,9 +186,10 @@ PRELOAD = ("numpy", "xarray", "scipy.fft", "scipy.linalg", "scipy.ndimage", "sci
 def _child(what: str, scenario, overrides, seed: int, blocks, preload=PRELOAD) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    args = {"what": what, "scenario": str(scenario), "overrides": list(overrides), "seed": seed,
+    args = {"what": what, "scenario": str(Path(scenario).resolve()), "overrides": list(overrides), "seed": seed,
             "blocks": list(blocks), "preload": list(preload)}
-    proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(args)], capture_output=True, text=True, env=env)
+    proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(args)], capture_output=True, text=True, env=env,
+                          cwd=ROOT)     # (`python -c` puts the working directory first on the path: this package's)
     line = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
     if proc.returncode != 0 or not line.startswith("{"):
         err = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
