@@ -7,7 +7,10 @@ instead of taking its expectation over the posterior is the usual approximation 
 robust kernel is ignored: the bound is for the Gaussian measurement noise of the model.
 
 Both recursions run in covariance form (which equals the information recursion J_{k+1} = (Q_k + Phi_k J_k^{-1}
-Phi_k^T)^{-1} + I_{k+1}) so that a singular Q_k needs no special care, in the normalized unknowns x / s.
+Phi_k^T)^{-1} + I_{k+1}) so that a singular Q_k needs no special care, in the normalized unknowns x / s, one epoch
+at a time; the smoother is checkpointed (`pcrb_smoother`), so neither keeps an array of K covariances beyond its
+result, and `states=` makes the result a block (the horizontal 2 x 2 the callers read). With map-error nodes the
+bounds are `pcrb_filter_spatial` (`estimation.forward`) and `pcrb_smoother_spatial` (GTSAM's Bayes tree).
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ specific force and rate-gyro reading), the gravimeter's measurement times come f
 (`gravity.gravimeter.apply_processing_filter`, linear: no reading needed) and the rest is the run's own code:
 `measurement.build_problem` (noise budget, Wiener-filtered map, map-error nodes), `true_jacobian` and the
 `estimation.pcrb` recursions. The map is the one the run with the same seed would carry (its error realization
-from the seed's map stream). The difference to a run's bound is the INS-versus-true linearization point of the
+from the seed's map stream), made without the truth's deflections, which only force a run's INS
+(`build_environment(map_only=True)`). The difference to a run's bound is the INS-versus-true linearization point of the
 error model and of the node corridor (docs/planning.md gives its size).
 """
 
@@ -69,9 +70,8 @@ def predict_scenario(cfg: dict | Scenario, *, seed: int | None = None, env=None,
     once) for run `seed` (default simulation.seed): its map is that of run `seed` unless `env` (a
     GravityEnvironment) is given; `traj` (an ins.trajectory.Trajectory) overrides the route's planned track.
     BLAS runs on one thread, as in a run (`mission.run.run_scenario`)."""
-    import scipy.linalg  # noqa: F401 - its OpenBLAS loaded first: threadpool_limits reaches the libraries loaded
-    from threadpoolctl import threadpool_limits    # when it is entered (left at 2 threads, their spinning on a loaded
-                                                   # machine cost 5 x the prediction's CPU time)
+    import scipy.linalg  # noqa: F401 - loaded first: threadpool_limits reaches the BLAS libraries loaded when it
+    from threadpoolctl import threadpool_limits   # is entered (scipy's left at two threads spin on a loaded machine)
 
     with threadpool_limits(limits=1, user_api="blas"):
         return _predict(parse_scenario(cfg), seed, env, traj)
