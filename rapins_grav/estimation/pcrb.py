@@ -40,31 +40,6 @@ def _checked_rows(p: FusionProblem, H) -> np.ndarray:
     return H
 
 
-def measurement_information(problem: FusionProblem, H: np.ndarray, s: np.ndarray | None = None) -> np.ndarray:
-    """Per-epoch Fisher information of the gravity measurements.
-
-    Parameters
-    ----------
-    problem : FusionProblem
-    H : np.ndarray (M, n)
-        Jacobian rows at the true track, mGal per state unit (`measurement.true_jacobian`).
-    s : np.ndarray (n,), optional
-        State scales: the information of the normalized states x / s.
-
-    Returns
-    -------
-    np.ndarray (K, n, n)
-        In 1/(state unit)^2 (or of the normalized states).
-    """
-    p = problem
-    hw = _checked_rows(p, H) / p.meas_sigma_mgal[:, None]
-    if s is not None:
-        hw = hw * s[None, :]
-    info = np.zeros((p.n_epochs, p.n_states, p.n_states))
-    np.add.at(info, p.meas_epoch, np.einsum("mi,mj->mij", hw, hw))
-    return info
-
-
 class _Chain:
     """The covariance-form recursion over the epoch states in normalized units, one epoch at a time: nothing of size
     (K, n, n) is kept (the transition and process noise are normalized per epoch, the information per epoch summed
