@@ -418,20 +418,12 @@ def _check_product_box(gc: GravityConfig, lat_d, lon_d, box, key: str, what: str
 
 
 @functools.lru_cache(maxsize=4)
-def _truth(area_path: str) -> xr.Dataset:
-    """Synthesized truth of an area (cached: sweeps reuse it across runs in one process)."""
+def _truth(area_path: str, deflections: bool = True) -> xr.Dataset:
+    """Synthesized truth of an area (cached: sweeps reuse it across runs in one process); without `deflections`, dg
+    alone (the same array)."""
     from rapins_grav.gravity.field import synthesize_truth
 
-    return synthesize_truth(load_area(area_path))
-
-
-@functools.lru_cache(maxsize=4)
-def _truth_anomaly(area_path: str) -> xr.Dataset:
-    """The truth's anomaly alone, cached: `synthesize_truth(deflections=False)`, the same dg as `_truth`'s without the
-    deflections' FFTs."""
-    from rapins_grav.gravity.field import synthesize_truth
-
-    return synthesize_truth(load_area(area_path), deflections=False)
+    return synthesize_truth(load_area(area_path), deflections=deflections)
 
 
 @functools.lru_cache(maxsize=8)
@@ -446,7 +438,7 @@ def _area_environment(gc: GravityConfig, map_seed: int, source: str = "", map_on
     from rapins_grav.gravity.interp import MapSampler
     from rapins_grav.gravity.maps import make_map
 
-    truth = _truth_anomaly(gc.area) if map_only else _truth(gc.area)
+    truth = _truth(gc.area, deflections=not map_only)
     mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
                   map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
     name = Path(gc.area).stem
@@ -487,9 +479,8 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
     residual_seed : int, optional
         The seed of a real grid's residual.
     map_only : bool, optional
-        What a bound reads (`mission.predict`): the same map and truth anomaly, no deflections of the vertical (a
-        synthetic area's truth is then synthesized without them: `field.synthesize_truth(deflections=False)`).
-        No effect on a real grid or model.
+        What a bound reads (`mission.predict`): the same map and truth anomaly, no deflections (an area's truth is
+        then synthesized without them). No effect on a real grid or model.
 
     Returns
     -------
