@@ -133,6 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--outputs", action="store_true", help="with --memory: also write result.nc, summary.json "
                    "and the figures")
     b.add_argument("--limit-gb", type=float, help="with --memory: exit 1 if the peak exceeds this many GiB")
+    b.add_argument("--plot", metavar="PATH", help="with --memory: draw the resident memory against the run's time, "
+                   "stages marked, into PATH (PNG; the samples beside it as .json)")
+    b.add_argument("--interval-s", type=float, help="with --memory: the RSS sampling interval (default 0.5 s)")
     b.set_defaults(func=cmd_bench)
     from rapins_grav.cli.predict import add_predict_commands
 

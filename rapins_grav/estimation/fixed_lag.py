@@ -255,7 +255,10 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     zero_n = np.zeros(n)
     stamp = (lambda t: math.floor(t / block) * block) if block > 0 else (lambda t: float(t))
     y_out = np.full((K, n), np.nan)
-    cov_out = np.full((K, n, n), np.nan)
+    # the filtered covariance per epoch as the solution reports it (diagonal, horizontal block), not (K, n, n)
+    var_out = np.full((K, n), np.nan)
+    ij = [p.i_north, p.i_east]
+    pos_out = np.full((K, 2, 2), np.nan)
     upd_t = np.full(K, np.nan)
     messages, skipped = [], 0
     window = _Window()
@@ -274,12 +277,14 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             theta = gtsam.Values()
             stamps = {k: t_now}
             if k == 0:
+                phi_k = q_k = None
                 y_pred = nz.y0.copy()
                 graph.add(container(gtsam.JacobianFactor(0, nz.wp, nz.wp @ nz.y0, unit), {0: n}, zeros))
             else:
-                y_pred = nz.phi[k - 1] @ y_prev
-                graph.add(container(gtsam.JacobianFactor(k - 1, -nz.wq[k - 1] @ nz.phi[k - 1], k, nz.wq[k - 1], zero_n,
-                                                    unit), {k - 1: n, k: n}, zeros))
+                phi_k, q_k, wq_k = nz.epoch(k - 1)
+                y_pred = phi_k @ y_prev
+                graph.add(container(gtsam.JacobianFactor(k - 1, -wq_k @ phi_k, k, wq_k, zero_n, unit),
+                                    {k - 1: n, k: n}, zeros))
             theta.insert(k, y_pred)
             if k:
                 ff.predict()
@@ -294,7 +299,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 nodes.ensure(stencil, graph, theta, stamps, t_now)
                 lam = mon.scale if mon is not None else 1.0
                 lam_out[k] = lam
-                extra = _gradient_term(p, nz, cov_prev, k)
+                extra = _gradient_term(p, nz, cov_prev, k, phi_k, q_k)
                 rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra, sub=sub)
                 _filter_rows(ff, mon, rows, p, nz)
                 if not np.all(rows.inside):
@@ -315,7 +320,9 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                                   zeros)
             y_prev = smoother.estimate(k)
             y_out[k] = y_prev
-            cov_out[k] = cov_prev = ff.P_x.copy()
+            cov_prev = ff.P_x
+            var_out[k] = np.diag(cov_prev) * nz.s ** 2
+            pos_out[k] = cov_prev[np.ix_(ij, ij)] * np.outer(nz.s[ij], nz.s[ij])
             upd_t[k] = time.perf_counter() - t0
             if progress is not None:
                 progress(k, K)
@@ -325,9 +332,11 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
         converged = False
     if skipped > 1:
         messages.append(f"{skipped} measurements in all were outside the map at prediction")
-    from rapins_grav.estimation.batch import _solution, _with_monitor, _with_nodes
+    from rapins_grav.estimation.batch import _with_monitor, _with_nodes
 
-    sol = _solution(p, nz.s, y_out, cov_out, K, converged, "; ".join(messages), time.perf_counter() - t_start, upd_t)
+    sol = FusionSolution(epoch_time_s=p.epoch_time_s.copy(), mean=y_out * nz.s, pos_cov=pos_out, var=var_out,
+                         iterations=K, converged=converged, message="; ".join(messages),
+                         timing_s=time.perf_counter() - t_start, update_time_s=upd_t)
     if model.n_nodes:
         sol = _with_nodes(sol, nodes.value * nz.s_node, nodes.sd * nz.s_node)
         if node_posterior and converged:
@@ -352,12 +361,13 @@ def _node_posterior(ff: ForwardFilter, field) -> NodePosterior:
                            "same rows, after the last row")
 
 
-def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int) -> float:
+def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int, phi, q) -> float:
     """The map-error gradient x position error variance (mGal^2) of epoch k's rows, from the predicted position
-    covariance (the previous epoch's filtered one, normalized, `cov_prev`; 0 at the first epoch or without it)."""
+    covariance (the previous epoch's filtered one, normalized, `cov_prev`, propagated by the normalized transition
+    `phi` and process covariance `q` of epoch k-1 -> k; 0 at the first epoch or without it)."""
     if not (p.meas_grad_var > 0 and cov_prev is not None):
         return 0.0
-    pc = nz.phi[k - 1] @ cov_prev @ nz.phi[k - 1].T + nz.q[k - 1]
+    pc = phi @ cov_prev @ phi.T + q
     tr_pos = float(pc[p.i_north, p.i_north] * nz.s[p.i_north] ** 2 + pc[p.i_east, p.i_east] * nz.s[p.i_east] ** 2)
     return gradient_term_variance(p.meas_grad_var, tr_pos)
 

@@ -42,8 +42,7 @@ class ForwardFilter:
         self.s = state_scale(p)
         s = self.s
         self.n = p.n_states
-        self.phi = p.transition * s[None, None, :] / s[None, :, None]
-        self.q = p.process_cov / (s[None, :, None] * s[None, None, :])
+        self._phi = self._q = None                        # the whole (K-1, n, n) arrays, only if asked for
         self.f = p.map_field
         n_max = self.n + p.n_nodes
         self._P = np.zeros((n_max, n_max))
@@ -58,6 +57,39 @@ class ForwardFilter:
         self.k = 0
         self._states = np.arange(self.n)
         self._dead = []                                   # retired columns not yet compacted
+
+    @property
+    def phi(self) -> np.ndarray:
+        """Normalized transitions S^-1 Phi_k S, (K-1, n, n) (made on first use; `predict` makes one epoch's at a
+        time, so a long mission holds no second copy of the problem's transitions). Settable."""
+        if self._phi is None:
+            s = self.s
+            self._phi = self.p.transition * s[None, None, :] / s[None, :, None]
+        return self._phi
+
+    @phi.setter
+    def phi(self, value):
+        self._phi = value
+
+    @property
+    def q(self) -> np.ndarray:
+        """Normalized process covariances, (K-1, n, n), as `phi`. Settable."""
+        if self._q is None:
+            s = self.s
+            self._q = self.p.process_cov / (s[None, :, None] * s[None, None, :])
+        return self._q
+
+    @q.setter
+    def q(self, value):
+        self._q = value
+
+    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(S^-1 Phi_k S, S^-1 Q_k S^-1) of epoch k -> k+1 (normalized), the same numbers as the rows of `phi` and
+        `q`, computed for this epoch alone unless those arrays exist."""
+        s = self.s
+        phi = self._phi[k] if self._phi is not None else self.p.transition[k] * s[None, :] / s[:, None]
+        q = self._q[k] if self._q is not None else self.p.process_cov[k] / (s[:, None] * s[None, :])
+        return phi, q
 
     def flush(self):
         """Fold the pending updates into P0."""
@@ -90,7 +122,7 @@ class ForwardFilter:
     def predict(self):
         """Advance one epoch (k -> k+1)."""
         n, m, r = self.n, self.m, self._r
-        phi, q = self.phi[self.k], self.q[self.k]
+        phi, q = self.transition(self.k)
         P = self._P
         P[:n, :m] = phi @ P[:n, :m]
         P[:m, :n] = P[:m, :n] @ phi.T

@@ -13,6 +13,8 @@ absolute form A y - b): one C++ pass, no Python work per variable (docs/gtsam.md
 
 from __future__ import annotations
 
+import functools
+
 import gtsam
 import numpy as np
 
@@ -26,11 +28,7 @@ class Normalized:
         self.p = p
         self.s = state_scale(p)
         s = self.s
-        n, K = p.n_states, p.n_epochs
-        self.phi = p.transition * s[None, None, :] / s[None, :, None]        # S^-1 Phi S
-        q = p.process_cov / (s[None, :, None] * s[None, None, :])
-        self.q = q
-        self.wq = whitening(q) if K > 1 else np.zeros((0, n, n))              # W^T W = Q^-1
+        K = p.n_epochs
         self.wp = whitening(p.prior_cov / np.outer(s, s))
         self.y0 = p.prior_mean / s
         self.bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))        # measurements of epoch k: b[k]:b[k+1]
@@ -40,6 +38,33 @@ class Normalized:
         self.ordering = gtsam.Ordering()
         for k in range(K + self.n_nodes):
             self.ordering.push_back(k)
+
+    # the (K-1, n, n) arrays are made on first use: the fixed-lag smoother reads one epoch at a time (`epoch`)
+    @functools.cached_property
+    def phi(self) -> np.ndarray:
+        """S^-1 Phi_k S, (K-1, n, n)."""
+        s = self.s
+        return self.p.transition * s[None, None, :] / s[None, :, None]
+
+    @functools.cached_property
+    def q(self) -> np.ndarray:
+        """S^-1 Q_k S^-1, (K-1, n, n)."""
+        s = self.s
+        return self.p.process_cov / (s[None, :, None] * s[None, None, :])
+
+    @functools.cached_property
+    def wq(self) -> np.ndarray:
+        """W_k with W_k^T W_k = (S^-1 Q_k S^-1)^-1, (K-1, n, n)."""
+        return whitening(self.q) if self.p.n_epochs > 1 else np.zeros((0, self.p.n_states, self.p.n_states))
+
+    def epoch(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(phi[k], q[k], wq[k]) of the transition k -> k+1, the same numbers computed for this epoch alone unless
+        the whole arrays exist."""
+        d, s = self.__dict__, self.s
+        phi = d["phi"][k] if "phi" in d else self.p.transition[k] * s[None, :] / s[:, None]
+        q = d["q"][k] if "q" in d else self.p.process_cov[k] / (s[:, None] * s[None, :])
+        wq = d["wq"][k] if "wq" in d else whitening(q)
+        return phi, q, wq
 
     def base_graph(self) -> gtsam.GaussianFactorGraph:
         """Prior, process and (spatial model) node-prior factors in absolute form (linear: built once)."""
