@@ -28,7 +28,8 @@ docs/gtsam.md).
 The returned mean at epoch k is the *filtered* estimate (when k was the newest key). Its covariance is owned by a
 covariance-form filter fed the same rows (`estimation.forward`), not by GTSAM's marginal of the newest key: the filter
 runs anyway (it gives the consistency monitor its innovations and their variances, and a leaving node the sigma it
-carries), it is exact for those rows and keeps every node (no carried-marginal approximation), and reading the
+carries), it is exact for those rows and keeps every node touched within a day (`NODE_RETIRE_S`: the carried-marginal
+approximation only for a node met again after that), and reading the
 smoother's marginal as well would compute the same quantity twice. Rows the smoother later relinearizes keep their
 first linearization in the filter. `studies.benchmark` replays this smoother's updates in a bare GTSAM loop that
 reads the newest key's marginal each epoch: the engine's floor for the same graph.
@@ -58,6 +59,14 @@ from rapins_grav.estimation.problem import (
     robust_weight,
     true_position,
 )
+
+
+NODE_RETIRE_S = 86400.0
+"""Default retirement time of a map-error node in the online solution's forward filter, s: one day. Without it the
+filter's state holds every node the mission's rows ever touched: a covariance, and a cost per row, that grow with the
+mission's length (docs/long_missions.md). With it the state holds the nodes of the last day of track; a mission up to
+a day long keeps every node (the same numbers as without retirement), and a node met again more than a day later
+re-enters with the marginal it had when it retired, the approximation the smoother itself makes after its lag."""
 
 
 class _NodeState:
@@ -133,7 +142,12 @@ class _NodeState:
             key = int(self.key[i])
             self.value[i] = float(smoother.estimate(key)[0])
             c = ff.col[i]
-            var = ff.node_var(c) / self.nz.s_node ** 2 if c >= 0 else smoother.marginalCovariance(key)[0, 0]
+            if c >= 0:
+                var = ff.node_var(c) / self.nz.s_node ** 2
+            elif c == -2:   # retired from the filter (untouched for its retirement time): the marginal it kept
+                var = ff.kept_var[i] / self.nz.s_node ** 2
+            else:
+                var = smoother.marginalCovariance(key)[0, 0]
             self.sd[i] = float(np.sqrt(var))
             self.key[i] = -1
 
@@ -212,7 +226,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                      relinearize_tol: float = 0.05, relinearize_grad_tol: float = 0.02, relinearize_every: int = 4,
                      relinearize_window: int = 12, block_s: float | None = None,
                      factorization: str = "QR", monitor: MonitorConfig | None = None,
-                     node_posterior: bool = False) -> FusionSolution:
+                     node_posterior: bool = False, node_retire_s: float = NODE_RETIRE_S) -> FusionSolution:
     """Online solution of `problem` with `gtsam.IncrementalFixedLagSmoother` (see the module docstring).
 
     Parameters
@@ -235,6 +249,10 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
         (`estimation.forward`); its adaptation scales the variances of the measurements that follow an alert.
     node_posterior : bool
         Also return the nodes' posterior (`estimation.node_posterior`, ``FusionSolution.node_posterior``).
+    node_retire_s : float
+        A map-error node no row has touched for this long, s, leaves the forward filter with its marginal kept (it
+        re-enters with that marginal if touched again): the filter's state, its memory and its cost per row stay
+        bounded on a mission of any length (`NODE_RETIRE_S`).
 
     Returns
     -------
@@ -242,6 +260,9 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     """
     if not (np.isfinite(lag_s) and lag_s > 0):
         raise InputError(f"lag_s must be a positive number of seconds, got {lag_s}.", key="lag_s")
+    if not (node_retire_s > 0):
+        raise InputError(f"node_retire_s must be a positive number of seconds, got {node_retire_s}.",
+                         key="node_retire_s")
     if not (np.isfinite(relinearize_tol) and relinearize_tol > 0):
         raise InputError(f"relinearize_tol must be a positive number, got {relinearize_tol}.", key="relinearize_tol")
     t_start = time.perf_counter()
@@ -266,6 +287,9 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     nodes = _NodeState(nz, first_key=K, zeros=zeros)
     mon = Monitor(monitor, t0=float(p.epoch_time_s[0])) if monitor is not None else None
     ff = ForwardFilter(p)
+    last_fed = np.full(p.n_nodes, -np.inf)           # when a row last touched each node in the filter, s
+    retire_every_s = node_retire_s / 24.0
+    next_retire = float(p.epoch_time_s[0]) + retire_every_s
     lam_out = np.ones(K)
     y_prev = cov_prev = None
     k = -1
@@ -302,6 +326,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 extra = _gradient_term(p, nz, cov_prev, k, phi_k, q_k)
                 rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra, sub=sub)
                 _filter_rows(ff, mon, rows, p, nz)
+                last_fed[rows.ids[rows.inside].ravel()] = p.epoch_time_s[k]
                 if not np.all(rows.inside):
                     skipped += int(np.sum(~rows.inside))
                     if skipped == int(np.sum(~rows.inside)):
@@ -318,6 +343,9 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
                 window.forget_before(p, stamp, t_now - lag_s)
                 window.relinearize(smoother, nz, nodes, relinearize_tol, relinearize_grad_tol, relinearize_window,
                                   zeros)
+            if model.n_nodes and p.epoch_time_s[k] >= next_retire:
+                ff.retire(np.flatnonzero((ff.col >= 0) & (last_fed < p.epoch_time_s[k] - node_retire_s)))
+                next_retire = float(p.epoch_time_s[k]) + retire_every_s
             y_prev = smoother.estimate(k)
             y_out[k] = y_prev
             cov_prev = ff.P_x
@@ -348,17 +376,25 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
 
 
 def _node_posterior(ff: ForwardFilter, field) -> NodePosterior:
-    """The nodes' posterior at the end: the forward filter fed the same rows holds every node a row touched, and
-    the nodes are static states, so its mean and joint covariance after the last row are their posterior given
-    every row (at the rows' first linearization); the nodes no row touched are the prior's conditional on them
+    """The nodes' posterior at the end: the forward filter fed the same rows holds the nodes a row touched within
+    its retirement time, and the nodes are static states, so its mean and joint covariance after the last row are
+    their posterior given every row (at the rows' first linearization); a node it retired contributes the marginal
+    it kept (no correlation with the others); the nodes no row touched are the prior's conditional on them
     (`estimation.node_posterior`). The smoother's own node means are not used: a node that left the window keeps
-    its mean from then, while the filter's covariance has the later rows' information on it too. (This solver's
-    filter retires no node; a retired one would be taken as untouched.)"""
-    joined = np.flatnonzero(ff.col >= 0)
+    its mean from then, while the filter's covariance has the later rows' information on it too."""
+    joined = np.flatnonzero(ff.col != -1)
     cols = ff.col[joined]
-    return extend_by_prior(field, joined, ff.x[cols].copy(), ff.P[np.ix_(cols, cols)],
+    live = cols >= 0
+    if live.all():
+        mean, cov = ff.x[cols].copy(), ff.P[np.ix_(cols, cols)]
+    else:
+        mean = ff.kept_mean[joined].copy()
+        mean[live] = ff.x[cols[live]]
+        cov = np.diag(ff.kept_var[joined])
+        cov[np.ix_(live, live)] = ff.P[np.ix_(cols[live], cols[live])]
+    return extend_by_prior(field, joined, mean, cov,
                            "online smoother: mean and joint covariance of the nodes in the forward filter fed the "
-                           "same rows, after the last row")
+                           "same rows, after the last row (a node retired from it: its marginal then)")
 
 
 def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int, phi, q) -> float:

@@ -35,6 +35,7 @@ class ForwardFilter:
 
     RANK = 32
     DENSE_BELOW = 400   # a smaller live block folds each row in at once (the pending products cost more there)
+    CAPACITY = 512      # node columns allocated at first (then doubled as needed): memory follows the live block
 
     def __init__(self, problem: FusionProblem, x0: np.ndarray | None = None):
         p = problem
@@ -44,16 +45,19 @@ class ForwardFilter:
         self.n = p.n_states
         self._phi = self._q = None                        # the whole (K-1, n, n) arrays, only if asked for
         self.f = p.map_field
-        n_max = self.n + p.n_nodes
-        self._P = np.zeros((n_max, n_max))
+        cap = self.n + min(p.n_nodes, self.CAPACITY)      # the buffers grow (doubling) as nodes join
+        self._P = np.zeros((cap, cap))
         self._P[:self.n, :self.n] = p.prior_cov / np.outer(s, s)
-        self._U = np.zeros((n_max, self.RANK))           # pending gains (rows >= m are zero for every column)
+        self._U = np.zeros((cap, self.RANK))              # pending gains (rows >= m are zero for every column)
         self._d = np.zeros(self.RANK)                     # their weights 1 / S
         self._r = 0                                       # pending count
-        self.x = np.zeros(n_max)
+        self.x = np.zeros(cap)
         self.x[:self.n] = (p.prior_mean if x0 is None else x0) / s
         self.m = self.n                                   # live block [:m]
-        self.col = -np.ones(p.n_nodes, dtype=np.int64)
+        self.col = -np.ones(p.n_nodes, dtype=np.int64)    # column of each node; -1 never joined, -2 retired
+        self.kept_mean = np.zeros(p.n_nodes)              # a retired node's marginal when it retired (normalized
+        self.kept_var = np.zeros(p.n_nodes)               #   state units: mGal, mGal^2)
+        self.reentries = 0
         self.k = 0
         self._states = np.arange(self.n)
         self._dead = []                                   # retired columns not yet compacted
@@ -136,9 +140,13 @@ class ForwardFilter:
         """Nodes `ids` join if not in yet (in the field's creation order), with their Vecchia conditional (prior
         mean zero)."""
         f = self.f
+        back = np.unique(ids[self.col[ids] == -2])
+        if back.size:
+            self._reenter(back)
         new = np.unique(ids[self.col[ids] == -1])
         if not new.size:
             return
+        self._reserve(self.m + new.size)
         for i in new[np.argsort(f.first_index[new], kind="stable")]:
             i = int(i)
             ok = f.parents[i] >= 0
@@ -183,19 +191,64 @@ class ForwardFilter:
             self.flush()
         return nu, s
 
+    def _reserve(self, m_needed: int):
+        """Room for `m_needed` live columns: the buffers doubled (their live part copied) when full, and the retired
+        columns compacted first."""
+        cap = self._P.shape[0]
+        if m_needed <= cap:
+            return
+        if self._dead:
+            m_needed -= len(self._dead)
+            self._compact()
+            if m_needed <= cap:
+                return
+        new_cap = max(2 * cap, m_needed)
+        m = self.m
+        P = np.zeros((new_cap, new_cap))
+        P[:m, :m] = self._P[:m, :m]
+        U = np.zeros((new_cap, self.RANK))
+        U[:m] = self._U[:m]
+        x = np.zeros(new_cap)
+        x[:m] = self.x[:m]
+        self._P, self._U, self.x = P, U, x
+
+    def _reenter(self, ids: np.ndarray):
+        """Retired nodes `ids` touched again re-enter with the marginal they had when they retired as an independent
+        prior (their correlation with the rest at that time is not kept: the fixed-lag smoother's approximation for
+        a node that comes back after its lag, docs/fusion.md)."""
+        self._reserve(self.m + ids.size)
+        for i in ids:
+            m = self.m
+            self._P[:m, m] = 0.0
+            self._P[m, :m] = 0.0
+            self._P[m, m] = self.kept_var[i]
+            self._U[m, :] = 0.0
+            self.x[m] = self.kept_mean[i]
+            self.col[i] = m
+            self.m += 1
+        self.reentries += int(ids.size)
+
     def retire(self, ids: np.ndarray):
-        """Nodes `ids` leave the state: no later row touches them and no later node is conditioned on them
-        (`retirement`). Dropping a node's row and column is its exact marginalization in covariance form, so the
-        rest is unchanged; the block is compacted once a quarter of it (at least 64 nodes) is retired, which keeps
-        the state as small as the live stencils and costs linear in mission length on a transit."""
+        """Nodes `ids` leave the state, their marginal (mean, variance) kept (`kept_mean`, `kept_var`). Dropping a
+        node's row and column is its exact marginalization in covariance form, so the rest is unchanged; the block
+        is compacted once a quarter of it (at least 64 nodes) is retired, which keeps the state as small as the live
+        stencils and costs linear in mission length on a transit. Exact when no later row touches them and no later
+        node is conditioned on them (`retirement`); a retired node touched again re-enters with its kept marginal
+        (`add_nodes`)."""
         ids = np.asarray(ids)[self.col[ids] >= 0]
         if not ids.size:
             return
         cols = self.col[ids]
-        self.col[ids] = -2                                # retired (never re-enters: add_nodes skips col != -1)
+        self.kept_mean[ids] = self.x[cols]
+        self.kept_var[ids] = [self.node_var(int(c)) for c in cols]
+        self.col[ids] = -2                                # retired (re-enters only through `_reenter`)
         self._dead.extend(int(c) for c in cols)
         if len(self._dead) < max(64, (self.m - self.n) // 4):
             return
+        self._compact()
+
+    def _compact(self):
+        """Drop the retired columns from the live block."""
         self.flush()
         m = self.m
         keep = np.ones(m, dtype=bool)
