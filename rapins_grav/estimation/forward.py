@@ -359,4 +359,5 @@ def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
             ff.update(a[j], node_ids[j], an[j])
         out[k] = ff.P_x
         ff.retire(retire[k])
-    return out * np.outer(ff.s, ff.s)[None]
+    out *= np.outer(ff.s, ff.s)[None]     # (in place: no second (K, n, n) array)
+    return out

@@ -210,19 +210,28 @@ def validate(p: FusionProblem) -> None:
         _check_sym_psd(p.process_cov, "process_cov", s)
 
 
+CHECK_CHUNK = 4096   # matrices per batch in `_check_sym_psd`: its temporaries stay bounded for any mission length
+
+
 def _check_sym_psd(a: np.ndarray, key: str, scale: np.ndarray) -> None:
     """Symmetric and positive semidefinite, judged on a / (s_i s_j) with s the prior sigmas (so that states in very
-    different units do not mask each other, and a state without noise, an exact zero row, is fine)."""
-    mx = np.maximum(np.abs(a).max(axis=(1, 2)), 1e-300)
-    asym = np.abs(a - np.swapaxes(a, 1, 2)).max(axis=(1, 2)) / mx
+    different units do not mask each other, and a state without noise, an exact zero row, is fine). The matrices
+    are judged CHECK_CHUNK at a time (each on its own: the same verdict and message as all at once)."""
+    K = a.shape[0]
+    asym, lo, hi = np.empty(K), np.empty(K), np.empty(K)
+    for i in range(0, K, CHECK_CHUNK):
+        c = a[i:i + CHECK_CHUNK]
+        mx = np.maximum(np.abs(c).max(axis=(1, 2)), 1e-300)
+        asym[i:i + CHECK_CHUNK] = np.abs(c - np.swapaxes(c, 1, 2)).max(axis=(1, 2)) / mx
+        an = c / (scale[None, :, None] * scale[None, None, :])
+        lam = np.linalg.eigvalsh(0.5 * (an + np.swapaxes(an, 1, 2)))
+        lo[i:i + CHECK_CHUNK], hi[i:i + CHECK_CHUNK] = lam[:, 0], lam[:, -1]
     if np.any(asym > 1e-8):
         _fail(key, f"must be symmetric (relative asymmetry {asym.max():.1e} at index {int(np.argmax(asym))})")
-    an = a / (scale[None, :, None] * scale[None, None, :])
-    lam = np.linalg.eigvalsh(0.5 * (an + np.swapaxes(an, 1, 2)))
-    tol = 1e-8 * np.maximum(1.0, lam[:, -1])
-    if np.any(lam[:, 0] < -tol):
-        k = int(np.argmin(lam[:, 0] / tol))
-        _fail(key, f"must be positive semidefinite (eigenvalue {lam[k, 0]:.2e} of the prior-normalized matrix at "
+    tol = 1e-8 * np.maximum(1.0, hi)
+    if np.any(lo < -tol):
+        k = int(np.argmin(lo / tol))
+        _fail(key, f"must be positive semidefinite (eigenvalue {lo[k]:.2e} of the prior-normalized matrix at "
               f"index {k})")
 
 

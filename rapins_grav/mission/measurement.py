@@ -58,17 +58,20 @@ class ProblemParts:
         return self._temporal
 
 
+_CHUNK = 4096   # epochs per batch of the elementwise passes over the (K, n, n) arrays
+
+
 def _open_loop_position_sigma(phi, q, p0) -> np.ndarray:
-    """Horizontal position sigma (K,) of the INS alone, m: the prior propagated without measurements."""
+    """Horizontal position sigma (K,) of the INS alone, m: the prior propagated without measurements (in units of
+    the prior sigmas, one epoch's normalized matrices at a time)."""
     s = np.sqrt(np.clip(np.diag(p0), 1e-300, None))
-    phin = phi * s[None, None, :] / s[None, :, None]
-    qn = q / (s[None, :, None] * s[None, None, :])
     P = p0 / np.outer(s, s)
     out = np.empty(phi.shape[0] + 1)
     i_n, i_e = INS.north, INS.east
     out[0] = math.sqrt(p0[i_n, i_n] + p0[i_e, i_e])
     for k in range(phi.shape[0]):
-        P = phin[k] @ P @ phin[k].T + qn[k]
+        phin = phi[k] * s[None, :] / s[:, None]
+        P = phin @ P @ phin.T + q[k] / (s[:, None] * s[None, :])
         out[k + 1] = math.sqrt(P[i_n, i_n] * s[i_n] ** 2 + P[i_e, i_e] * s[i_e] ** 2)
     return out
 
@@ -116,7 +119,8 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
     params, rw_eff = error_model_params(sc, gains, mean_speed_m_s, T_h)
     phi24, q24 = error_model.epoch_transitions(params, error_model.track_from_navigator(nav), epoch_index,
                                                substeps=fc.substeps)
-    q24 = 0.5 * (q24 + np.swapaxes(q24, 1, 2))
+    for a in range(0, q24.shape[0], _CHUNK):   # symmetrized in place, a chunk at a time (no second (K, n, n) array)
+        q24[a:a + _CHUNK] = 0.5 * (q24[a:a + _CHUNK] + np.swapaxes(q24[a:a + _CHUNK], 1, 2))
     p0_24, bsig = prior_covariance(sc, fc)
     prior_pos_sigma = float(np.sqrt(0.5 * (p0_24[INS.north, INS.north] + p0_24[INS.east, INS.east])))
 
