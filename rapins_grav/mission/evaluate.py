@@ -3,6 +3,7 @@ peaks, CEP) and the fusion stage's errors, bounds and consistency."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 
@@ -205,6 +206,13 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
     return bounds
 
 
+def _at(record, ix: np.ndarray):
+    """A per-sample record (ins.trajectory.Trajectory, ins.rapins.NavigatorOutput) at the samples `ix` only (its
+    arrays indexed along their first axis, the fields the run freed left None)."""
+    return dataclasses.replace(record, **{f.name: getattr(record, f.name)[ix] for f in dataclasses.fields(record)
+                                          if getattr(record, f.name) is not None})
+
+
 def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict, faults=None, unchecked=None
                     ) -> tuple[xr.Dataset, dict]:
     """Errors of every solution against the truth, their bounds and NEES (truth is read here only).
@@ -218,7 +226,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     """
     p = parts.problem
     ix = parts.epoch_index
-    err = navigation_errors(traj, nav)
+    err = navigation_errors(_at(traj, ix), _at(nav, ix))   # elementwise: at the epochs only
     t_ep = p.epoch_time_s
     lat_t, lon_t = traj.lat_rad[ix], traj.lon_rad[ix]
     lat_i, lon_i = nav.lat[ix], nav.lon[ix]
@@ -229,7 +237,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     def put(name, values, units, long_name):
         dsv[name] = ("epoch_time", np.asarray(values, dtype=float), {"units": units, "long_name": long_name})
 
-    e_ins_n, e_ins_e = err["err_north"][ix], err["err_east"][ix]
+    e_ins_n, e_ins_e = err["err_north"], err["err_east"]
     put("err_north_ins_epoch", e_ins_n, "m", "RAPINS north position error at the fusion epochs")
     put("err_east_ins_epoch", e_ins_e, "m", "RAPINS east position error at the fusion epochs")
     summary = {}

@@ -155,6 +155,7 @@ def _run(sc: Scenario, seed: int, bar, keep_internals: bool) -> RunResult:
         # length, 0.4 GB on a 30-day mission) are in the outputs already: free them before the fusion
         del sim
         internals = {}
+        traj, nav = _fusion_view(traj, nav)
     products = {}
     if sc.fusion is not None:
         from rapins_grav.mission.fusion import run_fusion
@@ -177,6 +178,19 @@ def _run(sc: Scenario, seed: int, bar, keep_internals: bool) -> RunResult:
         "configuration_toml": tomli_w.dumps(sc.table),
     })
     return RunResult(ds, summary, internals if keep_internals else {}, products)
+
+
+# the navigator's and the truth's per-step arrays the fusion never reads (it reads the INS track, its velocity, the
+# platform azimuth, the specific force and the rate gyro to build the problem, and the true track and the INS
+# attitude errors to evaluate): 11 and 6 arrays of the navigator's length, 0.2 GB on a 30-day mission at 2 s
+_NAV_UNREAD = ("vel_u", "c_pn", "f_z_platform")
+_TRAJ_UNREAD = ("vel_u", "acc_e", "acc_n", "acc_u", "heading_rate", "speed")
+
+
+def _fusion_view(traj, nav):
+    """(traj, nav) without the arrays the fusion does not read (None there), so that they are freed before it."""
+    return (dataclasses.replace(traj, **dict.fromkeys(_TRAJ_UNREAD)),
+            dataclasses.replace(nav, **dict.fromkeys(_NAV_UNREAD)))
 
 
 def map_seed(seed: int) -> int:
