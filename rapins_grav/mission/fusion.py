@@ -42,12 +42,12 @@ class FusedRun:
 def _basin(parts: ProblemParts, fc: FusionConfig):
     """Run the basin search if asked; returns (BasinResult | None, offset, posterior sigma of the offset, m).
     It searches the initial offset on the temporal twin (the map error as correlated noise in its window)."""
-    p = parts.temporal
     run = fc.basin_search is True or (fc.basin_search == "auto"
                                       and parts.prior_position_sigma_m > fc.basin_auto_fraction
                                       * parts.field_length_m)
     if not run:
         return None, None, None
+    p = parts.temporal   # (built here, on first use: a run without the search does not hold it)
     sig = parts.prior_position_sigma_m
     step = min(sig / 20.0, parts.field_length_m / 3.0)
     step = max(step, 6 * sig / 400)     # at most ~400 x 400 offsets
