@@ -128,7 +128,7 @@ def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, caus
     if not sol.mean.size or not np.all(np.isfinite(sol.mean)):
         return sol
     nuis = [i for i, name in enumerate(p.state_names) if name in ("bgrav", "emap")]
-    return check_integrity(p, parts.temporal, sol, map_cov=parts.map_error_cov, nuisance_states=nuis,
+    return check_integrity(p, parts.temporal_streamed, sol, map_cov=parts.map_error_cov, nuisance_states=nuis,
                            nuisance_sigma_mgal=float(parts.noise.get("gravimeter_bias_prior_mgal", 0.0)),
                            cfg=fc.integrity_config(causal), verify_window_s=fc.integrity_verify_window_s,
                            cache=cache)

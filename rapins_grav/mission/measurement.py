@@ -47,6 +47,7 @@ class ProblemParts:
     map_error_cov: object = None   # estimation.map_field.CovarianceModel of the correlated map error, or None
     map_flagged: object = None     # xr.DataArray (lat, lon) int8: map nodes the blunder screen replaced, or None
     reading_flags: object = None   # (N,) bool over all processed readings: left out by the reading screen, or None
+    _streamed: object = None       # a function that builds the temporal twin streamed by epoch (see `temporal_streamed`)
 
     @property
     def temporal(self) -> FusionProblem:
@@ -56,6 +57,15 @@ class ProblemParts:
         if callable(self._temporal):
             object.__setattr__(self, "_temporal", self._temporal())
         return self._temporal
+
+    @property
+    def temporal_streamed(self) -> FusionProblem:
+        """The temporal twin for a reader that takes its transitions and process noise one epoch at a time (the
+        departure check, `estimation.departure`): `temporal` if it was built, else a twin whose (K, n, n) arrays are
+        assembled per epoch on indexing (`StreamedTemporal`: the same matrices, no 0.4 GB on a 30-day mission)."""
+        if not callable(self._temporal) or self._streamed is None:
+            return self.temporal
+        return self._streamed()
 
 
 _CHUNK = 4096   # epochs per batch of the elementwise passes over the (K, n, n) arrays
@@ -162,8 +172,9 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
     budget["map_error_state_sigma_mgal"], budget["map_error_state_tau_s"] = sig_emap, tau_emap
     # a repaired blunder's error is as correlated along the track as the map's cell-scale errors
     extra = extra_var * budget["map_white_inflation"] ** 2
-    temporal = lambda: _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget,  # noqa: E731
-                                         extra)
+    twin = (common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, extra)
+    temporal = lambda: _temporal_problem(*twin)  # noqa: E731
+    streamed = lambda: _temporal_problem(*twin, streamed=True)  # noqa: E731
     problem = None
     if fc.map_error_model == "spatial" and cov is not None:
         sig_ol = _open_loop_position_sigma(phi24, q24, p0_24)
@@ -188,7 +199,7 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
     if reading_flags is not None:
         noise.update(readings_screened=int(reading_flags.size), readings_flagged=int(reading_flags.sum()))
     return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov,
-                        flagged_map, reading_flags)
+                        flagged_map, reading_flags, None if problem is temporal else streamed)
 
 
 def noise_model(gc, fc: FusionConfig, env, speed_m_s: float, lat_rad, lon_rad, *, step_s: float = 1.0,
@@ -226,14 +237,56 @@ def noise_model(gc, fc: FusionConfig, env, speed_m_s: float, lat_rad, lon_rad, *
                       max(math.sqrt(var), 1e-3), grad_var, fc.measurement_interval_s, float(speed_m_s), budget)
 
 
-def _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, extra_var) -> FusionProblem:
-    """The map error as a first-order Gauss-Markov state `emap` in time (`estimation.map_error.TemporalMapError`)."""
+def _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, extra_var, streamed: bool = False
+                      ) -> FusionProblem:
+    """The map error as a first-order Gauss-Markov state `emap` in time (`estimation.map_error.TemporalMapError`);
+    `streamed`: a `StreamedTemporal` (its transitions and process noise extended per epoch on indexing)."""
     model = TemporalMapError(sig_emap, tau_emap)
-    phi, q, p0 = model.extend(common["epoch_time_s"], phi24, q24, p0_24)
     sigma = max(math.sqrt(budget["white_variance_mgal2"]), 1e-3)
-    return FusionProblem(transition=phi, process_cov=q, prior_mean=np.zeros(model.layout.size), prior_cov=p0,
-                         meas_linear=c, meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var),
-                         state_names=model.layout.names, **common)
+    rest = dict(prior_mean=np.zeros(model.layout.size), meas_linear=c, meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var),
+                state_names=model.layout.names, **common)
+    if not streamed:
+        phi, q, p0 = model.extend(common["epoch_time_s"], phi24, q24, p0_24)
+        return FusionProblem(transition=phi, process_cov=q, prior_cov=p0, **rest)
+    t = common["epoch_time_s"]
+    e = model.layout.emap
+    a, qe = np.empty(t.size - 1), np.empty(t.size - 1)
+    p0 = None
+    for i in range(0, t.size - 1, _CHUNK):   # the model's own extension, a chunk at a time: its diagonal entries
+        phi, q, p0 = model.extend(t[i:i + _CHUNK + 1], phi24[i:i + _CHUNK], q24[i:i + _CHUNK], p0_24)
+        a[i:i + _CHUNK], qe[i:i + _CHUNK] = phi[:, e, e], q[:, e, e]
+    if p0 is None:
+        p0 = model.extend(t, phi24, q24, p0_24)[2]
+    return StreamedTemporal(transition=_Extended(phi24, a, e), process_cov=_Extended(q24, qe, e), prior_cov=p0,
+                            **rest)
+
+
+class _Extended:
+    """(K-1, N, N) matrices assembled on indexing by an integer epoch: the INS block `ins[k]` ((K-1, n, n)) in the
+    top-left corner and `diag[k]` at (e, e), zeros elsewhere (`TemporalMapError.extend`'s matrices, one at a time)."""
+
+    def __init__(self, ins: np.ndarray, diag: np.ndarray, e: int):
+        self.ins, self.diag, self.e = ins, diag, e
+        self.shape = (ins.shape[0], ins.shape[1] + 1, ins.shape[2] + 1)
+
+    def __getitem__(self, k):
+        n = self.ins.shape[1]
+        out = np.zeros(self.shape[1:])
+        out[:n, :n] = self.ins[k]
+        out[self.e, self.e] = self.diag[k]
+        return out
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+
+class StreamedTemporal(FusionProblem):
+    """The temporal twin of a spatial problem whose `transition` and `process_cov` are `_Extended`: a matrix per epoch
+    on indexing, for readers that take one epoch at a time (`estimation.departure`). Not validated again: its parts
+    are the spatial problem's validated arrays and the Gauss-Markov state's diagonal."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "state_names", tuple(self.state_names))
 
 
 def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var, env_map=None
