@@ -387,8 +387,10 @@ def check_solution(p: FusionProblem, sol: FusionSolution, *, map_cov=None, nuisa
     # which window judges each epoch
     if cfg.causal:
         owner = np.clip(np.searchsorted(ref_t, t, side="left"), 0, len(wins) - 1)
-    else:
-        owner = np.argmin(np.abs(t[:, None] - ref_t[None, :]), axis=1)
+    else:   # the nearest window centre (the first on a tie), without a (K, windows) matrix
+        hi = np.clip(np.searchsorted(ref_t, t, side="left"), 0, len(wins) - 1)
+        lo = np.maximum(hi - 1, 0)
+        owner = np.where(np.abs(t - ref_t[lo]) <= np.abs(t - ref_t[hi]), lo, hi)
     for w, (a, b, tr) in enumerate(wins):
         j = np.flatnonzero((p.meas_time_s >= a) & (p.meas_time_s <= b))
         kind, lr, nmodes, shift = NO_ALERT, 0.0, 0, np.zeros(2)
