@@ -352,6 +352,24 @@ def stage_memory(marks: list) -> list[tuple[str, float, float, float]]:
     return rows
 
 
+def _stage_spans(record: dict, min_fraction: float = 0.03) -> list[tuple[float, float, str, float]]:
+    """(start s, end s, label, peak RSS bytes) of the stages of a `measure_memory` record, consecutive stages
+    shorter than `min_fraction` of the run joined under one label (the simulation's stages, on a long run)."""
+    s = np.asarray(record["samples"], dtype=float).reshape(-1, 3)
+    ends = [(m[0], m[1]) for m in record["marks"]]
+    total = max(ends[-1][1] if ends else 0.0, 1e-9)
+    spans, start, names = [], 0.0, []
+    for i, (label, end) in enumerate(ends):
+        names.append(label)
+        short_next = i + 1 < len(ends) and ends[i + 1][1] - end < min_fraction * total
+        if end - start < min_fraction * total and short_next:
+            continue
+        inside = s[(s[:, 0] >= start) & (s[:, 0] <= end), 2]
+        spans.append((start, end, " + ".join(names), float(inside.max()) if inside.size else math.nan))
+        start, names = end, []
+    return spans
+
+
 def plot_memory(record: dict, path: str | Path, *, limit_gb: float | None = None) -> Path:
     """Draw the resident memory of a `measure_memory` record against the run's wall time, the end of each stage
     marked, into the figure `path` (PNG); the record itself is written beside it as JSON (same name, .json)."""
@@ -368,10 +386,13 @@ def plot_memory(record: dict, path: str | Path, *, limit_gb: float | None = None
     if limit_gb is not None:
         ax.axhline(limit_gb, color="tab:red", ls="--", lw=1.0, label=f"limit {limit_gb:g} GiB")
     top = max(float(np.max(s[:, 2])) / 2**30 if s.size else 0.0, limit_gb or 0.0)
-    for i, (label, wall_s, _cpu_s, _rss_b) in enumerate(record["marks"]):
-        ax.axvline(wall_s / 60.0, color="0.6", lw=0.6)
-        ax.text(wall_s / 60.0, top * (0.97 - 0.07 * (i % 4)), f" {label}", fontsize=7, va="top", color="0.3")
-    ax.set_xlabel("wall time of the run, min (marks: the end of each stage)")
+    for i, (a_s, b_s, label, peak_b) in enumerate(_stage_spans(record)):
+        ax.axvspan(a_s / 60.0, b_s / 60.0, color=("0.93", "0.85")[i % 2], lw=0)
+        ax.text(0.5 * (a_s + b_s) / 60.0, 0.02 * top, f"{label}: peak {peak_b / 2**30:.2f} GiB", fontsize=7,
+                rotation=90, ha="center", va="bottom", color="0.2",
+                bbox=dict(facecolor="white", alpha=0.7, lw=0, pad=1))
+    ax.set_xlabel("wall time of the run, min (shaded: the stages; the first fusion stage includes building the "
+                  "problem, the evaluation the false-fix checks)", fontsize=8)
     ax.set_ylabel("GiB")
     ax.set_ylim(0.0, top * 1.05)
     name = Path(record["scenario"]).stem
