@@ -181,3 +181,31 @@ def test_streamed_temporal_twin_gives_the_departure_check_the_same_numbers():
     for a, b in zip(gravity_cost_along(streamed, err, pin_sigma_m=5.0), gravity_cost_along(whole, err, pin_sigma_m=5.0)):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(ins_position_covariance(streamed), ins_position_covariance(whole))
+
+
+def test_memory_bench_samples_the_run_and_draws_it(tmp_path, capsys):
+    """`bench --memory --plot`: RSS samples through the run, the end of every stage of `run_stages` marked in
+    order, the run's CPU time, a per-stage table, and the figure with its samples beside it as JSON."""
+    import json
+
+    from rapins_grav.cli.main import main
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.check import check_scenario
+    from rapins_grav.mission.run import run_stages
+    from rapins_grav.studies import benchmark as bm
+
+    fig = tmp_path / "memory.png"
+    scen = bm.SCENARIOS / "paper_damped.toml"
+    assert main(["bench", "--memory", "--scenario", str(scen), "--hours", "0.5", "--interval-s", "0.05",
+                 "--plot", str(fig)]) == 0
+    out = capsys.readouterr().out
+    assert "CPU s per mission hour" in out and "RAPINS navigator" in out and "RSS at its end" in out
+    assert fig.stat().st_size > 10_000
+    rec = json.loads(fig.with_suffix(".json").read_text())
+    stages = [s for s, _ in run_stages(check_scenario(load_scenario(scen, ["duration_h=0.5"])))]
+    assert [m[0] for m in rec["marks"]] == stages
+    wall = [m[1] for m in rec["marks"]]
+    assert wall == sorted(wall) and rec["run_cpu_s"] > 0
+    assert all(m[3] > 0 for m in rec["marks"]) and max(m[3] for m in rec["marks"]) <= rec["peak_bytes"]
+    rows = bm.stage_memory(rec["marks"])
+    assert abs(sum(r[1] for r in rows) - rec["marks"][-1][2]) < 1e-6
