@@ -209,3 +209,25 @@ def test_memory_bench_samples_the_run_and_draws_it(tmp_path, capsys):
     assert all(m[3] > 0 for m in rec["marks"]) and max(m[3] for m in rec["marks"]) <= rec["peak_bytes"]
     rows = bm.stage_memory(rec["marks"])
     assert abs(sum(r[1] for r in rows) - rec["marks"][-1][2]) < 1e-6
+
+
+def test_map_samples_off_the_map_in_one_flagged_call_give_the_recursive_split():
+    """`sample_map_safe` on a batch partly off the map (and on a NaN cell): one flagged call of the sampler gives,
+    bit for bit, what the recursive split gives for a sampler without the flag."""
+    import xarray as xr
+
+    from rapins_grav.estimation.problem import sample_map_safe
+    from rapins_grav.gravity.interp import MapSampler
+
+    rng = np.random.default_rng(0)
+    lat, lon = np.linspace(10, 12, 61), np.linspace(130, 133, 91)
+    g = xr.DataArray(rng.normal(0, 20, (61, 91)), coords={"lat": lat, "lon": lon}, dims=("lat", "lon"))
+    g[30, 40] = np.nan
+    ms = MapSampler.from_dataarray(g, name="test map")
+    la = np.radians(rng.uniform(9.5, 12.5, (50, 40)))
+    lo = np.radians(rng.uniform(129.5, 133.5, (50, 40)))
+    flagged = sample_map_safe(ms.sample, la, lo)
+    split = sample_map_safe(lambda a, b: ms.sample(a, b), la, lo)       # no `outside`: the recursive split
+    assert 0.3 < flagged[3].mean() < 0.9
+    for a, b in zip(flagged, split):
+        np.testing.assert_array_equal(a, b)

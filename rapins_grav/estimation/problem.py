@@ -242,8 +242,11 @@ def _check_sym_psd(a: np.ndarray, key: str, scale: np.ndarray) -> None:
 def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
     """Sample the map at many points; points outside the map do not abort the call.
 
-    One vectorized call when every point is inside. If the sampler raises InputError, the batch is split in
-    halves recursively (O(B log M) calls for B outside points). Non-finite returned values count as outside too.
+    One vectorized call when every point is inside. Otherwise one call flagging the points outside when the sampler
+    takes ``outside="flag"`` (`gravity.interp.MapSampler.sample`: the same values inside, elementwise), else the batch
+    is split in halves recursively (O(B log M) calls for B outside points: many calls and temporaries when a large
+    part of the batch is off the map, as an integrity grid late in a long mission). Non-finite returned values count
+    as outside too.
 
     Parameters
     ----------
@@ -269,6 +272,16 @@ def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
                 return v, dn, de, inside
     except InputError:
         pass
+    try:
+        flagged = map_sample(lat, lon, outside="flag")
+    except (TypeError, InputError):   # a sampler without the flag
+        flagged = None
+    if flagged is not None and len(flagged) == 4:
+        v, dn, de, ok = (np.asarray(a) for a in flagged)
+        if v.shape == dn.shape == de.shape == ok.shape == shape:
+            inside = ok.astype(bool) & np.isfinite(v) & np.isfinite(dn) & np.isfinite(de)
+            return (np.where(inside, v, np.nan), np.where(inside, dn, np.nan), np.where(inside, de, np.nan),
+                    inside)
     lat = lat.ravel()
     lon = lon.ravel()
     out = np.full((3, lat.size), np.nan)
