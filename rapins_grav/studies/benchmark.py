@@ -365,7 +365,8 @@ def _stage_spans(record: dict, min_fraction: float = 0.03) -> list[tuple[float, 
         if end - start < min_fraction * total and short_next:
             continue
         inside = s[(s[:, 0] >= start) & (s[:, 0] <= end), 2]
-        spans.append((start, end, " + ".join(names), float(inside.max()) if inside.size else math.nan))
+        label = " + ".join(names) if len(names) <= 2 else f"{names[0]} .. {names[-1]}"
+        spans.append((start, end, label, float(inside.max()) if inside.size else math.nan))
         start, names = end, []
     return spans
 
@@ -399,7 +400,7 @@ def plot_memory(record: dict, path: str | Path, *, limit_gb: float | None = None
     ax.set_title(f"{name}: {record['duration_h']:g} h mission, peak {record['peak_bytes'] / 2**30:.2f} GiB, "
                  f"run {record['run_cpu_s'] / 60:.1f} CPU min ({record['run_cpu_s'] / record['duration_h']:.2f} "
                  "CPU s per mission hour)", fontsize=9)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
