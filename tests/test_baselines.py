@@ -307,18 +307,18 @@ def test_pmf_fast_fft_length_is_a_closer_linear_convolution(monkeypatch):
     """The diffusion's transform is circular over its length L: the fast odd length (75 for the 61-point grid)
     is closer to a (nearly) linear convolution, L = 301, than the padded grid's own prime length 67, and the even
     5-smooth length 72 is further than both (its Nyquist sample of the correlated Gaussian multiplier)."""
-    import rapins_grav.estimation.baselines.pmf as pm
+    import rapins_grav.estimation.baselines.pmf_diffusion as pd
 
-    assert (pm.fft_length(61, 3), pm.fft_length(61, 3, "minimal")) == (75, 67)
+    assert (pd.fft_length(61, 3), pd.fft_length(61, 3, "minimal")) == (75, 67)
     for n in range(11, 400, 2):
-        L = pm.fft_length(n, 3)
-        assert L >= n + 6 and L % 2 == 1 and pm._smooth_odd(L), (n, L)
+        L = pd.fft_length(n, 3)
+        assert L >= n + 6 and L % 2 == 1 and pd._smooth_odd(L), (n, L)
     w, qi = _diffusion_case()
-    default = pm._convolve(w, qi)
+    default = pd._convolve(w, qi)
 
     def at(L):
-        monkeypatch.setattr(pm, "fft_length", lambda n, pad, fft="fast": L)
-        return pm._convolve(w, qi)
+        monkeypatch.setattr(pd, "fft_length", lambda n, pad, fft="fast": L)
+        return pd._convolve(w, qi)
 
     wide = at(301)
     err = {L: np.abs(at(L) - wide).max() / w.max() for L in (67, 72, 75)}
@@ -331,13 +331,14 @@ def test_pmf_diffusion_keeps_mass_and_grows_variance_by_q():
     """The exact Gaussian multiplier: on a smooth mass inside the grid the convolution keeps the mass and adds
     exactly Q to the covariance (index units), a sub-cell Q included."""
     import rapins_grav.estimation.baselines.pmf as pm
+    import rapins_grav.estimation.baselines.pmf_diffusion as pd
 
     x = np.arange(61) - 30.0
     w = np.exp(-0.5 * (x[:, None] ** 2 + x[None, :] ** 2) / 5.0**2)
     w /= w.sum()
     _, qi = _diffusion_case()
     for q in (qi, 40.0 * qi):
-        out = pm._convolve(w, q)
+        out = pd._convolve(w, q)
         pts = np.stack(np.meshgrid(x, x, indexing="ij"), axis=-1)
         _, cov_in = pm._moments(w, pts)
         _, cov_out = pm._moments(out / out.sum(), pts)
