@@ -340,16 +340,19 @@ def retirement(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray) -> list:
     return [joined[order[cut[k]:cut[k + 1]]] for k in range(K)]
 
 
-def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
-                        ) -> np.ndarray:
+def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray,
+                        states=None) -> np.ndarray:
     """Filtered covariance (K, n, n) in state units^2 for rows H (M, n) and H_n (M, S) on `node_ids` (M, S; S = 0
-    without map-error nodes), mGal per unit; the rows are whitened by the problem's meas_sigma_mgal here."""
+    without map-error nodes), mGal per unit; the rows are whitened by the problem's meas_sigma_mgal here.
+    `states`: only the block of these state indices, (K, d, d), is kept (the same numbers as that block of the
+    whole)."""
     p = problem
     ff = ForwardFilter(p)
     a = H * ff.s[None, :] / p.meas_sigma_mgal[:, None]
     an = H_n / p.meas_sigma_mgal[:, None]
     bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
-    out = np.empty((p.n_epochs, p.n_states, p.n_states))
+    sel = np.arange(p.n_states) if states is None else np.asarray(states, dtype=np.int64)
+    out = np.empty((p.n_epochs, sel.size, sel.size))
     retire = retirement(p.map_field, np.asarray(node_ids), np.ones(p.n_meas, dtype=bool), bounds)
     for k in range(p.n_epochs):
         if k:
@@ -357,7 +360,7 @@ def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
         for j in range(bounds[k], bounds[k + 1]):
             ff.add_nodes(node_ids[j])
             ff.update(a[j], node_ids[j], an[j])
-        out[k] = ff.P_x
+        out[k] = ff.P_x if states is None else ff.P_x[np.ix_(sel, sel)]
         ff.retire(retire[k])
-    out *= np.outer(ff.s, ff.s)[None]     # (in place: no second (K, n, n) array)
+    out *= np.outer(ff.s[sel], ff.s[sel])[None]     # (in place: no second (K, n, n) array)
     return out

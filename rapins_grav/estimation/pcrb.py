@@ -291,5 +291,4 @@ def pcrb_filter_spatial(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     from rapins_grav.estimation.forward import filtered_covariance
 
     sel = _states(states, problem.n_states)
-    cov = filtered_covariance(problem, H, node_ids, H_n)
-    return cov if sel is None else cov[:, sel][:, :, sel]
+    return filtered_covariance(problem, H, node_ids, H_n, states=sel)      # (only the block is kept)
