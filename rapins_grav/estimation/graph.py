@@ -193,8 +193,6 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
         {key: (d, d) covariance} for `keys` and every variable of the cliques on their way to the root, in the
         unknowns' (normalized) units squared.
     """
-    from scipy.linalg import solve_triangular
-
     cliques = {}
     for k in keys:
         c = bt[int(k)]
@@ -221,15 +219,20 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
     while todo:
         fk = todo.pop()
         F, S, R, Sm, par = cliques[fk]
-        Rinv_T = solve_triangular(R, np.eye(R.shape[0]), lower=False).T
+        nr = R.shape[0]
+        Rinv_T = _upper_solve(R, np.eye(nr)).T
         base = Rinv_T.T @ Rinv_T
         if S:
             pvars, pcov, poff = joint[par]
             idx = np.concatenate([np.arange(*poff[v]) for v in S])
             cs = pcov[np.ix_(idx, idx)]
-            G = -solve_triangular(R, Sm, lower=False)
+            G = -_upper_solve(R, Sm)
             cfs = G @ cs
-            cov = np.block([[base + cfs @ G.T, cfs], [cfs.T, cs]])
+            cov = np.empty((nr + cs.shape[0],) * 2)
+            cov[:nr, :nr] = base + cfs @ G.T
+            cov[:nr, nr:] = cfs
+            cov[nr:, :nr] = cfs.T
+            cov[nr:, nr:] = cs
             variables = F + S
         else:
             cov, variables = base, F
@@ -245,52 +248,75 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
     return out
 
 
+def _upper_solve(R: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """R^-1 B for an upper triangular R: LAPACK's trtrs as `scipy.linalg.solve_triangular` calls it (the same
+    arguments, so the same bits), without its per-call input validation (a clique's R and S come from GTSAM's
+    elimination). Raises numpy.linalg.LinAlgError for a singular R, as solve_triangular does."""
+    from scipy.linalg.lapack import dtrtrs
+
+    if R.flags.f_contiguous:
+        x, info = dtrtrs(R, B, lower=False, trans=0)
+    else:
+        x, info = dtrtrs(R.T, B, lower=True, trans=1)
+    if info > 0:
+        raise np.linalg.LinAlgError(f"singular matrix: resolution failed at diagonal {info - 1}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("a clique's conditional is not finite")
+    return x
+
+
 class RowFactors:
-    """Scalar rows a_j . u = b_j on fixed keys (an epoch and its stencil nodes), relinearized by new numbers only:
-    the CustomFactors are built once and their callbacks read `self.blocks` and `self.b`, so each Gauss-Newton
-    iteration is one C++ `linearize` without building Python objects.
+    """Scalar rows a_j . u = b_j on fixed keys (an epoch and its stencil nodes), relinearized by new numbers only.
+
+    The JacobianFactors are built once (by `linear_factors`, at zero rows) and every `linearize` writes the new
+    numbers into them in place through GTSAM's views of each factor's A and b (`JacobianFactor.getA`, `getb`): no
+    Python callback and no GTSAM object is made per row and iteration, only one row copy per factor. The numbers
+    are the same bits the CustomFactor route gives (its linearization copies the callback's blocks and negates
+    -b; a unit noise model whitens nothing).
 
     Parameters
     ----------
     keys : list of list of int
-        Each row's GTSAM keys.
+        Each row's GTSAM keys (all rows of the same total dimension: an epoch and the same number of nodes).
     zero : gtsam.Values
-        Zeros for every key (the linearization point).
+        Zeros for every key (the linearization point; it fixes each key's dimension).
     """
 
     def __init__(self, keys: list, zero: gtsam.Values):
         self.keys = keys
-        self.zero = zero
-        self.blocks = [None] * len(keys)
-        self.b = np.zeros(len(keys))
-        self.graph = gtsam.NonlinearFactorGraph()
-        unit = gtsam.noiseModel.Unit.Create(1)
-        for j, ks in enumerate(keys):
-            self.graph.add(gtsam.CustomFactor(unit, list(ks), self._callback(j)))
+        dim = {}
 
-    def _callback(self, j):
-        def error(this, values, jac):
-            if jac is not None:
-                for i, blk in enumerate(self.blocks[j]):
-                    jac[i] = blk
-            return np.array([-self.b[j]])
-        return error
+        def dim_of(k):
+            if k not in dim:
+                dim[k] = zero.atVector(k).size
+            return dim[k]
 
-    def linearize(self, blocks: list, b: np.ndarray) -> gtsam.GaussianFactorGraph:
+        widths = {sum(dim_of(k) for k in ks) for ks in keys}
+        if len(widths) > 1:
+            raise ValueError(f"RowFactors: rows of different widths {sorted(widths)}")
+        rows = [(ks, [np.zeros((1, dim_of(k))) for k in ks], np.zeros(1)) for ks in keys]
+        self.graph = linear_factors(rows, zero)
+        factors = [self.graph.at(j) for j in range(len(keys))]
+        self._a = [f.getA() for f in factors]        # views into the factors' own storage
+        self._b = [f.getb() for f in factors]
+
+    def linearize(self, a: np.ndarray, b: np.ndarray) -> gtsam.GaussianFactorGraph:
         """The rows with new numbers, as linear factors in absolute form.
 
         Parameters
         ----------
-        blocks : list
-            blocks[j]: the (1, dim) Jacobian blocks of row j on its keys (normalized units).
+        a : np.ndarray (M, C)
+            Row j's Jacobian blocks on its keys side by side, in the order of its keys (normalized units).
         b : np.ndarray (M,)
             The right-hand sides.
 
         Returns
         -------
         gtsam.GaussianFactorGraph
-            One JacobianFactor per row.
+            One JacobianFactor per row: this object's own factors, so the next call overwrites their numbers
+            (eliminate or clone the graph before it).
         """
-        self.blocks = blocks
-        self.b = b
-        return self.graph.linearize(self.zero)
+        for av, bv, row, bj in zip(self._a, self._b, a, b):
+            av[0] = row
+            bv[0] = bj
+        return self.graph

@@ -385,7 +385,7 @@ class SpatialMapError:
 
     def batch_factors(self, nz, graph, aw, bw, ids, anw) -> None:
         """`MapErrorModel.batch_factors`: one factor per measurement on its epoch and its stencil nodes
-        (the CustomFactors are built once per set of stencils, `graph.RowFactors`)."""
+        (the factors are built once per set of stencils and refilled in place, `graph.RowFactors`)."""
         from rapins_grav.estimation.graph import RowFactors
 
         p = nz.p
@@ -394,9 +394,7 @@ class SpatialMapError:
             keys = [[int(p.meas_epoch[j])] + [int(nz.node_keys[i]) for i in ids[j]] for j in range(p.n_meas)]
             rf = (ids.copy(), RowFactors(keys, nz.zero_values()))
             nz._row_factors = rf
-        aw3, anw4 = aw[:, None, :], anw[:, :, None, None]           # (views: no small array built per block)
-        blocks = [[aw3[j]] + list(anw4[j]) for j in range(p.n_meas)]
-        graph.push_back(rf[1].linearize(blocks, bw))
+        graph.push_back(rf[1].linearize(np.concatenate([aw, anw], axis=1), bw))
 
     def row_factor(self, nz, k, aw, anw, bw, ids, node_keys, zeros):
         """`MapErrorModel.row_factor`: one row on epoch k (dimension n) and the nodes `ids` (dimension
