@@ -87,7 +87,7 @@ def cmd_run(args) -> int:
         check_seed(args.seed, "--seed")
     t_command = getattr(args, "t_command", None)
     result, out = run_to_folder(args.scenario, args.out, seed=args.seed, overrides=args.set, progress=not args.quiet,
-                                t_command=t_command)
+                                t_command=t_command, parallel=True)
     _print_summary(result.summary, out, t_command)
     return 0
 

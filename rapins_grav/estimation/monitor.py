@@ -25,7 +25,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 
 ADAPT_GAIN = 0.5      # lambda moves by the square root of the observed ratio per window: halves its scatter
@@ -62,8 +61,12 @@ class MonitorConfig:
 
     @property
     def threshold(self) -> float:
-        """The window statistic's alert threshold: the chi-square quantile at 1 - false_alarm."""
-        return float(chi2.ppf(1.0 - self.false_alarm, self.window_blocks))
+        """The window statistic's alert threshold: the chi-square quantile at 1 - false_alarm, as scipy.stats.chi2.ppf
+        computes it (2 P^-1(w/2, q), the inverse regularized incomplete gamma function) without importing
+        scipy.stats (half a second of start-up)."""
+        from scipy.special import gammaincinv
+
+        return float(2 * gammaincinv(self.window_blocks / 2, 1.0 - self.false_alarm))
 
 
 @dataclass

@@ -212,14 +212,16 @@ def processed_noise_autocorrelation(config: GravimeterConfig, lag_s, dt_s: float
     ndarray
         Correlation coefficient at each lag, dimensionless (1 at lag 0), shaped like `lag_s`.
     """
-    from scipy import signal, special
+    from scipy import special
+
+    from rapins_grav.ins.recursive_filters import sosfilt
 
     lags = np.rint(np.abs(np.asarray(lag_s, dtype=float)) / dt_s).astype(np.int64)
     a = _pole(config, dt_s)
     n_h = int(np.ceil((special.gammainccinv(int(config.filter_order), 1e-12) + 5.0) / -math.log(a))) + 1
     imp = np.zeros(n_h + int(lags.max(initial=0)))
     imp[0] = 1.0
-    h = signal.sosfilt(filter_sos(config, dt_s), imp)
+    h = sosfilt(filter_sos(config, dt_s), imp)
     h0 = h[:n_h]
     r0 = float(h0 @ h0)
     out = np.array([float(h0 @ h[lag:lag + n_h]) / r0 for lag in lags.ravel()])  # few lags: loop over lags only
@@ -279,15 +281,15 @@ def apply_processing_filter(time_s, x, config: GravimeterConfig) -> tuple[np.nda
     x_meas : ndarray, shape (M,)
         The filtered, decimated signal, in the unit of `x`.
     """
-    from scipy import signal
+    from rapins_grav.ins.recursive_filters import sosfilt, sosfilt_zi
 
     t, dt = uniform_step(time_s)
     x = np.asarray(x, dtype=float)
     if x.shape != t.shape:
         raise InputError(f"signal shape {x.shape} differs from time_s shape {t.shape}.", key="time_s")
     sos = filter_sos(config, dt)
-    zi = signal.sosfilt_zi(sos) * x[0]  # steady state for the first sample: no transient for a constant input
-    y, _ = signal.sosfilt(sos, x, zi=zi)
+    zi = sosfilt_zi(sos) * x[0]  # steady state for the first sample: no transient for a constant input
+    y = sosfilt(sos, x, zi)
     delay = filter_group_delay_s(config, dt)
     t_drop = startup_transient_s(config)
     step = config.measurement_interval_s

@@ -16,7 +16,6 @@ The discretizations are exact (their statistics do not depend on the step):
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def random_constant(sigma: float, rng: np.random.Generator) -> float:
@@ -98,7 +97,9 @@ def gauss_markov(sigma: float, tau_s: float, dt_s: float, n: int, rng: np.random
     z = rng.standard_normal(n)
     u = sigma * np.sqrt(1.0 - a * a) * z
     u[0] = sigma * z[0] if x0 is None else x0  # the first draw is the initial state: prefix-consistent
-    return lfilter([1.0], [1.0, -a], u)
+    from rapins_grav.ins.recursive_filters import ar1
+
+    return ar1(u, a)
 
 
 def white(sigma: float, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -10,6 +10,9 @@ docs/fusion.md.
 from __future__ import annotations
 
 import math
+import os
+import pickle
+import signal
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -77,14 +80,18 @@ def _failed_solution(p: FusionProblem, message: str) -> FusionSolution:
                           converged=False, message=message, timing_s=0.0)
 
 
-def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
+def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faults=None,
+               parallel: bool = False) -> FusedRun:
     """Fuse the run of scenario `sc`: build the problem from what the navigator knows (`nav`, `meas`, the map of
     `env`, the route's cruise speed), run the estimators of `[fusion].estimators`, evaluate them against the truth
     `traj` (the only use of the truth here, after the estimators).
 
     Dataset (dimension `epoch_time`, s) and summary blocks: see `mission.evaluate.evaluate_fusion`; timing keys
     fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s). `faults`: the injected faults
-    (run.Simulation.faults), for the evaluation of the blunder screen.
+    (run.Simulation.faults), for the evaluation of the blunder screen. `parallel`: the factor graph's first solver
+    (the batch smoother) and its false-fix check run in a forked process beside the others when the process may
+    use two cores (`parallel_solvers`); the same numbers, and timing gets ``fusion_overlap``, the seconds the two
+    ran at once.
     """
     fc = sc.fusion
     step = (lambda label: progress.step(label)) if progress is not None else (lambda label: None)
@@ -96,7 +103,8 @@ def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faul
     if want_posterior and parts.problem.map_field is None:
         raise InputError("the posterior map needs map-error nodes, and this map has no correlated error to model "
                          "(gravity.map_error_mgal = 0)", file=sc.source, key="output.map_posterior")
-    sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior)
+    sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior,
+                                  parallel=parallel)
     t0 = time.perf_counter()
     dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
                                    faults=faults, unchecked=unchecked)
@@ -134,12 +142,13 @@ def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, caus
                            cache=cache)
 
 
-def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None, node_posterior: bool = False
-           ) -> tuple[dict, dict | None, dict]:
+def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None, node_posterior: bool = False,
+           parallel: bool = False) -> tuple[dict, dict | None, dict]:
     """Run the estimators; a failing one is recorded with its message, the others go on. Returns (solutions by
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
-    / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior."""
+    / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior.
+    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) when `parallel_solvers()`."""
     # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
     t0 = time.perf_counter()
     basin, offset, post_sigma = (None, None, None)
@@ -160,9 +169,12 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     graph = [e for e in order if e.graph]
     inp = EstimatorInput(parts, fc, start, node_posterior=node_posterior)
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
-    for entry in graph:
-        _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
-    _check_all(parts, fc, sols, unchecked, timing)
+    if parallel and len(graph) > 1 and parallel_solvers():
+        _solve_graph_forked(graph, inp, sols, unchecked, timing, step, progress, t0)
+    else:
+        for entry in graph:
+            _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
+        _check_all(parts, fc, sols, unchecked, timing)
     for entry in order[len(graph):]:
         _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
     return sols, amb, unchecked
@@ -184,15 +196,95 @@ def _run_entry(entry: registry.Estimator, inp: EstimatorInput, sols: dict, timin
     step(entry.stage)
 
 
-def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dict, timing: dict) -> None:
-    """The false-fix checks of the factor graph's solutions (when fusion.integrity), in place; the solutions before
-    them into `unchecked`."""
+def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dict, timing: dict,
+               cache: dict | None = None) -> None:
+    """The false-fix checks of the factor graph's solutions in `sols` (when fusion.integrity), in place; the
+    solutions before them into `unchecked`, their time (s) added to timing["fusion_integrity"]. `cache`: shared by
+    the checks of one problem (`estimation.integrity.check_integrity`)."""
     if not fc.integrity:
         return
     t0 = time.perf_counter()
-    cache = {}
+    cache = {} if cache is None else cache
     for entry in registry.registered():
         if entry.graph and entry.name in sols:
             unchecked[entry.name] = sols[entry.name]
             sols[entry.name] = _checked(parts, sols[entry.name], fc, causal=entry.causal, cache=cache)
-    timing["fusion_integrity"] = time.perf_counter() - t0
+    timing["fusion_integrity"] = timing.get("fusion_integrity", 0.0) + time.perf_counter() - t0
+
+
+def parallel_solvers() -> bool:
+    """Whether the factor graph's solvers may run in two processes: os.fork exists and this process may use at
+    least two cores."""
+    if not hasattr(os, "fork"):
+        return False
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores >= 2
+
+
+def _solve_graph_forked(graph: list, inp: EstimatorInput, sols: dict, unchecked: dict, timing: dict, step, progress,
+                        t0: float) -> None:
+    """The factor graph's solvers and their false-fix checks on two cores: the first solver (with the basin search's
+    time `t0`) and its check in a forked child, which sends back (solutions, unchecked solutions, timing) pickled,
+    the others and theirs here meanwhile. The solvers and checks are independent given the problem (each check
+    computes what its cache would have shared: the same numbers), so the results are those of the sequential
+    order, filled into `sols` and `unchecked` in it. timing gets each stage's own time and ``fusion_overlap``, the
+    sum of the stages' times minus the wall time from `t0` to the join: the seconds gained. A child that fails to
+    deliver (killed, an unpicklable result) is run again here."""
+    first, rest = graph[:1], graph[1:]
+    parts, fc = inp.parts, inp.fc
+    read_fd, write_fd = os.pipe()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:                                       # the child: no bar, no exit handlers, only the pipe
+        code = 1
+        try:
+            os.close(read_fd)
+            c_sols, c_unchecked, c_timing = {}, {}, {}
+            for entry in first:
+                _run_entry(entry, replace(inp, progress=None), c_sols, c_timing, lambda label: None, None, t0)
+            _check_all(parts, fc, c_sols, c_unchecked, c_timing)
+            data = pickle.dumps((c_sols, c_unchecked, c_timing), protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(write_fd, "wb") as fh:
+                fh.write(data)
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    p_sols, p_unchecked, p_timing = {}, {}, {}
+    data = b""
+    try:
+        for entry in rest:
+            _run_entry(entry, inp, p_sols, p_timing, step, progress, None)
+        _check_all(parts, fc, p_sols, p_unchecked, p_timing)
+        with os.fdopen(read_fd, "rb") as fh:
+            data = fh.read()
+        _, status = os.waitpid(pid, 0)
+        pid = 0
+    finally:
+        if pid:                                        # an exception here (an interrupt): end the child too
+            os.kill(pid, signal.SIGTERM)
+            os.waitpid(pid, 0)
+    wall = time.perf_counter() - t0
+    try:
+        c_sols, c_unchecked, c_timing = pickle.loads(data) if status == 0 else ({}, {}, {})
+    except Exception:  # noqa: BLE001 - a broken message: the child's work is done again here
+        c_sols, c_unchecked, c_timing = {}, {}, {}
+    if not all(e.name in c_sols for e in first):       # the child did not deliver: its solvers here, one by one
+        c_sols, c_unchecked, c_timing = {}, {}, {}
+        for entry in first:
+            _run_entry(entry, inp, c_sols, c_timing, step, progress, None)
+        _check_all(parts, fc, c_sols, c_unchecked, c_timing)
+    else:
+        for entry in first:
+            step(entry.stage)
+    stages = sum(c_timing.values()) + sum(p_timing.values())
+    for e in graph:
+        src_s, src_u = (c_sols, c_unchecked) if e in first else (p_sols, p_unchecked)
+        sols[e.name] = src_s[e.name]
+        if e.name in src_u:
+            unchecked[e.name] = src_u[e.name]
+    for t in (c_timing, p_timing):
+        for k, v in t.items():
+            timing[k] = timing.get(k, 0.0) + v
+    timing["fusion_overlap"] = max(stages - wall, 0.0)

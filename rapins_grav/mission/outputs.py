@@ -123,9 +123,10 @@ _BREAKDOWN = {"simulation": ("trajectory", "sensors", "navigator", "gravimeter")
 def timing_breakdown(ts: dict) -> dict:
     """The parts of a command's time (s) from a summary's timing_s `ts`: imports, load_and_check (the rest of the
     start-up), simulation, map (the truth field and the map product), problem, batch, online, baselines (every
-    other estimator), checks_and_evaluation, run_other (the rest of the run), result_nc, figures, and other (the
-    rest of the command, e.g. summary.json): they add up to `command` (to `run_and_outputs` without it, the run's
-    parts alone without either). A part not measured is left out."""
+    other estimator), checks_and_evaluation, overlap (minus the seconds the batch and online smoothers and their
+    checks ran at once in two processes, `fusion_overlap`), run_other (the rest of the run), result_nc, figures,
+    and other (the rest of the command, e.g. summary.json): they add up to `command` (to `run_and_outputs` without
+    it, the run's parts alone without either). A part not measured is left out."""
     out = {}
     if "startup" in ts:
         out["imports"] = ts.get("imports", 0.0)
@@ -140,6 +141,9 @@ def timing_breakdown(ts: dict) -> dict:
     if base:
         out["baselines"] = sum(base)
         run_parts += out["baselines"]
+    if ts.get("fusion_overlap"):           # the batch and online smoothers at once on two cores: counted twice above
+        out["overlap"] = -ts["fusion_overlap"]
+        run_parts += out["overlap"]
     if "total_run" in ts:
         out["run_other"] = ts["total_run"] - run_parts
     for k in ("result_nc", "figures"):
@@ -152,11 +156,12 @@ def timing_breakdown(ts: dict) -> dict:
 
 
 def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=None, progress: bool = False,
-                  t_command: float | None = None):
+                  t_command: float | None = None, parallel: bool = False):
     """`rapins-grav run`: load the scenario (with `overrides`), run it, write every output into `out_dir`
     (default out/<scenario name>). Returns (RunResult, out_dir). t_command: the time.perf_counter() value at which
     the command started (default: now), for the summary's `startup` and `command` times (see write_outputs); its
-    timing_s also gets `imports`, the simulator's imports (numba, scipy, xarray, gtsam), part of `startup`."""
+    timing_s also gets `imports`, the simulator's imports (numba, scipy, xarray, gtsam), part of `startup`.
+    parallel: the batch and online smoothers on two cores (`run.run_scenario`)."""
     t_command = time.perf_counter() if t_command is None else t_command
     from rapins_grav.files import check_output_dir
     from rapins_grav.mission.check import check_scenario
@@ -172,7 +177,7 @@ def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=
     t0 = time.perf_counter()   # the run starts: start-up (interpreter, imports, load and check) is t0 - t_command
     imports_s = t0 - t_imports
     bar = Progress(stages=run_stages(sc, outputs=True), enabled=progress)
-    result = run_scenario(sc, seed=seed, progress=bar)
+    result = run_scenario(sc, seed=seed, progress=bar, parallel=parallel)
     result.summary.setdefault("timing_s", {})["imports"] = round(imports_s, 3)
     try:
         write_outputs(result, out, figures=sc.output.figures, progress=bar, t_start=t0, t_command=t_command)

@@ -57,7 +57,7 @@ class Simulation:
 
 
 def run_scenario(cfg: dict | Scenario, *, seed: int | None = None, progress: bool | Progress = False,
-                 keep_internals: bool = False) -> RunResult:
+                 keep_internals: bool = False, parallel: bool = False) -> RunResult:
     """Simulate scenario `cfg` for run `seed` (default: simulation.seed). `cfg`: a configuration resolved by
     config.load_scenario, checked here once (`check.check_scenario`: parsed, and the map's coverage of the route),
     or the Scenario that check_scenario returned.
@@ -66,6 +66,8 @@ def run_scenario(cfg: dict | Scenario, *, seed: int | None = None, progress: boo
     GTSAM's own elimination), where threaded OpenBLAS is slower (docs/gtsam.md), and sweeps run one
     process per core anyway. progress: True for a bar on stderr over the run's stages (weighted by their cost,
     see `run_stages`), or a caller's `Progress` made from `run_stages(scenario, ...)` (then not finished here).
+    parallel: the batch smoother in a second process beside the online one (`mission.fusion.run_fusion`; the
+    same numbers), for a single run on a machine of its own, not for a sweep's workers.
     """
     from threadpoolctl import threadpool_limits
 
@@ -76,7 +78,7 @@ def run_scenario(cfg: dict | Scenario, *, seed: int | None = None, progress: boo
     bar = Progress(stages=run_stages(sc), enabled=bool(progress)) if own else progress
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            res = _run(sc, seed, bar, keep_internals)
+            res = _run(sc, seed, bar, keep_internals, parallel)
     except BaseException:
         bar.clear()  # the error message must start on a clean line
         raise
@@ -134,7 +136,7 @@ def run_stages(sc: Scenario, *, outputs: bool = False) -> list[tuple[str, float]
     return stages
 
 
-def _run(sc: Scenario, seed: int, bar, keep_internals: bool) -> RunResult:
+def _run(sc: Scenario, seed: int, bar, keep_internals: bool, parallel: bool = False) -> RunResult:
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
     sim = simulate(sc, seed, bar, timing)
@@ -159,7 +161,8 @@ def _run(sc: Scenario, seed: int, bar, keep_internals: bool) -> RunResult:
     if sc.fusion is not None:
         from rapins_grav.mission.fusion import run_fusion
 
-        fused = run_fusion(sc, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar, faults=faults)
+        fused = run_fusion(sc, traj=traj, nav=nav, gains=gains, env=env, meas=meas, progress=bar, faults=faults,
+                           parallel=parallel)
         ds = ds.merge(fused.dataset)
         summary.update(fused.summary)
         timing.update(fused.timing)

@@ -140,7 +140,7 @@ def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
     eliminate = batch._eliminate
 
     def recording(nz, graph, what):
-        rec.append((graph, what))
+        rec.append((graph.clone(), what))   # a deep copy: the gravity rows' factors are refilled in place
         return eliminate(nz, graph, what)
 
     batch._eliminate = recording
