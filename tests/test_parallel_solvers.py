@@ -1,0 +1,45 @@
+"""The batch smoother in a forked process beside the online one (`rapins-grav run`, mission.fusion parallel) gives
+the sequential run's numbers bit for bit, and its timing says how much ran at once."""
+
+import numpy as np
+import pytest
+
+from rapins_grav.mission import fusion
+from rapins_grav.mission.config import load_scenario
+from rapins_grav.mission.run import run_scenario
+
+pytestmark = pytest.mark.skipif(not fusion.parallel_solvers(), reason="needs os.fork and two cores")
+
+
+def _run(parallel):
+    cfg = load_scenario("scenarios/survey_lawnmower.toml", ["duration_h=3", "output.figures=false"])
+    return run_scenario(cfg, seed=3, parallel=parallel)
+
+
+def test_parallel_solvers_give_the_sequential_numbers():
+    seq, par = _run(False), _run(True)
+    assert list(seq.dataset.data_vars) == list(par.dataset.data_vars)
+    for name in seq.dataset.data_vars:
+        a, b = seq.dataset[name].values, par.dataset[name].values
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+    for block in ("batch", "online"):
+        s, p = seq.summary[block], par.summary[block]
+        assert {k: v for k, v in s.items() if "time" not in k} == {k: v for k, v in p.items() if "time" not in k}
+    ts = par.summary["timing_s"]
+    assert "fusion_overlap" not in seq.summary["timing_s"]
+    assert 0.0 <= ts["fusion_overlap"] <= min(ts["fusion_batch"], ts["fusion_online"] + ts["fusion_integrity"])
+
+
+def test_a_child_that_fails_to_deliver_is_run_again_here(monkeypatch):
+    """A child that dies before sending its result (here: its pickling fails) costs time, not the result."""
+    real_dumps = fusion.pickle.dumps
+
+    def broken(obj, protocol=None):
+        raise RuntimeError("no pipe")
+
+    monkeypatch.setattr(fusion.pickle, "dumps", broken)
+    par = _run(True)
+    monkeypatch.setattr(fusion.pickle, "dumps", real_dumps)
+    seq = _run(False)
+    assert np.array_equal(seq.dataset["err_north_batch"].values, par.dataset["err_north_batch"].values,
+                          equal_nan=True)
