@@ -27,7 +27,10 @@ def test_parallel_solvers_give_the_sequential_numbers():
         assert {k: v for k, v in s.items() if "time" not in k} == {k: v for k, v in p.items() if "time" not in k}
     ts = par.summary["timing_s"]
     assert "fusion_overlap" not in seq.summary["timing_s"]
-    assert 0.0 <= ts["fusion_overlap"] <= min(ts["fusion_batch"], ts["fusion_online"] + ts["fusion_integrity"])
+    # the child: the batch smoother, its check and the bounds; here: the online smoother and its check
+    assert 0.0 <= ts["fusion_overlap"] <= min(ts["fusion_batch"] + ts["fusion_bounds"],
+                                              ts["fusion_online"]) + ts["fusion_integrity"]
+    assert "fusion_bounds" not in seq.summary["timing_s"]
 
 
 def test_a_child_that_fails_to_deliver_is_run_again_here(monkeypatch):

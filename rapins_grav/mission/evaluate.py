@@ -205,8 +205,8 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
     return bounds
 
 
-def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict, faults=None, unchecked=None
-                    ) -> tuple[xr.Dataset, dict]:
+def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict, faults=None, unchecked=None,
+                    bounds: dict | None = None) -> tuple[xr.Dataset, dict]:
     """Errors of every solution against the truth, their bounds and NEES (truth is read here only).
 
     Dataset (dimension `epoch_time`, s): lat/lon<suffix> (degrees), err_north/east<suffix>, sigma_north/east<suffix>,
@@ -214,7 +214,8 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     map subset map_dg(map_lat, map_lon) and the blunder screen's flagged nodes (dimension `screen_node`). Summary
     blocks: one per estimator (with `unchecked`: the solutions before the false-fix check, by solver, their figures
     as the integrity block's "unchecked"), "fusion" (configuration, noise budget, timing per update), "quarter_rms_m", and
-    "map_screening" when the map screen ran, "reading_screening" when the reading screen ran.
+    "map_screening" when the map screen ran, "reading_screening" when the reading screen ran. `bounds`: the
+    solutions' `position_bounds`, when computed already (default: computed here).
     """
     p = parts.problem
     ix = parts.epoch_index
@@ -222,7 +223,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     t_ep = p.epoch_time_s
     lat_t, lon_t = traj.lat_rad[ix], traj.lon_rad[ix]
     lat_i, lon_i = nav.lat[ix], nav.lon[ix]
-    bounds = position_bounds(parts, sols, traj, env)
+    bounds = position_bounds(parts, sols, traj, env) if bounds is None else bounds
     dsv = xr.Dataset(coords={"epoch_time": ("epoch_time", t_ep, {"units": "s",
                                                                    "long_name": "fusion epoch time since start"})})
 

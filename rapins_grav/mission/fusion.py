@@ -23,7 +23,7 @@ import xarray as xr
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.ambiguity import basin_search
 from rapins_grav.estimation.problem import FusionProblem, FusionSolution
-from rapins_grav.mission.evaluate import evaluate_fusion
+from rapins_grav.mission.evaluate import evaluate_fusion, position_bounds
 from rapins_grav.mission import estimators as registry
 from rapins_grav.mission.estimators import BasinStart, EstimatorInput
 from rapins_grav.mission.fusion_config import FusionConfig
@@ -103,11 +103,15 @@ def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faul
     if want_posterior and parts.problem.map_field is None:
         raise InputError("the posterior map needs map-error nodes, and this map has no correlated error to model "
                          "(gravity.map_error_mgal = 0)", file=sc.source, key="output.map_posterior")
+    extra = {}
+    if parallel:     # the bounds need no solution (only the estimators' names): the forked child computes them
+        names = {e.name: None for e in registry.run_order(fc.estimators)}
+        extra["bounds"] = lambda: position_bounds(parts, names, traj, env)
     sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior,
-                                  parallel=parallel)
+                                  parallel=parallel, extra=extra)
     t0 = time.perf_counter()
     dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
-                                   faults=faults, unchecked=unchecked)
+                                   faults=faults, unchecked=unchecked, bounds=extra.get("bounds"))
     timing["fusion_eval"] = time.perf_counter() - t0
     step("fusion: evaluation")
     products = _map_posterior(parts, env, {**sols, **unchecked}, timing) if want_posterior else {}
@@ -143,12 +147,14 @@ def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, caus
 
 
 def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None, node_posterior: bool = False,
-           parallel: bool = False) -> tuple[dict, dict | None, dict]:
+           parallel: bool = False, extra: dict | None = None) -> tuple[dict, dict | None, dict]:
     """Run the estimators; a failing one is recorded with its message, the others go on. Returns (solutions by
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
     / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior.
-    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) when `parallel_solvers()`."""
+    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) when `parallel_solvers()`;
+    `extra`: {name: function of nothing} for that process to run too, each replaced by its result (in place; run
+    here after the solvers when there is no such process), its time in timing["fusion_<name>"]."""
     # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
     t0 = time.perf_counter()
     basin, offset, post_sigma = (None, None, None)
@@ -169,12 +175,14 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     graph = [e for e in order if e.graph]
     inp = EstimatorInput(parts, fc, start, node_posterior=node_posterior)
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
+    extra = {} if extra is None else extra
     if parallel and len(graph) > 1 and parallel_solvers():
-        _solve_graph_forked(graph, inp, sols, unchecked, timing, step, progress, t0)
+        _solve_graph_forked(graph, inp, sols, unchecked, timing, step, progress, t0, extra)
     else:
         for entry in graph:
             _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
         _check_all(parts, fc, sols, unchecked, timing)
+        _run_extra(extra, timing)
     for entry in order[len(graph):]:
         _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
     return sols, amb, unchecked
@@ -221,15 +229,25 @@ def parallel_solvers() -> bool:
     return cores >= 2
 
 
+def _run_extra(extra: dict, timing: dict) -> None:
+    """Each function of `extra` ({name: function of nothing}) replaced by its result, its time (s) in
+    timing["fusion_<name>"]."""
+    for name, fn in list(extra.items()):
+        t0 = time.perf_counter()
+        extra[name] = fn()
+        timing[f"fusion_{name}"] = time.perf_counter() - t0
+
+
 def _solve_graph_forked(graph: list, inp: EstimatorInput, sols: dict, unchecked: dict, timing: dict, step, progress,
-                        t0: float) -> None:
+                        t0: float, extra: dict) -> None:
     """The factor graph's solvers and their false-fix checks on two cores: the first solver (with the basin search's
-    time `t0`) and its check in a forked child, which sends back (solutions, unchecked solutions, timing) pickled,
-    the others and theirs here meanwhile. The solvers and checks are independent given the problem (each check
-    computes what its cache would have shared: the same numbers), so the results are those of the sequential
-    order, filled into `sols` and `unchecked` in it. timing gets each stage's own time and ``fusion_overlap``, the
-    sum of the stages' times minus the wall time from `t0` to the join: the seconds gained. A child that fails to
-    deliver (killed, an unpicklable result) is run again here."""
+    time `t0`), its check and the `extra` functions (`_run_extra`) in a forked child, which sends back (solutions,
+    unchecked solutions, timing, extra results) pickled, the others and their checks here meanwhile. The solvers and
+    checks are independent given the problem (each check computes what its cache would have shared: the same
+    numbers), so the results are those of the sequential order, filled into `sols` and `unchecked` in it. timing
+    gets each stage's own time and ``fusion_overlap``, the sum of the stages' times minus the wall time from `t0`
+    to the join: the seconds gained. A child that fails to deliver (killed, an unpicklable result) is run again
+    here."""
     first, rest = graph[:1], graph[1:]
     parts, fc = inp.parts, inp.fc
     read_fd, write_fd = os.pipe()
@@ -244,7 +262,8 @@ def _solve_graph_forked(graph: list, inp: EstimatorInput, sols: dict, unchecked:
             for entry in first:
                 _run_entry(entry, replace(inp, progress=None), c_sols, c_timing, lambda label: None, None, t0)
             _check_all(parts, fc, c_sols, c_unchecked, c_timing)
-            data = pickle.dumps((c_sols, c_unchecked, c_timing), protocol=pickle.HIGHEST_PROTOCOL)
+            _run_extra(extra, c_timing)
+            data = pickle.dumps((c_sols, c_unchecked, c_timing, extra), protocol=pickle.HIGHEST_PROTOCOL)
             with os.fdopen(write_fd, "wb") as fh:
                 fh.write(data)
             code = 0
@@ -265,19 +284,21 @@ def _solve_graph_forked(graph: list, inp: EstimatorInput, sols: dict, unchecked:
         if pid:                                        # an exception here (an interrupt): end the child too
             os.kill(pid, signal.SIGTERM)
             os.waitpid(pid, 0)
-    wall = time.perf_counter() - t0
     try:
-        c_sols, c_unchecked, c_timing = pickle.loads(data) if status == 0 else ({}, {}, {})
+        c_sols, c_unchecked, c_timing, c_extra = pickle.loads(data) if status == 0 else ({}, {}, {}, {})
     except Exception:  # noqa: BLE001 - a broken message: the child's work is done again here
-        c_sols, c_unchecked, c_timing = {}, {}, {}
-    if not all(e.name in c_sols for e in first):       # the child did not deliver: its solvers here, one by one
+        c_sols, c_unchecked, c_timing, c_extra = {}, {}, {}, {}
+    if not all(e.name in c_sols for e in first) or set(c_extra) != set(extra):   # not delivered: its work here
         c_sols, c_unchecked, c_timing = {}, {}, {}
         for entry in first:
             _run_entry(entry, inp, c_sols, c_timing, step, progress, None)
         _check_all(parts, fc, c_sols, c_unchecked, c_timing)
+        _run_extra(extra, c_timing)
     else:
+        extra.update(c_extra)
         for entry in first:
             step(entry.stage)
+    wall = time.perf_counter() - t0
     stages = sum(c_timing.values()) + sum(p_timing.values())
     for e in graph:
         src_s, src_u = (c_sols, c_unchecked) if e in first else (p_sols, p_unchecked)

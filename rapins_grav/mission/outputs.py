@@ -117,7 +117,7 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
 # timing_s keys of a run's stages by the part of the breakdown they belong to (the rest of the run: "run_other")
 _BREAKDOWN = {"simulation": ("trajectory", "sensors", "navigator", "gravimeter"), "map": ("gravity_field",),
               "problem": ("fusion_problem",), "batch": ("fusion_batch",), "online": ("fusion_online",),
-              "checks_and_evaluation": ("fusion_integrity", "fusion_eval")}
+              "checks_and_evaluation": ("fusion_integrity", "fusion_bounds", "fusion_eval")}
 
 
 def timing_breakdown(ts: dict) -> dict:
