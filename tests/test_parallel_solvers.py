@@ -4,11 +4,11 @@ the sequential run's numbers bit for bit, and its timing says how much ran at on
 import numpy as np
 import pytest
 
-from rapins_grav.mission import fusion
+from rapins_grav.mission import forked
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
 
-pytestmark = pytest.mark.skipif(not fusion.parallel_solvers(), reason="needs os.fork and two cores")
+pytestmark = pytest.mark.skipif(not forked.two_cores(), reason="needs os.fork and two cores")
 
 
 def _run(parallel):
@@ -35,14 +35,14 @@ def test_parallel_solvers_give_the_sequential_numbers():
 
 def test_a_child_that_fails_to_deliver_is_run_again_here(monkeypatch):
     """A child that dies before sending its result (here: its pickling fails) costs time, not the result."""
-    real_dumps = fusion.pickle.dumps
+    real_dumps = forked.pickle.dumps
 
     def broken(obj, protocol=None):
         raise RuntimeError("no pipe")
 
-    monkeypatch.setattr(fusion.pickle, "dumps", broken)
+    monkeypatch.setattr(forked.pickle, "dumps", broken)
     par = _run(True)
-    monkeypatch.setattr(fusion.pickle, "dumps", real_dumps)
+    monkeypatch.setattr(forked.pickle, "dumps", real_dumps)
     seq = _run(False)
     assert np.array_equal(seq.dataset["err_north_batch"].values, par.dataset["err_north_batch"].values,
                           equal_nan=True)

@@ -10,9 +10,6 @@ docs/fusion.md.
 from __future__ import annotations
 
 import math
-import os
-import pickle
-import signal
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -26,6 +23,7 @@ from rapins_grav.estimation.problem import FusionProblem, FusionSolution
 from rapins_grav.mission.evaluate import evaluate_fusion, position_bounds
 from rapins_grav.mission import estimators as registry
 from rapins_grav.mission.estimators import BasinStart, EstimatorInput
+from rapins_grav.mission.forked import two_cores
 from rapins_grav.mission.fusion_config import FusionConfig
 from rapins_grav.mission.measurement import ProblemParts, build_problem
 from rapins_grav.mission.scenario import Scenario
@@ -90,7 +88,7 @@ def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faul
     fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s). `faults`: the injected faults
     (run.Simulation.faults), for the evaluation of the blunder screen. `parallel`: the factor graph's first solver
     (the batch smoother) and its false-fix check run in a forked process beside the others when the process may
-    use two cores (`parallel_solvers`); the same numbers, and timing gets ``fusion_overlap``, the seconds the two
+    use two cores (`mission.forked`); the same numbers, and timing gets ``fusion_overlap``, the seconds the two
     ran at once.
     """
     fc = sc.fusion
@@ -152,7 +150,7 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
     / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior.
-    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) when `parallel_solvers()`;
+    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) on a second core;
     `extra`: {name: function of nothing} for that process to run too, each replaced by its result (in place; run
     here after the solvers when there is no such process), its time in timing["fusion_<name>"]."""
     # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
@@ -176,7 +174,7 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     inp = EstimatorInput(parts, fc, start, node_posterior=node_posterior)
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
     extra = {} if extra is None else extra
-    if parallel and len(graph) > 1 and parallel_solvers():
+    if parallel and len(graph) > 1 and two_cores():
         _solve_graph_forked(graph, inp, sols, unchecked, timing, step, progress, t0, extra)
     else:
         for entry in graph:
@@ -220,15 +218,6 @@ def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dic
     timing["fusion_integrity"] = timing.get("fusion_integrity", 0.0) + time.perf_counter() - t0
 
 
-def parallel_solvers() -> bool:
-    """Whether the factor graph's solvers may run in two processes: os.fork exists and this process may use at
-    least two cores."""
-    if not hasattr(os, "fork"):
-        return False
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return cores >= 2
-
-
 def _run_extra(extra: dict, timing: dict) -> None:
     """Each function of `extra` ({name: function of nothing}) replaced by its result, its time (s) in
     timing["fusion_<name>"]."""
@@ -248,56 +237,39 @@ def _solve_graph_forked(graph: list, inp: EstimatorInput, sols: dict, unchecked:
     gets each stage's own time and ``fusion_overlap``, the sum of the stages' times minus the wall time from `t0`
     to the join: the seconds gained. A child that fails to deliver (killed, an unpicklable result) is run again
     here."""
+    from rapins_grav.mission.forked import Forked
+
     first, rest = graph[:1], graph[1:]
     parts, fc = inp.parts, inp.fc
-    read_fd, write_fd = os.pipe()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    pid = os.fork()
-    if pid == 0:                                       # the child: no bar, no exit handlers, only the pipe
-        code = 1
-        try:
-            os.close(read_fd)
-            c_sols, c_unchecked, c_timing = {}, {}, {}
-            for entry in first:
-                _run_entry(entry, replace(inp, progress=None), c_sols, c_timing, lambda label: None, None, t0)
-            _check_all(parts, fc, c_sols, c_unchecked, c_timing)
-            _run_extra(extra, c_timing)
-            data = pickle.dumps((c_sols, c_unchecked, c_timing, extra), protocol=pickle.HIGHEST_PROTOCOL)
-            with os.fdopen(write_fd, "wb") as fh:
-                fh.write(data)
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(write_fd)
+
+    def child():                                       # no bar in the child
+        c_sols, c_unchecked, c_timing = {}, {}, {}
+        for entry in first:
+            _run_entry(entry, replace(inp, progress=None), c_sols, c_timing, lambda label: None, None, t0)
+        _check_all(parts, fc, c_sols, c_unchecked, c_timing)
+        _run_extra(extra, c_timing)
+        return c_sols, c_unchecked, c_timing, extra
+
+    job = Forked(child)
     p_sols, p_unchecked, p_timing = {}, {}, {}
-    data = b""
     try:
         for entry in rest:
             _run_entry(entry, inp, p_sols, p_timing, step, progress, None)
         _check_all(parts, fc, p_sols, p_unchecked, p_timing)
-        with os.fdopen(read_fd, "rb") as fh:
-            data = fh.read()
-        _, status = os.waitpid(pid, 0)
-        pid = 0
+        ok, got = job.result()
     finally:
-        if pid:                                        # an exception here (an interrupt): end the child too
-            os.kill(pid, signal.SIGTERM)
-            os.waitpid(pid, 0)
-    try:
-        c_sols, c_unchecked, c_timing, c_extra = pickle.loads(data) if status == 0 else ({}, {}, {}, {})
-    except Exception:  # noqa: BLE001 - a broken message: the child's work is done again here
-        c_sols, c_unchecked, c_timing, c_extra = {}, {}, {}, {}
-    if not all(e.name in c_sols for e in first) or set(c_extra) != set(extra):   # not delivered: its work here
+        job.cancel()                                   # an exception here (an interrupt): end the child too
+    if ok:
+        c_sols, c_unchecked, c_timing, c_extra = got
+        extra.update(c_extra)
+        for entry in first:
+            step(entry.stage)
+    else:                                              # the child did not deliver: its work here
         c_sols, c_unchecked, c_timing = {}, {}, {}
         for entry in first:
             _run_entry(entry, inp, c_sols, c_timing, step, progress, None)
         _check_all(parts, fc, c_sols, c_unchecked, c_timing)
         _run_extra(extra, c_timing)
-    else:
-        extra.update(c_extra)
-        for entry in first:
-            step(entry.stage)
     wall = time.perf_counter() - t0
     stages = sum(c_timing.values()) + sum(p_timing.values())
     for e in graph:
