@@ -1,5 +1,6 @@
-"""The batch smoother in a forked process beside the online one (`rapins-grav run`, mission.fusion parallel) gives
-the sequential run's numbers bit for bit, and its timing says how much ran at once."""
+"""`rapins-grav run` on two cores (mission.forked): the batch smoother in a forked process beside the online one
+(mission.fusion parallel) gives the sequential run's numbers bit for bit and its timing says how much ran at once;
+the figures drawn in two processes are the sequential call's files."""
 
 import numpy as np
 import pytest
@@ -46,3 +47,18 @@ def test_a_child_that_fails_to_deliver_is_run_again_here(monkeypatch):
     seq = _run(False)
     assert np.array_equal(seq.dataset["err_north_batch"].values, par.dataset["err_north_batch"].values,
                           equal_nan=True)
+
+
+def test_figures_in_two_processes_are_the_same_files(tmp_path):
+    """run_figures(parallel=True) writes every figure of the sequential call, byte for byte, in the same order."""
+    from rapins_grav.mission.figures import run_figures
+
+    res = _run(True)
+    seq, par = tmp_path / "seq", tmp_path / "par"
+    seq.mkdir()
+    par.mkdir()
+    a = run_figures(res.dataset, res.summary, seq)
+    b = run_figures(res.dataset, res.summary, par, parallel=True)
+    assert [p.name for p in a] == [p.name for p in b] and len(a) >= 5
+    for p, q in zip(a, b):
+        assert q.parent == par and p.read_bytes() == q.read_bytes(), p.name

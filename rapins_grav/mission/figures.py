@@ -101,15 +101,57 @@ def gravity_profile_figure(ds, title: str, path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def run_figures(ds, summary: dict, out: Path) -> list[Path]:
+def run_figures(ds, summary: dict, out: Path, *, parallel: bool = False) -> list[Path]:
+    """Every figure of a run into folder `out` (`figure_jobs`); `parallel`: in two processes on two cores (a
+    forked child draws part of them, `mission.forked`; the same files). Returns their paths in the jobs' order."""
+    jobs = figure_jobs(ds, summary, Path(out))
+    if not (parallel and len(jobs) > 1):
+        return [draw() for _, draw, _ in jobs]
+    from rapins_grav.mission.forked import Forked, two_cores
+
+    if not two_cores():
+        return [draw() for _, draw, _ in jobs]
+    theirs, mine = _halves(jobs)
+    child = Forked(lambda: [str(draw()) for _, draw, _ in theirs])
+    try:
+        drawn = {p: draw() for p, draw, _ in mine}
+        ok, got = child.result()
+    finally:
+        child.cancel()
+    for p, draw, _ in theirs:                          # the child's, again here if it did not deliver
+        drawn[p] = p if ok and str(p) in got else draw()
+    return [drawn[p] for p, _, _ in jobs]
+
+
+def _halves(jobs: list) -> tuple[list, list]:
+    """The jobs in two groups of about equal cost (greedy, costliest first)."""
+    a, b, ca, cb = [], [], 0.0, 0.0
+    for job in sorted(jobs, key=lambda j: -j[2]):
+        if ca <= cb:
+            a.append(job)
+            ca += job[2]
+        else:
+            b.append(job)
+            cb += job[2]
+    return a, b
+
+
+# Relative cost of drawing each figure (the survey demo's, measured with cProfile): the split's weights only.
+FIGURE_COST = {"fused_errors.png": 3.0, "track_map.png": 2.0}
+
+
+def figure_jobs(ds, summary: dict, out: Path) -> list:
+    """The run's figures as (path, draw, relative cost), draw() writing the file and returning its path: the
+    attitude and position errors, the gravity profile (with gravity) and the fusion's figures (`fusion_jobs`)."""
     name = summary.get("scenario", "run")
-    paths = [attitude_figure(ds, f"{name}: platform attitude errors", out / "attitude_errors.png"),
-             position_figure(ds, f"{name}: position errors", out / "position_errors.png")]
+    jobs = [(out / "attitude_errors.png", lambda p: attitude_figure(ds, f"{name}: platform attitude errors", p)),
+            (out / "position_errors.png", lambda p: position_figure(ds, f"{name}: position errors", p))]
     if "dg_meas_m" in ds:
-        paths.append(gravity_profile_figure(ds, f"{name}: gravity along the track", out / "gravity_profile.png"))
+        jobs.append((out / "gravity_profile.png",
+                     lambda p: gravity_profile_figure(ds, f"{name}: gravity along the track", p)))
     if present(ds):
-        paths += fusion_figures(ds, summary, out)
-    return paths
+        jobs += fusion_jobs(ds, summary, out)
+    return [(p, (lambda p=p, f=f: f(p)), FIGURE_COST.get(p.name, 1.0)) for p, f in jobs]
 
 
 def _map_background(fig, ax, ds, label: str) -> None:
@@ -288,13 +330,19 @@ def fusion_figures(ds, summary: dict, out_dir) -> list[Path]:
     """track_map.png and fused_errors.png in out_dir, estimators.png when the run holds an estimator besides the
     factor graph's solvers (a baseline), and
     map_screening.png when the blunder screen replaced nodes (or faults were injected)."""
-    out = Path(out_dir)
+    return [draw(p) for p, draw in fusion_jobs(ds, summary, Path(out_dir))]
+
+
+def fusion_jobs(ds, summary: dict, out: Path) -> list:
+    """The fusion's figures of `fusion_figures` as (path, draw), draw(path) writing it and returning the path."""
     name = summary.get("scenario", "run")
-    figs = [track_map_figure(ds, f"{name}: tracks over the map", out / "track_map.png"),
-            fused_errors_figure(ds, summary, f"{name}: gravity-aided position errors", out / "fused_errors.png")]
+    jobs = [(out / "track_map.png", lambda p: track_map_figure(ds, f"{name}: tracks over the map", p)),
+            (out / "fused_errors.png",
+             lambda p: fused_errors_figure(ds, summary, f"{name}: gravity-aided position errors", p))]
     if any(not e.graph for e in present(ds)):
-        figs.append(estimators_figure(ds, summary, f"{name}: horizontal error of every estimator",
-                                      out / "estimators.png"))
+        jobs.append((out / "estimators.png",
+                     lambda p: estimators_figure(ds, summary, f"{name}: horizontal error of every estimator", p)))
     if "screen_lat" in ds or "blunder_lat" in ds:
-        figs.append(map_screening_figure(ds, summary, f"{name}: map blunder screen", out / "map_screening.png"))
-    return figs
+        jobs.append((out / "map_screening.png",
+                     lambda p: map_screening_figure(ds, summary, f"{name}: map blunder screen", p)))
+    return jobs

@@ -59,7 +59,7 @@ def write_netcdf(ds, path: Path) -> None:
 
 
 def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress=None, t_start: float | None = None,
-                  t_command: float | None = None) -> list[Path]:
+                  t_command: float | None = None, parallel: bool = False) -> list[Path]:
     """Write result.nc, the run's further products (map_posterior.nc), summary.json, the PNG figures (if `figures`)
     and, last, the completion marker (complete.json) of a RunResult into out_dir. Stale temporaries of an
     interrupted earlier run into the folder and its old marker are removed first, so a folder without the marker is
@@ -72,7 +72,8 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
     start) `run_and_outputs`, the time since then; with t_command too (the command's start, e.g. the process's)
     `startup` = t_start - t_command and `command` = the time since t_command; and `breakdown` (`timing_breakdown`).
     These are taken just before the last summary.json is written, so the file's own writing (and complete.json's)
-    is the only part of the command they leave out (milliseconds)."""
+    is the only part of the command they leave out (milliseconds). `parallel`: the figures drawn in two processes
+    (`mission.figures.run_figures`)."""
     t_out = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,7 +106,7 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
         t_fig = time.perf_counter()
         from rapins_grav.mission.figures import run_figures
 
-        written += run_figures(result.dataset, result.summary, out)
+        written += run_figures(result.dataset, result.summary, out, parallel=parallel)
         ts["figures"] = round(time.perf_counter() - t_fig, 3)
     stamp()
     mark_complete(out, written, scenario=result.summary.get("scenario"), seed=result.summary.get("seed"))
@@ -161,7 +162,7 @@ def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=
     (default out/<scenario name>). Returns (RunResult, out_dir). t_command: the time.perf_counter() value at which
     the command started (default: now), for the summary's `startup` and `command` times (see write_outputs); its
     timing_s also gets `imports`, the simulator's imports (numba, scipy, xarray, gtsam), part of `startup`.
-    parallel: the batch and online smoothers on two cores (`run.run_scenario`)."""
+    parallel: the batch and online smoothers, and the figures, on two cores (`run.run_scenario`, `write_outputs`)."""
     t_command = time.perf_counter() if t_command is None else t_command
     from rapins_grav.files import check_output_dir
     from rapins_grav.mission.check import check_scenario
@@ -180,7 +181,8 @@ def run_to_folder(scenario, out_dir=None, *, seed: int | None = None, overrides=
     result = run_scenario(sc, seed=seed, progress=bar, parallel=parallel)
     result.summary.setdefault("timing_s", {})["imports"] = round(imports_s, 3)
     try:
-        write_outputs(result, out, figures=sc.output.figures, progress=bar, t_start=t0, t_command=t_command)
+        write_outputs(result, out, figures=sc.output.figures, progress=bar, t_start=t0, t_command=t_command,
+                      parallel=parallel)
     except BaseException:
         bar.clear()
         raise
