@@ -15,9 +15,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	@# compile the numba kernels and the bytecode now, so that the first run is as fast as the next ones
 	$(PY) -m compileall -q rapins_grav
-	$(PY) -c "import rapins_grav.ins.navigator_kernel as r, rapins_grav.gravity.interp as i; r.warm(); i.warm()"
+	$(PY) -c "import rapins_grav.ins.navigator_kernel as r, rapins_grav.gravity.interp as i, \
+	          rapins_grav.ins.recursive_filters as f; r.warm(); i.warm(); f.warm()"
 	touch $(STAMP)
 
+# the 24 h survey end to end: the batch and online smoothers, and the figures, each on two cores when there are two
+# (the command returns when result.nc, summary.json and every figure are written; timing_s.breakdown in summary.json)
 demo: $(STAMP)
 	$(VENV)/bin/rapins-grav run scenarios/survey_lawnmower.toml --out out/survey_lawnmower
 

@@ -97,3 +97,13 @@ def _sosfilt(sos, x, zi):
             zi[s, 1] = sos[s, 2] * x_cur - sos[s, 5] * x_new
             x_cur = x_new
         x[n] = x_cur
+
+
+def warm() -> None:
+    """Compile the kernels (or load them from numba's on-disk cache) with the argument types of a run (float64
+    arrays, a Python float), so that the first run after installation does not pay the compilation (the Makefile's
+    install step runs it)."""
+    ar1(np.zeros(4), 0.5)
+    sos = np.zeros((2, 6))
+    sos[:, 0] = sos[:, 3] = 1.0
+    sosfilt(sos, np.ones(4), sosfilt_zi(sos))
