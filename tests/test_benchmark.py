@@ -63,3 +63,17 @@ def test_the_engine_floor_replays_the_online_smoothers_graph():
     assert r["updates"] == len(rec) and r["ratio"] > 0
     b = bm.bench_batch(prob, {}, repeats=1)
     assert b["solves"] >= 2 and b["bare_ms_per_epoch"] > 0
+
+
+def test_the_demo_row_runs_the_command_and_compares_it_with_the_loop(monkeypatch, tmp_path):
+    """bench_demo times `rapins-grav run` in a subprocess (here a 1 h survey) and puts it beside the bare loop's
+    time over the same epochs."""
+    from rapins_grav.studies import bench_solvers as bs
+
+    scen = tmp_path / "short.toml"
+    text = (bm.SCENARIOS / "survey_lawnmower.toml").read_text(encoding="utf-8")
+    scen.write_text(text.replace("duration_h = 24.0", "duration_h = 1.0"), encoding="utf-8")
+    r = bs.bench_demo(scen, floor_ms_per_epoch=0.5)
+    assert r["epochs"] == 61 and r["loop_seconds"] == 0.5 * 61 / 1e3
+    assert r["seconds"] > 0 and r["ratio"] == r["seconds"] / r["loop_seconds"]
+    assert {"batch", "online", "figures"} <= set(r["breakdown"])

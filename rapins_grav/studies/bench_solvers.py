@@ -184,3 +184,31 @@ class Captured:
         for mod, name, fn in self._saved:
             setattr(mod, name, fn)
         return False
+
+
+def bench_demo(scenario, floor_ms_per_epoch: float) -> dict:
+    """`make demo` as a user runs it: ``rapins-grav run <scenario>`` in a subprocess of this interpreter (its
+    start-up, imports, both smoothers and the figures on two cores, every output written), wall time, against the
+    bare IncrementalFixedLagSmoother loop over the run's epochs (`bench_gtsam_floor`'s ms per epoch, measured by
+    the caller in the same call). Warm when the caller ran a mission before (numba's cache, the files in the page
+    cache). Returns the wall time (s), the summary's timing_s breakdown, the epochs, the loop's time over them (s)
+    and their ratio."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "demo"
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "rapins_grav", "run", str(scenario), "--out", str(out),
+                               "--quiet"], capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if done.returncode != 0:
+            raise RuntimeError(f"the demo failed: {done.stderr.strip().splitlines()[-1:]}")
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    epochs = int(summary["fusion"]["n_epochs"])
+    loop_s = floor_ms_per_epoch * epochs / 1e3
+    return {"seconds": wall, "breakdown": summary["timing_s"].get("breakdown", {}), "epochs": epochs,
+            "loop_seconds": loop_s, "ratio": wall / loop_s}

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rapins_grav.studies.bench_solvers import Captured, bench_batch, bench_fixed_lag, bench_gtsam_floor, best_of
+from rapins_grav.studies.bench_solvers import (Captured, bench_batch, bench_demo, bench_fixed_lag, bench_gtsam_floor,
+                                               best_of)
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "scenarios"
@@ -443,6 +444,12 @@ def main(args=None) -> int:
             show((f"  synthetic chain: bare IncrementalFixedLagSmoother", f"{floor['ms_per_epoch']:.2f} ms/epoch "
                   f"({n}-state process + 1 scalar factor, marginal read)",
                   f"online / chain {fl['ms_per_epoch'] / floor['ms_per_epoch']:.2f}"))
+            if not quick:                                  # `make demo`: the command, in a subprocess
+                dm = bench_demo(SCENARIOS / "survey_lawnmower.toml", floor["ms_per_epoch"])
+                show((f"make demo end to end (rapins-grav run, {dm['epochs']} epochs)",
+                      f"{dm['seconds']:.2f} s wall, load {os.getloadavg()[0]:.1f}",
+                      f"the bare loop over its epochs {dm['loop_seconds']:.2f} s -> demo / loop "
+                      f"{dm['ratio']:.1f}; " + ", ".join(f"{k} {v:.2f}" for k, v in dm["breakdown"].items())))
         show((f"mission end to end: {ms['scenario']} {ms['hours']:g} h", f"{ms['seconds']:.2f} s, "
               f"{_xrt(T / ms['seconds'])}, {ms['seconds'] / ms['hours']:.2f} s per mission hour",
               "stages: " + mission_stages(ts, ms["seconds"])))
