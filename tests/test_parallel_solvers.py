@@ -62,3 +62,12 @@ def test_figures_in_two_processes_are_the_same_files(tmp_path):
     assert [p.name for p in a] == [p.name for p in b] and len(a) >= 5
     for p, q in zip(a, b):
         assert q.parent == par and p.read_bytes() == q.read_bytes(), p.name
+
+
+def test_a_long_mission_runs_its_solvers_one_after_the_other(monkeypatch):
+    """Beyond PARALLEL_MAX_EPOCHS the child would hold a second solver's memory: no fork, no overlap."""
+    from rapins_grav.mission import fusion
+
+    monkeypatch.setattr(fusion, "PARALLEL_MAX_EPOCHS", 100)
+    ts = _run(True).summary["timing_s"]
+    assert "fusion_overlap" not in ts and ts["fusion_bounds"] > 0

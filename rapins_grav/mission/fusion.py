@@ -29,6 +29,12 @@ from rapins_grav.mission.measurement import ProblemParts, build_problem
 from rapins_grav.mission.scenario import Scenario
 
 
+# The longest problem (fusion epochs) whose solvers run in two processes: the child holds the batch smoother's
+# memory beside the online smoother's (sequentially they take turns), so a long mission runs them one after the
+# other and keeps one solver's peak (issue 18: a 30-day mission in 2 GB). 10,000 epochs: a week at 60 s.
+PARALLEL_MAX_EPOCHS = 10_000
+
+
 @dataclass(frozen=True)
 class FusedRun:
     """What the run merges: the epoch-wise Dataset, the summary blocks and the timing (s); `products`: further
@@ -150,7 +156,8 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
     / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior.
-    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) on a second core;
+    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) on a second core, for a
+    problem of at most PARALLEL_MAX_EPOCHS epochs;
     `extra`: {name: function of nothing} for that process to run too, each replaced by its result (in place; run
     here after the solvers when there is no such process), its time in timing["fusion_<name>"]."""
     # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
@@ -174,7 +181,7 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     inp = EstimatorInput(parts, fc, start, node_posterior=node_posterior)
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
     extra = {} if extra is None else extra
-    if parallel and len(graph) > 1 and two_cores():
+    if parallel and len(graph) > 1 and parts.problem.n_epochs <= PARALLEL_MAX_EPOCHS and two_cores():
         _solve_graph_forked(graph, inp, sols, unchecked, timing, step, progress, t0, extra)
     else:
         for entry in graph:
