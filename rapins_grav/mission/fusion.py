@@ -209,15 +209,13 @@ def _run_entry(entry: registry.Estimator, inp: EstimatorInput, sols: dict, timin
     step(entry.stage)
 
 
-def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dict, timing: dict,
-               cache: dict | None = None) -> None:
+def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dict, timing: dict) -> None:
     """The false-fix checks of the factor graph's solutions in `sols` (when fusion.integrity), in place; the
-    solutions before them into `unchecked`, their time (s) added to timing["fusion_integrity"]. `cache`: shared by
-    the checks of one problem (`estimation.integrity.check_integrity`)."""
+    solutions before them into `unchecked`, their time (s) added to timing["fusion_integrity"]."""
     if not fc.integrity:
         return
     t0 = time.perf_counter()
-    cache = {} if cache is None else cache
+    cache = {}
     for entry in registry.registered():
         if entry.graph and entry.name in sols:
             unchecked[entry.name] = sols[entry.name]
