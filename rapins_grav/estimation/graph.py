@@ -250,18 +250,18 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
 
 def _upper_solve(R: np.ndarray, B: np.ndarray) -> np.ndarray:
     """R^-1 B for an upper triangular R: LAPACK's trtrs as `scipy.linalg.solve_triangular` calls it (the same
-    arguments, so the same bits), without its per-call input validation (a clique's R and S come from GTSAM's
-    elimination). Raises numpy.linalg.LinAlgError for a singular R, as solve_triangular does."""
+    arguments, so the same bits) without the per-call overhead of its input handling; raises as it does: ValueError
+    for a non-finite input, numpy.linalg.LinAlgError for a singular R."""
     from scipy.linalg.lapack import dtrtrs
 
+    if not (np.isfinite(R).all() and np.isfinite(B).all()):
+        raise ValueError("array must not contain infs or NaNs")
     if R.flags.f_contiguous:
         x, info = dtrtrs(R, B, lower=False, trans=0)
     else:
         x, info = dtrtrs(R.T, B, lower=True, trans=1)
     if info > 0:
         raise np.linalg.LinAlgError(f"singular matrix: resolution failed at diagonal {info - 1}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError("a clique's conditional is not finite")
     return x
 
 
