@@ -10,6 +10,23 @@ import time
 import numpy as np
 
 
+def one_blas_thread(fn):
+    """`fn` with every BLAS library on one thread, as in a run (`mission.run.run_scenario`): threadpoolctl limits
+    only the libraries loaded when its limit starts, so scipy.linalg (its own OpenBLAS, which the smoothers' LAPACK
+    calls use) is imported first; a limit entered before that import leaves scipy's BLAS threaded, and two threads
+    of small triangular solves on a shared 2-core machine cost several times one."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        import scipy.linalg  # noqa: F401  (loads scipy's BLAS before the limit)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+    return wrapped
+
+
 def best_of(fn, repeats: int, clock=time.perf_counter) -> float:
     """The shortest of `repeats` calls of fn, s of `clock` (wall clock; time.process_time: this process's CPU time,
     which other processes on a shared machine do not inflate as much)."""
@@ -107,6 +124,7 @@ def replay_fixed_lag(rec: list, kwargs: dict, marginal: bool = True):
     return sm
 
 
+@one_blas_thread
 def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
     """The online smoother on `problem` (`estimation.fixed_lag.smooth_fixed_lag` with `kwargs`, best of
     `repeats`, CPU time) against the engine on the same graph: every update it handed to GTSAM (the same factors, keys,
@@ -125,6 +143,7 @@ def bench_fixed_lag(problem, kwargs: dict, repeats: int = 2) -> dict:
             "bare_no_marginal_ms_per_epoch": 1e3 * t_bare_nm / K, "updates": len(rec), "ratio": t / t_bare}
 
 
+@one_blas_thread
 def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
     """The batch smoother on `problem` (`estimation.batch.smooth_batch` with `kwargs`, best of `repeats`, CPU
     time) against the engine on the same graphs: every linear system it handed to GTSAM (recorded in one more run)
