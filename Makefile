@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	          rapins_grav.ins.recursive_filters as f; r.warm(); i.warm(); f.warm()"
 	touch $(STAMP)
 
-# the 24 h survey end to end: the batch and online smoothers, and the figures, each on two cores when there are two
+# the 24 h survey end to end: the batch and online smoothers, and the figures, on two cores when a second one is free
 # (the command returns when result.nc, summary.json and every figure are written; timing_s.breakdown in summary.json)
 demo: $(STAMP)
 	$(VENV)/bin/rapins-grav run scenarios/survey_lawnmower.toml --out out/survey_lawnmower

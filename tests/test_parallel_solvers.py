@@ -9,7 +9,14 @@ from rapins_grav.mission import forked
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
 
-pytestmark = pytest.mark.skipif(not forked.two_cores(), reason="needs os.fork and two cores")
+pytestmark = pytest.mark.skipif(not (hasattr(forked.os, "fork") and (forked.os.cpu_count() or 1) >= 2),
+                                reason="needs os.fork and two cores")
+
+
+@pytest.fixture(autouse=True)
+def idle(monkeypatch):
+    """A free second core whatever the machine's load (the fork is the subject here)."""
+    monkeypatch.setattr(forked.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
 
 
 def _run(parallel):
@@ -71,3 +78,13 @@ def test_a_long_mission_runs_its_solvers_one_after_the_other(monkeypatch):
     monkeypatch.setattr(fusion, "PARALLEL_MAX_EPOCHS", 100)
     ts = _run(True).summary["timing_s"]
     assert "fusion_overlap" not in ts and ts["fusion_bounds"] > 0
+
+
+def test_no_fork_without_a_free_core(monkeypatch):
+    """On a busy machine a second process would only compete with the first: the run stays in one process."""
+    monkeypatch.setattr(forked.os, "getloadavg", lambda: (9.0, 9.0, 9.0))
+    if hasattr(forked.os, "sched_getaffinity"):
+        monkeypatch.setattr(forked.os, "sched_getaffinity", lambda pid: {0, 1})
+    assert not forked.two_cores()
+    monkeypatch.setattr(forked.os, "getloadavg", lambda: (1.2, 1.0, 1.0))
+    assert forked.two_cores()

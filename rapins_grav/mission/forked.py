@@ -16,12 +16,21 @@ import sys
 
 
 def two_cores() -> bool:
-    """Whether work can run in a forked child on a second core: os.fork exists and this process may use at least
-    two cores."""
+    """Whether work can run in a forked child on a second core: os.fork exists, this process may use at least two
+    cores, and one of them is free (the 1-minute load average, this process included, below the cores less one
+    half). On a machine busy with other jobs a second process finds no idle core: it only competes with the first
+    (a 24 h survey took 69-71 s in two processes against 65 s in one at load 9 on two cores), so the work stays
+    in one process there."""
     if not hasattr(os, "fork"):
         return False
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return cores >= 2
+    if cores < 2:
+        return False
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return True
+    return load < cores - 0.5
 
 
 class Forked:
