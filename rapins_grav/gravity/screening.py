@@ -94,7 +94,7 @@ def _monomials(r: int, degree: int):
     return np.stack([dx ** i * dy ** (n - i) for n in range(degree + 1) for i in range(n + 1)])  # (nb, 2r+1, 2r+1)
 
 
-def loo_prediction(values: np.ndarray, use: np.ndarray, r: int = WINDOW, degree: int = 2
+def loo_prediction(values: np.ndarray, use: np.ndarray, r: int = WINDOW, degree: int = 2, at=None
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Leave-one-out prediction of every node from the usable nodes of its window.
 
@@ -110,12 +110,15 @@ def loo_prediction(values: np.ndarray, use: np.ndarray, r: int = WINDOW, degree:
         Half-width of the (2r + 1)^2 window, nodes.
     degree : int, optional
         Degree of the local polynomial.
+    at : tuple of two int ndarrays (rows, cols), shape (K,) each, optional
+        Predict only these nodes: the same numbers, bit for bit, as the whole grid's at them (the window sums are
+        accumulated in the order of `scipy.ndimage.correlate`), at a cost proportional to K.
 
     Returns
     -------
-    prediction : ndarray, shape (ny, nx)
+    prediction : ndarray, shape (ny, nx), or (K,) with `at`
         Predicted value of each node, mGal.
-    ok : ndarray of bool, shape (ny, nx)
+    ok : ndarray of bool, shape (ny, nx), or (K,) with `at`
         False where fewer than 10 neighbours are usable or the fit is singular.
     """
     phi = _monomials(r, degree)
@@ -123,21 +126,56 @@ def loo_prediction(values: np.ndarray, use: np.ndarray, r: int = WINDOW, degree:
     centre[r, r] = 1.0
     ring = 1.0 - centre
     m = use.astype(float)
-    v = np.where(use, values, 0.0)
+    mv = m * np.where(use, values, 0.0)
     nb = phi.shape[0]
-    # normal matrix entries sum m phi_i phi_j over the window (correlate: the kernel is indexed by offset)
-    A = np.empty(values.shape + (nb, nb))
-    for i in range(nb):
-        for j in range(i, nb):
-            A[..., i, j] = A[..., j, i] = ndimage.correlate(m, phi[i] * phi[j] * ring, mode="constant")
-    b = np.stack([ndimage.correlate(m * v, phi[i] * ring, mode="constant") for i in range(nb)], axis=-1)
-    count = ndimage.correlate(m, ring, mode="constant")
+    if at is None:       # correlate: the kernel is indexed by offset
+        b = np.stack([ndimage.correlate(mv, phi[i] * ring, mode="constant") for i in range(nb)], axis=-1)
+        count = ndimage.correlate(m, ring, mode="constant")
+        # the normal matrix (sums of m phi_i phi_j over the window) depends on the window's usable nodes only:
+        # where they are all usable it is the same matrix, the same sums of the same terms, at every node
+        whole = ndimage.minimum_filter(use, size=2 * r + 1, mode="constant", cval=False)
+        A = np.broadcast_to(_normal_matrix(np.ones(phi[0].shape), phi, ring, np.zeros(1, np.intp),
+                                           np.zeros(1, np.intp))[0], values.shape + (nb, nb)).copy()
+        part = np.nonzero(~whole)
+        A[part] = _normal_matrix(np.pad(m, r), phi, ring, *part)
+    else:                # the same sums at the nodes `at` only, from the grids padded with zeros
+        rows, cols = (np.asarray(i, dtype=np.intp) for i in at)
+        pm, pmv = np.pad(m, r), np.pad(mv, r)
+        A = _normal_matrix(pm, phi, ring, rows, cols)
+        b = np.stack([_window_sum(pmv, phi[i] * ring, rows, cols) for i in range(nb)], axis=-1)
+        count = _window_sum(pm, ring, rows, cols)
     ok = count >= max(10, 2 * nb)
     A[~ok] = np.eye(nb)
     b[~ok] = 0.0
-    A += 1e-9 * np.trace(A, axis1=-2, axis2=-1)[..., None, None] * np.eye(nb)   # ridge: degenerate layouts
+    diag = np.arange(nb)
+    A[..., diag, diag] += 1e-9 * np.trace(A, axis1=-2, axis2=-1)[..., None]   # ridge: degenerate layouts
     coef = np.linalg.solve(A, b[..., None])[..., 0]
     return coef[..., 0], ok
+
+
+def _normal_matrix(padded_m: np.ndarray, phi: np.ndarray, ring: np.ndarray, rows: np.ndarray, cols: np.ndarray
+                   ) -> np.ndarray:
+    """(K, nb, nb) normal matrices sum m phi_i phi_j over the window (centre left out) at the given nodes, from the
+    use mask m padded with zeros (`_window_sum`)."""
+    nb = phi.shape[0]
+    A = np.empty(rows.shape + (nb, nb))
+    for i in range(nb):
+        for j in range(i, nb):
+            A[:, i, j] = A[:, j, i] = _window_sum(padded_m, phi[i] * phi[j] * ring, rows, cols)
+    return A
+
+
+def _window_sum(padded: np.ndarray, kernel: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """sum kernel[a, b] x padded[row + a, col + b] at the given nodes of the unpadded grid, accumulated from 0 over
+    the kernel's non-zero entries in row-major order: what `ndimage.correlate(mode="constant")` computes there."""
+    out = np.zeros(rows.shape)
+    eps = np.finfo(float).eps
+    for a in range(kernel.shape[0]):
+        for b in range(kernel.shape[1]):
+            w = kernel[a, b]
+            if abs(w) > eps:
+                out = out + padded[rows + a, cols + b] * w
+    return out
 
 
 def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW, degree: int = 2) -> Screening:
@@ -165,11 +203,24 @@ def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW,
     z_at = np.zeros(values.shape)
     e_all = None                  # the first round's residuals: every neighbour in use
     rounds = 0
+    new = None                    # the nodes flagged by the last round (None before the first)
+    # after the first round only the nodes whose windows hold a newly flagged node change their prediction, and
+    # only those within the robust-scale window of a changed residual their scale: they alone are computed again
+    # (the same numbers as the whole grid's, at the cost of the flags)
     while rounds < MAX_ROUNDS:
         rounds += 1
-        pred, ok = loo_prediction(values, valid & ~flagged, r, degree)
-        e = np.where(valid & ok, values - pred, np.nan)
-        scale = np.maximum(_local_mad(np.abs(np.where(flagged, np.nan, e))), SCALE_FLOOR_MGAL)
+        if new is None:
+            pred, ok = loo_prediction(values, valid & ~flagged, r, degree)
+            e = np.where(valid & ok, values - pred, np.nan)
+            a = np.abs(np.where(flagged, np.nan, e))
+            med = _window_median(a)
+        else:
+            at = np.nonzero(_dilate(new, 2 * r + 1))
+            pred[at], ok[at] = loo_prediction(values, valid & ~flagged, r, degree, at=at)
+            e[at] = np.where(valid[at] & ok[at], values[at] - pred[at], np.nan)
+            a = np.abs(np.where(flagged, np.nan, e))
+            med = _median_update(a, med, at)
+        scale = np.maximum(_mad_scale(a, med), SCALE_FLOOR_MGAL)
         z = e / scale
         az = np.where(valid & ok & ~flagged, np.abs(z), 0.0)
         peak = az >= ndimage.maximum_filter(az, size=2 * r + 1, mode="constant")
@@ -186,7 +237,11 @@ def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW,
     # the prediction error of a replaced node: the local scale of the clean nodes' residuals at the last round
     # (the scale at flagging time still carries the blunders around it)
     clean = np.where(flagged, np.nan, e)
-    scale = np.maximum(_local_mad(np.abs(clean)), SCALE_FLOOR_MGAL)
+    if new.any():                 # the rounds ran out with new flags: their residuals leave the clean ones
+        a = np.abs(clean)
+        med = _median_update(a, med, np.nonzero(new))
+        scale = np.maximum(_mad_scale(a, med), SCALE_FLOOR_MGAL)
+    # (else the last round's scale is that of the clean nodes already: no flag was added after it)
     # ... or, where the field itself is poorly predicted (a seamount's peak, which the screen may flag), the RMS
     # residual of the clean nodes right around it
     have = np.isfinite(clean)
@@ -216,22 +271,55 @@ def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW,
     return Screening(repaired, flagged, z_out, fill, rounds)
 
 
-def _local_mad(a: np.ndarray, size: int = SCALE_WINDOW, rows_per_chunk: int = 64) -> np.ndarray:
-    """1.4826 x the median of the finite values of `a` over a size x size window (NaN ignored; where a window has
-    none, the global median), in chunks of rows so memory stays at rows_per_chunk x nx x size^2."""
+def _dilate(mask: np.ndarray, size: int) -> np.ndarray:
+    """The nodes within a size x size window (size odd) of a True node of `mask`."""
+    return ndimage.maximum_filter(mask, size=size, mode="constant")
+
+
+def _median_update(a: np.ndarray, med: np.ndarray, changed) -> np.ndarray:
+    """The window medians `med` of an earlier `a`, computed again at the nodes whose window holds a node of
+    `changed` = (rows, cols), the only ones where `a` differs."""
+    mask = np.zeros(a.shape, dtype=bool)
+    mask[changed] = True
+    at = np.nonzero(_dilate(mask, SCALE_WINDOW))
+    med = med.copy()
+    med[at] = _window_median(a, at=at)
+    return med
+
+
+def _mad_scale(a: np.ndarray, med: np.ndarray) -> np.ndarray:
+    """1.4826 x the window medians `med` of `a` (`_window_median`), the global median of `a` where a window has no
+    finite value."""
+    finite = a[np.isfinite(a)]
+    glob = float(np.median(finite)) if finite.size else 0.0
+    return MAD_TO_SIGMA * np.where(np.isfinite(med), med, glob)
+
+
+def _window_median(a: np.ndarray, size: int = SCALE_WINDOW, at=None, rows_per_chunk: int = 64) -> np.ndarray:
+    """The median of the finite values of `a` over the size x size window of every node (NaN where there is none),
+    or of the nodes `at` = (rows, cols) only (the same numbers: each window is sorted on its own)."""
     r = size // 2
     pad = np.pad(np.where(np.isfinite(a), a, np.inf), r, mode="constant", constant_values=np.inf)
+    if at is not None:
+        rows, cols = (np.asarray(i, dtype=np.intp) for i in at)
+        d = np.arange(size)
+        blk = pad[(rows[:, None] + d)[:, :, None], (cols[:, None] + d)[:, None, :]].reshape(rows.size, size * size)
+        return _sorted_median(np.sort(blk, axis=-1))
     win = np.lib.stride_tricks.sliding_window_view(pad, (size, size))      # (ny, nx, size, size), a view
     med = np.empty(a.shape)
     for i0 in range(0, a.shape[0], rows_per_chunk):
         blk = np.sort(win[i0:i0 + rows_per_chunk].reshape(-1, size * size), axis=-1)   # inf (NaN) last
-        n = np.sum(np.isfinite(blk), axis=-1)
-        lo = blk[np.arange(blk.shape[0]), np.maximum((n - 1) // 2, 0)]
-        hi = blk[np.arange(blk.shape[0]), np.maximum(n // 2, 0)]
-        med[i0:i0 + rows_per_chunk] = np.where(n > 0, 0.5 * (lo + hi), np.nan).reshape(-1, a.shape[1])
-    finite = a[np.isfinite(a)]
-    glob = float(np.median(finite)) if finite.size else 0.0
-    return MAD_TO_SIGMA * np.where(np.isfinite(med), med, glob)
+        med[i0:i0 + rows_per_chunk] = _sorted_median(blk).reshape(-1, a.shape[1])
+    return med
+
+
+def _sorted_median(blk: np.ndarray) -> np.ndarray:
+    """Median of the finite entries of each row of `blk`, sorted with its non-finite entries (inf) last; NaN for a
+    row without any."""
+    n = np.sum(np.isfinite(blk), axis=-1)
+    lo = blk[np.arange(blk.shape[0]), np.maximum((n - 1) // 2, 0)]
+    hi = blk[np.arange(blk.shape[0]), np.maximum(n // 2, 0)]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
 
 
 READ_SCALE_WINDOW = 15         # readings each side of the robust scale (+-7.5 min at 30 s)
