@@ -249,26 +249,36 @@ def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW,
     n_near = ndimage.correlate(have.astype(float), k, mode="constant")
     ms_near = ndimage.correlate(np.where(have, clean, 0.0) ** 2, k, mode="constant") / np.maximum(n_near, 1.0)
     sig = np.maximum(scale, np.sqrt(ms_near))
-    # soft decision: a flagged node is a blunder with the posterior probability of a two-component mixture,
-    # residual ~ (1 - q) N(0, sig^2) + q N(0, sig^2 + B^2), q the flagged fraction and B^2 the flagged nodes'
-    # mean excess residual variance; the repaired value is the posterior mean v - P e and its sigma the posterior
-    # one, sqrt(P sig^2 + P (1 - P) e^2), so a real feature's node flagged by chance keeps part of its value and an
-    # honest sigma, and a blunder gets its prediction
     fix = flagged & ok & np.isfinite(e)
+    repaired, fill = _soft_repair(values, e, sig, fix, int((valid & ok).sum()))
+    flagged = fix                 # (a node whose window lost too many neighbours to the flags stays as it is)
+    z_out = np.where(flagged, z_at, np.where(np.isfinite(z), z, 0.0))
+    return Screening(repaired, flagged, z_out, fill, rounds)
+
+
+def _soft_repair(values: np.ndarray, e: np.ndarray, sig: np.ndarray, fix: np.ndarray, n_predicted: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The repaired map and the fill sigmas (mGal) of the flagged nodes `fix`, from their leave-one-out residuals `e`
+    and prediction sigmas `sig` (mGal) and the number of predicted nodes.
+
+    Soft decision: a flagged node is a blunder with the posterior probability of a two-component mixture, residual
+    ~ (1 - q) N(0, sig^2) + q N(0, sig^2 + B^2), q the flagged fraction and B^2 the flagged nodes' mean excess
+    residual variance; the repaired value is the posterior mean v - P e and its sigma the posterior one,
+    sqrt(P sig^2 + P (1 - P) e^2), so a real feature's node flagged by chance keeps part of its value and an honest
+    sigma, and a blunder gets its prediction.
+    """
     ef, sf = e[fix], sig[fix]
     repaired = values.copy()
     fill = np.zeros(values.shape)
     if ef.size:
-        q = min(max(ef.size / max(int((valid & ok).sum()), 1), 1e-6), 0.5)
+        q = min(max(ef.size / max(n_predicted, 1), 1e-6), 0.5)
         b2 = max(float(np.mean(ef ** 2 - sf ** 2)), float(np.max(sf ** 2)))
         s1 = sf ** 2 + b2
         log_lr = 0.5 * np.log(sf ** 2 / s1) + 0.5 * ef ** 2 * (1.0 / sf ** 2 - 1.0 / s1)
         post = 1.0 / (1.0 + np.exp(-(log_lr + np.log(q / (1.0 - q)))))
         repaired[fix] = values[fix] - post * ef
         fill[fix] = np.sqrt(post * sf ** 2 + post * (1.0 - post) * ef ** 2)
-    flagged = fix                 # (a node whose window lost too many neighbours to the flags stays as it is)
-    z_out = np.where(flagged, z_at, np.where(np.isfinite(z), z, 0.0))
-    return Screening(repaired, flagged, z_out, fill, rounds)
+    return repaired, fill
 
 
 def _dilate(mask: np.ndarray, size: int) -> np.ndarray:
