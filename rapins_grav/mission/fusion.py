@@ -20,12 +20,19 @@ import xarray as xr
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.ambiguity import basin_search
 from rapins_grav.estimation.problem import FusionProblem, FusionSolution
-from rapins_grav.mission.evaluate import evaluate_fusion
+from rapins_grav.mission.evaluate import evaluate_fusion, position_bounds
 from rapins_grav.mission import estimators as registry
 from rapins_grav.mission.estimators import BasinStart, EstimatorInput
+from rapins_grav.mission.forked import two_cores
 from rapins_grav.mission.fusion_config import FusionConfig
 from rapins_grav.mission.measurement import ProblemParts, build_problem
 from rapins_grav.mission.scenario import Scenario
+
+
+# The longest problem (fusion epochs) whose solvers run in two processes: the child holds the batch smoother's
+# memory beside the online smoother's (sequentially they take turns), so a long mission runs them one after the
+# other and keeps one solver's peak (issue 18: a 30-day mission in 2 GB). 10,000 epochs: a week at 60 s.
+PARALLEL_MAX_EPOCHS = 10_000
 
 
 @dataclass(frozen=True)
@@ -77,14 +84,18 @@ def _failed_solution(p: FusionProblem, message: str) -> FusionSolution:
                           converged=False, message=message, timing_s=0.0)
 
 
-def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faults=None) -> FusedRun:
+def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faults=None,
+               parallel: bool = False) -> FusedRun:
     """Fuse the run of scenario `sc`: build the problem from what the navigator knows (`nav`, `meas`, the map of
     `env`, the route's cruise speed), run the estimators of `[fusion].estimators`, evaluate them against the truth
     `traj` (the only use of the truth here, after the estimators).
 
     Dataset (dimension `epoch_time`, s) and summary blocks: see `mission.evaluate.evaluate_fusion`; timing keys
     fusion_problem, fusion_batch, fusion_online, estimator_<name>, fusion_eval (s). `faults`: the injected faults
-    (run.Simulation.faults), for the evaluation of the blunder screen.
+    (run.Simulation.faults), for the evaluation of the blunder screen. `parallel`: the factor graph's first solver
+    (the batch smoother) and its false-fix check run in a forked process beside the others when the process may
+    use two cores (`mission.forked`); the same numbers, and timing gets ``fusion_overlap``, the seconds the two
+    ran at once.
     """
     fc = sc.fusion
     step = (lambda label: progress.step(label)) if progress is not None else (lambda label: None)
@@ -96,10 +107,15 @@ def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faul
     if want_posterior and parts.problem.map_field is None:
         raise InputError("the posterior map needs map-error nodes, and this map has no correlated error to model "
                          "(gravity.map_error_mgal = 0)", file=sc.source, key="output.map_posterior")
-    sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior)
+    extra = {}
+    if parallel:     # the bounds need no solution (only the estimators' names): the forked child computes them
+        names = {e.name: None for e in registry.run_order(fc.estimators)}
+        extra["bounds"] = lambda: position_bounds(parts, names, traj, env)
+    sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior,
+                                  parallel=parallel, extra=extra)
     t0 = time.perf_counter()
     dsv, summary = evaluate_fusion(parts, fc, sols, amb, traj=traj, nav=nav, env=env, timing=timing,
-                                   faults=faults, unchecked=unchecked)
+                                   faults=faults, unchecked=unchecked, bounds=extra.get("bounds"))
     timing["fusion_eval"] = time.perf_counter() - t0
     step("fusion: evaluation")
     products = _map_posterior(parts, env, {**sols, **unchecked}, timing) if want_posterior else {}
@@ -134,12 +150,16 @@ def _checked(parts: ProblemParts, sol: FusionSolution, fc: FusionConfig, *, caus
                            cache=cache)
 
 
-def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None, node_posterior: bool = False
-           ) -> tuple[dict, dict | None, dict]:
+def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=None, node_posterior: bool = False,
+           parallel: bool = False, extra: dict | None = None) -> tuple[dict, dict | None, dict]:
     """Run the estimators; a failing one is recorded with its message, the others go on. Returns (solutions by
     estimator name, the basin-search summary or None, the factor-graph solutions before the false-fix check).
     `progress`: the run's bar (mission.progress.Progress), advanced within the smoothers' stages by their per-epoch
-    / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior."""
+    / per-iteration callbacks. node_posterior: the factor graph's solvers also return the nodes' posterior.
+    parallel: the first factor-graph solver in a forked process (`_solve_graph_forked`) on a second core, for a
+    problem of at most PARALLEL_MAX_EPOCHS epochs;
+    `extra`: {name: function of nothing} for that process to run too, each replaced by its result (in place; run
+    here after the solvers when there is no such process), its time in timing["fusion_<name>"]."""
     # the basin search (if any): its time counts in the first estimator's stage (the batch smoother it starts)
     t0 = time.perf_counter()
     basin, offset, post_sigma = (None, None, None)
@@ -160,9 +180,14 @@ def _solve(parts: ProblemParts, fc: FusionConfig, timing: dict, step, progress=N
     graph = [e for e in order if e.graph]
     inp = EstimatorInput(parts, fc, start, node_posterior=node_posterior)
     # the factor graph's solvers, their false-fix checks, then the others (baselines) on the same problem
-    for entry in graph:
-        _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
-    _check_all(parts, fc, sols, unchecked, timing)
+    extra = {} if extra is None else extra
+    if parallel and len(graph) > 1 and parts.problem.n_epochs <= PARALLEL_MAX_EPOCHS and two_cores():
+        _solve_graph_forked(graph, inp, sols, unchecked, timing, step, progress, t0, extra)
+    else:
+        for entry in graph:
+            _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
+        _check_all(parts, fc, sols, unchecked, timing)
+        _run_extra(extra, timing)
     for entry in order[len(graph):]:
         _run_entry(entry, inp, sols, timing, step, progress, None if sols else t0)
     return sols, amb, unchecked
@@ -185,8 +210,8 @@ def _run_entry(entry: registry.Estimator, inp: EstimatorInput, sols: dict, timin
 
 
 def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dict, timing: dict) -> None:
-    """The false-fix checks of the factor graph's solutions (when fusion.integrity), in place; the solutions before
-    them into `unchecked`."""
+    """The false-fix checks of the factor graph's solutions in `sols` (when fusion.integrity), in place; the
+    solutions before them into `unchecked`, their time (s) added to timing["fusion_integrity"]."""
     if not fc.integrity:
         return
     t0 = time.perf_counter()
@@ -195,4 +220,69 @@ def _check_all(parts: ProblemParts, fc: FusionConfig, sols: dict, unchecked: dic
         if entry.graph and entry.name in sols:
             unchecked[entry.name] = sols[entry.name]
             sols[entry.name] = _checked(parts, sols[entry.name], fc, causal=entry.causal, cache=cache)
-    timing["fusion_integrity"] = time.perf_counter() - t0
+    timing["fusion_integrity"] = timing.get("fusion_integrity", 0.0) + time.perf_counter() - t0
+
+
+def _run_extra(extra: dict, timing: dict) -> None:
+    """Each function of `extra` ({name: function of nothing}) replaced by its result, its time (s) in
+    timing["fusion_<name>"]."""
+    for name, fn in list(extra.items()):
+        t0 = time.perf_counter()
+        extra[name] = fn()
+        timing[f"fusion_{name}"] = time.perf_counter() - t0
+
+
+def _solve_graph_forked(graph: list, inp: EstimatorInput, sols: dict, unchecked: dict, timing: dict, step, progress,
+                        t0: float, extra: dict) -> None:
+    """The factor graph's solvers and their false-fix checks on two cores: the first solver (with the basin search's
+    time `t0`), its check and the `extra` functions (`_run_extra`) in a forked child, which sends back (solutions,
+    unchecked solutions, timing, extra results) pickled, the others and their checks here meanwhile. The solvers and
+    checks are independent given the problem (each check computes what its cache would have shared: the same
+    numbers), so the results are those of the sequential order, filled into `sols` and `unchecked` in it. timing
+    gets each stage's own time and ``fusion_overlap``, the sum of the stages' times minus the wall time from `t0`
+    to the join: the seconds gained. A child that fails to deliver (killed, an unpicklable result) is run again
+    here."""
+    from rapins_grav.mission.forked import Forked
+
+    first, rest = graph[:1], graph[1:]
+    parts, fc = inp.parts, inp.fc
+
+    def child():                                       # no bar in the child
+        c_sols, c_unchecked, c_timing = {}, {}, {}
+        for entry in first:
+            _run_entry(entry, replace(inp, progress=None), c_sols, c_timing, lambda label: None, None, t0)
+        _check_all(parts, fc, c_sols, c_unchecked, c_timing)
+        _run_extra(extra, c_timing)
+        return c_sols, c_unchecked, c_timing, extra
+
+    job = Forked(child)
+    p_sols, p_unchecked, p_timing = {}, {}, {}
+    try:
+        for entry in rest:
+            _run_entry(entry, inp, p_sols, p_timing, step, progress, None)
+        _check_all(parts, fc, p_sols, p_unchecked, p_timing)
+        ok, got = job.result()
+    finally:
+        job.cancel()                                   # an exception here (an interrupt): end the child too
+    if ok:
+        c_sols, c_unchecked, c_timing, c_extra = got
+        extra.update(c_extra)
+        for entry in first:
+            step(entry.stage)
+    else:                                              # the child did not deliver: its work here
+        c_sols, c_unchecked, c_timing = {}, {}, {}
+        for entry in first:
+            _run_entry(entry, inp, c_sols, c_timing, step, progress, None)
+        _check_all(parts, fc, c_sols, c_unchecked, c_timing)
+        _run_extra(extra, c_timing)
+    wall = time.perf_counter() - t0
+    stages = sum(c_timing.values()) + sum(p_timing.values())
+    for e in graph:
+        src_s, src_u = (c_sols, c_unchecked) if e in first else (p_sols, p_unchecked)
+        sols[e.name] = src_s[e.name]
+        if e.name in src_u:
+            unchecked[e.name] = src_u[e.name]
+    for t in (c_timing, p_timing):
+        for k, v in t.items():
+            timing[k] = timing.get(k, 0.0) + v
+    timing["fusion_overlap"] = max(stages - wall, 0.0)
