@@ -35,6 +35,7 @@ class ForwardFilter:
 
     RANK = 32
     DENSE_BELOW = 400   # a smaller live block folds each row in at once (the pending products cost more there)
+    CAPACITY = 512      # node columns allocated at first (then doubled as needed): memory follows the live block
 
     def __init__(self, problem: FusionProblem, x0: np.ndarray | None = None):
         p = problem
@@ -42,22 +43,57 @@ class ForwardFilter:
         self.s = state_scale(p)
         s = self.s
         self.n = p.n_states
-        self.phi = p.transition * s[None, None, :] / s[None, :, None]
-        self.q = p.process_cov / (s[None, :, None] * s[None, None, :])
+        self._phi = self._q = None                        # the whole (K-1, n, n) arrays, only if asked for
         self.f = p.map_field
-        n_max = self.n + p.n_nodes
-        self._P = np.zeros((n_max, n_max))
+        cap = self.n + min(p.n_nodes, self.CAPACITY)      # the buffers grow (doubling) as nodes join
+        self._P = np.zeros((cap, cap))
         self._P[:self.n, :self.n] = p.prior_cov / np.outer(s, s)
-        self._U = np.zeros((n_max, self.RANK))           # pending gains (rows >= m are zero for every column)
+        self._U = np.zeros((cap, self.RANK))              # pending gains (rows >= m are zero for every column)
         self._d = np.zeros(self.RANK)                     # their weights 1 / S
         self._r = 0                                       # pending count
-        self.x = np.zeros(n_max)
+        self.x = np.zeros(cap)
         self.x[:self.n] = (p.prior_mean if x0 is None else x0) / s
         self.m = self.n                                   # live block [:m]
-        self.col = -np.ones(p.n_nodes, dtype=np.int64)
+        self.col = -np.ones(p.n_nodes, dtype=np.int64)    # column of each node; -1 never joined, -2 retired
+        self.kept_mean = np.zeros(p.n_nodes)              # a retired node's marginal when it retired (normalized
+        self.kept_var = np.zeros(p.n_nodes)               #   state units: mGal, mGal^2)
+        self.reentries = 0
         self.k = 0
         self._states = np.arange(self.n)
         self._dead = []                                   # retired columns not yet compacted
+
+    @property
+    def phi(self) -> np.ndarray:
+        """Normalized transitions S^-1 Phi_k S, (K-1, n, n) (made on first use; `predict` makes one epoch's at a
+        time, so a long mission holds no second copy of the problem's transitions). Settable."""
+        if self._phi is None:
+            s = self.s
+            self._phi = self.p.transition * s[None, None, :] / s[None, :, None]
+        return self._phi
+
+    @phi.setter
+    def phi(self, value):
+        self._phi = value
+
+    @property
+    def q(self) -> np.ndarray:
+        """Normalized process covariances, (K-1, n, n), as `phi`. Settable."""
+        if self._q is None:
+            s = self.s
+            self._q = self.p.process_cov / (s[None, :, None] * s[None, None, :])
+        return self._q
+
+    @q.setter
+    def q(self, value):
+        self._q = value
+
+    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(S^-1 Phi_k S, S^-1 Q_k S^-1) of epoch k -> k+1 (normalized), the same numbers as the rows of `phi` and
+        `q`, computed for this epoch alone unless those arrays exist."""
+        s = self.s
+        phi = self._phi[k] if self._phi is not None else self.p.transition[k] * s[None, :] / s[:, None]
+        q = self._q[k] if self._q is not None else self.p.process_cov[k] / (s[:, None] * s[None, :])
+        return phi, q
 
     def flush(self):
         """Fold the pending updates into P0."""
@@ -90,7 +126,7 @@ class ForwardFilter:
     def predict(self):
         """Advance one epoch (k -> k+1)."""
         n, m, r = self.n, self.m, self._r
-        phi, q = self.phi[self.k], self.q[self.k]
+        phi, q = self.transition(self.k)
         P = self._P
         P[:n, :m] = phi @ P[:n, :m]
         P[:m, :n] = P[:m, :n] @ phi.T
@@ -104,9 +140,13 @@ class ForwardFilter:
         """Nodes `ids` join if not in yet (in the field's creation order), with their Vecchia conditional (prior
         mean zero)."""
         f = self.f
+        back = np.unique(ids[self.col[ids] == -2])
+        if back.size:
+            self._reenter(back)
         new = np.unique(ids[self.col[ids] == -1])
         if not new.size:
             return
+        self._reserve(self.m + new.size)
         for i in new[np.argsort(f.first_index[new], kind="stable")]:
             i = int(i)
             ok = f.parents[i] >= 0
@@ -151,19 +191,64 @@ class ForwardFilter:
             self.flush()
         return nu, s
 
+    def _reserve(self, m_needed: int):
+        """Room for `m_needed` live columns: the buffers doubled (their live part copied) when full, and the retired
+        columns compacted first."""
+        cap = self._P.shape[0]
+        if m_needed <= cap:
+            return
+        if self._dead:
+            m_needed -= len(self._dead)
+            self._compact()
+            if m_needed <= cap:
+                return
+        new_cap = max(2 * cap, m_needed)
+        m = self.m
+        P = np.zeros((new_cap, new_cap))
+        P[:m, :m] = self._P[:m, :m]
+        U = np.zeros((new_cap, self.RANK))
+        U[:m] = self._U[:m]
+        x = np.zeros(new_cap)
+        x[:m] = self.x[:m]
+        self._P, self._U, self.x = P, U, x
+
+    def _reenter(self, ids: np.ndarray):
+        """Retired nodes `ids` touched again re-enter with the marginal they had when they retired as an independent
+        prior (their correlation with the rest at that time is not kept: the fixed-lag smoother's approximation for
+        a node that comes back after its lag, docs/fusion.md)."""
+        self._reserve(self.m + ids.size)
+        for i in ids:
+            m = self.m
+            self._P[:m, m] = 0.0
+            self._P[m, :m] = 0.0
+            self._P[m, m] = self.kept_var[i]
+            self._U[m, :] = 0.0
+            self.x[m] = self.kept_mean[i]
+            self.col[i] = m
+            self.m += 1
+        self.reentries += int(ids.size)
+
     def retire(self, ids: np.ndarray):
-        """Nodes `ids` leave the state: no later row touches them and no later node is conditioned on them
-        (`retirement`). Dropping a node's row and column is its exact marginalization in covariance form, so the
-        rest is unchanged; the block is compacted once a quarter of it (at least 64 nodes) is retired, which keeps
-        the state as small as the live stencils and costs linear in mission length on a transit."""
+        """Nodes `ids` leave the state, their marginal (mean, variance) kept (`kept_mean`, `kept_var`). Dropping a
+        node's row and column is its exact marginalization in covariance form, so the rest is unchanged; the block
+        is compacted once a quarter of it (at least 64 nodes) is retired, which keeps the state as small as the live
+        stencils and costs linear in mission length on a transit. Exact when no later row touches them and no later
+        node is conditioned on them (`retirement`); a retired node touched again re-enters with its kept marginal
+        (`add_nodes`)."""
         ids = np.asarray(ids)[self.col[ids] >= 0]
         if not ids.size:
             return
         cols = self.col[ids]
-        self.col[ids] = -2                                # retired (never re-enters: add_nodes skips col != -1)
+        self.kept_mean[ids] = self.x[cols]
+        self.kept_var[ids] = [self.node_var(int(c)) for c in cols]
+        self.col[ids] = -2                                # retired (re-enters only through `_reenter`)
         self._dead.extend(int(c) for c in cols)
         if len(self._dead) < max(64, (self.m - self.n) // 4):
             return
+        self._compact()
+
+    def _compact(self):
+        """Drop the retired columns from the live block."""
         self.flush()
         m = self.m
         keep = np.ones(m, dtype=bool)
@@ -255,16 +340,19 @@ def retirement(f, ids: np.ndarray, fed: np.ndarray, bounds: np.ndarray) -> list:
     return [joined[order[cut[k]:cut[k + 1]]] for k in range(K)]
 
 
-def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray
-                        ) -> np.ndarray:
+def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray,
+                        states=None) -> np.ndarray:
     """Filtered covariance (K, n, n) in state units^2 for rows H (M, n) and H_n (M, S) on `node_ids` (M, S; S = 0
-    without map-error nodes), mGal per unit; the rows are whitened by the problem's meas_sigma_mgal here."""
+    without map-error nodes), mGal per unit; the rows are whitened by the problem's meas_sigma_mgal here.
+    `states`: only the block of these state indices, (K, d, d), is kept (the same numbers as that block of the
+    whole)."""
     p = problem
     ff = ForwardFilter(p)
     a = H * ff.s[None, :] / p.meas_sigma_mgal[:, None]
     an = H_n / p.meas_sigma_mgal[:, None]
     bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
-    out = np.empty((p.n_epochs, p.n_states, p.n_states))
+    sel = np.arange(p.n_states) if states is None else np.asarray(states, dtype=np.int64)
+    out = np.empty((p.n_epochs, sel.size, sel.size))
     retire = retirement(p.map_field, np.asarray(node_ids), np.ones(p.n_meas, dtype=bool), bounds)
     for k in range(p.n_epochs):
         if k:
@@ -272,6 +360,7 @@ def filtered_covariance(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
         for j in range(bounds[k], bounds[k + 1]):
             ff.add_nodes(node_ids[j])
             ff.update(a[j], node_ids[j], an[j])
-        out[k] = ff.P_x
+        out[k] = ff.P_x if states is None else ff.P_x[np.ix_(sel, sel)]
         ff.retire(retire[k])
-    return out * np.outer(ff.s, ff.s)[None]
+    out *= np.outer(ff.s[sel], ff.s[sel])[None]     # (in place: no second (K, n, n) array)
+    return out

@@ -210,19 +210,28 @@ def validate(p: FusionProblem) -> None:
         _check_sym_psd(p.process_cov, "process_cov", s)
 
 
+CHECK_CHUNK = 4096   # matrices per batch in `_check_sym_psd`: its temporaries stay bounded for any mission length
+
+
 def _check_sym_psd(a: np.ndarray, key: str, scale: np.ndarray) -> None:
     """Symmetric and positive semidefinite, judged on a / (s_i s_j) with s the prior sigmas (so that states in very
-    different units do not mask each other, and a state without noise, an exact zero row, is fine)."""
-    mx = np.maximum(np.abs(a).max(axis=(1, 2)), 1e-300)
-    asym = np.abs(a - np.swapaxes(a, 1, 2)).max(axis=(1, 2)) / mx
+    different units do not mask each other, and a state without noise, an exact zero row, is fine). The matrices
+    are judged CHECK_CHUNK at a time (each on its own: the same verdict and message as all at once)."""
+    K = a.shape[0]
+    asym, lo, hi = np.empty(K), np.empty(K), np.empty(K)
+    for i in range(0, K, CHECK_CHUNK):
+        c = a[i:i + CHECK_CHUNK]
+        mx = np.maximum(np.abs(c).max(axis=(1, 2)), 1e-300)
+        asym[i:i + CHECK_CHUNK] = np.abs(c - np.swapaxes(c, 1, 2)).max(axis=(1, 2)) / mx
+        an = c / (scale[None, :, None] * scale[None, None, :])
+        lam = np.linalg.eigvalsh(0.5 * (an + np.swapaxes(an, 1, 2)))
+        lo[i:i + CHECK_CHUNK], hi[i:i + CHECK_CHUNK] = lam[:, 0], lam[:, -1]
     if np.any(asym > 1e-8):
         _fail(key, f"must be symmetric (relative asymmetry {asym.max():.1e} at index {int(np.argmax(asym))})")
-    an = a / (scale[None, :, None] * scale[None, None, :])
-    lam = np.linalg.eigvalsh(0.5 * (an + np.swapaxes(an, 1, 2)))
-    tol = 1e-8 * np.maximum(1.0, lam[:, -1])
-    if np.any(lam[:, 0] < -tol):
-        k = int(np.argmin(lam[:, 0] / tol))
-        _fail(key, f"must be positive semidefinite (eigenvalue {lam[k, 0]:.2e} of the prior-normalized matrix at "
+    tol = 1e-8 * np.maximum(1.0, hi)
+    if np.any(lo < -tol):
+        k = int(np.argmin(lo / tol))
+        _fail(key, f"must be positive semidefinite (eigenvalue {lo[k]:.2e} of the prior-normalized matrix at "
               f"index {k})")
 
 
@@ -233,8 +242,11 @@ def _check_sym_psd(a: np.ndarray, key: str, scale: np.ndarray) -> None:
 def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
     """Sample the map at many points; points outside the map do not abort the call.
 
-    One vectorized call when every point is inside. If the sampler raises InputError, the batch is split in
-    halves recursively (O(B log M) calls for B outside points). Non-finite returned values count as outside too.
+    One vectorized call when every point is inside. Otherwise one call flagging the points outside when the sampler
+    takes ``outside="flag"`` (`gravity.interp.MapSampler.sample`: the same values inside, elementwise), else the batch
+    is split in halves recursively (O(B log M) calls for B outside points: many calls and temporaries when a large
+    part of the batch is off the map, as an integrity grid late in a long mission). Non-finite returned values count
+    as outside too.
 
     Parameters
     ----------
@@ -260,6 +272,16 @@ def sample_map_safe(map_sample: Callable, lat: np.ndarray, lon: np.ndarray):
                 return v, dn, de, inside
     except InputError:
         pass
+    try:
+        flagged = map_sample(lat, lon, outside="flag")
+    except (TypeError, InputError):   # a sampler without the flag
+        flagged = None
+    if flagged is not None and len(flagged) == 4:
+        v, dn, de, ok = (np.asarray(a) for a in flagged)
+        if v.shape == dn.shape == de.shape == ok.shape == shape:
+            inside = ok.astype(bool) & np.isfinite(v) & np.isfinite(dn) & np.isfinite(de)
+            return (np.where(inside, v, np.nan), np.where(inside, dn, np.nan), np.where(inside, de, np.nan),
+                    inside)
     lat = lat.ravel()
     lon = lon.ravel()
     out = np.full((3, lat.size), np.nan)

@@ -484,24 +484,6 @@ class _Filter(ForwardFilter):
 
 
 def _lazy_filter(p: FusionProblem) -> ForwardFilter:
-    """A `_Filter` over `p` that scales each epoch's transition and process noise when it reaches it (instead
-    of two (K-1, n, n) copies): the same arithmetic, element by element."""
-    head = _sub(p, 0, 1, np.zeros(2, dtype=np.int64), field=p.map_field)
-    ff = _Filter(head)
-    ff.p = p
-    ff.phi = _Scaled(p.transition, ff.s, "phi")
-    ff.q = _Scaled(p.process_cov, ff.s, "q")
-    return ff
-
-
-class _Scaled:
-    """Phi_k or Q_k of a problem in normalized units, computed when indexed."""
-
-    def __init__(self, a: np.ndarray, s: np.ndarray, kind: str):
-        self.a, self.s, self.kind = a, s, kind
-
-    def __getitem__(self, k):
-        s = self.s
-        if self.kind == "phi":
-            return self.a[k] * s[None, :] / s[:, None]
-        return self.a[k] / (s[:, None] * s[None, :])
+    """The forward filter beside the windowed batch: a `_Filter` over `p` (`ForwardFilter` reads each epoch's
+    normalized transition when it reaches it, so it holds no (K-1, n, n) copy)."""
+    return _Filter(p)
