@@ -671,7 +671,7 @@ def test_map_sample_bad_points(case, grid_file, tmp_path, capsys):
 ])
 def test_bench_memory_bad_input(extra, word, capsys, monkeypatch):
     """`bench --memory` checks its options and the scenario before it starts the subprocess."""
-    from rapins_grav.studies import benchmark
+    from rapins_grav.studies import bench_memory as benchmark
 
     monkeypatch.setattr(benchmark, "measure_memory", lambda *a, **k: (_ for _ in ()).throw(SimulationStarted()))
     bad(capsys, ["bench", "--memory"] + extra, word)

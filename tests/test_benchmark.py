@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from rapins_grav.cli.main import main
-from rapins_grav.studies import benchmark as bm
+from rapins_grav.studies import bench_memory as bmem, benchmark as bm
 
 
 def test_navigator_and_error_model_rates_with_their_references():
@@ -33,8 +33,8 @@ def test_memory_of_a_mission_in_a_subprocess(capsys):
 
 
 def test_memory_of_a_failing_mission_is_reported(monkeypatch, capsys):
-    monkeypatch.setattr(bm, "_MEMORY_CHILD", "import sys; sys.exit('the mission failed here')")
-    r = bm.measure_memory(bm.SCENARIOS / "paper_damped.toml", [])
+    monkeypatch.setattr(bmem, "_MEMORY_CHILD", "import sys; sys.exit('the mission failed here')")
+    r = bmem.measure_memory(bm.SCENARIOS / "paper_damped.toml", [])
     assert r["status"] == "failed" and r["exit_code"] == 1 and r["error"] == "the mission failed here"
     assert main(["bench", "--memory"]) == 1
     assert "the mission failed (the mission failed here; exit status 1)" in capsys.readouterr().out

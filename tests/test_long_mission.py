@@ -192,7 +192,7 @@ def test_memory_bench_samples_the_run_and_draws_it(tmp_path, capsys):
     from rapins_grav.mission.config import load_scenario
     from rapins_grav.mission.check import check_scenario
     from rapins_grav.mission.run import run_stages
-    from rapins_grav.studies import benchmark as bm
+    from rapins_grav.studies import bench_memory as bmem, benchmark as bm
 
     fig = tmp_path / "memory.png"
     scen = bm.SCENARIOS / "paper_damped.toml"
@@ -207,7 +207,7 @@ def test_memory_bench_samples_the_run_and_draws_it(tmp_path, capsys):
     wall = [m[1] for m in rec["marks"]]
     assert wall == sorted(wall) and rec["run_cpu_s"] > 0
     assert all(m[3] > 0 for m in rec["marks"]) and max(m[3] for m in rec["marks"]) <= rec["peak_bytes"]
-    rows = bm.stage_memory(rec["marks"])
+    rows = bmem.stage_memory(rec["marks"])
     assert abs(sum(r[1] for r in rows) - rec["marks"][-1][2]) < 1e-6
 
 
