@@ -70,8 +70,6 @@ def joint_from_graph(graph, node_keys, scale_mgal: float, mean_mgal: np.ndarray,
     -------
     NodePosterior
     """
-    import gtsam
-
     keys = [int(k) for k in node_keys]
     mean = np.asarray(mean_mgal, dtype=float)
     diag = NodePosterior(mean, np.diag(np.asarray(sd_mgal, dtype=float) ** 2), False,
@@ -79,12 +77,60 @@ def joint_from_graph(graph, node_keys, scale_mgal: float, mean_mgal: np.ndarray,
     if not keys or len(keys) > MAX_JOINT_NODES:
         return diag
     try:
-        marg = gtsam.Marginals(graph, graph.optimize())
-        kv = gtsam.KeyVector(keys)
-        cov = np.asarray(marg.jointMarginalCovariance(kv).fullMatrix()) * scale_mgal ** 2
-    except RuntimeError:
-        return diag
-    return NodePosterior(mean, 0.5 * (cov + cov.T), True, "batch smoother: joint marginal covariance (GTSAM)")
+        cov, source = _joint_marginal(graph, keys), "batch smoother: joint marginal covariance (GTSAM)"
+    except RuntimeError:        # GTSAM's Cholesky pivots: "indeterminant linear system"
+        try:
+            cov = schur_covariance(graph, keys)
+        except (RuntimeError, np.linalg.LinAlgError):
+            return diag
+        source = "batch smoother: joint marginal covariance (QR: GTSAM on the epoch states, numpy on the nodes)"
+    return NodePosterior(mean, 0.5 * (cov + cov.T) * scale_mgal ** 2, True, source)
+
+
+def _joint_marginal(graph, keys) -> np.ndarray:
+    """GTSAM's joint marginal covariance of `keys` (dimension 1 each) in `graph`, its unknowns' units squared."""
+    import gtsam
+
+    marg = gtsam.Marginals(graph, graph.optimize())
+    return np.asarray(marg.jointMarginalCovariance(gtsam.KeyVector(keys)).fullMatrix())
+
+
+def schur_covariance(graph, keys) -> np.ndarray:
+    """The joint marginal covariance of `keys` by QR throughout: every other variable eliminated by GTSAM's QR (COLAMD
+    order), then the square-root information R of the remaining graph on the keys by numpy's QR, and
+    cov = R^-1 R^-T by triangular solves.
+
+    GTSAM's Marginals factorizes the whole system by Cholesky, whose pivots fail ("indeterminant linear system")
+    where a node's sparse prior has a tiny conditional sigma next to its neighbours (the normal equations square the
+    condition number); the batch's own elimination falls back to QR there, which Marginals cannot.
+
+    Parameters
+    ----------
+    graph : gtsam.GaussianFactorGraph
+        The linear system, in its own (normalized) unknowns.
+    keys : list of int
+        The variables kept, each of dimension 1 (the map-error nodes), in the order wanted.
+
+    Returns
+    -------
+    np.ndarray (len(keys), len(keys))
+        Their covariance, in the unknowns' units squared; LinAlgError if R is singular.
+    """
+    import gtsam
+    from scipy.linalg import solve_triangular
+
+    kept = set(int(k) for k in keys)
+    other = [int(k) for k in gtsam.KeyVector(graph.keys()) if int(k) not in kept]
+    rest = graph.eliminatePartialMultifrontal(other, gtsam.EliminateQR)[1] if other else graph
+    order = gtsam.Ordering()
+    for k in keys:
+        order.push_back(int(k))
+    a = np.asarray(rest.jacobian(order)[0])
+    r = np.linalg.qr(a, mode="r")
+    if a.shape[0] < len(keys) or not np.all(np.abs(np.diag(r)) > 0):
+        raise np.linalg.LinAlgError("the nodes' square-root information is singular")
+    r_inv = solve_triangular(r, np.eye(len(keys)))
+    return r_inv @ r_inv.T
 
 
 def extend_by_prior(field, joined: np.ndarray, mean_j: np.ndarray, cov_j: np.ndarray, source: str
