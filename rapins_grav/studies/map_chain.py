@@ -96,7 +96,9 @@ def map_rms_along(res, maps: dict, step: int = 60) -> tuple[dict, dict]:
 
 
 def fused(res) -> dict:
-    """{solver: {"rms_m", "nees_median", "nees_median_unchecked", "unverified_fraction"}} of a run's summary.
+    """{solver: {"rms_m", "nees_median", "nees_median_unchecked", "unverified_fraction", ...}} of a run's summary
+    (also its NEES mean, sigma RMS, quarter RMS and final error, m, and the false-fix check's alert and departure
+    windows, for the per-seed look).
 
     "nees_median" is the reported solution's, after the false-fix check; "nees_median_unchecked" the solver's own
     covariance, before it. The online solver's check is causal: until its departure from the INS is verified
@@ -110,7 +112,10 @@ def fused(res) -> dict:
         ig = b.get("integrity") or {}
         out[s] = {"rms_m": b["position_error_m"]["rms"], "nees_median": b["nees_median"],
                   "nees_median_unchecked": (ig.get("unchecked") or {}).get("nees_median", b["nees_median"]),
-                  "unverified_fraction": ig.get("unverified_epoch_fraction", 0.0)}
+                  "unverified_fraction": ig.get("unverified_epoch_fraction", 0.0),
+                  "nees_mean": b.get("nees_mean"), "sigma_m_rms": b.get("sigma_m_rms"),
+                  "quarter_rms_m": b.get("quarter_rms_m"), "final_m": b["position_error_m"].get("final"),
+                  "alert": ig.get("alert"), "departure_windows": ig.get("departure_windows")}
     return out
 
 
@@ -148,7 +153,10 @@ def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -
 def table(recs: list) -> str:
     """Markdown: medians over the seeds per mission (map RMS along its route, fused RMS, NEES median after and
     before the false-fix check and the fraction of epochs it left unverified; the 95 % coverage of the last
-    posterior's sigma along the route, mean over the seeds)."""
+    posterior's sigma along the route, mean over the seeds); then per mission and solver the seeds improved, the
+    reported NEES mean over the epochs (mean over the seeds) and the pooled ratio 2 E[err^2] / E[sigma^2] over the
+    seeds (2 for a consistent horizontal covariance; the per-run NEES median scatters widely between seeds, since
+    one run's error is strongly correlated in time)."""
     lines = ["| mission | solver | map RMS stock | after m1 | after m2 | 95 % coverage (last posterior) | "
              "fused RMS stock (m) | on posterior (m) | ratio | NEES median stock | on posterior | "
              "before the check: stock / posterior | unverified epochs: stock / posterior |",
@@ -173,6 +181,19 @@ def table(recs: list) -> str:
                          f"{med([r['posterior'][s]['nees_median_unchecked'] for r in rs]):.2f} | "
                          f"{med([r['stock'][s]['unverified_fraction'] for r in rs]):.2f} / "
                          f"{med([r['posterior'][s]['unverified_fraction'] for r in rs]):.2f} |")
+    lines += ["", "| mission | solver | seeds improved | NEES mean stock | on posterior | pooled 2 E[err^2] / E[sigma^2]: "
+              "stock / posterior |", "|---|---|---|---|---|---|"]
+    for m in ("m2", "m3"):
+        rs = [r[m] for r in recs if m in r and r[m]["stock"].get(SOLVERS[0], {}).get("nees_mean") is not None]
+        for s in SOLVERS if rs else ():
+            pooled = [2.0 * np.mean([r[k][s]["rms_m"] ** 2 for r in rs]) / np.mean([r[k][s]["sigma_m_rms"] ** 2
+                                                                                  for r in rs])
+                      for k in ("stock", "posterior")]
+            better = sum(r["posterior"][s]["rms_m"] < r["stock"][s]["rms_m"] for r in rs)
+            lines.append(f"| {m[1]} | {s} | {better} of {len(rs)} | "
+                         f"{np.mean([r['stock'][s]['nees_mean'] for r in rs]):.2f} | "
+                         f"{np.mean([r['posterior'][s]['nees_mean'] for r in rs]):.2f} | "
+                         f"{pooled[0]:.2f} / {pooled[1]:.2f} |")
     return "\n".join(lines)
 
 
