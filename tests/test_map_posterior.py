@@ -206,3 +206,64 @@ def test_node_posteriors_agree_with_their_solvers_and_the_prior_extension_is_exa
     ext = extend_by_prior(field, joined, np.zeros(joined.size), c[np.ix_(joined, joined)], "prior")
     np.testing.assert_allclose(ext.cov_mgal2, c, atol=1e-8 * c.max())
     assert np.all(ext.mean_mgal == 0.0)
+
+
+def _chain_graph(rng, n_epochs=6, n=3, n_nodes=5):
+    """A small linear system like the batch's: an epoch chain (dimension n), nodes with a Vecchia-like prior, and
+    rows on one epoch and two nodes; unit noise. Returns (graph, node keys, the dense covariance of the nodes)."""
+    import gtsam
+
+    unit = gtsam.noiseModel.Unit.Create
+    g = gtsam.GaussianFactorGraph()
+    g.push_back(gtsam.JacobianFactor(0, np.eye(n), np.zeros(n), unit(n)))
+    for k in range(1, n_epochs):
+        g.push_back(gtsam.JacobianFactor(k - 1, -np.eye(n) - 0.1 * rng.standard_normal((n, n)), k, np.eye(n),
+                                         np.zeros(n), unit(n)))
+    nodes = list(range(100, 100 + n_nodes))
+    g.push_back(gtsam.JacobianFactor(nodes[0], np.eye(1), np.zeros(1), unit(1)))
+    for i in range(1, n_nodes):
+        g.push_back(gtsam.JacobianFactor(nodes[i], np.eye(1) / 0.6, nodes[i - 1], -0.8 * np.eye(1) / 0.6,
+                                         np.zeros(1), unit(1)))
+    for k in range(n_epochs):
+        i = k % (n_nodes - 1)
+        g.push_back(gtsam.JacobianFactor(k, rng.standard_normal((1, n)), nodes[i], -0.7 * np.eye(1), nodes[i + 1],
+                                         -0.3 * np.eye(1), np.zeros(1), unit(1)))
+    order = gtsam.Ordering()
+    for k in [*range(n_epochs), *nodes]:
+        order.push_back(k)
+    full = np.linalg.inv(g.hessian(order)[0])
+    return g, nodes, full[n * n_epochs:, n * n_epochs:]
+
+
+def test_the_qr_joint_marginal_is_the_dense_inverse_and_gtsams():
+    from rapins_grav.estimation.node_posterior import _joint_marginal, schur_covariance
+
+    g, nodes, ref = _chain_graph(np.random.default_rng(0))
+    c = schur_covariance(g, nodes)
+    np.testing.assert_allclose(c, ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(c, _joint_marginal(g, nodes), rtol=1e-9, atol=1e-12)
+
+
+def test_the_joint_marginal_where_gtsams_cholesky_fails(monkeypatch):
+    """The 3 h stock survey of seed 2: GTSAM's Marginals reports an indeterminant system; the node posterior is
+    still the joint one (by QR), and its node sigmas are the batch's per-node marginals (its QR Bayes tree)."""
+    import rapins_grav.estimation.batch as batch
+    from rapins_grav.estimation import node_posterior as npo
+    from rapins_grav.mission.map_posterior import FILE_NAME
+    from rapins_grav.studies import map_chain as mc
+
+    seen = []
+
+    def record(graph, keys, scale, mean, sd):
+        with pytest.raises(RuntimeError):
+            npo._joint_marginal(graph, [int(k) for k in keys])
+        post = npo.joint_from_graph(graph, keys, scale, mean, sd)
+        seen.append((post, np.asarray(sd)))
+        return post
+
+    monkeypatch.setattr(batch, "joint_from_graph", record)
+    r = mc.run_mission(mc.SURVEY, 2, ["duration_h=3"])
+    (post, sd), = seen
+    assert post.joint and "QR" in post.source
+    np.testing.assert_allclose(post.sd_mgal, sd, rtol=1e-6)
+    assert "QR" in r.products[FILE_NAME].attrs["node_posterior"]
