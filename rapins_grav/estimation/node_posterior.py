@@ -4,8 +4,9 @@ Both solvers estimate the nodes n (mGal, `estimation.map_field`) with the epoch 
 Gaussian N(mean, cov) over the nodes:
 
   * batch smoother: the smoothed node means and the joint marginal covariance of the node keys in the final (IRLS-
-    weighted) linear system, from GTSAM's ``Marginals.jointMarginalCovariance`` (the epoch states marginalized);
-    with more than `MAX_JOINT_NODES` nodes only the per-node marginals (a diagonal covariance, ``joint=False``);
+    weighted) linear system, from GTSAM's ``Marginals.jointMarginalCovariance`` (the epoch states marginalized),
+    or where its Cholesky factorization fails by QR throughout (`schur_covariance`); with more than
+    `MAX_JOINT_NODES` nodes only the per-node marginals (a diagonal covariance, ``joint=False``);
   * online (fixed-lag) smoother: each node's mean when it leaves the window or at the end; the covariance of the
     nodes the rows touched is the final joint covariance of the covariance-form filter fed the same rows (the nodes
     are static states, so the filter's covariance after the last row is their posterior given every row); a node no
@@ -53,7 +54,8 @@ class NodePosterior:
 def joint_from_graph(graph, node_keys, scale_mgal: float, mean_mgal: np.ndarray, sd_mgal: np.ndarray
                      ) -> NodePosterior:
     """The batch smoother's node posterior from its final linear system: the joint marginal covariance of the
-    node keys by ``gtsam.Marginals``; beyond MAX_JOINT_NODES nodes, or if GTSAM fails, the per-node marginals.
+    node keys by ``gtsam.Marginals``, by `schur_covariance` where GTSAM's Cholesky fails; beyond MAX_JOINT_NODES
+    nodes, or if both fail, the per-node marginals.
 
     Parameters
     ----------
