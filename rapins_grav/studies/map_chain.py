@@ -181,8 +181,8 @@ def table(recs: list) -> str:
                          f"{med([r['posterior'][s]['nees_median_unchecked'] for r in rs]):.2f} | "
                          f"{med([r['stock'][s]['unverified_fraction'] for r in rs]):.2f} / "
                          f"{med([r['posterior'][s]['unverified_fraction'] for r in rs]):.2f} |")
-    lines += ["", "| mission | solver | seeds improved | NEES mean stock | on posterior | pooled 2 E[err^2] / E[sigma^2]: "
-              "stock / posterior |", "|---|---|---|---|---|---|"]
+    lines += ["", "| mission | solver | seeds improved | NEES mean stock | on posterior | "
+              "pooled 2 E[err^2] / E[sigma^2]: stock / posterior |", "|---|---|---|---|---|---|"]
     for m in ("m2", "m3"):
         rs = [r[m] for r in recs if m in r and r[m]["stock"].get(SOLVERS[0], {}).get("nees_mean") is not None]
         for s in SOLVERS if rs else ():
