@@ -142,3 +142,18 @@ def test_online_nees_on_a_posterior_map_is_its_covariance_before_the_causal_chec
         checked.append(f["nees_median"])
     assert 0.4 <= np.median(own) <= 2.8, own
     assert np.median(checked) < 0.4, checked      # the check's inflation, not the solver's covariance
+
+
+def test_the_table_pools_the_seeds_errors_against_their_sigmas():
+    """The second table: seeds improved, and 2 E[err^2] / E[sigma^2] over the seeds (2 when each run's sigma is
+    its error's): two seeds with error = sigma give 2.00 whatever the scatter of their per-run NEES medians."""
+    def run(rms, sig):
+        return {"rms_m": rms, "nees_median": 0.3, "nees_median_unchecked": 0.3, "unverified_fraction": 0.0,
+                "nees_mean": 1.0, "sigma_m_rms": sig}
+
+    recs = [{"seed": s, "m2": {"map_rms_mgal": {"stock": 2.0, "m1": 1.0}, "map_coverage95": {"m1": 0.95},
+                               "stock": {k: run(a, a) for k in mc.SOLVERS},
+                               "posterior": {k: run(b, 2 * b) for k in mc.SOLVERS}}}
+            for s, a, b in ((1, 100.0, 80.0), (2, 300.0, 310.0))]
+    row = [ln for ln in mc.table(recs).splitlines() if ln.startswith("| 2 | batch | 1 of 2")]
+    assert row and row[0].endswith("| 2.00 / 0.50 |"), row
