@@ -102,9 +102,9 @@ def schur_covariance(graph, keys) -> np.ndarray:
     order), then the square-root information R of the remaining graph on the keys by numpy's QR, and
     cov = R^-1 R^-T by triangular solves.
 
-    GTSAM's Marginals factorizes the whole system by Cholesky, whose pivots fail ("indeterminant linear system")
-    where a node's sparse prior has a tiny conditional sigma next to its neighbours (the normal equations square the
-    condition number); the batch's own elimination falls back to QR there, which Marginals cannot.
+    GTSAM's Marginals factorizes the whole system by Cholesky on the normal equations, which square its condition
+    number; its pivots can fail there ("indeterminant linear system", at a node's key) where QR does not. The
+    batch's own elimination falls back to QR in that case; Marginals cannot.
 
     Parameters
     ----------
