@@ -88,3 +88,22 @@ def test_no_fork_without_a_free_core(monkeypatch):
     assert not forked.two_cores()
     monkeypatch.setattr(forked.os, "getloadavg", lambda: (1.2, 1.0, 1.0))
     assert forked.two_cores()
+
+
+def test_a_fork_that_fails_leaves_the_work_to_the_parent(monkeypatch):
+    """os.fork raising (ENOMEM, a process limit) gives a job that did not deliver, with its pipe closed, so the
+    caller does the work itself instead of failing the run."""
+    import os
+
+    from rapins_grav.mission.forked import Forked
+
+    before = len(os.listdir("/proc/self/fd"))
+
+    def no_fork():
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(os, "fork", no_fork)
+    job = Forked(lambda: 1)
+    assert job.result() == (False, None)
+    job.cancel()
+    assert len(os.listdir("/proc/self/fd")) == before

@@ -228,7 +228,7 @@ def screen_map(values: np.ndarray, *, z_threshold: float = 4.0, r: int = WINDOW,
         # excluding a real sharp feature's peak must not make its flanks look like blunders one after another
         if e_all is None:
             e_all = np.where(np.isfinite(e), e, 0.0)
-        near = ndimage.maximum_filter(flagged, size=2 * r + 1, mode="constant")
+        near = _dilate(flagged, 2 * r + 1)
         new = (az > z_threshold) & peak & ((np.abs(e_all) / scale > z_threshold) | ~near)
         if not new.any():
             break

@@ -13,6 +13,7 @@ import os
 import pickle
 import signal
 import sys
+import traceback
 
 
 def two_cores() -> bool:
@@ -43,10 +44,16 @@ class Forked:
     """
 
     def __init__(self, fn):
+        self._pid, self._read_fd = 0, -1
         read_fd, write_fd = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
-        pid = os.fork()
+        try:
+            pid = os.fork()
+        except OSError:                             # no child (ENOMEM, a process limit): result() says so
+            os.close(read_fd)
+            os.close(write_fd)
+            return
         if pid == 0:                                # the child: only the pipe, then os._exit
             code = 1
             try:
@@ -55,15 +62,21 @@ class Forked:
                 with os.fdopen(write_fd, "wb") as fh:
                     fh.write(data)
                 code = 0
+            except BaseException:                   # said on stderr: the parent then does the work itself
+                traceback.print_exc()
+                sys.stderr.flush()
             finally:
                 os._exit(code)
         os.close(write_fd)
         self._pid, self._read_fd = pid, read_fd
 
     def result(self) -> tuple[bool, object]:
-        """Wait for the child: (True, fn's result), or (False, None) when it did not deliver (fn raised, its result
-        did not pickle, the child was killed)."""
-        with os.fdopen(self._read_fd, "rb") as fh:
+        """Wait for the child: (True, fn's result), or (False, None) when it did not deliver (the fork failed, fn
+        raised, its result did not pickle, the child was killed)."""
+        if not self._pid:
+            return False, None
+        fd, self._read_fd = self._read_fd, -1
+        with os.fdopen(fd, "rb") as fh:
             data = fh.read()
         _, status = os.waitpid(self._pid, 0)
         self._pid = 0
@@ -80,7 +93,6 @@ class Forked:
             os.kill(self._pid, signal.SIGTERM)
             os.waitpid(self._pid, 0)
             self._pid = 0
-            try:
+            if self._read_fd >= 0:
                 os.close(self._read_fd)
-            except OSError:                         # closed by result() already
-                pass
+                self._read_fd = -1

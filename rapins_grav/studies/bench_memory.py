@@ -155,9 +155,11 @@ def plot_memory(record: dict, path: str | Path, *, limit_gb: float | None = None
                  "CPU s per mission hour)", fontsize=9)
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    path.with_suffix(".json").write_text(json.dumps(record) + "\n")
+    from rapins_grav.mission.figures import save_figure
+    from rapins_grav.mission.outputs import write_json
+
+    save_figure(fig, path)
+    write_json(record, path.with_suffix(".json"))
     return path
 
 
