@@ -448,12 +448,6 @@ def _with_monitor(sol: FusionSolution, mon: Monitor, lam_epoch: np.ndarray) -> F
                    monitor_scale=np.asarray(lam_epoch, float))
 
 
-def _solution(p, s, y, cov_y, iterations, converged, message, timing, update_time=None) -> FusionSolution:
-    ij = [p.i_north, p.i_east]
-    return _solution_of(p, s, y, np.einsum("kii->ki", cov_y), cov_y[:, ij][:, :, ij], iterations, converged,
-                        message, timing, update_time)
-
-
 def _solution_of(p, s, y, var_y, pos_y, iterations, converged, message, timing, update_time=None
                  ) -> FusionSolution:
     """The FusionSolution of normalized means y (K, n), marginal variances var_y (K, n) and position blocks pos_y
