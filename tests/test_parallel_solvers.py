@@ -9,8 +9,8 @@ from rapins_grav.mission import forked
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.run import run_scenario
 
-pytestmark = pytest.mark.skipif(not (hasattr(forked.os, "fork") and (forked.os.cpu_count() or 1) >= 2),
-                                reason="needs os.fork and two cores")
+pytestmark = pytest.mark.skipif(not (hasattr(forked.os, "fork") and forked.usable_cores() >= 2),
+                                reason="needs os.fork and two cores this process may use")
 
 
 @pytest.fixture(autouse=True)

@@ -24,7 +24,7 @@ def two_cores() -> bool:
     in one process there."""
     if not hasattr(os, "fork"):
         return False
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = usable_cores()
     if cores < 2:
         return False
     try:
@@ -32,6 +32,11 @@ def two_cores() -> bool:
     except (AttributeError, OSError):
         return True
     return load < cores - 0.5
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system has one, else the machine's count)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 class Forked:
