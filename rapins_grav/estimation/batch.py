@@ -299,12 +299,14 @@ def _engine(p: FusionProblem, window_h: float, above_h: float | None):
 
 
 def _normalized(q: FusionProblem, like: Normalized) -> Normalized:
-    """Normalized(q), sharing `like`'s whitened prior and process factors (and its linear base graph, once built)
-    when q differs from like.p only in the measurements' noise or node reference, as a pass's or a monitor round's
-    problem does: the same numbers without whitening every epoch's process noise again."""
+    """Normalized(q), sharing `like`'s whitened prior and process factors and its linear base graph (built on
+    `like` first, so that every pass and monitor round made from the same `like` shares one) when q differs from
+    like.p only in the measurements' noise or node reference, as a pass's or a monitor round's problem does: the
+    same numbers without whitening every epoch's process noise and building the base graph again."""
     a, b = q, like.p
     if all(getattr(a, f) is getattr(b, f) for f in ("transition", "process_cov", "prior_cov", "prior_mean",
                                                       "meas_epoch", "epoch_time_s", "map_field")):
+        _base_graph(like)
         nz = copy.copy(like)
         nz.p = q
         return nz
