@@ -418,19 +418,22 @@ def _forward(nz: Normalized, y, yn, rows: _Rows, make_filter=ForwardFilter, sche
     nu = np.full(p.n_meas, np.nan)
     s = np.full(p.n_meas, np.nan)
     ij = [p.i_north, p.i_east]
+    pos_ix, pos_scale = np.ix_(ij, ij), np.outer(nz.s[ij], nz.s[ij])
     pos = np.empty((p.n_epochs, 2, 2))
     retire = schedule(p.map_field, rows.ids, rows.inside, nz.bounds)
+    aw, anw = sw[:, None] * rows.a, sw[:, None] * rows.an / nz.s_node     # (the same products as row by row)
+    bounds, inside = nz.bounds.tolist(), rows.inside.tolist()
     for k in range(p.n_epochs):
         if k:
             ff.predict()
-        for j in range(nz.bounds[k], nz.bounds[k + 1]):
-            if not rows.inside[j]:
+        for j in range(bounds[k], bounds[k + 1]):
+            if not inside[j]:
                 continue
             ff.add_nodes(rows.ids[j])
-            nu[j], s[j] = ff.update(sw[j] * rows.a[j], rows.ids[j], sw[j] * rows.an[j] / nz.s_node,
-                                    resid=float(z[j]))
-        pos[k] = ff.P_x[np.ix_(ij, ij)] * np.outer(nz.s[ij], nz.s[ij])
-        ff.retire(retire[k])
+            nu[j], s[j] = ff.update(aw[j], rows.ids[j], anw[j], resid=float(z[j]))
+        pos[k] = ff.P_x[pos_ix] * pos_scale
+        if retire[k].size:
+            ff.retire(retire[k])
     return nu, s, pos
 
 

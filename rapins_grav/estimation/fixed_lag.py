@@ -280,6 +280,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     var_out = np.full((K, n), np.nan)
     ij = [p.i_north, p.i_east]
     pos_out = np.full((K, 2, 2), np.nan)
+    s2, pos_ix, pos_scale = nz.s ** 2, np.ix_(ij, ij), np.outer(nz.s[ij], nz.s[ij])
     upd_t = np.full(K, np.nan)
     messages, skipped = [], 0
     window = _Window()
@@ -349,8 +350,8 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             y_prev = smoother.estimate(k)
             y_out[k] = y_prev
             cov_prev = ff.P_x
-            var_out[k] = np.diag(cov_prev) * nz.s ** 2
-            pos_out[k] = cov_prev[np.ix_(ij, ij)] * np.outer(nz.s[ij], nz.s[ij])
+            var_out[k] = np.diag(cov_prev) * s2
+            pos_out[k] = cov_prev[pos_ix] * pos_scale
             upd_t[k] = time.perf_counter() - t0
             if progress is not None:
                 progress(k, K)

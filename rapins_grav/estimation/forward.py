@@ -139,11 +139,14 @@ class ForwardFilter:
     def add_nodes(self, ids: np.ndarray):
         """Nodes `ids` join if not in yet (in the field's creation order), with their Vecchia conditional (prior
         mean zero)."""
+        c = self.col[ids]
+        if c.size == 0 or c.min() >= 0:                   # every node in already (most rows)
+            return
         f = self.f
-        back = np.unique(ids[self.col[ids] == -2])
+        back = np.unique(ids[c == -2])
         if back.size:
             self._reenter(back)
-        new = np.unique(ids[self.col[ids] == -1])
+        new = np.unique(ids[c == -1])
         if not new.size:
             return
         self._reserve(self.m + new.size)

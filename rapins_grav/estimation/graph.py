@@ -57,14 +57,25 @@ class Normalized:
         """W_k with W_k^T W_k = (S^-1 Q_k S^-1)^-1, (K-1, n, n)."""
         return whitening(self.q) if self.p.n_epochs > 1 else np.zeros((0, self.p.n_states, self.p.n_states))
 
+    EPOCH_CHUNK = 64    # `epoch` computes this many transitions at once (one batched eigh: the same bits)
+
     def epoch(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(phi[k], q[k], wq[k]) of the transition k -> k+1, the same numbers computed for this epoch alone unless
-        the whole arrays exist."""
-        d, s = self.__dict__, self.s
-        phi = d["phi"][k] if "phi" in d else self.p.transition[k] * s[None, :] / s[:, None]
-        q = d["q"][k] if "q" in d else self.p.process_cov[k] / (s[:, None] * s[None, :])
-        wq = d["wq"][k] if "wq" in d else whitening(q)
-        return phi, q, wq
+        """(phi[k], q[k], wq[k]) of the transition k -> k+1: the rows of the whole arrays if they exist, else the
+        same numbers computed for the EPOCH_CHUNK epochs from k on at once and kept until k leaves them (the fixed-
+        lag smoother asks in order; memory stays one chunk)."""
+        d = self.__dict__
+        if "phi" in d and "q" in d and "wq" in d:
+            return d["phi"][k], d["q"][k], d["wq"][k]
+        c = getattr(self, "_chunk", None)
+        if c is None or not (c[0] <= k < c[0] + len(c[1])):
+            s = self.s
+            sl = slice(k, min(k + self.EPOCH_CHUNK, self.p.n_epochs - 1))
+            phi = d["phi"][sl] if "phi" in d else self.p.transition[sl] * s[None, None, :] / s[None, :, None]
+            q = d["q"][sl] if "q" in d else self.p.process_cov[sl] / (s[None, :, None] * s[None, None, :])
+            wq = d["wq"][sl] if "wq" in d else whitening(q)
+            c = self._chunk = (k, phi, q, wq)
+        i = k - c[0]
+        return c[1][i], c[2][i], c[3][i]
 
     def base_graph(self) -> gtsam.GaussianFactorGraph:
         """Prior, process and (spatial model) node-prior factors in absolute form (linear: built once)."""
