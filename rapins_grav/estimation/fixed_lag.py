@@ -47,18 +47,14 @@ import numpy as np
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.fixed_lag_engine import Engine, Zeros, container, new_smoother
+from rapins_grav.estimation.fixed_lag_rows import Rows, Subset
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized, linear_factors
 from rapins_grav.estimation.node_posterior import NodePosterior, extend_by_prior
 from rapins_grav.estimation.map_error import model_of
 from rapins_grav.estimation.measurement_model import gradient_term_variance
-from rapins_grav.estimation.problem import (
-    FusionProblem,
-    FusionSolution,
-    robust_weight,
-    true_position,
-)
+from rapins_grav.estimation.problem import FusionProblem, FusionSolution
 
 
 NODE_RETIRE_S = 86400.0
@@ -159,69 +155,6 @@ class _NodeState:
             self.value[ids] = smoother.estimates(self.key[ids].tolist())
 
 
-class _Rows:
-    """Gravity rows evaluated at given states, vectorized: the predicted value h, the whitened residual r, the
-    normalized rows a (epoch state) and an (stencil nodes `ids`), validity, and the IRLS-weighted rows in absolute
-    form (aw, anw, bw: sqrt(w) (A u - r)) that both the smoother and the monitor's filter take. `lam` multiplies
-    the measurement variances (the monitor's adaptation); `sub`: the rows' `_Subset` at y_rows if the caller has
-    it."""
-
-    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes: _NodeState, lam=1.0,
-                 extra_var=0.0, sub: _Subset | None = None):
-        p = nz.p
-        self.js = js
-        x = y_rows * nz.s
-        sub = _Subset(p, js, x) if sub is None else sub
-        lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
-        self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
-        h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.value * nz.s_node)
-        inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
-        self.ids, self.node_val = ids, nodes.value[ids]
-        self.an = jn * nz.s_node / self.sig[:, None]
-        self.h = h
-        self.r = (h - p.meas_value_mgal[js]) / self.sig
-        self.a = jac * nz.s[None, :] / self.sig[:, None]
-        self.inside = inside
-        self.y = y_rows
-        rr = np.where(inside, self.r, 0.0)
-        sw = np.sqrt(robust_weight(rr, p.robust, p.robust_k)) * inside
-        self.aw = self.a * sw[:, None]
-        self.bw = sw * (np.einsum("mi,mi->m", self.a, y_rows) - rr)
-        self.anw = self.an * sw[:, None]
-        self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
-
-    def factors(self, nz: Normalized, ks: np.ndarray, nodes: _NodeState, zeros: Zeros) -> list:
-        """The weighted rows as LinearContainerFactors, for the inside rows (the map-error model's row factors)."""
-        model = model_of(nz.p)
-        out = []
-        for m in np.flatnonzero(self.inside):
-            f, dims = model.row_factor(nz, int(ks[m]), self.aw[m], self.anw[m], self.bw[m:m + 1], self.ids[m],
-                                       nodes.key, zeros)
-            out.append(container(f, dims, zeros))
-        return out
-
-    def take(self, idx: np.ndarray) -> "_Rows":
-        """The rows at `idx`, every per-row array indexed alike."""
-        sub = _Rows.__new__(_Rows)
-        for name in ("js", "sig", "h", "r", "a", "inside", "y", "aw", "bw", "ids", "an", "node_val", "anw"):
-            v = getattr(self, name)
-            setattr(sub, name, None if v is None else v[idx])
-        return sub
-
-
-class _Subset:
-    """Measurements `js` of a problem with the fields the measurement model reads (no validation, no copy of the
-    model); map-error nodes are read at the linearization point (the true position implied by x)."""
-
-    def __init__(self, p: FusionProblem, js: np.ndarray, x: np.ndarray):
-        self.meas_lat_ins_rad = p.meas_lat_ins_rad[js]
-        self.meas_lon_ins_rad = p.meas_lon_ins_rad[js]
-        self.meas_linear = p.meas_linear[js]
-        self.map_sample, self.map_field, self.i_north, self.i_east = p.map_sample, p.map_field, p.i_north, p.i_east
-        self.node_ref = p.node_ref[js] if p.node_ref is not None else np.column_stack(
-            true_position(self.meas_lat_ins_rad, self.meas_lon_ins_rad, x[:, p.i_north], x[:, p.i_east]))
-
-
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
                      relinearize_tol: float = 0.05, relinearize_grad_tol: float = 0.02, relinearize_every: int = 4,
                      relinearize_window: int = 12, block_s: float | None = None,
@@ -318,14 +251,14 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             rows = None
             if js.size:
                 y_rows = np.repeat(y_pred[None, :], js.size, axis=0)
-                sub = _Subset(p, js, y_rows * nz.s)
-                stencil = model.node_rows_at(sub.node_ref[:, 0], sub.node_ref[:, 1])[0].ravel()
+                sub = Subset(p, js, y_rows * nz.s)
+                stencil = sub.stencil(model)
                 nodes.read(smoother, stencil)
                 nodes.ensure(stencil, graph, theta, stamps, t_now)
                 lam = mon.scale if mon is not None else 1.0
                 lam_out[k] = lam
                 extra = _gradient_term(p, nz, cov_prev, k, phi_k, q_k)
-                rows = _Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra, sub=sub)
+                rows = Rows(nz, js, y_rows, nodes, lam=lam, extra_var=extra, sub=sub)
                 _filter_rows(ff, mon, rows, p, nz)
                 last_fed[rows.ids[rows.inside].ravel()] = p.epoch_time_s[k]
                 if not np.all(rows.inside):
@@ -409,7 +342,7 @@ def _gradient_term(p: FusionProblem, nz: Normalized, cov_prev, k: int, phi, q) -
     return gradient_term_variance(p.meas_grad_var, tr_pos)
 
 
-def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: _Rows, p: FusionProblem, nz: Normalized):
+def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: Rows, p: FusionProblem, nz: Normalized):
     """Feed the epoch's weighted rows to the forward filter (its innovations before the update go to the monitor)."""
     for m in np.flatnonzero(rows.inside):
         ff.add_nodes(rows.ids[m])
@@ -429,7 +362,7 @@ class _Window:
         for name in self.FIELDS:
             setattr(self, name, [])
 
-    def add(self, smoother, rows: _Rows, ks: np.ndarray):
+    def add(self, smoother, rows: Rows, ks: np.ndarray):
         """Record the inside rows of `rows` (epochs `ks`) with their factor slots in the smoother."""
         keep = np.flatnonzero(rows.inside)
         if not keep.size:
@@ -474,7 +407,7 @@ class _Window:
         sig = np.array(self.sig)[cand]
         ids = np.array([self.ids[c] for c in cand])
         nodes.read(smoother, ids.ravel())
-        rows = _Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
+        rows = Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
         a_old = np.array([self.a[c] for c in cand])
         y_old = np.array([self.y[c] for c in cand])
         h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - y_old) * sig

@@ -148,9 +148,14 @@ def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
     """The batch smoother on `problem` (`estimation.batch.smooth_batch` with `kwargs`, best of `repeats`, CPU
     time) against the engine on the same graphs: every linear system it handed to GTSAM (recorded in one more run)
     solved again bare, in the same ordering and factorization (the Gauss-Newton steps' optimize and the marginals'
-    elimination)."""
+    elimination), plus the marginal covariances the batch must report (every epoch's and every node's) from the
+    last system's Bayes tree by the cheaper of two routes, both timed here: GTSAM's own per-key
+    `GaussianBayesTree.marginalCovariance` (once: it costs several times the other) and one top-down pass over the
+    cliques (`estimation.graph.tree_marginals`, the batch's). The solves alone omit work the solution cannot skip;
+    GTSAM's per-key route alone would be a reference a faster marginal pass beats by construction: the cheaper of
+    the two is the floor. ``ratio`` is against solves + marginals, ``ratio_solves`` against the solves alone."""
     from rapins_grav.estimation import batch
-    from rapins_grav.estimation.graph import Normalized
+    from rapins_grav.estimation.graph import Normalized, tree_marginals
     from rapins_grav.estimation.map_error import model_of
 
     kw = {k: v for k, v in kwargs.items() if k != "progress"}
@@ -173,10 +178,20 @@ def bench_batch(problem, kwargs: dict, repeats: int = 2) -> dict:
         for g, what in rec:
             model.eliminate(nz, g, g.optimize if what == "optimize" else g.eliminateMultifrontal)
 
-    t_bare = best_of(bare, repeats, time.process_time)
-    K = problem.n_epochs
+    t_solves = best_of(bare, repeats, time.process_time)
+    K, n = problem.n_epochs, problem.n_states
+    last = [g for g, what in rec if what != "optimize"][-1:]
+    t_tree = t_gtsam = 0.0
+    if last:
+        bt = model.eliminate(nz, last[0], last[0].eliminateMultifrontal)
+        keys = list(range(K)) + [int(k) for k in nz.node_keys]
+        t_tree = best_of(lambda: tree_marginals(bt, keys, lambda k: n if k < K else 1), repeats, time.process_time)
+        t_gtsam = best_of(lambda: [bt.marginalCovariance(k) for k in keys], 1, time.process_time)
+    t_bare = t_solves + min(t_tree, t_gtsam)
     return {"epochs": K, "seconds": t, "ms_per_epoch": 1e3 * t / K, "bare_ms_per_epoch": 1e3 * t_bare / K,
-            "solves": len(rec), "ratio": t / t_bare}
+            "solves_ms_per_epoch": 1e3 * t_solves / K, "marginals_tree_ms_per_epoch": 1e3 * t_tree / K,
+            "marginals_gtsam_ms_per_epoch": 1e3 * t_gtsam / K, "solves": len(rec), "ratio": t / t_bare,
+            "ratio_solves": t / t_solves}
 
 
 class Captured:

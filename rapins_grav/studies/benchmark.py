@@ -4,7 +4,8 @@ Not a test: numbers, not pass/fail. A shared or loaded machine slows everything 
 row carries a reference timed in the same call (the navigator against the same loop in plain Python, the batched
 error-model discretization against one matrix exponential per epoch, the online and the batch smoother against
 the engine on the same graphs -- every update or linear solve they handed to GTSAM, replayed bare, the online one
-reading the newest key's marginal each epoch as an online solution must, both in CPU time --, the sweep against one
+reading the newest key's marginal each epoch as an online solution must, the batch one with the marginals the batch
+reports (the cheaper of GTSAM's per-key route and one pass over the Bayes tree), both in CPU time --, the sweep against one
 mission in this process): the ratios can be compared across commits and machines, the absolute figures only on the
 same quiet machine. The load average is printed with the table.
 
@@ -333,8 +334,11 @@ def main(args=None) -> int:
             bt = bench_batch(*ms["calls"]["smooth_batch"])
             show((f"batch smoother ({K} epochs, {ms['hours']:g} h), CPU time",
                   f"{bt['ms_per_epoch']:.2f} ms/epoch, {_xrt(T / bt['seconds'])}",
-                  f"the same {bt['solves']} linear solves bare in GTSAM: {bt['bare_ms_per_epoch']:.2f} ms/epoch "
-                  f"-> batch / bare {bt['ratio']:.2f}"))
+                  f"the same {bt['solves']} linear solves bare in GTSAM {bt['solves_ms_per_epoch']:.2f} ms/epoch "
+                  f"+ the marginals it reports, the cheaper of GTSAM's per-key "
+                  f"{bt['marginals_gtsam_ms_per_epoch']:.2f} and one pass over the Bayes tree "
+                  f"{bt['marginals_tree_ms_per_epoch']:.2f}: {bt['bare_ms_per_epoch']:.2f} ms/epoch -> batch / bare "
+                  f"{bt['ratio']:.2f} (/ solves alone {bt['ratio_solves']:.2f})"))
         if "smooth_fixed_lag" in ms["calls"]:
             fl = bench_fixed_lag(*ms["calls"]["smooth_fixed_lag"])
             show((f"online (fixed-lag) smoother ({K} epochs), CPU time",

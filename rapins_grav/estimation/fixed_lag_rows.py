@@ -1,0 +1,102 @@
+"""The online smoother's gravity rows (`estimation.fixed_lag`): a set of measurements evaluated at given states in
+one vectorized call of the map-error model, weighted by the robust kernel, in the absolute form both the smoother
+and its forward filter take, and the measurement subset that call reads."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rapins_grav.estimation.fixed_lag_engine import container
+from rapins_grav.estimation.graph import Normalized
+from rapins_grav.estimation.map_error import model_of
+from rapins_grav.estimation.problem import FusionProblem, robust_weight, true_position
+
+
+class Rows:
+    """Gravity rows evaluated at given states, vectorized: the predicted value h, the whitened residual r, the
+    normalized rows a (epoch state) and an (stencil nodes `ids`), validity, and the IRLS-weighted rows in absolute
+    form (aw, anw, bw: sqrt(w) (A u - r)) that both the smoother and the monitor's filter take. `lam` multiplies
+    the measurement variances (the monitor's adaptation); `sub`: the rows' `Subset` at y_rows if the caller has
+    it."""
+
+    def __init__(self, nz: Normalized, js: np.ndarray, y_rows: np.ndarray, nodes, lam=1.0,
+                 extra_var=0.0, sub: Subset | None = None):
+        p = nz.p
+        self.js = js
+        x = y_rows * nz.s
+        sub = Subset(p, js, x) if sub is None else sub
+        lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
+        self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
+        h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.value * nz.s_node)
+        inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
+        self.ids, self.node_val = ids, nodes.value[ids]
+        self.an = jn * nz.s_node / self.sig[:, None]
+        self.h = h
+        self.r = (h - p.meas_value_mgal[js]) / self.sig
+        self.a = jac * nz.s[None, :] / self.sig[:, None]
+        self.inside = inside
+        self.y = y_rows
+        rr = np.where(inside, self.r, 0.0)
+        sw = np.sqrt(robust_weight(rr, p.robust, p.robust_k)) * inside
+        self.aw = self.a * sw[:, None]
+        self.bw = sw * (np.einsum("mi,mi->m", self.a, y_rows) - rr)
+        self.anw = self.an * sw[:, None]
+        self.bw = self.bw + np.sum(self.anw * self.node_val, axis=1)
+
+    def factors(self, nz: Normalized, ks: np.ndarray, nodes, zeros) -> list:
+        """The weighted rows as LinearContainerFactors, for the inside rows (the map-error model's row factors)."""
+        model = model_of(nz.p)
+        out = []
+        for m in np.flatnonzero(self.inside):
+            f, dims = model.row_factor(nz, int(ks[m]), self.aw[m], self.anw[m], self.bw[m:m + 1], self.ids[m],
+                                       nodes.key, zeros)
+            out.append(container(f, dims, zeros))
+        return out
+
+    def take(self, idx: np.ndarray) -> "Rows":
+        """The rows at `idx`, every per-row array indexed alike."""
+        sub = Rows.__new__(Rows)
+        for name in ("js", "sig", "h", "r", "a", "inside", "y", "aw", "bw", "ids", "an", "node_val", "anw"):
+            v = getattr(self, name)
+            setattr(sub, name, None if v is None else v[idx])
+        return sub
+
+
+class Subset:
+    """Measurements `js` of a problem with the fields the measurement model reads (no validation, no copy of the
+    model); map-error nodes are read at the linearization point (the true position implied by x)."""
+
+    def __init__(self, p: FusionProblem, js: np.ndarray, x: np.ndarray):
+        self.meas_lat_ins_rad = p.meas_lat_ins_rad[js]
+        self.meas_lon_ins_rad = p.meas_lon_ins_rad[js]
+        self.meas_linear = p.meas_linear[js]
+        self.map_sample, self.map_field, self.i_north, self.i_east = p.map_sample, p.map_field, p.i_north, p.i_east
+        self.node_ref = p.node_ref[js] if p.node_ref is not None else np.column_stack(
+            true_position(self.meas_lat_ins_rad, self.meas_lon_ins_rad, x[:, p.i_north], x[:, p.i_east]))
+
+    def stencil(self, model) -> np.ndarray:
+        """The nodes the rows read at their node reference, flattened; with a field, its interpolation there is
+        kept (`StencilAt`) for the rows' evaluation, which reads the same reference again."""
+        ref = self.node_ref
+        if self.map_field is None:
+            return model.node_rows_at(ref[:, 0], ref[:, 1])[0].ravel()
+        st = self.map_field.interpolate(ref[:, 0], ref[:, 1])
+        self.map_field = StencilAt(self.map_field, ref, st)
+        return st[0].ravel()
+
+
+class StencilAt:
+    """A map-error field whose interpolation at one reference (M, 2) was computed already: `interpolate` there
+    returns it (the same arrays), anywhere else asks the field; every other attribute is the field's."""
+
+    def __init__(self, field, ref: np.ndarray, stencil: tuple):
+        self._field, self._ref, self._stencil = field, ref, stencil
+
+    def interpolate(self, lat_rad, lon_rad):
+        ref = self._ref
+        if np.array_equal(lat_rad, ref[:, 0]) and np.array_equal(lon_rad, ref[:, 1]):
+            return self._stencil
+        return self._field.interpolate(lat_rad, lon_rad)
+
+    def __getattr__(self, name):
+        return getattr(self._field, name)
