@@ -320,17 +320,12 @@ class RowFactors:
 
     def __init__(self, keys: list, zero: gtsam.Values):
         self.keys = keys
-        dim = {}
-
-        def dim_of(k):
-            if k not in dim:
-                dim[k] = zero.atVector(k).size
-            return dim[k]
-
-        widths = {sum(dim_of(k) for k in ks) for ks in keys}
+        dim = {k: zero.atVector(k).size for k in set().union(*keys)}
+        widths = {sum(map(dim.__getitem__, ks)) for ks in keys}
         if len(widths) > 1:
             raise ValueError(f"RowFactors: rows of different widths {sorted(widths)}")
-        rows = [(ks, [np.zeros((1, dim_of(k))) for k in ks], np.zeros(1)) for ks in keys]
+        zero_block = {d: np.zeros((1, d)) for d in set(dim.values())}    # (only read: GTSAM copies them)
+        rows = [(ks, [zero_block[dim[k]] for k in ks], np.zeros(1)) for ks in keys]
         self.graph = linear_factors(rows, zero)
         factors = [self.graph.at(j) for j in range(len(keys))]
         self._a = [f.getA() for f in factors]        # views into the factors' own storage
