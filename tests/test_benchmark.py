@@ -63,6 +63,12 @@ def test_the_engine_floor_replays_the_online_smoothers_graph():
     assert r["updates"] == len(rec) and r["ratio"] > 0
     b = bm.bench_batch(prob, {}, repeats=1)
     assert b["solves"] >= 2 and b["bare_ms_per_epoch"] > 0
+    # the batch's floor: its solves and the marginals it reports, by the cheaper of GTSAM's per-key route and the
+    # tree pass, both timed
+    assert b["marginals_tree_ms_per_epoch"] > 0 and b["marginals_gtsam_ms_per_epoch"] > 0
+    assert math.isclose(b["bare_ms_per_epoch"], b["solves_ms_per_epoch"] + min(b["marginals_tree_ms_per_epoch"],
+                                                                               b["marginals_gtsam_ms_per_epoch"]))
+    assert b["ratio_solves"] > b["ratio"] > 0
 
 
 def test_the_demo_row_runs_the_command_and_compares_it_with_the_loop(monkeypatch, tmp_path):
