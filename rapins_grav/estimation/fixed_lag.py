@@ -79,6 +79,7 @@ class _NodeState:
         self.value = np.zeros(n_nodes)                        # last estimate
         self.sd = np.ones(n_nodes)                            # marginal sigma when it left (or the prior's)
         self.stamp = np.full(n_nodes, -np.inf)                # last timestamp given to its key
+        self.live: set[int] = set()                           # the nodes with a key (a window's worth, not N)
         self.next_key = first_key
         self.reentries = 0
 
@@ -86,6 +87,7 @@ class _NodeState:
         key = self.next_key
         self.next_key += 1
         self.key[i] = key
+        self.live.add(i)
         self.entered[i] = True
         theta.insert(key, np.array([self.value[i]]))
         stamps[key] = t_now
@@ -133,8 +135,12 @@ class _NodeState:
 
     def leaving(self, smoother, t_now: float, lag_s: float, ff: ForwardFilter):
         """Before an update at time t_now: keep the marginal of the nodes it will marginalize (the mean from the
-        smoother, the sigma from the forward filter, which keeps every node)."""
-        for i in np.flatnonzero((self.key >= 0) & (self.stamp < t_now - lag_s)):
+        smoother, the sigma from the forward filter, which keeps every node). Only the live nodes are looked at
+        (in node order, as a scan of all N would give them): the cost per epoch follows the window, not the mission."""
+        if not self.live:
+            return
+        live = np.array(sorted(self.live), dtype=np.int64)
+        for i in live[self.stamp[live] < t_now - lag_s]:
             key = int(self.key[i])
             self.value[i] = float(smoother.estimate(key)[0])
             c = ff.col[i]
@@ -146,6 +152,7 @@ class _NodeState:
                 var = smoother.marginalCovariance(key)[0, 0]
             self.sd[i] = float(np.sqrt(var))
             self.key[i] = -1
+            self.live.discard(int(i))
 
     def read(self, smoother: Engine, ids):
         """Refresh the estimates of the live nodes among `ids` (only those a row is about to use)."""
