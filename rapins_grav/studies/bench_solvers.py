@@ -1,7 +1,8 @@
 """`rapins-grav bench`'s factor-graph solvers against the engine (`studies.benchmark` prints the table): the online
 and the batch smoother on a mission's problem, and every update or linear solve they handed to GTSAM replayed bare
 -- the engine's floor for the same graph, the online one reading the newest epoch's marginal each epoch as an online
-solution must --, all in CPU time; and a synthetic chain in a bare IncrementalFixedLagSmoother."""
+solution must, the batch one with the marginals the batch reports --, all in CPU time; and a synthetic chain in a
+bare IncrementalFixedLagSmoother."""
 
 from __future__ import annotations
 
