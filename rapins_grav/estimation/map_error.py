@@ -257,15 +257,17 @@ class TemporalMapError:
         epoch_time_s : np.ndarray (K,)
             s.
         phi_ins, q_ins : np.ndarray (K-1, n, n)
-            The INS error model's epoch transitions (engineering units, n = INS.size).
+            The INS error model's epoch transitions (engineering units, n = INS.size, or more with the
+            gravimeter-noise block of `estimation.gravimeter_noise`).
         p0_ins : np.ndarray (n, n)
             Its prior covariance.
 
         Returns
         -------
-        (Phi (K-1, N, N), Q (K-1, N, N), P0 (N, N)), N = ``layout.size``.
+        (Phi (K-1, N, N), Q (K-1, N, N), P0 (N, N)), N = n + 1 (``layout.size`` for the INS states).
         """
-        n_ins, n, e = INS.size, self.layout.size, self.layout.emap
+        n_ins = np.shape(p0_ins)[0]   # INS.size, or more with the gravimeter-noise block: emap goes last
+        n, e = n_ins + 1, n_ins
         K = np.size(epoch_time_s)
         a = np.exp(-np.diff(epoch_time_s) / self.tau_s)
         phi = np.zeros((K - 1, n, n))

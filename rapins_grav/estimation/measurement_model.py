@@ -15,13 +15,17 @@ the measurement (mGal) at time t_j:
 
 with ``map`` the navigation map (Wiener-filtered when fusion.map_filter = "wiener", screened when
 fusion.map_screening), c_j the linear part of the processing errors (the Eotvos error of the velocity error, the
-normal-gravity error of the latitude error; `measurement_linear`) and the gravimeter bias. The map error is
+normal-gravity error of the latitude error; `measurement_linear`), the gravimeter bias and, with
+fusion.gravimeter_noise = "shaping", the processed gravimeter noise read from its shaping-filter states
+(`estimation.gravimeter_noise`: a unit coefficient on the output state at the epoch's time, its rows for a reading
+off the epoch set by the problem's assembly). The map error is
 e_map,j = emap(t_j) (temporal model) or sum_i w_i(r_j) n_i, the field's interpolation weights at a reference
 position r_j (spatial model, `predict_spatial`). The Jacobian on (dN, dE) is minus the map's gradient at p_j with
 the exact chain-rule factors of `problem.jacobian_scales`.
 
 Noise sigma_j^2 (the white part, `noise_budget`; derivations in docs/fusion.md "Noise budget"): the processed
-gravimeter noise inflated for its correlation time (`integral_correlation_time_s`), the map's interpolation and
+gravimeter noise inflated for its correlation time (`integral_correlation_time_s`; none of it with the shaping
+states, which carry it as a coloured process), the map's interpolation and
 omission errors inflated for one map cell of travel, the map error's components too short to carry as a state,
 and, in the spatial model, the error of reading the node field between its nodes (`node_interpolation`). What
 reading the map error at a fixed reference leaves out, its gradient times the position error, is noise of variance
@@ -62,7 +66,8 @@ def measurement_linear(lat, h, vel_e, vel_n, layout: StateLayout) -> np.ndarray:
     lat, h, vel_e, vel_n : array_like (M,)
         The track the rows are evaluated along: latitude [rad], height [m], east and north velocity [m/s].
     layout : StateLayout
-        The state the rows are over; -1 goes on the first state of its map-error block, if it has one.
+        The state the rows are over; -1 goes on the first state of its map-error block, if it has one, and 1 on the
+        output of its gravimeter-noise block, if it has one.
 
     Returns
     -------
@@ -80,6 +85,8 @@ def measurement_linear(lat, h, vel_e, vel_n, layout: StateLayout) -> np.ndarray:
     c[:, layout.bgrav] = 1.0
     if layout.map_error.stop > layout.map_error.start:
         c[:, layout.emap] = -1.0
+    if layout.gravimeter_noise.stop > layout.gravimeter_noise.start:
+        c[:, layout.gravimeter_noise_output] = 1.0
     return c
 
 
@@ -101,8 +108,9 @@ def measurement_function(x, lat_ins, lon_ins, h_ins, vel_e_ins, vel_n_ins, map_s
     Returns
     -------
     np.ndarray (M,)
-        map(true position) - emap + [E(ins) - E(true)] - [gamma(ins) - gamma(true)] + bgrav, mGal, true = INS -
-        error (used to check `measurement_linear` and the map Jacobian by finite differences).
+        map(true position) - emap + [E(ins) - E(true)] - [gamma(ins) - gamma(true)] + bgrav (+ the shaping
+        filter's output), mGal, true = INS - error (used to check `measurement_linear` and the map Jacobian by finite
+        differences).
     """
     x = np.atleast_2d(np.asarray(x, dtype=float))
     r_m, r_n = earth.radii(lat_ins)
@@ -112,7 +120,8 @@ def measurement_function(x, lat_ins, lon_ins, h_ins, vel_e_ins, vel_n_ins, map_s
     m = map_sample(lat_t, lon_t)[0]
     de = earth.eotvos(lat_ins, vel_e_ins, vel_n_ins, h_ins) - earth.eotvos(lat_t, ve_t, vn_t, h_ins)
     dgam = earth.normal_gravity(lat_ins, h_ins) - earth.normal_gravity(lat_t, h_ins)
-    return m - x[:, layout.emap] + (de - dgam) / MGAL + x[:, layout.bgrav]
+    noise = x[:, layout.gravimeter_noise_output] if layout.gravimeter_noise.stop > layout.gravimeter_noise.start else 0.0
+    return m - x[:, layout.emap] + (de - dgam) / MGAL + x[:, layout.bgrav] + noise
 
 
 def predict_measurements(p, x_meas: np.ndarray):
@@ -242,7 +251,7 @@ def integral_correlation_time_s(gcfg, dt_s: float) -> float:
 
 
 def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution_arcmin: float, sigma_mgal: float,
-                 speed, white_corr, white_corr_len) -> dict:
+                 speed, white_corr, white_corr_len, gravimeter_noise: str = "inflated") -> dict:
     """The white part of the measurement noise per thinned measurement (docs/fusion.md "Noise budget").
 
     Parameters
@@ -262,6 +271,10 @@ def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution
         Vehicle speed, m/s.
     white_corr, white_corr_len : float
         Variance (mGal^2) and 1/e length (m) of the map-error components carried as white noise.
+    gravimeter_noise : str
+        "inflated": the gravimeter noise is a white term inflated for its correlation time; "shaping": it is carried
+        by the shaping-filter states (`estimation.gravimeter_noise`), so the white part has no gravimeter term
+        (``gravimeter_inflation`` 0 and ``gravimeter_noise`` "shaping" in the result).
 
     Returns
     -------
@@ -275,8 +288,12 @@ def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution
     cell_m = float(map_attrs.get("resolution_arcmin", map_resolution_arcmin)) * 1852.0
     infl_o = max(1.0, cell_m / max(speed, 0.1) / measurement_interval_s)
     infl_c = max(1.0, GAUSS_TO_MARKOV * white_corr_len / max(speed, 0.1) / measurement_interval_s)
+    shaping = gravimeter_noise == "shaping"
+    if shaping:
+        infl_g = 0.0
     var = sigma_mgal ** 2 * infl_g + white_map ** 2 * infl_o + white_corr * infl_c
-    return {"gravimeter_sigma_mgal": float(sigma_mgal), "gravimeter_corr_time_s": tau_g,
+    extra = {"gravimeter_noise": "shaping"} if shaping else {}
+    return {**extra, "gravimeter_sigma_mgal": float(sigma_mgal), "gravimeter_corr_time_s": tau_g,
             "gravimeter_inflation": math.sqrt(infl_g), "map_white_sigma_mgal": white_map,
             "map_white_inflation": math.sqrt(infl_o), "short_correlated_sigma_mgal": math.sqrt(white_corr),
             "short_correlated_inflation": math.sqrt(infl_c), "white_variance_mgal2": var}

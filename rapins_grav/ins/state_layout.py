@@ -1,8 +1,9 @@
 """The layout of the error state: which entry of the state vector is which, as named contiguous blocks.
 
 The RAPINS error model (`ins.error_model`) defines the INS block (position, velocity, attitude) and the sensor
-blocks (gyro, accelerometer, log and current, gravimeter bias); an estimator that carries the map error as a state
-appends a map-error block (`StateLayout.with_map_error`). Every module that indexes the state asks the layout, so
+blocks (gyro, accelerometer, log and current, gravimeter bias); a fusion that carries the processed gravimeter noise
+as a shaping-filter state appends a gravimeter-noise block (`StateLayout.with_gravimeter_noise`), and an estimator
+that carries the map error as a state appends a map-error block after it (`StateLayout.with_map_error`). Every module that indexes the state asks the layout, so
 that no state index is written as a number anywhere else.
 """
 
@@ -105,6 +106,28 @@ class StateLayout:
         """
         return StateLayout(self.blocks + (("map_error", tuple(names), tuple(units)),))
 
+    def with_gravimeter_noise(self, order: int) -> "StateLayout":
+        """This layout with a gravimeter-noise block appended: the states of the shaping filter of the processed
+        gravimeter noise (`estimation.gravimeter_noise`), ``gn1`` .. ``gnN`` in mGal, the last one its output.
+
+        Parameters
+        ----------
+        order : int
+            N, the number of first-order sections of the gravimeter's processing filter (>= 1).
+
+        Returns
+        -------
+        StateLayout
+            A new layout; this one is unchanged. ValueError if this one already has a map-error block (the map
+            error stays the last block) or `order` < 1.
+        """
+        if self.map_error.stop > self.map_error.start:
+            raise ValueError("the gravimeter-noise block goes before the map-error block")
+        if int(order) < 1:
+            raise ValueError(f"the gravimeter-noise block needs at least one state, got {order}")
+        names = tuple(f"gn{i + 1}" for i in range(int(order)))
+        return StateLayout(self.blocks + (("gravimeter_noise", names, ("mGal",) * len(names)),))
+
     # the blocks
     position = property(lambda self: self.block("position"), doc="dN, dE [m].")
     velocity = property(lambda self: self.block("velocity"), doc="dVE, dVN [m/s].")
@@ -117,6 +140,8 @@ class StateLayout:
     current = property(lambda self: self.block("current"), doc="cE, cN [m/s] (sea current).")
     log_scale = property(lambda self: self.block("log_scale"), doc="slog [ppm].")
     gravimeter_bias = property(lambda self: self.block("gravimeter_bias"), doc="bgrav [mGal].")
+    gravimeter_noise = property(lambda self: self.block("gravimeter_noise"),
+                                doc="gn1 .. gnN [mGal]: the processed gravimeter noise's shaping filter (may be empty).")
     map_error = property(lambda self: self.block("map_error"), doc="The map-error states [mGal, ...] (may be "
                                                                    "empty).")
 
@@ -127,10 +152,14 @@ class StateLayout:
     vel_n = property(lambda self: self.velocity.start + 1, doc="Index of dVN [m/s].")
     bgrav = property(lambda self: self.gravimeter_bias.start, doc="Index of the gravimeter bias [mGal].")
     emap = property(lambda self: self.map_error.start, doc="Index of the (first) map-error state [mGal].")
+    gravimeter_noise_output = property(lambda self: self.gravimeter_noise.stop - 1,
+                                       doc="Index of gnN, the shaping filter's output: the processed noise [mGal] "
+                                           "(only with a gravimeter-noise block).")
 
     @property
     def ins_states(self) -> slice:
-        """The INS and sensor states: everything before the map-error block."""
+        """The INS and sensor states (and the gravimeter-noise block, if any): everything before the map-error
+        block."""
         return slice(0, self.map_error.start)
 
     @property

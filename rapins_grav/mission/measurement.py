@@ -17,6 +17,7 @@ import numpy as np
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.map_error import (SPATIAL_LAYOUT, TEMPORAL_LAYOUT, TemporalMapError, model_of,
                                                temporal_state)
+from rapins_grav.estimation.gravimeter_noise import ShapingFilter
 from rapins_grav.estimation.map_field import build_field, with_node_scale
 from rapins_grav.estimation.measurement_model import (NoiseModel, map_error_gradient_variance, map_gradient_rows,
                                                       measurement_linear, node_interpolation, noise_budget)
@@ -48,6 +49,8 @@ class ProblemParts:
     map_flagged: object = None     # xr.DataArray (lat, lon) int8: map nodes the blunder screen replaced, or None
     reading_flags: object = None   # (N,) bool over all processed readings: left out by the reading screen, or None
     _streamed: object = None       # a function that builds the temporal twin streamed by epoch (see `temporal_streamed`)
+    layout: object = TEMPORAL_LAYOUT   # ins.state_layout.StateLayout of the temporal twin's states (the problem's
+                                       #   are its first problem.n_states)
 
     @property
     def temporal(self) -> FusionProblem:
@@ -132,6 +135,14 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
     for a in range(0, q24.shape[0], _CHUNK):   # symmetrized in place, a chunk at a time (no second (K, n, n) array)
         q24[a:a + _CHUNK] = 0.5 * (q24[a:a + _CHUNK] + np.swapaxes(q24[a:a + _CHUNK], 1, 2))
     p0_24, bsig = prior_covariance(sc, fc)
+    lay_s, lay_t = SPATIAL_LAYOUT, TEMPORAL_LAYOUT
+    shaping = None
+    if fc.gravimeter_noise == "shaping":   # the processed noise as states (estimation.gravimeter_noise)
+        shaping = ShapingFilter.of_gravimeter(g, meas.sigma_mgal)
+        lay_s = INS.with_gravimeter_noise(shaping.order)
+        lay_t = lay_s.with_map_error(TEMPORAL_LAYOUT.names[TEMPORAL_LAYOUT.map_error],
+                                     TEMPORAL_LAYOUT.units[TEMPORAL_LAYOUT.map_error])
+        phi24, q24, p0_24 = shaping.extend(t_ep, phi24, q24, p0_24)
     prior_pos_sigma = float(np.sqrt(0.5 * (p0_24[INS.north, INS.north] + p0_24[INS.east, INS.east])))
 
     # thinned measurements attached to the nearest epoch
@@ -155,11 +166,11 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
                          f"the map near the edge; move the route inward or use a larger map): {exc}", file=src,
                          key="gravity.area" if gc.area is not None else "gravity.map_file") from None
     c = measurement_linear(lat_i, h_i, np.interp(tm, nav.time_s, nav.vel_e), np.interp(tm, nav.time_s, nav.vel_n),
-                           TEMPORAL_LAYOUT)
+                           lay_t)
 
     sampler, cov, white_corr, white_corr_len, extra_var, map_diag = navigation_map(gc, env, fc, lat_i, lon_i)
     budget = noise_budget(g, dt, fc.measurement_interval_s, env.map.attrs, gc.map_resolution_arcmin, meas.sigma_mgal,
-                          mean_speed_m_s, white_corr, white_corr_len)
+                          mean_speed_m_s, white_corr, white_corr_len, fc.gravimeter_noise)
     flagged_map = map_diag.pop("_flagged", None)
     budget.update({k: v for k, v in map_diag.items()})
     common = dict(epoch_time_s=t_ep, meas_epoch=k_of, meas_time_s=tm, meas_value_mgal=meas.dg_mgal[sel],
@@ -172,15 +183,19 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
     budget["map_error_state_sigma_mgal"], budget["map_error_state_tau_s"] = sig_emap, tau_emap
     # a repaired blunder's error is as correlated along the track as the map's cell-scale errors
     extra = extra_var * budget["map_white_inflation"] ** 2
-    twin = (common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, extra)
+    if shaping is not None:   # a reading off its epoch reads the block through the filter's transition
+        c[:, lay_t.gravimeter_noise], resid = shaping.reading_rows(tm - t_ep[k_of])
+        extra = extra + resid
+        budget["gravimeter_offset_sigma_mgal_max"] = float(np.sqrt(resid.max())) if resid.size else 0.0
+    twin = (common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, extra, lay_t)
     temporal = lambda: _temporal_problem(*twin)  # noqa: E731
     streamed = lambda: _temporal_problem(*twin, streamed=True)  # noqa: E731
     problem = None
     if fc.map_error_model == "spatial" and cov is not None:
         sig_ol = _open_loop_position_sigma(phi24, q24, p0_24)
-        c_ins = c[:, :SPATIAL_LAYOUT.size]   # (a view of the temporal rows, as the solvers have always been given)
+        c_ins = c[:, :lay_s.size]   # (a view of the temporal rows, as the solvers have always been given)
         problem = _spatial_problem(common, phi24, q24, p0_24, c_ins, cov, budget, mean_speed_m_s, fc,
-                                   np.interp(tm, t_ep, sig_ol), extra, env.map)
+                                   np.interp(tm, t_ep, sig_ol), extra, env.map, lay_s)
     else:
         problem = temporal = temporal()
     noise = dict(budget, gravimeter_bias_prior_mgal=float(bsig), gravimeter_rw_mgal_per_sqrt_h=rw_eff,
@@ -199,7 +214,7 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
     if reading_flags is not None:
         noise.update(readings_screened=int(reading_flags.size), readings_flagged=int(reading_flags.sum()))
     return ProblemParts(problem, temporal, epoch_index, sel, noise, field_length, prior_pos_sigma, cov,
-                        flagged_map, reading_flags, None if problem is temporal else streamed)
+                        flagged_map, reading_flags, None if problem is temporal else streamed, lay_t)
 
 
 def noise_model(gc, fc: FusionConfig, env, speed_m_s: float, lat_rad, lon_rad, *, step_s: float = 1.0,
@@ -237,19 +252,20 @@ def noise_model(gc, fc: FusionConfig, env, speed_m_s: float, lat_rad, lon_rad, *
                       max(math.sqrt(var), 1e-3), grad_var, fc.measurement_interval_s, float(speed_m_s), budget)
 
 
-def _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, extra_var, streamed: bool = False
-                      ) -> FusionProblem:
-    """The map error as a first-order Gauss-Markov state `emap` in time (`estimation.map_error.TemporalMapError`);
-    `streamed`: a `StreamedTemporal` (its transitions and process noise extended per epoch on indexing)."""
+def _temporal_problem(common, phi24, q24, p0_24, c, sig_emap, tau_emap, budget, extra_var, layout=TEMPORAL_LAYOUT,
+                      streamed: bool = False) -> FusionProblem:
+    """The map error as a first-order Gauss-Markov state `emap` in time (`estimation.map_error.TemporalMapError`)
+    after the states of `phi24` (`layout`: theirs and ``emap``); `streamed`: a `StreamedTemporal` (its transitions
+    and process noise extended per epoch on indexing)."""
     model = TemporalMapError(sig_emap, tau_emap)
     sigma = max(math.sqrt(budget["white_variance_mgal2"]), 1e-3)
-    rest = dict(prior_mean=np.zeros(model.layout.size), meas_linear=c, meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var),
-                state_names=model.layout.names, **common)
+    rest = dict(prior_mean=np.zeros(layout.size), meas_linear=c, meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var),
+                state_names=layout.names, **common)
     if not streamed:
         phi, q, p0 = model.extend(common["epoch_time_s"], phi24, q24, p0_24)
         return FusionProblem(transition=phi, process_cov=q, prior_cov=p0, **rest)
     t = common["epoch_time_s"]
-    e = model.layout.emap
+    e = layout.emap
     a, qe = np.empty(t.size - 1), np.empty(t.size - 1)
     p0 = None
     for i in range(0, t.size - 1, _CHUNK):   # the model's own extension, a chunk at a time: its diagonal entries
@@ -289,8 +305,8 @@ class StreamedTemporal(FusionProblem):
         object.__setattr__(self, "state_names", tuple(self.state_names))
 
 
-def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var, env_map=None
-                     ) -> FusionProblem:
+def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var, env_map=None,
+                     layout=SPATIAL_LAYOUT) -> FusionProblem:
     """The map error as a field of nodes over the INS track's corridor (radius 3 x the INS-alone position sigma,
     capped at fusion.map_corridor_max_km), read by Catmull-Rom interpolation; its interpolation error joins the
     white budget. On a posterior map (`gravity.posterior_map`) the nodes' prior is scaled per node to its sigma."""
@@ -305,9 +321,9 @@ def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sig
     sigma = max(math.sqrt(budget["white_variance_mgal2"] + interp * infl), 1e-3)
     budget["node_interpolation_sigma_mgal"], budget["node_interpolation_inflation"] = math.sqrt(interp), \
         math.sqrt(infl)
-    return FusionProblem(transition=phi24, process_cov=q24, prior_mean=np.zeros(SPATIAL_LAYOUT.size),
+    return FusionProblem(transition=phi24, process_cov=q24, prior_mean=np.zeros(layout.size),
                          prior_cov=p0_24, meas_linear=c24, meas_sigma_mgal=np.sqrt(sigma ** 2 + extra_var),
-                         state_names=SPATIAL_LAYOUT.names, map_field=field, **common)
+                         state_names=layout.names, map_field=field, **common)
 
 
 def true_jacobian(parts: ProblemParts, traj, env):
@@ -323,10 +339,13 @@ def true_jacobian(parts: ProblemParts, traj, env):
     lat_t = np.interp(tm, traj.time_s, traj.lat_rad)
     lon_t = np.interp(tm, traj.time_s, np.unwrap(traj.lon_rad))
     h_t = np.interp(tm, traj.time_s, traj.h_m)
+    lay = parts.layout
     H = measurement_linear(lat_t, h_t, np.interp(tm, traj.time_s, traj.vel_e), np.interp(tm, traj.time_s, traj.vel_n),
-                           TEMPORAL_LAYOUT)
+                           lay)
+    if lay.gravimeter_noise.stop > lay.gravimeter_noise.start:   # the shaping rows do not depend on the track
+        H[:, lay.gravimeter_noise] = p.meas_linear[:, lay.gravimeter_noise]
     _, dn, de = p.map_sample(lat_t, lon_t, times_s=tm)
-    map_gradient_rows(H, dn, de, TEMPORAL_LAYOUT)
+    map_gradient_rows(H, dn, de, lay)
     ids, h_n, inside = model_of(p).node_rows_at(lat_t, lon_t)
     if not inside.all():
         j = int(np.argmin(inside))

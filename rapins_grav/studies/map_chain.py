@@ -19,8 +19,10 @@ the mission's true route for the stock map and for each earlier posterior, the f
 NEES median of both factor-graph solvers.
 
     python -m rapins_grav.studies.map_chain --seeds 1-10 [--out out/map_chain] [--figure docs/figures/map_chain.png]
+        [--set KEY=VALUE ...]
 
-prints a Markdown table and writes map_chain.json into --out.
+prints a Markdown table and writes map_chain.json into --out. Each --set (the scenario override syntax, e.g.
+``--set 'fusion.gravimeter_noise="shaping"'``) applies to every mission of the chain, after the chain's own.
 """
 
 from __future__ import annotations
@@ -119,21 +121,22 @@ def fused(res) -> dict:
     return out
 
 
-def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -> dict:
+def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch", sets=()) -> dict:
     """The chain of one seed (module docstring); posterior files into `out`/seed<s>/. The later missions read the
-    `solver`'s posterior."""
+    `solver`'s posterior; `sets` (scenario overrides) apply to every mission."""
     from rapins_grav.mission.map_posterior import FILE_NAME
 
     d = out.resolve() / f"seed{seed}"
     d.mkdir(parents=True, exist_ok=True)
-    r1 = run_mission(SURVEY, seed, [f"duration_h={M1_HOURS:g}"])
+    sets = list(sets)
+    r1 = run_mission(SURVEY, seed, [f"duration_h={M1_HOURS:g}", *sets])
     p1, stock = d / f"m1_{FILE_NAME}", d / f"stock_{FILE_NAME}"
     ds1 = r1.products[FILE_NAME]
     ds1.to_netcdf(p1)
     prior_only(ds1).to_netcdf(stock)
     rec = {"seed": seed, "m1": fused(r1)}
-    r2p = run_mission(RACETRACK, seed + SEED_STEP, M2_ROUTE, str(p1))
-    r2s = run_mission(RACETRACK, seed + SEED_STEP, M2_ROUTE, str(stock))
+    r2p = run_mission(RACETRACK, seed + SEED_STEP, [*M2_ROUTE, *sets], str(p1))
+    r2s = run_mission(RACETRACK, seed + SEED_STEP, [*M2_ROUTE, *sets], str(stock))
     maps = {"stock": (ds1["prior_anomaly"], ds1["prior_sigma"]),
             "m1": (ds1[f"corrected_anomaly_{solver}"], ds1[f"sigma_{solver}"])}
     rms, cover = map_rms_along(r2p, maps)
@@ -142,8 +145,8 @@ def chain_seed(seed: int, out: Path, missions: int = 3, solver: str = "batch") -
         p2 = d / f"m2_{FILE_NAME}"
         ds2 = r2p.products[FILE_NAME]
         ds2.to_netcdf(p2)
-        r3p = run_mission(RACETRACK, seed + 2 * SEED_STEP, M3_ROUTE, str(p2), M3_LEGS)
-        r3s = run_mission(RACETRACK, seed + 2 * SEED_STEP, M3_ROUTE, str(stock), M3_LEGS)
+        r3p = run_mission(RACETRACK, seed + 2 * SEED_STEP, [*M3_ROUTE, *sets], str(p2), M3_LEGS)
+        r3s = run_mission(RACETRACK, seed + 2 * SEED_STEP, [*M3_ROUTE, *sets], str(stock), M3_LEGS)
         maps["m2"] = (ds2[f"corrected_anomaly_{solver}"], ds2[f"sigma_{solver}"])
         rms, cover = map_rms_along(r3p, maps)
         rec["m3"] = {"map_rms_mgal": rms, "map_coverage95": cover, "posterior": fused(r3p), "stock": fused(r3s)}
@@ -253,13 +256,15 @@ def main(argv=None) -> int:
     ap.add_argument("--missions", type=int, default=3, choices=(2, 3))
     ap.add_argument("--out", default="out/map_chain")
     ap.add_argument("--figure", default=None)
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scenario override for every mission (repeatable)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     try:
         seeds = parse_seeds(a.seeds)
         recs = []
         for s in seeds:
-            recs.append(chain_seed(s, out, a.missions))
+            recs.append(chain_seed(s, out, a.missions, sets=a.sets))
             print(f"seed {s}: {json.dumps(recs[-1])}", file=sys.stderr, flush=True)
             (out / "map_chain.json").write_text(json.dumps(recs, indent=1))
     except InputError as exc:
