@@ -4,6 +4,8 @@ assembly into a FusionProblem."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ from rapins_grav.gravity.gravimeter import GravimeterConfig
 from rapins_grav.gravity.gravimeter_filter import processed_noise_autocorrelation
 from rapins_grav.ins.state_layout import INS
 
+ROOT = Path(__file__).resolve().parents[1]
 LAGS_S = np.arange(0.0, 601.0, 10.0)
 # The continuous cascade against the filter at its 1 s processing step: the poles agree exactly (exp(-dt / tau_s)),
 # the sections' gains to O((dt / tau_s)^2), i.e. ~1e-4 for the defaults; 2e-3 leaves a factor 10 and still fails for
@@ -63,3 +66,63 @@ def test_layout_block():
     assert INS.gravimeter_noise.start == INS.gravimeter_noise.stop
     with pytest.raises(ValueError):
         INS.with_map_error(("emap",), ("mGal",)).with_gravimeter_noise(2)
+
+
+def _demo_parts(mode: str):
+    """The ProblemParts of a 1.5 h demo run (seed 1) with fusion.gravimeter_noise = `mode` (no solver runs)."""
+    from types import SimpleNamespace
+
+    import rapins_grav as rg
+    from rapins_grav.mission.check import check_scenario
+    from rapins_grav.mission.measurement import build_problem
+    from rapins_grav.mission.run import simulate
+
+    sc = check_scenario(rg.load_scenario(ROOT / "scenarios" / "gravity_demo.toml",
+                                         ["duration_h=1.5", "output.figures=false",
+                                          f'fusion.gravimeter_noise="{mode}"']))
+    sim = simulate(sc, 1, SimpleNamespace(step=lambda label: None), {})
+    return build_problem(sc, nav=sim.nav, env=sim.env, meas=sim.meas, gains=sim.gains)
+
+
+def test_the_option_assembles_the_shaping_states():
+    """The problem with fusion.gravimeter_noise = "shaping": the block after the INS states (before emap in the
+    temporal twin), its stationary prior, its exact transitions, the readings' rows on it, and no gravimeter term in
+    the white budget; "inflated" (the default) leaves the problem as it was."""
+    off, on = _demo_parts("inflated"), _demo_parts("shaping")
+    po, pn = off.problem, on.problem
+    assert pn.n_states == po.n_states + 2 and pn.state_names[-2:] == ("gn1", "gn2")
+    assert on.temporal.state_names[-3:] == ("gn1", "gn2", "emap") and on.temporal_streamed.transition[0].shape == (27, 27)
+    gn = slice(po.n_states, pn.n_states)
+    np.testing.assert_array_equal(pn.transition[:, :po.n_states, :po.n_states], po.transition)
+    sf = ShapingFilter.of_gravimeter(GravimeterConfig(noise_mgal=0.5), 0.5)   # the demo's gravimeter
+    np.testing.assert_allclose(pn.prior_cov[gn, gn], sf.stationary_covariance(), rtol=1e-12)
+    np.testing.assert_allclose(pn.transition[0, gn, gn], sf.discretize([60.0])[0][0], rtol=1e-12)
+    rows, resid = sf.reading_rows(pn.meas_time_s - pn.epoch_time_s[pn.meas_epoch])
+    np.testing.assert_allclose(pn.meas_linear[:, gn], rows, rtol=1e-12)
+    np.testing.assert_allclose(pn.meas_linear[:, :po.n_states], po.meas_linear, rtol=1e-12)
+    inflated = 0.5 ** 2 * off.noise["gravimeter_inflation"] ** 2
+    np.testing.assert_allclose(pn.meas_sigma_mgal ** 2, po.meas_sigma_mgal ** 2 - inflated + resid, rtol=1e-9)
+    assert on.noise["gravimeter_inflation"] == 0.0 and "gravimeter_noise" not in off.noise
+
+
+@pytest.mark.slow
+def test_shaping_raises_the_pooled_ratio_toward_two():
+    """Mission 2 of the map chain on the stock map (studies.map_chain; seeds 101-103, batch): the inflated white
+    model's sigma is conservative (pooled 2 E[err^2] / E[sigma^2] below 2, docs/map_learning.md); the shaping states
+    lower the sigma on every seed and bring the pooled ratio closer to 2."""
+    import rapins_grav as rg
+    from rapins_grav.studies.map_chain import COMMON, M2_ROUTE, RACETRACK
+
+    pooled, sig = {}, {}
+    for mode in ("inflated", "shaping"):
+        e2, s2 = [], []
+        for seed in (101, 102, 103):
+            sets = [c for c in COMMON if "map_posterior" not in c] + M2_ROUTE + [
+                'fusion.estimators=["batch"]', f'fusion.gravimeter_noise="{mode}"']
+            b = rg.run_scenario(rg.load_scenario(RACETRACK, sets), seed=seed).summary["batch"]
+            e2.append(b["position_error_m"]["rms"] ** 2)
+            s2.append(b["sigma_m_rms"] ** 2)
+        pooled[mode], sig[mode] = 2 * np.mean(e2) / np.mean(s2), np.sqrt(s2)
+    assert pooled["inflated"] < 2.0
+    assert np.all(sig["shaping"] < sig["inflated"])
+    assert abs(pooled["shaping"] - 2.0) < abs(pooled["inflated"] - 2.0)
