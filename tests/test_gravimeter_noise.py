@@ -17,9 +17,9 @@ from rapins_grav.ins.state_layout import INS
 ROOT = Path(__file__).resolve().parents[1]
 LAGS_S = np.arange(0.0, 601.0, 10.0)
 # The continuous cascade against the filter at its 1 s processing step: the poles agree exactly (exp(-dt / tau_s)),
-# the sections' gains to O((dt / tau_s)^2), i.e. ~1e-4 for the defaults; 2e-3 leaves a factor 10 and still fails for
+# the sections' gains to O((dt / tau_s)^2), 2e-5 for the defaults; 2e-4 leaves a factor 10 and fails for
 # a section time constant off by 1 % (checked below).
-RHO_ATOL = 2e-3
+RHO_ATOL = 2e-4
 
 
 @pytest.mark.parametrize("order, tau_s", [(1, 60.0), (2, 120.0), (3, 200.0)])
