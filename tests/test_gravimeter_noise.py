@@ -91,7 +91,8 @@ def test_the_option_assembles_the_shaping_states():
     off, on = _demo_parts("inflated"), _demo_parts("shaping")
     po, pn = off.problem, on.problem
     assert pn.n_states == po.n_states + 2 and pn.state_names[-2:] == ("gn1", "gn2")
-    assert on.temporal.state_names[-3:] == ("gn1", "gn2", "emap") and on.temporal_streamed.transition[0].shape == (27, 27)
+    assert on.temporal.state_names[-3:] == ("gn1", "gn2", "emap")
+    assert on.temporal_streamed.transition[0].shape == (27, 27)
     gn = slice(po.n_states, pn.n_states)
     np.testing.assert_array_equal(pn.transition[:, :po.n_states, :po.n_states], po.transition)
     sf = ShapingFilter.of_gravimeter(GravimeterConfig(noise_mgal=0.5), 0.5)   # the demo's gravimeter
@@ -126,3 +127,19 @@ def test_shaping_raises_the_pooled_ratio_toward_two():
     assert pooled["inflated"] < 2.0
     assert np.all(sig["shaping"] < sig["inflated"])
     assert abs(pooled["shaping"] - 2.0) < abs(pooled["inflated"] - 2.0)
+
+
+def test_the_measurement_reads_the_output_state():
+    """h(x) adds the shaping filter's output, with coefficient 1 in the rows (finite difference of the full h)."""
+    from rapins_grav.estimation.measurement_model import measurement_function, measurement_linear
+
+    lay = INS.with_gravimeter_noise(2).with_map_error(("emap",), ("mGal",))
+    track = (np.array([0.5]), np.array([-100.0]), np.array([3.0]), np.array([1.0]))
+    c = measurement_linear(*track, lay)
+    assert c[0, lay.index("gn2")] == 1.0 and c[0, lay.index("gn1")] == 0.0
+    flat = lambda lat, lon: (np.full(np.shape(lat), 10.0), 0.0, 0.0)   # noqa: E731
+    x = np.zeros((2, lay.size))
+    x[1, lay.index("gn2")] = 0.3
+    x[:, lay.index("gn1")] = 5.0                                       # a state the reading does not see
+    h = measurement_function(x, track[0], np.array([2.3]), track[1], track[2], track[3], flat, lay)
+    assert h[1] - h[0] == pytest.approx(0.3, rel=1e-12)

@@ -120,7 +120,8 @@ def measurement_function(x, lat_ins, lon_ins, h_ins, vel_e_ins, vel_n_ins, map_s
     m = map_sample(lat_t, lon_t)[0]
     de = earth.eotvos(lat_ins, vel_e_ins, vel_n_ins, h_ins) - earth.eotvos(lat_t, ve_t, vn_t, h_ins)
     dgam = earth.normal_gravity(lat_ins, h_ins) - earth.normal_gravity(lat_t, h_ins)
-    noise = x[:, layout.gravimeter_noise_output] if layout.gravimeter_noise.stop > layout.gravimeter_noise.start else 0.0
+    shaped = layout.gravimeter_noise.stop > layout.gravimeter_noise.start
+    noise = x[:, layout.gravimeter_noise_output] if shaped else 0.0
     return m - x[:, layout.emap] + (de - dgam) / MGAL + x[:, layout.bgrav] + noise
 
 

@@ -3,8 +3,8 @@
 The RAPINS error model (`ins.error_model`) defines the INS block (position, velocity, attitude) and the sensor
 blocks (gyro, accelerometer, log and current, gravimeter bias); a fusion that carries the processed gravimeter noise
 as a shaping-filter state appends a gravimeter-noise block (`StateLayout.with_gravimeter_noise`), and an estimator
-that carries the map error as a state appends a map-error block after it (`StateLayout.with_map_error`). Every module that indexes the state asks the layout, so
-that no state index is written as a number anywhere else.
+that carries the map error as a state appends a map-error block after it (`StateLayout.with_map_error`). Every
+module that indexes the state asks the layout, so that no state index is written as a number anywhere else.
 """
 
 from __future__ import annotations
@@ -141,7 +141,8 @@ class StateLayout:
     log_scale = property(lambda self: self.block("log_scale"), doc="slog [ppm].")
     gravimeter_bias = property(lambda self: self.block("gravimeter_bias"), doc="bgrav [mGal].")
     gravimeter_noise = property(lambda self: self.block("gravimeter_noise"),
-                                doc="gn1 .. gnN [mGal]: the processed gravimeter noise's shaping filter (may be empty).")
+                                doc="gn1 .. gnN [mGal]: the processed gravimeter noise's shaping filter (may be "
+                                    "empty).")
     map_error = property(lambda self: self.block("map_error"), doc="The map-error states [mGal, ...] (may be "
                                                                    "empty).")
 
