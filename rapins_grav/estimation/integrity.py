@@ -178,9 +178,36 @@ class _Window:
         """chi^2 of the window for trial offsets s (G, 2), m, whitened by the window's covariance: (G,), inf where
         the window leaves the map."""
         r, ok, _ = self.residuals(s)
+        return self._whitened_chi2(r, ok)
+
+    def _whitened_chi2(self, r: np.ndarray, ok: np.ndarray):
         w = self.Linv @ np.where(np.isfinite(r), r, 0.0).T                 # (Mw, G)
         c2 = np.sum(w * w, axis=0)
         return np.where(ok, c2, np.inf)
+
+    def chi2_grid(self, gn: np.ndarray, ge: np.ndarray):
+        """`chi2` on the grid of offsets (gn[a], ge[b]), in the order of the (a, b) meshgrid's rows: (A * B,).
+
+        The sample points of a north offset share their latitude and those of an east offset their longitude, so
+        the map is read as a tensor product (`MapSampler.sample_outer`: values only, the row and column weights
+        once) where the sampler offers it; the same numbers as `chi2` on the meshgrid's points.
+        """
+        outer = getattr(getattr(self.p.map_sample, "__self__", None), "sample_outer", None)
+        if outer is None:
+            return self.chi2(np.stack(np.meshgrid(gn, ge, indexing="ij"), axis=-1).reshape(-1, 2))
+        lat_ins, lon_ins = self.lat[None, :], self.lon[None, :]
+        zn, ze = np.zeros((1, self.lat.size)), np.zeros((1, self.lat.size))
+        en = self.x[None, :, self.p.i_north] + gn[:, None]                # (A, Mw)
+        ee = self.x[None, :, self.p.i_east] + ge[:, None]                 # (B, Mw)
+        lat_pt, _ = true_position(lat_ins, lon_ins, en, zn)
+        _, lon_pt = true_position(lat_ins, lon_ins, ze, ee)
+        try:
+            v, inside = outer(lat_pt, lon_pt)                             # (A, B, Mw)
+        except AttributeError:     # a sum with a part that has no tensor-product look-up
+            return self.chi2(np.stack(np.meshgrid(gn, ge, indexing="ij"), axis=-1).reshape(-1, 2))
+        h = v + self.lin + (self.cn * gn[:, None])[:, None, :] + (self.ce * ge[:, None])[None, :, :]
+        r = (self.z - h).reshape(-1, self.lat.size)
+        return self._whitened_chi2(r, np.all(inside, axis=2).ravel())
 
     def gauss_newton(self, s0: np.ndarray, prior_info: np.ndarray, prior_mean: np.ndarray, iterations: int = 12,
                      step_max: float = np.inf):
@@ -263,7 +290,7 @@ def _window_modes(win: _Window, x_c: np.ndarray, P_ins: np.ndarray, cfg: Integri
     info = np.linalg.inv(P_ins)
     m = -x_c                                     # the prior's mean of the offset: the INS position
     d = S - m
-    lp = -0.5 * win.chi2(S) - 0.5 * np.einsum("gi,ij,gj->g", d, info, d)
+    lp = -0.5 * win.chi2_grid(gn, ge) - 0.5 * np.einsum("gi,ij,gj->g", d, info, d)
     lp = lp.reshape(n[0], n[1])
     # the grid is coarse against a sharp likelihood: every local maximum is a candidate, refined off the grid
     starts = [np.zeros(2)] + [np.array([gn[i], ge[j]]) for i, j in _local_maxima(lp, np.inf, 8)]

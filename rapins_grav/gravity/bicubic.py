@@ -109,6 +109,85 @@ def bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
         out_ok[k] = not np.isnan(f)
 
 
+@numba.njit(cache=True, nogil=True)
+def _cell(x, n_max):
+    """Cell index (clamped to the grid) and fraction of a fractional node index, as `bicubic` takes them."""
+    i = int(np.floor(x))
+    if i > n_max:
+        i = n_max
+    if i < 0:
+        i = 0
+    return i, x - i
+
+
+@numba.njit(cache=True, nogil=True)
+def bicubic_outer(grid, u, v, nu, nv, periodic, out_f, out_ok):
+    """The interpolant's value (no derivatives) at every pairing of a row index u[a, m] with a column index v[b, m].
+
+    The same arithmetic as `bicubic`, so the same values to the last bit, for the (A, B, M) points of a
+    tensor-product set (e.g. a grid of offsets of M points, whose latitude depends only on the north offset a and
+    whose longitude only on the east offset b): the weights of each row and column are computed once.
+
+    Parameters
+    ----------
+    grid : ndarray, shape (nu + 4, nv + 4)
+        Node values padded by `pad` (grid units, mGal).
+    u : ndarray, shape (A, M)
+        Fractional row (latitude) indices.
+    v : ndarray, shape (B, M)
+        Fractional column (longitude) indices.
+    nu, nv, periodic : int, int, bool
+        As in `bicubic`.
+    out_f, out_ok : ndarray, shape (A, B, M)
+        Written: the value (grid units; NaN outside) and the validity.
+    """
+    na, m_pts = u.shape
+    nb = v.shape[0]
+    jmax = nv - 1 if periodic else nv - 2
+    wa = np.empty((na, m_pts, 4))
+    ia = np.empty((na, m_pts), dtype=np.int64)
+    oka = np.empty((na, m_pts), dtype=np.bool_)
+    for a in range(na):
+        for m in range(m_pts):
+            uk = u[a, m]
+            oka[a, m] = uk >= -EDGE_TOL and uk <= nu - 1 + EDGE_TOL
+            i, tu = _cell(uk, nu - 2)
+            ia[a, m] = i
+            w0, w1, w2, w3, _, _, _, _ = _weights(tu)
+            wa[a, m, 0], wa[a, m, 1], wa[a, m, 2], wa[a, m, 3] = w0, w1, w2, w3
+    wb = np.empty((nb, m_pts, 4))
+    jb = np.empty((nb, m_pts), dtype=np.int64)
+    okb = np.empty((nb, m_pts), dtype=np.bool_)
+    for b in range(nb):
+        for m in range(m_pts):
+            vk = v[b, m]
+            if periodic:
+                okb[b, m] = vk >= -EDGE_TOL and vk < nv + EDGE_TOL
+            else:
+                okb[b, m] = vk >= -EDGE_TOL and vk <= nv - 1 + EDGE_TOL
+            j, tv = _cell(vk, jmax)
+            jb[b, m] = j
+            w0, w1, w2, w3, _, _, _, _ = _weights(tv)
+            wb[b, m, 0], wb[b, m, 1], wb[b, m, 2], wb[b, m, 3] = w0, w1, w2, w3
+    for a in range(na):
+        for b in range(nb):
+            for m in range(m_pts):
+                if not (oka[a, m] and okb[b, m]):
+                    out_f[a, b, m] = np.nan
+                    out_ok[a, b, m] = False
+                    continue
+                i = ia[a, m]
+                j = jb[b, m]
+                b0, b1, b2, b3 = wb[b, m, 0], wb[b, m, 1], wb[b, m, 2], wb[b, m, 3]
+                f = 0.0
+                for r in range(4):
+                    row = i + 1 + r
+                    s = b0 * grid[row, j + 1] + b1 * grid[row, j + 2] + b2 * grid[row, j + 3] + b3 * grid[row, j + 4]
+                    f += wa[a, m, r] * s
+                out_f[a, b, m] = f
+                out_ok[a, b, m] = not np.isnan(f)
+
+
 def pad(values: np.ndarray, periodic: bool) -> np.ndarray:
     """The node values with 2 ghost nodes on each side, as `bicubic` reads them.
 

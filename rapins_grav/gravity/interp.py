@@ -25,7 +25,7 @@ import numpy as np
 import xarray as xr
 
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.bicubic import EDGE_TOL, bicubic, pad
+from rapins_grav.gravity.bicubic import EDGE_TOL, bicubic, bicubic_outer, pad
 from rapins_grav.ins.earth import radii
 
 class MapSample(NamedTuple):
@@ -261,6 +261,38 @@ class MapSampler:
             return FlaggedMapSample(f.reshape(shape), dn.reshape(shape), de.reshape(shape), ok.reshape(shape))
         return MapSample(f.reshape(shape), dn.reshape(shape), de.reshape(shape))
 
+    def sample_outer(self, lat_rad, lon_rad):
+        """The value alone (no gradient) at every pairing of lat_rad[a, m] with lon_rad[b, m]: the (A, B, M) points
+        of a tensor-product set, e.g. M points shifted by a grid of north (A) and east (B) offsets. The values are
+        those `sample` returns at the same points, to the last bit, at a fraction of its cost.
+
+        Parameters
+        ----------
+        lat_rad : array_like, shape (A, M)
+            Geodetic latitudes, rad.
+        lon_rad : array_like, shape (B, M)
+            Geodetic longitudes, rad.
+
+        Returns
+        -------
+        value : ndarray, shape (A, B, M)
+            The interpolated value, grid units (mGal); NaN where not valid.
+        valid : ndarray of bool, shape (A, B, M)
+            False where the point is outside the grid or its stencil touches a NaN node.
+        """
+        lat_rad, lon_rad = np.atleast_2d(lat_rad, lon_rad)
+        if lat_rad.ndim != 2 or lon_rad.ndim != 2 or lat_rad.shape[1] != lon_rad.shape[1]:
+            raise ValueError(f"sample_outer takes (A, M) latitudes and (B, M) longitudes, not {lat_rad.shape} and "
+                             f"{lon_rad.shape}")
+        _, _, _, u, _ = self._indices(lat_rad, np.zeros_like(lat_rad))
+        _, _, _, _, v = self._indices(np.zeros_like(lon_rad), lon_rad)
+        shape = (lat_rad.shape[0], lon_rad.shape[0], lat_rad.shape[1])
+        f = np.empty(shape)
+        ok = np.empty(shape, dtype=np.bool_)
+        bicubic_outer(self.grid, u.reshape(lat_rad.shape), v.reshape(lon_rad.shape), self.nlat, self.nlon,
+                      self.periodic, f, ok)
+        return f, ok
+
     def sample_deg(self, lat_deg, lon_deg, *, outside: str = "raise", times_s=None):
         """`sample` at geodetic positions given in DEGREES.
 
@@ -348,6 +380,30 @@ class SumSampler:
                 ok = ok & o[3]
             return FlaggedMapSample(*total, ok)
         return MapSample(*total)
+
+    def sample_outer(self, lat_rad, lon_rad):
+        """The summed value alone at every pairing of lat_rad[a, m] with lon_rad[b, m], as `MapSampler.sample_outer`
+        (each part must have it).
+
+        Parameters
+        ----------
+        lat_rad : array_like, shape (A, M)
+            Geodetic latitudes, rad.
+        lon_rad : array_like, shape (B, M)
+            Geodetic longitudes, rad.
+
+        Returns
+        -------
+        value : ndarray, shape (A, B, M)
+            The sum of the parts' values, mGal; NaN where not valid.
+        valid : ndarray of bool, shape (A, B, M)
+            True where every part covers the point.
+        """
+        outs = [p.sample_outer(lat_rad, lon_rad) for p in self.parts]
+        ok = outs[0][1]
+        for o in outs[1:]:
+            ok = ok & o[1]
+        return sum(o[0] for o in outs), ok
 
     def covers(self, lat_rad, lon_rad) -> np.ndarray:
         """Where every part is defined.
