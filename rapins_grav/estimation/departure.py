@@ -75,30 +75,62 @@ def gravity_cost_along(p: FusionProblem, err_epoch_m: np.ndarray, *, pin_sigma_m
     (gravity (M,) 0.5 nu_j^2 / s_j, pins (K,) the pins' share per epoch: the prior and dynamics cost of the track,
     inside (M,) the on-map mask); costs dimensionless.
     """
+    return gravity_costs_along(p, [err_epoch_m], pin_sigma_m=pin_sigma_m)[0]
+
+
+def gravity_costs_along(p: FusionProblem, tracks, *, pin_sigma_m=1.0) -> list:
+    """`gravity_cost_along` of several tracks under the same pins: the filter's covariance, gains and innovation
+    variances do not depend on the track, only on the pins and on which measurements are on the map, so tracks
+    with the same on-map mask share one covariance pass and each pays only for its mean.
+
+    Parameters
+    ----------
+    p : FusionProblem
+        A problem without map-error nodes.
+    tracks : sequence of (K, 2) arrays
+        Horizontal error tracks (north, east), m, INS - true.
+    pin_sigma_m : float or (K,) array
+        Sigma of the pins, m (as in `gravity_cost_along`).
+
+    Returns
+    -------
+    list of (gravity (M,), pins (K,), inside (M,)) per track, as `gravity_cost_along` returns them.
+    """
     if p.map_field is not None:
         raise InputError("the profiled gravity cost needs the map error as a state in time", key="map_field")
-    e = np.asarray(err_epoch_m, float)
-    ij = [p.i_north, p.i_east]
-    x = p.prior_mean.copy()
-    P = p.prior_cov.copy()
-    cost = np.zeros(p.n_meas)
-    c_dyn = np.zeros(p.n_epochs)
-    em = e[p.meas_epoch]
-    lat, lon = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, em[:, 0], em[:, 1])
-    v, _, _, inside = sample_map_safe(p.map_sample, lat, lon)
-    resid = np.where(inside, p.meas_value_mgal - v, 0.0)
-    bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
     pins = np.broadcast_to(np.asarray(pin_sigma_m, float), (p.n_epochs,))
-    for k in range(p.n_epochs):
+    passes, out = {}, []
+    for err in tracks:
+        e = np.asarray(err, float)
+        em = e[p.meas_epoch]
+        lat, lon = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, em[:, 0], em[:, 1])
+        v, _, _, inside = sample_map_safe(p.map_sample, lat, lon)
+        resid = np.where(inside, p.meas_value_mgal - v, 0.0)
+        key = inside.tobytes()
+        if key not in passes:
+            passes[key] = _covariance_pass(p, pins, inside)
+        out.append((*_mean_pass(p, passes[key], e, resid, inside), inside))
+    return out
+
+
+def _covariance_pass(p: FusionProblem, pins: np.ndarray, inside: np.ndarray):
+    """The track-independent half of the pinned filter: per epoch the pins' innovation covariance S (K, 2, 2), m^2,
+    and gain factor S^-1 P[ij, :] (K, 2, n); per on-map measurement P c (M, n) and its innovation variance (M,),
+    mGal^2."""
+    ij = [p.i_north, p.i_east]
+    P = p.prior_cov.copy()
+    K, n = p.n_epochs, p.n_states
+    S_all, Y_all = np.empty((K, 2, 2)), np.empty((K, 2, n))
+    Pc_all, s_all = np.zeros((p.n_meas, n)), np.ones(p.n_meas)
+    bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))
+    for k in range(K):
         R = pins[k] ** 2 * np.eye(2)
         if k:
-            x = p.transition[k - 1] @ x
             P = p.transition[k - 1] @ P @ p.transition[k - 1].T + p.process_cov[k - 1]
-        nu = e[k] - x[ij]
         S = P[np.ix_(ij, ij)] + R
-        G = np.linalg.solve(S, P[ij, :]).T
-        c_dyn[k] = 0.5 * float(nu @ np.linalg.solve(S, nu))
-        x = x + G @ nu
+        Y_all[k] = np.linalg.solve(S, P[ij, :])
+        S_all[k] = S
+        G = Y_all[k].T
         P = P - G @ S @ G.T
         for jj in range(bounds[k], bounds[k + 1]):
             if not inside[jj]:
@@ -106,12 +138,34 @@ def gravity_cost_along(p: FusionProblem, err_epoch_m: np.ndarray, *, pin_sigma_m
             c = p.meas_linear[jj]
             Pc = P @ c
             sj = float(c @ Pc) + p.meas_sigma_mgal[jj] ** 2
-            nu_j = resid[jj] - c @ x
-            cost[jj] = 0.5 * nu_j * nu_j / sj
-            x = x + Pc * (nu_j / sj)
+            Pc_all[jj], s_all[jj] = Pc, sj
             P = P - np.outer(Pc, Pc) / sj
         P = 0.5 * (P + P.T)
-    return cost, c_dyn, inside
+    return S_all, Y_all, Pc_all, s_all, bounds
+
+
+def _mean_pass(p: FusionProblem, cov_pass, e: np.ndarray, resid: np.ndarray, inside: np.ndarray):
+    """The track's half of the pinned filter: its mean through the gains of `_covariance_pass`, and the costs
+    (gravity (M,), pins (K,)) of `gravity_cost_along`."""
+    S_all, Y_all, Pc_all, s_all, bounds = cov_pass
+    ij = [p.i_north, p.i_east]
+    x = p.prior_mean.copy()
+    cost = np.zeros(p.n_meas)
+    c_dyn = np.zeros(p.n_epochs)
+    for k in range(p.n_epochs):
+        if k:
+            x = p.transition[k - 1] @ x
+        nu = e[k] - x[ij]
+        c_dyn[k] = 0.5 * float(nu @ np.linalg.solve(S_all[k], nu))
+        x = x + Y_all[k].T @ nu
+        for jj in range(bounds[k], bounds[k + 1]):
+            if not inside[jj]:
+                continue
+            sj = s_all[jj]
+            nu_j = resid[jj] - p.meas_linear[jj] @ x
+            cost[jj] = 0.5 * nu_j * nu_j / sj
+            x = x + Pc_all[jj] * (nu_j / sj)
+    return cost, c_dyn
 
 
 def verify_departure(p_temporal: FusionProblem, sol: FusionSolution, *, window_s: float, alpha: float,
@@ -148,9 +202,10 @@ def verify_departure(p_temporal: FusionProblem, sol: FusionSolution, *, window_s
     e_sol = sol.mean[:, ij]
     # a smoother's track is held tightly; a causal solution's at its own sigma, and the INS hypothesis alike
     pin = np.sqrt(0.5 * (sol.pos_cov[:, 0, 0] + sol.pos_cov[:, 1, 1])) if causal else 1.0
-    if ins_cost is None or causal:
-        ins_cost = gravity_cost_along(p, np.zeros((K, 2)), pin_sigma_m=pin)
-    g_sol, d_sol, _ = gravity_cost_along(p, e_sol, pin_sigma_m=pin)
+    if ins_cost is None or causal:     # the two tracks share the filter's covariance pass
+        ins_cost, (g_sol, d_sol, _) = gravity_costs_along(p, [np.zeros((K, 2)), e_sol], pin_sigma_m=pin)
+    else:
+        g_sol, d_sol, _ = gravity_cost_along(p, e_sol, pin_sigma_m=pin)
     # the log posterior ratio of the two tracks: gravity and prior/dynamics shares, J(INS) - J(solution)
     cum_g = np.concatenate([[0.0], np.cumsum(ins_cost[0] - g_sol)])
     cum_d = np.concatenate([[0.0], np.cumsum(ins_cost[1] - d_sol)])
