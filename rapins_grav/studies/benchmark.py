@@ -293,6 +293,39 @@ def mission_stages(timing: dict, seconds: float, *, min_s: float = 0.05) -> str:
     return ", ".join(f"{k} {v:.2f}" for k, v in parts if abs(v) >= 0.005) + f" = {seconds:.2f} s"
 
 
+def demo_row(dm: dict, fl: dict, floor: dict, load: float) -> tuple[str, str, str]:
+    """The `make demo` row: its wall time against the two references of the same call, named so that neither can
+    be taken for the other -- the synthetic chain's bare IncrementalFixedLagSmoother loop (issue 18's "bare loop",
+    `bench_gtsam_floor`: one 24-state process factor and one scalar factor per epoch, the newest key's marginal
+    read) and the online solver's engine floor on the demo's own graph (its updates replayed bare with the
+    marginal, `bench_fixed_lag`) --, each over the demo's epochs, and the timing_s breakdown of its summary.
+
+    Parameters
+    ----------
+    dm : dict
+        `bench_demo`'s result: seconds (wall, s), epochs, loop_seconds (the chain loop over them, s), breakdown.
+    fl : dict
+        `bench_fixed_lag`'s result on the same scenario: bare_ms_per_epoch (ms) and updates.
+    floor : dict
+        `bench_gtsam_floor`'s result: ms_per_epoch (ms).
+    load : float
+        The 1-minute load average when the demo ended.
+
+    Returns
+    -------
+    (str, str, str)
+        The table's three cells.
+    """
+    K = dm["epochs"]
+    own_s = fl["bare_ms_per_epoch"] * K / 1e3
+    return (f"make demo end to end (rapins-grav run, {K} epochs)", f"{dm['seconds']:.2f} s wall, load {load:.1f}",
+            f"demo / synthetic-chain bare loop {dm['seconds'] / dm['loop_seconds']:.1f} "
+            f"({floor['ms_per_epoch']:.2f} ms/epoch x {K} = {dm['loop_seconds']:.2f} s); "
+            f"demo / online solver's engine floor on the demo's own graph {dm['seconds'] / own_s:.1f} "
+            f"({fl['updates']} updates replayed bare: {fl['bare_ms_per_epoch']:.2f} ms/epoch x {K} = {own_s:.2f} s); "
+            + ", ".join(f"{k} {v:.2f}" for k, v in dm["breakdown"].items()))
+
+
 def main(args=None) -> int:
     if getattr(args, "memory", False):
         return memory_main(args)
@@ -349,10 +382,7 @@ def main(args=None) -> int:
                   f"online / chain {fl['ms_per_epoch'] / floor['ms_per_epoch']:.2f}"))
             if not quick:                                  # `make demo`: the command, in a subprocess
                 dm = bench_demo(SCENARIOS / "survey_lawnmower.toml", floor["ms_per_epoch"])
-                show((f"make demo end to end (rapins-grav run, {dm['epochs']} epochs)",
-                      f"{dm['seconds']:.2f} s wall, load {os.getloadavg()[0]:.1f}",
-                      f"the bare loop over its epochs {dm['loop_seconds']:.2f} s -> demo / loop "
-                      f"{dm['ratio']:.1f}; " + ", ".join(f"{k} {v:.2f}" for k, v in dm["breakdown"].items())))
+                show(demo_row(dm, fl, floor, os.getloadavg()[0]))
         show((f"mission end to end: {ms['scenario']} {ms['hours']:g} h", f"{ms['seconds']:.2f} s, "
               f"{_xrt(T / ms['seconds'])}, {ms['seconds'] / ms['hours']:.2f} s per mission hour",
               "stages: " + mission_stages(ts, ms["seconds"])))
