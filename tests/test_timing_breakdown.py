@@ -43,3 +43,44 @@ def test_written_summary_has_the_breakdown(tmp_path):
     b = ts["breakdown"]
     assert ts["figures"] > 0 and b["figures"] == ts["figures"] and b["result_nc"] == ts["result_nc"]
     assert sum(b.values()) == pytest.approx(ts["command"], abs=0.01)
+
+
+def test_figures_drawn_while_result_nc_is_written_are_counted_once():
+    """With the figures' child drawing while result.nc is written, `figures` spans result.nc's time too: the
+    breakdown subtracts it (`outputs_overlap`) and still adds up to the command."""
+    ts = dict(TS, figures=1.66, outputs_overlap=0.16)
+    b = timing_breakdown(ts)
+    assert b["outputs_overlap"] == -0.16 and b["figures"] == 1.66 and b["result_nc"] == 0.16
+    assert sum(b.values()) == pytest.approx(ts["command"], abs=0.01)
+    assert b["other"] == pytest.approx(timing_breakdown(TS)["other"], abs=1e-9)   # 1.66 - 0.16 = 1.5 as before
+    being_drawn = timing_breakdown(dict(ts, figures=None))                        # the first summary.json
+    assert "outputs_overlap" not in being_drawn and "figures" not in being_drawn
+
+
+def test_parallel_outputs_write_every_file_and_a_true_breakdown(tmp_path, monkeypatch):
+    """write_outputs(parallel=True) with a second core (forced free here): the figures' child starts before
+    result.nc; every file of the sequential call is written, the same bytes, and timing_s says what overlapped and
+    adds up."""
+    import time
+
+    from rapins_grav.mission import forked
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.outputs import write_outputs
+    from rapins_grav.mission.run import run_scenario
+
+    res = run_scenario(load_scenario(SCEN / "paper_damped.toml", ["duration_h=0.2"]))
+    seq = write_outputs(res, tmp_path / "seq", t_start=0.0)
+    res.summary["timing_s"] = {k: v for k, v in res.summary["timing_s"].items()
+                               if k not in ("result_nc", "figures", "outputs", "run_and_outputs", "breakdown")}
+    monkeypatch.setattr(forked, "two_cores", lambda: True)
+    par = write_outputs(res, tmp_path / "par", parallel=True, t_start=time.perf_counter())
+    assert [p.name for p in par] == [p.name for p in seq]
+    for a, b in zip(seq, par):
+        if a.suffix == ".png":
+            assert a.read_bytes() == b.read_bytes(), a.name
+    ts = json.loads((tmp_path / "par" / "summary.json").read_text())["timing_s"]
+    assert ts["outputs_overlap"] == ts["result_nc"] and ts["figures"] > ts["result_nc"]
+    b = ts["breakdown"]
+    assert b["outputs_overlap"] == -ts["result_nc"] and b["figures"] == ts["figures"]
+    assert ts["figures"] <= ts["outputs"] <= ts["figures"] + 0.05     # result.nc inside the figures' span
+    assert sum(b.values()) == pytest.approx(ts["run_and_outputs"], abs=0.01)

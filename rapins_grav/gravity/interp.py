@@ -425,13 +425,15 @@ class SumSampler:
 
 
 def warm() -> None:
-    """Compile the bicubic kernel (or load it from numba's on-disk cache) with the argument types of
-    `MapSampler.sample`, so that the first run after installation does not pay the compilation (the Makefile's
-    install step runs it)."""
+    """Compile the bicubic kernels (or load them from numba's on-disk cache) with the argument types of
+    `MapSampler.sample` and `MapSampler.sample_outer`, so that the first run after installation does not pay the
+    compilation (the Makefile's install step runs it)."""
     lat = np.linspace(10.0, 10.1, 4)
     lon = np.linspace(125.0, 125.1, 4)
     da = xr.DataArray(np.zeros((4, 4)), dims=("lat", "lon"), coords={"lat": lat, "lon": lon})
-    MapSampler.from_dataarray(da, name="warm-up").sample(np.radians([10.05]), np.radians([125.05]))
+    s = MapSampler.from_dataarray(da, name="warm-up")
+    s.sample(np.radians([10.05]), np.radians([125.05]))
+    s.sample_outer(np.radians([[10.05]]), np.radians([[125.05]]))
 
 
 def benchmark_interp(n: int = 1_000_000, *, repeats: int = 3, seed: int = 0) -> float:

@@ -104,28 +104,89 @@ def gravity_profile_figure(ds, title: str, path: Path) -> Path:
 def run_figures(ds, summary: dict, out: Path, *, parallel: bool = False) -> list[Path]:
     """Every figure of a run into folder `out` (`figure_jobs`); `parallel`: in two processes on two cores (a
     forked child draws part of them, `mission.forked`; the same files). Returns their paths in the jobs' order."""
-    jobs = figure_jobs(ds, summary, Path(out))
-    if not (parallel and len(jobs) > 1):
-        return [draw() for _, draw, _ in jobs]
-    from rapins_grav.mission.forked import Forked, two_cores
-
-    if not two_cores():
-        return [draw() for _, draw, _ in jobs]
-    theirs, mine = _halves(jobs)
-    child = Forked(lambda: [str(draw()) for _, draw, _ in theirs])
-    try:
-        drawn = {p: draw() for p, draw, _ in mine}
-        ok, got = child.result()
-    finally:
-        child.cancel()
-    for p, draw, _ in theirs:                          # the child's, again here if it did not deliver
-        drawn[p] = p if ok and str(p) in got else draw()
-    return [drawn[p] for p, _, _ in jobs]
+    return start_figures(ds, summary, out, parallel=parallel).finish()
 
 
-def _halves(jobs: list) -> tuple[list, list]:
-    """The jobs in two groups of about equal cost (greedy, costliest first)."""
-    a, b, ca, cb = [], [], 0.0, 0.0
+class FigureDrawing:
+    """The figures of a run being drawn: a forked child drawing its share from construction on (``forked``), the
+    rest drawn here by `finish`, which returns every path in the jobs' order (a share the child did not deliver
+    drawn here again). `cancel` ends the child when the caller fails before `finish`.
+
+    Parameters
+    ----------
+    jobs : list
+        `figure_jobs`' (path, draw, relative cost).
+    parallel : bool
+        Draw a share in a forked child when two cores are free (`mission.forked.two_cores`).
+    head_start : float
+        Work (in the jobs' relative cost) this process does before `finish`, e.g. writing result.nc: the child's
+        share grows by it.
+    """
+
+    def __init__(self, jobs: list, *, parallel: bool = False, head_start: float = 0.0):
+        self.jobs, self._child, self._theirs, self._mine = jobs, None, [], jobs
+        if parallel and len(jobs) > 1:
+            from rapins_grav.mission.forked import Forked, two_cores
+
+            if two_cores():
+                self._mine, self._theirs = _halves(jobs, head_start)
+                theirs = self._theirs
+                self._child = Forked(lambda: [str(draw()) for _, draw, _ in theirs])
+
+    @property
+    def forked(self) -> bool:
+        """Whether a child draws a share beside this process."""
+        return self._child is not None
+
+    def finish(self) -> list[Path]:
+        """Draw this process's share, collect the child's; the paths of every figure in the jobs' order."""
+        ok, got = False, None
+        try:
+            drawn = {p: draw() for p, draw, _ in self._mine}
+            if self._child is not None:
+                ok, got = self._child.result()
+        finally:
+            self.cancel()
+        for p, draw, _ in self._theirs:                # the child's, again here if it did not deliver
+            drawn[p] = p if ok and str(p) in got else draw()
+        return [drawn[p] for p, _, _ in self.jobs]
+
+    def cancel(self) -> None:
+        """End the child if it has not been collected."""
+        if self._child is not None:
+            self._child.cancel()
+
+
+def start_figures(ds, summary: dict, out: Path, *, parallel: bool = False, head_start: float = 0.0
+                  ) -> FigureDrawing:
+    """Every figure of a run into folder `out` (`figure_jobs`), started: with `parallel` a forked child begins
+    drawing its share at once, while this process goes on (e.g. writes result.nc, `head_start` of the jobs' cost)
+    until `FigureDrawing.finish` draws the rest.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The run's result dataset.
+    summary : dict
+        The run's summary (as the figures read it now: the child has the state of the fork).
+    out : Path
+        The output folder.
+    parallel : bool
+        A share in a forked child on a second core, when one is free.
+    head_start : float
+        This process's work before `finish`, in the jobs' relative cost (`FIGURE_COST` units).
+
+    Returns
+    -------
+    FigureDrawing
+    """
+    return FigureDrawing(figure_jobs(ds, summary, Path(out)), parallel=parallel, head_start=head_start)
+
+
+def _halves(jobs: list, head_start: float = 0.0) -> tuple[list, list]:
+    """The jobs in two groups of about equal cost (greedy, costliest first), the first group's process having
+    `head_start` of other work to do first."""
+    a, b, ca, cb = [], [], float(head_start), 0.0
     for job in sorted(jobs, key=lambda j: -j[2]):
         if ca <= cb:
             a.append(job)
@@ -138,6 +199,7 @@ def _halves(jobs: list) -> tuple[list, list]:
 
 # Relative cost of drawing each figure (the survey demo's, measured with cProfile): the split's weights only.
 FIGURE_COST = {"fused_errors.png": 3.0, "track_map.png": 2.0}
+RESULT_NC_COST = 1.0   # writing the demo's result.nc in the same units (0.43 s against 0.3-0.4 s per unit figure)
 
 
 def figure_jobs(ds, summary: dict, out: Path) -> list:

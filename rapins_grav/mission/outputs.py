@@ -68,7 +68,10 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
     drawn, and summary.json is written again after them with their time.
 
     The summary's timing_s (s) gets `result_nc` (result.nc and the products), `figures` (with their imports,
-    matplotlib) and `outputs` (the two and summary.json); with t_start (a time.perf_counter() value: the run's
+    matplotlib) and `outputs` (the two and summary.json); with `parallel` on two free cores a forked child starts
+    drawing its share of the figures before result.nc is written (`mission.figures.start_figures`), `figures` is
+    then the time from its start to the last figure and `outputs_overlap` the seconds counted in both (result.nc's);
+    with t_start (a time.perf_counter() value: the run's
     start) `run_and_outputs`, the time since then; with t_command too (the command's start, e.g. the process's)
     `startup` = t_start - t_command and `command` = the time since t_command; and `breakdown` (`timing_breakdown`).
     These are taken just before the last summary.json is written, so the file's own writing (and complete.json's)
@@ -79,12 +82,27 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
     out.mkdir(parents=True, exist_ok=True)
     begin_folder(out)
     written = [out / "result.nc", out / "summary.json"]
-    write_netcdf(result.dataset, written[0])
-    for name, ds in getattr(result, "products", {}).items():   # map_posterior.nc (output.map_posterior)
-        written.append(out / name)
-        write_netcdf(ds, written[-1])
     ts = result.summary.setdefault("timing_s", {})
-    ts["result_nc"] = round(time.perf_counter() - t_out, 3)
+    drawing, fig_s = None, 0.0
+    if figures and parallel:   # their data exist: a child starts drawing its share while result.nc is written
+        from rapins_grav.mission.figures import RESULT_NC_COST, start_figures
+
+        drawing = start_figures(result.dataset, result.summary, out, parallel=True, head_start=RESULT_NC_COST)
+        fig_s = time.perf_counter() - t_out          # the figures' imports and the fork
+    t_nc = time.perf_counter()
+    try:
+        write_netcdf(result.dataset, written[0])
+        for name, ds in getattr(result, "products", {}).items():   # map_posterior.nc (output.map_posterior)
+            written.append(out / name)
+            write_netcdf(ds, written[-1])
+    except BaseException:
+        if drawing is not None:
+            drawing.cancel()
+        raise
+    ts["result_nc"] = round(time.perf_counter() - t_nc, 3)
+    if drawing is not None and drawing.forked:       # the child drew while result.nc was written
+        fig_s += time.perf_counter() - t_nc
+        ts["outputs_overlap"] = ts["result_nc"]
 
     def stamp():
         now = time.perf_counter()
@@ -104,10 +122,13 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
             progress.within("outputs", 0.3)
             progress.set(progress.done, "results ready (result.nc, summary.json); drawing the figures")
         t_fig = time.perf_counter()
-        from rapins_grav.mission.figures import run_figures
+        if drawing is None:
+            from rapins_grav.mission.figures import run_figures
 
-        written += run_figures(result.dataset, result.summary, out, parallel=parallel)
-        ts["figures"] = round(time.perf_counter() - t_fig, 3)
+            written += run_figures(result.dataset, result.summary, out, parallel=parallel)
+        else:
+            written += drawing.finish()
+        ts["figures"] = round(fig_s + time.perf_counter() - t_fig, 3)
     stamp()
     mark_complete(out, written, scenario=result.summary.get("scenario"), seed=result.summary.get("seed"))
     if progress is not None:
@@ -126,6 +147,7 @@ def timing_breakdown(ts: dict) -> dict:
     start-up), simulation, map (the truth field and the map product), problem, batch, online, baselines (every
     other estimator), checks_and_evaluation, overlap (minus the seconds the batch and online smoothers and their
     checks ran at once in two processes, `fusion_overlap`), run_other (the rest of the run), result_nc, figures,
+    outputs_overlap (minus the seconds the figures were drawn while result.nc was written, `outputs_overlap`),
     and other (the rest of the command, e.g. summary.json): they add up to `command` (to `run_and_outputs` without
     it, the run's parts alone without either). A part not measured is left out."""
     out = {}
@@ -150,6 +172,8 @@ def timing_breakdown(ts: dict) -> dict:
     for k in ("result_nc", "figures"):
         if ts.get(k) is not None:
             out[k] = ts[k]
+    if ts.get("outputs_overlap") and ts.get("figures") is not None:   # figures drawn while result.nc was written
+        out["outputs_overlap"] = -ts["outputs_overlap"]
     total = ts.get("command", ts.get("run_and_outputs"))
     if total is not None:
         out["other"] = total - sum(out.values())

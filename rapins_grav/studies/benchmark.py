@@ -268,7 +268,7 @@ def bench_sweep(n_points: int = 2, runs: int = 2, hours: float = 2.0, workers: i
 W0, W1 = 54, 50     # widths of the first two columns of the table (a longer cell still stands apart)
 
 _TOTALS = ("total_run", "run_and_outputs", "outputs", "startup", "command", "imports", "result_nc", "figures",
-           "breakdown")   # timing_s keys that are not stages
+           "outputs_overlap", "breakdown")   # timing_s keys that are not stages
 
 
 def table_row(cells) -> str:
