@@ -5,7 +5,8 @@
 - The offset grid's chi^2 (`_Window.chi2_grid`, read through `sample_outer`) against `_Window.chi2` on the
   meshgrid's points, with a grid that runs off the map (those offsets are inf in both).
 - `gravity_costs_along` (several tracks sharing the filter's covariance pass) against one `gravity_cost_along` per
-  track, also when one track leaves the map (its own pass).
+  track, also when one track leaves the map (its own pass). That the split filter is the fused one it replaced is
+  tests/test_reproducible.py's (the runs' checks go through it).
 """
 
 from __future__ import annotations
@@ -114,47 +115,9 @@ def test_tracks_sharing_the_covariance_pass_cost_what_each_costs_alone():
     pins = np.linspace(1.0, 200.0, K)
     shared = gravity_costs_along(p, tracks, pin_sigma_m=pins)
     assert shared[0][2].all() and not shared[2][2].all()
-    for e, got in zip(tracks, shared):
-        ref = _one_track(p, e, pins)
-        for a, b, c in zip(got, ref, gravity_cost_along(p, e, pin_sigma_m=pins)):
+    for e, got in zip(tracks, shared):                 # each track alone: its own covariance pass
+        for a, b in zip(got, gravity_cost_along(p, e, pin_sigma_m=pins)):
             np.testing.assert_array_equal(a, b)
-            np.testing.assert_array_equal(c, b)
-
-
-def _one_track(p, e, pins):
-    """The pinned filter of one track as it was written before the covariance pass was shared (the reference)."""
-    from rapins_grav.estimation.problem import sample_map_safe, true_position
-
-    ij = [p.i_north, p.i_east]
-    x = p.prior_mean.copy()
-    P = p.prior_cov.copy()
-    cost = np.zeros(p.n_meas)
-    c_dyn = np.zeros(p.n_epochs)
-    em = e[p.meas_epoch]
-    lat, lon = true_position(p.meas_lat_ins_rad, p.meas_lon_ins_rad, em[:, 0], em[:, 1])
-    v, _, _, inside = sample_map_safe(p.map_sample, lat, lon)
-    resid = np.where(inside, p.meas_value_mgal - v, 0.0)
-    bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
-    for k in range(p.n_epochs):
-        R = pins[k] ** 2 * np.eye(2)
-        if k:
-            x = p.transition[k - 1] @ x
-            P = p.transition[k - 1] @ P @ p.transition[k - 1].T + p.process_cov[k - 1]
-        nu = e[k] - x[ij]
-        S = P[np.ix_(ij, ij)] + R
-        G = np.linalg.solve(S, P[ij, :]).T
-        c_dyn[k] = 0.5 * float(nu @ np.linalg.solve(S, nu))
-        x = x + G @ nu
-        P = P - G @ S @ G.T
-        for jj in range(bounds[k], bounds[k + 1]):
-            if not inside[jj]:
-                continue
-            c = p.meas_linear[jj]
-            Pc = P @ c
-            sj = float(c @ Pc) + p.meas_sigma_mgal[jj] ** 2
-            nu_j = resid[jj] - c @ x
-            cost[jj] = 0.5 * nu_j * nu_j / sj
-            x = x + Pc * (nu_j / sj)
-            P = P - np.outer(Pc, Pc) / sj
-        P = 0.5 * (P + P.T)
-    return cost, c_dyn, inside
+    mixed = gravity_costs_along(p, tracks[::-1], pin_sigma_m=pins)   # the off-map track first
+    for a, b in zip(mixed[-1], shared[0]):
+        np.testing.assert_array_equal(a, b)

@@ -110,14 +110,30 @@ def bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
 
 
 @numba.njit(cache=True, nogil=True)
-def _cell(x, n_max):
-    """Cell index (clamped to the grid) and fraction of a fractional node index, as `bicubic` takes them."""
-    i = int(np.floor(x))
-    if i > n_max:
-        i = n_max
-    if i < 0:
-        i = 0
-    return i, x - i
+def _axis_weights(x, n_last, upper_open, cell_max):
+    """Per fractional index x (K, M) along one axis: the Catmull-Rom weights (K, M, 4), the cell (clamped to
+    cell_max) and whether x is on the grid (-EDGE_TOL <= x <= n_last + EDGE_TOL, or < with `upper_open`), computed
+    as `bicubic` computes them."""
+    nk, m_pts = x.shape
+    w = np.empty((nk, m_pts, 4))
+    cell = np.empty((nk, m_pts), dtype=np.int64)
+    ok = np.empty((nk, m_pts), dtype=np.bool_)
+    for k in range(nk):
+        for m in range(m_pts):
+            xk = x[k, m]
+            if upper_open:
+                ok[k, m] = xk >= -EDGE_TOL and xk < n_last + EDGE_TOL
+            else:
+                ok[k, m] = xk >= -EDGE_TOL and xk <= n_last + EDGE_TOL
+            i = int(np.floor(xk))
+            if i > cell_max:
+                i = cell_max
+            if i < 0:
+                i = 0
+            cell[k, m] = i
+            w0, w1, w2, w3, _, _, _, _ = _weights(xk - i)
+            w[k, m, 0], w[k, m, 1], w[k, m, 2], w[k, m, 3] = w0, w1, w2, w3
+    return w, cell, ok
 
 
 @numba.njit(cache=True, nogil=True)
@@ -143,32 +159,11 @@ def bicubic_outer(grid, u, v, nu, nv, periodic, out_f, out_ok):
     """
     na, m_pts = u.shape
     nb = v.shape[0]
-    jmax = nv - 1 if periodic else nv - 2
-    wa = np.empty((na, m_pts, 4))
-    ia = np.empty((na, m_pts), dtype=np.int64)
-    oka = np.empty((na, m_pts), dtype=np.bool_)
-    for a in range(na):
-        for m in range(m_pts):
-            uk = u[a, m]
-            oka[a, m] = uk >= -EDGE_TOL and uk <= nu - 1 + EDGE_TOL
-            i, tu = _cell(uk, nu - 2)
-            ia[a, m] = i
-            w0, w1, w2, w3, _, _, _, _ = _weights(tu)
-            wa[a, m, 0], wa[a, m, 1], wa[a, m, 2], wa[a, m, 3] = w0, w1, w2, w3
-    wb = np.empty((nb, m_pts, 4))
-    jb = np.empty((nb, m_pts), dtype=np.int64)
-    okb = np.empty((nb, m_pts), dtype=np.bool_)
-    for b in range(nb):
-        for m in range(m_pts):
-            vk = v[b, m]
-            if periodic:
-                okb[b, m] = vk >= -EDGE_TOL and vk < nv + EDGE_TOL
-            else:
-                okb[b, m] = vk >= -EDGE_TOL and vk <= nv - 1 + EDGE_TOL
-            j, tv = _cell(vk, jmax)
-            jb[b, m] = j
-            w0, w1, w2, w3, _, _, _, _ = _weights(tv)
-            wb[b, m, 0], wb[b, m, 1], wb[b, m, 2], wb[b, m, 3] = w0, w1, w2, w3
+    wa, ia, oka = _axis_weights(u, nu - 1, False, nu - 2)
+    if periodic:
+        wb, jb, okb = _axis_weights(v, nv, True, nv - 1)
+    else:
+        wb, jb, okb = _axis_weights(v, nv - 1, False, nv - 2)
     for a in range(na):
         for b in range(nb):
             for m in range(m_pts):
@@ -186,7 +181,6 @@ def bicubic_outer(grid, u, v, nu, nv, periodic, out_f, out_ok):
                     f += wa[a, m, r] * s
                 out_f[a, b, m] = f
                 out_ok[a, b, m] = not np.isnan(f)
-
 
 def pad(values: np.ndarray, periodic: bool) -> np.ndarray:
     """The node values with 2 ghost nodes on each side, as `bicubic` reads them.

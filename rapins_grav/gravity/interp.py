@@ -382,23 +382,9 @@ class SumSampler:
         return MapSample(*total)
 
     def sample_outer(self, lat_rad, lon_rad):
-        """The summed value alone at every pairing of lat_rad[a, m] with lon_rad[b, m], as `MapSampler.sample_outer`
-        (each part must have it).
-
-        Parameters
-        ----------
-        lat_rad : array_like, shape (A, M)
-            Geodetic latitudes, rad.
-        lon_rad : array_like, shape (B, M)
-            Geodetic longitudes, rad.
-
-        Returns
-        -------
-        value : ndarray, shape (A, B, M)
-            The sum of the parts' values, mGal; NaN where not valid.
-        valid : ndarray of bool, shape (A, B, M)
-            True where every part covers the point.
-        """
+        """`MapSampler.sample_outer` of the sum (each part must have it): (A, M) latitudes and (B, M) longitudes,
+        rad, paired as there; returns the parts' summed value (A, B, M), mGal, NaN where a part does not cover the
+        point, and where every part covers it (bool)."""
         outs = [p.sample_outer(lat_rad, lon_rad) for p in self.parts]
         ok = outs[0][1]
         for o in outs[1:]:
