@@ -192,8 +192,8 @@ class _Window:
         the map is read as a tensor product (`MapSampler.sample_outer`: values only, the row and column weights
         once) where the sampler offers it; the same numbers as `chi2` on the meshgrid's points.
         """
-        outer = getattr(getattr(self.p.map_sample, "__self__", None), "sample_outer", None)
-        if outer is None:
+        owner = getattr(self.p.map_sample, "__self__", None)
+        if not _has_tensor_lookup(owner):
             return self.chi2(np.stack(np.meshgrid(gn, ge, indexing="ij"), axis=-1).reshape(-1, 2))
         lat_ins, lon_ins = self.lat[None, :], self.lon[None, :]
         zn, ze = np.zeros((1, self.lat.size)), np.zeros((1, self.lat.size))
@@ -201,10 +201,7 @@ class _Window:
         ee = self.x[None, :, self.p.i_east] + ge[:, None]                 # (B, Mw)
         lat_pt, _ = true_position(lat_ins, lon_ins, en, zn)
         _, lon_pt = true_position(lat_ins, lon_ins, ze, ee)
-        try:
-            v, inside = outer(lat_pt, lon_pt)                             # (A, B, Mw)
-        except AttributeError:     # a sum with a part that has no tensor-product look-up
-            return self.chi2(np.stack(np.meshgrid(gn, ge, indexing="ij"), axis=-1).reshape(-1, 2))
+        v, inside = owner.sample_outer(lat_pt, lon_pt)                    # (A, B, Mw)
         h = v + self.lin + (self.cn * gn[:, None])[:, None, :] + (self.ce * ge[:, None])[None, :, :]
         r = (self.z - h).reshape(-1, self.lat.size)
         return self._whitened_chi2(r, np.all(inside, axis=2).ravel())
@@ -262,6 +259,12 @@ class _Window:
         except np.linalg.LinAlgError:
             return s, -np.inf, None
         return s, float(lp), 0.5 * (cov + cov.T)
+
+
+def _has_tensor_lookup(sampler) -> bool:
+    """Whether a map sampler (the owner of a problem's bound ``map_sample``) has `MapSampler.sample_outer`, and
+    every part of a sum has it too."""
+    return hasattr(sampler, "sample_outer") and all(_has_tensor_lookup(q) for q in getattr(sampler, "parts", ()))
 
 
 def _local_maxima(lp: np.ndarray, keep_within: float, n_max: int):

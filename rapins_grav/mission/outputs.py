@@ -83,6 +83,7 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
     begin_folder(out)
     written = [out / "result.nc", out / "summary.json"]
     ts = result.summary.setdefault("timing_s", {})
+    ts.pop("outputs_overlap", None)                  # (an earlier writing's)
     drawing, fig_s = None, 0.0
     if figures and parallel:   # their data exist: a child starts drawing its share while result.nc is written
         from rapins_grav.mission.figures import RESULT_NC_COST, start_figures
@@ -116,18 +117,23 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
         write_json(result.summary, written[1])
 
     if figures:
-        ts["figures"] = None                      # (being drawn: the first summary.json says so)
-        stamp()
-        if progress is not None:
-            progress.within("outputs", 0.3)
-            progress.set(progress.done, "results ready (result.nc, summary.json); drawing the figures")
-        t_fig = time.perf_counter()
-        if drawing is None:
-            from rapins_grav.mission.figures import run_figures
+        try:
+            ts["figures"] = None                      # (being drawn: the first summary.json says so)
+            stamp()
+            if progress is not None:
+                progress.within("outputs", 0.3)
+                progress.set(progress.done, "results ready (result.nc, summary.json); drawing the figures")
+            t_fig = time.perf_counter()
+            if drawing is None:
+                from rapins_grav.mission.figures import run_figures
 
-            written += run_figures(result.dataset, result.summary, out, parallel=parallel)
-        else:
-            written += drawing.finish()
+                written += run_figures(result.dataset, result.summary, out, parallel=parallel)
+            else:
+                written += drawing.finish()
+        except BaseException:
+            if drawing is not None:
+                drawing.cancel()
+            raise
         ts["figures"] = round(fig_s + time.perf_counter() - t_fig, 3)
     stamp()
     mark_complete(out, written, scenario=result.summary.get("scenario"), seed=result.summary.get("seed"))
