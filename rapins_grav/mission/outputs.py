@@ -90,20 +90,9 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
 
         drawing = start_figures(result.dataset, result.summary, out, parallel=True, head_start=RESULT_NC_COST)
         fig_s = time.perf_counter() - t_out          # the figures' imports and the fork
-    t_nc = time.perf_counter()
-    try:
-        write_netcdf(result.dataset, written[0])
-        for name, ds in getattr(result, "products", {}).items():   # map_posterior.nc (output.map_posterior)
-            written.append(out / name)
-            write_netcdf(ds, written[-1])
-    except BaseException:
-        if drawing is not None:
-            drawing.cancel()
-        raise
-    ts["result_nc"] = round(time.perf_counter() - t_nc, 3)
+    nc_s = _write_results(result, out, written, ts, drawing)
     if drawing is not None and drawing.forked:       # the child drew while result.nc was written
-        fig_s += time.perf_counter() - t_nc
-        ts["outputs_overlap"] = ts["result_nc"]
+        fig_s += nc_s
 
     def stamp():
         now = time.perf_counter()
@@ -140,6 +129,27 @@ def write_outputs(result, out_dir: str | Path, *, figures: bool = True, progress
     if progress is not None:
         progress.step("outputs")
     return written
+
+
+def _write_results(result, out: Path, written: list, ts: dict, drawing) -> float:
+    """result.nc and the run's further products into `out`, their paths appended to `written`, their time into
+    ts["result_nc"] and, when a forked `drawing` (`mission.figures.FigureDrawing`) drew beside them,
+    ts["outputs_overlap"]; the drawing's child is ended if the writing fails. Returns their time, s."""
+    t_nc = time.perf_counter()
+    try:
+        write_netcdf(result.dataset, written[0])
+        for name, ds in getattr(result, "products", {}).items():   # map_posterior.nc (output.map_posterior)
+            written.append(out / name)
+            write_netcdf(ds, written[-1])
+    except BaseException:
+        if drawing is not None:
+            drawing.cancel()
+        raise
+    nc_s = time.perf_counter() - t_nc
+    ts["result_nc"] = round(nc_s, 3)
+    if drawing is not None and drawing.forked:
+        ts["outputs_overlap"] = ts["result_nc"]
+    return nc_s
 
 
 # timing_s keys of a run's stages by the part of the breakdown they belong to (the rest of the run: "run_other")
