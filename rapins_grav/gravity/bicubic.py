@@ -109,6 +109,79 @@ def bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
         out_ok[k] = not np.isnan(f)
 
 
+@numba.njit(cache=True, nogil=True)
+def _axis_weights(x, n_last, upper_open, cell_max):
+    """Per fractional index x (K, M) along one axis: the Catmull-Rom weights (K, M, 4), the cell (clamped to
+    cell_max) and whether x is on the grid (-EDGE_TOL <= x <= n_last + EDGE_TOL, or < with `upper_open`), computed
+    as `bicubic` computes them."""
+    nk, m_pts = x.shape
+    w = np.empty((nk, m_pts, 4))
+    cell = np.empty((nk, m_pts), dtype=np.int64)
+    ok = np.empty((nk, m_pts), dtype=np.bool_)
+    for k in range(nk):
+        for m in range(m_pts):
+            xk = x[k, m]
+            if upper_open:
+                ok[k, m] = xk >= -EDGE_TOL and xk < n_last + EDGE_TOL
+            else:
+                ok[k, m] = xk >= -EDGE_TOL and xk <= n_last + EDGE_TOL
+            i = int(np.floor(xk))
+            if i > cell_max:
+                i = cell_max
+            if i < 0:
+                i = 0
+            cell[k, m] = i
+            w0, w1, w2, w3, _, _, _, _ = _weights(xk - i)
+            w[k, m, 0], w[k, m, 1], w[k, m, 2], w[k, m, 3] = w0, w1, w2, w3
+    return w, cell, ok
+
+
+@numba.njit(cache=True, nogil=True)
+def bicubic_outer(grid, u, v, nu, nv, periodic, out_f, out_ok):
+    """The interpolant's value (no derivatives) at every pairing of a row index u[a, m] with a column index v[b, m].
+
+    The same arithmetic as `bicubic`, so the same values to the last bit, for the (A, B, M) points of a
+    tensor-product set (e.g. a grid of offsets of M points, whose latitude depends only on the north offset a and
+    whose longitude only on the east offset b): the weights of each row and column are computed once.
+
+    Parameters
+    ----------
+    grid : ndarray, shape (nu + 4, nv + 4)
+        Node values padded by `pad` (grid units, mGal).
+    u : ndarray, shape (A, M)
+        Fractional row (latitude) indices.
+    v : ndarray, shape (B, M)
+        Fractional column (longitude) indices.
+    nu, nv, periodic : int, int, bool
+        As in `bicubic`.
+    out_f, out_ok : ndarray, shape (A, B, M)
+        Written: the value (grid units; NaN outside) and the validity.
+    """
+    na, m_pts = u.shape
+    nb = v.shape[0]
+    wa, ia, oka = _axis_weights(u, nu - 1, False, nu - 2)
+    if periodic:
+        wb, jb, okb = _axis_weights(v, nv, True, nv - 1)
+    else:
+        wb, jb, okb = _axis_weights(v, nv - 1, False, nv - 2)
+    for a in range(na):
+        for b in range(nb):
+            for m in range(m_pts):
+                if not (oka[a, m] and okb[b, m]):
+                    out_f[a, b, m] = np.nan
+                    out_ok[a, b, m] = False
+                    continue
+                i = ia[a, m]
+                j = jb[b, m]
+                b0, b1, b2, b3 = wb[b, m, 0], wb[b, m, 1], wb[b, m, 2], wb[b, m, 3]
+                f = 0.0
+                for r in range(4):
+                    row = i + 1 + r
+                    s = b0 * grid[row, j + 1] + b1 * grid[row, j + 2] + b2 * grid[row, j + 3] + b3 * grid[row, j + 4]
+                    f += wa[a, m, r] * s
+                out_f[a, b, m] = f
+                out_ok[a, b, m] = not np.isnan(f)
+
 def pad(values: np.ndarray, periodic: bool) -> np.ndarray:
     """The node values with 2 ghost nodes on each side, as `bicubic` reads them.
 
