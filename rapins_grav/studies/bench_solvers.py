@@ -248,29 +248,3 @@ def bench_demo(scenario, floor_ms_per_epoch: float) -> dict:
     return {"seconds": wall, "breakdown": summary["timing_s"].get("breakdown", {}), "epochs": epochs,
             "loop_seconds": loop_s, "ratio": wall / loop_s}
 
-
-def scatter(calls: int = 5, scenario: str = "survey_lawnmower.toml") -> list[dict]:
-    """The solver rows of `rapins-grav bench` called `calls` times on one mission's problems (captured from one run
-    of `scenario` under scenarios/, the demo's by default): how much their ratios scatter between calls at the
-    machine's load (``python -m rapins_grav.studies.bench_solvers [calls]``). Returns per call the 1-minute load
-    average before it and the batch / bare (and / solves alone) and online / bare ratios."""
-    import os
-
-    from rapins_grav.studies.benchmark import bench_mission
-
-    problems = bench_mission(scenario)["calls"]
-    out = []
-    for _ in range(calls):
-        load = os.getloadavg()[0]
-        bt = bench_batch(*problems["smooth_batch"])
-        fl = bench_fixed_lag(*problems["smooth_fixed_lag"])
-        out.append({"load": load, "batch": bt["ratio"], "batch_solves": bt["ratio_solves"], "online": fl["ratio"]})
-    return out
-
-
-if __name__ == "__main__":
-    import sys
-
-    for r in scatter(int(sys.argv[1]) if len(sys.argv) > 1 else 5):
-        print(f"load {r['load']:.1f}: batch / bare {r['batch']:.2f} (/ solves alone {r['batch_solves']:.2f}), "
-              f"online / bare {r['online']:.2f}", flush=True)

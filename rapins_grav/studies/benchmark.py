@@ -396,3 +396,26 @@ def main(args=None) -> int:
           f"one mission in this process: {sw['one_per_min']:.1f} /min -> {sw['per_min'] / sw['one_per_min']:.2f} x"))
     print(f"  (bench total {time.perf_counter() - t_all:.0f} s; load average now {os.getloadavg()[0]:.1f})")
     return 0
+
+
+def scatter(calls: int = 5, scenario: str = "survey_lawnmower.toml") -> list[dict]:
+    """The solver rows of `rapins-grav bench` called `calls` times on one mission's problems (captured from one run
+    of `scenario` under scenarios/, the demo's by default): how much their ratios scatter between calls at the
+    machine's load (``python -m rapins_grav.studies.benchmark [calls]``). Returns per call the 1-minute load
+    average before it and the batch / bare (and / solves alone) and online / bare ratios."""
+    problems = bench_mission(scenario)["calls"]
+    out = []
+    for _ in range(calls):
+        load = os.getloadavg()[0]
+        bt = bench_batch(*problems["smooth_batch"])
+        fl = bench_fixed_lag(*problems["smooth_fixed_lag"])
+        out.append({"load": load, "batch": bt["ratio"], "batch_solves": bt["ratio_solves"], "online": fl["ratio"]})
+    return out
+
+
+if __name__ == "__main__":
+    import sys
+
+    for r in scatter(int(sys.argv[1]) if len(sys.argv) > 1 else 5):
+        print(f"load {r['load']:.1f}: batch / bare {r['batch']:.2f} (/ solves alone {r['batch_solves']:.2f}), "
+              f"online / bare {r['online']:.2f}", flush=True)
