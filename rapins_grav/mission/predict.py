@@ -103,6 +103,7 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     from rapins_grav.ins.rapins import damping_gains, ideal_output
     from rapins_grav.mission.recorded_route import route_trajectory
     from rapins_grav.estimation.map_error import model_of
+    from rapins_grav.estimation.pcrb_backward import smoothing_bound
     from rapins_grav.ins.state_layout import INS
     from rapins_grav.mission.measurement import build_problem, true_jacobian
     from rapins_grav.mission.run import map_seed
@@ -138,7 +139,7 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     p = parts.problem
     model = model_of(p)
     filt = model.bound_filter(p, H, ids, hn, states=INS.horizontal)
-    smooth = model.bound_smoother(p, H, ids, hn, states=INS.horizontal)
+    smooth = smoothing_bound(p, H, ids, hn, states=INS.horizontal)     # (GTSAM's sparse elimination, if many nodes)
     clock.done("bounds")
     timing = clock.totals()
     ix = parts.epoch_index

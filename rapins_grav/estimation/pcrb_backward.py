@@ -1,0 +1,236 @@
+"""The smoothing PCRB of the spatial map-error model by one forward and one backward pass over the epochs, without
+a factor graph: the epoch chain given the nodes, and the nodes' posterior.
+
+For nodes theta (the map-error field, normalized by its prior sigma) the model is linear-Gaussian: given theta the
+epoch states form a Markov chain whose rows are y_j = a_j . x_k(j) + an_j . theta + v_j. Then exactly
+
+    Cov(x_k | all rows) = C^s_k + A^s_k Sigma A^s_k^T,
+
+with C^s_k the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same for every theta),
+A^s_k = d E[x_k | theta, rows] / d theta (n x N) its smoothed mean's sensitivity to the nodes, and Sigma the nodes'
+posterior covariance given all rows. The forward pass is the chain's covariance-form Kalman recursion with the
+sensitivity carried along (predict A <- Phi A, each row A <- A - g c, c = a A + an its row on theta and g the
+gain); the prediction-error decomposition of the rows makes theta's information Lambda_0 + sum_j c_j c_j^T / s_j
+(Lambda_0 the Vecchia prior's precision, s_j the innovation variance), so Sigma is one dense N x N inverse. The
+backward pass is the RTS recursion A^s_k = A_k + G_k (A^s_{k+1} - Phi_k A_k), C^s_k = C_k + G_k (C^s_{k+1} -
+C^p_{k+1}) G_k^T. The pass is checkpointed as `pcrb.pcrb_smoother` is (the filtered C and A kept every W epochs,
+each window's forward pass recomputed in the backward sweep, bit-identically).
+
+Cost: O(K n^2 N) arithmetic and O(N^2 + (K / W + W) n N) memory for K epochs, n states and N nodes, against the
+sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its marginals, Python work per clique),
+whose cost grows with K alone. `smoothing_bound` takes this pass where its dense node block is small
+(`DENSE_NODES_MAX`) and the sparse elimination beyond; both give the same bound (tests/test_predict_backward.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rapins_grav.estimation.problem import FusionProblem, state_scale
+
+DENSE_NODES_MAX = 1500    # nodes of the dense pass at most: Sigma 18 MB, and K n^2 N below the sparse solve's cost
+
+
+def smoothing_bound(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+                    states=None) -> np.ndarray:
+    """Smoothing PCRB of a problem for rows at the true track: `pcrb_smoother_split` with at most `DENSE_NODES_MAX`
+    map-error nodes, else the map-error model's own bound (`estimation.map_error`: the temporal recursion without
+    nodes, GTSAM's sparse elimination with many).
+
+    Parameters
+    ----------
+    problem : FusionProblem
+    H : np.ndarray (M, n)
+        Rows on the epoch states at the true track, mGal per state unit.
+    node_ids : np.ndarray (M, S) int
+        The stencil nodes of each row (S = 0 without nodes).
+    H_n : np.ndarray (M, S)
+        The rows on them, mGal per mGal.
+    states : sequence of int, optional
+        Return only this block of the states; default all n.
+
+    Returns
+    -------
+    np.ndarray (K, d, d)
+        State units squared; d = n, or len(states).
+    """
+    if 0 < problem.n_nodes <= DENSE_NODES_MAX:
+        return pcrb_smoother_split(problem, H, node_ids, H_n, states=states)
+    from rapins_grav.estimation.map_error import model_of
+
+    return model_of(problem).bound_smoother(problem, H, node_ids, H_n, states=states)
+
+
+def _node_precision(problem: FusionProblem) -> np.ndarray:
+    """The Vecchia prior's precision of the normalized nodes (n / node_scale_mgal), (N, N): R^T R with R's row k
+    w_k (e_k - sum_i b_i e_P(i)), w_k = node_scale / sqrt(d_k), as the factor graph's node prior rows."""
+    f = problem.map_field
+    N = problem.n_nodes
+    w = problem.node_scale_mgal / np.asarray(f.cond_sd_mgal, dtype=float)
+    R = np.zeros((N, N))
+    R[np.arange(N), np.arange(N)] = w
+    ok = f.parents >= 0
+    rows = np.broadcast_to(np.arange(N)[:, None], f.parents.shape)[ok]
+    np.add.at(R, (rows, f.parents[ok]), -(f.coef * w[:, None])[ok])
+    return R.T @ R
+
+
+def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a^-1 b for a symmetric positive definite a (LAPACK's posv, without numpy's per-call overhead); a general
+    solve if the Cholesky factorization fails."""
+    from scipy.linalg.lapack import dposv
+
+    _, x, info = dposv(a, b)
+    return x if info == 0 else np.linalg.solve(a, b)
+
+
+class _Pass:
+    """The chain's forward recursion given the nodes, in normalized units, one epoch at a time (nothing of size
+    (K, n, N) is kept): filtered covariance C (n, n) and sensitivity A (n, T) of epoch k, and the rows on theta.
+    Only the T nodes the rows touch are columns of A (an untouched node moves no epoch state), in the order the rows
+    first touch them, so that the columns met by epoch k are a prefix (`seen[k]`) and the recursion works on it."""
+
+    def __init__(self, p: FusionProblem, H, node_ids, H_n):
+        self.p = p
+        self.s = s = state_scale(p)
+        sig = p.meas_sigma_mgal[:, None]
+        self.a = np.asarray(H, dtype=float) * s[None, :] / sig
+        self.an = np.asarray(H_n, dtype=float) * p.node_scale_mgal / sig
+        ids = np.asarray(node_ids, dtype=np.int64)
+        flat = ids.ravel()
+        first = np.full(p.n_nodes, flat.size)
+        np.minimum.at(first, flat, np.arange(flat.size))
+        self.touched = np.flatnonzero(first < flat.size)
+        self.touched = self.touched[np.argsort(first[self.touched], kind="stable")]
+        col = np.full(p.n_nodes, -1)
+        col[self.touched] = np.arange(self.touched.size)
+        self.cols = col[ids]                                          # (M, S) columns of A
+        self.bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
+        m_row = np.maximum.accumulate(self.cols.max(axis=1, initial=-1) + 1) if ids.size else np.zeros(0, int)
+        self.seen = np.array([m_row[b - 1] if b else 0 for b in self.bounds[1:]], dtype=np.int64)
+
+    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Normalized (Phi_k, Q_k) of epoch k -> k + 1."""
+        s = self.s
+        return (self.p.transition[k] * s[None, :] / s[:, None],
+                self.p.process_cov[k] / (s[:, None] * s[None, :]))
+
+    def first(self) -> tuple[np.ndarray, np.ndarray]:
+        """(C, A) of epoch 0 before its rows."""
+        s = self.s
+        return self.p.prior_cov / np.outer(s, s), np.zeros((self.p.n_states, self.touched.size))
+
+    def predict(self, C, A, k: int, phi, q) -> tuple[np.ndarray, np.ndarray]:
+        """(C, A) of epoch k + 1 before its rows, new arrays, from epoch k's filtered ones and the normalized
+        transition (phi, q) of k -> k + 1."""
+        m = self.seen[k]
+        A1 = np.empty_like(A)
+        A1[:, :m] = phi @ A[:, :m]
+        A1[:, m:] = 0.0
+        return phi @ C @ phi.T + q, A1
+
+    def rows(self, C, A, k: int, theta_rows=None) -> np.ndarray:
+        """Epoch k's rows folded into A in place; returns the new C. Each row's c / sqrt(s) into `theta_rows[j]`
+        (on A's columns) if given."""
+        m = self.seen[k]
+        for j in range(self.bounds[k], self.bounds[k + 1]):
+            a = self.a[j]
+            v = C @ a
+            sj = float(a @ v) + 1.0
+            c = a @ A[:, :m]
+            np.add.at(c, self.cols[j], self.an[j])
+            if theta_rows is not None:
+                theta_rows[j, :m] = c / math.sqrt(sj)
+            g = v / sj
+            C = C - np.outer(g, v)
+            C = 0.5 * (C + C.T)
+            A[:, :m] -= np.outer(g, c)
+        return C
+
+
+def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+                        states=None, window: int | None = None) -> np.ndarray:
+    """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements) as the chain given
+    the nodes plus the nodes' posterior (module docstring): the same bound as `pcrb.pcrb_smoother_spatial`.
+
+    Parameters
+    ----------
+    problem : FusionProblem
+        With map-error nodes.
+    H : np.ndarray (M, n)
+        Rows on the epoch states at the true track, mGal per state unit.
+    node_ids : np.ndarray (M, S) int
+        The stencil nodes of each row.
+    H_n : np.ndarray (M, S)
+        The rows on them, mGal per mGal.
+    states : sequence of int, optional
+        Return only this block of the states; default all n.
+    window : int, optional
+        Epochs per checkpoint window (default ceil(sqrt(K)); K: the whole pass kept, no recomputation).
+
+    Returns
+    -------
+    np.ndarray (K, d, d)
+        State units squared; d = n, or len(states).
+    """
+    from rapins_grav.estimation.pcrb import _states, checkpoint_interval
+
+    p = problem
+    K, n = p.n_epochs, p.n_states
+    sel = np.arange(n) if states is None else _states(states, n)
+    w = checkpoint_interval(K) if window is None else int(window)
+    if w < 1:
+        raise ValueError(f"window must be at least 1 epoch, got {window!r}")
+    ch = _Pass(p, H, node_ids, H_n)
+    T = ch.touched
+    theta_rows = np.zeros((p.n_meas, T.size))
+    checkpoints = {}
+    C, A = ch.first()
+    for k in range(K):
+        if k % w == 0:
+            checkpoints[k] = (C, A.copy())               # epoch k before its rows
+        C = ch.rows(C, A, k, theta_rows)
+        if k < K - 1:
+            C, A = ch.predict(C, A, k, *ch.transition(k))
+    # the nodes' posterior: the prior's precision over all nodes plus the rows' information on the touched ones
+    lam = _node_precision(p)
+    lam[np.ix_(T, T)] += theta_rows.T @ theta_rows
+    del theta_rows
+    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, T])    # Sigma_TT = li^T li
+    sigma = li.T @ li
+    out = np.empty((K, sel.size, sel.size))
+    scale = np.outer(ch.s[sel], ch.s[sel])
+    block = np.ix_(sel, sel)
+    cs_next = as_next = None
+    for a0 in range(((K - 1) // w) * w, -1, -w):
+        e = min(a0 + w, K)
+        C, A = checkpoints.pop(a0)
+        filt, pred, phis = [], [], []
+        for k in range(a0, e):                          # the window's forward pass again, from its checkpoint
+            C = ch.rows(C, A, k)
+            filt.append((C, A))
+            if k < K - 1:
+                phi, q = ch.transition(k)
+                phis.append(phi)
+                C, A = ch.predict(C, A, k, phi, q)
+                pred.append((C, A.copy() if ch.bounds[k + 2] > ch.bounds[k + 1] else A))   # (rows change A)
+        rows = np.empty((e - a0, sel.size, T.size))
+        for k in range(e - 1, a0 - 1, -1):
+            C, A = filt[k - a0]
+            if k == K - 1:
+                cs, as_ = C, A
+            else:
+                cp, ap = pred[k - a0]
+                g = _spd_solve(cp, phis[k - a0] @ C).T       # C Phi^T Cp^-1 (Cp symmetric)
+                cs = C + g @ (cs_next - cp) @ g.T
+                cs = 0.5 * (cs + cs.T)
+                as_ = A + g @ (as_next - ap)
+            out[k] = cs[block]
+            rows[k - a0] = as_[sel]
+            cs_next, as_next = cs, as_
+        b = rows.reshape(-1, T.size)
+        out[a0:e] += \
+            np.einsum("kit,kjt->kij", (b @ sigma).reshape(rows.shape), rows)
+    return out * scale[None]
