@@ -1,0 +1,115 @@
+"""The smoothing PCRB of the spatial model by the chain given the nodes plus the nodes' posterior
+(`estimation.pcrb_backward`), which `predict` uses instead of GTSAM's Bayes tree: it is the exact posterior
+covariance (a dense conditioning of the whole joint prior, independent arithmetic), it is GTSAM's bound up to the
+factor graph's process-noise floor, and its checkpoint windows do not change a bit."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from rapins_grav.estimation.pcrb_backward import pcrb_smoother_split, smoothing_bound
+from rapins_grav.ins.state_layout import INS
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+@functools.lru_cache(maxsize=1)
+def _survey_rows(hours: float = 2.0):
+    """(problem, H, node ids, H_n) of the survey's first `hours` along the true track, as `predict` makes them."""
+    from rapins_grav.mission.config import load_scenario
+    from rapins_grav.mission.measurement import true_jacobian
+    from rapins_grav.mission.predict import predict_scenario
+
+    cfg = load_scenario(ROOT / "scenarios" / "survey_lawnmower.toml", [f"duration_h={hours}"])
+    pred = predict_scenario(cfg, seed=3)
+    parts = pred.internals["parts"]
+    H, ids, hn = true_jacobian(parts, pred.internals["traj"], pred.internals["env"])
+    return parts.problem, H, ids, hn, pred
+
+
+def _dense_posterior_blocks(p, H, ids, hn, states):
+    """The posterior covariance blocks of the epoch states by conditioning the joint Gaussian prior of all epoch
+    states and nodes (state units, the problem's exact Q) on every row at once."""
+    K, n, N = p.n_epochs, p.n_states, p.n_nodes
+    f = p.map_field
+    # the nodes' prior covariance from their Vecchia factors (mGal^2): n = B n + e, e ~ N(0, D)
+    B = np.zeros((N, N))
+    ok = f.parents >= 0
+    np.add.at(B, (np.broadcast_to(np.arange(N)[:, None], f.parents.shape)[ok], f.parents[ok]), f.coef[ok])
+    Li = np.linalg.inv(np.eye(N) - B)
+    cov_n = Li @ np.diag(np.asarray(f.cond_sd_mgal) ** 2) @ Li.T
+    # the chain's prior covariance, all pairs of epochs
+    cov_x = np.zeros((K * n, K * n))
+    P = p.prior_cov.copy()
+    cov_x[:n, :n] = P
+    for k in range(K - 1):
+        phi, q = p.transition[k], p.process_cov[k]
+        rows = slice(k * n, (k + 1) * n)
+        cross = phi @ cov_x[rows, :(k + 1) * n]                    # Cov(x_k+1, x_j), j <= k
+        cov_x[(k + 1) * n:(k + 2) * n, :(k + 1) * n] = cross
+        cov_x[:(k + 1) * n, (k + 1) * n:(k + 2) * n] = cross.T
+        P = phi @ P @ phi.T + q
+        cov_x[(k + 1) * n:(k + 2) * n, (k + 1) * n:(k + 2) * n] = P
+    M = p.n_meas
+    Hx = np.zeros((M, K * n))
+    Hn = np.zeros((M, N))
+    for j in range(M):
+        k = int(p.meas_epoch[j])
+        Hx[j, k * n:(k + 1) * n] = H[j] / p.meas_sigma_mgal[j]
+        np.add.at(Hn[j], ids[j], hn[j] / p.meas_sigma_mgal[j])
+    cxh = cov_x @ Hx.T                                                 # Cov(x, y) (the nodes are independent of x)
+    S = Hx @ cxh + Hn @ cov_n @ Hn.T + np.eye(M)
+    gain = np.linalg.solve(S, cxh.T)                                   # S^-1 Cov(y, x)
+    sel = np.asarray(states)
+    out = np.empty((K, sel.size, sel.size))
+    for k in range(K):
+        idx = k * n + sel
+        out[k] = cov_x[np.ix_(idx, idx)] - cxh[idx] @ gain[:, idx]
+    return out
+
+
+def test_split_is_the_exact_posterior_and_gtsams_bound():
+    p, H, ids, hn, pred = _survey_rows()
+    assert p.n_nodes > 0 and p.n_meas > 20
+    split = pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal)
+    exact = _dense_posterior_blocks(p, H, ids, hn, INS.horizontal)
+    sig = lambda b: np.sqrt(b[:, 0, 0] + b[:, 1, 1])                    # noqa: E731
+    np.testing.assert_allclose(split, exact, rtol=0, atol=1e-11 * float(np.max(exact)))
+    np.testing.assert_allclose(sig(split), sig(exact), rtol=1e-11)
+    from rapins_grav.estimation.pcrb import pcrb_smoother_spatial
+
+    gtsam_bound = pcrb_smoother_spatial(p, H, ids, hn, states=INS.horizontal)
+    # the factor graph floors the process noise's eigenvalues (problem.COV_FLOOR): within 1e-5
+    np.testing.assert_allclose(sig(split), sig(gtsam_bound), rtol=1e-5)
+    # the later rows inform the early epochs: smoothing below filtering, well below at the start
+    assert np.all(sig(split) <= sig(pred.filtering) * (1 + 1e-9))
+    mid = p.n_epochs // 2
+    assert sig(split)[mid] < 0.9 * sig(pred.filtering)[mid]
+
+
+@pytest.mark.parametrize("window", [1, 5, None, 10_000])
+def test_split_checkpoint_windows_are_bit_identical(window):
+    p, H, ids, hn, _ = _survey_rows()
+    whole = pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal, window=p.n_epochs)
+    np.testing.assert_array_equal(pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal, window=window), whole)
+    full = pcrb_smoother_split(p, H, ids, hn, window=7)
+    np.testing.assert_array_equal(full[:, INS.horizontal][:, :, INS.horizontal], whole)
+
+
+def test_smoothing_bound_chooses_and_predict_uses_it():
+    from rapins_grav.estimation import pcrb_backward
+    from rapins_grav.estimation.map_error import model_of
+
+    p, H, ids, hn, pred = _survey_rows()
+    np.testing.assert_array_equal(pred.smoothing, smoothing_bound(p, H, ids, hn, states=INS.horizontal))
+    np.testing.assert_array_equal(pred.smoothing, pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal))
+    old = pcrb_backward.DENSE_NODES_MAX
+    try:                                   # beyond the dense limit: the model's own (GTSAM) bound
+        pcrb_backward.DENSE_NODES_MAX = p.n_nodes - 1
+        np.testing.assert_array_equal(smoothing_bound(p, H, ids, hn, states=INS.horizontal),
+                                      model_of(p).bound_smoother(p, H, ids, hn, states=INS.horizontal))
+    finally:
+        pcrb_backward.DENSE_NODES_MAX = old
