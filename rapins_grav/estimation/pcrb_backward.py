@@ -1,25 +1,28 @@
-"""The smoothing PCRB of the spatial map-error model by one forward and one backward pass over the epochs, without
-a factor graph: the epoch chain given the nodes, and the nodes' posterior.
+"""The filtering and smoothing PCRB of the spatial map-error model from one forward and one backward pass over the
+epochs, without a factor graph: the epoch chain given the nodes, and the nodes' posterior.
 
 For nodes theta (the map-error field, normalized by its prior sigma) the model is linear-Gaussian: given theta the
-epoch states form a Markov chain whose rows are y_j = a_j . x_k(j) + an_j . theta + v_j. Then exactly
+epoch states form a Markov chain whose rows are y_j = a_j . x_k(j) + an_j . theta + v_j. Then exactly (the law of
+total covariance)
 
-    Cov(x_k | all rows) = C^s_k + A^s_k Sigma A^s_k^T,
+    Cov(x_k | rows up to k) = C_k + A_k Sigma_k A_k^T,        Cov(x_k | all rows) = C^s_k + A^s_k Sigma A^s_k^T,
 
-with C^s_k the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same for every theta),
-A^s_k = d E[x_k | theta, rows] / d theta (n x N) its smoothed mean's sensitivity to the nodes, and Sigma the nodes'
-posterior covariance given all rows. The forward pass is the chain's covariance-form Kalman recursion with the
-sensitivity carried along (predict A <- Phi A, each row A <- A - g c, c = a A + an its row on theta and g the
-gain); the prediction-error decomposition of the rows makes theta's information Lambda_0 + sum_j c_j c_j^T / s_j
-(Lambda_0 the Vecchia prior's precision, s_j the innovation variance), so Sigma is one dense N x N inverse. The
-backward pass is the RTS recursion A^s_k = A_k + G_k (A^s_{k+1} - Phi_k A_k), C^s_k = C_k + G_k (C^s_{k+1} -
-C^p_{k+1}) G_k^T. The pass is checkpointed as `pcrb.pcrb_smoother` is (the filtered C and A kept every W epochs,
-each window's forward pass recomputed in the backward sweep, bit-identically).
+with C_k, C^s_k the filtered and the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same
+for every theta), A_k, A^s_k = d E[x_k | theta, rows] / d theta (n x T) the filtered and smoothed mean's
+sensitivity to the T nodes the rows touch (an untouched node moves no epoch state), and Sigma_k, Sigma the nodes'
+posterior covariance given the rows up to k and all rows. The forward pass is the chain's covariance-form Kalman
+recursion with the sensitivity carried along (predict A <- Phi A; a row A <- A - g c, c = a A + an its row on
+theta, g the gain); by the prediction-error decomposition each row adds c c^T / s to theta's information (s the
+innovation variance), so Sigma_k follows by one rank-1 update per row from the prior's marginal on the touched
+nodes. The backward pass is the RTS recursion A^s_k = A_k + G_k (A^s_{k+1} - Phi_k A_k), C^s_k = C_k + G_k
+(C^s_{k+1} - C^p_{k+1}) G_k^T: the smoother reuses the filter's pass, checkpointed as `pcrb.pcrb_smoother` is (C
+and A kept every W epochs, each window's forward pass recomputed in the backward sweep, bit-identically).
 
-Cost: O(K n^2 N) arithmetic and O(N^2 + (K / W + W) n N) memory for K epochs, n states and N nodes, against the
-sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its marginals, Python work per clique),
-whose cost grows with K alone. `smoothing_bound` takes this pass where its dense node block is small
-(`DENSE_NODES_MAX`) and the sparse elimination beyond; both give the same bound (tests/test_predict_backward.py).
+Cost: O(K n^2 T + M T^2) arithmetic and O(T^2 + (K / W + W) n T) memory for K epochs, n states, M rows and T
+nodes, against the sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its marginals) and
+the live-node filter of `pcrb.pcrb_filter_spatial`, whose costs grow with K alone. `bounds` takes this pass where
+the dense node block is small (`DENSE_NODES_MAX`) and the map-error model's own bounds beyond; they are the same
+bounds (tests/test_predict_backward.py).
 """
 
 from __future__ import annotations
@@ -30,14 +33,14 @@ import numpy as np
 
 from rapins_grav.estimation.problem import FusionProblem, state_scale
 
-DENSE_NODES_MAX = 1500    # nodes of the dense pass at most: Sigma 18 MB, and K n^2 N below the sparse solve's cost
+DENSE_NODES_MAX = 1500    # map-error nodes of the dense pass at most (the prior's N x N inverse, 18 MB)
 
 
-def smoothing_bound(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
-                    states=None) -> np.ndarray:
-    """Smoothing PCRB of a problem for rows at the true track: `pcrb_smoother_split` with at most `DENSE_NODES_MAX`
-    map-error nodes, else the map-error model's own bound (`estimation.map_error`: the temporal recursion without
-    nodes, GTSAM's sparse elimination with many).
+def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+           states=None) -> tuple[np.ndarray, np.ndarray]:
+    """Filtering and smoothing PCRB of a problem for rows at the true track: `pcrb_split` with 1 to
+    `DENSE_NODES_MAX` map-error nodes, else the map-error model's own bounds (`estimation.map_error`: the temporal
+    recursions without nodes, the live-node filter and GTSAM's sparse elimination with many).
 
     Parameters
     ----------
@@ -53,19 +56,22 @@ def smoothing_bound(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray,
 
     Returns
     -------
-    np.ndarray (K, d, d)
+    filtering, smoothing : np.ndarray (K, d, d)
         State units squared; d = n, or len(states).
     """
     if 0 < problem.n_nodes <= DENSE_NODES_MAX:
-        return pcrb_smoother_split(problem, H, node_ids, H_n, states=states)
+        return pcrb_split(problem, H, node_ids, H_n, states=states)
     from rapins_grav.estimation.map_error import model_of
 
-    return model_of(problem).bound_smoother(problem, H, node_ids, H_n, states=states)
+    model = model_of(problem)
+    return (model.bound_filter(problem, H, node_ids, H_n, states=states),
+            model.bound_smoother(problem, H, node_ids, H_n, states=states))
 
 
-def _node_precision(problem: FusionProblem) -> np.ndarray:
-    """The Vecchia prior's precision of the normalized nodes (n / node_scale_mgal), (N, N): R^T R with R's row k
-    w_k (e_k - sum_i b_i e_P(i)), w_k = node_scale / sqrt(d_k), as the factor graph's node prior rows."""
+def _node_prior_cov(problem: FusionProblem) -> np.ndarray:
+    """The prior covariance of the normalized nodes (n / node_scale_mgal), (N, N): the inverse of the Vecchia
+    factors' precision R^T R, R's row k w_k (e_k - sum_i b_i e_P(i)) with w_k = node_scale / sqrt(d_k), as the
+    factor graph's node prior rows (`graph.Normalized.node_prior_rows`)."""
     f = problem.map_field
     N = problem.n_nodes
     w = problem.node_scale_mgal / np.asarray(f.cond_sd_mgal, dtype=float)
@@ -74,7 +80,10 @@ def _node_precision(problem: FusionProblem) -> np.ndarray:
     ok = f.parents >= 0
     rows = np.broadcast_to(np.arange(N)[:, None], f.parents.shape)[ok]
     np.add.at(R, (rows, f.parents[ok]), -(f.coef * w[:, None])[ok])
-    return R.T @ R
+    from scipy.linalg import solve_triangular
+
+    ri = solve_triangular(R, np.eye(N), lower=True)      # (a node's parents are earlier nodes: R is lower triangular)
+    return ri @ ri.T
 
 
 def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -88,9 +97,9 @@ def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 class _Pass:
     """The chain's forward recursion given the nodes, in normalized units, one epoch at a time (nothing of size
-    (K, n, N) is kept): filtered covariance C (n, n) and sensitivity A (n, T) of epoch k, and the rows on theta.
-    Only the T nodes the rows touch are columns of A (an untouched node moves no epoch state), in the order the rows
-    first touch them, so that the columns met by epoch k are a prefix (`seen[k]`) and the recursion works on it."""
+    (K, n, T) is kept): filtered covariance C (n, n) and sensitivity A (n, T) of epoch k. A's columns are the nodes
+    the rows touch in the order the rows first touch them, so that the columns met by epoch k are a prefix
+    (`seen[k]`) and the recursion works on it."""
 
     def __init__(self, p: FusionProblem, H, node_ids, H_n):
         self.p = p
@@ -102,13 +111,13 @@ class _Pass:
         flat = ids.ravel()
         first = np.full(p.n_nodes, flat.size)
         np.minimum.at(first, flat, np.arange(flat.size))
-        self.touched = np.flatnonzero(first < flat.size)
-        self.touched = self.touched[np.argsort(first[self.touched], kind="stable")]
+        touched = np.flatnonzero(first < flat.size)
+        self.touched = touched[np.argsort(first[touched], kind="stable")]
         col = np.full(p.n_nodes, -1)
         col[self.touched] = np.arange(self.touched.size)
         self.cols = col[ids]                                          # (M, S) columns of A
         self.bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
-        m_row = np.maximum.accumulate(self.cols.max(axis=1, initial=-1) + 1) if ids.size else np.zeros(0, int)
+        m_row = np.maximum.accumulate(self.cols.max(axis=1, initial=-1) + 1)
         self.seen = np.array([m_row[b - 1] if b else 0 for b in self.bounds[1:]], dtype=np.int64)
 
     def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -131,9 +140,9 @@ class _Pass:
         A1[:, m:] = 0.0
         return phi @ C @ phi.T + q, A1
 
-    def rows(self, C, A, k: int, theta_rows=None) -> np.ndarray:
-        """Epoch k's rows folded into A in place; returns the new C. Each row's c / sqrt(s) into `theta_rows[j]`
-        (on A's columns) if given."""
+    def rows(self, C, A, k: int, sigma=None) -> np.ndarray:
+        """Epoch k's rows folded into A in place and, given the nodes' posterior covariance `sigma` (T, T), into it
+        in place (each row's information c c^T / s on theta); returns the new C."""
         m = self.seen[k]
         for j in range(self.bounds[k], self.bounds[k + 1]):
             a = self.a[j]
@@ -141,19 +150,21 @@ class _Pass:
             sj = float(a @ v) + 1.0
             c = a @ A[:, :m]
             np.add.at(c, self.cols[j], self.an[j])
-            if theta_rows is not None:
-                theta_rows[j, :m] = c / math.sqrt(sj)
             g = v / sj
             C = C - np.outer(g, v)
             C = 0.5 * (C + C.T)
             A[:, :m] -= np.outer(g, c)
+            if sigma is not None:
+                u = sigma[:, :m] @ c
+                sigma -= np.outer(u, u / (sj + float(c @ u[:m])))
         return C
 
 
-def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
-                        states=None, window: int | None = None) -> np.ndarray:
-    """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements) as the chain given
-    the nodes plus the nodes' posterior (module docstring): the same bound as `pcrb.pcrb_smoother_spatial`.
+def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+               states=None, window: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Filtering and smoothing PCRB of the spatial model (epoch states and map-error nodes) as the chain given the
+    nodes plus the nodes' posterior (module docstring): the bounds of `pcrb.pcrb_filter_spatial` and
+    `pcrb.pcrb_smoother_spatial`.
 
     Parameters
     ----------
@@ -172,8 +183,8 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
 
     Returns
     -------
-    np.ndarray (K, d, d)
-        State units squared; d = n, or len(states).
+    filtering, smoothing : np.ndarray (K, d, d)
+        The bound given the rows up to each epoch and given all rows, state units squared; d = n, or len(states).
     """
     from rapins_grav.estimation.pcrb import _states, checkpoint_interval
 
@@ -185,24 +196,23 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
         raise ValueError(f"window must be at least 1 epoch, got {window!r}")
     ch = _Pass(p, H, node_ids, H_n)
     T = ch.touched
-    theta_rows = np.zeros((p.n_meas, T.size))
+    block = np.ix_(sel, sel)
+    scale = np.outer(ch.s[sel], ch.s[sel])
+    sigma = _node_prior_cov(p)[np.ix_(T, T)]      # the touched nodes' prior, then their posterior row by row
+    filtering = np.empty((K, sel.size, sel.size))
     checkpoints = {}
     C, A = ch.first()
     for k in range(K):
         if k % w == 0:
             checkpoints[k] = (C, A.copy())               # epoch k before its rows
-        C = ch.rows(C, A, k, theta_rows)
+        C = ch.rows(C, A, k, sigma)
+        m = ch.seen[k]
+        b = A[sel, :m]
+        filtering[k] = C[block] + b @ sigma[:m, :m] @ b.T
         if k < K - 1:
             C, A = ch.predict(C, A, k, *ch.transition(k))
-    # the nodes' posterior: the prior's precision over all nodes plus the rows' information on the touched ones
-    lam = _node_precision(p)
-    lam[np.ix_(T, T)] += theta_rows.T @ theta_rows
-    del theta_rows
-    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, T])    # Sigma_TT = li^T li
-    sigma = li.T @ li
-    out = np.empty((K, sel.size, sel.size))
-    scale = np.outer(ch.s[sel], ch.s[sel])
-    block = np.ix_(sel, sel)
+    sigma = 0.5 * (sigma + sigma.T)
+    smoothing = np.empty((K, sel.size, sel.size))
     cs_next = as_next = None
     for a0 in range(((K - 1) // w) * w, -1, -w):
         e = min(a0 + w, K)
@@ -227,10 +237,8 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
                 cs = C + g @ (cs_next - cp) @ g.T
                 cs = 0.5 * (cs + cs.T)
                 as_ = A + g @ (as_next - ap)
-            out[k] = cs[block]
+            smoothing[k] = cs[block]
             rows[k - a0] = as_[sel]
             cs_next, as_next = cs, as_
-        b = rows.reshape(-1, T.size)
-        out[a0:e] += \
-            np.einsum("kit,kjt->kij", (b @ sigma).reshape(rows.shape), rows)
-    return out * scale[None]
+        smoothing[a0:e] += np.einsum("kit,kjt->kij", (rows.reshape(-1, T.size) @ sigma).reshape(rows.shape), rows)
+    return filtering * scale[None], smoothing * scale[None]

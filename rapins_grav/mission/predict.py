@@ -102,8 +102,7 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     from rapins_grav.gravity.gravimeter_filter import apply_processing_filter
     from rapins_grav.ins.rapins import damping_gains, ideal_output
     from rapins_grav.mission.recorded_route import route_trajectory
-    from rapins_grav.estimation.map_error import model_of
-    from rapins_grav.estimation.pcrb_backward import smoothing_bound
+    from rapins_grav.estimation.pcrb_backward import bounds
     from rapins_grav.ins.state_layout import INS
     from rapins_grav.mission.measurement import build_problem, true_jacobian
     from rapins_grav.mission.run import map_seed
@@ -137,9 +136,7 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     clock.done("problem")
     H, ids, hn = true_jacobian(parts, traj, env)
     p = parts.problem
-    model = model_of(p)
-    filt = model.bound_filter(p, H, ids, hn, states=INS.horizontal)
-    smooth = smoothing_bound(p, H, ids, hn, states=INS.horizontal)     # (GTSAM's sparse elimination, if many nodes)
+    filt, smooth = bounds(p, H, ids, hn, states=INS.horizontal)
     clock.done("bounds")
     timing = clock.totals()
     ix = parts.epoch_index
