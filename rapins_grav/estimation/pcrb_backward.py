@@ -1,28 +1,28 @@
-"""The filtering and smoothing PCRB of the spatial map-error model from one forward and one backward pass over the
-epochs, without a factor graph: the epoch chain given the nodes, and the nodes' posterior.
+"""The smoothing PCRB of the spatial map-error model from one forward and one backward pass over the epochs,
+without a factor graph: the epoch chain given the nodes, and the nodes' posterior.
 
 For nodes theta (the map-error field, normalized by its prior sigma) the model is linear-Gaussian: given theta the
 epoch states form a Markov chain whose rows are y_j = a_j . x_k(j) + an_j . theta + v_j. Then exactly (the law of
 total covariance)
 
-    Cov(x_k | rows up to k) = C_k + A_k Sigma_k A_k^T,        Cov(x_k | all rows) = C^s_k + A^s_k Sigma A^s_k^T,
+    Cov(x_k | all rows) = C^s_k + A^s_k Sigma A^s_k^T,
 
-with C_k, C^s_k the filtered and the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same
-for every theta), A_k, A^s_k = d E[x_k | theta, rows] / d theta (n x T) the filtered and smoothed mean's
-sensitivity to the T nodes the rows touch (an untouched node moves no epoch state), and Sigma_k, Sigma the nodes'
-posterior covariance given the rows up to k and all rows. The forward pass is the chain's covariance-form Kalman
-recursion with the sensitivity carried along (predict A <- Phi A; a row A <- A - g c, c = a A + an its row on
-theta, g the gain); by the prediction-error decomposition each row adds c c^T / s to theta's information (s the
-innovation variance), so Sigma_k follows by one rank-1 update per row from the prior's marginal on the touched
-nodes. The backward pass is the RTS recursion A^s_k = A_k + G_k (A^s_{k+1} - Phi_k A_k), C^s_k = C_k + G_k
-(C^s_{k+1} - C^p_{k+1}) G_k^T: the smoother reuses the filter's pass, checkpointed as `pcrb.pcrb_smoother` is (C
-and A kept every W epochs, each window's forward pass recomputed in the backward sweep, bit-identically).
+with C^s_k the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same for every theta),
+A^s_k = d E[x_k | theta, rows] / d theta (n x T) the smoothed mean's sensitivity to the T nodes the rows touch (an
+untouched node moves no epoch state) and Sigma the nodes' posterior covariance. The forward pass is the chain's
+covariance-form Kalman recursion with the sensitivity carried along (predict A <- Phi A; a row A <- A - g c,
+c = a A + an its row on theta, g the gain); by the prediction-error decomposition each row adds c c^T / s to
+theta's information (s the innovation variance), so Sigma is one dense inverse of the prior's precision plus
+those rows. The backward pass is the RTS recursion A^s_k = A_k + G_k (A^s_{k+1} - Phi_k A_k), C^s_k = C_k + G_k
+(C^s_{k+1} - C^p_{k+1}) G_k^T, checkpointed as `pcrb.pcrb_smoother` is (C and A kept every W epochs, each window's
+forward pass recomputed in the backward sweep, bit-identically).
 
-Cost: O(K n^2 T + M T^2) arithmetic and O(T^2 + (K / W + W) n T) memory for K epochs, n states, M rows and T
-nodes, against the sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its marginals) and
-the live-node filter of `pcrb.pcrb_filter_spatial`, whose costs grow with K alone. `bounds` takes this pass where
-the dense node block is small (`DENSE_NODES_MAX`) and the map-error model's own bounds beyond; they are the same
-bounds (tests/test_predict_backward.py).
+Cost: O(K n^2 T) arithmetic and O(N^2 + M T + (K / W + W) n T) memory for K epochs, n states, M rows, N nodes of
+which T touched, against the sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its
+marginals, Python work per clique), whose cost grows with K alone. `bounds` takes this pass where the dense node
+block is small (`DENSE_NODES_MAX`) and the sparse elimination beyond; they give the same bound
+(tests/test_predict_backward.py). The filtering bound stays the run's live-node filter (`pcrb.pcrb_filter_spatial`),
+whose re-entering nodes come back without their correlations, as in the online solver (docs/planning.md).
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ DENSE_NODES_MAX = 1500    # map-error nodes of the dense pass at most (the prior
 
 def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
            states=None) -> tuple[np.ndarray, np.ndarray]:
-    """Filtering and smoothing PCRB of a problem for rows at the true track: `pcrb_split` with 1 to
-    `DENSE_NODES_MAX` map-error nodes, else the map-error model's own bounds (`estimation.map_error`: the temporal
-    recursions without nodes, the live-node filter and GTSAM's sparse elimination with many).
+    """Filtering and smoothing PCRB of a problem for rows at the true track: the map-error model's own bounds
+    (`estimation.map_error`: the temporal recursions without nodes, the live-node filter and GTSAM's sparse
+    elimination with them), the smoothing one by `pcrb_smoother_split` with 1 to `DENSE_NODES_MAX` nodes.
 
     Parameters
     ----------
@@ -59,19 +59,19 @@ def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.
     filtering, smoothing : np.ndarray (K, d, d)
         State units squared; d = n, or len(states).
     """
-    if 0 < problem.n_nodes <= DENSE_NODES_MAX:
-        return pcrb_split(problem, H, node_ids, H_n, states=states)
     from rapins_grav.estimation.map_error import model_of
 
     model = model_of(problem)
-    return (model.bound_filter(problem, H, node_ids, H_n, states=states),
-            model.bound_smoother(problem, H, node_ids, H_n, states=states))
+    filtering = model.bound_filter(problem, H, node_ids, H_n, states=states)
+    if 0 < problem.n_nodes <= DENSE_NODES_MAX:
+        return filtering, pcrb_smoother_split(problem, H, node_ids, H_n, states=states)
+    return filtering, model.bound_smoother(problem, H, node_ids, H_n, states=states)
 
 
-def _node_prior_cov(problem: FusionProblem) -> np.ndarray:
-    """The prior covariance of the normalized nodes (n / node_scale_mgal), (N, N): the inverse of the Vecchia
-    factors' precision R^T R, R's row k w_k (e_k - sum_i b_i e_P(i)) with w_k = node_scale / sqrt(d_k), as the
-    factor graph's node prior rows (`graph.Normalized.node_prior_rows`)."""
+def _node_precision(problem: FusionProblem) -> np.ndarray:
+    """The Vecchia prior's precision of the normalized nodes (n / node_scale_mgal), (N, N): R^T R with R's row k
+    w_k (e_k - sum_i b_i e_P(i)), w_k = node_scale / sqrt(d_k), as the factor graph's node prior rows
+    (`graph.Normalized.node_prior_rows`)."""
     f = problem.map_field
     N = problem.n_nodes
     w = problem.node_scale_mgal / np.asarray(f.cond_sd_mgal, dtype=float)
@@ -80,10 +80,7 @@ def _node_prior_cov(problem: FusionProblem) -> np.ndarray:
     ok = f.parents >= 0
     rows = np.broadcast_to(np.arange(N)[:, None], f.parents.shape)[ok]
     np.add.at(R, (rows, f.parents[ok]), -(f.coef * w[:, None])[ok])
-    from scipy.linalg import solve_triangular
-
-    ri = solve_triangular(R, np.eye(N), lower=True)      # (a node's parents are earlier nodes: R is lower triangular)
-    return ri @ ri.T
+    return R.T @ R
 
 
 def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -140,9 +137,9 @@ class _Pass:
         A1[:, m:] = 0.0
         return phi @ C @ phi.T + q, A1
 
-    def rows(self, C, A, k: int, sigma=None) -> np.ndarray:
-        """Epoch k's rows folded into A in place and, given the nodes' posterior covariance `sigma` (T, T), into it
-        in place (each row's information c c^T / s on theta); returns the new C."""
+    def rows(self, C, A, k: int, theta_rows=None) -> np.ndarray:
+        """Epoch k's rows folded into A in place; returns the new C. Each row's whitened row on theta, c / sqrt(s),
+        into `theta_rows[j]` (on A's columns) if given."""
         m = self.seen[k]
         for j in range(self.bounds[k], self.bounds[k + 1]):
             a = self.a[j]
@@ -150,21 +147,19 @@ class _Pass:
             sj = float(a @ v) + 1.0
             c = a @ A[:, :m]
             np.add.at(c, self.cols[j], self.an[j])
+            if theta_rows is not None:
+                theta_rows[j, :m] = c / math.sqrt(sj)
             g = v / sj
             C = C - np.outer(g, v)
             C = 0.5 * (C + C.T)
             A[:, :m] -= np.outer(g, c)
-            if sigma is not None:
-                u = sigma[:, :m] @ c
-                sigma -= np.outer(u, u / (sj + float(c @ u[:m])))
         return C
 
 
-def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
-               states=None, window: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Filtering and smoothing PCRB of the spatial model (epoch states and map-error nodes) as the chain given the
-    nodes plus the nodes' posterior (module docstring): the bounds of `pcrb.pcrb_filter_spatial` and
-    `pcrb.pcrb_smoother_spatial`.
+def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+                        states=None, window: int | None = None) -> np.ndarray:
+    """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements) as the chain given
+    the nodes plus the nodes' posterior (module docstring): the bound of `pcrb.pcrb_smoother_spatial`.
 
     Parameters
     ----------
@@ -183,8 +178,8 @@ def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n:
 
     Returns
     -------
-    filtering, smoothing : np.ndarray (K, d, d)
-        The bound given the rows up to each epoch and given all rows, state units squared; d = n, or len(states).
+    np.ndarray (K, d, d)
+        State units squared; d = n, or len(states).
     """
     from rapins_grav.estimation.pcrb import _states, checkpoint_interval
 
@@ -196,23 +191,23 @@ def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n:
         raise ValueError(f"window must be at least 1 epoch, got {window!r}")
     ch = _Pass(p, H, node_ids, H_n)
     T = ch.touched
-    block = np.ix_(sel, sel)
-    scale = np.outer(ch.s[sel], ch.s[sel])
-    sigma = _node_prior_cov(p)[np.ix_(T, T)]      # the touched nodes' prior, then their posterior row by row
-    filtering = np.empty((K, sel.size, sel.size))
+    theta_rows = np.zeros((p.n_meas, T.size))
     checkpoints = {}
     C, A = ch.first()
     for k in range(K):
         if k % w == 0:
             checkpoints[k] = (C, A.copy())               # epoch k before its rows
-        C = ch.rows(C, A, k, sigma)
-        m = ch.seen[k]
-        b = A[sel, :m]
-        filtering[k] = C[block] + b @ sigma[:m, :m] @ b.T
+        C = ch.rows(C, A, k, theta_rows)
         if k < K - 1:
             C, A = ch.predict(C, A, k, *ch.transition(k))
-    sigma = 0.5 * (sigma + sigma.T)
-    smoothing = np.empty((K, sel.size, sel.size))
+    # the nodes' posterior: the prior's precision plus the rows' information on the touched nodes
+    lam = _node_precision(p)
+    lam[np.ix_(T, T)] += theta_rows.T @ theta_rows
+    del theta_rows
+    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, T])    # Sigma_TT = li^T li
+    sigma = li.T @ li
+    block = np.ix_(sel, sel)
+    out = np.empty((K, sel.size, sel.size))
     cs_next = as_next = None
     for a0 in range(((K - 1) // w) * w, -1, -w):
         e = min(a0 + w, K)
@@ -237,8 +232,8 @@ def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n:
                 cs = C + g @ (cs_next - cp) @ g.T
                 cs = 0.5 * (cs + cs.T)
                 as_ = A + g @ (as_next - ap)
-            smoothing[k] = cs[block]
+            out[k] = cs[block]
             rows[k - a0] = as_[sel]
             cs_next, as_next = cs, as_
-        smoothing[a0:e] += np.einsum("kit,kjt->kij", (rows.reshape(-1, T.size) @ sigma).reshape(rows.shape), rows)
-    return filtering * scale[None], smoothing * scale[None]
+        out[a0:e] += np.einsum("kit,kjt->kij", (rows.reshape(-1, T.size) @ sigma).reshape(rows.shape), rows)
+    return out * np.outer(ch.s[sel], ch.s[sel])[None]
