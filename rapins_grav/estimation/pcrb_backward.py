@@ -117,11 +117,11 @@ class _Pass:
         m_row = np.maximum.accumulate(self.cols.max(axis=1, initial=-1) + 1)
         self.seen = np.array([m_row[b - 1] if b else 0 for b in self.bounds[1:]], dtype=np.int64)
 
-    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Normalized (Phi_k, Q_k) of epoch k -> k + 1."""
+    def transitions(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Normalized (Phi_k, Q_k) of the epochs a <= k < b to the next, (b - a, n, n) each."""
         s = self.s
-        return (self.p.transition[k] * s[None, :] / s[:, None],
-                self.p.process_cov[k] / (s[:, None] * s[None, :]))
+        return (self.p.transition[a:b] * s[None, None, :] / s[None, :, None],
+                self.p.process_cov[a:b] / (s[None, :, None] * s[None, None, :]))
 
     def first(self) -> tuple[np.ndarray, np.ndarray]:
         """(C, A) of epoch 0 before its rows."""
@@ -194,12 +194,13 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     theta_rows = np.zeros((p.n_meas, T.size))
     checkpoints = {}
     C, A = ch.first()
-    for k in range(K):
-        if k % w == 0:
-            checkpoints[k] = (C, A.copy())               # epoch k before its rows
-        C = ch.rows(C, A, k, theta_rows)
-        if k < K - 1:
-            C, A = ch.predict(C, A, k, *ch.transition(k))
+    for a0 in range(0, K, w):
+        checkpoints[a0] = (C, A.copy())                  # epoch a0 before its rows
+        phis, qs = ch.transitions(a0, min(a0 + w, K - 1))
+        for k in range(a0, min(a0 + w, K)):
+            C = ch.rows(C, A, k, theta_rows)
+            if k < K - 1:
+                C, A = ch.predict(C, A, k, phis[k - a0], qs[k - a0])
     # the nodes' posterior: the prior's precision plus the rows' information on the touched nodes
     lam = _node_precision(p)
     lam[np.ix_(T, T)] += theta_rows.T @ theta_rows
@@ -212,14 +213,13 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     for a0 in range(((K - 1) // w) * w, -1, -w):
         e = min(a0 + w, K)
         C, A = checkpoints.pop(a0)
-        filt, pred, phis = [], [], []
+        filt, pred = [], []
+        phis, qs = ch.transitions(a0, min(e, K - 1))
         for k in range(a0, e):                          # the window's forward pass again, from its checkpoint
             C = ch.rows(C, A, k)
             filt.append((C, A))
             if k < K - 1:
-                phi, q = ch.transition(k)
-                phis.append(phi)
-                C, A = ch.predict(C, A, k, phi, q)
+                C, A = ch.predict(C, A, k, phis[k - a0], qs[k - a0])
                 pred.append((C, A.copy() if ch.bounds[k + 2] > ch.bounds[k + 1] else A))   # (rows change A)
         rows = np.empty((e - a0, sel.size, T.size))
         for k in range(e - 1, a0 - 1, -1):
