@@ -108,14 +108,14 @@ def normal_gravity(lat, h):
     float or ndarray
         Normal gravity, m/s^2 (a float for scalar inputs).
     """
-    import boule  # deferred: boule pulls in pandas-free but slow imports
-
     lat = np.asarray(lat, dtype=float)
     h = np.asarray(h, dtype=float)
     lat_b, h_b = np.broadcast_arrays(lat, h)
     out = np.empty(lat_b.shape)
     above = h_b >= 0.0
     if np.any(above):
+        import boule  # deferred, and only above the ellipsoid: its imports are slow and a submarine's
+        #               gravity below it never needs them
         out[above] = boule.WGS84.normal_gravity(
             (np.zeros(np.count_nonzero(above)), np.degrees(lat_b[above]), h_b[above]),
             coordinate_system="geodetic",
