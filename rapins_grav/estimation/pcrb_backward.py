@@ -10,37 +10,39 @@ total covariance)
 with C^s_k the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same for every theta),
 A^s_k = d E[x_k | theta, rows] / d theta (n x T) the smoothed mean's sensitivity to the T nodes the rows touch (an
 untouched node moves no epoch state) and Sigma the nodes' posterior covariance. The forward pass is the chain's
-covariance-form Kalman recursion with the sensitivity carried along (predict A <- Phi A; a row A <- A - g c,
-c = a A + an its row on theta, g the gain); by the prediction-error decomposition each row adds c c^T / s to
-theta's information (s the innovation variance), so Sigma is one dense inverse of the prior's precision plus
-those rows. The backward pass is the RTS recursion A^s_k = A_k + G_k (A^s_{k+1} - Phi_k A_k), C^s_k = C_k + G_k
-(C^s_{k+1} - C^p_{k+1}) G_k^T, checkpointed as `pcrb.pcrb_smoother` is (C and A kept every W epochs, each window's
-forward pass recomputed in the backward sweep, bit-identically).
+covariance-form Kalman recursion with the filtered sensitivity A_k carried along (predict A <- Phi A; a row
+A <- A - g c^T, c = a A + an its row on theta, g the gain); by the prediction-error decomposition each row adds
+c c^T / s to theta's information (s the innovation variance), so Sigma is one dense inverse of the prior's
+precision plus those rows. The backward pass is the RTS recursion C^s_k = C_k + G_k (C^s_{k+1} - C^p_{k+1})
+G_k^T and, for D_k = A^s_k - A_k, D_k = G_k (D_{k+1} + dA_{k+1}), where dA_{k+1} = -sum g c^T is the rows' update of
+A at epoch k + 1: the backward pass reuses the forward pass's row updates and the rows `states` of A_k, and
+recomputes only the chain's n x n covariances, from checkpoints every W epochs (as `pcrb.pcrb_smoother`).
 
-Cost: O(K n^2 T) arithmetic and O(N^2 + M T + (K / W + W) n T) memory for K epochs, n states, M rows, N nodes of
-which T touched, against the sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its
-marginals, Python work per clique), whose cost grows with K alone. `bounds` takes this pass where the dense node
-block is small (`DENSE_NODES_MAX`) and the sparse elimination beyond; they give the same bound
-(tests/test_predict_backward.py). The filtering bound stays the run's live-node filter (`pcrb.pcrb_filter_spatial`),
-whose re-entering nodes come back without their correlations, as in the online solver (docs/planning.md).
+Cost: O(K n^2 T) arithmetic and O(N^2 + (M + K d) T) memory for K epochs, n states (d of them returned), M rows
+and N nodes of which T touched, against the sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree
+and its marginals, Python work per clique), whose cost grows with K alone. `bounds` takes this pass where the dense
+blocks are small (`DENSE_NODES_MAX`, `DENSE_VALUES_MAX`) and the sparse elimination beyond; they give the same
+bound (tests/test_predict_backward.py). The filtering bound stays the run's live-node filter
+(`pcrb.pcrb_filter_spatial`), whose re-entering nodes come back without their correlations, as in the online
+solver (docs/planning.md).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
 from rapins_grav.estimation.problem import FusionProblem, state_scale
 
-DENSE_NODES_MAX = 1500    # map-error nodes of the dense pass at most (the prior's N x N inverse, 18 MB)
+DENSE_NODES_MAX = 1500          # map-error nodes of the dense pass at most (the prior's N x N inverse, 18 MB)
+DENSE_VALUES_MAX = 2 ** 24      # (M + K d) N at most: the rows' updates and A's returned rows (128 MB)
 
 
 def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
            states=None) -> tuple[np.ndarray, np.ndarray]:
     """Filtering and smoothing PCRB of a problem for rows at the true track: the map-error model's own bounds
     (`estimation.map_error`: the temporal recursions without nodes, the live-node filter and GTSAM's sparse
-    elimination with them), the smoothing one by `pcrb_smoother_split` with 1 to `DENSE_NODES_MAX` nodes.
+    elimination with them), the smoothing one by `pcrb_smoother_split` with 1 to `DENSE_NODES_MAX` nodes (and
+    at most `DENSE_VALUES_MAX` values kept).
 
     Parameters
     ----------
@@ -63,7 +65,9 @@ def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.
 
     model = model_of(problem)
     filtering = model.bound_filter(problem, H, node_ids, H_n, states=states)
-    if 0 < problem.n_nodes <= DENSE_NODES_MAX:
+    d = problem.n_states if states is None else len(states)
+    kept = (problem.n_meas + problem.n_epochs * d) * problem.n_nodes
+    if 0 < problem.n_nodes <= DENSE_NODES_MAX and kept <= DENSE_VALUES_MAX:
         return filtering, pcrb_smoother_split(problem, H, node_ids, H_n, states=states)
     return filtering, model.bound_smoother(problem, H, node_ids, H_n, states=states)
 
@@ -93,10 +97,9 @@ def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class _Pass:
-    """The chain's forward recursion given the nodes, in normalized units, one epoch at a time (nothing of size
-    (K, n, T) is kept): filtered covariance C (n, n) and sensitivity A (n, T) of epoch k. A's columns are the nodes
-    the rows touch in the order the rows first touch them, so that the columns met by epoch k are a prefix
-    (`seen[k]`) and the recursion works on it."""
+    """The chain's recursion given the nodes, in normalized units: the rows and transitions of the filtered
+    covariance C (n, n) and sensitivity A (n, T). A's columns are the nodes the rows touch in the order the rows
+    first touch them, so that the columns met by epoch k are a prefix (`seen[k]`) and the recursion works on it."""
 
     def __init__(self, p: FusionProblem, H, node_ids, H_n):
         self.p = p
@@ -128,31 +131,23 @@ class _Pass:
         s = self.s
         return self.p.prior_cov / np.outer(s, s), np.zeros((self.p.n_states, self.touched.size))
 
-    def predict(self, C, A, k: int, phi, q) -> tuple[np.ndarray, np.ndarray]:
-        """(C, A) of epoch k + 1 before its rows, new arrays, from epoch k's filtered ones and the normalized
-        transition (phi, q) of k -> k + 1."""
-        m = self.seen[k]
-        A1 = np.empty_like(A)
-        A1[:, :m] = phi @ A[:, :m]
-        A1[:, m:] = 0.0
-        return phi @ C @ phi.T + q, A1
-
-    def rows(self, C, A, k: int, theta_rows=None) -> np.ndarray:
-        """Epoch k's rows folded into A in place; returns the new C. Each row's whitened row on theta, c / sqrt(s),
-        into `theta_rows[j]` (on A's columns) if given."""
+    def rows(self, C, k: int, A=None, gains=None, theta=None, innov=None) -> np.ndarray:
+        """Epoch k's rows folded into C (returned, a new array) and, with `A`, into A in place, each row's gain g
+        into `gains[j]`, its row on theta c into `theta[j]` (on A's columns) and its innovation variance into
+        `innov[j]`."""
         m = self.seen[k]
         for j in range(self.bounds[k], self.bounds[k + 1]):
             a = self.a[j]
             v = C @ a
             sj = float(a @ v) + 1.0
-            c = a @ A[:, :m]
-            np.add.at(c, self.cols[j], self.an[j])
-            if theta_rows is not None:
-                theta_rows[j, :m] = c / math.sqrt(sj)
             g = v / sj
             C = C - np.outer(g, v)
             C = 0.5 * (C + C.T)
-            A[:, :m] -= np.outer(g, c)
+            if A is not None:
+                c = a @ A[:, :m]
+                np.add.at(c, self.cols[j], self.an[j])
+                A[:, :m] -= np.outer(g, c)
+                gains[j], theta[j, :m], innov[j] = g, c, sj
         return C
 
 
@@ -174,7 +169,7 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     states : sequence of int, optional
         Return only this block of the states; default all n.
     window : int, optional
-        Epochs per checkpoint window (default ceil(sqrt(K)); K: the whole pass kept, no recomputation).
+        Epochs per checkpoint window of the chain's covariance (default ceil(sqrt(K)); K: no recomputation).
 
     Returns
     -------
@@ -184,56 +179,66 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     from rapins_grav.estimation.pcrb import _states, checkpoint_interval
 
     p = problem
-    K, n = p.n_epochs, p.n_states
+    K, n, M = p.n_epochs, p.n_states, p.n_meas
     sel = np.arange(n) if states is None else _states(states, n)
     w = checkpoint_interval(K) if window is None else int(window)
     if w < 1:
         raise ValueError(f"window must be at least 1 epoch, got {window!r}")
     ch = _Pass(p, H, node_ids, H_n)
-    T = ch.touched
-    theta_rows = np.zeros((p.n_meas, T.size))
+    T = ch.touched.size
+    # the forward pass: the chain's C checkpointed, the sensitivity's rows `sel` and every row's update kept
+    gains, theta, innov = np.zeros((M, n)), np.zeros((M, T)), np.zeros(M)
+    a_sel = np.zeros((K, sel.size, T))
     checkpoints = {}
     C, A = ch.first()
     for a0 in range(0, K, w):
-        checkpoints[a0] = (C, A.copy())                  # epoch a0 before its rows
+        checkpoints[a0] = C                              # epoch a0 before its rows
         phis, qs = ch.transitions(a0, min(a0 + w, K - 1))
         for k in range(a0, min(a0 + w, K)):
-            C = ch.rows(C, A, k, theta_rows)
+            C = ch.rows(C, k, A, gains, theta, innov)
+            m = ch.seen[k]
+            a_sel[k, :, :m] = A[sel, :m]
             if k < K - 1:
-                C, A = ch.predict(C, A, k, phis[k - a0], qs[k - a0])
-    # the nodes' posterior: the prior's precision plus the rows' information on the touched nodes
+                phi = phis[k - a0]
+                C = phi @ C @ phi.T + qs[k - a0]
+                A[:, :m] = phi @ A[:, :m]
+    # the nodes' posterior: the prior's precision plus the rows' information c c^T / s on the touched nodes
     lam = _node_precision(p)
-    lam[np.ix_(T, T)] += theta_rows.T @ theta_rows
-    del theta_rows
-    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, T])    # Sigma_TT = li^T li
+    wt = theta / np.sqrt(innov)[:, None]
+    lam[np.ix_(ch.touched, ch.touched)] += wt.T @ wt
+    del wt
+    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, ch.touched])    # Sigma_TT = li^T li
     sigma = li.T @ li
+    # the backward pass: D_k = A^s_k - A_k = G_k (D_k+1 + dA_k+1), dA the rows' update of A at epoch k + 1
     block = np.ix_(sel, sel)
     out = np.empty((K, sel.size, sel.size))
-    cs_next = as_next = None
+    cs_next = None
+    d_next = np.zeros((n, T))
     for a0 in range(((K - 1) // w) * w, -1, -w):
         e = min(a0 + w, K)
-        C, A = checkpoints.pop(a0)
+        C = checkpoints.pop(a0)
         filt, pred = [], []
         phis, qs = ch.transitions(a0, min(e, K - 1))
-        for k in range(a0, e):                          # the window's forward pass again, from its checkpoint
-            C = ch.rows(C, A, k)
-            filt.append((C, A))
+        for k in range(a0, e):                          # the window's chain again, from its checkpoint
+            C = ch.rows(C, k)
+            filt.append(C)
             if k < K - 1:
-                C, A = ch.predict(C, A, k, phis[k - a0], qs[k - a0])
-                pred.append((C, A.copy() if ch.bounds[k + 2] > ch.bounds[k + 1] else A))   # (rows change A)
-        rows = np.empty((e - a0, sel.size, T.size))
+                C = phis[k - a0] @ C @ phis[k - a0].T + qs[k - a0]
+                pred.append(C)
         for k in range(e - 1, a0 - 1, -1):
-            C, A = filt[k - a0]
+            C = filt[k - a0]
             if k == K - 1:
-                cs, as_ = C, A
+                cs, d = C, d_next
             else:
-                cp, ap = pred[k - a0]
+                cp = pred[k - a0]
                 g = _spd_solve(cp, phis[k - a0] @ C).T       # C Phi^T Cp^-1 (Cp symmetric)
                 cs = C + g @ (cs_next - cp) @ g.T
                 cs = 0.5 * (cs + cs.T)
-                as_ = A + g @ (as_next - ap)
+                r0, r1 = ch.bounds[k + 1], ch.bounds[k + 2]
+                d = g @ (d_next - gains[r0:r1].T @ theta[r0:r1]) if r1 > r0 else g @ d_next
             out[k] = cs[block]
-            rows[k - a0] = as_[sel]
-            cs_next, as_next = cs, as_
-        out[a0:e] += np.einsum("kit,kjt->kij", (rows.reshape(-1, T.size) @ sigma).reshape(rows.shape), rows)
+            a_sel[k] += d[sel]                          # now A^s_k's rows
+            cs_next, d_next = cs, d
+        rows = a_sel[a0:e]
+        out[a0:e] += np.einsum("kit,kjt->kij", (rows.reshape(-1, T) @ sigma).reshape(rows.shape), rows)
     return out * np.outer(ch.s[sel], ch.s[sel])[None]
