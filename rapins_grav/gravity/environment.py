@@ -418,12 +418,12 @@ def _check_product_box(gc: GravityConfig, lat_d, lon_d, box, key: str, what: str
 
 
 @functools.lru_cache(maxsize=4)
-def _truth(area_path: str, deflections: bool = True) -> xr.Dataset:
+def _truth(area_path: str, deflections: bool = True, single: bool = False) -> xr.Dataset:
     """Synthesized truth of an area (cached: sweeps reuse it across runs in one process); without `deflections`, dg
-    alone (the same array)."""
+    alone (the same array); `single`: its FFTs in single precision (`field.synthesize_truth`)."""
     from rapins_grav.gravity.field import synthesize_truth
 
-    return synthesize_truth(load_area(area_path), deflections=deflections)
+    return synthesize_truth(load_area(area_path), deflections=deflections, single=single)
 
 
 @functools.lru_cache(maxsize=8)
@@ -438,7 +438,7 @@ def _area_environment(gc: GravityConfig, map_seed: int, source: str = "", map_on
     from rapins_grav.gravity.interp import MapSampler
     from rapins_grav.gravity.maps import make_map
 
-    truth = _truth(gc.area, deflections=not map_only)
+    truth = _truth(gc.area, deflections=not map_only, single=map_only)
     mp = make_map(truth, resolution_arcmin=gc.map_resolution_arcmin, map_error_mgal=gc.map_error_mgal,
                   map_error_corr_km=gc.map_error_corr_km, seed=map_seed)
     name = Path(gc.area).stem
@@ -480,7 +480,8 @@ def build_environment(gc: GravityConfig, map_seed: int, source: str, *, track=No
         The seed of a real grid's residual.
     map_only : bool, optional
         What a bound reads (`mission.predict`): the same map and truth anomaly, no deflections (an area's truth is
-        then synthesized without them). No effect on a real grid or model.
+        then synthesized without them, its FFTs in single precision: the same realization to single-precision
+        rounding, `field.synthesize_truth`). No effect on a real grid or model.
 
     Returns
     -------

@@ -75,7 +75,8 @@ def _shaped_noise(noise_hat: np.ndarray, k: np.ndarray, sigma: float, slope: flo
     (the k = 0 term, the mean, is then removed). slope = 5 with L = r_half / 1.678 is the second-order Markov
     covariance sigma^2 (1 + r/L) e^{-r/L}, whose 2-D spectrum is 6 pi L^2 sigma^2 / (1 + k^2 L^2)^(5/2).
     """
-    psd = (1.0 + (k * rolloff_m) ** 2) ** (-0.5 * slope)
+    real = noise_hat.real.dtype                        # (float32 for a single-precision synthesis)
+    psd = (1.0 + (k.astype(real, copy=False) * real.type(rolloff_m)) ** 2) ** real.type(-0.5 * slope)
     # variance of irfft2(noise_hat * sqrt(S)) = (1/N) sum over the *full* spectrum of S; rfft columns 1..n/2-1
     # stand for two full-spectrum columns each
     w = np.full(psd.shape[1], 2.0)
@@ -83,8 +84,8 @@ def _shaped_noise(noise_hat: np.ndarray, k: np.ndarray, sigma: float, slope: flo
     if shape[1] % 2 == 0:
         w[-1] = 1.0
     n = shape[0] * shape[1]
-    var = float(np.sum(psd * w[None, :])) / n
-    amp = np.sqrt(psd * (sigma**2 / var))
+    var = float(np.sum(psd * w[None, :], dtype=float)) / n
+    amp = np.sqrt(psd * real.type(sigma**2 / var))
     amp[0, 0] = 0.0
     return sfft.irfft2(noise_hat * amp, s=shape, workers=_WORKERS)
 
@@ -210,17 +211,21 @@ def _zone_weights(lon_pad: np.ndarray, field: dict, mx: float) -> list[np.ndarra
     return weights
 
 
-def _spectral_dg(field: dict, spacing_m: float, shape, lon_pad: np.ndarray, mx: float, seed: int, log):
-    """Spectral field (m/s^2) on the padded grid; also whether it is exactly periodic there."""
+def _spectral_dg(field: dict, spacing_m: float, shape, lon_pad: np.ndarray, mx: float, seed: int, log,
+                 single: bool = False):
+    """Spectral field (m/s^2) on the padded grid; also whether it is exactly periodic there. `single`: the same
+    white noise, its FFTs and shaping in single precision."""
     rng = np.random.default_rng(seed)
-    noise_hat = sfft.rfft2(rng.standard_normal(shape), workers=_WORKERS)
+    white = rng.standard_normal(shape)
+    noise_hat = sfft.rfft2(white.astype(np.float32) if single else white, workers=_WORKERS)
+    del white
     k, _, _ = _wavenumbers(shape, spacing_m)
     log("white noise")
     if "zones" not in field:
         slope, lr = _markov2_rolloff_m(field)
         return _shaped_noise(noise_hat, k, field["sigma_mgal"], slope, lr, shape, spacing_m) * MGAL, True
     weights = _zone_weights(lon_pad, field, mx)
-    dg = np.zeros(shape)
+    dg = np.zeros(shape, dtype=noise_hat.real.dtype)
     for z, w in zip(field["zones"], weights):
         slope, lr = _markov2_rolloff_m(z)
         dg += _shaped_noise(noise_hat, k, z["sigma_mgal"], slope, lr, shape, spacing_m) * w[None, :]
@@ -363,7 +368,7 @@ def _truth_dataset(area: AreaSpec, variables: dict, lat, lon, lat0: float, spaci
 
 
 def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: int | None = None,
-                     progress: bool = False, deflections: bool = True) -> xr.Dataset:
+                     progress: bool = False, deflections: bool = True, single: bool = False) -> xr.Dataset:
     """The true field of `area` on its regular lat/lon grid at the sea surface.
 
     Returns an xarray Dataset with 1-D ascending coords "lat", "lon" (degrees) and variables (dims ("lat", "lon")):
@@ -372,7 +377,9 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
     record the area, field kind, seed, spacing and the field parameters (`field_json` holds the whole table).
     `spacing_m` defaults to area.truth_spacing_m. The crop mean of dg is removed (a constant has no deflection).
     `deflections=False` leaves xi and eta out (and their FFTs: a bound reads the map made from dg only); dg is the
-    same array either way.
+    same array either way. `single=True` (with `deflections=False`, spectral fields) runs the FFTs and the shaping of
+    the same white noise in single precision: the same realization to single-precision rounding (float64 out), at
+    half the memory traffic; what a bound reads (`gravity.environment.build_environment(map_only=True)`).
     """
     t_start = time.perf_counter()
 
@@ -400,7 +407,7 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
     log(f"grid {ny} x {nx} (padded {shape[0]} x {shape[1]}) at {spacing:g} m")
 
     if field["kind"] == "spectral":
-        dg, periodic = _spectral_dg(field, spacing, shape, lon_pad, mx, seed, log)
+        dg, periodic = _spectral_dg(field, spacing, shape, lon_pad, mx, seed, log, single and not deflections)
         dg -= dg[crop].mean()
         if not periodic:
             # zone weights are not periodic: taper the padding to zero so the FFT sees a smooth periodic field
@@ -418,7 +425,7 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
         dg_hat = parker_gravity_hat(h, spacing, field["mean_depth_m"], drho, field["parker_terms"])
         dg = sfft.irfft2(dg_hat, s=shape, workers=_WORKERS)
         log(f"Parker, {field['parker_terms']} terms")
-    dg_c = dg[crop] - dg[crop].mean()
+    dg_c = dg[crop].astype(float) - dg[crop].mean(dtype=float)
     variables = {"dg": (("lat", "lon"), dg_c / MGAL, {"units": "mGal",
                                                       "long_name": "gravity anomaly at the sea surface"})}
     if deflections:
