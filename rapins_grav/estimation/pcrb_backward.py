@@ -29,6 +29,8 @@ solver (docs/planning.md).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from rapins_grav.estimation.problem import FusionProblem, state_scale
@@ -179,44 +181,66 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
     from rapins_grav.estimation.pcrb import _states, checkpoint_interval
 
     p = problem
-    K, n, M = p.n_epochs, p.n_states, p.n_meas
-    sel = np.arange(n) if states is None else _states(states, n)
-    w = checkpoint_interval(K) if window is None else int(window)
+    sel = np.arange(p.n_states) if states is None else _states(states, p.n_states)
+    w = checkpoint_interval(p.n_epochs) if window is None else int(window)
     if w < 1:
         raise ValueError(f"window must be at least 1 epoch, got {window!r}")
     ch = _Pass(p, H, node_ids, H_n)
-    T = ch.touched.size
-    # the forward pass: the chain's C checkpointed, the sensitivity's rows `sel` and every row's update kept
-    gains, theta, innov = np.zeros((M, n)), np.zeros((M, T)), np.zeros(M)
-    a_sel = np.zeros((K, sel.size, T))
-    checkpoints = {}
+    fw = _forward(ch, sel, w)
+    # the nodes' posterior: the prior's precision plus the rows' information c c^T / s on the touched nodes
+    lam = _node_precision(p)
+    wt = fw.theta / np.sqrt(fw.innov)[:, None]
+    lam[np.ix_(ch.touched, ch.touched)] += wt.T @ wt
+    del wt
+    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, ch.touched])    # Sigma_TT = li^T li
+    return _backward(ch, fw, sel, w, li.T @ li) * np.outer(ch.s[sel], ch.s[sel])[None]
+
+
+@dataclass
+class _Forward:
+    """What the forward pass keeps: the chain's C at the checkpoints, every row's gain (M, n), row on theta (M, T)
+    and innovation variance (M,), and the rows `sel` of A_k (K, d, T)."""
+
+    checkpoints: dict
+    gains: np.ndarray
+    theta: np.ndarray
+    innov: np.ndarray
+    a_sel: np.ndarray
+
+
+def _forward(ch: _Pass, sel: np.ndarray, w: int) -> _Forward:
+    """The forward pass: C checkpointed every `w` epochs, A carried along (module docstring)."""
+    p = ch.p
+    K, n, M, T = p.n_epochs, p.n_states, p.n_meas, ch.touched.size
+    fw = _Forward({}, np.zeros((M, n)), np.zeros((M, T)), np.zeros(M), np.zeros((K, sel.size, T)))
     C, A = ch.first()
     for a0 in range(0, K, w):
-        checkpoints[a0] = C                              # epoch a0 before its rows
+        fw.checkpoints[a0] = C                           # epoch a0 before its rows
         phis, qs = ch.transitions(a0, min(a0 + w, K - 1))
         for k in range(a0, min(a0 + w, K)):
-            C = ch.rows(C, k, A, gains, theta, innov)
+            C = ch.rows(C, k, A, fw.gains, fw.theta, fw.innov)
             m = ch.seen[k]
-            a_sel[k, :, :m] = A[sel, :m]
+            fw.a_sel[k, :, :m] = A[sel, :m]
             if k < K - 1:
                 phi = phis[k - a0]
                 C = phi @ C @ phi.T + qs[k - a0]
                 A[:, :m] = phi @ A[:, :m]
-    # the nodes' posterior: the prior's precision plus the rows' information c c^T / s on the touched nodes
-    lam = _node_precision(p)
-    wt = theta / np.sqrt(innov)[:, None]
-    lam[np.ix_(ch.touched, ch.touched)] += wt.T @ wt
-    del wt
-    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, ch.touched])    # Sigma_TT = li^T li
-    sigma = li.T @ li
-    # the backward pass: D_k = A^s_k - A_k = G_k (D_k+1 + dA_k+1), dA the rows' update of A at epoch k + 1
+    return fw
+
+
+def _backward(ch: _Pass, fw: _Forward, sel: np.ndarray, w: int, sigma: np.ndarray) -> np.ndarray:
+    """The backward pass, window by window from the last (the chain's covariances recomputed from the checkpoints):
+    C^s_k and D_k = A^s_k - A_k = G_k (D_k+1 + dA_k+1), dA the rows' update of A at epoch k + 1; returns the
+    normalized bound (K, d, d), C^s_k + A^s_k Sigma A^s_k^T on the rows `sel`. Turns fw.a_sel into A^s's rows."""
+    p = ch.p
+    K, n, T = p.n_epochs, p.n_states, ch.touched.size
     block = np.ix_(sel, sel)
     out = np.empty((K, sel.size, sel.size))
     cs_next = None
     d_next = np.zeros((n, T))
     for a0 in range(((K - 1) // w) * w, -1, -w):
         e = min(a0 + w, K)
-        C = checkpoints.pop(a0)
+        C = fw.checkpoints.pop(a0)
         filt, pred = [], []
         phis, qs = ch.transitions(a0, min(e, K - 1))
         for k in range(a0, e):                          # the window's chain again, from its checkpoint
@@ -235,10 +259,10 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
                 cs = C + g @ (cs_next - cp) @ g.T
                 cs = 0.5 * (cs + cs.T)
                 r0, r1 = ch.bounds[k + 1], ch.bounds[k + 2]
-                d = g @ (d_next - gains[r0:r1].T @ theta[r0:r1]) if r1 > r0 else g @ d_next
+                d = g @ (d_next - fw.gains[r0:r1].T @ fw.theta[r0:r1]) if r1 > r0 else g @ d_next
             out[k] = cs[block]
-            a_sel[k] += d[sel]                          # now A^s_k's rows
+            fw.a_sel[k] += d[sel]                       # now A^s_k's rows
             cs_next, d_next = cs, d
-        rows = a_sel[a0:e]
+        rows = fw.a_sel[a0:e]
         out[a0:e] += np.einsum("kit,kjt->kij", (rows.reshape(-1, T) @ sigma).reshape(rows.shape), rows)
-    return out * np.outer(ch.s[sel], ch.s[sel])[None]
+    return out
