@@ -48,15 +48,9 @@ def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.
 
     Parameters
     ----------
-    problem : FusionProblem
-    H : np.ndarray (M, n)
-        Rows on the epoch states at the true track, mGal per state unit.
-    node_ids : np.ndarray (M, S) int
-        The stencil nodes of each row (S = 0 without nodes).
-    H_n : np.ndarray (M, S)
-        The rows on them, mGal per mGal.
-    states : sequence of int, optional
-        Return only this block of the states; default all n.
+    problem, H, node_ids, H_n, states
+        The problem, its rows at the true track (mGal per state unit; their nodes and rows on them, mGal per mGal,
+        S = 0 without nodes) and the block returned, as in `pcrb.pcrb_smoother_spatial`.
 
     Returns
     -------
@@ -160,16 +154,9 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
 
     Parameters
     ----------
-    problem : FusionProblem
-        With map-error nodes.
-    H : np.ndarray (M, n)
-        Rows on the epoch states at the true track, mGal per state unit.
-    node_ids : np.ndarray (M, S) int
-        The stencil nodes of each row.
-    H_n : np.ndarray (M, S)
-        The rows on them, mGal per mGal.
-    states : sequence of int, optional
-        Return only this block of the states; default all n.
+    problem, H, node_ids, H_n, states
+        The problem with map-error nodes, its rows at the true track (mGal per state unit; their nodes and rows on
+        them, mGal per mGal) and the block returned, as in `pcrb.pcrb_smoother_spatial`.
     window : int, optional
         Epochs per checkpoint window of the chain's covariance (default ceil(sqrt(K)); K: no recomputation).
 
