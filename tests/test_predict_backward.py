@@ -1,8 +1,8 @@
-"""The smoothing PCRB of the spatial model by the chain given the nodes plus the nodes' posterior
-(`estimation.pcrb_backward`), which `predict` uses instead of GTSAM's Bayes tree: it is the exact posterior
-covariance (a dense conditioning of the whole joint prior, independent arithmetic), it is the run's bound up to the
-factor graph's process-noise floor, and its checkpoint windows do not change a bit. The run's filtering bound (the
-live-node filter) is close to the exact one, not equal: its re-entering nodes lose their correlations."""
+"""The filtering and smoothing PCRB of the spatial model by the chain given the nodes plus the nodes' posterior
+(`estimation.pcrb_backward`), which `predict` uses instead of the live-node filter and GTSAM's Bayes tree: both are
+the exact posterior covariances (a dense conditioning of the whole joint prior, independent arithmetic), the
+smoothing one is the run's up to the factor graph's process-noise floor, the run's filtering one lies slightly
+above (its re-entering nodes lose their correlations), and the checkpoint windows do not change a bit."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import functools
 import numpy as np
 import pytest
 
-from rapins_grav.estimation.pcrb_backward import bounds, pcrb_smoother_split
+from rapins_grav.estimation.pcrb_backward import bounds, pcrb_split
 from rapins_grav.ins.state_layout import INS
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -79,18 +79,20 @@ def test_split_is_the_exact_posterior_and_the_runs_bound():
 
     p, H, ids, hn, pred = _survey_rows()
     assert p.n_nodes > 0 and p.n_meas > 20
-    smooth = pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal)
+    filt_split, smooth = pcrb_split(p, H, ids, hn, states=INS.horizontal)
     exact = _dense_posterior_blocks(p, H, ids, hn, INS.horizontal)
+    exact_fb = _dense_posterior_blocks(p, H, ids, hn, INS.horizontal, filtering=True)
     sig = lambda b: np.sqrt(b[:, 0, 0] + b[:, 1, 1])                    # noqa: E731
-    np.testing.assert_allclose(smooth, exact, rtol=0, atol=1e-10 * float(np.max(exact)))
-    np.testing.assert_allclose(sig(smooth), sig(exact), rtol=1e-10)
+    for split, ref in ((smooth, exact), (filt_split, exact_fb)):
+        np.testing.assert_allclose(split, ref, rtol=0, atol=1e-10 * float(np.max(ref)))
+        np.testing.assert_allclose(sig(split), sig(ref), rtol=1e-10)
     # the run's: the Bayes tree, whose factor graph floors the process noise's eigenvalues (problem.COV_FLOOR)
     np.testing.assert_allclose(sig(smooth), sig(pcrb_smoother_spatial(p, H, ids, hn, states=INS.horizontal)),
                                rtol=1e-5)
     # the run's filtering bound against the exact one: a node that leaves the live block and comes back re-enters
     # without its correlations (pessimistic, slightly)
     filt = pcrb_filter_spatial(p, H, ids, hn, states=INS.horizontal)
-    exact_f = sig(_dense_posterior_blocks(p, H, ids, hn, INS.horizontal, filtering=True))
+    exact_f = sig(exact_fb)
     assert np.all(sig(filt) >= exact_f * (1 - 1e-9)) and np.allclose(sig(filt), exact_f, rtol=1e-3)
     # the later rows inform the earlier epochs: smoothing below filtering, well below mid-mission
     assert np.all(sig(smooth) <= exact_f * (1 + 1e-9))
@@ -101,11 +103,12 @@ def test_split_is_the_exact_posterior_and_the_runs_bound():
 @pytest.mark.parametrize("window", [1, 5, None, 10_000])
 def test_split_checkpoint_windows_are_bit_identical(window):
     p, H, ids, hn, _ = _survey_rows()
-    whole = pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal, window=p.n_epochs)
-    np.testing.assert_array_equal(pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal, window=window), whole)
+    whole = pcrb_split(p, H, ids, hn, states=INS.horizontal, window=p.n_epochs)
+    for a, b in zip(pcrb_split(p, H, ids, hn, states=INS.horizontal, window=window), whole):
+        np.testing.assert_array_equal(a, b)
     if window == 5:          # all states, of which the horizontal block
-        full = pcrb_smoother_split(p, H, ids, hn, window=window)
-        np.testing.assert_allclose(full[:, INS.horizontal][:, :, INS.horizontal], whole, rtol=1e-12)
+        for a, b in zip(pcrb_split(p, H, ids, hn, window=window), whole):
+            np.testing.assert_allclose(a[:, INS.horizontal][:, :, INS.horizontal], b, rtol=1e-12)
 
 
 def test_bounds_chooses_and_predict_uses_it():
@@ -114,9 +117,9 @@ def test_bounds_chooses_and_predict_uses_it():
 
     p, H, ids, hn, pred = _survey_rows()
     model = model_of(p)
-    np.testing.assert_allclose(pred.filtering, model.bound_filter(p, H, ids, hn, states=INS.horizontal),
-                               rtol=1e-12)                              # (predict's BLAS runs on one thread)
-    np.testing.assert_allclose(pred.smoothing, pcrb_smoother_split(p, H, ids, hn, states=INS.horizontal), rtol=1e-12)
+    filt, smooth = pcrb_split(p, H, ids, hn, states=INS.horizontal)
+    np.testing.assert_allclose(pred.filtering, filt, rtol=1e-12)       # (predict's BLAS runs on one thread)
+    np.testing.assert_allclose(pred.smoothing, smooth, rtol=1e-12)
     old = pcrb_backward.DENSE_NODES_MAX
     try:                                   # beyond the dense limit: the model's own bounds
         pcrb_backward.DENSE_NODES_MAX = p.n_nodes - 1

@@ -1,30 +1,31 @@
-"""The smoothing PCRB of the spatial map-error model from one forward and one backward pass over the epochs,
-without a factor graph: the epoch chain given the nodes, and the nodes' posterior.
+"""The filtering and smoothing PCRB of the spatial map-error model from one forward and one backward pass over the
+epochs, without a factor graph: the epoch chain given the nodes, and the nodes' posterior.
 
 For nodes theta (the map-error field, normalized by its prior sigma) the model is linear-Gaussian: given theta the
 epoch states form a Markov chain whose rows are y_j = a_j . x_k(j) + an_j . theta + v_j. Then exactly (the law of
 total covariance)
 
-    Cov(x_k | all rows) = C^s_k + A^s_k Sigma A^s_k^T,
+    Cov(x_k | rows up to k) = C_k + A_k Sigma_k A_k^T,        Cov(x_k | all rows) = C^s_k + A^s_k Sigma A^s_k^T,
 
-with C^s_k the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same for every theta),
-A^s_k = d E[x_k | theta, rows] / d theta (n x T) the smoothed mean's sensitivity to the T nodes the rows touch (an
-untouched node moves no epoch state) and Sigma the nodes' posterior covariance. The forward pass is the chain's
-covariance-form Kalman recursion with the filtered sensitivity A_k carried along (predict A <- Phi A; a row
-A <- A - g c^T, c = a A + an its row on theta, g the gain); by the prediction-error decomposition each row adds
-c c^T / s to theta's information (s the innovation variance), so Sigma is one dense inverse of the prior's
-precision plus those rows. The backward pass is the RTS recursion C^s_k = C_k + G_k (C^s_{k+1} - C^p_{k+1})
-G_k^T and, for D_k = A^s_k - A_k, D_k = G_k (D_{k+1} + dA_{k+1}), where dA_{k+1} = -sum g c^T is the rows' update of
-A at epoch k + 1: the backward pass reuses the forward pass's row updates and the rows `states` of A_k, and
-recomputes only the chain's n x n covariances, from checkpoints every W epochs (as `pcrb.pcrb_smoother`).
+with C_k, C^s_k the filtered and the Rauch-Tung-Striebel smoothed covariance of the chain given theta (the same
+for every theta), A_k, A^s_k = d E[x_k | theta, rows] / d theta (n x T) the filtered and smoothed mean's
+sensitivity to the T nodes the rows touch (an untouched node moves no epoch state), and Sigma_k, Sigma the nodes'
+posterior covariance given the rows up to k and all rows. The forward pass is the chain's covariance-form Kalman
+recursion with the sensitivity carried along (predict A <- Phi A; a row A <- A - g c^T, c = a A + an its row on
+theta, g the gain); by the prediction-error decomposition each row adds c c^T / s to theta's information (s the
+innovation variance), so Sigma_k follows by one rank-1 update per row from the prior's block on the touched
+nodes. The backward pass is the RTS recursion C^s_k = C_k + G_k (C^s_{k+1} - C^p_{k+1}) G_k^T and, for
+D_k = A^s_k - A_k, D_k = G_k (D_{k+1} + dA_{k+1}), where dA_{k+1} = -sum g c^T is the rows' update of A at epoch
+k + 1: the smoother reuses the filter's row updates, its Sigma and the rows `states` of A_k, and recomputes only
+the chain's n x n covariances, from checkpoints every W epochs (as `pcrb.pcrb_smoother`).
 
-Cost: O(K n^2 T) arithmetic and O(N^2 + (M + K d) T) memory for K epochs, n states (d of them returned), M rows
-and N nodes of which T touched, against the sparse elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree
-and its marginals, Python work per clique), whose cost grows with K alone. `bounds` takes this pass where the dense
-blocks are small (`DENSE_NODES_MAX`, `DENSE_VALUES_MAX`) and the sparse elimination beyond; they give the same
-bound (tests/test_predict_backward.py). The filtering bound stays the run's live-node filter
-(`pcrb.pcrb_filter_spatial`), whose re-entering nodes come back without their correlations, as in the online
-solver (docs/planning.md).
+Cost: O(K n^2 T + M T^2) arithmetic and O(N^2 + (M + K d) T) memory for K epochs, n states (d of them returned),
+M rows and N nodes of which T touched, against the live-node filter of `pcrb.pcrb_filter_spatial` and the sparse
+elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its marginals, Python work per clique), whose
+costs grow with K alone. `bounds` takes this pass where the dense blocks are small (`DENSE_NODES_MAX`,
+`DENSE_VALUES_MAX`) and those beyond. The smoothing bounds are the same; the live-node filter lets a node that
+leaves its live block and is met again re-enter without its correlations (as the online solver does), so its
+filtering bound lies slightly above the exact one (tests/test_predict_backward.py, docs/planning.md).
 """
 
 from __future__ import annotations
@@ -41,10 +42,10 @@ DENSE_VALUES_MAX = 2 ** 24      # (M + K d) N at most: the rows' updates and A's
 
 def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
            states=None) -> tuple[np.ndarray, np.ndarray]:
-    """Filtering and smoothing PCRB of a problem for rows at the true track: the map-error model's own bounds
-    (`estimation.map_error`: the temporal recursions without nodes, the live-node filter and GTSAM's sparse
-    elimination with them), the smoothing one by `pcrb_smoother_split` with 1 to `DENSE_NODES_MAX` nodes (and
-    at most `DENSE_VALUES_MAX` values kept).
+    """Filtering and smoothing PCRB of a problem for rows at the true track: `pcrb_split` with 1 to
+    `DENSE_NODES_MAX` map-error nodes (and at most `DENSE_VALUES_MAX` values kept), else the map-error model's own
+    bounds (`estimation.map_error`: the temporal recursions without nodes, the live-node filter and GTSAM's sparse
+    elimination with many).
 
     Parameters
     ----------
@@ -57,21 +58,23 @@ def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.
     filtering, smoothing : np.ndarray (K, d, d)
         State units squared; d = n, or len(states).
     """
-    from rapins_grav.estimation.map_error import model_of
-
-    model = model_of(problem)
-    filtering = model.bound_filter(problem, H, node_ids, H_n, states=states)
     d = problem.n_states if states is None else len(states)
     kept = (problem.n_meas + problem.n_epochs * d) * problem.n_nodes
     if 0 < problem.n_nodes <= DENSE_NODES_MAX and kept <= DENSE_VALUES_MAX:
-        return filtering, pcrb_smoother_split(problem, H, node_ids, H_n, states=states)
-    return filtering, model.bound_smoother(problem, H, node_ids, H_n, states=states)
+        return pcrb_split(problem, H, node_ids, H_n, states=states)
+    from rapins_grav.estimation.map_error import model_of
+
+    model = model_of(problem)
+    return (model.bound_filter(problem, H, node_ids, H_n, states=states),
+            model.bound_smoother(problem, H, node_ids, H_n, states=states))
 
 
-def _node_precision(problem: FusionProblem) -> np.ndarray:
-    """The Vecchia prior's precision of the normalized nodes (n / node_scale_mgal), (N, N): R^T R with R's row k
-    w_k (e_k - sum_i b_i e_P(i)), w_k = node_scale / sqrt(d_k), as the factor graph's node prior rows
-    (`graph.Normalized.node_prior_rows`)."""
+def _node_prior_cov(problem: FusionProblem, touched: np.ndarray) -> np.ndarray:
+    """The prior covariance of the touched normalized nodes (n / node_scale_mgal), (T, T): the block of
+    R^-1 R^-T, R^T R the Vecchia factors' precision (R's row k w_k (e_k - sum_i b_i e_P(i)), w_k = node_scale /
+    sqrt(d_k), as the factor graph's node prior rows, `graph.Normalized.node_prior_rows`)."""
+    from scipy.linalg import solve_triangular
+
     f = problem.map_field
     N = problem.n_nodes
     w = problem.node_scale_mgal / np.asarray(f.cond_sd_mgal, dtype=float)
@@ -80,7 +83,8 @@ def _node_precision(problem: FusionProblem) -> np.ndarray:
     ok = f.parents >= 0
     rows = np.broadcast_to(np.arange(N)[:, None], f.parents.shape)[ok]
     np.add.at(R, (rows, f.parents[ok]), -(f.coef * w[:, None])[ok])
-    return R.T @ R
+    ri = solve_triangular(R, np.eye(N), lower=True)[touched]      # (a node's parents are earlier: R is lower)
+    return ri @ ri.T
 
 
 def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -127,10 +131,10 @@ class _Pass:
         s = self.s
         return self.p.prior_cov / np.outer(s, s), np.zeros((self.p.n_states, self.touched.size))
 
-    def rows(self, C, k: int, A=None, gains=None, theta=None, innov=None) -> np.ndarray:
-        """Epoch k's rows folded into C (returned, a new array) and, with `A`, into A in place, each row's gain g
-        into `gains[j]`, its row on theta c into `theta[j]` (on A's columns) and its innovation variance into
-        `innov[j]`."""
+    def rows(self, C, k: int, A=None, gains=None, theta=None, sigma=None) -> np.ndarray:
+        """Epoch k's rows folded into C (returned, a new array) and, with `A`, into A and the nodes' posterior
+        covariance `sigma` (T, T) in place (a row's information c c^T / s), each row's gain g into `gains[j]` and
+        its row on theta c into `theta[j]` (on A's columns)."""
         m = self.seen[k]
         for j in range(self.bounds[k], self.bounds[k + 1]):
             a = self.a[j]
@@ -143,14 +147,18 @@ class _Pass:
                 c = a @ A[:, :m]
                 np.add.at(c, self.cols[j], self.an[j])
                 A[:, :m] -= np.outer(g, c)
-                gains[j], theta[j, :m], innov[j] = g, c, sj
+                gains[j], theta[j, :m] = g, c
+                u = sigma[:, :m] @ c
+                sigma -= np.outer(u, u / (sj + float(c @ u[:m])))
         return C
 
 
-def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
-                        states=None, window: int | None = None) -> np.ndarray:
-    """Smoothing PCRB of the spatial model (epoch states and map-error nodes, all measurements) as the chain given
-    the nodes plus the nodes' posterior (module docstring): the bound of `pcrb.pcrb_smoother_spatial`.
+def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
+               states=None, window: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Filtering and smoothing PCRB of the spatial model (epoch states and map-error nodes) as the chain given the
+    nodes plus the nodes' posterior (module docstring): the smoothing bound of `pcrb.pcrb_smoother_spatial` and the
+    exact filtering bound (`pcrb.pcrb_filter_spatial` lets a node that leaves its live block re-enter without its
+    correlations).
 
     Parameters
     ----------
@@ -162,8 +170,8 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
 
     Returns
     -------
-    np.ndarray (K, d, d)
-        State units squared; d = n, or len(states).
+    filtering, smoothing : np.ndarray (K, d, d)
+        Given the rows up to each epoch and given all rows, state units squared; d = n, or len(states).
     """
     from rapins_grav.estimation.pcrb import _states, checkpoint_interval
 
@@ -174,40 +182,41 @@ def pcrb_smoother_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndar
         raise ValueError(f"window must be at least 1 epoch, got {window!r}")
     ch = _Pass(p, H, node_ids, H_n)
     fw = _forward(ch, sel, w)
-    # the nodes' posterior: the prior's precision plus the rows' information c c^T / s on the touched nodes
-    lam = _node_precision(p)
-    wt = fw.theta / np.sqrt(fw.innov)[:, None]
-    lam[np.ix_(ch.touched, ch.touched)] += wt.T @ wt
-    del wt
-    li = np.linalg.solve(np.linalg.cholesky(lam), np.eye(p.n_nodes)[:, ch.touched])    # Sigma_TT = li^T li
-    return _backward(ch, fw, sel, w, li.T @ li) * np.outer(ch.s[sel], ch.s[sel])[None]
+    scale = np.outer(ch.s[sel], ch.s[sel])[None]
+    return fw.filtering * scale, _backward(ch, fw, sel, w, 0.5 * (fw.sigma + fw.sigma.T)) * scale
 
 
 @dataclass
 class _Forward:
-    """What the forward pass keeps: the chain's C at the checkpoints, every row's gain (M, n), row on theta (M, T)
-    and innovation variance (M,), and the rows `sel` of A_k (K, d, T)."""
+    """What the forward pass keeps: the chain's C at the checkpoints, every row's gain (M, n) and row on theta
+    (M, T), the rows `sel` of A_k (K, d, T), the nodes' posterior covariance (T, T) and the filtering bound
+    (K, d, d, normalized)."""
 
     checkpoints: dict
     gains: np.ndarray
     theta: np.ndarray
-    innov: np.ndarray
     a_sel: np.ndarray
+    sigma: np.ndarray
+    filtering: np.ndarray
 
 
 def _forward(ch: _Pass, sel: np.ndarray, w: int) -> _Forward:
-    """The forward pass: C checkpointed every `w` epochs, A carried along (module docstring)."""
+    """The forward pass: C checkpointed every `w` epochs, A and the nodes' posterior carried along, the filtering
+    bound C_k + A_k Sigma_k A_k^T on the rows `sel` (module docstring)."""
     p = ch.p
     K, n, M, T = p.n_epochs, p.n_states, p.n_meas, ch.touched.size
-    fw = _Forward({}, np.zeros((M, n)), np.zeros((M, T)), np.zeros(M), np.zeros((K, sel.size, T)))
+    fw = _Forward({}, np.zeros((M, n)), np.zeros((M, T)), np.zeros((K, sel.size, T)),
+                  _node_prior_cov(p, ch.touched), np.empty((K, sel.size, sel.size)))
+    block = np.ix_(sel, sel)
     C, A = ch.first()
     for a0 in range(0, K, w):
         fw.checkpoints[a0] = C                           # epoch a0 before its rows
         phis, qs = ch.transitions(a0, min(a0 + w, K - 1))
         for k in range(a0, min(a0 + w, K)):
-            C = ch.rows(C, k, A, fw.gains, fw.theta, fw.innov)
+            C = ch.rows(C, k, A, fw.gains, fw.theta, fw.sigma)
             m = ch.seen[k]
-            fw.a_sel[k, :, :m] = A[sel, :m]
+            b = fw.a_sel[k, :, :m] = A[sel, :m]
+            fw.filtering[k] = C[block] + b @ fw.sigma[:m, :m] @ b.T
             if k < K - 1:
                 phi = phis[k - a0]
                 C = phi @ C @ phi.T + qs[k - a0]
