@@ -229,33 +229,19 @@ class MapErrorField:
         inside : np.ndarray (M,) of bool
             False outside the nodes.
         """
-        lat = np.asarray(lat_rad, dtype=float).ravel()
-        lon = np.asarray(lon_rad, dtype=float).ravel()
-        u = (lat - self.lat0_rad) / self.dlat_rad
-        v = (lon - self.lon0_rad) / self.dlon_rad
-        ok_uv = np.isfinite(u) & np.isfinite(v)
-        u, v = np.where(ok_uv, u, 0.0), np.where(ok_uv, v, 0.0)
-        i = np.floor(u).astype(np.int64)
-        j = np.floor(v).astype(np.int64)
-        kernel, off = STENCILS[self.stencil]
-        wu, du = kernel(u - i)
-        wv, dv = kernel(v - j)
-        S = off.size ** 2
-        ii = (i[:, None] + off[None, :])[:, :, None] - self.i_min          # (M, n, 1)
-        jj = (j[:, None] + off[None, :])[:, None, :] - self.j_min          # (M, 1, n)
-        ny, nx = self.index_grid.shape
-        ok = (ii >= 0) & (ii < ny) & (jj >= 0) & (jj < nx)
-        ids = np.where(ok, self.index_grid[np.clip(ii, 0, ny - 1), np.clip(jj, 0, nx - 1)], -1).reshape(-1, S)
-        inside = np.all(ids >= 0, axis=1) & ok_uv
-        w = (wu[:, :, None] * wv[:, None, :]).reshape(-1, S)
-        wdu = (du[:, :, None] * wv[:, None, :]).reshape(-1, S)
-        wdv = (wu[:, :, None] * dv[:, None, :]).reshape(-1, S)
+        from rapins_grav.estimation.map_field_kernel import stencil_kernel
+
+        lat = np.ascontiguousarray(lat_rad, dtype=float).ravel()
+        lon = np.ascontiguousarray(lon_rad, dtype=float).ravel()
+        n = STENCILS[self.stencil][1].size
+        m = lat.size
+        ids = np.empty((m, n * n), dtype=np.int64)
+        w, dn, de = np.empty((m, n * n)), np.empty((m, n * n)), np.empty((m, n * n))
+        inside = np.empty(m, dtype=bool)
         r_m, r_n = radii(lat)
-        dn = wdu / (self.dlat_rad * r_m)[:, None]
-        de = wdv / (self.dlon_rad * r_n * np.cos(lat))[:, None]
-        out = inside[:, None]
-        return (np.where(out, ids, 0), np.where(out, w, 0.0), np.where(out, dn, 0.0), np.where(out, de, 0.0),
-                inside)
+        stencil_kernel(lat, lon, self.lat0_rad, self.lon0_rad, self.dlat_rad, self.dlon_rad, self.stencil == "cubic",
+                       self.index_grid, self.i_min, self.j_min, r_m, r_n, np.cos(lat), ids, w, dn, de, inside)
+        return ids, w, dn, de, inside
 
 
 def _catmull_rom(t: np.ndarray):
