@@ -56,6 +56,7 @@ def assert_same_bits(a, b):
         assert np.array_equal(x.view(np.uint8), y.view(np.uint8))   # bits, so -0.0 != 0.0 and NaN == NaN
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered")     # sin and cos of the infinite latitude
 @pytest.mark.parametrize("stencil", ["cubic", "linear"])
 def test_kernel_equals_numpy_bit_for_bit(stencil):
     f = field(stencil)
