@@ -213,7 +213,8 @@ class MapErrorField:
         return int(self.node_ij.shape[0])
 
     def interpolate(self, lat_rad, lon_rad):
-        """The interpolation stencil at points; S = 16 (Catmull-Rom) or 4 (bilinear).
+        """The interpolation stencil at points; S = 16 (Catmull-Rom) or 4 (bilinear), in one compiled call
+        (`map_field_kernel.stencil_kernel`: a few points cost about what one numpy operation does).
 
         Parameters
         ----------
