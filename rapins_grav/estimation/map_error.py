@@ -215,13 +215,16 @@ class MapErrorModel(Protocol):
             The bound on the epoch states, state units squared; d = n, or len(states).
         """
 
-    def bound_smoother(self, p, H, ids, H_n, *, states=None) -> np.ndarray:
+    def bound_smoother(self, p, H, ids, H_n, *, states=None, window_h=None) -> np.ndarray:
         """Smoothing PCRB for rows at the true track (all measurements of the mission).
 
         Parameters
         ----------
         p, H, ids, H_n, states
             As in `bound_filter`.
+        window_h : float, optional
+            The batch smoother's window, h (`fusion.batch_window_h`; None: `batch.BATCH_WINDOW_H`): a mission the
+            batch solves in windows (`windowed_batch.windowed`) has its bound computed in windows too.
 
         Returns
         -------
@@ -333,8 +336,8 @@ class TemporalMapError:
 
         return pcrb_filter(p, H, states=states)
 
-    def bound_smoother(self, p, H, ids, H_n, *, states=None):
-        """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother` (checkpointed, memory-bounded): (K, d, d),
+    def bound_smoother(self, p, H, ids, H_n, *, states=None, window_h=None):
+        """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother` (checkpointed, memory-bounded; no window): (K, d, d),
         state units squared (`ids`, `H_n` are empty)."""
         from rapins_grav.estimation.pcrb import pcrb_smoother
 
@@ -427,9 +430,17 @@ class SpatialMapError:
 
         return pcrb_filter_spatial(p, H, ids, H_n, states=states)
 
-    def bound_smoother(self, p, H, ids, H_n, *, states=None):
-        """`MapErrorModel.bound_smoother` by `pcrb.pcrb_smoother_spatial`: of the epoch states and the
-        nodes."""
+    def bound_smoother(self, p, H, ids, H_n, *, states=None, window_h=None):
+        """`MapErrorModel.bound_smoother` of the epoch states and the nodes: `pcrb.pcrb_smoother_spatial` (one
+        GTSAM system), or in windows (`pcrb_windowed`) above the windowed batch's threshold."""
+        from rapins_grav.estimation.batch import BATCH_WINDOW_H
+        from rapins_grav.estimation.windowed_batch import windowed
+
+        window_h = BATCH_WINDOW_H if window_h is None else float(window_h)
+        if windowed(p, window_h):
+            from rapins_grav.estimation.pcrb_windowed import pcrb_smoother_windowed
+
+            return pcrb_smoother_windowed(p, H, ids, H_n, window_h=window_h, states=states)
         from rapins_grav.estimation.pcrb import pcrb_smoother_spatial
 
         return pcrb_smoother_spatial(p, H, ids, H_n, states=states)

@@ -65,6 +65,13 @@ def windowed(p: FusionProblem, window_h: float, above_h: float | None = None) ->
     return window_h > 0 and span_s > max(above_s, window_h * 3600.0)
 
 
+def core_starts(t: np.ndarray, core_s: float) -> np.ndarray:
+    """The first epoch of each core of `core_s` (s, > 0) along the increasing epoch times `t` (K,), s, then K:
+    core w is epochs [w]:[w + 1] (int array)."""
+    starts = np.searchsorted(t, t[0] + core_s * np.arange(int(np.ceil((t[-1] - t[0]) / core_s)) + 1))
+    return np.append(np.unique(np.append(starts[starts < t.size], 0)), t.size)
+
+
 @dataclass(frozen=True)
 class _Message:
     """A Gaussian factor 0.5 |A [y_k; n_nodes] - b|^2 on one epoch state (first n columns) and the global nodes
@@ -236,11 +243,7 @@ class WindowedEngine:
 
     def __init__(self, p: FusionProblem, window_h: float, steps):
         self.b = steps                      # estimation.batch, whose Gauss-Newton steps the windows share
-        t = p.epoch_time_s
-        core_s = 0.5 * window_h * 3600.0
-        starts = np.searchsorted(t, t[0] + core_s * np.arange(int(np.ceil((t[-1] - t[0]) / core_s)) + 1))
-        starts = np.unique(np.append(starts[starts < p.n_epochs], 0))
-        self.cores = np.append(starts, p.n_epochs)             # core w: cores[w]:cores[w+1]
+        self.cores = core_starts(p.epoch_time_s, 0.5 * window_h * 3600.0)     # core w: cores[w]:cores[w+1]
         self.window_h = window_h
         self._parents = None if p.map_field is None else p.map_field.parents
         self._marg = None

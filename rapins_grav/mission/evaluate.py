@@ -184,10 +184,11 @@ def _map_subset(env, lat, lon, margin_deg=0.15) -> xr.Dataset:
 
 
 
-def position_bounds(parts, sols: dict, traj, env) -> dict:
+def position_bounds(parts, sols: dict, traj, env, window_h: float | None = None) -> dict:
     """Horizontal PCRB (K, 2, 2), m^2, per estimator, of the kind its registry entry names (mission.estimators):
     smoothing for the batch, filtering for the causal ones, none (no entry) for an estimator without a bound. The
-    Jacobian is taken at the TRUE track; no bound (empty) if the true track left the map."""
+    Jacobian is taken at the TRUE track; no bound (empty) if the true track left the map. `window_h`: the batch's
+    window, h (fusion.batch_window_h: a mission it windows has its smoothing bound computed in windows)."""
     p = parts.problem
     bounds = {}
     kinds = {name: registry.get(name).bound for name in sols}
@@ -199,7 +200,8 @@ def position_bounds(parts, sols: dict, traj, env) -> dict:
         by_kind = {}
         for kind, fn in (("smoothing", model.bound_smoother), ("filtering", model.bound_filter)):
             if kind in kinds.values():
-                by_kind[kind] = fn(p, H, ids, hn, states=ij)     # the (K, 2, 2) block only
+                kw = {"window_h": window_h} if kind == "smoothing" else {}
+                by_kind[kind] = fn(p, H, ids, hn, states=ij, **kw)     # the (K, 2, 2) block only
         bounds = {name: by_kind[k] for name, k in kinds.items() if k != "none"}
     except InputError as exc:   # the true track left the map: no bound
         print(f"warning: no PCRB: {exc}", file=sys.stderr)
@@ -231,7 +233,7 @@ def evaluate_fusion(parts, fc, sols: dict, amb, *, traj, nav, env, timing: dict,
     t_ep = p.epoch_time_s
     lat_t, lon_t = traj.lat_rad[ix], traj.lon_rad[ix]
     lat_i, lon_i = nav.lat[ix], nav.lon[ix]
-    bounds = position_bounds(parts, sols, traj, env) if bounds is None else bounds
+    bounds = position_bounds(parts, sols, traj, env, fc.batch_window_h) if bounds is None else bounds
     dsv = xr.Dataset(coords={"epoch_time": ("epoch_time", t_ep, {"units": "s",
                                                                    "long_name": "fusion epoch time since start"})})
 

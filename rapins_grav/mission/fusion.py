@@ -110,7 +110,7 @@ def run_fusion(sc: Scenario, *, traj, nav, gains, env, meas, progress=None, faul
     extra = {}
     if parallel:     # the bounds need no solution (only the estimators' names): the forked child computes them
         names = {e.name: None for e in registry.run_order(fc.estimators)}
-        extra["bounds"] = lambda: position_bounds(parts, names, traj, env)
+        extra["bounds"] = lambda: position_bounds(parts, names, traj, env, fc.batch_window_h)
     sols, amb, unchecked = _solve(parts, fc, timing, step, progress, node_posterior=want_posterior,
                                   parallel=parallel, extra=extra)
     t0 = time.perf_counter()
