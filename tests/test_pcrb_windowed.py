@@ -9,7 +9,9 @@ import tracemalloc
 
 import numpy as np
 
-from rapins_grav.estimation import windowed_batch as wb
+from rapins_grav.estimation import pcrb_windowed as pw
+from rapins_grav.estimation import windows
+from rapins_grav.estimation.batch import BATCH_WINDOW_H
 from rapins_grav.estimation.map_error import model_of
 from rapins_grav.estimation.pcrb import pcrb_smoother_spatial
 from rapins_grav.estimation.pcrb_windowed import node_lives, pcrb_smoother_windowed
@@ -69,13 +71,13 @@ def test_no_system_longer_than_a_window_and_memory_flat_in_length(monkeypatch):
     12 h only by a few copies of the added rows' node ids (`node_lives`: measured 5.2 x their bytes; the peak is
     1.1 MB at 6 h), not by a window's system per window."""
     spans = []
-    sub = wb._sub
+    sub = pw.sub_problem
 
     def spy(q, a, e, *args, **kw):
         spans.append(e - a)
         return sub(q, a, e, *args, **kw)
 
-    monkeypatch.setattr(wb, "_sub", spy)
+    monkeypatch.setattr(pw, "sub_problem", spy)
     peaks, id_bytes = [], []
     for K in (360, 720):
         p = _spatial_problem(1, K=K)
@@ -92,6 +94,7 @@ def test_no_system_longer_than_a_window_and_memory_flat_in_length(monkeypatch):
 def test_dispatch_above_the_threshold_only():
     """`bound_smoother` keeps the whole system (bit for bit) on a mission up to WINDOWED_ABOVE windows and uses
     the windows above it."""
+    assert windows.WINDOW_H == BATCH_WINDOW_H          # the bound's default window is the batch's
     p = _spatial_problem(1, K=360)                 # 6 h
     H, ids, hn = _rows(p)
     model = model_of(p)

@@ -223,7 +223,7 @@ class MapErrorModel(Protocol):
         p, H, ids, H_n, states
             As in `bound_filter`.
         window_h : float, optional
-            The batch smoother's window, h (`fusion.batch_window_h`; None: `batch.BATCH_WINDOW_H`): a mission the
+            The batch smoother's window, h (`fusion.batch_window_h`; None: `windows.WINDOW_H`): a mission the
             batch solves in windows (`windowed_batch.windowed`) has its bound computed in windows too.
 
         Returns
@@ -433,10 +433,9 @@ class SpatialMapError:
     def bound_smoother(self, p, H, ids, H_n, *, states=None, window_h=None):
         """`MapErrorModel.bound_smoother` of the epoch states and the nodes: `pcrb.pcrb_smoother_spatial` (one
         GTSAM system), or in windows (`pcrb_windowed`) above the windowed batch's threshold."""
-        from rapins_grav.estimation.batch import BATCH_WINDOW_H
-        from rapins_grav.estimation.windowed_batch import windowed
+        from rapins_grav.estimation.windows import WINDOW_H, windowed
 
-        window_h = BATCH_WINDOW_H if window_h is None else float(window_h)
+        window_h = WINDOW_H if window_h is None else float(window_h)
         if windowed(p, window_h):
             from rapins_grav.estimation.pcrb_windowed import pcrb_smoother_windowed
 

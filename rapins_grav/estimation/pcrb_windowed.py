@@ -14,7 +14,7 @@ same epoch, are in that window), and nodes no row reads and no read node descend
 integrate to one: the marginal of a Vecchia prior on an ancestral set is the product of its members' factors).
 Without revisits this is the whole system: the windowed bound equals `pcrb_smoother_spatial` to rounding. A node
 whose next use is more than one window after the last one is retired (marginalized out of the carried message) and
-created afresh at its next use, from its prior conditional on the parents present (`windowed_batch._restricted`):
+created afresh at its next use, from its prior conditional on the parents present (`windows.restricted`):
 its loop closure is lost, as in the windowed batch (docs/long_missions.md measures the difference).
 """
 
@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from rapins_grav.estimation.graph import linear_factors, tree_marginals
 from rapins_grav.estimation.problem import FusionProblem
+from rapins_grav.estimation.windows import Message, Window, core_starts, marginal_factor, restricted, sub_problem
 
 
 def node_lives(f, ids: np.ndarray, meas_epoch: np.ndarray, gap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -66,6 +68,49 @@ def node_lives(f, ids: np.ndarray, meas_epoch: np.ndarray, gap: int) -> tuple[np
     return node[starts], ep[starts], ep[ends]
 
 
+class _Windows:
+    """The bound's windows over a problem: cores of `window_h`, the nodes' lives, each window's linear system."""
+
+    def __init__(self, p: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, window_h: float):
+        self.p, self.H, self.ids, self.H_n = p, H, node_ids, H_n
+        self.bounds = np.searchsorted(p.meas_epoch, np.arange(p.n_epochs + 1))
+        self.cores = core_starts(p.epoch_time_s, window_h * 3600.0)
+        self.nw = self.cores.size - 1
+        gap = int(np.searchsorted(p.epoch_time_s, p.epoch_time_s[0] + window_h * 3600.0))
+        self.life_node, self.life_a, self.life_e = node_lives(p.map_field, node_ids, p.meas_epoch, gap)
+
+    def carried_at(self, c: int) -> np.ndarray:
+        """The nodes of a life spanning the boundary c (used before it and at or after it), increasing."""
+        return np.unique(self.life_node[(self.life_a < c) & (self.life_e >= c)])
+
+    def alive(self, a: int, e: int):
+        """(the nodes of a life overlapping epochs a..e-1, increasing; whether each is new there: not carried in)."""
+        nodes = np.unique(self.life_node[(self.life_a < e) & (self.life_e >= a)])
+        return nodes, ~np.isin(nodes, self.carried_at(a))
+
+    def system(self, w: int, messages):
+        """Window w's graph (epochs a..c, its rows, its new nodes' factors, the messages: None entries skipped, a
+        forward one on the first epoch, a backward one on the last), its Window, its nodes and their local ids."""
+        p, b, f = self.p, self.bounds, self.p.map_field
+        a, c = int(self.cores[w]), int(self.cores[w + 1])
+        e = c + 1 if w < self.nw - 1 else c
+        nodes, new = self.alive(a, c)
+        field, loc = restricted(f, nodes, new) if nodes.size else (None, np.zeros(f.n_nodes, np.int64))
+        at = [0, e - a - 1]
+        msgs = [(m, at[i], loc[m.nodes]) for i, m in enumerate(messages) if m is not None]
+        nz = Window(sub_problem(p, a, e, b, m_end=int(b[c]), field=field), np.flatnonzero(new), msgs, w == 0)
+        g = nz.base_graph()
+        js = np.arange(b[a], b[c])
+        aw = self.H[js] * nz.s[None, :] / p.meas_sigma_mgal[js, None]
+        an = self.H_n[js] * nz.s_node / p.meas_sigma_mgal[js, None]
+        keys = nz.node_keys[loc[self.ids[js]]] if nodes.size else np.zeros((js.size, 0), np.int64)
+        rows = [([int(p.meas_epoch[j]) - a] + [int(k) for k in keys[i]],
+                 [aw[i][None, :]] + [np.array([[v]]) for v in an[i]], np.zeros(1)) for i, j in enumerate(js)]
+        if rows:
+            g.push_back(linear_factors(rows, nz.zero_values()))
+        return g, nz, nodes, loc
+
+
 def pcrb_smoother_windowed(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
                            window_h: float, states=None) -> np.ndarray:
     """Smoothing PCRB of the spatial model by forward and backward messages over windows of `window_h`.
@@ -77,86 +122,42 @@ def pcrb_smoother_windowed(problem: FusionProblem, H: np.ndarray, node_ids: np.n
     window_h : float
         The window, h (> 0).
     states : sequence of int, optional
-        Return only this block of the states; default all n.
+        The block of the states returned (default: all n).
 
     Returns
     -------
     np.ndarray (K, d, d)
-        State units squared; d = n, or len(states).
+        The bound at every epoch (d = n, or len(states)), state units squared.
     """
-    from rapins_grav.estimation.graph import linear_factors, tree_marginals
     from rapins_grav.estimation.pcrb import _checked_rows, _states
-    from rapins_grav.estimation.windowed_batch import (_Message, _Window, _marginal, _release, _restricted, _sub,
-                                                       core_starts)
 
     p = problem
-    H = _checked_rows(p, H)
     K, n = p.n_epochs, p.n_states
     sel = _states(states, n)
-    f = p.map_field
-    bounds = np.searchsorted(p.meas_epoch, np.arange(K + 1))
-    cores = core_starts(p.epoch_time_s, window_h * 3600.0)
-    nw = cores.size - 1
-    gap = int(np.searchsorted(p.epoch_time_s, p.epoch_time_s[0] + window_h * 3600.0))
-    life_node, life_a, life_e = node_lives(f, node_ids, p.meas_epoch, gap)
-
-    def carried_at(c: int) -> np.ndarray:
-        """The nodes of a life spanning the boundary c (used before it and at or after it), increasing."""
-        return np.unique(life_node[(life_a < c) & (life_e >= c)])
-
-    def alive(a: int, e: int):
-        """(the nodes of a life overlapping epochs a..e-1, increasing; whether each is new there: not carried in)."""
-        nodes = np.unique(life_node[(life_a < e) & (life_e >= a)])
-        return nodes, ~np.isin(nodes, carried_at(a))
-
-    def system(w: int, messages):
-        """Window w's graph (epochs a..c, its rows, its new nodes' factors, the messages) and its _Window."""
-        a, c = int(cores[w]), int(cores[w + 1])
-        e = c + 1 if w < nw - 1 else c
-        nodes, new = alive(a, c)
-        field, loc = _restricted(f, nodes, new) if nodes.size else (None, np.zeros(f.n_nodes, np.int64))
-        at = [0, e - a - 1]
-        msgs = [(m, at[i], loc[m.nodes]) for i, m in enumerate(messages) if m is not None]
-        nz = _Window(_sub(p, a, e, bounds, m_end=int(bounds[c]), field=field), np.flatnonzero(new), msgs, w == 0)
-        g = nz.base_graph()
-        js = np.arange(bounds[a], bounds[c])
-        aw = H[js] * nz.s[None, :] / p.meas_sigma_mgal[js, None]
-        an = H_n[js] * nz.s_node / p.meas_sigma_mgal[js, None]
-        keys = nz.node_keys[loc[node_ids[js]]] if nodes.size else np.zeros((js.size, 0), np.int64)
-        rows = [([int(p.meas_epoch[j]) - a] + [int(k) for k in keys[i]],
-                 [aw[i][None, :]] + [np.array([[v]]) for v in an[i]], np.zeros(1)) for i, j in enumerate(js)]
-        if rows:
-            g.push_back(linear_factors(rows, nz.zero_values()))
-        return g, nz, nodes, loc
-
+    ws = _Windows(p, _checked_rows(p, H), node_ids, H_n, window_h)
+    cores, nw = ws.cores, ws.nw
     fwd = [None]
     for w in range(nw - 1):                     # forward: the message at each boundary from all before it
-        g, nz, nodes, loc = system(w, [fwd[-1]])
-        keep = carried_at(int(cores[w + 1]))
-        A, b = _marginal(g, nz.p.n_epochs - 1, nz.node_keys[loc[keep]], n)
-        fwd.append(_Message(A, b, keep))
-        _release(nz)
+        g, nz, nodes, loc = ws.system(w, [fwd[-1]])
+        keep = ws.carried_at(int(cores[w + 1]))
+        fwd.append(Message(*marginal_factor(g, nz.p.n_epochs - 1, nz.node_keys[loc[keep]], n), keep))
     out = np.empty((K,) + ((n, n) if sel is None else (sel.size, sel.size)))
     back = None
     for w in range(nw - 1, -1, -1):             # backward: each window with both messages, its marginals
         a, c = int(cores[w]), int(cores[w + 1])
-        g, nz, nodes, loc = system(w, [fwd[w], back])
-        scale = np.outer(nz.s, nz.s)
-        Kw = nz.p.n_epochs
-        bt = _eliminate(g, _ordering(nz, nodes, life_node, life_e, a))
+        g, nz, nodes, loc = ws.system(w, [fwd[w], back])
+        scale, Kw = np.outer(nz.s, nz.s), nz.p.n_epochs
+        bt = _eliminate(g, _ordering(nz, nodes, ws.life_node, ws.life_e, a))
         m = tree_marginals(bt, list(range(c - a)), lambda k: n if k < Kw else 1)
         for k in range(c - a):
             cov = m[k] * scale
             out[a + k] = cov if sel is None else cov[np.ix_(sel, sel)]
         del bt, m
         if w:                                   # the message to window w-1: this window's factors and `back`
-            _release(nz)
-            g, nz, nodes, loc = system(w, [None, back])
+            g, nz, nodes, loc = ws.system(w, [None, back])
             have = g.keys()
             keep = np.array([i for i in fwd[w].nodes if have.count(int(nz.node_keys[loc[i]]))], dtype=np.int64)
-            A, b = _marginal(g, 0, nz.node_keys[loc[keep]], n)
-            back = _Message(A, b, keep)
-        _release(nz)
+            back = Message(*marginal_factor(g, 0, nz.node_keys[loc[keep]], n), keep)
         fwd[w] = None
     return out
 
@@ -169,9 +170,10 @@ def _ordering(nz, nodes: np.ndarray, life_node: np.ndarray, life_e: np.ndarray, 
 
     Kw = nz.p.n_epochs
     last = np.full(nodes.size, -1)
-    pos = np.searchsorted(nodes, life_node)
-    hit = (pos < nodes.size) & (nodes[np.minimum(pos, nodes.size - 1)] == life_node)
-    np.maximum.at(last, pos[hit], life_e[hit])          # (a node's lives: the latest end)
+    if nodes.size:
+        pos = np.searchsorted(nodes, life_node)
+        hit = (pos < nodes.size) & (nodes[np.minimum(pos, nodes.size - 1)] == life_node)
+        np.maximum.at(last, pos[hit], life_e[hit])      # (a node's lives: the latest end)
     t = np.concatenate([np.arange(Kw, dtype=float), np.clip(last - a, 0, Kw - 1) + 0.5])
     keys = np.concatenate([np.arange(Kw), nz.node_keys[:nodes.size]])
     order = gtsam.Ordering()
