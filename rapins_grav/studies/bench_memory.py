@@ -25,9 +25,25 @@ import json, os, resource, sys, threading, time
 PAGE = os.sysconf("SC_PAGE_SIZE")
 def peak():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+def _rss(pid):
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * PAGE
+    except OSError:
+        return 0
+def _children():
+    out = []
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/children") as f:
+                out += f.read().split()
+        except OSError:
+            pass
+    return out
 def rss():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * PAGE
+    # this process and its forked children (mission.forked: the batch beside the online smoother); a child's
+    # pages shared with this process copy-on-write are counted twice
+    return _rss("self") + sum(_rss(c) for c in _children())
 from rapins_grav.mission.config import load_scenario
 from rapins_grav.mission.check import check_scenario
 from rapins_grav.mission.progress import Progress
@@ -38,36 +54,51 @@ sc = check_scenario(load_scenario(args["scenario"], args["overrides"]))
 base = peak()
 t0, c0 = time.perf_counter(), time.process_time()
 samples, marks, stop = [], [], threading.Event()
+trace = open(args["trace"], "a") if args["trace"] else None
+def cpu():
+    t = os.times()     # this process and its waited-for forked children
+    return t.user + t.system + t.children_user + t.children_system
+c0 = cpu()
 def sample():
-    return [round(time.perf_counter() - t0, 3), round(time.process_time() - c0, 3), rss()]
+    return [round(time.perf_counter() - t0, 3), round(cpu() - c0, 3), rss()]
+def record(kind, row):
+    if trace is not None:   # the record as it goes: a run stopped before its end leaves what it reached
+        trace.write(json.dumps([kind] + row) + "\n")
+        trace.flush()
 def sampler():
     while not stop.wait(args["interval_s"]):
         samples.append(sample())
+        record("sample", samples[-1])
 class Marks(Progress):
     # records the end of each stage of the run: [label, wall s, CPU s, RSS bytes]
     def step(self, label, units=None, *, at=None):
         marks.append([label] + sample())
+        record("mark", marks[-1])
 threading.Thread(target=sampler, daemon=True).start()
 res = run_scenario(sc, progress=Marks(stages=run_stages(sc), enabled=False))
-t_run, c_run = time.perf_counter() - t0, time.process_time() - c0
+t_run, c_run = time.perf_counter() - t0, cpu() - c0
 if args["outputs"]:
     write_outputs(res, args["outputs"], figures=sc.output.figures)
     marks.append(["outputs"] + sample())
 stop.set()
-print(json.dumps({"peak_bytes": peak(), "after_imports_bytes": base, "run_s": t_run, "run_cpu_s": c_run,
+print(json.dumps({"peak_bytes": max([peak()] + [r[2] for r in samples] + [m[3] for m in marks]),
+                  "peak_self_bytes": peak(), "after_imports_bytes": base, "run_s": t_run, "run_cpu_s": c_run,
                   "total_s": time.perf_counter() - t0, "duration_h": sc.duration_h,
                   "epochs": int(res.dataset.sizes.get("epoch_time", 0)), "samples": samples, "marks": marks}))
 """
 
 
 def measure_memory(scenario: str | Path, overrides: list[str] | None = None, *, outputs: bool = False,
-                   timeout_s: float | None = None, interval_s: float = 0.5) -> dict:
+                   timeout_s: float | None = None, interval_s: float = 0.5, trace: str | Path | None = None) -> dict:
     """Peak resident memory (bytes) of one mission of `scenario` run in a fresh Python process: ru_maxrss of
     that process (imports included; `after_imports_bytes` is the peak before the run). outputs: also write
     result.nc, summary.json and the figures (into a temporary folder). A child that dies (e.g. killed by the
     out-of-memory killer) gives status 'failed' and its exit code.
 
-    Also returned: `run_cpu_s` (the run's CPU time, s, every thread of the child), `samples` (a list of
+    The peak is the larger of that and the sampled RSS of the process and its forked children (`mission.forked`;
+    their pages shared copy-on-write counted twice); `trace`: a file the samples and marks are appended to as the
+    run goes (JSON lines), so that a run stopped before its end leaves what it reached.
+    Also returned: `run_cpu_s` (the run's CPU time, s, every thread of the child and its children), `samples` (a list of
     [wall s, CPU s, RSS bytes] every `interval_s` s of the run) and `marks` (a list of [stage, wall s, CPU s,
     RSS bytes] at the end of each stage of the run, the labels of `mission.run.run_stages`)."""
     import resource
@@ -76,7 +107,8 @@ def measure_memory(scenario: str | Path, overrides: list[str] | None = None, *, 
     env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     with tempfile.TemporaryDirectory() as tmp:
         args = {"scenario": str(scenario), "overrides": list(overrides or []),
-                "outputs": str(Path(tmp) / "out") if outputs else "", "interval_s": float(interval_s)}
+                "outputs": str(Path(tmp) / "out") if outputs else "", "interval_s": float(interval_s),
+                "trace": str(trace) if trace else ""}
         before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, json.dumps(args)], capture_output=True,
@@ -187,8 +219,15 @@ def memory_main(args) -> int:
     if getattr(args, "hours", None) is not None:
         overrides.append(f"duration_h={args.hours}")
     _check_memory_args(args, scen, overrides)
+    plot = getattr(args, "plot", None)
+    trace = Path(plot).with_suffix(".trace.jsonl") if plot else None
+    if trace is not None:
+        trace.parent.mkdir(parents=True, exist_ok=True)
+        trace.unlink(missing_ok=True)
     r = measure_memory(scen, overrides, outputs=bool(getattr(args, "outputs", False)),
-                       interval_s=float(getattr(args, "interval_s", None) or 0.5))
+                       interval_s=float(getattr(args, "interval_s", None) or 0.5), trace=trace)
+    if trace is not None and r["status"] == "ok":
+        trace.unlink(missing_ok=True)          # (the record beside the figure holds it all)
     what = f"{Path(scen).stem}" + (f" ({', '.join(overrides)})" if overrides else "")
     limit = getattr(args, "limit_gb", None)
     if r["status"] != "ok":
