@@ -51,8 +51,8 @@ def test_without_revisits_the_windowed_bound_is_the_whole_bound():
 def test_a_revisit_loses_the_loop_closure_by_a_measured_amount():
     """The line there and back (the return 3 h later, 1 h windows): the nodes read on the way out are retired and
     created afresh on the way back, so the two passes' map errors are independent in the windowed bound. Measured:
-    the horizontal sigma 0.96-1.16 of the whole bound's (two seeds), RMS 1.008; asserted: a difference above 1 %
-    somewhere (the approximation is there) and within -10 % .. +25 %."""
+    the horizontal sigma 0.982-1.076 of the whole bound's (two seeds), RMS 1.004-1.006; asserted: a difference above
+    1 % somewhere (the approximation is there) and within -10 % .. +25 %."""
     for seed in (1, 2):
         p = _spatial_problem(seed, K=360, revisit=True)
         H, ids, hn = _rows(p)
