@@ -4,7 +4,8 @@ Not a test: numbers, not pass/fail. A shared or loaded machine slows everything 
 row carries a reference timed in the same call (the navigator against the same loop in plain Python, the batched
 error-model discretization against one matrix exponential per epoch, the online and the batch smoother against
 the engine on the same graphs -- every update or linear solve they handed to GTSAM, replayed bare, the online one
-reading the newest key's marginal each epoch as an online solution must, both in CPU time --, the sweep against one
+reading the newest key's marginal each epoch as an online solution must, the batch one with the marginals the batch
+reports (the cheaper of GTSAM's per-key route and one pass over the Bayes tree), both in CPU time --, the sweep against one
 mission in this process): the ratios can be compared across commits and machines, the absolute figures only on the
 same quiet machine. The load average is printed with the table.
 
@@ -268,7 +269,7 @@ def bench_sweep(n_points: int = 2, runs: int = 2, hours: float = 2.0, workers: i
 W0, W1 = 54, 50     # widths of the first two columns of the table (a longer cell still stands apart)
 
 _TOTALS = ("total_run", "run_and_outputs", "outputs", "startup", "command", "imports", "result_nc", "figures",
-           "breakdown")   # timing_s keys that are not stages
+           "outputs_overlap", "breakdown")   # timing_s keys that are not stages
 
 
 def table_row(cells) -> str:
@@ -291,6 +292,39 @@ def mission_stages(timing: dict, seconds: float, *, min_s: float = 0.05) -> str:
     parts += [("load and check", timing.get("startup", 0.0)), ("outputs", timing.get("outputs", 0.0))]
     parts.append(("other", seconds - run - timing.get("startup", 0.0) - timing.get("outputs", 0.0)))
     return ", ".join(f"{k} {v:.2f}" for k, v in parts if abs(v) >= 0.005) + f" = {seconds:.2f} s"
+
+
+def demo_row(dm: dict, fl: dict, floor: dict, load: float) -> tuple[str, str, str]:
+    """The `make demo` row: its wall time against the two references of the same call, named so that neither can
+    be taken for the other -- the synthetic chain's bare IncrementalFixedLagSmoother loop (issue 18's "bare loop",
+    `bench_gtsam_floor`: one 24-state process factor and one scalar factor per epoch, the newest key's marginal
+    read) and the online solver's engine floor on the demo's own graph (its updates replayed bare with the
+    marginal, `bench_fixed_lag`) --, each over the demo's epochs, and the timing_s breakdown of its summary.
+
+    Parameters
+    ----------
+    dm : dict
+        `bench_demo`'s result: seconds (wall, s), epochs, loop_seconds (the chain loop over them, s), breakdown.
+    fl : dict
+        `bench_fixed_lag`'s result on the same scenario: bare_ms_per_epoch (ms) and updates.
+    floor : dict
+        `bench_gtsam_floor`'s result: ms_per_epoch (ms).
+    load : float
+        The 1-minute load average when the demo ended.
+
+    Returns
+    -------
+    (str, str, str)
+        The table's three cells.
+    """
+    K = dm["epochs"]
+    own_s = fl["bare_ms_per_epoch"] * K / 1e3
+    return (f"make demo end to end (rapins-grav run, {K} epochs)", f"{dm['seconds']:.2f} s wall, load {load:.1f}",
+            f"demo / synthetic-chain bare loop {dm['seconds'] / dm['loop_seconds']:.1f} "
+            f"({floor['ms_per_epoch']:.2f} ms/epoch x {K} = {dm['loop_seconds']:.2f} s); "
+            f"demo / online solver's engine floor on the demo's own graph {dm['seconds'] / own_s:.1f} "
+            f"({fl['updates']} updates replayed bare: {fl['bare_ms_per_epoch']:.2f} ms/epoch x {K} = {own_s:.2f} s); "
+            + ", ".join(f"{k} {v:.2f}" for k, v in dm["breakdown"].items()))
 
 
 def main(args=None) -> int:
@@ -333,8 +367,11 @@ def main(args=None) -> int:
             bt = bench_batch(*ms["calls"]["smooth_batch"])
             show((f"batch smoother ({K} epochs, {ms['hours']:g} h), CPU time",
                   f"{bt['ms_per_epoch']:.2f} ms/epoch, {_xrt(T / bt['seconds'])}",
-                  f"the same {bt['solves']} linear solves bare in GTSAM: {bt['bare_ms_per_epoch']:.2f} ms/epoch "
-                  f"-> batch / bare {bt['ratio']:.2f}"))
+                  f"the same {bt['solves']} linear solves bare in GTSAM {bt['solves_ms_per_epoch']:.2f} ms/epoch "
+                  f"+ the marginals it reports, the cheaper of GTSAM's per-key "
+                  f"{bt['marginals_gtsam_ms_per_epoch']:.2f} and one pass over the Bayes tree "
+                  f"{bt['marginals_tree_ms_per_epoch']:.2f}: {bt['bare_ms_per_epoch']:.2f} ms/epoch -> batch / bare "
+                  f"{bt['ratio']:.2f} (/ solves alone {bt['ratio_solves']:.2f})"))
         if "smooth_fixed_lag" in ms["calls"]:
             fl = bench_fixed_lag(*ms["calls"]["smooth_fixed_lag"])
             show((f"online (fixed-lag) smoother ({K} epochs), CPU time",
@@ -349,10 +386,7 @@ def main(args=None) -> int:
                   f"online / chain {fl['ms_per_epoch'] / floor['ms_per_epoch']:.2f}"))
             if not quick:                                  # `make demo`: the command, in a subprocess
                 dm = bench_demo(SCENARIOS / "survey_lawnmower.toml", floor["ms_per_epoch"])
-                show((f"make demo end to end (rapins-grav run, {dm['epochs']} epochs)",
-                      f"{dm['seconds']:.2f} s wall, load {os.getloadavg()[0]:.1f}",
-                      f"the bare loop over its epochs {dm['loop_seconds']:.2f} s -> demo / loop "
-                      f"{dm['ratio']:.1f}; " + ", ".join(f"{k} {v:.2f}" for k, v in dm["breakdown"].items())))
+                show(demo_row(dm, fl, floor, os.getloadavg()[0]))
         show((f"mission end to end: {ms['scenario']} {ms['hours']:g} h", f"{ms['seconds']:.2f} s, "
               f"{_xrt(T / ms['seconds'])}, {ms['seconds'] / ms['hours']:.2f} s per mission hour",
               "stages: " + mission_stages(ts, ms["seconds"])))
@@ -362,3 +396,26 @@ def main(args=None) -> int:
           f"one mission in this process: {sw['one_per_min']:.1f} /min -> {sw['per_min'] / sw['one_per_min']:.2f} x"))
     print(f"  (bench total {time.perf_counter() - t_all:.0f} s; load average now {os.getloadavg()[0]:.1f})")
     return 0
+
+
+def scatter(calls: int = 5, scenario: str = "survey_lawnmower.toml") -> list[dict]:
+    """The solver rows of `rapins-grav bench` called `calls` times on one mission's problems (captured from one run
+    of `scenario` under scenarios/, the demo's by default): how much their ratios scatter between calls at the
+    machine's load (``python -m rapins_grav.studies.benchmark [calls]``). Returns per call the 1-minute load
+    average before it and the batch / bare (and / solves alone) and online / bare ratios."""
+    problems = bench_mission(scenario)["calls"]
+    out = []
+    for _ in range(calls):
+        load = os.getloadavg()[0]
+        bt = bench_batch(*problems["smooth_batch"])
+        fl = bench_fixed_lag(*problems["smooth_fixed_lag"])
+        out.append({"load": load, "batch": bt["ratio"], "batch_solves": bt["ratio_solves"], "online": fl["ratio"]})
+    return out
+
+
+if __name__ == "__main__":
+    import sys
+
+    for r in scatter(int(sys.argv[1]) if len(sys.argv) > 1 else 5):
+        print(f"load {r['load']:.1f}: batch / bare {r['batch']:.2f} (/ solves alone {r['batch_solves']:.2f}), "
+              f"online / bare {r['online']:.2f}", flush=True)
