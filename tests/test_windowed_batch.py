@@ -113,3 +113,34 @@ def test_dispatch_only_above_the_threshold():
     assert not wb.windowed(p, 24.0)
     assert wb.windowed(p, 0.4) and not wb.windowed(p, 0.6) and wb.windowed(p, 0.6, above_h=0.0)
     assert not wb.windowed(p, 0.0, above_h=0.0)
+
+
+def test_a_window_factorizes_by_qr_after_its_first_failed_cholesky():
+    """A window's system that GTSAM's Cholesky finds indeterminate is factorized by QR from then on (the map-error
+    model's fall-back, `map_error.SpatialMapError.eliminate`), without a failed Cholesky at every iteration; a
+    window whose Cholesky succeeds keeps it, and the whole batch's systems are not touched."""
+    import gtsam
+
+    from rapins_grav.estimation.map_error import model_of
+    from rapins_grav.estimation.windows import Window
+
+    p = _spatial_problem(0, K=60)
+    calls = []
+
+    def call(order, *how):                    # a system whose Cholesky fails
+        calls.append("qr" if how else "cholesky")
+        if not how:
+            raise RuntimeError("Indeterminant linear system detected")
+        return "solved"
+
+    win = Window(p, np.arange(p.n_nodes))
+    g = win.base_graph()
+    for _ in range(3):
+        assert model_of(p).eliminate(win, g, win.factorization(call)) == "solved"
+    assert calls == ["cholesky", "qr", "qr", "qr"] and win.qr
+    ok = Window(p, np.arange(p.n_nodes))
+    calls.clear()
+    for _ in range(2):
+        model_of(p).eliminate(ok, g, ok.factorization(lambda order, *how: calls.append(how) or "solved"))
+    assert calls == [(), ()] and not ok.qr
+    assert not hasattr(graph.Normalized(p), "factorization")

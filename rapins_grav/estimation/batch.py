@@ -96,7 +96,8 @@ def _eliminate(nz: Normalized, graph: gtsam.GaussianFactorGraph, what: str):
     """optimize() or eliminateMultifrontal() of the linear system, in the map-error model's ordering and
     factorization (`estimation.map_error`)."""
     call = graph.optimize if what == "optimize" else graph.eliminateMultifrontal
-    return model_of(nz.p).eliminate(nz, graph, call)
+    keep = getattr(nz, "factorization", None)         # a window: QR from its first failed Cholesky on
+    return model_of(nz.p).eliminate(nz, graph, call if keep is None else keep(call))
 
 
 def _unpack(nz: Normalized, vv: gtsam.VectorValues) -> tuple[np.ndarray, np.ndarray]:

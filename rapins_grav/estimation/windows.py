@@ -75,12 +75,41 @@ class Window(Normalized):
         Whether the mission's prior is on the first epoch.
     """
 
+    qr = False          # Cholesky found this window's system indeterminate: QR (`factorization`)
+
     def __init__(self, p: FusionProblem, new: np.ndarray, messages=(), first_prior: bool = True):
         super().__init__(p)
         self.new = new
         self.messages = list(messages)
         if not first_prior:
             self.wp = np.zeros_like(self.wp)         # (a zero factor: the first epoch's prior is a message)
+
+    def factorization(self, call):
+        """`call` (``graph.optimize`` or ``eliminateMultifrontal``, given the map-error model's ordering and
+        optionally a factorization) that, once GTSAM's default (Cholesky) factorization has found this window's
+        system indeterminate, factorizes by QR at once: the model's fall-back (`map_error`) to QR after a failed
+        Cholesky, without repeating the failed Cholesky at every Gauss-Newton iteration of the window (the same
+        numbers).
+
+        Parameters
+        ----------
+        call : callable
+            ``call(ordering[, eliminate])``.
+
+        Returns
+        -------
+        callable
+            The same signature.
+        """
+        def factorized(order, *how):
+            if not how and self.qr:
+                return call(order, gtsam.EliminateQR)
+            try:
+                return call(order, *how)
+            except RuntimeError:
+                self.qr = self.qr or not how
+                raise
+        return factorized
 
     def base_graph(self) -> gtsam.GaussianFactorGraph:
         g = super().base_graph()
