@@ -144,35 +144,3 @@ def test_a_window_factorizes_by_qr_after_its_first_failed_cholesky():
         model_of(p).eliminate(ok, g, ok.factorization(lambda order, *how: calls.append(how) or "solved"))
     assert calls == [(), ()] and not ok.qr
     assert not hasattr(graph.Normalized(p), "factorization")
-
-
-def test_a_sweep_from_the_smoothed_estimate_caps_its_forward_windows(monkeypatch):
-    """The first sweep's forward windows iterate to convergence (from a propagated trajectory); a later sweep (the
-    second pass, a monitor round) starts from the previous sweep's smoothed estimate, and its forward windows take
-    at most AGAIN_ITERATIONS Gauss-Newton steps (reaching the cap is not a failure): fewer than uncapped."""
-    from rapins_grav.estimation import batch
-
-    gn = batch._gauss_newton
-    p = _spatial_problem(0, K=240)
-    nw = wb.core_starts(p.epoch_time_s, 1800.0).size - 1
-
-    def second_forward_sweep():
-        seen = []
-
-        def recording(nz, y, yn, **opts):
-            out = gn(nz, y, yn, **opts)
-            seen.append((opts["max_iterations"], out[3]))
-            return out
-
-        monkeypatch.setattr(batch, "_gauss_newton", recording)
-        sol = smooth_batch(p, max_iterations=30, window_h=1.0, windowed_above_h=0.0)
-        assert sol.converged, sol.message
-        assert len(seen) >= 4 * nw and all(m == 30 for m, _ in seen[:nw])
-        return seen[2 * nw:3 * nw]
-
-    capped = second_forward_sweep()
-    assert all(m == wb.AGAIN_ITERATIONS and it <= m for m, it in capped)
-    monkeypatch.setattr(wb, "AGAIN_ITERATIONS", None)
-    free = second_forward_sweep()
-    assert all(m == 30 for m, _ in free)
-    assert sum(it for _, it in capped) < sum(it for _, it in free), (capped, free)

@@ -11,10 +11,7 @@ the mission (`Message`).
 1. Forward sweep: window w from the FILTERED prior carried to its first epoch. The prior carried to window w+1 is
    the marginal, on core w+1's first epoch and the nodes still needed there (read by window w+1's rows, or parents
    of nodes they read), of the carried prior and of core w's factors alone, at window w's solution: every row
-   before the boundary and none after it (a smoothed prior would count the look-ahead's rows twice). A sweep after
-   the first (a second pass, a monitor round) starts from the previous sweep's smoothed estimate: its forward windows
-   take at most AGAIN_ITERATIONS steps (their look-ahead's open end, weakly determined without the rows after it,
-   otherwise keeps moving long after the core has settled: docs/long_missions.md).
+   before the boundary and none after it (a smoothed prior would count the look-ahead's rows twice).
 2. Backward sweep: core w, from the last, with the forward message at its first epoch and the backward message at
    its last (the boundary): the marginal of core w+1's factors and its own backward message on core w+1's first
    epoch and carried nodes. Its means and marginals are the output. Exact for the linear-Gaussian problem at a fixed
@@ -44,7 +41,6 @@ from rapins_grav.estimation.windows import (WINDOWED_ABOVE, Message, Window, clo
 
 LOOKAHEAD = 1.0             # a forward window's look-ahead past its core, in cores (docs/long_missions.md)
 BACKWARD_ITERATIONS = 2     # Gauss-Newton steps of a backward core from the forward sweep's estimate
-AGAIN_ITERATIONS = 5        # Gauss-Newton steps at most of a forward window in a sweep from a smoothed estimate
 
 
 class _Global:
@@ -130,9 +126,6 @@ class WindowedEngine:
         N = q.n_nodes
         opts = dict(max_iterations=max_iterations, tol=tol, cost_rtol=cost_rtol, progress=progress)
         back_opts = dict(opts, max_iterations=min(max_iterations, BACKWARD_ITERATIONS))
-        again = self._marg is not None and AGAIN_ITERATIONS is not None     # from this engine's smoothed estimate
-        cap = min(max_iterations, AGAIN_ITERATIONS) if again else None
-        fwd_opts = opts if cap is None else dict(opts, max_iterations=cap)
         y, yn = y.copy(), yn.copy()
         self._ids = self._inside = None
         if N:
@@ -152,8 +145,8 @@ class WindowedEngine:
             nodes = nodes if nodes.size or not N else np.zeros(1, np.int64)   # (no node read: a stand-in)
             new_mask = ~np.isin(nodes, act)
             nzw = self._system(q, a, e, b, None, nodes, new_mask, [carried], w == 0)
-            yw, ynw, rows, it, conv, msg = _gauss_newton(nzw, y[a:e], yn[nodes], **fwd_opts)
-            log.add(w, a, e, it, *_capped(conv, msg, cap))
+            yw, ynw, rows, it, conv, msg = _gauss_newton(nzw, y[a:e], yn[nodes], **opts)
+            log.add(w, a, e, it, conv, msg)
             y[a:e] = yw
             yn[nodes] = ynw
             if w == nw - 1:
@@ -178,7 +171,9 @@ class WindowedEngine:
             carried, nodes, new_mask = cores_kept[w]
             nzc = self._system(q, a, e, b, int(b[c]), nodes, new_mask, [carried, back], w == 0)
             yc, ync, rows, it, conv, msg = _gauss_newton(nzc, y[a:e], yn[nodes], **back_opts)
-            log.add(w, a, e, it, *_capped(conv, msg, True), "backward")
+            capped = [m for m in msg if m.startswith("not converged after")]    # (the cap is not a failure)
+            msg = [m for m in msg if m not in capped]
+            log.add(w, a, e, it, conv or (bool(capped) and not msg), msg, "backward")
             cov, nvar, err = self.b._marginals_of(nzc, yc, ync, rows, range(c - a))
             log.error(w, err)
             ij = [q.i_north, q.i_east]
@@ -260,16 +255,6 @@ class WindowedEngine:
             return np.zeros(0, np.int64)
         par = self._parents[ids]
         return np.unique(par[par >= 0])
-
-
-def _capped(conv: bool, msg: list, cap) -> tuple:
-    """(converged, messages) of a solve whose iterations were capped (`cap` not None): reaching the cap is not a
-    failure."""
-    if cap is None:
-        return conv, msg
-    capped = [m for m in msg if m.startswith("not converged after")]
-    rest = [m for m in msg if m not in capped]
-    return conv or (bool(capped) and not rest), rest
 
 
 class _Log:
