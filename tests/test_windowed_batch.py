@@ -18,9 +18,10 @@ from analytic_map import LAT0, LON0, R0, AnalyticMap, cv_errors, cv_model  # noq
 from test_fusion_core import make_case  # noqa: E402
 
 
-def _spatial_problem(seed: int, K: int = 360, revisit: bool = False):
+def _spatial_problem(seed: int, K: int = 360, revisit: bool = False, kind: str = "waves", robust: str = "huber"):
     """CV error model [dN, dE, dVn, dVe, bias] over K epochs of 60 s, a map error field of 2 mGal / 6 km read by nodes
-    every 3 km; the track runs north at 5 m/s (with `revisit`, it turns back half way along the same line)."""
+    every 3 km; the track runs north at 5 m/s (with `revisit`, it turns back half way along the same line); the map
+    `kind` (`analytic_map.AnalyticMap`) and the kernel `robust`."""
     rng = np.random.default_rng(seed)
     dt, speed = 60.0, 5.0
     phi1, q1 = cv_model(dt, q_v=1e-6, q_b=1e-7)
@@ -31,7 +32,7 @@ def _spatial_problem(seed: int, K: int = 360, revisit: bool = False):
     lat_t, lon_t = LAT0 + n_t / R0, np.full(K, LON0)
     r_m, r_n = radii(lat_t)
     lat_i, lon_i = lat_t + x[:, 0] / r_m, lon_t + x[:, 1] / (r_n * np.cos(lat_t))
-    mp, sig = AnalyticMap("waves"), 0.5
+    mp, sig = AnalyticMap(kind), 0.5
     c = np.zeros((K, 5))
     c[:, 4] = 1.0                                               # the gravimeter bias
     field = mf.build_field(lat_i, lon_i, 1000.0, mf.gaussian_covariance(2.0, 6e3), 3000.0)
@@ -40,7 +41,8 @@ def _spatial_problem(seed: int, K: int = 360, revisit: bool = False):
                          prior_cov=np.diag(sd ** 2), meas_epoch=np.arange(K), meas_time_s=t,
                          meas_value_mgal=mp(lat_t, lon_t)[0] + x[:, 4] + rng.normal(0, sig, K),
                          meas_lat_ins_rad=lat_i, meas_lon_ins_rad=lon_i, meas_linear=c,
-                         meas_sigma_mgal=np.full(K, sig), i_north=0, i_east=1, map_sample=mp, map_field=field)
+                         meas_sigma_mgal=np.full(K, sig), i_north=0, i_east=1, map_sample=mp, map_field=field,
+                         robust=robust)
 
 
 def _horizontal(sol):
@@ -58,6 +60,22 @@ def test_linear_gaussian_problem_windowed_equals_the_whole_batch():
     sd = np.sqrt(full.var)
     assert np.max(np.abs(win.mean - full.mean) / sd) < 1e-6
     assert np.max(np.abs(win.var / full.var - 1.0)) < 1e-6
+
+
+def test_linear_problem_with_nodes_windowed_equals_the_whole_batch():
+    """A planar map, no robust kernel and one pass (nodes read at the INS track): with map-error nodes the problem is
+    linear-Gaussian too, and along a line (no revisit) each window's nodes are an ancestral set of the Vecchia prior
+    (a node a window created in its look-ahead alone is in no message, so the next window creates it again with its
+    own ancestors), so 1 h windows give the whole batch's means and variances to the solver's rounding (measured
+    4e-8 and 4e-9 sigma, 1.1e-7 and 1.8e-7 relative on seeds 0, 1; 9e-5 and 5e-5 sigma, 9e-6 and 8e-5 relative
+    when the look-ahead's nodes were taken as held and their unread ancestors left out)."""
+    for seed in range(2):
+        p = _spatial_problem(seed, K=240, kind="plane", robust="none")
+        full = smooth_batch(p, max_iterations=30, passes=1)
+        win = smooth_batch(p, max_iterations=30, passes=1, window_h=1.0, windowed_above_h=0.0)
+        assert full.converged and win.converged, win.message
+        assert np.max(np.abs(win.mean - full.mean) / np.sqrt(full.var)) < 1e-6, seed
+        assert np.max(np.abs(win.var / full.var - 1.0)) < 1e-6, seed
 
 
 @pytest.mark.parametrize("revisit", [False, True])

@@ -133,7 +133,7 @@ class WindowedEngine:
         cores = self.cores
         nw = cores.size - 1
         carried, cores_kept, log = None, [], _Log(nw)
-        fresh = np.ones(N, dtype=bool)                          # nodes no window has held yet
+        fresh = np.ones(N, dtype=bool)                          # nodes no core has held yet
         for w in range(nw):
             a, c, e = int(cores[w]), int(cores[w + 1]), self._ahead(w + 1)
             if first and w > 0:                       # the new half from the previous window's estimate
@@ -141,7 +141,6 @@ class WindowedEngine:
                     y[k] = (q.transition[k - 1] * nz.s[None, :] / nz.s[:, None]) @ y[k - 1]
             act = carried.nodes if carried is not None else np.zeros(0, np.int64)
             nodes = np.union1d(act, self._ancestral(int(b[a]), int(b[e]), fresh)) if N else act
-            fresh[nodes] = False
             nodes = nodes if nodes.size or not N else np.zeros(1, np.int64)   # (no node read: a stand-in)
             new_mask = ~np.isin(nodes, act)
             nzw = self._system(q, a, e, b, None, nodes, new_mask, [carried], w == 0)
@@ -158,6 +157,7 @@ class WindowedEngine:
             nxt_carried, in_graph, core_new = self._carry(nzw, yw, ynw, rows, c - a, int(b[c]) - int(b[a]),
                                                           nodes, new_mask, nxt)
             release(nzw)
+            fresh[nodes[in_graph]] = False          # (the look-ahead's other nodes are in no message: still fresh)
             cores_kept.append((carried, nodes[in_graph], np.isin(in_graph, core_new)))
             carried = nxt_carried
         K, n = q.n_epochs, q.n_states
@@ -200,7 +200,7 @@ class WindowedEngine:
         return np.unique(self._ids[m0:m1][self._inside[m0:m1]])
 
     def _ancestral(self, m0: int, m1: int, fresh: np.ndarray) -> np.ndarray:
-        """The nodes the rows m0:m1 read and their Vecchia ancestors no window has held yet (`fresh`): the new
+        """The nodes the rows m0:m1 read and their Vecchia ancestors no core has held yet (`fresh`): the new
         nodes' exact factors (the conditionals on the read nodes alone failed GTSAM's Cholesky on most windows)."""
         t = self._touched(m0, m1)
         return closure(self._field, t, np.union1d(t, np.flatnonzero(fresh)))
