@@ -17,10 +17,10 @@ the mission (`Message`).
    epoch and carried nodes. Its means and marginals are the output. Exact for the linear-Gaussian problem at a fixed
    linearization.
 
-Map-error nodes. A window holds the nodes its rows read, their ancestors in the Vecchia prior that no window has
-held yet, and the carried ones (`restricted`: a field of those nodes, renumbered); a node enters with its Vecchia
-factor on its parents when all are present (an ancestral set: the prior's exact marginal), else with the
-conditional on the present ones recomputed from the prior covariance (`forward.conditional`, as the forward filter
+Map-error nodes. A window holds the nodes its rows read, their ancestors in the Vecchia prior that no core has
+held yet (a node a window held in its look-ahead alone entered no message), and the carried ones (`restricted`: a
+field of those nodes, renumbered); a node enters with its Vecchia factor on its parents when all are present (an
+ancestral set: the prior's exact marginal), else with the conditional on the present ones recomputed from the prior covariance (`forward.conditional`, as the forward filter
 does); a node leaves (is marginalized out of the carried prior) when the next window neither reads it nor conditions
 a new node on it; a later window that reads it again creates it afresh from the prior (its loop closure is lost).
 
