@@ -20,9 +20,10 @@ the mission (`Message`).
 Map-error nodes. A window holds the nodes its rows read, their ancestors in the Vecchia prior that no core has
 held yet (a node a window held in its look-ahead alone entered no message), and the carried ones (`restricted`: a
 field of those nodes, renumbered); a node enters with its Vecchia factor on its parents when all are present (an
-ancestral set: the prior's exact marginal), else with the conditional on the present ones recomputed from the prior covariance (`forward.conditional`, as the forward filter
-does); a node leaves (is marginalized out of the carried prior) when the next window neither reads it nor conditions
-a new node on it; a later window that reads it again creates it afresh from the prior (its loop closure is lost).
+ancestral set: the prior's exact marginal), else with the conditional on the present ones recomputed from the
+prior covariance (`forward.conditional`, as the forward filter does); a node leaves (is marginalized out of the
+carried prior) when the next window neither reads it nor conditions a new node on it; a later window that reads it
+again creates it afresh from the prior (its loop closure is lost).
 
 The filter beside the batch (the monitor's innovations, the pass's gradient-term variance) runs over the whole
 mission, one epoch's transition at a time, retiring nodes as the windows do (`estimation.windowed_filter`)."""
