@@ -46,11 +46,11 @@ import gtsam
 import numpy as np
 
 from rapins_grav.errors import InputError
-from rapins_grav.estimation.fixed_lag_engine import Engine, Zeros, container, new_smoother
+from rapins_grav.estimation.fixed_lag_engine import Engine, Zeros, container, new_smoother, one_row
 from rapins_grav.estimation.fixed_lag_rows import Rows, Subset
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
-from rapins_grav.estimation.graph import Normalized, linear_factors
+from rapins_grav.estimation.graph import Normalized
 from rapins_grav.estimation.node_posterior import NodePosterior, extend_by_prior
 from rapins_grav.estimation.map_error import model_of
 from rapins_grav.estimation.measurement_model import gradient_term_variance
@@ -119,11 +119,10 @@ class _NodeState:
                 coef, sd = conditional(f, i, par)
             self.value[i] = float(coef @ self.value[par]) if par.size else 0.0
             self.sd[i] = sd / s
-            keys = [self._new_key(i, theta, stamps, t_now)] + [int(self.key[q]) for q in par]
+            keys = [self._new_key(i, theta, stamps, t_now)] + self.key[par].tolist()
             w = s / sd
-            blocks = [np.array([[w]])] + [np.array([[-c * w]]) for c in coef]
             dims = {kk: 1 for kk in keys}
-            factor = linear_factors([(keys, blocks, np.zeros(1))], self.zeros(dims)).at(0)
+            factor = one_row(keys, (1,) * len(keys), np.concatenate([[w], -coef * w]), 0.0)
             graph.add(container(factor, dims, self.zeros))
 
     def touch(self, ids: np.ndarray, stamps: dict, t_now: float):

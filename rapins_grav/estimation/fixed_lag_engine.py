@@ -1,8 +1,11 @@
 """The fixed-lag smoother's GTSAM side (`estimation.fixed_lag`): the IncrementalFixedLagSmoother with our own
-relinearization and exact back-substitution, its estimates read from one copy of ISAM2's delta per update, and the
-linear factors handed to it in absolute form (LinearContainerFactors at a zero linearization point)."""
+relinearization and exact back-substitution, its estimates read from one copy of ISAM2's delta per update, the
+linear factors handed to it in absolute form (LinearContainerFactors at a zero linearization point), and the
+single-row factors on many keys built without a Python callback (`OneRow`)."""
 
 from __future__ import annotations
+
+import threading
 
 import gtsam
 import numpy as np
@@ -81,3 +84,64 @@ class Zeros:
 def container(factor, dims: dict, zeros: Zeros) -> gtsam.LinearContainerFactor:
     """A linear factor in absolute form as a nonlinear one: linearization point zero for its keys."""
     return gtsam.LinearContainerFactor(factor, zeros(dims))
+
+
+class OneRow:
+    """JacobianFactors of one row a . y = b on any number of keys (unit noise), without a Python callback.
+
+    GTSAM's Python JacobianFactor constructors take at most three keys, so `graph.linear_factors` linearizes a
+    CustomFactor whose callback converts every block (one per key: an epoch and its 16 stencil nodes) each time.
+    Here one template factor per pattern of key dimensions is built that way once, held in a LinearContainerFactor
+    without a linearization point; each call re-keys it (`LinearContainerFactor.rekey`, which also sets the keys of
+    the factor it holds), writes the row and b through the writable views `getA()` and `getb()` of that factor and
+    returns a copy of it (`JacobianFactor(factor)`). The same factor as `linear_factors` gives (keys, blocks, b,
+    no noise model: a unit model whitens nothing), to the bit (tests/test_fixed_lag_engine.py); whether `rekey`
+    shares the held factor with the template or copies it, the copy returned is the caller's own. The templates
+    are per thread (a call writes into its template between the re-keying and the copy)."""
+
+    def __init__(self):
+        self._local = threading.local()    # .templates: key dimensions (tuple) -> template LinearContainerFactor
+
+    def _template(self, dims: tuple) -> gtsam.LinearContainerFactor:
+        from rapins_grav.estimation.graph import linear_factors
+
+        zero = gtsam.Values()
+        for i, d in enumerate(dims):
+            zero.insert(i, np.zeros(d))
+        f = linear_factors([(list(range(len(dims))), [np.zeros((1, d)) for d in dims], np.zeros(1))], zero).at(0)
+        t = self._local.templates[dims] = gtsam.LinearContainerFactor(f)
+        return t
+
+    def __call__(self, keys: list, dims: tuple, row: np.ndarray, b: float) -> gtsam.JacobianFactor:
+        """The factor row . [y_keys...] = b.
+
+        Parameters
+        ----------
+        keys : list of int
+            The GTSAM keys, in the order of the row's blocks.
+        dims : tuple of int
+            Their dimensions.
+        row : np.ndarray (sum(dims),)
+            The row, the blocks of the keys concatenated (normalized units).
+        b : float
+            The right-hand side.
+
+        Returns
+        -------
+        gtsam.JacobianFactor
+            A new factor (no noise model), the one `graph.linear_factors([(keys, blocks, [b])], ...)` builds.
+        """
+        templates = getattr(self._local, "templates", None)
+        if templates is None:
+            templates = self._local.templates = {}
+        t = templates.get(dims)
+        if t is None:
+            t = self._template(dims)
+        f = t.rekey(keys).factor()
+        f.getA()[0] = row
+        f.getb()[0] = b
+        return gtsam.JacobianFactor(f)
+
+
+one_row = OneRow()
+"""The process's `OneRow` (its templates per thread)."""

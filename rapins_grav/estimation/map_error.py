@@ -405,14 +405,13 @@ class SpatialMapError:
 
     def row_factor(self, nz, k, aw, anw, bw, ids, node_keys, zeros):
         """`MapErrorModel.row_factor`: one row on epoch k (dimension n) and the nodes `ids` (dimension
-        1 each)."""
-        from rapins_grav.estimation.graph import linear_factors
+        1 each), built without a Python callback (`fixed_lag_engine.one_row`)."""
+        from rapins_grav.estimation.fixed_lag_engine import one_row
 
         n = nz.p.n_states
-        keys = [k] + [int(node_keys[i]) for i in ids]
-        blocks = [aw[None, :]] + list(anw[:, None, None])
+        keys = [k] + node_keys[ids].tolist()
         dims = {kk: (n if kk == k else 1) for kk in keys}
-        return linear_factors([(keys, blocks, bw)], zeros(dims)).at(0), dims
+        return one_row(keys, (n,) + (1,) * ids.size, np.concatenate([aw, anw]), bw[0]), dims
 
     def eliminate(self, nz, graph, call):
         """`MapErrorModel.eliminate`: `call` in COLAMD order with GTSAM's default factorization (Cholesky
