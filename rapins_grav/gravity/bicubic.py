@@ -7,6 +7,8 @@ disk, single-threaded, releases the GIL); `pad` prepares the grid it reads.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -30,6 +32,63 @@ def _weights(t):
 
 
 @numba.njit(cache=True, nogil=True)
+def _point(grid, uk, vk, nu, nv, periodic):
+    """The interpolant at one fractional node index (uk, vk): (value, d/du, d/dv, valid); NaN and False outside."""
+    ok = True
+    if not (uk >= -EDGE_TOL and uk <= nu - 1 + EDGE_TOL):
+        ok = False
+    if periodic:
+        if not (vk >= -EDGE_TOL and vk < nv + EDGE_TOL):
+            ok = False
+    elif not (vk >= -EDGE_TOL and vk <= nv - 1 + EDGE_TOL):
+        ok = False
+    if not ok:
+        return np.nan, np.nan, np.nan, False
+    i = int(np.floor(uk))
+    if i > nu - 2:
+        i = nu - 2
+    if i < 0:
+        i = 0
+    j = int(np.floor(vk))
+    jmax = nv - 1 if periodic else nv - 2
+    if j > jmax:
+        j = jmax
+    if j < 0:
+        j = 0
+    tu = uk - i
+    tv = vk - j
+    a0, a1, a2, a3, da0, da1, da2, da3 = _weights(tu)
+    b0, b1, b2, b3, db0, db1, db2, db3 = _weights(tv)
+    f = 0.0
+    fu = 0.0
+    fv = 0.0
+    for r in range(4):
+        if r == 0:
+            wa = a0
+            dwa = da0
+        elif r == 1:
+            wa = a1
+            dwa = da1
+        elif r == 2:
+            wa = a2
+            dwa = da2
+        else:
+            wa = a3
+            dwa = da3
+        row = i + 1 + r  # padded row of node i - 1 + r
+        g0 = grid[row, j + 1]
+        g1 = grid[row, j + 2]
+        g2 = grid[row, j + 3]
+        g3 = grid[row, j + 4]
+        s = b0 * g0 + b1 * g1 + b2 * g2 + b3 * g3
+        ds = db0 * g0 + db1 * g1 + db2 * g2 + db3 * g3
+        f += wa * s
+        fu += dwa * s
+        fv += wa * ds
+    return f, fu, fv, not np.isnan(f)
+
+
+@numba.njit(cache=True, nogil=True)
 def bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
     """Evaluate the interpolant at fractional node indices, into the output arrays.
 
@@ -44,69 +103,66 @@ def bicubic(grid, u, v, nu, nv, periodic, out_f, out_fu, out_fv, out_ok):
     out_f, out_fu, out_fv, out_ok : ndarray, shape (n,)
         Written: the value (grid units), d/du, d/dv (grid units per index step; NaN outside) and the validity.
     """
-    n = u.shape[0]
+    for k in range(u.shape[0]):
+        out_f[k], out_fu[k], out_fv[k], out_ok[k] = _point(grid, u[k], v[k], nu, nv, periodic)
+
+
+@numba.njit(cache=True, nogil=True)
+def _mod(a, b):
+    """numpy's float remainder a mod b (`np.mod`: fmod, then the sign of b), the same bits."""
+    mod = np.fmod(a, b)
+    if b == 0.0:
+        return mod
+    if mod != 0.0:
+        if (b < 0.0) != (mod < 0.0):
+            mod += b
+    else:
+        mod = math.copysign(0.0, b)
+    return mod
+
+
+@numba.njit(cache=True, nogil=True)
+def bicubic_geo(grid, lat_rad, lon_rad, lat0_deg, dlat_deg, lon0_deg, dlon_deg, nu, nv, periodic,
+                out_f, out_fu, out_fv, out_ok, out_lat):
+    """`bicubic` at geodetic positions: the node indices of `interp.MapSampler` computed here, operation for
+    operation as its numpy expressions (degrees, the offset from the first node, the longitude mod 360 with the edge
+    tolerance), in one compiled call.
+
+    Parameters
+    ----------
+    grid : ndarray, shape (nu + 4, nv + 4)
+        Node values padded by `pad` (grid units, mGal).
+    lat_rad, lon_rad : ndarray, shape (n,)
+        Geodetic latitude and longitude, rad.
+    lat0_deg, dlat_deg, lon0_deg, dlon_deg : float
+        The first node and the node spacing, degrees.
+    nu, nv, periodic : int, int, bool
+        As in `bicubic`.
+    out_f, out_fu, out_fv, out_ok : ndarray, shape (n,)
+        Written as by `bicubic`.
+    out_lat : ndarray, shape (n,)
+        Written: the latitude back in radians from its degrees (rad), where the gradient's radii are taken.
+
+    Returns
+    -------
+    int
+        The first point whose |latitude| exceeds pi/2 (then nothing is written), -1 if none.
+    """
+    n = lat_rad.shape[0]
+    lim = 0.5 * np.pi * (1 + 1e-12)
     for k in range(n):
-        uk = u[k]
-        vk = v[k]
-        ok = True
-        if not (uk >= -EDGE_TOL and uk <= nu - 1 + EDGE_TOL):
-            ok = False
-        if periodic:
-            if not (vk >= -EDGE_TOL and vk < nv + EDGE_TOL):
-                ok = False
-        elif not (vk >= -EDGE_TOL and vk <= nv - 1 + EDGE_TOL):
-            ok = False
-        if not ok:
-            out_f[k] = np.nan
-            out_fu[k] = np.nan
-            out_fv[k] = np.nan
-            out_ok[k] = False
-            continue
-        i = int(np.floor(uk))
-        if i > nu - 2:
-            i = nu - 2
-        if i < 0:
-            i = 0
-        j = int(np.floor(vk))
-        jmax = nv - 1 if periodic else nv - 2
-        if j > jmax:
-            j = jmax
-        if j < 0:
-            j = 0
-        tu = uk - i
-        tv = vk - j
-        a0, a1, a2, a3, da0, da1, da2, da3 = _weights(tu)
-        b0, b1, b2, b3, db0, db1, db2, db3 = _weights(tv)
-        f = 0.0
-        fu = 0.0
-        fv = 0.0
-        for r in range(4):
-            if r == 0:
-                wa = a0
-                dwa = da0
-            elif r == 1:
-                wa = a1
-                dwa = da1
-            elif r == 2:
-                wa = a2
-                dwa = da2
-            else:
-                wa = a3
-                dwa = da3
-            row = i + 1 + r  # padded row of node i - 1 + r
-            g0 = grid[row, j + 1]
-            g1 = grid[row, j + 2]
-            g2 = grid[row, j + 3]
-            g3 = grid[row, j + 4]
-            s = b0 * g0 + b1 * g1 + b2 * g2 + b3 * g3
-            ds = db0 * g0 + db1 * g1 + db2 * g2 + db3 * g3
-            f += wa * s
-            fu += dwa * s
-            fv += wa * ds
-        out_f[k] = f
-        out_fu[k] = fu
-        out_fv[k] = fv
-        out_ok[k] = not np.isnan(f)
+        if abs(lat_rad[k]) > lim:
+            return k
+    to_deg = 180.0 / np.pi
+    to_rad = np.pi / 180.0
+    tol = EDGE_TOL * dlon_deg
+    for k in range(n):
+        lat_deg = lat_rad[k] * to_deg
+        u = (lat_deg - lat0_deg) / dlat_deg
+        v = (_mod(lon_rad[k] * to_deg - lon0_deg + tol, 360.0) - tol) / dlon_deg
+        out_f[k], out_fu[k], out_fv[k], out_ok[k] = _point(grid, u, v, nu, nv, periodic)
+        out_lat[k] = lat_deg * to_rad
+    return -1
 
 
 @numba.njit(cache=True, nogil=True)

@@ -25,7 +25,7 @@ import numpy as np
 import xarray as xr
 
 from rapins_grav.errors import InputError
-from rapins_grav.gravity.bicubic import EDGE_TOL, bicubic, bicubic_outer, pad
+from rapins_grav.gravity.bicubic import EDGE_TOL, bicubic, bicubic_geo, bicubic_outer, pad
 from rapins_grav.ins.earth import radii
 
 class MapSample(NamedTuple):
@@ -239,27 +239,42 @@ class MapSampler:
         """
         if outside not in ("raise", "flag"):
             raise ValueError(f"outside must be 'raise' or 'flag', not {outside!r}")
-        shape, lat_deg, lon_deg, u, v = self._indices(lat_rad, lon_rad)
-        f, fu, fv, ok = self._eval(u, v)
+        lat_rad = np.asarray(lat_rad, dtype=float)
+        lon_rad = np.asarray(lon_rad, dtype=float)
+        shape = lat_rad.shape
+        if lon_rad.shape != shape:
+            lat_rad, lon_rad = np.broadcast_arrays(lat_rad, lon_rad)
+            shape = lat_rad.shape
+        lat = np.ascontiguousarray(lat_rad).ravel()
+        lon = np.ascontiguousarray(lon_rad).ravel()
+        n = lat.size
+        f, fu, fv, lat_back = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        ok = np.empty(n, dtype=np.bool_)
+        if bicubic_geo(self.grid, lat, lon, self.lat0_deg, self.dlat_deg, self.lon0_deg, self.dlon_deg, self.nlat,
+                       self.nlon, self.periodic, f, fu, fv, ok, lat_back) >= 0:
+            self._indices(lat_rad, lon_rad)             # raises the latitude's error
         if outside == "raise" and not ok.all():
-            k = int(np.argmin(ok))
-            where = f"lat {lat_deg.ravel()[k]:.6f} deg, lon {lon_deg.ravel()[k]:.6f} deg"
-            if times_s is not None:
-                t = np.broadcast_to(np.asarray(times_s, dtype=float), shape).ravel()[k]
-                where = f"t = {t:.3f} s, " + where
-            inside = (-EDGE_TOL <= u[k] <= self.nlat - 1 + EDGE_TOL) and (
-                -EDGE_TOL <= v[k] <= self.nlon - (0 if self.periodic else 1) + EDGE_TOL)
-            why = "touches a NaN (no data) cell of" if inside else "is outside"
-            raise InputError(
-                f"position {where} {why} the map (lat {self.lat0_deg:.4f}..{self.lat_max_deg:.4f}, "
-                f"lon {self.lon0_deg:.4f}..{self.lon_max_deg:.4f} deg)", file=self.name)
-        lat = np.radians(lat_deg.ravel())
-        r_m, r_n = radii(lat)
+            self._outside(int(np.argmin(ok)), lat_rad, lon_rad, times_s)
+        r_m, r_n = radii(lat_back)
         dn = fu / (np.radians(self.dlat_deg) * r_m)
-        de = fv / (np.radians(self.dlon_deg) * r_n * np.cos(lat))
+        de = fv / (np.radians(self.dlon_deg) * r_n * np.cos(lat_back))
         if outside == "flag":
             return FlaggedMapSample(f.reshape(shape), dn.reshape(shape), de.reshape(shape), ok.reshape(shape))
         return MapSample(f.reshape(shape), dn.reshape(shape), de.reshape(shape))
+
+    def _outside(self, k: int, lat_rad, lon_rad, times_s):
+        """Raise the InputError of point k (flat index) of `sample`: outside the grid or on a NaN node."""
+        shape, lat_deg, lon_deg, u, v = self._indices(lat_rad, lon_rad)
+        where = f"lat {lat_deg.ravel()[k]:.6f} deg, lon {lon_deg.ravel()[k]:.6f} deg"
+        if times_s is not None:
+            t = np.broadcast_to(np.asarray(times_s, dtype=float), shape).ravel()[k]
+            where = f"t = {t:.3f} s, " + where
+        inside = (-EDGE_TOL <= u[k] <= self.nlat - 1 + EDGE_TOL) and (
+            -EDGE_TOL <= v[k] <= self.nlon - (0 if self.periodic else 1) + EDGE_TOL)
+        why = "touches a NaN (no data) cell of" if inside else "is outside"
+        raise InputError(
+            f"position {where} {why} the map (lat {self.lat0_deg:.4f}..{self.lat_max_deg:.4f}, "
+            f"lon {self.lon0_deg:.4f}..{self.lon_max_deg:.4f} deg)", file=self.name)
 
     def sample_outer(self, lat_rad, lon_rad):
         """The value alone (no gradient) at every pairing of lat_rad[a, m] with lon_rad[b, m]: the (A, B, M) points
