@@ -47,7 +47,7 @@ import numpy as np
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.fixed_lag_engine import Engine, Zeros, container, new_smoother, one_row
-from rapins_grav.estimation.fixed_lag_rows import Rows, Subset
+from rapins_grav.estimation.fixed_lag_rows import Rows, Subset, Window
 from rapins_grav.estimation.forward import ForwardFilter, conditional
 from rapins_grav.estimation.monitor import Monitor, MonitorConfig
 from rapins_grav.estimation.graph import Normalized
@@ -77,9 +77,11 @@ class _NodeState:
         self.key = -np.ones(n_nodes, dtype=np.int64)          # current GTSAM key, -1: not in the smoother
         self.entered = np.zeros(n_nodes, dtype=bool)
         self.value = np.zeros(n_nodes)                        # last estimate
+        self.mgal = np.zeros(n_nodes)                         # value * s_node (mGal), kept with it for the rows
         self.sd = np.ones(n_nodes)                            # marginal sigma when it left (or the prior's)
         self.stamp = np.full(n_nodes, -np.inf)                # last timestamp given to its key
         self.live: set[int] = set()                           # the nodes with a key (a window's worth, not N)
+        self.checked_at = None                                # the last t_now `leaving` looked at
         self.next_key = first_key
         self.reentries = 0
 
@@ -118,6 +120,7 @@ class _NodeState:
                 par = par[self.key[par] >= 0]
                 coef, sd = conditional(f, i, par)
             self.value[i] = float(coef @ self.value[par]) if par.size else 0.0
+            self.mgal[i] = self.value[i] * s
             self.sd[i] = sd / s
             keys = [self._new_key(i, theta, stamps, t_now)] + self.key[par].tolist()
             w = s / sd
@@ -127,21 +130,24 @@ class _NodeState:
 
     def touch(self, ids: np.ndarray, stamps: dict, t_now: float):
         """Renew the timestamp of the nodes `ids` to `t_now` (s) so that the smoother keeps them in its window."""
-        for i in np.unique(ids):
-            if self.stamp[i] < t_now:
-                stamps[int(self.key[i])] = t_now
-                self.stamp[i] = t_now
+        ids = np.unique(ids)
+        old = ids[self.stamp[ids] < t_now]
+        for key in self.key[old].tolist():
+            stamps[key] = t_now
+        self.stamp[old] = t_now
 
     def leaving(self, smoother, t_now: float, lag_s: float, ff: ForwardFilter):
         """Before an update at time t_now: keep the marginal of the nodes it will marginalize (the mean from the
         smoother, the sigma from the forward filter, which keeps every node). Only the live nodes are looked at
         (in node order, as a scan of all N would give them): the cost per epoch follows the window, not the mission."""
-        if not self.live:
-            return
+        if not self.live or t_now == self.checked_at:
+            return                  # (none leaves until t_now moves on: stamps only grow, and new ones are t_now)
+        self.checked_at = t_now
         live = np.array(sorted(self.live), dtype=np.int64)
         for i in live[self.stamp[live] < t_now - lag_s]:
             key = int(self.key[i])
             self.value[i] = float(smoother.estimate(key)[0])
+            self.mgal[i] = self.value[i] * self.nz.s_node
             c = ff.col[i]
             if c >= 0:
                 var = ff.node_var(c) / self.nz.s_node ** 2
@@ -159,6 +165,7 @@ class _NodeState:
         ids = ids[self.key[ids] >= 0]
         if ids.size:
             self.value[ids] = smoother.estimates(self.key[ids].tolist())
+            self.mgal[ids] = self.value[ids] * self.nz.s_node
 
 
 def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable | None = None,
@@ -222,7 +229,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
     s2, pos_ix, pos_scale = nz.s ** 2, np.ix_(ij, ij), np.outer(nz.s[ij], nz.s[ij])
     upd_t = np.full(K, np.nan)
     messages, skipped = [], 0
-    window = _Window()
+    window = Window()
     zeros = Zeros()
     nodes = _NodeState(nz, first_key=K, zeros=zeros)
     mon = Monitor(monitor, t0=float(p.epoch_time_s[0])) if monitor is not None else None
@@ -355,85 +362,3 @@ def _filter_rows(ff: ForwardFilter, mon: Monitor | None, rows: Rows, p: FusionPr
         nu, s = ff.update(rows.aw[m], rows.ids[m], rows.anw[m] / nz.s_node, resid=float(rows.bw[m]))
         if mon is not None:
             mon.add(float(p.meas_time_s[rows.js[m]]), nu, s)
-
-
-class _Window:
-    """The gravity rows still in the smoother: slot, epoch, measurement, and their linearization (value h, rows a
-    and an, point y and node values, sigma)."""
-
-    FIELDS = ("slot", "k", "j", "h", "a", "y", "sig", "an", "nv", "ids")
-
-    def __init__(self):
-        self.n_relin = 0
-        for name in self.FIELDS:
-            setattr(self, name, [])
-
-    def add(self, smoother, rows: Rows, ks: np.ndarray):
-        """Record the inside rows of `rows` (epochs `ks`) with their factor slots in the smoother."""
-        keep = np.flatnonzero(rows.inside)
-        if not keep.size:
-            return
-        slots = list(smoother.getISAM2Result().getNewFactorsIndices())[-keep.size:]
-        for slot, m in zip(slots, keep):
-            self.slot.append(int(slot))
-            self.k.append(int(ks[m]))
-            self.j.append(int(rows.js[m]))
-            self.h.append(rows.h[m])
-            self.a.append(rows.a[m])
-            self.y.append(rows.y[m])
-            self.sig.append(rows.sig[m])
-            self.an.append(rows.an[m])
-            self.nv.append(rows.node_val[m])
-            self.ids.append(rows.ids[m])
-
-    def _keep(self, mask):
-        for name in self.FIELDS:
-            v = getattr(self, name)
-            if v:
-                setattr(self, name, [x for x, m in zip(v, mask) if m])
-
-    def forget_before(self, p: FusionProblem, stamp, t_oldest: float):
-        """Drop the rows whose epoch has been marginalized (they are part of the marginal factor now)."""
-        if self.k and stamp(p.epoch_time_s[min(self.k)]) < t_oldest:    # (stamp is monotonic: any row to drop)
-            self._keep([stamp(p.epoch_time_s[k]) >= t_oldest for k in self.k])
-
-    def relinearize(self, smoother, nz: Normalized, nodes, tol: float, grad_tol: float, recent: int,
-                    zeros: Zeros) -> bool:
-        """Replace the rows of the last `recent` epochs whose linearization at the current estimate is off by more
-        than tol sigma in value or by more than grad_tol (relative) in the position gradient."""
-        if not self.k:
-            return False
-        p = nz.p
-        ks_all = np.array(self.k)
-        cand = np.flatnonzero(ks_all >= ks_all.max() - recent)
-        ks = ks_all[cand]
-        uk, inv = np.unique(ks, return_inverse=True)
-        y_now = np.array([smoother.estimate(int(k)) for k in uk])[inv]
-        js = np.array(self.j)[cand]
-        sig = np.array(self.sig)[cand]
-        ids = np.array([self.ids[c] for c in cand])
-        nodes.read(smoother, ids.ravel())
-        rows = Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
-        a_old = np.array([self.a[c] for c in cand])
-        y_old = np.array([self.y[c] for c in cand])
-        h_lin = np.array(self.h)[cand] + np.einsum("mi,mi->m", a_old, y_now - y_old) * sig
-        dn = nodes.value[ids] - np.array([self.nv[c] for c in cand])
-        h_lin = h_lin + np.sum(np.array([self.an[c] for c in cand]) * dn, axis=1) * sig
-        err = np.abs(rows.h - h_lin) / sig
-        ij = [p.i_north, p.i_east]
-        gerr = np.hypot(*(rows.a[:, ij] - a_old[:, ij]).T) / np.maximum(np.hypot(*a_old[:, ij].T), 1e-12)
-        stale = rows.inside & ((err > tol) | (gerr > grad_tol))
-        if not stale.any():
-            return False
-        idx = np.flatnonzero(stale)
-        self.n_relin += idx.size
-        sub = rows.take(idx)
-        graph = gtsam.NonlinearFactorGraph()
-        for f in sub.factors(nz, ks[idx], nodes, zeros):
-            graph.add(f)
-        smoother.update(graph, gtsam.Values(), {}, [self.slot[cand[i]] for i in idx])
-        drop = np.zeros(len(self.k), dtype=bool)
-        drop[cand[idx]] = True
-        self._keep(~drop)
-        self.add(smoother, sub, ks[idx])
-        return True

@@ -59,6 +59,12 @@ class Engine:
         """The current estimates of the scalar `keys` (the map-error nodes), (len(keys),)."""
         return np.array([self.lin[k][0] for k in keys]) + self._d().vector(keys)
 
+    def estimate_rows(self, keys: list) -> np.ndarray:
+        """The current estimates of the epoch `keys` (of one dimension n), (len(keys), n): the rows `estimate`
+        gives, from one call into GTSAM."""
+        lin = np.array([self.lin[k] for k in keys])
+        return lin + self._d().vector(keys).reshape(lin.shape)
+
     def __getattr__(self, name):
         return getattr(self.smoother, name)
 

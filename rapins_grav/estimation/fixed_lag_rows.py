@@ -1,9 +1,11 @@
 """The online smoother's gravity rows (`estimation.fixed_lag`): a set of measurements evaluated at given states in
 one vectorized call of the map-error model, weighted by the robust kernel, in the absolute form both the smoother
-and its forward filter take, and the measurement subset that call reads."""
+and its forward filter take, the measurement subset that call reads, and the window of rows still in the smoother
+that the smoother relinearizes where their linearization has gone stale."""
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 
 from rapins_grav.estimation.fixed_lag_engine import container
@@ -27,7 +29,7 @@ class Rows:
         sub = Subset(p, js, x) if sub is None else sub
         lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
         self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
-        h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.value * nz.s_node)
+        h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.mgal)
         inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
         self.ids, self.node_val = ids, nodes.value[ids]
         self.an = jn * nz.s_node / self.sig[:, None]
@@ -100,3 +102,100 @@ class StencilAt:
 
     def __getattr__(self, name):
         return getattr(self._field, name)
+
+
+class Window:
+    """The gravity rows still in the smoother, as arrays over their first `size` entries: factor slot, epoch,
+    measurement and their linearization (value h, rows a and an, point y and node values nv, sigma, nodes ids)."""
+
+    FIELDS = ("slot", "k", "j", "h", "a", "y", "sig", "an", "nv", "ids")
+
+    def __init__(self):
+        self.n_relin = 0
+        self.size = 0
+        self.k = None                        # the arrays are made at the first rows (their widths are the rows')
+
+    def _reserve(self, rows: Rows, need: int):
+        """Room for `need` rows shaped as `rows` (capacity doubled, the first `size` entries kept)."""
+        cap = 0 if self.k is None else self.k.shape[0]
+        if need <= cap:
+            return
+        new = max(64, 2 * cap, need)
+        n, s = rows.a.shape[1], rows.ids.shape[1]
+        shapes = {"slot": ((), np.int64), "k": ((), np.int64), "j": ((), np.int64), "h": ((), float),
+                  "a": ((n,), float), "y": ((n,), float), "sig": ((), float), "an": ((s,), float),
+                  "nv": ((s,), float), "ids": ((s,), np.int64)}
+        for name in self.FIELDS:
+            tail, dtype = shapes[name]
+            arr = np.zeros((new,) + tail, dtype=dtype)
+            if cap:
+                arr[:self.size] = getattr(self, name)[:self.size]
+            setattr(self, name, arr)
+
+    def add(self, smoother, rows: Rows, ks: np.ndarray):
+        """Record the inside rows of `rows` (epochs `ks`) with their factor slots in the smoother."""
+        keep = np.flatnonzero(rows.inside)
+        if not keep.size:
+            return
+        slots = list(smoother.getISAM2Result().getNewFactorsIndices())[-keep.size:]
+        self._reserve(rows, self.size + keep.size)
+        at = slice(self.size, self.size + keep.size)
+        self.slot[at] = slots
+        self.k[at] = ks[keep]
+        for name, v in (("j", rows.js), ("h", rows.h), ("a", rows.a), ("y", rows.y), ("sig", rows.sig),
+                        ("an", rows.an), ("nv", rows.node_val), ("ids", rows.ids)):
+            getattr(self, name)[at] = v[keep]
+        self.size += keep.size
+
+    def _keep(self, mask: np.ndarray):
+        m = int(np.count_nonzero(mask))
+        for name in self.FIELDS:
+            arr = getattr(self, name)
+            arr[:m] = arr[:self.size][mask]
+        self.size = m
+
+    def forget_before(self, p: FusionProblem, stamp, t_oldest: float):
+        """Drop the rows whose epoch has been marginalized (they are part of the marginal factor now)."""
+        ks = self.k[:self.size] if self.size else ()
+        if self.size and stamp(p.epoch_time_s[ks.min()]) < t_oldest:   # (stamp is monotonic: any row to drop)
+            self._keep(np.array([stamp(p.epoch_time_s[k]) >= t_oldest for k in ks]))
+
+    def relinearize(self, smoother, nz: Normalized, nodes, tol: float, grad_tol: float, recent: int,
+                    zeros) -> bool:
+        """Replace the rows of the last `recent` epochs whose linearization at the current estimate is off by more
+        than tol sigma in value or by more than grad_tol (relative) in the position gradient."""
+        if not self.size:
+            return False
+        p = nz.p
+        ks_all = self.k[:self.size]
+        cand = np.flatnonzero(ks_all >= ks_all.max() - recent)
+        ks = ks_all[cand]
+        uk, inv = np.unique(ks, return_inverse=True)
+        y_now = smoother.estimate_rows(uk.tolist())[inv]
+        js = self.j[cand]
+        sig = self.sig[cand]
+        ids = self.ids[cand]
+        nodes.read(smoother, ids.ravel())
+        rows = Rows(nz, js, y_now, nodes, lam=(sig / p.meas_sigma_mgal[js]) ** 2)  # the sigma they had
+        a_old = self.a[cand]
+        h_lin = self.h[cand] + np.einsum("mi,mi->m", a_old, y_now - self.y[cand]) * sig
+        dn = nodes.value[ids] - self.nv[cand]
+        h_lin = h_lin + np.sum(self.an[cand] * dn, axis=1) * sig
+        err = np.abs(rows.h - h_lin) / sig
+        ij = [p.i_north, p.i_east]
+        gerr = np.hypot(*(rows.a[:, ij] - a_old[:, ij]).T) / np.maximum(np.hypot(*a_old[:, ij].T), 1e-12)
+        stale = rows.inside & ((err > tol) | (gerr > grad_tol))
+        if not stale.any():
+            return False
+        idx = np.flatnonzero(stale)
+        self.n_relin += idx.size
+        sub = rows.take(idx)
+        graph = gtsam.NonlinearFactorGraph()
+        for f in sub.factors(nz, ks[idx], nodes, zeros):
+            graph.add(f)
+        smoother.update(graph, gtsam.Values(), {}, self.slot[cand[idx]].tolist())
+        drop = np.zeros(self.size, dtype=bool)
+        drop[cand[idx]] = True
+        self._keep(~drop)
+        self.add(smoother, sub, ks[idx])
+        return True
