@@ -25,10 +25,9 @@ class Rows:
                  extra_var=0.0, sub: Subset | None = None):
         p = nz.p
         self.js = js
-        x = y_rows * nz.s
-        sub = Subset(p, js, x) if sub is None else sub
-        lam = np.broadcast_to(np.asarray(lam, dtype=float), js.shape)
-        self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + np.broadcast_to(extra_var, js.shape))
+        sub = Subset(p, js, y_rows * nz.s) if sub is None else sub
+        x = sub.x
+        self.sig = np.sqrt(p.meas_sigma_mgal[js] ** 2 * lam + extra_var)   # (lam, extra_var: scalars or per row)
         h, jac, ids, jn, inside = model_of(p).evaluate(sub, x, nodes.mgal)
         inside = inside & np.all(nodes.key[ids] >= 0, axis=1)
         self.ids, self.node_val = ids, nodes.value[ids]
@@ -69,6 +68,7 @@ class Subset:
     model); map-error nodes are read at the linearization point (the true position implied by x)."""
 
     def __init__(self, p: FusionProblem, js: np.ndarray, x: np.ndarray):
+        self.x = x                              # the states the rows are evaluated at (engineering units)
         self.meas_lat_ins_rad = p.meas_lat_ins_rad[js]
         self.meas_lon_ins_rad = p.meas_lon_ins_rad[js]
         self.meas_linear = p.meas_linear[js]
