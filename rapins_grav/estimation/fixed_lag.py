@@ -296,7 +296,7 @@ def smooth_fixed_lag(problem: FusionProblem, *, lag_s: float, progress: Callable
             y_prev = smoother.estimate(k)
             y_out[k] = y_prev
             cov_prev = ff.P_x
-            var_out[k] = np.diag(cov_prev) * s2
+            var_out[k] = cov_prev.diagonal() * s2
             pos_out[k] = cov_prev[pos_ix] * pos_scale
             upd_t[k] = time.perf_counter() - t0
             if progress is not None:
