@@ -55,3 +55,14 @@ def test_one_row_templates_are_per_thread():
     for t in threads:
         t.join()
     assert seen[0] is not seen[1]
+
+
+def test_node_ids_unique_is_numpys():
+    """The online smoother's distinct node ids are np.unique's (values, order, dtype), for stencils of any shape."""
+    from rapins_grav.estimation.fixed_lag import _unique
+
+    rng = np.random.default_rng(8)
+    for shape in ((0,), (1,), (2, 16), (13, 16), (5, 0), (40,)):
+        ids = rng.integers(0, 30, shape)
+        got, want = _unique(ids), np.unique(ids)
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()

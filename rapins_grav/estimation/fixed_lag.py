@@ -65,6 +65,18 @@ a day long keeps every node (the same numbers as without retirement), and a node
 re-enters with the marginal it had when it retired, the approximation the smoother itself makes after its lag."""
 
 
+def _unique(ids: np.ndarray) -> np.ndarray:
+    """The sorted distinct values of the node ids `ids` (any shape), as `np.unique` gives them, in a few numpy calls
+    (np.unique's own checks cost more than the sort on a stencil's 16-32 ids, three times an epoch)."""
+    s = np.sort(ids, axis=None)
+    if s.size < 2:
+        return s
+    keep = np.empty(s.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
 class _NodeState:
     """The map-error nodes in the online smoother: current keys, estimates, carried marginals (normalized units);
     none without map-error nodes (every method is then a no-op)."""
@@ -101,7 +113,7 @@ class _NodeState:
         (recomputed on them when some of its parents are not); a node that left re-enters with its carried
         marginal as prior. New nodes enter in the field's creation order, parents first."""
         f, s = self.f, self.nz.s_node
-        ids = np.unique(ids)
+        ids = _unique(ids)
         ids = ids[self.key[ids] < 0]
         if not ids.size:
             return
@@ -130,7 +142,7 @@ class _NodeState:
 
     def touch(self, ids: np.ndarray, stamps: dict, t_now: float):
         """Renew the timestamp of the nodes `ids` to `t_now` (s) so that the smoother keeps them in its window."""
-        ids = np.unique(ids)
+        ids = _unique(ids)
         old = ids[self.stamp[ids] < t_now]
         for key in self.key[old].tolist():
             stamps[key] = t_now
@@ -161,7 +173,7 @@ class _NodeState:
 
     def read(self, smoother: Engine, ids):
         """Refresh the estimates of the live nodes among `ids` (only those a row is about to use)."""
-        ids = np.unique(ids)
+        ids = _unique(ids)
         ids = ids[self.key[ids] >= 0]
         if ids.size:
             self.value[ids] = smoother.estimates(self.key[ids].tolist())
