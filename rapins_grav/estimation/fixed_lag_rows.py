@@ -140,11 +140,12 @@ class Window:
         slots = list(smoother.getISAM2Result().getNewFactorsIndices())[-keep.size:]
         self._reserve(rows, self.size + keep.size)
         at = slice(self.size, self.size + keep.size)
+        sel = slice(None) if keep.size == rows.inside.size else keep     # (every row inside: no copies)
         self.slot[at] = slots
-        self.k[at] = ks[keep]
+        self.k[at] = ks[sel]
         for name, v in (("j", rows.js), ("h", rows.h), ("a", rows.a), ("y", rows.y), ("sig", rows.sig),
                         ("an", rows.an), ("nv", rows.node_val), ("ids", rows.ids)):
-            getattr(self, name)[at] = v[keep]
+            getattr(self, name)[at] = v[sel]
         self.size += keep.size
 
     def _keep(self, mask: np.ndarray):
