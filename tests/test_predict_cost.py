@@ -74,3 +74,47 @@ def test_against_run_reports_both_costs_and_bounds():
         assert r[what]["call_cpu_s"] > 0 and r[what]["process_cpu_s"] > r[what]["call_cpu_s"]
     assert r["cpu_ratio"] < 1.0
     assert all(abs(d) < 0.02 for d in r["bound_relative_difference"].values())    # the issue's 2 %
+
+
+def test_bound_track_is_the_runs_track_at_the_samples_it_keeps():
+    """The planned route sampled every `track_stride` steps: the same latitude, velocity and heading at its samples,
+    the longitude within 1 cm (midpoint integration over the longer step), and a bound equal to the bound along the
+    track at every step (traj=) to 1e-6."""
+    from rapins_grav.ins.trajectory import sample_plan, sample_times
+    from rapins_grav.mission.predict import bound_track, predict_scenario, track_stride
+
+    sc = _short_survey()
+    traj, tm, stride = bound_track(sc)
+    assert stride == 30                                   # epochs every 60 s, readings every 30 s at 1 s steps
+    full = sample_plan(sc.route.plan, sample_times(sc.step_s, sc.duration_s))
+    for name in ("lat_rad", "vel_e", "vel_n", "heading_rad", "heading_rate", "speed"):
+        np.testing.assert_array_equal(getattr(traj, name), getattr(full, name)[::stride], err_msg=name)
+    assert np.abs(traj.lon_rad - full.lon_rad[::stride]).max() * 6.4e6 < 0.01
+    assert np.all(np.isin(np.rint(tm / sc.step_s).astype(int), np.arange(0, full.time_s.size, stride)))
+    a = predict_scenario(sc, seed=3)
+    b = predict_scenario(sc, seed=3, traj=full)
+    assert a.epoch_time_s.tolist() == b.epoch_time_s.tolist()
+    np.testing.assert_allclose(a.smoothing, b.smoothing, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(a.filtering, b.filtering, rtol=1e-6, atol=0)
+    # readings off the coarse grid, or epoch pieces between steps: every step
+    assert track_stride(sc, full.time_s, tm + 1.0) == 1
+    assert track_stride(sc, full.time_s, tm) == 30 and track_stride(sc, full.time_s[:-7], tm) == 1
+
+
+def test_prediction_call_imports_nothing_beyond_the_preload():
+    """`against_run` times the call after PRELOAD: a prediction's call that imported a module of its own would
+    bill its import as arithmetic (a fresh process, as the measurement's)."""
+    import subprocess
+    import sys
+
+    code = ("import importlib, sys\n"
+            "from rapins_grav.studies.prediction_check import PRELOAD\n"
+            "[importlib.import_module(m) for m in PRELOAD]\n"
+            "from rapins_grav.mission.config import load_scenario\n"
+            "from rapins_grav.mission.predict import predict_scenario\n"
+            f"cfg = load_scenario({str(ROOT / 'scenarios' / 'survey_lawnmower.toml')!r}, ['duration_h=0.5'])\n"
+            "before = set(sys.modules)\n"
+            "predict_scenario(cfg)\n"
+            "print(sorted(m for m in set(sys.modules) - before if m.startswith('rapins_grav')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"

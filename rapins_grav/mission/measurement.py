@@ -114,14 +114,16 @@ def prior_covariance(sc, fc: FusionConfig) -> tuple[np.ndarray, float]:
     return p0_24, bsig
 
 
-def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
+def build_problem(sc, *, nav, env, meas, gains, nav_step_s: float | None = None) -> ProblemParts:
     """The FusionProblem of scenario `sc` (mission.scenario.Scenario: its [fusion] and [gravity] settings, the
     route's cruise speed) along the INS track `nav` (no truth is read here), with the map error as the configured
-    model (`fusion.map_error_model`: "spatial" nodes or a "temporal" Gauss-Markov state), and its temporal twin."""
+    model (`fusion.map_error_model`: "spatial" nodes or a "temporal" Gauss-Markov state), and its temporal twin.
+    `nav_step_s`: the step of `nav` (s) when it holds only every few of the navigator's steps (a prediction's track
+    at the epochs and readings, `mission.predict.bound_track`); default simulation.step_s."""
     fc, gc, mean_speed_m_s = sc.fusion, sc.gravity, sc.route.speed_m_s
     src = sc.source
     dt = sc.step_s
-    epoch_index = np.arange(0, nav.time_s.size, int(round(fc.epoch_s / dt)))
+    epoch_index = np.arange(0, nav.time_s.size, int(round(fc.epoch_s / (dt if nav_step_s is None else nav_step_s))))
     t_ep = nav.time_s[epoch_index]
     K = epoch_index.size
     if K < 2:

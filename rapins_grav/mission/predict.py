@@ -15,6 +15,7 @@ error model and of the node corridor (docs/planning.md gives its size).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,12 +97,58 @@ class _Stages:
         return out
 
 
+def track_stride(sc: Scenario, times_s: np.ndarray, meas_time_s: np.ndarray) -> int:
+    """Navigator steps between the samples of the track a bound reads: the largest stride (in steps of
+    simulation.step_s) whose grid holds every fusion epoch, every boundary of the epochs' `fusion.substeps` pieces
+    (`ins.error_model.epoch_transitions` reads the track there), every processed gravimeter time `meas_time_s` (the
+    rows are interpolated there) and the last sample (the mission's duration); 1 if the pieces or a reading fall
+    between steps.
+
+    Parameters
+    ----------
+    sc : Scenario
+        The scenario (its step, [fusion] epoch and substeps).
+    times_s : np.ndarray
+        The navigator's sample times, s (`ins.trajectory.sample_times`).
+    meas_time_s : np.ndarray
+        The processed gravimeter output times, s.
+
+    Returns
+    -------
+    int
+        The stride, >= 1.
+    """
+    dt, fc = sc.step_s, sc.fusion
+    every = int(round(fc.epoch_s / dt))
+    k = np.rint(np.asarray(meas_time_s, float) / dt).astype(np.int64)
+    if every % fc.substeps or not np.allclose(k * dt, meas_time_s, rtol=0.0, atol=1e-6 * dt):
+        return 1
+    return max(1, math.gcd(every // fc.substeps, times_s.size - 1, *np.unique(k).tolist()))
+
+
+def bound_track(sc: Scenario):
+    """(truth trajectory, processed gravimeter times s, stride) of a bound along the scenario's route: a planned
+    route sampled only every `track_stride` steps (its positions and velocities in closed form, the longitude's
+    midpoint integration over the longer step within a few mm of the run's), a recorded one at every step
+    (`mission.recorded_route.route_trajectory`: the records' filter runs at the step)."""
+    from rapins_grav.gravity.gravimeter_filter import apply_processing_filter
+    from rapins_grav.ins.trajectory import sample_plan, sample_times
+    from rapins_grav.mission.recorded_route import RecordedRoute, route_trajectory
+
+    if isinstance(sc.route, RecordedRoute):
+        traj = route_trajectory(sc)[0]
+        return traj, apply_processing_filter(traj.time_s, np.zeros(traj.time_s.size), sc.gravity.gravimeter)[0], 1
+    t = sample_times(sc.step_s, sc.duration_s, sc.source)   # (the processing filter's times need the step only)
+    tm = apply_processing_filter(t, np.zeros(t.size), sc.gravity.gravimeter)[0]
+    stride = track_stride(sc, t, tm)
+    return sample_plan(sc.route.plan, t[::stride], sc.source), tm, stride
+
+
 def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     from rapins_grav.gravity.environment import build_environment
     from rapins_grav.gravity.gravimeter import GravimeterMeasurements
     from rapins_grav.gravity.gravimeter_filter import apply_processing_filter
     from rapins_grav.ins.rapins import damping_gains, ideal_output
-    from rapins_grav.mission.recorded_route import route_trajectory
     from rapins_grav.estimation.pcrb_backward import bounds
     from rapins_grav.ins.state_layout import INS
     from rapins_grav.mission.measurement import build_problem, true_jacobian
@@ -115,7 +162,9 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     seed = sc.simulation.seed if seed is None else check_seed(seed, "--seed")
     clock = _Stages()
     if traj is None:   # the planned track (a prediction is made before the mission), or the recorded one
-        traj = route_trajectory(sc)[0]
+        traj, tm, stride = bound_track(sc)
+    else:
+        tm, stride = apply_processing_filter(traj.time_s, np.zeros(traj.time_s.size), sc.gravity.gravimeter)[0], 1
     gains = damping_gains(sc.damping, float(traj.lat_rad[0]), src)
     gc = sc.gravity
     clock.done("trajectory")
@@ -123,7 +172,6 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
         env = build_environment(gc, map_seed(seed), src, map_only=True)
     clock.done("map")
     nav = ideal_output(traj)
-    tm, _ = apply_processing_filter(traj.time_s, np.zeros(traj.time_s.size), gc.gravimeter)
     if tm.size == 0:
         raise InputError("the mission is too short for the gravimeter filter start-up", file=src, key="duration_h")
     try:
@@ -132,7 +180,8 @@ def _predict(sc: Scenario, seed, env, traj) -> Prediction:
     except InputError as exc:
         raise InputError(f"the gravity map does not cover the route: {exc}", file=src, key="route") from None
     meas = GravimeterMeasurements(tm, z, float(gc.gravimeter.noise_mgal), 0.0)
-    parts = build_problem(sc, nav=nav, env=env, meas=meas, gains=gains)
+    parts = build_problem(sc, nav=nav, env=env, meas=meas, gains=gains,
+                          nav_step_s=None if stride == 1 else stride * sc.step_s)
     clock.done("problem")
     H, ids, hn = true_jacobian(parts, traj, env)
     p = parts.problem

@@ -68,10 +68,12 @@ def check_point(cfg: dict, seeds: list[int]) -> dict:
     noise = map_noise(sub, speed_m_s=speed, scenario=sc)
     model = planning_model(sc, info, noise, lat_mid_rad=float(np.mean(traj.lat_rad)),
                            duration_h=sc.duration_h, on_map=_on_map(noise.map_sampler, ON_MAP_MARGIN_M))
-    step = max(1, int(1500.0 / speed / sc.step_s))
+    dt = float(traj.time_s[1] - traj.time_s[0])     # (the prediction's track holds every few navigator steps)
+    step = max(1, int(1500.0 / speed / dt))
     ix = np.r_[np.arange(0, lat.size, step), lat.size - 1]
     path = predict_path(model, lat[ix], lon[ix], piece_m=1600.0)
-    la, lo = lat[::60], lon[::60]
+    every = max(1, int(round(60.0 / dt)))
+    la, lo = lat[::every], lon[::every]
     filt = first.sigma_filtering_m
     out = {"pcrb_smoothing_rms_m": float(np.median(pcrb)), "pcrb_smoothing_rms_m_first_run": pcrb[0],
            "pcrb_smoothing_rms_m_runs": pcrb, "planner_sigma_rms_m": path.rms_sigma_m,
@@ -178,9 +180,18 @@ print(json.dumps({"call_cpu_s": c1 - c0, "call_wall_s": t1 - t0, "process_cpu_s"
 
 # imported by both processes before their clocks start (then the map sampler's numba kernel is loaded from its
 # cache: numba's first dispatch in a process sets up its typing context), so that the call's CPU time is its
-# arithmetic: the heavy third-party modules either command imports on its way, and the two commands' own modules
+# arithmetic: the heavy third-party modules either command imports on its way, and the two commands' own modules,
+# with those their calls import lazily (either command's: the same list for both; tests/test_predict_cost.py holds
+# that a prediction's call imports none beyond it)
 PRELOAD = ("numpy", "xarray", "scipy.fft", "scipy.linalg", "scipy.ndimage", "scipy.signal", "scipy.special", "gtsam",
-           "numba", "dask", "rapins_grav.mission.run", "rapins_grav.mission.fusion", "rapins_grav.mission.predict")
+           "numba", "dask", "threadpoolctl", "rapins_grav.mission.run", "rapins_grav.mission.fusion",
+           "rapins_grav.mission.predict", "rapins_grav.gravity.environment", "rapins_grav.gravity.field",
+           "rapins_grav.gravity.maps", "rapins_grav.gravity.wiener", "rapins_grav.gravity.gravimeter",
+           "rapins_grav.ins.recursive_filters", "rapins_grav.estimation.map_field_kernel",
+           "rapins_grav.estimation.pcrb_backward", "rapins_grav.estimation.batch", "rapins_grav.estimation.departure",
+           "rapins_grav.estimation.fixed_lag", "rapins_grav.estimation.forward", "rapins_grav.estimation.integrity",
+           "rapins_grav.estimation.monitor", "rapins_grav.estimation.node_posterior",
+           "rapins_grav.estimation.windowed_batch", "rapins_grav.estimation.windowed_filter")
 
 
 def _child(what: str, scenario, overrides, seed: int, blocks, preload=PRELOAD) -> dict:
