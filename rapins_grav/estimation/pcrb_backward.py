@@ -87,6 +87,16 @@ def _node_prior_cov(problem: FusionProblem, touched: np.ndarray) -> np.ndarray:
     return ri @ ri.T
 
 
+def _ger(alpha: float, x: np.ndarray, y: np.ndarray, *, a: np.ndarray) -> np.ndarray:
+    """a += alpha x y^T in place (BLAS dger: no n x m temporary for a Fortran-contiguous `a`, else a copy back)."""
+    from scipy.linalg.blas import dger
+
+    out = dger(alpha, x, y, a=a, overwrite_a=True)
+    if out is not a:
+        a[...] = out
+    return a
+
+
 def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a^-1 b for a symmetric positive definite a (LAPACK's posv, without numpy's per-call overhead); a general
     solve if the Cholesky factorization fails."""
@@ -127,9 +137,9 @@ class _Pass:
                 self.p.process_cov[a:b] / (s[None, :, None] * s[None, None, :]))
 
     def first(self) -> tuple[np.ndarray, np.ndarray]:
-        """(C, A) of epoch 0 before its rows."""
+        """(C, A) of epoch 0 before its rows (A Fortran-ordered, as `rows` updates it)."""
         s = self.s
-        return self.p.prior_cov / np.outer(s, s), np.zeros((self.p.n_states, self.touched.size))
+        return self.p.prior_cov / np.outer(s, s), np.zeros((self.p.n_states, self.touched.size), order="F")
 
     def rows(self, C, k: int, A=None, gains=None, theta=None, sigma=None) -> np.ndarray:
         """Epoch k's rows folded into C (returned, a new array) and, with `A`, into A and the nodes' posterior
@@ -143,13 +153,14 @@ class _Pass:
             g = v / sj
             C = C - np.outer(g, v)
             C = 0.5 * (C + C.T)
-            if A is not None:
-                c = a @ A[:, :m]
+            if A is not None:   # A and sigma Fortran-ordered: A[:, :m] is contiguous, both updated in place (BLAS)
+                am = A[:, :m]
+                c = a @ am
                 np.add.at(c, self.cols[j], self.an[j])
-                A[:, :m] -= np.outer(g, c)
+                _ger(-1.0, g, c, a=am)
                 gains[j], theta[j, :m] = g, c
                 u = sigma[:, :m] @ c
-                sigma -= np.outer(u, u / (sj + float(c @ u[:m])))
+                _ger(-1.0 / (sj + float(c @ u[:m])), u, u, a=sigma)
         return C
 
 
@@ -206,7 +217,7 @@ def _forward(ch: _Pass, sel: np.ndarray, w: int) -> _Forward:
     p = ch.p
     K, n, M, T = p.n_epochs, p.n_states, p.n_meas, ch.touched.size
     fw = _Forward({}, np.zeros((M, n)), np.zeros((M, T)), np.zeros((K, sel.size, T)),
-                  _node_prior_cov(p, ch.touched), np.empty((K, sel.size, sel.size)))
+                  np.asfortranarray(_node_prior_cov(p, ch.touched)), np.empty((K, sel.size, sel.size)))
     block = np.ix_(sel, sel)
     C, A = ch.first()
     for a0 in range(0, K, w):
