@@ -90,6 +90,57 @@ def _shaped_noise(noise_hat: np.ndarray, k: np.ndarray, sigma: float, slope: flo
     return sfft.irfft2(noise_hat * amp, s=shape, workers=_WORKERS)
 
 
+def _single_white(rng: np.random.Generator, shape, rows_per_block: int = 256) -> np.ndarray:
+    """rng.standard_normal(shape) (the same double-precision draws, in order) stored in float32, a block of rows at
+    a time (no double-precision array of the whole grid)."""
+    out = np.empty(shape, dtype=np.float32)
+    for i in range(0, shape[0], rows_per_block):
+        out[i:i + rows_per_block] = rng.standard_normal((min(rows_per_block, shape[0] - i), shape[1]))
+    return out
+
+
+def _shaped_rows_single(noise_hat: np.ndarray, k2: np.ndarray, sigma: float, slope: float, rolloff_m: float,
+                        shape, rows: slice) -> np.ndarray:
+    """`_shaped_noise` in float32 (k2 = |k|^2, rad^2/m^2, float32) on the padded grid's `rows` only: the same
+    normalization, the inverse transform's first axis over the whole spectrum and its second only for `rows`."""
+    f32 = np.float32
+    psd = k2 * f32(rolloff_m * rolloff_m)
+    psd += f32(1.0)
+    psd **= f32(-0.5 * slope)
+    w = np.full(psd.shape[1], 2.0)
+    w[0] = 1.0
+    if shape[1] % 2 == 0:
+        w[-1] = 1.0
+    var = float(np.sum(psd * w[None, :], dtype=float)) / (shape[0] * shape[1])
+    psd *= f32(sigma ** 2 / var)
+    amp = np.sqrt(psd, out=psd)
+    amp[0, 0] = 0.0
+    half = sfft.ifft(noise_hat * amp, axis=0, workers=_WORKERS, overwrite_x=True)[rows]
+    return sfft.irfft(half, n=shape[1], axis=1, workers=_WORKERS)
+
+
+def _spectral_dg_rows_single(field: dict, spacing_m: float, shape, lon_pad: np.ndarray, mx: float, seed: int,
+                             rows: slice) -> np.ndarray:
+    """`_spectral_dg`'s field (m/s^2) in single precision (float32) on the padded grid's `rows` only, all its
+    columns: the same white noise, its FFTs and shaping in float32; what a truth without deflections reads (its
+    crop), at the memory traffic of single precision and of those rows."""
+    rng = np.random.default_rng(seed)
+    noise_hat = sfft.rfft2(_single_white(rng, shape), workers=_WORKERS)
+    ky = (2 * np.pi * sfft.fftfreq(shape[0], spacing_m)).astype(np.float32)[:, None]
+    kx = (2 * np.pi * sfft.rfftfreq(shape[1], spacing_m)).astype(np.float32)[None, :]
+    k2 = ky * ky + kx * kx
+    if "zones" not in field:
+        slope, lr = _markov2_rolloff_m(field)
+        dg = _shaped_rows_single(noise_hat, k2, field["sigma_mgal"], slope, lr, shape, rows)
+    else:
+        dg = np.zeros((len(range(*rows.indices(shape[0]))), shape[1]), dtype=np.float32)
+        for z, w in zip(field["zones"], _zone_weights(lon_pad, field, mx)):
+            slope, lr = _markov2_rolloff_m(z)
+            dg += _shaped_rows_single(noise_hat, k2, z["sigma_mgal"], slope, lr, shape, rows) * w[None, :]
+    dg *= np.float32(MGAL)
+    return dg
+
+
 def _deflections_from_hat(dg_hat: np.ndarray, shape, spacing_m: float):
     """dT/dy and dT/dx (m/s^2 * m / m = m/s^2) on the periodic grid from rfft2 of dg (m/s^2)."""
     k, ky, kx = _wavenumbers(shape, spacing_m)
@@ -211,13 +262,12 @@ def _zone_weights(lon_pad: np.ndarray, field: dict, mx: float) -> list[np.ndarra
     return weights
 
 
-def _spectral_dg(field: dict, spacing_m: float, shape, lon_pad: np.ndarray, mx: float, seed: int, log,
-                 single: bool = False):
-    """Spectral field (m/s^2) on the padded grid; also whether it is exactly periodic there. `single`: the same
-    white noise, its FFTs and shaping in single precision."""
+def _spectral_dg(field: dict, spacing_m: float, shape, lon_pad: np.ndarray, mx: float, seed: int, log):
+    """Spectral field (m/s^2) on the padded grid; also whether it is exactly periodic there (single precision, the
+    crop's rows only: `_spectral_dg_rows_single`)."""
     rng = np.random.default_rng(seed)
     white = rng.standard_normal(shape)
-    noise_hat = sfft.rfft2(white.astype(np.float32) if single else white, workers=_WORKERS)
+    noise_hat = sfft.rfft2(white, workers=_WORKERS)
     del white
     k, _, _ = _wavenumbers(shape, spacing_m)
     log("white noise")
@@ -406,8 +456,13 @@ def synthesize_truth(area: AreaSpec, *, spacing_m: float | None = None, seed: in
     crop = (slice(margin, margin + ny), slice(margin, margin + nx))
     log(f"grid {ny} x {nx} (padded {shape[0]} x {shape[1]}) at {spacing:g} m")
 
-    if field["kind"] == "spectral":
-        dg, periodic = _spectral_dg(field, spacing, shape, lon_pad, mx, seed, log, single and not deflections)
+    if field["kind"] == "spectral" and single and not deflections:   # the crop alone (the taper leaves it as it is)
+        dg = _spectral_dg_rows_single(field, spacing, shape, lon_pad, mx, seed, crop[0])[:, crop[1]]
+        dg -= dg.mean()
+        crop = (slice(None), slice(None))
+        log("white noise, shaped (single precision, the crop's rows)")
+    elif field["kind"] == "spectral":
+        dg, periodic = _spectral_dg(field, spacing, shape, lon_pad, mx, seed, log)
         dg -= dg[crop].mean()
         if not periodic:
             # zone weights are not periodic: taper the padding to zero so the FFT sees a smooth periodic field
