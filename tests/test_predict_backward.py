@@ -101,9 +101,17 @@ def test_split_is_the_exact_posterior_and_the_runs_bound():
 
 
 @pytest.mark.parametrize("window", [1, 5, None, 10_000])
-def test_split_checkpoint_windows_are_bit_identical(window):
+@pytest.mark.parametrize("kept", [True, False])
+def test_split_checkpoint_windows_are_bit_identical(window, kept, monkeypatch):
+    """Every window, with the chain's covariances kept by the forward pass or recomputed from the checkpoints
+    (`CHAIN_VALUES_MAX`), against the whole pass with them kept."""
+    from rapins_grav.estimation import pcrb_backward
+
     p, H, ids, hn, _ = _survey_rows()
+    assert 2 * p.n_epochs * p.n_states ** 2 <= pcrb_backward.CHAIN_VALUES_MAX
     whole = pcrb_split(p, H, ids, hn, states=INS.horizontal, window=p.n_epochs)
+    if not kept:
+        monkeypatch.setattr(pcrb_backward, "CHAIN_VALUES_MAX", 0)
     for a, b in zip(pcrb_split(p, H, ids, hn, states=INS.horizontal, window=window), whole):
         np.testing.assert_array_equal(a, b)
     if window == 5:          # all states, of which the horizontal block

@@ -38,6 +38,8 @@ from rapins_grav.estimation.problem import FusionProblem, state_scale
 
 DENSE_NODES_MAX = 1500          # map-error nodes of the dense pass at most (the prior's N x N inverse, 18 MB)
 DENSE_VALUES_MAX = 2 ** 24      # (M + K d) N at most: the rows' updates and A's returned rows (128 MB)
+CHAIN_VALUES_MAX = 2 ** 21      # 2 K n^2 at most: the forward pass keeps the chain's filtered and predicted C
+                                # (16 MB; the backward pass then recomputes no window from its checkpoint)
 
 
 def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
@@ -199,11 +201,13 @@ def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n:
 
 @dataclass
 class _Forward:
-    """What the forward pass keeps: the chain's C at the checkpoints, every row's gain (M, n) and row on theta
+    """What the forward pass keeps: the chain's C at the checkpoints (and every epoch's, if small), every row's
+    gain (M, n) and row on theta
     (M, T), the rows `sel` of A_k (K, d, T), the nodes' posterior covariance (T, T) and the filtering bound
     (K, d, d, normalized)."""
 
     checkpoints: dict
+    chain: dict                 # window start -> (filtered C, predicted C) lists, if kept (CHAIN_VALUES_MAX)
     gains: np.ndarray
     theta: np.ndarray
     a_sel: np.ndarray
@@ -216,22 +220,28 @@ def _forward(ch: _Pass, sel: np.ndarray, w: int) -> _Forward:
     bound C_k + A_k Sigma_k A_k^T on the rows `sel` (module docstring)."""
     p = ch.p
     K, n, M, T = p.n_epochs, p.n_states, p.n_meas, ch.touched.size
-    fw = _Forward({}, np.zeros((M, n)), np.zeros((M, T)), np.zeros((K, sel.size, T)),
+    fw = _Forward({}, {}, np.zeros((M, n)), np.zeros((M, T)), np.zeros((K, sel.size, T)),
                   np.asfortranarray(_node_prior_cov(p, ch.touched)), np.empty((K, sel.size, sel.size)))
+    keep = 2 * K * n * n <= CHAIN_VALUES_MAX
     block = np.ix_(sel, sel)
     C, A = ch.first()
     for a0 in range(0, K, w):
         fw.checkpoints[a0] = C                           # epoch a0 before its rows
+        filt, pred = fw.chain.setdefault(a0, ([], [])) if keep else (None, None)
         phis, qs = ch.transitions(a0, min(a0 + w, K - 1))
         for k in range(a0, min(a0 + w, K)):
             C = ch.rows(C, k, A, fw.gains, fw.theta, fw.sigma)
             m = ch.seen[k]
             b = fw.a_sel[k, :, :m] = A[sel, :m]
             fw.filtering[k] = C[block] + b @ fw.sigma[:m, :m] @ b.T
+            if keep:
+                filt.append(C)
             if k < K - 1:
                 phi = phis[k - a0]
                 C = phi @ C @ phi.T + qs[k - a0]
                 A[:, :m] = phi @ A[:, :m]
+                if keep:
+                    pred.append(C)
     return fw
 
 
@@ -248,9 +258,9 @@ def _backward(ch: _Pass, fw: _Forward, sel: np.ndarray, w: int, sigma: np.ndarra
     for a0 in range(((K - 1) // w) * w, -1, -w):
         e = min(a0 + w, K)
         C = fw.checkpoints.pop(a0)
-        filt, pred = [], []
         phis, qs = ch.transitions(a0, min(e, K - 1))
-        for k in range(a0, e):                          # the window's chain again, from its checkpoint
+        filt, pred = fw.chain.pop(a0, ([], []))
+        for k in range(a0, e if not filt else a0):      # the window's chain again, from its checkpoint
             C = ch.rows(C, k)
             filt.append(C)
             if k < K - 1:
