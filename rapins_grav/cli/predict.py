@@ -14,15 +14,18 @@ from rapins_grav.files import check_output_dir, check_output_file, check_readabl
 def cmd_predict(args) -> int:
     from rapins_grav.mission.config import load_scenario
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cfg = load_scenario(args.scenario, args.set)    # before the heavy imports: a bad scenario is refused at once
     if args.route:
         check_readable(args.route, "route TOML file (from `rapins-grav plan`)")
         if args.timing:
             raise InputError("times the prediction against the run of the scenario's own route: leave out --route",
                              key="--timing")
+    c1 = time.process_time()
     from rapins_grav.mission.predict import predict_scenario, prediction_summary, write_prediction
     from rapins_grav.mission.scenario import parse_scenario
+
+    c2 = time.process_time()
 
     if args.route:
         from rapins_grav.mission.route_planning import with_route
@@ -31,8 +34,11 @@ def cmd_predict(args) -> int:
         cfg = with_route(cfg, args.route, keep_duration="duration_h" in keys, keep_keys=keys)
     sc = parse_scenario(cfg)
     out = check_output_dir(args.out or f"out/{sc.name}_predict", "--out")    # before the bound, not after it
+    c3 = time.process_time()
     pred = predict_scenario(sc, seed=args.seed)
+    c4 = time.process_time()
     write_prediction(pred, out, figures=not args.no_figures and sc.output.figures)
+    c5 = time.process_time()
     s = prediction_summary(pred)
     f, o = s["batch"]["pcrb_m"], s["online"]["pcrb_m"]
     print(f"  scenario                     {sc.name} (seed {pred.seed}, {sc.duration_h:g} h)")
@@ -43,7 +49,11 @@ def cmd_predict(args) -> int:
           f"{pred.timing_s['map']:.2f} s; total with outputs {time.perf_counter() - t0:.2f} s; CPU of the stages "
           f"{cpu['total']:.2f} s)")
     print(f"  outputs                      {out}")
-    if args.timing:
+    if args.timing:   # this process's CPU by stage (the prediction's own from its timing_s)
+        stages = {"scenario": c1 - c0 + c3 - c2, "imports": c2 - c1,
+                  **{k: v for k, v in cpu.items() if k != "total"}, "other": c4 - c3 - cpu["total"],
+                  "outputs": c5 - c4}
+        print("  CPU by stage (this process)  " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + " s")
         _print_against_run(args, out)
     return 0
 
@@ -61,6 +71,10 @@ def _print_against_run(args, out: Path) -> None:
     print(f"  CPU, prediction / run        call {p['call_cpu_s']:.2f} / {q['call_cpu_s']:.2f} s (ratio "
           f"{r['cpu_ratio']:.3f}); whole process {p['process_cpu_s']:.2f} / {q['process_cpu_s']:.2f} s (ratio "
           f"{r['process_cpu_ratio']:.3f})")
+    stages = {"prediction, CPU": p["stages_s"].get("cpu", {}), "run, wall": q["stages_s"]}
+    for what, st in stages.items():   # (a run's summary times its stages on the wall clock)
+        print(f"  {what + ' by stage':28s} " + ", ".join(f"{k} {v:.2f}" for k, v in st.items() if not
+                                                       isinstance(v, dict) and k not in ("total", "total_run")) + " s")
     for block, d in r["bound_relative_difference"].items():
         print(f"  PCRB rms [{block}], pred./run  {p['bounds_m_rms'][block]:.1f} / {q['bounds_m_rms'][block]:.1f} m "
               f"({100 * d:+.2f} %)")

@@ -17,9 +17,11 @@ innovation variance), so Sigma_k follows by one rank-1 update per row from the p
 nodes. The backward pass is the RTS recursion C^s_k = C_k + G_k (C^s_{k+1} - C^p_{k+1}) G_k^T and, for
 D_k = A^s_k - A_k, D_k = G_k (D_{k+1} + dA_{k+1}), where dA_{k+1} = -sum g c^T is the rows' update of A at epoch
 k + 1: the smoother reuses the filter's row updates, its Sigma and the rows `states` of A_k, and recomputes only
-the chain's n x n covariances, from checkpoints every W epochs (as `pcrb.pcrb_smoother`).
+the chain's n x n covariances, from checkpoints every W epochs (as `pcrb.pcrb_smoother`), or none where the
+forward pass could keep them all (`CHAIN_VALUES_MAX`).
 
-Cost: O(K n^2 T + M T^2) arithmetic and O(N^2 + (M + K d) T) memory for K epochs, n states (d of them returned),
+Cost: O(K n^2 T + M T^2) arithmetic and O(N^2 + (M + K d) T) memory (and 2 K n^2 values for the kept chain, at
+most `CHAIN_VALUES_MAX`) for K epochs, n states (d of them returned),
 M rows and N nodes of which T touched, against the live-node filter of `pcrb.pcrb_filter_spatial` and the sparse
 elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its marginals, Python work per clique), whose
 costs grow with K alone. `bounds` takes this pass where the dense blocks are small (`DENSE_NODES_MAX`,

@@ -10,7 +10,8 @@ specific force and rate-gyro reading), the gravimeter's measurement times come f
 `estimation.pcrb` recursions. The map is the one the run with the same seed would carry (its error realization
 from the seed's map stream), made without the truth's deflections, which only force a run's INS
 (`build_environment(map_only=True)`). The difference to a run's bound is the INS-versus-true linearization point of the
-error model and of the node corridor (docs/planning.md gives its size).
+error model and of the node corridor (docs/planning.md gives its size). A planned route is sampled only where the
+bound reads it, at the epochs and the processed readings (`bound_track`), not at every navigator step.
 """
 
 from __future__ import annotations
