@@ -28,8 +28,22 @@ def van_loan(F: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.n
         exp(F dt).
     qd : ndarray, shape (m, n, n)
         int_0^dt exp(F s) Q exp(F s)^T ds, state units squared (symmetrized).
+
+    Notes
+    -----
+    Where the noise reaches only some of the states (`_noise_reach`: an INS error model's random-constant sensor
+    errors), phi is exp(F dt) of the n states and qd the Van Loan integral of the reached ones, zero elsewhere: the
+    same matrices to rounding at a quarter of the 2n x 2n exponential's arithmetic.
     """
     m, n, _ = F.shape
+    r = _noise_reach(F, Q)
+    if 0 < r.size < n:   # the states no noise reaches have none of it: Van Loan on the others alone
+        dtb = np.broadcast_to(np.asarray(dt, dtype=float), (m,))[:, None, None]
+        phi = scipy.linalg.expm(F * dtb)
+        _, q_r = van_loan(np.ascontiguousarray(F[:, r][:, :, r]), np.ascontiguousarray(Q[:, r][:, :, r]), dt)
+        qd = np.zeros((m, n, n))
+        qd[:, r[:, None], r[None, :]] = q_r
+        return phi, qd
     dt = np.broadcast_to(np.asarray(dt, dtype=float), (m,))[:, None, None]
     M = np.zeros((m, 2 * n, 2 * n))
     M[:, :n, :n] = -F * dt
@@ -39,6 +53,21 @@ def van_loan(F: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.n
     phi = np.transpose(E[:, n:, n:], (0, 2, 1))
     qd = phi @ E[:, :n, n:]
     return phi, 0.5 * (qd + np.transpose(qd, (0, 2, 1)))
+
+
+def _noise_reach(F: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The states the noise reaches in any of the systems (m, n, n), sorted indices: those Q drives and, closed under
+    F, every state whose derivative reads a reached one. No unreached state reads a reached one (F is block-
+    triangular, reached first), so the unreached (random constants, states driven by them alone) respond to no
+    noise: their rows and columns of the discrete noise are zero, and the reached block of it is the Van Loan
+    integral of the reached block of F and Q alone."""
+    reach = (Q != 0).any(axis=(0, 1)) | (Q != 0).any(axis=(0, 2))
+    reads = (F != 0).any(axis=0)            # reads[i, j]: the derivative of state i reads state j
+    while True:
+        grown = reach | reads[:, reach].any(axis=1)
+        if np.array_equal(grown, reach):
+            return np.flatnonzero(reach)
+        reach = grown
 
 
 def propagate(phi: np.ndarray, q: np.ndarray, x0: np.ndarray, p0: np.ndarray | None = None
