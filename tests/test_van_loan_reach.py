@@ -1,25 +1,13 @@
 """`ins.linear_system.van_loan` discretizes only the states the noise reaches by the 2n x 2n Van Loan exponential:
-the same Phi and Q_d as the whole system's exponential, to rounding, on a system with random constants (zero rows
-of F), a constant with noise that feeds nothing (a random walk) and a dynamic state driven by a constant."""
+the same Phi and Q_d as the whole system's exponential (`whole_van_loan`, the previous code) to rounding, on a
+system with random constants (zero rows of F), a constant with noise that feeds nothing (a random walk) and dynamic
+states driven by the constants; with every state reached, the whole exponential itself."""
 
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
-from rapins_grav.ins.linear_system import _noise_reach, van_loan
-
-
-def _whole(F, Q, dt):
-    m, n, _ = F.shape
-    M = np.zeros((m, 2 * n, 2 * n))
-    M[:, :n, :n] = -F * dt
-    M[:, :n, n:] = Q * dt
-    M[:, n:, n:] = np.transpose(F, (0, 2, 1)) * dt
-    E = scipy.linalg.expm(M)
-    phi = np.transpose(E[:, n:, n:], (0, 2, 1))
-    qd = phi @ E[:, :n, n:]
-    return phi, 0.5 * (qd + np.transpose(qd, (0, 2, 1)))
+from rapins_grav.ins.linear_system import _noise_reach, van_loan, whole_van_loan
 
 
 def test_reduced_van_loan_is_the_whole_one():
@@ -36,11 +24,11 @@ def test_reduced_van_loan_is_the_whole_one():
     assert _noise_reach(F, Q).tolist() == [0, 1, 2, 3, 6]
     dt = np.full(m, 60.0)
     phi, qd = van_loan(F, Q, dt)
-    phi0, qd0 = _whole(F, Q, dt[:, None, None])
+    phi0, qd0 = whole_van_loan(F, Q, dt)
     np.testing.assert_allclose(phi, phi0, rtol=0, atol=1e-13 * np.abs(phi0).max())
     np.testing.assert_allclose(qd, qd0, rtol=0, atol=1e-13 * np.abs(qd0).max())
     assert np.all(qd[:, 4:6, :] == 0.0) and np.all(qd[:, :, 4:6] == 0.0)
     # every state reached: the whole exponential, the same bits
     Qf = Q + 0.01 * np.eye(n)[None]
-    for a, b in zip(van_loan(F, Qf, dt), _whole(F, Qf, dt[:, None, None])):
+    for a, b in zip(van_loan(F, Qf, dt), whole_van_loan(F, Qf, dt)):
         np.testing.assert_array_equal(a, b)

@@ -40,10 +40,17 @@ def van_loan(F: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.n
     if 0 < r.size < n:   # the states no noise reaches have none of it: Van Loan on the others alone
         dtb = np.broadcast_to(np.asarray(dt, dtype=float), (m,))[:, None, None]
         phi = scipy.linalg.expm(F * dtb)
-        _, q_r = van_loan(np.ascontiguousarray(F[:, r][:, :, r]), np.ascontiguousarray(Q[:, r][:, :, r]), dt)
+        _, q_r = whole_van_loan(np.ascontiguousarray(F[:, r][:, :, r]), np.ascontiguousarray(Q[:, r][:, :, r]), dt)
         qd = np.zeros((m, n, n))
         qd[:, r[:, None], r[None, :]] = q_r
         return phi, qd
+    return whole_van_loan(F, Q, dt)
+
+
+def whole_van_loan(F: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`van_loan` by the 2n x 2n exponential of all n states (the reference of its reduced form; same arguments
+    and returns)."""
+    m, n, _ = F.shape
     dt = np.broadcast_to(np.asarray(dt, dtype=float), (m,))[:, None, None]
     M = np.zeros((m, 2 * n, 2 * n))
     M[:, :n, :n] = -F * dt
