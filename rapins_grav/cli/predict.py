@@ -50,9 +50,8 @@ def cmd_predict(args) -> int:
           f"{cpu['total']:.2f} s)")
     print(f"  outputs                      {out}")
     if args.timing:   # this process's CPU by stage (the prediction's own from its timing_s)
-        stages = {"scenario": c1 - c0 + c3 - c2, "imports": c2 - c1,
-                  **{k: v for k, v in cpu.items() if k != "total"}, "other": c4 - c3 - cpu["total"],
-                  "outputs": c5 - c4}
+        stages = {"scenario": c1 - c0 + c3 - c2, "imports": c2 - c1, **{k: v for k, v in cpu.items() if k != "total"},
+                  "imports in the call, other": c4 - c3 - cpu["total"], "outputs": c5 - c4}
         print("  CPU by stage (this process)  " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + " s")
         _print_against_run(args, out)
     return 0
