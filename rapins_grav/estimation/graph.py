@@ -214,7 +214,10 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
     per-key marginalCovariance).
 
     Notes: a clique's conditional R x_F + S x_S = d gives Cov(F) = R^-1 R^-T + G Cov(S) G^T and
-    Cov(F, S) = G Cov(S) with G = -R^-1 S; a clique's separator lies in its parent's variables.
+    Cov(F, S) = G Cov(S) with G = -R^-1 S; a clique's separator lies in its parent's variables. A clique's joint
+    covariance (its frontals and separator) is kept only until its last child has read it, and the children are
+    visited smallest subtree first, so that at most ~log2(cliques) joints are held at once (all of them at once
+    are cliques x (frontal + separator dimension)^2 float64: gigabytes for a day's window of a racetrack).
 
     Parameters
     ----------
@@ -250,11 +253,13 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
     children = {}
     for fk, (_, _, _, _, par) in cliques.items():
         children.setdefault(par, []).append(fk)
+    size = _subtree_sizes(children)
+    left = {fk: len(kids) for fk, kids in children.items() if fk is not None}   # children still to read a joint
     out, joint = {}, {}
-    todo = list(children.get(None, []))
+    todo = sorted(children.get(None, []), key=lambda c: -size[c])
     while todo:
         fk = todo.pop()
-        F, S, R, Sm, par = cliques[fk]
+        F, S, R, Sm, par = cliques.pop(fk)
         nr = R.shape[0]
         Rinv_T = _upper_solve(R, np.eye(nr)).T
         base = Rinv_T.T @ Rinv_T
@@ -276,12 +281,30 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
         for v in variables:
             off[v] = (o, o + dim_of(v))
             o += dim_of(v)
-        joint[fk] = (variables, cov, off)
         for v in F:
             a, b = off[v]
-            out[v] = cov[a:b, a:b]
-        todo.extend(children.get(fk, []))
+            out[v] = cov[a:b, a:b].copy()      # (a copy: not a view that would keep the whole joint alive)
+        kids = children.get(fk, [])
+        if kids:
+            joint[fk] = (variables, cov, off)
+            todo.extend(sorted(kids, key=lambda c: -size[c]))     # the largest subtree last
+        if par is not None:
+            left[par] -= 1
+            if not left[par]:
+                del joint[par]
     return out
+
+
+def _subtree_sizes(children: dict) -> dict:
+    """{clique: the number of cliques in its subtree} of a forest given as {parent (None: root): [children]}."""
+    size, order, todo = {}, [], list(children.get(None, []))
+    while todo:
+        c = todo.pop()
+        order.append(c)
+        todo.extend(children.get(c, []))
+    for c in reversed(order):
+        size[c] = 1 + sum(size[k] for k in children.get(c, []))
+    return size
 
 
 def _upper_solve(R: np.ndarray, B: np.ndarray) -> np.ndarray:
