@@ -241,17 +241,17 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
             if fk in cliques:
                 break
             ks = list(cond.keys())
-            R = cond.R()
+            nr = cond.R().shape[0]
             nf, d = 0, 0
-            while d < R.shape[0]:
+            while d < nr:
                 d += dim_of(ks[nf])
                 nf += 1
             parent = None if c.isRoot() else c.parent()
-            cliques[fk] = (ks[:nf], ks[nf:], R, cond.S() if len(ks) > nf else None,
+            cliques[fk] = (ks[:nf], ks[nf:], c,             # (R and S read when the clique is reached)
                            None if parent is None else parent.conditional().firstFrontalKey())
             c = parent
     children = {}
-    for fk, (_, _, _, _, par) in cliques.items():
+    for fk, (_, _, _, par) in cliques.items():
         children.setdefault(par, []).append(fk)
     size = _subtree_sizes(children)
     left = {fk: len(kids) for fk, kids in children.items() if fk is not None}   # children still to read a joint
@@ -259,7 +259,9 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
     todo = sorted(children.get(None, []), key=lambda c: -size[c])
     while todo:
         fk = todo.pop()
-        F, S, R, Sm, par = cliques.pop(fk)
+        F, S, clique, par = cliques.pop(fk)
+        cond = clique.conditional()
+        R, Sm = cond.R(), (cond.S() if S else None)
         nr = R.shape[0]
         Rinv_T = _upper_solve(R, np.eye(nr)).T
         base = Rinv_T.T @ Rinv_T
