@@ -217,7 +217,7 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
     Cov(F, S) = G Cov(S) with G = -R^-1 S; a clique's separator lies in its parent's variables. A clique's joint
     covariance (its frontals and separator) is kept only until its last child has read it, and the children are
     visited smallest subtree first, so that at most ~log2(cliques) joints are held at once (all of them at once
-    are cliques x (frontal + separator dimension)^2 float64: gigabytes for a day's window of a racetrack).
+    would be cliques x (frontal + separator dimension)^2 float64, a window-sized amount on a long mission).
 
     Parameters
     ----------

@@ -147,7 +147,7 @@ def pcrb_smoother_windowed(problem: FusionProblem, H: np.ndarray, node_ids: np.n
         a, c = int(cores[w]), int(cores[w + 1])
         g, nz, nodes, loc = ws.system(w, [fwd[w], back])
         scale, Kw = np.outer(nz.s, nz.s), nz.p.n_epochs
-        bt = _eliminate(g, _ordering(nz, nodes, ws, a))
+        bt = _eliminate(g, _ordering(g))
         m = tree_marginals(bt, list(range(c - a)), lambda k: n if k < Kw else 1)
         for k in range(c - a):
             cov = m[k] * scale
@@ -162,27 +162,14 @@ def pcrb_smoother_windowed(problem: FusionProblem, H: np.ndarray, node_ids: np.n
     return out
 
 
-def _ordering(nz, nodes: np.ndarray, ws: _Windows, a: int):
-    """The elimination order of a window starting at epoch `a`: its epochs in time, each node right after the
-    last epoch of the window that uses it (the end of its life there, `node_lives`), so that every clique is one
-    epoch and the nodes live at it. (A node's later lives must not count: on a racetrack every node has one, and
-    placing it at the window's end made every clique hold all the window's nodes.)"""
+def _ordering(g):
+    """The elimination order of a window's system: GTSAM's COLAMD of its graph. (An order in time, each node after
+    its last use in the window, is the natural one for a chain, but where the track turns within a window it keeps
+    every node read on both legs in the separators of the epochs between the two reads: wide cliques, a Cholesky
+    that finds the system indeterminate and a QR that holds a window-sized workspace; docs/long_missions.md.)"""
     import gtsam
 
-    Kw = nz.p.n_epochs
-    last = np.full(nodes.size, -1)
-    if nodes.size:
-        here = (ws.life_a < a + Kw) & (ws.life_e >= a)
-        life_node, life_e = ws.life_node[here], ws.life_e[here]
-        pos = np.searchsorted(nodes, life_node)
-        hit = (pos < nodes.size) & (nodes[np.minimum(pos, nodes.size - 1)] == life_node)
-        np.maximum.at(last, pos[hit], life_e[hit])
-    t = np.concatenate([np.arange(Kw, dtype=float), np.clip(last - a, 0, Kw - 1) + 0.5])
-    keys = np.concatenate([np.arange(Kw), nz.node_keys[:nodes.size]])
-    order = gtsam.Ordering()
-    for k in keys[np.argsort(t, kind="stable")]:
-        order.push_back(int(k))
-    return order
+    return gtsam.Ordering.ColamdGaussianFactorGraph(g)
 
 
 def _eliminate(g, order):
