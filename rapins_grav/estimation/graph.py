@@ -232,24 +232,7 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
         {key: (d, d) covariance} for `keys` and every variable of the cliques on their way to the root, in the
         unknowns' (normalized) units squared.
     """
-    cliques = {}
-    for k in keys:
-        c = bt[int(k)]
-        while c is not None:
-            cond = c.conditional()
-            fk = cond.firstFrontalKey()
-            if fk in cliques:
-                break
-            ks = list(cond.keys())
-            nr = cond.R().shape[0]
-            nf, d = 0, 0
-            while d < nr:
-                d += dim_of(ks[nf])
-                nf += 1
-            parent = None if c.isRoot() else c.parent()
-            cliques[fk] = (ks[:nf], ks[nf:], c,             # (R and S read when the clique is reached)
-                           None if parent is None else parent.conditional().firstFrontalKey())
-            c = parent
+    cliques = _cliques(bt, keys, dim_of)
     children = {}
     for fk, (_, _, _, par) in cliques.items():
         children.setdefault(par, []).append(fk)
@@ -295,6 +278,29 @@ def tree_marginals(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
             if not left[par]:
                 del joint[par]
     return out
+
+
+def _cliques(bt: gtsam.GaussianBayesTree, keys, dim_of) -> dict:
+    """{first frontal key: (frontal keys, separator keys, the clique, its parent's first frontal key or None)} of the
+    cliques of `keys` and of every clique on their way to the root (R and S are read when the clique is reached)."""
+    cliques = {}
+    for k in keys:
+        c = bt[int(k)]
+        while c is not None:
+            cond = c.conditional()
+            fk = cond.firstFrontalKey()
+            if fk in cliques:
+                break
+            ks = list(cond.keys())
+            nr = cond.R().shape[0]
+            nf, d = 0, 0
+            while d < nr:
+                d += dim_of(ks[nf])
+                nf += 1
+            parent = None if c.isRoot() else c.parent()
+            cliques[fk] = (ks[:nf], ks[nf:], c, None if parent is None else parent.conditional().firstFrontalKey())
+            c = parent
+    return cliques
 
 
 def _subtree_sizes(children: dict) -> dict:
