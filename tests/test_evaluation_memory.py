@@ -1,6 +1,7 @@
 """The evaluation's memory on a windowed mission: the marginals read from a Bayes tree (`graph.tree_marginals`, used
 by the windowed smoothing bound on every window, the whole bound and the batch) hold a clique's joint covariance
-only until its children have read it, not every clique's at once.
+only until its children have read it, not every clique's at once; and the windowed bound's elimination order keeps
+a window with a turn from carrying every node read on both legs in its separators.
 
 A day's window of the 30-day racetrack has ~1440 cliques whose separators carry hundreds of map-error nodes: their
 joints all held at once were the evaluation's +3.3 GiB step (docs/long_missions.md, "Memory and cost"). The test's
@@ -14,7 +15,13 @@ import tracemalloc
 import gtsam
 import numpy as np
 
+from rapins_grav.estimation import pcrb_windowed as pw
 from rapins_grav.estimation.graph import linear_factors, tree_marginals
+from rapins_grav.estimation.pcrb import _checked_rows
+from rapins_grav.estimation.windows import Message, marginal_factor
+
+from test_pcrb_windowed import _rows  # noqa: E402
+from test_windowed_batch import _spatial_problem  # noqa: E402
 
 D = 5          # an epoch's dimension
 M = 120        # the nodes every epoch reads
@@ -104,3 +111,34 @@ def test_the_returned_blocks_hold_no_joint():
     m = tree_marginals(bt, range(K), _dim(K))
     held = sum(v.base.nbytes for v in m.values() if v.base is not None)
     assert held <= 2 * sum(v.nbytes for v in m.values()), held
+
+
+def _widest_separator(bt, order) -> int:
+    """The widest separator of a Bayes tree (its cliques reached through the keys of `order`), unknowns."""
+    widest = 0
+    for i in range(order.size()):
+        S = bt[order.at(i)].conditional().S()
+        widest = max(widest, S.shape[1] if S.size else 0)
+    return widest
+
+
+def test_a_turn_within_a_window_does_not_widen_the_bound_s_cliques_with_the_window():
+    """The windowed smoothing bound's window that holds a turn (a line there and back, 3 windows, the turn in the
+    middle one): its nodes are read on both legs, and the elimination order (`pcrb_windowed._ordering`) must not keep
+    them all in the separators of the epochs between their two reads. From 4/3 h to 16/3 h windows (four times the
+    nodes between the reads) the widest separator of that window's Bayes tree grows 43 -> 50 unknowns (measured);
+    in the time order (each node after its last use) it grew 46 -> 93, as the QR workspace did on the 30-day
+    racetrack's turn windows. Asserted: less than 1.4 x."""
+    widest = []
+    for K, window_h in ((240, 4.0 / 3.0), (960, 16.0 / 3.0)):
+        p = _spatial_problem(1, K=K, revisit=True)
+        H, ids, hn = _rows(p)
+        ws = pw._Windows(p, _checked_rows(p, H), ids, hn, window_h)
+        assert ws.nw == 3
+        g, nz, nodes, loc = ws.system(0, [None])
+        keep = ws.carried_at(int(ws.cores[1]))
+        fwd = Message(*marginal_factor(g, nz.p.n_epochs - 1, nz.node_keys[loc[keep]], p.n_states), keep)
+        g, nz, nodes, loc = ws.system(1, [fwd])            # the turn's window, with everything before it
+        order = pw._ordering(g)
+        widest.append(_widest_separator(pw._eliminate(g, order), order))
+    assert widest[1] < 1.4 * widest[0], widest
