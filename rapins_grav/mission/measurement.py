@@ -19,8 +19,9 @@ from rapins_grav.estimation.map_error import (SPATIAL_LAYOUT, TEMPORAL_LAYOUT, T
                                                temporal_state)
 from rapins_grav.estimation.gravimeter_noise import ShapingFilter
 from rapins_grav.estimation.map_field import build_field, with_node_scale
-from rapins_grav.estimation.measurement_model import (NoiseModel, map_error_gradient_variance, map_gradient_rows,
-                                                      measurement_linear, node_interpolation, noise_budget)
+from rapins_grav.estimation.measurement_model import (NoiseModel, information_budget, map_error_gradient_variance,
+                                                      map_gradient_rows, measurement_linear, node_interpolation,
+                                                      noise_budget)
 from rapins_grav.estimation.problem import FusionProblem
 from rapins_grav.gravity.posterior_map import node_scale
 from rapins_grav.gravity.screening import screen_readings
@@ -169,8 +170,18 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
                            lay_t)
 
     sampler, cov, white_corr, white_corr_len, extra_var, map_diag = navigation_map(gc, env, fc, lat_i, lon_i)
+    levels = None
+    if fc.noise_levels == "information":   # equivalent-information white levels (measurement_model)
+        node = None
+        if fc.map_error_model == "spatial" and cov is not None:
+            node = node_interpolation(cov, fc.map_node_spacing_km, fc.map_node_stencil, fc.measurement_interval_s,
+                                      mean_speed_m_s)[:2]
+        _, gn, ge = sampler(lat_i, lon_i)
+        levels = information_budget(g, dt, fc.measurement_interval_s, env.map.attrs, gc.map_resolution_arcmin,
+                                    meas.sigma_mgal, mean_speed_m_s, white_corr, white_corr_len, cov, node, gn, ge,
+                                    shaping is not None)
     budget = noise_budget(g, dt, fc.measurement_interval_s, env.map.attrs, gc.map_resolution_arcmin, meas.sigma_mgal,
-                          mean_speed_m_s, white_corr, white_corr_len, fc.gravimeter_noise)
+                          mean_speed_m_s, white_corr, white_corr_len, fc.gravimeter_noise, levels)
     flagged_map = map_diag.pop("_flagged", None)
     budget.update({k: v for k, v in map_diag.items()})
     common = dict(epoch_time_s=t_ep, meas_epoch=k_of, meas_time_s=tm, meas_value_mgal=meas.dg_mgal[sel],
@@ -195,7 +206,8 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
         sig_ol = _open_loop_position_sigma(phi24, q24, p0_24)
         c_ins = c[:, :lay_s.size]   # (a view of the temporal rows, as the solvers have always been given)
         problem = _spatial_problem(common, phi24, q24, p0_24, c_ins, cov, budget, mean_speed_m_s, fc,
-                                   np.interp(tm, t_ep, sig_ol), extra, env.map, lay_s)
+                                   np.interp(tm, t_ep, sig_ol), extra, env.map, lay_s,
+                                   None if levels is None else levels.get("node_interpolation"))
     else:
         problem = temporal = temporal()
     noise = dict(budget, gravimeter_bias_prior_mgal=float(bsig), gravimeter_rw_mgal_per_sqrt_h=rw_eff,
@@ -306,12 +318,16 @@ class StreamedTemporal(FusionProblem):
 
 
 def _spatial_problem(common, phi24, q24, p0_24, c24, cov, budget, speed, fc, sigma_ol_m, extra_var, env_map=None,
-                     layout=SPATIAL_LAYOUT) -> FusionProblem:
+                     layout=SPATIAL_LAYOUT, interp_level=None) -> FusionProblem:
     """The map error as a field of nodes over the INS track's corridor (radius 3 x the INS-alone position sigma,
     capped at fusion.map_corridor_max_km), read by Catmull-Rom interpolation; its interpolation error joins the
-    white budget. On a posterior map (`gravity.posterior_map`) the nodes' prior is scaled per node to its sigma."""
+    white budget (its zero-frequency inflation, or `interp_level`, its equivalent-information white variance per
+    reading, mGal^2). On a posterior map (`gravity.posterior_map`) the nodes' prior is scaled per node to its
+    sigma."""
     h, interp, infl = node_interpolation(cov, fc.map_node_spacing_km, fc.map_node_stencil, fc.measurement_interval_s,
                                          speed)
+    if interp_level is not None and interp > 0:
+        infl = interp_level / interp
     radius = np.minimum(3.0 * sigma_ol_m, fc.map_corridor_max_km * 1e3)
     field = build_field(common["meas_lat_ins_rad"], common["meas_lon_ins_rad"], radius, cov, h,
                         n_parents=fc.map_node_parents, stencil=fc.map_node_stencil)
