@@ -324,12 +324,14 @@ def gaussian_correlation(integral_time_s: float):
     return lambda lag_s: np.exp(-(np.asarray(lag_s, dtype=float) / a) ** 2)
 
 
-def _spectrum(rho_of_lag, lag_s: np.ndarray, freq_hz: np.ndarray) -> np.ndarray:
-    """sum_L rho(L) cos(2 pi f L) over the lags -L..L (rho given at lags 0, dt, .. as a callable), per reading."""
+def _spectrum(rho_of_lag, lag_s: np.ndarray, n_fft: int) -> np.ndarray:
+    """sum_L rho(L) cos(2 pi k L / n_fft) over the lags -L..L (rho a callable of the lags `lag_s`, 0, Delta, ..;
+    fewer than n_fft / 2 of them) at the rfft frequencies k = 1 .. n_fft / 2: the per-reading spectrum."""
     r = np.asarray(rho_of_lag(lag_s), dtype=float)
-    w = np.full(r.size, 2.0)
-    w[0] = 1.0
-    return np.cos(2 * np.pi * np.outer(freq_hz, lag_s)) @ (w * r)
+    seq = np.zeros(n_fft)
+    seq[:r.size] = r
+    seq[n_fft - r.size + 1:] = r[:0:-1]
+    return np.fft.rfft(seq).real[1:]
 
 
 def information_levels(grad_n, grad_e, interval_s: float, map_error_cov, terms: dict, speed_m_s: float) -> dict:
@@ -381,20 +383,19 @@ def information_levels(grad_n, grad_e, interval_s: float, map_error_cov, terms: 
     n_fft = 1 << int(math.ceil(math.log2(2 * m)))
     spec = np.fft.rfft(g - g.mean(axis=0), n=n_fft, axis=0)[1:]     # f = 0 is the bias's
     gg = np.real(spec[:, :, None] * np.conj(spec[:, None, :]))       # (F, 2, 2): G(f) G(f)^H
-    freq = np.fft.rfftfreq(n_fft, interval_s)[1:]
-    s_e = np.zeros_like(freq)
+    s_e = np.zeros(gg.shape[0])
     if map_error_cov is not None:
         v = max(speed_m_s, 0.1)
         n_lag = int(min(m, 6.0 * map_error_cov.e_folding_m / v / interval_s + 1))
         lag = np.arange(n_lag) * interval_s
-        s_e = np.clip(_spectrum(lambda t: map_error_cov(v * t), lag, freq), 0.0, None)
+        s_e = np.clip(_spectrum(lambda t: map_error_cov(v * t), lag, n_fft), 0.0, None)
     true, levels = {}, {}
     for k, (var, rho) in terms.items():
         n_lag = 1
         while n_lag < m and abs(float(rho(n_lag * interval_s))) > 1e-6:
             n_lag *= 2
         lag = np.arange(min(n_lag, m)) * interval_s
-        true[k] = var * np.clip(_spectrum(rho, lag, freq), 0.0, None)
+        true[k] = var * np.clip(_spectrum(rho, lag, n_fft), 0.0, None)
         levels[k] = var * max(1.0, float(np.sum(rho(lag)) * 2 - 1))    # start: the zero-frequency level
     for _ in range(INFORMATION_ITERATIONS):
         s_m = sum(levels.values()) + s_e
