@@ -207,13 +207,14 @@ def decompose(scenario: str, seed: int, overrides=()) -> dict:
                                                               * delta, sc.step_s)}
 
 
-def offset_consistency(d: dict, window_s: float) -> dict:
+def offset_consistency(d: dict, window_s: float, surrogate: bool = True) -> dict:
     """The measurement model's consistency for a position offset, per model, from the run's decomposition `d`.
 
     Over windows of `window_s`, the generalized least-squares fit of a constant horizontal offset and a bias to the
     residual at the true position, x_j = g_j . dp + b + (noise parts): G = [g_N, g_E, 1], weight W = C_m^-1 with
     C_m the model's covariance (its white variance per reading, plus the correlated map error's covariance at the
-    true positions' distances, the node field marginalized), reported covariance P = (G^T W G)^-1 and actual
+    true positions' distances, the node field marginalized: the nodes' sparse prior, `sparse_surrogate`, or with
+    `surrogate` False the map error's own covariance), reported covariance P = (G^T W G)^-1 and actual
     error P G^T W x of the realized parts x. Models: "inflated" (the white budget as the run carries it),
     "shaping" (the gravimeter noise with its exact autocorrelation instead of its inflated white term), and each
     with the prediction filtered as the reading ("+ filtered prediction": the map along the true track through the
@@ -229,6 +230,10 @@ def offset_consistency(d: dict, window_s: float) -> dict:
 
     b, delta = d["budget"], d["delta_s"]
     parts = {k: v for k, v in d["parts"].items() if k != "states"}
+    from rapins_grav.estimation.map_field import sparse_surrogate
+
+    cov = d["map_error_cov"]
+    prior = None if cov is None else (sparse_surrogate(cov) if surrogate else cov)
     g_infl2 = (b["gravimeter_sigma_mgal"] * b["gravimeter_inflation"]) ** 2
     v_prod = (b["map_white_sigma_mgal"] * b["map_white_inflation"]) ** 2
     v_sub = (b.get("node_interpolation_sigma_mgal", 0.0) * b.get("node_interpolation_inflation", 0.0)) ** 2
@@ -240,7 +245,7 @@ def offset_consistency(d: dict, window_s: float) -> dict:
         G = np.column_stack([d["gradient"][sl], np.ones(n_win)])
         xy = d["xy_m"][sl]
         dist = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
-        c_e = d["map_error_cov"](dist) if d["map_error_cov"] is not None else np.zeros((n_win, n_win))
+        c_e = prior(dist) if prior is not None else np.zeros((n_win, n_win))
         lag = np.abs(np.arange(n_win)[:, None] - np.arange(n_win)[None, :])
         white = d["sigma_white_mgal"][sl] ** 2
         eye = np.eye(n_win)
@@ -312,6 +317,7 @@ def measure(scenario: str, seed: int, overrides=()) -> dict:
     out["states_sigma_mgal"] = float(np.std(d["parts"]["states"]))
     out["gradient_r_at_lag"] = {f"{int(k * delta)}s": float(r_g[k]) for k in (1, 2, 5, 10) if k < r_g.size}
     out["offset_fit"] = {f"{int(w)}s": offset_consistency(d, w) for w in WINDOWS_S}
+    out["offset_fit_true_prior"] = {f"{int(w)}s": offset_consistency(d, w, surrogate=False) for w in WINDOWS_S}
     return out
 
 
@@ -342,15 +348,16 @@ def table(recs: list) -> str:
               "(expected) | signal low-pass: model / actual | map product: model / actual | node sub-grid: model / "
               "actual | node-scale map error: model / actual | other white: model |",
               "|---|---|---|---|---|---|---|---|---|---|"]
-    for w in recs[0]["offset_fit"]:
-        res = pooled([r["offset_fit"][w] for r in recs])
-        for key, v in res.items():
-            pp, mm = v["parts"], v["model"]
-            lines.append(f"| {key} | {w} | {v['rms_err_m']:.0f} / {v['sigma_m']:.0f} | {v['ratio']:.2f} | {mm['gravimeter']:.2f} / {pp['gravimeter']:.2f} "
-                         f"({v['gravimeter_expected']:.2f}) | 0 / {pp['signal_lowpass']:.2f} | "
-                         f"{mm['map_product']:.2f} / {pp['map_product']:.2f} | {mm['node_subgrid']:.2f} / "
-                         f"{pp['node_subgrid']:.2f} | {mm['node_scale']:.2f} / {pp['node_scale']:.2f} | "
-                         f"{mm['other_white']:.2f} |")
+    for fit, prior in (("offset_fit", "nodes' prior"), ("offset_fit_true_prior", "map error's own covariance")):
+        for w in recs[0][fit]:
+            for key, v in pooled([r[fit][w] for r in recs]).items():
+                pp, mm = v["parts"], v["model"]
+                lines.append(f"| {key} ({prior}) | {w} | {v['rms_err_m']:.0f} / {v['sigma_m']:.0f} | "
+                             f"{v['ratio']:.2f} | {mm['gravimeter']:.2f} / {pp['gravimeter']:.2f} "
+                             f"({v['gravimeter_expected']:.2f}) | 0 / {pp['signal_lowpass']:.2f} | "
+                             f"{mm['map_product']:.2f} / {pp['map_product']:.2f} | {mm['node_subgrid']:.2f} / "
+                             f"{pp['node_subgrid']:.2f} | {mm['node_scale']:.2f} / {pp['node_scale']:.2f} | "
+                             f"{mm['other_white']:.2f} |")
     return "\n".join(lines)
 
 
