@@ -118,3 +118,34 @@ def test_information_levels_in_the_problem():
     assert i["node_interpolation_inflation"] < z["node_interpolation_inflation"]
     assert i["white_sigma_mgal"] < z["white_sigma_mgal"]
     assert math.isclose(z["gravimeter_inflation"], math.sqrt(z["gravimeter_corr_time_s"] / 60.0), rel_tol=1e-9)
+
+
+def test_offset_fit_of_a_consistent_white_model():
+    """studies.noise_budget.offset_consistency on synthetic readings whose only noise is the white term the model
+    carries, and a map error drawn from the model's own covariance: actual / reported is 1 within its sampling
+    error (3 sigma), and the model's split of the reported variance sums to 1."""
+    from rapins_grav.studies.noise_budget import offset_consistency
+
+    rng = np.random.default_rng(7)
+    m, sig = 6000, 1.2
+    t = np.arange(m) * DELTA
+    xy = np.column_stack([5.0 * t, np.zeros(m)])
+    g = _gradient(m, 1200.0, seed=2)
+    cov = CovarianceModel((("gaussian", 1.0, 10e3),))
+    budget = {"gravimeter_sigma_mgal": sig, "gravimeter_inflation": 1.0, "map_white_sigma_mgal": 0.0,
+              "map_white_inflation": 1.0}
+    n_win = 30
+    e = np.concatenate([np.linalg.cholesky(cov(np.abs(xy[a:a + n_win, None, 0] - xy[None, a:a + n_win, 0]))
+                                           + 1e-9 * np.eye(n_win)) @ rng.standard_normal(n_win)
+                        for a in range(0, m, n_win)])
+    zero = np.zeros(m)
+    parts = {"gravimeter": sig * rng.standard_normal(m), "signal_lowpass": zero, "map_product": zero,
+             "node_subgrid": zero, "node_scale": e, "states": zero}
+    d = {"parts": parts, "filtered": {k: v for k, v in parts.items() if k != "states"}, "gradient": g,
+         "budget": budget, "delta_s": DELTA, "time_s": t, "xy_m": xy, "sigma_white_mgal": np.full(m, sig),
+         "map_error_cov": cov, "rho_gravimeter": (np.arange(200) == 0) * 1.0}
+    r = offset_consistency(d, n_win * DELTA, surrogate=False)["inflated"]
+    ratio = r["err2"] / r["trP"]
+    assert ratio == pytest.approx(1.0, abs=3 * math.sqrt(2.0 / (2 * r["n"])) + 0.02)
+    assert sum(r["model"].values()) / r["trP"] == pytest.approx(1.0, rel=1e-6)
+    assert r["gravimeter_expected"] / r["trP"] == pytest.approx(r["model"]["gravimeter"] / r["trP"], rel=1e-6)
