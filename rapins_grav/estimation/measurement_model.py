@@ -24,10 +24,12 @@ position r_j (spatial model, `predict_spatial`). The Jacobian on (dN, dE) is min
 the exact chain-rule factors of `problem.jacobian_scales`.
 
 Noise sigma_j^2 (the white part, `noise_budget`; derivations in docs/fusion.md "Noise budget"): the processed
-gravimeter noise inflated for its correlation time (`integral_correlation_time_s`; none of it with the shaping
-states, which carry it as a coloured process), the map's interpolation and
-omission errors inflated for one map cell of travel, the map error's components too short to carry as a state,
-and, in the spatial model, the error of reading the node field between its nodes (`node_interpolation`). What
+gravimeter noise (none of it with the shaping states, which carry it as a coloured process), the map's
+interpolation and omission errors, the map error's components too short to carry as a state and, in the spatial
+model, the error of reading the node field between its nodes (`node_interpolation`), each correlated term at its
+equivalent-information white level for the position (`information_levels`, fusion.noise_levels = "information",
+the default) or inflated for its correlation time over the measurement interval, its zero-frequency level
+(`integral_correlation_time_s`; one map cell, one node spacing of travel; "zero_frequency"). What
 reading the map error at a fixed reference leaves out, its gradient times the position error, is noise of variance
 ``meas_grad_var`` x trace(P_pos) (`map_error_gradient_variance`, `gradient_term_variance`), which the solvers add from
 their own position covariance.

@@ -32,10 +32,11 @@ Keys (units in the names; every key optional), with the reasons for the defaults
                                    variance inflated for its correlation time over measurement_interval_s;
                                    "shaping": the processing filter's N lags as shaping-filter states of the error
                                    state (estimation.gravimeter_noise, docs/fusion.md "Noise budget")
-    noise_levels = "zero_frequency"  how the budget's correlated terms become white noise per reading:
-                                   "zero_frequency": variance x (correlation time / measurement interval);
+    noise_levels = "information"   how the budget's correlated terms become white noise per reading:
                                    "information": the equivalent-information level for the position
-                                   (estimation.measurement_model.information_levels, docs/fusion.md)
+                                   (estimation.measurement_model.information_levels, docs/fusion.md; the offset
+                                   the solver fits has the variance it reports); "zero_frequency": variance x
+                                   (correlation time / measurement interval), conservative for the position
     map_node_spacing_km            node spacing, km (default: the map error's 1/e distance / 2)
     map_node_parents = 12          earlier nodes each node's prior factor conditions on (Vecchia)
     map_node_stencil = "cubic"     reading of the node field: "cubic" (Catmull-Rom, 4 x 4 nodes) | "linear" (2 x 2)
@@ -103,7 +104,7 @@ class FusionConfig:
     map_error_model: str = "spatial"
     map_filter: str = "wiener"
     gravimeter_noise: str = "inflated"
-    noise_levels: str = "zero_frequency"
+    noise_levels: str = "information"
     map_node_spacing_km: float | None = None
     map_node_parents: int = 12
     map_node_stencil: str = "cubic"
@@ -166,7 +167,7 @@ FUSION_SCHEMA = {
     "map_error_model": Field(str, "spatial", choices=MAP_ERROR_MODELS),
     "map_filter": Field(str, "wiener", choices=("wiener", "none")),
     "gravimeter_noise": Field(str, "inflated", choices=GRAVIMETER_NOISE_MODELS),
-    "noise_levels": Field(str, "zero_frequency", choices=NOISE_LEVELS),
+    "noise_levels": Field(str, "information", choices=NOISE_LEVELS),
     "map_node_spacing_km": _pos(None, 1000.0, 0.1), "map_node_parents": Field(int, 12, minimum=1, maximum=40),
     "map_node_stencil": Field(str, "cubic", choices=("cubic", "linear")),
     "map_node_min_length_km": _pos(5.0, EARTH_KM), "map_corridor_max_km": _pos(20.0, EARTH_KM),
