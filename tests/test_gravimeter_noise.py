@@ -69,7 +69,9 @@ def test_layout_block():
 
 
 def _demo_parts(mode: str):
-    """The ProblemParts of a 1.5 h demo run (seed 1) with fusion.gravimeter_noise = `mode` (no solver runs)."""
+    """The ProblemParts of a 1.5 h demo run (seed 1) with fusion.gravimeter_noise = `mode` (no solver runs), at the
+    zero-frequency white levels (with the equivalent-information levels the other terms' levels depend on whether
+    the gravimeter term is in the white budget, `measurement_model.information_levels`)."""
     from types import SimpleNamespace
 
     import rapins_grav as rg
@@ -79,7 +81,8 @@ def _demo_parts(mode: str):
 
     sc = check_scenario(rg.load_scenario(ROOT / "scenarios" / "gravity_demo.toml",
                                          ["duration_h=1.5", "output.figures=false",
-                                          f'fusion.gravimeter_noise="{mode}"']))
+                                          f'fusion.gravimeter_noise="{mode}"',
+                                          'fusion.noise_levels="zero_frequency"']))
     sim = simulate(sc, 1, SimpleNamespace(step=lambda label: None), {})
     return build_problem(sc, nav=sim.nav, env=sim.env, meas=sim.meas, gains=sim.gains)
 
@@ -119,7 +122,8 @@ def test_shaping_raises_the_pooled_ratio_toward_two():
         e2, s2 = [], []
         for seed in (101, 102, 103):
             sets = [c for c in COMMON if "map_posterior" not in c] + M2_ROUTE + [
-                'fusion.estimators=["batch"]', f'fusion.gravimeter_noise="{mode}"']
+                'fusion.estimators=["batch"]', f'fusion.gravimeter_noise="{mode}"',
+                'fusion.noise_levels="zero_frequency"']
             b = rg.run_scenario(rg.load_scenario(RACETRACK, sets), seed=seed).summary["batch"]
             e2.append(b["position_error_m"]["rms"] ** 2)
             s2.append(b["sigma_m_rms"] ** 2)
