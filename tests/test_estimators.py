@@ -102,7 +102,9 @@ def test_bad_estimators_name_the_key(value):
 
 def test_flat_map_fused_not_worse_than_ins_and_consistent():
     """abyssal_plain (sigma 4 mGal, 30 km half-value distance) with a 0.25' map, 6 h, 4 seeds: pooled over seeds
-    the batch smoother's RMS is below the INS RMS, and its mean 2-D NEES lies within [0.5, 2] x 2.
+    the batch smoother's RMS is below the INS RMS, the mean 2-D NEES of its own covariance (before the false-fix
+    check, `integrity.unchecked`) lies within [0.5, 2] x 2, and the reported one (after the check, whose fallback
+    covariance is the INS's where it raises an alert, on all four seeds here) is not above 2 x 2.
     (Measured at 8 h over 12 seeds: pooled RMS 1.54 km vs INS 2.92 km, NEES mean 3.8 with two seeds at 11-15: the
     current-driven drift is then a 2.6-sigma draw, or the Eotvos signal of the current is taken up by the
     map-error state; see the report of issue 4.)"""
@@ -111,6 +113,8 @@ def test_flat_map_fused_not_worse_than_ins_and_consistent():
     rs = [run_scenario(load_scenario(SURVEY, ov), seed=s).summary for s in (1, 2, 3, 4)]
     pooled = lambda blk: float(np.sqrt(np.mean([s[blk]["position_error_m"]["rms"] ** 2 for s in rs])))
     nees = [s["batch"]["nees_mean"] for s in rs]
-    print("batch", pooled("batch"), "ins", pooled("ins"), "nees", nees)
+    own = [((s["batch"].get("integrity") or {}).get("unchecked") or s["batch"])["nees_mean"] for s in rs]
+    print("batch", pooled("batch"), "ins", pooled("ins"), "nees", nees, "before the check", own)
     assert pooled("batch") < pooled("ins")
-    assert 0.5 <= np.mean(nees) / 2 <= 2.0, nees
+    assert 0.5 <= np.mean(own) / 2 <= 2.0, own
+    assert np.mean(nees) / 2 <= 2.0, nees

@@ -149,10 +149,13 @@ def test_short_survey_data_contract(survey6):
 
 
 def test_noise_budget_is_the_documented_one(survey6):
-    """The processed-noise correlation time is the filter's (309 s for 2 x 120 s) and the white sigma follows."""
+    """The processed-noise correlation time is the filter's (309 s for 2 x 120 s); the gravimeter's white level is
+    its equivalent-information one (fusion.noise_levels, the default), above the white variance and below the
+    zero-frequency inflation sqrt(309 / 60) (docs/fusion.md)."""
     n = survey6[0].summary["fusion"]["noise"]
     assert n["gravimeter_corr_time_s"] == pytest.approx(309.0, abs=3.0)
-    assert n["gravimeter_inflation"] == pytest.approx(np.sqrt(n["gravimeter_corr_time_s"] / 60.0), rel=1e-9)
+    assert n["noise_levels"] == "information"
+    assert 1.0 < n["gravimeter_inflation"] < 0.95 * np.sqrt(n["gravimeter_corr_time_s"] / 60.0)
     assert n["map_error_state_tau_s"] == pytest.approx(np.sqrt(np.pi) / 2 * 10e3 / 5.0, rel=0.02)
 
 

@@ -71,7 +71,7 @@ def test_layout_block():
 def _demo_parts(mode: str):
     """The ProblemParts of a 1.5 h demo run (seed 1) with fusion.gravimeter_noise = `mode` (no solver runs), at the
     zero-frequency white levels (with the equivalent-information levels the other terms' levels depend on whether
-    the gravimeter term is in the white budget, `measurement_model.information_levels`)."""
+    the gravimeter term is in the white budget, `noise_levels.information_levels`)."""
     from types import SimpleNamespace
 
     import rapins_grav as rg

@@ -1,4 +1,4 @@
-"""The equivalent-information white levels of the noise budget (estimation.measurement_model.information_levels,
+"""The equivalent-information white levels of the noise budget (estimation.noise_levels.information_levels,
 docs/fusion.md "Equivalent-information white levels") and the budget measured against the truth
 (studies.noise_budget)."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rapins_grav.estimation.map_field import CovarianceModel
-from rapins_grav.estimation.measurement_model import gaussian_correlation, information_levels
+from rapins_grav.estimation.noise_levels import gaussian_correlation, information_levels
 
 DELTA = 60.0
 

@@ -217,11 +217,17 @@ def test_predict_matches_the_runs_own_bound(survey_pair):
     assert s["batch"]["pcrb_m"]["final"] == pytest.approx(s["online"]["pcrb_m"]["final"], rel=1e-4)
 
 
-def test_noise_model_is_build_problems(survey_pair):
-    """The budget without a track equals what build_problem gave the problem (same helpers, same region)."""
+def test_noise_model_is_build_problems():
+    """The budget without a track equals what build_problem gave the problem (same helpers, same region) at the
+    zero-frequency white levels, which a budget without a track keeps (the run's default equivalent-information
+    levels need the track's map gradient; docs/fusion.md)."""
+    import rapins_grav as rg
     from rapins_grav.mission.measurement import noise_model
+    from rapins_grav.mission.predict import predict_scenario
 
-    cfg, _, pred = survey_pair
+    cfg = rg.load_scenario(ROOT / "scenarios" / "survey_lawnmower.toml",
+                           ["duration_h=2", "output.figures=false", 'fusion.noise_levels="zero_frequency"'])
+    pred = predict_scenario(cfg)
     parts, env, gc = pred.internals["parts"], pred.internals["env"], pred.internals["gc"]
     from rapins_grav.mission.fusion_config import fusion_config
 

@@ -34,7 +34,7 @@ Keys (units in the names; every key optional), with the reasons for the defaults
                                    state (estimation.gravimeter_noise, docs/fusion.md "Noise budget")
     noise_levels = "information"   how the budget's correlated terms become white noise per reading:
                                    "information": the equivalent-information level for the position
-                                   (estimation.measurement_model.information_levels, docs/fusion.md; the offset
+                                   (estimation.noise_levels.information_levels, docs/fusion.md; the offset
                                    the solver fits has the variance it reports); "zero_frequency": variance x
                                    (correlation time / measurement interval), conservative for the position
     map_node_spacing_km            node spacing, km (default: the map error's 1/e distance / 2)
@@ -74,7 +74,7 @@ from dataclasses import dataclass
 
 from rapins_grav.errors import InputError
 from rapins_grav.estimation.gravimeter_noise import GRAVIMETER_NOISE_MODELS
-from rapins_grav.estimation.measurement_model import NOISE_LEVELS
+from rapins_grav.estimation.noise_levels import NOISE_LEVELS
 from rapins_grav.estimation.problem import ROBUST_KERNELS
 from rapins_grav.fields import Field, check_value
 from rapins_grav.mission import estimators as registry

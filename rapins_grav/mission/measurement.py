@@ -19,9 +19,9 @@ from rapins_grav.estimation.map_error import (SPATIAL_LAYOUT, TEMPORAL_LAYOUT, T
                                                temporal_state)
 from rapins_grav.estimation.gravimeter_noise import ShapingFilter
 from rapins_grav.estimation.map_field import build_field, with_node_scale
-from rapins_grav.estimation.measurement_model import (NoiseModel, information_budget, map_error_gradient_variance,
-                                                      map_gradient_rows, measurement_linear, node_interpolation,
-                                                      noise_budget)
+from rapins_grav.estimation.measurement_model import (NoiseModel, map_error_gradient_variance, map_gradient_rows,
+                                                      measurement_linear, node_interpolation, noise_budget)
+from rapins_grav.estimation.noise_levels import information_budget
 from rapins_grav.estimation.problem import FusionProblem
 from rapins_grav.gravity.posterior_map import node_scale
 from rapins_grav.gravity.screening import screen_readings
@@ -171,7 +171,7 @@ def build_problem(sc, *, nav, env, meas, gains) -> ProblemParts:
 
     sampler, cov, white_corr, white_corr_len, extra_var, map_diag = navigation_map(gc, env, fc, lat_i, lon_i)
     levels = None
-    if fc.noise_levels == "information":   # equivalent-information white levels (measurement_model)
+    if fc.noise_levels == "information":   # equivalent-information white levels (estimation.noise_levels)
         node = None
         if fc.map_error_model == "spatial" and cov is not None:
             node = node_interpolation(cov, fc.map_node_spacing_km, fc.map_node_stencil, fc.measurement_interval_s,
