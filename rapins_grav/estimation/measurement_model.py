@@ -24,10 +24,12 @@ position r_j (spatial model, `predict_spatial`). The Jacobian on (dN, dE) is min
 the exact chain-rule factors of `problem.jacobian_scales`.
 
 Noise sigma_j^2 (the white part, `noise_budget`; derivations in docs/fusion.md "Noise budget"): the processed
-gravimeter noise inflated for its correlation time (`integral_correlation_time_s`; none of it with the shaping
-states, which carry it as a coloured process), the map's interpolation and
-omission errors inflated for one map cell of travel, the map error's components too short to carry as a state,
-and, in the spatial model, the error of reading the node field between its nodes (`node_interpolation`). What
+gravimeter noise (none of it with the shaping states, which carry it as a coloured process), the map's
+interpolation and omission errors, the map error's components too short to carry as a state and, in the spatial
+model, the error of reading the node field between its nodes (`node_interpolation`), each correlated term at its
+equivalent-information white level for the position (`estimation.noise_levels`, fusion.noise_levels = "information",
+the default) or inflated for its correlation time over the measurement interval, its zero-frequency level
+(`integral_correlation_time_s`; one map cell, one node spacing of travel; "zero_frequency"). What
 reading the map error at a fixed reference leaves out, its gradient times the position error, is noise of variance
 ``meas_grad_var`` x trace(P_pos) (`map_error_gradient_variance`, `gradient_term_variance`), which the solvers add from
 their own position covariance.
@@ -252,7 +254,8 @@ def integral_correlation_time_s(gcfg, dt_s: float) -> float:
 
 
 def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution_arcmin: float, sigma_mgal: float,
-                 speed, white_corr, white_corr_len, gravimeter_noise: str = "inflated") -> dict:
+                 speed, white_corr, white_corr_len, gravimeter_noise: str = "inflated", levels: dict | None = None
+                 ) -> dict:
     """The white part of the measurement noise per thinned measurement (docs/fusion.md "Noise budget").
 
     Parameters
@@ -276,6 +279,10 @@ def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution
         "inflated": the gravimeter noise is a white term inflated for its correlation time; "shaping": it is carried
         by the shaping-filter states (`estimation.gravimeter_noise`), so the white part has no gravimeter term
         (``gravimeter_inflation`` 0 and ``gravimeter_noise`` "shaping" in the result).
+    levels : dict, optional
+        fusion.noise_levels = "information": the white variance per reading of the terms "gravimeter", "map_white"
+        and "short_correlated" (`noise_levels.information_levels`, mGal^2) in place of their zero-frequency inflations
+        (``noise_levels`` "information" in the result). None: the zero-frequency inflations.
 
     Returns
     -------
@@ -289,11 +296,18 @@ def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution
     cell_m = float(map_attrs.get("resolution_arcmin", map_resolution_arcmin)) * 1852.0
     infl_o = max(1.0, cell_m / max(speed, 0.1) / measurement_interval_s)
     infl_c = max(1.0, GAUSS_TO_MARKOV * white_corr_len / max(speed, 0.1) / measurement_interval_s)
+    extra = {}
+    if levels is not None:   # the equivalent-information levels replace the zero-frequency inflations
+        ratio = lambda name, var, zero: levels[name] / var if var > 0 and name in levels else zero  # noqa: E731
+        infl_g = ratio("gravimeter", sigma_mgal ** 2, infl_g)
+        infl_o = ratio("map_white", white_map ** 2, infl_o)
+        infl_c = ratio("short_correlated", white_corr, infl_c)
+        extra["noise_levels"] = "information"
     shaping = gravimeter_noise == "shaping"
     if shaping:
         infl_g = 0.0
+        extra["gravimeter_noise"] = "shaping"
     var = sigma_mgal ** 2 * infl_g + white_map ** 2 * infl_o + white_corr * infl_c
-    extra = {"gravimeter_noise": "shaping"} if shaping else {}
     return {**extra, "gravimeter_sigma_mgal": float(sigma_mgal), "gravimeter_corr_time_s": tau_g,
             "gravimeter_inflation": math.sqrt(infl_g), "map_white_sigma_mgal": white_map,
             "map_white_inflation": math.sqrt(infl_o), "short_correlated_sigma_mgal": math.sqrt(white_corr),
