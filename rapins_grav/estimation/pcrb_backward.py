@@ -17,9 +17,11 @@ innovation variance), so Sigma_k follows by one rank-1 update per row from the p
 nodes. The backward pass is the RTS recursion C^s_k = C_k + G_k (C^s_{k+1} - C^p_{k+1}) G_k^T and, for
 D_k = A^s_k - A_k, D_k = G_k (D_{k+1} + dA_{k+1}), where dA_{k+1} = -sum g c^T is the rows' update of A at epoch
 k + 1: the smoother reuses the filter's row updates, its Sigma and the rows `states` of A_k, and recomputes only
-the chain's n x n covariances, from checkpoints every W epochs (as `pcrb.pcrb_smoother`).
+the chain's n x n covariances, from checkpoints every W epochs (as `pcrb.pcrb_smoother`), or none where the
+forward pass could keep them all (`CHAIN_VALUES_MAX`).
 
-Cost: O(K n^2 T + M T^2) arithmetic and O(N^2 + (M + K d) T) memory for K epochs, n states (d of them returned),
+Cost: O(K n^2 T + M T^2) arithmetic and O(N^2 + (M + K d) T) memory (and 2 K n^2 values for the kept chain, at
+most `CHAIN_VALUES_MAX`) for K epochs, n states (d of them returned),
 M rows and N nodes of which T touched, against the live-node filter of `pcrb.pcrb_filter_spatial` and the sparse
 elimination of `pcrb.pcrb_smoother_spatial` (GTSAM's Bayes tree and its marginals, Python work per clique), whose
 costs grow with K alone. `bounds` takes this pass where the dense blocks are small (`DENSE_NODES_MAX`,
@@ -38,6 +40,8 @@ from rapins_grav.estimation.problem import FusionProblem, state_scale
 
 DENSE_NODES_MAX = 1500          # map-error nodes of the dense pass at most (the prior's N x N inverse, 18 MB)
 DENSE_VALUES_MAX = 2 ** 24      # (M + K d) N at most: the rows' updates and A's returned rows (128 MB)
+CHAIN_VALUES_MAX = 2 ** 21      # 2 K n^2 at most: the forward pass keeps the chain's filtered and predicted C
+                                # (16 MB; the backward pass then recomputes no window from its checkpoint)
 
 
 def bounds(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n: np.ndarray, *,
@@ -87,6 +91,16 @@ def _node_prior_cov(problem: FusionProblem, touched: np.ndarray) -> np.ndarray:
     return ri @ ri.T
 
 
+def _ger(alpha: float, x: np.ndarray, y: np.ndarray, *, a: np.ndarray) -> np.ndarray:
+    """a += alpha x y^T in place (BLAS dger: no n x m temporary for a Fortran-contiguous `a`, else a copy back)."""
+    from scipy.linalg.blas import dger
+
+    out = dger(alpha, x, y, a=a, overwrite_a=True)
+    if out is not a:
+        a[...] = out
+    return a
+
+
 def _spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a^-1 b for a symmetric positive definite a (LAPACK's posv, without numpy's per-call overhead); a general
     solve if the Cholesky factorization fails."""
@@ -127,9 +141,9 @@ class _Pass:
                 self.p.process_cov[a:b] / (s[None, :, None] * s[None, None, :]))
 
     def first(self) -> tuple[np.ndarray, np.ndarray]:
-        """(C, A) of epoch 0 before its rows."""
+        """(C, A) of epoch 0 before its rows (A Fortran-ordered, as `rows` updates it)."""
         s = self.s
-        return self.p.prior_cov / np.outer(s, s), np.zeros((self.p.n_states, self.touched.size))
+        return self.p.prior_cov / np.outer(s, s), np.zeros((self.p.n_states, self.touched.size), order="F")
 
     def rows(self, C, k: int, A=None, gains=None, theta=None, sigma=None) -> np.ndarray:
         """Epoch k's rows folded into C (returned, a new array) and, with `A`, into A and the nodes' posterior
@@ -143,13 +157,14 @@ class _Pass:
             g = v / sj
             C = C - np.outer(g, v)
             C = 0.5 * (C + C.T)
-            if A is not None:
-                c = a @ A[:, :m]
+            if A is not None:   # A and sigma Fortran-ordered: A[:, :m] is contiguous, both updated in place (BLAS)
+                am = A[:, :m]
+                c = a @ am
                 np.add.at(c, self.cols[j], self.an[j])
-                A[:, :m] -= np.outer(g, c)
+                _ger(-1.0, g, c, a=am)
                 gains[j], theta[j, :m] = g, c
                 u = sigma[:, :m] @ c
-                sigma -= np.outer(u, u / (sj + float(c @ u[:m])))
+                _ger(-1.0 / (sj + float(c @ u[:m])), u, u, a=sigma)
         return C
 
 
@@ -188,11 +203,13 @@ def pcrb_split(problem: FusionProblem, H: np.ndarray, node_ids: np.ndarray, H_n:
 
 @dataclass
 class _Forward:
-    """What the forward pass keeps: the chain's C at the checkpoints, every row's gain (M, n) and row on theta
+    """What the forward pass keeps: the chain's C at the checkpoints (and every epoch's, if small), every row's
+    gain (M, n) and row on theta
     (M, T), the rows `sel` of A_k (K, d, T), the nodes' posterior covariance (T, T) and the filtering bound
     (K, d, d, normalized)."""
 
     checkpoints: dict
+    chain: dict                 # window start -> (filtered C, predicted C) lists, if kept (CHAIN_VALUES_MAX)
     gains: np.ndarray
     theta: np.ndarray
     a_sel: np.ndarray
@@ -205,22 +222,28 @@ def _forward(ch: _Pass, sel: np.ndarray, w: int) -> _Forward:
     bound C_k + A_k Sigma_k A_k^T on the rows `sel` (module docstring)."""
     p = ch.p
     K, n, M, T = p.n_epochs, p.n_states, p.n_meas, ch.touched.size
-    fw = _Forward({}, np.zeros((M, n)), np.zeros((M, T)), np.zeros((K, sel.size, T)),
-                  _node_prior_cov(p, ch.touched), np.empty((K, sel.size, sel.size)))
+    fw = _Forward({}, {}, np.zeros((M, n)), np.zeros((M, T)), np.zeros((K, sel.size, T)),
+                  np.asfortranarray(_node_prior_cov(p, ch.touched)), np.empty((K, sel.size, sel.size)))
+    keep = 2 * K * n * n <= CHAIN_VALUES_MAX
     block = np.ix_(sel, sel)
     C, A = ch.first()
     for a0 in range(0, K, w):
         fw.checkpoints[a0] = C                           # epoch a0 before its rows
+        filt, pred = fw.chain.setdefault(a0, ([], [])) if keep else (None, None)
         phis, qs = ch.transitions(a0, min(a0 + w, K - 1))
         for k in range(a0, min(a0 + w, K)):
             C = ch.rows(C, k, A, fw.gains, fw.theta, fw.sigma)
             m = ch.seen[k]
             b = fw.a_sel[k, :, :m] = A[sel, :m]
             fw.filtering[k] = C[block] + b @ fw.sigma[:m, :m] @ b.T
+            if keep:
+                filt.append(C)
             if k < K - 1:
                 phi = phis[k - a0]
                 C = phi @ C @ phi.T + qs[k - a0]
                 A[:, :m] = phi @ A[:, :m]
+                if keep:
+                    pred.append(C)
     return fw
 
 
@@ -237,9 +260,9 @@ def _backward(ch: _Pass, fw: _Forward, sel: np.ndarray, w: int, sigma: np.ndarra
     for a0 in range(((K - 1) // w) * w, -1, -w):
         e = min(a0 + w, K)
         C = fw.checkpoints.pop(a0)
-        filt, pred = [], []
         phis, qs = ch.transitions(a0, min(e, K - 1))
-        for k in range(a0, e):                          # the window's chain again, from its checkpoint
+        filt, pred = fw.chain.pop(a0, ([], []))
+        for k in range(a0, e if not filt else a0):      # the window's chain again, from its checkpoint
             C = ch.rows(C, k)
             filt.append(C)
             if k < K - 1:
