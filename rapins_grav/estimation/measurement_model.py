@@ -253,6 +253,26 @@ def integral_correlation_time_s(gcfg, dt_s: float) -> float:
     return float(dt_s * (2 * rho.sum() - rho[0]))
 
 
+def map_white_error(map_attrs, map_resolution_arcmin: float) -> tuple[float, float]:
+    """The map product's white error and the length it is correlated over.
+
+    Parameters
+    ----------
+    map_attrs : mapping
+        The map's attributes (``interp_error_mgal``, ``omission_error_mgal``, ``resolution_arcmin``).
+    map_resolution_arcmin : float
+        The cell size when the map does not say, arcmin.
+
+    Returns
+    -------
+    tuple
+        (variance of the interpolation and omission errors together mGal^2, the map's cell m).
+    """
+    variance = (float(map_attrs.get("interp_error_mgal", 0.0)) ** 2
+                + float(map_attrs.get("omission_error_mgal", 0.0)) ** 2)
+    return variance, float(map_attrs.get("resolution_arcmin", map_resolution_arcmin)) * 1852.0
+
+
 def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution_arcmin: float, sigma_mgal: float,
                  speed, white_corr, white_corr_len, gravimeter_noise: str = "inflated", levels: dict | None = None
                  ) -> dict:
@@ -291,9 +311,8 @@ def noise_budget(g, dt, measurement_interval_s: float, map_attrs, map_resolution
     """
     tau_g = integral_correlation_time_s(g, dt)
     infl_g = max(1.0, tau_g / measurement_interval_s)
-    white_map = math.sqrt(float(map_attrs.get("interp_error_mgal", 0.0)) ** 2
-                          + float(map_attrs.get("omission_error_mgal", 0.0)) ** 2)
-    cell_m = float(map_attrs.get("resolution_arcmin", map_resolution_arcmin)) * 1852.0
+    white_var, cell_m = map_white_error(map_attrs, map_resolution_arcmin)
+    white_map = math.sqrt(white_var)
     infl_o = max(1.0, cell_m / max(speed, 0.1) / measurement_interval_s)
     infl_c = max(1.0, GAUSS_TO_MARKOV * white_corr_len / max(speed, 0.1) / measurement_interval_s)
     extra = {}

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from rapins_grav.estimation.map_field import sparse_surrogate
+from rapins_grav.estimation.measurement_model import map_white_error
 
 NOISE_LEVELS = ("zero_frequency", "information")   # fusion.noise_levels: how a correlated term becomes white
 INFORMATION_ITERATIONS = 6      # fixed-point passes of `information_levels` (the levels change < 1e-3 after 4)
@@ -141,9 +142,7 @@ def information_budget(g, dt, measurement_interval_s: float, map_attrs, map_reso
     from rapins_grav.gravity.gravimeter_filter import processed_noise_autocorrelation
 
     v = max(speed, 0.1)
-    white_map2 = float(map_attrs.get("interp_error_mgal", 0.0)) ** 2 + float(map_attrs.get("omission_error_mgal",
-                                                                                          0.0)) ** 2
-    cell_m = float(map_attrs.get("resolution_arcmin", map_resolution_arcmin)) * 1852.0
+    white_map2, cell_m = map_white_error(map_attrs, map_resolution_arcmin)
     terms = {"map_white": (white_map2, gaussian_correlation(cell_m / v)),
              "short_correlated": (float(white_corr),
                                   lambda t: np.exp(-(v * np.asarray(t, dtype=float) / max(white_corr_len, 1e-9)) ** 2))}
